@@ -1,0 +1,168 @@
+"""The mixer: rotor squared speeds ↔ generalized inputs U = (U_T, U_phi, U_theta, U_psi).
+
+Owns: the effectiveness matrix of eq. 5 built from the profile's rotor geometry (so plus and
+X quads, hexa and octo share one code path), its inverse, per-rotor effectiveness
+(1 - f̂_i) for active FTC, and prioritized saturation. Must not touch: I/O, time, dynamics.
+
+Eq. 5 in the paper omits the arm length from the torque rows (U_phi = b(w4² - w2²)); a torque
+needs it, so here the rows are:
+
+    U_T     =  Σ b ω_i²
+    U_phi   =  Σ b y_i ω_i²          (FLU body frame: a rotor on +y rolls the vehicle +x)
+    U_theta = -Σ b x_i ω_i²          (a rotor in front pitches the nose down... i.e. -y torque)
+    U_psi   = -Σ spin_i d ω_i²       (reaction torque of a rotor is opposite to its spin)
+
+Hot-path methods use plain floats: one vehicle's step must stay in the ~10 µs range, and small
+numpy arrays cost ~15× more per call. numpy is used only once, at construction, for the
+(pseudo-)inverse.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from companion.vehicle import VehicleProfile
+
+Vec4 = tuple[float, float, float, float]
+
+#: A rotor with less effectiveness than this is treated as this (the inverse would explode).
+MIN_EFFECTIVENESS = 0.05
+
+
+@dataclass(frozen=True)
+class MixResult:
+    """What the mixer commanded and whether it had to clip.
+
+    ``roll_pitch_scale`` and ``yaw_scale`` are the fractions of the demanded torques kept
+    (1.0 = all); ``thrust_error_n`` is achieved minus demanded collective thrust.
+    """
+
+    omega_sq_cmd: tuple[float, ...]
+    saturated: bool
+    roll_pitch_scale: float = 1.0
+    yaw_scale: float = 1.0
+    thrust_error_n: float = 0.0
+
+
+class Mixer:
+    """Allocation between U and rotor ω² commands for one profile and effectiveness vector.
+
+    ``effectiveness[i]`` is rotor ``i+1``'s thrust per command relative to healthy (1 - f̂_i);
+    allocation then uses ``M · diag(effectiveness)`` so a weak rotor is commanded harder.
+    """
+
+    def __init__(self, profile: VehicleProfile, effectiveness: tuple[float, ...] | None = None) -> None:
+        rotors = profile.rotors_by_number
+        n = len(rotors)
+        b = profile.thrust_coeff_n_s2
+        d = profile.drag_coeff_n_m_s2
+        self.n_rotors = n
+        self.omega_sq_min = profile.omega_sq_min_rad2_s2
+        self.omega_sq_max = profile.omega_sq_max_rad2_s2
+        m = np.array(
+            [
+                [b for _ in rotors],
+                [b * r.y_m for r in rotors],
+                [-b * r.x_m for r in rotors],
+                [-r.spin * d for r in rotors],
+            ]
+        )
+        if effectiveness is None:
+            effectiveness = (1.0,) * n
+        if len(effectiveness) != n:
+            raise ValueError(f"effectiveness has {len(effectiveness)} entries for {n} rotors")
+        eff = tuple(min(1.0, max(MIN_EFFECTIVENESS, float(e))) for e in effectiveness)
+        self.effectiveness = eff
+        m_eff = m * np.array(eff)[None, :]
+        if np.linalg.matrix_rank(m_eff) < 4:
+            raise ValueError("rotor geometry cannot produce all four of thrust, roll, pitch and yaw")
+        minv = np.linalg.pinv(m_eff)
+        self.matrix: tuple[tuple[float, ...], ...] = tuple(tuple(float(v) for v in row) for row in m)
+        self.inverse: tuple[tuple[float, ...], ...] = tuple(tuple(float(v) for v in row) for row in minv)
+        # Direction in command space that changes collective thrust only (a column of the inverse),
+        # normalised so its largest entry is 1; used to shift commands into range.
+        col = [row[0] for row in self.inverse]
+        top = max(col)
+        self._collective = tuple(c / top for c in col)
+
+    # -- forward ------------------------------------------------------------------------
+    def forward(self, omega_sq: tuple[float, ...] | list[float]) -> Vec4:
+        """U produced by *healthy* rotors at the given ω² (eq. 5, with arm lengths)."""
+        m = self.matrix
+        out = [0.0, 0.0, 0.0, 0.0]
+        for k in range(4):
+            row = m[k]
+            s = 0.0
+            for i in range(self.n_rotors):
+                s += row[i] * omega_sq[i]
+            out[k] = s
+        return (out[0], out[1], out[2], out[3])
+
+    def inverse_unclipped(self, u: Vec4 | tuple[float, ...]) -> tuple[float, ...]:
+        """ω² commands that produce U exactly, ignoring rotor limits."""
+        u0, u1, u2, u3 = u[0], u[1], u[2], u[3]
+        return tuple(r[0] * u0 + r[1] * u1 + r[2] * u2 + r[3] * u3 for r in self.inverse)
+
+    # -- allocation with saturation ------------------------------------------------------
+    def allocate(self, u: Vec4 | tuple[float, ...]) -> MixResult:
+        """ω² commands for U within rotor limits: roll/pitch first, then yaw, then thrust."""
+        w = self.inverse_unclipped(u)
+        lo, hi = self.omega_sq_min, self.omega_sq_max
+        if min(w) >= lo and max(w) <= hi:
+            return MixResult(omega_sq_cmd=w, saturated=False)
+        inv = self.inverse
+        n = self.n_rotors
+        rp = [inv[i][1] * u[1] + inv[i][2] * u[2] for i in range(n)]
+        yaw = [inv[i][3] * u[3] for i in range(n)]
+        thr = [inv[i][0] * u[0] for i in range(n)]
+        zero = [0.0] * n
+        k_rp = self._max_scale(zero, rp, lo, hi)
+        base = [k_rp * v for v in rp]
+        k_yaw = self._max_scale(base, yaw, lo, hi)
+        base = [base[i] + k_yaw * yaw[i] for i in range(n)]
+        target = [base[i] + thr[i] for i in range(n)]
+        c_lo, c_hi = self._shift_interval(target, lo, hi)
+        if c_lo > c_hi:  # only by rounding after the fits above
+            c = 0.5 * (c_lo + c_hi)
+        else:
+            c = 0.0 if c_lo <= 0.0 <= c_hi else (c_lo if c_lo > 0.0 else c_hi)
+        d = self._collective
+        cmd = tuple(min(hi, max(lo, target[i] + c * d[i])) for i in range(n))
+        achieved_t = sum(self.matrix[0][i] * cmd[i] * self.effectiveness[i] for i in range(n))
+        return MixResult(
+            omega_sq_cmd=cmd,
+            saturated=True,
+            roll_pitch_scale=k_rp,
+            yaw_scale=k_yaw,
+            thrust_error_n=achieved_t - u[0],
+        )
+
+    def _shift_interval(self, w: list[float], lo: float, hi: float) -> tuple[float, float]:
+        """Range of c such that lo <= w_i + c·d_i <= hi for all rotors."""
+        c_lo, c_hi = -float("inf"), float("inf")
+        for wi, di in zip(w, self._collective, strict=True):
+            if di <= 1e-12:
+                continue
+            c_lo = max(c_lo, (lo - wi) / di)
+            c_hi = min(c_hi, (hi - wi) / di)
+        return c_lo, c_hi
+
+    def _max_scale(self, base: list[float], delta: list[float], lo: float, hi: float) -> float:
+        """Largest s in [0, 1] such that base + s·delta can be shifted into [lo, hi]."""
+        d = self._collective
+        n = self.n_rotors
+        s_max = 1.0
+        for i in range(n):
+            for j in range(n):
+                if i == j or d[i] <= 1e-12 or d[j] <= 1e-12:
+                    continue
+                # need (lo - base_i - s δ_i)/d_i <= (hi - base_j - s δ_j)/d_j
+                coef = delta[j] / d[j] - delta[i] / d[i]
+                slack = hi / d[j] - lo / d[i] - (base[j] / d[j] - base[i] / d[i])
+                if coef > 1e-15:
+                    s_max = min(s_max, slack / coef)
+        return max(0.0, s_max)
