@@ -182,3 +182,29 @@ def test_profile_is_frozen() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         PELICAN.mass_kg = 2.0  # type: ignore[misc]
     assert isinstance(PELICAN, VehicleProfile)
+
+
+@pytest.mark.parametrize(
+    ("name", "hover_pwm_us", "roll_rotor", "yaw_positive_frd"),
+    [
+        # ArduPilot quad: hover 1590.7 µs on all motors (manifest); motor 2 (left) rolls right...
+        ("ardupilot_quad", 1590.7, 2, (1, 2)),
+        # PX4 SIH: hover command 0.4903 -> 1490.3 µs; CCW motors 1 and 2 yaw +z (FRD).
+        ("px4_sih_quadx", 1490.3, 3, (1, 2)),
+    ],
+)
+def test_autopilot_profiles_match_their_simulators(
+    name: str, hover_pwm_us: float, roll_rotor: int, yaw_positive_frd: tuple[int, int]
+) -> None:
+    p = load_profile(name)
+    assert p.omega_sq_to_pwm(p.hover_omega_sq_rad2_s2) == pytest.approx(hover_pwm_us, abs=0.5)
+    m = p.mixer()
+    # More thrust on a left rotor (FLU +y) gives positive roll (FRD roll is the same axis).
+    w = [p.hover_omega_sq_rad2_s2] * 4
+    w[roll_rotor - 1] *= 1.1
+    assert m.forward(w)[1] > 0.0
+    # CCW rotors yaw the body clockwise seen from above: FRD yaw = -FLU yaw > 0.
+    for k in yaw_positive_frd:
+        w = [p.hover_omega_sq_rad2_s2] * 4
+        w[k - 1] *= 1.1
+        assert -m.forward(w)[3] > 0.0
