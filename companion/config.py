@@ -87,7 +87,8 @@ def _convert(tp: Any, value: Any, field: str) -> Any:
             return tuple(_convert(args[0], v, f"{field}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(field, f"must have {len(args)} elements, got {len(value)}")
-        return tuple(_convert(a, v, f"{field}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+        pairs = enumerate(zip(args, value, strict=True))
+        return tuple(_convert(a, v, f"{field}[{i}]") for i, (a, v) in pairs)
     if origin in (dict, Mapping) or tp is dict:
         if not isinstance(value, Mapping):
             raise ConfigError(field, f"must be a table, got {type(value).__name__}")
