@@ -1,0 +1,84 @@
+"""Band-limited white noise (Simulink's block, §5.1.3) for sensors and actuators.
+
+Owns: :class:`NoiseConfig` (powers per measured output and per U channel, sample time) and
+:class:`BandLimitedNoise`, a zero-order-held Gaussian sequence of std ``sqrt(P/Ts)``.
+Must not touch: the global numpy random state (a seeded ``np.random.Generator`` is passed in),
+the dynamics, I/O.
+
+Why blocks: drawing one normal at a time from a Generator costs ~1 µs; a block of a few
+thousand turned into a Python list costs ~20 ns per sample, which keeps the step fast.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.config import require
+
+_BLOCK = 4096
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Noise powers P (std = sqrt(P / sample_time_s)). All zero = no noise, no draws."""
+
+    sample_time_s: float = 0.01
+    pos_power: Vec3 = (0.0, 0.0, 0.0)
+    vel_power: Vec3 = (0.0, 0.0, 0.0)
+    euler_power: Vec3 = (0.0, 0.0, 0.0)
+    rates_power: Vec3 = (0.0, 0.0, 0.0)
+    #: actuator disturbance on U = (U_T, U_phi, U_theta, U_psi) as it acts on the body
+    actuator_power: Vec4 = (0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        require(self.sample_time_s > 0.0, "sample_time_s", "must be > 0")
+        for name in ("pos_power", "vel_power", "euler_power", "rates_power", "actuator_power"):
+            for i, v in enumerate(getattr(self, name)):
+                require(v >= 0.0, f"{name}[{i}]", f"a noise power must be >= 0, got {v}")
+
+    @property
+    def sensor_power(self) -> tuple[float, ...]:
+        return self.pos_power + self.vel_power + self.euler_power + self.rates_power
+
+    @property
+    def has_sensor_noise(self) -> bool:
+        return any(p > 0.0 for p in self.sensor_power)
+
+    @property
+    def has_actuator_noise(self) -> bool:
+        return any(p > 0.0 for p in self.actuator_power)
+
+
+class BandLimitedNoise:
+    """Independent channels, each held for ``sample_time_s`` (one new sample per period)."""
+
+    def __init__(self, rng: np.random.Generator, powers: tuple[float, ...], sample_time_s: float) -> None:
+        self._rng = rng
+        self._std = tuple(math.sqrt(p / sample_time_s) for p in powers)
+        self._n = len(powers)
+        self._buf: list[float] = []
+        self._pos = 0
+        self.sample_time_s = sample_time_s
+        self.value: tuple[float, ...] = (0.0,) * self._n
+        self._next_sample_s = 0.0
+
+    def at(self, t_s: float) -> tuple[float, ...]:
+        """The held value at sim time t (a new draw each time t passes a sample instant)."""
+        if t_s + 1e-12 >= self._next_sample_s:
+            n = self._n
+            if self._pos + n > len(self._buf):
+                self._buf = self._rng.standard_normal(_BLOCK * n).tolist()
+                self._pos = 0
+            b = self._buf
+            k = self._pos
+            self.value = tuple(self._std[i] * b[k + i] for i in range(n))
+            self._pos = k + n
+            periods = math.floor(t_s / self.sample_time_s + 1e-9) + 1
+            self._next_sample_s = periods * self.sample_time_s
+        return self.value

@@ -1,0 +1,180 @@
+"""Rigid-body quadrotor dynamics: the paper's eq. 1 in full, in plain floats.
+
+Owns: the state derivative ``derivatives(t, state, omega_sq_eff, fault_u, params)``, the
+fixed-step integrators (RK4, RK2) and the exact discretisation of the first-order motor lag.
+Must not touch: control, faults, time keeping, ground contact or any I/O (that is
+:mod:`sitl.sim`). Frames are the model's (docs/ARCHITECTURE.md): world NWU, body FLU, ZYX
+Euler angles; state order ``x y z vx vy vz phi theta psi p q r``.
+
+Corrections to the paper (see docs/sitl.md):
+
+* Gyroscopic torque. The rotors' angular momentum is ``h = J_T Ω e_z`` (body), with
+  ``Ω = Σ spin_i ω_i`` (spin = +1 counter-clockwise seen from above). The torque on the body is
+  ``-ω × h = (-J_T q Ω, +J_T p Ω, 0)``. Eq. 1 prints ``-J_T p Ω`` on the pitch axis too, and the
+  text defines ``Ω = ω4 + ω3 - ω2 - ω1``, which does not match eq. 4's spin pattern (1 and 3
+  turn one way, 2 and 4 the other).
+* Eq. 7's nonlinearity is ``(I_y - I_z)/I_x · θ̇ψ̇`` (the paper's ``I_y - I_z/I_x`` is a
+  bracket slip); here the full Euler equation ``J ω̇ = τ - ω × (J ω) + τ_gyro - k ω`` is used.
+* The kinematics are the exact inverse of eq. 2, not the hover approximation ``(φ̇, θ̇, ψ̇) =
+  (p, q, r)``.
+
+Why plain floats: one vehicle's step must cost ~10 µs; small numpy arrays cost ~15× more.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from companion.vehicle import VehicleProfile
+
+N_STATE = 12
+#: |cos θ| is kept above this so the Euler kinematics stay finite while a vehicle tumbles
+#: through θ = ±90° (gimbal lock of ZYX angles; only a crashing vehicle gets there).
+_MIN_COS_THETA = 1e-6
+
+
+@dataclass(frozen=True, slots=True)
+class PhysicsParams:
+    """The profile's numbers flattened for the hot path (reciprocals precomputed)."""
+
+    mass_kg: float
+    gravity_m_s2: float
+    jx_kg_m2: float
+    jy_kg_m2: float
+    jz_kg_m2: float
+    rotor_inertia_kg_m2: float
+    kx_over_m_1_s: float
+    ky_over_m_1_s: float
+    kz_over_m_1_s: float
+    kp_n_m_s: float
+    kq_n_m_s: float
+    kr_n_m_s: float
+    motor_time_constant_s: float
+    spins: tuple[int, ...]
+    # Rows of eq. 5 (with arm lengths), ω² → U = (U_T, U_phi, U_theta, U_psi).
+    mix_rows: tuple[tuple[float, ...], ...]
+
+    @classmethod
+    def from_profile(cls, profile: VehicleProfile) -> PhysicsParams:
+        m = profile.mass_kg
+        kx, ky, kz = profile.linear_drag_n_s_m
+        kp, kq, kr = profile.angular_drag_n_m_s
+        jx, jy, jz = profile.inertia_kg_m2
+        rotors = profile.rotors_by_number
+        return cls(
+            mass_kg=m,
+            gravity_m_s2=profile.gravity_m_s2,
+            jx_kg_m2=jx,
+            jy_kg_m2=jy,
+            jz_kg_m2=jz,
+            rotor_inertia_kg_m2=profile.rotor_inertia_kg_m2,
+            kx_over_m_1_s=kx / m,
+            ky_over_m_1_s=ky / m,
+            kz_over_m_1_s=kz / m,
+            kp_n_m_s=kp,
+            kq_n_m_s=kq,
+            kr_n_m_s=kr,
+            motor_time_constant_s=profile.motor_time_constant_s,
+            spins=tuple(r.spin for r in rotors),
+            mix_rows=profile.mixer().matrix,
+        )
+
+
+def generalized_input(omega_sq: Sequence[float], params: PhysicsParams) -> tuple[float, float, float, float]:
+    """U produced by rotors at the given (effective) ω²: eq. 5 with arm lengths."""
+    rows = params.mix_rows
+    out = [0.0, 0.0, 0.0, 0.0]
+    for k in range(4):
+        row = rows[k]
+        s = 0.0
+        for i, w in enumerate(omega_sq):
+            s += row[i] * w
+        out[k] = s
+    return (out[0], out[1], out[2], out[3])
+
+
+def rotor_momentum_speed(omega_sq: Sequence[float], params: PhysicsParams) -> float:
+    """Ω = Σ spin_i ω_i [rad/s]: the net rotor speed about body +z (for the gyroscopic term)."""
+    s = 0.0
+    for spin, w2 in zip(params.spins, omega_sq, strict=True):
+        s += spin * math.sqrt(w2) if w2 > 0.0 else 0.0
+    return s
+
+
+def body_rates(
+    s: Sequence[float], ut: float, up: float, uq: float, ur: float, big_omega: float, pp: PhysicsParams
+) -> list[float]:
+    """State derivative for a generalized input held over the step (the hot-path form)."""
+    _x, _y, _z, vx, vy, vz, phi, th, psi, p, q, r = s
+    cph = math.cos(phi)
+    sph = math.sin(phi)
+    cth = math.cos(th)
+    sth = math.sin(th)
+    cps = math.cos(psi)
+    sps = math.sin(psi)
+    a = ut / pp.mass_kg
+    ax = a * (cph * sth * cps + sph * sps) - pp.kx_over_m_1_s * vx
+    ay = a * (cph * sth * sps - sph * cps) - pp.ky_over_m_1_s * vy
+    az = a * cph * cth - pp.gravity_m_s2 - pp.kz_over_m_1_s * vz
+    jx = pp.jx_kg_m2
+    jy = pp.jy_kg_m2
+    jz = pp.jz_kg_m2
+    h = pp.rotor_inertia_kg_m2 * big_omega
+    pd = (up + (jy - jz) * q * r - h * q - pp.kp_n_m_s * p) / jx
+    qd = (uq + (jz - jx) * p * r + h * p - pp.kq_n_m_s * q) / jy
+    rd = (ur + (jx - jy) * p * q - pp.kr_n_m_s * r) / jz
+    if -_MIN_COS_THETA < cth < _MIN_COS_THETA:
+        cth = _MIN_COS_THETA if cth >= 0.0 else -_MIN_COS_THETA
+    w = q * sph + r * cph
+    return [vx, vy, vz, ax, ay, az, p + w * sth / cth, q * cph - r * sph, w / cth, pd, qd, rd]
+
+
+def derivatives(
+    t: float,
+    state: Sequence[float],
+    omega_sq_eff: Sequence[float],
+    fault_u: Sequence[float],
+    params: PhysicsParams,
+) -> list[float]:
+    """Eq. 1 in full: ẋ for rotors at effective ω² plus channel offsets ``fault_u`` (4, N / N m).
+
+    ``t`` is unused (the model is time-invariant) but kept for the ``f(t, x, u, params)`` seam.
+    """
+    del t
+    u = generalized_input(omega_sq_eff, params)
+    big_omega = rotor_momentum_speed(omega_sq_eff, params)
+    return body_rates(
+        state, u[0] + fault_u[0], u[1] + fault_u[1], u[2] + fault_u[2], u[3] + fault_u[3], big_omega, params
+    )
+
+
+def rk4_step(
+    s: list[float], dt: float, ut: float, up: float, uq: float, ur: float, big_omega: float, pp: PhysicsParams
+) -> list[float]:
+    """Classical RK4 with the input held over the step (zero-order hold, as the motors are)."""
+    h2 = 0.5 * dt
+    k1 = body_rates(s, ut, up, uq, ur, big_omega, pp)
+    k2 = body_rates([a + h2 * b for a, b in zip(s, k1, strict=True)], ut, up, uq, ur, big_omega, pp)
+    k3 = body_rates([a + h2 * b for a, b in zip(s, k2, strict=True)], ut, up, uq, ur, big_omega, pp)
+    k4 = body_rates([a + dt * b for a, b in zip(s, k3, strict=True)], ut, up, uq, ur, big_omega, pp)
+    h6 = dt / 6.0
+    return [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)]
+
+
+def rk2_step(
+    s: list[float], dt: float, ut: float, up: float, uq: float, ur: float, big_omega: float, pp: PhysicsParams
+) -> list[float]:
+    """Explicit midpoint (RK2): half the cost of RK4; its accuracy at 1 kHz is checked in tests."""
+    k1 = body_rates(s, ut, up, uq, ur, big_omega, pp)
+    h2 = 0.5 * dt
+    k2 = body_rates([a + h2 * b for a, b in zip(s, k1, strict=True)], ut, up, uq, ur, big_omega, pp)
+    return [a + dt * b for a, b in zip(s, k2, strict=True)]
+
+
+def motor_lag_factor(dt_s: float, time_constant_s: float) -> float:
+    """Exact discretisation of ω̇ = (ω_cmd - ω)/τ for a command held over dt: ω += (ω_cmd - ω)·α."""
+    if time_constant_s <= 0.0:
+        return 1.0
+    return 1.0 - math.exp(-dt_s / time_constant_s)

@@ -1,0 +1,422 @@
+"""The simulated vehicle and its autopilot core, one physics tick at a time.
+
+Owns: :class:`Simulator` — integer ticks, the control schedule, motor lag, engine_mul, fault
+application (with the healthy shadow motor state that makes :meth:`Simulator.truth` exact),
+actuator disturbance, sensor noise, ground contact and events. This is the seam the MAVLink
+endpoint wraps (docs/ARCHITECTURE.md "sitl.sim.Simulator").
+Must not touch: sockets, wall clocks, files, MAVLink. Pacing is the caller's business.
+
+One tick: (1) on control ticks, sample the measurement and run the controller and the mixer;
+(2) advance each motor's speed toward its command by the exact first-order lag; (3) apply
+faults to the healthy ω² (faults act after the motor, so the motor state itself stays
+healthy); (4) integrate eq. 1 over dt with that input held; (5) ground contact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from companion.frames import wrap_pi
+from sitl.control import CascadeController, Compensation, Reference
+from sitl.faults import Fault, FaultSet
+from sitl.noise import BandLimitedNoise
+from sitl.physics import PhysicsParams, body_rates, motor_lag_factor, rk2_step, rk4_step
+from sitl.scenario import Scenario
+from sitl.trajectory import Trajectory
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+class SimError(ValueError):
+    """A request the simulator cannot honour (bad rotor number, unknown controller)."""
+
+
+class EventKind(StrEnum):
+    TOUCHDOWN = "touchdown"
+    LIFTOFF = "liftoff"
+    CRASH = "crash"
+    FAULT_START = "fault_start"
+    FAULT_END = "fault_end"
+    ARMED = "armed"
+    DISARMED = "disarmed"
+
+
+@dataclass(frozen=True)
+class SimEvent:
+    tick: int
+    time_s: float
+    kind: EventKind
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class Target:
+    """Position setpoint (NWU). A non-zero ``vel_m_s`` moves the setpoint at that velocity from
+    the moment it is set (velocity feedforward; a descending target is a landing); it stops
+    ``control.ground_ref_floor_m`` below the ground."""
+
+    pos_m: Vec3
+    vel_m_s: Vec3 = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """True state in the model frame."""
+
+    pos_m: Vec3
+    vel_m_s: Vec3
+    euler_rad: Vec3
+    rates_rad_s: Vec3
+    rotor_omega_rad_s: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """Measured outputs (true state plus sensor noise), sampled on the last control tick."""
+
+    time_s: float
+    pos_m: Vec3
+    vel_m_s: Vec3
+    euler_rad: Vec3
+    rates_rad_s: Vec3
+
+
+@dataclass(frozen=True)
+class FaultTruth:
+    """What acts on the body minus what healthy rotors would give at the same motor state."""
+
+    u_offset: Vec4
+    rotor_omega_sq_offset: tuple[float, ...]
+    rotor_effectiveness: tuple[float, ...]
+
+
+class Simulator:
+    def __init__(self, scenario: Scenario, rng: np.random.Generator | None = None) -> None:
+        sc = scenario
+        self.scenario = sc
+        prof = sc.vehicle
+        self.profile = prof
+        self.params = PhysicsParams.from_profile(prof)
+        self.n_rotors = prof.n_rotors
+        self.dt_s = sc.rates.dt_s
+        self._physics_hz = sc.rates.physics_hz
+        self._control_every = sc.rates.physics_hz // sc.rates.control_hz
+        self._integrate = rk4_step if sc.rates.integrator == "rk4" else rk2_step
+        self._alpha = motor_lag_factor(self.dt_s, prof.motor_time_constant_s)
+        self._w2_lo = prof.omega_sq_min_rad2_s2
+        self._w2_hi = prof.omega_sq_max_rad2_s2
+        self._weight_n = prof.weight_n
+        self.tick = 0
+        rng = rng if rng is not None else np.random.default_rng(sc.seed)
+        # Separate streams so adding actuator noise does not change the sensor noise sequence.
+        sensor_rng, act_rng = rng.spawn(2)
+        nz = sc.noise
+        self._sensor = (BandLimitedNoise(sensor_rng, nz.sensor_power, nz.sample_time_s)
+                        if nz.has_sensor_noise else None)
+        self._act = (BandLimitedNoise(act_rng, nz.actuator_power, nz.sample_time_s)
+                     if nz.has_actuator_noise else None)
+
+        ini = sc.initial
+        self._s: list[float] = [*ini.pos_m, *ini.vel_m_s, *ini.euler_rad, *ini.rates_rad_s]
+        self.on_ground = ini.pos_m[2] <= 0.0
+        if self.on_ground:
+            self._rest_on_ground()
+        self.crashed = False
+        self.armed = ini.armed
+        hover_w2 = prof.hover_omega_sq_rad2_s2
+        spin = ini.hover_rotors and ini.armed
+        self._omega: list[float] = [math.sqrt(hover_w2) if spin else 0.0] * self.n_rotors
+        self.rotor_cmd_omega_sq: tuple[float, ...] = (hover_w2 if spin else 0.0,) * self.n_rotors
+        self.u_cmd: Vec4 = (prof.weight_n if spin else 0.0, 0.0, 0.0, 0.0)
+        self.saturated = False
+        self.disturbance_u: Vec4 = (0.0, 0.0, 0.0, 0.0)
+
+        self.controller = CascadeController(prof, sc.control, 1.0 / sc.rates.control_hz)
+        self._ground_floor_m = sc.control.ground_ref_floor_m
+        self._pftc = sc.controller == "pftc"
+        self._comp = sc.compensation
+        self._mixer = prof.mixer(sc.compensation.effectiveness)
+        self._forward = self._mixer_healthy = prof.mixer()
+        self.engine_mul: list[float] = list(sc.engine_mul) if sc.engine_mul else [1.0] * self.n_rotors
+        self._faults = FaultSet(sc.faults, prof.thrust_coeff_n_s2)
+
+        self._target = Target(ini.pos_m, (0.0, 0.0, 0.0), ini.euler_rad[2])
+        self._target_t0_s = 0.0
+        self._traj: Trajectory | None = sc.trajectory.build()
+        self._traj_t0_s = 0.0
+        self.reference = self._reference(0.0)
+        self._y: tuple[float, ...] = tuple(self._s)
+        self._y_time_s = 0.0
+        w2 = [w * w for w in self._omega]
+        self._w2_healthy: list[float] = w2
+        self._w2_eff: list[float] = list(w2)
+        self._chan: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self._events: list[SimEvent] = []
+
+    # -- clock ------------------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self.tick / self._physics_hz
+
+    @property
+    def time_boot_ms(self) -> int:
+        return self.tick * 1000 // self._physics_hz
+
+    @property
+    def time_usec(self) -> int:
+        return self.tick * 1_000_000 // self._physics_hz
+
+    # -- commands ---------------------------------------------------------------------------
+    def arm(self) -> None:
+        if not self.armed:
+            self.armed = True
+            self.controller.reset()
+            self._event(EventKind.ARMED)
+
+    def disarm(self) -> None:
+        if self.armed:
+            self.armed = False
+            self.controller.reset()
+            self.rotor_cmd_omega_sq = (0.0,) * self.n_rotors
+            self.u_cmd = (0.0, 0.0, 0.0, 0.0)
+            self._event(EventKind.DISARMED)
+
+    def set_target(self, target: Target) -> None:
+        """Position setpoint; a trajectory, while set, overrides it."""
+        self._target = target
+        self._target_t0_s = self.time_s
+
+    def set_trajectory(self, traj: Trajectory | None) -> None:
+        """Follow ``traj`` with its time 0 at now; ``None`` returns to the target."""
+        self._traj = traj
+        self._traj_t0_s = self.time_s
+
+    def set_controller(self, name: str) -> None:
+        if name not in ("normal", "pftc"):
+            raise SimError(f"unknown controller {name!r} (normal, pftc)")
+        self._pftc = name == "pftc"
+
+    @property
+    def controller_name(self) -> str:
+        return "pftc" if self._pftc else "normal"
+
+    def set_compensation(self, comp: Compensation) -> None:
+        eff = comp.effectiveness
+        if eff is not None and len(eff) != self.n_rotors:
+            raise SimError(f"effectiveness needs {self.n_rotors} entries, got {len(eff)}")
+        self._comp = comp
+        self._mixer = self.profile.mixer(eff)
+
+    @property
+    def compensation(self) -> Compensation:
+        return self._comp
+
+    def add_fault(self, fault: Fault) -> None:
+        if fault.target == "rotor" and not 1 <= fault.rotor <= self.n_rotors:
+            raise SimError(f"rotor {fault.rotor} does not exist (1..{self.n_rotors})")
+        self._faults.add(fault)
+
+    def clear_faults(self, rotor: int | None = None) -> None:
+        """Remove all faults (``None``) or those on one rotor."""
+        self._faults.remove(lambda f: rotor is None or (f.target == "rotor" and f.rotor == rotor))
+
+    @property
+    def faults(self) -> tuple[Fault, ...]:
+        return tuple(self._faults.faults)
+
+    # -- observation ------------------------------------------------------------------------
+    @property
+    def state(self) -> VehicleState:
+        s = self._s
+        return VehicleState((s[0], s[1], s[2]), (s[3], s[4], s[5]), (s[6], s[7], wrap_pi(s[8])),
+                            (s[9], s[10], s[11]), tuple(self._omega))
+
+    @property
+    def state_vector(self) -> tuple[float, ...]:
+        """The 12-float true state, order x y z vx vy vz phi theta psi p q r."""
+        return tuple(self._s)
+
+    def measurement(self) -> Measurement:
+        y = self._y
+        return Measurement(self._y_time_s, (y[0], y[1], y[2]), (y[3], y[4], y[5]),
+                           (y[6], y[7], wrap_pi(y[8])), (y[9], y[10], y[11]))
+
+    @property
+    def measurement_vector(self) -> tuple[float, ...]:
+        return self._y
+
+    @property
+    def rotor_pwm_us(self) -> tuple[float, ...]:
+        f = self.profile.omega_sq_to_pwm
+        return tuple(f(w) for w in self.rotor_cmd_omega_sq)
+
+    @property
+    def rotor_omega_sq_effective(self) -> tuple[float, ...]:
+        return tuple(self._w2_eff)
+
+    def truth(self) -> FaultTruth:
+        h = self._w2_healthy
+        e = self._w2_eff
+        fe = self._forward.forward(e)
+        fh = self._forward.forward(h)
+        c = self._chan
+        u = (fe[0] + c[0] - fh[0], fe[1] + c[1] - fh[1], fe[2] + c[2] - fh[2], fe[3] + c[3] - fh[3])
+        eff = tuple(ei / hi if hi > 1e-9 else 1.0 for ei, hi in zip(e, h, strict=True))
+        return FaultTruth(u, tuple(ei - hi for ei, hi in zip(e, h, strict=True)), eff)
+
+    def pop_events(self) -> list[SimEvent]:
+        ev = self._events
+        self._events = []
+        return ev
+
+    # -- the tick ---------------------------------------------------------------------------
+    def step(self) -> None:
+        """Exactly one physics tick."""
+        tick = self.tick
+        t = tick / self._physics_hz
+        if tick % self._control_every == 0:
+            self._control(t)
+        # (2) motors: command → (engine_mul on PWM) → first-order lag on the rotor speed
+        om = self._omega
+        alpha = self._alpha
+        cmd = self.rotor_cmd_omega_sq
+        mul = self.engine_mul
+        for i in range(self.n_rotors):
+            c = cmd[i]
+            if mul[i] != 1.0:
+                c = self._engine_scaled(c, mul[i])
+            om[i] += (math.sqrt(c) - om[i]) * alpha if c > 0.0 else -om[i] * alpha
+        healthy = [w * w for w in om]
+        self._w2_healthy = healthy
+        # (3) faults act after the motors
+        faults = self._faults
+        if faults.faults:
+            eff, chan = faults.apply(t, healthy, self._forward.forward)
+            for kind, k in faults.edges(t - self.dt_s, t):
+                self._event(EventKind(kind), f"fault {k}: {faults.describe(k)}")
+        else:
+            eff, chan = healthy, (0.0, 0.0, 0.0, 0.0)
+        self._w2_eff = eff
+        self._chan = chan
+        if self.crashed:
+            self.tick = tick + 1
+            return
+        pp = self.params
+        rows = pp.mix_rows
+        u0 = u1 = u2 = u3 = 0.0
+        big_omega = 0.0
+        r0, r1, r2, r3 = rows
+        for i, w2 in enumerate(eff):
+            u0 += r0[i] * w2
+            u1 += r1[i] * w2
+            u2 += r2[i] * w2
+            u3 += r3[i] * w2
+            if w2 > 0.0:
+                big_omega += pp.spins[i] * math.sqrt(w2)
+        u0 += chan[0]
+        u1 += chan[1]
+        u2 += chan[2]
+        u3 += chan[3]
+        if self._act is not None:
+            d = self._act.at(t)
+            self.disturbance_u = (d[0], d[1], d[2], d[3])
+            u0 += d[0]
+            u1 += d[1]
+            u2 += d[2]
+            u3 += d[3]
+        # (4)–(5) dynamics and ground contact
+        if self.on_ground:
+            if u0 > self._weight_n:
+                self.on_ground = False
+                self._event(EventKind.LIFTOFF, f"thrust {u0:.2f} N")
+            else:
+                self.tick = tick + 1
+                return
+        s = self._integrate(self._s, self.dt_s, u0, u1, u2, u3, big_omega, pp)
+        self._s = s
+        if s[2] <= 0.0:
+            self._touchdown()
+        self.tick = tick + 1
+
+    # -- internals --------------------------------------------------------------------------
+    def _control(self, t: float) -> None:
+        s = self._s
+        if self._sensor is not None:
+            n = self._sensor.at(t)
+            self._y = tuple(a + b for a, b in zip(s, n, strict=True))
+        else:
+            self._y = tuple(s)
+        self._y_time_s = t
+        ref = self._reference(t)
+        self.reference = ref
+        if not self.armed:
+            self.rotor_cmd_omega_sq = (0.0,) * self.n_rotors
+            self.u_cmd = (0.0, 0.0, 0.0, 0.0)
+            return
+        integrate = not self.on_ground and not self.saturated
+        un = self.controller.update(self._y, ref, integrate, self._pftc)
+        o = self._comp.u_offset
+        u = (un[0] + o[0], un[1] + o[1], un[2] + o[2], un[3] + o[3])
+        self.u_cmd = u
+        mix = self._mixer.allocate(u)
+        self.saturated = mix.saturated
+        self.rotor_cmd_omega_sq = mix.omega_sq_cmd
+
+    def _reference(self, t: float) -> Reference:
+        if self._traj is not None:
+            return self._traj.at(t - self._traj_t0_s)
+        tg = self._target
+        v = tg.vel_m_s
+        if v == (0.0, 0.0, 0.0):
+            return Reference(tg.pos_m, v, tg.yaw_rad)
+        dt = t - self._target_t0_s
+        p = tg.pos_m
+        z = p[2] + v[2] * dt
+        vz = v[2]
+        if z < self._ground_floor_m and vz < 0.0:
+            z, vz = self._ground_floor_m, 0.0
+        return Reference((p[0] + v[0] * dt, p[1] + v[1] * dt, z), (v[0], v[1], vz), tg.yaw_rad)
+
+    def _engine_scaled(self, omega_sq: float, mul: float) -> float:
+        """ArduPilot SIM_ENGINE_MUL: pwm' = (pwm - pwm_min)·mul + pwm_min, before the motor lag."""
+        prof = self.profile
+        pmin = prof.pwm.min_us
+        return prof.pwm_to_omega_sq((prof.omega_sq_to_pwm(omega_sq) - pmin) * mul + pmin)
+
+    def _touchdown(self) -> None:
+        s = self._s
+        speed = -s[5]
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(s[6]) * math.cos(s[7]))))
+        ct = self.scenario.contact
+        self._event(EventKind.TOUCHDOWN, f"vertical speed {speed:.3f} m/s, tilt {math.degrees(tilt):.1f} deg")
+        if speed > ct.crash_speed_m_s or tilt > ct.crash_tilt_rad:
+            self.crashed = True
+            self._event(EventKind.CRASH, f"touchdown at {speed:.2f} m/s, tilt {math.degrees(tilt):.1f} deg")
+        self.on_ground = True
+        self.controller.reset()
+        s[2] = 0.0
+        for k in (3, 4, 5, 9, 10, 11):
+            s[k] = 0.0
+        if not self.crashed:
+            s[6] = s[7] = 0.0  # the legs level it
+
+    def _rest_on_ground(self) -> None:
+        s = self._s
+        s[2] = 0.0
+        for k in (3, 4, 5, 6, 7, 9, 10, 11):
+            s[k] = 0.0
+
+    def _event(self, kind: EventKind, detail: str = "") -> None:
+        self._events.append(SimEvent(self.tick, self.tick / self._physics_hz, kind, detail))
+
+
+__all__ = [
+    "EventKind", "FaultTruth", "Measurement", "SimError", "SimEvent", "Simulator", "Target",
+    "VehicleState", "body_rates",
+]
