@@ -1,0 +1,237 @@
+"""The adapter seam: how a supervisor action is said in MAVLink for one autopilot.
+
+Owns: the :class:`Adapter` protocol (capabilities, translating actions to MAVLink), the MAVLink
+command protocol (:class:`CommandChannel`: COMMAND_LONG, retry until COMMAND_ACK with an
+incremented ``confirmation``, give up and report after N tries) and the small message builders
+the adapters share. Must not touch: sockets, clocks or pymavlink's connection layer. Time comes
+in as ``now_s`` (the link's clock) and messages go out through a ``send`` callable, so this is
+testable without a network and the same code serves the SITL, ArduPilot and PX4 adapters.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from companion.dialect import mavftc
+
+#: Sends one message (a pymavlink message object of the mavftc dialect); returns False when
+#: nothing was sent (replay, dry run, no autopilot yet).
+SendFn = Callable[[Any], bool]
+
+
+class CommandOutcome(enum.Enum):
+    """How a command ended, as reported in the events."""
+
+    ACCEPTED = "ACCEPTED"
+    IN_PROGRESS = "IN_PROGRESS"
+    TEMPORARILY_REJECTED = "TEMPORARILY_REJECTED"
+    DENIED = "DENIED"
+    UNSUPPORTED = "UNSUPPORTED"
+    FAILED = "FAILED"
+    NO_ACK = "NO_ACK"  # gave up after the last retry
+    NOT_SENT = "NOT_SENT"  # dry run / replay / link lost
+
+
+_RESULT_NAMES = {
+    mavftc.MAV_RESULT_ACCEPTED: CommandOutcome.ACCEPTED,
+    mavftc.MAV_RESULT_TEMPORARILY_REJECTED: CommandOutcome.TEMPORARILY_REJECTED,
+    mavftc.MAV_RESULT_DENIED: CommandOutcome.DENIED,
+    mavftc.MAV_RESULT_UNSUPPORTED: CommandOutcome.UNSUPPORTED,
+    mavftc.MAV_RESULT_FAILED: CommandOutcome.FAILED,
+    mavftc.MAV_RESULT_IN_PROGRESS: CommandOutcome.IN_PROGRESS,
+}
+
+
+def command_name(command_id: int) -> str:
+    """``MAV_CMD_NAV_LAND`` for 21, falling back to the number for unknown ids."""
+    entry = mavftc.enums["MAV_CMD"].get(command_id)
+    return entry.name if entry is not None else f"MAV_CMD_{command_id}"
+
+
+@dataclass(frozen=True)
+class CommandEvent:
+    """Something the command protocol did, for the events file: ``kind`` is command or ack."""
+
+    kind: str  # "command" (sent, with attempt number) or "ack" (final result)
+    name: str
+    command_id: int
+    params: tuple[float, ...]
+    attempt: int
+    result: CommandOutcome | None = None
+
+
+@dataclass
+class _Pending:
+    command_id: int
+    params: tuple[float, float, float, float, float, float, float]
+    target_system: int
+    target_component: int
+    attempt: int = 0  # == the confirmation field of the last COMMAND_LONG sent
+    next_send_s: float = 0.0
+    on_done: Callable[[CommandOutcome], None] | None = None
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    retry_interval_s: float = 0.5
+    max_attempts: int = 5  # first send + 4 retries; then NO_ACK
+
+
+class CommandChannel:
+    """The MAVLink command protocol for COMMAND_LONG, one command in flight per command id.
+
+    A command is resent every ``retry_interval_s`` with ``confirmation`` incremented (0 on the
+    first send) until a COMMAND_ACK for its id arrives; after ``max_attempts`` sends without an
+    ACK it ends as :attr:`CommandOutcome.NO_ACK`. IN_PROGRESS acks stop the retries but keep the
+    command open until a final result (the protocol says so). A COMMAND_ACK names only the
+    command id, so two commands with one id must not be in flight together: a second one waits
+    in a queue for the first to finish (e.g. SET_MESSAGE_INTERVAL for three streams), and a
+    submit identical to one in flight or queued is ignored.
+    """
+
+    def __init__(self, send: SendFn, config: CommandConfig | None = None) -> None:
+        self._send = send
+        self.config = config or CommandConfig()
+        self._pending: dict[int, _Pending] = {}
+        self._queued: dict[int, list[_Pending]] = {}
+        self._in_progress: set[int] = set()
+        self._events: list[CommandEvent] = []
+        self.sent_count = 0
+        self.gave_up_count = 0
+
+    def submit(
+        self,
+        command_id: int,
+        params: Sequence[float],
+        target_system: int,
+        target_component: int,
+        now_s: float,
+        on_done: Callable[[CommandOutcome], None] | None = None,
+    ) -> None:
+        p = tuple(float(v) for v in params) + (0.0,) * (7 - len(params))
+        if len(p) != 7:
+            raise ValueError(f"COMMAND_LONG takes 7 params, got {len(params)}")
+        new = _Pending(command_id, (p[0], p[1], p[2], p[3], p[4], p[5], p[6]), target_system,
+                       target_component, attempt=0, next_send_s=now_s, on_done=on_done)
+        current = self._pending.get(command_id)
+        if current is not None:
+            queue = self._queued.setdefault(command_id, [])
+            if all(q.params != new.params for q in [current, *queue]):
+                queue.append(new)
+            return
+        self._pending[command_id] = new
+        self.service(now_s)
+
+    def in_flight(self, command_id: int | None = None) -> bool:
+        if command_id is None:
+            return bool(self._pending)
+        return command_id in self._pending
+
+    def service(self, now_s: float) -> None:
+        """Send what is due and give up on what has used all its attempts."""
+        for cid in list(self._pending):
+            p = self._pending[cid]
+            if cid in self._in_progress or now_s < p.next_send_s:
+                continue
+            if p.attempt >= self.config.max_attempts:
+                self._finish(cid, CommandOutcome.NO_ACK)
+                self.gave_up_count += 1
+                continue
+            msg = mavftc.MAVLink_command_long_message(
+                p.target_system, p.target_component, cid, p.attempt, *p.params
+            )
+            sent = self._send(msg)
+            if not sent:
+                self._events.append(CommandEvent("command", command_name(cid), cid, p.params, p.attempt))
+                self._finish(cid, CommandOutcome.NOT_SENT)
+                continue
+            self.sent_count += 1
+            self._events.append(CommandEvent("command", command_name(cid), cid, p.params, p.attempt))
+            p.attempt += 1
+            p.next_send_s = now_s + self.config.retry_interval_s
+
+    def on_ack(self, command_id: int, result: int) -> bool:
+        """Feed a COMMAND_ACK; True if it answered a command of ours."""
+        if command_id not in self._pending:
+            return False
+        outcome = _RESULT_NAMES.get(result, CommandOutcome.FAILED)
+        if outcome is CommandOutcome.IN_PROGRESS:
+            self._in_progress.add(command_id)
+            return True
+        self._finish(command_id, outcome)
+        return True
+
+    def cancel_all(self) -> None:
+        """Forget everything in flight (the link was lost: answers would be to stale commands)."""
+        self._queued.clear()
+        for cid in list(self._pending):
+            self._finish(cid, CommandOutcome.NOT_SENT)
+
+    def pop_events(self) -> list[CommandEvent]:
+        ev, self._events = self._events, []
+        return ev
+
+    def _finish(self, command_id: int, outcome: CommandOutcome) -> None:
+        p = self._pending.pop(command_id)
+        self._in_progress.discard(command_id)
+        self._events.append(CommandEvent("ack", command_name(command_id), command_id, p.params,
+                                         p.attempt, outcome))
+        queue = self._queued.get(command_id)
+        if queue:
+            nxt = queue.pop(0)
+            nxt.next_send_s = -float("inf")  # due at the next service()
+            self._pending[command_id] = nxt
+        if p.on_done is not None:
+            p.on_done(outcome)
+
+
+@dataclass(frozen=True)
+class AutopilotIdentity:
+    """Who the link found by HEARTBEAT: what an adapter is chosen by."""
+
+    system_id: int
+    component_id: int
+    autopilot: int  # MAV_AUTOPILOT
+    vehicle_type: int  # MAV_TYPE
+
+
+@dataclass
+class AdapterStatus:
+    """What the adapter last did, for FTC_STATUS and the events."""
+
+    strategy: int = mavftc.MAVFTC_STRATEGY_NONE
+    parking_phase: int = mavftc.MAVFTC_PARKING_NONE
+    notes: list[str] = field(default_factory=list)
+
+
+class Adapter(Protocol):
+    """How actions are said to one kind of autopilot.
+
+    ``capabilities`` is a MAVFTC_CAPABILITY bitmask of what this autopilot really accepts:
+    an adapter never claims what it cannot do (the supervisor and FTC_STATUS rely on it).
+    ``apply`` turns one supervisor action into MAVLink (through the command channel or the
+    send function); ``stream`` is called once per telemetry sample so that compensation is
+    refreshed at the telemetry rate.
+    """
+
+    name: str
+    capabilities: int
+    status: AdapterStatus
+
+    def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None: ...
+
+    def stream(self, t_boot_ms: int, now_s: float) -> None: ...
+
+    def on_link_lost(self) -> None: ...
+
+
+def capability_names(bits: int) -> list[str]:
+    """Names of the MAVFTC_CAPABILITY bits set in ``bits`` (for start-up messages)."""
+    out = []
+    for value, entry in sorted(mavftc.enums["MAVFTC_CAPABILITY"].items()):
+        if value and value & bits and value != mavftc.MAVFTC_CAPABILITY_ENUM_END:
+            out.append(entry.name.removeprefix("MAVFTC_CAPABILITY_"))
+    return out

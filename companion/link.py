@@ -1,0 +1,641 @@
+"""The companion's MAVLink link: the only companion module that imports pymavlink's mavutil.
+
+Owns: opening a pymavlink connection (``udpin:``, ``udpout:``, ``tcp:``, a serial port
+``/dev/ttyUSB0,57600``) or replaying a ``.tlog``; announcing the companion (HEARTBEAT 1 Hz,
+MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, component 191); finding the autopilot by its
+HEARTBEAT; requesting the telemetry it needs (MAV_CMD_SET_MESSAGE_INTERVAL) and checking it
+arrives; assembling ATTITUDE + LOCAL_POSITION_NED + actuator outputs into typed samples on the
+autopilot's clock, converted to the model's frames (via :mod:`companion.frames`, the only place
+that converts) and with the commanded ω² and U reconstructed through the profile's PWM map and
+the mixer; the link-lost state; the drop/gap counters. Sockets and clocks live here (and in the
+CLI) only. Must not touch: observers, severity, decisions, or anything in ``sitl``.
+
+Dialect: the companion's MAVLink module is :mod:`companion.dialect.mavftc` (common.xml plus the
+project's messages). pymavlink's ``mavutil`` builds every connection's parser from its
+module-global ``mavutil.mavlink`` (that is all ``mavutil.set_dialect`` does, but it can only
+import dialects from pymavlink's own package), so :func:`open_connection` sets that global to
+our module before opening, and checks the connection's parser is ours.
+
+Clocks (deliberately two):
+- Samples, gaps, drops and every event carry the autopilot's time (``time_boot_ms`` /
+  ``time_usec``), never arrival time.
+- The link-lost timer cannot run on the autopilot's clock: an autopilot that went silent sends
+  no timestamps. On a live link it is the companion's monotonic wall clock; on a replayed tlog
+  it is the tlog's own record timestamps (the 8-byte header, the wall time at recording), so a
+  replay sees the link losses the recording companion would have seen, at any replay speed.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
+from companion import frames
+from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig
+from companion.dialect import mavftc
+from companion.samples import Sample
+from companion.vehicle import VehicleProfile
+
+from pymavlink import mavutil  # isort: skip  (after companion: MAVLINK20 must be set first)
+
+#: The companion's own identity on the link (DESIGN.md "Protocol").
+COMPANION_COMPONENT_ID = mavftc.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+HEARTBEAT_PERIOD_S = 1.0
+DEFAULT_HEARTBEAT_TIMEOUT_S = 3.0
+
+MSG_ATTITUDE = mavftc.MAVLINK_MSG_ID_ATTITUDE
+MSG_LOCAL_POSITION_NED = mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_SERVO_OUTPUT_RAW = mavftc.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+MSG_ACTUATOR_OUTPUT_STATUS = mavftc.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+MSG_EXTENDED_SYS_STATE = mavftc.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+
+_TELEMETRY = (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_SERVO_OUTPUT_RAW, MSG_ACTUATOR_OUTPUT_STATUS)
+
+#: Heartbeats from these vehicle types are never taken for the autopilot.
+_NOT_AUTOPILOT_TYPES = {
+    mavftc.MAV_TYPE_GCS, mavftc.MAV_TYPE_ONBOARD_CONTROLLER, mavftc.MAV_TYPE_GIMBAL,
+    mavftc.MAV_TYPE_ADSB, mavftc.MAV_TYPE_CAMERA, mavftc.MAV_TYPE_ANTENNA_TRACKER,
+}
+
+
+class LinkError(ConnectionError):
+    """The connection could not be opened or used."""
+
+
+class LinkTimeout(TimeoutError):
+    """Waited for the autopilot (or a message) longer than allowed."""
+
+
+class LinkState(enum.Enum):
+    WAITING = "waiting"  # no autopilot heartbeat seen yet
+    CONNECTED = "connected"
+    LOST = "lost"  # autopilot heartbeat missing for heartbeat_timeout_s
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """Something the link noticed, stamped with the newest autopilot time known.
+
+    kind: ``link`` (detail ``state``: connected / lost / reconnected), ``gap`` (``gap_ms``,
+    ``expected_ms``), ``reboot`` (autopilot time went backwards), ``stream`` (``message``,
+    ``status``: ok / requested / missing / slow, ``rate_hz``).
+    """
+
+    kind: str
+    t_boot_ms: int
+    detail: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class LinkStats:
+    """Counters; every dropped message is counted under exactly one reason."""
+
+    messages_in: int = 0
+    messages_out: int = 0
+    samples: int = 0
+    duplicate: int = 0
+    out_of_order: int = 0
+    late: int = 0
+    non_finite: int = 0
+    incomplete: int = 0  # a frame with no position or actuator data recent enough
+    not_autopilot: int = 0  # telemetry from another system/component, or before the autopilot was found
+    while_lost: int = 0
+    unknown: int = 0  # unparseable or not in the mavftc dialect (e.g. ardupilotmega-only ids)
+    gaps: int = 0
+    gap_ms_total: int = 0
+    reboots: int = 0
+    reconnects: int = 0
+
+    @property
+    def dropped_samples(self) -> int:
+        return self.duplicate + self.out_of_order + self.non_finite + self.incomplete
+
+
+@dataclass
+class PollResult:
+    samples: list[Sample] = field(default_factory=list)
+    events: list[LinkEvent] = field(default_factory=list)
+    #: Non-telemetry messages from the autopilot the caller may want (COMMAND_ACK, STATUSTEXT,
+    #: EXTENDED_SYS_STATE, HEARTBEAT ...), in arrival order.
+    messages: list[Any] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    source_system: int = 1
+    source_component: int = COMPANION_COMPONENT_ID
+    heartbeat_timeout_s: float = DEFAULT_HEARTBEAT_TIMEOUT_S
+    dry_run: bool = False
+    #: Rate asked for each telemetry stream (SET_MESSAGE_INTERVAL) when it arrives slower.
+    stream_rate_hz: float = 100.0
+    #: A stream arriving at less than this fraction of stream_rate_hz is requested (and, after
+    #: the check window, reported as slow).
+    stream_ok_fraction: float = 0.8
+    stream_check_window_s: float = 2.0
+    #: Position / actuator data older than this (autopilot time) does not make a sample.
+    max_hold_ms: int = 100
+    #: A step in sample time beyond this many nominal periods is a gap.
+    gap_factor: float = 3.0
+    #: Autopilot time jumping back by more than this is a reboot, not an out-of-order sample.
+    reboot_backstep_ms: int = 5000
+    target_system: int | None = None  # lock onto this system id only (None: first autopilot)
+    baud: int = 57600
+
+
+def is_tlog(master: str) -> bool:
+    return master.lower().endswith((".tlog", ".mavlink")) and ":" not in master.split("/")[-1]
+
+
+def open_connection(master: str, config: LinkConfig) -> Any:
+    """Open a pymavlink connection with the mavftc dialect; raise :class:`LinkError` if it fails."""
+    mavutil.mavlink = mavftc
+    mavutil.current_dialect = "mavftc"
+    device, baud = master, config.baud
+    if "," in master and not master.startswith(("udp", "tcp")):
+        device, _, baud_s = master.partition(",")
+        try:
+            baud = int(baud_s)
+        except ValueError:
+            raise LinkError(f"--master {master!r}: baud rate {baud_s!r} is not an integer") from None
+    if is_tlog(device) and not Path(device).is_file():
+        raise LinkError(f"--master {master!r}: no such tlog file")
+    try:
+        conn = mavutil.mavlink_connection(
+            device, baud=baud, source_system=config.source_system,
+            source_component=config.source_component, autoreconnect=True,
+        )
+    except (OSError, ValueError) as exc:
+        raise LinkError(f"--master {master!r}: {exc}") from exc
+    if not isinstance(conn.mav, mavftc.MAVLink):  # a pymavlink change would silently lose our messages
+        conn.mav = mavftc.MAVLink(conn, srcSystem=config.source_system, srcComponent=config.source_component)
+        conn.mav.robust_parsing = True
+    return conn
+
+
+def _finite(*values: float) -> bool:
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+class _StreamMonitor:
+    """Counts telemetry per message id in autopilot time, to check requested rates."""
+
+    def __init__(self) -> None:
+        self.first_ms: dict[int, int] = {}
+        self.last_ms: dict[int, int] = {}
+        self.count: dict[int, int] = {}
+
+    def note(self, msg_id: int, t_ms: int) -> None:
+        if msg_id not in self.first_ms:
+            self.first_ms[msg_id] = t_ms
+            self.count[msg_id] = 0
+        self.count[msg_id] += 1
+        self.last_ms[msg_id] = t_ms
+
+    def rate_hz(self, msg_id: int) -> float:
+        n = self.count.get(msg_id, 0)
+        if n < 2:
+            return 0.0
+        span_ms = self.last_ms[msg_id] - self.first_ms[msg_id]
+        return 1000.0 * (n - 1) / span_ms if span_ms > 0 else 0.0
+
+    def reset(self) -> None:
+        self.first_ms.clear()
+        self.last_ms.clear()
+        self.count.clear()
+
+
+@dataclass(frozen=True)
+class _Attitude:
+    t_ms: int
+    euler: frames.Vec3
+    rates: frames.Vec3
+
+
+class Link:
+    """A MAVLink connection to one autopilot, yielding :class:`~companion.samples.Sample`.
+
+    Call :meth:`poll` repeatedly; each call handles at most ``max_messages`` messages and waits
+    at most ``timeout_s`` for them (a replay never waits), so a caller's loop stays responsive.
+    """
+
+    def __init__(
+        self,
+        master: str,
+        profile: VehicleProfile,
+        config: LinkConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        on_message: Callable[[bytes, float], None] | None = None,
+        connection: Any = None,
+    ) -> None:
+        self.master = master
+        self.config = config or LinkConfig()
+        self.profile = profile
+        self.replay = is_tlog(master)
+        self._clock = clock
+        self._wall_clock = wall_clock
+        #: Called with (raw bytes, wall time s) for every message received and sent (the tlog).
+        self._on_message = on_message
+        self._conn = connection if connection is not None else open_connection(master, self.config)
+        self._mixer = profile.mixer()
+        self._n_rotors = profile.n_rotors
+        self.state = LinkState.WAITING
+        self.autopilot: AutopilotIdentity | None = None
+        self.armed = False
+        self.custom_mode = 0
+        self.base_mode = 0
+        self.landed_state = mavftc.MAV_LANDED_STATE_UNDEFINED
+        self.stats = LinkStats()
+        self.eof = False
+        self.commands = CommandChannel(self.send, CommandConfig())
+        self._events: list[LinkEvent] = []
+        self._last_hb_s: float | None = None  # link-lost clock (see module docstring)
+        self._next_hb_out_s = -math.inf
+        self._replay_now_s = 0.0
+        self._t_latest_ms = 0  # newest autopilot time seen in any accepted telemetry
+        self._streams = _StreamMonitor()
+        self._stream_check_at_s: float | None = None
+        self._stream_phase = 0  # 0 = first look, 1 = requested, re-check, 2 = done
+        # frame assembly state (see _reset_assembly)
+        self._pending: _Attitude | None = None
+        self._pos_t_ms = -1
+        self._act_t_ms = -1
+        self._pos: frames.Vec3 = (0.0, 0.0, 0.0)
+        self._vel: frames.Vec3 = (0.0, 0.0, 0.0)
+        self._omega_sq: tuple[float, ...] = ()
+        self._pwm_us: tuple[float, ...] = ()
+        self._have_actuator_status = False
+        self._last_sample_ms = -1
+        self._period_ms = 0.0
+        self._reset_assembly()
+
+    # -- public -------------------------------------------------------------------------
+    @property
+    def now_s(self) -> float:
+        """The link's clock: monotonic wall time live, tlog record time in a replay."""
+        return self._replay_now_s if self.replay else self._clock()
+
+    @property
+    def can_send(self) -> bool:
+        return not self.replay and not self.config.dry_run
+
+    def send(self, msg: Any) -> bool:
+        """Send a dialect message object; False (and nothing sent) in replay or dry run."""
+        if not self.can_send:
+            return False
+        try:
+            self._conn.mav.send(msg)
+        except OSError:
+            # udpout to a closed port etc.: the link-lost logic reports the consequences
+            return False
+        self.stats.messages_out += 1
+        if self._on_message is not None:
+            self._on_message(msg.get_msgbuf(), self._wall_clock())
+        return True
+
+    def poll(self, max_messages: int = 500, timeout_s: float = 0.02) -> PollResult:
+        """Receive and process up to ``max_messages``; wait up to ``timeout_s`` for the first."""
+        out = PollResult()
+        conn = self._conn
+        # The wait is about the socket, not the link's logic: always real monotonic time (an
+        # injected test clock may stand still).
+        deadline = time.monotonic() + timeout_s
+        handled = 0
+        while handled < max_messages:
+            try:
+                msg = conn.recv_msg()
+            except OSError as exc:
+                if self.replay:
+                    raise LinkError(f"reading {self.master}: {exc}") from exc
+                msg = None  # udpout before the peer exists (ECONNREFUSED): treat as silence
+            if msg is None:
+                if self.replay:
+                    if not self.eof and self._pending is not None:
+                        self._emit(self._pending, out, exact=False)  # the file's last frame
+                    self.eof = True
+                    break
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or handled:
+                    break
+                conn.select(min(remaining, 0.01))
+                continue
+            handled += 1
+            self._handle(msg, out)
+        self._housekeeping()
+        out.events.extend(self._events)
+        self._events.clear()
+        return out
+
+    def wait_for_autopilot(self, timeout_s: float) -> AutopilotIdentity:
+        """Poll until an autopilot heartbeat is seen; :class:`LinkTimeout` otherwise."""
+        end = time.monotonic() + timeout_s
+        while self.autopilot is None:
+            if time.monotonic() > end or self.eof:
+                raise LinkTimeout(f"no autopilot HEARTBEAT on {self.master} within {timeout_s:g} s")
+            self.poll(timeout_s=0.05)
+        return self.autopilot
+
+    def close(self) -> None:
+        try:
+            self._conn.close()
+        except OSError:
+            pass
+
+    def stream_rates_hz(self) -> dict[str, float]:
+        return {mavftc.mavlink_map[k].msgname: round(self._streams.rate_hz(k), 2)
+                for k in _TELEMETRY if k in self._streams.count}
+
+    # -- receive path -------------------------------------------------------------------
+    def _handle(self, msg: Any, out: PollResult) -> None:
+        self.stats.messages_in += 1
+        if self.replay:
+            ts = getattr(msg, "_timestamp", None)
+            if ts is not None:
+                self._replay_now_s = float(ts)
+        elif self._on_message is not None and msg.get_type() != "BAD_DATA":
+            self._on_message(msg.get_msgbuf(), self._wall_clock())
+        self._check_lost()
+        mid = msg.get_msgId()
+        if mid < 0:
+            self.stats.unknown += 1
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if mid == mavftc.MAVLINK_MSG_ID_HEARTBEAT:
+            self._on_heartbeat(msg, src)
+            out.messages.append(msg)
+            return
+        ap = self.autopilot
+        if ap is None or src != (ap.system_id, ap.component_id):
+            # COMMAND_ACKs may come from another component of the autopilot's system
+            if ap is not None and src[0] == ap.system_id and mid == mavftc.MAVLINK_MSG_ID_COMMAND_ACK:
+                self._on_ack(msg)
+                out.messages.append(msg)
+            elif mid in _TELEMETRY:
+                self.stats.not_autopilot += 1
+            return
+        if mid == MSG_ATTITUDE:
+            self._on_attitude(msg, out)
+        elif mid == MSG_LOCAL_POSITION_NED:
+            self._on_position(msg, out)
+        elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
+            self._on_actuator_status(msg, out)
+        elif mid == MSG_SERVO_OUTPUT_RAW:
+            self._on_servo_raw(msg, out)
+        else:
+            if mid == mavftc.MAVLINK_MSG_ID_COMMAND_ACK:
+                self._on_ack(msg)
+            elif mid == MSG_EXTENDED_SYS_STATE:
+                self.landed_state = int(msg.landed_state)
+            out.messages.append(msg)
+
+    def _on_ack(self, msg: Any) -> None:
+        if msg.target_system in (0, self.config.source_system) and msg.target_component in (
+            0, self.config.source_component
+        ):
+            self.commands.on_ack(int(msg.command), int(msg.result))
+
+    def _on_heartbeat(self, msg: Any, src: tuple[int, int]) -> None:
+        if msg.type in _NOT_AUTOPILOT_TYPES or msg.autopilot == mavftc.MAV_AUTOPILOT_INVALID:
+            return
+        if self.autopilot is None:
+            if self.config.target_system is not None and src[0] != self.config.target_system:
+                return
+            self.autopilot = AutopilotIdentity(src[0], src[1], int(msg.autopilot), int(msg.type))
+        elif src != (self.autopilot.system_id, self.autopilot.component_id):
+            return
+        self.armed = bool(msg.base_mode & mavftc.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.base_mode = int(msg.base_mode)
+        self.custom_mode = int(msg.custom_mode)
+        self._last_hb_s = self.now_s
+        if self.state is not LinkState.CONNECTED:
+            reconnect = self.state is LinkState.LOST
+            self.state = LinkState.CONNECTED
+            if reconnect:
+                self.stats.reconnects += 1
+            # Held position/actuator data is from before the silence: never reuse it.
+            self._reset_assembly()
+            self._streams.reset()
+            self._stream_phase = 0
+            self._stream_check_at_s = self.now_s + self.config.stream_check_window_s
+            self._events.append(LinkEvent("link", self._t_latest_ms, {
+                "state": "reconnected" if reconnect else "connected",
+                "system_id": src[0], "component_id": src[1],
+                "autopilot": int(msg.autopilot), "vehicle_type": int(msg.type),
+            }))
+
+    def _on_position(self, msg: Any, out: PollResult) -> None:
+        t = int(msg.time_boot_ms)
+        if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
+            self.stats.non_finite += 1
+            return
+        if not self._accept_part(t, self._pos_t_ms):
+            return
+        self._streams.note(MSG_LOCAL_POSITION_NED, t)
+        self._pos_t_ms = t
+        self._pos = frames.ned_to_nwu((float(msg.x), float(msg.y), float(msg.z)))
+        self._vel = frames.ned_to_nwu((float(msg.vx), float(msg.vy), float(msg.vz)))
+        self._try_complete(out)
+
+    def _on_servo_raw(self, msg: Any, out: PollResult) -> None:
+        if self._have_actuator_status:
+            return  # ACTUATOR_OUTPUT_STATUS carries the same outputs as floats: prefer it
+        if int(msg.port) != 0:
+            return  # servo 9-16 bank: not motors on the frames we support
+        t = self._unwrap_usec32_to_ms(int(msg.time_usec))
+        n = self._n_rotors
+        raw = (msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw, msg.servo5_raw,
+               msg.servo6_raw, msg.servo7_raw, msg.servo8_raw)[:n]
+        self._set_actuator(t, [float(v) for v in raw], MSG_SERVO_OUTPUT_RAW, out)
+
+    def _on_actuator_status(self, msg: Any, out: PollResult) -> None:
+        self._have_actuator_status = True
+        t = int(msg.time_usec) // 1000
+        vals = [float(v) for v in msg.actuator[: self._n_rotors]]
+        if not _finite(*vals):
+            self.stats.non_finite += 1
+            return
+        self._set_actuator(t, vals, MSG_ACTUATOR_OUTPUT_STATUS, out)
+
+    def _set_actuator(self, t: int, pwm_us: list[float], mid: int, out: PollResult) -> None:
+        if not self._accept_part(t, self._act_t_ms):
+            return
+        self._streams.note(mid, t)
+        self._act_t_ms = t
+        pm = self.profile.pwm_to_omega_sq
+        self._omega_sq = tuple(pm(v) for v in pwm_us)
+        self._pwm_us = tuple(pwm_us)
+        self._try_complete(out)
+
+    def _accept_part(self, t: int, last_t: int) -> bool:
+        """Position/actuator parts: duplicates and out-of-order parts are dropped and counted."""
+        if t == last_t:
+            self.stats.duplicate += 1
+            return False
+        if t < last_t:
+            if last_t - t > self.config.reboot_backstep_ms:
+                return True  # the ATTITUDE path declares the reboot; accept the new timeline
+            self.stats.out_of_order += 1
+            return False
+        if t <= self._last_sample_ms and self._pending is None:
+            self.stats.late += 1  # its frame has been emitted with held data; still the newest part
+        return True
+
+    def _on_attitude(self, msg: Any, out: PollResult) -> None:
+        t = int(msg.time_boot_ms)
+        vals = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        if not _finite(*vals):
+            self.stats.non_finite += 1
+            return
+        newest = self._pending.t_ms if self._pending is not None else self._last_sample_ms
+        if self._last_sample_ms >= 0 and newest - t > self.config.reboot_backstep_ms:
+            self.stats.reboots += 1
+            self._events.append(LinkEvent("reboot", t, {"from_ms": newest}))
+            self._reset_assembly()
+            newest = -1
+        if t == newest:
+            self.stats.duplicate += 1
+            return
+        if t < newest:
+            self.stats.out_of_order += 1
+            return
+        self._streams.note(MSG_ATTITUDE, t)
+        self._t_latest_ms = max(self._t_latest_ms, t)
+        if self._pending is not None:
+            self._emit(self._pending, out, exact=False)
+        euler = frames.euler_mavlink_to_model(float(msg.roll), float(msg.pitch), float(msg.yaw))
+        rates = frames.frd_to_flu((float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+        self._pending = _Attitude(t, euler, rates)
+        self._try_complete(out)
+
+    def _try_complete(self, out: PollResult) -> None:
+        p = self._pending
+        if p is None:
+            return
+        # A frame is complete once both parts are at least as new as its attitude: nothing newer
+        # for this stamp can come (the project's SITL stamps a whole frame alike, so this is exact).
+        if self._pos_t_ms >= p.t_ms and self._act_t_ms >= p.t_ms:
+            self._emit(p, out, exact=True)
+
+    def _emit(self, p: _Attitude, out: PollResult, exact: bool) -> None:
+        self._pending = None
+        t = p.t_ms
+        if (self._pos_t_ms < 0 or self._act_t_ms < 0
+                or abs(t - self._pos_t_ms) > self.config.max_hold_ms
+                or abs(t - self._act_t_ms) > self.config.max_hold_ms):
+            self.stats.incomplete += 1
+            return
+        if self.state is not LinkState.CONNECTED:
+            self.stats.while_lost += 1
+            return
+        last = self._last_sample_ms
+        if last >= 0:
+            dt = t - last
+            nominal = self._period_ms
+            if nominal > 0.0 and dt > self.config.gap_factor * nominal:
+                self.stats.gaps += 1
+                self.stats.gap_ms_total += dt
+                self._events.append(LinkEvent("gap", t, {"gap_ms": dt, "expected_ms": round(nominal, 2)}))
+            else:
+                # the nominal period follows the normal spacing (gaps excluded), slowly
+                self._period_ms = float(dt) if nominal <= 0.0 else nominal + 0.05 * (dt - nominal)
+        self._last_sample_ms = t
+        self._t_latest_ms = max(self._t_latest_ms, t)
+        omega_sq = self._omega_sq
+        u = self._mixer.forward(omega_sq)
+        self.stats.samples += 1
+        ls = self.landed_state
+        on_ground = None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else (
+            ls == mavftc.MAV_LANDED_STATE_ON_GROUND)
+        out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u,
+                                  on_ground=on_ground, armed=self.armed))
+
+    def _unwrap_usec32_to_ms(self, time_usec: int) -> int:
+        """SERVO_OUTPUT_RAW.time_usec is uint32 (wraps every 71.6 min): unwrap near the newest time."""
+        ref_us = max(self._t_latest_ms, self._pending.t_ms if self._pending else 0) * 1000
+        wraps = (ref_us - time_usec + (1 << 31)) >> 32
+        return (time_usec + (max(wraps, 0) << 32)) // 1000
+
+    def _reset_assembly(self) -> None:
+        self._pending = None
+        self._pos_t_ms = -1
+        self._act_t_ms = -1
+        self._pos = (0.0, 0.0, 0.0)
+        self._vel = (0.0, 0.0, 0.0)
+        self._omega_sq = (0.0,) * self._n_rotors
+        self._pwm_us = (0.0,) * self._n_rotors
+        self._have_actuator_status = False
+        self._last_sample_ms = -1
+        self._period_ms = 0.0
+
+    # -- periodic -----------------------------------------------------------------------
+    def _housekeeping(self) -> None:
+        now = self.now_s
+        if self.can_send and now >= self._next_hb_out_s:
+            self._next_hb_out_s = now + HEARTBEAT_PERIOD_S
+            self.send(mavftc.MAVLink_heartbeat_message(
+                mavftc.MAV_TYPE_ONBOARD_CONTROLLER, mavftc.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavftc.MAV_STATE_ACTIVE, 3,
+            ))
+        self._check_lost()
+        if self.state is LinkState.CONNECTED:
+            self._check_streams(now)
+        self.commands.service(now)
+
+    def _check_lost(self) -> None:
+        # Checked per message too (one comparison): a replay then declares the loss at the exact
+        # record, and a live link whose autopilot is silent but whose router still forwards other
+        # traffic is caught as early as one with nothing arriving.
+        if self.state is not LinkState.CONNECTED or self._last_hb_s is None:
+            return
+        now = self.now_s
+        if now - self._last_hb_s <= self.config.heartbeat_timeout_s:
+            return
+        self.state = LinkState.LOST
+        # A pending frame would be stale by the time anything could act on it.
+        self._pending = None
+        self.commands.cancel_all()
+        self._events.append(LinkEvent("link", self._t_latest_ms, {
+            "state": "lost", "silent_s": round(now - self._last_hb_s, 3),
+        }))
+
+    def _check_streams(self, now: float) -> None:
+        if self._stream_check_at_s is None or now < self._stream_check_at_s or self._stream_phase >= 2:
+            return
+        ap = self.autopilot
+        assert ap is not None
+        want = self.config.stream_rate_hz
+        ok_rate = want * self.config.stream_ok_fraction
+        actuator = MSG_ACTUATOR_OUTPUT_STATUS if MSG_ACTUATOR_OUTPUT_STATUS in self._streams.count \
+            else MSG_SERVO_OUTPUT_RAW
+        needed = (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, actuator)
+        if self._stream_phase == 0:
+            for mid in needed:
+                if self._streams.rate_hz(mid) < ok_rate and self.can_send:
+                    interval_us = 1e6 / want
+                    self.commands.submit(mavftc.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, interval_us),
+                                         ap.system_id, ap.component_id, now)
+                    self._events.append(LinkEvent("stream", self._t_latest_ms, {
+                        "message": mavftc.mavlink_map[mid].msgname, "status": "requested",
+                        "rate_hz": round(self._streams.rate_hz(mid), 2), "requested_hz": want,
+                    }))
+            self._streams.reset()
+            self._stream_phase = 1
+            self._stream_check_at_s = now + self.config.stream_check_window_s
+            return
+        for mid in needed:
+            r = self._streams.rate_hz(mid)
+            status = "ok" if r >= ok_rate else "missing" if r == 0.0 else "slow"
+            self._events.append(LinkEvent("stream", self._t_latest_ms, {
+                "message": mavftc.mavlink_map[mid].msgname, "status": status, "rate_hz": round(r, 2),
+            }))
+        self._stream_phase = 2

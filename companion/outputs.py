@@ -1,0 +1,195 @@
+"""The companion's output files: events (JSON Lines), trace (CSV) and the MAVLink telemetry log.
+
+Owns: file formats and flushing. Must not touch: sockets, clocks or decisions; the caller passes
+the times (autopilot ``t_boot_ms`` for content, its wall clock for the tlog's record stamps and
+for the flush schedule).
+
+- Events: one JSON object per line; every object has ``t_boot_ms`` (autopilot time, int) and
+  ``type``; the other keys per type are in docs/companion.md ("Events") and in
+  :data:`EVENT_FIELDS`, which :meth:`EventWriter.write` enforces.
+- Trace: one CSV row per sample; the header is built from the channel and rotor counts.
+- Tlog: each message is an 8-byte big-endian timestamp in µs since the Unix epoch followed by the
+  raw MAVLink packet, as MAVProxy writes (pymavlink's ``mavlink_connection(path)`` reads it). The
+  low 2 bits of the stamp carry no meaning here (MAVProxy keeps them for a link id).
+
+Flushing: events are flushed on every write (they are rare and the most valuable); the trace
+and the tlog are flushed when :meth:`Outputs.tick` is called at least ``flush_period_s`` after
+the last flush, so a killed companion loses at most about the last second of them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import struct
+from collections.abc import Sequence
+from pathlib import Path
+from typing import IO, Any
+
+#: Required keys per event type (beyond ``t_boot_ms`` and ``type``).
+EVENT_FIELDS: dict[str, tuple[str, ...]] = {
+    "start": ("vehicle", "master", "dry_run"),
+    "link": ("state",),
+    "stream": ("message", "status"),
+    "gap": ("gap_ms",),
+    "reboot": (),
+    "capabilities": ("adapter", "capabilities"),
+    "detection": ("channel",),
+    "isolation": ("rotor", "magnitude", "unit"),
+    "severity": ("level", "channel"),
+    "strategy": ("strategy",),
+    "parking": ("phase",),
+    "command": ("name",),
+    "ack": ("name", "result"),
+    "statustext": ("severity", "text"),
+    "stop": ("reason",),
+}
+
+SEVERITY_LEVELS = ("NA", "PFTA", "AFTA", "PARKING")
+
+
+class OutputError(ValueError):
+    """An event does not follow the documented schema (a programming error, caught in tests)."""
+
+
+def _clean(v: Any) -> Any:
+    """JSON has no NaN/inf: write them as null so every line stays parseable."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    return v
+
+
+class EventWriter:
+    def __init__(self, path: str | Path) -> None:
+        self._fh: IO[str] = open(path, "w", encoding="utf-8")  # noqa: SIM115 (closed in close())
+        self.count = 0
+
+    def write(self, t_boot_ms: int, type_: str, **fields: Any) -> dict[str, Any]:
+        required = EVENT_FIELDS.get(type_)
+        if required is None:
+            raise OutputError(f"unknown event type {type_!r}")
+        missing = [k for k in required if k not in fields]
+        if missing:
+            raise OutputError(f"event {type_!r} lacks {', '.join(missing)}")
+        if type_ == "severity" and fields["level"] not in SEVERITY_LEVELS:
+            raise OutputError(f"severity level {fields['level']!r} not one of {SEVERITY_LEVELS}")
+        obj: dict[str, Any] = {"t_boot_ms": int(t_boot_ms), "type": type_}
+        obj.update(_clean(fields))
+        self._fh.write(json.dumps(obj, separators=(",", ":")) + "\n")
+        self._fh.flush()
+        self.count += 1
+        return obj
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def trace_header(channels: Sequence[str], n_rotors: int) -> list[str]:
+    cols = ["t_boot_ms", "t_s"]
+    cols += [f"residual_{c}" for c in channels]
+    cols += ["residual_norm", "detected"]
+    cols += [f"f_hat_{c}" for c in channels]
+    cols += [f"f_hat_rotor{i + 1}_omega_sq" for i in range(n_rotors)]
+    cols += [f"effectiveness_rotor{i + 1}" for i in range(n_rotors)]
+    cols += ["isolated_rotor", "severity", "strategy", "parking_phase"]
+    return cols
+
+
+class TraceWriter:
+    """CSV trace, one row per processed sample; floats written with 6 significant digits."""
+
+    def __init__(self, path: str | Path, channels: Sequence[str], n_rotors: int) -> None:
+        self._fh: IO[str] = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._w = csv.writer(self._fh)
+        self.header = trace_header(channels, n_rotors)
+        self._w.writerow(self.header)
+        self._width = len(self.header)
+        self.rows = 0
+
+    def write(self, row: Sequence[Any]) -> None:
+        if len(row) != self._width:
+            raise OutputError(f"trace row has {len(row)} columns, header has {self._width}")
+        self._w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+        self.rows += 1
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+_STAMP = struct.Struct(">Q")
+
+
+class TlogWriter:
+    """MAVProxy-format telemetry log of everything received and sent."""
+
+    def __init__(self, path: str | Path) -> None:
+        self._fh: IO[bytes] = open(path, "wb")  # noqa: SIM115
+        self.count = 0
+
+    def write(self, packet: bytes, wall_time_s: float) -> None:
+        usec = int(wall_time_s * 1.0e6) & ~3
+        self._fh.write(_STAMP.pack(usec) + packet)
+        self.count += 1
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+class Outputs:
+    """The optional output files together, with one flush schedule."""
+
+    def __init__(
+        self,
+        events: str | Path | None = None,
+        trace: str | Path | None = None,
+        tlog: str | Path | None = None,
+        *,
+        channels: Sequence[str] = ("thrust", "roll", "pitch", "yaw"),
+        n_rotors: int = 4,
+        flush_period_s: float = 0.5,
+    ) -> None:
+        self.events = EventWriter(events) if events else None
+        self.trace = TraceWriter(trace, channels, n_rotors) if trace else None
+        self.tlog = TlogWriter(tlog) if tlog else None
+        self.flush_period_s = flush_period_s
+        self._last_flush_s = -math.inf
+        #: Every event written (or that would have been, without --events): tests and the app read it.
+        self.event_log: list[dict[str, Any]] = []
+
+    def event(self, t_boot_ms: int, type_: str, **fields: Any) -> None:
+        if self.events is not None:
+            obj = self.events.write(t_boot_ms, type_, **fields)
+        else:
+            obj = {"t_boot_ms": int(t_boot_ms), "type": type_, **fields}
+        self.event_log.append(obj)
+
+    def tlog_packet(self, packet: bytes, wall_time_s: float) -> None:
+        if self.tlog is not None:
+            self.tlog.write(packet, wall_time_s)
+
+    def tick(self, now_s: float) -> None:
+        if now_s - self._last_flush_s >= self.flush_period_s:
+            self._last_flush_s = now_s
+            self.flush()
+
+    def flush(self) -> None:
+        if self.trace is not None:
+            self.trace.flush()
+        if self.tlog is not None:
+            self.tlog.flush()
+
+    def close(self) -> None:
+        for w in (self.events, self.trace, self.tlog):
+            if w is not None:
+                w.close()
