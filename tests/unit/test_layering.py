@@ -1,0 +1,72 @@
+"""Dependency direction (DESIGN.md): nothing under companion/ imports sitl or tools.
+
+The companion flies on a vehicle with no simulator; an import of ``sitl`` or ``tools`` from it
+would either fail there or, worse, make it use simulator knowledge. Imports are read with ast,
+so a lazy import inside a function is caught too.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+COMPANION = REPO / "companion"
+FORBIDDEN = ("sitl", "tools")
+
+
+def imported_modules(path: Path) -> list[tuple[int, str]]:
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    out: list[tuple[int, str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolve against the package
+                pkg = path.relative_to(REPO).with_suffix("").parts[: -node.level]
+                base = ".".join(pkg + ((node.module,) if node.module else ()))
+            else:
+                base = node.module or ""
+            out.append((node.lineno, base))
+        elif isinstance(node, ast.Call) and getattr(node.func, "id", None) == "__import__" and node.args:
+            arg = node.args[0]
+            if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
+                out.append((node.lineno, arg.value))
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+              and node.func.attr == "import_module" and node.args):
+            arg = node.args[0]
+            if isinstance(arg, ast.Constant) and isinstance(arg.value, str):
+                out.append((node.lineno, arg.value))
+    return out
+
+
+def companion_files() -> list[Path]:
+    return sorted(p for p in COMPANION.rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def test_there_is_something_to_check() -> None:
+    assert len(companion_files()) >= 5
+
+
+@pytest.mark.parametrize("path", companion_files(), ids=lambda p: str(p.relative_to(REPO)))
+def test_companion_never_imports_sitl_or_tools(path: Path) -> None:
+    bad = [f"{path.relative_to(REPO)}:{line}: imports {mod}" for line, mod in imported_modules(path)
+           if mod.split(".")[0] in FORBIDDEN]
+    assert not bad, "\n".join(bad)
+
+
+def test_checker_catches_a_lazy_import(tmp_path: Path) -> None:
+    f = tmp_path / "x.py"
+    f.write_text("def f():\n    from sitl import sim\n    import tools.bench\n")
+    assert [m for _, m in imported_modules(f)] == ["sitl", "tools.bench"]
+
+
+def test_only_the_link_imports_pymavlink() -> None:
+    """One transport boundary: the link (the dialect package is pymavlink's generated code)."""
+    allowed = {COMPANION / "link.py"}
+    bad = [f"{p.relative_to(REPO)}:{line}" for p in companion_files()
+           if p not in allowed and "dialect" not in p.relative_to(COMPANION).parts
+           for line, mod in imported_modules(p) if mod.split(".")[0] == "pymavlink"]
+    assert not bad, "pymavlink imported outside companion/link.py: " + ", ".join(bad)
