@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from companion.config import require
 from companion.frames import wrap_pi
@@ -95,9 +96,12 @@ class Compensation:
                 require(0.0 < e <= 1.0, f"effectiveness[{i}]", f"must be in (0, 1], got {e}")
 
 
-@dataclass(frozen=True)
-class Reference:
-    """What the position controller tracks at one instant (model frame NWU)."""
+class Reference(NamedTuple):
+    """What the position controller tracks at one instant (model frame NWU).
+
+    A NamedTuple rather than a frozen dataclass: one is built per control tick, and a frozen
+    dataclass costs ~1 µs to construct.
+    """
 
     pos_m: Vec3
     vel_m_s: Vec3

@@ -24,7 +24,7 @@ Why plain floats: one vehicle's step must cost ~10 µs; small numpy arrays cost 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from companion.vehicle import VehicleProfile
@@ -178,3 +178,105 @@ def motor_lag_factor(dt_s: float, time_constant_s: float) -> float:
     if time_constant_s <= 0.0:
         return 1.0
     return 1.0 - math.exp(-dt_s / time_constant_s)
+
+
+Stepper = Callable[[list[float], float, float, float, float, float], list[float]]
+
+
+def make_stepper(pp: PhysicsParams, dt: float, method: str = "rk4") -> Stepper:
+    """A fast fixed-step integrator bound to one vehicle and dt (same maths as ``rk4_step``).
+
+    Why a specialised form: the derivative does not depend on the position, so each stage
+    only needs 9 scalars, and with the constants bound as locals and the stages written out
+    the RK4 step costs about half of the generic list-based one (see tools/bench_sitl.py).
+    """
+    m = pp.mass_kg
+    g = pp.gravity_m_s2
+    kx, ky, kz = pp.kx_over_m_1_s, pp.ky_over_m_1_s, pp.kz_over_m_1_s
+    jx, jy, jz = pp.jx_kg_m2, pp.jy_kg_m2, pp.jz_kg_m2
+    ax_c, ay_c, az_c = (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz
+    kp, kq, kr = pp.kp_n_m_s / jx, pp.kq_n_m_s / jy, pp.kr_n_m_s / jz
+    jt = pp.rotor_inertia_kg_m2
+    cos = math.cos
+    sin = math.sin
+    eps = _MIN_COS_THETA
+
+    def f(vx: float, vy: float, vz: float, ph: float, th: float, ps: float, p: float, q: float, r: float,
+          a: float, tp: float, tq: float, tr: float, h: float) -> tuple[float, ...]:
+        # a = U_T/m; (tp, tq, tr) = torques / J; h = J_T Ω
+        cph = cos(ph)
+        sph = sin(ph)
+        cth = cos(th)
+        sth = sin(th)
+        cps = cos(ps)
+        sps = sin(ps)
+        if -eps < cth < eps:
+            cth = eps if cth >= 0.0 else -eps
+        w = q * sph + r * cph
+        return (
+            a * (cph * sth * cps + sph * sps) - kx * vx,
+            a * (cph * sth * sps - sph * cps) - ky * vy,
+            a * cph * cth - g - kz * vz,
+            p + w * sth / cth,
+            q * cph - r * sph,
+            w / cth,
+            tp + ax_c * q * r - (h * q) / jx - kp * p,
+            tq + ay_c * p * r + (h * p) / jy - kq * q,
+            tr + az_c * p * q - kr * r,
+        )
+
+    h2 = 0.5 * dt
+    h6 = dt / 6.0
+
+    def rk4(s: list[float], ut: float, up: float, uq: float, ur: float, big_omega: float) -> list[float]:
+        x, y, z, vx, vy, vz, ph, th, ps, p, q, r = s
+        a = ut / m
+        tp = up / jx
+        tq = uq / jy
+        tr = ur / jz
+        h = jt * big_omega
+        k1 = f(vx, vy, vz, ph, th, ps, p, q, r, a, tp, tq, tr, h)
+        v2x, v2y, v2z = vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2]
+        k2 = f(v2x, v2y, v2z, ph + h2 * k1[3], th + h2 * k1[4], ps + h2 * k1[5],
+               p + h2 * k1[6], q + h2 * k1[7], r + h2 * k1[8], a, tp, tq, tr, h)
+        v3x, v3y, v3z = vx + h2 * k2[0], vy + h2 * k2[1], vz + h2 * k2[2]
+        k3 = f(v3x, v3y, v3z, ph + h2 * k2[3], th + h2 * k2[4], ps + h2 * k2[5],
+               p + h2 * k2[6], q + h2 * k2[7], r + h2 * k2[8], a, tp, tq, tr, h)
+        v4x, v4y, v4z = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
+        k4 = f(v4x, v4y, v4z, ph + dt * k3[3], th + dt * k3[4], ps + dt * k3[5],
+               p + dt * k3[6], q + dt * k3[7], r + dt * k3[8], a, tp, tq, tr, h)
+        return [
+            x + h6 * (vx + 2.0 * (v2x + v3x) + v4x),
+            y + h6 * (vy + 2.0 * (v2y + v3y) + v4y),
+            z + h6 * (vz + 2.0 * (v2z + v3z) + v4z),
+            vx + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            vy + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            vz + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            ph + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            th + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            ps + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+            p + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+            q + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
+            r + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+        ]
+
+    def rk2(s: list[float], ut: float, up: float, uq: float, ur: float, big_omega: float) -> list[float]:
+        x, y, z, vx, vy, vz, ph, th, ps, p, q, r = s
+        a = ut / m
+        tp = up / jx
+        tq = uq / jy
+        tr = ur / jz
+        h = jt * big_omega
+        k1 = f(vx, vy, vz, ph, th, ps, p, q, r, a, tp, tq, tr, h)
+        v2x, v2y, v2z = vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2]
+        k2 = f(v2x, v2y, v2z, ph + h2 * k1[3], th + h2 * k1[4], ps + h2 * k1[5],
+               p + h2 * k1[6], q + h2 * k1[7], r + h2 * k1[8], a, tp, tq, tr, h)
+        return [x + dt * v2x, y + dt * v2y, z + dt * v2z, vx + dt * k2[0], vy + dt * k2[1], vz + dt * k2[2],
+                ph + dt * k2[3], th + dt * k2[4], ps + dt * k2[5], p + dt * k2[6], q + dt * k2[7],
+                r + dt * k2[8]]
+
+    if method == "rk4":
+        return rk4
+    if method == "rk2":
+        return rk2
+    raise ValueError(f"unknown integrator {method!r} (rk4, rk2)")

@@ -24,12 +24,15 @@ from companion.frames import wrap_pi
 from sitl.control import CascadeController, Compensation, Reference
 from sitl.faults import Fault, FaultSet
 from sitl.noise import BandLimitedNoise
-from sitl.physics import PhysicsParams, body_rates, motor_lag_factor, rk2_step, rk4_step
+from sitl.physics import PhysicsParams, make_stepper, motor_lag_factor
 from sitl.scenario import Scenario
 from sitl.trajectory import Trajectory
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
+
+
+_ZERO4: Vec4 = (0.0, 0.0, 0.0, 0.0)
 
 
 class SimError(ValueError):
@@ -107,7 +110,11 @@ class Simulator:
         self.dt_s = sc.rates.dt_s
         self._physics_hz = sc.rates.physics_hz
         self._control_every = sc.rates.physics_hz // sc.rates.control_hz
-        self._integrate = rk4_step if sc.rates.integrator == "rk4" else rk2_step
+        rows = self.params.mix_rows
+        # per rotor: its column of eq. 5 and its spin, for the per-tick U and Ω sums
+        self._columns = tuple((rows[0][i], rows[1][i], rows[2][i], rows[3][i], self.params.spins[i])
+                              for i in range(self.n_rotors))
+        self._integrate = make_stepper(self.params, self.dt_s, sc.rates.integrator)
         self._alpha = motor_lag_factor(self.dt_s, prof.motor_time_constant_s)
         self._w2_lo = prof.omega_sq_min_rad2_s2
         self._w2_hi = prof.omega_sq_max_rad2_s2
@@ -153,9 +160,8 @@ class Simulator:
         self.reference = self._reference(0.0)
         self._y: tuple[float, ...] = tuple(self._s)
         self._y_time_s = 0.0
-        w2 = [w * w for w in self._omega]
-        self._w2_healthy: list[float] = w2
-        self._w2_eff: list[float] = list(w2)
+        self._omega_target: list[float] = list(self._omega)
+        self._w2_eff: list[float] | None = None  # None: no fault, effective = healthy
         self._chan: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self._events: list[SimEvent] = []
 
@@ -185,6 +191,7 @@ class Simulator:
             self.controller.reset()
             self.rotor_cmd_omega_sq = (0.0,) * self.n_rotors
             self.u_cmd = (0.0, 0.0, 0.0, 0.0)
+            self._update_motor_targets()
             self._event(EventKind.DISARMED)
 
     def set_target(self, target: Target) -> None:
@@ -257,12 +264,17 @@ class Simulator:
         return tuple(f(w) for w in self.rotor_cmd_omega_sq)
 
     @property
+    def rotor_omega_sq_healthy(self) -> tuple[float, ...]:
+        return tuple(w * w for w in self._omega)
+
+    @property
     def rotor_omega_sq_effective(self) -> tuple[float, ...]:
-        return tuple(self._w2_eff)
+        e = self._w2_eff
+        return self.rotor_omega_sq_healthy if e is None else tuple(e)
 
     def truth(self) -> FaultTruth:
-        h = self._w2_healthy
-        e = self._w2_eff
+        h = self.rotor_omega_sq_healthy
+        e = self.rotor_omega_sq_effective
         fe = self._forward.forward(e)
         fh = self._forward.forward(h)
         c = self._chan
@@ -282,43 +294,43 @@ class Simulator:
         t = tick / self._physics_hz
         if tick % self._control_every == 0:
             self._control(t)
-        # (2) motors: command → (engine_mul on PWM) → first-order lag on the rotor speed
-        om = self._omega
+            self._update_motor_targets()
+        # (2) motors: first-order lag of each rotor speed toward its (engine_mul-scaled) command
         alpha = self._alpha
-        cmd = self.rotor_cmd_omega_sq
-        mul = self.engine_mul
-        for i in range(self.n_rotors):
-            c = cmd[i]
-            if mul[i] != 1.0:
-                c = self._engine_scaled(c, mul[i])
-            om[i] += (math.sqrt(c) - om[i]) * alpha if c > 0.0 else -om[i] * alpha
-        healthy = [w * w for w in om]
-        self._w2_healthy = healthy
-        # (3) faults act after the motors
+        om = [w + (wt - w) * alpha for w, wt in zip(self._omega, self._omega_target, strict=True)]
+        self._omega = om
+        # (3) faults act after the motors, on ω²; the motor state itself stays healthy
         faults = self._faults
+        u0 = u1 = u2 = u3 = 0.0
+        big_omega = 0.0
         if faults.faults:
-            eff, chan = faults.apply(t, healthy, self._forward.forward)
+            eff, chan = faults.apply(t, [w * w for w in om], self._forward.forward)
+            self._w2_eff = eff
             for kind, k in faults.edges(t - self.dt_s, t):
                 self._event(EventKind(kind), f"fault {k}: {faults.describe(k)}")
+            sqrt = math.sqrt
+            for (c0, c1, c2, c3, spin), w2 in zip(self._columns, eff, strict=True):
+                u0 += c0 * w2
+                u1 += c1 * w2
+                u2 += c2 * w2
+                u3 += c3 * w2
+                if w2 > 0.0:
+                    big_omega += spin * sqrt(w2)
         else:
-            eff, chan = healthy, (0.0, 0.0, 0.0, 0.0)
-        self._w2_eff = eff
+            # healthy fast path: effective = healthy, so Ω needs no square roots
+            self._w2_eff = None
+            chan = _ZERO4
+            for (c0, c1, c2, c3, spin), w in zip(self._columns, om, strict=True):
+                w2 = w * w
+                u0 += c0 * w2
+                u1 += c1 * w2
+                u2 += c2 * w2
+                u3 += c3 * w2
+                big_omega += spin * w
         self._chan = chan
         if self.crashed:
             self.tick = tick + 1
             return
-        pp = self.params
-        rows = pp.mix_rows
-        u0 = u1 = u2 = u3 = 0.0
-        big_omega = 0.0
-        r0, r1, r2, r3 = rows
-        for i, w2 in enumerate(eff):
-            u0 += r0[i] * w2
-            u1 += r1[i] * w2
-            u2 += r2[i] * w2
-            u3 += r3[i] * w2
-            if w2 > 0.0:
-                big_omega += pp.spins[i] * math.sqrt(w2)
         u0 += chan[0]
         u1 += chan[1]
         u2 += chan[2]
@@ -338,7 +350,7 @@ class Simulator:
             else:
                 self.tick = tick + 1
                 return
-        s = self._integrate(self._s, self.dt_s, u0, u1, u2, u3, big_omega, pp)
+        s = self._integrate(self._s, u0, u1, u2, u3, big_omega)
         self._s = s
         if s[2] <= 0.0:
             self._touchdown()
@@ -383,6 +395,14 @@ class Simulator:
             z, vz = self._ground_floor_m, 0.0
         return Reference((p[0] + v[0] * dt, p[1] + v[1] * dt, z), (v[0], v[1], vz), tg.yaw_rad)
 
+    def _update_motor_targets(self) -> None:
+        """Rotor speed each ESC drives toward: the command (through engine_mul), as ω."""
+        cmd = self.rotor_cmd_omega_sq
+        mul = self.engine_mul
+        if mul.count(1.0) != len(mul):
+            cmd = tuple(c if k == 1.0 else self._engine_scaled(c, k) for c, k in zip(cmd, mul, strict=True))
+        self._omega_target = [math.sqrt(c) if c > 0.0 else 0.0 for c in cmd]
+
     def _engine_scaled(self, omega_sq: float, mul: float) -> float:
         """ArduPilot SIM_ENGINE_MUL: pwm' = (pwm - pwm_min)·mul + pwm_min, before the motor lag."""
         prof = self.profile
@@ -418,5 +438,5 @@ class Simulator:
 
 __all__ = [
     "EventKind", "FaultTruth", "Measurement", "SimError", "SimEvent", "Simulator", "Target",
-    "VehicleState", "body_rates",
+    "VehicleState",
 ]
