@@ -286,6 +286,11 @@ class Link:
         return self._replay_now_s if self.replay else self._clock()
 
     @property
+    def t_boot_ms(self) -> int:
+        """Newest autopilot time seen (ATTITUDE), for stamping things that are not samples."""
+        return self._t_latest_ms
+
+    @property
     def can_send(self) -> bool:
         return not self.replay and not self.config.dry_run
 

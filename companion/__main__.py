@@ -1,0 +1,131 @@
+"""``python -m companion``: the companion's command line.
+
+Owns: argument parsing and validation (a bad argument is a clear message naming it, exit code
+2), signal handling (SIGINT/SIGTERM stop cleanly, files flushed and closed), and the process
+exit code. Must not touch: MAVLink, observers, decisions (that is :mod:`companion.app`).
+
+Exit codes: 0 finished (tlog end, --duration, signal); 1 the link failed at run time;
+2 bad arguments (including a connection string that cannot be opened).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+
+from companion.config import ConfigError
+from companion.vehicle import VehicleProfile, list_profiles, load_profile
+
+EXIT_OK = 0
+EXIT_RUNTIME = 1
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m companion",
+        description="Detect, estimate and rate rotor faults from a MAVLink link; command compensation "
+                    "or fault parking. See docs/companion.md.",
+    )
+    p.add_argument("--master", required=True, metavar="CONN",
+                   help="pymavlink connection string (udpin:0.0.0.0:14550, udpout:HOST:PORT, "
+                        "tcp:HOST:PORT, /dev/ttyUSB0,57600) or a .tlog file (replayed as fast as it can "
+                        "be read, never sent to)")
+    p.add_argument("--vehicle", required=True, metavar="PROFILE",
+                   help=f"shipped profile name ({', '.join(list_profiles())}) or a profile TOML path")
+    p.add_argument("--bounds", type=Path, metavar="FILE",
+                   help="severity bounds TOML (default: the profile's)")
+    p.add_argument("--events", type=Path, metavar="FILE.jsonl", help="write events as JSON Lines")
+    p.add_argument("--trace", type=Path, metavar="FILE.csv", help="write a per-sample CSV trace")
+    p.add_argument("--tlog", type=Path, metavar="FILE",
+                   help="write a MAVLink tlog of everything received and sent")
+    p.add_argument("--dry-run", action="store_true",
+                   help="decide and log, but send nothing (no heartbeat, no stream requests, no commands)")
+    p.add_argument("--sysid", type=int, default=1, metavar="N",
+                   help="the companion's MAVLink system id (default 1: the vehicle's, as MAVLink recommends)")
+    p.add_argument("--adapter", choices=("auto", "sitl", "none"), default="auto",
+                   help="how to command the autopilot: by its HEARTBEAT (auto), the project's SITL, or none")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (link clock)")
+    p.add_argument("--status-rate", type=float, default=5.0, metavar="HZ", help="FTC_STATUS rate (default 5)")
+    p.add_argument("--stream-rate", type=float, default=100.0, metavar="HZ",
+                   help="telemetry rate to request when a stream arrives slower (default 100)")
+    return p
+
+
+def _check_output(parser: argparse.ArgumentParser, name: str, path: Path | None) -> None:
+    if path is None:
+        return
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        parser.error(f"{name} {path}: directory {parent} does not exist")
+    if path.is_dir():
+        parser.error(f"{name} {path}: is a directory")
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, VehicleProfile]:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        profile = load_profile(args.vehicle)
+    except ConfigError as exc:
+        parser.error(f"--vehicle {args.vehicle}: {exc}")
+    if args.bounds is not None and not args.bounds.is_file():
+        parser.error(f"--bounds {args.bounds}: no such file")
+    if not 1 <= args.sysid <= 255:
+        parser.error(f"--sysid {args.sysid}: must be 1..255")
+    if args.duration is not None and not args.duration > 0:
+        parser.error(f"--duration {args.duration}: must be > 0")
+    if not args.status_rate >= 0:
+        parser.error(f"--status-rate {args.status_rate}: must be >= 0")
+    if not args.stream_rate > 0:
+        parser.error(f"--stream-rate {args.stream_rate}: must be > 0")
+    for name in ("events", "trace", "tlog"):
+        _check_output(parser, f"--{name}", getattr(args, name))
+    master = args.master
+    if master.lower().endswith(".tlog") and ":" not in master and not Path(master).is_file():
+        parser.error(f"--master {master}: no such tlog file")
+    if args.tlog is not None and Path(master).resolve() == args.tlog.resolve():
+        parser.error("--tlog: must not be the --master file being replayed")
+    return args, profile
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, profile = parse_args(argv)
+    # Imported after argument checks so `--help` and usage errors stay fast (pymavlink ~0.3 s).
+    from companion.app import AppConfig, Companion
+    from companion.link import LinkError
+
+    cfg = AppConfig(master=args.master, vehicle=args.vehicle, bounds=args.bounds, events=args.events,
+                    trace=args.trace, tlog=args.tlog, dry_run=args.dry_run, sysid=args.sysid,
+                    adapter=args.adapter, status_rate_hz=args.status_rate, duration_s=args.duration,
+                    stream_rate_hz=args.stream_rate)
+    try:
+        app = Companion(cfg, profile)
+    except LinkError as exc:
+        print(f"python -m companion: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except ConfigError as exc:
+        print(f"python -m companion: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        app.stop()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        reason = app.run()
+    except LinkError as exc:
+        print(f"python -m companion: link failed: {exc}", file=sys.stderr)
+        return EXIT_RUNTIME
+    st = app.link.stats
+    print(f"companion: {reason}; {st.samples} samples, dropped {st.dropped_samples}, gaps {st.gaps}, "
+          f"link {app.link.state.value}", file=sys.stderr)
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
