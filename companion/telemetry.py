@@ -61,8 +61,10 @@ class ZenohOptions:
     """How to open the telemetry session and what to publish.
 
     ``listen``/``connect``/``mode`` set to ``None`` mean "the default": with no ``config_file``,
-    a peer listening on :data:`DEFAULT_LISTEN` and connecting nowhere; with a ``config_file``,
-    whatever the file says. An endpoint with port 0 gets a free port picked at open time
+    a peer listening on :data:`DEFAULT_LISTEN` and connecting nowhere, or, when only
+    ``connect`` is given, a client of that endpoint (a zenoh router forwards to and from
+    clients, not between peers that have gossip off); with a ``config_file``, whatever the
+    file says. An endpoint with port 0 gets a free port picked at open time
     (see :attr:`Telemetry.locators`).
     """
 
@@ -162,15 +164,22 @@ def zenoh_config(
             mode, listen, connect = options.mode, options.listen, options.connect
         else:
             config = zenoh.Config()
-            mode = options.mode or default_mode
-            listen = options.listen if options.listen is not None else tuple(default_listen)
             connect = options.connect if options.connect is not None else tuple(default_connect)
+            mode = options.mode
+            if mode is None:
+                # A router forwards to and from clients only (peers must find each other by
+                # gossip), so "connect somewhere, listen nowhere" means a client.
+                mode = "client" if connect and options.listen is None else default_mode
+            if mode == "client":
+                listen = options.listen or ()
+            else:
+                listen = options.listen if options.listen is not None else tuple(default_listen)
             config.insert_json5("scouting/multicast/enabled", _json5(options.multicast_scouting))
             config.insert_json5("scouting/gossip/enabled", _json5(options.gossip_scouting))
         resolved: tuple[str, ...] = ()
         if mode is not None:
             config.insert_json5("mode", _json5(mode))
-        if listen is not None:
+        if listen is not None and (listen or mode != "client"):
             resolved = resolve_ephemeral(listen)
             config.insert_json5("listen/endpoints", _json5(list(resolved)))
         if connect is not None:

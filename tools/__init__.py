@@ -1,0 +1,1 @@
+"""mavftc tools: scenario runs, figures, sweeps, monitor, router, benchmarks. Imports sitl and companion."""
