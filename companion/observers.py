@@ -1,0 +1,748 @@
+"""Fault detection (Thau observer, §3.1) and estimation (adaptive Thau observer, §3.2).
+
+Owns: the observer math per channel (thrust, roll, pitch, yaw), residual evaluation
+(threshold + confirmation time), per-rotor fault offsets through the mixer inverse and the
+isolation of a faulty rotor (scenario 2), and the null observer :class:`NoFaultObserver`.
+Must not touch: I/O, clocks (time comes from ``Sample.t_s``), MAVLink, frames (samples are
+already NWU/FLU), severity or actions.
+
+Design (measured facts; see docs/observers.md for the derivation and the numbers)
+---------------------------------------------------------------------------------
+* The model is eq. 1 with the fault entering where the rotors act: ``m a = R(φ,θ,ψ)·(0,0,U_T+f_T)
+  − (0,0,m g) − k∘v`` and ``J ω̇ = U_τ + f_τ − ω×Jω − ω×h_rotor − k_ω∘ω``. ``h(x, u)`` (eq. 9) is
+  evaluated with the *measured* attitude, velocity and rates, so the error dynamics are linear
+  and time-invariant per channel; the Euler kinematics are split into ``angle' = rate + c(t)``
+  with ``c`` from measurements, again exact.
+* The commanded ω² reach the body through the motors' first-order lag
+  (``profile.motor_time_constant_s``); it is applied here (exact ZOH update) before
+  ``Mixer.forward``, else a fast control signal shows up as a phantom fault.
+* Eq. 14 as printed (``θ Cᵀ P``) is not dimensionally valid; ``θ P`` is, and for one
+  double-integrator axis it gives K = [2θ, θ²] (Thau detection observer).
+* Condition (19) ``P B = Cᵀ Gᵀ`` cannot hold here (the fault reaches the measured position only
+  through a double integrator), so Theorem 2 is not the design route. Instead each channel's
+  estimator is the observer on (position-or-angle, rate, f̂) with
+  ``k1 = 2ωb, k2 = 2ωb², ΓG = m·ωb³`` (thrust) or ``J·ωb³`` (torques), ``σΓ = 0``: its error
+  dynamics are ``s³ + 2ωb s² + 2ωb² s + ωb³``, a third-order Butterworth of bandwidth ωb, lag
+  ≈ 2/ωb. ωb = 10 rad/s noise-free; 3 rad/s with the paper's altitude noise (the f̂ noise
+  variance grows as ``m² P ωb⁵ / 3`` for position noise of two-sided PSD P).
+* The paper's printed Γ = 1e-8 I, σ = 2e8 (with K, G as printed) stay selectable
+  (``form = "paper"``): the leak σΓ = 2 /s against ΓG = 5.4e-8 makes the steady-state gain
+  ~8e-8, so the estimate is ~0 — kept so a user can see it fail.
+* The detection observer stays low-gain (θ = 0.55 /s, about the printed K): a constant fault f
+  leaves a residual ``f/(m θ²)`` ≈ 3.3 m per N, so the residual is sensitive; the estimator's
+  high gain would leave 1 cm per N.
+
+Discretization: each linear channel is discretized *exactly* for a first-order hold of its
+inputs (measured output, known model acceleration, kinematic term) between two samples
+(van Loan's block exponential), cached per sample interval, so 50–500 Hz and jittery intervals
+are handled without a fixed step. The per-sample path then is plain-float matrix products
+(small numpy arrays cost ~15× more per call).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from scipy.linalg import expm
+
+from companion.config import require
+from companion.mixer import MIN_EFFECTIVENESS, Mixer
+from companion.samples import Sample, Vec4
+
+if TYPE_CHECKING:
+    from companion.vehicle import VehicleProfile
+
+CHANNELS: tuple[str, str, str, str] = ("thrust", "roll", "pitch", "yaw")
+
+#: The paper's printed observer parameters (§5): K position/velocity gains per axis (the
+#: printed K has no rate gain on ψ), G = 5.38 on (z, φ, θ, ψ), Γ = 1e-8 I, σ = 2e8.
+PAPER_K1 = 1.1
+PAPER_K2 = (0.3205, 0.3205, 0.3205, 0.0)  # thrust(z), roll, pitch, yaw
+PAPER_G = 5.38
+PAPER_GAMMA = 1e-8
+PAPER_SIGMA = 2e8
+
+Mat = tuple[tuple[float, ...], ...]
+
+
+class SampleOrderError(ValueError):
+    """A sample is not newer than the previous one (the link should have dropped it)."""
+
+
+# ----------------------------------------------------------------------------- configuration
+@dataclass(frozen=True)
+class ObserverConfig:
+    """Estimator (adaptive Thau observer) tuning. ``form`` selects the gain design."""
+
+    form: Literal["butterworth", "paper"] = "butterworth"
+    omega_b_thrust_rad_s: float = 10.0
+    omega_b_torque_rad_s: float = 10.0
+    #: Leakage σΓ [1/s]; 0 estimates constant faults without bias. Keep σΓ ≤ 0.1.
+    sigma_gamma_per_s: float = 0.0
+    #: A gap longer than this re-initialises the states from the measurement (f̂ kept).
+    max_gap_s: float = 0.5
+    motor_lag: bool = True
+    gyroscopic: bool = True
+    #: Rotors commanded below this fraction of hover ω² report effectiveness 1 (unknown).
+    effectiveness_min_cmd_frac_hover: float = 0.1
+
+    def __post_init__(self) -> None:
+        require(self.omega_b_thrust_rad_s > 0.0, "observer.omega_b_thrust_rad_s", "must be > 0")
+        require(self.omega_b_torque_rad_s > 0.0, "observer.omega_b_torque_rad_s", "must be > 0")
+        require(0.0 <= self.sigma_gamma_per_s, "observer.sigma_gamma_per_s", "must be >= 0")
+        require(self.max_gap_s > 0.0, "observer.max_gap_s", "must be > 0")
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """Thau detection observer and residual evaluation.
+
+    The threshold per channel is ``max(floor, k_sigma · σ_filtered)`` where σ_filtered is the
+    residual's noise after the evaluation filter, estimated online from first differences (white
+    measurement noise of std σ gives differences of std σ√2; a fault's smooth residual adds
+    nothing). Noise-free the floor sets a fast detection; with sensor noise the threshold rises
+    by itself, so one configuration gives both fast detection and no false alarms.
+    """
+
+    form: Literal["thau", "paper"] = "thau"
+    #: Thrust: about the printed K (3.3 m of residual per N). Torques: higher, because at
+    #: θ = 0.55 a residual of 400 rad per N m makes any transient model error (commands that
+    #: change between samples) linger for seconds; θ = 2 still leaves 30 rad per N m.
+    theta_per_s: float = 0.55
+    theta_torque_per_s: float = 2.0
+    residual_filter_s: float = 0.05
+    confirm_s: float = 0.1
+    release_s: float = 5.0
+    floor_thrust_m: float = 0.01
+    floor_torque_rad: float = 0.003
+    adaptive: bool = True
+    k_sigma: float = 7.0
+    noise_time_constant_s: float = 5.0
+    #: No decisions this long after a (re-)initialisation: the noise estimate settles.
+    warmup_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        require(self.theta_per_s > 0.0, "detection.theta_per_s", "must be > 0")
+        require(self.theta_torque_per_s > 0.0, "detection.theta_torque_per_s", "must be > 0")
+        require(self.residual_filter_s > 0.0, "detection.residual_filter_s", "must be > 0")
+        require(self.confirm_s >= 0.0, "detection.confirm_s", "must be >= 0")
+        require(self.release_s >= 0.0, "detection.release_s", "must be >= 0")
+        require(self.floor_thrust_m > 0.0, "detection.floor_thrust_m", "must be > 0")
+        require(self.floor_torque_rad > 0.0, "detection.floor_torque_rad", "must be > 0")
+        require(self.k_sigma > 0.0, "detection.k_sigma", "must be > 0")
+        require(self.noise_time_constant_s > 0.0, "detection.noise_time_constant_s", "must be > 0")
+
+
+@dataclass(frozen=True)
+class IsolationConfig:
+    """Which rotor: the largest ω² offset envelope, if it dominates the others."""
+
+    window_s: float = 30.0
+    dominance_ratio: float = 3.0
+    min_magnitude_rad2_s2: float = 300.0
+
+    def __post_init__(self) -> None:
+        require(self.window_s > 0.0, "isolation.window_s", "must be > 0")
+        require(self.dominance_ratio >= 1.0, "isolation.dominance_ratio", "must be >= 1")
+        require(self.min_magnitude_rad2_s2 >= 0.0, "isolation.min_magnitude_rad2_s2", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class ChannelGains:
+    """One channel's estimator: e' = [[-k1,1,0],[-k2,0,1/J],[-ΓG,0,-σΓ]] e."""
+
+    k1_per_s: float
+    k2_per_s2: float
+    gamma_g: float  # ΓG [N/(m s)] thrust, [N m/(rad s)] torques
+    sigma_gamma_per_s: float
+
+
+def estimator_gains(profile: VehicleProfile, cfg: ObserverConfig) -> tuple[ChannelGains, ...]:
+    """Gains for (thrust, roll, pitch, yaw) from the configured design."""
+    if cfg.form == "paper":
+        return tuple(ChannelGains(PAPER_K1, PAPER_K2[i], PAPER_GAMMA * PAPER_G, PAPER_GAMMA * PAPER_SIGMA)
+                     for i in range(4))
+    inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
+    out = []
+    for i in range(4):
+        wb = cfg.omega_b_thrust_rad_s if i == 0 else cfg.omega_b_torque_rad_s
+        out.append(ChannelGains(2.0 * wb, 2.0 * wb * wb, inertia[i] * wb ** 3, cfg.sigma_gamma_per_s))
+    return tuple(out)
+
+
+def detection_gains(cfg: DetectionConfig) -> tuple[tuple[float, float], ...]:
+    """(k1, k2) per channel: K = [2θ, θ²] from eqs. 13–14 with θP (or the printed K)."""
+    if cfg.form == "paper":
+        return tuple((PAPER_K1, PAPER_K2[i]) for i in range(4))
+    th, tq = cfg.theta_per_s, cfg.theta_torque_per_s
+    return ((2.0 * th, th * th),) + ((2.0 * tq, tq * tq),) * 3
+
+
+# ----------------------------------------------------------------------------- discretization
+def foh_matrices(a: np.ndarray, b: np.ndarray, h: float) -> tuple[Mat, Mat, Mat]:
+    """Exact discretization of x' = A x + B w for w linear between two samples h apart.
+
+    Returns (Φ, G0, G1) with x₁ = Φ x₀ + G0 w₀ + G1 w₁ (van Loan: one block exponential).
+    """
+    n, m = b.shape
+    blk = np.zeros((n + 2 * m, n + 2 * m))
+    blk[:n, :n] = a * h
+    blk[:n, n:n + m] = b * h
+    blk[n:n + m, n + m:] = np.eye(m)
+    e = expm(blk)
+    phi = e[:n, :n]
+    g_zoh = e[:n, n:n + m]
+    g_ramp = e[:n, n + m:]
+
+    def tup(x: np.ndarray) -> Mat:
+        return tuple(tuple(float(v) for v in row) for row in x)
+
+    return tup(phi), tup(g_zoh - g_ramp), tup(g_ramp)
+
+
+class _DiscreteChannel:
+    """A linear channel x' = A x + B w with w = (y, a, c), cached per interval (µs)."""
+
+    __slots__ = ("_a", "_b", "_cache")
+
+    def __init__(self, a: np.ndarray, b: np.ndarray) -> None:
+        self._a = a
+        self._b = b
+        self._cache: dict[int, tuple[Mat, Mat, Mat]] = {}
+
+    def matrices(self, dt_s: float) -> tuple[Mat, Mat, Mat]:
+        key = int(round(dt_s * 1e6))
+        m = self._cache.get(key)
+        if m is None:
+            if len(self._cache) > 256:  # jittery clocks: bound the memory, rebuild as needed
+                self._cache.clear()
+            m = foh_matrices(self._a, self._b, key * 1e-6)
+            self._cache[key] = m
+        return m
+
+
+def _estimator_channel(g: ChannelGains, inertia: float) -> _DiscreteChannel:
+    a = np.array([[-g.k1_per_s, 1.0, 0.0], [-g.k2_per_s2, 0.0, 1.0 / inertia], [-g.gamma_g, 0.0,
+                                                                                   -g.sigma_gamma_per_s]])
+    b = np.array([[g.k1_per_s, 0.0, 1.0], [g.k2_per_s2, 1.0, 0.0], [g.gamma_g, 0.0, 0.0]])
+    return _DiscreteChannel(a, b)
+
+
+def _two_state_channel(k1: float, k2: float) -> _DiscreteChannel:
+    a = np.array([[-k1, 1.0], [-k2, 0.0]])
+    b = np.array([[k1, 0.0, 1.0], [k2, 1.0, 0.0]])
+    return _DiscreteChannel(a, b)
+
+
+def _step3(m: tuple[Mat, Mat, Mat], x: list[float], w0: tuple[float, float, float],
+           w1: tuple[float, float, float]) -> None:
+    phi, g0, g1 = m
+    x0, x1, x2 = x
+    a0, a1, a2 = w0
+    b0, b1, b2 = w1
+    for i in range(3):
+        p, q, r = phi[i], g0[i], g1[i]
+        x[i] = (p[0] * x0 + p[1] * x1 + p[2] * x2 + q[0] * a0 + q[1] * a1 + q[2] * a2
+                + r[0] * b0 + r[1] * b1 + r[2] * b2)
+
+
+def _step2(m: tuple[Mat, Mat, Mat], x0: float, x1: float, w0: tuple[float, float, float],
+           w1: tuple[float, float, float]) -> tuple[float, float]:
+    phi, g0, g1 = m
+    a0, a1, a2 = w0
+    b0, b1, b2 = w1
+    p, q, r = phi[0], g0[0], g1[0]
+    n0 = p[0] * x0 + p[1] * x1 + q[0] * a0 + q[1] * a1 + q[2] * a2 + r[0] * b0 + r[1] * b1 + r[2] * b2
+    p, q, r = phi[1], g0[1], g1[1]
+    n1 = p[0] * x0 + p[1] * x1 + q[0] * a0 + q[1] * a1 + q[2] * a2 + r[0] * b0 + r[1] * b1 + r[2] * b2
+    return n0, n1
+
+
+# ----------------------------------------------------------------------------- model inputs
+@dataclass(frozen=True, slots=True)
+class ModelInputs:
+    """What both observers need from one sample, computed once.
+
+    ``y`` = (x, y, z, φ, θ, ψ_unwrapped); ``acc`` = known accelerations (3 translational m/s²,
+    3 angular rad/s²) without the fault; ``kin`` = Euler-rate minus body-rate terms (rad/s);
+    ``b3`` = body z axis in the world; ``u`` = U after the motor lag.
+    """
+
+    t_s: float
+    y: tuple[float, float, float, float, float, float]
+    vel: tuple[float, float, float]
+    rates: tuple[float, float, float]
+    acc: tuple[float, float, float, float, float, float]
+    kin: tuple[float, float, float]
+    b3: tuple[float, float, float]
+    u: Vec4
+    omega_sq_eff: tuple[float, ...]
+
+
+class _Model:
+    """Motor lag, yaw unwrapping and h(x, u) with measured attitude (eq. 9, plus eq. 1's torques)."""
+
+    def __init__(self, profile: VehicleProfile, mixer: Mixer, cfg: ObserverConfig) -> None:
+        self.mass = profile.mass_kg
+        self.g = profile.gravity_m_s2
+        self.j = tuple(profile.inertia_kg_m2)
+        self.jr = profile.rotor_inertia_kg_m2 if cfg.gyroscopic else 0.0
+        self.kv = tuple(profile.linear_drag_n_s_m)
+        self.kw = tuple(profile.angular_drag_n_m_s)
+        self.tau = profile.motor_time_constant_s if cfg.motor_lag else 0.0
+        self.spins = tuple(float(r.spin) for r in profile.rotors_by_number)
+        self.mixer = mixer
+        self.w_f: list[float] = []
+        self.w_cmd_prev: tuple[float, ...] = ()
+        self.psi_prev = 0.0
+        self.psi_unwrapped = 0.0
+
+    def reset(self, s: Sample) -> None:
+        # The motors are assumed settled on the first command seen (no better knowledge).
+        self.w_f = list(s.omega_sq_cmd_rad2_s2)
+        self.w_cmd_prev = s.omega_sq_cmd_rad2_s2
+        self.psi_prev = s.euler_rad[2]
+        self.psi_unwrapped = s.euler_rad[2]
+
+    def inputs(self, s: Sample, dt_s: float) -> ModelInputs:
+        w_f = self.w_f
+        if dt_s > 0.0:
+            # Exact ZOH update of the first-order motor lag: the previous command was held.
+            k = math.exp(-dt_s / self.tau) if self.tau > 0.0 else 0.0
+            prev = self.w_cmd_prev
+            for i in range(len(w_f)):
+                w_f[i] = prev[i] + (w_f[i] - prev[i]) * k
+        self.w_cmd_prev = s.omega_sq_cmd_rad2_s2
+        return self._evaluate(s, tuple(w_f))
+
+    def _evaluate(self, s: Sample, w_eff: tuple[float, ...]) -> ModelInputs:
+        u = self.mixer.forward(w_eff)
+        phi, theta, psi = s.euler_rad
+        d = psi - self.psi_prev
+        if d > math.pi:
+            d -= 2.0 * math.pi
+        elif d < -math.pi:
+            d += 2.0 * math.pi
+        self.psi_prev = psi
+        self.psi_unwrapped += d
+        cf, sf = math.cos(phi), math.sin(phi)
+        ct, st = math.cos(theta), math.sin(theta)
+        cp, sp = math.cos(psi), math.sin(psi)
+        b3 = (cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct)
+        m = self.mass
+        vx, vy, vz = s.velocity_m_s
+        kv = self.kv
+        ut = u[0] / m
+        ax = b3[0] * ut - kv[0] * vx / m
+        ay = b3[1] * ut - kv[1] * vy / m
+        az = b3[2] * ut - self.g - kv[2] * vz / m
+        p, q, r = s.rates_rad_s
+        jx, jy, jz = self.j
+        kw = self.kw
+        if self.jr != 0.0:
+            om = 0.0
+            for sp_i, w in zip(self.spins, w_eff, strict=True):
+                om += sp_i * math.sqrt(w) if w > 0.0 else 0.0
+            hr = self.jr * om  # rotor angular momentum along body +z
+        else:
+            hr = 0.0
+        # J ω̇ = τ − ω×Jω − ω×(0,0,h_r) − k_ω ω
+        alx = (u[1] + (jy - jz) * q * r - q * hr - kw[0] * p) / jx
+        aly = (u[2] + (jz - jx) * r * p + p * hr - kw[1] * q) / jy
+        alz = (u[3] + (jx - jy) * p * q - kw[2] * r) / jz
+        # ZYX Euler kinematics minus the body rate of the same axis (exact split, no hover
+        # approximation): angle' = rate + kin.
+        tt = st / ct
+        kin = (sf * tt * q + cf * tt * r, (cf - 1.0) * q - sf * r, (sf * q + cf * r) / ct - r)
+        y = (s.position_m[0], s.position_m[1], s.position_m[2], phi, theta, self.psi_unwrapped)
+        return ModelInputs(s.t_s, y, s.velocity_m_s, s.rates_rad_s, (ax, ay, az, alx, aly, alz),
+                           kin, b3, u, w_eff)
+
+
+# ----------------------------------------------------------------------------- estimator
+class AdaptiveThauObserver:
+    """Estimation (eqs. 16, 20, redesigned gains): f̂ = (f_T N, f_φ N m, f_θ N m, f_ψ N m).
+
+    Thrust: 3-D position/velocity in the world frame with f̂_T along the body z axis; over one
+    interval the component along b3 is the 3-state Butterworth channel and the perpendicular
+    components the 2-state (k1, k2) observer, both exact. Torques: (angle, body rate, f̂) per
+    axis.
+    """
+
+    def __init__(self, profile: VehicleProfile, cfg: ObserverConfig) -> None:
+        self.gains = estimator_gains(profile, cfg)
+        inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
+        self._ch = [_estimator_channel(g, inertia[i]) for i, g in enumerate(self.gains)]
+        g0 = self.gains[0]
+        self._perp = _two_state_channel(g0.k1_per_s, g0.k2_per_s2)
+        self.pos = [0.0, 0.0, 0.0]
+        self.vel = [0.0, 0.0, 0.0]
+        self.rot = [[0.0, 0.0, 0.0] for _ in range(3)]  # (angle, rate, f̂) per torque axis
+        self.f_thrust = 0.0
+        self._prev: ModelInputs | None = None
+
+    @property
+    def f_hat(self) -> Vec4:
+        r = self.rot
+        return (self.f_thrust, r[0][2], r[1][2], r[2][2])
+
+    def reset(self, mi: ModelInputs, keep_estimate: bool = False) -> None:
+        """States from the measurement; f̂ to zero unless ``keep_estimate``."""
+        self.pos = [mi.y[0], mi.y[1], mi.y[2]]
+        self.vel = list(mi.vel)
+        for i in range(3):
+            f = self.rot[i][2] if keep_estimate else 0.0
+            self.rot[i] = [mi.y[3 + i], mi.rates[i], f]
+        if not keep_estimate:
+            self.f_thrust = 0.0
+        self._prev = mi
+
+    def update(self, mi: ModelInputs, dt_s: float) -> Vec4:
+        prev = self._prev
+        if prev is None:
+            self.reset(mi)
+            return self.f_hat
+        b0, b1, b2 = mi.b3
+        pos, vel = self.pos, self.vel
+        # The b3 component (taken before the step) is propagated by the 3-state channel that
+        # carries f̂_T; all three axes by the 2-state channel, whose b3 part is then replaced.
+        x = [b0 * pos[0] + b1 * pos[1] + b2 * pos[2], b0 * vel[0] + b1 * vel[1] + b2 * vel[2], self.f_thrust]
+        mp = self._perp.matrices(dt_s)
+        for i in range(3):
+            pos[i], vel[i] = _step2(mp, pos[i], vel[i], (prev.y[i], prev.acc[i], 0.0),
+                                    (mi.y[i], mi.acc[i], 0.0))
+        w0 = (b0 * prev.y[0] + b1 * prev.y[1] + b2 * prev.y[2],
+              b0 * prev.acc[0] + b1 * prev.acc[1] + b2 * prev.acc[2], 0.0)
+        w1 = (b0 * mi.y[0] + b1 * mi.y[1] + b2 * mi.y[2],
+              b0 * mi.acc[0] + b1 * mi.acc[1] + b2 * mi.acc[2], 0.0)
+        _step3(self._ch[0].matrices(dt_s), x, w0, w1)
+        dp = x[0] - (b0 * pos[0] + b1 * pos[1] + b2 * pos[2])
+        dv = x[1] - (b0 * vel[0] + b1 * vel[1] + b2 * vel[2])
+        pos[0] += b0 * dp
+        pos[1] += b1 * dp
+        pos[2] += b2 * dp
+        vel[0] += b0 * dv
+        vel[1] += b1 * dv
+        vel[2] += b2 * dv
+        self.f_thrust = x[2]
+        for i in range(3):
+            _step3(self._ch[i + 1].matrices(dt_s), self.rot[i],
+                   (prev.y[3 + i], prev.acc[3 + i], prev.kin[i]), (mi.y[3 + i], mi.acc[3 + i], mi.kin[i]))
+        self._prev = mi
+        return self.f_hat
+
+
+# ----------------------------------------------------------------------------- detection
+class ThauObserver:
+    """Detection observer (eqs. 12–15) without fault input: residuals (m along b3, rad φ θ ψ)."""
+
+    def __init__(self, cfg: DetectionConfig) -> None:
+        gains = detection_gains(cfg)
+        self._ch = [_two_state_channel(k1, k2) for k1, k2 in gains]
+        self.x = [[0.0, 0.0] for _ in range(6)]  # (output, rate) for x, y, z, φ, θ, ψ
+        self._prev: ModelInputs | None = None
+
+    def reset(self, mi: ModelInputs) -> None:
+        rates = mi.vel + mi.rates
+        self.x = [[mi.y[i], rates[i]] for i in range(6)]
+        self._prev = mi
+
+    def update(self, mi: ModelInputs, dt_s: float) -> Vec4:
+        prev = self._prev
+        if prev is None:
+            self.reset(mi)
+            return (0.0, 0.0, 0.0, 0.0)
+        mt = self._ch[0].matrices(dt_s)
+        x = self.x
+        for i in range(6):
+            m = mt if i < 3 else self._ch[i - 2].matrices(dt_s)
+            c0 = prev.kin[i - 3] if i >= 3 else 0.0
+            c1 = mi.kin[i - 3] if i >= 3 else 0.0
+            xi = x[i]
+            xi[0], xi[1] = _step2(m, xi[0], xi[1], (prev.y[i], prev.acc[i], c0), (mi.y[i], mi.acc[i], c1))
+        self._prev = mi
+        b0, b1, b2 = mi.b3
+        y = mi.y
+        r_t = b0 * (y[0] - x[0][0]) + b1 * (y[1] - x[1][0]) + b2 * (y[2] - x[2][0])
+        return (r_t, y[3] - x[3][0], y[4] - x[4][0], y[5] - x[5][0])
+
+
+class ResidualEvaluator:
+    """Threshold + confirmation time per channel, with an online noise-scaled threshold."""
+
+    def __init__(self, cfg: DetectionConfig) -> None:
+        self.cfg = cfg
+        self.floors = (cfg.floor_thrust_m, cfg.floor_torque_rad, cfg.floor_torque_rad, cfg.floor_torque_rad)
+        self.reset(0.0)
+
+    def reset(self, t_s: float) -> None:
+        self.filtered = [0.0] * 4
+        self.raw_prev: list[float] | None = None
+        self.diff_var = [0.0] * 4  # EWMA of (Δr)²/2 ≈ σ² of white noise
+        self.above_since: list[float | None] = [None] * 4
+        self.below_since: list[float | None] = [None] * 4
+        self.detected = [False] * 4
+        self.thresholds = list(self.floors)
+        self.t0 = t_s
+
+    def update(self, t_s: float, dt_s: float, r: Vec4) -> tuple[str, ...]:
+        """Feed residuals; return the channels newly detected at this sample."""
+        cfg = self.cfg
+        a = 1.0 - math.exp(-dt_s / cfg.residual_filter_s)
+        an = 1.0 - math.exp(-dt_s / cfg.noise_time_constant_s)
+        # Variance of white noise (std σ, per sample) after the first-order filter: σ² a/(2−a).
+        shrink = math.sqrt(a / (2.0 - a))
+        warm = t_s - self.t0 < cfg.warmup_s
+        new: list[str] = []
+        rp = self.raw_prev
+        for i in range(4):
+            f = self.filtered[i] + a * (r[i] - self.filtered[i])
+            self.filtered[i] = f
+            if rp is not None and cfg.adaptive and not self.detected[i]:
+                d = r[i] - rp[i]
+                self.diff_var[i] += an * (0.5 * d * d - self.diff_var[i])
+            thr = self.floors[i]
+            if cfg.adaptive:
+                thr = max(thr, cfg.k_sigma * math.sqrt(self.diff_var[i]) * shrink)
+            self.thresholds[i] = thr
+            if warm:
+                continue
+            if abs(f) > thr:
+                self.below_since[i] = None
+                if self.above_since[i] is None:
+                    self.above_since[i] = t_s
+                since = self.above_since[i]
+                if not self.detected[i] and since is not None and t_s - since >= cfg.confirm_s:
+                    self.detected[i] = True
+                    new.append(CHANNELS[i])
+            else:
+                self.above_since[i] = None
+                if self.detected[i]:
+                    if self.below_since[i] is None:
+                        self.below_since[i] = t_s
+                    since = self.below_since[i]
+                    if since is not None and t_s - since >= cfg.release_s:
+                        self.detected[i] = False
+        self.raw_prev = [r[0], r[1], r[2], r[3]]
+        return tuple(new)
+
+
+# ----------------------------------------------------------------------------- isolation
+class SlidingMax:
+    """Maximum of a signal over the last ``window_s`` (monotonic deque, O(1) amortized)."""
+
+    __slots__ = ("window_s", "_q")
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self._q: deque[tuple[float, float]] = deque()
+
+    def reset(self) -> None:
+        self._q.clear()
+
+    def push(self, t_s: float, value: float) -> float:
+        q = self._q
+        while q and q[-1][1] <= value:
+            q.pop()
+        q.append((t_s, value))
+        limit = t_s - self.window_s
+        while q[0][0] < limit:
+            q.popleft()
+        return q[0][1]
+
+    @property
+    def value(self) -> float:
+        return self._q[0][1] if self._q else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Isolation:
+    """The rotor judged faulty: number (1-based), envelope of its ω² offset [rad²/s²]."""
+
+    rotor: int
+    magnitude: float
+    unit: str = "rad2/s2"
+
+
+class RotorIsolator:
+    """Per-rotor ω² offsets via ``Mixer.inverse_unclipped(f̂)``; decides which rotor."""
+
+    def __init__(self, cfg: IsolationConfig, n_rotors: int) -> None:
+        self.cfg = cfg
+        self.env = [SlidingMax(cfg.window_s) for _ in range(n_rotors)]
+        self.current: Isolation | None = None
+
+    def reset(self) -> None:
+        for e in self.env:
+            e.reset()
+        self.current = None
+
+    def update(self, t_s: float, offsets: tuple[float, ...], armed: bool) -> tuple[Isolation | None, bool]:
+        """Return (isolation, changed). ``armed`` gates a new decision (a fault was detected)."""
+        vals = [e.push(t_s, abs(o)) for e, o in zip(self.env, offsets, strict=True)]
+        best = max(range(len(vals)), key=vals.__getitem__)
+        top = vals[best]
+        second = max((v for i, v in enumerate(vals) if i != best), default=0.0)
+        iso: Isolation | None = None
+        if top >= self.cfg.min_magnitude_rad2_s2 and top >= self.cfg.dominance_ratio * second:
+            iso = Isolation(best + 1, top)
+        prev = self.current
+        if iso is None or not armed:
+            # Keep an existing isolation while the rotor still dominates; never start one unarmed.
+            if iso is not None and prev is not None and prev.rotor == iso.rotor:
+                self.current = iso
+                return iso, False
+            if iso is None:
+                self.current = None
+                return None, prev is not None
+            return prev, False
+        self.current = iso
+        return iso, prev is None or prev.rotor != iso.rotor
+
+
+# ----------------------------------------------------------------------------- the bank
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """Everything the observers say about one sample (units: N, N m, rad²/s², m, rad)."""
+
+    t_boot_ms: int
+    f_hat: Vec4
+    rotor_omega_sq_offset: tuple[float, ...]
+    effectiveness: tuple[float, ...]
+    residuals: Vec4  # detection residual: thrust m (along body z), roll/pitch/yaw rad
+    thresholds: Vec4
+    detected: tuple[bool, bool, bool, bool]
+    new_detections: tuple[str, ...]
+    isolation: Isolation | None
+    isolation_changed: bool
+    frozen: bool
+    u_model: Vec4  # U after the motor lag (what the observers believe the healthy rotors give)
+    omega_sq_model: tuple[float, ...]
+
+    @property
+    def any_detected(self) -> bool:
+        return any(self.detected)
+
+
+class ObserverBank:
+    """Detection + estimation + isolation for one vehicle; the thing the link feeds.
+
+    ``step(sample, freeze=False)`` once per sample in time order. The estimator and detector
+    freeze (states held, nothing integrated) on ground contact (``sample.on_ground``: the ground
+    reaction is not a fault) or when ``freeze`` is set (link lost); the first sample after a
+    freeze or a gap longer than ``max_gap_s`` re-initialises position/rate states from the
+    measurement while f̂ is kept. ``reset()`` forgets everything (f̂ = 0).
+    """
+
+    def __init__(
+        self,
+        profile: VehicleProfile,
+        observer: ObserverConfig | None = None,
+        detection: DetectionConfig | None = None,
+        isolation: IsolationConfig | None = None,
+    ) -> None:
+        self.profile = profile
+        self.cfg = observer or ObserverConfig()
+        self.det_cfg = detection or DetectionConfig()
+        self.iso_cfg = isolation or IsolationConfig()
+        self.mixer = Mixer(profile)
+        self._model = _Model(profile, self.mixer, self.cfg)
+        self.estimator = AdaptiveThauObserver(profile, self.cfg)
+        self.detector = ThauObserver(self.det_cfg)
+        self.evaluator = ResidualEvaluator(self.det_cfg)
+        self.isolator = RotorIsolator(self.iso_cfg, profile.n_rotors)
+        self._eff_min_w = self.cfg.effectiveness_min_cmd_frac_hover * profile.hover_omega_sq_rad2_s2
+        self.dropped = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all state; the next sample initialises the observers with f̂ = 0."""
+        self._t_prev: float | None = None
+        self._need_init = True
+        self._keep = False
+        self.estimator.f_thrust = 0.0
+        for r in self.estimator.rot:
+            r[2] = 0.0
+        self.isolator.reset()
+        self._last: Estimate | None = None
+
+    def reinitialise(self) -> None:
+        """Re-initialise states from the next sample, keeping f̂ (after a link loss)."""
+        self._need_init = True
+        self._keep = True
+
+    def step(self, s: Sample, freeze: bool = False) -> Estimate:
+        t = s.t_s
+        if self._t_prev is not None and t <= self._t_prev:
+            # The link drops these; if one slips through, count it and change nothing.
+            self.dropped += 1
+            if self._last is None:
+                raise SampleOrderError(f"sample at {t} s not after {self._t_prev} s")
+            return self._last
+        frozen = freeze or bool(s.on_ground)
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        self._t_prev = t
+        if frozen:
+            self._need_init = True
+            self._keep = True
+            self._model.reset(s)
+            return self._emit(s, self._model._evaluate(s, tuple(self._model.w_f)), (0.0,) * 4, (), True)
+        if self._need_init or dt > self.cfg.max_gap_s:
+            self._model.reset(s)
+            mi = self._model._evaluate(s, tuple(self._model.w_f))
+            self.estimator.reset(mi, keep_estimate=self._keep)
+            self.detector.reset(mi)
+            self.evaluator.reset(t)
+            self._need_init = False
+            self._keep = False
+            return self._emit(s, mi, (0.0,) * 4, (), False)
+        mi = self._model.inputs(s, dt)
+        self.estimator.update(mi, dt)
+        r = self.detector.update(mi, dt)
+        new = self.evaluator.update(t, dt, r)
+        return self._emit(s, mi, r, new, False)
+
+    def _emit(self, s: Sample, mi: ModelInputs, r: Vec4, new: tuple[str, ...], frozen: bool) -> Estimate:
+        f = self.estimator.f_hat
+        off = self.mixer.inverse_unclipped(f)
+        w = mi.omega_sq_eff
+        lo = self._eff_min_w
+        eff = tuple(
+            min(1.0, max(MIN_EFFECTIVENESS, (w[i] + off[i]) / w[i])) if w[i] > lo else 1.0
+            for i in range(len(off))
+        )
+        det = self.evaluator.detected
+        detected = (det[0], det[1], det[2], det[3])
+        if frozen:
+            iso, changed = self.isolator.current, False
+        else:
+            iso, changed = self.isolator.update(mi.t_s, off, any(detected))
+        th = self.evaluator.thresholds
+        e = Estimate(s.t_boot_ms, f, off, eff, r, (th[0], th[1], th[2], th[3]), detected, new, iso,
+                     changed, frozen, mi.u, w)
+        self._last = e
+        return e
+
+
+class NoFaultObserver:
+    """Null observer: always healthy. A new estimator starts from a working stub."""
+
+    def __init__(self, profile: VehicleProfile) -> None:
+        self.n = profile.n_rotors
+        self.mixer = Mixer(profile)
+
+    def reset(self) -> None:
+        pass
+
+    def reinitialise(self) -> None:
+        pass
+
+    def step(self, s: Sample, freeze: bool = False) -> Estimate:
+        z4 = (0.0, 0.0, 0.0, 0.0)
+        return Estimate(s.t_boot_ms, z4, (0.0,) * self.n, (1.0,) * self.n, z4, z4,
+                        (False, False, False, False), (), None, False, freeze or bool(s.on_ground),
+                        s.u_cmd, s.omega_sq_cmd_rad2_s2)

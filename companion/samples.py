@@ -1,0 +1,97 @@
+"""Typed samples: what the link yields and the observers, classifier and supervisor consume.
+
+Owns: the :class:`Sample` dataclass (one telemetry frame of the vehicle on the autopilot's clock,
+model frames NWU/FLU) and :class:`CommandAck`. Must not touch: pymavlink, sockets, clocks, frame
+conversion (the link converts NED/FRD → NWU/FLU with :mod:`companion.frames` before building a
+sample), or any estimation.
+
+The commanded rotor ω² are what the autopilot sent to its ESCs (actuator outputs through the
+profile's PWM map), i.e. before any fault; ``u_cmd`` is ``Mixer.forward`` of them: the U that
+healthy rotors would produce once the motors have caught up. The observers apply the motors'
+first-order lag themselves, so ``u_cmd`` here is deliberately the unfiltered command.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from companion.mixer import Mixer
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One frame of measured outputs and commanded inputs, model frames (NWU world, FLU body).
+
+    ``on_ground`` / ``armed`` are ``None`` when the link does not know (no EXTENDED_SYS_STATE /
+    HEARTBEAT yet); the observers then treat the vehicle as airborne.
+    """
+
+    t_boot_ms: int
+    position_m: Vec3
+    velocity_m_s: Vec3
+    euler_rad: Vec3  # (phi, theta, psi), ZYX, model frame
+    rates_rad_s: Vec3  # (p, q, r), body FLU
+    omega_sq_cmd_rad2_s2: tuple[float, ...]  # by motor number (index 0 = motor 1)
+    u_cmd: Vec4  # Mixer.forward(omega_sq_cmd): (U_T N, U_phi N m, U_theta N m, U_psi N m)
+    on_ground: bool | None = None
+    armed: bool | None = None
+    #: Finer timestamp (MAVLink time_usec) when the link has one; t_s prefers it.
+    t_us: int | None = None
+
+    @property
+    def t_s(self) -> float:
+        if self.t_us is not None:
+            return self.t_us * 1e-6
+        return self.t_boot_ms * 1e-3
+
+    def is_finite(self) -> bool:
+        """True when every float field is finite (the link drops and counts the others)."""
+        for group in (self.position_m, self.velocity_m_s, self.euler_rad, self.rates_rad_s,
+                      self.omega_sq_cmd_rad2_s2, self.u_cmd):
+            for v in group:
+                if not math.isfinite(v):
+                    return False
+        return True
+
+    @classmethod
+    def from_outputs(
+        cls,
+        t_boot_ms: int,
+        position_m: Vec3,
+        velocity_m_s: Vec3,
+        euler_rad: Vec3,
+        rates_rad_s: Vec3,
+        omega_sq_cmd_rad2_s2: tuple[float, ...],
+        mixer: Mixer,
+        on_ground: bool | None = None,
+        armed: bool | None = None,
+        t_us: int | None = None,
+    ) -> Sample:
+        """Build a sample, deriving ``u_cmd`` through ``mixer.forward`` (healthy rotors)."""
+        w = tuple(float(x) for x in omega_sq_cmd_rad2_s2)
+        return cls(t_boot_ms, position_m, velocity_m_s, euler_rad, rates_rad_s, w,
+                   mixer.forward(w), on_ground, armed, t_us)
+
+
+class AckResult(Enum):
+    """Outcome of a command as the adapter reports it (after its own retries)."""
+
+    ACCEPTED = "accepted"
+    REJECTED = "rejected"
+    TIMEOUT = "timeout"
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    """The adapter's answer to a supervisor command, matched by ``command_id``."""
+
+    command_id: int
+    result: AckResult
+    t_boot_ms: int = 0

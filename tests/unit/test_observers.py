@@ -1,0 +1,255 @@
+"""Observers against a small exact plant (tests/unit/_ftc_plant.py), noise-free and noisy."""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+from _ftc_plant import Plant, PlantRun, rotor_sine, thrust_sine
+
+from companion.observers import (
+    DetectionConfig,
+    Estimate,
+    NoFaultObserver,
+    ObserverBank,
+    ObserverConfig,
+    detection_gains,
+    estimator_gains,
+    foh_matrices,
+)
+from companion.samples import Sample
+from companion.vehicle import load_profile
+
+PROFILE = load_profile("pelican")
+T_ON = 75.0
+
+Row = tuple[float, tuple[float, float, float, float], Estimate]
+
+
+DEFAULT = ObserverConfig()
+
+
+def _run(fault_key: str, ocfg: ObserverConfig = DEFAULT, **run: float) -> list[Row]:
+    return list(_run_cached(fault_key, ocfg, tuple(sorted(run.items()))))
+
+
+@cache
+def _run_cached(fault_key: str, ocfg: ObserverConfig, run: tuple[tuple[str, float], ...]) -> tuple[Row, ...]:
+    kind, arg = fault_key.split(":")
+    if kind == "thrust":
+        fault = thrust_sine(2.0, float(arg))
+    elif kind == "rotor":
+        fault = rotor_sine(2, 2000.0, 4 * math.pi / 50)
+    else:
+        fault = thrust_sine(0.0, 1.0)
+    bank = ObserverBank(PROFILE, ocfg)
+    cfg = PlantRun(**dict(run))  # type: ignore[arg-type]
+    return tuple((s.t_s, tf, bank.step(s)) for s, tf in Plant(PROFILE, fault).run(cfg))
+
+
+def _rmse(rows: list[Row], ch: int = 0, t_from: float = T_ON + 2.0) -> float:
+    e = [(est.f_hat[ch] - tf[ch]) ** 2 for t, tf, est in rows if t >= t_from]
+    return math.sqrt(sum(e) / len(e))
+
+
+def _detection_delay(rows: list[Row]) -> float:
+    times = [t for t, _, est in rows if est.new_detections]
+    assert times, "no detection"
+    assert times[0] >= T_ON, f"false detection at {times[0]}"
+    return times[0] - T_ON
+
+
+def _lag_s(rows: list[Row], t_from: float = T_ON + 2.0) -> float:
+    t = [r[0] for r in rows if r[0] >= t_from]
+    f = np.array([r[1][0] for r in rows if r[0] >= t_from])
+    g = np.array([r[2].f_hat[0] for r in rows if r[0] >= t_from])
+    dt = t[1] - t[0]
+    errs = [float(np.mean((g[k:] - f[: len(f) - k]) ** 2)) for k in range(80)]
+    return int(np.argmin(errs)) * dt
+
+
+# ------------------------------------------------------------------ design facts
+def test_foh_discretization_is_exact_for_a_ramp_input() -> None:
+    # x'' = w with w a ramp: x(h) = x0 + v0 h + w0 h²/2 + (w1 - w0) h²/6.
+    a = np.array([[0.0, 1.0], [0.0, 0.0]])
+    b = np.array([[0.0], [1.0]])
+    phi, g0, g1 = foh_matrices(a, b, 0.1)
+    x0, v0, w0, w1 = 1.0, 2.0, 3.0, 5.0
+    x1 = phi[0][0] * x0 + phi[0][1] * v0 + g0[0][0] * w0 + g1[0][0] * w1
+    assert x1 == pytest.approx(x0 + v0 * 0.1 + w0 * 0.005 + (w1 - w0) * 0.01 / 6, rel=1e-12)
+
+
+def test_detection_gain_is_2theta_theta_squared_and_residual_per_newton() -> None:
+    cfg = DetectionConfig(theta_per_s=0.55)
+    k1, k2 = detection_gains(cfg)[0]
+    assert (k1, k2) == pytest.approx((1.1, 0.3025))
+    # Steady residual of the low-gain observer for a constant 1 N fault: f/(m k2) ≈ 3.3 m.
+    assert 1.0 / (PROFILE.mass_kg * k2) == pytest.approx(3.3, rel=0.01)
+
+
+def test_estimator_error_dynamics_are_butterworth() -> None:
+    wb = 10.0
+    g = estimator_gains(PROFILE, ObserverConfig(omega_b_thrust_rad_s=wb))[0]
+    a = np.array([[-g.k1_per_s, 1, 0], [-g.k2_per_s2, 0, 1 / PROFILE.mass_kg], [-g.gamma_g, 0, 0]])
+    poles = sorted(np.linalg.eigvals(a), key=lambda z: z.imag)
+    expected = sorted(np.roots([1, 2 * wb, 2 * wb**2, wb**3]), key=lambda z: z.imag)
+    assert np.allclose(poles, expected)
+
+
+# ------------------------------------------------------------------ scenario 1, noise-free
+def test_scenario1_slow_sine_rmse_and_detection() -> None:
+    rows = _run("thrust:50", t_end_s=110.0)
+    assert _rmse(rows) <= 0.05
+    assert _detection_delay(rows) <= 1.3
+    assert max(abs(est.f_hat[0]) for t, _, est in rows if t < T_ON) < 1e-3
+
+
+def test_scenario1_fast_sine_rmse_lag_and_detection() -> None:
+    rows = _run("thrust:5", t_end_s=90.0)
+    assert _rmse(rows) <= 0.4
+    assert _lag_s(rows) <= 0.25
+    assert _detection_delay(rows) <= 0.6
+
+
+def test_scenario1_while_flying_a_circle() -> None:
+    # Attitude excitation: the thrust direction rotates, the torque channels must stay quiet.
+    rows = _run("thrust:50", t_start_s=60.0, t_end_s=100.0, circle_radius_m=5.0)
+    assert _rmse(rows) <= 0.05
+    assert _detection_delay(rows) <= 1.3
+    assert max(max(abs(v) for v in est.f_hat[1:]) for _, _, est in rows) < 1e-3
+
+
+def test_paper_printed_gamma_sigma_make_the_estimate_vanish() -> None:
+    rows = _run("thrust:50", ObserverConfig(form="paper"), t_end_s=100.0)
+    peak_true = max(abs(tf[0]) for _, tf, _ in rows)
+    peak_est = max(abs(est.f_hat[0]) for _, _, est in rows)
+    assert peak_true > 1.5
+    assert peak_est < 1e-5  # ~8e-8 per N of fault: the printed form estimates nothing
+
+
+def test_motor_lag_removes_a_phantom_fault() -> None:
+    # A brisk 3 s circle, no fault: without the lag model the commands lead the body by 20 ms.
+    run = {"t_start_s": 60.0, "t_end_s": 70.0, "circle_radius_m": 2.0, "circle_period_s": 3.0}
+    with_lag = _run("none:0", **run)
+    without = _run("none:0", ObserverConfig(motor_lag=False), **run)
+    peak = [[max(abs(est.f_hat[i]) for t, _, est in r if t > 61.0) for i in range(4)]
+            for r in (with_lag, without)]
+    assert all(peak[0][i] < 0.25 * peak[1][i] for i in range(4))
+    assert peak[0][0] < 0.01
+    assert not any(est.any_detected for _, _, est in with_lag)
+
+
+# ------------------------------------------------------------------ noise (§5.1.3)
+def test_altitude_noise_rmse_with_low_bandwidth() -> None:
+    rows = _run("thrust:50", ObserverConfig(omega_b_thrust_rad_s=3.0), t_end_s=120.0, z_noise_power=1e-4)
+    assert _rmse(rows) <= 0.2
+
+
+def test_no_false_detection_over_300s_noisy_flight() -> None:
+    rows = _run("none:0", ObserverConfig(omega_b_thrust_rad_s=3.0), t_start_s=0.0, t_end_s=300.0,
+                z_noise_power=1e-4, physics_hz=125, control_hz=125, sample_hz=125)
+    assert not [t for t, _, est in rows if est.new_detections]
+    assert not any(est.any_detected for _, _, est in rows)
+
+
+# ------------------------------------------------------------------ scenario 2 / isolation
+def test_rotor2_offset_isolated_with_amplitude() -> None:
+    rows = _run("rotor:2", t_end_s=105.0)
+    late = [est for t, _, est in rows if t >= T_ON + 5.0]
+    amp = [max(abs(e.rotor_omega_sq_offset[i]) for e in late) for i in range(4)]
+    assert amp[1] == pytest.approx(2000.0, rel=0.05)
+    for i in (0, 2, 3):
+        assert amp[i] < 0.01 * amp[1]
+    iso = [e.isolation for e in late if e.isolation is not None]
+    assert iso and {i.rotor for i in iso} == {2}
+    assert late[-1].isolation is not None and late[-1].isolation.magnitude == pytest.approx(2000.0, rel=0.05)
+    assert [e.isolation for _, _, e in rows if e.isolation_changed][0] is not None
+
+
+def test_effectiveness_of_a_constant_rotor_loss() -> None:
+    bank = ObserverBank(PROFILE)
+    h = PROFILE.hover_omega_sq_rad2_s2
+    loss = -0.2 * h
+
+    def fault(t: float) -> tuple[tuple[float, float, float, float], tuple[float, ...]]:
+        return (0.0, 0.0, 0.0, 0.0), ((0.0, loss, 0.0, 0.0) if t >= 71.0 else (0.0, 0.0, 0.0, 0.0))
+
+    est = None
+    for s, _ in Plant(PROFILE, fault).run(PlantRun(t_end_s=76.0)):
+        est = bank.step(s)
+    assert est is not None
+    # At the operating point: the controller commands rotor 2 harder, so the effectiveness is
+    # (ω²_cmd + Δ)/ω²_cmd with the larger ω²_cmd (true: ω²_eff / ω²_healthy).
+    w2 = est.omega_sq_model[1]
+    assert est.effectiveness[1] == pytest.approx((w2 + loss) / w2, abs=0.005)
+    assert est.effectiveness[1] < 0.85
+    assert all(e == pytest.approx(1.0, abs=0.01) for i, e in enumerate(est.effectiveness) if i != 1)
+
+
+# ------------------------------------------------------------------ timing, freeze, reset
+def _hover_sample(t_ms: int, z: float = 10.0, vz: float = 0.0, on_ground: bool | None = None,
+                  w_scale: float = 1.0) -> Sample:
+    h = PROFILE.hover_omega_sq_rad2_s2 * w_scale
+    return Sample.from_outputs(t_ms, (0.0, 0.0, z), (0.0, 0.0, vz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                               (h, h, h, h), PROFILE.mixer(), on_ground=on_ground)
+
+
+def test_variable_sample_intervals() -> None:
+    # Drop samples pseudo-randomly (intervals 8–40 ms): the estimate stays as good.
+    import random
+
+    rng = random.Random(3)
+    bank = ObserverBank(PROFILE)
+    rows = []
+    for s, tf in Plant(PROFILE, thrust_sine(2.0, 50.0)).run(PlantRun(t_end_s=100.0, sample_hz=125)):
+        if rng.random() < 0.5 and s.t_boot_ms % 40:
+            continue
+        rows.append((s.t_s, tf, bank.step(s)))
+    assert _rmse(rows) <= 0.05
+
+
+def test_ground_contact_freezes_the_estimator() -> None:
+    bank = ObserverBank(PROFILE)
+    for k in range(50):
+        bank.step(_hover_sample(k * 10))
+    # Idle rotors on the ground: the model expects free fall; the ground holds it. Not a fault.
+    est = None
+    for k in range(50, 300):
+        est = bank.step(_hover_sample(k * 10, z=0.0, on_ground=True, w_scale=0.1))
+    assert est is not None and est.frozen and max(abs(v) for v in est.f_hat) < 1e-9
+    for k in range(300, 400):
+        est = bank.step(_hover_sample(k * 10))
+    assert est is not None and not est.frozen and max(abs(v) for v in est.f_hat) < 1e-9
+    assert not est.any_detected
+
+
+def test_freeze_on_request_and_gap_keep_the_estimate() -> None:
+    bank = ObserverBank(PROFILE)
+    # Sustained 1 N thrust deficit: commands ask 1 N more than what keeps the hover.
+    for k in range(300):
+        bank.step(_hover_sample(k * 10, w_scale=1.0 + 1.0 / PROFILE.weight_n))
+    f_before = bank.step(_hover_sample(3000, w_scale=1.0 + 1.0 / PROFILE.weight_n)).f_hat[0]
+    assert f_before == pytest.approx(-1.0, abs=0.01)
+    est = bank.step(_hover_sample(3010, z=50.0), freeze=True)
+    assert est.frozen and est.f_hat[0] == f_before
+    est = bank.step(_hover_sample(4000, w_scale=1.0 + 1.0 / PROFILE.weight_n))  # 1 s gap: re-init
+    assert est.f_hat[0] == f_before
+    bank.reset()
+    assert bank.step(_hover_sample(5000)).f_hat == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_out_of_order_sample_is_dropped_and_counted() -> None:
+    bank = ObserverBank(PROFILE)
+    bank.step(_hover_sample(100))
+    e1 = bank.step(_hover_sample(110))
+    assert bank.step(_hover_sample(105)) is e1
+    assert bank.step(_hover_sample(110)) is e1
+    assert bank.dropped == 2
+
+
+def test_null_observer() -> None:
+    est = NoFaultObserver(PROFILE).step(_hover_sample(0))
+    assert est.f_hat == (0.0, 0.0, 0.0, 0.0) and est.effectiveness == (1.0,) * 4
+    assert not est.any_detected and est.isolation is None
