@@ -1,0 +1,74 @@
+"""``python -m sitl``: command-line entry of the simulated autopilot.
+
+Owns: argument parsing and file output for the subcommands. ``run`` runs a scenario offline
+and writes the trace and plots; ``serve`` (the MAVLink endpoint) is added by ``sitl/serve.py``
+when that module exists, through its ``add_parser(subparsers)`` function.
+Must not touch: simulation logic (it calls :mod:`sitl.offline`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+from companion.config import ConfigError
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from sitl.offline import run
+    from sitl.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ConfigError as exc:
+        print(f"sitl run: bad scenario {args.scenario}: {exc}", file=sys.stderr)
+        return 2
+    if args.seed is not None:
+        scenario = scenario.replace(seed=args.seed)
+    if args.duration is not None:
+        scenario = scenario.replace(duration_s=args.duration)
+    t0 = time.perf_counter()
+    trace = run(scenario)
+    wall = time.perf_counter() - t0
+    out = Path(args.out)
+    path = trace.save(out)
+    print(f"{scenario.name}: {scenario.duration_s:g} s simulated in {wall:.2f} s "
+          f"({scenario.duration_s / wall:.0f}x real time)")
+    for e in trace.events:
+        print(f"  {e.time_s:9.3f} s  {e.kind:12s} {e.detail}")
+    print(f"trace: {path}")
+    if not args.no_plots:
+        from sitl.plots import write_plots
+
+        for p in write_plots(trace, out):
+            print(f"plot:  {p}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sitl", description="mavftc simulated autopilot")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("run", help="run a scenario offline as fast as possible; write trace and plots")
+    p.add_argument("scenario", help="scenario TOML path or shipped name (see sitl/scenarios/)")
+    p.add_argument("--out", required=True, help="output directory (trace.npz, events.csv, *.png)")
+    p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, default=None, help="override duration_s")
+    p.add_argument("--no-plots", action="store_true", help="write the trace only")
+    p.set_defaults(func=cmd_run)
+    if importlib.util.find_spec("sitl.serve") is not None:
+        serve = importlib.import_module("sitl.serve")
+        serve.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,98 @@
+"""Each fault kind changes the right quantity, and only it (sim.truth() and what acts)."""
+
+from __future__ import annotations
+
+import pytest
+
+from companion.vehicle import load_profile
+from sitl.faults import Fault
+from sitl.scenario import Scenario
+from sitl.sim import EventKind, Simulator
+
+PROFILE = load_profile("pelican")
+W2 = PROFILE.hover_omega_sq_rad2_s2
+
+
+def one_tick(fault: Fault) -> Simulator:
+    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=1.0, faults=(fault,)))
+    sim.step()
+    return sim
+
+
+@pytest.mark.parametrize("target,idx,amp", [("thrust", 0, 1.5), ("roll", 1, 0.05), ("pitch", 2, -0.05),
+                                            ("yaw", 3, 0.01)])
+def test_channel_offset(target: str, idx: int, amp: float) -> None:
+    tr = one_tick(Fault(target=target, kind="offset", amplitude=amp)).truth()  # type: ignore[arg-type]
+    expect = [0.0] * 4
+    expect[idx] = amp
+    assert tr.u_offset == pytest.approx(expect, abs=1e-12)
+    assert tr.rotor_omega_sq_offset == pytest.approx([0.0] * 4, abs=1e-9)
+
+
+def test_rotor_omega_sq_offset_eq46() -> None:
+    sim = one_tick(Fault(target="rotor", rotor=2, kind="omega_sq_offset", amplitude=2000.0))
+    tr = sim.truth()
+    assert tr.rotor_omega_sq_offset == pytest.approx([0.0, 2000.0, 0.0, 0.0], abs=1e-6)
+    assert tr.u_offset == pytest.approx(PROFILE.mixer().forward([0.0, 2000.0, 0.0, 0.0]))
+    # the motor state itself stays healthy
+    assert sim.state.rotor_omega_rad_s[1] == pytest.approx(W2**0.5, rel=1e-9)
+
+
+def test_rotor_loe_eq40() -> None:
+    tr = one_tick(Fault(target="rotor", rotor=3, kind="loe", amplitude=0.2)).truth()
+    assert tr.rotor_effectiveness == pytest.approx([1.0, 1.0, 0.8, 1.0])
+    assert tr.rotor_omega_sq_offset == pytest.approx([0.0, 0.0, -0.2 * W2, 0.0])
+
+
+def test_rotor_offset_in_newtons() -> None:
+    tr = one_tick(Fault(target="rotor", rotor=1, kind="offset", amplitude=-0.5)).truth()
+    assert tr.u_offset[0] == pytest.approx(-0.5)
+    assert tr.rotor_omega_sq_offset[1:] == pytest.approx([0.0, 0.0, 0.0])
+
+
+def test_total_loss() -> None:
+    sim = one_tick(Fault(target="rotor", rotor=4, kind="total_loss"))
+    assert sim.rotor_omega_sq_effective[3] == 0.0
+    assert sim.truth().rotor_effectiveness == pytest.approx([1.0, 1.0, 1.0, 0.0])
+
+
+def test_channel_loe() -> None:
+    tr = one_tick(Fault(target="thrust", kind="loe", amplitude=0.1)).truth()
+    assert tr.u_offset == pytest.approx([-0.1 * PROFILE.weight_n, 0.0, 0.0, 0.0], rel=1e-6, abs=1e-12)
+
+
+def test_stuck_rotor_holds_its_output() -> None:
+    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=5.0,
+                             faults=(Fault(target="rotor", rotor=1, kind="stuck", start_s=0.5),)))
+    while sim.time_s < 0.5:
+        sim.step()
+    sim.step()
+    stuck = sim.rotor_omega_sq_effective[0]
+    sim.disarm()  # the healthy motor spins down; the stuck one does not
+    for _ in range(200):
+        sim.step()
+    assert sim.rotor_omega_sq_effective[0] == stuck
+    assert sim.rotor_omega_sq_effective[1] < 0.1 * W2
+
+
+def test_sine_waveform_and_window_events() -> None:
+    f = Fault(target="thrust", kind="offset", waveform="sine", amplitude=2.0, frequency_hz=0.2,
+              start_s=0.1, end_s=0.3)
+    assert f.value(0.05) == 0.0
+    assert f.value(0.2) == pytest.approx(2.0 * __import__("math").sin(2 * 3.141592653589793 * 0.2 * 0.2))
+    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=1.0, faults=(f,)))
+    for _ in range(400):
+        sim.step()
+    kinds = [e.kind for e in sim.pop_events()]
+    assert kinds == [EventKind.FAULT_START, EventKind.FAULT_END]
+    assert sim.truth().u_offset == pytest.approx([0.0] * 4, abs=1e-12)
+
+
+def test_engine_mul_scales_pwm() -> None:
+    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=1.0))
+    sim.engine_mul[0] = 0.5
+    for _ in range(300):
+        sim.step()
+    # pwm' = (pwm - 1000)·0.5 + 1000 on a linear map halves ω² of rotor 1 (before lag, so healthy)
+    cmd = sim.rotor_cmd_omega_sq[0]
+    assert sim.state.rotor_omega_rad_s[0] ** 2 == pytest.approx(0.5 * cmd, rel=0.05)

@@ -1,0 +1,84 @@
+"""Physics: hover equilibrium, the gyroscopic term's sign, integrator accuracy."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.vehicle import load_profile
+from sitl.offline import run
+from sitl.physics import PhysicsParams, derivatives, make_stepper
+from sitl.scenario import Rates, Scenario
+from sitl.sim import Simulator
+from sitl.trajectory import TrajectoryConfig
+
+PROFILE = load_profile("pelican")
+PP = PhysicsParams.from_profile(PROFILE)
+
+
+def test_hover_omega_sq_is_mg_over_4b() -> None:
+    w2 = PROFILE.hover_omega_sq_rad2_s2
+    assert w2 == pytest.approx(PROFILE.mass_kg * PROFILE.gravity_m_s2 / (4 * PROFILE.thrust_coeff_n_s2))
+    xdot = derivatives(0.0, [0.0, 0.0, 10.0] + [0.0] * 9, [w2] * 4, (0.0,) * 4, PP)
+    assert max(abs(v) for v in xdot) < 1e-12
+
+
+def test_sim_holds_still_in_hover() -> None:
+    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=5.0))
+    for _ in range(3000):
+        sim.step()
+    s = sim.state
+    assert max(abs(s.pos_m[0]), abs(s.pos_m[1]), abs(s.pos_m[2] - 10.0)) < 1e-9
+    assert max(abs(a) for a in s.euler_rad) < 1e-9
+    assert not sim.pop_events()
+
+
+def test_gyroscopic_torque_sign() -> None:
+    """τ_gyro = -ω × (J_T Ω e_z) = (-J_T q Ω, +J_T p Ω, 0) (eq. 1 printed -J_T p Ω on both)."""
+    w2 = PROFILE.hover_omega_sq_rad2_s2
+    # rotors 2 and 4 (ccw, spin +1) faster: Ω > 0; no net torque from U at these speeds? set yaw aside
+    omega_sq = [w2, w2 * 1.2, w2, w2 * 1.2]
+    big_omega = sum(r.spin * math.sqrt(w) for r, w in zip(PROFILE.rotors_by_number, omega_sq, strict=True))
+    assert big_omega > 0
+    base = [0.0, 0.0, 10.0] + [0.0] * 9
+    p_state = list(base)
+    p_state[9] = 1.0  # p = 1 rad/s
+    q_state = list(base)
+    q_state[10] = 1.0
+    d0 = derivatives(0.0, base, omega_sq, (0.0,) * 4, PP)
+    dp = derivatives(0.0, p_state, omega_sq, (0.0,) * 4, PP)
+    dq = derivatives(0.0, q_state, omega_sq, (0.0,) * 4, PP)
+    jt = PROFILE.rotor_inertia_kg_m2
+    jx, jy, _ = PROFILE.inertia_kg_m2
+    kq = PROFILE.angular_drag_n_m_s[1]
+    kp = PROFILE.angular_drag_n_m_s[0]
+    assert dp[10] - d0[10] == pytest.approx(jt * big_omega / jy)   # q̇ gains +J_T p Ω / J_y
+    assert dq[9] - d0[9] == pytest.approx(-jt * big_omega / jx)    # ṗ gains -J_T q Ω / J_x
+    assert dp[9] - d0[9] == pytest.approx(-kp / jx)
+    assert dq[10] - d0[10] == pytest.approx(-kq / jy)
+
+
+def test_exact_euler_kinematics() -> None:
+    """ψ̇ = (q sin φ + r cos φ)/cos θ, not r (the hover approximation)."""
+    s = [0.0, 0.0, 10.0, 0.0, 0.0, 0.0, 0.3, 0.4, 0.0, 0.0, 0.2, 0.5]
+    d = derivatives(0.0, s, [PROFILE.hover_omega_sq_rad2_s2] * 4, (0.0,) * 4, PP)
+    assert d[8] == pytest.approx((0.2 * math.sin(0.3) + 0.5 * math.cos(0.3)) / math.cos(0.4))
+    assert d[7] == pytest.approx(0.2 * math.cos(0.3) - 0.5 * math.sin(0.3))
+
+
+def test_fast_stepper_matches_generic_rk4() -> None:
+    from sitl.physics import rk4_step
+
+    s = [0.1, -0.2, 5.0, 0.3, -0.1, 0.2, 0.1, -0.2, 0.3, 0.5, -0.4, 0.2]
+    a = rk4_step(s, 0.001, 10.5, 0.01, -0.02, 0.003, 40.0, PP)
+    b = make_stepper(PP, 0.001, "rk4")(s, 10.5, 0.01, -0.02, 0.003, 40.0)
+    assert max(abs(x - y) for x, y in zip(a, b, strict=True)) < 1e-12
+
+
+def test_rk2_close_to_rk4_at_1khz() -> None:
+    """The cheaper RK2 option stays within 1 mm of RK4 over 40 s of the rectangle."""
+    traj = TrajectoryConfig(kind="rectangle", duration_s=40.0, hold_s=5.0, side_m=5.0)
+    a = run(Scenario(vehicle=PROFILE, duration_s=40.0, trajectory=traj, rates=Rates(integrator="rk4")))
+    b = run(Scenario(vehicle=PROFILE, duration_s=40.0, trajectory=traj, rates=Rates(integrator="rk2")))
+    assert abs(a.pos_m - b.pos_m).max() < 1e-3
