@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from companion.vehicle import load_profile
@@ -79,7 +81,7 @@ def test_sine_waveform_and_window_events() -> None:
     f = Fault(target="thrust", kind="offset", waveform="sine", amplitude=2.0, frequency_hz=0.2,
               start_s=0.1, end_s=0.3)
     assert f.value(0.05) == 0.0
-    assert f.value(0.2) == pytest.approx(2.0 * __import__("math").sin(2 * 3.141592653589793 * 0.2 * 0.2))
+    assert f.value(0.2) == pytest.approx(2.0 * math.sin(2 * math.pi * 0.2 * 0.2))
     sim = Simulator(Scenario(vehicle=PROFILE, duration_s=1.0, faults=(f,)))
     for _ in range(400):
         sim.step()

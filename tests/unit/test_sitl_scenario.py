@@ -57,7 +57,8 @@ def test_bad_field_named(tmp_path: Path, extra: str, field: str) -> None:
 
 def test_negative_mass(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as ei:
-        load_scenario(write(tmp_path, GOOD.replace('profile = "pelican"', 'profile = "pelican"\nmass_kg = -1.0')))
+        text = GOOD.replace('profile = "pelican"', 'profile = "pelican"\nmass_kg = -1.0')
+        load_scenario(write(tmp_path, text))
     assert ei.value.field == "vehicle.mass_kg"
 
 

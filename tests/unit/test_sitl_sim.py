@@ -14,7 +14,7 @@ import numpy as np
 from companion.vehicle import load_profile
 from sitl.faults import Fault
 from sitl.offline import run
-from sitl.scenario import Scenario, load_scenario
+from sitl.scenario import InitialState, Scenario, load_scenario
 from sitl.sim import EventKind, Simulator, Target
 from sitl.trace import Trace
 
@@ -47,8 +47,7 @@ def test_takeoff_and_land_rests() -> None:
 
 
 def test_landing_by_descending_target() -> None:
-    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=60.0, initial=__import__("sitl.scenario").scenario
-                             .InitialState(pos_m=(0.0, 0.0, 3.0))))
+    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=60.0, initial=InitialState(pos_m=(0.0, 0.0, 3.0))))
     sim.set_trajectory(None)
     sim.set_target(Target((0.0, 0.0, 3.0), (0.0, 0.0, -0.5)))
     for _ in range(12_000):
