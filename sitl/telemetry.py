@@ -1,0 +1,303 @@
+"""What the SITL autopilot says: MAVLink messages built from the simulator's state, and when.
+
+Owns: :class:`StreamScheduler` (per-message intervals in sim microseconds, one-shot requests,
+the limits of SET_MESSAGE_INTERVAL) and :class:`TelemetryBuilder` (one function per message,
+frames converted once through :mod:`companion.frames`). Every message of a frame carries the
+frame's one sim-time stamp (``time_boot_ms`` / ``time_usec``).
+Must not touch: sockets, the wall clock, packing/sending (the endpoint does that), the
+simulator's internals (only the public members of ``sitl.sim.Simulator``).
+
+Streams are phase-aligned to multiples of their interval (100 Hz streams fire on the same
+ticks), so a 100 Hz ATTITUDE and LOCAL_POSITION_NED pair shares one stamp.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from companion.dialect import mavftc
+from companion.frames import euler_model_to_mavlink, flu_to_frd, nwu_to_ned
+from sitl.commands import Home
+from sitl.modes import ModeMachine
+
+C = mavftc
+Msg = Any  # a generated MAVLink_*_message
+
+#: streams the scheduler knows (SET_MESSAGE_INTERVAL works for these), default rates in Hz.
+#: ``None`` = follow the scenario's output rate (``rates.output_hz``).
+DEFAULT_RATES_HZ: dict[int, float | None] = {
+    C.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    C.MAVLINK_MSG_ID_ATTITUDE: None,
+    C.MAVLINK_MSG_ID_LOCAL_POSITION_NED: None,
+    C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: None,
+    C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: None,
+    C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    C.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    C.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    C.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    C.MAVLINK_MSG_ID_FTC_SIM_TRUTH: None,
+}
+
+SENSORS = (C.MAV_SYS_STATUS_SENSOR_3D_GYRO | C.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+           | C.MAV_SYS_STATUS_SENSOR_3D_MAG | C.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+           | C.MAV_SYS_STATUS_SENSOR_GPS | C.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+           | C.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | C.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+           | C.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | C.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+           | C.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | C.MAV_SYS_STATUS_AHRS | C.MAV_SYS_STATUS_PREARM_CHECK)
+
+CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | C.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | C.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | C.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+
+
+class StreamError(ValueError):
+    """A stream request the scheduler cannot honour."""
+
+
+class StreamScheduler:
+    """Which message ids are due at a sim time; intervals in integer microseconds of sim time.
+
+    ``min_interval_us`` is the control period: nothing changes faster than the controller runs,
+    so a faster request is refused rather than silently clamped.
+    """
+
+    def __init__(self, defaults_hz: dict[int, float], min_interval_us: int,
+                 on_change: Callable[[int, float], None] | None = None,
+                 one_shot_ok: Callable[[int], bool] | None = None) -> None:
+        self.min_interval_us = min_interval_us
+        self._defaults_us = {m: _hz_to_us(hz) for m, hz in defaults_hz.items()}
+        self.interval_us: dict[int, int] = dict(self._defaults_us)
+        self._next_us: dict[int, int] = {m: 0 for m in self.interval_us}
+        self._pending: list[tuple[int, float]] = []
+        self._on_change = on_change
+        self._one_shot_ok = one_shot_ok or (lambda m: m in self.interval_us)
+        self.next_due_us = 0
+
+    @property
+    def streamable(self) -> tuple[int, ...]:
+        return tuple(self.interval_us)
+
+    def rate_hz(self, msg_id: int) -> float:
+        iv = self.interval_us.get(msg_id, 0)
+        return 1e6 / iv if iv > 0 else 0.0
+
+    def set_rate_hz(self, msg_id: int, hz: float, now_us: int = 0, notify: bool = False) -> None:
+        self._set(msg_id, _hz_to_us(hz), now_us, notify)
+
+    def set_interval_us(self, msg_id: int, interval_us: float, now_us: int | None = None) -> str | None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else the interval. None = ok."""
+        if msg_id not in self.interval_us:
+            return f"Interval: message {msg_id} is not streamed"
+        if interval_us == -1:
+            iv = 0
+        elif interval_us == 0:
+            iv = self._defaults_us[msg_id]
+        elif interval_us < 0:
+            return f"Interval: {interval_us:g} us is not valid"
+        elif interval_us < self.min_interval_us * (1.0 - 1e-6):
+            return (f"Interval: {interval_us:g} us is faster than the control rate "
+                    f"({1e6 / self.min_interval_us:g} Hz)")
+        else:
+            iv = int(round(interval_us))
+        self._set(msg_id, iv, self._last_now_us if now_us is None else now_us, True)
+        return None
+
+    def request_once(self, msg_id: int, param2: float = 0.0) -> str | None:
+        if not self._one_shot_ok(msg_id):
+            return f"Request: message {msg_id} cannot be sent"
+        self._pending.append((msg_id, param2))
+        self.next_due_us = 0  # make the next poll look
+        return None
+
+    _last_now_us = 0
+
+    def _set(self, msg_id: int, iv: int, now_us: int, notify: bool) -> None:
+        self.interval_us[msg_id] = iv
+        # phase-align to the interval so streams of one rate share frames (and stamps)
+        self._next_us[msg_id] = -(-now_us // iv) * iv if iv > 0 else 0
+        self._recompute()
+        if notify and self._on_change is not None:
+            self._on_change(msg_id, 1e6 / iv if iv > 0 else 0.0)
+
+    def _recompute(self) -> None:
+        due = [self._next_us[m] for m, iv in self.interval_us.items() if iv > 0]
+        self.next_due_us = min(due) if due else 2**62
+        if self._pending:
+            self.next_due_us = 0
+
+    def due(self, now_us: int) -> list[tuple[int, float]]:
+        """(msg_id, param2) to send at ``now_us``; advances each stream by whole intervals."""
+        self._last_now_us = now_us
+        out: list[tuple[int, float]] = []
+        if self._pending:
+            out, self._pending = self._pending, []
+        for m, iv in self.interval_us.items():
+            if iv > 0 and self._next_us[m] <= now_us:
+                out.append((m, 0.0))
+                nxt = self._next_us[m] + iv
+                if nxt <= now_us:  # fell behind (rate change, first frame): no burst of catch-up copies
+                    nxt = (now_us // iv + 1) * iv
+                self._next_us[m] = nxt
+        self._recompute()
+        return out
+
+
+def _hz_to_us(hz: float) -> int:
+    return int(round(1e6 / hz)) if hz > 0 else 0
+
+
+@dataclass
+class LinkHealth:
+    """What SYS_STATUS reports about the links and the loop."""
+
+    errors_comm: int = 0
+    drop_rate_comm_cpct: int = 0
+    load_permille: int = 0
+
+
+class TelemetryBuilder:
+    """Builds each message from the simulator at one stamp (the frame's)."""
+
+    def __init__(self, sim: Any, modes: ModeMachine, home: Home, health: Callable[[], LinkHealth],
+                 intervals: Callable[[int], int] | None = None) -> None:
+        self.sim = sim
+        self.modes = modes
+        self.home = home
+        self.health = health
+        self.n_rotors = int(sim.n_rotors)
+        self._intervals = intervals or (lambda m: 0)
+        self._frame_tick = -1
+        self._meas: Any = None
+        #: the frame's stamp: the sim instant the controller sampled and commanded [µs]
+        self.stamp_us = 0
+        self.builders: dict[int, Callable[[], Msg]] = {
+            C.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
+            C.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
+            C.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.local_position_ned,
+            C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self.servo_output_raw,
+            C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: self.actuator_output_status,
+            C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
+            C.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
+            C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
+            C.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
+            C.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
+            C.MAVLINK_MSG_ID_FTC_SIM_TRUTH: self.sim_truth,
+            C.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
+        }
+
+    def can_build(self, msg_id: int) -> bool:
+        return msg_id in self.builders or msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL
+
+    def build(self, msg_id: int, param2: float = 0.0) -> Msg | None:
+        if msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            m = int(param2)
+            iv = self._intervals(m)
+            return C.MAVLink_message_interval_message(m, iv if iv > 0 else -1)
+        b = self.builders.get(msg_id)
+        return b() if b is not None else None
+
+    # -- frame cache: one measurement sample per tick ---------------------------------------
+    def begin_frame(self, stamp_us: int) -> None:
+        self.stamp_us = stamp_us
+
+    @property
+    def time_boot_ms(self) -> int:
+        return self.stamp_us // 1000
+
+    def _m(self) -> Any:
+        if self._frame_tick != self.sim.tick:
+            self._frame_tick = self.sim.tick
+            self._meas = self.sim.measurement()
+        return self._meas
+
+    # -- messages ---------------------------------------------------------------------------
+    def heartbeat(self) -> Msg:
+        base = C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.modes.armed:
+            base |= C.MAV_MODE_FLAG_SAFETY_ARMED
+        return C.MAVLink_heartbeat_message(C.MAV_TYPE_QUADROTOR, C.MAV_AUTOPILOT_GENERIC, base,
+                                           int(self.modes.mode), self.modes.system_status(), 3)
+
+    def attitude(self) -> Msg:
+        m = self._m()
+        roll, pitch, yaw = euler_model_to_mavlink(*m.euler_rad)
+        p, q, r = flu_to_frd(m.rates_rad_s)
+        return C.MAVLink_attitude_message(self.time_boot_ms, roll, pitch, yaw, p, q, r)
+
+    def local_position_ned(self) -> Msg:
+        m = self._m()
+        x, y, z = nwu_to_ned(m.pos_m)
+        vx, vy, vz = nwu_to_ned(m.vel_m_s)
+        return C.MAVLink_local_position_ned_message(self.time_boot_ms, x, y, z, vx, vy, vz)
+
+    def servo_output_raw(self) -> Msg:
+        pwm = [int(round(p)) for p in self.sim.rotor_pwm_us[:16]]
+        pwm += [0] * (16 - len(pwm))
+        return C.MAVLink_servo_output_raw_message(self.stamp_us & 0xFFFFFFFF, 0, *pwm)
+
+    def actuator_output_status(self) -> Msg:
+        pwm = list(self.sim.rotor_pwm_us[:32])
+        return C.MAVLink_actuator_output_status_message(self.stamp_us, (1 << len(pwm)) - 1,
+                                                        pwm + [0.0] * (32 - len(pwm)))
+
+    def global_position_int(self) -> Msg:
+        m = self._m()
+        n, e, d = nwu_to_ned(m.pos_m)
+        lat, lon = self.home.to_global(n, e)
+        vn, ve, vd = nwu_to_ned(m.vel_m_s)
+        hdg = math.degrees(euler_model_to_mavlink(*m.euler_rad)[2]) % 360.0
+        return C.MAVLink_global_position_int_message(
+            self.time_boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round((self.home.alt_m - d) * 1000.0)), int(round(-d * 1000.0)),
+            _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), int(round(hdg * 100.0)) % 36000)
+
+    def sys_status(self) -> Msg:
+        health = SENSORS
+        if self.sim.crashed:
+            health &= ~C.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        if not self.modes.can_arm().ok or self.modes.armed:
+            health &= ~C.MAV_SYS_STATUS_PREARM_CHECK
+        h = self.health()
+        return C.MAVLink_sys_status_message(SENSORS, SENSORS, health, min(h.load_permille, 1000),
+                                            0xFFFF, -1, -1, min(h.drop_rate_comm_cpct, 10000),
+                                            min(h.errors_comm, 0xFFFF), 0, 0, 0, 0)
+
+    def extended_sys_state(self) -> Msg:
+        return C.MAVLink_extended_sys_state_message(C.MAV_VTOL_STATE_UNDEFINED, self.modes.landed_state())
+
+    def home_position(self) -> Msg:
+        h = self.home
+        return C.MAVLink_home_position_message(int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)),
+                                               int(round(h.alt_m * 1000.0)), 0.0, 0.0, 0.0,
+                                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.stamp_us)
+
+    def system_time(self) -> Msg:
+        # no wall-clock date in a simulation: time_unix_usec 0 means "unknown" in MAVLink
+        return C.MAVLink_system_time_message(0, self.time_boot_ms)
+
+    def sim_truth(self) -> Msg:
+        tr = self.sim.truth()
+        st = self.sim.state
+        n = self.n_rotors
+        pad = [0.0] * (8 - min(n, 8))
+        return C.MAVLink_ftc_sim_truth_message(
+            self.stamp_us, self.time_boot_ms, list(tr.u_offset), n,
+            list(tr.rotor_omega_sq_offset[:8]) + pad, list(tr.rotor_effectiveness[:8]) + pad,
+            list(nwu_to_ned(st.pos_m)), list(nwu_to_ned(st.vel_m_s)),
+            list(euler_model_to_mavlink(*st.euler_rad)), 1 if self.sim.crashed else 0)
+
+    def autopilot_version(self) -> Msg:
+        return C.MAVLink_autopilot_version_message(CAPABILITIES, 0x00010000, 0, 0, 0, [0] * 8, [0] * 8,
+                                                   [0] * 8, 0, 0, 0x6D6176667463)  # uid "mavftc"
+
+    @staticmethod
+    def statustext(severity: int, text: str) -> Msg:
+        return C.MAVLink_statustext_message(severity, text.encode("ascii", errors="replace")[:50])
+
+
+def _i16(v: float) -> int:
+    return max(-32768, min(32767, int(round(v))))
