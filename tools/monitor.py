@@ -9,7 +9,8 @@ Must not touch: the vehicles (it only listens and queries), ``sitl`` internals.
 Output modes: on a terminal, the table is redrawn at ``--refresh-hz``; when stdout is not a
 terminal, each severity/event/status sample is printed as a line as it arrives; ``--once``
 collects for ``--duration`` seconds (default 2) and prints one summary line per vehicle. In
-every mode a summary line per vehicle is printed at exit.
+every mode a summary line per vehicle is printed at exit. Once subscribed, the monitor says
+``monitoring mavftc/** sim/**`` on stderr.
 
 Record format (``--record FILE.jsonl``), one sample per line:
 ``{"t_wall_s": <unix time>, "key": "mavftc/v1/estimate", "payload": {...}}`` (or ``"error"``
@@ -282,6 +283,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     record = open(ns.record, "a", encoding="utf-8") if ns.record else None  # noqa: SIM115 - closed in finally
     mon = Monitor(session, record=record, query_status=not ns.no_status_query)
+    # Readiness on stderr (stdout carries the data): scripts and tests wait for this line.
+    print(f"monitoring {schema.ROOT}/** {schema.SIM_ROOT}/**", file=sys.stderr, flush=True)
     on_line = None if (live_table or ns.once) else (lambda line: print(line, flush=True))
     t_end = None if duration_s is None else time.monotonic() + duration_s
     period_s = 1.0 / max(ns.refresh_hz, 0.1)
