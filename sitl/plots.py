@@ -46,6 +46,9 @@ def write_plots(tr: Trace, out_dir: str | Path) -> list[Path]:
     ax.set_xlabel("x north [m]")
     ax.set_ylabel("y west [m]")
     ax.set_zlabel("z up [m]")
+    zc = float(np.mean(tr.pos_m[:, 2]))
+    zr = max(1.0, float(np.ptp(tr.pos_m[:, 2])))  # a flat flight would autoscale to µm
+    ax.set_zlim(zc - zr, zc + zr)
     ax.legend()
     ax2 = fig.add_subplot(1, 2, 2)
     err = np.linalg.norm(tr.pos_m - tr.reference_pos_m, axis=1)
