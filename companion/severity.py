@@ -1,0 +1,201 @@
+"""Fault severity classification (§4.1): NA / PFTA / AFTA / PARKING per channel and per rotor.
+
+Owns: the :class:`Severity` and :class:`Channel` enums (values match the dialect's
+MAVFTC_SEVERITY / MAVFTC_CHANNEL), the level bounds, and the classifier's hysteresis: escalate
+when |f̂| stays beyond a bound for a confirmation time, de-escalate only when the *envelope*
+(peak |f̂| over a window) has stayed below it for a longer dwell, and never leave PARKING.
+Must not touch: I/O, estimation, actions (the supervisor maps levels to actions), the bounds
+file format (``companion.bounds``).
+
+Why an envelope: a sine fault of amplitude A passes through zero twice per period; rating the
+instantaneous |f̂| would flip NA↔AFTA every half cycle. A window longer than half the slowest
+expected period (25 s for the paper's 1/50 Hz) holds the level at the sine's amplitude.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+from companion.config import require
+from companion.observers import SlidingMax
+
+
+class Severity(IntEnum):
+    NA = 0
+    PFTA = 1
+    AFTA = 2
+    PARKING = 3
+
+
+class Channel(IntEnum):
+    NONE = 0
+    THRUST = 1
+    ROLL = 2
+    PITCH = 3
+    YAW = 4
+    ROTOR = 5
+
+
+@dataclass(frozen=True)
+class LevelBounds:
+    """Upper bounds of |f| for NA, PFTA and AFTA; beyond ``afta`` is PARKING (same unit)."""
+
+    na: float
+    pfta: float
+    afta: float
+
+    def __post_init__(self) -> None:
+        require(0.0 < self.na <= self.pfta <= self.afta, "bounds", f"need 0 < na <= pfta <= afta, got {self}")
+
+    def classify(self, magnitude: float) -> Severity:
+        if magnitude <= self.na:
+            return Severity.NA
+        if magnitude <= self.pfta:
+            return Severity.PFTA
+        if magnitude <= self.afta:
+            return Severity.AFTA
+        return Severity.PARKING
+
+    def capped(self, cap: float) -> LevelBounds:
+        return LevelBounds(min(self.na, cap), min(self.pfta, cap), min(self.afta, cap))
+
+
+@dataclass(frozen=True)
+class SeverityConfig:
+    """Bounds in physical units (N, N m, rad²/s²) and the hysteresis times."""
+
+    thrust_n: LevelBounds
+    roll_n_m: LevelBounds
+    pitch_n_m: LevelBounds
+    yaw_n_m: LevelBounds
+    rotor_rad2_s2: LevelBounds
+    envelope_window_s: float = 30.0
+    escalate_confirm_s: float = 0.3
+    deescalate_dwell_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        require(self.envelope_window_s > 0.0, "severity.envelope_window_s", "must be > 0")
+        require(self.escalate_confirm_s >= 0.0, "severity.escalate_confirm_s", "must be >= 0")
+        require(self.deescalate_dwell_s >= self.escalate_confirm_s, "severity.deescalate_dwell_s",
+                "must be >= escalate_confirm_s (de-escalation is the slower way)")
+
+    @property
+    def channel_bounds(self) -> tuple[LevelBounds, LevelBounds, LevelBounds, LevelBounds]:
+        return (self.thrust_n, self.roll_n_m, self.pitch_n_m, self.yaw_n_m)
+
+
+@dataclass(frozen=True, slots=True)
+class SeverityState:
+    """The overall level, the signal that sets it and whether it changed at this sample."""
+
+    level: Severity
+    channel: Channel
+    rotor: int  # 1-based when channel is ROTOR, else 0
+    changed: bool
+    levels: tuple[Severity, ...]  # per signal: thrust, roll, pitch, yaw, rotor 1..n
+
+
+class _Signal:
+    __slots__ = ("bounds", "env", "level", "esc_since", "esc_level", "deesc_since")
+
+    def __init__(self, bounds: LevelBounds, window_s: float) -> None:
+        self.bounds = bounds
+        self.env = SlidingMax(window_s)
+        self.level = Severity.NA
+        self.esc_since: float | None = None
+        self.esc_level = Severity.NA
+        self.deesc_since: float | None = None
+
+    def update(self, t: float, magnitude: float, confirm_s: float, dwell_s: float) -> Severity:
+        env = self.env.push(t, magnitude)
+        level = self.level
+        inst = self.bounds.classify(magnitude)
+        if inst > level:
+            if self.esc_since is None:
+                self.esc_since = t
+                self.esc_level = inst
+            elif inst < self.esc_level:
+                # Escalate only as far as the fault has stayed for the whole confirmation time.
+                self.esc_level = inst
+            if t - self.esc_since >= confirm_s:
+                self.level = level = self.esc_level
+                self.esc_since = None
+                self.deesc_since = None
+        else:
+            self.esc_since = None
+        if level is Severity.PARKING:
+            return level
+        env_level = self.bounds.classify(env)
+        if env_level < level:
+            if self.deesc_since is None:
+                self.deesc_since = t
+            elif t - self.deesc_since >= dwell_s:
+                self.level = level = env_level
+                self.deesc_since = None
+        else:
+            self.deesc_since = None
+        return level
+
+
+class SeverityClassifier:
+    """Rates f̂ (4 channels) and the per-rotor ω² offsets; overall level = the worst signal."""
+
+    def __init__(self, cfg: SeverityConfig, n_rotors: int) -> None:
+        self.cfg = cfg
+        self.n_rotors = n_rotors
+        self.reset()
+
+    def reset(self) -> None:
+        cfg = self.cfg
+        w = cfg.envelope_window_s
+        self._sig = [_Signal(b, w) for b in cfg.channel_bounds] + [
+            _Signal(cfg.rotor_rad2_s2, w) for _ in range(self.n_rotors)
+        ]
+        self.level = Severity.NA
+        self.channel = Channel.NONE
+        self.rotor = 0
+
+    def update(self, t_s: float, f_hat: tuple[float, ...], rotor_offsets: tuple[float, ...],
+               frozen: bool = False) -> SeverityState:
+        """Rate one sample. ``frozen`` (on ground, link lost) holds every level as it is."""
+        sig = self._sig
+        cfg = self.cfg
+        if not frozen:
+            c, d = cfg.escalate_confirm_s, cfg.deescalate_dwell_s
+            for i in range(4):
+                sig[i].update(t_s, abs(f_hat[i]), c, d)
+            for i in range(self.n_rotors):
+                sig[4 + i].update(t_s, abs(rotor_offsets[i]), c, d)
+        best = 0
+        for i in range(1, len(sig)):
+            if sig[i].level > sig[best].level:
+                best = i
+        level = sig[best].level
+        if self.level is Severity.PARKING:
+            level = Severity.PARKING  # sticky, whichever signal put it there
+        changed = level != self.level
+        if changed:
+            self.level = level
+            if best < 4:
+                self.channel, self.rotor = Channel(best + 1), 0
+            else:
+                self.channel, self.rotor = Channel.ROTOR, best - 3
+        elif level is Severity.NA:
+            self.channel, self.rotor = Channel.NONE, 0
+        return SeverityState(self.level, self.channel, self.rotor, changed, tuple(s.level for s in sig))
+
+
+class FixedSeverity:
+    """Null classifier: always the given level (NA by default)."""
+
+    def __init__(self, level: Severity = Severity.NA, n_rotors: int = 4) -> None:
+        self.level = level
+        self.n_rotors = n_rotors
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, t_s: float, f_hat: tuple[float, ...], rotor_offsets: tuple[float, ...],
+               frozen: bool = False) -> SeverityState:
+        return SeverityState(self.level, Channel.NONE, 0, False, (self.level,) * (4 + self.n_rotors))
