@@ -30,6 +30,7 @@ from __future__ import annotations
 import enum
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,6 +57,21 @@ MSG_ACTUATOR_OUTPUT_STATUS = mavftc.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
 MSG_EXTENDED_SYS_STATE = mavftc.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 
 _TELEMETRY = (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_SERVO_OUTPUT_RAW, MSG_ACTUATOR_OUTPUT_STATUS)
+
+#: Messages the link decodes on a UDP link (everything else is logged but not decoded).
+_USED_MESSAGES = frozenset(_TELEMETRY) | {
+    mavftc.MAVLINK_MSG_ID_HEARTBEAT, mavftc.MAVLINK_MSG_ID_COMMAND_ACK, mavftc.MAVLINK_MSG_ID_STATUSTEXT,
+    MSG_EXTENDED_SYS_STATE, mavftc.MAVLINK_MSG_ID_SYS_STATUS, mavftc.MAVLINK_MSG_ID_PARAM_VALUE,
+    mavftc.MAVLINK_MSG_ID_MESSAGE_INTERVAL, mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+    mavftc.MAVLINK_MSG_ID_HOME_POSITION,
+}
+
+
+class _Raw(enum.Enum):
+    NONE = 0  # mavutil recv_msg (serial, tlog)
+    DATAGRAM = 1  # UDP: whole packets per read
+    STREAM = 2  # TCP: parse_buffer
+
 
 #: Heartbeats from these vehicle types are never taken for the autopilot.
 _NOT_AUTOPILOT_TYPES = {
@@ -106,6 +122,7 @@ class LinkStats:
     incomplete: int = 0  # a frame with no position or actuator data recent enough
     not_autopilot: int = 0  # telemetry from another system/component, or before the autopilot was found
     while_lost: int = 0
+    not_decoded: int = 0  # UDP messages the link does not use (logged to the tlog, not decoded)
     unknown: int = 0  # unparseable or not in the mavftc dialect (e.g. ardupilotmega-only ids)
     gaps: int = 0
     gap_ms_total: int = 0
@@ -247,7 +264,22 @@ class Link:
         #: Called with (raw bytes, wall time s) for every message received and sent (the tlog).
         self._on_message = on_message
         self._conn = connection if connection is not None else open_connection(master, self.config)
+        kind = type(self._conn).__name__
+        # ``datagrams = True`` lets a test/benchmark connection take the UDP path
+        if kind == "mavudp" or getattr(self._conn, "datagrams", False):
+            self._raw = _Raw.DATAGRAM
+        elif kind in ("mavtcp", "mavtcpin"):
+            self._raw = _Raw.STREAM
+        else:
+            self._raw = _Raw.NONE
+        self._skip_ids = frozenset(mavftc.mavlink_map) - _USED_MESSAGES
+        self._rx: deque[Any] = deque()
         self._mixer = profile.mixer()
+        pm = profile.pwm
+        self._pwm_lo = pm.pwm_low_us
+        self._pwm_inv_span = 1.0 / (pm.pwm_high_us - pm.pwm_low_us)
+        self._expo = pm.thrust_expo
+        self._w2_max = profile.omega_sq_max_rad2_s2
         self._n_rotors = profile.n_rotors
         self.state = LinkState.WAITING
         self.autopilot: AutopilotIdentity | None = None
@@ -316,9 +348,10 @@ class Link:
         # injected test clock may stand still).
         deadline = time.monotonic() + timeout_s
         handled = 0
+        rx = self._rx
         while handled < max_messages:
             try:
-                msg = conn.recv_msg()
+                msg = rx.popleft() if rx else self._recv_one(conn)
             except OSError as exc:
                 if self.replay:
                     raise LinkError(f"reading {self.master}: {exc}") from exc
@@ -339,6 +372,69 @@ class Link:
         self._housekeeping()
         out.events.extend(self._events)
         self._events.clear()
+        return out
+
+    def _recv_one(self, conn: Any) -> Any:
+        """The next message, or None when nothing is waiting.
+
+        Live links read whole buffers: mavutil's ``recv_msg`` costs ~3× the parse itself per
+        message in bookkeeping the link does not use (per-system caches, sequence statistics),
+        which matters at 2,000 messages/s. UDP datagrams hold whole packets, so they are split
+        here and only the messages the link uses are decoded (CRC-checked by ``decode``); a
+        datagram that is not clean MAVLink 2 goes to pymavlink's parser. TCP streams go through
+        ``parse_buffer`` (packets may straddle reads). Serial ports and tlogs (whose record
+        timestamps mavutil reads) use ``recv_msg``.
+        """
+        log = self._on_message
+        if self._raw is _Raw.NONE:
+            msg = conn.recv_msg()
+            if msg is not None and log is not None and not self.replay and msg.get_type() != "BAD_DATA":
+                log(msg.get_msgbuf(), self._wall_clock())
+            return msg
+        data = conn.recv(65536)
+        if not data:
+            return None
+        if self._raw is _Raw.DATAGRAM and not conn.mav.buf_len():
+            msgs = self._split_datagram(conn.mav, data)
+        else:
+            msgs = conn.mav.parse_buffer(data) or []
+            if log is not None:
+                wall = self._wall_clock()
+                for m in msgs:
+                    if m.get_type() != "BAD_DATA":
+                        log(m.get_msgbuf(), wall)
+        if not msgs:
+            return None
+        if len(msgs) > 1:
+            self._rx.extend(msgs[1:])
+        return msgs[0]
+
+    def _split_datagram(self, mav: Any, data: bytes) -> list[Any]:
+        out: list[Any] = []
+        i, n = 0, len(data)
+        log = self._on_message
+        wall = self._wall_clock() if log is not None else 0.0
+        skip = self._skip_ids
+        while i < n:
+            if data[i] != 0xFD or n - i < 12:
+                out.extend(mav.parse_buffer(data[i:]) or [])  # MAVLink 1, garbage: the full parser
+                break
+            total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+            if i + total > n:
+                out.extend(mav.parse_buffer(data[i:]) or [])
+                break
+            chunk = data[i:i + total]
+            i += total
+            if log is not None:
+                log(chunk, wall)
+            msg_id = data[i - total + 7] | (data[i - total + 8] << 8) | (data[i - total + 9] << 16)
+            if msg_id in skip or (msg_id == MSG_SERVO_OUTPUT_RAW and self._have_actuator_status):
+                self.stats.not_decoded += 1
+                continue
+            try:
+                out.append(mav.decode(bytearray(chunk)))
+            except mavftc.MAVError:
+                self.stats.unknown += 1  # bad CRC or length
         return out
 
     def wait_for_autopilot(self, timeout_s: float) -> AutopilotIdentity:
@@ -367,9 +463,8 @@ class Link:
             ts = getattr(msg, "_timestamp", None)
             if ts is not None:
                 self._replay_now_s = float(ts)
-        elif self._on_message is not None and msg.get_type() != "BAD_DATA":
-            self._on_message(msg.get_msgbuf(), self._wall_clock())
-        self._check_lost()
+        if self.replay:
+            self._check_lost()
         mid = msg.get_msgId()
         if mid < 0:
             self.stats.unknown += 1
@@ -463,7 +558,10 @@ class Link:
         self._set_actuator(t, [float(v) for v in raw], MSG_SERVO_OUTPUT_RAW, out)
 
     def _on_actuator_status(self, msg: Any, out: PollResult) -> None:
-        self._have_actuator_status = True
+        if not self._have_actuator_status:
+            # Switching source: a SERVO_OUTPUT_RAW of the same stamp is not a duplicate of this.
+            self._have_actuator_status = True
+            self._act_t_ms = -1
         t = int(msg.time_usec) // 1000
         vals = [float(v) for v in msg.actuator[: self._n_rotors]]
         if not _finite(*vals):
@@ -476,10 +574,16 @@ class Link:
             return
         self._streams.note(mid, t)
         self._act_t_ms = t
-        pm = self.profile.pwm_to_omega_sq
-        self._omega_sq = tuple(pm(v) for v in pwm_us)
+        self._omega_sq = tuple(self._pwm_to_omega_sq(v) for v in pwm_us)
         self._pwm_us = tuple(pwm_us)
         self._try_complete(out)
+
+    def _pwm_to_omega_sq(self, pwm_us: float) -> float:
+        # VehicleProfile.pwm_to_omega_sq with its constants hoisted (it runs 4× per sample);
+        # tests check the two agree.
+        c = (pwm_us - self._pwm_lo) * self._pwm_inv_span
+        c = 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
+        return self._w2_max * ((1.0 - self._expo) * c + self._expo * c * c)
 
     def _accept_part(self, t: int, last_t: int) -> bool:
         """Position/actuator parts: duplicates and out-of-order parts are dropped and counted."""
@@ -597,9 +701,8 @@ class Link:
         self.commands.service(now)
 
     def _check_lost(self) -> None:
-        # Checked per message too (one comparison): a replay then declares the loss at the exact
-        # record, and a live link whose autopilot is silent but whose router still forwards other
-        # traffic is caught as early as one with nothing arriving.
+        # In a replay this runs per message, so the loss is declared at the exact record; live it
+        # runs once per poll (bounded by poll's timeout), which is well inside the 3 s.
         if self.state is not LinkState.CONNECTED or self._last_hb_s is None:
             return
         now = self.now_s

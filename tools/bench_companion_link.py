@@ -1,0 +1,221 @@
+"""``python -m tools.bench_companion_link``: how fast the companion's per-sample path is.
+
+Owns: two measurements of the companion as it runs (no mocks of the math):
+
+1. In process: per-sample work = decode the frame's MAVLink bytes → assemble the sample in the
+   link → observers → severity classifier → supervisor decision (→ adapter), timed per sample;
+   p50/p99 reported (targets: p50 ≤ 100 µs, p99 ≤ 1 ms).
+2. Over loopback UDP: a sender process streams 500 Hz telemetry frames (ATTITUDE,
+   LOCAL_POSITION_NED, SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS: ~2,000 messages/s) with the
+   autopilot's stamps; the companion (this process) receives and processes everything. Reports
+   samples received vs sent, the link's drop/gap counters and this process's CPU use (target:
+   zero dropped samples at < 30 % of one core).
+
+Must not touch: ``sitl`` (the sender is a minimal fake autopilot built from the dialect, so the
+benchmark measures the companion, not the simulator). The sender subprocess is always stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import companion  # noqa: F401  (MAVLINK20 first)
+from companion.app import AppConfig, Companion
+from companion.dialect import mavftc
+from companion.link import Link, LinkConfig
+from companion.vehicle import VehicleProfile, load_profile
+
+MSGS_PER_FRAME = 4
+
+
+class _FrameSource:
+    """Pre-packed telemetry of a hover with a small wobble, as an autopilot at ``rate_hz``."""
+
+    def __init__(self, profile: VehicleProfile, rate_hz: float, system_id: int = 1) -> None:
+        self.mav = mavftc.MAVLink(None, system_id, 1)
+        self.period_ms = 1000.0 / rate_hz
+        self.hover_pwm = profile.omega_sq_to_pwm(profile.hover_omega_sq_rad2_s2)
+
+    def _pack(self, msg: Any) -> bytes:
+        b: bytes = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return b
+
+    def heartbeat(self) -> bytes:
+        return self._pack(mavftc.MAVLink_heartbeat_message(
+            mavftc.MAV_TYPE_QUADROTOR, mavftc.MAV_AUTOPILOT_GENERIC,
+            mavftc.MAV_MODE_FLAG_SAFETY_ARMED | mavftc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0,
+            mavftc.MAV_STATE_ACTIVE, 3))
+
+    def frame(self, i: int) -> bytes:
+        t_ms = int(round(i * self.period_ms))
+        t_s = t_ms / 1000.0
+        w = 0.01 * math.sin(2 * math.pi * 0.5 * t_s)
+        pwm = [self.hover_pwm + 5.0 * math.sin(2 * math.pi * 1.3 * t_s + k) for k in range(4)]
+        return b"".join((
+            self._pack(mavftc.MAVLink_attitude_message(t_ms, w, -w, 0.1, 0.0, 0.0, 0.0)),
+            self._pack(mavftc.MAVLink_local_position_ned_message(t_ms, w, 0.0, -10.0 + w, 0.0, 0.0, 0.0)),
+            self._pack(mavftc.MAVLink_servo_output_raw_message((t_ms * 1000) & 0xFFFFFFFF, 0,
+                                                               *[int(p) for p in pwm], 0, 0, 0, 0)),
+            self._pack(mavftc.MAVLink_actuator_output_status_message(t_ms * 1000, 15, pwm + [0.0] * 28)),
+        ))
+
+
+class _BytesConnection:
+    """A UDP-like connection handing out pre-packed datagrams: the link's decode path is real."""
+
+    datagrams = True  # the link treats it as UDP (whole packets per read)
+
+    def __init__(self) -> None:
+        self.mav = mavftc.MAVLink(self, 1, 191)
+        self.mav.robust_parsing = True
+        self.chunks: list[bytes] = []
+
+    def recv(self, n: int = 0) -> bytes:
+        return self.chunks.pop(0) if self.chunks else b""
+
+    def select(self, timeout: float) -> bool:
+        return False
+
+    def write(self, buf: bytes) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def bench_in_process(profile: VehicleProfile, n_samples: int, rate_hz: float) -> dict[str, Any]:
+    src = _FrameSource(profile, rate_hz)
+    conn = _BytesConnection()
+    link = Link("bench", profile, LinkConfig(dry_run=True), connection=conn)
+    app = Companion(AppConfig(master="bench", vehicle=profile.name, dry_run=True), profile, link=link)
+    conn.chunks.append(src.heartbeat())
+    app.step(timeout_s=0.0)
+    per_sample: list[float] = []
+    for i in range(n_samples):
+        conn.chunks.append(src.frame(i))
+        t0 = time.perf_counter()
+        r = link.poll(max_messages=MSGS_PER_FRAME, timeout_s=0.0)
+        for s in r.samples:
+            app.process(s)
+        per_sample.append(time.perf_counter() - t0)
+        if i % 1000 == 0:
+            conn.chunks.append(src.heartbeat())
+    app.close()
+    warm = per_sample[min(len(per_sample) // 10, 500):]
+    q = statistics.quantiles(warm, n=100)
+    return {"samples": len(per_sample), "p50_us": round(q[49] * 1e6, 1), "p99_us": round(q[98] * 1e6, 1),
+            "max_us": round(max(warm) * 1e6, 1), "samples_made": link.stats.samples}
+
+
+def run_sender(port_file: Path, rate_hz: float, seconds: float, vehicle: str) -> int:
+    """Sender subprocess: bind, wait for the companion's first datagram, stream, then stop."""
+    profile = load_profile(vehicle)
+    src = _FrameSource(profile, rate_hz)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+    sock.bind(("127.0.0.1", 0))
+    port_file.write_text(str(sock.getsockname()[1]))
+    sock.settimeout(10.0)
+    _, peer = sock.recvfrom(65536)
+    sock.setblocking(False)
+    n = int(rate_hz * seconds)
+    period = 1.0 / rate_hz
+    start = time.monotonic()
+    sent_msgs = 0
+    sock.sendto(src.heartbeat(), peer)
+    for i in range(n):
+        target = start + i * period
+        delay = target - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        data = src.frame(i)
+        if i % int(rate_hz) == 0:
+            data = src.heartbeat() + data
+        sock.sendto(data, peer)
+        sent_msgs += MSGS_PER_FRAME
+        try:  # drain what the companion sends (heartbeats, status) so its socket never blocks
+            while True:
+                sock.recvfrom(65536)
+        except (BlockingIOError, OSError):
+            pass
+    sock.close()
+    print(json.dumps({"frames": n, "messages": sent_msgs, "elapsed_s": round(time.monotonic() - start, 3)}))
+    return 0
+
+
+def bench_udp(profile: VehicleProfile, rate_hz: float, seconds: float, tmp: Path) -> dict[str, Any]:
+    port_file = tmp / "bench_sender.port"
+    port_file.unlink(missing_ok=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.bench_companion_link", "--send", str(port_file), "--rate", str(rate_hz),
+         "--seconds", str(seconds), "--vehicle", profile.name],
+        stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        deadline = time.monotonic() + 10.0
+        while not port_file.exists() or not port_file.read_text():
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError("benchmark sender did not start")
+            time.sleep(0.02)
+        port = int(port_file.read_text())
+        app = Companion(AppConfig(master=f"udpout:127.0.0.1:{port}", vehicle=profile.name), profile)
+        app.measure = True
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        while proc.poll() is None:
+            app.step(timeout_s=0.01)
+        for _ in range(20):  # whatever is still in the socket buffer
+            app.step(timeout_s=0.01)
+        cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+        out, _ = proc.communicate(timeout=5)
+        sent = json.loads(out.strip().splitlines()[-1])
+        st = app.link.stats
+        work = sorted(app.sample_work_s)
+        app.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+    return {
+        "rate_hz": rate_hz, "frames_sent": sent["frames"], "messages_sent": sent["messages"] + int(seconds),
+        "samples": st.samples, "dropped": st.dropped_samples, "gaps": st.gaps,
+        "messages_per_s": round(st.messages_in / wall, 0), "cpu_fraction_of_core": round(cpu / wall, 3),
+        "per_sample_p50_us": round(work[len(work) // 2] * 1e6, 1) if work else None,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tools.bench_companion_link",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("--vehicle", default="pelican")
+    p.add_argument("--samples", type=int, default=5000, help="in-process samples (default 5000)")
+    p.add_argument("--rate", type=float, default=500.0, help="telemetry frame rate, Hz (default 500)")
+    p.add_argument("--seconds", type=float, default=10.0, help="UDP run length (default 10)")
+    p.add_argument("--skip-udp", action="store_true")
+    p.add_argument("--send", type=Path, metavar="PORTFILE", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.send is not None:
+        return run_sender(args.send, args.rate, args.seconds, args.vehicle)
+    profile = load_profile(args.vehicle)
+    result: dict[str, Any] = {"in_process": bench_in_process(profile, args.samples, args.rate)}
+    print(json.dumps(result["in_process"]), flush=True)
+    if not args.skip_udp:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            result["udp"] = bench_udp(profile, args.rate, args.seconds, Path(tmp))
+        print(json.dumps(result["udp"]), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
