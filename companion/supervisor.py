@@ -1,0 +1,464 @@
+"""The FTC supervisor (§4.2): decides *what* to do for a severity level; plus the core pipeline.
+
+Owns: the :class:`Strategy` and :class:`ParkingPhase` enums (values match MAVFTC_STRATEGY /
+MAVFTC_PARKING_PHASE), the action dataclasses (Compensate, SetStrategy, Hold, Land, Disarm), the
+event dataclasses for the JSONL log, the parking state machine (hold → stable or timeout → land
+→ touchdown → disarm, compensation kept on throughout), what to do with a rejected or
+timed-out command, and :class:`FtcCore`, which chains observers → classifier → supervisor for
+one sample. Must not touch: MAVLink, sockets, clocks (time is the sample's), the command retry
+protocol (the adapter retries until COMMAND_ACK and reports the outcome as a
+:class:`~companion.samples.CommandAck`), how an action is said to a given autopilot.
+
+Sign convention: the autopilot *adds* ``u_offset`` to its U command. The observers estimate the
+fault f as "what acts on the body minus what healthy rotors would give", so the offset that
+cancels it is ``-f̂``. When a rotor is isolated and its effectiveness is sent too, the part of
+f̂ that the effectiveness already explains is taken out of the offset, so the fault is not
+compensated twice.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import TYPE_CHECKING
+
+from companion.config import require
+from companion.mixer import Mixer
+from companion.observers import CHANNELS, Estimate, ObserverBank
+from companion.samples import AckResult, CommandAck, Sample, Vec3, Vec4
+from companion.severity import Channel, Severity, SeverityClassifier, SeverityState
+
+if TYPE_CHECKING:
+    from companion.bounds import FtcSettings
+    from companion.vehicle import VehicleProfile
+
+
+class Strategy(IntEnum):
+    NONE = 0
+    PFTC = 1
+    AFTC = 2
+    PARKING = 3
+
+
+class ParkingPhase(IntEnum):
+    NONE = 0
+    HOLD = 1
+    LAND = 2
+    DISARM = 3
+    DONE = 4
+    FAILED = 5
+
+
+STRATEGY_FOR: dict[Severity, Strategy] = {
+    Severity.NA: Strategy.NONE,
+    Severity.PFTA: Strategy.PFTC,
+    Severity.AFTA: Strategy.AFTC,
+    Severity.PARKING: Strategy.PARKING,
+}
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    land_speed_m_s: float = 0.5
+    stable_speed_m_s: float = 0.3
+    stable_rate_rad_s: float = 0.2
+    stable_tilt_rad: float = 0.15
+    stable_hold_s: float = 1.0
+    #: Land anyway if the vehicle has not become stable this long after the hold.
+    hold_timeout_s: float = 10.0
+    #: Re-issue a rejected / timed-out command this many times before the fallback.
+    max_attempts: int = 3
+    #: No acknowledgement at all after this long counts as a timeout.
+    ack_timeout_s: float = 10.0
+    #: After a land or disarm command has failed for good, try again this often.
+    failed_retry_interval_s: float = 5.0
+    #: Touchdown without an on_ground flag: vertical speed below this for touchdown_hold_s.
+    touchdown_speed_m_s: float = 0.1
+    touchdown_hold_s: float = 1.0
+    use_rotor_effectiveness: bool = True
+
+    def __post_init__(self) -> None:
+        require(self.land_speed_m_s > 0.0, "supervisor.land_speed_m_s", "must be > 0")
+        require(self.max_attempts >= 1, "supervisor.max_attempts", "must be >= 1")
+        require(self.hold_timeout_s > 0.0, "supervisor.hold_timeout_s", "must be > 0")
+        require(self.ack_timeout_s > 0.0, "supervisor.ack_timeout_s", "must be > 0")
+
+
+# ----------------------------------------------------------------------------- actions
+@dataclass(frozen=True, slots=True)
+class Compensate:
+    """Stream: additive U offsets (N, N m; FLU) and per-rotor effectiveness (1 = healthy)."""
+
+    u_offset: Vec4
+    effectiveness: tuple[float, ...]
+    strategy: Strategy
+
+
+@dataclass(frozen=True, slots=True)
+class SetStrategy:
+    """Command: switch the autopilot's controller profile (NONE/AFTC normal, PFTC, PARKING)."""
+
+    command_id: int
+    strategy: Strategy
+
+
+@dataclass(frozen=True, slots=True)
+class Hold:
+    """Command: hold position (NWU, m) — fault parking's first step."""
+
+    command_id: int
+    position_m: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class Land:
+    command_id: int
+    speed_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Disarm:
+    command_id: int
+
+
+Command = SetStrategy | Hold | Land | Disarm
+Action = Compensate | Command
+
+
+# ----------------------------------------------------------------------------- events
+@dataclass(frozen=True, slots=True)
+class DetectionEvent:
+    t_boot_ms: int
+    channel: str
+    type: str = field(default="detection", init=False)
+
+
+@dataclass(frozen=True, slots=True)
+class IsolationEvent:
+    t_boot_ms: int
+    rotor: int
+    magnitude: float
+    unit: str = "rad2/s2"
+    type: str = field(default="isolation", init=False)
+
+
+@dataclass(frozen=True, slots=True)
+class SeverityEvent:
+    t_boot_ms: int
+    level: str  # NA / PFTA / AFTA / PARKING
+    channel: str  # thrust / roll / pitch / yaw / rotor / none
+    rotor: int = 0
+    type: str = field(default="severity", init=False)
+
+
+@dataclass(frozen=True, slots=True)
+class StrategyEvent:
+    t_boot_ms: int
+    strategy: str
+    type: str = field(default="strategy", init=False)
+
+
+@dataclass(frozen=True, slots=True)
+class ParkingEvent:
+    t_boot_ms: int
+    phase: str
+    reason: str
+    type: str = field(default="parking", init=False)
+
+
+@dataclass(frozen=True, slots=True)
+class CommandFailedEvent:
+    t_boot_ms: int
+    name: str
+    result: str
+    attempts: int
+    fallback: str
+    type: str = field(default="command_failed", init=False)
+
+
+Event = DetectionEvent | IsolationEvent | SeverityEvent | StrategyEvent | ParkingEvent | CommandFailedEvent
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    actions: tuple[Action, ...]
+    events: tuple[Event, ...]
+    strategy: Strategy
+    phase: ParkingPhase
+
+
+@dataclass(slots=True)
+class _Pending:
+    action: Command
+    attempts: int
+    t_sent_s: float
+
+
+def command_name(a: Command) -> str:
+    return type(a).__name__.lower()
+
+
+# ----------------------------------------------------------------------------- supervisor
+class Supervisor:
+    """Maps severity to actions; runs fault parking. One instance per vehicle."""
+
+    def __init__(self, cfg: SupervisorConfig, mixer: Mixer) -> None:
+        self.cfg = cfg
+        self.mixer = mixer
+        self.n_rotors = mixer.n_rotors
+        self._next_id = 1
+        self.reset()
+
+    def reset(self) -> None:
+        self.strategy = Strategy.NONE
+        self.phase = ParkingPhase.NONE
+        self._pending: dict[int, _Pending] = {}
+        self._stable_since: float | None = None
+        self._phase_since = 0.0
+        self._hold_resolved = False
+        self._touch_since: float | None = None
+        self._failed_cmd: Command | None = None
+        self._failed_since = 0.0
+        self._compensating = False
+        self._t_s = 0.0
+        self._t_ms = 0
+
+    # -- inputs -------------------------------------------------------------------------
+    def step(self, s: Sample, est: Estimate, sev: SeverityState) -> Decision:
+        self._t_s, self._t_ms = s.t_s, s.t_boot_ms
+        actions: list[Action] = []
+        events: list[Event] = []
+        target = STRATEGY_FOR[sev.level]
+        if self.strategy is Strategy.PARKING:
+            target = Strategy.PARKING  # parking is never left
+        if target is not self.strategy:
+            self.strategy = target
+            events.append(StrategyEvent(s.t_boot_ms, target.name))
+            actions.append(self._command(SetStrategy(0, target)))
+            if target is Strategy.PARKING:
+                self._enter_phase(ParkingPhase.HOLD, "severity PARKING", events)
+                self._hold_resolved = False
+                actions.append(self._command(Hold(0, s.position_m)))
+        self._check_ack_timeouts(actions, events)
+        if self.strategy in (Strategy.AFTC, Strategy.PARKING) and self.phase is not ParkingPhase.DONE:
+            actions.append(self.compensation(est))
+            self._compensating = True
+        elif self._compensating:
+            # Leaving AFTC: clear what the autopilot holds.
+            actions.append(Compensate((0.0, 0.0, 0.0, 0.0), (1.0,) * self.n_rotors, self.strategy))
+            self._compensating = False
+        if self.strategy is Strategy.PARKING:
+            self._parking(s, actions, events)
+        return Decision(tuple(actions), tuple(events), self.strategy, self.phase)
+
+    def on_ack(self, ack: CommandAck) -> Decision:
+        """Feed the adapter's outcome of a command (after its own MAVLink retries)."""
+        actions: list[Action] = []
+        events: list[Event] = []
+        p = self._pending.pop(ack.command_id, None)
+        if p is not None:
+            if ack.result is AckResult.ACCEPTED:
+                self._accepted(p.action, events)
+            else:
+                self._failed(p, ack.result, actions, events)
+        return Decision(tuple(actions), tuple(events), self.strategy, self.phase)
+
+    @property
+    def pending_commands(self) -> tuple[Command, ...]:
+        return tuple(p.action for p in self._pending.values())
+
+    # -- compensation -------------------------------------------------------------------
+    def compensation(self, est: Estimate) -> Compensate:
+        f = est.f_hat
+        eff = [1.0] * self.n_rotors
+        fx = [f[0], f[1], f[2], f[3]]
+        iso = est.isolation
+        if self.cfg.use_rotor_effectiveness and iso is not None:
+            i = iso.rotor - 1
+            e = est.effectiveness[i]
+            eff[i] = e
+            # The effectiveness already accounts for (e - 1)·ω² on that rotor; the offset carries
+            # only the rest of f̂ (e.g. what the [0.05, 1] clamp leaves out).
+            dw = (e - 1.0) * est.omega_sq_model[i]
+            m = self.mixer.matrix
+            for k in range(4):
+                fx[k] -= m[k][i] * dw
+        return Compensate((-fx[0], -fx[1], -fx[2], -fx[3]), tuple(eff), self.strategy)
+
+    # -- parking ------------------------------------------------------------------------
+    def _parking(self, s: Sample, actions: list[Action], events: list[Event]) -> None:
+        cfg = self.cfg
+        t = s.t_s
+        ph = self.phase
+        if ph is ParkingPhase.HOLD:
+            v = math.sqrt(sum(x * x for x in s.velocity_m_s))
+            w = max(abs(x) for x in s.rates_rad_s)
+            tilt = max(abs(s.euler_rad[0]), abs(s.euler_rad[1]))
+            if v < cfg.stable_speed_m_s and w < cfg.stable_rate_rad_s and tilt < cfg.stable_tilt_rad:
+                if self._stable_since is None:
+                    self._stable_since = t
+            else:
+                self._stable_since = None
+            stable = self._stable_since is not None and t - self._stable_since >= cfg.stable_hold_s
+            if self._hold_resolved and stable:
+                self._start_land("stable", actions, events)
+            elif t - self._phase_since >= cfg.hold_timeout_s:
+                self._start_land("hold timeout", actions, events)
+        elif ph in (ParkingPhase.LAND, ParkingPhase.FAILED) and self._failed_cmd is None:
+            if s.on_ground is None:
+                slow = abs(s.velocity_m_s[2]) < cfg.touchdown_speed_m_s
+                if slow and t - self._phase_since > cfg.touchdown_hold_s:
+                    if self._touch_since is None:
+                        self._touch_since = t
+                else:
+                    self._touch_since = None
+                down = self._touch_since is not None and t - self._touch_since >= cfg.touchdown_hold_s
+            else:
+                down = s.on_ground
+            if down:
+                self._enter_phase(ParkingPhase.DISARM, "touchdown", events)
+                actions.append(self._command(Disarm(0)))
+        elif ph is ParkingPhase.DISARM and s.armed is False:
+            self._enter_phase(ParkingPhase.DONE, "disarmed", events)
+        if self._failed_cmd is not None and t - self._failed_since >= cfg.failed_retry_interval_s:
+            cmd = self._failed_cmd
+            self._failed_cmd = None
+            actions.append(self._command(cmd))
+
+    def _start_land(self, reason: str, actions: list[Action], events: list[Event]) -> None:
+        self._enter_phase(ParkingPhase.LAND, reason, events)
+        self._touch_since = None
+        actions.append(self._command(Land(0, self.cfg.land_speed_m_s)))
+
+    def _enter_phase(self, phase: ParkingPhase, reason: str, events: list[Event]) -> None:
+        self.phase = phase
+        self._phase_since = self._t_s
+        events.append(ParkingEvent(self._t_ms, phase.name, reason))
+
+    # -- commands and acknowledgements ---------------------------------------------------
+    def _command(self, a: Command, attempts: int = 1) -> Command:
+        cid = self._next_id
+        self._next_id += 1
+        a = _with_id(a, cid)
+        self._pending[cid] = _Pending(a, attempts, self._t_s)
+        return a
+
+    def _check_ack_timeouts(self, actions: list[Action], events: list[Event]) -> None:
+        late = [cid for cid, p in self._pending.items() if self._t_s - p.t_sent_s >= self.cfg.ack_timeout_s]
+        for cid in late:
+            self._failed(self._pending.pop(cid), AckResult.TIMEOUT, actions, events)
+
+    def _accepted(self, a: Command, events: list[Event]) -> None:
+        if isinstance(a, Hold):
+            self._hold_resolved = True
+        elif isinstance(a, Land) and self.phase is ParkingPhase.FAILED:
+            self._enter_phase(ParkingPhase.LAND, "land accepted", events)
+        elif isinstance(a, Disarm) and self.phase in (ParkingPhase.DISARM, ParkingPhase.FAILED):
+            self._enter_phase(ParkingPhase.DONE, "disarm accepted", events)
+
+    def _failed(self, p: _Pending, result: AckResult, actions: list[Action], events: list[Event]) -> None:
+        a = p.action
+        if p.attempts < self.cfg.max_attempts:
+            actions.append(self._command(a, p.attempts + 1))
+            return
+        name = command_name(a)
+        if isinstance(a, Hold):
+            # Cannot hold: landing now is still safer than flying on with the fault.
+            events.append(CommandFailedEvent(self._t_ms, name, result.value, p.attempts, "land"))
+            if self.phase is ParkingPhase.HOLD:
+                self._hold_resolved = True
+                self._start_land("hold not accepted", actions, events)
+        elif isinstance(a, Land | Disarm):
+            # Nothing safer to fall back to: report and keep trying at a slower pace.
+            events.append(CommandFailedEvent(self._t_ms, name, result.value, p.attempts, "retry later"))
+            self._enter_phase(ParkingPhase.FAILED, f"{name} {result.value}", events)
+            self._failed_cmd = a
+            self._failed_since = self._t_s
+        else:
+            events.append(CommandFailedEvent(self._t_ms, name, result.value, p.attempts, "none"))
+
+
+def _with_id(a: Command, cid: int) -> Command:
+    if isinstance(a, SetStrategy):
+        return SetStrategy(cid, a.strategy)
+    if isinstance(a, Hold):
+        return Hold(cid, a.position_m)
+    if isinstance(a, Land):
+        return Land(cid, a.speed_m_s)
+    return Disarm(cid)
+
+
+# ----------------------------------------------------------------------------- pipeline
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    estimate: Estimate
+    severity: SeverityState
+    decision: Decision
+
+    @property
+    def actions(self) -> tuple[Action, ...]:
+        return self.decision.actions
+
+    @property
+    def events(self) -> tuple[Event, ...]:
+        return self.decision.events
+
+
+class FtcCore:
+    """observers → severity → supervisor for one vehicle, one sample at a time.
+
+    The link calls ``step(sample)`` per sample (``freeze=True`` while it has no fresh data),
+    ``on_ack(ack)`` per command outcome, ``link_lost()`` / ``link_restored()`` on heartbeat
+    loss; an adapter turns the returned actions into MAVLink.
+    """
+
+    def __init__(self, profile: VehicleProfile, settings: FtcSettings | None = None) -> None:
+        if settings is None:
+            from companion.bounds import load_bounds
+
+            settings = load_bounds(profile.name, profile)
+        self.settings = settings
+        self.observers = ObserverBank(profile, settings.observer, settings.detection, settings.isolation)
+        self.classifier = SeverityClassifier(settings.severity, profile.n_rotors)
+        self.supervisor = Supervisor(settings.supervisor, self.observers.mixer)
+        self._link_up = True
+        self._zeros = (0.0,) * profile.n_rotors
+
+    def step(self, s: Sample, freeze: bool = False) -> StepResult:
+        freeze = freeze or not self._link_up
+        est = self.observers.step(s, freeze)
+        # Rotor bounds rate an isolated rotor only: a collective thrust fault also maps to equal
+        # ω² offsets on every rotor, and that is a thrust fault, rated by the thrust bounds.
+        iso = est.isolation
+        if iso is None:
+            rotor_off = self._zeros
+        else:
+            k = iso.rotor - 1
+            rotor_off = tuple(v if i == k else 0.0 for i, v in enumerate(est.rotor_omega_sq_offset))
+        sev = self.classifier.update(s.t_s, est.f_hat, rotor_off, est.frozen)
+        events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in est.new_detections]
+        if est.isolation_changed and iso is not None:
+            events.append(IsolationEvent(s.t_boot_ms, iso.rotor, iso.magnitude, iso.unit))
+        if sev.changed:
+            ch = "none" if sev.channel is Channel.NONE else (
+                "rotor" if sev.channel is Channel.ROTOR else CHANNELS[sev.channel - 1])
+            events.append(SeverityEvent(s.t_boot_ms, sev.level.name, ch, sev.rotor))
+        if freeze:
+            # No commands on stale data: the supervisor waits for the link.
+            d = Decision((), (), self.supervisor.strategy, self.supervisor.phase)
+        else:
+            d = self.supervisor.step(s, est, sev)
+        if events:
+            d = Decision(d.actions, tuple(events) + d.events, d.strategy, d.phase)
+        return StepResult(est, sev, d)
+
+    def on_ack(self, ack: CommandAck) -> Decision:
+        return self.supervisor.on_ack(ack)
+
+    def link_lost(self) -> None:
+        self._link_up = False
+
+    def link_restored(self) -> None:
+        self._link_up = True
+        self.observers.reinitialise()
