@@ -26,27 +26,25 @@ from companion.adapters.base import (
     AutopilotIdentity,
     CommandEvent,
     CommandOutcome,
+    ack_result,
     capability_names,
 )
 from companion.adapters.sitl import SitlAdapter
+from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
+from companion.config import ConfigError
 from companion.dialect import mavftc
 from companion.link import Link, LinkConfig, LinkEvent, LinkState
-from companion.observers import CHANNELS, Estimate, ObserverBank
+from companion.observers import CHANNELS, Estimate
 from companion.outputs import Outputs
-from companion.samples import Sample
+from companion.samples import CommandAck, Sample
+from companion.severity import Channel, LevelBounds
+from companion.supervisor import Compensate, Decision, FtcCore, IsolationEvent, ParkingEvent, SeverityEvent
 from companion.vehicle import VehicleProfile
 
 #: What the companion can do without an autopilot that takes commands (or in a replay).
 MONITOR_CAPABILITIES = (mavftc.MAVFTC_CAPABILITY_DETECTION | mavftc.MAVFTC_CAPABILITY_ESTIMATION
                         | mavftc.MAVFTC_CAPABILITY_ISOLATION)
 
-_CHANNEL_ENUM = {"thrust": mavftc.MAVFTC_CHANNEL_THRUST, "roll": mavftc.MAVFTC_CHANNEL_ROLL,
-                 "pitch": mavftc.MAVFTC_CHANNEL_PITCH, "yaw": mavftc.MAVFTC_CHANNEL_YAW,
-                 "rotor": mavftc.MAVFTC_CHANNEL_ROTOR}
-_STRATEGY_NAMES = {v: e.name.removeprefix("MAVFTC_STRATEGY_")
-                   for v, e in mavftc.enums["MAVFTC_STRATEGY"].items() if not e.name.endswith("ENUM_END")}
-_PARKING_NAMES = {v: e.name.removeprefix("MAVFTC_PARKING_")
-                  for v, e in mavftc.enums["MAVFTC_PARKING_PHASE"].items() if not e.name.endswith("ENUM_END")}
 SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING")
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
                         mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL)
@@ -55,7 +53,9 @@ _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
 class MonitorOnlyAdapter:
     """For autopilots without an adapter yet (ArduPilot, PX4: issue 7) and for ``--adapter none``.
 
-    Detects, estimates and isolates; commands nothing and says so once per action kind.
+    Detects, estimates and isolates; commands nothing (capabilities say so). The supervisor is
+    told its commands were accepted, as in a dry run, so the events show what it would do; each
+    action kind is noted once as not commanded.
     """
 
     name = "monitor"
@@ -65,15 +65,23 @@ class MonitorOnlyAdapter:
         self.status = AdapterStatus()
         self.reason = reason
         self._said: set[str] = set()
+        self._acks: list[CommandAck] = []
 
     def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None:
         kind = type(action).__name__
         if kind not in self._said:
             self._said.add(kind)
             self.status.notes.append(f"{kind} not commanded: {self.reason}")
+        cid = getattr(action, "command_id", None)
+        if cid is not None:
+            self._acks.append(CommandAck(cid, ack_result(CommandOutcome.NOT_SENT, assume_accepted=True)))
 
     def stream(self, t_boot_ms: int, now_s: float) -> None:
         pass
+
+    def pop_acks(self) -> list[CommandAck]:
+        acks, self._acks = self._acks, []
+        return acks
 
     def on_link_lost(self) -> None:
         pass
@@ -96,45 +104,68 @@ class AppConfig:
     stream_rate_hz: float = 100.0
 
 
+#: Without a bounds file for the profile: the paper's Table 1 on thrust (±3 / ±6 / ±10 N),
+#: capped at what the airframe can tolerate, and the bounds module's defaults elsewhere.
+TABLE1_THRUST_N = LevelBounds(3.0, 6.0, 10.0)
+
+
+def load_settings(profile: VehicleProfile, bounds: Path | None) -> FtcSettings:
+    """``--bounds`` if given, else the profile's shipped bounds file, else Table 1 (capped)."""
+    if bounds is not None:
+        return load_bounds(bounds, profile)
+    try:
+        return load_bounds(profile.name, profile)
+    except ConfigError as exc:
+        if exc.field != "bounds":
+            raise
+    bf = BoundsFile(severity=SeverityTable(thrust_n=TABLE1_THRUST_N), profile=profile.name,
+                    description="paper Table 1 (no bounds file shipped for this profile)")
+    return settings_from_file(bf, profile, "table1-default")
+
+
 def choose_adapter(kind: str, autopilot: AutopilotIdentity, link: Link) -> Adapter:
     if kind == "none":
         return MonitorOnlyAdapter("--adapter none")
     if kind == "sitl" or (kind == "auto" and autopilot.autopilot == mavftc.MAV_AUTOPILOT_GENERIC):
-        return SitlAdapter(autopilot, link.send, link.commands, link.profile.n_rotors)
+        return SitlAdapter(autopilot, link.send, link.commands, link.profile.n_rotors,
+                           assume_accepted=not link.can_send)
     names = {mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot", mavftc.MAV_AUTOPILOT_PX4: "PX4"}
     who = names.get(autopilot.autopilot, f"MAV_AUTOPILOT {autopilot.autopilot}")
     return MonitorOnlyAdapter(f"no adapter for {who} yet (monitoring only)")
+
+
+def _event_fields(ev: Any) -> dict[str, Any]:
+    return {k: getattr(ev, k) for k in ev.__dataclass_fields__ if k not in ("t_boot_ms", "type")}
 
 
 class Companion:
     """One companion run over one link. ``run()`` until EOF, ``stop()`` or ``duration_s``."""
 
     def __init__(self, cfg: AppConfig, profile: VehicleProfile, *, link: Link | None = None,
-                 decider: Any = None, observers: Any = None) -> None:
+                 settings: FtcSettings | None = None) -> None:
         self.cfg = cfg
         self.profile = profile
+        self.settings = settings or load_settings(profile, cfg.bounds)
         self.outputs = Outputs(cfg.events, cfg.trace, cfg.tlog, channels=CHANNELS, n_rotors=profile.n_rotors)
         self.link = link or Link(
             cfg.master, profile,
             LinkConfig(source_system=cfg.sysid, dry_run=cfg.dry_run, stream_rate_hz=cfg.stream_rate_hz),
             on_message=self.outputs.tlog_packet,
         )
-        self.observers = observers or ObserverBank(profile)
-        self.decider = decider if decider is not None else make_decider(profile, cfg.bounds)
+        self.core = FtcCore(profile, self.settings)
         self.adapter: Adapter | None = None
         self._stop = False
-        self._t_ms = 0
         self._last_estimate: Estimate | None = None
         self._severity = 0
-        self._severity_channel = "none"
+        self._severity_channel = int(Channel.NONE)
         self._next_status_s = -math.inf
         self._start_s: float | None = None
-        self._reinit_pending = False
         self.samples = 0
         self.sample_work_s: list[float] = []  # per-sample processing time, when measuring
         self.measure = False
         self.outputs.event(0, "start", vehicle=profile.name, master=cfg.master, dry_run=cfg.dry_run,
-                           replay=self.link.replay)
+                           replay=self.link.replay, bounds=self.settings.source,
+                           caps_applied=list(self.settings.caps_applied))
 
     # -- loop ----------------------------------------------------------------------------
     def stop(self) -> None:
@@ -186,57 +217,55 @@ class Companion:
                            dropped={"duplicate": st.duplicate, "out_of_order": st.out_of_order,
                                     "late": st.late, "non_finite": st.non_finite,
                                     "incomplete": st.incomplete, "while_lost": st.while_lost},
-                           gaps=st.gaps, messages_in=st.messages_in, messages_out=st.messages_out)
+                           gaps=st.gaps, messages_in=st.messages_in, messages_out=st.messages_out,
+                           link=self.link.state.value)
         self.outputs.flush()
         self.outputs.close()
         self.link.close()
 
     # -- per sample ------------------------------------------------------------------------
     def process(self, s: Sample) -> None:
+        """One sample through observers → classifier → supervisor → adapter (and the trace)."""
         self.samples += 1
-        self._t_ms = s.t_boot_ms
-        if self._reinit_pending:
-            self.observers.reinitialise()
-            self._reinit_pending = False
-        est = self.observers.step(s)
-        self._last_estimate = est
-        t = s.t_boot_ms
-        for ch in est.new_detections:
-            self.outputs.event(t, "detection", channel=ch, residual=est.residuals[CHANNELS.index(ch)])
-        if est.isolation_changed:
-            iso = est.isolation
-            if iso is not None:
-                self.outputs.event(t, "isolation", rotor=iso.rotor, magnitude=iso.magnitude, unit=iso.unit,
-                                   effectiveness=est.effectiveness[iso.rotor - 1])
-            else:
-                self.outputs.event(t, "isolation", rotor=0, magnitude=0.0, unit="rad2/s2", cleared=True)
+        res = self.core.step(s)
+        self._last_estimate = res.estimate
+        sev = res.severity
+        if sev.changed:
+            self._severity, self._severity_channel = int(sev.level), int(sev.channel)
+        self._apply(res.decision, s.t_boot_ms)
         adapter = self.adapter
-        now = self.link.now_s
-        if self.decider is not None:
-            decision = self.decider.step(s, est)
-            if decision.severity_changed:
-                self._on_severity(t, decision.severity, decision.channel)
-            for ev in decision.events:
-                self.outputs.event(t, ev.pop("type"), **ev)
-            if adapter is not None and self.link.state is LinkState.CONNECTED:
-                for action in decision.actions:
-                    self.outputs.event(t, "strategy", strategy=type(action).__name__,
-                                       **_action_fields(action)) if decision.log_action(action) else None
-                    adapter.apply(action, t, now)
         if adapter is not None and self.link.state is LinkState.CONNECTED:
-            adapter.stream(t, now)
+            adapter.stream(s.t_boot_ms, self.link.now_s)
         if self.outputs.trace is not None:
-            self.outputs.trace.write(self._trace_row(s, est))
+            self.outputs.trace.write(self._trace_row(s, res.estimate))
 
-    def _on_severity(self, t: int, level: int, channel: str) -> None:
-        old = self._severity
-        self._severity, self._severity_channel = level, channel
-        name = SEVERITY_NAMES[level]
-        self.outputs.event(t, "severity", level=name, channel=channel, previous=SEVERITY_NAMES[old])
-        self._statustext(t, _STATUSTEXT_SEVERITY[level], f"FTC: severity {name} ({channel})")
+    def _apply(self, d: Decision, t: int) -> None:
+        for ev in d.events:
+            fields = _event_fields(ev)
+            if isinstance(ev, IsolationEvent) and self._last_estimate is not None:
+                fields["effectiveness"] = self._last_estimate.effectiveness[ev.rotor - 1]
+            self.outputs.event(ev.t_boot_ms, ev.type, **fields)
+            if isinstance(ev, SeverityEvent):
+                level = SEVERITY_NAMES.index(ev.level)
+                rotor = f" rotor {ev.rotor}" if ev.rotor else ""
+                self._statustext(ev.t_boot_ms, _STATUSTEXT_SEVERITY[level],
+                                 f"FTC: {ev.level} ({ev.channel}{rotor})")
+            elif isinstance(ev, ParkingEvent):
+                self._statustext(ev.t_boot_ms, mavftc.MAV_SEVERITY_WARNING, f"FTC parking: {ev.phase}")
+        adapter = self.adapter
+        if adapter is None or self.link.state is not LinkState.CONNECTED:
+            return  # no commands on stale data (FtcCore also freezes while the link is lost)
+        now = self.link.now_s
+        for action in d.actions:
+            if not isinstance(action, Compensate):
+                self.outputs.event(t, "action", name=type(action).__name__.lower(),
+                                   **{k: (list(v) if isinstance(v, tuple) else
+                                          v.name if hasattr(v, "name") else v)
+                                      for k, v in _event_fields(action).items()})
+            adapter.apply(action, t, now)
 
     def _statustext(self, t: int, severity: int, text: str) -> None:
-        self.outputs.event(t, "statustext", severity=severity, text=text)
+        self.outputs.event(t, "statustext", severity=severity, text=text, source="companion")
         self.link.send(mavftc.MAVLink_statustext_message(severity, text.encode()[:50]))
 
     # -- link events and messages ----------------------------------------------------------
@@ -245,24 +274,23 @@ class Companion:
             self.outputs.event(ev.t_boot_ms, "link", **ev.detail)
             state = ev.detail["state"]
             if state == "lost":
+                # Observers frozen, supervisor silent until the autopilot is heard again.
+                self.core.link_lost()
                 if self.adapter is not None:
                     self.adapter.on_link_lost()
-            elif state in ("connected", "reconnected"):
-                # Observers re-initialise from the first sample after the silence (f̂ kept):
-                # integrating across a hole would read the missing motion as a fault.
-                self._reinit_pending = state == "reconnected"
-                if self.adapter is None and self.link.autopilot is not None:
-                    self.adapter = choose_adapter(self.cfg.adapter, self.link.autopilot, self.link)
-                    caps = self.adapter.capabilities
-                    self.outputs.event(ev.t_boot_ms, "capabilities", adapter=self.adapter.name,
-                                       capabilities=capability_names(caps), bits=caps,
-                                       autopilot=self.link.autopilot.autopilot,
-                                       sends=self.link.can_send)
-                    if self.decider is not None and hasattr(self.decider, "set_capabilities"):
-                        self.decider.set_capabilities(caps)
+            elif state == "reconnected":
+                # Re-initialise from the first sample after the silence (f̂ kept): integrating
+                # across the hole would read the missing motion as a fault.
+                self.core.link_restored()
+            if state in ("connected", "reconnected") and self.adapter is None and self.link.autopilot:
+                self.adapter = choose_adapter(self.cfg.adapter, self.link.autopilot, self.link)
+                caps = self.adapter.capabilities
+                self.outputs.event(ev.t_boot_ms, "capabilities", adapter=self.adapter.name,
+                                   capabilities=capability_names(caps), bits=caps,
+                                   autopilot=self.link.autopilot.autopilot, sends=self.link.can_send)
         elif ev.kind == "reboot":
             self.outputs.event(ev.t_boot_ms, "reboot", **ev.detail)
-            self.observers.reset()
+            self.core.observers.reset()
         else:
             self.outputs.event(ev.t_boot_ms, ev.kind, **ev.detail)
 
@@ -271,8 +299,7 @@ class Companion:
                 and msg.get_srcSystem() == self.link.autopilot.system_id:
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
             self.outputs.event(self.link.t_boot_ms, "statustext", severity=int(msg.severity),
-                               text=text.rstrip("\0"),
-                               source="autopilot")
+                               text=text.rstrip("\0"), source="autopilot")
 
     def _drain_commands(self) -> None:
         evs: list[CommandEvent] = self.link.commands.pop_events()
@@ -281,13 +308,17 @@ class Companion:
             params = [p if math.isfinite(p) else None for p in e.params]
             if e.kind == "command":
                 self.outputs.event(t, "command", name=e.name, command=e.command_id, params=params,
-                                   attempt=e.attempt, sent=self.link.can_send)
+                                   confirmation=e.attempt, sent=self.link.can_send)
             else:
                 result = e.result.value if e.result is not None else CommandOutcome.NO_ACK.value
                 self.outputs.event(t, "ack", name=e.name, command=e.command_id, result=result,
                                    attempts=e.attempt)
-                if self.decider is not None and hasattr(self.decider, "on_ack") and e.result is not None:
-                    self.decider.on_ack(e.command_id, e.result, self._t_ms)
+        if self.adapter is None:
+            return
+        acks: list[CommandAck] = self.adapter.pop_acks()
+        for ack in acks:
+            d = self.core.on_ack(ack)
+            self._apply(d, t)
 
     # -- status out ------------------------------------------------------------------------
     def _maybe_status(self) -> None:
@@ -302,41 +333,26 @@ class Companion:
         f = est.f_hat if est is not None else (0.0, 0.0, 0.0, 0.0)
         rotor = list(est.rotor_omega_sq_offset[:n]) if est is not None else [0.0] * n
         iso = est.isolation.rotor if est is not None and est.isolation is not None else 0
-        st = self.adapter.status if self.adapter is not None else AdapterStatus()
+        sup = self.core.supervisor
         caps = self.adapter.capabilities if self.adapter is not None else MONITOR_CAPABILITIES
         self.link.send(mavftc.MAVLink_ftc_status_message(
-            self._t_ms & 0xFFFFFFFF, self._severity, st.strategy,
-            _CHANNEL_ENUM.get(self._severity_channel, mavftc.MAVFTC_CHANNEL_NONE), iso, st.parking_phase,
-            int(est.any_detected) if est is not None else 0, caps, list(f),
+            self.link.t_boot_ms & 0xFFFFFFFF, self._severity, int(sup.strategy), self._severity_channel,
+            iso, int(sup.phase), int(est.any_detected) if est is not None else 0, caps, list(f),
             residual_norm(est) if est is not None else 0.0, n, rotor + [0.0] * (8 - n),
         ))
 
     def _trace_row(self, s: Sample, est: Estimate) -> list[Any]:
-        st = self.adapter.status if self.adapter is not None else AdapterStatus()
+        sup = self.core.supervisor
         return [s.t_boot_ms, s.t_boot_ms / 1000.0, *est.residuals, residual_norm(est), int(est.any_detected),
                 *est.f_hat, *est.rotor_omega_sq_offset, *est.effectiveness,
                 est.isolation.rotor if est.isolation is not None else 0,
-                SEVERITY_NAMES[self._severity], _STRATEGY_NAMES.get(st.strategy, str(st.strategy)),
-                _PARKING_NAMES.get(st.parking_phase, str(st.parking_phase))]
+                SEVERITY_NAMES[self._severity], sup.strategy.name, sup.phase.name]
 
 
 def residual_norm(est: Estimate) -> float:
-    """Residuals weighted by their thresholds: ≥ 1 means some channel is over its threshold."""
+    """Largest residual relative to its threshold: ≥ 1 means some channel is over its threshold."""
     acc = 0.0
     for r, th in zip(est.residuals, est.thresholds, strict=True):
         if th > 0.0:
             acc = max(acc, abs(r) / th)
     return acc
-
-
-def _action_fields(action: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k in getattr(action, "__dataclass_fields__", {}):
-        v = getattr(action, k)
-        out[k] = list(v) if isinstance(v, tuple) else v
-    return out
-
-
-def make_decider(profile: VehicleProfile, bounds: Path | None) -> Any:
-    """Severity classifier + supervisor (None until they exist)."""
-    return None

@@ -40,6 +40,8 @@ EVENT_FIELDS: dict[str, tuple[str, ...]] = {
     "severity": ("level", "channel"),
     "strategy": ("strategy",),
     "parking": ("phase",),
+    "action": ("name",),
+    "command_failed": ("name", "result"),
     "command": ("name",),
     "ack": ("name", "result"),
     "statustext": ("severity", "text"),

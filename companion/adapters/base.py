@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from companion.dialect import mavftc
+from companion.samples import AckResult, CommandAck
 
 #: Sends one message (a pymavlink message object of the mavftc dialect); returns False when
 #: nothing was sent (replay, dry run, no autopilot yet).
@@ -43,6 +44,21 @@ _RESULT_NAMES = {
     mavftc.MAV_RESULT_FAILED: CommandOutcome.FAILED,
     mavftc.MAV_RESULT_IN_PROGRESS: CommandOutcome.IN_PROGRESS,
 }
+
+
+def ack_result(outcome: CommandOutcome, assume_accepted: bool = False) -> AckResult:
+    """The supervisor's view of a command's final outcome.
+
+    NO_ACK is a timeout; every refusal is REJECTED; NOT_SENT (dry run, replay, monitor-only)
+    counts as ACCEPTED only when the caller asks for it, so the log shows what would follow.
+    """
+    if outcome is CommandOutcome.ACCEPTED:
+        return AckResult.ACCEPTED
+    if outcome is CommandOutcome.NO_ACK:
+        return AckResult.TIMEOUT
+    if outcome is CommandOutcome.NOT_SENT and assume_accepted:
+        return AckResult.ACCEPTED
+    return AckResult.REJECTED
 
 
 def command_name(command_id: int) -> str:
@@ -214,7 +230,8 @@ class Adapter(Protocol):
     an adapter never claims what it cannot do (the supervisor and FTC_STATUS rely on it).
     ``apply`` turns one supervisor action into MAVLink (through the command channel or the
     send function); ``stream`` is called once per telemetry sample so that compensation is
-    refreshed at the telemetry rate.
+    refreshed at the telemetry rate; ``pop_acks`` hands back each command's final outcome
+    (matched by the supervisor's command id) for the supervisor.
     """
 
     name: str
@@ -224,6 +241,8 @@ class Adapter(Protocol):
     def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None: ...
 
     def stream(self, t_boot_ms: int, now_s: float) -> None: ...
+
+    def pop_acks(self) -> list[CommandAck]: ...
 
     def on_link_lost(self) -> None: ...
 

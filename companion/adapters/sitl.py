@@ -4,13 +4,18 @@ Owns: how the supervisor's actions are said to the project's SITL. Must not touc
 clocks, decisions, or the ``sitl`` package (the companion never imports it; this adapter only
 speaks the MAVLink the SITL documents).
 
-- Compensate (AFTA) → FTC_COMPENSATION (strategy AFTC, offsets and per-rotor effectiveness),
-  streamed at the telemetry rate (one per sample) so that a lost message is replaced within one
-  period and the SITL's hold-last-value never runs on an old estimate for long.
-- UsePftc (PFTA) → FTC_COMPENSATION strategy PFTC (zero offsets), streamed likewise.
+- Compensate (AFTA, and through parking) → FTC_COMPENSATION with offsets and per-rotor
+  effectiveness, streamed at the telemetry rate (one per sample): a lost message is replaced
+  within one period, and the SITL's hold-last-value never runs on an old estimate for long.
+- SetStrategy → the ``strategy`` field of that stream (PFTC: the SITL's passive FTC controller,
+  zero offsets). FTC_COMPENSATION has no acknowledgement, so a strategy change is reported
+  accepted once sent; a stream strategy back to NONE is sent once (it clears the SITL's
+  compensation) and then the stream stops.
 - Hold → MAV_CMD_DO_SET_STANDARD_MODE(POSITION_HOLD); if refused, MAV_CMD_NAV_LOITER_UNLIM.
-- Land → MAV_CMD_NAV_LAND. Disarm → MAV_CMD_COMPONENT_ARM_DISARM(0).
-- Compensation stays on through parking (the supervisor keeps sending Compensate).
+- Land → MAV_CMD_NAV_LAND (the SITL lands at its LAND_SPEED, 0.5 m/s by default).
+- Disarm → MAV_CMD_COMPONENT_ARM_DISARM(0).
+Each command's final outcome (after the MAVLink retries of :class:`CommandChannel`) is
+reported back as a :class:`~companion.samples.CommandAck` with the supervisor's command id.
 """
 
 from __future__ import annotations
@@ -23,8 +28,11 @@ from companion.adapters.base import (
     CommandChannel,
     CommandOutcome,
     SendFn,
+    ack_result,
 )
 from companion.dialect import mavftc
+from companion.samples import CommandAck
+from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
 
 CAPABILITIES = (
     mavftc.MAVFTC_CAPABILITY_DETECTION
@@ -36,6 +44,8 @@ CAPABILITIES = (
 )
 
 _MAX_ROTORS = 8
+_PHASE_FOR = {Hold: mavftc.MAVFTC_PARKING_HOLD, Land: mavftc.MAVFTC_PARKING_LAND,
+              Disarm: mavftc.MAVFTC_PARKING_DISARM}
 
 
 class SitlAdapter:
@@ -45,95 +55,101 @@ class SitlAdapter:
     capabilities = CAPABILITIES
 
     def __init__(self, autopilot: AutopilotIdentity, send: SendFn, commands: CommandChannel,
-                 n_rotors: int) -> None:
+                 n_rotors: int, *, assume_accepted: bool = False) -> None:
         self.autopilot = autopilot
         self._send = send
         self._commands = commands
         self._n_rotors = n_rotors
+        #: Dry run / replay: nothing is sent, and the supervisor is told commands were accepted
+        #: so that the log shows the whole decision sequence it would have run.
+        self._assume_accepted = assume_accepted
         self.status = AdapterStatus()
-        self._stream_strategy = mavftc.MAVFTC_STRATEGY_NONE
-        self._u_offset: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-        self._effectiveness: tuple[float, ...] = (1.0,) * n_rotors
-        self._clear_pending = False
+        self._strategy = mavftc.MAVFTC_STRATEGY_NONE
+        self._u_offset: list[float] = [0.0, 0.0, 0.0, 0.0]
+        self._effectiveness: list[float] = [1.0] * n_rotors
+        self._send_clear = False
+        self._acks: list[CommandAck] = []
         self.compensation_sent = 0
 
     # -- actions ---------------------------------------------------------------------
     def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None:
-        kind = type(action).__name__
-        if kind == "Compensate":
-            self._u_offset = tuple(float(v) for v in action.u_offset)  # type: ignore[assignment]
-            eff = tuple(float(v) for v in action.effectiveness) if getattr(action, "effectiveness", None) \
-                else (1.0,) * self._n_rotors
-            self._effectiveness = eff
-            parking = self.status.parking_phase != mavftc.MAVFTC_PARKING_NONE
-            self._stream_strategy = mavftc.MAVFTC_STRATEGY_PARKING if parking else mavftc.MAVFTC_STRATEGY_AFTC
-            self.status.strategy = self._stream_strategy
-        elif kind == "UsePftc":
-            self._u_offset = (0.0, 0.0, 0.0, 0.0)
-            self._effectiveness = (1.0,) * self._n_rotors
-            self._stream_strategy = mavftc.MAVFTC_STRATEGY_PFTC
-            self.status.strategy = self._stream_strategy
-        elif kind in ("ClearCompensation", "Normal", "NoAction"):
-            self._u_offset = (0.0, 0.0, 0.0, 0.0)
-            self._effectiveness = (1.0,) * self._n_rotors
-            self._stream_strategy = mavftc.MAVFTC_STRATEGY_NONE
-            self.status.strategy = self._stream_strategy
-            self._clear_pending = True
-        elif kind == "Hold":
-            self._parking(mavftc.MAVFTC_PARKING_HOLD)
-            self._command(mavftc.MAV_CMD_DO_SET_STANDARD_MODE, (mavftc.MAV_STANDARD_MODE_POSITION_HOLD,),
-                          now_s, on_done=lambda r: self._hold_fallback(r, now_s))
-        elif kind == "Land":
-            self._parking(mavftc.MAVFTC_PARKING_LAND)
-            self._command(mavftc.MAV_CMD_NAV_LAND, (), now_s, on_done=self._parking_result)
-        elif kind == "Disarm":
-            self._parking(mavftc.MAVFTC_PARKING_DISARM)
-            force = 21196.0 if getattr(action, "force", False) else 0.0
-            self._command(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, force), now_s,
-                          on_done=self._disarm_result)
+        if isinstance(action, Compensate):
+            self._u_offset = [float(v) for v in action.u_offset]
+            self._effectiveness = [float(v) for v in action.effectiveness]
+        elif isinstance(action, SetStrategy):
+            self._strategy = int(action.strategy)
+            self.status.strategy = self._strategy
+            if action.strategy is Strategy.NONE:
+                self._u_offset = [0.0, 0.0, 0.0, 0.0]
+                self._effectiveness = [1.0] * self._n_rotors
+                self._send_clear = True
+            sent = self._stream_now(t_boot_ms)
+            self._report(action.command_id, CommandOutcome.ACCEPTED if sent else CommandOutcome.NOT_SENT)
+        elif isinstance(action, Hold):
+            self.status.parking_phase = _PHASE_FOR[Hold]
+            cid = action.command_id
+
+            def hold_done(result: CommandOutcome) -> None:
+                if result in (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED):
+                    self._command(mavftc.MAV_CMD_NAV_LOITER_UNLIM, (), now_s, cid)
+                else:
+                    self._report(cid, result)
+
+            self._commands.submit(mavftc.MAV_CMD_DO_SET_STANDARD_MODE,
+                                  (mavftc.MAV_STANDARD_MODE_POSITION_HOLD,), self.autopilot.system_id,
+                                  self.autopilot.component_id, now_s, on_done=hold_done)
+        elif isinstance(action, Land):
+            self.status.parking_phase = _PHASE_FOR[Land]
+            self._command(mavftc.MAV_CMD_NAV_LAND, (), now_s, action.command_id)
+        elif isinstance(action, Disarm):
+            self.status.parking_phase = _PHASE_FOR[Disarm]
+            self._command(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s, action.command_id,
+                          done_phase=mavftc.MAVFTC_PARKING_DONE)
         else:
-            self.status.notes.append(f"sitl adapter: no MAVLink for action {kind}")
+            self.status.notes.append(f"sitl adapter: no MAVLink for action {type(action).__name__}")
 
     def stream(self, t_boot_ms: int, now_s: float) -> None:
         """Once per telemetry sample: refresh the compensation the SITL holds."""
-        if self._stream_strategy == mavftc.MAVFTC_STRATEGY_NONE and not self._clear_pending:
-            return
-        self._clear_pending = False
-        n = min(self._n_rotors, _MAX_ROTORS)
-        eff = list(self._effectiveness[:n]) + [0.0] * (_MAX_ROTORS - n)
-        msg = mavftc.MAVLink_ftc_compensation_message(
-            int(t_boot_ms) & 0xFFFFFFFF, self.autopilot.system_id, self.autopilot.component_id,
-            self._stream_strategy, list(self._u_offset), min(self._n_rotors, _MAX_ROTORS), eff,
-        )
-        if self._send(msg):
-            self.compensation_sent += 1
+        if self._strategy != mavftc.MAVFTC_STRATEGY_NONE or self._send_clear:
+            self._stream_now(t_boot_ms)
+
+    def pop_acks(self) -> list[CommandAck]:
+        acks, self._acks = self._acks, []
+        return acks
 
     def on_link_lost(self) -> None:
-        # Nothing to withdraw: the SITL keeps the last compensation, which is the safest thing to
-        # keep while blind; streaming resumes on the next sample after reconnecting.
+        # Nothing to withdraw: the SITL keeps the last compensation (the safest thing to keep
+        # while blind; its own companion-loss failsafe lands if our heartbeat stops too).
         pass
 
     # -- helpers ---------------------------------------------------------------------
-    def _command(self, command_id: int, params: tuple[float, ...], now_s: float, on_done: Any = None) -> None:
+    def _stream_now(self, t_boot_ms: int) -> bool:
+        self._send_clear = False
+        n = min(self._n_rotors, _MAX_ROTORS)
+        eff = self._effectiveness[:n] + [0.0] * (_MAX_ROTORS - n)
+        msg = mavftc.MAVLink_ftc_compensation_message(
+            int(t_boot_ms) & 0xFFFFFFFF, self.autopilot.system_id, self.autopilot.component_id,
+            self._strategy, self._u_offset, n, eff,
+        )
+        sent = self._send(msg)
+        if sent:
+            self.compensation_sent += 1
+        return sent
+
+    def _command(self, command_id: int, params: tuple[float, ...], now_s: float, action_id: int,
+                 done_phase: int | None = None) -> None:
+        def done(result: CommandOutcome) -> None:
+            if done_phase is not None and result is CommandOutcome.ACCEPTED:
+                self.status.parking_phase = done_phase
+            self._report(action_id, result)
+
         self._commands.submit(command_id, params, self.autopilot.system_id, self.autopilot.component_id,
-                              now_s, on_done=on_done)
+                              now_s, on_done=done)
 
-    def _parking(self, phase: int) -> None:
-        self.status.parking_phase = phase
-        if self._stream_strategy == mavftc.MAVFTC_STRATEGY_AFTC:
-            self._stream_strategy = mavftc.MAVFTC_STRATEGY_PARKING
-        self.status.strategy = mavftc.MAVFTC_STRATEGY_PARKING
-
-    def _hold_fallback(self, result: CommandOutcome, now_s: float) -> None:
-        if result in (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED):
-            self._command(mavftc.MAV_CMD_NAV_LOITER_UNLIM, (), now_s, on_done=self._parking_result)
-        else:
-            self._parking_result(result)
-
-    def _parking_result(self, result: CommandOutcome) -> None:
-        if result is not CommandOutcome.ACCEPTED:
-            self.status.parking_phase = mavftc.MAVFTC_PARKING_FAILED
-
-    def _disarm_result(self, result: CommandOutcome) -> None:
-        self.status.parking_phase = (mavftc.MAVFTC_PARKING_DONE if result is CommandOutcome.ACCEPTED
-                                     else mavftc.MAVFTC_PARKING_FAILED)
+    def _report(self, action_id: int, result: CommandOutcome) -> None:
+        if result is CommandOutcome.NOT_SENT and not self._assume_accepted:
+            return  # cancelled by a link loss: the supervisor's own ack timeout re-issues it
+        if result is not CommandOutcome.ACCEPTED and result is not CommandOutcome.NOT_SENT:
+            if self.status.parking_phase != mavftc.MAVFTC_PARKING_NONE:
+                self.status.parking_phase = mavftc.MAVFTC_PARKING_FAILED
+        self._acks.append(CommandAck(action_id, ack_result(result, self._assume_accepted)))
