@@ -144,6 +144,7 @@ class IsolationConfig:
     window_s: float = 30.0
     dominance_ratio: float = 3.0
     min_magnitude_rad2_s2: float = 300.0
+    settle_s: float = 2.0
 
     def __post_init__(self) -> None:
         require(self.window_s > 0.0, "isolation.window_s", "must be > 0")
@@ -207,14 +208,23 @@ def foh_matrices(a: np.ndarray, b: np.ndarray, h: float) -> tuple[Mat, Mat, Mat]
 class _DiscreteChannel:
     """A linear channel x' = A x + B w with w = (y, a, c), cached per interval (µs)."""
 
-    __slots__ = ("_a", "_b", "_cache")
+    __slots__ = ("_a", "_b", "_cache", "_last_dt", "_last")
 
     def __init__(self, a: np.ndarray, b: np.ndarray) -> None:
         self._a = a
         self._b = b
         self._cache: dict[int, tuple[Mat, Mat, Mat]] = {}
+        self._last_dt = -1.0
+        self._last: tuple[Mat, Mat, Mat] = ((), (), ())
 
     def matrices(self, dt_s: float) -> tuple[Mat, Mat, Mat]:
+        if dt_s == self._last_dt:  # regular sampling: the same interval again
+            return self._last
+        m = self._lookup(dt_s)
+        self._last_dt, self._last = dt_s, m
+        return m
+
+    def _lookup(self, dt_s: float) -> tuple[Mat, Mat, Mat]:
         key = int(round(dt_s * 1e6))
         m = self._cache.get(key)
         if m is None:
@@ -569,17 +579,26 @@ class Isolation:
 
 
 class RotorIsolator:
-    """Per-rotor ω² offsets via ``Mixer.inverse_unclipped(f̂)``; decides which rotor."""
+    """Per-rotor ω² offsets via ``Mixer.inverse_unclipped(f̂)``; decides which rotor.
+
+    "Changed" (an isolation event is due) when a rotor is first isolated or replaced, and once
+    more when its envelope has stopped growing for ``settle_s`` at ≥ 5 % above what was last
+    reported: the first report comes as soon as the rotor is known, with the magnitude so far;
+    the settled one carries the fault's amplitude.
+    """
 
     def __init__(self, cfg: IsolationConfig, n_rotors: int) -> None:
         self.cfg = cfg
         self.env = [SlidingMax(cfg.window_s) for _ in range(n_rotors)]
-        self.current: Isolation | None = None
+        self.reset()
 
     def reset(self) -> None:
         for e in self.env:
             e.reset()
-        self.current = None
+        self.current: Isolation | None = None
+        self._reported = 0.0
+        self._peak = 0.0
+        self._grow_t = 0.0
 
     def update(self, t_s: float, offsets: tuple[float, ...], armed: bool) -> tuple[Isolation | None, bool]:
         """Return (isolation, changed). ``armed`` gates a new decision (a fault was detected)."""
@@ -591,17 +610,25 @@ class RotorIsolator:
         if top >= self.cfg.min_magnitude_rad2_s2 and top >= self.cfg.dominance_ratio * second:
             iso = Isolation(best + 1, top)
         prev = self.current
-        if iso is None or not armed:
-            # Keep an existing isolation while the rotor still dominates; never start one unarmed.
-            if iso is not None and prev is not None and prev.rotor == iso.rotor:
-                self.current = iso
-                return iso, False
-            if iso is None:
-                self.current = None
-                return None, prev is not None
-            return prev, False
+        if iso is None:
+            self.current = None
+            return None, prev is not None
+        if prev is None or prev.rotor != iso.rotor:
+            if not armed:
+                # Never start (or switch) an isolation without a detected fault.
+                return prev, False
+            self.current = iso
+            self._reported = self._peak = top
+            self._grow_t = t_s
+            return iso, True
         self.current = iso
-        return iso, prev is None or prev.rotor != iso.rotor
+        if top > 1.01 * self._peak:
+            self._peak = top
+            self._grow_t = t_s
+        elif t_s - self._grow_t >= self.cfg.settle_s and top >= 1.05 * self._reported:
+            self._reported = top
+            return iso, True
+        return iso, False
 
 
 # ----------------------------------------------------------------------------- the bank

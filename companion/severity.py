@@ -108,8 +108,13 @@ class _Signal:
         self.deesc_since: float | None = None
 
     def update(self, t: float, magnitude: float, confirm_s: float, dwell_s: float) -> Severity:
-        env = self.env.push(t, magnitude)
         level = self.level
+        if level is Severity.NA and magnitude <= self.bounds.na:
+            # Fast path (most samples): nothing to escalate, nothing to de-escalate. The envelope
+            # only matters once above NA, and it is fed from the first sample beyond the bound.
+            self.esc_since = None
+            return level
+        env = self.env.push(t, magnitude)
         inst = self.bounds.classify(magnitude)
         if inst > level:
             if self.esc_since is None:

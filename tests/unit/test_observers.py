@@ -165,7 +165,9 @@ def test_rotor2_offset_isolated_with_amplitude() -> None:
     iso = [e.isolation for e in late if e.isolation is not None]
     assert iso and {i.rotor for i in iso} == {2}
     assert late[-1].isolation is not None and late[-1].isolation.magnitude == pytest.approx(2000.0, rel=0.05)
-    assert [e.isolation for _, _, e in rows if e.isolation_changed][0] is not None
+    reports = [e.isolation for _, _, e in rows if e.isolation_changed]
+    assert len(reports) == 2 and all(r is not None and r.rotor == 2 for r in reports)
+    assert reports[-1] is not None and reports[-1].magnitude == pytest.approx(2000.0, rel=0.05)
 
 
 def test_effectiveness_of_a_constant_rotor_loss() -> None:

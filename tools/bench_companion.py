@@ -1,0 +1,64 @@
+"""Per-sample cost of the companion's decision path: observers → classifier → supervisor.
+
+Prints p50/p99 µs per sample for ``FtcCore.step`` (and the observer bank alone) on synthetic
+samples at 250 Hz: a hovering vehicle with a slow attitude wobble and, from half-way, a 2 N
+thrust sine (so detection, estimation, isolation and compensation all run). Decoding MAVLink
+is the link's and is measured there. Usage: ``python -m tools.bench_companion [--samples N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+from companion.bounds import load_bounds
+from companion.observers import ObserverBank
+from companion.samples import Sample
+from companion.supervisor import FtcCore
+from companion.vehicle import load_profile
+
+
+def synthetic_samples(n: int, rate_hz: float = 250.0) -> list[Sample]:
+    profile = load_profile("pelican")
+    mixer = profile.mixer()
+    h = profile.hover_omega_sq_rad2_s2
+    out = []
+    for k in range(n):
+        t = k / rate_hz
+        f = 2.0 * math.sin(2 * math.pi * t / 5.0) if k > n // 2 else 0.0
+        dw = -f / (4 * profile.thrust_coeff_n_s2)
+        wob = 0.02 * math.sin(2 * math.pi * 0.5 * t)
+        w = (h + dw + 50 * wob, h + dw, h + dw - 50 * wob, h + dw)
+        out.append(Sample.from_outputs(int(t * 1000), (0.0, 0.0, 10.0 + 0.01 * math.sin(t)), (0.0, 0.0, 0.01),
+                                       (wob, -wob, 0.1), (0.1 * wob, 0.0, 0.0), w, mixer, on_ground=False,
+                                       armed=True, t_us=int(t * 1e6)))
+    return out
+
+
+def percentiles(ns: list[int]) -> tuple[float, float]:
+    s = sorted(ns)
+    return s[len(s) // 2] / 1e3, s[min(len(s) - 1, int(len(s) * 0.99))] / 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=20000)
+    args = ap.parse_args()
+    profile = load_profile("pelican")
+    samples = synthetic_samples(args.samples)
+    core = FtcCore(profile, load_bounds("pelican", profile))
+    bank = ObserverBank(profile)
+    for name, fn in (("observers", bank.step), ("core (observers+severity+supervisor)", core.step)):
+        ns = []
+        clock = time.perf_counter_ns
+        for s in samples:
+            t0 = clock()
+            fn(s)
+            ns.append(clock() - t0)
+        p50, p99 = percentiles(ns[100:])
+        print(f"{name:40s} p50 {p50:7.1f} µs   p99 {p99:7.1f} µs   ({len(ns)} samples)")
+
+
+if __name__ == "__main__":
+    main()
