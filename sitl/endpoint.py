@@ -246,6 +246,8 @@ class Endpoint:
         self._comp_strategy = C.MAVFTC_STRATEGY_NONE
         self._stop = False
         self._last_poll_s = -1.0
+        self._slept_s = 0.0
+        self._load_mark = (clock(), 0.0)
         self._start_mode()
 
     # -- setup ------------------------------------------------------------------------------
@@ -364,8 +366,13 @@ class Endpoint:
         good = sum(w[1] for w in self._window)
         dropped = sum(w[2] for w in self._window)
         rate = int(round(10000.0 * dropped / (good + dropped))) if good + dropped else 0
-        load = int(1000.0 * self.stats.busy_s / self.stats.wall_s) if self.stats.wall_s > 0 else 0
-        return LinkHealth(self._errors, rate, load)
+        # load: the fraction of wall time not spent sleeping since the previous report
+        now = self.clock()
+        d_wall = now - self._load_mark[0]
+        d_slept = self._slept_s - self._load_mark[1]
+        self._load_mark = (now, self._slept_s)
+        load = int(1000.0 * (1.0 - d_slept / d_wall)) if d_wall > 0 else 0
+        return LinkHealth(self._errors, rate, max(0, min(1000, load)))
 
     def _count_error(self, n: int = 1) -> None:
         self._errors += n
@@ -615,7 +622,7 @@ class Endpoint:
         cpu0 = time.process_time()
         anchor_wall, anchor_sim = wall0, sim.time_s
         control_every = self.control_every
-        slept = 0.0
+        slept0 = self._slept_s
         physics_hz = self.physics_hz
         try:
             while not self._stop and (end_tick is None or sim.tick < end_tick):
@@ -641,11 +648,11 @@ class Endpoint:
                         st.resyncs += 1
                         anchor_wall, anchor_sim = now, sim.time_s
                     elif lag < 0.0:
-                        slept += self._wait_until(target, fds)
+                        self._slept_s += self._wait_until(target, fds)
         finally:
             st.wall_s = self.clock() - wall0
             st.cpu_s = time.process_time() - cpu0
-            st.busy_s = max(0.0, st.wall_s - slept)
+            st.busy_s = max(0.0, st.wall_s - (self._slept_s - slept0))
             st.sim_s = sim.time_s
         return st
 
