@@ -1,0 +1,312 @@
+"""Adapter for ArduPilot (ArduCopter), recognised by HEARTBEAT.autopilot = MAV_AUTOPILOT_ARDUPILOTMEGA.
+
+Owns: how the supervisor's actions are said to ArduCopter, the streams it must be asked for, and
+the shared machinery of "mode-based" adapters (:class:`ModeParkingAdapter`, reused by the PX4
+adapter): stream requests and their check, parking through flight modes, the disarm rule, and the
+honest refusal of what the autopilot has no MAVLink interface for. Must not touch: sockets,
+clocks, decisions, the observers, pymavlink's connection layer (messages go out through the
+link's :class:`~companion.adapters.base.CommandChannel`), or ``sitl``.
+
+ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.md):
+
+- Streams are not sent until asked: ATTITUDE and SERVO_OUTPUT_RAW at 100 Hz, LOCAL_POSITION_NED at
+  50 Hz with MAV_CMD_SET_MESSAGE_INTERVAL; the rates are checked after a window on the link's
+  clock, and a refused or slow stream is reported (LOCAL_POSITION_NED only starts once the EKF
+  has an origin, so "missing" before that is expected).
+- Modes: MAV_CMD_DO_SET_MODE, param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = custom mode.
+- Fault parking: Hold → BRAKE (stops in place), LOITER if BRAKE is refused; Land → LAND mode
+  (ArduCopter descends at LAND_SPEED and disarms by itself once landed); Disarm → nothing to send
+  if it has already disarmed, a normal disarm otherwise, and the force-disarm magic (21196) only if
+  the normal disarm is refused while the vehicle is on the ground after landing.
+- No mixer compensation: ArduPilot has no MAVLink interface for the motor mix, so AFTC and PFTC
+  are refused (the supervisor is told REJECTED and the status says why) and an AFTA-level fault
+  is handled by parking. Nothing that ArduPilot would not accept from a companion is sent: no
+  RC override, no actuator override, no parameter writes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from companion.adapters.base import (
+    AdapterStatus,
+    AutopilotIdentity,
+    CommandChannel,
+    CommandOutcome,
+    ack_result,
+)
+from companion.dialect import mavftc
+from companion.samples import CommandAck
+from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
+
+#: What both ArduPilot and PX4 really accept from a companion (no compensation, no PFTC).
+MODE_ADAPTER_CAPABILITIES = (
+    mavftc.MAVFTC_CAPABILITY_DETECTION
+    | mavftc.MAVFTC_CAPABILITY_ESTIMATION
+    | mavftc.MAVFTC_CAPABILITY_ISOLATION
+    | mavftc.MAVFTC_CAPABILITY_PARKING
+)
+
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm (ArduPilot and PX4 alike).
+FORCE_DISARM_MAGIC = 21196.0
+
+
+class CopterMode:
+    """ArduCopter custom modes (HEARTBEAT.custom_mode, DO_SET_MODE param2)."""
+
+    STABILIZE = 0
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    LAND = 9
+    POSHOLD = 16
+    BRAKE = 17
+
+
+COPTER_MODE_NAMES = {v: k for k, v in vars(CopterMode).items() if k.isupper()}
+
+#: Streams ArduCopter must be asked for, and the rates (Hz) asked.
+ARDUPILOT_STREAMS_HZ: dict[int, float] = {
+    mavftc.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+    mavftc.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 100.0,
+    mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    mavftc.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+}
+
+
+class LinkView(Protocol):
+    """What an adapter reads from the link (duck-typed: :class:`companion.link.Link` fits)."""
+
+    commands: CommandChannel
+    armed: bool
+    landed_state: int
+    custom_mode: int
+
+    @property
+    def now_s(self) -> float: ...
+
+    def stream_rates_hz(self) -> dict[str, float]: ...
+
+
+@dataclass(frozen=True)
+class StreamCheckConfig:
+    #: Rates are judged this long (link clock) after the requests.
+    check_after_s: float = 3.0
+    #: A stream below this fraction of the asked rate is "slow".
+    ok_fraction: float = 0.8
+
+
+@dataclass(frozen=True)
+class StreamReport:
+    """One stream's outcome: ``status`` ok / slow / missing / refused."""
+
+    message: str
+    requested_hz: float
+    rate_hz: float
+    status: str
+
+
+class ModeParkingAdapter:
+    """Parking through flight modes, stream requests and honest refusals; see the module docstring.
+
+    Subclasses say how a hold and a land are commanded (:meth:`_hold_commands`,
+    :meth:`_land_commands`: ordered alternatives, each tried when the one before is refused).
+    """
+
+    name = "mode"
+    capabilities = MODE_ADAPTER_CAPABILITIES
+    autopilot_name = "autopilot"
+    streams_hz: dict[int, float] = {}
+
+    def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
+                 stream_check: StreamCheckConfig | None = None, request_streams: bool = True) -> None:
+        self.autopilot = autopilot
+        self._link = link
+        self._commands = link.commands
+        #: Dry run / replay: nothing is sent; the supervisor is told commands were accepted so
+        #: the log shows the whole decision sequence it would have run.
+        self._assume_accepted = assume_accepted
+        self.status = AdapterStatus()
+        self._acks: list[CommandAck] = []
+        self._said: set[str] = set()
+        self._stream_cfg = stream_check or StreamCheckConfig()
+        self._stream_outcomes: dict[int, CommandOutcome] = {}
+        self._stream_check_at_s: float | None = None
+        self.stream_reports: list[StreamReport] = []
+        self.status.notes.append(
+            f"{self.autopilot_name}: detection, estimation, isolation and fault parking; no mixer "
+            "compensation (no MAVLink interface for it): an AFTA-level fault is handled by parking")
+        if request_streams:
+            self.request_streams(link.now_s)
+
+    # -- streams -------------------------------------------------------------------------
+    def request_streams(self, now_s: float) -> None:
+        """Ask for each stream at its rate (SET_MESSAGE_INTERVAL, one queued command per stream)."""
+        for msg_id, rate_hz in self.streams_hz.items():
+            def done(result: CommandOutcome, msg_id: int = msg_id) -> None:
+                self._stream_outcomes[msg_id] = result
+
+            self._commands.submit(mavftc.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 1e6 / rate_hz),
+                                  self.autopilot.system_id, self.autopilot.component_id, now_s,
+                                  on_done=done)
+        self._stream_check_at_s = now_s + self._stream_cfg.check_after_s
+
+    def check_streams(self, now_s: float) -> list[StreamReport] | None:
+        """Once, after the window: each requested stream's rate and status (None until then)."""
+        if self._stream_check_at_s is None or now_s < self._stream_check_at_s:
+            return None
+        self._stream_check_at_s = None
+        rates = self._link.stream_rates_hz()
+        out = []
+        for msg_id, want in self.streams_hz.items():
+            name = mavftc.mavlink_map[msg_id].msgname
+            got = float(rates.get(name, 0.0))
+            outcome = self._stream_outcomes.get(msg_id)
+            if got >= self._stream_cfg.ok_fraction * want:
+                status = "ok"
+            elif outcome in (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED):
+                status = "refused"
+            else:
+                status = "missing" if got == 0.0 else "slow"
+            out.append(StreamReport(name, want, got, status))
+            if status != "ok":
+                self.status.notes.append(f"{self.autopilot_name}: stream {name} {status} "
+                                         f"({got:.1f} Hz of {want:g} Hz asked)")
+        self.stream_reports = out
+        return out
+
+    # -- actions -------------------------------------------------------------------------
+    def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None:
+        if isinstance(action, Compensate):
+            self._say_once("compensate", f"{self.autopilot_name}: compensation not sent (no MAVLink "
+                                         "interface for the motor mix)")
+        elif isinstance(action, SetStrategy):
+            if action.strategy in (Strategy.AFTC, Strategy.PFTC):
+                self.status.notes.append(
+                    f"{self.autopilot_name}: {action.strategy.name} refused: the autopilot's mixer "
+                    "cannot be compensated over MAVLink; parking is the response to a fault it "
+                    "cannot fly through")
+                self._acks.append(CommandAck(action.command_id, ack_result(CommandOutcome.UNSUPPORTED)))
+            else:
+                # NONE or PARKING: the autopilot's own controller stays; parking's modes follow.
+                self.status.strategy = int(action.strategy)
+                self._acks.append(CommandAck(action.command_id, ack_result(CommandOutcome.ACCEPTED)))
+        elif isinstance(action, Hold):
+            self.status.parking_phase = mavftc.MAVFTC_PARKING_HOLD
+            self._try(self._hold_commands(), now_s, action.command_id)
+        elif isinstance(action, Land):
+            self.status.parking_phase = mavftc.MAVFTC_PARKING_LAND
+            self._try(self._land_commands(), now_s, action.command_id)
+        elif isinstance(action, Disarm):
+            self.status.parking_phase = mavftc.MAVFTC_PARKING_DISARM
+            self._disarm(now_s, action.command_id)
+        else:
+            self._say_once(type(action).__name__,
+                           f"{self.autopilot_name}: no MAVLink for action {type(action).__name__}")
+
+    def stream(self, t_boot_ms: int, now_s: float) -> None:
+        """Once per sample: nothing is streamed to these autopilots; the stream check runs here."""
+        self.check_streams(now_s)
+
+    def pop_acks(self) -> list[CommandAck]:
+        acks, self._acks = self._acks, []
+        return acks
+
+    def on_link_lost(self) -> None:
+        # Nothing to withdraw: these autopilots run their own failsafes; commands in flight were
+        # cancelled by the link and the supervisor re-issues them after the reconnect.
+        pass
+
+    # -- per autopilot -------------------------------------------------------------------
+    def _hold_commands(self) -> list[tuple[int, tuple[float, ...]]]:
+        raise NotImplementedError
+
+    def _land_commands(self) -> list[tuple[int, tuple[float, ...]]]:
+        raise NotImplementedError
+
+    # -- helpers -------------------------------------------------------------------------
+    def _say_once(self, key: str, text: str) -> None:
+        if key not in self._said:
+            self._said.add(key)
+            self.status.notes.append(text)
+
+    def _send(self, command_id: int, params: tuple[float, ...], now_s: float,
+              on_done: Any) -> None:
+        self._commands.submit(command_id, params, self.autopilot.system_id, self.autopilot.component_id,
+                              now_s, on_done=on_done)
+
+    def _try(self, alternatives: list[tuple[int, tuple[float, ...]]], now_s: float, action_id: int,
+             done_phase: int | None = None) -> None:
+        """Send the first alternative; on a refusal the next one; report the last outcome."""
+        first, rest = alternatives[0], alternatives[1:]
+
+        def done(result: CommandOutcome) -> None:
+            refused = result in (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED,
+                                 CommandOutcome.TEMPORARILY_REJECTED)
+            if refused and rest:
+                self._try(rest, now_s, action_id, done_phase)
+                return
+            if done_phase is not None and result is CommandOutcome.ACCEPTED:
+                self.status.parking_phase = done_phase
+            self._report(action_id, result)
+
+        self._send(first[0], first[1], now_s, done)
+
+    def _disarm(self, now_s: float, action_id: int) -> None:
+        link = self._link
+        if not link.armed:
+            # ArduCopter's LAND and PX4's land detector disarm by themselves: nothing to send.
+            self.status.parking_phase = mavftc.MAVFTC_PARKING_DONE
+            self._acks.append(CommandAck(action_id, ack_result(CommandOutcome.ACCEPTED)))
+            return
+
+        def normal_done(result: CommandOutcome) -> None:
+            on_ground = link.landed_state == mavftc.MAV_LANDED_STATE_ON_GROUND
+            if result is CommandOutcome.ACCEPTED or result is CommandOutcome.NOT_SENT:
+                if result is CommandOutcome.ACCEPTED:
+                    self.status.parking_phase = mavftc.MAVFTC_PARKING_DONE
+                self._report(action_id, result)
+            elif result is CommandOutcome.NO_ACK or not on_ground:
+                # Never force a disarm in the air: a flying vehicle would fall.
+                self._report(action_id, result)
+            else:
+                self.status.notes.append(f"{self.autopilot_name}: disarm refused on the ground after "
+                                         "landing: force-disarm")
+                self._try([(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, FORCE_DISARM_MAGIC))], now_s,
+                          action_id, done_phase=mavftc.MAVFTC_PARKING_DONE)
+
+        self._send(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s, normal_done)
+
+    def _report(self, action_id: int, result: CommandOutcome) -> None:
+        if result is CommandOutcome.NOT_SENT and not self._assume_accepted:
+            return  # cancelled by a link loss: the supervisor's own ack timeout re-issues it
+        if result is not CommandOutcome.ACCEPTED and result is not CommandOutcome.NOT_SENT:
+            if self.status.parking_phase != mavftc.MAVFTC_PARKING_NONE:
+                self.status.parking_phase = mavftc.MAVFTC_PARKING_FAILED
+        self._acks.append(CommandAck(action_id, ack_result(result, self._assume_accepted)))
+
+
+def set_copter_mode(mode: int) -> tuple[int, tuple[float, ...]]:
+    """MAV_CMD_DO_SET_MODE with the custom-mode flag and an ArduCopter mode number."""
+    return mavftc.MAV_CMD_DO_SET_MODE, (float(mavftc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode))
+
+
+class ArduPilotAdapter(ModeParkingAdapter):
+    """ArduCopter: BRAKE (else LOITER) to hold, LAND mode to land; see the module docstring."""
+
+    name = "ardupilot"
+    autopilot_name = "ArduPilot"
+    streams_hz = ARDUPILOT_STREAMS_HZ
+
+    def _hold_commands(self) -> list[tuple[int, tuple[float, ...]]]:
+        return [set_copter_mode(CopterMode.BRAKE), set_copter_mode(CopterMode.LOITER)]
+
+    def _land_commands(self) -> list[tuple[int, tuple[float, ...]]]:
+        return [set_copter_mode(CopterMode.LAND)]
+
+
+def is_ardupilot(autopilot: AutopilotIdentity) -> bool:
+    return autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA
