@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import enum
 import math
+import socket
 import time
 from collections import deque
 from collections.abc import Callable
@@ -48,6 +49,7 @@ from pymavlink import mavutil  # isort: skip  (after companion: MAVLINK20 must b
 #: The companion's own identity on the link (DESIGN.md "Protocol").
 COMPANION_COMPONENT_ID = mavftc.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 HEARTBEAT_PERIOD_S = 1.0
+UDP_RCVBUF_BYTES = 4 << 20
 DEFAULT_HEARTBEAT_TIMEOUT_S = 3.0
 
 MSG_ATTITUDE = mavftc.MAVLINK_MSG_ID_ATTITUDE
@@ -189,6 +191,14 @@ def open_connection(master: str, config: LinkConfig) -> Any:
         )
     except (OSError, ValueError) as exc:
         raise LinkError(f"--master {master!r}: {exc}") from exc
+    port = getattr(conn, "port", None)
+    if type(conn).__name__ == "mavudp" and port is not None:
+        # A burst (the autopilot catching up, a scheduler hiccup here) must queue in the kernel,
+        # not be dropped: 4 MB holds ~60k messages, many seconds of 2,000 messages/s.
+        try:
+            port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
+        except OSError:
+            pass
     if not isinstance(conn.mav, mavftc.MAVLink):  # a pymavlink change would silently lose our messages
         conn.mav = mavftc.MAVLink(conn, srcSystem=config.source_system, srcComponent=config.source_component)
         conn.mav.robust_parsing = True

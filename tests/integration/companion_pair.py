@@ -1,0 +1,154 @@
+"""Run the SITL and the companion as two processes over loopback UDP, and score the result.
+
+Not a test module: helpers for tests/integration/test_companion_*.py. Every process started
+here is stopped here (terminate, then kill), whatever happens in the caller.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_udp_port() -> int:
+    """An ephemeral port (bound to 0, released); the companion binds it right after."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _stop(proc: subprocess.Popen[Any], timeout_s: float = 5.0) -> None:
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=timeout_s)
+
+
+@dataclass
+class PairRun:
+    out: Path
+    companion_rc: int | None = None
+    sitl_rc: int | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)
+    trace: list[dict[str, float]] = field(default_factory=list)
+    truth: dict[int, Any] = field(default_factory=dict)  # t_boot_ms -> FTC_SIM_TRUTH
+    received: dict[str, int] = field(default_factory=dict)
+    sitl_log: str = ""
+    companion_log: str = ""
+
+    def of_type(self, kind: str) -> list[dict[str, Any]]:
+        return [e for e in self.events if e["type"] == kind]
+
+
+def run_pair(out: Path, scenario: str, *, speedup: float = 10.0, duration_s: float | None = None,
+             vehicle: str = "pelican", companion_args: tuple[str, ...] = (), timeout_s: float = 240.0,
+             sitl_args: tuple[str, ...] = ()) -> PairRun:
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    comp_cmd = [sys.executable, "-m", "companion", "--master", f"udpin:127.0.0.1:{port}", "--vehicle", vehicle,
+                "--events", str(out / "events.jsonl"), "--trace", str(out / "trace.csv"),
+                "--tlog", str(out / "companion.tlog"), *companion_args]
+    sitl_cmd = [sys.executable, "-m", "sitl", "serve", "--scenario", scenario, "--out",
+                f"udpout:127.0.0.1:{port}", "--speedup", str(speedup), "--truth", *sitl_args]
+    if duration_s is not None:
+        sitl_cmd += ["--duration", str(duration_s)]
+    run = PairRun(out)
+    comp_log = open(out / "companion.log", "w")  # noqa: SIM115
+    sitl_log = open(out / "sitl.log", "w")  # noqa: SIM115
+    comp = subprocess.Popen(comp_cmd, cwd=REPO, env=env, stdout=comp_log, stderr=subprocess.STDOUT)
+    sitl: subprocess.Popen[Any] | None = None
+    try:
+        # the companion must be listening before the SITL's first frame
+        deadline = time.monotonic() + 20.0
+        while not (out / "events.jsonl").exists() or (out / "events.jsonl").stat().st_size == 0:
+            if comp.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"companion did not start: {(out / 'companion.log').read_text()}")
+            time.sleep(0.05)
+        sitl = subprocess.Popen(sitl_cmd, cwd=REPO, env=env, stdout=sitl_log, stderr=subprocess.STDOUT)
+        run.sitl_rc = sitl.wait(timeout=timeout_s)
+        time.sleep(0.5)  # let the companion drain its socket
+    finally:
+        if sitl is not None:
+            _stop(sitl)
+        _stop(comp)
+        run.companion_rc = comp.returncode
+        comp_log.close()
+        sitl_log.close()
+    run.sitl_log = (out / "sitl.log").read_text()
+    run.companion_log = (out / "companion.log").read_text()
+    run.events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines() if line]
+    with open(out / "trace.csv", newline="") as fh:
+        run.trace = [{k: (float(v) if k not in ("severity", "strategy", "parking_phase") else v)  # type: ignore[misc]
+                      for k, v in row.items()} for row in csv.DictReader(fh)]
+    run.truth, run.received = read_tlog(out / "companion.tlog")
+    return run
+
+
+def read_tlog(path: Path) -> tuple[dict[int, Any], dict[str, int]]:
+    import companion  # noqa: F401
+    from companion.link import LinkConfig, open_connection
+
+    conn = open_connection(str(path), LinkConfig())
+    truth: dict[int, Any] = {}
+    counts: dict[str, int] = {}
+    try:
+        while True:
+            m = conn.recv_msg()
+            if m is None:
+                break
+            t = m.get_type()
+            counts[t] = counts.get(t, 0) + 1
+            if t == "FTC_SIM_TRUTH":
+                truth[int(m.time_boot_ms)] = m
+    finally:
+        conn.close()
+    return truth, counts
+
+
+def rmse(pairs: list[tuple[float, float]]) -> float:
+    return math.sqrt(sum((a - b) ** 2 for a, b in pairs) / len(pairs))
+
+
+def estimate_vs_truth(run: PairRun, column: str, truth_index: int, t0_s: float, t1_s: float,
+                      rotor: bool = False) -> list[tuple[float, float, float]]:
+    """(t_s, estimate, truth) where both exist, t0 ≤ t < t1."""
+    out = []
+    for row in run.trace:
+        t_ms = int(row["t_boot_ms"])
+        tr = run.truth.get(t_ms)
+        if tr is None or not (t0_s <= t_ms / 1000.0 < t1_s):
+            continue
+        truth = tr.rotor_omega_sq_offset[truth_index] if rotor else tr.u_fault[truth_index]
+        out.append((t_ms / 1000.0, row[column], float(truth)))
+    return out
+
+
+def best_lag_s(series: list[tuple[float, float, float]], max_lag_s: float = 1.0) -> tuple[float, float]:
+    """The delay of the estimate behind the truth that minimises the RMSE: (lag_s, rmse)."""
+    ts = [s[0] for s in series]
+    est = [s[1] for s in series]
+    tru = [s[2] for s in series]
+    dt = (ts[-1] - ts[0]) / (len(ts) - 1)
+    best = (0.0, rmse(list(zip(est, tru, strict=True))))
+    for k in range(1, int(max_lag_s / dt) + 1):
+        r = rmse(list(zip(est[k:], tru[:-k], strict=True)))
+        if r < best[1]:
+            best = (k * dt, r)
+    return best

@@ -1,0 +1,168 @@
+"""``python -m companion`` as a process: argument errors, tlog replay, a live UDP link with a
+fake autopilot (announce, FTC_STATUS, tlog output, clean stop on SIGTERM), dry run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from companion.dialect import mavftc
+from companion.outputs import EVENT_FIELDS, SEVERITY_LEVELS
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
+from companion_pair import read_tlog  # noqa: E402
+from link_fakes import FakeAutopilot, flight, parse_all, write_tlog  # noqa: E402
+
+pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parents[2]
+ENV = dict(os.environ, PYTHONPATH=str(REPO))
+
+
+def run_cli(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "companion", *args], cwd=REPO, env=ENV,
+                          capture_output=True, text=True, timeout=timeout_s)
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (["--vehicle", "pelican"], "--master"),
+    (["--master", "x.tlog"], "--vehicle"),
+    (["--master", "nope.tlog", "--vehicle", "pelican"], "nope.tlog"),
+    (["--master", "udpin:127.0.0.1:0", "--vehicle", "no_such_profile"], "no_such_profile"),
+    (["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--sysid", "300"], "--sysid"),
+    (["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--events", "/no/such/dir/e.jsonl"],
+     "--events"),
+    (["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--bounds", "missing.toml"], "--bounds"),
+    (["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--duration", "-1"], "--duration"),
+    (["--master", "udpin:999.1.1.1:5", "--vehicle", "pelican"], "udpin:999.1.1.1:5"),
+])
+def test_bad_arguments_exit_2_naming_the_problem(args: list[str], names: str) -> None:
+    r = run_cli(*args)
+    assert r.returncode == 2, r.stderr
+    assert names in r.stderr
+
+
+def check_event_schema(events: list[dict[str, object]]) -> None:
+    for e in events:
+        assert isinstance(e["t_boot_ms"], int) and isinstance(e["type"], str), e
+        for k in EVENT_FIELDS[e["type"]]:
+            assert k in e, (k, e)
+        if e["type"] == "severity":
+            assert e["level"] in SEVERITY_LEVELS
+
+
+def test_replay_tlog_writes_events_and_trace(tmp_path: Path) -> None:
+    ap = FakeAutopilot()
+    tlog = write_tlog(tmp_path / "in.tlog", flight(ap, 0, 3000, period_ms=10))
+    ev, tr = tmp_path / "ev.jsonl", tmp_path / "tr.csv"
+    r = run_cli("--master", str(tlog), "--vehicle", "pelican", "--events", str(ev), "--trace", str(tr))
+    assert r.returncode == 0, r.stderr
+    events = [json.loads(x) for x in ev.read_text().splitlines()]
+    check_event_schema(events)
+    kinds = [e["type"] for e in events]
+    assert kinds[0] == "start" and kinds[-1] == "stop" and "link" in kinds
+    assert events[-1]["reason"] == "eof" and events[-1]["samples"] == 300
+    assert events[-1]["messages_out"] == 0  # a replay is never sent to
+    assert len(tr.read_text().splitlines()) == 301  # header + one row per sample
+
+
+@pytest.fixture
+def autopilot_socket() -> Iterator[socket.socket]:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.05)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def start_companion(port: int, tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "companion", "--master", f"udpout:127.0.0.1:{port}", "--vehicle", "pelican",
+         "--events", str(tmp_path / "ev.jsonl"), "--tlog", str(tmp_path / "out.tlog"), *extra],
+        cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def serve_fake_autopilot(sock: socket.socket, seconds: float) -> list[object]:
+    """Answer as an autopilot: heartbeats and 100 Hz frames to whoever talks to us; ack commands."""
+    ap = FakeAutopilot()
+    got: list[object] = []
+    peer = None
+    t_ms = 0
+    start = time.monotonic()
+    while time.monotonic() - start < seconds:
+        try:
+            data, peer = sock.recvfrom(65536)
+            for m in parse_all(data):
+                got.append(m)
+                if m.get_type() == "COMMAND_LONG":
+                    sock.sendto(ap.ack(m.command), peer)
+        except TimeoutError:
+            pass
+        if peer is not None:
+            now_ms = int((time.monotonic() - start) * 1000) // 10 * 10
+            while t_ms <= now_ms:
+                pkt = b"".join(ap.frame(t_ms))
+                if t_ms % 1000 == 0:
+                    pkt = ap.heartbeat() + pkt
+                sock.sendto(pkt, peer)
+                t_ms += 10
+    return got
+
+
+def stop(proc: subprocess.Popen[str]) -> tuple[int, str]:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate(timeout=5)
+    return proc.returncode, err
+
+
+def test_live_link_announces_reports_and_stops_cleanly(autopilot_socket: socket.socket, tmp_path: Path) -> None:
+    port = autopilot_socket.getsockname()[1]
+    proc = start_companion(port, tmp_path)
+    try:
+        got = serve_fake_autopilot(autopilot_socket, 4.0)
+    finally:
+        rc, err = stop(proc)
+    assert rc == 0, err
+    hb = [m for m in got if m.get_type() == "HEARTBEAT"]  # type: ignore[attr-defined]
+    assert len(hb) >= 3
+    assert all(m.type == mavftc.MAV_TYPE_ONBOARD_CONTROLLER and m.autopilot == mavftc.MAV_AUTOPILOT_INVALID
+               and m.get_srcComponent() == 191 for m in hb)  # type: ignore[attr-defined]
+    status = [m for m in got if m.get_type() == "FTC_STATUS"]  # type: ignore[attr-defined]
+    assert len(status) >= 5  # 5 Hz for ~3 s after the autopilot was found
+    assert status[-1].severity == mavftc.MAVFTC_SEVERITY_NA  # type: ignore[attr-defined]
+    assert status[-1].capabilities & mavftc.MAVFTC_CAPABILITY_COMPENSATION  # type: ignore[attr-defined]
+    events = [json.loads(x) for x in (tmp_path / "ev.jsonl").read_text().splitlines()]
+    check_event_schema(events)
+    assert events[-1]["type"] == "stop" and events[-1]["samples"] > 200
+    assert [e["adapter"] for e in events if e["type"] == "capabilities"] == ["sitl"]
+    # the tlog has both directions (8-byte big-endian µs stamps), readable by pymavlink
+    _, counts = read_tlog(tmp_path / "out.tlog")
+    assert counts["ATTITUDE"] > 200 and counts["FTC_STATUS"] == len(status)
+    assert counts["HEARTBEAT"] >= len(hb) + 3  # ours and the autopilot's
+
+
+def test_dry_run_sends_nothing(autopilot_socket: socket.socket, tmp_path: Path) -> None:
+    port = autopilot_socket.getsockname()[1]
+    proc = start_companion(port, tmp_path, "--dry-run")
+    try:
+        time.sleep(2.5)
+        with pytest.raises(TimeoutError):
+            autopilot_socket.recvfrom(65536)
+    finally:
+        rc, err = stop(proc)
+    assert rc == 0, err
