@@ -62,7 +62,8 @@ def run_pair(out: Path, scenario: str, *, speedup: float = 10.0, duration_s: flo
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    comp_cmd = [sys.executable, "-m", "companion", "--master", f"udpin:127.0.0.1:{port}", "--vehicle", vehicle,
+    comp_cmd = [sys.executable, "-m", "companion", "--master", f"udpin:127.0.0.1:{port}",
+                "--vehicle", vehicle,
                 "--events", str(out / "events.jsonl"), "--trace", str(out / "trace.csv"),
                 "--tlog", str(out / "companion.tlog"), *companion_args]
     sitl_cmd = [sys.executable, "-m", "sitl", "serve", "--scenario", scenario, "--out",

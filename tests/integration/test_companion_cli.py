@@ -130,7 +130,8 @@ def stop(proc: subprocess.Popen[str]) -> tuple[int, str]:
     return proc.returncode, err
 
 
-def test_live_link_announces_reports_and_stops_cleanly(autopilot_socket: socket.socket, tmp_path: Path) -> None:
+def test_live_link_announces_reports_and_stops_cleanly(autopilot_socket: socket.socket,
+                                                       tmp_path: Path) -> None:
     port = autopilot_socket.getsockname()[1]
     proc = start_companion(port, tmp_path)
     try:
