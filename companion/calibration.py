@@ -1,0 +1,215 @@
+"""Online calibration of the thrust scale from a steady hover, and the per-profile observer tuning.
+
+Owns: (1) finding a steady hover segment in the samples (vertical acceleration ≈ 0, body rates
+≈ 0, small tilt, slow) and the thrust scale it implies, ``s = m (g + a_z) / (cosφ cosθ · U_T,model)``
+(vertical force balance; at a true hover a_z = 0 and this is ``m g / (cosφ cosθ U_T)``), with its
+quality (segment length, residual std), as events; applying a scale to a profile; (2) the
+observers' detection/estimation/isolation settings per shipped profile — how much model error a
+vehicle's profile is known to carry (measured on the shared real-autopilot logs). Must not touch:
+I/O, clocks (time is ``Sample.t_s``), MAVLink, the observers' math.
+
+Why a scale: a real vehicle's PWM → thrust map is known only roughly (battery voltage, props,
+the profile's T_max), so f̂ in newtons is only as good as that map. One steady hover measures the
+product "thrust per command" against the weight; the profile's mass must be right.
+
+How a scale is applied: in :class:`~companion.vehicle.VehicleProfile` the thrust at a PWM is
+``(omega_sq_max_frac_hover · m g / N) · thrust_fraction(pwm)`` — b cancels — so the scale
+multiplies ``omega_sq_max_frac_hover`` (yaw torque follows, as it is ``d·ω²``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from companion.config import require
+from companion.observers import DetectionConfig, IsolationConfig, ObserverConfig
+from companion.samples import Sample
+from companion.vehicle import VehicleProfile
+
+
+@dataclass(frozen=True)
+class HoverCalibrationConfig:
+    min_segment_s: float = 3.0
+    #: A segment is closed (and judged) at this length; the next one starts fresh.
+    max_segment_s: float = 10.0
+    #: Horizontal wobble of a position hold is fine (it barely changes the vertical balance);
+    #: a climb or descent is not (rotor inflow changes the thrust per command).
+    max_speed_m_s: float = 0.8
+    max_vertical_speed_m_s: float = 0.2
+    max_rate_rad_s: float = 0.25
+    max_tilt_rad: float = 0.2
+    #: |mean vertical acceleration| over the segment (from the velocity change) must be below this.
+    max_vertical_acc_m_s2: float = 0.05
+    #: Per-sample vertical acceleration is the velocity's derivative filtered with this constant.
+    acc_filter_s: float = 0.2
+    #: Accept a result only if the residual std is below this fraction of the scale.
+    max_relative_std: float = 0.1
+    #: A scale outside [1/x, x] means the profile is wrong, not uncalibrated: reported, not accepted.
+    max_scale_ratio: float = 2.0
+
+    def __post_init__(self) -> None:
+        require(self.min_segment_s > 0.0, "calibration.min_segment_s", "must be > 0")
+        require(self.max_segment_s >= self.min_segment_s, "calibration.max_segment_s",
+                "must be >= min_segment_s")
+        require(self.acc_filter_s > 0.0, "calibration.acc_filter_s", "must be > 0")
+        require(self.max_scale_ratio > 1.0, "calibration.max_scale_ratio", "must be > 1")
+
+
+@dataclass(frozen=True)
+class ThrustCalibration:
+    """One hover segment's thrust scale (delivered / modelled) and its quality."""
+
+    scale: float
+    segment_s: float
+    n_samples: int
+    residual_std: float
+    mean_vertical_acc_m_s2: float
+    t_start_ms: int
+    t_end_ms: int
+    accepted: bool
+    reason: str = ""
+
+    def as_event(self) -> dict[str, object]:
+        return {"scale": round(self.scale, 5), "segment_s": round(self.segment_s, 3),
+                "n_samples": self.n_samples, "residual_std": round(self.residual_std, 6),
+                "mean_vertical_acc_m_s2": round(self.mean_vertical_acc_m_s2, 5),
+                "t_start_ms": self.t_start_ms, "t_end_ms": self.t_end_ms, "accepted": self.accepted,
+                "reason": self.reason}
+
+
+class ThrustScaleCalibrator:
+    """Feed samples in time order; :meth:`update` returns a result when a segment closes.
+
+    The modelled thrust is ``Sample.u_cmd[0]`` (healthy rotors at the commanded outputs): in a
+    steady hover the commands are steady, so the motors' lag does not matter.
+    """
+
+    def __init__(self, profile: VehicleProfile, cfg: HoverCalibrationConfig | None = None) -> None:
+        self.cfg = cfg or HoverCalibrationConfig()
+        self.mass_kg = profile.mass_kg
+        self.g = profile.gravity_m_s2
+        self.best: ThrustCalibration | None = None
+        self._reset_segment()
+        self._prev: Sample | None = None
+        self._acc_f = 0.0
+
+    def _reset_segment(self) -> None:
+        self._t0: Sample | None = None
+        self._n = 0
+        self._sum = 0.0
+        self._sum_sq = 0.0
+        self._sum_force = 0.0  # Σ cosφ cosθ U_T
+
+    def update(self, s: Sample, fault_suspected: bool = False) -> ThrustCalibration | None:
+        """One sample; ``fault_suspected`` (any detection active) ends and discards the segment:
+        a faulty rotor's missing thrust must not be calibrated away."""
+        cfg = self.cfg
+        if fault_suspected:
+            self._prev = None
+            self._reset_segment()
+            return None
+        prev, self._prev = self._prev, s
+        if prev is None or s.t_s <= prev.t_s:
+            return None
+        dt = s.t_s - prev.t_s
+        a = 1.0 - math.exp(-dt / cfg.acc_filter_s)
+        self._acc_f += a * ((s.velocity_m_s[2] - prev.velocity_m_s[2]) / dt - self._acc_f)
+        phi, theta, _ = s.euler_rad
+        vertical = math.cos(phi) * math.cos(theta) * s.u_cmd[0]
+        steady = (not s.on_ground and s.armed is not False and vertical > 0.0
+                  and math.sqrt(sum(v * v for v in s.velocity_m_s)) < cfg.max_speed_m_s
+                  and abs(s.velocity_m_s[2]) < cfg.max_vertical_speed_m_s
+                  and max(abs(w) for w in s.rates_rad_s) < cfg.max_rate_rad_s
+                  and max(abs(phi), abs(theta)) < cfg.max_tilt_rad)
+        if not steady:
+            return self._close(prev)
+        if self._t0 is None:
+            self._t0 = s
+        k = self.mass_kg * (self.g + self._acc_f) / vertical
+        self._n += 1
+        self._sum += k
+        self._sum_sq += k * k
+        self._sum_force += vertical
+        if s.t_s - self._t0.t_s >= cfg.max_segment_s:
+            return self._close(s)
+        return None
+
+    def _close(self, last: Sample) -> ThrustCalibration | None:
+        t0, n = self._t0, self._n
+        sum_, sum_sq, force = self._sum, self._sum_sq, self._sum_force
+        self._reset_segment()
+        if t0 is None or n < 2:
+            return None
+        span = last.t_s - t0.t_s
+        if span < self.cfg.min_segment_s:
+            return None
+        cfg = self.cfg
+        mean_acc = (last.velocity_m_s[2] - t0.velocity_m_s[2]) / span
+        # The scale from the segment's force balance (robust to per-sample acceleration noise);
+        # the per-sample spread is the quality.
+        scale = self.mass_kg * (self.g + mean_acc) / (force / n)
+        mean_k = sum_ / n
+        std = math.sqrt(max(0.0, sum_sq / n - mean_k * mean_k))
+        reason = ""
+        if abs(mean_acc) > cfg.max_vertical_acc_m_s2:
+            reason = f"mean vertical acceleration {mean_acc:.3f} m/s² too large"
+        elif std > cfg.max_relative_std * scale:
+            reason = f"residual std {std:.4f} above {cfg.max_relative_std:g} of the scale"
+        elif not 1.0 / cfg.max_scale_ratio <= scale <= cfg.max_scale_ratio:
+            reason = (f"scale {scale:.3f} outside [1/{cfg.max_scale_ratio:g}, {cfg.max_scale_ratio:g}]: "
+                      "check the profile")
+        res = ThrustCalibration(scale, span, n, std, mean_acc, t0.t_boot_ms, last.t_boot_ms,
+                                not reason, reason)
+        best = self.best
+        # The longest accepted segment wins (its mean is the best averaged); ties: the quieter one.
+        if res.accepted and (best is None or (res.n_samples, -res.residual_std)
+                             > (best.n_samples, -best.residual_std)):
+            self.best = res
+        return res
+
+
+def apply_thrust_scale(profile: VehicleProfile, scale: float) -> VehicleProfile:
+    """The profile with its thrust per command multiplied by ``scale`` (see the module docstring)."""
+    require(scale > 0.0 and math.isfinite(scale), "calibration.scale", f"must be > 0, got {scale}")
+    return dataclasses.replace(profile, omega_sq_max_frac_hover=profile.omega_sq_max_frac_hover * scale)
+
+
+# ----------------------------------------------------------------------------- observer tuning
+@dataclass(frozen=True)
+class ObserverTuning:
+    """Settings for :class:`companion.observers.ObserverBank` for one profile."""
+
+    observer: ObserverConfig
+    detection: DetectionConfig
+    isolation: IsolationConfig
+    why: str
+
+
+#: Measured on ../shared/data (fault-free logs, airborne, takeoff to touchdown): the largest
+#: detection residuals of the default observers were, ArduPilot SITL quad: thrust 1.6 m (climb:
+#: SITL's rotor inflow model takes up to ~7 N off during the takeoff climb), roll/pitch 0.07 rad
+#: (lift-off); PX4 SIH quad: thrust 2.5 m (takeoff) and 1.2 m in hover (EKF noise), roll 0.08 rad.
+#: Faults give roll residuals of 0.3 rad (ArduPilot, 0.8 PWM on one motor) to several rad (a
+#: total loss) within 0.2–0.4 s, so floors about twice the fault-free maxima keep both.
+#: The isolation window is shortened so that the takeoff's transients have left the envelope by
+#: the time a fault in hover is detected (30 s delayed isolation on the ArduPilot log).
+_TUNING = {
+    "ardupilot_quad": ObserverTuning(
+        ObserverConfig(),
+        DetectionConfig(floor_thrust_m=3.0, floor_torque_rad=0.15),
+        IsolationConfig(window_s=3.0),
+        "ArduPilot SITL: nearly noise-free, but thrust falls in a climb (rotor inflow) and the "
+        "lift-off disturbs roll/pitch; floors thrust 3 m, torques 0.15 rad"),
+    "px4_sih_quadx": ObserverTuning(
+        ObserverConfig(),
+        DetectionConfig(floor_thrust_m=5.0, floor_torque_rad=0.2),
+        IsolationConfig(window_s=3.0),
+        "PX4 SIH: EKF noise on position and attitude; floors thrust 5 m, torques 0.2 rad"),
+}
+
+
+def observer_tuning(profile: VehicleProfile) -> ObserverTuning | None:
+    """The measured tuning for a shipped profile (None: use the observers' defaults)."""
+    return _TUNING.get(profile.name)
