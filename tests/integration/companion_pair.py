@@ -49,6 +49,7 @@ class PairRun:
     trace: list[dict[str, float]] = field(default_factory=list)
     truth: dict[int, Any] = field(default_factory=dict)  # t_boot_ms -> FTC_SIM_TRUTH
     received: dict[str, int] = field(default_factory=dict)
+    last_from_autopilot: dict[str, Any] = field(default_factory=dict)  # message type -> newest
     sitl_log: str = ""
     companion_log: str = ""
 
@@ -98,11 +99,11 @@ def run_pair(out: Path, scenario: str, *, speedup: float = 10.0, duration_s: flo
     with open(out / "trace.csv", newline="") as fh:
         run.trace = [{k: (float(v) if k not in ("severity", "strategy", "parking_phase") else v)  # type: ignore[misc]
                       for k, v in row.items()} for row in csv.DictReader(fh)]
-    run.truth, run.received = read_tlog(out / "companion.tlog")
+    run.truth, run.received = read_tlog(out / "companion.tlog", run.last_from_autopilot)
     return run
 
 
-def read_tlog(path: Path) -> tuple[dict[int, Any], dict[str, int]]:
+def read_tlog(path: Path, last: dict[str, Any] | None = None) -> tuple[dict[int, Any], dict[str, int]]:
     import companion  # noqa: F401
     from companion.link import LinkConfig, open_connection
 
@@ -116,6 +117,8 @@ def read_tlog(path: Path) -> tuple[dict[int, Any], dict[str, int]]:
                 break
             t = m.get_type()
             counts[t] = counts.get(t, 0) + 1
+            if last is not None and m.get_srcComponent() == 1:
+                last[t] = m
             if t == "FTC_SIM_TRUTH":
                 truth[int(m.time_boot_ms)] = m
     finally:
