@@ -1,12 +1,12 @@
-"""Online calibration of the thrust scale from a steady hover, and the per-profile observer tuning.
+"""Online calibration of the thrust scale from a steady hover segment.
 
-Owns: (1) finding a steady hover segment in the samples (vertical acceleration ≈ 0, body rates
+Owns: finding a steady hover segment in the samples (vertical acceleration ≈ 0, body rates
 ≈ 0, small tilt, slow) and the thrust scale it implies, ``s = m (g + a_z) / (cosφ cosθ · U_T,model)``
 (vertical force balance; at a true hover a_z = 0 and this is ``m g / (cosφ cosθ U_T)``), with its
-quality (segment length, residual std), as events; applying a scale to a profile; (2) the
-observers' detection/estimation/isolation settings per shipped profile — how much model error a
-vehicle's profile is known to carry (measured on the shared real-autopilot logs). Must not touch:
-I/O, clocks (time is ``Sample.t_s``), MAVLink, the observers' math.
+quality (segment length, residual std), as events; applying a scale to a profile. Must not
+touch: I/O, clocks (time is ``Sample.t_s``), MAVLink, the observers' math. How much model error a
+profile carries (detection floors, isolation window) is not here: it is in the profile's bounds
+file (``companion/bounds/<profile>.toml``), measured on the shared real-autopilot logs.
 
 Why a scale: a real vehicle's PWM → thrust map is known only roughly (battery voltage, props,
 the profile's T_max), so f̂ in newtons is only as good as that map. One steady hover measures the
@@ -24,7 +24,6 @@ import math
 from dataclasses import dataclass
 
 from companion.config import require
-from companion.observers import DetectionConfig, IsolationConfig, ObserverConfig
 from companion.samples import Sample
 from companion.vehicle import VehicleProfile
 
@@ -174,42 +173,3 @@ def apply_thrust_scale(profile: VehicleProfile, scale: float) -> VehicleProfile:
     """The profile with its thrust per command multiplied by ``scale`` (see the module docstring)."""
     require(scale > 0.0 and math.isfinite(scale), "calibration.scale", f"must be > 0, got {scale}")
     return dataclasses.replace(profile, omega_sq_max_frac_hover=profile.omega_sq_max_frac_hover * scale)
-
-
-# ----------------------------------------------------------------------------- observer tuning
-@dataclass(frozen=True)
-class ObserverTuning:
-    """Settings for :class:`companion.observers.ObserverBank` for one profile."""
-
-    observer: ObserverConfig
-    detection: DetectionConfig
-    isolation: IsolationConfig
-    why: str
-
-
-#: Measured on ../shared/data (fault-free logs, airborne, takeoff to touchdown): the largest
-#: detection residuals of the default observers were, ArduPilot SITL quad: thrust 1.6 m (climb:
-#: SITL's rotor inflow model takes up to ~7 N off during the takeoff climb), roll/pitch 0.07 rad
-#: (lift-off); PX4 SIH quad: thrust 2.5 m (takeoff) and 1.2 m in hover (EKF noise), roll 0.08 rad.
-#: Faults give roll residuals of 0.3 rad (ArduPilot, 0.8 PWM on one motor) to several rad (a
-#: total loss) within 0.2–0.4 s, so floors about twice the fault-free maxima keep both.
-#: The isolation window is shortened so that the takeoff's transients have left the envelope by
-#: the time a fault in hover is detected (30 s delayed isolation on the ArduPilot log).
-_TUNING = {
-    "ardupilot_quad": ObserverTuning(
-        ObserverConfig(),
-        DetectionConfig(floor_thrust_m=3.0, floor_torque_rad=0.15),
-        IsolationConfig(window_s=3.0),
-        "ArduPilot SITL: nearly noise-free, but thrust falls in a climb (rotor inflow) and the "
-        "lift-off disturbs roll/pitch; floors thrust 3 m, torques 0.15 rad"),
-    "px4_sih_quadx": ObserverTuning(
-        ObserverConfig(),
-        DetectionConfig(floor_thrust_m=5.0, floor_torque_rad=0.2),
-        IsolationConfig(window_s=3.0),
-        "PX4 SIH: EKF noise on position and attitude; floors thrust 5 m, torques 0.2 rad"),
-}
-
-
-def observer_tuning(profile: VehicleProfile) -> ObserverTuning | None:
-    """The measured tuning for a shipped profile (None: use the observers' defaults)."""
-    return _TUNING.get(profile.name)

@@ -289,6 +289,30 @@ class ModeParkingAdapter:
         self._acks.append(CommandAck(action_id, ack_result(result, self._assume_accepted)))
 
 
+class TouchdownLatch:
+    """Ground contact before the autopilot's land detector says so.
+
+    ArduCopter and PX4 report EXTENDED_SYS_STATE.landed_state LANDING during a landing and
+    ON_GROUND only once their land detectors are sure: 2.6 s after touchdown on the ArduPilot
+    log, 6.2 s on the PX4 one. In between the ground holds the vehicle up, and observers that
+    believe it airborne read the ground reaction as a thrust fault. So: once the vertical speed
+    falls below ``touchdown_speed_m_s`` while LANDING, the vehicle is on the ground until the
+    landed state leaves LANDING (latched: a touchdown's bounces must not re-arm detection).
+    ``update`` returns True while touched down; use it as ``Sample.on_ground``.
+    """
+
+    def __init__(self, touchdown_speed_m_s: float = 0.15) -> None:
+        self.touchdown_speed_m_s = touchdown_speed_m_s
+        self.latched = False
+
+    def update(self, landed_state: int, vertical_speed_m_s: float) -> bool:
+        if landed_state != mavftc.MAV_LANDED_STATE_LANDING:
+            self.latched = False
+        elif abs(vertical_speed_m_s) < self.touchdown_speed_m_s:
+            self.latched = True
+        return self.latched
+
+
 def set_copter_mode(mode: int) -> tuple[int, tuple[float, ...]]:
     """MAV_CMD_DO_SET_MODE with the custom-mode flag and an ArduCopter mode number."""
     return mavftc.MAV_CMD_DO_SET_MODE, (float(mavftc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode))
