@@ -115,12 +115,11 @@ Handler = Callable[[CommandIn], Outcome]
 class CommandDispatcher:
     """Maps MAV_CMD ids to actions on the mode machine, parameters, streams and simulator."""
 
-    def __init__(self, sim: Any, modes: ModeMachine, params: ParamTable, streams: Streams,
-                 home: Home) -> None:
+    def __init__(self, sim: Any, modes: ModeMachine, params: ParamTable, home: Home) -> None:
         self.sim = sim
         self.modes = modes
         self.params = params
-        self.streams = streams
+        self._streams: Streams | None = None
         self.home = home
         self.n_rotors = int(sim.n_rotors)
         self._seen: dict[tuple[int, int, int], _Seen] = {}
@@ -146,7 +145,9 @@ class CommandDispatcher:
     def supported(self) -> tuple[int, ...]:
         return tuple(self._handlers)
 
-    def handle(self, cmd: CommandIn, wall_s: float) -> CommandReply:
+    def handle(self, cmd: CommandIn, wall_s: float, streams: Streams) -> CommandReply:
+        """Run (or recognise as a retransmission) one command; ``streams`` are the sender link's."""
+        self._streams = streams
         key = (cmd.source[0], cmd.source[1], cmd.command)
         fingerprint = struct.pack("<7d", *cmd.params) + bytes([cmd.frame if cmd.frame is not None else 255])
         prev = self._seen.get(key)
@@ -238,7 +239,7 @@ class CommandDispatcher:
         msg_id, interval_us = c.params[0], c.params[1]
         if math.isnan(msg_id) or math.isnan(interval_us):
             return Outcome(DENIED, "Interval: message id and interval are required")
-        err = self.streams.set_interval_us(int(msg_id), interval_us)
+        err = self._link_streams().set_interval_us(int(msg_id), interval_us)
         return OK_ if err is None else Outcome(DENIED, err)
 
     def _request_message(self, c: CommandIn) -> Outcome:
@@ -247,8 +248,13 @@ class CommandDispatcher:
         return self._request(int(c.params[0]), c.params[1])
 
     def _request(self, msg_id: int, param2: float = 0.0) -> Outcome:
-        err = self.streams.request_once(msg_id, param2)
+        err = self._link_streams().request_once(msg_id, param2)
         return OK_ if err is None else Outcome(DENIED, err)
+
+    def _link_streams(self) -> Streams:
+        if self._streams is None:
+            raise RuntimeError("handle() sets the sender's streams before any handler runs")
+        return self._streams
 
     # -- fault injection ---------------------------------------------------------------------
     def _inject_failure(self, c: CommandIn) -> Outcome:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import select
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -40,7 +41,7 @@ from companion.frames import ned_to_nwu, wrap_pi
 from sitl.commands import CommandDispatcher, CommandIn, Home
 from sitl.control import CascadeController, Compensation
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
-from sitl.params import STREAM_PARAMS, ParamError, ParamSpec, autopilot_params
+from sitl.params import REAL32, STREAM_PARAMS, ParamError, ParamSpec, autopilot_params, decode_param_id
 from sitl.sim import SimError
 from sitl.telemetry import DEFAULT_RATES_HZ, LinkHealth, StreamScheduler, TelemetryBuilder
 
@@ -78,6 +79,10 @@ def attach_dialect(conn: Any, src_system: int, src_component: int) -> Any:
     mav.robust_parsing = True
     conn.mav = mav
     conn.robust_parsing = True
+    # mavutil swaps in its own dialect on the first MAVLink 2 byte if it believes it is on
+    # MAVLink 1 (when pymavlink was imported before MAVLINK20 was set); this is MAVLink 2 already
+    conn.WIRE_PROTOCOL_VERSION = "2.0"
+    conn.first_byte = False
     return conn
 
 
@@ -129,6 +134,9 @@ class Link:
         self.seen: set[tuple[int, int]] = set()
         self.stats = LinkStats()
         self.param_queue: list[str] = []
+        #: this link's clients encode integer parameters bytewise (PX4 style); see _on_param_set
+        self.param_bytewise = False
+        self.streams: StreamScheduler  # set by the Endpoint (rates are per link)
 
     def fileno(self) -> int:
         return int(self.conn.fd)
@@ -231,11 +239,14 @@ class Endpoint:
         if not cfg.truth:
             self.params.spec("SR_TRUTH")  # stays as a parameter; its stream is off without --truth
         self.modes = ModeMachine(sim, self.params, mission=sc.trajectory.build())
-        self.streams = StreamScheduler(rates, 1_000_000 // self.control_hz, on_change=self._stream_changed,
-                                       one_shot_ok=lambda m: self.telemetry.can_build(m))
-        self.telemetry = TelemetryBuilder(sim, self.modes, cfg.home, self.health,
-                                          intervals=lambda m: self.streams.interval_us.get(m, 0))
-        self.commands = CommandDispatcher(sim, self.modes, self.params, self.streams, cfg.home)
+        self.default_rates_hz = rates
+        self.telemetry = TelemetryBuilder(sim, self.modes, cfg.home, self.health)
+        # Stream rates are per link, as ArduPilot and PX4 keep them: a ground station asking for
+        # 4 Hz ATTITUDE must not starve the companion on the other link.
+        for link in links:
+            link.streams = self._new_streams()
+        self.commands = CommandDispatcher(sim, self.modes, self.params, cfg.home)
+        self._next_due_us = 0
         self._wire_params()
         self.stats = LoopStats()
         self._window: deque[tuple[float, int, int]] = deque()  # (sim_s, good, dropped) per period
@@ -262,12 +273,15 @@ class Endpoint:
             sim.set_trajectory(None)
             self.modes.mode = Mode.DISARMED
 
+    def _new_streams(self) -> StreamScheduler:
+        return StreamScheduler(self.default_rates_hz, 1_000_000 // self.control_hz,
+                               one_shot_ok=self.telemetry.can_build)
+
     def _wire_params(self) -> None:
         p = self.params
         for name, msg_id in STREAM_PARAMS.items():
-            if msg_id in self.streams.interval_us:
+            if msg_id in self.default_rates_hz:
                 p.on_set(name, self._stream_rate_hook(msg_id))
-                p.set_quiet(name, self.streams.rate_hz(msg_id))
             else:
                 p.on_set(name, self._refuse_truth_stream)
         p.on_set("SIM_ENGINE_FAIL", lambda n, v: self._apply_engine())
@@ -277,7 +291,10 @@ class Endpoint:
 
     def _stream_rate_hook(self, msg_id: int) -> Callable[[str, float], None]:
         def hook(_name: str, hz: float) -> None:
-            self.streams.set_rate_hz(msg_id, hz, self.sim.time_usec)
+            # SR_* set the rate on every link (SET_MESSAGE_INTERVAL changes only its own link)
+            for link in self.links:
+                link.streams.set_rate_hz(msg_id, hz, self.sim.time_usec)
+            self._next_due_us = 0
         return hook
 
     def _refuse_truth_stream(self, name: str, hz: float) -> None:
@@ -356,11 +373,6 @@ class Endpoint:
             raise ParamError(f"{name}: {e}") from e
         self.sim.set_noise(new)
 
-    def _stream_changed(self, msg_id: int, hz: float) -> None:
-        for name, m in STREAM_PARAMS.items():
-            if m == msg_id:
-                self.params.set_quiet(name, hz)
-
     # -- health -----------------------------------------------------------------------------
     def health(self) -> LinkHealth:
         good = sum(w[1] for w in self._window)
@@ -388,15 +400,29 @@ class Endpoint:
         self.broadcast(self.telemetry.statustext(severity, text))
 
     def _send_frame(self, stamp_us: int) -> None:
-        due = self.streams.due(stamp_us)
-        if not due:
-            return
-        self.stats.frames += 1
+        """Send what is due on each link at this stamp; a message is built once per frame."""
         self.telemetry.begin_frame(stamp_us)
-        for msg_id, p2 in due:
-            msg = self.telemetry.build(msg_id, p2)
-            if msg is not None:
-                self.broadcast(msg)
+        built: dict[int, Any] = {}
+        sent = False
+        nxt = 2**62
+        for link in self.links:
+            for msg_id, p2 in link.streams.due(stamp_us):
+                msg: Any
+                if msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+                    iv = link.streams.interval_us.get(int(p2), 0)
+                    msg = C.MAVLink_message_interval_message(int(p2), iv if iv > 0 else -1)
+                else:
+                    msg = built.get(msg_id)
+                    if msg is None:
+                        msg = built[msg_id] = self.telemetry.build(msg_id)
+                if msg is not None:
+                    link.send(msg)
+                    self.stats.msgs_out += 1
+                    sent = True
+            nxt = min(nxt, link.streams.next_due_us)
+        self._next_due_us = nxt
+        if sent:
+            self.stats.frames += 1
 
     # -- receiving --------------------------------------------------------------------------
     def poll_links(self, wall_s: float) -> None:
@@ -406,7 +432,7 @@ class Endpoint:
             if link.param_queue:
                 burst, link.param_queue = link.param_queue[:PARAM_BURST], link.param_queue[PARAM_BURST:]
                 for name in burst:
-                    link.send(self._param_value_msg(name))
+                    link.send(self._param_value_msg(name, link))
 
     def _on_message(self, link: Link, msg: Any, wall_s: float) -> None:
         t = msg.get_type()
@@ -477,7 +503,8 @@ class Endpoint:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
             cmd = CommandIn(msg.command, params, (msg.get_srcSystem(), msg.get_srcComponent()),
                             msg.confirmation)
-        reply = self.commands.handle(cmd, wall_s)
+        reply = self.commands.handle(cmd, wall_s, link.streams)
+        self._next_due_us = min(self._next_due_us, link.streams.next_due_us)
         link.send(C.MAVLink_command_ack_message(msg.command, reply.result, 0, 0,
                                                 msg.get_srcSystem(), msg.get_srcComponent()))
         self.stats.msgs_out += 1
@@ -485,9 +512,12 @@ class Endpoint:
             self.statustext(*reply.text)
         self._flush_texts()
 
-    def _param_value_msg(self, name: str) -> Any:
+    def _param_value_msg(self, name: str, link: Link) -> Any:
         v = self.params.value_msg(name)
-        return C.MAVLink_param_value_message(v.param_id.encode("ascii"), v.value, v.param_type,
+        value = v.value
+        if link.param_bytewise and v.param_type != REAL32:
+            value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return C.MAVLink_param_value_message(v.param_id.encode("ascii"), value, v.param_type,
                                              v.count, v.index)
 
     def _on_param_request_list(self, link: Link, msg: Any, wall_s: float) -> None:
@@ -499,11 +529,20 @@ class Endpoint:
             v = self.params.read(msg.param_id, msg.param_index)
         except ParamError:
             return  # the protocol has no negative answer; the client times out
-        link.send(self._param_value_msg(v.param_id))
+        link.send(self._param_value_msg(v.param_id, link))
 
     def _on_param_set(self, link: Link, msg: Any, wall_s: float) -> None:
+        value = float(msg.param_value)
+        name = decode_param_id(msg.param_id)
+        if name in self.params and self.params.spec(name).is_int and msg.param_type != REAL32:
+            as_int = _bytewise_int(value)
+            if as_int is not None:
+                # PX4-style (bytewise) integer encoding, as MAVSDK uses for non-ArduPilot
+                # autopilots: answer this link the same way from now on
+                link.param_bytewise = True
+                value = float(as_int)
         try:
-            v, why = self.params.handle_set(msg.param_id, msg.param_value)
+            v, why = self.params.handle_set(name, value)
         except ParamError as e:
             self._count_error()
             self.statustext(SEV_WARNING, str(e)[:50])
@@ -512,7 +551,9 @@ class Endpoint:
             self._count_error()
             self.statustext(SEV_WARNING, why[:50])
         # the new (or unchanged) value goes to every link: all clients keep their caches right
-        self.broadcast(self._param_value_msg(v.param_id))
+        for other in self.links:
+            other.send(self._param_value_msg(v.param_id, other))
+        self.stats.msgs_out += len(self.links)
 
     def _on_set_mode(self, link: Link, msg: Any, wall_s: float) -> None:
         mode = Mode.from_custom_mode(msg.custom_mode)
@@ -634,7 +675,7 @@ class Endpoint:
                 # Tick k was a control tick: the controller sampled and commanded at t_k, so the
                 # frame is stamped t_k; commands received now act from the next control tick.
                 stamp_us = k * 1_000_000 // physics_hz
-                if stamp_us >= self.streams.next_due_us:
+                if stamp_us >= self._next_due_us:
                     self._send_frame(stamp_us)
                 now = self.clock()
                 self._control_period(now)
@@ -702,6 +743,17 @@ class Endpoint:
                 link.conn.close()
             except OSError:
                 pass
+
+
+def _bytewise_int(value: float) -> int | None:
+    """The int32 whose bytes this float carries, if it is plainly not a C-cast integer.
+
+    A C cast always gives an integral float; a small int's bit pattern is a denormal (or NaN
+    for some large ones), so non-integral values of integer parameters are read bytewise.
+    """
+    if math.isfinite(value) and value == round(value):
+        return None
+    return int(struct.unpack("<i", struct.pack("<f", value))[0])
 
 
 def _seen_target(link: Link, tsys: int, tcomp: int) -> bool:

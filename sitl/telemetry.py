@@ -66,14 +66,12 @@ class StreamScheduler:
     """
 
     def __init__(self, defaults_hz: dict[int, float], min_interval_us: int,
-                 on_change: Callable[[int, float], None] | None = None,
                  one_shot_ok: Callable[[int], bool] | None = None) -> None:
         self.min_interval_us = min_interval_us
         self._defaults_us = {m: _hz_to_us(hz) for m, hz in defaults_hz.items()}
         self.interval_us: dict[int, int] = dict(self._defaults_us)
         self._next_us: dict[int, int] = {m: 0 for m in self.interval_us}
         self._pending: list[tuple[int, float]] = []
-        self._on_change = on_change
         self._one_shot_ok = one_shot_ok or (lambda m: m in self.interval_us)
         self.next_due_us = 0
 
@@ -85,8 +83,8 @@ class StreamScheduler:
         iv = self.interval_us.get(msg_id, 0)
         return 1e6 / iv if iv > 0 else 0.0
 
-    def set_rate_hz(self, msg_id: int, hz: float, now_us: int = 0, notify: bool = False) -> None:
-        self._set(msg_id, _hz_to_us(hz), now_us, notify)
+    def set_rate_hz(self, msg_id: int, hz: float, now_us: int = 0) -> None:
+        self._set(msg_id, _hz_to_us(hz), now_us)
 
     def set_interval_us(self, msg_id: int, interval_us: float, now_us: int | None = None) -> str | None:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else the interval. None = ok."""
@@ -103,7 +101,7 @@ class StreamScheduler:
                     f"({1e6 / self.min_interval_us:g} Hz)")
         else:
             iv = int(round(interval_us))
-        self._set(msg_id, iv, self._last_now_us if now_us is None else now_us, True)
+        self._set(msg_id, iv, self._last_now_us if now_us is None else now_us)
         return None
 
     def request_once(self, msg_id: int, param2: float = 0.0) -> str | None:
@@ -115,13 +113,11 @@ class StreamScheduler:
 
     _last_now_us = 0
 
-    def _set(self, msg_id: int, iv: int, now_us: int, notify: bool) -> None:
+    def _set(self, msg_id: int, iv: int, now_us: int) -> None:
         self.interval_us[msg_id] = iv
         # phase-align to the interval so streams of one rate share frames (and stamps)
         self._next_us[msg_id] = -(-now_us // iv) * iv if iv > 0 else 0
         self._recompute()
-        if notify and self._on_change is not None:
-            self._on_change(msg_id, 1e6 / iv if iv > 0 else 0.0)
 
     def _recompute(self) -> None:
         due = [self._next_us[m] for m, iv in self.interval_us.items() if iv > 0]
@@ -162,14 +158,12 @@ class LinkHealth:
 class TelemetryBuilder:
     """Builds each message from the simulator at one stamp (the frame's)."""
 
-    def __init__(self, sim: Any, modes: ModeMachine, home: Home, health: Callable[[], LinkHealth],
-                 intervals: Callable[[int], int] | None = None) -> None:
+    def __init__(self, sim: Any, modes: ModeMachine, home: Home, health: Callable[[], LinkHealth]) -> None:
         self.sim = sim
         self.modes = modes
         self.home = home
         self.health = health
         self.n_rotors = int(sim.n_rotors)
-        self._intervals = intervals or (lambda m: 0)
         self._frame_tick = -1
         self._meas: Any = None
         #: the frame's stamp: the sim instant the controller sampled and commanded [µs]
@@ -192,11 +186,8 @@ class TelemetryBuilder:
     def can_build(self, msg_id: int) -> bool:
         return msg_id in self.builders or msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL
 
-    def build(self, msg_id: int, param2: float = 0.0) -> Msg | None:
-        if msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
-            m = int(param2)
-            iv = self._intervals(m)
-            return C.MAVLink_message_interval_message(m, iv if iv > 0 else -1)
+    def build(self, msg_id: int) -> Msg | None:
+        """The message for the current frame (MESSAGE_INTERVAL is per link: the endpoint builds it)."""
         b = self.builders.get(msg_id)
         return b() if b is not None else None
 

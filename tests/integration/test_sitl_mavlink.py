@@ -127,8 +127,13 @@ def test_stream_rates_in_sim_time(client: Client) -> None:
         ack = c.set_interval(C.MAVLINK_MSG_ID_ATTITUDE, 1000.0)
         assert ack.result == C.MAV_RESULT_DENIED
         c.wait(lambda m: any("control rate" in t for t in c.texts), 5.0)
-        # the SR_ parameter follows SET_MESSAGE_INTERVAL
-        assert abs(c.param_get("SR_ATTITUDE").param_value - 250.0) < 1e-3
+        # REQUEST_MESSAGE(MESSAGE_INTERVAL) reports this link's rate; SR_ATTITUDE (all links'
+        # default) is not changed by one link's SET_MESSAGE_INTERVAL
+        ack = c.command(C.MAV_CMD_REQUEST_MESSAGE, C.MAVLINK_MSG_ID_MESSAGE_INTERVAL,
+                        C.MAVLINK_MSG_ID_ATTITUDE)
+        assert ack.result == C.MAV_RESULT_ACCEPTED
+        assert c.wait_type("MESSAGE_INTERVAL", wall_timeout_s=5.0).interval_us == 4000
+        assert c.param_get("SR_ATTITUDE").param_value == pytest.approx(100.0)
         # an unknown command is UNSUPPORTED
         assert c.command(31999).result == C.MAV_RESULT_UNSUPPORTED
         # REQUEST_MESSAGE: one AUTOPILOT_VERSION
