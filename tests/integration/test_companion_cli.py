@@ -92,6 +92,15 @@ def start_companion(port: int, tmp_path: Path, *extra: str) -> subprocess.Popen[
         cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def wait_started(path: Path, proc: subprocess.Popen[str], timeout_s: float = 30.0) -> None:
+    """The companion writes its ``start`` event once it is up (imports take seconds on a busy VM)."""
+    end = time.monotonic() + timeout_s
+    while not (path.exists() and path.stat().st_size > 0):
+        assert proc.poll() is None, proc.communicate()[1]
+        assert time.monotonic() < end, "companion did not start"
+        time.sleep(0.05)
+
+
 def serve_fake_autopilot(sock: socket.socket, seconds: float) -> list[object]:
     """Answer as an autopilot: heartbeats and 100 Hz frames to whoever talks to us; ack commands."""
     ap = FakeAutopilot()
@@ -135,6 +144,7 @@ def test_live_link_announces_reports_and_stops_cleanly(autopilot_socket: socket.
     port = autopilot_socket.getsockname()[1]
     proc = start_companion(port, tmp_path)
     try:
+        wait_started(tmp_path / "ev.jsonl", proc)
         got = serve_fake_autopilot(autopilot_socket, 4.0)
     finally:
         rc, err = stop(proc)
@@ -161,9 +171,30 @@ def test_dry_run_sends_nothing(autopilot_socket: socket.socket, tmp_path: Path) 
     port = autopilot_socket.getsockname()[1]
     proc = start_companion(port, tmp_path, "--dry-run")
     try:
+        wait_started(tmp_path / "ev.jsonl", proc)
         time.sleep(2.5)
         with pytest.raises(TimeoutError):
             autopilot_socket.recvfrom(65536)
     finally:
         rc, err = stop(proc)
     assert rc == 0, err
+
+
+def test_killed_companion_loses_at_most_about_a_second(autopilot_socket: socket.socket,
+                                                       tmp_path: Path) -> None:
+    port = autopilot_socket.getsockname()[1]
+    proc = start_companion(port, tmp_path, "--trace", str(tmp_path / "tr.csv"))
+    try:
+        wait_started(tmp_path / "ev.jsonl", proc)
+        serve_fake_autopilot(autopilot_socket, 3.0)
+        proc.kill()  # SIGKILL: no chance to flush
+        proc.wait(timeout=10)
+    finally:
+        stop(proc)
+    rows = (tmp_path / "tr.csv").read_text().splitlines()
+    last_t_ms = int(rows[-1].split(",")[0])
+    # frames were sent up to ~3000 ms of fake autopilot time (it starts when the companion speaks)
+    assert last_t_ms >= 1500, rows[-1]
+    events = [json.loads(x) for x in (tmp_path / "ev.jsonl").read_text().splitlines()]
+    assert any(e["type"] == "link" and e["state"] == "connected" for e in events)
+    assert (tmp_path / "out.tlog").stat().st_size > 10_000
