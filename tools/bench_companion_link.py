@@ -64,8 +64,9 @@ class _FrameSource:
         return b"".join((
             self._pack(mavftc.MAVLink_attitude_message(t_ms, w, -w, 0.1, 0.0, 0.0, 0.0)),
             self._pack(mavftc.MAVLink_local_position_ned_message(t_ms, w, 0.0, -10.0 + w, 0.0, 0.0, 0.0)),
-            self._pack(mavftc.MAVLink_servo_output_raw_message((t_ms * 1000) & 0xFFFFFFFF, 0,
-                                                               *[int(p) for p in pwm], 0, 0, 0, 0)),
+            self._pack(mavftc.MAVLink_servo_output_raw_message(
+                (t_ms * 1000) & 0xFFFFFFFF, 0, int(pwm[0]), int(pwm[1]), int(pwm[2]), int(pwm[3]),
+                0, 0, 0, 0)),
             self._pack(mavftc.MAVLink_actuator_output_status_message(t_ms * 1000, 15, pwm + [0.0] * 28)),
         ))
 
