@@ -86,6 +86,14 @@ class ObserverConfig:
     #: A gap longer than this re-initialises the states from the measurement (f̂ kept).
     max_gap_s: float = 0.5
     motor_lag: bool = True
+    #: What the first-order lag acts on. A motor's dynamics are on its speed ω (so are the
+    #: SITL's); around an operating point lagging ω² is the same, but not when spinning up from
+    #: rest at takeoff, where an ω² lag leaves a ~0.2 N phantom thrust loss.
+    motor_lag_on: Literal["omega", "omega_sq"] = "omega"
+    #: How the command is taken to vary between two samples. "foh" (linear) when the autopilot
+    #: updates its outputs faster than the telemetry rate (SITL 500 vs 100 Hz, ArduPilot 400 vs
+    #: 50 Hz); "zoh" when every command is seen (control rate = telemetry rate).
+    command_hold: Literal["foh", "zoh"] = "foh"
     gyroscopic: bool = True
     #: Rotors commanded below this fraction of hover ω² report effectiveness 1 (unknown).
     effectiveness_min_cmd_frac_hover: float = 0.1
@@ -118,7 +126,7 @@ class DetectionConfig:
     confirm_s: float = 0.1
     release_s: float = 5.0
     floor_thrust_m: float = 0.01
-    floor_torque_rad: float = 0.003
+    floor_torque_rad: float = 0.02
     adaptive: bool = True
     k_sigma: float = 7.0
     noise_time_constant_s: float = 5.0
@@ -304,6 +312,8 @@ class _Model:
         self.kv = tuple(profile.linear_drag_n_s_m)
         self.kw = tuple(profile.angular_drag_n_m_s)
         self.tau = profile.motor_time_constant_s if cfg.motor_lag else 0.0
+        self.lag_on_speed = cfg.motor_lag_on == "omega"
+        self.foh = cfg.command_hold == "foh"
         self.spins = tuple(float(r.spin) for r in profile.rotors_by_number)
         self.mixer = mixer
         self.w_f: list[float] = []
@@ -312,9 +322,17 @@ class _Model:
         self.psi_unwrapped = 0.0
 
     def reset(self, s: Sample) -> None:
-        # The motors are assumed settled on the first command seen (no better knowledge).
-        self.w_f = list(s.omega_sq_cmd_rad2_s2)
-        self.w_cmd_prev = s.omega_sq_cmd_rad2_s2
+        # Airborne, the motors are assumed settled on the first command seen (no better
+        # knowledge); on the ground or disarmed they are assumed at rest, so that a takeoff
+        # right after start-up does not begin with a phantom thrust loss.
+        cmd = s.omega_sq_cmd_rad2_s2
+        self.w_cmd_prev = cmd
+        if s.on_ground or s.armed is False:
+            self.w_f = [0.0] * len(cmd)
+        elif self.lag_on_speed:
+            self.w_f = [math.sqrt(w) if w > 0.0 else 0.0 for w in cmd]
+        else:
+            self.w_f = list(cmd)
         self.psi_prev = s.euler_rad[2]
         self.psi_unwrapped = s.euler_rad[2]
 
@@ -324,9 +342,23 @@ class _Model:
             # Exact ZOH update of the first-order motor lag: the previous command was held.
             k = math.exp(-dt_s / self.tau) if self.tau > 0.0 else 0.0
             prev = self.w_cmd_prev
-            for i in range(len(w_f)):
-                w_f[i] = prev[i] + (w_f[i] - prev[i]) * k
+            cur = s.omega_sq_cmd_rad2_s2
+            if self.lag_on_speed:
+                prev = tuple(math.sqrt(w) if w > 0.0 else 0.0 for w in prev)
+                cur = tuple(math.sqrt(w) if w > 0.0 else 0.0 for w in cur)
+            if self.foh:
+                # Command ramping linearly from the previous sample's to this one's (the
+                # autopilot updates it several times per telemetry interval): exact response
+                # of the lag to a ramp.
+                r = 1.0 - (self.tau / dt_s) * (1.0 - k) if self.tau > 0.0 else 1.0
+                for i in range(len(w_f)):
+                    w_f[i] = k * w_f[i] + (1.0 - k) * prev[i] + r * (cur[i] - prev[i])
+            else:
+                for i in range(len(w_f)):
+                    w_f[i] = prev[i] + (w_f[i] - prev[i]) * k
         self.w_cmd_prev = s.omega_sq_cmd_rad2_s2
+        if self.lag_on_speed:
+            return self._evaluate(s, tuple(w * w for w in w_f))
         return self._evaluate(s, tuple(w_f))
 
     def _evaluate(self, s: Sample, w_eff: tuple[float, ...]) -> ModelInputs:
@@ -689,6 +721,8 @@ class ObserverBank:
     def reset(self) -> None:
         """Forget all state; the next sample initialises the observers with f̂ = 0."""
         self._t_prev: float | None = None
+        self._fresh = True
+        self._det_restart_s: float | None = None
         self._need_init = True
         self._keep = False
         self.estimator.f_thrust = 0.0
@@ -713,21 +747,35 @@ class ObserverBank:
         frozen = freeze or bool(s.on_ground)
         dt = 0.0 if self._t_prev is None else t - self._t_prev
         self._t_prev = t
+        if self._fresh:
+            self._model.reset(s)
+            self._fresh = False
+            mi = self._model.inputs(s, 0.0)
+        else:
+            # The motor lag keeps running through a freeze or a gap: at liftoff the rotors are
+            # still spinning up, and assuming them settled would be a phantom thrust loss.
+            mi = self._model.inputs(s, dt)
         if frozen:
             self._need_init = True
             self._keep = True
-            self._model.reset(s)
-            return self._emit(s, self._model._evaluate(s, tuple(self._model.w_f)), (0.0,) * 4, (), True)
+            return self._emit(s, mi, (0.0,) * 4, (), True)
         if self._need_init or dt > self.cfg.max_gap_s:
-            self._model.reset(s)
-            mi = self._model._evaluate(s, tuple(self._model.w_f))
             self.estimator.reset(mi, keep_estimate=self._keep)
             self.detector.reset(mi)
             self.evaluator.reset(t)
+            self._det_restart_s = t + self.det_cfg.warmup_s
             self._need_init = False
             self._keep = False
             return self._emit(s, mi, (0.0,) * 4, (), False)
-        mi = self._model.inputs(s, dt)
+        if self._det_restart_s is not None and t >= self._det_restart_s:
+            # End of the warm-up: restart the detection observer from the measurement. The
+            # low-gain residual would otherwise carry the (re-)initialisation transient (a
+            # liftoff, motors spinning up) for many seconds; the noise estimate is kept.
+            self._det_restart_s = None
+            self.estimator.update(mi, dt)
+            self.detector.reset(mi)
+            self.evaluator.filtered = [0.0] * 4
+            return self._emit(s, mi, (0.0,) * 4, (), False)
         self.estimator.update(mi, dt)
         r = self.detector.update(mi, dt)
         new = self.evaluator.update(t, dt, r)

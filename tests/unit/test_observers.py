@@ -221,9 +221,11 @@ def test_ground_contact_freezes_the_estimator() -> None:
     for k in range(50, 300):
         est = bank.step(_hover_sample(k * 10, z=0.0, on_ground=True, w_scale=0.1))
     assert est is not None and est.frozen and max(abs(v) for v in est.f_hat) < 1e-9
-    for k in range(300, 400):
+    for k in range(300, 320):  # spin up on the ground, then lift off
+        bank.step(_hover_sample(k * 10, z=0.0, on_ground=True))
+    for k in range(320, 400):
         est = bank.step(_hover_sample(k * 10))
-    assert est is not None and not est.frozen and max(abs(v) for v in est.f_hat) < 1e-9
+    assert est is not None and not est.frozen and max(abs(v) for v in est.f_hat) < 1e-4
     assert not est.any_detected
 
 
