@@ -52,12 +52,17 @@ def main() -> None:
     for name, fn in (("observers", bank.step), ("core (observers+severity+supervisor)", core.step)):
         ns = []
         clock = time.perf_counter_ns
+        cpu0 = time.process_time_ns()
         for s in samples:
             t0 = clock()
             fn(s)
             ns.append(clock() - t0)
+        # CPU time per sample as well: on a shared machine wall-clock percentiles include the
+        # time other processes held the core.
+        cpu_us = (time.process_time_ns() - cpu0) / len(samples) / 1e3
         p50, p99 = percentiles(ns[100:])
-        print(f"{name:40s} p50 {p50:7.1f} µs   p99 {p99:7.1f} µs   ({len(ns)} samples)")
+        print(f"{name:40s} p50 {p50:7.1f} µs   p99 {p99:7.1f} µs   mean CPU {cpu_us:6.1f} µs"
+              f"   ({len(ns)} samples)")
 
 
 if __name__ == "__main__":
