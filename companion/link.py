@@ -69,6 +69,54 @@ _USED_MESSAGES = frozenset(_TELEMETRY) | {
 }
 
 
+_mcrf4xx = getattr(mavftc, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, as the dialect uses
+
+
+class _FastDecoder:
+    """CRC check + struct unpack of one hot telemetry message, without a message object.
+
+    pymavlink's decode builds a message object field by field (~9–13 µs per message here); the
+    link needs only the values. Same checks: length, CRC with the message's CRC_EXTRA; MAVLink 2
+    trailing-zero truncation is undone by padding. Signed packets take the full decoder.
+    tests/unit/test_link_frames.py checks the values equal pymavlink's.
+    """
+
+    __slots__ = ("unpacker", "size", "crc_extra")
+
+    def __init__(self, cls: Any) -> None:
+        self.unpacker = cls.unpacker
+        self.size = cls.unpacker.size
+        self.crc_extra = bytes((cls.crc_extra,))
+
+    def unpack(self, chunk: bytes) -> tuple[Any, ...] | None:
+        mlen = chunk[1]
+        if mlen > self.size:
+            return None
+        crc = _mcrf4xx(self.crc_extra, _mcrf4xx(chunk[1:10 + mlen], 0xFFFF))  # type: ignore[misc]
+        if crc != chunk[10 + mlen] | (chunk[11 + mlen] << 8):
+            return None
+        payload = chunk[10:10 + mlen]
+        if mlen < self.size:
+            payload += bytes(self.size - mlen)
+        return tuple(self.unpacker.unpack(payload))
+
+
+_FAST = {
+    MSG_ATTITUDE: _FastDecoder(mavftc.MAVLink_attitude_message),
+    MSG_LOCAL_POSITION_NED: _FastDecoder(mavftc.MAVLink_local_position_ned_message),
+    MSG_ACTUATOR_OUTPUT_STATUS: _FastDecoder(mavftc.MAVLink_actuator_output_status_message),
+    MSG_SERVO_OUTPUT_RAW: _FastDecoder(mavftc.MAVLink_servo_output_raw_message),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class _Fast:
+    msg_id: int
+    src_system: int
+    src_component: int
+    values: tuple[Any, ...]
+
+
 class _Raw(enum.Enum):
     NONE = 0  # mavutil recv_msg (serial, tlog)
     DATAGRAM = 1  # UDP: whole packets per read
@@ -441,6 +489,14 @@ class Link:
             if msg_id in skip or (msg_id == MSG_SERVO_OUTPUT_RAW and self._have_actuator_status):
                 self.stats.not_decoded += 1
                 continue
+            fast = _FAST.get(msg_id)
+            if fast is not None and _mcrf4xx is not None and not chunk[2] & 0x01:
+                f = fast.unpack(chunk)
+                if f is None:
+                    self.stats.unknown += 1  # bad CRC
+                else:
+                    out.append(_Fast(msg_id, chunk[5], chunk[6], f))
+                continue
             try:
                 out.append(mav.decode(bytearray(chunk)))
             except mavftc.MAVError:
@@ -469,6 +525,22 @@ class Link:
     # -- receive path -------------------------------------------------------------------
     def _handle(self, msg: Any, out: PollResult) -> None:
         self.stats.messages_in += 1
+        if type(msg) is _Fast:
+            ap = self.autopilot
+            if ap is None or msg.src_system != ap.system_id or msg.src_component != ap.component_id:
+                self.stats.not_autopilot += 1
+                return
+            v = msg.values
+            mid = msg.msg_id
+            if mid == MSG_ATTITUDE:
+                self._attitude(v[0], v[1:7], out)
+            elif mid == MSG_LOCAL_POSITION_NED:
+                self._position(v[0], v[1:7], out)
+            elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
+                self._actuator_status(v[0], v[2:], out)
+            else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
+                self._servo_raw(v[0], v[9], v[1:9], out)
+            return
         if self.replay:
             ts = getattr(msg, "_timestamp", None)
             if ts is not None:
@@ -544,36 +616,43 @@ class Link:
             }))
 
     def _on_position(self, msg: Any, out: PollResult) -> None:
-        t = int(msg.time_boot_ms)
-        if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
+        self._position(int(msg.time_boot_ms), (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz), out)
+
+    def _position(self, t: int, v: tuple[float, ...], out: PollResult) -> None:
+        if not _finite(*v):
             self.stats.non_finite += 1
             return
         if not self._accept_part(t, self._pos_t_ms):
             return
         self._streams.note(MSG_LOCAL_POSITION_NED, t)
         self._pos_t_ms = t
-        self._pos = frames.ned_to_nwu((float(msg.x), float(msg.y), float(msg.z)))
-        self._vel = frames.ned_to_nwu((float(msg.vx), float(msg.vy), float(msg.vz)))
+        self._pos = frames.ned_to_nwu((float(v[0]), float(v[1]), float(v[2])))
+        self._vel = frames.ned_to_nwu((float(v[3]), float(v[4]), float(v[5])))
         self._try_complete(out)
 
     def _on_servo_raw(self, msg: Any, out: PollResult) -> None:
+        raw = (msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw, msg.servo5_raw,
+               msg.servo6_raw, msg.servo7_raw, msg.servo8_raw)
+        self._servo_raw(int(msg.time_usec), int(msg.port), raw, out)
+
+    def _servo_raw(self, time_usec: int, port: int, raw: tuple[int, ...], out: PollResult) -> None:
         if self._have_actuator_status:
             return  # ACTUATOR_OUTPUT_STATUS carries the same outputs as floats: prefer it
-        if int(msg.port) != 0:
+        if port != 0:
             return  # servo 9-16 bank: not motors on the frames we support
-        t = self._unwrap_usec32_to_ms(int(msg.time_usec))
-        n = self._n_rotors
-        raw = (msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw, msg.servo5_raw,
-               msg.servo6_raw, msg.servo7_raw, msg.servo8_raw)[:n]
-        self._set_actuator(t, [float(v) for v in raw], MSG_SERVO_OUTPUT_RAW, out)
+        t = self._unwrap_usec32_to_ms(time_usec)
+        self._set_actuator(t, [float(v) for v in raw[: self._n_rotors]], MSG_SERVO_OUTPUT_RAW, out)
 
     def _on_actuator_status(self, msg: Any, out: PollResult) -> None:
+        self._actuator_status(int(msg.time_usec), msg.actuator, out)
+
+    def _actuator_status(self, time_usec: int, actuator: Any, out: PollResult) -> None:
         if not self._have_actuator_status:
             # Switching source: a SERVO_OUTPUT_RAW of the same stamp is not a duplicate of this.
             self._have_actuator_status = True
             self._act_t_ms = -1
-        t = int(msg.time_usec) // 1000
-        vals = [float(v) for v in msg.actuator[: self._n_rotors]]
+        t = time_usec // 1000
+        vals = [float(v) for v in actuator[: self._n_rotors]]
         if not _finite(*vals):
             self.stats.non_finite += 1
             return
@@ -610,8 +689,10 @@ class Link:
         return True
 
     def _on_attitude(self, msg: Any, out: PollResult) -> None:
-        t = int(msg.time_boot_ms)
-        vals = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        self._attitude(int(msg.time_boot_ms),
+                       (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed), out)
+
+    def _attitude(self, t: int, vals: tuple[float, ...], out: PollResult) -> None:
         if not _finite(*vals):
             self.stats.non_finite += 1
             return
@@ -631,8 +712,8 @@ class Link:
         self._t_latest_ms = max(self._t_latest_ms, t)
         if self._pending is not None:
             self._emit(self._pending, out, exact=False)
-        euler = frames.euler_mavlink_to_model(float(msg.roll), float(msg.pitch), float(msg.yaw))
-        rates = frames.frd_to_flu((float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+        euler = frames.euler_mavlink_to_model(float(vals[0]), float(vals[1]), float(vals[2]))
+        rates = frames.frd_to_flu((float(vals[3]), float(vals[4]), float(vals[5])))
         self._pending = _Attitude(t, euler, rates)
         self._try_complete(out)
 

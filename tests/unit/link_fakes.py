@@ -103,3 +103,27 @@ def parse_all(data: bytes) -> list[Any]:
 
 
 NAN = math.nan
+
+
+class DatagramConnection:
+    """A UDP-like connection handing out given datagrams (the link's UDP fast path, no socket)."""
+
+    datagrams = True
+
+    def __init__(self) -> None:
+        self.mav = mavftc.MAVLink(self, 1, 191)
+        self.mav.robust_parsing = True
+        self.chunks: list[bytes] = []
+        self.written: list[bytes] = []
+
+    def recv(self, n: int = 0) -> bytes:
+        return self.chunks.pop(0) if self.chunks else b""
+
+    def select(self, timeout: float) -> bool:
+        return False
+
+    def write(self, buf: bytes) -> None:
+        self.written.append(buf)
+
+    def close(self) -> None:
+        pass

@@ -173,3 +173,40 @@ def test_replay_never_sends(tmp_path: Path) -> None:
     ap = FakeAutopilot()
     link, _ = replay(write_tlog(tmp_path / "n.tlog", flight(ap, 0, 3000)))
     assert link.stats.messages_out == 0 and not link.can_send
+
+
+def test_udp_fast_decoder_matches_pymavlink(tmp_path: Path) -> None:
+    """The same bytes through the UDP fast path and through pymavlink's parser (tlog replay)."""
+    import random
+
+    from link_fakes import DatagramConnection
+
+    rng = random.Random(4)
+    ap = FakeAutopilot()
+    datagrams = [ap.heartbeat()]
+    packets = list(datagrams)  # a tlog holds one packet per record
+    for k in range(50):
+        t = 1000 + 10 * k
+        rpy = tuple(rng.uniform(-1, 1) for _ in range(3))
+        xyz = (rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-20, 0))
+        pwm = tuple(rng.uniform(1100, 1900) for _ in range(4))
+        zero_rates = k % 5 == 0  # MAVLink 2 truncates trailing zero bytes: exercise the padding
+        rates = (0.0, 0.0, 0.0) if zero_rates else tuple(rng.uniform(-2, 2) for _ in range(3))
+        parts = [ap.attitude(t, rpy, rates), ap.position(t, xyz, (0.1, 0.0, 0.0)),
+                 ap.actuators(t, pwm) if k >= 25 else ap.servo(t, pwm)]
+        datagrams.append(b"".join(parts))
+        packets += parts
+    bad = bytearray(ap.attitude(2000))
+    bad[-1] ^= 0xFF  # CRC broken: dropped and counted
+    datagrams.append(bytes(bad))
+    _, ref = replay(write_tlog(tmp_path / "ref.tlog", [(WALL0, d) for d in packets]))
+    conn = DatagramConnection()
+    conn.chunks = list(datagrams)
+    link = Link("fast", PELICAN, LinkConfig(dry_run=True), connection=conn)
+    fast = PollResult()
+    while conn.chunks:
+        fast.samples += link.poll(max_messages=10, timeout_s=0.0).samples
+    assert len(fast.samples) == len(ref.samples) == 50
+    for a, b in zip(fast.samples, ref.samples, strict=True):
+        assert a == b
+    assert link.stats.unknown == 1
