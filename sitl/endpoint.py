@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import select
+import socket
 import struct
 import time
 from collections import deque
@@ -129,6 +130,11 @@ class Link:
         except (OSError, ValueError) as e:
             raise EndpointError(f"cannot open link {url!r}: {e}") from e
         self.is_udp = isinstance(self.conn, mavutil.mavudp)
+        self._sock: Any = getattr(self.conn, "port", None)
+        self._udp_dest: tuple[str, int] | None = None
+        if self.is_udp and not self.conn.udp_server and not self.conn.broadcast:
+            host, port = self.conn.destination_addr
+            self._udp_dest = (socket.gethostbyname(host), int(port))
         self.encoder = mavftc.MAVLink(self.conn, srcSystem=sysid, srcComponent=compid)
         self.parser = _new_parser()
         self.seen: set[tuple[int, int]] = set()
@@ -142,9 +148,17 @@ class Link:
         return int(self.conn.fd)
 
     def send(self, msg: Any) -> None:
+        enc = self.encoder
+        buf = msg.pack(enc)
+        enc.seq = (enc.seq + 1) % 256
+        self.stats.tx_msgs += 1
         try:
-            self.encoder.send(msg)
-            self.stats.tx_msgs += 1
+            if self._udp_dest is not None:
+                # udpout: straight to the socket (mavudp.write re-checks its addressing on every
+                # call, which is a visible share of the cost at 500 Hz telemetry)
+                self._sock.sendto(buf, self._udp_dest)
+            else:
+                self.conn.write(buf)
         except OSError:
             pass  # a peer that went away must not stop the autopilot; UDP has no delivery anyway
 
@@ -535,8 +549,9 @@ class Endpoint:
         value = float(msg.param_value)
         name = decode_param_id(msg.param_id)
         if name in self.params and self.params.spec(name).is_int and msg.param_type != REAL32:
+            spec = self.params.spec(name)
             as_int = _bytewise_int(value)
-            if as_int is not None:
+            if as_int is not None and spec.lo <= as_int <= spec.hi:
                 # PX4-style (bytewise) integer encoding, as MAVSDK uses for non-ArduPilot
                 # autopilots: answer this link the same way from now on
                 link.param_bytewise = True
@@ -748,10 +763,10 @@ class Endpoint:
 def _bytewise_int(value: float) -> int | None:
     """The int32 whose bytes this float carries, if it is plainly not a C-cast integer.
 
-    A C cast always gives an integral float; a small int's bit pattern is a denormal (or NaN
-    for some large ones), so non-integral values of integer parameters are read bytewise.
+    A C cast always gives an integral float; a small int's bit pattern (|i| < 2^23) is a
+    denormal float, so only denormals are read bytewise (0.5 stays a refused fraction).
     """
-    if math.isfinite(value) and value == round(value):
+    if not math.isfinite(value) or value == round(value) or abs(value) >= 1.1754943508222875e-38:
         return None
     return int(struct.unpack("<i", struct.pack("<f", value))[0])
 

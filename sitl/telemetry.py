@@ -194,6 +194,14 @@ class TelemetryBuilder:
     # -- frame cache: one measurement sample per tick ---------------------------------------
     def begin_frame(self, stamp_us: int) -> None:
         self.stamp_us = stamp_us
+        self._pwm = None
+
+    _pwm: tuple[float, ...] | None = None
+
+    def _pwm_us(self) -> tuple[float, ...]:
+        if self._pwm is None:  # SERVO_OUTPUT_RAW and ACTUATOR_OUTPUT_STATUS share one conversion
+            self._pwm = tuple(self.sim.rotor_pwm_us)
+        return self._pwm
 
     @property
     def time_boot_ms(self) -> int:
@@ -226,12 +234,12 @@ class TelemetryBuilder:
         return C.MAVLink_local_position_ned_message(self.time_boot_ms, x, y, z, vx, vy, vz)
 
     def servo_output_raw(self) -> Msg:
-        pwm = [int(round(p)) for p in self.sim.rotor_pwm_us[:16]]
+        pwm = [int(round(p)) for p in self._pwm_us()[:16]]
         pwm += [0] * (16 - len(pwm))
         return C.MAVLink_servo_output_raw_message(self.stamp_us & 0xFFFFFFFF, 0, *pwm)
 
     def actuator_output_status(self) -> Msg:
-        pwm = list(self.sim.rotor_pwm_us[:32])
+        pwm = list(self._pwm_us()[:32])
         return C.MAVLink_actuator_output_status_message(self.stamp_us, (1 << len(pwm)) - 1,
                                                         pwm + [0.0] * (32 - len(pwm)))
 

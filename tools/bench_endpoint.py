@@ -3,7 +3,7 @@
 Owns: nothing but the measurement. Runs an Endpoint in-process (no subprocess, so the numbers
 are the endpoint's own) flying a hover at 10 m, with all 100 Hz streams (ATTITUDE,
 LOCAL_POSITION_NED, SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS) at the requested rate, to one
-UDP link whose receiver is a plain socket that drains and counts datagrams in a thread.
+UDP link whose receiver is a plain socket in another process that drains and counts datagrams.
 
     python -m tools.bench_endpoint [--rates 100 500] [--sim-s 20] [--speedup 0 20 10]
 
@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
-import threading
+import subprocess
+import sys
 import time
 from typing import Any
 
@@ -30,27 +30,41 @@ STREAMS = (C.MAVLINK_MSG_ID_ATTITUDE, C.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
            C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
 
 
+_DRAIN = """
+import socket, sys, signal
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+n = 0
+signal.signal(signal.SIGTERM, lambda *a: (print(n, flush=True), sys.exit(0)))
+while True:
+    s.recv(4096)
+    n += 1
+"""
+
+
 def run_once(rate_hz: float, sim_s: float, speedup: float) -> dict[str, Any]:
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-    rx.settimeout(0.2)
-    port = rx.getsockname()[1]
-    got = [0]
-    stop = threading.Event()
+    # The receiver is its own process: a thread here would take the GIL every time sendto
+    # releases it and the benchmark would measure GIL hand-offs, not the endpoint.
+    drain = subprocess.Popen([sys.executable, "-c", _DRAIN], stdout=subprocess.PIPE, text=True)
+    try:
+        assert drain.stdout is not None
+        port = int(drain.stdout.readline())
+        row = _run(rate_hz, sim_s, speedup, port)
+        time.sleep(0.3)
+    finally:
+        drain.terminate()
+        try:
+            out, _ = drain.communicate(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            drain.kill()
+            out, _ = drain.communicate()
+    row["datagrams_received"] = int(out.strip() or 0)
+    return row
 
-    def drain() -> None:
-        while not stop.is_set():
-            try:
-                rx.recv(4096)
-                got[0] += 1
-            except TimeoutError:
-                continue
-            except OSError:
-                return
 
-    th = threading.Thread(target=drain, daemon=True)
-    th.start()
+def _run(rate_hz: float, sim_s: float, speedup: float, port: int) -> dict[str, Any]:
     sc = Scenario(vehicle=load_profile("pelican"), name="bench",
                   initial=InitialState(pos_m=(0.0, 0.0, 10.0), armed=True, hover_rotors=True))
     link = Link(f"udpout:127.0.0.1:{port}", 1, 1)
@@ -62,11 +76,7 @@ def run_once(rate_hz: float, sim_s: float, speedup: float) -> dict[str, Any]:
     try:
         st = ep.run(sim_s)
     finally:
-        time.sleep(0.3)
-        stop.set()
-        th.join(1.0)
         ep.close()
-        rx.close()
     s = st.summary()
     return {
         "rate_hz": rate_hz, "speedup": speedup, "sim_s": sim_s,
@@ -75,7 +85,7 @@ def run_once(rate_hz: float, sim_s: float, speedup: float) -> dict[str, Any]:
         # sim seconds per CPU second: the capacity, independent of what else shares the cores
         "sim_s_per_cpu_s": round(st.sim_s / st.cpu_s, 1) if st.cpu_s > 0 else 0.0,
         "msgs_out_per_s": round(s["msgs_out_per_s"]),
-        "datagrams_received": got[0], "msgs_sent": st.msgs_out,
+        "msgs_sent": st.msgs_out,
         "deadline_misses": st.deadline_misses, "control_periods": st.control_periods,
         "max_lag_ms": round(1000 * st.max_lag_s, 2), "resyncs": st.resyncs,
     }
