@@ -11,8 +11,8 @@ Two ways in:
 - ``cli``: ``python -m companion --master FILE --vehicle PROFILE --events --trace`` as shipped.
 - ``hooked``: the same :class:`companion.app.Companion` with the three hooks issue 7 asks of the
   link and app (see docs/real_autopilots.md, "Hooks"): the ArduPilot/PX4 adapter chosen by
-  HEARTBEAT.autopilot, PX4's stopped-output hold on the actuator path, and the touchdown latch on
-  ``Sample.on_ground``. Until link.py/app.py carry them, this test applies them from outside
+  HEARTBEAT.autopilot, PX4's stopped-output hold on the actuator path, and the ground-contact rule (lift-off,
+  touchdown) on ``Sample.on_ground``. Until link.py/app.py carry them, this test applies them from outside
   (a Link subclass and a patched ``choose_adapter``); the CLI cases that need them are xfail.
 
 The data lives outside the repository (``Path(repo_root).parent / 'shared' / 'data'``); the tests
@@ -32,7 +32,7 @@ from typing import Any
 
 import pytest
 
-from companion.adapters.ardupilot import ArduPilotAdapter, TouchdownLatch
+from companion.adapters.ardupilot import ArduPilotAdapter, GroundContact
 from companion.adapters.px4 import Px4Adapter, StoppedOutputHold
 from companion.dialect import mavftc
 
@@ -165,7 +165,7 @@ def run_hooked(tlog: Path, profile: str, out: Path) -> Run:
         def __init__(self, *a: Any, **k: Any) -> None:
             super().__init__(*a, **k)
             self.stopped_hold = StoppedOutputHold(prof.n_rotors)
-            self.touchdown = TouchdownLatch()
+            self.ground = GroundContact()
 
         def _set_actuator(self, t: int, pwm_us: list[float], mid: int, out: Any) -> None:
             if self.autopilot is not None and self.autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4:
@@ -177,7 +177,8 @@ def run_hooked(tlog: Path, profile: str, out: Path) -> Run:
             super()._emit(p, out, exact)
             if len(out.samples) > n:
                 s = out.samples[-1]
-                if self.touchdown.update(self.landed_state, s.velocity_m_s[2]) and not s.on_ground:
+                if self.ground.update(self.landed_state, s.position_m[2], s.velocity_m_s[2]) \
+                        and not s.on_ground:
                     out.samples[-1] = dataclasses.replace(s, on_ground=True)
 
     def choose(kind: str, autopilot: Any, link: Any) -> Any:
@@ -231,7 +232,7 @@ def test_filter_removes_every_truth_record(case: str, tmp_path: Path) -> None:
 
 
 # -- acceptance ----------------------------------------------------------------------------------
-HOOKS_PENDING = "needs the link/app hooks of docs/real_autopilots.md (touchdown latch, PX4 stopped output)"
+HOOKS_PENDING = "needs the link/app hooks of docs/real_autopilots.md (ground contact, PX4 stopped output)"
 
 
 @pytest.mark.parametrize("filtered", [False, True], ids=["raw", "no-truth"])
@@ -283,6 +284,7 @@ def test_no_detection_without_fault(case: str, filtered: bool,
     run = get_run(case, "hooked", filtered, tmp_path_factory)
     assert run.detections() == []
     assert [i for i in run.isolations() if i[1] != 0] == []
+    assert [e for e in run.events if e["type"] == "severity" and e["level"] != "NA"] == []
 
 
 def test_adapters_chosen_and_capabilities_said(tmp_path_factory: pytest.TempPathFactory) -> None:
