@@ -1,0 +1,184 @@
+"""ArduPilot and PX4 adapters: what each action becomes in MAVLink, fallbacks, refusals, streams."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from companion.adapters.ardupilot import (
+    FORCE_DISARM_MAGIC,
+    ArduPilotAdapter,
+    CopterMode,
+    GroundContact,
+)
+from companion.adapters.base import AutopilotIdentity, CommandChannel
+from companion.adapters.px4 import (
+    Px4Adapter,
+    StoppedOutputHold,
+    px4_custom_mode,
+    px4_mode_name,
+    px4_mode_parts,
+)
+from companion.dialect import mavftc
+from companion.samples import AckResult
+from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
+
+AP = AutopilotIdentity(1, 1, mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA, mavftc.MAV_TYPE_QUADROTOR)
+PX4 = AutopilotIdentity(1, 1, mavftc.MAV_AUTOPILOT_PX4, mavftc.MAV_TYPE_QUADROTOR)
+
+
+class FakeLink:
+    def __init__(self) -> None:
+        self.sent: list[Any] = []
+        self.commands = CommandChannel(self._send)
+        self.armed = True
+        self.landed_state = mavftc.MAV_LANDED_STATE_IN_AIR
+        self.custom_mode = 0
+        self.now_s = 0.0
+        self.rates: dict[str, float] = {}
+
+    def _send(self, msg: Any) -> bool:
+        self.sent.append(msg)
+        return True
+
+    def stream_rates_hz(self) -> dict[str, float]:
+        return dict(self.rates)
+
+    def last(self) -> tuple[int, tuple[float, ...]]:
+        m = self.sent[-1]
+        return int(m.command), (m.param1, m.param2, m.param3)
+
+    def ack_last(self, result: int) -> None:
+        self.commands.on_ack(int(self.sent[-1].command), result)
+        self.commands.service(self.now_s)  # a queued command (same id) goes out on the next service
+
+
+def make(cls: type, ident: AutopilotIdentity) -> tuple[Any, FakeLink]:
+    link = FakeLink()
+    adapter = cls(ident, link)
+    for _ in range(len(adapter.streams_hz)):  # the stream requests are queued one per id
+        link.ack_last(mavftc.MAV_RESULT_ACCEPTED)
+    link.sent.clear()
+    return adapter, link
+
+
+def test_streams_requested_at_their_rates_and_checked() -> None:
+    link = FakeLink()
+    ad = ArduPilotAdapter(AP, link)
+    asked = {}
+    for _ in range(4):
+        m = link.sent[-1]
+        asked[int(m.param1)] = m.param2
+        link.ack_last(mavftc.MAV_RESULT_DENIED if int(m.param1) == 245 else mavftc.MAV_RESULT_ACCEPTED)
+    assert asked == {30: 10000.0, 36: 10000.0, 32: 20000.0, 245: 500000.0}
+    link.rates = {"ATTITUDE": 99.9, "SERVO_OUTPUT_RAW": 60.0}
+    assert ad.check_streams(1.0) is None  # before the window
+    reports = {r.message: r.status for r in ad.check_streams(10.0) or []}
+    assert reports == {"ATTITUDE": "ok", "SERVO_OUTPUT_RAW": "slow", "LOCAL_POSITION_NED": "missing",
+                       "EXTENDED_SYS_STATE": "refused"}
+    assert any("LOCAL_POSITION_NED missing" in n for n in ad.status.notes)
+
+
+def test_ardupilot_hold_brake_then_loiter_and_land_mode() -> None:
+    ad, link = make(ArduPilotAdapter, AP)
+    ad.apply(Hold(7, (0.0, 0.0, 10.0)), 1000, 0.0)
+    assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, float(CopterMode.BRAKE), 0.0))
+    link.ack_last(mavftc.MAV_RESULT_DENIED)
+    assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, float(CopterMode.LOITER), 0.0))
+    link.ack_last(mavftc.MAV_RESULT_ACCEPTED)
+    assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(7, AckResult.ACCEPTED)]
+    ad.apply(Land(8, 0.5), 2000, 1.0)
+    assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, float(CopterMode.LAND), 0.0))
+    assert ad.status.parking_phase == mavftc.MAVFTC_PARKING_LAND
+
+
+def test_no_compensation_claimed_or_sent() -> None:
+    for cls, ident in ((ArduPilotAdapter, AP), (Px4Adapter, PX4)):
+        ad, link = make(cls, ident)
+        assert not ad.capabilities & mavftc.MAVFTC_CAPABILITY_COMPENSATION
+        assert not ad.capabilities & mavftc.MAVFTC_CAPABILITY_PFTC
+        assert ad.capabilities & mavftc.MAVFTC_CAPABILITY_PARKING
+        ad.apply(SetStrategy(3, Strategy.AFTC), 0, 0.0)
+        ad.apply(Compensate((1.0, 0.0, 0.0, 0.0), (0.6, 1.0, 1.0, 1.0), Strategy.AFTC), 0, 0.0)
+        assert link.sent == []
+        assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(3, AckResult.REJECTED)]
+        assert any("compensat" in n for n in ad.status.notes)
+        ad.apply(SetStrategy(4, Strategy.PARKING), 0, 0.0)
+        assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(4, AckResult.ACCEPTED)]
+
+
+def test_disarm_rules() -> None:
+    ad, link = make(ArduPilotAdapter, AP)
+    link.armed = False  # ArduCopter's LAND disarmed by itself
+    ad.apply(Disarm(1), 0, 0.0)
+    assert link.sent == [] and ad.pop_acks()[0].result is AckResult.ACCEPTED
+    assert ad.status.parking_phase == mavftc.MAVFTC_PARKING_DONE
+    # armed on the ground, normal disarm refused -> force
+    link.armed, link.landed_state = True, mavftc.MAV_LANDED_STATE_ON_GROUND
+    ad.apply(Disarm(2), 0, 0.0)
+    assert link.last() == (mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0, 0.0))
+    link.ack_last(mavftc.MAV_RESULT_DENIED)
+    assert link.last() == (mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, FORCE_DISARM_MAGIC, 0.0))
+    link.ack_last(mavftc.MAV_RESULT_ACCEPTED)
+    assert ad.pop_acks()[0].result is AckResult.ACCEPTED
+    # in the air: never forced
+    link.sent.clear()
+    link.landed_state = mavftc.MAV_LANDED_STATE_IN_AIR
+    ad.apply(Disarm(3), 0, 0.0)
+    link.ack_last(mavftc.MAV_RESULT_DENIED)
+    assert len(link.sent) == 1 and ad.pop_acks()[0].result is AckResult.REJECTED
+
+
+def test_px4_standard_modes_first_then_custom() -> None:
+    ad, link = make(Px4Adapter, PX4)
+    ad.apply(Hold(1, (0.0, 0.0, 10.0)), 0, 0.0)
+    assert link.last() == (mavftc.MAV_CMD_DO_SET_STANDARD_MODE,
+                           (float(mavftc.MAV_STANDARD_MODE_POSITION_HOLD), 0.0, 0.0))
+    link.ack_last(mavftc.MAV_RESULT_UNSUPPORTED)
+    assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, 4.0, 3.0))  # AUTO.LOITER
+    link.ack_last(mavftc.MAV_RESULT_ACCEPTED)
+    ad.apply(Land(2, 0.7), 0, 0.0)
+    land = float(mavftc.MAV_STANDARD_MODE_LAND)
+    assert link.last() == (mavftc.MAV_CMD_DO_SET_STANDARD_MODE, (land, 0.0, 0.0))
+    link.ack_last(mavftc.MAV_RESULT_DENIED)
+    assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, 4.0, 6.0))  # AUTO.LAND
+    link.ack_last(mavftc.MAV_RESULT_DENIED)
+    assert [a.result for a in ad.pop_acks()] == [AckResult.ACCEPTED, AckResult.REJECTED]
+    assert ad.status.parking_phase == mavftc.MAVFTC_PARKING_FAILED
+
+
+@pytest.mark.parametrize("main,sub,value,name", [
+    (4, 3, 0x03040000, "AUTO.LOITER"), (4, 2, 0x02040000, "AUTO.TAKEOFF"),
+    (4, 6, 0x06040000, "AUTO.LAND"), (3, 0, 0x00030000, "POSCTL"),
+])
+def test_px4_custom_mode_encoding(main: int, sub: int, value: int, name: str) -> None:
+    assert px4_custom_mode(main, sub) == value
+    assert px4_mode_parts(value) == (main, sub)
+    assert px4_mode_name(value) == name
+
+
+def test_stopped_output_hold() -> None:
+    h = StoppedOutputHold(4)
+    assert h([1490.0, 1490.0, 1490.0, 1490.0], True) == [1490.0] * 4
+    assert h([900.0, 1600.0, 1400.0, 1500.0], True) == [1490.0, 1600.0, 1400.0, 1500.0]
+    assert h.stopped == (1,)
+    assert h([900.0, 1700.0, 1300.0, 1500.0], True)[0] == 1490.0  # held, not the other motors
+    assert h([900.0] * 4, True) == [900.0] * 4  # all stopped: not a stopped motor in flight
+    assert h([900.0, 1500.0, 1500.0, 1500.0], False)[0] == 900.0  # disarmed: as is
+    assert h([900.0, 1500.0, 1500.0, 1500.0], True)[0] == 900.0  # reset by the disarm
+
+
+def test_ground_contact_liftoff_and_touchdown() -> None:
+    g = GroundContact()
+    on, take, air, land = (mavftc.MAV_LANDED_STATE_ON_GROUND, mavftc.MAV_LANDED_STATE_TAKEOFF,
+                           mavftc.MAV_LANDED_STATE_IN_AIR, mavftc.MAV_LANDED_STATE_LANDING)
+    assert g.update(on, 0.1, 0.0)
+    assert g.update(take, 0.2, 0.3)  # 0.1 m up: the ground still carries it
+    assert not g.update(take, 0.5, 1.0)
+    assert not g.update(air, 10.0, 0.0)  # hover: slow, but not landing
+    assert not g.update(land, 5.0, -0.5)
+    assert g.update(land, 0.2, -0.05)  # touchdown
+    assert g.update(land, 0.25, 0.3)  # a bounce: latched
+    assert g.update(on, 0.2, 0.0)
+    assert not GroundContact().update(air, 10.0, 0.0)  # started in the air
