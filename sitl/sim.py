@@ -161,6 +161,10 @@ class Simulator:
         self._y: tuple[float, ...] = tuple(self._s)
         self._y_time_s = 0.0
         self._omega_target: list[float] = list(self._omega)
+        # Shadow motors driven by the unscaled command, only while engine_mul is active: the
+        # "healthy" reference of truth() (engine_mul is a fault, so it must show in the truth).
+        self._omega_h: list[float] | None = None
+        self._omega_h_target: list[float] | None = None
         self._w2_eff: list[float] | None = None  # None: no fault, effective = healthy
         self._chan: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self._events: list[SimEvent] = []
@@ -265,12 +269,15 @@ class Simulator:
 
     @property
     def rotor_omega_sq_healthy(self) -> tuple[float, ...]:
-        return tuple(w * w for w in self._omega)
+        """ω² that healthy rotors would have at the commanded outputs (no engine_mul, no fault)."""
+        om = self._omega if self._omega_h is None else self._omega_h
+        return tuple(w * w for w in om)
 
     @property
     def rotor_omega_sq_effective(self) -> tuple[float, ...]:
+        """ω² that acts on the body (after engine_mul and faults)."""
         e = self._w2_eff
-        return self.rotor_omega_sq_healthy if e is None else tuple(e)
+        return tuple(w * w for w in self._omega) if e is None else tuple(e)
 
     def truth(self) -> FaultTruth:
         h = self.rotor_omega_sq_healthy
@@ -299,6 +306,12 @@ class Simulator:
         alpha = self._alpha
         om = [w + (wt - w) * alpha for w, wt in zip(self._omega, self._omega_target, strict=True)]
         self._omega = om
+        ht = self._omega_h_target
+        if ht is not None:
+            oh = self._omega_h if self._omega_h is not None else om
+            self._omega_h = [w + (wt - w) * alpha for w, wt in zip(oh, ht, strict=True)]
+        else:
+            self._omega_h = None
         # (3) faults act after the motors, on ω²; the motor state itself stays healthy
         faults = self._faults
         u0 = u1 = u2 = u3 = 0.0
@@ -400,7 +413,10 @@ class Simulator:
         cmd = self.rotor_cmd_omega_sq
         mul = self.engine_mul
         if mul.count(1.0) != len(mul):
+            self._omega_h_target = [math.sqrt(c) if c > 0.0 else 0.0 for c in cmd]
             cmd = tuple(c if k == 1.0 else self._engine_scaled(c, k) for c, k in zip(cmd, mul, strict=True))
+        else:
+            self._omega_h_target = None
         self._omega_target = [math.sqrt(c) if c > 0.0 else 0.0 for c in cmd]
 
     def _engine_scaled(self, omega_sq: float, mul: float) -> float:

@@ -69,3 +69,29 @@ def test_trace_save_load(tmp_path: Path) -> None:
     tr2 = Trace.load(tr.save(tmp_path))
     assert np.array_equal(tr.state, tr2.state) and tr2.events == tr.events and tr2.name == tr.name
     assert (tmp_path / "events.csv").exists()
+
+
+def test_engine_mul_raises_that_motor_and_shows_in_truth() -> None:
+    """ArduPilot's SIM_ENGINE_MUL semantics: PWM scaled before the motor; the controller compensates.
+
+    In hover (PWM 1500) mul 0.8 delivers (1500-1000)·0.8+1000 = 1400 µs worth of ω², so the
+    controller must command ~1625 µs on that motor to get the same thrust; the truth must show
+    that motor's effectiveness below 1 and the others at 1.
+    """
+    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=20.0, initial=InitialState(pos_m=(0.0, 0.0, 10.0))))
+    sim.set_trajectory(None)
+    sim.set_target(Target((0.0, 0.0, 10.0), (0.0, 0.0, 0.0)))
+    for _ in range(1000):
+        sim.step()
+    assert sim.truth().rotor_effectiveness == (1.0,) * 4
+    sim.engine_mul[0] = 0.8
+    for _ in range(10_000):
+        sim.step()
+    pwm = sim.rotor_pwm_us
+    assert 1600.0 < pwm[0] < 1650.0, pwm
+    assert all(abs(p - 1500.0) < 15.0 for p in pwm[1:]), pwm
+    eff = sim.truth().rotor_effectiveness
+    # at that command the delivered ω² is (1625-1000)·0.8/(1625-1000) = 0.8 of a healthy motor's
+    assert abs(eff[0] - 0.8) < 0.01, eff
+    assert all(abs(e - 1.0) < 1e-9 for e in eff[1:]), eff
+    assert abs(sim.state.pos_m[2] - 10.0) < 0.3
