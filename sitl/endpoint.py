@@ -40,7 +40,7 @@ from companion.config import ConfigError
 from companion.dialect import mavftc
 from companion.frames import ned_to_nwu, wrap_pi
 from sitl.commands import CommandDispatcher, CommandIn, Home
-from sitl.control import CascadeController, Compensation
+from sitl.control import Compensation
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.params import REAL32, STREAM_PARAMS, ParamError, ParamSpec, autopilot_params, decode_param_id
 from sitl.sim import SimError
@@ -346,15 +346,7 @@ class Endpoint:
             cfg = dataclasses.replace(ctl.cfg, **{attr: value})
         except ConfigError as e:
             raise ParamError(f"{name}: {e}") from e
-        setter = getattr(self.sim, "set_control_config", None)
-        if setter is not None:
-            setter(cfg)
-            return
-        # The Simulator has no gain setter yet: rebuild its (public) controller with the new
-        # design and keep the altitude integrator, so a gain change in flight does not bump.
-        new = CascadeController(self.sim.profile, cfg, ctl.dt_s)
-        new.integral_m_s = ctl.integral_m_s
-        self.sim.controller = new
+        self.sim.set_control_config(cfg)
 
     _NOISE: dict[str, str] = {
         "SIM_NOISE_POS": "pos_power",
@@ -366,16 +358,10 @@ class Endpoint:
 
     def _add_noise_params(self) -> None:
         nz = self.sim.scenario.noise
-        settable = hasattr(self.sim, "set_noise")
         for name, attr in self._NOISE.items():
             v = float(max(getattr(nz, attr)))
-            # Without Simulator.set_noise the noise generators are fixed at construction: the
-            # parameter shows the scenario's value and refuses changes (range = that value).
-            hi = max(v, 1.0) if settable else v
-            lo = 0.0 if settable else v
-            self.params.add(ParamSpec(name, v, lo, hi, doc=f"NoiseConfig.{attr} (largest axis; "
-                                      "set = all axes)", units="power"),
-                            self._set_noise if settable else None)
+            self.params.add(ParamSpec(name, v, 0.0, max(v, 1.0), doc=f"NoiseConfig.{attr} (largest axis; "
+                                      "set = all axes)", units="power"), self._set_noise)
 
     def _set_noise(self, name: str, value: float) -> None:
         attr = self._NOISE[name]

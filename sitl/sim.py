@@ -21,9 +21,9 @@ from enum import StrEnum
 import numpy as np
 
 from companion.frames import wrap_pi
-from sitl.control import CascadeController, Compensation, Reference
+from sitl.control import CascadeController, Compensation, ControlConfig, Reference
 from sitl.faults import Fault, FaultSet
-from sitl.noise import BandLimitedNoise
+from sitl.noise import BandLimitedNoise, NoiseConfig
 from sitl.physics import PhysicsParams, make_stepper, motor_lag_factor
 from sitl.scenario import Scenario
 from sitl.trajectory import Trajectory
@@ -122,12 +122,10 @@ class Simulator:
         self.tick = 0
         rng = rng if rng is not None else np.random.default_rng(sc.seed)
         # Separate streams so adding actuator noise does not change the sensor noise sequence.
-        sensor_rng, act_rng = rng.spawn(2)
-        nz = sc.noise
-        self._sensor = (BandLimitedNoise(sensor_rng, nz.sensor_power, nz.sample_time_s)
-                        if nz.has_sensor_noise else None)
-        self._act = (BandLimitedNoise(act_rng, nz.actuator_power, nz.sample_time_s)
-                     if nz.has_actuator_noise else None)
+        self._sensor_rng, self._act_rng = rng.spawn(2)
+        self._sensor: BandLimitedNoise | None = None
+        self._act: BandLimitedNoise | None = None
+        self._build_noise(sc.noise)
 
         ini = sc.initial
         self._s: list[float] = [*ini.pos_m, *ini.vel_m_s, *ini.euler_rad, *ini.rates_rad_s]
@@ -216,6 +214,27 @@ class Simulator:
     @property
     def controller_name(self) -> str:
         return "pftc" if self._pftc else "normal"
+
+    def set_control_config(self, cfg: ControlConfig) -> None:
+        """New gains and limits for the cascade; the altitude integrator carries over (no bump)."""
+        old = self.controller
+        new = CascadeController(self.profile, cfg, old.dt_s)
+        new.integral_m_s = old.integral_m_s
+        self.controller = new
+        self.scenario = self.scenario.replace(control=cfg)
+
+    def set_noise(self, noise: NoiseConfig) -> None:
+        """New noise powers from now on; the random streams continue (same seed, same run)."""
+        self._build_noise(noise)
+        self.scenario = self.scenario.replace(noise=noise)
+
+    def _build_noise(self, nz: NoiseConfig) -> None:
+        self._sensor = (BandLimitedNoise(self._sensor_rng, nz.sensor_power, nz.sample_time_s)
+                        if nz.has_sensor_noise else None)
+        self._act = (BandLimitedNoise(self._act_rng, nz.actuator_power, nz.sample_time_s)
+                     if nz.has_actuator_noise else None)
+        if self._act is None:
+            self.disturbance_u = (0.0, 0.0, 0.0, 0.0)
 
     def set_compensation(self, comp: Compensation) -> None:
         eff = comp.effectiveness

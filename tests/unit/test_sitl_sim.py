@@ -95,3 +95,24 @@ def test_engine_mul_raises_that_motor_and_shows_in_truth() -> None:
     assert abs(eff[0] - 0.8) < 0.01, eff
     assert all(abs(e - 1.0) < 1e-9 for e in eff[1:]), eff
     assert abs(sim.state.pos_m[2] - 10.0) < 0.3
+
+
+def test_set_noise_and_control_config_at_run_time() -> None:
+    import dataclasses
+
+    from sitl.noise import NoiseConfig
+
+    sim = Simulator(Scenario(vehicle=PROFILE, duration_s=5.0, initial=InitialState(pos_m=(0.0, 0.0, 10.0))))
+    for _ in range(200):
+        sim.step()
+    y, s = sim.measurement_vector, sim.state_vector
+    assert abs(y[2] - s[2]) < 1e-6  # noise-free: measured = true (sampled at the last control tick)
+    sim.set_noise(NoiseConfig(pos_power=(0.0, 0.0, 1e-4)))
+    for _ in range(200):
+        sim.step()
+    y, s = sim.measurement_vector, sim.state_vector
+    assert abs(y[2] - s[2]) > 1e-6 and abs(y[0] - s[0]) < 1e-6
+    assert sim.scenario.noise.pos_power == (0.0, 0.0, 1e-4)
+    cfg = dataclasses.replace(sim.controller.cfg, altitude_wn_rad_s=3.0)
+    sim.set_control_config(cfg)
+    assert sim.controller.cfg.altitude_wn_rad_s == 3.0 and sim.scenario.control is cfg
