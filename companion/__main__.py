@@ -17,6 +17,8 @@ from pathlib import Path
 from types import FrameType
 
 from companion.config import ConfigError
+from companion.telemetry import TelemetryConfigError, add_zenoh_arguments, options_from_args
+from companion.telemetry_schema import InvalidVehicleName, check_vehicle
 from companion.vehicle import VehicleProfile, list_profiles, load_profile
 
 EXIT_OK = 0
@@ -52,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-rate", type=float, default=5.0, metavar="HZ", help="FTC_STATUS rate (default 5)")
     p.add_argument("--stream-rate", type=float, default=100.0, metavar="HZ",
                    help="telemetry rate to request when a stream arrives slower (default 100)")
+    p.add_argument("--name", metavar="NAME",
+                   help="vehicle name in the zenoh key space mavftc/NAME/... (default v<sysid>)")
+    add_zenoh_arguments(p)
     return p
 
 
@@ -89,6 +94,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Vehic
         parser.error(f"--master {master}: no such tlog file")
     if args.tlog is not None and Path(master).resolve() == args.tlog.resolve():
         parser.error("--tlog: must not be the --master file being replayed")
+    if args.name is None:
+        args.name = f"v{args.sysid}"
+    try:
+        check_vehicle(args.name)
+        args.zenoh = options_from_args(args)
+    except (TelemetryConfigError, InvalidVehicleName) as exc:
+        parser.error(f"zenoh: {exc}")
     return args, profile
 
 
@@ -101,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = AppConfig(master=args.master, vehicle=args.vehicle, bounds=args.bounds, events=args.events,
                     trace=args.trace, tlog=args.tlog, dry_run=args.dry_run, sysid=args.sysid,
                     adapter=args.adapter, status_rate_hz=args.status_rate, duration_s=args.duration,
-                    stream_rate_hz=args.stream_rate)
+                    stream_rate_hz=args.stream_rate, zenoh=args.zenoh, name=args.name)
     try:
         app = Companion(cfg, profile)
     except LinkError as exc:

@@ -39,6 +39,7 @@ from companion.outputs import Outputs
 from companion.samples import CommandAck, Sample
 from companion.severity import Channel, LevelBounds
 from companion.supervisor import Compensate, Decision, FtcCore, IsolationEvent, ParkingEvent, SeverityEvent
+from companion.telemetry import NullTelemetry, TelemetryPublisher, ZenohOptions, open_telemetry
 from companion.vehicle import VehicleProfile
 
 #: What the companion can do without an autopilot that takes commands (or in a replay).
@@ -102,6 +103,9 @@ class AppConfig:
     #: Stop after this long on the link's clock (None: until EOF / signal).
     duration_s: float | None = None
     stream_rate_hz: float = 100.0
+    #: Zenoh telemetry (``companion.telemetry``); None: none. ``name`` is the vehicle's key chunk.
+    zenoh: ZenohOptions | None = None
+    name: str = "v1"
 
 
 #: Without a bounds file for the profile: the paper's Table 1 on thrust (±3 / ±6 / ±10 N),
@@ -153,6 +157,14 @@ class Companion:
             on_message=self.outputs.tlog_packet,
         )
         self.core = FtcCore(profile, self.settings)
+        # Telemetry never stops the vehicle: open_telemetry degrades to a null publisher.
+        self.telemetry: TelemetryPublisher = (open_telemetry(cfg.name, cfg.zenoh) if cfg.zenoh is not None
+                                              else NullTelemetry(cfg.name))
+        self._status: dict[str, Any] = {}
+        self._next_zenoh_status_s = -math.inf
+        self.telemetry.set_status_provider(lambda: self._status)
+        if self.telemetry.enabled:
+            self.outputs.on_event = self.telemetry.publish_event
         self.adapter: Adapter | None = None
         self._stop = False
         self._last_estimate: Estimate | None = None
@@ -221,6 +233,7 @@ class Companion:
                            link=self.link.state.value)
         self.outputs.flush()
         self.outputs.close()
+        self.telemetry.close()
         self.link.close()
 
     # -- per sample ------------------------------------------------------------------------
@@ -230,9 +243,14 @@ class Companion:
         res = self.core.step(s)
         self._last_estimate = res.estimate
         sev = res.severity
+        est = res.estimate
+        tel = self.telemetry
         if sev.changed:
             self._severity, self._severity_channel = int(sev.level), int(sev.channel)
         self._apply(res.decision, s.t_boot_ms)
+        if sev.changed:
+            tel.publish_severity(s.t_boot_ms, sev.level.name, int(sev.channel), res.decision.strategy.name)
+        tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, residual_norm(est))
         adapter = self.adapter
         if adapter is not None and self.link.state is LinkState.CONNECTED:
             adapter.stream(s.t_boot_ms, self.link.now_s)
@@ -321,8 +339,30 @@ class Companion:
             self._apply(d, t)
 
     # -- status out ------------------------------------------------------------------------
+    def _zenoh_status(self, now: float) -> None:
+        if now < self._next_zenoh_status_s:
+            return
+        self._next_zenoh_status_s = now + 1.0
+        sup = self.core.supervisor
+        caps = self.adapter.capabilities if self.adapter is not None else MONITOR_CAPABILITIES
+        st = self.link.stats
+        # replaced, never mutated: the provider runs on a zenoh thread
+        self._status = {
+            "link": {"state": self.link.state.value, "master": self.cfg.master, "samples": st.samples,
+                     "gaps": st.gaps, "dropped": st.dropped_samples},
+            "severity": SEVERITY_NAMES[self._severity], "strategy": sup.strategy.name,
+            "parking_phase": sup.phase.name, "capabilities": capability_names(caps),
+            "config": {"vehicle": self.profile.name, "bounds": self.settings.source,
+                       "adapter": self.adapter.name if self.adapter is not None else None,
+                       "dry_run": self.cfg.dry_run},
+            "t_boot_ms": self.link.t_boot_ms,
+        }
+        self.telemetry.publish_status(self._status)
+
     def _maybe_status(self) -> None:
         now = self.link.now_s
+        if self.telemetry.enabled:
+            self._zenoh_status(now)
         if now < self._next_status_s or self.cfg.status_rate_hz <= 0.0:
             return
         self._next_status_s = now + 1.0 / self.cfg.status_rate_hz

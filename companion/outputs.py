@@ -23,7 +23,7 @@ import csv
 import json
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -168,13 +168,17 @@ class Outputs:
         self._last_flush_s = -math.inf
         #: Every event written (or that would have been, without --events): tests and the app read it.
         self.event_log: list[dict[str, Any]] = []
+        #: Called with each event object as written (the app forwards them to zenoh).
+        self.on_event: Callable[[dict[str, Any]], Any] | None = None
 
     def event(self, t_boot_ms: int, type_: str, **fields: Any) -> None:
         if self.events is not None:
             obj = self.events.write(t_boot_ms, type_, **fields)
         else:
-            obj = {"t_boot_ms": int(t_boot_ms), "type": type_, **fields}
+            obj = {"t_boot_ms": int(t_boot_ms), "type": type_, **_clean(fields)}
         self.event_log.append(obj)
+        if self.on_event is not None:
+            self.on_event(obj)
 
     def tlog_packet(self, packet: bytes, wall_time_s: float) -> None:
         if self.tlog is not None:

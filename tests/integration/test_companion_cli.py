@@ -198,3 +198,30 @@ def test_killed_companion_loses_at_most_about_a_second(autopilot_socket: socket.
     events = [json.loads(x) for x in (tmp_path / "ev.jsonl").read_text().splitlines()]
     assert any(e["type"] == "link" and e["state"] == "connected" for e in events)
     assert (tmp_path / "out.tlog").stat().st_size > 10_000
+
+
+def test_publishes_on_zenoh(autopilot_socket: socket.socket, tmp_path: Path) -> None:
+    """With --zenoh-connect the companion publishes estimates, events and status (docs/zenoh.md)."""
+    pytest.importorskip("zenoh")
+    from companion.telemetry import ZenohOptions, open_session
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        zport = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    session, _ = open_session(ZenohOptions(listen=(endpoint,), mode="peer"))
+    keys: list[str] = []
+    sub = session.declare_subscriber("mavftc/**", lambda sample: keys.append(str(sample.key_expr)))
+    port = autopilot_socket.getsockname()[1]
+    proc = start_companion(port, tmp_path, "--zenoh-connect", endpoint, "--zenoh-mode", "peer",
+                           "--name", "cmp1")
+    try:
+        wait_started(tmp_path / "ev.jsonl", proc)
+        serve_fake_autopilot(autopilot_socket, 4.0)
+    finally:
+        rc, err = stop(proc)
+        sub.undeclare()
+        session.close()
+    assert rc == 0, err
+    kinds = {k.split("/")[-1] for k in keys if k.startswith("mavftc/cmp1/")}
+    assert {"estimate", "event", "status"} <= kinds, sorted(set(keys))
