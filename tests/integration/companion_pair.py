@@ -93,6 +93,12 @@ def run_pair(out: Path, scenario: str, *, speedup: float = 10.0, duration_s: flo
         run.companion_rc = comp.returncode
         comp_log.close()
         sitl_log.close()
+    return load_run(out, run)
+
+
+def load_run(out: Path, run: PairRun | None = None) -> PairRun:
+    """Read a pair run's files (also for a run directory left by an earlier test)."""
+    run = run or PairRun(out)
     run.sitl_log = (out / "sitl.log").read_text()
     run.companion_log = (out / "companion.log").read_text()
     run.events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines() if line]
