@@ -13,6 +13,9 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
   50 Hz with MAV_CMD_SET_MESSAGE_INTERVAL; the rates are checked after a window on the link's
   clock, and a refused or slow stream is reported (LOCAL_POSITION_NED only starts once the EKF
   has an origin, so "missing" before that is expected).
+- Motor model: MOT_PWM_MIN/MAX, MOT_SPIN_MIN/MAX, MOT_THST_EXPO, FRAME_CLASS/TYPE are asked for with
+  PARAM_REQUEST_READ at start; the PARAM_VALUE answers (or a tlog's) go to
+  :mod:`companion.autopilot_params`.
 - Modes: MAV_CMD_DO_SET_MODE, param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = custom mode.
 - Fault parking: Hold → BRAKE (stops in place), LOITER if BRAKE is refused; Land → LAND mode
   (ArduCopter descends at LAND_SPEED and disarms by itself once landed); Disarm → nothing to send
@@ -36,6 +39,7 @@ from companion.adapters.base import (
     CommandOutcome,
     ack_result,
 )
+from companion.autopilot_params import ARDUPILOT_MOTOR_PARAMS
 from companion.dialect import mavftc
 from companion.samples import CommandAck
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
@@ -90,6 +94,8 @@ class LinkView(Protocol):
 
     def stream_rates_hz(self) -> dict[str, float]: ...
 
+    def send(self, msg: Any) -> bool: ...
+
 
 @dataclass(frozen=True)
 class StreamCheckConfig:
@@ -120,6 +126,9 @@ class ModeParkingAdapter:
     capabilities = MODE_ADAPTER_CAPABILITIES
     autopilot_name = "autopilot"
     streams_hz: dict[int, float] = {}
+    #: Motor-model parameters read at start (PARAM_REQUEST_READ); the answers arrive as
+    #: PARAM_VALUE for :class:`companion.autopilot_params.ParamCollector`.
+    param_names: tuple[str, ...] = ()
 
     def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
                  stream_check: StreamCheckConfig | None = None, request_streams: bool = True) -> None:
@@ -141,6 +150,7 @@ class ModeParkingAdapter:
             "compensation (no MAVLink interface for it): an AFTA-level fault is handled by parking")
         if request_streams:
             self.request_streams(link.now_s)
+            self.request_params()
 
     # -- streams -------------------------------------------------------------------------
     def request_streams(self, now_s: float) -> None:
@@ -153,6 +163,15 @@ class ModeParkingAdapter:
                                   self.autopilot.system_id, self.autopilot.component_id, now_s,
                                   on_done=done)
         self._stream_check_at_s = now_s + self._stream_cfg.check_after_s
+
+    def request_params(self) -> int:
+        """Ask for each motor-model parameter once; returns how many requests went out."""
+        sent = 0
+        for name in self.param_names:
+            msg = mavftc.MAVLink_param_request_read_message(
+                self.autopilot.system_id, self.autopilot.component_id, name.encode(), -1)
+            sent += bool(self._link.send(msg))
+        return sent
 
     def check_streams(self, now_s: float) -> list[StreamReport] | None:
         """Once, after the window: each requested stream's rate and status (None until then)."""
@@ -343,6 +362,7 @@ class ArduPilotAdapter(ModeParkingAdapter):
     name = "ardupilot"
     autopilot_name = "ArduPilot"
     streams_hz = ARDUPILOT_STREAMS_HZ
+    param_names = ARDUPILOT_MOTOR_PARAMS
 
     def _hold_commands(self) -> list[tuple[int, tuple[float, ...]]]:
         return [set_copter_mode(CopterMode.BRAKE), set_copter_mode(CopterMode.LOITER)]

@@ -37,6 +37,7 @@ from collections.abc import Sequence
 
 from companion.adapters.ardupilot import ModeParkingAdapter
 from companion.adapters.base import AutopilotIdentity
+from companion.autopilot_params import PX4_MOTOR_PARAMS
 from companion.dialect import mavftc
 
 PX4_MAIN_MANUAL = 1
@@ -98,6 +99,7 @@ class Px4Adapter(ModeParkingAdapter):
     name = "px4"
     autopilot_name = "PX4"
     streams_hz = PX4_STREAMS_HZ
+    param_names = PX4_MOTOR_PARAMS
 
     def _hold_commands(self) -> list[tuple[int, tuple[float, ...]]]:
         return [set_standard_mode(mavftc.MAV_STANDARD_MODE_POSITION_HOLD),

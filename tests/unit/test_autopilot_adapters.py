@@ -37,9 +37,14 @@ class FakeLink:
         self.custom_mode = 0
         self.now_s = 0.0
         self.rates: dict[str, float] = {}
+        self.params_asked: list[str] = []
 
     def _send(self, msg: Any) -> bool:
         self.sent.append(msg)
+        return True
+
+    def send(self, msg: Any) -> bool:
+        self.params_asked.append(msg.param_id)
         return True
 
     def stream_rates_hz(self) -> dict[str, float]:
@@ -78,6 +83,7 @@ def test_streams_requested_at_their_rates_and_checked() -> None:
     assert reports == {"ATTITUDE": "ok", "SERVO_OUTPUT_RAW": "slow", "LOCAL_POSITION_NED": "missing",
                        "EXTENDED_SYS_STATE": "refused"}
     assert any("LOCAL_POSITION_NED missing" in n for n in ad.status.notes)
+    assert "MOT_THST_EXPO" in link.params_asked and "FRAME_CLASS" in link.params_asked
 
 
 def test_ardupilot_hold_brake_then_loiter_and_land_mode() -> None:
