@@ -1,41 +1,85 @@
-"""``make demo``: the offline paper runs, printing where their traces and plots are.
+"""``make demo``: the headline experiment over UDP — §5.2's rectangle with the fatal thrust fault.
 
-Owns: choosing and running the demo scenarios (for now offline; the lead will switch this to the
-UDP SITL/companion pair). Output goes under ``out/demo/`` (git-ignored) unless --out is given.
+The SITL (``python -m sitl serve``) and the companion (``python -m companion``) run as two
+processes joined by MAVLink on 127.0.0.1 (an ephemeral port), through :mod:`tools.pair`. The
+companion detects the fault (~130.3 s), rates it PFTA → AFTA (compensation streamed) → PARKING,
+holds, lands at 0.5 m/s and disarms on touchdown. The demo flies the first 180 s of the 300 s
+scenario (touchdown is at ~165 s; nothing happens after it) at speedup 20, then writes
+``out/demo/report.md`` with the metrics, Figs. 21–24 and the paper's §5.2 numbers beside ours.
+
+Owns: choosing that run and printing where its report is. Must not touch: the pair runner, the
+metrics or the figures (it only calls them). Exit code 0 when the parking succeeded (PARKING,
+touchdown ≤ 0.6 m/s, motors off, no crash), 1 otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
+import sys
 import time
 from pathlib import Path
 
-from sitl.offline import run
-from sitl.plots import write_plots
-from sitl.scenario import load_scenario
+from tools.pair import PairConfig, Strategy, md_cell, read_pair, run_pair, summarize, write_pair_report
+from tools.reproduce import PARKING_BOUND_N, fatal_section
 
-DEMO_SCENARIOS = ("rectangle_fault_free", "scenario1_f2")
+SCENARIO = "rectangle_fatal"
+DURATION_S = 180.0
+TOUCHDOWN_LIMIT_M_S = 0.6  # issue 4's acceptance
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", default="out/demo", help="output directory (default out/demo)")
+    ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default out/demo)")
+    ap.add_argument("--speedup", type=float, default=20.0, help="sim seconds per wall second (default 20)")
+    ap.add_argument("--duration", type=float, default=DURATION_S,
+                    help=f"sim seconds (default {DURATION_S:g})")
     args = ap.parse_args(argv)
-    root = Path(args.out)
-    for name in DEMO_SCENARIOS:
-        sc = load_scenario(name)
-        t0 = time.perf_counter()
-        tr = run(sc)
-        wall = time.perf_counter() - t0
-        d = root / name
-        tr.save(d)
-        plots = write_plots(tr, d)
-        print(f"{name}: {sc.description}")
-        print(f"  {sc.duration_s:g} s simulated in {wall:.1f} s; events: "
-              f"{', '.join(f'{e.kind}@{e.time_s:.1f}s' for e in tr.events) or 'none'}")
-        print(f"  trace: {d / 'trace.npz'}")
-        print(f"  plots: {', '.join(str(p) for p in plots)}")
-    return 0
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    t0 = time.perf_counter()
+    print(f"demo: {SCENARIO} over UDP (SITL + companion), {args.duration:g} s of sim time at speedup "
+          f"{args.speedup:g} ...", flush=True)
+    cfg = PairConfig(SCENARIO, args.out, speedup=args.speedup, strategy=Strategy.AUTO,
+                     duration_s=args.duration)
+    try:
+        run = run_pair(cfg)
+    except KeyboardInterrupt:
+        print(f"demo: interrupted; both processes stopped; partial records in {args.out}", file=sys.stderr)
+        return 130
+    report = write_pair_report(run)
+    if run.error is not None:
+        print(f"demo: FAILED: {run.error}\ndemo: partial records and report: {report}", file=sys.stderr)
+        return 1
+    data = read_pair(args.out)
+    summary = summarize(data, run.scenario_path, PARKING_BOUND_N)
+    rows, figs = fatal_section(data, summary, run.scenario_path, args.out, {21, 22, 23, 24})
+    lines = ["", "## §5.2 fault parking beside the paper", "", "| result | the paper | ours | note |",
+             "|---|---|---|---|"]
+    lines += ["| " + " | ".join(md_cell(x) for x in row) + " |" for row in rows]
+    lines += ["", f"The demo flies {args.duration:g} s of the 300 s scenario (touchdown is at ~165 s).", ""]
+    lines += [f"![{p.stem}]({p.name})" for p in figs]
+    with report.open("a") as fh:
+        fh.write("\n".join(lines) + "\n")
+    p = summary.parking
+    for step in summary.severity:
+        print(f"  {step.t_s:7.2f} s  severity {step.value} ({step.detail})")
+    if p is not None:
+        for t, what in ((p.hover_s, "hover"), (p.land_s, "land"), (p.disarm_s, "disarm")):
+            if t is not None:
+                print(f"  {t:7.2f} s  parking: {what}")
+        if p.touchdown is not None:
+            print(f"  {p.touchdown.t_s:7.2f} s  touchdown at {p.touchdown.speed_m_s:.2f} m/s")
+    ok = (p is not None and p.touchdown is not None and p.touchdown.speed_m_s <= TOUCHDOWN_LIMIT_M_S
+          and summary.armed_at_end is False and not summary.crashed)
+    verdict = "parked safely" if ok else "PARKING DID NOT SUCCEED"
+    print(f"demo: {verdict}; {time.perf_counter() - t0:.0f} s wall")
+    print(f"demo: report: {report}")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -771,9 +771,14 @@ def summary_rows(s: PairSummary) -> list[tuple[str, str]]:
     return rows
 
 
+def md_cell(text: str) -> str:
+    """A table cell: a bare | (as in |f̂|) would end the cell."""
+    return text.replace("|", "\\|")
+
+
 def markdown_table(rows: list[tuple[str, str]], head: tuple[str, str] = ("metric", "value")) -> str:
     lines = [f"| {head[0]} | {head[1]} |", "|---|---|"]
-    lines += [f"| {a} | {b} |" for a, b in rows]
+    lines += [f"| {md_cell(a)} | {md_cell(b)} |" for a, b in rows]
     return "\n".join(lines)
 
 
