@@ -80,12 +80,12 @@ def lag_xcorr_s(t_s: Any, est: Any, truth: Any, max_lag_s: float = 1.0) -> float
     dt = float(np.median(np.diff(t)))
     if dt <= 0.0:
         raise MetricsError("time must increase")
-    e = e - e.mean()
-    tr = tr - tr.mean()
-    kmax = max(1, min(int(round(max_lag_s / dt)), len(t) - 2))
+    kmax = max(1, min(int(round(max_lag_s / dt)), len(t) - 3))
     lags = np.arange(-kmax, kmax + 1)
-    # c[k] = mean over i of est[i + k] · truth[i]: est delayed by k samples lines up with truth
-    c = np.array([np.mean(e[k:] * tr[: len(tr) - k]) if k >= 0 else np.mean(e[: k] * tr[-k:]) for k in lags])
+    # c[k] = Pearson correlation of est[i + k] with truth[i] over their overlap: an estimate that is
+    # the truth delayed by k samples gives exactly 1 there. Normalising each overlap (rather than
+    # one mean over the window) keeps a window that is not a whole number of periods from biasing it.
+    c = np.array([_pearson(e[k:], tr[: len(tr) - k]) if k >= 0 else _pearson(e[:k], tr[-k:]) for k in lags])
     j = int(np.argmax(c))
     frac = 0.0
     if 0 < j < len(c) - 1:
@@ -93,6 +93,13 @@ def lag_xcorr_s(t_s: Any, est: Any, truth: Any, max_lag_s: float = 1.0) -> float
         if den < 0.0:
             frac = 0.5 * (c[j - 1] - c[j + 1]) / den
     return float((lags[j] + frac) * dt)
+
+
+def _pearson(a: np.ndarray, b: np.ndarray) -> float:
+    a = a - a.mean()
+    b = b - b.mean()
+    den = float(np.sqrt(np.dot(a, a) * np.dot(b, b)))
+    return float(np.dot(a, b) / den) if den > 0.0 else 0.0
 
 
 def amplitude_ratio(est: Any, truth: Any) -> float:

@@ -246,6 +246,8 @@ def set_toml_line(text: str, key: str, value: str, table: str | None = None) -> 
         start = 0
     if start is None:
         raise PairConfigError(f"no [{table}] table to set {key} in")
+    while end > start and not lines[end - 1].strip():
+        end -= 1  # a new key goes after the table's last line, not after the blank line that ends it
     pat = re.compile(rf"^\s*{re.escape(key)}\s*=")
     for i in range(start, end):
         if pat.match(lines[i]):

@@ -1,0 +1,129 @@
+"""tools.metrics on synthetic series whose answers are known in closed form."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tools import metrics as M
+from tools.pair import md_cell, set_toml_line
+
+
+def test_common_samples_matches_on_stamps_not_order() -> None:
+    t, a, b = M.common_samples([30, 10, 20], [3.0, 1.0, 2.0], [20, 40, 10], [20.0, 40.0, 10.0])
+    assert t.tolist() == [10, 20]
+    assert a.tolist() == [1.0, 2.0] and b.tolist() == [10.0, 20.0]
+
+
+def test_rmse_and_amplitude_ratio_of_a_scaled_sine() -> None:
+    t = np.arange(0.0, 50.0, 0.01)
+    truth = 2.0 * np.sin(2 * math.pi * 0.2 * t)
+    est = 0.9 * truth
+    assert M.rmse(est, truth) == pytest.approx(0.1 * 2.0 / math.sqrt(2.0), rel=1e-3)
+    assert M.amplitude_ratio(est, truth) == pytest.approx(0.9, rel=1e-6)
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 0.137, 0.2, -0.05])
+def test_lag_from_cross_correlation_resolves_below_one_sample(lag_s: float) -> None:
+    t = np.arange(0.0, 40.0, 0.01)
+    truth = 2.0 * np.sin(2 * math.pi * 0.2 * t)
+    est = 2.0 * np.sin(2 * math.pi * 0.2 * (t - lag_s))  # est trails truth by lag_s
+    assert M.lag_xcorr_s(t, est, truth, max_lag_s=1.0) == pytest.approx(lag_s, abs=2e-3)
+
+
+def test_score_estimate_uses_only_the_window() -> None:
+    t = np.arange(0.0, 10.0, 0.01)
+    truth = np.where(t >= 5.0, 1.0 * np.sin(2 * math.pi * t), 0.0)
+    est = truth + np.where(t < 5.0, 100.0, 0.0)  # garbage outside the window
+    s = M.score_estimate(t, est, truth, 5.0, 10.0)
+    assert s.rmse == pytest.approx(0.0, abs=1e-12)
+    assert s.amplitude_ratio == pytest.approx(1.0)
+    assert s.n_samples == 500
+
+
+def test_empty_window_is_a_typed_error() -> None:
+    with pytest.raises(M.MetricsError):
+        M.score_estimate([0.0, 1.0, 2.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 5.0, 6.0)
+    with pytest.raises(ValueError):  # MetricsError is a ValueError
+        M.rmse([1.0], [1.0, 2.0])
+
+
+def test_detection_delay_and_false_alarms() -> None:
+    d = M.detection_delay([10.0, 75.45, 80.0], onset_s=75.0)
+    assert d.first_s == 75.45 and d.delay_s == pytest.approx(0.45) and d.false_before_onset == 1
+    assert M.detection_delay([], 75.0).delay_s is None
+
+
+def test_isolation_names_rotors_in_order_and_peaks() -> None:
+    events = [{"type": "isolation", "t_boot_ms": 70_000, "rotor": 3, "magnitude": 5.0},
+              {"type": "isolation", "t_boot_ms": 76_000, "rotor": 2, "magnitude": 1900.0},
+              {"type": "isolation", "t_boot_ms": 90_000, "rotor": 2, "magnitude": 2001.0}]
+    est = np.array([[1.0, -2000.0, 3.0, 0.5], [0.0, 1500.0, -4.0, 0.0]])
+    s = M.isolation(events, est, after_s=75.0)
+    assert s.rotors == (2,) and s.correct(2) and s.first_s == 76.0 and s.magnitude == 2001.0
+    assert s.peak_abs == (1.0, 2000.0, 4.0, 0.5)
+
+
+def test_tracking_error_rms_and_peak() -> None:
+    t = np.arange(0.0, 4.0, 1.0)
+    ref = np.zeros((4, 3))
+    pos = np.array([[0.0, 0, 0], [3.0, 4.0, 0], [0.0, 0, 1.0], [0.0, 0, 100.0]])
+    s = M.tracking_error(t, pos, ref, 0.0, 3.0)  # the last sample is outside
+    assert s.peak_m == 5.0 and s.peak_at_s == 1.0
+    assert s.rms_m == pytest.approx(math.sqrt((0 + 25 + 1) / 3))
+
+
+def test_touchdown_speed_is_taken_before_the_ground_zeroes_it() -> None:
+    t = np.arange(0.0, 30.0, 0.01)
+    z = np.clip(10.0 - 0.5 * np.clip(t - 5.0, 0.0, None), 0.0, None)
+    vz = np.where((t > 5.0) & (z > 0.0), -0.5, 0.0)
+    td = M.touchdown(t, z, vz)
+    assert td is not None and td.t_s == pytest.approx(25.0, abs=0.03) and td.speed_m_s == pytest.approx(0.5)
+    assert M.touchdown(t, np.zeros_like(t), vz) is None  # never airborne
+    assert M.mean_descent_speed_m_s(t, vz, 7.0, 24.0) == pytest.approx(0.5)
+
+
+def test_parking_timeline_from_events_and_truth() -> None:
+    t = np.arange(0.0, 60.0, 0.01)
+    fault = np.where((t >= 10.0) & (t < 15.0), 12.0 * np.sin(2 * math.pi * 0.1 * (t - 10.0)), 0.0)
+    z = np.where(t < 20.0, 10.0, np.clip(10.0 - 0.5 * (t - 20.0), 0.0, None))
+    vz = np.where((t >= 20.0) & (z > 0.0), -0.5, 0.0)
+    ev = [{"type": "detection", "t_boot_ms": 5_000, "channel": "thrust"},
+          {"type": "detection", "t_boot_ms": 10_300, "channel": "thrust"},
+          {"type": "severity", "t_boot_ms": 11_000, "level": "AFTA", "channel": "thrust"},
+          {"type": "severity", "t_boot_ms": 12_000, "level": "PARKING", "channel": "thrust"},
+          {"type": "parking", "t_boot_ms": 12_000, "phase": "HOLD"},
+          {"type": "parking", "t_boot_ms": 20_000, "phase": "LAND"},
+          {"type": "parking", "t_boot_ms": 40_100, "phase": "DISARM"}]
+    p = M.parking_timeline(ev, t, z, vz, fault, bound_n=9.81, crashed=np.zeros_like(t))
+    assert p.fault_onset_s == pytest.approx(10.01) and p.detected_s == 10.3
+    assert p.bound_exceeded_s == pytest.approx(10.0 + math.asin(9.81 / 12.0) / (2 * math.pi * 0.1), abs=0.011)
+    assert (p.parking_s, p.hover_s, p.land_s, p.disarm_s) == (12.0, 12.0, 20.0, 40.1)
+    assert p.touchdown is not None and p.touchdown.speed_m_s == pytest.approx(0.5)
+    assert p.landing_speed_m_s == pytest.approx(0.5) and not p.crashed
+    assert [s.value for s in M.severity_timeline(ev)] == ["AFTA", "PARKING"]
+
+
+def test_results_do_not_depend_on_the_record_rate() -> None:
+    # the same flight seen at 100 Hz and at 50 Hz (what a different --speedup must not change)
+    t = np.arange(0.0, 30.0, 0.01)
+    truth = np.sin(2 * math.pi * 0.2 * t)
+    est = np.sin(2 * math.pi * 0.2 * (t - 0.2))
+    a = M.score_estimate(t, est, truth, 2.0, 30.0)
+    b = M.score_estimate(t[::2], est[::2], truth[::2], 2.0, 30.0)
+    assert a.lag_s == pytest.approx(b.lag_s, abs=2e-3) and a.rmse == pytest.approx(b.rmse, rel=1e-2)
+
+
+def test_set_toml_line_replaces_in_the_right_table_and_keeps_comments() -> None:
+    text = ('name = "x"\ncontroller = "normal"  # why\n\n'
+            "[observer]\nomega_b = 10.0\n\n[other]\nomega_b = 1.0\n")
+    out = set_toml_line(text, "omega_b", "3.0", "observer")
+    assert "[observer]\nomega_b = 3.0" in out and "[other]\nomega_b = 1.0" in out
+    assert 'controller = "pftc"' in set_toml_line(text, "controller", '"pftc"')
+    assert "[observer]\nomega_b = 10.0\nnew = 1" in set_toml_line(text, "new", "1", "observer")
+
+
+def test_md_cell_escapes_pipes() -> None:
+    assert md_cell("max |f̂|") == "max \\|f̂\\|"
