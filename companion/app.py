@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from companion.adapters.ardupilot import ArduPilotAdapter
 from companion.adapters.base import (
     Adapter,
     AdapterStatus,
@@ -29,6 +30,7 @@ from companion.adapters.base import (
     ack_result,
     capability_names,
 )
+from companion.adapters.px4 import Px4Adapter
 from companion.adapters.sitl import SitlAdapter
 from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
 from companion.config import ConfigError
@@ -52,7 +54,7 @@ _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
 
 
 class MonitorOnlyAdapter:
-    """For autopilots without an adapter yet (ArduPilot, PX4: issue 7) and for ``--adapter none``.
+    """For autopilots without an adapter (neither the SITL, ArduPilot nor PX4) and ``--adapter none``.
 
     Detects, estimates and isolates; commands nothing (capabilities say so). The supervisor is
     told its commands were accepted, as in a dry run, so the events show what it would do; each
@@ -133,9 +135,11 @@ def choose_adapter(kind: str, autopilot: AutopilotIdentity, link: Link) -> Adapt
     if kind == "sitl" or (kind == "auto" and autopilot.autopilot == mavftc.MAV_AUTOPILOT_GENERIC):
         return SitlAdapter(autopilot, link.send, link.commands, link.profile.n_rotors,
                            assume_accepted=not link.can_send)
-    names = {mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot", mavftc.MAV_AUTOPILOT_PX4: "PX4"}
-    who = names.get(autopilot.autopilot, f"MAV_AUTOPILOT {autopilot.autopilot}")
-    return MonitorOnlyAdapter(f"no adapter for {who} yet (monitoring only)")
+    if kind == "auto" and autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ArduPilotAdapter(autopilot, link, assume_accepted=not link.can_send)
+    if kind == "auto" and autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4:
+        return Px4Adapter(autopilot, link, assume_accepted=not link.can_send)
+    return MonitorOnlyAdapter(f"no adapter for MAV_AUTOPILOT {autopilot.autopilot} (monitoring only)")
 
 
 def _event_fields(ev: Any) -> dict[str, Any]:
@@ -166,6 +170,7 @@ class Companion:
         if self.telemetry.enabled:
             self.outputs.on_event = self.telemetry.publish_event
         self.adapter: Adapter | None = None
+        self._notes_seen = 0
         self._stop = False
         self._last_estimate: Estimate | None = None
         self._severity = 0
@@ -302,6 +307,8 @@ class Companion:
                 self.core.link_restored()
             if state in ("connected", "reconnected") and self.adapter is None and self.link.autopilot:
                 self.adapter = choose_adapter(self.cfg.adapter, self.link.autopilot, self.link)
+                if getattr(self.adapter, "streams_hz", None):
+                    self.link.request_streams = False  # the adapter asks for its own rates
                 caps = self.adapter.capabilities
                 self.outputs.event(ev.t_boot_ms, "capabilities", adapter=self.adapter.name,
                                    capabilities=capability_names(caps), bits=caps,
@@ -333,6 +340,11 @@ class Companion:
                                    attempts=e.attempt)
         if self.adapter is None:
             return
+        notes = self.adapter.status.notes
+        if len(notes) > self._notes_seen:
+            for text in notes[self._notes_seen:]:
+                self.outputs.event(t, "adapter", adapter=self.adapter.name, text=text)
+            self._notes_seen = len(notes)
         acks: list[CommandAck] = self.adapter.pop_acks()
         for ack in acks:
             d = self.core.on_ack(ack)

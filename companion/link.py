@@ -39,7 +39,9 @@ from typing import Any
 
 import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
 from companion import frames
+from companion.adapters.ardupilot import GroundContact
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig
+from companion.adapters.px4 import StoppedOutputHold
 from companion.dialect import mavftc
 from companion.samples import Sample
 from companion.vehicle import VehicleProfile
@@ -348,6 +350,13 @@ class Link:
         self.stats = LinkStats()
         self.eof = False
         self.commands = CommandChannel(self.send, CommandConfig())
+        #: False once an adapter requests its own stream rates (ArduPilot/PX4 adapters do):
+        #: the link then only checks what arrives.
+        self.request_streams = True
+        # Real autopilots (docs/real_autopilots.md): PX4 stops a failed motor's output in flight
+        # (hold its last command), and land detectors lag lift-off and touchdown (GroundContact).
+        self._stopped_hold = StoppedOutputHold(profile.n_rotors)
+        self._ground = GroundContact()
         self._events: list[LinkEvent] = []
         self._last_hb_s: float | None = None  # link-lost clock (see module docstring)
         self._next_hb_out_s = -math.inf
@@ -661,6 +670,9 @@ class Link:
     def _set_actuator(self, t: int, pwm_us: list[float], mid: int, out: PollResult) -> None:
         if not self._accept_part(t, self._act_t_ms):
             return
+        ap = self.autopilot
+        if ap is not None and ap.autopilot == mavftc.MAV_AUTOPILOT_PX4:
+            pwm_us = self._stopped_hold(pwm_us, self.armed)
         self._streams.note(mid, t)
         self._act_t_ms = t
         self._omega_sq = tuple(self._pwm_to_omega_sq(v) for v in pwm_us)
@@ -756,6 +768,12 @@ class Link:
         ls = self.landed_state
         on_ground = None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else (
             ls == mavftc.MAV_LANDED_STATE_ON_GROUND)
+        ap = self.autopilot
+        if ap is not None and ap.autopilot != mavftc.MAV_AUTOPILOT_GENERIC:
+            # ArduPilot/PX4 flag lift-off early and touchdown seconds late; the project's SITL
+            # reports ground contact as it happens, so it keeps its own flag.
+            if self._ground.update(ls, self._pos[2], self._vel[2]):
+                on_ground = True
         out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u,
                                   on_ground=on_ground, armed=self.armed))
 
@@ -819,7 +837,7 @@ class Link:
         needed = (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, actuator)
         if self._stream_phase == 0:
             for mid in needed:
-                if self._streams.rate_hz(mid) < ok_rate and self.can_send:
+                if self._streams.rate_hz(mid) < ok_rate and self.can_send and self.request_streams:
                     interval_us = 1e6 / want
                     self.commands.submit(mavftc.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, interval_us),
                                          ap.system_id, ap.component_id, now)

@@ -35,6 +35,7 @@ EVENT_FIELDS: dict[str, tuple[str, ...]] = {
     "gap": ("gap_ms",),
     "reboot": (),
     "capabilities": ("adapter", "capabilities"),
+    "adapter": ("adapter", "text"),
     "detection": ("channel",),
     "isolation": ("rotor", "magnitude", "unit"),
     "severity": ("level", "channel"),
