@@ -1,0 +1,1142 @@
+"""The batched simulator: many vehicles of one profile stepped together, results as arrays.
+
+Owns: :class:`VehicleSetup` (what differs per vehicle: controller, faults, seed),
+:class:`AtoMatrices` (the adaptive Thau observer's discrete matrices, handed in by the caller),
+:func:`run_batch` and :class:`BatchResult`. The maths per vehicle is the single-vehicle SITL's
+(:mod:`sitl.sim`): the same tick order (control on control ticks → motor lag → faults after the
+motors → eq. 1 by RK4/RK2 → ground contact), the same cascade/PFTC controller, the same
+prioritized mixer saturation, the same band-limited sensor noise streams (so one scenario and
+one seed give the same flight, see tests/unit/test_batch.py).
+Must not touch: the single-vehicle modules' state, I/O, wall clocks, MAVLink, the companion's
+decision logic. Gains, limits, mixer matrices and the reference trajectory come from the
+existing objects (``CascadeController``, ``Mixer``, ``Trajectory``); only the per-tick maths is
+restated here, because a compiled kernel cannot call back into them.
+
+Why a JIT (numba) and vehicle-major loops: a vectorized numpy step over a batch pays ~1 µs per
+array operation and needs ~300 of them per tick, which gives ~4 flights/s at a batch of 1,000;
+compiled scalar code keeps each vehicle's state in registers and runs a 300 s flight in about
+0.1 s per core. Vehicles run in parallel (``prange``), each one through a whole time chunk.
+Without numba the same kernel runs as plain Python (correct, ~minutes per flight): fine for
+tests of short flights, not for sweeps.
+
+AFTC here is the normal controller plus ``u_offset = -f̂`` from the adaptive Thau observer
+run on the measured outputs and the commanded rotor ω² at the observer rate (the companion's
+``ObserverBank`` estimator path, no oracle). The compensation is engaged from the start of the
+flight (the severity gate of the supervisor is not modelled): the sweep asks what AFTC can
+tolerate once engaged. Not supported (a :class:`BatchError` says so): actuator noise,
+``engine_mul``, compensation effectiveness, ``stuck`` faults, disarmed starts.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from companion.frames import wrap_pi
+from sitl.control import CascadeController
+from sitl.faults import Fault
+from sitl.physics import PhysicsParams, motor_lag_factor
+from sitl.scenario import Scenario
+
+try:  # numba is optional: the kernel below also runs as plain Python (slowly)
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is absent
+    numba = None  # type: ignore[assignment]
+    HAVE_NUMBA = False
+
+#: the kernel is compiled (numba present and not disabled by NUMBA_DISABLE_JIT)
+JIT_ACTIVE = HAVE_NUMBA and not bool(getattr(getattr(numba, "config", None), "DISABLE_JIT", 0))
+
+ControllerName = Literal["normal", "pftc", "aftc"]
+CONTROLLERS: tuple[str, ...] = ("normal", "pftc", "aftc")
+
+
+class BatchError(ValueError):
+    """A scenario or vehicle setup the batched simulator does not support."""
+
+
+#: LLVM fast-math without 'nnan'/'ninf' (NaN marks "never" in the state and must survive):
+#: contraction to FMA, reassociation, reciprocals. ~1.5x faster; results move by ~1e-12 against
+#: the single-vehicle SITL (test_batch.py states the tolerance).
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+def _jit(parallel: bool = False, inline: bool = False) -> Callable[[Any], Any]:
+    def deco(fn: Any) -> Any:
+        if not HAVE_NUMBA:
+            return fn
+        return numba.njit(cache=True, fastmath=_FASTMATH, parallel=parallel, error_model="numpy",
+                          inline="always" if inline else "never")(fn)
+    return deco
+
+
+def _prange(n: int) -> Any:
+    return range(n)
+
+
+prange: Any = numba.prange if HAVE_NUMBA else _prange
+
+# -- per-vehicle float state: column indices of the (B, NS) array ---------------------------------
+S_INT = 12          # altitude integral [m s]
+S_SAT = 13          # mixer saturated at the last control tick (0/1)
+S_GND = 14          # on the ground (0/1)
+S_CRASH = 15        # crashed (0/1)
+S_NEXT_NOISE = 16   # next sensor-noise sample instant [s]
+S_UOFF = 17         # 4: AFTC offsets added to U
+S_ERR_MAX = 21      # max |p - r|² [m²] on control ticks while flying
+S_ERR_SQ = 22       # Σ |p - r|² on control ticks
+S_ERR_N = 23        # number of those ticks
+S_TILT_MAX = 24     # min cos(φ)cos(θ) (the max tilt) while flying
+S_SAT_N = 25        # control ticks with the mixer saturated
+S_CRASH_T = 26      # crash time [s] (NaN: none)
+S_Y = 27            # 12: the last measurement
+S_UCMD = 39         # 4: U commanded at the last control tick (after offsets)
+S_A_INIT = 43       # ATO: re-initialise at the next sample (0/1)
+S_A_KEEP = 44       # ATO: keep f̂ when re-initialising (0/1)
+S_A_POS = 45        # 3: ATO position states (world)
+S_A_VEL = 48        # 3: ATO velocity states (world)
+S_A_ROT = 51        # 9: ATO (angle, rate, f̂) per torque axis
+S_A_FT = 60         # ATO f̂_T [N]
+S_A_PREV = 61       # 15: previous sample's model inputs: y(6), acc(6), kin(3)
+S_A_TPREV = 76      # previous sample time [s] (NaN: none)
+S_TRAJ_K = 77       # current trajectory segment (float-coded int)
+S_ERR_T = 78        # first time |p - r| exceeded the criterion distance [s] (NaN: never)
+S_NOISE = 79        # 12: the held sensor-noise value (BandLimitedNoise.value)
+S_A_FRESH = 91      # ATO: no sample seen yet (0/1)
+NS = 92
+
+# -- fault table columns: (B, F, NF) --------------------------------------------------------------
+F_TARGET, F_KIND, F_ROTOR, F_WAVE, F_AMP, F_FREQ, F_PHASE, F_START, F_END, F_RAMP, F_REL = range(11)
+NF = 11
+_TARGETS = {"thrust": 0, "roll": 1, "pitch": 2, "yaw": 3, "rotor": 4}
+_KINDS = {"offset": 0, "omega_sq_offset": 1, "loe": 2, "total_loss": 3}
+_WAVES = {"constant": 0, "step": 0, "ramp": 1, "sine": 2}
+
+# -- shared float parameters: indices of the P vector ---------------------------------------------
+(P_M, P_G, P_KX, P_KY, P_KZ, P_JX, P_JY, P_JZ, P_KP, P_KQ, P_KR, P_JT, P_DT, P_ALPHA, P_HZ,
+ P_W2LO, P_W2HI, P_WEIGHT, P_DTC, P_ALT_KP, P_ALT_KD, P_KI, P_ILIM, P_POS_KP, P_POS_KD, P_UPMAX,
+ P_DOWNMAX, P_AXYMAX, P_TAN_TILT, P_COS_TILT, P_TILT_MAX, P_ROLL_KP, P_ROLL_KD, P_PITCH_KP,
+ P_PITCH_KD, P_YAW_KP, P_YAW_KD, P_PFTC_T, P_PFTC_P, P_PFTC_Q, P_PFTC_R, P_CRASH_V, P_CRASH_TILT,
+ P_NOISE_TS, P_A_JR, P_ERR_LIM, P_KVX, P_KVY, P_KVZ, P_KWX, P_KWY, P_KWZ, P_A_TAU) = range(53)
+NP = 53
+
+# -- integer parameters ---------------------------------------------------------------------------
+I_CTRL_EVERY, I_OBS_EVERY, I_RK4, I_REC_EVERY, I_SENSOR, I_A_SPEED, I_A_FOH = range(7)
+NI = 7
+
+#: record columns: true state (12), measured (12), U commanded (4), rotor commands (n), f̂ (4)
+R_STATE, R_MEAS, R_UCMD, R_CMD = 0, 12, 24, 28
+
+
+@dataclass(frozen=True)
+class VehicleSetup:
+    """What differs per vehicle of a batch; everything else is the base scenario's."""
+
+    controller: ControllerName = "normal"
+    faults: tuple[Fault, ...] = ()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise BatchError(f"unknown controller {self.controller!r} ({', '.join(CONTROLLERS)})")
+        if self.seed < 0:
+            raise BatchError("seed must be >= 0")
+
+    @classmethod
+    def from_scenario(cls, sc: Scenario) -> VehicleSetup:
+        return cls(sc.controller, tuple(sc.faults), sc.seed)
+
+
+@dataclass(frozen=True)
+class AtoMatrices:
+    """The adaptive Thau observer's exact (first-order-hold) matrices for one sample period.
+
+    ``ch3[k]`` = (Φ, G0, G1) of channel k (thrust, roll, pitch, yaw) as 3×3 blocks;
+    ``perp`` = (Φ padded to 2×3, G0, G1) of the 2-state observer on the position components
+    perpendicular to the body z axis. Built from :mod:`companion.observers` by the caller
+    (``tools.sweep.ato_matrices``) so that ``sitl`` does not import the companion's estimator.
+    """
+
+    dt_s: float
+    ch3: np.ndarray  # (4, 3, 3, 3)
+    perp: np.ndarray  # (3, 2, 3)
+    motor_time_constant_s: float
+    rotor_inertia_kg_m2: float
+    #: the motor lag acts on ω (``motor_lag_on = "omega"``) rather than on ω²
+    lag_on_speed: bool = True
+    #: the command ramps linearly between two samples (``command_hold = "foh"``)
+    command_foh: bool = True
+
+    def __post_init__(self) -> None:
+        if self.ch3.shape != (4, 3, 3, 3) or self.perp.shape != (3, 2, 3):
+            raise BatchError(f"AtoMatrices shapes {self.ch3.shape}, {self.perp.shape}; "
+                             "need (4, 3, 3, 3) and (3, 2, 3)")
+        if self.dt_s <= 0.0:
+            raise BatchError("AtoMatrices.dt_s must be > 0")
+
+
+@dataclass
+class BatchResult:
+    """Per-vehicle outcomes (first axis = vehicle, in the order given) and optional records."""
+
+    setups: tuple[VehicleSetup, ...]
+    duration_s: float
+    crashed: np.ndarray  # (B,) bool
+    crash_time_s: np.ndarray  # (B,) NaN when no crash
+    max_pos_err_m: np.ndarray  # (B,) max |p_true - r| over control ticks while flying
+    rms_pos_err_m: np.ndarray  # (B,)
+    first_exceed_s: np.ndarray  # (B,) first time |p - r| > err_limit_m (NaN: never)
+    max_tilt_rad: np.ndarray  # (B,)
+    saturated_frac: np.ndarray  # (B,) fraction of control ticks with the mixer saturating
+    final_state: np.ndarray  # (B, 12)
+    err_limit_m: float
+    record_time_s: np.ndarray | None = None  # (N,)
+    #: (B, N, 28 + n): true state, measured, U commanded, rotor commands (R_* offsets)
+    record: np.ndarray | None = None
+    #: (B, M, 4) f̂ after each observer sample (AFTC vehicles only; zeros otherwise)
+    f_hat: np.ndarray | None = None
+    f_hat_time_s: np.ndarray | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.setups)
+
+
+# ================================================================== the kernel (numba or Python)
+@_jit()
+def _wrap_pi(a: float) -> float:
+    if -math.pi < a < math.pi:
+        return (a + math.pi) - math.pi  # what the fmod path gives here, without the fmod
+    a = np.fmod(a + math.pi, 2.0 * math.pi)  # C fmod, as math.fmod (numba lacks math.fmod)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+#: |δ| below which sin/cos(a + δ) come from sin/cos(a) and a Taylor series of δ (error < 1e-16)
+_SMALL_ANGLE_RAD = 0.02
+#: the carried sin/cos of the attitude are recomputed exactly this often (rounding stays ~1e-15)
+_TRIG_REFRESH_TICKS = 50
+
+
+@_jit(inline=True)
+def _sc(a: float, sa: float, ca: float, d: float) -> tuple[float, float]:
+    """(sin, cos) of a + d from (sin a, cos a). Why: the RK4 stages move each angle by ~1e-4 rad,
+    and four sin/cos pairs per angle per tick were two thirds of the kernel's time."""
+    if -_SMALL_ANGLE_RAD < d < _SMALL_ANGLE_RAD:
+        # Horner with reciprocal constants: a division costs ~5 multiplications here.
+        d2 = d * d
+        sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))))
+        cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)
+                                                          * (1.0 - d2 * (1.0 / 56.0))))
+        return sa * cd + ca * sd, ca * cd - sa * sd
+    return math.sin(a + d), math.cos(a + d)
+
+
+@_jit(inline=True)
+def _f9(c: tuple[float, ...], vx: float, vy: float, vz: float, cph: float, sph: float, cth: float,
+        sth: float, cps: float, sps: float, p: float, q: float, r: float, a: float, tp: float,
+        tq: float, tr: float, h: float) -> tuple[float, float, float, float, float, float, float,
+                                                 float, float]:
+    """Eq. 1 (sitl.physics.make_stepper's stage function) on the angles' sines and cosines.
+
+    a = U_T/m, t* = torque/J, h = J_T Ω; ``c`` = (kx, ky, kz, g, ax_c, ay_c, az_c, kp, kq, kr,
+    1/jx, 1/jy) with the drag and the Euler coefficients already divided as make_stepper does.
+    """
+    if -1e-6 < cth < 1e-6:
+        cth = 1e-6 if cth >= 0.0 else -1e-6
+    az = a * cph * cth - c[3] - c[2] * vz
+    w = q * sph + r * cph
+    wc = w / cth
+    return (
+        a * (cph * sth * cps + sph * sps) - c[0] * vx,
+        a * (cph * sth * sps - sph * cps) - c[1] * vy,
+        az,
+        p + wc * sth,
+        q * cph - r * sph,
+        wc,
+        tp + c[4] * q * r - h * q * c[10] - c[7] * p,
+        tq + c[5] * p * r + h * p * c[11] - c[8] * q,
+        tr + c[6] * p * q - c[9] * r,
+    )
+
+
+@_jit(inline=True)
+def _rk(c: tuple[float, ...], dt: float, rk4: bool, x: float, y: float, z: float, vx: float, vy: float,
+        vz: float, ph: float, th: float, ps: float, p: float, q: float, r: float, a: float, tp: float,
+        tq: float, tr: float, h: float, sph: float, cph: float, sth: float, cth: float, sps: float,
+        cps: float) -> tuple[float, float, float, float, float, float, float, float, float, float,
+                             float, float]:
+    """One RK4 (or midpoint) step of eq. 1, input held over the step; the state as 12 scalars.
+
+    (sph, cph, ...) are sin/cos of the current angles, carried by the caller from the last step.
+    """
+    h2 = 0.5 * dt
+    k1 = _f9(c, vx, vy, vz, cph, sph, cth, sth, cps, sps, p, q, r, a, tp, tq, tr, h)
+    v2x, v2y, v2z = vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2]
+    s1, c1 = _sc(ph, sph, cph, h2 * k1[3])
+    s2, c2 = _sc(th, sth, cth, h2 * k1[4])
+    s3, c3 = _sc(ps, sps, cps, h2 * k1[5])
+    k2 = _f9(c, v2x, v2y, v2z, c1, s1, c2, s2, c3, s3, p + h2 * k1[6], q + h2 * k1[7], r + h2 * k1[8],
+             a, tp, tq, tr, h)
+    if not rk4:
+        return (x + dt * v2x, y + dt * v2y, z + dt * v2z, vx + dt * k2[0], vy + dt * k2[1],
+                vz + dt * k2[2], ph + dt * k2[3], th + dt * k2[4], ps + dt * k2[5], p + dt * k2[6],
+                q + dt * k2[7], r + dt * k2[8])
+    v3x, v3y, v3z = vx + h2 * k2[0], vy + h2 * k2[1], vz + h2 * k2[2]
+    s1, c1 = _sc(ph, sph, cph, h2 * k2[3])
+    s2, c2 = _sc(th, sth, cth, h2 * k2[4])
+    s3, c3 = _sc(ps, sps, cps, h2 * k2[5])
+    k3 = _f9(c, v3x, v3y, v3z, c1, s1, c2, s2, c3, s3, p + h2 * k2[6], q + h2 * k2[7], r + h2 * k2[8],
+             a, tp, tq, tr, h)
+    v4x, v4y, v4z = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
+    s1, c1 = _sc(ph, sph, cph, dt * k3[3])
+    s2, c2 = _sc(th, sth, cth, dt * k3[4])
+    s3, c3 = _sc(ps, sps, cps, dt * k3[5])
+    k4 = _f9(c, v4x, v4y, v4z, c1, s1, c2, s2, c3, s3, p + dt * k3[6], q + dt * k3[7], r + dt * k3[8],
+             a, tp, tq, tr, h)
+    h6 = dt / 6.0
+    return (
+        x + h6 * (vx + 2.0 * (v2x + v3x) + v4x),
+        y + h6 * (vy + 2.0 * (v2y + v3y) + v4y),
+        z + h6 * (vz + 2.0 * (v2z + v3z) + v4z),
+        vx + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+        vy + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+        vz + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+        ph + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+        th + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+        ps + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+        p + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+        q + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
+        r + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+    )
+
+
+@_jit()
+def _max_scale(base: np.ndarray, delta: np.ndarray, d: np.ndarray, lo: float, hi: float) -> float:
+    """Mixer._max_scale: largest s in [0, 1] such that base + s·delta fits after a collective shift."""
+    n = base.shape[0]
+    s_max = 1.0
+    for i in range(n):
+        for j in range(n):
+            if i == j or d[i] <= 1e-12 or d[j] <= 1e-12:
+                continue
+            coef = delta[j] / d[j] - delta[i] / d[i]
+            slack = hi / d[j] - lo / d[i] - (base[j] / d[j] - base[i] / d[i])
+            if coef > 1e-15:
+                s_max = min(s_max, slack / coef)
+    return max(0.0, s_max)
+
+
+@_jit()
+def _allocate(u0: float, u1: float, u2: float, u3: float, inv: np.ndarray, d: np.ndarray,
+              lo: float, hi: float, out: np.ndarray, work: np.ndarray) -> bool:
+    """Mixer.allocate (prioritized saturation: roll/pitch, then yaw, then thrust) into ``out``."""
+    n = out.shape[0]
+    inside = True
+    for i in range(n):
+        w = inv[i, 0] * u0 + inv[i, 1] * u1 + inv[i, 2] * u2 + inv[i, 3] * u3
+        out[i] = w
+        if w < lo or w > hi:
+            inside = False
+    if inside:
+        return False
+    rp = work[0]
+    yaw = work[1]
+    base = work[2]
+    zero = work[3]
+    for i in range(n):
+        rp[i] = inv[i, 1] * u1 + inv[i, 2] * u2
+        yaw[i] = inv[i, 3] * u3
+        zero[i] = 0.0
+    k_rp = _max_scale(zero, rp, d, lo, hi)
+    for i in range(n):
+        base[i] = k_rp * rp[i]
+    k_yaw = _max_scale(base, yaw, d, lo, hi)
+    c_lo = -np.inf
+    c_hi = np.inf
+    for i in range(n):
+        base[i] = base[i] + k_yaw * yaw[i]
+        base[i] = base[i] + inv[i, 0] * u0  # the target
+        if d[i] > 1e-12:
+            c_lo = max(c_lo, (lo - base[i]) / d[i])
+            c_hi = min(c_hi, (hi - base[i]) / d[i])
+    if c_lo > c_hi:
+        c = 0.5 * (c_lo + c_hi)
+    else:
+        c = 0.0 if c_lo <= 0.0 <= c_hi else (c_lo if c_lo > 0.0 else c_hi)
+    for i in range(n):
+        out[i] = min(hi, max(lo, base[i] + c * d[i]))
+    return True
+
+
+@_jit()
+def _fault_value(fr: np.ndarray, t: float) -> float:
+    if not (t >= fr[F_START] and t < fr[F_END]):
+        return 0.0
+    w = fr[F_WAVE]
+    if w == 2.0:
+        tt = t - fr[F_START] if fr[F_REL] != 0.0 else t
+        return fr[F_AMP] * math.sin(2.0 * math.pi * fr[F_FREQ] * tt + fr[F_PHASE])
+    if w == 1.0:
+        return fr[F_AMP] * min(1.0, (t - fr[F_START]) / fr[F_RAMP])
+    return fr[F_AMP]
+
+
+@_jit()
+def _apply_faults(ft: np.ndarray, nf: int, t: float, w2: np.ndarray, b: float, mix: np.ndarray,
+                  chan: np.ndarray, prod: np.ndarray) -> None:
+    """FaultSet.apply: rotor faults in list order on ω², then channel offsets / losses."""
+    for k in range(4):
+        chan[k] = 0.0
+    for k in range(nf):
+        fr = ft[k]
+        if fr[F_TARGET] != 4.0 or not (t >= fr[F_START] and t < fr[F_END]):
+            continue
+        a = _fault_value(fr, t)
+        i = int(fr[F_ROTOR])
+        kind = fr[F_KIND]
+        if kind == 1.0:
+            w2[i] = max(0.0, w2[i] + a)
+        elif kind == 0.0:
+            w2[i] = max(0.0, w2[i] + a / b)
+        elif kind == 2.0:
+            w2[i] = max(0.0, (1.0 - a) * w2[i])
+        else:
+            w2[i] = 0.0
+    produced_done = False
+    for k in range(nf):
+        fr = ft[k]
+        if fr[F_TARGET] == 4.0 or not (t >= fr[F_START] and t < fr[F_END]):
+            continue
+        a = _fault_value(fr, t)
+        ch = int(fr[F_TARGET])
+        if fr[F_KIND] == 0.0:
+            chan[ch] += a
+        else:
+            if not produced_done:
+                for j in range(4):
+                    acc = 0.0
+                    for i in range(w2.shape[0]):
+                        acc += mix[j, i] * w2[i]
+                    prod[j] = acc
+                produced_done = True
+            chan[ch] -= a * prod[ch]
+
+
+@_jit()
+def _ato_inputs(P: np.ndarray, v: np.ndarray, wf: np.ndarray, mix: np.ndarray, spins: np.ndarray,
+                out: np.ndarray) -> None:
+    """companion.observers._Model._evaluate: y(6), acc(6), kin(3) and b3(3) into ``out`` (18)."""
+    y = v[S_Y:S_Y + 12]
+    n = wf.shape[0]
+    u0 = 0.0
+    u1 = 0.0
+    u2 = 0.0
+    u3 = 0.0
+    om = 0.0
+    for i in range(n):
+        u0 += mix[0, i] * wf[i]
+        u1 += mix[1, i] * wf[i]
+        u2 += mix[2, i] * wf[i]
+        u3 += mix[3, i] * wf[i]
+        om += spins[i] * math.sqrt(wf[i]) if wf[i] > 0.0 else 0.0
+    phi, theta, psi = y[6], y[7], y[8]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    b30 = cf * st * cp + sf * sp
+    b31 = cf * st * sp - sf * cp
+    b32 = cf * ct
+    m = P[P_M]
+    ut = u0 / m
+    out[6] = b30 * ut - P[P_KVX] * y[3] / m
+    out[7] = b31 * ut - P[P_KVY] * y[4] / m
+    out[8] = b32 * ut - P[P_G] - P[P_KVZ] * y[5] / m
+    p, q, r = y[9], y[10], y[11]
+    jx, jy, jz = P[P_JX], P[P_JY], P[P_JZ]
+    hr = P[P_A_JR] * om
+    out[9] = (u1 + (jy - jz) * q * r - q * hr - P[P_KWX] * p) / jx
+    out[10] = (u2 + (jz - jx) * r * p + p * hr - P[P_KWY] * q) / jy
+    out[11] = (u3 + (jx - jy) * p * q - P[P_KWZ] * r) / jz
+    tt = st / ct
+    out[12] = sf * tt * q + cf * tt * r
+    out[13] = (cf - 1.0) * q - sf * r
+    out[14] = (sf * q + cf * r) / ct - r
+    out[0], out[1], out[2], out[3], out[4], out[5] = y[0], y[1], y[2], phi, theta, psi
+    out[15], out[16], out[17] = b30, b31, b32
+
+
+@_jit()
+def _step3(m: np.ndarray, x0: float, x1: float, x2: float, a0: float, a1: float, a2: float,
+           c0: float, c1: float, c2: float) -> tuple[float, float, float]:
+    """companion.observers._step3: x' = Φ x + G0 w0 + G1 w1 (3 states)."""
+    phi = m[0]
+    g0 = m[1]
+    g1 = m[2]
+    r0 = (phi[0, 0] * x0 + phi[0, 1] * x1 + phi[0, 2] * x2 + g0[0, 0] * a0 + g0[0, 1] * a1
+          + g0[0, 2] * a2 + g1[0, 0] * c0 + g1[0, 1] * c1 + g1[0, 2] * c2)
+    r1 = (phi[1, 0] * x0 + phi[1, 1] * x1 + phi[1, 2] * x2 + g0[1, 0] * a0 + g0[1, 1] * a1
+          + g0[1, 2] * a2 + g1[1, 0] * c0 + g1[1, 1] * c1 + g1[1, 2] * c2)
+    r2 = (phi[2, 0] * x0 + phi[2, 1] * x1 + phi[2, 2] * x2 + g0[2, 0] * a0 + g0[2, 1] * a1
+          + g0[2, 2] * a2 + g1[2, 0] * c0 + g1[2, 1] * c1 + g1[2, 2] * c2)
+    return r0, r1, r2
+
+
+@_jit()
+def _step2(m: np.ndarray, x0: float, x1: float, a0: float, a1: float, c0: float,
+           c1: float) -> tuple[float, float]:
+    """companion.observers._step2 with the kinematic input 0 (position axes)."""
+    phi = m[0]
+    g0 = m[1]
+    g1 = m[2]
+    n0 = phi[0, 0] * x0 + phi[0, 1] * x1 + g0[0, 0] * a0 + g0[0, 1] * a1 + g1[0, 0] * c0 + g1[0, 1] * c1
+    n1 = phi[1, 0] * x0 + phi[1, 1] * x1 + g0[1, 0] * a0 + g0[1, 1] * a1 + g1[1, 0] * c0 + g1[1, 1] * c1
+    return n0, n1
+
+
+@_jit()
+def _ato_step(P: np.ndarray, IP: np.ndarray, v: np.ndarray, t: float, cmd: np.ndarray, wf: np.ndarray,
+              wcp: np.ndarray, ch3: np.ndarray, perp: np.ndarray, mix: np.ndarray,
+              spins: np.ndarray, mi: np.ndarray, weff: np.ndarray, on_ground: bool) -> None:
+    """ObserverBank.step's estimator path for one sample (measurement in v[S_Y:], ``cmd``).
+
+    The motor-lag model (companion.observers._Model) runs through freezes; ``wf`` holds the
+    lagged rotor speed (``motor_lag_on = "omega"``) or ω², ``wcp`` the previous command (ω²).
+    """
+    n = cmd.shape[0]
+    speed = IP[I_A_SPEED] != 0
+    dt = 0.0 if math.isnan(v[S_A_TPREV]) else t - v[S_A_TPREV]
+    v[S_A_TPREV] = t
+    if v[S_A_FRESH] != 0.0:
+        # _Model.reset: settled on the first command airborne, at rest on the ground
+        for i in range(n):
+            if on_ground:
+                wf[i] = 0.0
+            elif speed:
+                wf[i] = math.sqrt(cmd[i]) if cmd[i] > 0.0 else 0.0
+            else:
+                wf[i] = cmd[i]
+            wcp[i] = cmd[i]
+        v[S_A_FRESH] = 0.0
+    elif dt > 0.0:
+        tau = P[P_A_TAU]
+        k = math.exp(-dt / tau) if tau > 0.0 else 0.0
+        rr = 1.0 - (tau / dt) * (1.0 - k) if tau > 0.0 else 1.0
+        for i in range(n):
+            pr = wcp[i]
+            cu = cmd[i]
+            if speed:
+                pr = math.sqrt(pr) if pr > 0.0 else 0.0
+                cu = math.sqrt(cu) if cu > 0.0 else 0.0
+            if IP[I_A_FOH] != 0:
+                wf[i] = k * wf[i] + (1.0 - k) * pr + rr * (cu - pr)
+            else:
+                wf[i] = pr + (wf[i] - pr) * k
+            wcp[i] = cmd[i]
+    else:
+        for i in range(n):
+            wcp[i] = cmd[i]
+    for i in range(n):
+        weff[i] = wf[i] * wf[i] if speed else wf[i]
+    _ato_inputs(P, v, weff, mix, spins, mi)
+    if on_ground:
+        # frozen: the ground reaction is not a fault; re-initialise at liftoff, keep f̂
+        v[S_A_INIT] = 1.0
+        v[S_A_KEEP] = 1.0
+        return
+    if v[S_A_INIT] != 0.0:
+        # AdaptiveThauObserver.reset from the measurement
+        keep = v[S_A_KEEP] != 0.0
+        for i in range(3):
+            v[S_A_POS + i] = mi[i]
+            v[S_A_VEL + i] = v[S_Y + 3 + i]
+            v[S_A_ROT + 3 * i] = mi[3 + i]
+            v[S_A_ROT + 3 * i + 1] = v[S_Y + 9 + i]
+            if not keep:
+                v[S_A_ROT + 3 * i + 2] = 0.0
+        if not keep:
+            v[S_A_FT] = 0.0
+        for i in range(15):
+            v[S_A_PREV + i] = mi[i]
+        v[S_A_INIT] = 0.0
+        v[S_A_KEEP] = 0.0
+        return
+    # AdaptiveThauObserver.update
+    b0, b1, b2 = mi[15], mi[16], mi[17]
+    pv = v[S_A_PREV:S_A_PREV + 15]
+    x0 = b0 * v[S_A_POS] + b1 * v[S_A_POS + 1] + b2 * v[S_A_POS + 2]
+    x1 = b0 * v[S_A_VEL] + b1 * v[S_A_VEL + 1] + b2 * v[S_A_VEL + 2]
+    x2 = v[S_A_FT]
+    for i in range(3):
+        v[S_A_POS + i], v[S_A_VEL + i] = _step2(perp, v[S_A_POS + i], v[S_A_VEL + i], pv[i], pv[6 + i],
+                                                mi[i], mi[6 + i])
+    w00 = b0 * pv[0] + b1 * pv[1] + b2 * pv[2]
+    w01 = b0 * pv[6] + b1 * pv[7] + b2 * pv[8]
+    w10 = b0 * mi[0] + b1 * mi[1] + b2 * mi[2]
+    w11 = b0 * mi[6] + b1 * mi[7] + b2 * mi[8]
+    x0, x1, x2 = _step3(ch3[0], x0, x1, x2, w00, w01, 0.0, w10, w11, 0.0)
+    dp = x0 - (b0 * v[S_A_POS] + b1 * v[S_A_POS + 1] + b2 * v[S_A_POS + 2])
+    dv = x1 - (b0 * v[S_A_VEL] + b1 * v[S_A_VEL + 1] + b2 * v[S_A_VEL + 2])
+    v[S_A_POS] += b0 * dp
+    v[S_A_POS + 1] += b1 * dp
+    v[S_A_POS + 2] += b2 * dp
+    v[S_A_VEL] += b0 * dv
+    v[S_A_VEL + 1] += b1 * dv
+    v[S_A_VEL + 2] += b2 * dv
+    v[S_A_FT] = x2
+    for i in range(3):
+        o = S_A_ROT + 3 * i
+        r0, r1, r2 = _step3(ch3[i + 1], v[o], v[o + 1], v[o + 2], pv[3 + i], pv[9 + i], pv[12 + i],
+                            mi[3 + i], mi[9 + i], mi[12 + i])
+        v[o], v[o + 1], v[o + 2] = r0, r1, r2
+    for i in range(15):
+        v[S_A_PREV + i] = mi[i]
+
+
+@_jit()
+def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io: np.ndarray,
+         cmd_io: np.ndarray, wf: np.ndarray, wcp: np.ndarray, mode: int, ft: np.ndarray, nf: int,
+         noise: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray, inv: np.ndarray,
+         coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray, traj_p: np.ndarray,
+         traj_yaw: np.ndarray, ch3: np.ndarray, perp: np.ndarray, tick0: int, tick1: int,
+         rec: np.ndarray, fh: np.ndarray) -> None:
+    """One vehicle from tick0 to tick1 (sitl.sim.Simulator.step, tick for tick).
+
+    Why the state lives in local scalars and fresh local arrays during the loop: writes through
+    views of the shared state arrays could alias the parameter vector, so the compiler would
+    reload every parameter at every use; locals stay in registers.
+    """
+    n = om_io.shape[0]
+    ce = IP[I_CTRL_EVERY]
+    oe = IP[I_OBS_EVERY]
+    rk4 = IP[I_RK4] != 0
+    re = IP[I_REC_EVERY]
+    sensor = IP[I_SENSOR] != 0
+    hz = P[P_HZ]
+    dt = P[P_DT]
+    alpha = P[P_ALPHA]
+    mass = P[P_M]
+    g = P[P_G]
+    jx, jy, jz = P[P_JX], P[P_JY], P[P_JZ]
+    jt = P[P_JT]
+    weight = P[P_WEIGHT]
+    c = (P[P_KX], P[P_KY], P[P_KZ], g, (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz,
+         P[P_KP] / jx, P[P_KQ] / jy, P[P_KR] / jz, 1.0 / jx, 1.0 / jy)
+    pftc = mode == 1
+    aftc = mode == 2
+    st_, sp_, sq_, sr_ = 1.0, 1.0, 1.0, 1.0
+    if pftc:
+        st_, sp_, sq_, sr_ = P[P_PFTC_T], P[P_PFTC_P], P[P_PFTC_Q], P[P_PFTC_R]
+    im = 1.0 / mass
+    ki = P[P_KI]
+    ilim = P[P_ILIM] / ki if ki > 0.0 else 0.0
+    alt_kp, alt_kd = P[P_ALT_KP], P[P_ALT_KD]
+    kpos = P[P_POS_KP] * im
+    dpos = P[P_POS_KD] * im
+    w2lo, w2hi = P[P_W2LO], P[P_W2HI]
+    om = om_io.copy()
+    omt = omt_io.copy()
+    cmd = cmd_io.copy()
+    w2 = np.empty(n)
+    chan = np.zeros(4)
+    prod = np.zeros(4)
+    work = np.empty((4, n))
+    mi = np.empty(18)
+    weff = np.empty(n)
+    mix0 = mix[0].copy()
+    mix1 = mix[1].copy()
+    mix2 = mix[2].copy()
+    mix3 = mix[3].copy()
+    spin = spins.copy()
+    kdraw = 0
+    nw = traj_t.shape[0]
+    tk = int(v[S_TRAJ_K])
+    b_coeff = mix0[0] if mix0[0] > 0.0 else 1.0
+    # Channel-only faults leave every rotor's ω² as the motor made it, and sqrt(fl(ω·ω)) = ω
+    # exactly in binary floating point, so Ω needs no square roots (Simulator takes them).
+    rotor_faults = False
+    for k in range(nf):
+        if ft[k, F_TARGET] == 4.0:
+            rotor_faults = True
+    next_ctl = ((tick0 + ce - 1) // ce) * ce
+    x, y, z, vx, vy, vz = v[0], v[1], v[2], v[3], v[4], v[5]
+    ph, th, ps, p, q, r = v[6], v[7], v[8], v[9], v[10], v[11]
+    crashed = v[S_CRASH] != 0.0
+    gnd = v[S_GND] != 0.0
+    trig_age = _TRIG_REFRESH_TICKS
+    sph, cph = math.sin(ph), math.cos(ph)
+    sth, cth = math.sin(th), math.cos(th)
+    sps, cps = math.sin(ps), math.cos(ps)
+    for tick in range(tick0, tick1):
+        t = tick / hz
+        if tick == next_ctl:
+            next_ctl += ce
+            # -- (1) measurement, reference, observer, controller, mixer
+            if sensor and t + 1e-12 >= v[S_NEXT_NOISE]:
+                for i in range(12):
+                    v[S_NOISE + i] = sensor_std[i] * noise[kdraw, i]
+                kdraw += 1
+                v[S_NEXT_NOISE] = (math.floor(t / P[P_NOISE_TS] + 1e-9) + 1.0) * P[P_NOISE_TS]
+            v[S_Y], v[S_Y + 1], v[S_Y + 2] = x + v[S_NOISE], y + v[S_NOISE + 1], z + v[S_NOISE + 2]
+            v[S_Y + 3], v[S_Y + 4], v[S_Y + 5] = vx + v[S_NOISE + 3], vy + v[S_NOISE + 4], vz + v[S_NOISE + 5]
+            v[S_Y + 6], v[S_Y + 7], v[S_Y + 8] = ph + v[S_NOISE + 6], th + v[S_NOISE + 7], ps + v[S_NOISE + 8]
+            v[S_Y + 9] = p + v[S_NOISE + 9]
+            v[S_Y + 10] = q + v[S_NOISE + 10]
+            v[S_Y + 11] = r + v[S_NOISE + 11]
+            # reference r(t): piecewise linear (Trajectory.at)
+            if t <= traj_t[0] or nw == 1:
+                rx, ry, rz = traj_p[0, 0], traj_p[0, 1], traj_p[0, 2]
+                rvx = rvy = rvz = 0.0
+                ryaw = traj_yaw[0]
+            elif t >= traj_t[nw - 1]:
+                rx, ry, rz = traj_p[nw - 1, 0], traj_p[nw - 1, 1], traj_p[nw - 1, 2]
+                rvx = rvy = rvz = 0.0
+                ryaw = traj_yaw[nw - 1]
+            else:
+                while tk + 1 < nw and traj_t[tk + 1] <= t:
+                    tk += 1
+                span = traj_t[tk + 1] - traj_t[tk]
+                sg = (t - traj_t[tk]) / span
+                ax_, ay_, az_ = traj_p[tk, 0], traj_p[tk, 1], traj_p[tk, 2]
+                bx_, by_, bz_ = traj_p[tk + 1, 0], traj_p[tk + 1, 1], traj_p[tk + 1, 2]
+                rx = ax_ + sg * (bx_ - ax_)
+                ry = ay_ + sg * (by_ - ay_)
+                rz = az_ + sg * (bz_ - az_)
+                rvx = (bx_ - ax_) / span
+                rvy = (by_ - ay_) / span
+                rvz = (bz_ - az_) / span
+                ryaw = traj_yaw[tk] + sg * (traj_yaw[tk + 1] - traj_yaw[tk])
+            if not crashed and not gnd:
+                e2 = (x - rx) ** 2 + (y - ry) ** 2 + (z - rz) ** 2
+                v[S_ERR_SQ] += e2
+                v[S_ERR_N] += 1.0
+                if e2 > v[S_ERR_MAX]:
+                    v[S_ERR_MAX] = e2  # squared until the end of the run
+                if e2 > P[P_ERR_LIM] * P[P_ERR_LIM] and math.isnan(v[S_ERR_T]):
+                    v[S_ERR_T] = t
+                ct = cph * cth  # carried cosines of the true attitude
+                if ct < v[S_TILT_MAX]:
+                    v[S_TILT_MAX] = ct  # min cos(tilt) until the end of the run
+            if aftc and tick % oe == 0:
+                _ato_step(P, IP, v, t, cmd, wf, wcp, ch3, perp, mix, spin, mi, weff, gnd)
+                v[S_UOFF] = -v[S_A_FT]
+                v[S_UOFF + 1] = -v[S_A_ROT + 2]
+                v[S_UOFF + 2] = -v[S_A_ROT + 5]
+                v[S_UOFF + 3] = -v[S_A_ROT + 8]
+                j = tick // oe
+                if j < fh.shape[0]:
+                    fh[j, 0] = v[S_A_FT]
+                    fh[j, 1] = v[S_A_ROT + 2]
+                    fh[j, 2] = v[S_A_ROT + 5]
+                    fh[j, 3] = v[S_A_ROT + 8]
+            # -- CascadeController.update on the measurement
+            ym = v[S_Y:S_Y + 12]
+            integrate = not gnd and v[S_SAT] == 0.0
+            ez = rz - ym[2]
+            if integrate and ki > 0.0:
+                v[S_INT] = min(ilim, max(-ilim, v[S_INT] + ez * P[P_DTC]))
+            az_fb = (alt_kp * ez + alt_kd * (rvz - ym[5])) * im
+            az_fb += ki * v[S_INT]
+            az = min(P[P_UPMAX], max(-P[P_DOWNMAX], st_ * az_fb))
+            axc = kpos * (rx - ym[0]) + dpos * (rvx - ym[3])
+            ayc = kpos * (ry - ym[1]) + dpos * (rvy - ym[4])
+            # (cym, sym: the measured yaw's; cps, sps are the carried true-attitude values)
+            cym = math.cos(ym[8])
+            sym = math.sin(ym[8])
+            a_fwd = cym * axc + sym * ayc
+            a_left = -sym * axc + cym * ayc
+            gz = g + az
+            a_max = min(P[P_AXYMAX], gz * P[P_TAN_TILT])
+            # sqrt rather than hypot: no overflow risk at these magnitudes, and 4x cheaper
+            a_h = math.sqrt(a_fwd * a_fwd + a_left * a_left)
+            if a_h > a_max:
+                a_fwd *= a_max / a_h
+                a_left *= a_max / a_h
+            tmax = P[P_TILT_MAX]
+            th_d = min(tmax, max(-tmax, math.atan2(a_fwd, gz)))
+            ph_d = min(tmax, max(-tmax, math.atan2(-a_left, math.sqrt(a_fwd * a_fwd + gz * gz))))
+            u1 = sp_ * (P[P_ROLL_KP] * (ph_d - ym[6]) - P[P_ROLL_KD] * ym[9])
+            u2 = sq_ * (P[P_PITCH_KP] * (th_d - ym[7]) - P[P_PITCH_KD] * ym[10])
+            u3 = sr_ * (P[P_YAW_KP] * _wrap_pi(ryaw - ym[8]) - P[P_YAW_KD] * ym[11])
+            cc = max(P[P_COS_TILT] * P[P_COS_TILT], math.cos(ym[6]) * math.cos(ym[7]))
+            u0 = mass * gz / cc
+            u0 = u0 + v[S_UOFF]
+            u1 = u1 + v[S_UOFF + 1]
+            u2 = u2 + v[S_UOFF + 2]
+            u3 = u3 + v[S_UOFF + 3]
+            v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = u0, u1, u2, u3
+            sat = _allocate(u0, u1, u2, u3, inv, coll, w2lo, w2hi, cmd, work)
+            v[S_SAT] = 1.0 if sat else 0.0
+            if sat:
+                v[S_SAT_N] += 1.0
+            for i in range(n):
+                omt[i] = math.sqrt(cmd[i]) if cmd[i] > 0.0 else 0.0
+        # -- (2) motors, (3) faults after the motors
+        for i in range(n):
+            om[i] = om[i] + (omt[i] - om[i]) * alpha
+        u0 = 0.0
+        u1 = 0.0
+        u2 = 0.0
+        u3 = 0.0
+        big = 0.0
+        if nf > 0:
+            for i in range(n):
+                w2[i] = om[i] * om[i]
+            _apply_faults(ft, nf, t, w2, b_coeff, mix, chan, prod)
+            for i in range(n):
+                u0 += mix0[i] * w2[i]
+                u1 += mix1[i] * w2[i]
+                u2 += mix2[i] * w2[i]
+                u3 += mix3[i] * w2[i]
+                if not rotor_faults:
+                    big += spin[i] * om[i]
+                elif w2[i] > 0.0:
+                    big += spin[i] * math.sqrt(w2[i])
+            u0 += chan[0]
+            u1 += chan[1]
+            u2 += chan[2]
+            u3 += chan[3]
+        else:
+            for i in range(n):
+                wi = om[i] * om[i]
+                u0 += mix0[i] * wi
+                u1 += mix1[i] * wi
+                u2 += mix2[i] * wi
+                u3 += mix3[i] * wi
+                big += spin[i] * om[i]
+        if not crashed:
+            # -- (4) dynamics and (5) ground contact
+            fly = True
+            if gnd:
+                if u0 > weight:
+                    gnd = False
+                else:
+                    fly = False
+            if fly:
+                if trig_age <= 0:
+                    sph, cph = math.sin(ph), math.cos(ph)
+                    sth, cth = math.sin(th), math.cos(th)
+                    sps, cps = math.sin(ps), math.cos(ps)
+                    trig_age = _TRIG_REFRESH_TICKS
+                ph0, th0, ps0 = ph, th, ps
+                x, y, z, vx, vy, vz, ph, th, ps, p, q, r = _rk(
+                    c, dt, rk4, x, y, z, vx, vy, vz, ph, th, ps, p, q, r, u0 / mass, u1 / jx, u2 / jy,
+                    u3 / jz, jt * big, sph, cph, sth, cth, sps, cps)
+                # carry sin/cos to the new angles (exact recomputation every _TRIG_REFRESH_TICKS)
+                sph, cph = _sc(ph0, sph, cph, ph - ph0)
+                sth, cth = _sc(th0, sth, cth, th - th0)
+                sps, cps = _sc(ps0, sps, cps, ps - ps0)
+                trig_age -= 1
+                if z <= 0.0:
+                    speed = -vz
+                    tilt = math.acos(max(-1.0, min(1.0, math.cos(ph) * math.cos(th))))
+                    if speed > P[P_CRASH_V] or tilt > P[P_CRASH_TILT]:
+                        crashed = True
+                        v[S_CRASH_T] = (tick + 1) / hz
+                    gnd = True
+                    v[S_INT] = 0.0
+                    z = 0.0
+                    vx = vy = vz = p = q = r = 0.0
+                    if not crashed:
+                        ph = 0.0
+                        th = 0.0
+                    sph, cph = math.sin(ph), math.cos(ph)
+                    sth, cth = math.sin(th), math.cos(th)
+                    trig_age = _TRIG_REFRESH_TICKS
+        if rec.shape[0] > 0 and (tick + 1) % re == 0:
+            j = (tick + 1) // re - 1
+            if j < rec.shape[0]:
+                rec[j, 0], rec[j, 1], rec[j, 2], rec[j, 3], rec[j, 4], rec[j, 5] = x, y, z, vx, vy, vz
+                rec[j, 6], rec[j, 7], rec[j, 8], rec[j, 9], rec[j, 10], rec[j, 11] = ph, th, ps, p, q, r
+                for i in range(12):
+                    rec[j, R_MEAS + i] = v[S_Y + i]
+                for i in range(4):
+                    rec[j, R_UCMD + i] = v[S_UCMD + i]
+                for i in range(n):
+                    rec[j, R_CMD + i] = cmd[i]
+    v[0], v[1], v[2], v[3], v[4], v[5] = x, y, z, vx, vy, vz
+    v[6], v[7], v[8], v[9], v[10], v[11] = ph, th, ps, p, q, r
+    v[S_CRASH] = 1.0 if crashed else 0.0
+    v[S_GND] = 1.0 if gnd else 0.0
+    v[S_TRAJ_K] = tk
+    om_io[:] = om
+    omt_io[:] = omt
+    cmd_io[:] = cmd
+
+
+@_jit(parallel=True)
+def _fly_batch(P: np.ndarray, IP: np.ndarray, S: np.ndarray, OM: np.ndarray, OMT: np.ndarray,
+               CMD: np.ndarray, WF: np.ndarray, WCP: np.ndarray, modes: np.ndarray, FT: np.ndarray,
+               NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray,
+               inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
+               traj_p: np.ndarray, traj_yaw: np.ndarray, ch3: np.ndarray, perp: np.ndarray,
+               tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
+    for b in prange(S.shape[0]):
+        _fly(P, IP, S[b], OM[b], OMT[b], CMD[b], WF[b], WCP[b], modes[b], FT[b], NFV[b], NOISE[b],
+             sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ch3, perp, tick0, tick1,
+             REC[b], FH[b])
+
+
+# ================================================================== the Python side
+def fault_row(f: Fault, n_rotors: int) -> np.ndarray:
+    """One :class:`sitl.faults.Fault` as a row of the kernel's fault table."""
+    if f.kind not in _KINDS:
+        raise BatchError(f"fault kind {f.kind!r} is not supported by the batched simulator "
+                         f"({', '.join(_KINDS)})")
+    if f.target == "rotor" and not 1 <= f.rotor <= n_rotors:
+        raise BatchError(f"rotor {f.rotor} does not exist (1..{n_rotors})")
+    row = np.zeros(NF)
+    row[F_TARGET] = _TARGETS[f.target]
+    row[F_KIND] = _KINDS[f.kind]
+    row[F_ROTOR] = max(0, f.rotor - 1)
+    row[F_WAVE] = _WAVES[f.waveform]
+    row[F_AMP] = f.amplitude
+    row[F_FREQ] = f.frequency_hz
+    row[F_PHASE] = f.phase_rad
+    row[F_START] = f.start_s
+    row[F_END] = np.inf if f.end_s is None else f.end_s
+    row[F_RAMP] = f.ramp_s
+    row[F_REL] = 1.0 if f.relative_time else 0.0
+    return row
+
+
+def _check_base(sc: Scenario) -> None:
+    if sc.noise.has_actuator_noise:
+        raise BatchError("actuator noise is not supported by the batched simulator")
+    if sc.engine_mul and any(m != 1.0 for m in sc.engine_mul):
+        raise BatchError("engine_mul is not supported by the batched simulator")
+    if sc.compensation.effectiveness is not None:
+        raise BatchError("compensation.effectiveness is not supported by the batched simulator")
+    if not sc.initial.armed:
+        raise BatchError("the batched simulator starts armed (initial.armed = true)")
+
+
+def _params(sc: Scenario, err_limit_m: float, ato: AtoMatrices | None) -> np.ndarray:
+    prof = sc.vehicle
+    pp = PhysicsParams.from_profile(prof)
+    cfg = sc.control
+    # Gains from the same design code the single-vehicle controller uses (eq. 34).
+    ctl = CascadeController(prof, cfg, 1.0 / sc.rates.control_hz)
+    P = np.zeros(NP)
+    P[P_M], P[P_G] = pp.mass_kg, pp.gravity_m_s2
+    P[P_KX], P[P_KY], P[P_KZ] = pp.kx_over_m_1_s, pp.ky_over_m_1_s, pp.kz_over_m_1_s
+    P[P_JX], P[P_JY], P[P_JZ] = pp.jx_kg_m2, pp.jy_kg_m2, pp.jz_kg_m2
+    P[P_KP], P[P_KQ], P[P_KR] = pp.kp_n_m_s, pp.kq_n_m_s, pp.kr_n_m_s
+    P[P_JT] = pp.rotor_inertia_kg_m2
+    P[P_DT] = sc.rates.dt_s
+    P[P_ALPHA] = motor_lag_factor(sc.rates.dt_s, prof.motor_time_constant_s)
+    P[P_HZ] = sc.rates.physics_hz
+    P[P_W2LO], P[P_W2HI] = prof.omega_sq_min_rad2_s2, prof.omega_sq_max_rad2_s2
+    P[P_WEIGHT] = prof.weight_n
+    P[P_DTC] = ctl.dt_s
+    P[P_ALT_KP], P[P_ALT_KD] = ctl.alt.kp, ctl.alt.kd
+    P[P_KI], P[P_ILIM] = cfg.altitude_ki_1_s3, cfg.altitude_integral_limit_m_s2
+    P[P_POS_KP], P[P_POS_KD] = ctl.pos.kp, ctl.pos.kd
+    P[P_UPMAX], P[P_DOWNMAX] = cfg.accel_up_max_m_s2, cfg.accel_down_max_m_s2
+    P[P_AXYMAX] = cfg.accel_xy_max_m_s2
+    P[P_TAN_TILT], P[P_COS_TILT] = ctl._tan_tilt, ctl._cos_tilt
+    P[P_TILT_MAX] = cfg.tilt_max_rad
+    P[P_ROLL_KP], P[P_ROLL_KD] = ctl.roll.kp, ctl.roll.kd
+    P[P_PITCH_KP], P[P_PITCH_KD] = ctl.pitch.kp, ctl.pitch.kd
+    P[P_YAW_KP], P[P_YAW_KD] = ctl.yaw.kp, ctl.yaw.kd
+    P[P_PFTC_T], P[P_PFTC_P], P[P_PFTC_Q], P[P_PFTC_R] = ctl.pftc_scale
+    P[P_CRASH_V], P[P_CRASH_TILT] = sc.contact.crash_speed_m_s, sc.contact.crash_tilt_rad
+    P[P_NOISE_TS] = sc.noise.sample_time_s
+    P[P_ERR_LIM] = err_limit_m
+    P[P_KVX], P[P_KVY], P[P_KVZ] = prof.linear_drag_n_s_m
+    P[P_KWX], P[P_KWY], P[P_KWZ] = prof.angular_drag_n_m_s
+    if ato is not None:
+        P[P_A_TAU] = ato.motor_time_constant_s
+        P[P_A_JR] = ato.rotor_inertia_kg_m2
+    return P
+
+
+def _draw_counts(sc: Scenario, bounds: Sequence[tuple[int, int]]) -> list[int]:
+    """Sensor-noise draws per chunk: BandLimitedNoise.at's schedule on the control ticks."""
+    hz = sc.rates.physics_hz
+    ce = hz // sc.rates.control_hz
+    ts = sc.noise.sample_time_s
+    nxt = 0.0
+    out = []
+    for t0, t1 in bounds:
+        k = 0
+        for tick in range(((t0 + ce - 1) // ce) * ce, t1, ce):
+            t = tick / hz
+            if t + 1e-12 >= nxt:
+                k += 1
+                nxt = (math.floor(t / ts + 1e-9) + 1.0) * ts
+        out.append(k)
+    return out
+
+
+def run_batch(
+    base: Scenario,
+    vehicles: Sequence[VehicleSetup],
+    *,
+    ato: AtoMatrices | None = None,
+    duration_s: float | None = None,
+    err_limit_m: float = 1.0,
+    record_hz: float | None = None,
+    chunk_s: float = 10.0,
+    progress: Callable[[float], None] | None = None,
+) -> BatchResult:
+    """Fly every vehicle of ``vehicles`` on the base scenario's vehicle, rates, initial state,
+    trajectory, gains, sensor-noise powers and contact limits.
+
+    ``record_hz`` (dividing the physics rate) records true/measured state, U and rotor
+    commands, and f̂ at the observer rate; leave it ``None`` for sweeps (memory: B × N × 32).
+    ``progress(fraction)`` is called after each time chunk. With ``NUMBA_DISABLE_JIT=1`` (or
+    without numba) the same kernel runs as plain Python.
+    """
+    _check_base(base)
+    vehicles = tuple(vehicles)
+    if not vehicles:
+        raise BatchError("no vehicles")
+    prof = base.vehicle
+    n = prof.n_rotors
+    nb = len(vehicles)
+    rates = base.rates
+    hz = rates.physics_hz
+    ce = hz // rates.control_hz
+    if any(v.controller == "aftc" for v in vehicles):
+        if ato is None:
+            raise BatchError("AFTC vehicles need the observer matrices (ato=AtoMatrices(...))")
+    oe = ce
+    if ato is not None:
+        oe = round(ato.dt_s * hz)
+        if abs(oe - ato.dt_s * hz) > 1e-6 or oe % ce != 0:
+            raise BatchError(f"observer period {ato.dt_s} s must be a whole number of control periods")
+    dur = base.duration_s if duration_s is None else duration_s
+    n_ticks = round(dur * hz)
+    P = _params(base, err_limit_m, ato)
+    IP = np.zeros(NI, dtype=np.int64)
+    IP[I_CTRL_EVERY] = ce
+    IP[I_OBS_EVERY] = oe
+    IP[I_RK4] = 1 if rates.integrator == "rk4" else 0
+    rec_every = 0
+    if record_hz is not None:
+        rec_every = round(hz / record_hz)
+        if rec_every < 1 or abs(rec_every * record_hz - hz) > 1e-6:
+            raise BatchError(f"record_hz {record_hz} must divide the physics rate {hz} Hz")
+    IP[I_REC_EVERY] = max(1, rec_every)
+    nz = base.noise
+    IP[I_SENSOR] = 1 if nz.has_sensor_noise else 0
+    if ato is not None:
+        IP[I_A_SPEED] = 1 if ato.lag_on_speed else 0
+        IP[I_A_FOH] = 1 if ato.command_foh else 0
+    sensor_std = np.array([math.sqrt(p / nz.sample_time_s) for p in nz.sensor_power])
+
+    mixer = prof.mixer()
+    mix = np.array(mixer.matrix)
+    inv = np.array(mixer.inverse)
+    coll = np.array(mixer._collective)
+    spins = np.array(PhysicsParams.from_profile(prof).spins, dtype=np.float64)
+    traj = base.trajectory.build()
+    traj_t = np.array([w.t_s for w in traj.waypoints])
+    traj_p = np.array([w.pos_m for w in traj.waypoints])
+    traj_yaw = np.array([w.yaw_rad for w in traj.waypoints])
+    ch3 = ato.ch3 if ato is not None else np.zeros((4, 3, 3, 3))
+    perp = ato.perp if ato is not None else np.zeros((3, 2, 3))
+
+    # -- initial per-vehicle state (Simulator.__init__)
+    ini = base.initial
+    S = np.zeros((nb, NS))
+    S[:, 0:12] = [*ini.pos_m, *ini.vel_m_s, *ini.euler_rad, *ini.rates_rad_s]
+    on_ground = ini.pos_m[2] <= 0.0
+    if on_ground:
+        S[:, [2, 3, 4, 5, 6, 7, 9, 10, 11]] = 0.0
+    S[:, S_GND] = 1.0 if on_ground else 0.0
+    S[:, S_Y:S_Y + 12] = S[:, 0:12]
+    S[:, S_CRASH_T] = np.nan
+    S[:, S_ERR_T] = np.nan
+    S[:, S_TILT_MAX] = 1.0  # min cos(tilt) while running
+    S[:, S_A_INIT] = 1.0
+    S[:, S_A_FRESH] = 1.0
+    S[:, S_A_TPREV] = np.nan
+    hover_w2 = prof.hover_omega_sq_rad2_s2
+    spin = ini.hover_rotors
+    OM = np.full((nb, n), math.sqrt(hover_w2) if spin else 0.0)
+    OMT = OM.copy()
+    CMD = np.full((nb, n), hover_w2 if spin else 0.0)
+    S[:, S_UCMD] = prof.weight_n if spin else 0.0
+    WF = CMD.copy()
+    WCP = CMD.copy()
+    modes = np.array([CONTROLLERS.index(v.controller) for v in vehicles], dtype=np.int64)
+    nfmax = max(1, max(len(v.faults) for v in vehicles))
+    FT = np.zeros((nb, nfmax, NF))
+    NFV = np.zeros(nb, dtype=np.int64)
+    for b, vs in enumerate(vehicles):
+        for k, f in enumerate(vs.faults):
+            FT[b, k] = fault_row(f, n)
+        NFV[b] = len(vs.faults)
+    sensor_rngs = [np.random.default_rng(v.seed).spawn(2)[0] for v in vehicles] if IP[I_SENSOR] else []
+
+    n_rec = n_ticks // rec_every if rec_every else 0
+    REC = np.zeros((nb, n_rec, R_CMD + n))
+    n_fh = (n_ticks + oe - 1) // oe if rec_every else 0
+    FH = np.zeros((nb, n_fh, 4))
+
+    chunk = max(ce, round(chunk_s * hz) // ce * ce)
+    bounds = [(t0, min(n_ticks, t0 + chunk)) for t0 in range(0, n_ticks, chunk)]
+    draws = _draw_counts(base, bounds) if IP[I_SENSOR] else [0] * len(bounds)
+    if not JIT_ACTIVE and nb * n_ticks > 100_000:
+        warnings.warn(f"no JIT (numba missing or NUMBA_DISABLE_JIT): {nb} flights of {dur:g} s in plain "
+                      "Python take about a minute per flight-minute", stacklevel=2)
+    for (t0, t1), nd in zip(bounds, draws, strict=True):
+        if IP[I_SENSOR]:
+            NOISE = np.stack([g.standard_normal(nd * 12).reshape(nd, 12) for g in sensor_rngs])
+        else:
+            NOISE = np.zeros((nb, 1, 12))
+        _fly_batch(P, IP, S, OM, OMT, CMD, WF, WCP, modes, FT, NFV, NOISE, sensor_std, mix, inv, coll,
+                   spins, traj_t, traj_p, traj_yaw, ch3, perp, t0, t1, REC, FH)
+        if progress is not None:
+            progress(t1 / n_ticks)
+
+    err_n = np.maximum(S[:, S_ERR_N], 1.0)
+    res = BatchResult(
+        setups=vehicles,
+        duration_s=dur,
+        crashed=S[:, S_CRASH] != 0.0,
+        crash_time_s=S[:, S_CRASH_T].copy(),
+        max_pos_err_m=np.sqrt(S[:, S_ERR_MAX]),
+        rms_pos_err_m=np.sqrt(S[:, S_ERR_SQ] / err_n),
+        first_exceed_s=S[:, S_ERR_T].copy(),
+        max_tilt_rad=np.arccos(np.clip(S[:, S_TILT_MAX], -1.0, 1.0)),
+        saturated_frac=S[:, S_SAT_N] / np.maximum(1.0, n_ticks / ce),
+        final_state=S[:, 0:12].copy(),
+        err_limit_m=err_limit_m,
+    )
+    if rec_every:
+        res.record_time_s = (np.arange(n_rec) + 1) * rec_every / hz
+        res.record = REC
+        res.f_hat = FH
+        res.f_hat_time_s = np.arange(n_fh) * oe / hz
+    res.extra["final_psi_wrapped"] = np.array([wrap_pi(float(x)) for x in S[:, 8]])
+    return res
+
+
+def warm_up() -> float:
+    """Compile the kernel (or load it from numba's cache); returns the seconds it took."""
+    import time
+
+    from sitl.scenario import load_scenario
+
+    t = time.monotonic()
+    sc = load_scenario("rectangle_fault_free").replace(duration_s=0.01)
+    run_batch(sc, [VehicleSetup()])
+    return time.monotonic() - t
+
+
+__all__ = [
+    "AtoMatrices", "BatchError", "BatchResult", "CONTROLLERS", "HAVE_NUMBA", "JIT_ACTIVE", "VehicleSetup",
+    "fault_row", "run_batch", "warm_up",
+]

@@ -1,0 +1,159 @@
+"""The batched simulator against the single-vehicle SITL and the companion's observer.
+
+Stated tolerance: same scenario, same seed → the same true state as ``sitl.sim.Simulator`` within
+1e-9 (m, m/s, rad, rad/s) at every 10 ms sample. Measured: ~1e-13 (the kernel uses fast-math
+contraction and carries sin/cos across RK4 stages, so it is not bit-identical). The crash
+tick must match exactly. The batched adaptive Thau observer (AFTC in the loop) must give the
+f̂ of ``companion.observers.ObserverBank`` fed the same samples within 1e-9 N (measured ~5e-13).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.bounds import load_bounds
+from companion.frames import wrap_pi
+from companion.observers import ObserverBank
+from companion.samples import Sample
+from sitl.batch import BatchError, VehicleSetup, run_batch
+from sitl.faults import Fault
+from sitl.noise import NoiseConfig
+from sitl.scenario import Scenario, load_scenario
+from sitl.sim import Simulator
+from tools.sweep import ato_matrices
+
+STATE_TOL = 1e-9
+F_HAT_TOL_N = 1e-9
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _simulate(sc: Scenario, every: int) -> tuple[np.ndarray, Simulator]:
+    sim = Simulator(sc)
+    out = []
+    for _ in range(sc.n_ticks):
+        sim.step()
+        if sim.tick % every == 0:
+            out.append(sim.state_vector)
+    return np.array(out), sim
+
+
+def _noisy_rectangle(duration_s: float) -> Scenario:
+    # 35 s: the 30 s hold and the start of the first leg; position and attitude noise on
+    sc = load_scenario("rectangle_fault_free")
+    return sc.replace(duration_s=duration_s, seed=7,
+                      noise=NoiseConfig(sample_time_s=0.01, pos_power=(1e-6, 1e-6, 1e-6),
+                                        euler_power=(1e-9, 1e-9, 1e-9)))
+
+
+def test_agrees_with_simulator_fault_free_with_noise() -> None:
+    sc = _noisy_rectangle(35.0)
+    r = run_batch(sc, [VehicleSetup.from_scenario(sc)], record_hz=100)
+    ref, _ = _simulate(sc, 10)
+    assert r.record is not None
+    diff = np.abs(r.record[0, :, 0:12] - ref).max()
+    assert diff < STATE_TOL, diff
+    assert not r.crashed[0]
+
+
+def test_agrees_with_simulator_faulty_pftc_and_rotor_fault() -> None:
+    faults = (Fault(target="thrust", kind="offset", waveform="sine", amplitude=4.0, frequency_hz=0.2,
+                    start_s=2.0),
+              Fault(target="rotor", kind="loe", rotor=2, amplitude=0.1, start_s=5.0, end_s=12.0))
+    sc = _noisy_rectangle(32.0).replace(faults=faults, controller="pftc")
+    r = run_batch(sc, [VehicleSetup.from_scenario(sc)], record_hz=100)
+    ref, _ = _simulate(sc, 10)
+    assert r.record is not None
+    assert np.abs(r.record[0, :, 0:12] - ref).max() < STATE_TOL
+
+
+def test_crash_agrees() -> None:
+    # 12 N thrust loss: more than T_max - m g = 9.81 N, so the vehicle falls and hits the ground
+    sc = load_scenario("rectangle_fault_free").replace(
+        duration_s=8.0, faults=(Fault(target="thrust", kind="offset", amplitude=-12.0, start_s=1.0),))
+    r = run_batch(sc, [VehicleSetup.from_scenario(sc)], record_hz=100)
+    ref, sim = _simulate(sc, 10)
+    assert sim.crashed and r.crashed[0]
+    crash_tick = next(e.tick for e in sim.pop_events() if e.kind == "crash")
+    assert r.crash_time_s[0] == pytest.approx((crash_tick + 1) / 1000.0, abs=1e-12)
+    assert r.record is not None
+    assert np.abs(r.record[0, :, 0:12] - ref).max() < STATE_TOL
+
+
+def test_batch_vehicles_are_independent() -> None:
+    sc = _noisy_rectangle(3.0)
+    one = run_batch(sc, [VehicleSetup(seed=3)])
+    many = run_batch(sc, [VehicleSetup(seed=s) for s in (1, 3, 5)])
+    assert np.array_equal(many.final_state[1], one.final_state[0])
+    assert not np.array_equal(many.final_state[0], many.final_state[1])
+
+
+def test_aftc_observer_matches_companion_observer_bank() -> None:
+    sc = load_scenario("rectangle_fault_free").replace(
+        duration_s=36.0, faults=(Fault(target="thrust", kind="offset", amplitude=-5.0, start_s=31.0),))
+    cfg = load_bounds("pelican", sc.vehicle).observer
+    ato = ato_matrices(sc.vehicle, cfg, 0.01)
+    r = run_batch(sc, [VehicleSetup("aftc", sc.faults, 0)], ato=ato, record_hz=100)
+    assert r.record is not None and r.f_hat is not None
+    # Noise-free, the sample at observer tick 10(j+1) is the state recorded after tick 10(j+1)-1
+    # and the command the mixer issued two ticks before (what the autopilot last sent).
+    bank = ObserverBank(sc.vehicle, cfg)
+    mixer = sc.vehicle.mixer()
+    ini = sc.initial
+    ys = [np.array([*ini.pos_m, *ini.vel_m_s, *ini.euler_rad, *ini.rates_rad_s])]
+    cmds = [(sc.vehicle.hover_omega_sq_rad2_s2,) * 4]
+    for j in range(r.record.shape[1] - 1):
+        ys.append(r.record[0, j, 0:12])
+        cmds.append(tuple(float(c) for c in r.record[0, j, 28:32]))
+    f_ref = []
+    for k, (y, c) in enumerate(zip(ys, cmds, strict=True)):
+        s = Sample.from_outputs(10 * k, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (y[6], y[7], wrap_pi(y[8])),
+                                (y[9], y[10], y[11]), c, mixer, on_ground=False, armed=True)
+        f_ref.append(bank.step(s).f_hat)
+    f = np.array(f_ref)
+    assert np.abs(f - r.f_hat[0, :len(f)]).max() < F_HAT_TOL_N
+    # and the compensation works: the estimate has converged on the 5 N loss
+    assert f[-1, 0] == pytest.approx(-5.0, abs=0.05)
+    assert r.max_pos_err_m[0] < 0.3
+
+
+def test_unsupported_is_a_batch_error() -> None:
+    sc = load_scenario("noise_actuator")
+    with pytest.raises(BatchError, match="actuator noise"):
+        run_batch(sc, [VehicleSetup()])
+    base = load_scenario("rectangle_fault_free").replace(duration_s=0.01)
+    with pytest.raises(BatchError, match="stuck"):
+        run_batch(base, [VehicleSetup(faults=(Fault(target="rotor", kind="stuck", rotor=1),))])
+    with pytest.raises(BatchError, match="observer matrices"):
+        run_batch(base, [VehicleSetup("aftc")])
+    with pytest.raises(BatchError, match="controller"):
+        VehicleSetup("bogus")  # type: ignore[arg-type]
+
+
+def test_plain_python_fallback_agrees() -> None:
+    """NUMBA_DISABLE_JIT=1 runs the same kernel as Python: the fallback without numba."""
+    code = (
+        "import json, numpy as np\n"
+        "from sitl.batch import run_batch, VehicleSetup, JIT_ACTIVE\n"
+        "from sitl.scenario import load_scenario\n"
+        "from sitl.faults import Fault\n"
+        "sc = load_scenario('rectangle_fault_free').replace(duration_s=0.3, faults=(Fault(target='thrust', "
+        "kind='offset', amplitude=2.0, start_s=0.1),))\n"
+        "r = run_batch(sc, [VehicleSetup('pftc', sc.faults, 1)])\n"
+        "print(json.dumps({'jit': JIT_ACTIVE, 's': r.final_state[0].tolist()}))\n"
+    )
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(REPO))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
+                         cwd=REPO, timeout=300)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["jit"] is False
+    sc = load_scenario("rectangle_fault_free").replace(
+        duration_s=0.3, faults=(Fault(target="thrust", kind="offset", amplitude=2.0, start_s=0.1),))
+    r = run_batch(sc, [VehicleSetup("pftc", sc.faults, 1)])
+    assert np.abs(np.array(got["s"]) - r.final_state[0]).max() < STATE_TOL
