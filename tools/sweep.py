@@ -1,0 +1,309 @@
+"""Tolerance-bound sweep (the paper's Table 1): which thrust fault each controller tolerates.
+
+``python -m tools.sweep [--vehicle pelican] [--magnitudes 0 1 2 ...] [--seeds N] [--out DIR]``
+
+Owns: the sweep grid (fault types × magnitudes × controllers × seeds on the §5.2 rectangle),
+the tolerance criterion, the bounds it derives, their markdown table beside Table 1, the
+bounds TOML in the format :func:`companion.bounds.load_bounds` reads, and the bridge that
+builds the adaptive Thau observer's matrices for the batched simulator from
+:mod:`companion.observers` (``sitl`` does not import the companion's estimator).
+Must not touch: the simulator's or the observer's maths (it only configures them), the shipped
+bounds file ``companion/bounds/pelican.toml`` (``--write-bounds`` writes where it is told).
+
+Criterion (written into every output): a flight tolerates its fault when the vehicle does not
+crash and the true position stays within ``--err-limit-m`` (1 m) of the reference r(t) for the
+whole 300 s flight. A controller's bound for a fault type is the largest swept magnitude such
+that it and every smaller swept magnitude are tolerated for every seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from companion.bounds import load_bounds
+from companion.observers import ObserverConfig, _estimator_channel, _two_state_channel, estimator_gains
+from companion.vehicle import VehicleProfile
+from sitl.batch import JIT_ACTIVE, AtoMatrices, BatchResult, VehicleSetup, run_batch, warm_up
+from sitl.faults import Fault
+from sitl.noise import NoiseConfig
+from sitl.scenario import Scenario, load_scenario
+
+PAPER_TABLE1_N = {"normal": 3.0, "pftc": 6.0, "aftc": 10.0}
+LEVEL_OF = {"normal": "NA", "pftc": "PFTA", "aftc": "AFTA"}
+
+
+class SweepError(ValueError):
+    """Bad sweep arguments."""
+
+
+@dataclass(frozen=True)
+class FaultType:
+    """A thrust-channel fault shape; ``sign`` −1 is a loss of thrust."""
+
+    name: str
+    waveform: str
+    frequency_hz: float = 0.0
+    sign: float = 1.0
+
+    def fault(self, magnitude_n: float, start_s: float, end_s: float | None) -> Fault:
+        return Fault(target="thrust", kind="offset", waveform=self.waveform,  # type: ignore[arg-type]
+                     amplitude=self.sign * magnitude_n, frequency_hz=self.frequency_hz,
+                     start_s=start_s, end_s=end_s, relative_time=True)
+
+
+FAULT_TYPES: dict[str, FaultType] = {
+    "const_loss": FaultType("const_loss", "constant", sign=-1.0),
+    "const_gain": FaultType("const_gain", "constant", sign=1.0),
+    "sine_0.2hz": FaultType("sine_0.2hz", "sine", 0.2),   # paper eq. 44: 1/5 Hz
+    "sine_0.02hz": FaultType("sine_0.02hz", "sine", 0.02),  # paper eq. 45: 1/50 Hz
+}
+
+
+def ato_matrices(profile: VehicleProfile, cfg: ObserverConfig, dt_s: float) -> AtoMatrices:
+    """The companion's estimator channels (``companion.observers``), discretised for ``dt_s``."""
+    gains = estimator_gains(profile, cfg)
+    inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
+    ch3 = np.array([_estimator_channel(g, inertia[i]).matrices(dt_s) for i, g in enumerate(gains)])
+    phi, g0, g1 = _two_state_channel(gains[0].k1_per_s, gains[0].k2_per_s2).matrices(dt_s)
+    perp = np.zeros((3, 2, 3))
+    perp[0, :, :2] = np.array(phi)
+    perp[1] = np.array(g0)
+    perp[2] = np.array(g1)
+    return AtoMatrices(dt_s=dt_s, ch3=ch3, perp=perp,
+                       motor_time_constant_s=profile.motor_time_constant_s if cfg.motor_lag else 0.0,
+                       rotor_inertia_kg_m2=profile.rotor_inertia_kg_m2 if cfg.gyroscopic else 0.0,
+                       lag_on_speed=cfg.motor_lag_on == "omega", command_foh=cfg.command_hold == "foh")
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    base: Scenario
+    fault_types: tuple[FaultType, ...]
+    magnitudes_n: tuple[float, ...]
+    controllers: tuple[str, ...]
+    seeds: tuple[int, ...]
+    fault_start_s: float
+    err_limit_m: float
+
+    def setups(self) -> list[tuple[str, str, float, int, VehicleSetup]]:
+        out = []
+        for ft in self.fault_types:
+            for mag in self.magnitudes_n:
+                for ctl in self.controllers:
+                    for seed in self.seeds:
+                        faults = (ft.fault(mag, self.fault_start_s, None),) if mag > 0.0 else ()
+                        out.append((ft.name, ctl, mag, seed,
+                                    VehicleSetup(ctl, faults, seed)))  # type: ignore[arg-type]
+        return out
+
+
+def bounds_from(rows: Sequence[dict[str, object]], plan: SweepPlan) -> dict[tuple[str, str], float]:
+    """Largest magnitude m such that every swept magnitude ≤ m is tolerated for every seed."""
+    out: dict[tuple[str, str], float] = {}
+    for ft in plan.fault_types:
+        for ctl in plan.controllers:
+            bound = 0.0
+            for mag in sorted(plan.magnitudes_n):
+                ok = all(bool(r["tolerated"]) for r in rows
+                         if r["fault"] == ft.name and r["controller"] == ctl and r["magnitude_n"] == mag)
+                if not ok:
+                    break
+                bound = mag
+            out[(ft.name, ctl)] = bound
+    return out
+
+
+def _progress_bar(t0: float) -> object:
+    def show(frac: float) -> None:
+        n = 30
+        k = int(round(frac * n))
+        el = time.monotonic() - t0
+        eta = el / frac - el if frac > 0 else float("nan")
+        sys.stderr.write(f"\r[{'#' * k}{'.' * (n - k)}] {100 * frac:5.1f} %  {el:6.1f} s  eta {eta:6.1f} s")
+        if frac >= 1.0:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+    return show
+
+
+def _fmt(values: Sequence[float]) -> str:
+    return ", ".join(f"{v:g}" for v in values)
+
+
+def criterion_text(err_limit_m: float, duration_s: float) -> str:
+    return (f"tolerated = no crash and |p_true − r(t)| ≤ {err_limit_m:g} m at every control tick of the "
+            f"{duration_s:g} s flight; bound = largest swept magnitude with it and all smaller magnitudes "
+            "tolerated for every seed")
+
+
+def markdown_table(bounds: dict[tuple[str, str], float], plan: SweepPlan, cap_n: float,
+                   wall_s: float, n_flights: int) -> str:
+    names = [ft.name for ft in plan.fault_types]
+    lines = [
+        "# Tolerance bounds on the thrust channel (Table 1)",
+        "",
+        f"Vehicle `{plan.base.vehicle.name}`, §5.2 rectangle ({plan.base.duration_s:g} s), fault from "
+        f"{plan.fault_start_s:g} s to the end; magnitudes {_fmt(plan.magnitudes_n)} N; "
+        f"seeds {', '.join(str(s) for s in plan.seeds)}.",
+        "",
+        f"Criterion: {criterion_text(plan.err_limit_m, plan.base.duration_s)}.",
+        "",
+        f"Physical limit of a sustained thrust fault: min(m g, T_max − m g) = {cap_n:.2f} N.",
+        "",
+        "| level (controller) | paper Table 1 | " + " | ".join(names) + " | min (used) |",
+        "|---|---|" + "---|" * len(names) + "---|",
+    ]
+    for ctl in plan.controllers:
+        vals = [bounds[(n, ctl)] for n in names]
+        lines.append(f"| {LEVEL_OF[ctl]} ({ctl}) | ±{PAPER_TABLE1_N[ctl]:g} N | "
+                     + " | ".join(f"{v:g} N" for v in vals) + f" | {min(vals):g} N |")
+    lines += ["", f"{n_flights} flights, sweep wall time {wall_s:.1f} s.", ""]
+    return "\n".join(lines)
+
+
+def bounds_toml(bounds: dict[tuple[str, str], float], plan: SweepPlan, cap_n: float, wall_s: float) -> str:
+    """A bounds file for :func:`companion.bounds.load_bounds` (thrust from the sweep, the rest default)."""
+    names = [ft.name for ft in plan.fault_types]
+    lv = {ctl: min(bounds[(n, ctl)] for n in names) for ctl in plan.controllers}
+    na = lv.get("normal", 0.0)
+    pf = max(na, lv.get("pftc", na))
+    af = max(pf, lv.get("aftc", pf))
+    mags = sorted(plan.magnitudes_n)
+    step = min((b - a for a, b in zip(mags, mags[1:], strict=False)), default=1.0)
+    # LevelBounds needs 0 < na: a controller that tolerates nothing swept gets half a step.
+    na = na if na > 0.0 else 0.5 * step
+    pf = max(pf, na)
+    af = max(af, pf)
+    per_type = "\n".join(
+        f"#   {n}: " + ", ".join(f"{LEVEL_OF[c]} {bounds[(n, c)]:g} N" for c in plan.controllers)
+        for n in names)
+    return f"""# FTC bounds for the {plan.base.vehicle.name} profile from tools.sweep (batched SITL), not the
+# paper's.
+#
+# Criterion: {criterion_text(plan.err_limit_m, plan.base.duration_s)}.
+# Grid: faults {', '.join(names)} on U_T from {plan.fault_start_s:g} s to the end of the §5.2 rectangle;
+# magnitudes {_fmt(plan.magnitudes_n)} N; seeds {', '.join(str(s) for s in plan.seeds)}.
+# Bounds per fault type:
+{per_type}
+# The thrust bounds below are the minimum over the fault types (the worst shape sets the level),
+# made monotone (na <= pfta <= afta). The loader caps them at min(m g, T_max - m g) = {cap_n:.2f} N.
+# Sweep wall time {wall_s:.1f} s. Torque and rotor bounds are the loader's defaults (as pelican.toml).
+profile = "{plan.base.vehicle.name}"
+description = "Thrust bounds measured by tools.sweep (criterion in the header)"
+
+[severity]
+thrust_n = {{ na = {na:g}, pfta = {pf:g}, afta = {af:g} }}
+"""
+
+
+Rows = list[dict[str, object]]
+
+
+def run_sweep(plan: SweepPlan, ato: AtoMatrices, progress: bool = True) -> tuple[Rows, float, BatchResult]:
+    items = plan.setups()
+    t0 = time.monotonic()
+    res = run_batch(plan.base, [s for *_, s in items], ato=ato, err_limit_m=plan.err_limit_m,
+                    progress=_progress_bar(t0) if progress else None)  # type: ignore[arg-type]
+    wall = time.monotonic() - t0
+    rows: list[dict[str, object]] = []
+    for k, (fname, ctl, mag, seed, _) in enumerate(items):
+        crashed = bool(res.crashed[k])
+        err = float(res.max_pos_err_m[k])
+        rows.append({
+            "fault": fname, "controller": ctl, "magnitude_n": mag, "seed": seed,
+            "tolerated": (not crashed) and err <= plan.err_limit_m,
+            "crashed": crashed, "crash_time_s": float(res.crash_time_s[k]),
+            "max_pos_err_m": err, "rms_pos_err_m": float(res.rms_pos_err_m[k]),
+            "first_exceed_s": float(res.first_exceed_s[k]), "max_tilt_deg": math.degrees(res.max_tilt_rad[k]),
+            "saturated_frac": float(res.saturated_frac[k]),
+        })
+    return rows, wall, res
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.sweep", description=__doc__.split("\n")[0])
+    ap.add_argument("--vehicle", default="pelican", help="profile name or path (default pelican)")
+    ap.add_argument("--scenario", default="rectangle_fault_free", help="base scenario (the §5.2 rectangle)")
+    ap.add_argument("--magnitudes", type=float, nargs="+",
+                    default=[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 9.5, 10.0, 11.0, 12.0])
+    ap.add_argument("--faults", nargs="+", default=list(FAULT_TYPES), choices=list(FAULT_TYPES))
+    ap.add_argument("--controllers", nargs="+", default=["normal", "pftc", "aftc"],
+                    choices=["normal", "pftc", "aftc"])
+    ap.add_argument("--seeds", type=int, default=2, help="noise seeds per grid point")
+    ap.add_argument("--duration-s", type=float, default=None, help="flight length (default: the scenario's)")
+    ap.add_argument("--fault-start-s", type=float, default=60.0)
+    ap.add_argument("--err-limit-m", type=float, default=1.0)
+    ap.add_argument("--pos-noise-power", type=float, default=1e-6,
+                    help="band-limited position noise power P per axis (std = sqrt(P/0.01 s); 1e-6 -> 1 cm)")
+    ap.add_argument("--bounds", default=None,
+                    help="bounds file for the observer tuning (default: the vehicle's)")
+    ap.add_argument("--observer-hz", type=float, default=100.0,
+                    help="ATO sample rate (the companion's stream)")
+    ap.add_argument("--out", default="out/sweep")
+    ap.add_argument("--write-bounds", default=None, help="also write the bounds TOML here")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    if a.seeds < 1:
+        raise SweepError("--seeds must be >= 1")
+    base = load_scenario(a.scenario)
+    if a.vehicle != base.vehicle.name:
+        from companion.vehicle import load_profile
+        base = base.replace(vehicle=load_profile(a.vehicle))
+    if a.duration_s is not None:
+        base = base.replace(duration_s=a.duration_s)
+    p = a.pos_noise_power
+    base = base.replace(noise=NoiseConfig(sample_time_s=0.01, pos_power=(p, p, p)))
+    settings = load_bounds(a.bounds or base.vehicle.name, base.vehicle)
+    obs_cfg = settings.observer
+    ato = ato_matrices(base.vehicle, obs_cfg, 1.0 / a.observer_hz)
+    plan = SweepPlan(base, tuple(FAULT_TYPES[n] for n in a.faults), tuple(sorted(set(a.magnitudes))),
+                     tuple(a.controllers), tuple(range(a.seeds)), a.fault_start_s, a.err_limit_m)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    n = len(plan.setups())
+    print(f"sweep: {n} flights of {base.duration_s:g} s ({len(plan.fault_types)} fault types x "
+          f"{len(plan.magnitudes_n)} magnitudes x {len(plan.controllers)} controllers x {a.seeds} seeds)",
+          file=sys.stderr)
+    t_jit = warm_up()  # compiling the kernel (~40 s, once; then numba's cache) is not the sweep's time
+    print(f"kernel ready in {t_jit:.1f} s ({'numba' if JIT_ACTIVE else 'no JIT: plain Python, slow'})",
+          file=sys.stderr)
+    rows, wall, _ = run_sweep(plan, ato, progress=not a.no_progress)
+    bounds = bounds_from(rows, plan)
+    cap = base.vehicle.max_tolerable_thrust_fault_n
+    with (out / "results.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    md = markdown_table(bounds, plan, cap, wall, n)
+    over = [(k, v) for k, v in bounds.items() if v > cap]
+    if over:
+        md += ("\nBounds above the physical limit (" + ", ".join(f"{c} {f}: {v:g} N" for (f, c), v in over)
+               + "): a sine's mean is zero and its peak lasts briefly, so the altitude loop rides "
+               "through the part beyond what the rotors can cancel; a sustained fault that large is not "
+               "tolerable.\n")
+    (out / "bounds.md").write_text(md)
+    toml = bounds_toml(bounds, plan, cap, wall)
+    (out / f"{base.vehicle.name}_sweep.toml").write_text(toml)
+    load_bounds(out / f"{base.vehicle.name}_sweep.toml", base.vehicle)  # it must load as written
+    if a.write_bounds:
+        Path(a.write_bounds).write_text(toml)
+    print(md)
+    print(f"wrote {out / 'results.csv'}, {out / 'bounds.md'}, {out / (base.vehicle.name + '_sweep.toml')}"
+          + (f", {a.write_bounds}" if a.write_bounds else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+
+__all__ = ["FAULT_TYPES", "SweepError", "SweepPlan", "ato_matrices", "bounds_from", "main", "run_sweep"]
