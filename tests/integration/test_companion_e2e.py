@@ -55,18 +55,22 @@ def test_scenario1_slow_sine_rmse_and_detection(tmp_path: Path) -> None:
     assert_clean_link(run, 15_000)
     series = estimate_vs_truth(run, "f_hat_thrust", 0, ONSET_S + 2.0, 150.0)
     assert len(series) > 5000
-    assert rmse([(e, t) for _, e, t in series]) <= 0.05
-    assert first_detection_s(run, ONSET_S - 1.0) - ONSET_S <= 1.3
+    r, det = rmse([(e, t) for _, e, t in series]), first_detection_s(run, ONSET_S - 1.0) - ONSET_S
+    print(f"scenario1 1/50 Hz: RMSE {r:.4f} N, detection {det:.2f} s")
+    assert r <= 0.05
+    assert det <= 1.3
 
 
 def test_scenario1_fast_sine_rmse_lag_and_detection(tmp_path: Path) -> None:
     run = run_pair(tmp_path, "scenario1_f1", speedup=SPEEDUP, duration_s=150.0)
     assert_clean_link(run, 15_000)
     series = estimate_vs_truth(run, "f_hat_thrust", 0, ONSET_S + 2.0, 150.0)
-    assert rmse([(e, t) for _, e, t in series]) <= 0.4
+    r, det = rmse([(e, t) for _, e, t in series]), first_detection_s(run, ONSET_S - 1.0) - ONSET_S
     lag_s, _ = best_lag_s(series, max_lag_s=1.0)
+    print(f"scenario1 1/5 Hz: RMSE {r:.4f} N, lag {lag_s:.3f} s, detection {det:.2f} s")
+    assert r <= 0.4
     assert lag_s <= 0.25
-    assert first_detection_s(run, ONSET_S - 1.0) - ONSET_S <= 0.6
+    assert det <= 0.6
 
 
 def test_scenario2_rotor2_isolated(tmp_path: Path) -> None:
@@ -78,6 +82,7 @@ def test_scenario2_rotor2_isolated(tmp_path: Path) -> None:
     for i in range(4):
         s = estimate_vs_truth(run, f"f_hat_rotor{i + 1}_omega_sq", i, ONSET_S + 5.0, 150.0, rotor=True)
         amplitudes.append(max(abs(e) for _, e, _ in s))
+    print(f"scenario2: rotor ω² offset amplitudes {[round(a, 2) for a in amplitudes]}")
     assert amplitudes[1] == pytest.approx(2000.0, rel=0.05)
     for i in (0, 2, 3):
         assert amplitudes[i] < 0.01 * 2000.0, amplitudes
@@ -88,7 +93,9 @@ def test_altitude_noise_rmse(tmp_path: Path) -> None:
                    companion_args=("--bounds", str(noisy_bounds(tmp_path))))
     assert_clean_link(run, 15_000)
     series = estimate_vs_truth(run, "f_hat_thrust", 0, ONSET_S + 2.0, 150.0)
-    assert rmse([(e, t) for _, e, t in series]) <= 0.2
+    r = rmse([(e, t) for _, e, t in series])
+    print(f"altitude noise, ωb = 3: RMSE {r:.4f} N")
+    assert r <= 0.2
 
 
 def test_fault_free_noisy_flight_has_no_detection(tmp_path: Path) -> None:
@@ -99,6 +106,8 @@ def test_fault_free_noisy_flight_has_no_detection(tmp_path: Path) -> None:
     run = run_pair(tmp_path / "run", str(scenario), speedup=SPEEDUP, duration_s=300.0,
                    companion_args=("--bounds", str(noisy_bounds(tmp_path))))
     assert_clean_link(run, 30_000)
+    print(f"fault-free noisy 300 s: {run.events[-1]['samples']} samples, "
+          f"{len(run.of_type('detection'))} detections")
     assert run.of_type("detection") == []
     assert {e["level"] for e in run.of_type("severity")} <= {"NA"}
 
@@ -119,6 +128,7 @@ def test_fatal_fault_parks_and_lands_softly(tmp_path: Path) -> None:
     ts = sorted(run.truth)
     touch = next(i for i, t in enumerate(ts) if i and run.truth[t].position_ned[2] > -0.01)
     vz = run.truth[ts[touch - 1]].velocity_ned[2]
+    print(f"fatal fault: levels {levels}, phases {phases}, touchdown {vz:.3f} m/s")
     assert 0.0 < vz <= 0.6
     assert not any(run.truth[t].crashed for t in ts)
     assert not [e for e in run.of_type("statustext") if e["text"].startswith("Crash")]
