@@ -7,13 +7,10 @@ companion must not need simulator truth (SIMSTATE, SIM_STATE, SIM_* parameters,
 HIL_STATE_QUATERNION, the INJECT_FAILURE command) nor ESC telemetry: every run here is also made
 on a copy of the tlog with those records removed, and must give the same answer.
 
-Two ways in:
-- ``cli``: ``python -m companion --master FILE --vehicle PROFILE --events --trace`` as shipped.
-- ``hooked``: the same :class:`companion.app.Companion` with the three hooks issue 7 asks of the
-  link and app (see docs/real_autopilots.md, "Hooks"): the ArduPilot/PX4 adapter chosen by
-  HEARTBEAT.autopilot, PX4's stopped-output hold on the actuator path, and the ground-contact rule (lift-off,
-  touchdown) on ``Sample.on_ground``. Until link.py/app.py carry them, this test applies them from outside
-  (a Link subclass and a patched ``choose_adapter``); the CLI cases that need them are xfail.
+Every run goes through the shipped command line,
+``python -m companion --master FILE --vehicle PROFILE --events --trace``, which picks the
+ArduPilot/PX4 adapter by HEARTBEAT.autopilot, holds PX4's stopped-output (900 µs) commands and
+applies the ground-contact rule of docs/real_autopilots.md.
 
 The data lives outside the repository (``Path(repo_root).parent / 'shared' / 'data'``); the tests
 skip, saying so, only if it is truly absent.
@@ -31,10 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from companion.adapters.ardupilot import ArduPilotAdapter, GroundContact
-from companion.adapters.px4 import Px4Adapter, StoppedOutputHold
-from companion.dialect import mavftc
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO.parent / "shared" / "data"
@@ -152,68 +145,20 @@ def run_cli(tlog: Path, profile: str, out: Path) -> Run:
     return _read(ev, tr)
 
 
-def run_hooked(tlog: Path, profile: str, out: Path) -> Run:
-    """The Companion with the hooks of docs/real_autopilots.md applied from outside."""
-    import companion.app as app_mod
-    from companion.link import Link, LinkConfig
-    from companion.vehicle import load_profile
-
-    prof = load_profile(profile)
-
-    class HookedLink(Link):
-        # Private overrides until link.py has the hooks (the two lines each that docs ask for).
-        def __init__(self, *a: Any, **k: Any) -> None:
-            super().__init__(*a, **k)
-            self.stopped_hold = StoppedOutputHold(prof.n_rotors)
-            self.ground = GroundContact()
-
-        def _set_actuator(self, t: int, pwm_us: list[float], mid: int, out: Any) -> None:
-            if self.autopilot is not None and self.autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4:
-                pwm_us = self.stopped_hold(pwm_us, self.armed)
-            super()._set_actuator(t, pwm_us, mid, out)
-
-        def _emit(self, p: Any, out: Any, exact: bool) -> None:
-            n = len(out.samples)
-            super()._emit(p, out, exact)
-            if len(out.samples) > n:
-                s = out.samples[-1]
-                if self.ground.update(self.landed_state, s.position_m[2], s.velocity_m_s[2]) \
-                        and not s.on_ground:
-                    out.samples[-1] = dataclasses.replace(s, on_ground=True)
-
-    def choose(kind: str, autopilot: Any, link: Any) -> Any:
-        if autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            return ArduPilotAdapter(autopilot, link, assume_accepted=not link.can_send)
-        if autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4:
-            return Px4Adapter(autopilot, link, assume_accepted=not link.can_send)
-        return original(kind, autopilot, link)
-
-    ev, tr = out / "events.jsonl", out / "trace.csv"
-    cfg = app_mod.AppConfig(master=str(tlog), vehicle=profile, events=ev, trace=tr)
-    original = app_mod.choose_adapter
-    app_mod.choose_adapter = choose
-    try:
-        comp = app_mod.Companion(cfg, prof, link=HookedLink(str(tlog), prof, LinkConfig()))
-        comp.run()
-    finally:
-        app_mod.choose_adapter = original
-    return _read(ev, tr)
+_CACHE: dict[tuple[str, bool], Run] = {}
 
 
-_CACHE: dict[tuple[str, str, bool], Run] = {}
-
-
-def get_run(case: str, how: str, filtered: bool, tmp_path_factory: pytest.TempPathFactory) -> Run:
-    key = (case, how, filtered)
+def get_run(case: str, filtered: bool, tmp_path_factory: pytest.TempPathFactory) -> Run:
+    key = (case, filtered)
     if key not in _CACHE:
-        out = tmp_path_factory.mktemp(f"{case}_{how}_{'filtered' if filtered else 'raw'}")
+        out = tmp_path_factory.mktemp(f"{case}_{'filtered' if filtered else 'raw'}")
         tlog = _tlog(case)
         if filtered:
             dst = out / tlog.name
             assert filter_tlog(tlog, dst)["removed"] > 0
             tlog = dst
         profile = PX4 if case.startswith("px4") else AP
-        _CACHE[key] = (run_cli if how == "cli" else run_hooked)(tlog, profile, out)
+        _CACHE[key] = run_cli(tlog, profile, out)
     return _CACHE[key]
 
 
@@ -232,9 +177,6 @@ def test_filter_removes_every_truth_record(case: str, tmp_path: Path) -> None:
 
 
 # -- acceptance ----------------------------------------------------------------------------------
-HOOKS_PENDING = "needs the link/app hooks of docs/real_autopilots.md (ground contact, PX4 stopped output)"
-
-
 @pytest.mark.parametrize("filtered", [False, True], ids=["raw", "no-truth"])
 @pytest.mark.parametrize("case,motor,max_delay_ms,truth_eff,eff_window_ms", [
     # ArduPilot compensates: truth is the effectiveness at the compensated point, 2–7 s after onset.
@@ -245,7 +187,7 @@ HOOKS_PENDING = "needs the link/app hooks of docs/real_autopilots.md (ground con
 def test_fault_detected_isolated_and_estimated(case: str, motor: int, max_delay_ms: int, truth_eff: float,
                                                eff_window_ms: tuple[int, int], filtered: bool,
                                                tmp_path_factory: pytest.TempPathFactory) -> None:
-    run = get_run(case, "hooked", filtered, tmp_path_factory)
+    run = get_run(case, filtered, tmp_path_factory)
     onset = _onset_ms(case)
     assert onset is not None
     dets = run.detections()
@@ -265,7 +207,7 @@ def test_m2_050_saturating_fault(filtered: bool, tmp_path_factory: pytest.TempPa
     vehicle is on the ground. While it still flies (0.5–3 s) the estimate is ~0.30–0.35 (the
     operating point moves as the command ramps into saturation); asserted within ±0.15.
     """
-    run = get_run("m2_050", "hooked", filtered, tmp_path_factory)
+    run = get_run("m2_050", filtered, tmp_path_factory)
     onset = _onset_ms("m2_050")
     assert onset is not None
     dets = run.detections()
@@ -281,7 +223,7 @@ def test_m2_050_saturating_fault(filtered: bool, tmp_path_factory: pytest.TempPa
 @pytest.mark.parametrize("case", ["nofault", "px4_nofault"])
 def test_no_detection_without_fault(case: str, filtered: bool,
                                     tmp_path_factory: pytest.TempPathFactory) -> None:
-    run = get_run(case, "hooked", filtered, tmp_path_factory)
+    run = get_run(case, filtered, tmp_path_factory)
     assert run.detections() == []
     assert [i for i in run.isolations() if i[1] != 0] == []
     assert [e for e in run.events if e["type"] == "severity" and e["level"] != "NA"] == []
@@ -289,36 +231,7 @@ def test_no_detection_without_fault(case: str, filtered: bool,
 
 def test_adapters_chosen_and_capabilities_said(tmp_path_factory: pytest.TempPathFactory) -> None:
     for case, name in (("m1_080", "ardupilot"), ("px4_m1_off", "px4")):
-        run = get_run(case, "hooked", False, tmp_path_factory)
+        run = get_run(case, False, tmp_path_factory)
         caps = [e for e in run.events if e["type"] == "capabilities"]
         assert caps and caps[0]["adapter"] == name
         assert "PARKING" in caps[0]["capabilities"] and "COMPENSATION" not in caps[0]["capabilities"]
-
-
-# -- the shipped CLI ---------------------------------------------------------------------------------
-def test_cli_ardupilot_m1_080(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """What already holds through ``python -m companion`` without the hooks."""
-    run = get_run("m1_080", "cli", True, tmp_path_factory)
-    onset = _onset_ms("m1_080")
-    assert onset is not None
-    dets = run.detections()
-    assert dets and not [d for d in dets if d[0] < onset] and dets[0][0] - onset <= 2000
-    isos = [i for i in run.isolations() if i[0] >= onset and i[1] != 0]
-    assert isos and isos[0][1] == 1
-    assert abs(run.effectiveness(1, onset + 2000, onset + 7000) - 0.64) <= 0.1
-
-
-@pytest.mark.xfail(reason=HOOKS_PENDING, strict=False)
-@pytest.mark.parametrize("case", ["nofault", "px4_nofault"])
-def test_cli_no_detection_without_fault(case: str, tmp_path_factory: pytest.TempPathFactory) -> None:
-    assert get_run(case, "cli", True, tmp_path_factory).detections() == []
-
-
-@pytest.mark.xfail(reason=HOOKS_PENDING, strict=False)
-def test_cli_px4_total_loss(tmp_path_factory: pytest.TempPathFactory) -> None:
-    run = get_run("px4_m1_off", "cli", True, tmp_path_factory)
-    onset = _onset_ms("px4_m1_off")
-    assert onset is not None
-    dets = run.detections()
-    assert dets and dets[0][0] - onset <= 500
-    assert run.effectiveness(1, onset + 500, onset + 1500) <= 0.1
