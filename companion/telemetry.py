@@ -334,6 +334,7 @@ class Telemetry:
         self._estimate_gate = _Decimator(self.options.estimate_period_ms)
         self._truth_gate = _Decimator(self.options.truth_period_ms)
         self._estimate_prefix = schema.estimate_prefix(vehicle)
+        self._truth_prefix = schema.truth_prefix(vehicle)
         if session is None:
             self._session, self._locators = open_session(self.options)
             self._owns_session = True
@@ -469,8 +470,8 @@ class Telemetry:
         if not self._truth_gate.accept(t_boot_ms):
             self.stats.decimated += 1
             return False
-        payload = schema.truth_payload(
-            self._vehicle,
+        data = schema.encode_truth(
+            self._truth_prefix,
             t_boot_ms,
             u_fault,
             rotor_omega_sq_offset,
@@ -479,7 +480,7 @@ class Telemetry:
             euler_rad,
             vel_m_s,
         )
-        return self._put(schema.TRUTH, schema.encode(payload))
+        return self._put(schema.TRUTH, data)
 
     # -- queryable -----------------------------------------------------------------------------
     def _on_query(self, query: Any) -> None:
@@ -542,8 +543,12 @@ def open_telemetry(
 
 
 # -- command line ----------------------------------------------------------------------------------
-def add_zenoh_arguments(parser: argparse.ArgumentParser, *, publisher: bool = True) -> None:
-    """Add the ``--zenoh-*`` flags to ``parser`` (the companion's and the SITL's CLIs share them)."""
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, publisher: bool = True) -> Any:
+    """Add the ``--zenoh-*`` flags to ``parser`` (the companion's and the SITL's CLIs share them).
+
+    ``publisher=False`` leaves out the period flags (a CLI adds its own, as ``sitl serve`` does
+    with ``--zenoh-truth-period-ms``). Returns the argument group, for such additions.
+    """
     g = parser.add_argument_group("zenoh telemetry")
     g.add_argument(
         "--zenoh-connect",
@@ -581,6 +586,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, publisher: bool = Tr
             help="the same for simulator truth (default %(default)s)",
         )
     g.add_argument("--no-zenoh", action="store_true", help="do not publish telemetry")
+    return g
 
 
 def options_from_args(ns: argparse.Namespace) -> ZenohOptions:

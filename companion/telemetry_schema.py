@@ -273,3 +273,36 @@ def encode_estimate(
         f'{prefix}{int(t_boot_ms)},"f_hat":[{",".join(map(_num, f_hat))}],'
         f'"rotor_f_hat":[{",".join(map(_num, rotor_f_hat))}],"residual_norm":{_num(residual_norm)}}}'
     ).encode()
+
+
+def truth_prefix(vehicle: str) -> str:
+    """The constant head of every truth payload of ``vehicle`` (for :func:`encode_truth`)."""
+    head = _ENCODER.encode(_envelope(TRUTH, check_vehicle(vehicle)))
+    return head[:-1] + ',"t_boot_ms":'
+
+
+def _arr(values: Iterable[Any]) -> str:
+    return f"[{','.join(map(_num, values))}]"
+
+
+def encode_truth(
+    prefix: str,
+    t_boot_ms: int,
+    u_fault: Iterable[Any],
+    rotor_omega_sq_offset: Iterable[Any],
+    rotor_effectiveness: Iterable[Any],
+    pos_m: Iterable[Any],
+    euler_rad: Iterable[Any],
+    vel_m_s: Iterable[Any] | None = None,
+) -> bytes:
+    """Encode a truth payload without building a dict (the SITL loop's path).
+
+    The same JSON object as ``encode(truth_payload(...))`` (a test checks it), about twice as fast.
+    """
+    vel = "null" if vel_m_s is None else _arr(vel_m_s)
+    return (
+        f'{prefix}{int(t_boot_ms)},"u_fault":{_arr(u_fault)},'
+        f'"rotor_omega_sq_offset":{_arr(rotor_omega_sq_offset)},'
+        f'"rotor_effectiveness":{_arr(rotor_effectiveness)},"pos_m":{_arr(pos_m)},'
+        f'"euler_rad":{_arr(euler_rad)},"vel_m_s":{vel}}}'
+    ).encode()

@@ -231,8 +231,12 @@ class Endpoint:
     """The autopilot: a Simulator, its modes/commands/params/telemetry, and the links."""
 
     def __init__(self, sim: Any, links: list[Link], cfg: EndpointConfig | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 on_frame: Callable[[int], None] | None = None) -> None:
         self.sim = sim
+        #: called once per control period with its frame stamp [µs sim time], after the MAVLink
+        #: frame (e.g. the zenoh truth publisher of ``sitl serve``); must be quick and never block
+        self.on_frame = on_frame
         self.links = links
         self.cfg = cfg = cfg or EndpointConfig()
         if not 1 <= cfg.sysid <= 255:
@@ -678,6 +682,8 @@ class Endpoint:
                 stamp_us = k * 1_000_000 // physics_hz
                 if stamp_us >= self._next_due_us:
                     self._send_frame(stamp_us)
+                if self.on_frame is not None:
+                    self.on_frame(stamp_us)
                 now = self.clock()
                 self._control_period(now)
                 if speedup > 0.0:

@@ -1,14 +1,22 @@
 """``python -m sitl serve``: the simulated autopilot on MAVLink 2 links.
 
 Owns: the ``serve`` subcommand's arguments, building the Simulator and the Endpoint from them,
-signal handling (SIGINT/SIGTERM stop the loop cleanly) and the exit summary.
-Must not touch: the loop, links or MAVLink semantics (:mod:`sitl.endpoint` and friends).
+signal handling (SIGINT/SIGTERM stop the loop cleanly), the exit summary, and the optional zenoh
+truth publisher (:class:`TruthPublisher`, ``sim/<name>/truth``) hooked into the endpoint loop.
+Must not touch: the loop, links or MAVLink semantics (:mod:`sitl.endpoint` and friends); the
+key space and payloads (``companion.telemetry_schema``); zenoh sessions (``companion.telemetry``).
 
 Usage::
 
     python -m sitl serve [--scenario FILE] [--vehicle PROFILE] --out CONN [--out CONN ...]
                          [--speedup X] [--sysid N] [--truth] [--duration S]
                          [--home-lat DEG --home-lon DEG --home-alt M] [--stats-json FILE]
+                         [--name NAME] [--zenoh-truth] [--zenoh-connect EP] [--zenoh-listen EP] ...
+
+Zenoh truth is off unless asked for: ``--zenoh-truth`` or any other ``--zenoh-*`` flag turns it
+on (``--no-zenoh`` wins over all of them), so a plain ``serve`` opens no zenoh session. The
+vehicle's key chunk is ``--name``, default ``v<sysid>`` — the companion's default for the same
+system id, so the monitor shows the truth and the estimates of one pair in one row.
 
 Each ``--out`` is a pymavlink connection string: ``udpout:HOST:PORT`` (send to a listener),
 ``udpin:HOST:PORT`` (listen; replies go to whoever sent), ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``.
@@ -19,12 +27,72 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError
+
+#: ``--zenoh-*`` destinations whose presence on the command line turns truth publishing on
+_ZENOH_DESTS = ("zenoh_truth", "zenoh_connect", "zenoh_listen", "zenoh_config", "zenoh_mode",
+                "zenoh_multicast_scouting", "zenoh_gossip", "zenoh_truth_period_ms")
+
+
+class TruthPublisher:
+    """The endpoint's per-frame hook that publishes the simulator's truth on ``sim/<name>/truth``.
+
+    Called once per control period with that frame's stamp [µs sim time]; publishes at most one
+    sample per ``period_ms`` of **sim** time, on the period grid (stamps that are multiples of the
+    period when the control rate divides it), and reads ``sim.truth()`` / ``sim.state`` only
+    for the samples it publishes. Values are the model frame the schema names (world NWU, body
+    FLU), not MAVLink's NED. The put is zenoh's (``CongestionControl.DROP``; never raises), so
+    this never blocks the loop. ``cost_s`` is the wall time spent in here (for the exit summary).
+    """
+
+    def __init__(self, sim: Any, telemetry: Any, period_ms: int) -> None:
+        self.sim = sim
+        self.telemetry = telemetry
+        self.period_us = max(0, int(period_ms)) * 1000
+        self._next_us = 0
+        self.calls = 0
+        self.published = 0
+        self.cost_s = 0.0
+
+    def __call__(self, stamp_us: int) -> None:
+        t0 = time.perf_counter()
+        self.calls += 1
+        if stamp_us >= self._next_us or stamp_us + self.period_us < self._next_us:
+            p = self.period_us
+            self._next_us = stamp_us - stamp_us % p + p if p else stamp_us + 1
+            sim = self.sim
+            tr = sim.truth()
+            st = sim.state
+            if self.telemetry.publish_truth(stamp_us // 1000, tr.u_offset, tr.rotor_omega_sq_offset,
+                                            tr.rotor_effectiveness, st.pos_m, st.euler_rad, st.vel_m_s):
+                self.published += 1
+        self.cost_s += time.perf_counter() - t0
+
+    def summary(self) -> dict[str, float]:
+        return {
+            "zenoh_truth_published": self.published,
+            "zenoh_truth_us_per_frame": 1e6 * self.cost_s / self.calls if self.calls else 0.0,
+            "zenoh_truth_us_per_sample": 1e6 * self.cost_s / self.published if self.published else 0.0,
+        }
+
+
+def zenoh_requested(args: argparse.Namespace) -> bool:
+    """Whether the command line asks for zenoh truth (any ``--zenoh-*`` flag, and no ``--no-zenoh``)."""
+    if getattr(args, "no_zenoh", False):
+        return False
+    return any(getattr(args, d, None) not in (None, False) for d in _ZENOH_DESTS)
+
+
+def vehicle_name(args: argparse.Namespace) -> str:
+    """The key chunk of this vehicle: ``--name`` or ``v<sysid>`` (the companion's default too)."""
+    return str(args.name) if args.name is not None else f"v{args.sysid}"
 
 
 def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -48,6 +116,18 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--home-alt", type=float, default=None, help="home altitude AMSL [m]")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--stats-json", default=None, help="write the loop statistics here at exit")
+    p.add_argument("--name", default=None, metavar="NAME",
+                   help="vehicle name in the zenoh key space sim/NAME/truth (default v<sysid>, "
+                   "as the companion's)")
+    from companion.telemetry import add_zenoh_arguments
+
+    g = add_zenoh_arguments(p, publisher=False)
+    g.add_argument("--zenoh-truth", action="store_true",
+                   help="publish sim/NAME/truth (implied by any other --zenoh-* flag; default: "
+                   "a peer on a free loopback port)")
+    g.add_argument("--zenoh-truth-period-ms", type=int, default=None, metavar="MS",
+                   help="at most one truth sample per MS of sim time; 0 = every control period "
+                   "(default 20)")
     p.set_defaults(func=main_serve)
     return p
 
@@ -90,16 +170,40 @@ def main_serve(args: argparse.Namespace) -> int:
     if not (-90.0 <= home.lat_deg <= 90.0 and -180.0 <= home.lon_deg <= 180.0):
         print("sitl serve: home latitude/longitude out of range", file=sys.stderr)
         return 2
+    truth_pub: TruthPublisher | None = None
+    tel: Any = None
+    if zenoh_requested(args):
+        from companion.telemetry import TelemetryConfigError, open_telemetry, options_from_args
+        from companion.telemetry_schema import InvalidVehicleName, key
+
+        try:
+            options = options_from_args(args)
+            name = vehicle_name(args)
+            truth_key = key(name, "truth")
+        except (TelemetryConfigError, InvalidVehicleName) as e:
+            print(f"sitl serve: {e}", file=sys.stderr)
+            return 2
+        # A zenoh problem is one warning and a null publisher: the autopilot serves on without it.
+        logging.basicConfig(level=logging.WARNING, format="sitl serve: %(message)s")
+        tel = open_telemetry(name, options)
+        if tel.enabled:
+            print(f"sitl serve: zenoh truth on {truth_key} every {options.truth_period_ms} ms sim time, "
+                  f"listening on {' '.join(tel.locators) or '(nothing)'}", flush=True)
     links: list[Link] = []
     try:
         for url in args.out:
             links.append(Link(url, args.sysid, args.compid))
-        ep = Endpoint(Simulator(sc), links, EndpointConfig(sysid=args.sysid, compid=args.compid,
-                                                            speedup=args.speedup, truth=args.truth,
-                                                            home=home))
+        sim = Simulator(sc)
+        if tel is not None and tel.enabled:
+            truth_pub = TruthPublisher(sim, tel, options.truth_period_ms)
+        ep = Endpoint(sim, links, EndpointConfig(sysid=args.sysid, compid=args.compid,
+                                                 speedup=args.speedup, truth=args.truth, home=home),
+                      on_frame=truth_pub)
     except EndpointError as e:
         for link in links:
             link.conn.close()
+        if tel is not None:
+            tel.close()
         print(f"sitl serve: {e}", file=sys.stderr)
         return 2
 
@@ -114,7 +218,11 @@ def main_serve(args: argparse.Namespace) -> int:
         stats = ep.run(args.duration)
     finally:
         ep.close()
+        if tel is not None:
+            tel.close()
     summary = stats.summary()
+    if truth_pub is not None:
+        summary.update(truth_pub.summary())
     summary["errors_comm"] = ep.health().errors_comm
     summary["commands_executed"] = ep.commands.stats.executed
     summary["commands_duplicate"] = ep.commands.stats.duplicates

@@ -44,6 +44,65 @@ def test_fast_estimate_encoding_matches_the_generic_one() -> None:
     assert decoded["schema"] == schema.SCHEMA_VERSION
 
 
+def test_fast_truth_encoding_matches_the_generic_one() -> None:
+    args = (1234, [0.5, float("nan"), 0, -1e-9], [100.0, 0.0], [0.9, 1.0], [1, 2, 3], [0.1, 0.2, 0.3])
+    for vel in (None, [0.0, -1.5, float("inf")]):
+        fast = schema.encode_truth(schema.truth_prefix('s"1'), *args, vel)
+        slow = schema.encode(schema.truth_payload('s"1', *args, vel))
+        assert json.loads(fast) == json.loads(slow)
+        assert schema.decode(fast, schema.TRUTH)["vehicle"] == 's"1'
+
+
+def test_sitl_truth_publisher_decimates_on_sim_time_in_the_model_frame() -> None:
+    from sitl.scenario import load_scenario
+    from sitl.serve import TruthPublisher
+    from sitl.sim import Simulator
+
+    calls: list[tuple[Any, ...]] = []
+
+    class Recorder:
+        def publish_truth(self, *a: Any) -> bool:
+            calls.append(a)
+            return True
+
+    sim = Simulator(load_scenario("scenario1_f1"))
+    pub = TruthPublisher(sim, Recorder(), period_ms=20)
+    every = sim.scenario.rates.physics_hz // sim.scenario.rates.control_hz
+    for _ in range(1000):  # 1 s of sim time, as the endpoint loop calls it: once per control tick
+        k = sim.tick
+        sim.step()
+        if k % every == 0:
+            pub(k * 1_000_000 // sim.scenario.rates.physics_hz)
+    assert [c[0] for c in calls] == list(range(0, 1000, 20))  # 50 Hz of sim time, on the grid
+    assert pub.calls == 500 and pub.published == 50
+    t_ms, u, rotor_off, eff, pos, euler, vel = calls[-1]
+    assert pos == sim.state.pos_m and abs(pos[2] - 10.0) < 0.1  # NWU: z up, hovering at 10 m
+    assert len(u) == 4 and len(rotor_off) == len(eff) == sim.n_rotors and len(euler) == len(vel) == 3
+    assert pub.summary()["zenoh_truth_published"] == 50
+
+
+def test_sitl_serve_opens_zenoh_only_when_asked() -> None:
+    import argparse
+
+    from sitl.serve import add_serve_parser, vehicle_name, zenoh_requested
+
+    p = argparse.ArgumentParser()
+    add_serve_parser(p.add_subparsers())
+
+    def ns(*extra: str) -> argparse.Namespace:
+        return p.parse_args(["serve", "--out", "udpout:127.0.0.1:1", *extra])
+
+    assert not zenoh_requested(ns())
+    assert not zenoh_requested(ns("--truth"))  # the MAVLink FTC_SIM_TRUTH stream, not zenoh
+    assert zenoh_requested(ns("--zenoh-truth"))
+    assert zenoh_requested(ns("--zenoh-connect", "tcp/127.0.0.1:7447"))
+    assert zenoh_requested(ns("--zenoh-truth-period-ms", "10"))
+    assert not zenoh_requested(ns("--zenoh-truth", "--no-zenoh"))
+    assert vehicle_name(ns("--sysid", "7")) == "v7" and vehicle_name(ns("--name", "alpha")) == "alpha"
+    assert options_from_args(ns("--zenoh-truth")).truth_period_ms == 20
+    assert options_from_args(ns("--zenoh-truth-period-ms", "0")).truth_period_ms == 0
+
+
 def test_keys_and_vehicle_names() -> None:
     assert schema.key("v1", schema.ESTIMATE) == "mavftc/v1/estimate"
     assert schema.key("v1", schema.TRUTH) == "sim/v1/truth"
