@@ -47,17 +47,19 @@ class SweepError(ValueError):
 
 @dataclass(frozen=True)
 class FaultType:
-    """A thrust-channel fault shape; ``sign`` −1 is a loss of thrust."""
+    """A fault shape on the thrust channel (U_T) or on one rotor's thrust (``rotor`` > 0, the
+    extension); the magnitude is in N either way; ``sign`` −1 is a loss of thrust."""
 
     name: str
     waveform: str
     frequency_hz: float = 0.0
     sign: float = 1.0
+    rotor: int = 0
 
     def fault(self, magnitude_n: float, start_s: float, end_s: float | None) -> Fault:
-        return Fault(target="thrust", kind="offset", waveform=self.waveform,  # type: ignore[arg-type]
-                     amplitude=self.sign * magnitude_n, frequency_hz=self.frequency_hz,
-                     start_s=start_s, end_s=end_s, relative_time=True)
+        return Fault(target="rotor" if self.rotor else "thrust", kind="offset", rotor=self.rotor,
+                     waveform=self.waveform, amplitude=self.sign * magnitude_n,  # type: ignore[arg-type]
+                     frequency_hz=self.frequency_hz, start_s=start_s, end_s=end_s, relative_time=True)
 
 
 FAULT_TYPES: dict[str, FaultType] = {
@@ -65,7 +67,11 @@ FAULT_TYPES: dict[str, FaultType] = {
     "const_gain": FaultType("const_gain", "constant", sign=1.0),
     "sine_0.2hz": FaultType("sine_0.2hz", "sine", 0.2),   # paper eq. 44: 1/5 Hz
     "sine_0.02hz": FaultType("sine_0.02hz", "sine", 0.02),  # paper eq. 45: 1/50 Hz
+    # extension: one rotor's thrust (it also rolls/pitches the vehicle by the arm length)
+    "rotor1_loss": FaultType("rotor1_loss", "constant", sign=-1.0, rotor=1),
+    "rotor1_sine_0.2hz": FaultType("rotor1_sine_0.2hz", "sine", 0.2, rotor=1),
 }
+THRUST_TYPES = tuple(n for n, f in FAULT_TYPES.items() if f.rotor == 0)
 
 
 def ato_matrices(profile: VehicleProfile, cfg: ObserverConfig, dt_s: float) -> AtoMatrices:
@@ -148,6 +154,7 @@ def criterion_text(err_limit_m: float, duration_s: float) -> str:
 def markdown_table(bounds: dict[tuple[str, str], float], plan: SweepPlan, cap_n: float,
                    wall_s: float, n_flights: int) -> str:
     names = [ft.name for ft in plan.fault_types]
+    thrust = [ft.name for ft in plan.fault_types if ft.rotor == 0] or names
     lines = [
         "# Tolerance bounds on the thrust channel (Table 1)",
         "",
@@ -159,13 +166,14 @@ def markdown_table(bounds: dict[tuple[str, str], float], plan: SweepPlan, cap_n:
         "",
         f"Physical limit of a sustained thrust fault: min(m g, T_max − m g) = {cap_n:.2f} N.",
         "",
-        "| level (controller) | paper Table 1 | " + " | ".join(names) + " | min (used) |",
+        "| level (controller) | paper Table 1 | " + " | ".join(names) + " | min over U_T faults (used) |",
         "|---|---|" + "---|" * len(names) + "---|",
     ]
     for ctl in plan.controllers:
         vals = [bounds[(n, ctl)] for n in names]
+        used = min(bounds[(n, ctl)] for n in thrust)
         lines.append(f"| {LEVEL_OF[ctl]} ({ctl}) | ±{PAPER_TABLE1_N[ctl]:g} N | "
-                     + " | ".join(f"{v:g} N" for v in vals) + f" | {min(vals):g} N |")
+                     + " | ".join(f"{v:g} N" for v in vals) + f" | {used:g} N |")
     lines += ["", f"{n_flights} flights, sweep wall time {wall_s:.1f} s.", ""]
     return "\n".join(lines)
 
@@ -173,7 +181,11 @@ def markdown_table(bounds: dict[tuple[str, str], float], plan: SweepPlan, cap_n:
 def bounds_toml(bounds: dict[tuple[str, str], float], plan: SweepPlan, cap_n: float, wall_s: float) -> str:
     """A bounds file for :func:`companion.bounds.load_bounds` (thrust from the sweep, the rest default)."""
     names = [ft.name for ft in plan.fault_types]
-    lv = {ctl: min(bounds[(n, ctl)] for n in names) for ctl in plan.controllers}
+    thrust = [ft.name for ft in plan.fault_types if ft.rotor == 0]
+    rotor = [ft.name for ft in plan.fault_types if ft.rotor != 0]
+    if not thrust:
+        raise SweepError("the bounds file needs at least one thrust-channel fault type")
+    lv = {ctl: min(bounds[(n, ctl)] for n in thrust) for ctl in plan.controllers}
     na = lv.get("normal", 0.0)
     pf = max(na, lv.get("pftc", na))
     af = max(pf, lv.get("aftc", pf))
@@ -183,6 +195,19 @@ def bounds_toml(bounds: dict[tuple[str, str], float], plan: SweepPlan, cap_n: fl
     na = na if na > 0.0 else 0.5 * step
     pf = max(pf, na)
     af = max(af, pf)
+    rotor_line = ""
+    if rotor:
+        # rotor bounds go into the file as fractions of the hover ω² (the loader's unit):
+        # a thrust offset A on one rotor is A / (b ω²_hover) = A / (m g / n) of hover
+        per_rotor_n = plan.base.vehicle.weight_n / plan.base.vehicle.n_rotors
+        rv = {ctl: min(bounds[(n, ctl)] for n in rotor) for ctl in plan.controllers}
+        r_na = rv.get("normal", 0.0) or 0.5 * step
+        r_pf = max(r_na, rv.get("pftc", r_na))
+        r_af = max(r_pf, rv.get("aftc", r_pf))
+        fr = [v / per_rotor_n for v in (r_na, r_pf, r_af)]
+        rotor_line = (f"# rotor bounds {r_na:g} / {r_pf:g} / {r_af:g} N on one rotor, as fractions of hover:"
+                      "\n"
+                      f"rotor_frac_hover = {{ na = {fr[0]:.4g}, pfta = {fr[1]:.4g}, afta = {fr[2]:.4g} }}\n")
     per_type = "\n".join(
         f"#   {n}: " + ", ".join(f"{LEVEL_OF[c]} {bounds[(n, c)]:g} N" for c in plan.controllers)
         for n in names)
@@ -190,19 +215,20 @@ def bounds_toml(bounds: dict[tuple[str, str], float], plan: SweepPlan, cap_n: fl
 # paper's.
 #
 # Criterion: {criterion_text(plan.err_limit_m, plan.base.duration_s)}.
-# Grid: faults {', '.join(names)} on U_T from {plan.fault_start_s:g} s to the end of the §5.2 rectangle;
+# Grid: faults {', '.join(names)} from {plan.fault_start_s:g} s to the end of the §5.2 rectangle;
 # magnitudes {_fmt(plan.magnitudes_n)} N; seeds {', '.join(str(s) for s in plan.seeds)}.
 # Bounds per fault type:
 {per_type}
-# The thrust bounds below are the minimum over the fault types (the worst shape sets the level),
+# The thrust bounds below are the minimum over the U_T fault types (the worst shape sets the level),
 # made monotone (na <= pfta <= afta). The loader caps them at min(m g, T_max - m g) = {cap_n:.2f} N.
-# Sweep wall time {wall_s:.1f} s. Torque and rotor bounds are the loader's defaults (as pelican.toml).
+# Sweep wall time {wall_s:.1f} s. Torque bounds{"" if rotor else " and rotor bounds"} are the loader's
+# defaults (as pelican.toml).
 profile = "{plan.base.vehicle.name}"
 description = "Thrust bounds measured by tools.sweep (criterion in the header)"
 
 [severity]
 thrust_n = {{ na = {na:g}, pfta = {pf:g}, afta = {af:g} }}
-"""
+{rotor_line}"""
 
 
 Rows = list[dict[str, object]]
@@ -235,7 +261,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--scenario", default="rectangle_fault_free", help="base scenario (the §5.2 rectangle)")
     ap.add_argument("--magnitudes", type=float, nargs="+",
                     default=[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 9.5, 10.0, 11.0, 12.0])
-    ap.add_argument("--faults", nargs="+", default=list(FAULT_TYPES), choices=list(FAULT_TYPES))
+    ap.add_argument("--faults", nargs="+", default=list(THRUST_TYPES), choices=list(FAULT_TYPES),
+                    help="fault types (default: the U_T ones; rotor1_* are the per-rotor extension)")
     ap.add_argument("--controllers", nargs="+", default=["normal", "pftc", "aftc"],
                     choices=["normal", "pftc", "aftc"])
     ap.add_argument("--seeds", type=int, default=2, help="noise seeds per grid point")
