@@ -49,7 +49,8 @@ class TruthPublisher:
     period when the control rate divides it), and reads ``sim.truth()`` / ``sim.state`` only
     for the samples it publishes. Values are the model frame the schema names (world NWU, body
     FLU), not MAVLink's NED. The put is zenoh's (``CongestionControl.DROP``; never raises), so
-    this never blocks the loop. ``cost_s`` is the wall time spent in here (for the exit summary).
+    this never blocks the loop. ``cost_s`` / ``cpu_s`` are the wall / loop-thread CPU time spent
+    in here (for the exit summary).
     """
 
     def __init__(self, sim: Any, telemetry: Any, period_ms: int) -> None:
@@ -60,9 +61,11 @@ class TruthPublisher:
         self.calls = 0
         self.published = 0
         self.cost_s = 0.0
+        self.cpu_s = 0.0
 
     def __call__(self, stamp_us: int) -> None:
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         self.calls += 1
         if stamp_us >= self._next_us or stamp_us + self.period_us < self._next_us:
             p = self.period_us
@@ -73,13 +76,17 @@ class TruthPublisher:
             if self.telemetry.publish_truth(stamp_us // 1000, tr.u_offset, tr.rotor_omega_sq_offset,
                                             tr.rotor_effectiveness, st.pos_m, st.euler_rad, st.vel_m_s):
                 self.published += 1
+        self.cpu_s += time.thread_time() - c0
         self.cost_s += time.perf_counter() - t0
 
     def summary(self) -> dict[str, float]:
+        """Published count; wall and loop-thread CPU time per control period and per sample [µs]."""
+        calls, n = max(self.calls, 1), max(self.published, 1)
         return {
             "zenoh_truth_published": self.published,
-            "zenoh_truth_us_per_frame": 1e6 * self.cost_s / self.calls if self.calls else 0.0,
-            "zenoh_truth_us_per_sample": 1e6 * self.cost_s / self.published if self.published else 0.0,
+            "zenoh_truth_us_per_frame": 1e6 * self.cost_s / calls,
+            "zenoh_truth_us_per_sample": 1e6 * self.cost_s / n,
+            "zenoh_truth_cpu_us_per_sample": 1e6 * self.cpu_s / n,
         }
 
 

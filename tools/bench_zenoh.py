@@ -1,6 +1,6 @@
 """``python -m tools.bench_zenoh``: what the telemetry plane costs the FTC loop, and its latency.
 
-Owns: two measurements, printed as a small table (``--json`` for a machine-readable line):
+Owns: three measurements, printed as a small table (``--json`` for a machine-readable line):
 1. publish cost per sample of :meth:`companion.telemetry.Telemetry.publish_estimate` (JSON
    encoding + zenoh put with DROP congestion control), with a subscriber matched so that the
    sample really goes out; also the amortized cost with the default decimation (estimates at
@@ -8,6 +8,8 @@ Owns: two measurements, printed as a small table (``--json`` for a machine-reada
 2. latency from put to subscriber callback through a router (``tools.router`` started as a
    subprocess on a free loopback port; publisher and subscriber are clients in this process,
    so one clock stamps both ends): median and p99 over ``--latency-samples`` at ``--rate-hz``.
+3. the SITL's truth hook (:class:`sitl.serve.TruthPublisher`) in a stepping Simulator: cost per
+   published truth sample and amortized per control period.
 Must not touch: vehicles, fixed ports, anything outside the sessions it opens (the router
 subprocess it starts is always stopped).
 """
@@ -77,6 +79,58 @@ def bench_publish(n_samples: int, sample_hz: float) -> dict[str, float]:
             "decimated_published": float(published_dec),
             "calls": float(n_samples),
             "received": float(received[0]),
+        }
+    finally:
+        sub.undeclare()
+        sub_session.close()
+        tel.close()
+
+
+def bench_truth(sim_s: float) -> dict[str, float]:
+    """The SITL's truth hook (``sitl.serve.TruthPublisher``) inside a stepping Simulator.
+
+    Steps ``scenario1_f1`` for ``sim_s`` of sim time, calling the hook once per control period
+    as the endpoint loop does (default 20 ms period → 50 Hz published), with a subscriber
+    matched. Per published sample: wall median/p99 (caches cold from the physics in between,
+    as in the loop) and loop-thread CPU; amortized per control period.
+    """
+    from sitl.scenario import load_scenario
+    from sitl.serve import TruthPublisher
+    from sitl.sim import Simulator
+
+    sim = Simulator(load_scenario("scenario1_f1"))
+    tel = Telemetry("bench", ZenohOptions())
+    sub_session, _ = open_session(ZenohOptions(connect=tel.locators))
+    received = [0]
+
+    def on_sample(_s: Any) -> None:
+        received[0] += 1
+
+    sub = sub_session.declare_subscriber("sim/bench/truth", on_sample)
+    hook = TruthPublisher(sim, tel, tel.options.truth_period_ms)
+    rates = sim.scenario.rates
+    every = rates.physics_hz // rates.control_hz
+    per_sample_us: list[float] = []
+    try:
+        time.sleep(0.3)
+        for _ in range(int(sim_s * rates.physics_hz)):
+            k = sim.tick
+            sim.step()
+            if k % every == 0:
+                n0, t0 = hook.published, time.perf_counter()
+                hook(k * 1_000_000 // rates.physics_hz)
+                if hook.published != n0:
+                    per_sample_us.append(1e6 * (time.perf_counter() - t0))
+        time.sleep(0.3)
+        s = hook.summary()
+        return {
+            "truth_us_median": statistics.median(per_sample_us),
+            "truth_us_p99": _percentile(per_sample_us, 0.99),
+            "truth_cpu_us_per_sample": s["zenoh_truth_cpu_us_per_sample"],
+            # CPU, not wall: on a shared machine the wall mean is dominated by preemption
+            "truth_cpu_us_per_control_period": 1e6 * hook.cpu_s / max(hook.calls, 1),
+            "truth_published": float(hook.published),
+            "truth_received": float(received[0]),
         }
     finally:
         sub.undeclare()
@@ -162,8 +216,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--rate-hz", type=float, default=200.0, help="rate of the latency samples (default 200)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--truth-sim-s", type=float, default=20.0,
+                   help="sim seconds of the SITL truth-hook measurement (default 20)")
     ns = p.parse_args(argv)
     results = bench_publish(ns.samples, ns.sample_hz)
+    results.update(bench_truth(ns.truth_sim_s))
     router, endpoint = start_router()
     try:
         results.update(bench_latency(ns.latency_samples, ns.rate_hz, endpoint))
@@ -180,6 +237,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"publish_estimate at {ns.sample_hz:g} Hz, 50 Hz published: "
         f"{results['decimated_us_per_call']:.2f} µs per call "
         f"amortized ({int(results['decimated_published'])} of {int(results['calls'])} published)"
+    )
+    print(
+        f"SITL truth hook (sim.truth + state + encode + put), 50 Hz of sim time: median "
+        f"{results['truth_us_median']:.1f} µs, p99 {results['truth_us_p99']:.1f} µs per sample "
+        f"(loop-thread CPU {results['truth_cpu_us_per_sample']:.1f} µs); "
+        f"{results['truth_cpu_us_per_control_period']:.2f} µs CPU per control period amortized "
+        f"({int(results['truth_received'])}/{int(results['truth_published'])} received)"
     )
     print(
         f"latency through tools.router at {ns.rate_hz:g} Hz: median {results['latency_us_median']:.0f} µs, "
