@@ -16,7 +16,7 @@ Why a JIT (numba) and vehicle-major loops: a vectorized numpy step over a batch 
 array operation and needs ~300 of them per tick, which gives ~4 flights/s at a batch of 1,000;
 compiled scalar code keeps each vehicle's state in registers and runs a 300 s flight in about
 0.1 s per core. Vehicles run in parallel (``prange``), each one through a whole time chunk.
-Without numba the same kernel runs as plain Python (correct, ~minutes per flight): fine for
+Without numba the same kernel runs as plain Python (correct, ~40 s per 300 s flight): fine for
 tests of short flights, not for sweeps.
 
 AFTC here is the normal controller plus ``u_offset = -f̂`` from the adaptive Thau observer
@@ -1090,7 +1090,7 @@ def run_batch(
     draws = _draw_counts(base, bounds) if IP[I_SENSOR] else [0] * len(bounds)
     if not JIT_ACTIVE and nb * n_ticks > 100_000:
         warnings.warn(f"no JIT (numba missing or NUMBA_DISABLE_JIT): {nb} flights of {dur:g} s in plain "
-                      "Python take about a minute per flight-minute", stacklevel=2)
+                      "Python take ~40 s per 300 s flight", stacklevel=2)
     for (t0, t1), nd in zip(bounds, draws, strict=True):
         if IP[I_SENSOR]:
             NOISE = np.stack([g.standard_normal(nd * 12).reshape(nd, 12) for g in sensor_rngs])
