@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import os
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -13,25 +12,18 @@ from pathlib import Path
 import pytest
 
 from tests.integration.sitl_harness import REPO, C, Client, sitl_process, stop_process
+from tools.pair import free_udp_port
 
 pytestmark = pytest.mark.integration
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 
 
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = int(s.getsockname()[1])
-    s.close()
-    return port
-
-
 @pytest.mark.skipif(not MAVPROXY.exists() and shutil.which("mavproxy.py") is None,
                     reason="MAVProxy not installed")
 def test_mavproxy_relays_telemetry_and_commands(tmp_path: Path) -> None:
     client = Client()
-    p_master = _free_udp_port()
+    p_master = free_udp_port()
     exe = str(MAVPROXY) if MAVPROXY.exists() else str(shutil.which("mavproxy.py"))
     proxy = None
     try:

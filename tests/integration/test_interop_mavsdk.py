@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -11,18 +10,11 @@ from typing import Any
 import pytest
 
 from tests.integration.sitl_harness import C, Client, sitl_process
+from tools.pair import free_udp_port
 
 pytestmark = pytest.mark.integration
 
 mavsdk = pytest.importorskip("mavsdk")
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = int(s.getsockname()[1])
-    s.close()
-    return port
 
 
 def _until(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
@@ -42,7 +34,7 @@ def test_mavsdk_companion_flies_and_injects_failure() -> None:
     from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import Telemetry
 
-    port = _free_udp_port()
+    port = free_udp_port()
     truth = Client()
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
     plugins: list[Any] = []
