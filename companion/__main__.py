@@ -54,6 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-rate", type=float, default=5.0, metavar="HZ", help="FTC_STATUS rate (default 5)")
     p.add_argument("--stream-rate", type=float, default=100.0, metavar="HZ",
                    help="telemetry rate to request when a stream arrives slower (default 100)")
+    p.add_argument("--calibrate-thrust", action="store_true",
+                   help="calibrate the thrust scale from the first steady hover (observers frozen from "
+                        "lift-off until then; see docs/real_autopilots.md). Default off")
+    p.add_argument("--calibration-timeout", type=float, default=30.0, metavar="S",
+                   help="with --calibrate-thrust: give up (profile scale) after S s of flight (default 30)")
     p.add_argument("--name", metavar="NAME",
                    help="vehicle name in the zenoh key space mavftc/NAME/... (default v<sysid>)")
     add_zenoh_arguments(p)
@@ -87,6 +92,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Vehic
         parser.error(f"--status-rate {args.status_rate}: must be >= 0")
     if not args.stream_rate > 0:
         parser.error(f"--stream-rate {args.stream_rate}: must be > 0")
+    if not args.calibration_timeout > 0:
+        parser.error(f"--calibration-timeout {args.calibration_timeout}: must be > 0")
     for name in ("events", "trace", "tlog"):
         _check_output(parser, f"--{name}", getattr(args, name))
     master = args.master
@@ -113,7 +120,9 @@ def main(argv: list[str] | None = None) -> int:
     cfg = AppConfig(master=args.master, vehicle=args.vehicle, bounds=args.bounds, events=args.events,
                     trace=args.trace, tlog=args.tlog, dry_run=args.dry_run, sysid=args.sysid,
                     adapter=args.adapter, status_rate_hz=args.status_rate, duration_s=args.duration,
-                    stream_rate_hz=args.stream_rate, zenoh=args.zenoh, name=args.name)
+                    stream_rate_hz=args.stream_rate, zenoh=args.zenoh, name=args.name,
+                    calibrate_thrust=args.calibrate_thrust,
+                    calibration_timeout_s=args.calibration_timeout)
     try:
         app = Companion(cfg, profile)
     except LinkError as exc:

@@ -32,7 +32,16 @@ from companion.adapters.base import (
 )
 from companion.adapters.px4 import Px4Adapter
 from companion.adapters.sitl import SitlAdapter
+from companion.autopilot_params import (
+    ARDUPILOT_MOTOR_PARAMS,
+    PX4_MOTOR_PARAMS,
+    MotorModel,
+    ParamCollector,
+    ParamMismatch,
+    motor_model,
+)
 from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
+from companion.calibration import HoverCalibrationConfig, ThrustCalibration, ThrustScaleCalibrator
 from companion.config import ConfigError
 from companion.dialect import mavftc
 from companion.link import Link, LinkConfig, LinkEvent, LinkState
@@ -47,6 +56,13 @@ from companion.vehicle import VehicleProfile
 #: What the companion can do without an autopilot that takes commands (or in a replay).
 MONITOR_CAPABILITIES = (mavftc.MAVFTC_CAPABILITY_DETECTION | mavftc.MAVFTC_CAPABILITY_ESTIMATION
                         | mavftc.MAVFTC_CAPABILITY_ISOLATION)
+
+#: While calibrating (observers frozen), motion beyond these ends the calibration at once.
+CALIBRATION_ABORT_TILT_RAD = 0.5
+CALIBRATION_ABORT_RATE_RAD_S = 1.5
+
+#: Live links: the motor parameters still missing this long after start are asked for once more.
+PARAM_RETRY_S = 5.0
 
 SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING")
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
@@ -108,6 +124,13 @@ class AppConfig:
     #: Zenoh telemetry (``companion.telemetry``); None: none. ``name`` is the vehicle's key chunk.
     zenoh: ZenohOptions | None = None
     name: str = "v1"
+    #: Thrust-scale calibration from the first steady hover (companion.calibration): observers
+    #: frozen from lift-off until it is accepted or ``calibration_timeout_s`` of flight pass.
+    #: Off by default (see docs/real_autopilots.md "Thrust scale").
+    calibrate_thrust: bool = False
+    calibration_timeout_s: float = 30.0
+    #: Hover segment length judged by the calibration (it closes the segment at this length).
+    calibration_segment_s: float = 5.0
 
 
 #: Without a bounds file for the profile: the paper's Table 1 on thrust (±3 / ±6 / ±10 N),
@@ -171,6 +194,16 @@ class Companion:
             self.outputs.on_event = self.telemetry.publish_event
         self.adapter: Adapter | None = None
         self._notes_seen = 0
+        # Hook 5: the autopilot's own motor model from its PARAM_VALUEs (live or in a tlog).
+        self._params: ParamCollector | None = None
+        self._params_autopilot = ""
+        self._motor_model: MotorModel | None = None
+        self._param_retry_at_s: float | None = None
+        self._motor_model_unreported = False
+        # Thrust-scale calibration (None: off, or finished)
+        self._calibrator: ThrustScaleCalibrator | None = None
+        self._cal_air_since_s: float | None = None
+        self.thrust_calibration: ThrustCalibration | None = None
         self._stop = False
         self._last_estimate: Estimate | None = None
         self._severity = 0
@@ -225,6 +258,7 @@ class Companion:
             else:
                 self.process(s)
         self._drain_commands()
+        self._retry_params()
         self._maybe_status()
         self.outputs.tick(self.link.now_s)
 
@@ -245,7 +279,9 @@ class Companion:
     def process(self, s: Sample) -> None:
         """One sample through observers → classifier → supervisor → adapter (and the trace)."""
         self.samples += 1
-        res = self.core.step(s)
+        if self._motor_model_unreported:
+            self._report_motor_model()
+        res = self.core.step(s, freeze=self._calibrator is not None and self._calibrating(s))
         self._last_estimate = res.estimate
         sev = res.severity
         est = res.estimate
@@ -261,6 +297,124 @@ class Companion:
             adapter.stream(s.t_boot_ms, self.link.now_s)
         if self.outputs.trace is not None:
             self.outputs.trace.write(self._trace_row(s, res.estimate))
+
+    # -- thrust-scale calibration ------------------------------------------------------------
+    def _start_calibration(self) -> None:
+        cfg = HoverCalibrationConfig(min_segment_s=min(3.0, self.cfg.calibration_segment_s),
+                                     max_segment_s=self.cfg.calibration_segment_s)
+        self._calibrator = ThrustScaleCalibrator(self.profile, cfg)
+        self.outputs.event(self.link.t_boot_ms, "calibration", state="started", scale=1.0, segment_s=0.0,
+                           residual_std=None, accepted=False, timeout_s=self.cfg.calibration_timeout_s)
+
+    def _calibrating(self, s: Sample) -> bool:
+        """True while the observers must stay frozen: airborne and no accepted calibration yet.
+
+        Nothing is detected while frozen, so no fault can be absorbed by a detection racing the
+        calibration; the calibrator itself refuses unsteady or asymmetric hovers (a rotor the
+        autopilot is compensating), and gives up after ``calibration_timeout_s`` of flight.
+        """
+        cal = self._calibrator
+        assert cal is not None
+        if s.on_ground or s.armed is False:
+            return True  # the observers are frozen on the ground anyway
+        if self._cal_air_since_s is None:
+            self._cal_air_since_s = s.t_s
+        r = cal.update(s)
+        if r is not None:
+            state = "accepted" if r.accepted else "rejected"
+            self.outputs.event(s.t_boot_ms, "calibration", state=state, **r.as_event())
+            if r.accepted:
+                self._finish_calibration(s, r)
+                return False
+        tilt = max(abs(s.euler_rad[0]), abs(s.euler_rad[1]))
+        rate = max(abs(w) for w in s.rates_rad_s)
+        if tilt > CALIBRATION_ABORT_TILT_RAD or rate > CALIBRATION_ABORT_RATE_RAD_S:
+            # Violent motion is no calibration matter: un-freeze at once (PX4 m1_off flips
+            # before any steady hover) so the observers see the fault.
+            self._finish_calibration(s, None, f"tilt {math.degrees(tilt):.0f} deg / rate {rate:.2f} rad/s "
+                                              "before a steady hover: given up, profile scale used")
+            return False
+        if s.t_s - self._cal_air_since_s > self.cfg.calibration_timeout_s:
+            self._finish_calibration(s, None, f"no steady hover within {self.cfg.calibration_timeout_s:g} s "
+                                              "of flight: the profile's thrust scale is used")
+            return False
+        return True
+
+    def _finish_calibration(self, s: Sample, r: ThrustCalibration | None, why: str = "") -> None:
+        self._calibrator = None
+        self.thrust_calibration = r
+        if r is None:
+            self.outputs.event(s.t_boot_ms, "calibration", state="gave_up", scale=1.0, segment_s=0.0,
+                               residual_std=None, accepted=False, reason=why)
+            return
+        self.link.set_thrust_scale(r.scale)
+        self.outputs.event(s.t_boot_ms, "calibration", state="applied", scale=round(r.scale, 5),
+                           segment_s=round(r.segment_s, 3), residual_std=round(r.residual_std, 6),
+                           accepted=True)
+
+    # -- the autopilot's motor model (PARAM_VALUE) -------------------------------------------
+    def _start_params(self, autopilot: AutopilotIdentity) -> None:
+        if autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            self._params_autopilot, names = "ardupilot", ARDUPILOT_MOTOR_PARAMS
+        elif autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4:
+            self._params_autopilot, names = "px4", PX4_MOTOR_PARAMS
+        else:
+            return  # the project's SITL: its PWM map is the profile's by construction
+        # PX4 encodes integer parameters bytewise; ArduPilot casts them to float.
+        self._params = ParamCollector(names, bytewise=self._params_autopilot == "px4")
+        if self.link.can_send:
+            self._param_retry_at_s = self.link.now_s + PARAM_RETRY_S
+
+    def _on_param_value(self, msg: Any) -> None:
+        params = self._params
+        if params is None:
+            return
+        pid = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode(errors="replace")
+        old = params.values.get(pid.rstrip("\0"))
+        if not params.feed(pid, float(msg.param_value), int(msg.param_type)) \
+                or params.values.get(pid.rstrip("\0")) == old:
+            return
+        t = self.link.t_boot_ms
+        try:
+            model = motor_model(self._params_autopilot, params.values, self.profile)
+        except ParamMismatch as exc:
+            self.outputs.event(t, "motor_model", autopilot=self._params_autopilot, sources={},
+                               error=str(exc), params=dict(params.values))
+            self._statustext(t, mavftc.MAV_SEVERITY_CRITICAL, f"FTC: profile mismatch: {exc}"[:50])
+            return
+        prev = self._motor_model
+        if prev is not None and prev.pwm == model.pwm and prev.sources == model.sources \
+                and prev.frame == model.frame:
+            return
+        self._motor_model = model
+        self.link.set_pwm_map(model.pwm)
+        # One event once the set is complete; a partial set is reported when a sample first uses it.
+        self._motor_model_unreported = True
+        if not params.missing(params.names_in_order):
+            self._report_motor_model()
+
+    def _report_motor_model(self) -> None:
+        self._motor_model_unreported = False
+        model, params = self._motor_model, self._params
+        if model is None or params is None:
+            return
+        ev = model.as_event()
+        for k in ("min_us", "max_us", "spin_min", "spin_max", "thrust_expo"):
+            ev[k] = round(float(ev[k]), 6)  # type: ignore[arg-type]
+        self.outputs.event(self.link.t_boot_ms, "motor_model", autopilot=self._params_autopilot, **ev,
+                           params={k: round(v, 6) for k, v in params.values.items()},
+                           missing=params.missing(params.names_in_order))
+
+    def _retry_params(self) -> None:
+        """Live: ask once more for the motor parameters still missing a few seconds after start."""
+        at = self._param_retry_at_s
+        if at is None or self.link.now_s < at or self._params is None:
+            return
+        self._param_retry_at_s = None
+        missing = self._params.missing(self._params.names_in_order)
+        request = getattr(self.adapter, "request_params", None)
+        if missing and request is not None:
+            request(missing)
 
     def _apply(self, d: Decision, t: int) -> None:
         for ev in d.events:
@@ -307,6 +461,9 @@ class Companion:
                 self.core.link_restored()
             if state in ("connected", "reconnected") and self.adapter is None and self.link.autopilot:
                 self.adapter = choose_adapter(self.cfg.adapter, self.link.autopilot, self.link)
+                self._start_params(self.link.autopilot)
+                if self.cfg.calibrate_thrust:
+                    self._start_calibration()
                 if getattr(self.adapter, "streams_hz", None):
                     self.link.request_streams = False  # the adapter asks for its own rates
                 caps = self.adapter.capabilities
@@ -320,6 +477,9 @@ class Companion:
             self.outputs.event(ev.t_boot_ms, ev.kind, **ev.detail)
 
     def _on_message(self, msg: Any) -> None:
+        if msg.get_type() == "PARAM_VALUE":
+            self._on_param_value(msg)
+            return
         if msg.get_type() == "STATUSTEXT" and self.link.autopilot is not None \
                 and msg.get_srcSystem() == self.link.autopilot.system_id:
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")

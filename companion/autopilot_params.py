@@ -74,7 +74,8 @@ class ParamCollector:
     """Keeps the motor-model parameters seen in PARAM_VALUE messages (the newest value wins)."""
 
     def __init__(self, names: Iterable[str] = MOTOR_PARAMS, *, bytewise: bool = False) -> None:
-        self.names = frozenset(names)
+        self.names_in_order = tuple(names)
+        self.names = frozenset(self.names_in_order)
         #: PX4 sends integer parameters bytewise (the int's bytes in the float field,
         #: MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); ArduPilot casts them (C cast).
         self.bytewise = bytewise

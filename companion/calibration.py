@@ -39,6 +39,10 @@ class HoverCalibrationConfig:
     max_vertical_speed_m_s: float = 0.2
     max_rate_rad_s: float = 0.25
     max_tilt_rad: float = 0.2
+    #: (max − min) / mean of the rotors' commanded ω²: a healthy symmetric hover commands all
+    #: rotors alike; an autopilot compensating a weak rotor does not (ArduPilot m1_080: 0.57), and
+    #: that segment must not be read as "all rotors weak" (a fault absorbed into the scale).
+    max_rotor_spread: float = 0.3
     #: |mean vertical acceleration| over the segment (from the velocity change) must be below this.
     max_vertical_acc_m_s2: float = 0.05
     #: Per-sample vertical acceleration is the velocity's derivative filtered with this constant.
@@ -121,7 +125,8 @@ class ThrustScaleCalibrator:
                   and math.sqrt(sum(v * v for v in s.velocity_m_s)) < cfg.max_speed_m_s
                   and abs(s.velocity_m_s[2]) < cfg.max_vertical_speed_m_s
                   and max(abs(w) for w in s.rates_rad_s) < cfg.max_rate_rad_s
-                  and max(abs(phi), abs(theta)) < cfg.max_tilt_rad)
+                  and max(abs(phi), abs(theta)) < cfg.max_tilt_rad
+                  and _rotor_spread(s.omega_sq_cmd_rad2_s2) < cfg.max_rotor_spread)
         if not steady:
             return self._close(prev)
         if self._t0 is None:
@@ -167,6 +172,11 @@ class ThrustScaleCalibrator:
                              > (best.n_samples, -best.residual_std)):
             self.best = res
         return res
+
+
+def _rotor_spread(omega_sq: tuple[float, ...]) -> float:
+    mean = sum(omega_sq) / len(omega_sq) if omega_sq else 0.0
+    return (max(omega_sq) - min(omega_sq)) / mean if mean > 0.0 else math.inf
 
 
 def apply_thrust_scale(profile: VehicleProfile, scale: float) -> VehicleProfile:

@@ -44,7 +44,7 @@ from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandCo
 from companion.adapters.px4 import StoppedOutputHold
 from companion.dialect import mavftc
 from companion.samples import Sample
-from companion.vehicle import VehicleProfile
+from companion.vehicle import PwmMap, VehicleProfile
 
 from pymavlink import mavutil  # isort: skip  (after companion: MAVLINK20 must be set first)
 
@@ -335,11 +335,15 @@ class Link:
         self._skip_ids = frozenset(mavftc.mavlink_map) - _USED_MESSAGES
         self._rx: deque[Any] = deque()
         self._mixer = profile.mixer()
-        pm = profile.pwm
-        self._pwm_lo = pm.pwm_low_us
-        self._pwm_inv_span = 1.0 / (pm.pwm_high_us - pm.pwm_low_us)
-        self._expo = pm.thrust_expo
-        self._w2_max = profile.omega_sq_max_rad2_s2
+        #: The PWM map in use (the profile's until :meth:`set_pwm_map`) and the thrust scale
+        #: (1 until :meth:`set_thrust_scale`): together the commanded ω² of every sample.
+        self.pwm_map: PwmMap = profile.pwm
+        self.thrust_scale = 1.0
+        self._pwm_lo = 0.0
+        self._pwm_inv_span = 1.0
+        self._expo = 0.0
+        self._w2_max = 0.0
+        self.set_pwm_map(profile.pwm)
         self._n_rotors = profile.n_rotors
         self.state = LinkState.WAITING
         self.autopilot: AutopilotIdentity | None = None
@@ -392,6 +396,29 @@ class Link:
     @property
     def can_send(self) -> bool:
         return not self.replay and not self.config.dry_run
+
+    def set_pwm_map(self, pwm: PwmMap) -> None:
+        """Use ``pwm`` (e.g. the autopilot's own MOT_* parameters) for the commanded ω² from now on.
+
+        Samples already emitted keep the map they were made with; the actuator values held for
+        the frame being assembled are not re-converted (one frame at most, ~10 ms).
+        """
+        self.pwm_map = pwm
+        self._pwm_lo = pwm.pwm_low_us
+        self._pwm_inv_span = 1.0 / (pwm.pwm_high_us - pwm.pwm_low_us)
+        self._expo = pwm.thrust_expo
+        self.set_thrust_scale(self.thrust_scale)
+
+    def set_thrust_scale(self, scale: float) -> None:
+        """Multiply the thrust per command by ``scale`` (a hover calibration, companion.calibration).
+
+        Same effect as :func:`companion.calibration.apply_thrust_scale` on the profile: ω²_max
+        (and so U_T and the yaw torque d·ω²) scales; the mixer's b and d stay.
+        """
+        if not (scale > 0.0 and math.isfinite(scale)):
+            raise ValueError(f"thrust scale must be finite and > 0, got {scale}")
+        self.thrust_scale = float(scale)
+        self._w2_max = self.profile.omega_sq_max_rad2_s2 * self.thrust_scale
 
     def send(self, msg: Any) -> bool:
         """Send a dialect message object; False (and nothing sent) in replay or dry run."""

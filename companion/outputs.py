@@ -47,6 +47,8 @@ EVENT_FIELDS: dict[str, tuple[str, ...]] = {
     "ack": ("name", "result"),
     "statustext": ("severity", "text"),
     "stop": ("reason",),
+    "motor_model": ("autopilot", "sources"),
+    "calibration": ("state", "scale", "segment_s", "residual_std", "accepted"),
 }
 
 SEVERITY_LEVELS = ("NA", "PFTA", "AFTA", "PARKING")

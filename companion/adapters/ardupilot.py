@@ -29,6 +29,7 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -164,10 +165,10 @@ class ModeParkingAdapter:
                                   on_done=done)
         self._stream_check_at_s = now_s + self._stream_cfg.check_after_s
 
-    def request_params(self) -> int:
-        """Ask for each motor-model parameter once; returns how many requests went out."""
+    def request_params(self, names: Sequence[str] | None = None) -> int:
+        """PARAM_REQUEST_READ for each motor-model parameter (or ``names``); returns how many went out."""
         sent = 0
-        for name in self.param_names:
+        for name in self.param_names if names is None else names:
             msg = mavftc.MAVLink_param_request_read_message(
                 self.autopilot.system_id, self.autopilot.component_id, name.encode(), -1)
             sent += bool(self._link.send(msg))

@@ -23,7 +23,8 @@ def hover_samples(true_scale: float, seconds: float, rate_hz: float = 50.0, tilt
         phi = tilt_rad * math.sin(0.5 * k / rate_hz)
         u_t = prof.weight_n / (math.cos(phi) * true_scale) * (1.0 + noise * rng.standard_normal())
         out.append(Sample(t_ms, (0.0, 0.0, 10.0), (0.1, 0.0, vz_m_s), (phi, 0.0, 0.0), (0.0, 0.0, 0.0),
-                          (0.0,) * 4, (u_t, 0.0, 0.0, 0.0), on_ground=False, armed=True))
+                          (u_t / (4 * prof.thrust_coeff_n_s2),) * 4, (u_t, 0.0, 0.0, 0.0),
+                          on_ground=False, armed=True))
     return out
 
 
@@ -73,3 +74,16 @@ def test_apply_thrust_scale() -> None:
     assert t2 == pytest.approx(0.8 * t1)
     with pytest.raises(ValueError):
         apply_thrust_scale(prof, 0.0)
+
+
+def test_asymmetric_hover_is_not_calibrated() -> None:
+    """An autopilot holding a hover around a weak rotor commands that rotor harder: the scale it
+    would give is the fault's, so such a segment is not steady for the calibrator."""
+    prof = load_profile("ardupilot_quad")
+    samples = hover_samples(0.9, 12.0)
+    w = samples[0].omega_sq_cmd_rad2_s2[0]
+    skewed = [Sample(s.t_boot_ms, s.position_m, s.velocity_m_s, s.euler_rad, s.rates_rad_s,
+                     (1.4 * w, 0.6 * w, w, w), s.u_cmd, on_ground=False, armed=True) for s in samples]
+    cal = ThrustScaleCalibrator(prof)
+    assert run(cal, skewed) == [] and cal.best is None
+    assert run(ThrustScaleCalibrator(prof), samples)[0].accepted
