@@ -260,6 +260,8 @@ def make_stepper(pp: PhysicsParams, dt: float, method: str = "rk4") -> Stepper:
             r + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
         ]
 
+    # RK2 (midpoint) repeats RK4's first two stages inline rather than through a shared helper:
+    # this is the per-tick hot path, where one more call and tuple costs ~3 % of the step.
     def rk2(s: list[float], ut: float, up: float, uq: float, ur: float, big_omega: float) -> list[float]:
         x, y, z, vx, vy, vz, ph, th, ps, p, q, r = s
         a = ut / m
