@@ -189,7 +189,6 @@ class Companion:
                                               else NullTelemetry(cfg.name))
         self._status: dict[str, Any] = {}
         self._next_zenoh_status_s = -math.inf
-        self.telemetry.set_status_provider(lambda: self._status)
         if self.telemetry.enabled:
             self.outputs.on_event = self.telemetry.publish_event
         self.adapter: Adapter | None = None
@@ -213,6 +212,8 @@ class Companion:
         self.samples = 0
         self.sample_work_s: list[float] = []  # per-sample processing time, when measuring
         self.measure = False
+        self._status = self.status_snapshot()  # answered by the status queryable until the 1 Hz refresh
+        self.telemetry.set_status_provider(lambda: self._status)
         self.outputs.event(0, "start", vehicle=profile.name, master=cfg.master, dry_run=cfg.dry_run,
                            replay=self.link.replay, bounds=self.settings.source,
                            caps_applied=list(self.settings.caps_applied))
@@ -515,21 +516,28 @@ class Companion:
         if now < self._next_zenoh_status_s:
             return
         self._next_zenoh_status_s = now + 1.0
+        # replaced, never mutated: the provider runs on a zenoh thread and returns this snapshot
+        self._status = self.status_snapshot()
+        self.telemetry.publish_status(self._status)
+
+    def status_snapshot(self) -> dict[str, Any]:
+        """The companion's status now (link, severity, strategy, capabilities, config summary)."""
         sup = self.core.supervisor
         caps = self.adapter.capabilities if self.adapter is not None else MONITOR_CAPABILITIES
         st = self.link.stats
-        # replaced, never mutated: the provider runs on a zenoh thread
-        self._status = {
+        mm = self._motor_model
+        return {
             "link": {"state": self.link.state.value, "master": self.cfg.master, "samples": st.samples,
                      "gaps": st.gaps, "dropped": st.dropped_samples},
             "severity": SEVERITY_NAMES[self._severity], "strategy": sup.strategy.name,
             "parking_phase": sup.phase.name, "capabilities": capability_names(caps),
             "config": {"vehicle": self.profile.name, "bounds": self.settings.source,
                        "adapter": self.adapter.name if self.adapter is not None else None,
-                       "dry_run": self.cfg.dry_run},
+                       "dry_run": self.cfg.dry_run, "thrust_scale": self.link.thrust_scale,
+                       "calibrating": self._calibrator is not None,
+                       "motor_model": dict(mm.sources) if mm is not None else None},
             "t_boot_ms": self.link.t_boot_ms,
         }
-        self.telemetry.publish_status(self._status)
 
     def _maybe_status(self) -> None:
         now = self.link.now_s

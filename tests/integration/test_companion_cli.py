@@ -225,3 +225,47 @@ def test_publishes_on_zenoh(autopilot_socket: socket.socket, tmp_path: Path) -> 
     assert rc == 0, err
     kinds = {k.split("/")[-1] for k in keys if k.startswith("mavftc/cmp1/")}
     assert {"estimate", "event", "status"} <= kinds, sorted(set(keys))
+
+
+def test_status_query_answers_json(autopilot_socket: socket.socket, tmp_path: Path) -> None:
+    """A running companion answers ``get mavftc/<vehicle>/status`` with its current status (JSON)."""
+    pytest.importorskip("zenoh")
+    import threading
+
+    from companion import telemetry_schema as schema
+    from companion.telemetry import ZenohOptions, open_session
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        zport = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    session, _ = open_session(ZenohOptions(listen=(endpoint,), mode="peer"))
+    port = autopilot_socket.getsockname()[1]
+    proc = start_companion(port, tmp_path, "--zenoh-connect", endpoint, "--zenoh-mode", "peer",
+                           "--name", "cmp2")
+    server = threading.Thread(target=serve_fake_autopilot, args=(autopilot_socket, 6.0), daemon=True)
+    statuses: list[dict[str, object]] = []
+    try:
+        wait_started(tmp_path / "ev.jsonl", proc)
+        server.start()
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and not any(
+                isinstance(st.get("link"), dict) and st["link"].get("state") == "connected"  # type: ignore[union-attr]
+                for st in statuses):
+            time.sleep(0.5)
+            for reply in session.get("mavftc/cmp2/status", timeout=2.0):
+                if reply.ok is not None:
+                    raw = reply.ok.payload.to_bytes()
+                    statuses.append(json.loads(raw))
+                    schema.decode(raw, schema.STATUS)  # and valid by the schema
+    finally:
+        server.join(timeout=10)
+        rc, err = stop(proc)
+        session.close()
+    assert rc == 0, err
+    assert statuses, "no status reply"
+    last = statuses[-1]
+    assert last["link"]["state"] == "connected"  # type: ignore[index]
+    assert last["severity"] == "NA" and last["strategy"] == "NONE"
+    assert "DETECTION" in last["capabilities"]  # type: ignore[operator]
+    assert last["config"]["vehicle"] == "pelican" and last["config"]["thrust_scale"] == 1.0  # type: ignore[index]
