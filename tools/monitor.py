@@ -1,8 +1,9 @@
 """``python -m tools.monitor``: a live terminal table of every vehicle on the telemetry plane.
 
 Owns: subscribing to ``mavftc/**`` and ``sim/**``, querying each new vehicle's status once,
-folding samples into one row per vehicle (severity, channel, strategy, largest estimate, link
-state, rates), drawing it (ANSI redraw on a terminal, plain ``key=value`` lines otherwise),
+folding samples into one row per vehicle (severity, channel, strategy, largest estimate with
+its unit and generalized input, link state, rates), drawing it (ANSI redraw on a terminal,
+plain ``key=value`` lines otherwise),
 and recording every sample to a JSONL file.
 Must not touch: the vehicles (it only listens and queries), ``sitl`` internals.
 
@@ -111,6 +112,9 @@ class VehicleRow:
             "strategy": self.strategy,
             "max_f_hat": _fmt(self.max_f_hat),
             "max_f_hat_index": self.max_f_hat_index,
+            "max_f_hat_unit": (F_HAT_CHANNELS[self.max_f_hat_index][1].replace(" ", "")
+                               if self.max_f_hat_index is not None
+                               and 0 <= self.max_f_hat_index < len(F_HAT_CHANNELS) else None),
             "link": self.link,
             "stale": "yes" if age > STALE_AFTER_S else "no",
             "t_boot_ms": self.t_boot_ms,
@@ -128,8 +132,22 @@ def _fmt(x: float | None) -> str | None:
     return None if x is None else f"{x:.4g}"
 
 
+#: f_hat / u_fault index → (generalized input, unit): thrust U_T [N], torques U_phi/theta/psi [N m]
+F_HAT_CHANNELS = (("U_T", "N"), ("U_phi", "N m"), ("U_theta", "N m"), ("U_psi", "N m"))
+
+
+def with_unit(value: float | None, index: int | None) -> str:
+    """``4.5 N U_T``: a largest |f_hat| with its unit and channel (``-`` when unknown)."""
+    if value is None:
+        return "-"
+    if index is None or not 0 <= index < len(F_HAT_CHANNELS):
+        return f"{value:.3g}"
+    name, unit = F_HAT_CHANNELS[index]
+    return f"{value:.3g} {unit} {name}"
+
+
 _HEADER = (
-    f"{'vehicle':<14}{'severity':<10}{'ch':>3} {'strategy':<14}{'max|f_hat|':>12}{'link':>8}{'est Hz':>8}"
+    f"{'vehicle':<14}{'severity':<10}{'ch':>3} {'strategy':<14}{'max|f_hat|':>18}{'link':>11}{'est Hz':>8}"
 )
 _HEADER += f"{'age s':>7}{'events':>7}{'truth max|u|':>14}"
 
@@ -139,13 +157,13 @@ def table_lines(rows: dict[str, VehicleRow], now_s: float) -> list[str]:
     out = [_HEADER]
     for name in sorted(rows):
         r = rows[name]
-        f_hat = "-" if r.max_f_hat is None else f"{r.max_f_hat:.4g}[{r.max_f_hat_index}]"
+        f_hat = with_unit(r.max_f_hat, r.max_f_hat_index)
         out.append(
             f"{name[:13]:<14}{str(r.level or '-'):<10}{str('-' if r.channel is None else r.channel):>3} "
-            f"{str(r.strategy or '-')[:13]:<14}{f_hat:>12}{str(r.link or '-')[:7]:>8}"
+            f"{str(r.strategy or '-')[:13]:<14}{f_hat:>18}{str(r.link or '-')[:10]:>11}"
             f"{r.rate_hz(schema.ESTIMATE):>8.1f}{now_s - r.last_wall_s:>7.1f}"
             f"{r.counts.get(schema.EVENT, 0):>7}"
-            f"{'-' if r.truth_max_u_fault is None else f'{r.truth_max_u_fault:.4g}':>14}"
+            f"{'-' if r.truth_max_u_fault is None else f'{r.truth_max_u_fault:.3g}':>14}"
         )
     return out
 
