@@ -97,12 +97,30 @@ class ObserverConfig:
     gyroscopic: bool = True
     #: Rotors commanded below this fraction of hover ω² report effectiveness 1 (unknown).
     effectiveness_min_cmd_frac_hover: float = 0.1
+    #: Ground contact while landing (``step(..., landing=True)``), detected physically because
+    #: a landed flag lags the contact (0.34 s on the SITL's EXTENDED_SYS_STATE, seconds on real
+    #: land detectors) and the estimator would take the ground's reaction for a thrust fault
+    #: (3.5 N on the fatal run). Contact = the vehicle has descended faster than
+    #: ``contact_descent_m_s`` and now its vertical speed is below ``contact_stop_m_s``, or it
+    #: is within ``contact_height_m`` of the ground altitude (the last on-ground sample's,
+    #: else 0: the autopilots' local origin is where they armed).
+    contact_descent_m_s: float = 0.2
+    contact_stop_m_s: float = 0.1
+    contact_height_m: float = 0.05
+    #: On contact (physical or ``on_ground``) f̂ is rolled back to its value this long before,
+    #: the last estimate the ground had not touched.
+    contact_rollback_s: float = 0.5
 
     def __post_init__(self) -> None:
         require(self.omega_b_thrust_rad_s > 0.0, "observer.omega_b_thrust_rad_s", "must be > 0")
         require(self.omega_b_torque_rad_s > 0.0, "observer.omega_b_torque_rad_s", "must be > 0")
         require(0.0 <= self.sigma_gamma_per_s, "observer.sigma_gamma_per_s", "must be >= 0")
         require(self.max_gap_s > 0.0, "observer.max_gap_s", "must be > 0")
+        require(self.contact_stop_m_s > 0.0, "observer.contact_stop_m_s", "must be > 0")
+        require(self.contact_descent_m_s >= self.contact_stop_m_s, "observer.contact_descent_m_s",
+                "must be >= contact_stop_m_s")
+        require(self.contact_height_m >= 0.0, "observer.contact_height_m", "must be >= 0")
+        require(self.contact_rollback_s >= 0.0, "observer.contact_rollback_s", "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -132,6 +150,13 @@ class DetectionConfig:
     noise_time_constant_s: float = 5.0
     #: No decisions this long after a (re-)initialisation: the noise estimate settles.
     warmup_s: float = 2.0
+    #: Configured white force disturbance on the actuators, two-sided PSD (the paper's "noise
+    #: power" P: variance P/T_s at sample time T_s): N² s on thrust, N² m² s on each torque.
+    #: Its residual is smooth (the observer low-passes it at θ), so the first-difference noise
+    #: estimate cannot see it; it enters the threshold as the residual's stationary std
+    #: ``sqrt(P / (4 θ³)) / J`` (J = m, J_x, J_y, J_z). 0 = noise-free actuators.
+    thrust_disturbance_psd_n2_s: float = 0.0
+    torque_disturbance_psd_n2m2_s: float = 0.0
 
     def __post_init__(self) -> None:
         require(self.theta_per_s > 0.0, "detection.theta_per_s", "must be > 0")
@@ -143,6 +168,11 @@ class DetectionConfig:
         require(self.floor_torque_rad > 0.0, "detection.floor_torque_rad", "must be > 0")
         require(self.k_sigma > 0.0, "detection.k_sigma", "must be > 0")
         require(self.noise_time_constant_s > 0.0, "detection.noise_time_constant_s", "must be > 0")
+        require(self.warmup_s >= 0.0, "detection.warmup_s", "must be >= 0")
+        require(self.thrust_disturbance_psd_n2_s >= 0.0, "detection.thrust_disturbance_psd_n2_s",
+                "must be >= 0")
+        require(self.torque_disturbance_psd_n2m2_s >= 0.0, "detection.torque_disturbance_psd_n2m2_s",
+                "must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -513,12 +543,43 @@ class ThauObserver:
         return (r_t, y[3] - x[3][0], y[4] - x[4][0], y[5] - x[5][0])
 
 
-class ResidualEvaluator:
-    """Threshold + confirmation time per channel, with an online noise-scaled threshold."""
+def disturbance_residual_var(cfg: DetectionConfig, inertia: Vec4) -> tuple[float, ...]:
+    """Stationary variance of each detection residual under the configured actuator disturbance.
 
-    def __init__(self, cfg: DetectionConfig) -> None:
+    A white force of two-sided PSD S on a channel of inertia J drives the residual through
+    ``1 / (J (s² + k1 s + k2))``, whose squared H2 norm is ``1 / (2 k1 k2)``: variance
+    ``S / (2 k1 k2 J²)`` (``S / (4 θ³ J²)`` for K = [2θ, θ²]). The 50 ms evaluation filter is
+    far faster than θ and is ignored.
+    """
+    psd = (cfg.thrust_disturbance_psd_n2_s,) + (cfg.torque_disturbance_psd_n2m2_s,) * 3
+    out = []
+    for (k1, k2), sv, j in zip(detection_gains(cfg), psd, inertia, strict=True):
+        if sv <= 0.0:
+            out.append(0.0)
+        elif k1 * k2 <= 0.0:
+            out.append(math.inf)  # no position gain (the printed yaw K): the residual drifts
+        else:
+            out.append(sv / (2.0 * k1 * k2 * j * j))
+    return tuple(out)
+
+
+class ResidualEvaluator:
+    """Threshold + confirmation time per channel, with an online noise-scaled threshold.
+
+    Threshold = ``max(floor, k_sigma · sqrt(σ²_meas · a/(2−a) + σ²_dist))``: σ_meas is the white
+    measurement noise estimated online from first differences, seen through the first-order
+    evaluation filter (gain a per sample); σ_dist the configured actuator disturbance's
+    stationary residual std (:func:`disturbance_residual_var`), which first differences cannot
+    see because the observer low-passes it.
+    """
+
+    def __init__(self, cfg: DetectionConfig, inertia: Vec4 = (1.0, 1.0, 1.0, 1.0)) -> None:
         self.cfg = cfg
         self.floors = (cfg.floor_thrust_m, cfg.floor_torque_rad, cfg.floor_torque_rad, cfg.floor_torque_rad)
+        self.dist_var = disturbance_residual_var(cfg, inertia)
+        self._k2 = cfg.k_sigma * cfg.k_sigma
+        self._dt = -1.0
+        self._a = self._an = self._shrink2 = 0.0
         self.reset(0.0)
 
     def reset(self, t_s: float) -> None:
@@ -528,49 +589,68 @@ class ResidualEvaluator:
         self.above_since: list[float | None] = [None] * 4
         self.below_since: list[float | None] = [None] * 4
         self.detected = [False] * 4
-        self.thresholds = list(self.floors)
+        self.thresholds = [max(f, self.cfg.k_sigma * math.sqrt(v)) for f, v in zip(self.floors, self.dist_var,
+                                                                                   strict=True)]
         self.t0 = t_s
+        self._warm_until = t_s + self.cfg.warmup_s
+
+    def _coefficients(self, dt_s: float) -> None:
+        cfg = self.cfg
+        self._dt = dt_s
+        self._a = a = 1.0 - math.exp(-dt_s / cfg.residual_filter_s)
+        self._an = 1.0 - math.exp(-dt_s / cfg.noise_time_constant_s)
+        # Variance of white noise (std σ, per sample) after the first-order filter: σ² a/(2−a).
+        self._shrink2 = a / (2.0 - a)
 
     def update(self, t_s: float, dt_s: float, r: Vec4) -> tuple[str, ...]:
         """Feed residuals; return the channels newly detected at this sample."""
         cfg = self.cfg
-        a = 1.0 - math.exp(-dt_s / cfg.residual_filter_s)
-        an = 1.0 - math.exp(-dt_s / cfg.noise_time_constant_s)
-        # Variance of white noise (std σ, per sample) after the first-order filter: σ² a/(2−a).
-        shrink = math.sqrt(a / (2.0 - a))
-        warm = t_s - self.t0 < cfg.warmup_s
-        new: list[str] = []
+        if dt_s != self._dt:
+            self._coefficients(dt_s)
+        a, an, shrink2, k2 = self._a, self._an, self._shrink2, self._k2
+        adaptive = cfg.adaptive
+        warm = t_s < self._warm_until
+        new: tuple[str, ...] = ()
         rp = self.raw_prev
+        filtered, diff_var, floors, dist_var = self.filtered, self.diff_var, self.floors, self.dist_var
+        thresholds, detected = self.thresholds, self.detected
         for i in range(4):
-            f = self.filtered[i] + a * (r[i] - self.filtered[i])
-            self.filtered[i] = f
-            if rp is not None and cfg.adaptive and not self.detected[i]:
-                d = r[i] - rp[i]
-                self.diff_var[i] += an * (0.5 * d * d - self.diff_var[i])
-            thr = self.floors[i]
-            if cfg.adaptive:
-                thr = max(thr, cfg.k_sigma * math.sqrt(self.diff_var[i]) * shrink)
-            self.thresholds[i] = thr
+            ri = r[i]
+            f = filtered[i] + a * (ri - filtered[i])
+            filtered[i] = f
+            if adaptive:
+                if rp is not None and not detected[i]:
+                    d = ri - rp[i]
+                    diff_var[i] += an * (0.5 * d * d - diff_var[i])
+                thr = math.sqrt(k2 * (diff_var[i] * shrink2 + dist_var[i]))
+            else:
+                thr = math.sqrt(k2 * dist_var[i])
+            if thr < floors[i]:
+                thr = floors[i]
+            thresholds[i] = thr
             if warm:
                 continue
-            if abs(f) > thr:
+            if f > thr or f < -thr:
                 self.below_since[i] = None
-                if self.above_since[i] is None:
-                    self.above_since[i] = t_s
                 since = self.above_since[i]
-                if not self.detected[i] and since is not None and t_s - since >= cfg.confirm_s:
-                    self.detected[i] = True
-                    new.append(CHANNELS[i])
+                if since is None:
+                    self.above_since[i] = since = t_s
+                if not detected[i] and t_s - since >= cfg.confirm_s:
+                    detected[i] = True
+                    new = new + (CHANNELS[i],)
             else:
                 self.above_since[i] = None
-                if self.detected[i]:
-                    if self.below_since[i] is None:
-                        self.below_since[i] = t_s
+                if detected[i]:
                     since = self.below_since[i]
-                    if since is not None and t_s - since >= cfg.release_s:
-                        self.detected[i] = False
-        self.raw_prev = [r[0], r[1], r[2], r[3]]
-        return tuple(new)
+                    if since is None:
+                        self.below_since[i] = since = t_s
+                    if t_s - since >= cfg.release_s:
+                        detected[i] = False
+        if rp is None:
+            self.raw_prev = [r[0], r[1], r[2], r[3]]
+        else:
+            rp[0], rp[1], rp[2], rp[3] = r
+        return new
 
 
 # ----------------------------------------------------------------------------- isolation
@@ -663,6 +743,49 @@ class RotorIsolator:
         return iso, False
 
 
+# ----------------------------------------------------------------------------- ground contact
+class LandingContact:
+    """Physical touchdown detector (a landed flag lags the contact).
+
+    While ``landing``: contact once the vehicle has been seen descending faster than
+    ``contact_descent_m_s`` and its vertical speed has then dropped below ``contact_stop_m_s``
+    (the ground stopped it), or when it is within ``contact_height_m`` of the ground altitude
+    (the last ``on_ground`` sample's, else 0: the autopilots' local origin is where they armed);
+    latched until ``landing`` ends. Otherwise only the height test, and only once a ground
+    altitude has been seen (a stop in mid-air is not a contact).
+    """
+
+    __slots__ = ("descent", "stop", "height", "ground_z_m", "_ground_known", "_descended", "contact")
+
+    def __init__(self, cfg: ObserverConfig) -> None:
+        self.descent = cfg.contact_descent_m_s
+        self.stop = cfg.contact_stop_m_s
+        self.height = cfg.contact_height_m
+        self.ground_z_m = 0.0
+        self._ground_known = False
+        self._descended = False
+        self.contact = False
+
+    def update(self, s: Sample, landing: bool) -> bool:
+        z = s.position_m[2]
+        if s.on_ground:
+            self.ground_z_m = z
+            self._ground_known = True
+        near = z - self.ground_z_m <= self.height
+        if not landing:
+            self._descended = self.contact = False
+            return near and self._ground_known
+        if not self.contact:
+            vz = s.velocity_m_s[2]
+            if vz < -self.descent:
+                self._descended = True
+            elif self._descended and vz > -self.stop:
+                self.contact = True
+            if near:
+                self.contact = True
+        return self.contact
+
+
 # ----------------------------------------------------------------------------- the bank
 @dataclass(frozen=True, slots=True)
 class Estimate:
@@ -712,9 +835,13 @@ class ObserverBank:
         self._model = _Model(profile, self.mixer, self.cfg)
         self.estimator = AdaptiveThauObserver(profile, self.cfg)
         self.detector = ThauObserver(self.det_cfg)
-        self.evaluator = ResidualEvaluator(self.det_cfg)
+        jx, jy, jz = profile.inertia_kg_m2
+        self.evaluator = ResidualEvaluator(self.det_cfg, (profile.mass_kg, jx, jy, jz))
         self.isolator = RotorIsolator(self.iso_cfg, profile.n_rotors)
         self._eff_min_w = self.cfg.effectiveness_min_cmd_frac_hover * profile.hover_omega_sq_rad2_s2
+        self.contact = LandingContact(self.cfg)
+        #: (t_s, f̂) of recent unfrozen samples, for the rollback on ground contact.
+        self._history: deque[tuple[float, Vec4]] = deque(maxlen=1024)
         self.dropped = 0
         self.reset()
 
@@ -729,6 +856,8 @@ class ObserverBank:
         for r in self.estimator.rot:
             r[2] = 0.0
         self.isolator.reset()
+        self._history.clear()
+        self._was_frozen = False
         self._last: Estimate | None = None
 
     def reinitialise(self) -> None:
@@ -736,7 +865,9 @@ class ObserverBank:
         self._need_init = True
         self._keep = True
 
-    def step(self, s: Sample, freeze: bool = False) -> Estimate:
+    def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate:
+        """One sample. ``landing``: the vehicle is being landed (fault parking's LAND phase and
+        after), which arms the physical touchdown detector (:class:`LandingContact`)."""
         t = s.t_s
         if self._t_prev is not None and t <= self._t_prev:
             # The link drops these; if one slips through, count it and change nothing.
@@ -744,7 +875,8 @@ class ObserverBank:
             if self._last is None:
                 raise SampleOrderError(f"sample at {t} s not after {self._t_prev} s")
             return self._last
-        frozen = freeze or bool(s.on_ground)
+        contact = self.contact.update(s, landing) or bool(s.on_ground)
+        frozen = freeze or contact
         dt = 0.0 if self._t_prev is None else t - self._t_prev
         self._t_prev = t
         if self._fresh:
@@ -756,9 +888,13 @@ class ObserverBank:
             # still spinning up, and assuming them settled would be a phantom thrust loss.
             mi = self._model.inputs(s, dt)
         if frozen:
+            if contact and not self._was_frozen:
+                self._roll_back(t - self.cfg.contact_rollback_s)
+            self._was_frozen = True
             self._need_init = True
             self._keep = True
             return self._emit(s, mi, (0.0,) * 4, (), True)
+        self._was_frozen = False
         if self._need_init or dt > self.cfg.max_gap_s:
             self.estimator.reset(mi, keep_estimate=self._keep)
             self.detector.reset(mi)
@@ -776,10 +912,27 @@ class ObserverBank:
             self.detector.reset(mi)
             self.evaluator.filtered = [0.0] * 4
             return self._emit(s, mi, (0.0,) * 4, (), False)
-        self.estimator.update(mi, dt)
+        self._history.append((t, self.estimator.update(mi, dt)))
         r = self.detector.update(mi, dt)
         new = self.evaluator.update(t, dt, r)
         return self._emit(s, mi, r, new, False)
+
+    def _roll_back(self, t_s: float) -> None:
+        """Restore f̂ to its value at ``t_s`` (the oldest kept if earlier): the samples since
+        then may carry the ground's reaction, which is not a fault."""
+        h = self._history
+        if not h:
+            return
+        f = h[0][1]
+        for tk, fk in reversed(h):
+            if tk <= t_s:
+                f = fk
+                break
+        est = self.estimator
+        est.f_thrust = f[0]
+        for i in range(3):
+            est.rot[i][2] = f[i + 1]
+        h.clear()
 
     def _emit(self, s: Sample, mi: ModelInputs, r: Vec4, new: tuple[str, ...], frozen: bool) -> Estimate:
         f = self.estimator.f_hat

@@ -390,6 +390,9 @@ def _with_id(a: Command, cid: int) -> Command:
 
 
 # ----------------------------------------------------------------------------- pipeline
+_LANDING_PHASES = frozenset((ParkingPhase.LAND, ParkingPhase.DISARM, ParkingPhase.DONE, ParkingPhase.FAILED))
+
+
 @dataclass(frozen=True, slots=True)
 class StepResult:
     estimate: Estimate
@@ -427,7 +430,9 @@ class FtcCore:
 
     def step(self, s: Sample, freeze: bool = False) -> StepResult:
         freeze = freeze or not self._link_up
-        est = self.observers.step(s, freeze)
+        # While fault parking lands the vehicle the observers watch for the touchdown themselves
+        # (the landed flag lags it, and the ground's reaction must not become f̂ / compensation).
+        est = self.observers.step(s, freeze, self.supervisor.phase in _LANDING_PHASES)
         # Rotor bounds rate an isolated rotor only: a collective thrust fault also maps to equal
         # ω² offsets on every rotor, and that is a thrust fault, rated by the thrust bounds.
         iso = est.isolation

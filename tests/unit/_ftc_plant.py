@@ -30,6 +30,10 @@ class PlantRun:
     control_hz: int = 250
     sample_hz: int = 125
     z_noise_power: float = 0.0  # band-limited white noise power P on altitude: std sqrt(P·rate)
+    #: White thrust disturbance of power P (two-sided PSD, N² s), held over
+    #: ``actuator_noise_sample_s`` (std sqrt(P/T_s)): the paper's §5.1.3 actuator disturbance.
+    actuator_noise_power: float = 0.0
+    actuator_noise_sample_s: float = 0.01
     seed: int = 1
     circle_radius_m: float = 0.0  # > 0: fly a slow circle to excite attitude
     circle_period_s: float = 20.0
@@ -44,6 +48,7 @@ class Plant:
         self.x = [0.0, 0.0, 10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, h, h, h, h]
         self.w_cmd = (h, h, h, h)
         self.z_int = 0.0
+        self.thrust_disturbance_n = 0.0  # not part of the true fault: what estimators see through
         self.spins = tuple(float(r.spin) for r in profile.rotors_by_number)
 
     def deriv(self, t: float, x: list[float]) -> list[float]:
@@ -52,7 +57,7 @@ class Plant:
         w_act = x[12:16]
         w_eff = [max(0.0, w_act[i] + fr[i]) for i in range(4)]
         u = self.mixer.forward(w_eff)
-        ut, ux, uy, uz = u[0] + fu[0], u[1] + fu[1], u[2] + fu[2], u[3] + fu[3]
+        ut, ux, uy, uz = u[0] + fu[0] + self.thrust_disturbance_n, u[1] + fu[1], u[2] + fu[2], u[3] + fu[3]
         phi, th, psi = x[6], x[7], x[8]
         pr, qr, rr = x[9], x[10], x[11]
         cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
@@ -118,8 +123,13 @@ class Plant:
         std = math.sqrt(cfg.z_noise_power * cfg.sample_hz)
         n = int(round((cfg.t_end_s - cfg.t_start_s) * cfg.physics_hz))
         t0_ms = int(round(cfg.t_start_s * 1000))
+        n_noise = max(1, int(round(cfg.actuator_noise_sample_s * cfg.physics_hz)))
+        d_std = math.sqrt(cfg.actuator_noise_power / cfg.actuator_noise_sample_s)
+        d_rng = random.Random(cfg.seed + 1000)
         for k in range(n + 1):
             t = cfg.t_start_s + k * h
+            if d_std > 0.0 and k % n_noise == 0:
+                self.thrust_disturbance_n = d_rng.gauss(0.0, d_std)
             if k % n_ctrl == 0:
                 if cfg.circle_radius_m > 0.0:
                     w = 2 * math.pi / cfg.circle_period_s

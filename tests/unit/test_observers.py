@@ -154,6 +154,31 @@ def test_no_false_detection_over_300s_noisy_flight() -> None:
     assert not any(est.any_detected for _, _, est in rows)
 
 
+def test_actuator_disturbance_needs_its_configured_threshold() -> None:
+    # Fig. 14's case: thrust disturbance P = 1e-3 (std 0.32 N at 125 Hz). Its residual is a
+    # smooth random walk at the detection observer's bandwidth (std sqrt(P/(4θ³))/m = 0.039 m),
+    # invisible to the first-difference noise estimate, so the noise-free threshold (1 cm) alarms
+    # falsely; the configured disturbance scales the threshold to 7σ = 0.27 m and the real fault
+    # is still found within 3 s.
+    run = {"t_start_s": 0.0, "t_end_s": 100.0, "actuator_noise_power": 1e-3, "actuator_noise_sample_s": 0.008,
+           "physics_hz": 125, "control_hz": 125, "sample_hz": 125}
+    noisy = DetectionConfig(thrust_disturbance_psd_n2_s=1e-3)
+    obs = ObserverConfig(omega_b_thrust_rad_s=3.0)
+    naive = [t for t, _, est in _run_det("thrust:50", obs, DetectionConfig(), run) if est.new_detections]
+    assert naive and naive[0] < T_ON, "the noise-free threshold should alarm before the fault"
+    rows = _run_det("thrust:50", obs, noisy, run)
+    det = [t for t, _, est in rows if est.new_detections]
+    assert det and det[0] >= T_ON and det[0] - T_ON <= 3.0
+    assert rows[-1][2].thresholds[0] == pytest.approx(7 * math.sqrt(1e-3 / (4 * 0.55 ** 3)), rel=0.02)
+    assert _rmse(rows) <= 0.2
+
+
+def _run_det(fault_key: str, ocfg: ObserverConfig, dcfg: DetectionConfig, run: dict[str, float]) -> list[Row]:
+    fault = thrust_sine(2.0, float(fault_key.split(":")[1]))
+    bank = ObserverBank(PROFILE, ocfg, dcfg)
+    return [(s.t_s, tf, bank.step(s)) for s, tf in Plant(PROFILE, fault).run(PlantRun(**run))]  # type: ignore[arg-type]
+
+
 # ------------------------------------------------------------------ scenario 2 / isolation
 def test_rotor2_offset_isolated_with_amplitude() -> None:
     rows = _run("rotor:2", t_end_s=105.0)
@@ -227,6 +252,46 @@ def test_ground_contact_freezes_the_estimator() -> None:
         est = bank.step(_hover_sample(k * 10))
     assert est is not None and not est.frozen and max(abs(v) for v in est.f_hat) < 1e-4
     assert not est.any_detected
+
+
+def _landing(bank: ObserverBank, landing: bool, on_ground_lag_s: float) -> list[Estimate]:
+    """Descend at 0.5 m/s from 3 m onto z = 0 (touchdown at 6 s), then sit on the ground with
+    the rotors still at 80 % of hover thrust while ``on_ground`` stays False for
+    ``on_ground_lag_s`` (a lagging land detector): the ground's reaction, 0.2 m g ≈ 2 N, is what
+    a naive estimator takes for a thrust fault."""
+    m, g = PROFILE.mass_kg, PROFILE.gravity_m_s2
+    kv, b = PROFILE.linear_drag_n_s_m[2], PROFILE.thrust_coeff_n_s2
+    t_touch_ms = 6000
+    out = []
+    for k in range(1000):
+        t_ms = k * 10
+        airborne = t_ms < t_touch_ms
+        z = 3.0 - 0.5 * t_ms / 1000.0 if airborne else 0.0
+        vz = -0.5 if airborne else 0.0
+        u_t = m * g + kv * vz if airborne else 0.8 * m * g  # steady descent: no fault
+        w = u_t / (4.0 * b)
+        on_ground = None if airborne else t_ms >= t_touch_ms + 1000.0 * on_ground_lag_s
+        s = Sample.from_outputs(t_ms, (0.0, 0.0, z), (0.0, 0.0, vz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                (w, w, w, w), PROFILE.mixer(), on_ground=on_ground, armed=True)
+        out.append(bank.step(s, landing=landing))
+    return out
+
+
+def test_touchdown_reaction_is_not_a_fault() -> None:
+    # The fatal run: the landed flag comes 0.34 s after the contact; before this fix f̂_T rose to
+    # ~3.5 N in that time and stayed there (and was streamed as compensation).
+    naive = _landing(ObserverBank(PROFILE), landing=False, on_ground_lag_s=10.0)
+    assert max(e.f_hat[0] for e in naive) > 1.0  # what an unguarded estimator makes of the ground
+    for landing, lag in ((True, 0.34), (True, 10.0), (False, 0.34)):
+        # landing=True: the physical detector (descended, then stopped / at ground level);
+        # landing=False: only the lagging on_ground flag, then f̂ is rolled back 0.5 s.
+        rows = _landing(ObserverBank(PROFILE), landing=landing, on_ground_lag_s=lag)
+        after = rows[600:]
+        assert abs(rows[-1].f_hat[0]) < 0.05, (landing, lag, rows[-1].f_hat)
+        assert all(e.frozen for e in rows[-300:])
+        if landing:
+            assert max(abs(e.f_hat[0]) for e in after) < 0.05
+            assert not any(e.new_detections for e in rows)
 
 
 def test_freeze_on_request_and_gap_keep_the_estimate() -> None:

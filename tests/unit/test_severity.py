@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -38,6 +39,16 @@ def test_table1_bounds_capped_by_the_airframe() -> None:
     assert roll_auth == pytest.approx(0.978, abs=0.002)
     assert sev.roll_n_m.afta == pytest.approx(0.9 * roll_auth)
     assert sev.rotor_rad2_s2.pfta == pytest.approx(0.2 * PROFILE.hover_omega_sq_rad2_s2)
+
+
+def test_shipped_noisy_bounds_differ_from_pelican_only_in_the_noise_tuning() -> None:
+    noisy = load_bounds("pelican_noisy", PROFILE)
+    assert noisy.observer.omega_b_thrust_rad_s == 3.0
+    assert noisy.detection.thrust_disturbance_psd_n2_s == 1e-3
+    assert noisy.severity == SETTINGS.severity and noisy.supervisor == SETTINGS.supervisor
+    assert noisy.isolation == SETTINGS.isolation
+    assert replace(noisy.observer, omega_b_thrust_rad_s=10.0) == SETTINGS.observer
+    assert replace(noisy.detection, thrust_disturbance_psd_n2_s=0.0) == SETTINGS.detection
 
 
 def test_bounds_file_errors_name_the_field(tmp_path: Path) -> None:
