@@ -22,6 +22,7 @@ from typing import Any
 
 from companion.adapters.ardupilot import ArduPilotAdapter
 from companion.adapters.base import (
+    AckQueue,
     Adapter,
     AdapterStatus,
     AutopilotIdentity,
@@ -69,7 +70,7 @@ _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
                         mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL)
 
 
-class MonitorOnlyAdapter:
+class MonitorOnlyAdapter(AckQueue):
     """For autopilots without an adapter (neither the SITL, ArduPilot nor PX4) and ``--adapter none``.
 
     Detects, estimates and isolates; commands nothing (capabilities say so). The supervisor is
@@ -97,10 +98,6 @@ class MonitorOnlyAdapter:
 
     def stream(self, t_boot_ms: int, now_s: float) -> None:
         pass
-
-    def pop_acks(self) -> list[CommandAck]:
-        acks, self._acks = self._acks, []
-        return acks
 
     def on_link_lost(self) -> None:
         pass
@@ -355,6 +352,7 @@ class Companion:
 
     # -- the autopilot's motor model (PARAM_VALUE) -------------------------------------------
     def _start_params(self, autopilot: AutopilotIdentity) -> None:
+        names: tuple[str, ...]
         if autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA:
             self._params_autopilot, names = "ardupilot", ARDUPILOT_MOTOR_PARAMS
         elif autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4:

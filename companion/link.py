@@ -41,7 +41,7 @@ import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
 from companion import frames
 from companion.adapters.ardupilot import GroundContact
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig
-from companion.adapters.px4 import StoppedOutputHold
+from companion.adapters.px4 import FlippedOnGround, StoppedOutputHold
 from companion.dialect import mavftc
 from companion.samples import Sample
 from companion.vehicle import PwmMap, VehicleProfile
@@ -361,6 +361,9 @@ class Link:
         # (hold its last command), and land detectors lag lift-off and touchdown (GroundContact).
         self._stopped_hold = StoppedOutputHold(profile.n_rotors)
         self._ground = GroundContact()
+        self._flipped = FlippedOnGround()
+        #: Tilted beyond 60° and still for 2 s (autopilot time): on the ground whatever it reports.
+        self.flipped_on_ground = False
         self._events: list[LinkEvent] = []
         self._last_hb_s: float | None = None  # link-lost clock (see module docstring)
         self._next_hb_out_s = -math.inf
@@ -801,6 +804,7 @@ class Link:
             # reports ground contact as it happens, so it keeps its own flag.
             if self._ground.update(ls, self._pos[2], self._vel[2]):
                 on_ground = True
+            self.flipped_on_ground = self._flipped.update(t / 1000.0, p.euler, self._vel)
         out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u,
                                   on_ground=on_ground, armed=self.armed))
 

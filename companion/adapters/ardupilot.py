@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from companion.adapters.base import (
+    AckQueue,
     AdapterStatus,
     AutopilotIdentity,
     CommandChannel,
@@ -116,7 +117,7 @@ class StreamReport:
     status: str
 
 
-class ModeParkingAdapter:
+class ModeParkingAdapter(AckQueue):
     """Parking through flight modes, stream requests and honest refusals; see the module docstring.
 
     Subclasses say how a hold and a land are commanded (:meth:`_hold_commands`,
@@ -231,10 +232,6 @@ class ModeParkingAdapter:
         """Once per sample: nothing is streamed to these autopilots; the stream check runs here."""
         self.check_streams(now_s)
 
-    def pop_acks(self) -> list[CommandAck]:
-        acks, self._acks = self._acks, []
-        return acks
-
     def on_link_lost(self) -> None:
         # Nothing to withdraw: these autopilots run their own failsafes; commands in flight were
         # cancelled by the link and the supervisor re-issues them after the reconnect.
@@ -284,7 +281,10 @@ class ModeParkingAdapter:
             return
 
         def normal_done(result: CommandOutcome) -> None:
-            on_ground = link.landed_state == mavftc.MAV_LANDED_STATE_ON_GROUND
+            # On the ground: the autopilot says so, or the vehicle lies flipped and still (PX4 keeps
+            # reporting IN_AIR after a flip; see FlippedOnGround). Never force in the air.
+            on_ground = (link.landed_state == mavftc.MAV_LANDED_STATE_ON_GROUND
+                         or bool(getattr(link, "flipped_on_ground", False)))
             if result is CommandOutcome.ACCEPTED or result is CommandOutcome.NOT_SENT:
                 if result is CommandOutcome.ACCEPTED:
                     self.status.parking_phase = mavftc.MAVFTC_PARKING_DONE

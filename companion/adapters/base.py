@@ -254,3 +254,13 @@ def capability_names(bits: int) -> list[str]:
         if value and value & bits and value != mavftc.MAVFTC_CAPABILITY_ENUM_END:
             out.append(entry.name.removeprefix("MAVFTC_CAPABILITY_"))
     return out
+
+
+class AckQueue:
+    """The command outcomes an adapter owes the supervisor: ``_acks`` filled, :meth:`pop_acks` drained."""
+
+    _acks: list[CommandAck]
+
+    def pop_acks(self) -> list[CommandAck]:
+        acks, self._acks = self._acks, []
+        return acks

@@ -152,3 +152,33 @@ class StoppedOutputHold:
 
 def is_px4(autopilot: AutopilotIdentity) -> bool:
     return autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4
+
+
+class FlippedOnGround:
+    """Evidence that a vehicle lies on the ground upside down or on its side, whatever its landed state.
+
+    PX4 after a total rotor loss flips, hits the ground and keeps reporting IN_AIR, armed (the
+    shared px4_m1_off log: roll 132°, "Attitude failure (roll)" only). The evidence: tilt above
+    ``tilt_rad`` with speed below ``speed_m_s`` (all axes) for ``hold_s`` of autopilot time. No
+    flight holds that: at 60° of tilt the thrust that carries the weight pushes sideways at
+    g·tan 60° ≈ 17 m/s², so a vehicle that stays still that tilted is resting on something.
+    ``update`` returns True once the evidence holds; any sample outside it clears it.
+    """
+
+    def __init__(self, tilt_rad: float = 1.05, speed_m_s: float = 0.3, hold_s: float = 2.0) -> None:
+        self.tilt_rad = tilt_rad
+        self.speed_m_s = speed_m_s
+        self.hold_s = hold_s
+        self._since_s: float | None = None
+        self.holds = False
+
+    def update(self, t_s: float, euler_rad: Sequence[float], velocity_m_s: Sequence[float]) -> bool:
+        tilted = max(abs(euler_rad[0]), abs(euler_rad[1])) > self.tilt_rad
+        still = max(abs(v) for v in velocity_m_s) < self.speed_m_s
+        if not (tilted and still):
+            self._since_s, self.holds = None, False
+            return False
+        if self._since_s is None:
+            self._since_s = t_s
+        self.holds = t_s - self._since_s >= self.hold_s
+        return self.holds

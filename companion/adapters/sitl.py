@@ -23,6 +23,7 @@ from __future__ import annotations
 from typing import Any
 
 from companion.adapters.base import (
+    AckQueue,
     AdapterStatus,
     AutopilotIdentity,
     CommandChannel,
@@ -48,7 +49,7 @@ _PHASE_FOR = {Hold: mavftc.MAVFTC_PARKING_HOLD, Land: mavftc.MAVFTC_PARKING_LAND
               Disarm: mavftc.MAVFTC_PARKING_DISARM}
 
 
-class SitlAdapter:
+class SitlAdapter(AckQueue):
     """Says actions to the project's SITL; see the module docstring for the mapping."""
 
     name = "sitl"
@@ -112,10 +113,6 @@ class SitlAdapter:
         """Once per telemetry sample: refresh the compensation the SITL holds."""
         if self._strategy != mavftc.MAVFTC_STRATEGY_NONE or self._send_clear:
             self._stream_now(t_boot_ms)
-
-    def pop_acks(self) -> list[CommandAck]:
-        acks, self._acks = self._acks, []
-        return acks
 
     def on_link_lost(self) -> None:
         # Nothing to withdraw: the SITL keeps the last compensation (the safest thing to keep

@@ -1,7 +1,8 @@
 """Run the SITL and the companion as two processes over loopback UDP, and score the result.
 
 Not a test module: helpers for tests/integration/test_companion_*.py. Every process started
-here is stopped here (terminate, then kill), whatever happens in the caller.
+here is stopped here (tools.pair's _Proc: SIGTERM, then kill), whatever happens in the caller.
+Child logs: ``<out>/{companion,sitl}.{stdout,stderr}.log``.
 """
 
 from __future__ import annotations
@@ -9,35 +10,18 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import signal
-import socket
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-REPO = Path(__file__).resolve().parents[2]
+# What the pair runner shares with tools.pair (the lead's pair runner): the repository root, the
+# free-port helper, the child-process wrapper (own session; SIGTERM, then kill; logs in files)
+# and the tlog scan.
+from tools.pair import REPO, _Proc, free_udp_port, iter_tlog
 
-
-def free_udp_port() -> int:
-    """An ephemeral port (bound to 0, released); the companion binds it right after."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _stop(proc: subprocess.Popen[Any], timeout_s: float = 5.0) -> None:
-    if proc.poll() is not None:
-        return
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=timeout_s)
+__all__ = ["REPO", "PairRun", "free_udp_port", "load_run", "read_tlog", "run_pair"]
 
 
 @dataclass
@@ -62,7 +46,6 @@ def run_pair(out: Path, scenario: str, *, speedup: float = 10.0, duration_s: flo
              sitl_args: tuple[str, ...] = ()) -> PairRun:
     out.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
-    env = dict(os.environ, PYTHONPATH=str(REPO))
     comp_cmd = [sys.executable, "-m", "companion", "--master", f"udpin:127.0.0.1:{port}",
                 "--vehicle", vehicle,
                 "--events", str(out / "events.jsonl"), "--trace", str(out / "trace.csv"),
@@ -72,44 +55,55 @@ def run_pair(out: Path, scenario: str, *, speedup: float = 10.0, duration_s: flo
     if duration_s is not None:
         sitl_cmd += ["--duration", str(duration_s)]
     run = PairRun(out)
-    comp_log = open(out / "companion.log", "w")  # noqa: SIM115
-    sitl_log = open(out / "sitl.log", "w")  # noqa: SIM115
-    comp = subprocess.Popen(comp_cmd, cwd=REPO, env=env, stdout=comp_log, stderr=subprocess.STDOUT)
-    sitl: subprocess.Popen[Any] | None = None
+    comp = _Proc("companion", comp_cmd, out)
+    sitl: _Proc | None = None
     try:
         # the companion must be listening before the SITL's first frame
         deadline = time.monotonic() + 20.0
         while not (out / "events.jsonl").exists() or (out / "events.jsonl").stat().st_size == 0:
             if comp.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"companion did not start: {(out / 'companion.log').read_text()}")
+                raise RuntimeError(f"companion did not start: {_log(out, 'companion')}")
             time.sleep(0.05)
-        sitl = subprocess.Popen(sitl_cmd, cwd=REPO, env=env, stdout=sitl_log, stderr=subprocess.STDOUT)
-        run.sitl_rc = sitl.wait(timeout=timeout_s)
+        sitl = _Proc("sitl", sitl_cmd, out)
+        run.sitl_rc = sitl.popen.wait(timeout=timeout_s)
         time.sleep(0.5)  # let the companion drain its socket
     finally:
         if sitl is not None:
-            _stop(sitl)
-        _stop(comp)
-        run.companion_rc = comp.returncode
-        comp_log.close()
-        sitl_log.close()
+            sitl.stop()
+        run.companion_rc = comp.stop()
     return load_run(out, run)
 
 
 def load_run(out: Path, run: PairRun | None = None) -> PairRun:
     """Read a pair run's files (also for a run directory left by an earlier test)."""
     run = run or PairRun(out)
-    run.sitl_log = (out / "sitl.log").read_text()
-    run.companion_log = (out / "companion.log").read_text()
+    run.sitl_log = _log(out, "sitl")
+    run.companion_log = _log(out, "companion")
     run.events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines() if line]
     with open(out / "trace.csv", newline="") as fh:
         run.trace = [{k: (float(v) if k not in ("severity", "strategy", "parking_phase") else v)  # type: ignore[misc]
                       for k, v in row.items()} for row in csv.DictReader(fh)]
-    run.truth, run.received = read_tlog(out / "companion.tlog", run.last_from_autopilot)
+    for m, from_autopilot in iter_tlog(out / "companion.tlog", PAIR_TLOG_TYPES):
+        t = m.get_type()
+        run.received[t] = run.received.get(t, 0) + 1
+        if from_autopilot:
+            run.last_from_autopilot[t] = m
+        if t == "FTC_SIM_TRUTH":
+            run.truth[int(m.time_boot_ms)] = m
     return run
 
 
+def _log(out: Path, name: str) -> str:
+    files = (out / f"{name}.stdout.log", out / f"{name}.stderr.log")
+    return "".join(p.read_text(errors="replace") for p in files if p.exists())
+
+
+#: The companion tlog's messages the e2e tests read.
+PAIR_TLOG_TYPES = ("FTC_SIM_TRUTH", "ACTUATOR_OUTPUT_STATUS", "FTC_COMPENSATION", "HEARTBEAT")
+
+
 def read_tlog(path: Path, last: dict[str, Any] | None = None) -> tuple[dict[int, Any], dict[str, int]]:
+    """Every message of a tlog through pymavlink's own tlog reader (the CLI test checks that it can)."""
     import companion  # noqa: F401
     from companion.link import LinkConfig, open_connection
 

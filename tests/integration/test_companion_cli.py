@@ -12,6 +12,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -200,16 +201,21 @@ def test_killed_companion_loses_at_most_about_a_second(autopilot_socket: socket.
     assert (tmp_path / "out.tlog").stat().st_size > 10_000
 
 
-def test_publishes_on_zenoh(autopilot_socket: socket.socket, tmp_path: Path) -> None:
-    """With --zenoh-connect the companion publishes estimates, events and status (docs/zenoh.md)."""
+def zenoh_peer() -> tuple[Any, str]:
+    """A zenoh peer session listening on an ephemeral loopback port, and that endpoint."""
     pytest.importorskip("zenoh")
     from companion.telemetry import ZenohOptions, open_session
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
-        zport = s.getsockname()[1]
-    endpoint = f"tcp/127.0.0.1:{zport}"
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     session, _ = open_session(ZenohOptions(listen=(endpoint,), mode="peer"))
+    return session, endpoint
+
+
+def test_publishes_on_zenoh(autopilot_socket: socket.socket, tmp_path: Path) -> None:
+    """With --zenoh-connect the companion publishes estimates, events and status (docs/zenoh.md)."""
+    session, endpoint = zenoh_peer()
     keys: list[str] = []
     sub = session.declare_subscriber("mavftc/**", lambda sample: keys.append(str(sample.key_expr)))
     port = autopilot_socket.getsockname()[1]
@@ -229,17 +235,11 @@ def test_publishes_on_zenoh(autopilot_socket: socket.socket, tmp_path: Path) -> 
 
 def test_status_query_answers_json(autopilot_socket: socket.socket, tmp_path: Path) -> None:
     """A running companion answers ``get mavftc/<vehicle>/status`` with its current status (JSON)."""
-    pytest.importorskip("zenoh")
     import threading
 
     from companion import telemetry_schema as schema
-    from companion.telemetry import ZenohOptions, open_session
 
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        zport = s.getsockname()[1]
-    endpoint = f"tcp/127.0.0.1:{zport}"
-    session, _ = open_session(ZenohOptions(listen=(endpoint,), mode="peer"))
+    session, endpoint = zenoh_peer()
     port = autopilot_socket.getsockname()[1]
     proc = start_companion(port, tmp_path, "--zenoh-connect", endpoint, "--zenoh-mode", "peer",
                            "--name", "cmp2")

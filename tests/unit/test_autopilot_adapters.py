@@ -188,3 +188,29 @@ def test_ground_contact_liftoff_and_touchdown() -> None:
     assert g.update(land, 0.25, 0.3)  # a bounce: latched
     assert g.update(on, 0.2, 0.0)
     assert not GroundContact().update(air, 10.0, 0.0)  # started in the air
+
+
+def test_flipped_px4_reporting_in_air_is_force_disarmed_only_once_still() -> None:
+    """PX4 keeps IN_AIR after a flip: forced only on the FlippedOnGround evidence, never while moving."""
+    from companion.adapters.px4 import FlippedOnGround
+
+    ev = FlippedOnGround()
+    upside_down, still, falling = (2.3, 0.1, 0.0), (0.05, 0.0, 0.02), (0.0, 0.5, -7.6)
+    assert not ev.update(0.0, upside_down, falling)
+    assert not ev.update(0.5, upside_down, still) and not ev.update(2.4, upside_down, still)
+    assert ev.update(2.6, upside_down, still)  # 2.1 s tilted and still
+    assert not ev.update(2.7, (0.3, 0.0, 0.0), still)  # level again: cleared
+    assert not FlippedOnGround().update(9.0, (0.5, 0.0, 0.0), still)  # 29°: could be flying
+
+    ad, link = make(Px4Adapter, PX4)
+    link.armed, link.landed_state = True, mavftc.MAV_LANDED_STATE_IN_AIR
+    link.flipped_on_ground = True  # type: ignore[attr-defined]
+    ad.apply(Disarm(1), 0, 0.0)
+    link.ack_last(mavftc.MAV_RESULT_DENIED)
+    assert link.last() == (mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, FORCE_DISARM_MAGIC, 0.0))
+    link.ack_last(mavftc.MAV_RESULT_ACCEPTED)
+    link.sent.clear()
+    link.flipped_on_ground = False  # type: ignore[attr-defined]
+    ad.apply(Disarm(2), 0, 0.0)
+    link.ack_last(mavftc.MAV_RESULT_DENIED)
+    assert len(link.sent) == 1  # no evidence: never forced
