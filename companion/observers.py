@@ -244,9 +244,14 @@ def foh_matrices(a: np.ndarray, b: np.ndarray, h: float) -> tuple[Mat, Mat, Mat]
 
 
 class _DiscreteChannel:
-    """A linear channel x' = A x + B w with w = (y, a, c), cached per interval (µs)."""
+    """A linear channel x' = A x + B w with w = (y, a, c), cached per interval (µs).
 
-    __slots__ = ("_a", "_b", "_cache", "_last_dt", "_last")
+    ``matrices`` gives (Φ, G0, G1) as nested tuples; ``flat`` the same row by row as one tuple
+    of floats (row i: Φ[i][:], G0[i][:], G1[i][:]), which the per-sample code unpacks into
+    locals (one tuple index per coefficient is what plain-float Python costs least for).
+    """
+
+    __slots__ = ("_a", "_b", "_cache", "_last_dt", "_last", "_flat_dt", "_flat")
 
     def __init__(self, a: np.ndarray, b: np.ndarray) -> None:
         self._a = a
@@ -254,6 +259,8 @@ class _DiscreteChannel:
         self._cache: dict[int, tuple[Mat, Mat, Mat]] = {}
         self._last_dt = -1.0
         self._last: tuple[Mat, Mat, Mat] = ((), (), ())
+        self._flat_dt = -1.0
+        self._flat: tuple[float, ...] = ()
 
     def matrices(self, dt_s: float) -> tuple[Mat, Mat, Mat]:
         if dt_s == self._last_dt:  # regular sampling: the same interval again
@@ -261,6 +268,14 @@ class _DiscreteChannel:
         m = self._lookup(dt_s)
         self._last_dt, self._last = dt_s, m
         return m
+
+    def flat(self, dt_s: float) -> tuple[float, ...]:
+        if dt_s == self._flat_dt:
+            return self._flat
+        phi, g0, g1 = self.matrices(dt_s)
+        self._flat = tuple(v for i in range(len(phi)) for v in phi[i] + g0[i] + g1[i])
+        self._flat_dt = dt_s
+        return self._flat
 
     def _lookup(self, dt_s: float) -> tuple[Mat, Mat, Mat]:
         key = int(round(dt_s * 1e6))
@@ -286,28 +301,16 @@ def _two_state_channel(k1: float, k2: float) -> _DiscreteChannel:
     return _DiscreteChannel(a, b)
 
 
-def _step3(m: tuple[Mat, Mat, Mat], x: list[float], w0: tuple[float, float, float],
-           w1: tuple[float, float, float]) -> None:
-    phi, g0, g1 = m
+def _step3(m: tuple[float, ...], x: list[float], a0: float, a1: float, a2: float,
+           b0: float, b1: float, b2: float) -> None:
+    """x ← Φ x + G0 w₀ + G1 w₁ for a 3-state channel (``m`` from ``_DiscreteChannel.flat``)."""
     x0, x1, x2 = x
-    a0, a1, a2 = w0
-    b0, b1, b2 = w1
-    for i in range(3):
-        p, q, r = phi[i], g0[i], g1[i]
-        x[i] = (p[0] * x0 + p[1] * x1 + p[2] * x2 + q[0] * a0 + q[1] * a1 + q[2] * a2
-                + r[0] * b0 + r[1] * b1 + r[2] * b2)
-
-
-def _step2(m: tuple[Mat, Mat, Mat], x0: float, x1: float, w0: tuple[float, float, float],
-           w1: tuple[float, float, float]) -> tuple[float, float]:
-    phi, g0, g1 = m
-    a0, a1, a2 = w0
-    b0, b1, b2 = w1
-    p, q, r = phi[0], g0[0], g1[0]
-    n0 = p[0] * x0 + p[1] * x1 + q[0] * a0 + q[1] * a1 + q[2] * a2 + r[0] * b0 + r[1] * b1 + r[2] * b2
-    p, q, r = phi[1], g0[1], g1[1]
-    n1 = p[0] * x0 + p[1] * x1 + q[0] * a0 + q[1] * a1 + q[2] * a2 + r[0] * b0 + r[1] * b1 + r[2] * b2
-    return n0, n1
+    (p00, p01, p02, q00, q01, q02, r00, r01, r02,
+     p10, p11, p12, q10, q11, q12, r10, r11, r12,
+     p20, p21, p22, q20, q21, q22, r20, r21, r22) = m
+    x[0] = p00 * x0 + p01 * x1 + p02 * x2 + q00 * a0 + q01 * a1 + q02 * a2 + r00 * b0 + r01 * b1 + r02 * b2
+    x[1] = p10 * x0 + p11 * x1 + p12 * x2 + q10 * a0 + q11 * a1 + q12 * a2 + r10 * b0 + r11 * b1 + r12 * b2
+    x[2] = p20 * x0 + p21 * x1 + p22 * x2 + q20 * a0 + q21 * a1 + q22 * a2 + r20 * b0 + r21 * b1 + r22 * b2
 
 
 # ----------------------------------------------------------------------------- model inputs
@@ -346,8 +349,13 @@ class _Model:
         self.foh = cfg.command_hold == "foh"
         self.spins = tuple(float(r.spin) for r in profile.rotors_by_number)
         self.mixer = mixer
+        self._rows = tuple(tuple(row) for row in mixer.matrix)  # U = rows · ω² (healthy rotors)
+        self._lag_dt = -1.0
+        self._lag_k = self._lag_r = 0.0
         self.w_f: list[float] = []
         self.w_cmd_prev: tuple[float, ...] = ()
+        #: The previous command in the lagged variable (ω or ω²), so it is converted once.
+        self._prev_lagged: list[float] = []
         self.psi_prev = 0.0
         self.psi_unwrapped = 0.0
 
@@ -357,42 +365,59 @@ class _Model:
         # right after start-up does not begin with a phantom thrust loss.
         cmd = s.omega_sq_cmd_rad2_s2
         self.w_cmd_prev = cmd
+        self._lag_dt = -1.0
         if s.on_ground or s.armed is False:
             self.w_f = [0.0] * len(cmd)
         elif self.lag_on_speed:
             self.w_f = [math.sqrt(w) if w > 0.0 else 0.0 for w in cmd]
         else:
             self.w_f = list(cmd)
+        self._prev_lagged = self._lagged(cmd)
         self.psi_prev = s.euler_rad[2]
         self.psi_unwrapped = s.euler_rad[2]
 
+    def _lagged(self, cmd: tuple[float, ...]) -> list[float]:
+        if self.lag_on_speed:
+            return [math.sqrt(w) if w > 0.0 else 0.0 for w in cmd]
+        return list(cmd)
+
     def inputs(self, s: Sample, dt_s: float) -> ModelInputs:
         w_f = self.w_f
+        cur = self._lagged(s.omega_sq_cmd_rad2_s2)
         if dt_s > 0.0:
-            # Exact ZOH update of the first-order motor lag: the previous command was held.
-            k = math.exp(-dt_s / self.tau) if self.tau > 0.0 else 0.0
-            prev = self.w_cmd_prev
-            cur = s.omega_sq_cmd_rad2_s2
-            if self.lag_on_speed:
-                prev = tuple(math.sqrt(w) if w > 0.0 else 0.0 for w in prev)
-                cur = tuple(math.sqrt(w) if w > 0.0 else 0.0 for w in cur)
+            if dt_s != self._lag_dt:
+                # Exact update of the first-order motor lag over the interval: k for the state,
+                # r for a command ramp (FOH); cached per interval like the observers' matrices.
+                self._lag_dt = dt_s
+                k = math.exp(-dt_s / self.tau) if self.tau > 0.0 else 0.0
+                self._lag_k = k
+                self._lag_r = 1.0 - (self.tau / dt_s) * (1.0 - k) if self.tau > 0.0 else 1.0
+            k = self._lag_k
+            prev = self._prev_lagged
             if self.foh:
                 # Command ramping linearly from the previous sample's to this one's (the
                 # autopilot updates it several times per telemetry interval): exact response
                 # of the lag to a ramp.
-                r = 1.0 - (self.tau / dt_s) * (1.0 - k) if self.tau > 0.0 else 1.0
+                r = self._lag_r
                 for i in range(len(w_f)):
-                    w_f[i] = k * w_f[i] + (1.0 - k) * prev[i] + r * (cur[i] - prev[i])
+                    pi = prev[i]
+                    w_f[i] = k * w_f[i] + (1.0 - k) * pi + r * (cur[i] - pi)
             else:
                 for i in range(len(w_f)):
-                    w_f[i] = prev[i] + (w_f[i] - prev[i]) * k
+                    pi = prev[i]
+                    w_f[i] = pi + (w_f[i] - pi) * k
+        self._prev_lagged = cur
         self.w_cmd_prev = s.omega_sq_cmd_rad2_s2
         if self.lag_on_speed:
-            return self._evaluate(s, tuple(w * w for w in w_f))
-        return self._evaluate(s, tuple(w_f))
+            return self._evaluate(s, tuple([w * w for w in w_f]), w_f)
+        return self._evaluate(s, tuple(w_f), None)
 
-    def _evaluate(self, s: Sample, w_eff: tuple[float, ...]) -> ModelInputs:
-        u = self.mixer.forward(w_eff)
+    def _evaluate(self, s: Sample, w_eff: tuple[float, ...], speeds: list[float] | None) -> ModelInputs:
+        r0, r1, r2, r3 = self._rows
+        u = (sum([a * b for a, b in zip(r0, w_eff, strict=True)]),
+             sum([a * b for a, b in zip(r1, w_eff, strict=True)]),
+             sum([a * b for a, b in zip(r2, w_eff, strict=True)]),
+             sum([a * b for a, b in zip(r3, w_eff, strict=True)]))
         phi, theta, psi = s.euler_rad
         d = psi - self.psi_prev
         if d > math.pi:
@@ -416,10 +441,10 @@ class _Model:
         jx, jy, jz = self.j
         kw = self.kw
         if self.jr != 0.0:
-            om = 0.0
-            for sp_i, w in zip(self.spins, w_eff, strict=True):
-                om += sp_i * math.sqrt(w) if w > 0.0 else 0.0
-            hr = self.jr * om  # rotor angular momentum along body +z
+            if speeds is None:
+                speeds = [math.sqrt(w) if w > 0.0 else 0.0 for w in w_eff]
+            # Rotor angular momentum along body +z.
+            hr = self.jr * sum([a * b for a, b in zip(self.spins, speeds, strict=True)])
         else:
             hr = 0.0
         # J ω̇ = τ − ω×Jω − ω×(0,0,h_r) − k_ω ω
@@ -480,18 +505,21 @@ class AdaptiveThauObserver:
             return self.f_hat
         b0, b1, b2 = mi.b3
         pos, vel = self.pos, self.vel
+        py, pa = prev.y, prev.acc
+        cy, ca = mi.y, mi.acc
         # The b3 component (taken before the step) is propagated by the 3-state channel that
         # carries f̂_T; all three axes by the 2-state channel, whose b3 part is then replaced.
         x = [b0 * pos[0] + b1 * pos[1] + b2 * pos[2], b0 * vel[0] + b1 * vel[1] + b2 * vel[2], self.f_thrust]
-        mp = self._perp.matrices(dt_s)
+        # 2-state rows (Φ 2, G0 3, G1 3); the kinematic input is 0 for positions.
+        (p00, p01, q00, q01, _, r00, r01, _, p10, p11, q10, q11, _, r10, r11, _) = self._perp.flat(dt_s)
         for i in range(3):
-            pos[i], vel[i] = _step2(mp, pos[i], vel[i], (prev.y[i], prev.acc[i], 0.0),
-                                    (mi.y[i], mi.acc[i], 0.0))
-        w0 = (b0 * prev.y[0] + b1 * prev.y[1] + b2 * prev.y[2],
-              b0 * prev.acc[0] + b1 * prev.acc[1] + b2 * prev.acc[2], 0.0)
-        w1 = (b0 * mi.y[0] + b1 * mi.y[1] + b2 * mi.y[2],
-              b0 * mi.acc[0] + b1 * mi.acc[1] + b2 * mi.acc[2], 0.0)
-        _step3(self._ch[0].matrices(dt_s), x, w0, w1)
+            x0, x1 = pos[i], vel[i]
+            w0, v0, w1, v1 = py[i], pa[i], cy[i], ca[i]
+            pos[i] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + r00 * w1 + r01 * v1
+            vel[i] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + r10 * w1 + r11 * v1
+        _step3(self._ch[0].flat(dt_s), x,
+               b0 * py[0] + b1 * py[1] + b2 * py[2], b0 * pa[0] + b1 * pa[1] + b2 * pa[2], 0.0,
+               b0 * cy[0] + b1 * cy[1] + b2 * cy[2], b0 * ca[0] + b1 * ca[1] + b2 * ca[2], 0.0)
         dp = x[0] - (b0 * pos[0] + b1 * pos[1] + b2 * pos[2])
         dv = x[1] - (b0 * vel[0] + b1 * vel[1] + b2 * vel[2])
         pos[0] += b0 * dp
@@ -501,11 +529,12 @@ class AdaptiveThauObserver:
         vel[1] += b1 * dv
         vel[2] += b2 * dv
         self.f_thrust = x[2]
+        pk, ck = prev.kin, mi.kin
+        ch, rot = self._ch, self.rot
         for i in range(3):
-            _step3(self._ch[i + 1].matrices(dt_s), self.rot[i],
-                   (prev.y[3 + i], prev.acc[3 + i], prev.kin[i]), (mi.y[3 + i], mi.acc[3 + i], mi.kin[i]))
+            _step3(ch[i + 1].flat(dt_s), rot[i], py[3 + i], pa[3 + i], pk[i], cy[3 + i], ca[3 + i], ck[i])
         self._prev = mi
-        return self.f_hat
+        return (x[2], rot[0][2], rot[1][2], rot[2][2])
 
 
 # ----------------------------------------------------------------------------- detection
@@ -528,19 +557,28 @@ class ThauObserver:
         if prev is None:
             self.reset(mi)
             return (0.0, 0.0, 0.0, 0.0)
-        mt = self._ch[0].matrices(dt_s)
         x = self.x
+        py, pa, pk = prev.y, prev.acc, prev.kin
+        cy, ca, ck = mi.y, mi.acc, mi.kin
         for i in range(6):
-            m = mt if i < 3 else self._ch[i - 2].matrices(dt_s)
-            c0 = prev.kin[i - 3] if i >= 3 else 0.0
-            c1 = mi.kin[i - 3] if i >= 3 else 0.0
+            # Rows (Φ 2, G0 3, G1 3) of axis i's channel: x, y, z share the thrust channel's
+            # gains and have no kinematic input.
+            (p00, p01, q00, q01, q02, r00, r01, r02,
+             p10, p11, q10, q11, q12, r10, r11, r12) = self._ch[0 if i < 3 else i - 2].flat(dt_s)
             xi = x[i]
-            xi[0], xi[1] = _step2(m, xi[0], xi[1], (prev.y[i], prev.acc[i], c0), (mi.y[i], mi.acc[i], c1))
+            x0, x1 = xi
+            w0, v0, w1, v1 = py[i], pa[i], cy[i], ca[i]
+            if i < 3:
+                xi[0] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + r00 * w1 + r01 * v1
+                xi[1] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + r10 * w1 + r11 * v1
+            else:
+                c0, c1 = pk[i - 3], ck[i - 3]
+                xi[0] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + q02 * c0 + r00 * w1 + r01 * v1 + r02 * c1
+                xi[1] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + q12 * c0 + r10 * w1 + r11 * v1 + r12 * c1
         self._prev = mi
         b0, b1, b2 = mi.b3
-        y = mi.y
-        r_t = b0 * (y[0] - x[0][0]) + b1 * (y[1] - x[1][0]) + b2 * (y[2] - x[2][0])
-        return (r_t, y[3] - x[3][0], y[4] - x[4][0], y[5] - x[5][0])
+        r_t = b0 * (cy[0] - x[0][0]) + b1 * (cy[1] - x[1][0]) + b2 * (cy[2] - x[2][0])
+        return (r_t, cy[3] - x[3][0], cy[4] - x[4][0], cy[5] - x[5][0])
 
 
 def disturbance_residual_var(cfg: DetectionConfig, inertia: Vec4) -> tuple[float, ...]:
@@ -714,10 +752,13 @@ class RotorIsolator:
 
     def update(self, t_s: float, offsets: tuple[float, ...], armed: bool) -> tuple[Isolation | None, bool]:
         """Return (isolation, changed). ``armed`` gates a new decision (a fault was detected)."""
-        vals = [e.push(t_s, abs(o)) for e, o in zip(self.env, offsets, strict=True)]
-        best = max(range(len(vals)), key=vals.__getitem__)
-        top = vals[best]
-        second = max((v for i, v in enumerate(vals) if i != best), default=0.0)
+        vals = [e.push(t_s, o if o >= 0.0 else -o) for e, o in zip(self.env, offsets, strict=True)]
+        best, top, second = 0, -1.0, 0.0
+        for i, v in enumerate(vals):
+            if v > top:
+                best, second, top = i, (top if top > 0.0 else 0.0), v
+            elif v > second:
+                second = v
         iso: Isolation | None = None
         if top >= self.cfg.min_magnitude_rad2_s2 and top >= self.cfg.dominance_ratio * second:
             iso = Isolation(best + 1, top)
@@ -840,6 +881,8 @@ class ObserverBank:
         self.isolator = RotorIsolator(self.iso_cfg, profile.n_rotors)
         self._eff_min_w = self.cfg.effectiveness_min_cmd_frac_hover * profile.hover_omega_sq_rad2_s2
         self.contact = LandingContact(self.cfg)
+        #: Mixer.inverse_unclipped as plain rows (ω² offset per rotor = row · f̂).
+        self._inverse = tuple((r[0], r[1], r[2], r[3]) for r in self.mixer.inverse)
         #: (t_s, f̂) of recent unfrozen samples, for the rollback on ground contact.
         self._history: deque[tuple[float, Vec4]] = deque(maxlen=1024)
         self.dropped = 0
@@ -877,7 +920,9 @@ class ObserverBank:
             return self._last
         contact = self.contact.update(s, landing) or bool(s.on_ground)
         frozen = freeze or contact
-        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        # The interval in whole µs (the discretizations are cached per µs): the difference of two
+        # float times jitters in its last bits, which would miss every per-interval cache.
+        dt = 0.0 if self._t_prev is None else round((t - self._t_prev) * 1e6) * 1e-6
         self._t_prev = t
         if self._fresh:
             self._model.reset(s)
@@ -936,13 +981,18 @@ class ObserverBank:
 
     def _emit(self, s: Sample, mi: ModelInputs, r: Vec4, new: tuple[str, ...], frozen: bool) -> Estimate:
         f = self.estimator.f_hat
-        off = self.mixer.inverse_unclipped(f)
+        f0, f1, f2, f3 = f
+        off = tuple([a * f0 + b * f1 + c * f2 + d * f3 for a, b, c, d in self._inverse])
         w = mi.omega_sq_eff
         lo = self._eff_min_w
-        eff = tuple(
-            min(1.0, max(MIN_EFFECTIVENESS, (w[i] + off[i]) / w[i])) if w[i] > lo else 1.0
-            for i in range(len(off))
-        )
+        eff_l = []
+        for wi, oi in zip(w, off, strict=True):
+            if wi > lo:
+                ef = (wi + oi) / wi
+                eff_l.append(1.0 if ef > 1.0 else (MIN_EFFECTIVENESS if ef < MIN_EFFECTIVENESS else ef))
+            else:
+                eff_l.append(1.0)
+        eff = tuple(eff_l)
         det = self.evaluator.detected
         detected = (det[0], det[1], det[2], det[3])
         if frozen:
@@ -969,7 +1019,7 @@ class NoFaultObserver:
     def reinitialise(self) -> None:
         pass
 
-    def step(self, s: Sample, freeze: bool = False) -> Estimate:
+    def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate:
         z4 = (0.0, 0.0, 0.0, 0.0)
         return Estimate(s.t_boot_ms, z4, (0.0,) * self.n, (1.0,) * self.n, z4, z4,
                         (False, False, False, False), (), None, False, freeze or bool(s.on_ground),

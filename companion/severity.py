@@ -97,10 +97,11 @@ class SeverityState:
 
 
 class _Signal:
-    __slots__ = ("bounds", "env", "level", "esc_since", "esc_level", "deesc_since")
+    __slots__ = ("bounds", "na_bound", "env", "level", "esc_since", "esc_level", "deesc_since")
 
     def __init__(self, bounds: LevelBounds, window_s: float) -> None:
         self.bounds = bounds
+        self.na_bound = bounds.na
         self.env = SlidingMax(window_s)
         self.level = Severity.NA
         self.esc_since: float | None = None
@@ -160,6 +161,8 @@ class SeverityClassifier:
         self.level = Severity.NA
         self.channel = Channel.NONE
         self.rotor = 0
+        self._levels: tuple[Severity, ...] = tuple(x.level for x in self._sig)
+        self._best = 0
 
     def update(self, t_s: float, f_hat: tuple[float, ...], rotor_offsets: tuple[float, ...],
                frozen: bool = False) -> SeverityState:
@@ -168,15 +171,27 @@ class SeverityClassifier:
         cfg = self.cfg
         if not frozen:
             c, d = cfg.escalate_confirm_s, cfg.deescalate_dwell_s
-            for i in range(4):
-                sig[i].update(t_s, abs(f_hat[i]), c, d)
-            for i in range(self.n_rotors):
-                sig[4 + i].update(t_s, abs(rotor_offsets[i]), c, d)
-        best = 0
-        for i in range(1, len(sig)):
-            if sig[i].level > sig[best].level:
-                best = i
-        level = sig[best].level
+            na = Severity.NA
+            vals = (f_hat[0], f_hat[1], f_hat[2], f_hat[3]) + tuple(rotor_offsets[:self.n_rotors])
+            for sg, v in zip(sig, vals, strict=True):
+                if v < 0.0:
+                    v = -v
+                if sg.level is na and v <= sg.na_bound:
+                    sg.esc_since = None  # the common case, without a call (hot path)
+                else:
+                    sg.update(t_s, v, c, d)
+        levels = tuple([x.level for x in sig])
+        if levels != self._levels:
+            self._levels = levels
+            best = 0
+            for i in range(1, len(levels)):
+                if levels[i] > levels[best]:
+                    best = i
+            self._best = best
+        else:
+            levels = self._levels
+        best = self._best
+        level = levels[best]
         if self.level is Severity.PARKING:
             level = Severity.PARKING  # sticky, whichever signal put it there
         changed = level != self.level
@@ -188,7 +203,7 @@ class SeverityClassifier:
                 self.channel, self.rotor = Channel.ROTOR, best - 3
         elif level is Severity.NA:
             self.channel, self.rotor = Channel.NONE, 0
-        return SeverityState(self.level, self.channel, self.rotor, changed, tuple(s.level for s in sig))
+        return SeverityState(self.level, self.channel, self.rotor, changed, levels)
 
 
 class FixedSeverity:

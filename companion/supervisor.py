@@ -223,10 +223,14 @@ class Supervisor:
         self._compensating = False
         self._t_s = 0.0
         self._t_ms = 0
+        self._quiet = Decision((), (), Strategy.NONE, ParkingPhase.NONE)
 
     # -- inputs -------------------------------------------------------------------------
     def step(self, s: Sample, est: Estimate, sev: SeverityState) -> Decision:
         self._t_s, self._t_ms = s.t_s, s.t_boot_ms
+        if (sev.level is Severity.NA and self.strategy is Strategy.NONE and not self._pending
+                and not self._compensating):
+            return self._quiet  # nothing to decide: the common sample, without allocations
         actions: list[Action] = []
         events: list[Event] = []
         target = STRATEGY_FOR[sev.level]
@@ -345,6 +349,8 @@ class Supervisor:
         return a
 
     def _check_ack_timeouts(self, actions: list[Action], events: list[Event]) -> None:
+        if not self._pending:
+            return
         late = [cid for cid, p in self._pending.items() if self._t_s - p.t_sent_s >= self.cfg.ack_timeout_s]
         for cid in late:
             self._failed(self._pending.pop(cid), AckResult.TIMEOUT, actions, events)
@@ -442,7 +448,8 @@ class FtcCore:
             k = iso.rotor - 1
             rotor_off = tuple(v if i == k else 0.0 for i, v in enumerate(est.rotor_omega_sq_offset))
         sev = self.classifier.update(s.t_s, est.f_hat, rotor_off, est.frozen)
-        events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in est.new_detections]
+        events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in est.new_detections] \
+            if est.new_detections else []
         if est.isolation_changed and iso is not None:
             events.append(IsolationEvent(s.t_boot_ms, iso.rotor, iso.magnitude, iso.unit))
         if sev.changed:
