@@ -73,10 +73,21 @@ class SeverityConfig:
     envelope_window_s: float = 30.0
     escalate_confirm_s: float = 0.3
     deescalate_dwell_s: float = 10.0
+    #: Margin-dependent confirmation of PFTA / AFTA: an estimate clearly beyond the bound needs
+    #: less time to be believed. With relative excess x over the level's lower bound the
+    #: confirmation is ``max(escalate_confirm_min_s, escalate_confirm_s · min(1, margin / x))``:
+    #: the full time within ``escalate_margin_frac`` of the bound (noise, transients), shorter
+    #: beyond. PARKING (irreversible) always takes the full ``escalate_confirm_s``.
+    #: ``escalate_confirm_min_s = escalate_confirm_s`` turns it off.
+    escalate_confirm_min_s: float = 0.1
+    escalate_margin_frac: float = 0.02
 
     def __post_init__(self) -> None:
         require(self.envelope_window_s > 0.0, "severity.envelope_window_s", "must be > 0")
         require(self.escalate_confirm_s >= 0.0, "severity.escalate_confirm_s", "must be >= 0")
+        require(0.0 <= self.escalate_confirm_min_s <= self.escalate_confirm_s,
+                "severity.escalate_confirm_min_s", "must be in [0, escalate_confirm_s]")
+        require(self.escalate_margin_frac > 0.0, "severity.escalate_margin_frac", "must be > 0")
         require(self.deescalate_dwell_s >= self.escalate_confirm_s, "severity.deescalate_dwell_s",
                 "must be >= escalate_confirm_s (de-escalation is the slower way)")
 
@@ -108,7 +119,12 @@ class _Signal:
         self.esc_level = Severity.NA
         self.deesc_since: float | None = None
 
-    def update(self, t: float, magnitude: float, confirm_s: float, dwell_s: float) -> Severity:
+    def update(self, t: float, magnitude: float, confirm_s: float, dwell_s: float,
+               confirm_min_s: float | None = None, margin_frac: float = 0.0) -> Severity:
+        """One sample. Escalation to PFTA / AFTA is confirmed after
+        ``max(confirm_min_s, confirm_s · min(1, margin_frac / x))`` above the level's lower bound,
+        x = the current relative excess over it; PARKING, which is never left, always waits the
+        full ``confirm_s``."""
         level = self.level
         if level is Severity.NA and magnitude <= self.bounds.na:
             # Fast path (most samples): nothing to escalate, nothing to de-escalate. The envelope
@@ -124,7 +140,14 @@ class _Signal:
             elif inst < self.esc_level:
                 # Escalate only as far as the fault has stayed for the whole confirmation time.
                 self.esc_level = inst
-            if t - self.esc_since >= confirm_s:
+            need = confirm_s
+            if confirm_min_s is not None and self.esc_level is not Severity.PARKING:
+                b = self.bounds
+                lower = b.na if self.esc_level is Severity.PFTA else b.pfta
+                x = (magnitude - lower) / lower
+                if x > margin_frac:
+                    need = max(confirm_min_s, confirm_s * margin_frac / x)
+            if t - self.esc_since >= need:
                 self.level = level = self.esc_level
                 self.esc_since = None
                 self.deesc_since = None
@@ -171,6 +194,7 @@ class SeverityClassifier:
         cfg = self.cfg
         if not frozen:
             c, d = cfg.escalate_confirm_s, cfg.deescalate_dwell_s
+            cmin, margin = cfg.escalate_confirm_min_s, cfg.escalate_margin_frac
             na = Severity.NA
             vals = (f_hat[0], f_hat[1], f_hat[2], f_hat[3]) + tuple(rotor_offsets[:self.n_rotors])
             for sg, v in zip(sig, vals, strict=True):
@@ -179,7 +203,7 @@ class SeverityClassifier:
                 if sg.level is na and v <= sg.na_bound:
                     sg.esc_since = None  # the common case, without a call (hot path)
                 else:
-                    sg.update(t_s, v, c, d)
+                    sg.update(t_s, v, c, d, cmin, margin)
         levels = tuple([x.level for x in sig])
         if levels != self._levels:
             self._levels = levels

@@ -57,6 +57,8 @@ class SeverityTable:
     envelope_window_s: float = 30.0
     escalate_confirm_s: float = 0.3
     deescalate_dwell_s: float = 10.0
+    escalate_confirm_min_s: float = 0.1
+    escalate_margin_frac: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -119,7 +121,8 @@ def settings_from_file(bf: BoundsFile, profile: VehicleProfile, source: str = ""
         torques.append(c)
     rotor = st.rotor_frac_hover.times(profile.hover_omega_sq_rad2_s2)
     sev = SeverityConfig(thrust, torques[0], torques[1], torques[2], rotor, st.envelope_window_s,
-                         st.escalate_confirm_s, st.deescalate_dwell_s)
+                         st.escalate_confirm_s, st.deescalate_dwell_s, st.escalate_confirm_min_s,
+                         st.escalate_margin_frac)
     return FtcSettings(sev, bf.observer, bf.detection, bf.isolation, bf.supervisor, source, tuple(notes))
 
 

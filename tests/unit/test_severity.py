@@ -82,15 +82,31 @@ def test_sine_fault_does_not_flip_levels_every_half_cycle() -> None:
 
 def test_escalate_after_confirmation_and_deescalate_after_dwell() -> None:
     clf = SeverityClassifier(SETTINGS.severity, 4)
-    # A 0.2 s spike to 7 N: shorter than the 0.3 s confirmation, stays NA.
-    lv = _feed(clf, lambda t: 7.0 if 1.0 <= t < 1.2 else 0.0, 0.0, 5.0)
+    # A 0.08 s spike to 7 N: shorter than the minimum confirmation (0.1 s), stays NA.
+    lv = _feed(clf, lambda t: 7.0 if 1.0 <= t < 1.08 else 0.0, 0.0, 5.0)
     assert all(x is Severity.NA for _, x in lv)
-    # 7 N for 5 s: AFTA; it stops at 10 s; NA only after window (30 s) + dwell (10 s).
-    lv = _feed(clf, lambda t: 7.0 if 5.0 <= t < 10.0 else 0.0, 5.0, 60.0)
+    # 6.06 N for 5 s (1 % over the AFTA bound, within the 2 % margin): the full 0.3 s; it stops
+    # at 10 s; NA only after window (30 s) + dwell (10 s).
+    lv = _feed(clf, lambda t: 6.06 if 5.0 <= t < 10.0 else 0.0, 5.0, 60.0)
     t_afta = next(t for t, x in lv if x is Severity.AFTA)
     assert t_afta == pytest.approx(5.3, abs=0.03)
     t_na = next(t for t, x in lv if t > 10.0 and x is Severity.NA)
     assert t_na == pytest.approx(10.0 + 30.0 + 10.0, abs=0.1)
+
+
+def test_confirmation_shrinks_with_the_margin_but_not_for_parking() -> None:
+    # 0.3 s · 0.02 / x, at least 0.1 s: 6.6 N is 10 % over the 6 N bound -> 0.1 s; 6.2 N
+    # (3.3 %) -> 0.18 s. Before this, always 0.3 s (AFTC began ~0.2 s later on the serious fault).
+    for f, expect in ((6.6, 0.1), (6.2, 0.18)):
+        clf = SeverityClassifier(SETTINGS.severity, 4)
+        lv = _feed(clf, lambda t, f=f: f if t >= 1.0 else 0.0, 0.0, 3.0, rate_hz=100.0)
+        t_afta = next(t for t, x in lv if x is Severity.AFTA)
+        assert t_afta - 1.0 == pytest.approx(expect, abs=0.015)
+    # 12 N (beyond the 9.81 N parking bound): PARKING is irreversible and keeps the full 0.3 s.
+    clf = SeverityClassifier(SETTINGS.severity, 4)
+    lv = _feed(clf, lambda t: 12.0 if t >= 1.0 else 0.0, 0.0, 3.0, rate_hz=100.0)
+    t_park = next(t for t, x in lv if x is Severity.PARKING)
+    assert t_park - 1.0 == pytest.approx(0.3, abs=0.015)
 
 
 def test_parking_is_never_left() -> None:
