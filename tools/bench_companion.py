@@ -3,14 +3,24 @@
 Prints p50/p99 µs per sample for ``FtcCore.step`` (and the observer bank alone) on synthetic
 samples at 250 Hz: a hovering vehicle with a slow attitude wobble and, from half-way, a 2 N
 thrust sine (so detection, estimation, isolation and compensation all run). Decoding MAVLink
-is the link's and is measured there. Usage: ``python -m tools.bench_companion [--samples N]``.
+is the link's and is measured there. Usage: ``python -m tools.bench_companion [--samples N]
+[--baseline DIR]``.
+
+``--baseline DIR``: an A/B in one process. DIR holds an older ``companion/observers.py``,
+``severity.py`` and ``supervisor.py`` (e.g. ``git show REV:companion/observers.py``); they are
+loaded beside the working tree's and both are fed the same samples in alternating chunks of 250,
+so load from other processes on a shared machine hits both alike; the ratios are what to read.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
+import sys
 import time
+from pathlib import Path
+from types import ModuleType
 
 from companion.bounds import load_bounds
 from companion.observers import ObserverBank
@@ -41,10 +51,64 @@ def percentiles(ns: list[int]) -> tuple[float, float]:
     return s[len(s) // 2] / 1e3, s[min(len(s) - 1, int(len(s) * 0.99))] / 1e3
 
 
+def _load_baseline(directory: Path) -> dict[str, ModuleType]:
+    """The baseline's observers/severity/supervisor modules, imported against each other."""
+    names = ("observers", "severity", "supervisor")
+    current = {n: sys.modules[f"companion.{n}"] for n in names}
+    out: dict[str, ModuleType] = {}
+    try:
+        for n in names:
+            path = directory / "companion" / f"{n}.py"
+            spec = importlib.util.spec_from_file_location(f"companion.{n}", path)
+            if spec is None or spec.loader is None:
+                raise SystemExit(f"bench_companion: no companion/{n}.py under {directory}")
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[f"companion.{n}"] = mod  # the baseline's own imports resolve to its modules
+            spec.loader.exec_module(mod)
+            out[n] = mod
+    finally:
+        for n, mod in current.items():
+            sys.modules[f"companion.{n}"] = mod
+    return out
+
+
+def ab(samples: list[Sample], baseline: Path) -> None:
+    profile = load_profile("pelican")
+    st = load_bounds("pelican", profile)
+    base = _load_baseline(baseline)
+    steps = {
+        ("baseline", "observers"): base["observers"].ObserverBank(profile, st.observer, st.detection,
+                                                                  st.isolation).step,
+        ("baseline", "core"): base["supervisor"].FtcCore(profile, st).step,
+        ("current", "observers"): ObserverBank(profile, st.observer, st.detection, st.isolation).step,
+        ("current", "core"): FtcCore(profile, st).step,
+    }
+    ns: dict[tuple[str, str], list[int]] = {k: [] for k in steps}
+    clock = time.perf_counter_ns
+    for c in range(0, len(samples), 250):
+        chunk = samples[c:c + 250]
+        for key, fn in steps.items():
+            out = ns[key]
+            for s in chunk:
+                t0 = clock()
+                fn(s)
+                out.append(clock() - t0)
+    for what in ("observers", "core"):
+        b50, b99 = percentiles(ns[("baseline", what)][100:])
+        c50, c99 = percentiles(ns[("current", what)][100:])
+        print(f"{what:10s} p50 baseline {b50:6.1f} µs  current {c50:6.1f} µs  ratio {c50 / b50:.2f}   "
+              f"p99 {b99:7.1f} / {c99:7.1f} µs")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=20000)
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="directory with an older companion/{observers,severity,supervisor}.py: A/B")
     args = ap.parse_args()
+    if args.baseline is not None:
+        ab(synthetic_samples(args.samples), args.baseline)
+        return
     profile = load_profile("pelican")
     samples = synthetic_samples(args.samples)
     core = FtcCore(profile, load_bounds("pelican", profile))
