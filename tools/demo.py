@@ -66,14 +66,15 @@ def main(argv: list[str] | None = None) -> int:
     with report.open("a") as fh:
         fh.write("\n".join(lines) + "\n")
     p = summary.parking
-    for step in summary.severity:
-        print(f"  {step.t_s:7.2f} s  severity {step.value} ({step.detail})")
+    timeline = [(step.t_s, f"severity {step.value} ({step.detail})") for step in summary.severity]
     if p is not None:
         for t, what in ((p.hover_s, "hover"), (p.land_s, "land"), (p.disarm_s, "disarm")):
             if t is not None:
-                print(f"  {t:7.2f} s  parking: {what}")
+                timeline.append((t, f"parking: {what}"))
         if p.touchdown is not None:
-            print(f"  {p.touchdown.t_s:7.2f} s  touchdown at {p.touchdown.speed_m_s:.2f} m/s")
+            timeline.append((p.touchdown.t_s, f"touchdown at {p.touchdown.speed_m_s:.2f} m/s"))
+    for t, what in sorted(timeline, key=lambda row: row[0]):  # one timeline, in sim time
+        print(f"  {t:7.2f} s  {what}")
     ok = (p is not None and p.touchdown is not None and p.touchdown.speed_m_s <= TOUCHDOWN_LIMIT_M_S
           and summary.armed_at_end is False and not summary.crashed)
     verdict = "parked safely" if ok else "PARKING DID NOT SUCCEED"
