@@ -208,3 +208,31 @@ def test_core_freezes_and_sends_nothing_while_the_link_is_lost() -> None:
     assert r.estimate.frozen and r.actions == ()
     core.link_restored()
     assert not core.step(_sample(20)).estimate.frozen
+
+
+def test_core_streams_no_ground_reaction_as_compensation_at_touchdown() -> None:
+    # The fatal run's touchdown: landing at 0.5 m/s in fault parking, the landed flag 0.34 s
+    # after the contact, the rotors still at 80 % of hover thrust on the ground. Before the
+    # physical contact detector, f̂_T rose to ~3.5 N and -3.5 N of compensation was streamed.
+    core = FtcCore(PROFILE)
+    m, g = PROFILE.mass_kg, PROFILE.gravity_m_s2
+    kv, b = PROFILE.linear_drag_n_s_m[2], PROFILE.thrust_coeff_n_s2
+    offsets, events = [], []
+    for k in range(900):
+        t_ms = k * 10
+        airborne = t_ms < 6000
+        if k == 100:  # parking has reached its landing phase (what the supervisor does itself)
+            core.supervisor.strategy, core.supervisor.phase = Strategy.PARKING, ParkingPhase.LAND
+        z = 3.0 - 0.5 * t_ms / 1000.0 if airborne else 0.0
+        vz = -0.5 if airborne else 0.0
+        u_t = m * g + kv * vz if airborne else 0.8 * m * g
+        w = u_t / (4.0 * b)
+        on_ground = False if airborne else t_ms >= 6340
+        s = Sample.from_outputs(t_ms, (0.0, 0.0, z), (0.0, 0.0, vz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                (w,) * 4, MIXER, on_ground=on_ground, armed=True)
+        r = core.step(s)
+        offsets += [a.u_offset[0] for a in r.actions if isinstance(a, Compensate)]
+        events += [e for e in r.events if e.type in ("detection", "severity")]
+    assert offsets and max(abs(o) for o in offsets) < 0.05
+    assert not events
+    assert any(isinstance(a, Disarm) for a in core.supervisor.pending_commands)
