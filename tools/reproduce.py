@@ -62,7 +62,7 @@ class RunSpec:
     strategy: Strategy = Strategy.AUTO
     controller: str | None = None  # offline: override the scenario's controller
     fault_free: bool = False  # offline: drop the scenario's faults
-    omega_b_thrust_rad_s: float | None = None  # pair: the companion's thrust bandwidth
+    bounds: str | None = None  # pair: a shipped bounds file (companion/bounds/<name>.toml)
     duration_s: float | None = None
     label: str = ""
 
@@ -78,9 +78,11 @@ RUNS: dict[str, RunSpec] = {
     "p_s1f1": RunSpec("pair", "scenario1_f1", Strategy.NONE),
     "p_s1f2": RunSpec("pair", "scenario1_f2", Strategy.NONE),
     "p_s2": RunSpec("pair", "scenario2_rotor2", Strategy.NONE),
-    "p_noise_act": RunSpec("pair", "noise_actuator", Strategy.NONE),
-    # ωb = 3 rad/s with the paper's altitude noise (docs/observers.md): 10 rad/s passes too much of it
-    "p_noise_alt": RunSpec("pair", "noise_altitude_sensor", Strategy.NONE, omega_b_thrust_rad_s=3.0),
+    # The paper's noise cases fly with the shipped noisy-flight bounds (docs/observers.md): thrust
+    # ωb = 3 rad/s (10 passes too much altitude noise) and the detection threshold raised by the
+    # configured thrust disturbance (else the disturbance's random walk trips it before the fault).
+    "p_noise_act": RunSpec("pair", "noise_actuator", Strategy.NONE, bounds="pelican_noisy"),
+    "p_noise_alt": RunSpec("pair", "noise_altitude_sensor", Strategy.NONE, bounds="pelican_noisy"),
     "p_slight_aftc": RunSpec("pair", "rectangle_slight", Strategy.AFTC, label="AFTC (companion)"),
     "p_serious_auto": RunSpec("pair", "rectangle_serious", Strategy.AUTO, label="AFTC (companion, auto)"),
     "p_fatal": RunSpec("pair", "rectangle_fatal", Strategy.AUTO, duration_s=FATAL_DURATION_S),
@@ -134,15 +136,7 @@ def run_pair_spec(name: str, spec: RunSpec, out: Path, speedup: float, reuse: bo
         info = json.loads(meta.read_text())
         if info.get("error") is None:
             return read_pair(d), Path(info["scenario_file"])
-    bounds = None
-    if spec.omega_b_thrust_rad_s is not None:
-        d.mkdir(parents=True, exist_ok=True)
-        from tools.pair import set_toml_line
-
-        src = REPO / "companion" / "bounds" / "pelican.toml"
-        bounds = d / "bounds_omega_b.toml"
-        bounds.write_text(set_toml_line(src.read_text(), "omega_b_thrust_rad_s",
-                                        f"{spec.omega_b_thrust_rad_s}", "observer"))
+    bounds = None if spec.bounds is None else REPO / "companion" / "bounds" / f"{spec.bounds}.toml"
     cfg = PairConfig(spec.scenario, d, speedup=speedup, strategy=spec.strategy, bounds=bounds,
                      duration_s=spec.duration_s)
     run = run_pair(cfg)
@@ -339,9 +333,10 @@ def reproduce(out: Path, figures: set[int], speedup: float, reuse: bool) -> Path
         figs_12_13()
 
     for fig, name, what, note in (
-            (14, "p_noise_act", "actuator disturbance P = 1e-3", "ωb = 10 rad/s; noise sample time 0.01 s "
-             "(the paper gives none)"),
-            (15, "p_noise_alt", "altitude noise P = 1e-4", "ωb = 3 rad/s (issue 4: RMSE ≤ 0.2 N)")):
+            (14, "p_noise_act", "actuator disturbance P = 1e-3", "bounds pelican_noisy (ωb = 3 rad/s, "
+             "threshold from the disturbance); noise sample time 0.01 s (the paper gives none)"),
+            (15, "p_noise_alt", "altitude noise P = 1e-4", "bounds pelican_noisy (ωb = 3 rad/s; "
+             "issue 4: RMSE ≤ 0.2 N)")):
         def fig_noise(fig: int = fig, name: str = name, what: str = what, note: str = note) -> None:
             data, sp = pairs[name]
             sm = summarize(data, sp)
