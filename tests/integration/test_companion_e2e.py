@@ -41,13 +41,8 @@ def assert_clean_link(run: PairRun, frames: int) -> None:
     assert run.sitl_rc == 0, run.sitl_log
 
 
-def noisy_bounds(tmp_path: Path) -> Path:
-    """ωb = 3 rad/s on thrust: the issue's design point with the paper's altitude noise."""
-    text = (REPO / "companion" / "bounds" / "pelican.toml").read_text()
-    assert "omega_b_thrust_rad_s = 10.0" in text
-    p = tmp_path / "pelican_noisy.toml"
-    p.write_text(text.replace("omega_b_thrust_rad_s = 10.0", "omega_b_thrust_rad_s = 3.0"))
-    return p
+#: The shipped noisy-flight bounds: thrust ωb = 3 rad/s, the issue's design point with the paper's noise.
+NOISY_BOUNDS = REPO / "companion" / "bounds" / "pelican_noisy.toml"
 
 
 def test_scenario1_slow_sine_rmse_and_detection(tmp_path: Path) -> None:
@@ -90,7 +85,7 @@ def test_scenario2_rotor2_isolated(tmp_path: Path) -> None:
 
 def test_altitude_noise_rmse(tmp_path: Path) -> None:
     run = run_pair(tmp_path, "noise_altitude_sensor", speedup=SPEEDUP, duration_s=150.0,
-                   companion_args=("--bounds", str(noisy_bounds(tmp_path))))
+                   companion_args=("--bounds", str(NOISY_BOUNDS)))
     assert_clean_link(run, 15_000)
     series = estimate_vs_truth(run, "f_hat_thrust", 0, ONSET_S + 2.0, 150.0)
     r = rmse([(e, t) for _, e, t in series])
@@ -104,7 +99,7 @@ def test_fault_free_noisy_flight_has_no_detection(tmp_path: Path) -> None:
     scenario.write_text(src[: src.index("[[faults]]")].replace("duration_s = 150.0", "duration_s = 300.0")
                         .replace('name = "noise_altitude_sensor"', 'name = "noise_fault_free"'))
     run = run_pair(tmp_path / "run", str(scenario), speedup=SPEEDUP, duration_s=300.0,
-                   companion_args=("--bounds", str(noisy_bounds(tmp_path))))
+                   companion_args=("--bounds", str(NOISY_BOUNDS)))
     assert_clean_link(run, 30_000)
     print(f"fault-free noisy 300 s: {run.events[-1]['samples']} samples, "
           f"{len(run.of_type('detection'))} detections")
