@@ -224,7 +224,7 @@ def fatal_section(data: PairData, summary: PairSummary, scenario_path: Path, out
          "bound capped at min(mg, T_max − mg) = 9.81 N (errata §4.1)"),
         ("severity timeline", "AFTC, then parking",
          ", ".join(f"{x.value} {x.t_s:.2f} s" for x in summary.severity),
-         "rated on the envelope of |f̂_T|, escalation after 0.3 s"),
+         "rated on the envelope of |f̂_T|, escalation after 0.1–0.3 s (shorter the further past the bound)"),
         ("hovering (freeze and hover)", "132 s", s(p.hover_s), "MAV_CMD_DO_SET_STANDARD_MODE(POSITION_HOLD)"),
         ("landing starts", "137 s", s(p.land_s), "after speeds/rates stay under thresholds for 1 s"),
         ("landing speed", "0.5 m/s", "–" if p.landing_speed_m_s is None else f"{p.landing_speed_m_s:.2f} m/s",
