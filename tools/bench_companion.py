@@ -6,8 +6,9 @@ thrust sine (so detection, estimation, isolation and compensation all run). Deco
 is the link's and is measured there. Usage: ``python -m tools.bench_companion [--samples N]
 [--baseline DIR]``.
 
-``--baseline DIR``: an A/B in one process. DIR holds an older ``companion/observers.py``,
-``severity.py`` and ``supervisor.py`` (e.g. ``git show REV:companion/observers.py``); they are
+``--baseline DIR``: an A/B in one process. DIR holds an older ``companion/mixer.py``,
+``observers.py``, ``severity.py``, ``supervisor.py`` and ``bounds/`` (e.g. a ``git worktree`` of
+an older commit); they are
 loaded beside the working tree's and both are fed the same samples in alternating chunks of 250,
 so load from other processes on a shared machine hits both alike; the ratios are what to read.
 """
@@ -15,9 +16,7 @@ so load from other processes on a shared machine hits both alike; the ratios are
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
-import sys
 import time
 from pathlib import Path
 from types import ModuleType
@@ -27,6 +26,7 @@ from companion.observers import ObserverBank
 from companion.samples import Sample
 from companion.supervisor import FtcCore
 from companion.vehicle import load_profile
+from tools.bench_companion_link import installed, load_baseline
 
 
 def synthetic_samples(n: int, rate_hz: float = 250.0) -> list[Sample]:
@@ -52,34 +52,22 @@ def percentiles(ns: list[int]) -> tuple[float, float]:
 
 
 def _load_baseline(directory: Path) -> dict[str, ModuleType]:
-    """The baseline's observers/severity/supervisor modules, imported against each other."""
-    names = ("observers", "severity", "supervisor")
-    current = {n: sys.modules[f"companion.{n}"] for n in names}
-    out: dict[str, ModuleType] = {}
-    try:
-        for n in names:
-            path = directory / "companion" / f"{n}.py"
-            spec = importlib.util.spec_from_file_location(f"companion.{n}", path)
-            if spec is None or spec.loader is None:
-                raise SystemExit(f"bench_companion: no companion/{n}.py under {directory}")
-            mod = importlib.util.module_from_spec(spec)
-            sys.modules[f"companion.{n}"] = mod  # the baseline's own imports resolve to its modules
-            spec.loader.exec_module(mod)
-            out[n] = mod
-    finally:
-        for n, mod in current.items():
-            sys.modules[f"companion.{n}"] = mod
-    return out
+    """The baseline's mixer/observers/severity/supervisor/bounds modules, imported against each other."""
+    return load_baseline(directory, ("mixer", "observers", "severity", "supervisor", "bounds"))
 
 
 def ab(samples: list[Sample], baseline: Path) -> None:
     profile = load_profile("pelican")
     st = load_bounds("pelican", profile)
     base = _load_baseline(baseline)
+    with installed(base):  # the baseline's own config classes and enums
+        base_st = base["bounds"].load_bounds("pelican", profile)
+        base_bank = base["observers"].ObserverBank(profile, base_st.observer, base_st.detection,
+                                                   base_st.isolation)
+        base_core = base["supervisor"].FtcCore(profile, base_st)
     steps = {
-        ("baseline", "observers"): base["observers"].ObserverBank(profile, st.observer, st.detection,
-                                                                  st.isolation).step,
-        ("baseline", "core"): base["supervisor"].FtcCore(profile, st).step,
+        ("baseline", "observers"): base_bank.step,
+        ("baseline", "core"): base_core.step,
         ("current", "observers"): ObserverBank(profile, st.observer, st.detection, st.isolation).step,
         ("current", "core"): FtcCore(profile, st).step,
     }

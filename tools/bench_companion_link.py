@@ -18,6 +18,8 @@ benchmark measures the companion, not the simulator). The sender subprocess is a
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib.util
 import json
 import math
 import socket
@@ -25,7 +27,9 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import companion  # noqa: F401  (MAVLINK20 first)
@@ -94,28 +98,115 @@ class _BytesConnection:
         pass
 
 
+class _Pipeline:
+    """One companion fed by pre-packed frames: ``run(frames)`` times each frame's per-sample work."""
+
+    def __init__(self, profile: VehicleProfile, src: _FrameSource, link_cls: Any = Link,
+                 link_config_cls: Any = LinkConfig, app_cls: Any = Companion,
+                 app_config_cls: Any = AppConfig) -> None:
+        self.conn = _BytesConnection()
+        self.link = link_cls("bench", profile, link_config_cls(dry_run=True), connection=self.conn)
+        self.app = app_cls(app_config_cls(master="bench", vehicle=profile.name, dry_run=True), profile,
+                           link=self.link)
+        self.heartbeat = src.heartbeat()
+        self.conn.chunks.append(self.heartbeat)
+        self.app.step(timeout_s=0.0)
+        self.per_sample: list[float] = []
+
+    def run(self, frames: list[tuple[int, bytes]]) -> None:
+        conn, link, app, out = self.conn, self.link, self.app, self.per_sample
+        clock = time.perf_counter
+        for i, data in frames:
+            conn.chunks.append(data)
+            t0 = clock()
+            r = link.poll(max_messages=MSGS_PER_FRAME, timeout_s=0.0)
+            for s in r.samples:
+                app.process(s)
+            out.append(clock() - t0)
+            if i % 1000 == 0:
+                conn.chunks.append(self.heartbeat)
+
+    def result(self) -> dict[str, Any]:
+        self.app.close()
+        warm = self.per_sample[min(len(self.per_sample) // 10, 500):]
+        q = statistics.quantiles(warm, n=100)
+        return {"samples": len(self.per_sample), "p50_us": round(q[49] * 1e6, 1),
+                "p99_us": round(q[98] * 1e6, 1), "max_us": round(max(warm) * 1e6, 1),
+                "samples_made": self.link.stats.samples}
+
+
 def bench_in_process(profile: VehicleProfile, n_samples: int, rate_hz: float) -> dict[str, Any]:
     src = _FrameSource(profile, rate_hz)
-    conn = _BytesConnection()
-    link = Link("bench", profile, LinkConfig(dry_run=True), connection=conn)
-    app = Companion(AppConfig(master="bench", vehicle=profile.name, dry_run=True), profile, link=link)
-    conn.chunks.append(src.heartbeat())
-    app.step(timeout_s=0.0)
-    per_sample: list[float] = []
-    for i in range(n_samples):
-        conn.chunks.append(src.frame(i))
-        t0 = time.perf_counter()
-        r = link.poll(max_messages=MSGS_PER_FRAME, timeout_s=0.0)
-        for s in r.samples:
-            app.process(s)
-        per_sample.append(time.perf_counter() - t0)
-        if i % 1000 == 0:
-            conn.chunks.append(src.heartbeat())
-    app.close()
-    warm = per_sample[min(len(per_sample) // 10, 500):]
-    q = statistics.quantiles(warm, n=100)
-    return {"samples": len(per_sample), "p50_us": round(q[49] * 1e6, 1), "p99_us": round(q[98] * 1e6, 1),
-            "max_us": round(max(warm) * 1e6, 1), "samples_made": link.stats.samples}
+    pipe = _Pipeline(profile, src)
+    pipe.run([(i, src.frame(i)) for i in range(n_samples)])
+    return pipe.result()
+
+
+#: The modules a ``--baseline`` tree supplies, in import order (each resolves its companion
+#: imports to the baseline's modules loaded before it; everything else is the working tree's).
+#: ``bounds`` must come along: its settings carry the severity module's enums, which the
+#: classifier compares by identity.
+BASELINE_MODULES = ("samples", "mixer", "observers", "severity", "supervisor", "bounds", "adapters.sitl",
+                    "link", "app")
+
+
+def load_baseline(directory: Path, names: tuple[str, ...] = BASELINE_MODULES) -> dict[str, ModuleType]:
+    """Import ``directory``'s copies of ``companion.<names>`` beside the working tree's."""
+    current = {n: sys.modules[f"companion.{n}"] for n in names}
+    out: dict[str, ModuleType] = {}
+    try:
+        for n in names:
+            path = directory / "companion" / (n.replace(".", "/") + ".py")
+            package = path.with_suffix("")
+            if package.is_dir():  # a package (companion.bounds): its __init__ and data files
+                spec = importlib.util.spec_from_file_location(f"companion.{n}", package / "__init__.py",
+                                                              submodule_search_locations=[str(package)])
+            else:
+                spec = importlib.util.spec_from_file_location(f"companion.{n}", path)
+            if spec is None or spec.loader is None:
+                raise SystemExit(f"bench: no companion/{n}.py under {directory}")
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[f"companion.{n}"] = mod  # the baseline's own imports resolve to its modules
+            spec.loader.exec_module(mod)
+            out[n] = mod
+    finally:
+        for n, mod in current.items():
+            sys.modules[f"companion.{n}"] = mod
+    return out
+
+
+@contextlib.contextmanager
+def installed(modules: dict[str, ModuleType]) -> Iterator[None]:
+    """Make ``modules`` (from :func:`load_baseline`) the ``companion.*`` ones for a while.
+
+    Build the baseline's objects inside: config loading resolves type hints through
+    ``sys.modules``, which would otherwise hand the baseline the working tree's classes and enums.
+    """
+    saved = {n: sys.modules[f"companion.{n}"] for n in modules}
+    sys.modules.update({f"companion.{n}": m for n, m in modules.items()})
+    try:
+        yield
+    finally:
+        sys.modules.update({f"companion.{n}": m for n, m in saved.items()})
+
+
+def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: Path) -> dict[str, Any]:
+    """Baseline and working tree in one process, fed the same frames in alternating chunks of 250,
+    so load from other processes on a shared machine hits both alike: read the ratios."""
+    base = load_baseline(baseline)
+    src = _FrameSource(profile, rate_hz)
+    with installed(base):
+        old = _Pipeline(profile, src, base["link"].Link, base["link"].LinkConfig, base["app"].Companion,
+                        base["app"].AppConfig)
+    pipes = {"baseline": old, "current": _Pipeline(profile, src)}
+    frames = [(i, src.frame(i)) for i in range(n_samples)]
+    for k in range(0, n_samples, 250):
+        for pipe in pipes.values():
+            pipe.run(frames[k:k + 250])
+    res = {k: p.result() for k, p in pipes.items()}
+    b, c = res["baseline"], res["current"]
+    return {"baseline": b, "current": c, "ratio_p50": round(c["p50_us"] / b["p50_us"], 3),
+            "ratio_p99": round(c["p99_us"] / b["p99_us"], 3)}
 
 
 def run_sender(port_file: Path, rate_hz: float, seconds: float, vehicle: str) -> int:
@@ -202,11 +293,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=500.0, help="telemetry frame rate, Hz (default 500)")
     p.add_argument("--seconds", type=float, default=10.0, help="UDP run length (default 10)")
     p.add_argument("--skip-udp", action="store_true")
+    p.add_argument("--baseline", type=Path, metavar="DIR",
+                   help="A/B the in-process path against DIR's companion modules (e.g. a git worktree of "
+                        "an older commit), interleaved in one process; implies --skip-udp")
     p.add_argument("--send", type=Path, metavar="PORTFILE", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.send is not None:
         return run_sender(args.send, args.rate, args.seconds, args.vehicle)
     profile = load_profile(args.vehicle)
+    if args.baseline is not None:
+        print(json.dumps(bench_ab(profile, args.samples, args.rate, args.baseline)), flush=True)
+        return 0
     result: dict[str, Any] = {"in_process": bench_in_process(profile, args.samples, args.rate)}
     print(json.dumps(result["in_process"]), flush=True)
     if not args.skip_udp:
