@@ -100,7 +100,7 @@ class _FastDecoder:
         payload = chunk[10:10 + mlen]
         if mlen < self.size:
             payload += bytes(self.size - mlen)
-        return tuple(self.unpacker.unpack(payload))
+        return self.unpacker.unpack(payload)  # a tuple already
 
 
 _FAST = {
@@ -111,7 +111,9 @@ _FAST = {
 }
 
 
-@dataclass(frozen=True, slots=True)
+# Not frozen: a frozen dataclass's __init__ goes through object.__setattr__ per field (~1 µs for
+# four fields here), and three of these are made per sample. Nothing mutates them.
+@dataclass(slots=True)
 class _Fast:
     msg_id: int
     src_system: int
@@ -255,11 +257,8 @@ def open_connection(master: str, config: LinkConfig) -> Any:
     return conn
 
 
-def _finite(*values: float) -> bool:
-    for v in values:
-        if not math.isfinite(v):
-            return False
-    return True
+def _finite(values: tuple[float, ...] | list[float]) -> bool:
+    return all(map(math.isfinite, values))  # the loop in C: this runs for every message
 
 
 class _StreamMonitor:
@@ -290,7 +289,7 @@ class _StreamMonitor:
         self.count.clear()
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen, as _Fast: one per sample; nothing mutates it
 class _Attitude:
     t_ms: int
     euler: frames.Vec3
@@ -521,10 +520,10 @@ class Link:
                 out.extend(mav.parse_buffer(data[i:]) or [])
                 break
             chunk = data[i:i + total]
+            msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
             i += total
             if log is not None:
                 log(chunk, wall)
-            msg_id = data[i - total + 7] | (data[i - total + 8] << 8) | (data[i - total + 9] << 16)
             if msg_id in skip or (msg_id == MSG_SERVO_OUTPUT_RAW and self._have_actuator_status):
                 self.stats.not_decoded += 1
                 continue
@@ -576,7 +575,8 @@ class Link:
             elif mid == MSG_LOCAL_POSITION_NED:
                 self._position(v[0], v[1:7], out)
             elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
-                self._actuator_status(v[0], v[2:], out)
+                # wire order: time_usec, active, actuator[32]; only the motors' are used
+                self._actuator_status(v[0], v[2:2 + self._n_rotors], out)
             else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
                 self._servo_raw(v[0], v[9], v[1:9], out)
             return
@@ -658,7 +658,7 @@ class Link:
         self._position(int(msg.time_boot_ms), (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz), out)
 
     def _position(self, t: int, v: tuple[float, ...], out: PollResult) -> None:
-        if not _finite(*v):
+        if not _finite(v):
             self.stats.non_finite += 1
             return
         if not self._accept_part(t, self._pos_t_ms):
@@ -692,7 +692,7 @@ class Link:
             self._act_t_ms = -1
         t = time_usec // 1000
         vals = [float(v) for v in actuator[: self._n_rotors]]
-        if not _finite(*vals):
+        if not _finite(vals):
             self.stats.non_finite += 1
             return
         self._set_actuator(t, vals, MSG_ACTUATOR_OUTPUT_STATUS, out)
@@ -705,16 +705,20 @@ class Link:
             pwm_us = self._stopped_hold(pwm_us, self.armed)
         self._streams.note(mid, t)
         self._act_t_ms = t
-        self._omega_sq = tuple(self._pwm_to_omega_sq(v) for v in pwm_us)
+        self._omega_sq = self._pwm_to_omega_sq(pwm_us)
         self._pwm_us = tuple(pwm_us)
         self._try_complete(out)
 
-    def _pwm_to_omega_sq(self, pwm_us: float) -> float:
-        # VehicleProfile.pwm_to_omega_sq with its constants hoisted (it runs 4× per sample);
-        # tests check the two agree.
-        c = (pwm_us - self._pwm_lo) * self._pwm_inv_span
-        c = 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
-        return self._w2_max * ((1.0 - self._expo) * c + self._expo * c * c)
+    def _pwm_to_omega_sq(self, pwm_us: list[float]) -> tuple[float, ...]:
+        # VehicleProfile.pwm_to_omega_sq per rotor with its constants hoisted into locals (it runs
+        # for every rotor of every sample); tests check the two agree.
+        lo, inv_span, w2_max, expo = self._pwm_lo, self._pwm_inv_span, self._w2_max, self._expo
+        out = []
+        for v in pwm_us:
+            c = (v - lo) * inv_span
+            c = 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
+            out.append(w2_max * ((1.0 - expo) * c + expo * c * c))
+        return tuple(out)
 
     def _accept_part(self, t: int, last_t: int) -> bool:
         """Position/actuator parts: duplicates and out-of-order parts are dropped and counted."""
@@ -735,7 +739,7 @@ class Link:
                        (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed), out)
 
     def _attitude(self, t: int, vals: tuple[float, ...], out: PollResult) -> None:
-        if not _finite(*vals):
+        if not _finite(vals):
             self.stats.non_finite += 1
             return
         newest = self._pending.t_ms if self._pending is not None else self._last_sample_ms

@@ -20,6 +20,7 @@ numpy arrays cost ~15× more per call. numpy is used only once, at construction,
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import mul
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -92,15 +93,12 @@ class Mixer:
     # -- forward ------------------------------------------------------------------------
     def forward(self, omega_sq: tuple[float, ...] | list[float]) -> Vec4:
         """U produced by *healthy* rotors at the given ω² (eq. 5, with arm lengths)."""
-        m = self.matrix
-        out = [0.0, 0.0, 0.0, 0.0]
-        for k in range(4):
-            row = m[k]
-            s = 0.0
-            for i in range(self.n_rotors):
-                s += row[i] * omega_sq[i]
-            out[k] = s
-        return (out[0], out[1], out[2], out[3])
+        # Runs once per sample in the link. sum(map(mul, ...)) adds the same products in the same
+        # order as a loop accumulating into 0.0, without interpreting the loop; each row has
+        # n_rotors entries.
+        m0, m1, m2, m3 = self.matrix
+        return (sum(map(mul, m0, omega_sq)), sum(map(mul, m1, omega_sq)), sum(map(mul, m2, omega_sq)),
+                sum(map(mul, m3, omega_sq)))
 
     def inverse_unclipped(self, u: Vec4 | tuple[float, ...]) -> tuple[float, ...]:
         """ω² commands that produce U exactly, ignoring rotor limits."""
