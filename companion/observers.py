@@ -44,6 +44,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from operator import mul
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -314,7 +315,9 @@ def _step3(m: tuple[float, ...], x: list[float], a0: float, a1: float, a2: float
 
 
 # ----------------------------------------------------------------------------- model inputs
-@dataclass(frozen=True, slots=True)
+# Not frozen: one is built per sample, and a frozen dataclass's __init__ pays an
+# object.__setattr__ call per field (~2 µs for nine here). Nothing mutates it.
+@dataclass(slots=True)
 class ModelInputs:
     """What both observers need from one sample, computed once.
 
@@ -414,10 +417,10 @@ class _Model:
 
     def _evaluate(self, s: Sample, w_eff: tuple[float, ...], speeds: list[float] | None) -> ModelInputs:
         r0, r1, r2, r3 = self._rows
-        u = (sum([a * b for a, b in zip(r0, w_eff, strict=True)]),
-             sum([a * b for a, b in zip(r1, w_eff, strict=True)]),
-             sum([a * b for a, b in zip(r2, w_eff, strict=True)]),
-             sum([a * b for a, b in zip(r3, w_eff, strict=True)]))
+        # sum(map(mul, ...)) adds the same products in the same order as summing a list of them,
+        # without building the list (this runs per sample); rows and w_eff both have n_rotors.
+        u = (sum(map(mul, r0, w_eff)), sum(map(mul, r1, w_eff)), sum(map(mul, r2, w_eff)),
+             sum(map(mul, r3, w_eff)))
         phi, theta, psi = s.euler_rad
         d = psi - self.psi_prev
         if d > math.pi:
@@ -444,7 +447,7 @@ class _Model:
             if speeds is None:
                 speeds = [math.sqrt(w) if w > 0.0 else 0.0 for w in w_eff]
             # Rotor angular momentum along body +z.
-            hr = self.jr * sum([a * b for a, b in zip(self.spins, speeds, strict=True)])
+            hr = self.jr * sum(map(mul, self.spins, speeds))
         else:
             hr = 0.0
         # J ω̇ = τ − ω×Jω − ω×(0,0,h_r) − k_ω ω
@@ -476,6 +479,10 @@ class AdaptiveThauObserver:
         self._ch = [_estimator_channel(g, inertia[i]) for i, g in enumerate(self.gains)]
         g0 = self.gains[0]
         self._perp = _two_state_channel(g0.k1_per_s, g0.k2_per_s2)
+        # Every channel's matrices for the last interval seen, fetched once when the interval
+        # changes instead of once per channel per sample (regular sampling: always the same).
+        self._flat_dt = -1.0
+        self._flats: tuple[tuple[float, ...], ...] = ()
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
         self.rot = [[0.0, 0.0, 0.0] for _ in range(3)]  # (angle, rate, f̂) per torque axis
@@ -503,6 +510,10 @@ class AdaptiveThauObserver:
         if prev is None:
             self.reset(mi)
             return self.f_hat
+        if dt_s != self._flat_dt:
+            self._flat_dt = dt_s
+            self._flats = (self._perp.flat(dt_s),) + tuple(ch.flat(dt_s) for ch in self._ch)
+        perp, thrust, roll, pitch, yaw = self._flats
         b0, b1, b2 = mi.b3
         pos, vel = self.pos, self.vel
         py, pa = prev.y, prev.acc
@@ -511,13 +522,13 @@ class AdaptiveThauObserver:
         # carries f̂_T; all three axes by the 2-state channel, whose b3 part is then replaced.
         x = [b0 * pos[0] + b1 * pos[1] + b2 * pos[2], b0 * vel[0] + b1 * vel[1] + b2 * vel[2], self.f_thrust]
         # 2-state rows (Φ 2, G0 3, G1 3); the kinematic input is 0 for positions.
-        (p00, p01, q00, q01, _, r00, r01, _, p10, p11, q10, q11, _, r10, r11, _) = self._perp.flat(dt_s)
+        (p00, p01, q00, q01, _, r00, r01, _, p10, p11, q10, q11, _, r10, r11, _) = perp
         for i in range(3):
             x0, x1 = pos[i], vel[i]
             w0, v0, w1, v1 = py[i], pa[i], cy[i], ca[i]
             pos[i] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + r00 * w1 + r01 * v1
             vel[i] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + r10 * w1 + r11 * v1
-        _step3(self._ch[0].flat(dt_s), x,
+        _step3(thrust, x,
                b0 * py[0] + b1 * py[1] + b2 * py[2], b0 * pa[0] + b1 * pa[1] + b2 * pa[2], 0.0,
                b0 * cy[0] + b1 * cy[1] + b2 * cy[2], b0 * ca[0] + b1 * ca[1] + b2 * ca[2], 0.0)
         dp = x[0] - (b0 * pos[0] + b1 * pos[1] + b2 * pos[2])
@@ -530,9 +541,9 @@ class AdaptiveThauObserver:
         vel[2] += b2 * dv
         self.f_thrust = x[2]
         pk, ck = prev.kin, mi.kin
-        ch, rot = self._ch, self.rot
-        for i in range(3):
-            _step3(ch[i + 1].flat(dt_s), rot[i], py[3 + i], pa[3 + i], pk[i], cy[3 + i], ca[3 + i], ck[i])
+        rot = self.rot
+        for i, m in enumerate((roll, pitch, yaw)):
+            _step3(m, rot[i], py[3 + i], pa[3 + i], pk[i], cy[3 + i], ca[3 + i], ck[i])
         self._prev = mi
         return (x[2], rot[0][2], rot[1][2], rot[2][2])
 
@@ -544,6 +555,9 @@ class ThauObserver:
     def __init__(self, cfg: DetectionConfig) -> None:
         gains = detection_gains(cfg)
         self._ch = [_two_state_channel(k1, k2) for k1, k2 in gains]
+        # As in AdaptiveThauObserver: all channels' matrices, refreshed when the interval changes.
+        self._flat_dt = -1.0
+        self._flats: tuple[tuple[float, ...], ...] = ()
         self.x = [[0.0, 0.0] for _ in range(6)]  # (output, rate) for x, y, z, φ, θ, ψ
         self._prev: ModelInputs | None = None
 
@@ -557,24 +571,32 @@ class ThauObserver:
         if prev is None:
             self.reset(mi)
             return (0.0, 0.0, 0.0, 0.0)
+        if dt_s != self._flat_dt:
+            self._flat_dt = dt_s
+            self._flats = tuple(ch.flat(dt_s) for ch in self._ch)
+        flats = self._flats
         x = self.x
         py, pa, pk = prev.y, prev.acc, prev.kin
         cy, ca, ck = mi.y, mi.acc, mi.kin
-        for i in range(6):
-            # Rows (Φ 2, G0 3, G1 3) of axis i's channel: x, y, z share the thrust channel's
-            # gains and have no kinematic input.
-            (p00, p01, q00, q01, q02, r00, r01, r02,
-             p10, p11, q10, q11, q12, r10, r11, r12) = self._ch[0 if i < 3 else i - 2].flat(dt_s)
+        # Rows (Φ 2, G0 3, G1 3) of each axis's channel. x, y, z share the thrust channel's gains
+        # and have no kinematic input, so its rows are unpacked once for the three of them.
+        (p00, p01, q00, q01, _, r00, r01, _,
+         p10, p11, q10, q11, _, r10, r11, _) = flats[0]
+        for i in range(3):
             xi = x[i]
             x0, x1 = xi
             w0, v0, w1, v1 = py[i], pa[i], cy[i], ca[i]
-            if i < 3:
-                xi[0] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + r00 * w1 + r01 * v1
-                xi[1] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + r10 * w1 + r11 * v1
-            else:
-                c0, c1 = pk[i - 3], ck[i - 3]
-                xi[0] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + q02 * c0 + r00 * w1 + r01 * v1 + r02 * c1
-                xi[1] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + q12 * c0 + r10 * w1 + r11 * v1 + r12 * c1
+            xi[0] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + r00 * w1 + r01 * v1
+            xi[1] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + r10 * w1 + r11 * v1
+        for i in range(3, 6):
+            (p00, p01, q00, q01, q02, r00, r01, r02,
+             p10, p11, q10, q11, q12, r10, r11, r12) = flats[i - 2]
+            xi = x[i]
+            x0, x1 = xi
+            w0, v0, w1, v1 = py[i], pa[i], cy[i], ca[i]
+            c0, c1 = pk[i - 3], ck[i - 3]
+            xi[0] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + q02 * c0 + r00 * w1 + r01 * v1 + r02 * c1
+            xi[1] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + q12 * c0 + r10 * w1 + r11 * v1 + r12 * c1
         self._prev = mi
         b0, b1, b2 = mi.b3
         r_t = b0 * (cy[0] - x[0][0]) + b1 * (cy[1] - x[1][0]) + b2 * (cy[2] - x[2][0])
@@ -957,10 +979,11 @@ class ObserverBank:
             self.detector.reset(mi)
             self.evaluator.filtered = [0.0] * 4
             return self._emit(s, mi, (0.0,) * 4, (), False)
-        self._history.append((t, self.estimator.update(mi, dt)))
+        f = self.estimator.update(mi, dt)
+        self._history.append((t, f))
         r = self.detector.update(mi, dt)
         new = self.evaluator.update(t, dt, r)
-        return self._emit(s, mi, r, new, False)
+        return self._emit(s, mi, r, new, False, f)
 
     def _roll_back(self, t_s: float) -> None:
         """Restore f̂ to its value at ``t_s`` (the oldest kept if earlier): the samples since
@@ -979,8 +1002,11 @@ class ObserverBank:
             est.rot[i][2] = f[i + 1]
         h.clear()
 
-    def _emit(self, s: Sample, mi: ModelInputs, r: Vec4, new: tuple[str, ...], frozen: bool) -> Estimate:
-        f = self.estimator.f_hat
+    def _emit(self, s: Sample, mi: ModelInputs, r: Vec4, new: tuple[str, ...], frozen: bool,
+              f: Vec4 | None = None) -> Estimate:
+        """The estimate of this sample; ``f`` is ``estimator.f_hat`` when the caller has it already."""
+        if f is None:
+            f = self.estimator.f_hat
         f0, f1, f2, f3 = f
         off = tuple([a * f0 + b * f1 + c * f2 + d * f3 for a, b, c, d in self._inverse])
         w = mi.omega_sq_eff
