@@ -289,12 +289,13 @@ class Companion:
         self._apply(res.decision, s.t_boot_ms)
         if sev.changed:
             tel.publish_severity(s.t_boot_ms, sev.level.name, int(sev.channel), res.decision.strategy.name)
-        tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, residual_norm(est))
+        norm = residual_norm(est)  # for the telemetry and the trace: computed once per sample
+        tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, norm)
         adapter = self.adapter
         if adapter is not None and self.link.state is LinkState.CONNECTED:
             adapter.stream(s.t_boot_ms, self.link.now_s)
         if self.outputs.trace is not None:
-            self.outputs.trace.write(self._trace_row(s, res.estimate))
+            self.outputs.trace.write(self._trace_row(s, est, norm))
 
     # -- thrust-scale calibration ------------------------------------------------------------
     def _start_calibration(self) -> None:
@@ -559,9 +560,10 @@ class Companion:
             residual_norm(est) if est is not None else 0.0, n, rotor + [0.0] * (8 - n),
         ))
 
-    def _trace_row(self, s: Sample, est: Estimate) -> list[Any]:
+    def _trace_row(self, s: Sample, est: Estimate, norm: float) -> list[Any]:
+        """One trace row; ``norm`` is ``residual_norm(est)``."""
         sup = self.core.supervisor
-        return [s.t_boot_ms, s.t_boot_ms / 1000.0, *est.residuals, residual_norm(est), int(est.any_detected),
+        return [s.t_boot_ms, s.t_boot_ms / 1000.0, *est.residuals, norm, int(est.any_detected),
                 *est.f_hat, *est.rotor_omega_sq_offset, *est.effectiveness,
                 est.isolation.rotor if est.isolation is not None else 0,
                 SEVERITY_NAMES[self._severity], sup.strategy.name, sup.phase.name]
@@ -572,5 +574,7 @@ def residual_norm(est: Estimate) -> float:
     acc = 0.0
     for r, th in zip(est.residuals, est.thresholds, strict=True):
         if th > 0.0:
-            acc = max(acc, abs(r) / th)
+            x = abs(r) / th
+            if x > acc:  # max(acc, x) without the call (per sample); keeps acc on ties and NaN alike
+                acc = x
     return acc

@@ -192,6 +192,9 @@ class SeverityClassifier:
         """Rate one sample. ``frozen`` (on ground, link lost) holds every level as it is."""
         sig = self._sig
         cfg = self.cfg
+        # A signal's level only changes in _Signal.update: when no signal needed it (the common
+        # sample), the per-signal levels are the previous sample's and need not be gathered again.
+        updated = False
         if not frozen:
             c, d = cfg.escalate_confirm_s, cfg.deescalate_dwell_s
             cmin, margin = cfg.escalate_confirm_min_s, cfg.escalate_margin_frac
@@ -204,16 +207,17 @@ class SeverityClassifier:
                     sg.esc_since = None  # the common case, without a call (hot path)
                 else:
                     sg.update(t_s, v, c, d, cmin, margin)
-        levels = tuple([x.level for x in sig])
-        if levels != self._levels:
-            self._levels = levels
-            best = 0
-            for i in range(1, len(levels)):
-                if levels[i] > levels[best]:
-                    best = i
-            self._best = best
-        else:
-            levels = self._levels
+                    updated = True
+        levels = self._levels
+        if updated:
+            now = tuple([x.level for x in sig])
+            if now != levels:
+                self._levels = levels = now
+                best = 0
+                for i in range(1, len(levels)):
+                    if levels[i] > levels[best]:
+                        best = i
+                self._best = best
         best = self._best
         level = levels[best]
         if self.level is Severity.PARKING:
