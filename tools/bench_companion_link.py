@@ -11,6 +11,10 @@ Owns: two measurements of the companion as it runs (no mocks of the math):
    samples received vs sent, the link's drop/gap counters and this process's CPU use (target:
    zero dropped samples at < 30 % of one core).
 
+``--baseline DIR`` (e.g. a ``git worktree`` of an older commit): measurement 1 only, for DIR's
+companion modules and the working tree's side by side in one process, fed the same frames in
+alternating chunks of 250, so load from other processes hits both alike; read the ratios.
+
 Must not touch: ``sitl`` (the sender is a minimal fake autopilot built from the dialect, so the
 benchmark measures the companion, not the simulator). The sender subprocess is always stopped.
 """
