@@ -300,13 +300,6 @@ class ModeParkingAdapter(AckQueue):
 
         self._send(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s, normal_done)
 
-    def _report(self, action_id: int, result: CommandOutcome) -> None:
-        if result is CommandOutcome.NOT_SENT and not self._assume_accepted:
-            return  # cancelled by a link loss: the supervisor's own ack timeout re-issues it
-        if result is not CommandOutcome.ACCEPTED and result is not CommandOutcome.NOT_SENT:
-            if self.status.parking_phase != mavftc.MAVFTC_PARKING_NONE:
-                self.status.parking_phase = mavftc.MAVFTC_PARKING_FAILED
-        self._acks.append(CommandAck(action_id, ack_result(result, self._assume_accepted)))
 
 
 class GroundContact:

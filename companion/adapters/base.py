@@ -260,7 +260,18 @@ class AckQueue:
     """The command outcomes an adapter owes the supervisor: ``_acks`` filled, :meth:`pop_acks` drained."""
 
     _acks: list[CommandAck]
+    _assume_accepted: bool
+    status: AdapterStatus
 
     def pop_acks(self) -> list[CommandAck]:
         acks, self._acks = self._acks, []
         return acks
+
+    def _report(self, action_id: int, result: CommandOutcome) -> None:
+        """Queue a command's final outcome for the supervisor (a CommandChannel ``on_done``)."""
+        if result is CommandOutcome.NOT_SENT and not self._assume_accepted:
+            return  # cancelled by a link loss: the supervisor's own ack timeout re-issues it
+        if result is not CommandOutcome.ACCEPTED and result is not CommandOutcome.NOT_SENT:
+            if self.status.parking_phase != mavftc.MAVFTC_PARKING_NONE:
+                self.status.parking_phase = mavftc.MAVFTC_PARKING_FAILED
+        self._acks.append(CommandAck(action_id, ack_result(result, self._assume_accepted)))

@@ -29,7 +29,6 @@ from companion.adapters.base import (
     CommandChannel,
     CommandOutcome,
     SendFn,
-    ack_result,
 )
 from companion.dialect import mavftc
 from companion.samples import CommandAck
@@ -143,10 +142,3 @@ class SitlAdapter(AckQueue):
         self._commands.submit(command_id, params, self.autopilot.system_id, self.autopilot.component_id,
                               now_s, on_done=done)
 
-    def _report(self, action_id: int, result: CommandOutcome) -> None:
-        if result is CommandOutcome.NOT_SENT and not self._assume_accepted:
-            return  # cancelled by a link loss: the supervisor's own ack timeout re-issues it
-        if result is not CommandOutcome.ACCEPTED and result is not CommandOutcome.NOT_SENT:
-            if self.status.parking_phase != mavftc.MAVFTC_PARKING_NONE:
-                self.status.parking_phase = mavftc.MAVFTC_PARKING_FAILED
-        self._acks.append(CommandAck(action_id, ack_result(result, self._assume_accepted)))
