@@ -88,12 +88,29 @@ class _Pending:
     attempt: int = 0  # == the confirmation field of the last COMMAND_LONG sent
     next_send_s: float = 0.0
     on_done: Callable[[CommandOutcome], None] | None = None
+    in_progress_since_s: float | None = None  # when service() first saw its IN_PROGRESS ack
 
 
 @dataclass(frozen=True)
 class CommandConfig:
     retry_interval_s: float = 0.5
     max_attempts: int = 5  # first send + 4 retries; then NO_ACK
+    #: An autopilot that answered IN_PROGRESS and then goes quiet must not hold the command id
+    #: (and everything queued behind it) forever: after this long it ends as NO_ACK.
+    in_progress_timeout_s: float = 30.0
+
+
+def _chain(
+    first: Callable[[CommandOutcome], None] | None, second: Callable[[CommandOutcome], None]
+) -> Callable[[CommandOutcome], None]:
+    if first is None:
+        return second
+
+    def both(outcome: CommandOutcome) -> None:
+        first(outcome)
+        second(outcome)
+
+    return both
 
 
 class CommandChannel:
@@ -105,7 +122,8 @@ class CommandChannel:
     command open until a final result (the protocol says so). A COMMAND_ACK names only the
     command id, so two commands with one id must not be in flight together: a second one waits
     in a queue for the first to finish (e.g. SET_MESSAGE_INTERVAL for three streams), and a
-    submit identical to one in flight or queued is ignored.
+    submit identical to one in flight or queued is not sent again: its ``on_done`` is chained
+    to that one's, so a re-issued action still hears the outcome.
     """
 
     def __init__(self, send: SendFn, config: CommandConfig | None = None) -> None:
@@ -135,8 +153,11 @@ class CommandChannel:
         current = self._pending.get(command_id)
         if current is not None:
             queue = self._queued.setdefault(command_id, [])
-            if all(q.params != new.params for q in [current, *queue]):
+            same = next((q for q in (current, *queue) if q.params == new.params), None)
+            if same is None:
                 queue.append(new)
+            elif on_done is not None:
+                same.on_done = _chain(same.on_done, on_done)
             return
         self._pending[command_id] = new
         self.service(now_s)
@@ -150,7 +171,14 @@ class CommandChannel:
         """Send what is due and give up on what has used all its attempts."""
         for cid in list(self._pending):
             p = self._pending[cid]
-            if cid in self._in_progress or now_s < p.next_send_s:
+            if cid in self._in_progress:
+                if p.in_progress_since_s is None:
+                    p.in_progress_since_s = now_s
+                elif now_s - p.in_progress_since_s >= self.config.in_progress_timeout_s:
+                    self._finish(cid, CommandOutcome.NO_ACK)
+                    self.gave_up_count += 1
+                continue
+            if now_s < p.next_send_s:
                 continue
             if p.attempt >= self.config.max_attempts:
                 self._finish(cid, CommandOutcome.NO_ACK)

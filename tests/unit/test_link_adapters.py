@@ -81,6 +81,35 @@ def test_same_command_id_is_queued_not_overwritten() -> None:
     assert not ch.in_flight()
 
 
+def test_in_progress_that_goes_quiet_ends_and_frees_the_queue() -> None:
+    wire = Wire()
+    ch = CommandChannel(wire, CommandConfig(in_progress_timeout_s=10.0))
+    done: list[CommandOutcome] = []
+    ch.submit(mavftc.MAV_CMD_NAV_LAND, (), 1, 1, 0.0, on_done=done.append)
+    ch.submit(mavftc.MAV_CMD_NAV_LAND, (0, 0, 0, 0, 1.0), 1, 1, 0.0)  # queued behind it
+    ch.on_ack(mavftc.MAV_CMD_NAV_LAND, mavftc.MAV_RESULT_IN_PROGRESS)
+    ch.service(1.0)
+    ch.service(10.5)
+    assert done == []  # 9.5 s after the IN_PROGRESS was first seen: still open
+    ch.service(11.5)
+    assert done == [CommandOutcome.NO_ACK]
+    ch.service(11.6)
+    assert [m.param5 for m in wire.sent] == [0.0, 1.0]  # the queued one went out
+
+
+def test_identical_resubmit_still_hears_the_outcome() -> None:
+    """A supervisor re-issuing an action (new action id, same command) must get an answer."""
+    wire = Wire()
+    ch = CommandChannel(wire)
+    first: list[CommandOutcome] = []
+    again: list[CommandOutcome] = []
+    ch.submit(mavftc.MAV_CMD_NAV_LAND, (), 1, 1, 0.0, on_done=first.append)
+    ch.submit(mavftc.MAV_CMD_NAV_LAND, (), 1, 1, 0.1, on_done=again.append)
+    assert len(wire.sent) == 1
+    ch.on_ack(mavftc.MAV_CMD_NAV_LAND, mavftc.MAV_RESULT_ACCEPTED)
+    assert first == again == [CommandOutcome.ACCEPTED]
+
+
 def test_ack_result_mapping() -> None:
     assert ack_result(CommandOutcome.ACCEPTED) is AckResult.ACCEPTED
     assert ack_result(CommandOutcome.NO_ACK) is AckResult.TIMEOUT
