@@ -176,7 +176,7 @@ class Link:
             try:
                 data = self.conn.recv(4096) if not self.is_udp else self.conn.recv()
             except OSError:
-                break
+                return out  # nothing more to read now: not a budget hit
             if not data:
                 return out
             if isinstance(data, str):
@@ -431,8 +431,12 @@ class Endpoint:
     # -- receiving --------------------------------------------------------------------------
     def poll_links(self, wall_s: float) -> None:
         for link in self.links:
+            truncated = link.stats.truncated
             for msg in link.receive(self.cfg.rx_budget):
                 self._on_message(link, msg, wall_s)
+            if link.stats.truncated > truncated:
+                # a truncated frame yields no BAD_DATA from the parser: count it here
+                self._count_error(link.stats.truncated - truncated)
             if link.param_queue:
                 burst, link.param_queue = link.param_queue[:PARAM_BURST], link.param_queue[PARAM_BURST:]
                 for name in burst:
