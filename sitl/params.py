@@ -193,7 +193,8 @@ def decode_param_id(param_id: str | bytes) -> str:
 
 
 # -- the autopilot's standard parameters --------------------------------------------------------
-#: Stream-rate parameters → message id. SR_* and SET_MESSAGE_INTERVAL change the same rate.
+#: Stream-rate parameters → message id: the default rate of every link. SET_MESSAGE_INTERVAL
+#: changes only the link it came on (rates are kept per link, as ArduPilot and PX4 do).
 STREAM_PARAMS: dict[str, int] = {
     "SR_ATTITUDE": mavftc.MAVLINK_MSG_ID_ATTITUDE,
     "SR_LOCAL_POS": mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
@@ -232,6 +233,6 @@ def autopilot_params(n_rotors: int, control_rate_hz: float, stream_rates_hz: dic
     for name, msg_id in STREAM_PARAMS.items():
         hz = min(stream_rates_hz.get(msg_id, 0.0), control_rate_hz)
         t.add(ParamSpec(name, hz, 0.0, control_rate_hz,
-                        doc=f"{mavftc.mavlink_map[msg_id].msgname} rate (0 = off); "
-                            "SET_MESSAGE_INTERVAL changes it too", units="Hz"))
+                        doc=f"{mavftc.mavlink_map[msg_id].msgname} default rate per link (0 = off)",
+                        units="Hz"))
     return t

@@ -205,7 +205,8 @@ def test_m2_050_saturating_fault(filtered: bool, tmp_path_factory: pytest.TempPa
 
     The manifest's truth (0.249) is taken at 1943.7 µs, the command 2–7 s after onset: by then the
     vehicle is on the ground. While it still flies (0.5–3 s) the estimate is ~0.30–0.35 (the
-    operating point moves as the command ramps into saturation); asserted within ±0.15.
+    operating point moves as the command ramps into saturation); asserted at the in-flight value,
+    0.333 ± 0.05, not against that truth.
     """
     run = get_run("m2_050", filtered, tmp_path_factory)
     onset = _onset_ms("m2_050")
@@ -216,7 +217,9 @@ def test_m2_050_saturating_fault(filtered: bool, tmp_path_factory: pytest.TempPa
     isos = [i for i in run.isolations() if onset <= i[0] < onset + 3000 and i[1] != 0]
     assert isos and all(r == 2 for _, r in isos), isos
     eff = run.effectiveness(2, onset + 500, onset + 3000)
-    assert abs(eff - 0.249) <= 0.15, f"effectiveness {eff:.3f}"
+    # In flight the estimate is 0.333 (docs/real_autopilots.md); hold it there, not to the
+    # post-crash truth.
+    assert abs(eff - 0.333) <= 0.05, f"effectiveness {eff:.3f}"
 
 
 @pytest.mark.parametrize("filtered", [False, True], ids=["raw", "no-truth"])

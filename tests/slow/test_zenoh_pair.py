@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from tools.pair import free_udp_port
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]
 
@@ -98,12 +99,6 @@ class Proc:
                 self.popen.kill()
                 self.popen.wait()
         return int(self.popen.returncode)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
