@@ -223,14 +223,17 @@ class SeverityClassifier:
         if self.level is Severity.PARKING:
             level = Severity.PARKING  # sticky, whichever signal put it there
         changed = level != self.level
-        if changed:
-            self.level = level
+        self.level = level
+        if level is Severity.NA:
+            self.channel, self.rotor = Channel.NONE, 0
+        elif changed or levels[best] == level:
+            # Name the signal that holds the level now, also when the level stays and another
+            # signal takes over (AFTA from thrust, then from a rotor); a sticky PARKING keeps the
+            # signal that put it there once every signal has dropped below it.
             if best < 4:
                 self.channel, self.rotor = Channel(best + 1), 0
             else:
                 self.channel, self.rotor = Channel.ROTOR, best - 3
-        elif level is Severity.NA:
-            self.channel, self.rotor = Channel.NONE, 0
         return SeverityState(self.level, self.channel, self.rotor, changed, levels)
 
 

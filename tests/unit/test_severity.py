@@ -126,5 +126,15 @@ def test_rotor_bounds_name_the_rotor_and_frozen_holds() -> None:
     assert st.level is Severity.AFTA and not st.changed
 
 
+def test_channel_follows_the_signal_that_holds_the_level() -> None:
+    """AFTA from thrust, then from rotor 2 while the level stays AFTA: the channel must move."""
+    clf = SeverityClassifier(SETTINGS.severity, 4)
+    off = 0.3 * PROFILE.hover_omega_sq_rad2_s2
+    _feed(clf, lambda t: 7.0, 0.0, 2.0)
+    assert (clf.level, clf.channel) == (Severity.AFTA, Channel.THRUST)
+    _feed(clf, lambda t: 0.0, 2.0, 60.0, rotor_of_t=lambda t: (0.0, -off, 0.0, 0.0))
+    assert (clf.level, clf.channel, clf.rotor) == (Severity.AFTA, Channel.ROTOR, 2)
+
+
 def test_fixed_severity_null() -> None:
     assert FixedSeverity().update(0.0, Z4, (0.0,) * 4).level is Severity.NA
