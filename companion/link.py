@@ -378,7 +378,6 @@ class Link:
         self._pos: frames.Vec3 = (0.0, 0.0, 0.0)
         self._vel: frames.Vec3 = (0.0, 0.0, 0.0)
         self._omega_sq: tuple[float, ...] = ()
-        self._pwm_us: tuple[float, ...] = ()
         self._have_actuator_status = False
         self._last_sample_ms = -1
         self._period_ms = 0.0
@@ -706,7 +705,6 @@ class Link:
         self._streams.note(mid, t)
         self._act_t_ms = t
         self._omega_sq = self._pwm_to_omega_sq(pwm_us)
-        self._pwm_us = tuple(pwm_us)
         self._try_complete(out)
 
     def _pwm_to_omega_sq(self, pwm_us: list[float]) -> tuple[float, ...]:
@@ -825,7 +823,6 @@ class Link:
         self._pos = (0.0, 0.0, 0.0)
         self._vel = (0.0, 0.0, 0.0)
         self._omega_sq = (0.0,) * self._n_rotors
-        self._pwm_us = (0.0,) * self._n_rotors
         self._have_actuator_status = False
         self._last_sample_ms = -1
         self._period_ms = 0.0

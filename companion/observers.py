@@ -356,7 +356,6 @@ class _Model:
         self._lag_dt = -1.0
         self._lag_k = self._lag_r = 0.0
         self.w_f: list[float] = []
-        self.w_cmd_prev: tuple[float, ...] = ()
         #: The previous command in the lagged variable (ω or ω²), so it is converted once.
         self._prev_lagged: list[float] = []
         self.psi_prev = 0.0
@@ -367,7 +366,6 @@ class _Model:
         # knowledge); on the ground or disarmed they are assumed at rest, so that a takeoff
         # right after start-up does not begin with a phantom thrust loss.
         cmd = s.omega_sq_cmd_rad2_s2
-        self.w_cmd_prev = cmd
         self._lag_dt = -1.0
         if s.on_ground or s.armed is False:
             self.w_f = [0.0] * len(cmd)
@@ -410,7 +408,6 @@ class _Model:
                     pi = prev[i]
                     w_f[i] = pi + (w_f[i] - pi) * k
         self._prev_lagged = cur
-        self.w_cmd_prev = s.omega_sq_cmd_rad2_s2
         if self.lag_on_speed:
             return self._evaluate(s, tuple([w * w for w in w_f]), w_f)
         return self._evaluate(s, tuple(w_f), None)

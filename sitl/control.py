@@ -131,7 +131,6 @@ class CascadeController:
         self._cos_tilt = math.cos(cfg.tilt_max_rad)
         self.pftc_scale = tuple(1.0 / (1.0 - f) for f in cfg.pftc_fault_level)
         self.integral_m_s = 0.0
-        self.last_att_cmd_rad: Vec3 = (0.0, 0.0, 0.0)
 
     def reset(self) -> None:
         self.integral_m_s = 0.0
@@ -170,7 +169,6 @@ class CascadeController:
         tmax = cfg.tilt_max_rad
         th_d = min(tmax, max(-tmax, th_d))
         ph_d = min(tmax, max(-tmax, ph_d))
-        self.last_att_cmd_rad = (ph_d, th_d, ref.yaw_rad)
         # -- attitude PD (eq. 31), derivative on the measured body rate
         u_phi = s_p * (self.roll.kp * (ph_d - phi) - self.roll.kd * p)
         u_theta = s_q * (self.pitch.kp * (th_d - th) - self.pitch.kd * q)

@@ -149,10 +149,6 @@ class ParamTable:
             raise
         return new
 
-    def set_quiet(self, name: str, value: float) -> None:
-        """Mirror a value changed by another path (e.g. SET_MESSAGE_INTERVAL) without hooks."""
-        self._values[name] = self.spec(name).check(float(value))
-
     # -- protocol --------------------------------------------------------------------------
     def value_msg(self, name: str) -> ParamValue:
         spec = self.spec(name)

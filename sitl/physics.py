@@ -106,7 +106,10 @@ def rotor_momentum_speed(omega_sq: Sequence[float], params: PhysicsParams) -> fl
 def body_rates(
     s: Sequence[float], ut: float, up: float, uq: float, ur: float, big_omega: float, pp: PhysicsParams
 ) -> list[float]:
-    """State derivative for a generalized input held over the step (the hot-path form)."""
+    """State derivative for a generalized input held over the step.
+
+    The reference form (used by ``rk4_step`` and the tests); the hot path is :func:`make_stepper`.
+    """
     _x, _y, _z, vx, vy, vz, phi, th, psi, p, q, r = s
     cph = math.cos(phi)
     sph = math.sin(phi)
@@ -161,16 +164,6 @@ def rk4_step(
     k4 = body_rates([a + dt * b for a, b in zip(s, k3, strict=True)], ut, up, uq, ur, big_omega, pp)
     h6 = dt / 6.0
     return [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)]
-
-
-def rk2_step(
-    s: list[float], dt: float, ut: float, up: float, uq: float, ur: float, big_omega: float, pp: PhysicsParams
-) -> list[float]:
-    """Explicit midpoint (RK2): half the cost of RK4; its accuracy at 1 kHz is checked in tests."""
-    k1 = body_rates(s, ut, up, uq, ur, big_omega, pp)
-    h2 = 0.5 * dt
-    k2 = body_rates([a + h2 * b for a, b in zip(s, k1, strict=True)], ut, up, uq, ur, big_omega, pp)
-    return [a + dt * b for a, b in zip(s, k2, strict=True)]
 
 
 def motor_lag_factor(dt_s: float, time_constant_s: float) -> float:

@@ -116,8 +116,6 @@ class Simulator:
                               for i in range(self.n_rotors))
         self._integrate = make_stepper(self.params, self.dt_s, sc.rates.integrator)
         self._alpha = motor_lag_factor(self.dt_s, prof.motor_time_constant_s)
-        self._w2_lo = prof.omega_sq_min_rad2_s2
-        self._w2_hi = prof.omega_sq_max_rad2_s2
         self._weight_n = prof.weight_n
         self.tick = 0
         rng = rng if rng is not None else np.random.default_rng(sc.seed)
@@ -147,7 +145,7 @@ class Simulator:
         self._pftc = sc.controller == "pftc"
         self._comp = sc.compensation
         self._mixer = prof.mixer(sc.compensation.effectiveness)
-        self._forward = self._mixer_healthy = prof.mixer()
+        self._forward = prof.mixer()
         self.engine_mul: list[float] = list(sc.engine_mul) if sc.engine_mul else [1.0] * self.n_rotors
         self._faults = FaultSet(sc.faults, prof.thrust_coeff_n_s2)
 
