@@ -325,7 +325,9 @@ def run_pair(cfg: PairConfig, on_started: Callable[[dict[str, int]], None] | Non
     if cfg.strategy in (Strategy.NONE, Strategy.PFTC):
         comp_cmd += ["--adapter", "none"]
     comp_cmd += list(cfg.companion_args)
+    # Both processes fly the same profile: the SITL's scenario vehicle is overridden by --vehicle.
     sitl_cmd = [sys.executable, "-m", "sitl", "serve", "--scenario", str(scenario_path),
+                "--vehicle", cfg.vehicle,
                 "--out", f"udpout:127.0.0.1:{run.port}", "--speedup", f"{cfg.speedup:g}", "--truth",
                 "--duration", f"{duration_s:g}", *cfg.sitl_args]
     wall0 = time.monotonic()
@@ -543,10 +545,17 @@ def _iter_tlog_slow(path: Path, offset: int, wanted: set[str]) -> Iterator[tuple
         conn.close()
 
 
-def read_pair(out: Path, vehicle: str = "pelican") -> PairData:
-    """Read what a run left in ``out`` (complete or not)."""
+def read_pair(out: Path, vehicle: str | None = None) -> PairData:
+    """Read what a run left in ``out`` (complete or not).
+
+    ``vehicle`` defaults to the profile the run flew (``pair.json``), so PWM is converted with the
+    vehicle's own map; ``pelican`` only if the run left no pair.json.
+    """
     from companion.vehicle import load_profile
 
+    if vehicle is None:
+        meta = out / "pair.json"
+        vehicle = json.loads(meta.read_text()).get("vehicle", "pelican") if meta.exists() else "pelican"
     profile = load_profile(vehicle)
     mixer = profile.mixer()
     n = profile.n_rotors
