@@ -46,6 +46,11 @@ def euler_mavlink_to_model(roll: float, pitch: float, yaw: float) -> Vec3:
     return (roll, -pitch, wrap_pi(-yaw))
 
 
+def yaw_mavlink_to_model(yaw_rad: float) -> float:
+    """MAVLink yaw/heading (NED, clockwise from north seen from above) → model psi, wrapped."""
+    return wrap_pi(-yaw_rad)
+
+
 def wrap_pi(a: float) -> float:
     """Wrap an angle to (-π, π]."""
     a = math.fmod(a + math.pi, 2.0 * math.pi)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from companion.dialect import mavftc
-from companion.frames import wrap_pi
+from companion.frames import yaw_mavlink_to_model
 from sitl.faults import Fault, Kind
 from sitl.modes import STANDARD_MODES, Mode, ModeMachine, Outcome, px4_custom_mode
 from sitl.params import ParamTable
@@ -232,7 +232,7 @@ class CommandDispatcher:
             up = p[6] - self.home.alt_m if c.frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT) else p[6]
         if math.hypot(north - pos[0], west - pos[1]) > 5000.0 or not -10.0 < up < 1000.0:
             return Outcome(DENIED, "Reposition: target too far from home")
-        yaw = None if math.isnan(p[3]) else wrap_pi(-math.radians(p[3]))  # heading NED deg → model ψ
+        yaw = None if math.isnan(p[3]) else yaw_mavlink_to_model(math.radians(p[3]))  # heading in deg
         return self.modes.goto((north, west, up), yaw)
 
     def _set_message_interval(self, c: CommandIn) -> Outcome:

@@ -38,7 +38,7 @@ from typing import Any
 import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
 from companion.config import ConfigError
 from companion.dialect import mavftc
-from companion.frames import ned_to_nwu, wrap_pi
+from companion.frames import ned_to_nwu, yaw_mavlink_to_model
 from sitl.commands import CommandDispatcher, CommandIn, Home
 from sitl.control import Compensation
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
@@ -589,7 +589,7 @@ class Endpoint:
             return
         pos = ned_to_nwu((msg.x, msg.y, msg.z))
         vel = ned_to_nwu((msg.vx, msg.vy, msg.vz)) if use_vel else (0.0, 0.0, 0.0)
-        self.modes.guided_setpoint(pos, vel, wrap_pi(-msg.yaw) if use_yaw else None)
+        self.modes.guided_setpoint(pos, vel, yaw_mavlink_to_model(msg.yaw) if use_yaw else None)
 
     def _on_compensation(self, link: Link, msg: Any, wall_s: float) -> None:
         strategy = msg.strategy

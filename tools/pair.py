@@ -54,6 +54,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from companion.frames import euler_mavlink_to_model, ned_to_nwu
+
 REPO = Path(__file__).resolve().parents[1]
 
 #: how long the companion may take to import pymavlink/numpy and write its ``start`` event
@@ -573,7 +575,8 @@ def read_pair(out: Path, vehicle: str | None = None) -> PairData:
         counts[t] = counts.get(t, 0) + 1
         if t == "FTC_SIM_TRUTH":
             p, v, a = m.position_ned, m.velocity_ned, m.attitude_rpy
-            truth.append((m.time_boot_ms, p[0], -p[1], -p[2], v[0], -v[1], -v[2], a[0], -a[1], -a[2],
+            truth.append((m.time_boot_ms, *ned_to_nwu((p[0], p[1], p[2])), *ned_to_nwu((v[0], v[1], v[2])),
+                          *euler_mavlink_to_model(a[0], a[1], a[2]),
                           *m.u_fault, *m.rotor_omega_sq_offset[:n], float(m.crashed)))
         elif t == "ACTUATOR_OUTPUT_STATUS" and from_autopilot:
             pwm = tuple(float(x) for x in m.actuator[:n])

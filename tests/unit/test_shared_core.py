@@ -208,3 +208,9 @@ def test_autopilot_profiles_match_their_simulators(
         w = [p.hover_omega_sq_rad2_s2] * 4
         w[k - 1] *= 1.1
         assert -m.forward(w)[3] > 0.0
+
+
+def test_yaw_mavlink_to_model() -> None:
+    # Heading east (90° clockwise from north in NED) is -90° in NWU (counter-clockwise from north).
+    assert frames.yaw_mavlink_to_model(math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert frames.yaw_mavlink_to_model(-3.0) == pytest.approx(frames.euler_mavlink_to_model(0, 0, -3.0)[2])
