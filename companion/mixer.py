@@ -19,9 +19,8 @@ numpy arrays cost ~15× more per call. numpy is used only once, at construction,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from operator import mul
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -34,12 +33,13 @@ Vec4 = tuple[float, float, float, float]
 MIN_EFFECTIVENESS = 0.05
 
 
-@dataclass(frozen=True)
-class MixResult:
+class MixResult(NamedTuple):
     """What the mixer commanded and whether it had to clip.
 
     ``roll_pitch_scale`` and ``yaw_scale`` are the fractions of the demanded torques kept
-    (1.0 = all); ``thrust_error_n`` is achieved minus demanded collective thrust.
+    (1.0 = all); ``thrust_error_n`` is achieved minus demanded collective thrust. A NamedTuple
+    (immutable, typed) rather than a frozen dataclass: one is built per control tick of the
+    SITL, and a frozen dataclass costs ~1 µs more to construct.
     """
 
     omega_sq_cmd: tuple[float, ...]
@@ -103,7 +103,8 @@ class Mixer:
     def inverse_unclipped(self, u: Vec4 | tuple[float, ...]) -> tuple[float, ...]:
         """ω² commands that produce U exactly, ignoring rotor limits."""
         u0, u1, u2, u3 = u[0], u[1], u[2], u[3]
-        return tuple(r[0] * u0 + r[1] * u1 + r[2] * u2 + r[3] * u3 for r in self.inverse)
+        # a list comprehension turned into a tuple: ~2x cheaper than a generator into tuple()
+        return tuple([r0 * u0 + r1 * u1 + r2 * u2 + r3 * u3 for r0, r1, r2, r3 in self.inverse])
 
     # -- allocation with saturation ------------------------------------------------------
     def allocate(self, u: Vec4 | tuple[float, ...]) -> MixResult:
@@ -111,7 +112,7 @@ class Mixer:
         w = self.inverse_unclipped(u)
         lo, hi = self.omega_sq_min, self.omega_sq_max
         if min(w) >= lo and max(w) <= hi:
-            return MixResult(omega_sq_cmd=w, saturated=False)
+            return MixResult(w, False)
         inv = self.inverse
         n = self.n_rotors
         rp = [inv[i][1] * u[1] + inv[i][2] * u[2] for i in range(n)]

@@ -9,8 +9,10 @@ prioritized mixer saturation, the same band-limited sensor noise streams (so one
 one seed give the same flight, see tests/unit/test_batch.py).
 Must not touch: the single-vehicle modules' state, I/O, wall clocks, MAVLink, the companion's
 decision logic. Gains, limits, mixer matrices and the reference trajectory come from the
-existing objects (``CascadeController``, ``Mixer``, ``Trajectory``); only the per-tick maths is
-restated here, because a compiled kernel cannot call back into them.
+existing objects (``CascadeController``, ``Mixer``, ``Trajectory``). Eq. 1's step is the one
+compiled step of :mod:`sitl.physics` (``rk_step``, shared with the Simulator); the per-tick maths of
+the controller, the mixer's saturation, the faults and the observer is restated here, because a
+compiled kernel cannot call back into those Python objects (tests/unit/test_batch.py pins them).
 
 Why a JIT (numba) and vehicle-major loops: a vectorized numpy step over a batch pays ~1 µs per
 array operation and needs ~300 of them per tick, which gives ~4 flights/s at a batch of 1,000;
@@ -40,19 +42,9 @@ import numpy as np
 from companion.frames import wrap_pi
 from sitl.control import CascadeController
 from sitl.faults import Fault
-from sitl.physics import PhysicsParams, motor_lag_factor
+from sitl.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange
+from sitl.physics import PhysicsParams, motor_lag_factor, rk_step, sincos_shift
 from sitl.scenario import Scenario
-
-try:  # numba is optional: the kernel below also runs as plain Python (slowly)
-    import numba
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is absent
-    numba = None  # type: ignore[assignment]
-    HAVE_NUMBA = False
-
-#: the kernel is compiled (numba present and not disabled by NUMBA_DISABLE_JIT)
-JIT_ACTIVE = HAVE_NUMBA and not bool(getattr(getattr(numba, "config", None), "DISABLE_JIT", 0))
 
 ControllerName = Literal["normal", "pftc", "aftc"]
 CONTROLLERS: tuple[str, ...] = ("normal", "pftc", "aftc")
@@ -61,27 +53,6 @@ CONTROLLERS: tuple[str, ...] = ("normal", "pftc", "aftc")
 class BatchError(ValueError):
     """A scenario or vehicle setup the batched simulator does not support."""
 
-
-#: LLVM fast-math without 'nnan'/'ninf' (NaN marks "never" in the state and must survive):
-#: contraction to FMA, reassociation, reciprocals. ~1.5x faster; results move by ~1e-12 against
-#: the single-vehicle SITL (test_batch.py states the tolerance).
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
-
-
-def _jit(parallel: bool = False, inline: bool = False) -> Callable[[Any], Any]:
-    def deco(fn: Any) -> Any:
-        if not HAVE_NUMBA:
-            return fn
-        return numba.njit(cache=True, fastmath=_FASTMATH, parallel=parallel, error_model="numpy",
-                          inline="always" if inline else "never")(fn)
-    return deco
-
-
-def _prange(n: int) -> Any:
-    return range(n)
-
-
-prange: Any = numba.prange if HAVE_NUMBA else _prange
 
 # -- per-vehicle float state: column indices of the (B, NS) array ---------------------------------
 S_INT = 12          # altitude integral [m s]
@@ -211,7 +182,7 @@ class BatchResult:
 
 
 # ================================================================== the kernel (numba or Python)
-@_jit()
+@jit()
 def _wrap_pi(a: float) -> float:
     if -math.pi < a < math.pi:
         return (a + math.pi) - math.pi  # what the fmod path gives here, without the fmod
@@ -221,106 +192,11 @@ def _wrap_pi(a: float) -> float:
     return a - math.pi
 
 
-#: |δ| below which sin/cos(a + δ) come from sin/cos(a) and a Taylor series of δ (error < 1e-16)
-_SMALL_ANGLE_RAD = 0.02
 #: the carried sin/cos of the attitude are recomputed exactly this often (rounding stays ~1e-15)
 _TRIG_REFRESH_TICKS = 50
 
 
-@_jit(inline=True)
-def _sc(a: float, sa: float, ca: float, d: float) -> tuple[float, float]:
-    """(sin, cos) of a + d from (sin a, cos a). Why: the RK4 stages move each angle by ~1e-4 rad,
-    and four sin/cos pairs per angle per tick were two thirds of the kernel's time."""
-    if -_SMALL_ANGLE_RAD < d < _SMALL_ANGLE_RAD:
-        # Horner with reciprocal constants: a division costs ~5 multiplications here.
-        d2 = d * d
-        sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))))
-        cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)
-                                                          * (1.0 - d2 * (1.0 / 56.0))))
-        return sa * cd + ca * sd, ca * cd - sa * sd
-    return math.sin(a + d), math.cos(a + d)
-
-
-@_jit(inline=True)
-def _f9(c: tuple[float, ...], vx: float, vy: float, vz: float, cph: float, sph: float, cth: float,
-        sth: float, cps: float, sps: float, p: float, q: float, r: float, a: float, tp: float,
-        tq: float, tr: float, h: float) -> tuple[float, float, float, float, float, float, float,
-                                                 float, float]:
-    """Eq. 1 (sitl.physics.make_stepper's stage function) on the angles' sines and cosines.
-
-    a = U_T/m, t* = torque/J, h = J_T Ω; ``c`` = (kx, ky, kz, g, ax_c, ay_c, az_c, kp, kq, kr,
-    1/jx, 1/jy) with the drag and the Euler coefficients already divided as make_stepper does.
-    """
-    if -1e-6 < cth < 1e-6:
-        cth = 1e-6 if cth >= 0.0 else -1e-6
-    az = a * cph * cth - c[3] - c[2] * vz
-    w = q * sph + r * cph
-    wc = w / cth
-    return (
-        a * (cph * sth * cps + sph * sps) - c[0] * vx,
-        a * (cph * sth * sps - sph * cps) - c[1] * vy,
-        az,
-        p + wc * sth,
-        q * cph - r * sph,
-        wc,
-        tp + c[4] * q * r - h * q * c[10] - c[7] * p,
-        tq + c[5] * p * r + h * p * c[11] - c[8] * q,
-        tr + c[6] * p * q - c[9] * r,
-    )
-
-
-@_jit(inline=True)
-def _rk(c: tuple[float, ...], dt: float, rk4: bool, x: float, y: float, z: float, vx: float, vy: float,
-        vz: float, ph: float, th: float, ps: float, p: float, q: float, r: float, a: float, tp: float,
-        tq: float, tr: float, h: float, sph: float, cph: float, sth: float, cth: float, sps: float,
-        cps: float) -> tuple[float, float, float, float, float, float, float, float, float, float,
-                             float, float]:
-    """One RK4 (or midpoint) step of eq. 1, input held over the step; the state as 12 scalars.
-
-    (sph, cph, ...) are sin/cos of the current angles, carried by the caller from the last step.
-    """
-    h2 = 0.5 * dt
-    k1 = _f9(c, vx, vy, vz, cph, sph, cth, sth, cps, sps, p, q, r, a, tp, tq, tr, h)
-    v2x, v2y, v2z = vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2]
-    s1, c1 = _sc(ph, sph, cph, h2 * k1[3])
-    s2, c2 = _sc(th, sth, cth, h2 * k1[4])
-    s3, c3 = _sc(ps, sps, cps, h2 * k1[5])
-    k2 = _f9(c, v2x, v2y, v2z, c1, s1, c2, s2, c3, s3, p + h2 * k1[6], q + h2 * k1[7], r + h2 * k1[8],
-             a, tp, tq, tr, h)
-    if not rk4:
-        return (x + dt * v2x, y + dt * v2y, z + dt * v2z, vx + dt * k2[0], vy + dt * k2[1],
-                vz + dt * k2[2], ph + dt * k2[3], th + dt * k2[4], ps + dt * k2[5], p + dt * k2[6],
-                q + dt * k2[7], r + dt * k2[8])
-    v3x, v3y, v3z = vx + h2 * k2[0], vy + h2 * k2[1], vz + h2 * k2[2]
-    s1, c1 = _sc(ph, sph, cph, h2 * k2[3])
-    s2, c2 = _sc(th, sth, cth, h2 * k2[4])
-    s3, c3 = _sc(ps, sps, cps, h2 * k2[5])
-    k3 = _f9(c, v3x, v3y, v3z, c1, s1, c2, s2, c3, s3, p + h2 * k2[6], q + h2 * k2[7], r + h2 * k2[8],
-             a, tp, tq, tr, h)
-    v4x, v4y, v4z = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
-    s1, c1 = _sc(ph, sph, cph, dt * k3[3])
-    s2, c2 = _sc(th, sth, cth, dt * k3[4])
-    s3, c3 = _sc(ps, sps, cps, dt * k3[5])
-    k4 = _f9(c, v4x, v4y, v4z, c1, s1, c2, s2, c3, s3, p + dt * k3[6], q + dt * k3[7], r + dt * k3[8],
-             a, tp, tq, tr, h)
-    h6 = dt / 6.0
-    return (
-        x + h6 * (vx + 2.0 * (v2x + v3x) + v4x),
-        y + h6 * (vy + 2.0 * (v2y + v3y) + v4y),
-        z + h6 * (vz + 2.0 * (v2z + v3z) + v4z),
-        vx + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-        vy + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
-        vz + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
-        ph + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
-        th + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
-        ps + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
-        p + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
-        q + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
-        r + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
-    )
-
-
-@_jit()
+@jit()
 def _max_scale(base: np.ndarray, delta: np.ndarray, d: np.ndarray, lo: float, hi: float) -> float:
     """Mixer._max_scale: largest s in [0, 1] such that base + s·delta fits after a collective shift."""
     n = base.shape[0]
@@ -336,7 +212,7 @@ def _max_scale(base: np.ndarray, delta: np.ndarray, d: np.ndarray, lo: float, hi
     return max(0.0, s_max)
 
 
-@_jit()
+@jit()
 def _allocate(u0: float, u1: float, u2: float, u3: float, inv: np.ndarray, d: np.ndarray,
               lo: float, hi: float, out: np.ndarray, work: np.ndarray) -> bool:
     """Mixer.allocate (prioritized saturation: roll/pitch, then yaw, then thrust) into ``out``."""
@@ -378,7 +254,7 @@ def _allocate(u0: float, u1: float, u2: float, u3: float, inv: np.ndarray, d: np
     return True
 
 
-@_jit()
+@jit()
 def _fault_value(fr: np.ndarray, t: float) -> float:
     if not (t >= fr[F_START] and t < fr[F_END]):
         return 0.0
@@ -391,7 +267,7 @@ def _fault_value(fr: np.ndarray, t: float) -> float:
     return fr[F_AMP]
 
 
-@_jit()
+@jit()
 def _apply_faults(ft: np.ndarray, nf: int, t: float, w2: np.ndarray, b: float, mix: np.ndarray,
                   chan: np.ndarray, prod: np.ndarray) -> None:
     """FaultSet.apply: rotor faults in list order on ω², then channel offsets / losses."""
@@ -432,7 +308,7 @@ def _apply_faults(ft: np.ndarray, nf: int, t: float, w2: np.ndarray, b: float, m
             chan[ch] -= a * prod[ch]
 
 
-@_jit()
+@jit()
 def _ato_inputs(P: np.ndarray, v: np.ndarray, wf: np.ndarray, mix: np.ndarray, spins: np.ndarray,
                 out: np.ndarray) -> None:
     """companion.observers._Model._evaluate: y(6), acc(6), kin(3) and b3(3) into ``out`` (18)."""
@@ -475,7 +351,7 @@ def _ato_inputs(P: np.ndarray, v: np.ndarray, wf: np.ndarray, mix: np.ndarray, s
     out[15], out[16], out[17] = b30, b31, b32
 
 
-@_jit()
+@jit()
 def _step3(m: np.ndarray, x0: float, x1: float, x2: float, a0: float, a1: float, a2: float,
            c0: float, c1: float, c2: float) -> tuple[float, float, float]:
     """companion.observers._step3: x' = Φ x + G0 w0 + G1 w1 (3 states)."""
@@ -491,7 +367,7 @@ def _step3(m: np.ndarray, x0: float, x1: float, x2: float, a0: float, a1: float,
     return r0, r1, r2
 
 
-@_jit()
+@jit()
 def _step2(m: np.ndarray, x0: float, x1: float, a0: float, a1: float, c0: float,
            c1: float) -> tuple[float, float]:
     """companion.observers._step2 with the kinematic input 0 (position axes)."""
@@ -503,7 +379,7 @@ def _step2(m: np.ndarray, x0: float, x1: float, a0: float, a1: float, c0: float,
     return n0, n1
 
 
-@_jit()
+@jit()
 def _ato_step(P: np.ndarray, IP: np.ndarray, v: np.ndarray, t: float, cmd: np.ndarray, wf: np.ndarray,
               wcp: np.ndarray, ch3: np.ndarray, perp: np.ndarray, mix: np.ndarray,
               spins: np.ndarray, mi: np.ndarray, weff: np.ndarray, on_ground: bool) -> None:
@@ -602,7 +478,7 @@ def _ato_step(P: np.ndarray, IP: np.ndarray, v: np.ndarray, t: float, cmd: np.nd
         v[S_A_PREV + i] = mi[i]
 
 
-@_jit()
+@jit()
 def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io: np.ndarray,
          cmd_io: np.ndarray, wf: np.ndarray, wcp: np.ndarray, mode: int, ft: np.ndarray, nf: int,
          noise: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray, inv: np.ndarray,
@@ -828,13 +704,13 @@ def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io
                     sps, cps = math.sin(ps), math.cos(ps)
                     trig_age = _TRIG_REFRESH_TICKS
                 ph0, th0, ps0 = ph, th, ps
-                x, y, z, vx, vy, vz, ph, th, ps, p, q, r = _rk(
+                x, y, z, vx, vy, vz, ph, th, ps, p, q, r = rk_step(
                     c, dt, rk4, x, y, z, vx, vy, vz, ph, th, ps, p, q, r, u0 / mass, u1 / jx, u2 / jy,
                     u3 / jz, jt * big, sph, cph, sth, cth, sps, cps)
                 # carry sin/cos to the new angles (exact recomputation every _TRIG_REFRESH_TICKS)
-                sph, cph = _sc(ph0, sph, cph, ph - ph0)
-                sth, cth = _sc(th0, sth, cth, th - th0)
-                sps, cps = _sc(ps0, sps, cps, ps - ps0)
+                sph, cph = sincos_shift(ph0, sph, cph, ph - ph0)
+                sth, cth = sincos_shift(th0, sth, cth, th - th0)
+                sps, cps = sincos_shift(ps0, sps, cps, ps - ps0)
                 trig_age -= 1
                 if z <= 0.0:
                     speed = -vz
@@ -873,7 +749,7 @@ def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io
     cmd_io[:] = cmd
 
 
-@_jit(parallel=True)
+@jit(parallel=True)
 def _fly_batch(P: np.ndarray, IP: np.ndarray, S: np.ndarray, OM: np.ndarray, OMT: np.ndarray,
                CMD: np.ndarray, WF: np.ndarray, WCP: np.ndarray, modes: np.ndarray, FT: np.ndarray,
                NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray,

@@ -131,61 +131,65 @@ class CascadeController:
         self._cos_tilt = math.cos(cfg.tilt_max_rad)
         self.pftc_scale = tuple(1.0 / (1.0 - f) for f in cfg.pftc_fault_level)
         self.integral_m_s = 0.0
+        # The per-tick numbers as plain floats, read once per update (attribute chains through
+        # cfg and the PdGains cost ~1 µs per update at 500 Hz).
+        im = 1.0 / profile.mass_kg
+        ki = cfg.altitude_ki_1_s3
+        i_lim = cfg.altitude_integral_limit_m_s2 / ki if ki > 0.0 else 0.0
+        self._alt = (self.alt.kp * im, self.alt.kd * im, ki, i_lim, cfg.accel_up_max_m_s2,
+                     cfg.accel_down_max_m_s2)
+        self._xy = (self.pos.kp * im, self.pos.kd * im, cfg.accel_xy_max_m_s2, cfg.tilt_max_rad)
+        self._att = (self.roll.kp, self.roll.kd, self.pitch.kp, self.pitch.kd, self.yaw.kp, self.yaw.kd)
 
     def reset(self) -> None:
         self.integral_m_s = 0.0
 
     def update(self, y: list[float] | tuple[float, ...], ref: Reference, integrate: bool, pftc: bool) -> Vec4:
-        cfg = self.cfg
         x, yy, z, vx, vy, vz, phi, th, psi, p, q, r = y
         s_t, s_p, s_q, s_r = self.pftc_scale if pftc else (1.0, 1.0, 1.0, 1.0)
-        im = 1.0 / self.mass_kg
+        (rx, ry, rz), (rvx, rvy, rvz), ryaw = ref
         # -- altitude PID (eq. 36), acceleration level
-        ez = ref.pos_m[2] - z
-        if integrate and cfg.altitude_ki_1_s3 > 0.0:
-            lim = cfg.altitude_integral_limit_m_s2 / cfg.altitude_ki_1_s3
-            self.integral_m_s = min(lim, max(-lim, self.integral_m_s + ez * self.dt_s))
-        az_fb = (self.alt.kp * ez + self.alt.kd * (ref.vel_m_s[2] - vz)) * im
-        az_fb += cfg.altitude_ki_1_s3 * self.integral_m_s
-        az = min(cfg.accel_up_max_m_s2, max(-cfg.accel_down_max_m_s2, s_t * az_fb))
+        kpz, kdz, ki, ilim, up_max, down_max = self._alt
+        ez = rz - z
+        if integrate and ki > 0.0:
+            self.integral_m_s = min(ilim, max(-ilim, self.integral_m_s + ez * self.dt_s))
+        az_fb = kpz * ez + kdz * (rvz - vz) + ki * self.integral_m_s
+        az = min(up_max, max(-down_max, s_t * az_fb))
         # -- horizontal PD (eq. 35), then rotated into the yaw frame
-        kp = self.pos.kp * im
-        kd = self.pos.kd * im
-        ax = kp * (ref.pos_m[0] - x) + kd * (ref.vel_m_s[0] - vx)
-        ay = kp * (ref.pos_m[1] - yy) + kd * (ref.vel_m_s[1] - vy)
+        kp, kd, axy_max, tmax = self._xy
+        ax = kp * (rx - x) + kd * (rvx - vx)
+        ay = kp * (ry - yy) + kd * (rvy - vy)
         cps = math.cos(psi)
         sps = math.sin(psi)
         a_fwd = cps * ax + sps * ay
         a_left = -sps * ax + cps * ay
         gz = self.g + az
-        a_max = min(cfg.accel_xy_max_m_s2, gz * self._tan_tilt)
+        a_max = min(axy_max, gz * self._tan_tilt)
         a_h = math.hypot(a_fwd, a_left)
         if a_h > a_max:
             a_fwd *= a_max / a_h
             a_left *= a_max / a_h
         # -- eq. 38 (yaw-rotated): θ_d = atan(a_f / (z̈+g)), φ_d = atan(-a_l / sqrt(a_f² + (z̈+g)²))
-        th_d = math.atan2(a_fwd, gz)
-        ph_d = math.atan2(-a_left, math.hypot(a_fwd, gz))
-        tmax = cfg.tilt_max_rad
-        th_d = min(tmax, max(-tmax, th_d))
-        ph_d = min(tmax, max(-tmax, ph_d))
-        # -- attitude PD (eq. 31), derivative on the measured body rate
-        u_phi = s_p * (self.roll.kp * (ph_d - phi) - self.roll.kd * p)
-        u_theta = s_q * (self.pitch.kp * (th_d - th) - self.pitch.kd * q)
-        u_psi = s_r * (self.yaw.kp * wrap_pi(ref.yaw_rad - psi) - self.yaw.kd * r)
+        th_d = min(tmax, max(-tmax, math.atan2(a_fwd, gz)))
+        ph_d = min(tmax, max(-tmax, math.atan2(-a_left, math.hypot(a_fwd, gz))))
+        u_phi, u_theta, u_psi = self._attitude_pd(ph_d, th_d, ryaw, phi, th, psi, p, q, r, s_p, s_q, s_r)
         # -- thrust: m (z̈_d + g) / (cos φ cos θ), the tilt compensation clipped at the tilt limit
         cc = max(self._cos_tilt * self._cos_tilt, math.cos(phi) * math.cos(th))
         u_t = self.mass_kg * gz / cc
         return (u_t, u_phi, u_theta, u_psi)
 
+    def _attitude_pd(self, ph_d: float, th_d: float, psi_d: float, phi: float, th: float, psi: float,
+                     p: float, q: float, r: float, s_p: float, s_q: float, s_r: float) -> Vec3:
+        """Attitude PD (eq. 31), derivative on the measured body rate, PFTC scales (s_*)."""
+        rkp, rkd, pkp, pkd, ykp, ykd = self._att
+        return (s_p * (rkp * (ph_d - phi) - rkd * p),
+                s_q * (pkp * (th_d - th) - pkd * q),
+                s_r * (ykp * wrap_pi(psi_d - psi) - ykd * r))
+
     def attitude_only(
         self, y: list[float] | tuple[float, ...], att_ref_rad: Vec3, pftc: bool = False
     ) -> Vec3:
-        """Torques of the attitude PD alone (for tests of the eq. 33 design)."""
-        phi, th, psi, p, q, r = y[6], y[7], y[8], y[9], y[10], y[11]
+        """Torques of the attitude loop alone, the same PD as :meth:`update` (tests of eq. 33)."""
         _, s_p, s_q, s_r = self.pftc_scale if pftc else (1.0, 1.0, 1.0, 1.0)
-        return (
-            s_p * (self.roll.kp * (att_ref_rad[0] - phi) - self.roll.kd * p),
-            s_q * (self.pitch.kp * (att_ref_rad[1] - th) - self.pitch.kd * q),
-            s_r * (self.yaw.kp * wrap_pi(att_ref_rad[2] - psi) - self.yaw.kd * r),
-        )
+        return self._attitude_pd(att_ref_rad[0], att_ref_rad[1], att_ref_rad[2], y[6], y[7], y[8],
+                                 y[9], y[10], y[11], s_p, s_q, s_r)

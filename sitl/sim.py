@@ -24,7 +24,7 @@ from companion.frames import wrap_pi
 from sitl.control import CascadeController, Compensation, ControlConfig, Reference
 from sitl.faults import Fault, FaultSet
 from sitl.noise import BandLimitedNoise, NoiseConfig
-from sitl.physics import PhysicsParams, make_stepper, motor_lag_factor
+from sitl.physics import PhysicsParams, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
 from sitl.trajectory import Trajectory
 
@@ -110,12 +110,13 @@ class Simulator:
         self.dt_s = sc.rates.dt_s
         self._physics_hz = sc.rates.physics_hz
         self._control_every = sc.rates.physics_hz // sc.rates.control_hz
-        rows = self.params.mix_rows
-        # per rotor: its column of eq. 5 and its spin, for the per-tick U and Ω sums
-        self._columns = tuple((rows[0][i], rows[1][i], rows[2][i], rows[3][i], self.params.spins[i])
-                              for i in range(self.n_rotors))
-        self._integrate = make_stepper(self.params, self.dt_s, sc.rates.integrator)
+        if sc.rates.integrator not in ("rk4", "rk2"):
+            raise SimError(f"unknown integrator {sc.rates.integrator!r} (rk4, rk2)")
+        self._rk4 = sc.rates.integrator == "rk4"
         self._alpha = motor_lag_factor(self.dt_s, prof.motor_time_constant_s)
+        # the compiled plant step's inputs (sitl.physics.plant_tick): constants, eq. 5 + spins
+        self._pc = self.params.kernel_constants(self.dt_s, self._alpha)
+        self._cols = self.params.kernel_columns()
         self._weight_n = prof.weight_n
         self.tick = 0
         rng = rng if rng is not None else np.random.default_rng(sc.seed)
@@ -126,7 +127,9 @@ class Simulator:
         self._build_noise(sc.noise)
 
         ini = sc.initial
-        self._s: list[float] = [*ini.pos_m, *ini.vel_m_s, *ini.euler_rad, *ini.rates_rad_s]
+        # State and rotor speeds live in float64 arrays that the compiled step updates in place;
+        # Python reads them with .tolist() (plain floats) where it needs them.
+        self._s = np.array([*ini.pos_m, *ini.vel_m_s, *ini.euler_rad, *ini.rates_rad_s], dtype=np.float64)
         self.on_ground = ini.pos_m[2] <= 0.0
         if self.on_ground:
             self._rest_on_ground()
@@ -134,7 +137,7 @@ class Simulator:
         self.armed = ini.armed
         hover_w2 = prof.hover_omega_sq_rad2_s2
         spin = ini.hover_rotors and ini.armed
-        self._omega: list[float] = [math.sqrt(hover_w2) if spin else 0.0] * self.n_rotors
+        self._omega = np.full(self.n_rotors, math.sqrt(hover_w2) if spin else 0.0)
         self.rotor_cmd_omega_sq: tuple[float, ...] = (hover_w2 if spin else 0.0,) * self.n_rotors
         self.u_cmd: Vec4 = (prof.weight_n if spin else 0.0, 0.0, 0.0, 0.0)
         self.saturated = False
@@ -154,14 +157,16 @@ class Simulator:
         self._traj: Trajectory | None = sc.trajectory.build()
         self._traj_t0_s = 0.0
         self.reference = self._reference(0.0)
-        self._y: tuple[float, ...] = tuple(self._s)
+        self._y: tuple[float, ...] = tuple(self._s.tolist())
         self._y_time_s = 0.0
-        self._omega_target: list[float] = list(self._omega)
+        self._omega_target = self._omega.copy()
         # Shadow motors driven by the unscaled command, only while engine_mul is active: the
         # "healthy" reference of truth() (engine_mul is a fault, so it must show in the truth).
-        self._omega_h: list[float] | None = None
-        self._omega_h_target: list[float] | None = None
+        self._omega_h: np.ndarray | None = None
+        self._omega_h_target: np.ndarray | None = None
         self._w2_eff: list[float] | None = None  # None: no fault, effective = healthy
+        self._w2_buf = np.zeros(self.n_rotors)  # the effective ω² handed to the compiled step
+        self._healthy_truth = FaultTruth(_ZERO4, (0.0,) * self.n_rotors, (1.0,) * self.n_rotors)
         self._chan: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self._events: list[SimEvent] = []
 
@@ -261,14 +266,14 @@ class Simulator:
     # -- observation ------------------------------------------------------------------------
     @property
     def state(self) -> VehicleState:
-        s = self._s
+        s = self._s.tolist()
         return VehicleState((s[0], s[1], s[2]), (s[3], s[4], s[5]), (s[6], s[7], wrap_pi(s[8])),
-                            (s[9], s[10], s[11]), tuple(self._omega))
+                            (s[9], s[10], s[11]), tuple(self._omega.tolist()))
 
     @property
     def state_vector(self) -> tuple[float, ...]:
         """The 12-float true state, order x y z vx vy vz phi theta psi p q r."""
-        return tuple(self._s)
+        return tuple(self._s.tolist())
 
     def measurement(self) -> Measurement:
         y = self._y
@@ -287,16 +292,25 @@ class Simulator:
     @property
     def rotor_omega_sq_healthy(self) -> tuple[float, ...]:
         """ω² that healthy rotors would have at the commanded outputs (no engine_mul, no fault)."""
-        om = self._omega if self._omega_h is None else self._omega_h
+        om = (self._omega if self._omega_h is None else self._omega_h).tolist()
         return tuple(w * w for w in om)
 
     @property
     def rotor_omega_sq_effective(self) -> tuple[float, ...]:
         """ω² that acts on the body (after engine_mul and faults)."""
         e = self._w2_eff
-        return tuple(w * w for w in self._omega) if e is None else tuple(e)
+        return tuple(w * w for w in self._omega.tolist()) if e is None else tuple(e)
+
+    @property
+    def rotor_omega_rad_s(self) -> tuple[float, ...]:
+        """Each rotor's speed [rad/s] (the motor state, before any fault)."""
+        return tuple(self._omega.tolist())
 
     def truth(self) -> FaultTruth:
+        if self._w2_eff is None and self._omega_h is None:
+            # No fault and no engine_mul: effective = healthy, and the general formula below gives
+            # exactly zeros and ones (x - x == 0.0); recorded at 100 Hz, it costs ~15 µs.
+            return self._healthy_truth
         h = self.rotor_omega_sq_healthy
         e = self.rotor_omega_sq_effective
         fe = self._forward.forward(e)
@@ -319,76 +333,66 @@ class Simulator:
         if tick % self._control_every == 0:
             self._control(t)
             self._update_motor_targets()
-        # (2) motors: first-order lag of each rotor speed toward its (engine_mul-scaled) command
-        alpha = self._alpha
-        om = [w + (wt - w) * alpha for w, wt in zip(self._omega, self._omega_target, strict=True)]
-        self._omega = om
+        om = self._omega
+        faults = self._faults
         ht = self._omega_h_target
-        if ht is not None:
-            oh = self._omega_h if self._omega_h is not None else om
-            self._omega_h = [w + (wt - w) * alpha for w, wt in zip(oh, ht, strict=True)]
+        # The fast path (healthy, no engine_mul, flying or resting) is one compiled call that
+        # also runs the motor lag; otherwise the lag runs first, explicitly, because the faults
+        # and the shadow motors need the lagged speeds.
+        lag = not (faults.faults or ht is not None or self.crashed)
+        if not lag:
+            # (2) motors: first-order lag of each rotor speed toward its (engine_mul-scaled) command
+            motor_lag(om, self._omega_target, self._alpha)
+            if ht is not None:
+                oh = self._omega_h if self._omega_h is not None else om.copy()
+                motor_lag(oh, ht, self._alpha)
+                self._omega_h = oh
+            else:
+                self._omega_h = None
         else:
             self._omega_h = None
         # (3) faults act after the motors, on ω²; the motor state itself stays healthy
-        faults = self._faults
-        u0 = u1 = u2 = u3 = 0.0
-        big_omega = 0.0
         if faults.faults:
-            eff, chan = faults.apply(t, [w * w for w in om], self._forward.forward)
+            eff, chan = faults.apply(t, [w * w for w in om.tolist()], self._forward.forward)
             self._w2_eff = eff
+            self._w2_buf[:] = eff
             for kind, k in faults.edges(t - self.dt_s, t):
                 self._event(EventKind(kind), f"fault {k}: {faults.describe(k)}")
-            sqrt = math.sqrt
-            for (c0, c1, c2, c3, spin), w2 in zip(self._columns, eff, strict=True):
-                u0 += c0 * w2
-                u1 += c1 * w2
-                u2 += c2 * w2
-                u3 += c3 * w2
-                if w2 > 0.0:
-                    big_omega += spin * sqrt(w2)
         else:
-            # healthy fast path: effective = healthy, so Ω needs no square roots
             self._w2_eff = None
             chan = _ZERO4
-            for (c0, c1, c2, c3, spin), w in zip(self._columns, om, strict=True):
-                w2 = w * w
-                u0 += c0 * w2
-                u1 += c1 * w2
-                u2 += c2 * w2
-                u3 += c3 * w2
-                big_omega += spin * w
         self._chan = chan
         if self.crashed:
             self.tick = tick + 1
             return
-        u0 += chan[0]
-        u1 += chan[1]
-        u2 += chan[2]
-        u3 += chan[3]
+        e0, e1, e2, e3 = chan
         if self._act is not None:
             d = self._act.at(t)
             self.disturbance_u = (d[0], d[1], d[2], d[3])
-            u0 += d[0]
-            u1 += d[1]
-            u2 += d[2]
-            u3 += d[3]
-        # (4)–(5) dynamics and ground contact
-        if self.on_ground:
-            if u0 > self._weight_n:
+            e0 += d[0]
+            e1 += d[1]
+            e2 += d[2]
+            e3 += d[3]
+        # (4)–(5) dynamics (compiled: sitl.physics.plant_tick) and ground contact
+        on_ground = self.on_ground
+        weight = self._weight_n
+        u_t = plant_tick(self._s, om, self._omega_target, self._w2_buf, self._cols, self._pc, lag,
+                         self._w2_eff is not None, e0, e1, e2, e3, weight if on_ground else -math.inf,
+                         self._rk4)
+        if on_ground:
+            if u_t > weight:
                 self.on_ground = False
-                self._event(EventKind.LIFTOFF, f"thrust {u0:.2f} N")
+                self._event(EventKind.LIFTOFF, f"thrust {u_t:.2f} N")
             else:
                 self.tick = tick + 1
                 return
-        s = self._integrate(self._s, u0, u1, u2, u3, big_omega)
-        self._s = s
-        if s[2] <= 0.0:
+        if self._s[2] <= 0.0:
             self._touchdown()
         self.tick = tick + 1
 
     # -- internals --------------------------------------------------------------------------
     def _control(self, t: float) -> None:
-        s = self._s
+        s = self._s.tolist()
         if self._sensor is not None:
             n = self._sensor.at(t)
             self._y = tuple(a + b for a, b in zip(s, n, strict=True))
@@ -430,11 +434,11 @@ class Simulator:
         cmd = self.rotor_cmd_omega_sq
         mul = self.engine_mul
         if mul.count(1.0) != len(mul):
-            self._omega_h_target = [math.sqrt(c) if c > 0.0 else 0.0 for c in cmd]
+            self._omega_h_target = np.array([math.sqrt(c) if c > 0.0 else 0.0 for c in cmd])
             cmd = tuple(c if k == 1.0 else self._engine_scaled(c, k) for c, k in zip(cmd, mul, strict=True))
         else:
             self._omega_h_target = None
-        self._omega_target = [math.sqrt(c) if c > 0.0 else 0.0 for c in cmd]
+        self._omega_target[:] = [math.sqrt(c) if c > 0.0 else 0.0 for c in cmd]
 
     def _engine_scaled(self, omega_sq: float, mul: float) -> float:
         """ArduPilot SIM_ENGINE_MUL: pwm' = (pwm - pwm_min)·mul + pwm_min, before the motor lag."""
@@ -444,7 +448,7 @@ class Simulator:
 
     def _touchdown(self) -> None:
         s = self._s
-        speed = -s[5]
+        speed = -float(s[5])
         tilt = math.acos(max(-1.0, min(1.0, math.cos(s[6]) * math.cos(s[7]))))
         ct = self.scenario.contact
         self._event(EventKind.TOUCHDOWN, f"vertical speed {speed:.3f} m/s, tilt {math.degrees(tilt):.1f} deg")

@@ -151,7 +151,7 @@ class TraceRecorder:
         r["reference_pos_m"].append(sim.reference.pos_m)
         r["u_cmd"].append(sim.u_cmd)
         r["rotor_cmd_omega_sq"].append(sim.rotor_cmd_omega_sq)
-        r["rotor_omega_rad_s"].append(sim.state.rotor_omega_rad_s)
+        r["rotor_omega_rad_s"].append(sim.rotor_omega_rad_s)
         r["rotor_omega_sq_eff"].append(sim.rotor_omega_sq_effective)
         r["fault_u_offset"].append(tr.u_offset)
         r["fault_rotor_omega_sq_offset"].append(tr.rotor_omega_sq_offset)

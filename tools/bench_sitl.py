@@ -3,19 +3,34 @@
 Owns: timing only (wall clock via time.perf_counter). Targets (issue 2): <= 15 µs per 1 kHz
 physics step with 500 Hz control for one vehicle, and >= 50x real time for the 300 s §5.2
 rectangle offline (recording at 100 Hz included). Not a test: the numbers depend on the machine.
+
+``--baseline DIR``: an A/B in one run. DIR is another checkout of the project (e.g.
+``git worktree add /tmp/base HEAD~3``); each measurement runs in a fresh subprocess, alternating
+between DIR and this tree, and the best of the rounds of each is compared as a ratio (this
+host's speed drifts ~1.5× during a day; alternating rounds see the same drift).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 from sitl.offline import run
 from sitl.scenario import load_scenario
 from sitl.sim import Simulator
 
+HERE = Path(__file__).resolve().parents[1]
+STEP_CASES = (("rectangle_fault_free", "rk4"), ("rectangle_fault_free", "rk2"),
+              ("scenario1_f2", "rk4"), ("scenario1_f2", "rk2"))
+
 
 def step_cost_us(name: str, integrator: str, n: int = 50_000, repeats: int = 5) -> float:
+    """Best-of-``repeats`` µs per Simulator.step over ``n`` ticks (after 1,000 warm-up ticks,
+    which also compile or load the JIT kernels)."""
     sc = load_scenario(name)
     sc = sc.replace(rates=type(sc.rates)(physics_hz=sc.rates.physics_hz, control_hz=sc.rates.control_hz,
                                          output_hz=sc.rates.output_hz, integrator=integrator))  # type: ignore[arg-type]
@@ -23,6 +38,8 @@ def step_cost_us(name: str, integrator: str, n: int = 50_000, repeats: int = 5) 
     for _ in range(repeats):
         sim = Simulator(sc)
         step = sim.step
+        for _ in range(1000):
+            step()
         t0 = time.perf_counter()
         for _ in range(n):
             step()
@@ -30,23 +47,66 @@ def step_cost_us(name: str, integrator: str, n: int = 50_000, repeats: int = 5) 
     return best / n * 1e6
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="fewer steps (for CI smoke runs)")
-    args = ap.parse_args(argv)
-    n = 10_000 if args.quick else 50_000
-    for name in ("rectangle_fault_free", "scenario1_f2"):
-        for integ in ("rk4", "rk2"):
-            print(f"{name:22s} {integ}: {step_cost_us(name, integ, n):6.2f} µs per physics+control step "
-                  "(1 kHz physics, 500 Hz control; best of 5; target <= 15)")
+def offline_rtf(duration_s: float | None = None) -> tuple[float, float, int]:
+    """(sim seconds, wall seconds, samples) of the offline rectangle run (kernels warmed first)."""
     sc = load_scenario("rectangle_fault_free")
-    if args.quick:
-        sc = sc.replace(duration_s=30.0)
+    run(sc.replace(duration_s=0.1))  # compile or load the kernels outside the timing
+    if duration_s is not None:
+        sc = sc.replace(duration_s=duration_s)
     t0 = time.perf_counter()
     tr = run(sc)
-    wall = time.perf_counter() - t0
-    print(f"rectangle_fault_free offline: {sc.duration_s:g} s in {wall:.2f} s wall = "
-          f"{sc.duration_s / wall:.0f}x real time (target >= 50x), {len(tr.time_s)} samples recorded")
+    return sc.duration_s, time.perf_counter() - t0, len(tr.time_s)
+
+
+def _measure_in(tree: Path, what: str, n: int) -> float:
+    """One measurement in a fresh interpreter with ``tree`` first on the path."""
+    code = ("import sys; from tools.bench_sitl import step_cost_us, offline_rtf\n"
+            f"w = {what!r}\n"
+            "if w == 'offline':\n"
+            f"    d, wall, _ = offline_rtf({n / 1000.0!r})\n    print(d / wall)\n"
+            "else:\n"
+            f"    name, integ = w.split(':'); print(step_cost_us(name, integ, {n}, 3))\n")
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run([sys.executable, "-c", code], cwd=tree, env=env, check=True,
+                         capture_output=True, text=True).stdout
+    return float(out.strip().splitlines()[-1])
+
+
+def ab(baseline: Path, n: int, rounds: int) -> None:
+    print(f"A/B: baseline {baseline} vs current {HERE}, {rounds} alternating rounds, best of each")
+    cases = [f"{name}:{integ}" for name, integ in STEP_CASES] + ["offline"]
+    for what in cases:
+        best = {"baseline": float("inf"), "current": float("inf")}
+        if what == "offline":
+            best = {"baseline": 0.0, "current": 0.0}
+        for _ in range(rounds):
+            for label, tree in (("baseline", baseline), ("current", HERE)):
+                v = _measure_in(tree, what, n if what != "offline" else 60_000)
+                best[label] = max(best[label], v) if what == "offline" else min(best[label], v)
+        b, c = best["baseline"], best["current"]
+        if what == "offline":
+            print(f"{'offline 60 s rectangle':30s} baseline {b:6.1f}x  current {c:6.1f}x real time  "
+                  f"speed ratio {c / b:.2f}")
+        else:
+            print(f"{what:30s} baseline {b:6.2f} µs  current {c:6.2f} µs  ratio {c / b:.2f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer steps (for CI smoke runs)")
+    ap.add_argument("--baseline", type=Path, default=None, help="another checkout to compare against")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of the A/B (default 3)")
+    args = ap.parse_args(argv)
+    n = 10_000 if args.quick else 50_000
+    if args.baseline is not None:
+        ab(args.baseline.resolve(), n, args.rounds)
+        return 0
+    for name, integ in STEP_CASES:
+        print(f"{name:22s} {integ}: {step_cost_us(name, integ, n):6.2f} µs per physics+control step "
+              "(1 kHz physics, 500 Hz control; best of 5; target <= 15)")
+    d, wall, samples = offline_rtf(30.0 if args.quick else None)
+    print(f"rectangle_fault_free offline: {d:g} s in {wall:.2f} s wall = "
+          f"{d / wall:.0f}x real time (target >= 50x), {samples} samples recorded")
     return 0
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from companion.vehicle import load_profile
-from sitl.control import CascadeController, ControlConfig, design_pd
+from sitl.control import CascadeController, ControlConfig, Reference, design_pd
 from sitl.offline import run
 from sitl.physics import PhysicsParams, make_stepper
 from sitl.scenario import InitialState, Scenario
@@ -62,6 +63,18 @@ def test_roll_step_matches_design() -> None:
     assert abs((phi[k] - 1.0) - design_overshoot(xi)) < 0.02
     assert abs((k + 1) * 0.001 - design_peak_time(wn, xi)) < 0.01
     assert abs(phi[-1] - 1.0) < 0.01
+
+
+def test_attitude_only_is_the_attitude_loop_of_update() -> None:
+    """The roll-step test above drives ``attitude_only``; the cascade must use the same PD."""
+    ctl = CascadeController(PROFILE, ControlConfig(), 0.002)
+    # on the reference in x/y with no velocity error: the desired tilt is zero, yaw 0.4 rad
+    y = [1.0, 2.0, 9.5, 0.0, 0.0, 0.1, 0.05, -0.03, 0.2, 0.3, -0.2, 0.1]
+    ref = Reference((1.0, 2.0, 10.0), (0.0, 0.0, 0.0), 0.4)
+    for pftc in (False, True):
+        u = ctl.update(y, ref, False, pftc)
+        ctl.reset()
+        assert u[1:] == pytest.approx(ctl.attitude_only(y, (0.0, 0.0, 0.4), pftc), rel=1e-12)
 
 
 def test_pftc_scales_feedback_by_inverse_of_i_minus_f() -> None:

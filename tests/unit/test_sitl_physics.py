@@ -76,6 +76,56 @@ def test_fast_stepper_matches_generic_rk4() -> None:
     assert max(abs(x - y) for x, y in zip(a, b, strict=True)) < 1e-12
 
 
+def test_compiled_step_matches_reference_at_large_angle_steps() -> None:
+    """Rates of ~40 rad/s over 10 ms move the stage angles past the small-angle series of
+    ``sincos_shift`` (|δ| ≥ 0.02 rad), so its exact sin/cos branch is exercised too."""
+    from sitl.physics import rk4_step
+
+    s = [0.1, -0.2, 5.0, 0.3, -0.1, 0.2, 0.4, -0.3, 1.0, 40.0, -35.0, 30.0]
+    a = rk4_step(s, 0.01, 12.0, 0.1, -0.2, 0.03, 400.0, PP)
+    b = make_stepper(PP, 0.01, "rk4")(s, 12.0, 0.1, -0.2, 0.03, 400.0)
+    assert max(abs(x - y) for x, y in zip(a, b, strict=True)) < 1e-12
+
+
+def test_compiled_rk2_is_the_midpoint_rule() -> None:
+    from sitl.physics import body_rates
+
+    s = [0.1, -0.2, 5.0, 0.3, -0.1, 0.2, 0.1, -0.2, 0.3, 0.5, -0.4, 0.2]
+    dt = 0.002
+    k1 = body_rates(s, 10.5, 0.01, -0.02, 0.003, 40.0, PP)
+    mid = [x + 0.5 * dt * k for x, k in zip(s, k1, strict=True)]
+    k2 = body_rates(mid, 10.5, 0.01, -0.02, 0.003, 40.0, PP)
+    a = [x + dt * k for x, k in zip(s, k2, strict=True)]
+    b = make_stepper(PP, dt, "rk2")(s, 10.5, 0.01, -0.02, 0.003, 40.0)
+    assert max(abs(x - y) for x, y in zip(a, b, strict=True)) < 1e-12
+
+
+def test_plain_python_fallback_flies_the_same() -> None:
+    """NUMBA_DISABLE_JIT=1 runs the compiled plant step as the Python it is written in (the path
+    without numba): the same 20 s of a faulted rectangle, state within 1e-9 at the end."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    code = ("import json; from sitl.offline import run; from sitl.scenario import load_scenario\n"
+            "sc = load_scenario('rectangle_serious').replace(duration_s=20.0)\n"
+            "from sitl.faults import Fault\n"
+            "f = Fault(target='rotor', kind='loe', rotor=2, amplitude=0.2, start_s=5.0)\n"
+            "sc = sc.replace(faults=(f,))\n"
+            "tr = run(sc); print(json.dumps(tr.state[-1].tolist()))\n")
+    out = {}
+    for jit in ("0", "1"):
+        env = dict(os.environ, NUMBA_DISABLE_JIT=jit, PYTHONPATH=str(repo))
+        res = subprocess.run([sys.executable, "-c", code], env=env, cwd=repo, capture_output=True,
+                             text=True, check=True, timeout=300)
+        out[jit] = json.loads(res.stdout.strip().splitlines()[-1])
+    assert max(abs(a - b) for a, b in zip(out["0"], out["1"], strict=True)) < 1e-9
+    assert out["0"][2] > 5.0  # it flew (a crashed run would agree trivially)
+
+
 def test_rk2_close_to_rk4_at_1khz() -> None:
     """The cheaper RK2 option stays within 1 mm of RK4 over 40 s of the rectangle."""
     traj = TrajectoryConfig(kind="rectangle", duration_s=40.0, hold_s=5.0, side_m=5.0)
