@@ -167,6 +167,7 @@ class Simulator:
         self._w2_eff: list[float] | None = None  # None: no fault, effective = healthy
         self._w2_buf = np.zeros(self.n_rotors)  # the effective ω² handed to the compiled step
         self._healthy_truth = FaultTruth(_ZERO4, (0.0,) * self.n_rotors, (1.0,) * self.n_rotors)
+        self._truth_memo: tuple[int, FaultTruth] = (-1, self._healthy_truth)
         self._chan: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self._events: list[SimEvent] = []
 
@@ -311,6 +312,10 @@ class Simulator:
             # No fault and no engine_mul: effective = healthy, and the general formula below gives
             # exactly zeros and ones (x - x == 0.0); recorded at 100 Hz, it costs ~15 µs.
             return self._healthy_truth
+        if self._truth_memo[0] == self.tick:
+            # the truth only changes in step(): the endpoint's FTC_SIM_TRUTH and the zenoh truth
+            # publisher both ask for it on the same frame
+            return self._truth_memo[1]
         h = self.rotor_omega_sq_healthy
         e = self.rotor_omega_sq_effective
         fe = self._forward.forward(e)
@@ -318,7 +323,9 @@ class Simulator:
         c = self._chan
         u = (fe[0] + c[0] - fh[0], fe[1] + c[1] - fh[1], fe[2] + c[2] - fh[2], fe[3] + c[3] - fh[3])
         eff = tuple(ei / hi if hi > 1e-9 else 1.0 for ei, hi in zip(e, h, strict=True))
-        return FaultTruth(u, tuple(ei - hi for ei, hi in zip(e, h, strict=True)), eff)
+        truth = FaultTruth(u, tuple(ei - hi for ei, hi in zip(e, h, strict=True)), eff)
+        self._truth_memo = (self.tick, truth)
+        return truth
 
     def pop_events(self) -> list[SimEvent]:
         ev = self._events
@@ -341,14 +348,15 @@ class Simulator:
         # and the shadow motors need the lagged speeds.
         lag = not (faults.faults or ht is not None or self.crashed)
         if not lag:
-            # (2) motors: first-order lag of each rotor speed toward its (engine_mul-scaled) command
-            motor_lag(om, self._omega_target, self._alpha)
             if ht is not None:
+                # the shadow starts where the real motors are, before this tick's lag
                 oh = self._omega_h if self._omega_h is not None else om.copy()
                 motor_lag(oh, ht, self._alpha)
                 self._omega_h = oh
             else:
                 self._omega_h = None
+            # (2) motors: first-order lag of each rotor speed toward its (engine_mul-scaled) command
+            motor_lag(om, self._omega_target, self._alpha)
         else:
             self._omega_h = None
         # (3) faults act after the motors, on ω²; the motor state itself stays healthy
@@ -473,7 +481,23 @@ class Simulator:
         self._events.append(SimEvent(self.tick, self.tick / self._physics_hz, kind, detail))
 
 
+def compile_kernels() -> float:
+    """Compile the plant step's kernels on both paths (healthy, faulted) or load them from numba's
+    disk cache; returns the seconds it took (~4 s compiling, ~0.1 s cached)."""
+    import time
+
+    from sitl.faults import Fault
+    from sitl.scenario import load_scenario
+
+    t0 = time.monotonic()
+    sim = Simulator(load_scenario("rectangle_fault_free"))
+    sim.step()
+    sim.add_fault(Fault(target="rotor", kind="loe", rotor=1, amplitude=0.1))
+    sim.step()
+    return time.monotonic() - t0
+
+
 __all__ = [
     "EventKind", "FaultTruth", "Measurement", "SimError", "SimEvent", "Simulator", "Target",
-    "VehicleState",
+    "VehicleState", "compile_kernels",
 ]

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from companion.vehicle import load_profile
 from sitl.faults import Fault
@@ -116,3 +117,25 @@ def test_set_noise_and_control_config_at_run_time() -> None:
     cfg = dataclasses.replace(sim.controller.cfg, altitude_wn_rad_s=3.0)
     sim.set_control_config(cfg)
     assert sim.controller.cfg.altitude_wn_rad_s == 3.0 and sim.scenario.control is cfg
+
+
+def test_truth_changes_only_with_a_step() -> None:
+    """truth() is kept per tick (two readers per frame) and the fault-free shortcut is exact."""
+    sim = Simulator(load_scenario("rectangle_fault_free"))
+    for _ in range(10):
+        sim.step()
+    tr = sim.truth()
+    assert tr.u_offset == (0.0, 0.0, 0.0, 0.0)
+    assert tr.rotor_omega_sq_offset == (0.0,) * 4 and tr.rotor_effectiveness == (1.0,) * 4
+    sim.add_fault(Fault(target="rotor", kind="loe", rotor=2, amplitude=0.3))
+    assert sim.truth() == tr  # not before the next tick
+    sim.step()
+    a = sim.truth()
+    assert a is sim.truth()
+    assert a.rotor_effectiveness[1] == pytest.approx(0.7) and a.u_offset[0] < -0.5
+    sim.clear_faults()
+    sim.engine_mul[0] = 0.8  # engine_mul is a fault too: no shortcut while it is active
+    for _ in range(50):
+        sim.step()
+    b = sim.truth()
+    assert b.rotor_effectiveness[1] == 1.0 and b.rotor_effectiveness[0] < 0.9
