@@ -258,7 +258,9 @@ class TelemetryBuilder:
         health = SENSORS
         if self.sim.crashed:
             health &= ~C.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        if not self.modes.can_arm().ok or self.modes.armed:
+        # common.xml: "Pre-arm check status. Always healthy when armed." Disarmed: healthy when
+        # arming would be accepted (on the ground, not crashed).
+        if not self.modes.armed and not self.modes.can_arm().ok:
             health &= ~C.MAV_SYS_STATUS_PREARM_CHECK
         h = self.health()
         return C.MAVLink_sys_status_message(SENSORS, SENSORS, health, min(h.load_permille, 1000),

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from tools.pair import PairConfig, Strategy, md_cell, read_pair, run_pair, summarize, write_pair_report
-from tools.reproduce import PARKING_BOUND_N, fatal_section
+from tools.reproduce import fatal_section
 
 SCENARIO = "rectangle_fatal"
 DURATION_S = 180.0
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"demo: FAILED: {run.error}\ndemo: partial records and report: {report}", file=sys.stderr)
         return 1
     data = read_pair(args.out)
-    summary = summarize(data, run.scenario_path, PARKING_BOUND_N)
+    summary = summarize(data, run.scenario_path)
     rows, figs = fatal_section(data, summary, run.scenario_path, args.out, {21, 22, 23, 24})
     lines = ["", "## §5.2 fault parking beside the paper", "", "| result | the paper | ours | note |",
              "|---|---|---|---|"]

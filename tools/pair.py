@@ -439,6 +439,16 @@ class PairData:
     armed_at_end: bool | None
     last_pwm_us: tuple[float, ...]
     counts: dict[str, int]
+    #: the vehicle profile the run flew (name or path, from pair.json)
+    vehicle: str = "pelican"
+
+    @property
+    def parking_bound_n(self) -> float:
+        """The flown airframe's tolerable sustained thrust fault, min(m g, T_max − m g): where
+        Table 1's ±10 N AFTC bound is capped (docs/paper_errata.md §4.1)."""
+        from companion.vehicle import load_profile
+
+        return load_profile(self.vehicle).max_tolerable_thrust_fault_n
 
     def of_type(self, kind: str) -> list[dict[str, Any]]:
         return [e for e in self.events if e.get("type") == kind]
@@ -599,7 +609,8 @@ def read_pair(out: Path, vehicle: str | None = None) -> PairData:
         truth_euler_rad=tr[:, 7:10], truth_u_fault=tr[:, 10:14], truth_rotor_offset=tr[:, 14:14 + n],
         truth_crashed=tr[:, 14 + n] > 0.5, u_t_ms=ur[:, 0].astype(np.int64), u_cmd=ur[:, 1:5],
         rotor_cmd_omega_sq=ur[:, 5:5 + n], comp_t_ms=cr[:, 0].astype(np.int64), comp_u_offset=cr[:, 2:6],
-        comp_strategy=cr[:, 1].astype(int), armed_at_end=armed, last_pwm_us=last_pwm, counts=counts)
+        comp_strategy=cr[:, 1].astype(int), armed_at_end=armed, last_pwm_us=last_pwm, counts=counts,
+        vehicle=vehicle)
 
 
 def _unique_by_time(a: np.ndarray) -> np.ndarray:
@@ -652,10 +663,14 @@ def _try(notes: list[str], what: str, fn: Callable[[], Any]) -> Any:
         return None
 
 
-def summarize(data: PairData, scenario_path: Path, parking_bound_n: float = 9.81,
+def summarize(data: PairData, scenario_path: Path, parking_bound_n: float | None = None,
               settle_s: float = 2.0) -> PairSummary:
-    """Score a run. ``settle_s`` after the onset is left out of the estimate RMSE (issue 4's rule)."""
+    """Score a run. ``settle_s`` after the onset is left out of the estimate RMSE (issue 4's rule);
+    ``parking_bound_n`` defaults to the flown airframe's (``PairData.parking_bound_n``)."""
     from tools import metrics as M
+
+    if parking_bound_n is None:
+        parking_bound_n = data.parking_bound_n
 
     notes: list[str] = []
     t = data.truth_t_s

@@ -49,8 +49,6 @@ if TYPE_CHECKING:
     from sitl.scenario import Scenario
     from sitl.trace import Trace
 
-#: the pelican's tolerable sustained thrust fault, min(m g, T_max − m g): where Table 1's 10 N is capped
-PARKING_BOUND_N = 9.81
 #: the fatal-fault pair run stops here: touchdown is at ~165 s and nothing happens after it
 FATAL_DURATION_S = 200.0
 
@@ -185,6 +183,7 @@ def fatal_section(data: PairData, summary: PairSummary, scenario_path: Path, out
     p = summary.parking
     rows: list[Row] = []
     paths: list[Path] = []
+    bound_n = data.parking_bound_n
     marks = tuple(timeline_marks(summary))
     win = (110.0, min(float(data.truth_t_s[-1]), 175.0)) if len(data.truth_t_s) else (0.0, 1.0)
     if 21 in figures:
@@ -201,11 +200,11 @@ def fatal_section(data: PairData, summary: PairSummary, scenario_path: Path, out
     if 23 in figures and len(data.u_t_ms):
         t_ms, u, fault = M.common_samples(data.u_t_ms, data.u_cmd[:, 0], data.truth_t_ms,
                                           data.truth_u_fault[:, 0])
-        paths.append(F.u1_injection_figure(out, t_ms / 1000.0, u, fault, 9.81, marks, win))
+        paths.append(F.u1_injection_figure(out, t_ms / 1000.0, u, fault, bound_n, marks, win))
     if 24 in figures:
         t_s, est, tru = _aligned(data, "f_hat_thrust", data.truth_u_fault[:, 0])
         paths.append(F.u1_compensation_figure(out, t_s, tru, est, data.comp_t_ms / 1000.0,
-                                              data.comp_u_offset[:, 0], marks, win, PARKING_BOUND_N))
+                                              data.comp_u_offset[:, 0], marks, win, bound_n))
     if p is None:
         rows.append(("§5.2 fatal fault: parking", "parks", "no parking happened", "see the run's report.md"))
         return rows, paths
@@ -220,8 +219,8 @@ def fatal_section(data: PairData, summary: PairSummary, scenario_path: Path, out
         ("fault detected", "130 s", f"{s(p.detected_s)} (delay {det.delay_s:.2f} s)" if det and det.delay_s
          is not None else s(p.detected_s), "Thau residual, confirmation 0.1 s"),
         ("fault value passes the AFTC bound", "≈132 s (10 N)",
-         f"{s(p.bound_exceeded_s)} (true fault > 9.81 N)",
-         "bound capped at min(mg, T_max − mg) = 9.81 N (errata §4.1)"),
+         f"{s(p.bound_exceeded_s)} (true fault > {bound_n:.2f} N)",
+         f"bound capped at min(mg, T_max − mg) = {bound_n:.2f} N (errata §4.1)"),
         ("severity timeline", "AFTC, then parking",
          ", ".join(f"{x.value} {x.t_s:.2f} s" for x in summary.severity),
          "rated on the envelope of |f̂_T|, escalation after 0.1–0.3 s (shorter the further past the bound)"),
@@ -407,13 +406,18 @@ def reproduce(out: Path, figures: set[int], speedup: float, reuse: bool) -> Path
 
     if figures & {21, 22, 23, 24} and have("p_fatal"):
         data, sp = pairs["p_fatal"]
-        sm = summarize(data, sp, PARKING_BOUND_N)
+        sm = summarize(data, sp)
         r, p = fatal_section(data, sm, sp, out, figures)
         rows += r
         paths += p
 
+    from companion.bounds import load_bounds
+    from companion.vehicle import load_profile
+
+    tb = load_bounds("pelican", load_profile("pelican")).severity.thrust_n  # what the pair runs rate with
     rows.append(("Table 1: tolerable |U_1 fault|", "normal ±3, PFTC ±6, AFTC ±10 N, beyond: parking",
-                 "the companion rates with ±3 / ±6 / ±9.81 N (Table 1 capped by the airframe)",
+                 f"the companion rates with ±{tb.na:.3g} / ±{tb.pfta:.3g} / ±{tb.afta:.3g} N "
+                 "(Table 1 capped by the airframe)",
                  "the project's own bounds come from `python -m tools.sweep` (Table 1 for this airframe)"))
     return write_report(out, rows, paths, failures, figures, time.perf_counter() - t_start, speedup)
 

@@ -127,3 +127,19 @@ def test_set_toml_line_replaces_in_the_right_table_and_keeps_comments() -> None:
 
 def test_md_cell_escapes_pipes() -> None:
     assert md_cell("max |f̂|") == "max \\|f̂\\|"
+
+
+def test_parking_bound_follows_the_flown_airframe(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """read_pair takes the vehicle from pair.json; the parking bound is that airframe's
+    min(m g, T_max − m g), not the pelican's 9.81 N."""
+    import json
+
+    from companion.vehicle import load_profile
+    from tools.pair import read_pair
+
+    for name in ("pelican", "ardupilot_quad"):
+        (tmp_path / "pair.json").write_text(json.dumps({"vehicle": name}))
+        data = read_pair(tmp_path)
+        assert data.vehicle == name
+        assert data.parking_bound_n == pytest.approx(load_profile(name).max_tolerable_thrust_fault_n)
+    assert load_profile("ardupilot_quad").max_tolerable_thrust_fault_n != pytest.approx(9.81)

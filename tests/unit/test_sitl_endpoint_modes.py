@@ -33,6 +33,25 @@ def test_arm_rules() -> None:
     assert m3.system_status() == C.MAV_STATE_ACTIVE
 
 
+def test_prearm_check_health_follows_common_xml() -> None:
+    """SYS_STATUS PREARM_CHECK: disarmed, healthy iff arming would be accepted; armed, always
+    healthy ("Always healthy when armed", common.xml)."""
+    from sitl.commands import Home
+    from sitl.telemetry import LinkHealth, TelemetryBuilder
+
+    bit = C.MAV_SYS_STATUS_PREARM_CHECK
+    sim = FakeSim()
+    m = machine(sim)
+    tb = TelemetryBuilder(sim, m, Home(), LinkHealth)
+    assert tb.sys_status().onboard_control_sensors_health & bit  # on the ground, can arm
+    assert m.arm(0.0).ok
+    sim.on_ground = False  # flying: arming would be refused, but it is armed
+    assert tb.sys_status().onboard_control_sensors_health & bit
+    sim.armed = False
+    m2 = machine(sim)  # disarmed in the air: pre-arm fails
+    assert not TelemetryBuilder(sim, m2, Home(), LinkHealth).sys_status().onboard_control_sensors_health & bit
+
+
 def test_takeoff_ramps_then_holds() -> None:
     sim = FakeSim()
     m = machine(sim)
