@@ -50,11 +50,14 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
 from companion.frames import euler_mavlink_to_model, ned_to_nwu
+
+if TYPE_CHECKING:
+    from sitl.scenario import Scenario
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -293,9 +296,24 @@ def derive_bounds(cfg: PairConfig, text_overrides: dict[tuple[str, str], str] | 
 
 
 def scenario_duration_s(path: Path) -> float:
+    """The scenario's duration; a scenario the pair cannot fly is a PairConfigError that says why."""
     from sitl.scenario import load_scenario
 
-    return float(load_scenario(path).duration_s)
+    sc = load_scenario(path)
+    check_pair_flyable(sc)
+    return float(sc.duration_s)
+
+
+def check_pair_flyable(sc: Scenario) -> None:
+    """A PairConfigError unless the scenario starts armed and airborne (what the runner can fly)."""
+    ini = sc.initial
+    if not (ini.armed and ini.pos_m[2] > 0.0):
+        # `sitl serve` starts such a scenario disarmed on the ground and waits to be armed, like a
+        # real autopilot; the pair runner sends no commands of its own, so nothing would fly.
+        raise PairConfigError(
+            f"scenario {sc.name!r} starts on the ground or disarmed (initial.pos_m z = {ini.pos_m[2]:g} m, "
+            f"armed = {ini.armed}): the pair runner flies airborne scenarios (the paper's); fly this one "
+            "with `python -m sitl serve` and arm it over MAVLink, or offline with `python -m sitl run`")
 
 
 # -- the run -----------------------------------------------------------------------------------
@@ -310,7 +328,8 @@ def run_pair(cfg: PairConfig, on_started: Callable[[dict[str, int]], None] | Non
     try:
         scenario_path = derive_scenario(cfg)
         bounds = derive_bounds(cfg)
-        duration_s = cfg.duration_s if cfg.duration_s is not None else scenario_duration_s(scenario_path)
+        sdur = scenario_duration_s(scenario_path)  # also refuses a scenario the pair cannot fly
+        duration_s = cfg.duration_s if cfg.duration_s is not None else sdur
     except (OSError, ValueError) as e:  # ConfigError and PairConfigError are ValueErrors
         raise PairConfigError(str(e)) from e
     run = PairRun(cfg, scenario_path, duration_s)

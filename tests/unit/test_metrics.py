@@ -143,3 +143,14 @@ def test_parking_bound_follows_the_flown_airframe(tmp_path) -> None:  # type: ig
         assert data.vehicle == name
         assert data.parking_bound_n == pytest.approx(load_profile(name).max_tolerable_thrust_fault_n)
     assert load_profile("ardupilot_quad").max_tolerable_thrust_fault_n != pytest.approx(9.81)
+
+
+def test_pair_refuses_a_ground_start_scenario_before_starting_anything(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`sitl serve` waits on the ground to be armed; the pair runner sends no commands, so it
+    says so up front instead of flying nothing until its timeout."""
+    from tools.pair import PairConfig, PairConfigError, run_pair
+
+    with pytest.raises(PairConfigError, match="takeoff_land.*starts on the ground"):
+        run_pair(PairConfig("takeoff_land", tmp_path / "run"))
+    assert not (tmp_path / "run" / "sitl.stdout.log").exists()
+    assert not list((tmp_path / "run").glob("*.stdout.log"))
