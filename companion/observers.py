@@ -44,8 +44,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from operator import mul
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from scipy.linalg import expm
@@ -302,304 +301,6 @@ def _two_state_channel(k1: float, k2: float) -> _DiscreteChannel:
     return _DiscreteChannel(a, b)
 
 
-def _step3(m: tuple[float, ...], x: list[float], a0: float, a1: float, a2: float,
-           b0: float, b1: float, b2: float) -> None:
-    """x ← Φ x + G0 w₀ + G1 w₁ for a 3-state channel (``m`` from ``_DiscreteChannel.flat``)."""
-    x0, x1, x2 = x
-    (p00, p01, p02, q00, q01, q02, r00, r01, r02,
-     p10, p11, p12, q10, q11, q12, r10, r11, r12,
-     p20, p21, p22, q20, q21, q22, r20, r21, r22) = m
-    x[0] = p00 * x0 + p01 * x1 + p02 * x2 + q00 * a0 + q01 * a1 + q02 * a2 + r00 * b0 + r01 * b1 + r02 * b2
-    x[1] = p10 * x0 + p11 * x1 + p12 * x2 + q10 * a0 + q11 * a1 + q12 * a2 + r10 * b0 + r11 * b1 + r12 * b2
-    x[2] = p20 * x0 + p21 * x1 + p22 * x2 + q20 * a0 + q21 * a1 + q22 * a2 + r20 * b0 + r21 * b1 + r22 * b2
-
-
-# ----------------------------------------------------------------------------- model inputs
-# Not frozen: one is built per sample, and a frozen dataclass's __init__ pays an
-# object.__setattr__ call per field (~2 µs for nine here). Nothing mutates it.
-@dataclass(slots=True)
-class ModelInputs:
-    """What both observers need from one sample, computed once.
-
-    ``y`` = (x, y, z, φ, θ, ψ_unwrapped); ``acc`` = known accelerations (3 translational m/s²,
-    3 angular rad/s²) without the fault; ``kin`` = Euler-rate minus body-rate terms (rad/s);
-    ``b3`` = body z axis in the world; ``u`` = U after the motor lag.
-    """
-
-    t_s: float
-    y: tuple[float, float, float, float, float, float]
-    vel: tuple[float, float, float]
-    rates: tuple[float, float, float]
-    acc: tuple[float, float, float, float, float, float]
-    kin: tuple[float, float, float]
-    b3: tuple[float, float, float]
-    u: Vec4
-    omega_sq_eff: tuple[float, ...]
-
-
-class _Model:
-    """Motor lag, yaw unwrapping and h(x, u) with measured attitude (eq. 9, plus eq. 1's torques)."""
-
-    def __init__(self, profile: VehicleProfile, mixer: Mixer, cfg: ObserverConfig) -> None:
-        self.mass = profile.mass_kg
-        self.g = profile.gravity_m_s2
-        self.j = tuple(profile.inertia_kg_m2)
-        self.jr = profile.rotor_inertia_kg_m2 if cfg.gyroscopic else 0.0
-        self.kv = tuple(profile.linear_drag_n_s_m)
-        self.kw = tuple(profile.angular_drag_n_m_s)
-        self.tau = profile.motor_time_constant_s if cfg.motor_lag else 0.0
-        self.lag_on_speed = cfg.motor_lag_on == "omega"
-        self.foh = cfg.command_hold == "foh"
-        self.spins = tuple(float(r.spin) for r in profile.rotors_by_number)
-        self.mixer = mixer
-        self._rows = tuple(tuple(row) for row in mixer.matrix)  # U = rows · ω² (healthy rotors)
-        self._lag_dt = -1.0
-        self._lag_k = self._lag_r = 0.0
-        self.w_f: list[float] = []
-        #: The previous command in the lagged variable (ω or ω²), so it is converted once.
-        self._prev_lagged: list[float] = []
-        self.psi_prev = 0.0
-        self.psi_unwrapped = 0.0
-
-    def reset(self, s: Sample) -> None:
-        # Airborne, the motors are assumed settled on the first command seen (no better
-        # knowledge); on the ground or disarmed they are assumed at rest, so that a takeoff
-        # right after start-up does not begin with a phantom thrust loss.
-        cmd = s.omega_sq_cmd_rad2_s2
-        self._lag_dt = -1.0
-        if s.on_ground or s.armed is False:
-            self.w_f = [0.0] * len(cmd)
-        elif self.lag_on_speed:
-            self.w_f = [math.sqrt(w) if w > 0.0 else 0.0 for w in cmd]
-        else:
-            self.w_f = list(cmd)
-        self._prev_lagged = self._lagged(cmd)
-        self.psi_prev = s.euler_rad[2]
-        self.psi_unwrapped = s.euler_rad[2]
-
-    def _lagged(self, cmd: tuple[float, ...]) -> list[float]:
-        if self.lag_on_speed:
-            return [math.sqrt(w) if w > 0.0 else 0.0 for w in cmd]
-        return list(cmd)
-
-    def inputs(self, s: Sample, dt_s: float) -> ModelInputs:
-        w_f = self.w_f
-        cur = self._lagged(s.omega_sq_cmd_rad2_s2)
-        if dt_s > 0.0:
-            if dt_s != self._lag_dt:
-                # Exact update of the first-order motor lag over the interval: k for the state,
-                # r for a command ramp (FOH); cached per interval like the observers' matrices.
-                self._lag_dt = dt_s
-                k = math.exp(-dt_s / self.tau) if self.tau > 0.0 else 0.0
-                self._lag_k = k
-                self._lag_r = 1.0 - (self.tau / dt_s) * (1.0 - k) if self.tau > 0.0 else 1.0
-            k = self._lag_k
-            prev = self._prev_lagged
-            if self.foh:
-                # Command ramping linearly from the previous sample's to this one's (the
-                # autopilot updates it several times per telemetry interval): exact response
-                # of the lag to a ramp.
-                r = self._lag_r
-                for i in range(len(w_f)):
-                    pi = prev[i]
-                    w_f[i] = k * w_f[i] + (1.0 - k) * pi + r * (cur[i] - pi)
-            else:
-                for i in range(len(w_f)):
-                    pi = prev[i]
-                    w_f[i] = pi + (w_f[i] - pi) * k
-        self._prev_lagged = cur
-        if self.lag_on_speed:
-            return self._evaluate(s, tuple([w * w for w in w_f]), w_f)
-        return self._evaluate(s, tuple(w_f), None)
-
-    def _evaluate(self, s: Sample, w_eff: tuple[float, ...], speeds: list[float] | None) -> ModelInputs:
-        r0, r1, r2, r3 = self._rows
-        # sum(map(mul, ...)) adds the same products in the same order as summing a list of them,
-        # without building the list (this runs per sample); rows and w_eff both have n_rotors.
-        u = (sum(map(mul, r0, w_eff)), sum(map(mul, r1, w_eff)), sum(map(mul, r2, w_eff)),
-             sum(map(mul, r3, w_eff)))
-        phi, theta, psi = s.euler_rad
-        d = psi - self.psi_prev
-        if d > math.pi:
-            d -= 2.0 * math.pi
-        elif d < -math.pi:
-            d += 2.0 * math.pi
-        self.psi_prev = psi
-        self.psi_unwrapped += d
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(theta), math.sin(theta)
-        cp, sp = math.cos(psi), math.sin(psi)
-        b3 = (cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct)
-        m = self.mass
-        vx, vy, vz = s.velocity_m_s
-        kv = self.kv
-        ut = u[0] / m
-        ax = b3[0] * ut - kv[0] * vx / m
-        ay = b3[1] * ut - kv[1] * vy / m
-        az = b3[2] * ut - self.g - kv[2] * vz / m
-        p, q, r = s.rates_rad_s
-        jx, jy, jz = self.j
-        kw = self.kw
-        if self.jr != 0.0:
-            if speeds is None:
-                speeds = [math.sqrt(w) if w > 0.0 else 0.0 for w in w_eff]
-            # Rotor angular momentum along body +z.
-            hr = self.jr * sum(map(mul, self.spins, speeds))
-        else:
-            hr = 0.0
-        # J ω̇ = τ − ω×Jω − ω×(0,0,h_r) − k_ω ω
-        alx = (u[1] + (jy - jz) * q * r - q * hr - kw[0] * p) / jx
-        aly = (u[2] + (jz - jx) * r * p + p * hr - kw[1] * q) / jy
-        alz = (u[3] + (jx - jy) * p * q - kw[2] * r) / jz
-        # ZYX Euler kinematics minus the body rate of the same axis (exact split, no hover
-        # approximation): angle' = rate + kin.
-        tt = st / ct
-        kin = (sf * tt * q + cf * tt * r, (cf - 1.0) * q - sf * r, (sf * q + cf * r) / ct - r)
-        y = (s.position_m[0], s.position_m[1], s.position_m[2], phi, theta, self.psi_unwrapped)
-        return ModelInputs(s.t_s, y, s.velocity_m_s, s.rates_rad_s, (ax, ay, az, alx, aly, alz),
-                           kin, b3, u, w_eff)
-
-
-# ----------------------------------------------------------------------------- estimator
-class AdaptiveThauObserver:
-    """Estimation (eqs. 16, 20, redesigned gains): f̂ = (f_T N, f_φ N m, f_θ N m, f_ψ N m).
-
-    Thrust: 3-D position/velocity in the world frame with f̂_T along the body z axis; over one
-    interval the component along b3 is the 3-state Butterworth channel and the perpendicular
-    components the 2-state (k1, k2) observer, both exact. Torques: (angle, body rate, f̂) per
-    axis.
-    """
-
-    def __init__(self, profile: VehicleProfile, cfg: ObserverConfig) -> None:
-        self.gains = estimator_gains(profile, cfg)
-        inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
-        self._ch = [_estimator_channel(g, inertia[i]) for i, g in enumerate(self.gains)]
-        g0 = self.gains[0]
-        self._perp = _two_state_channel(g0.k1_per_s, g0.k2_per_s2)
-        # Every channel's matrices for the last interval seen, fetched once when the interval
-        # changes instead of once per channel per sample (regular sampling: always the same).
-        self._flat_dt = -1.0
-        self._flats: tuple[tuple[float, ...], ...] = ()
-        self.pos = [0.0, 0.0, 0.0]
-        self.vel = [0.0, 0.0, 0.0]
-        self.rot = [[0.0, 0.0, 0.0] for _ in range(3)]  # (angle, rate, f̂) per torque axis
-        self.f_thrust = 0.0
-        self._prev: ModelInputs | None = None
-
-    @property
-    def f_hat(self) -> Vec4:
-        r = self.rot
-        return (self.f_thrust, r[0][2], r[1][2], r[2][2])
-
-    def reset(self, mi: ModelInputs, keep_estimate: bool = False) -> None:
-        """States from the measurement; f̂ to zero unless ``keep_estimate``."""
-        self.pos = [mi.y[0], mi.y[1], mi.y[2]]
-        self.vel = list(mi.vel)
-        for i in range(3):
-            f = self.rot[i][2] if keep_estimate else 0.0
-            self.rot[i] = [mi.y[3 + i], mi.rates[i], f]
-        if not keep_estimate:
-            self.f_thrust = 0.0
-        self._prev = mi
-
-    def update(self, mi: ModelInputs, dt_s: float) -> Vec4:
-        prev = self._prev
-        if prev is None:
-            self.reset(mi)
-            return self.f_hat
-        if dt_s != self._flat_dt:
-            self._flat_dt = dt_s
-            self._flats = (self._perp.flat(dt_s),) + tuple(ch.flat(dt_s) for ch in self._ch)
-        perp, thrust, roll, pitch, yaw = self._flats
-        b0, b1, b2 = mi.b3
-        pos, vel = self.pos, self.vel
-        py, pa = prev.y, prev.acc
-        cy, ca = mi.y, mi.acc
-        # The b3 component (taken before the step) is propagated by the 3-state channel that
-        # carries f̂_T; all three axes by the 2-state channel, whose b3 part is then replaced.
-        x = [b0 * pos[0] + b1 * pos[1] + b2 * pos[2], b0 * vel[0] + b1 * vel[1] + b2 * vel[2], self.f_thrust]
-        # 2-state rows (Φ 2, G0 3, G1 3); the kinematic input is 0 for positions.
-        (p00, p01, q00, q01, _, r00, r01, _, p10, p11, q10, q11, _, r10, r11, _) = perp
-        for i in range(3):
-            x0, x1 = pos[i], vel[i]
-            w0, v0, w1, v1 = py[i], pa[i], cy[i], ca[i]
-            pos[i] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + r00 * w1 + r01 * v1
-            vel[i] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + r10 * w1 + r11 * v1
-        _step3(thrust, x,
-               b0 * py[0] + b1 * py[1] + b2 * py[2], b0 * pa[0] + b1 * pa[1] + b2 * pa[2], 0.0,
-               b0 * cy[0] + b1 * cy[1] + b2 * cy[2], b0 * ca[0] + b1 * ca[1] + b2 * ca[2], 0.0)
-        dp = x[0] - (b0 * pos[0] + b1 * pos[1] + b2 * pos[2])
-        dv = x[1] - (b0 * vel[0] + b1 * vel[1] + b2 * vel[2])
-        pos[0] += b0 * dp
-        pos[1] += b1 * dp
-        pos[2] += b2 * dp
-        vel[0] += b0 * dv
-        vel[1] += b1 * dv
-        vel[2] += b2 * dv
-        self.f_thrust = x[2]
-        pk, ck = prev.kin, mi.kin
-        rot = self.rot
-        for i, m in enumerate((roll, pitch, yaw)):
-            _step3(m, rot[i], py[3 + i], pa[3 + i], pk[i], cy[3 + i], ca[3 + i], ck[i])
-        self._prev = mi
-        return (x[2], rot[0][2], rot[1][2], rot[2][2])
-
-
-# ----------------------------------------------------------------------------- detection
-class ThauObserver:
-    """Detection observer (eqs. 12–15) without fault input: residuals (m along b3, rad φ θ ψ)."""
-
-    def __init__(self, cfg: DetectionConfig) -> None:
-        gains = detection_gains(cfg)
-        self._ch = [_two_state_channel(k1, k2) for k1, k2 in gains]
-        # As in AdaptiveThauObserver: all channels' matrices, refreshed when the interval changes.
-        self._flat_dt = -1.0
-        self._flats: tuple[tuple[float, ...], ...] = ()
-        self.x = [[0.0, 0.0] for _ in range(6)]  # (output, rate) for x, y, z, φ, θ, ψ
-        self._prev: ModelInputs | None = None
-
-    def reset(self, mi: ModelInputs) -> None:
-        rates = mi.vel + mi.rates
-        self.x = [[mi.y[i], rates[i]] for i in range(6)]
-        self._prev = mi
-
-    def update(self, mi: ModelInputs, dt_s: float) -> Vec4:
-        prev = self._prev
-        if prev is None:
-            self.reset(mi)
-            return (0.0, 0.0, 0.0, 0.0)
-        if dt_s != self._flat_dt:
-            self._flat_dt = dt_s
-            self._flats = tuple(ch.flat(dt_s) for ch in self._ch)
-        flats = self._flats
-        x = self.x
-        py, pa, pk = prev.y, prev.acc, prev.kin
-        cy, ca, ck = mi.y, mi.acc, mi.kin
-        # Rows (Φ 2, G0 3, G1 3) of each axis's channel. x, y, z share the thrust channel's gains
-        # and have no kinematic input, so its rows are unpacked once for the three of them.
-        (p00, p01, q00, q01, _, r00, r01, _,
-         p10, p11, q10, q11, _, r10, r11, _) = flats[0]
-        for i in range(3):
-            xi = x[i]
-            x0, x1 = xi
-            w0, v0, w1, v1 = py[i], pa[i], cy[i], ca[i]
-            xi[0] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + r00 * w1 + r01 * v1
-            xi[1] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + r10 * w1 + r11 * v1
-        for i in range(3, 6):
-            (p00, p01, q00, q01, q02, r00, r01, r02,
-             p10, p11, q10, q11, q12, r10, r11, r12) = flats[i - 2]
-            xi = x[i]
-            x0, x1 = xi
-            w0, v0, w1, v1 = py[i], pa[i], cy[i], ca[i]
-            c0, c1 = pk[i - 3], ck[i - 3]
-            xi[0] = p00 * x0 + p01 * x1 + q00 * w0 + q01 * v0 + q02 * c0 + r00 * w1 + r01 * v1 + r02 * c1
-            xi[1] = p10 * x0 + p11 * x1 + q10 * w0 + q11 * v0 + q12 * c0 + r10 * w1 + r11 * v1 + r12 * c1
-        self._prev = mi
-        b0, b1, b2 = mi.b3
-        r_t = b0 * (cy[0] - x[0][0]) + b1 * (cy[1] - x[1][0]) + b2 * (cy[2] - x[2][0])
-        return (r_t, cy[3] - x[3][0], cy[4] - x[4][0], cy[5] - x[5][0])
-
-
 def disturbance_residual_var(cfg: DetectionConfig, inertia: Vec4) -> tuple[float, ...]:
     """Stationary variance of each detection residual under the configured actuator disturbance.
 
@@ -620,94 +321,360 @@ def disturbance_residual_var(cfg: DetectionConfig, inertia: Vec4) -> tuple[float
     return tuple(out)
 
 
-class ResidualEvaluator:
-    """Threshold + confirmation time per channel, with an online noise-scaled threshold.
+# ----------------------------------------------------------------------------- the per-sample kernel
+# The observers' per-sample arithmetic (motor lag, h(x, u), estimator, detector, residual
+# evaluation, per-rotor offsets) is one function on flat float buffers, compiled by numba when
+# it is there: in plain Python floats it cost ~45 µs a sample (some 600 float operations at
+# ~30-70 ns each in the interpreter), compiled ~2 µs including the call. Without numba (or with
+# NUMBA_DISABLE_JIT=1) the same function runs as plain Python on lists: same operations in the
+# same order, so the same results (tests/unit/test_observers.py compares the two). No fastmath:
+# the compiled code must round exactly as the interpreter does (the replays are byte-identical).
+#
+# Buffers: ``st`` the state (layout below), ``pa`` the constant parameters (vehicle, config),
+# ``co`` the discretized channels for the current interval, ``cmd`` the commanded ω², ``out``
+# what one sample yields. Times that may be "none" are NaN.
 
-    Threshold = ``max(floor, k_sigma · sqrt(σ²_meas · a/(2−a) + σ²_dist))``: σ_meas is the white
-    measurement noise estimated online from first differences, seen through the first-order
-    evaluation filter (gain a per sample); σ_dist the configured actuator disturbance's
-    stationary residual std (:func:`disturbance_residual_var`), which first differences cannot
-    see because the observer low-passes it.
-    """
+# state: estimator
+_S_POS = 0  # 3: position states (world)
+_S_VEL = 3  # 3: velocity states (world)
+_S_ROT = 6  # 9: (angle, rate, f̂) per torque axis
+_S_FT = 15  # f̂_T [N]
+_S_DET = 16  # 12: detection observer (output, rate) for x, y, z, φ, θ, ψ
+_S_PY = 28  # 6: previous sample's y
+_S_PACC = 34  # 6: previous sample's known accelerations
+_S_PKIN = 40  # 3: previous sample's kinematic terms
+_S_FILT = 43  # 4: filtered residuals
+_S_RAWP = 47  # 4: previous raw residuals
+_S_HASP = 51  # previous raw residuals exist (0/1)
+_S_DIFF = 52  # 4: EWMA of (Δr)²/2
+_S_ABOVE = 56  # 4: over the threshold since [s] (NaN: not)
+_S_BELOW = 60  # 4: under it (while detected) since [s] (NaN: not)
+_S_DETECTED = 64  # 4: detected (0/1)
+_S_THR = 68  # 4: thresholds
+_S_WARM = 72  # no decisions before this time [s]
+_S_EV_DT = 73  # interval the evaluator coefficients are for [s]
+_S_EV_A = 74  # evaluation filter gain per sample
+_S_EV_AN = 75  # noise EWMA gain per sample
+_S_EV_SHRINK = 76  # white-noise variance ratio through the filter, a/(2−a)
+_S_PSI_PREV = 77  # last wrapped ψ
+_S_PSI_UNW = 78  # unwrapped ψ
+_S_LAG_DT = 79  # interval the lag coefficients are for [s]
+_S_LAG_K = 80
+_S_LAG_R = 81
+_S_WF = 82  # n: the lagged motor variable (ω or ω²)
+# _S_WF + n: n, the previous command in the lagged variable
 
-    def __init__(self, cfg: DetectionConfig, inertia: Vec4 = (1.0, 1.0, 1.0, 1.0)) -> None:
-        self.cfg = cfg
-        self.floors = (cfg.floor_thrust_m, cfg.floor_torque_rad, cfg.floor_torque_rad, cfg.floor_torque_rad)
-        self.dist_var = disturbance_residual_var(cfg, inertia)
-        self._k2 = cfg.k_sigma * cfg.k_sigma
-        self._dt = -1.0
-        self._a = self._an = self._shrink2 = 0.0
-        self.reset(0.0)
 
-    def reset(self, t_s: float) -> None:
-        self.filtered = [0.0] * 4
-        self.raw_prev: list[float] | None = None
-        self.diff_var = [0.0] * 4  # EWMA of (Δr)²/2 ≈ σ² of white noise
-        self.above_since: list[float | None] = [None] * 4
-        self.below_since: list[float | None] = [None] * 4
-        self.detected = [False] * 4
-        self.thresholds = [max(f, self.cfg.k_sigma * math.sqrt(v)) for f, v in zip(self.floors, self.dist_var,
-                                                                                   strict=True)]
-        self.t0 = t_s
-        self._warm_until = t_s + self.cfg.warmup_s
+def _state_size(n: int) -> int:
+    return _S_WF + 2 * n
 
-    def _coefficients(self, dt_s: float) -> None:
-        cfg = self.cfg
-        self._dt = dt_s
-        self._a = a = 1.0 - math.exp(-dt_s / cfg.residual_filter_s)
-        self._an = 1.0 - math.exp(-dt_s / cfg.noise_time_constant_s)
-        # Variance of white noise (std σ, per sample) after the first-order filter: σ² a/(2−a).
-        self._shrink2 = a / (2.0 - a)
 
-    def update(self, t_s: float, dt_s: float, r: Vec4) -> tuple[str, ...]:
-        """Feed residuals; return the channels newly detected at this sample."""
-        cfg = self.cfg
-        if dt_s != self._dt:
-            self._coefficients(dt_s)
-        a, an, shrink2, k2 = self._a, self._an, self._shrink2, self._k2
-        adaptive = cfg.adaptive
-        warm = t_s < self._warm_until
-        new: tuple[str, ...] = ()
-        rp = self.raw_prev
-        filtered, diff_var, floors, dist_var = self.filtered, self.diff_var, self.floors, self.dist_var
-        thresholds, detected = self.thresholds, self.detected
-        for i in range(4):
-            ri = r[i]
-            f = filtered[i] + a * (ri - filtered[i])
-            filtered[i] = f
-            if adaptive:
-                if rp is not None and not detected[i]:
-                    d = ri - rp[i]
-                    diff_var[i] += an * (0.5 * d * d - diff_var[i])
-                thr = math.sqrt(k2 * (diff_var[i] * shrink2 + dist_var[i]))
+# parameters
+_P_MASS, _P_G, _P_J, _P_JR, _P_KV, _P_KW, _P_TAU, _P_ON_SPEED, _P_FOH = 0, 1, 2, 5, 6, 9, 12, 13, 14
+_P_K2, _P_KSIGMA, _P_CONFIRM, _P_RELEASE, _P_ADAPTIVE, _P_WARMUP, _P_FILTER_S, _P_NOISE_S = (
+    15, 16, 17, 18, 19, 20, 21, 22)
+_P_FLOORS = 23  # 4
+_P_DIST_VAR = 27  # 4
+_P_EFF_MIN_W = 31
+_P_SPINS = 32  # n, then the mixer rows (4 × n, row-major), then its inverse (n × 4)
+
+# discretized channels (_DiscreteChannel.flat rows): the estimator's perpendicular 2-state
+# channel, thrust, roll, pitch, yaw 3-state channels, then the four detection channels
+_C_PERP, _C_THRUST, _C_ROT, _C_DET = 0, 16, 43, 124
+_C_SIZE = 188
+
+# out
+_O_F, _O_R, _O_THR, _O_DET, _O_NEW, _O_U, _O_OFF = 0, 4, 8, 12, 16, 20, 24  # then off, eff, w_eff (n each)
+
+#: what the kernel does after the model inputs
+_A_FROZEN, _A_INIT, _A_RESTART, _A_RUN = 0, 1, 2, 3
+
+
+def _observer_kernel(st: Any, pa: Any, co: Any, cmd: Any, out: Any, n: int, fresh: int, action: int,
+                     keep: int, t_s: float, dt_s: float, at_rest: int,
+                     px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+                     phi: float, theta: float, psi: float, p: float, q: float, r: float) -> None:
+    wf = _S_WF
+    wp = _S_WF + n
+    on_speed = pa[_P_ON_SPEED] != 0.0
+    # -- motor lag (exact first-order update; ZOH or a command ramp) -------------------------
+    if fresh:
+        # Airborne, the motors are assumed settled on the first command seen (no better
+        # knowledge); on the ground or disarmed at rest, so that a takeoff right after
+        # start-up does not begin with a phantom thrust loss.
+        st[_S_LAG_DT] = -1.0
+        for i in range(n):
+            w = cmd[i]
+            lagged = (math.sqrt(w) if w > 0.0 else 0.0) if on_speed else w
+            st[wf + i] = 0.0 if at_rest else lagged
+            st[wp + i] = lagged
+        st[_S_PSI_PREV] = psi
+        st[_S_PSI_UNW] = psi
+    elif dt_s > 0.0:
+        tau = pa[_P_TAU]
+        if dt_s != st[_S_LAG_DT]:
+            # k for the state, r for a command ramp (FOH); kept while the interval repeats
+            st[_S_LAG_DT] = dt_s
+            k = math.exp(-dt_s / tau) if tau > 0.0 else 0.0
+            st[_S_LAG_K] = k
+            st[_S_LAG_R] = 1.0 - (tau / dt_s) * (1.0 - k) if tau > 0.0 else 1.0
+        k = st[_S_LAG_K]
+        rr = st[_S_LAG_R]
+        foh = pa[_P_FOH] != 0.0
+        for i in range(n):
+            w = cmd[i]
+            cur = (math.sqrt(w) if w > 0.0 else 0.0) if on_speed else w
+            pi = st[wp + i]
+            if foh:
+                # the command ramping from the previous sample's to this one's (the autopilot
+                # updates it several times per telemetry interval): exact response to a ramp
+                st[wf + i] = k * st[wf + i] + (1.0 - k) * pi + rr * (cur - pi)
             else:
-                thr = math.sqrt(k2 * dist_var[i])
-            if thr < floors[i]:
-                thr = floors[i]
-            thresholds[i] = thr
+                st[wf + i] = pi + (st[wf + i] - pi) * k
+            st[wp + i] = cur
+    else:
+        for i in range(n):
+            w = cmd[i]
+            st[wp + i] = (math.sqrt(w) if w > 0.0 else 0.0) if on_speed else w
+    # -- h(x, u) with the measured attitude --------------------------------------------------
+    ow = _O_OFF + 2 * n  # ω² after the lag, into out
+    for i in range(n):
+        w = st[wf + i]
+        out[ow + i] = w * w if on_speed else w
+    rows = _P_SPINS + n
+    u0 = u1 = u2 = u3 = 0.0
+    for j in range(n):  # U = rows · ω² (healthy rotors), summed in rotor order
+        w = out[ow + j]
+        u0 += pa[rows + j] * w
+        u1 += pa[rows + n + j] * w
+        u2 += pa[rows + 2 * n + j] * w
+        u3 += pa[rows + 3 * n + j] * w
+    d = psi - st[_S_PSI_PREV]
+    if d > math.pi:
+        d -= 2.0 * math.pi
+    elif d < -math.pi:
+        d += 2.0 * math.pi
+    st[_S_PSI_PREV] = psi
+    st[_S_PSI_UNW] += d
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, s_t = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    b0 = cf * s_t * cp + sf * sp
+    b1 = cf * s_t * sp - sf * cp
+    b2 = cf * ct
+    m = pa[_P_MASS]
+    ut = u0 / m
+    a0 = b0 * ut - pa[_P_KV] * vx / m
+    a1 = b1 * ut - pa[_P_KV + 1] * vy / m
+    a2 = b2 * ut - pa[_P_G] - pa[_P_KV + 2] * vz / m
+    jx, jy, jz = pa[_P_J], pa[_P_J + 1], pa[_P_J + 2]
+    jr = pa[_P_JR]
+    hr = 0.0
+    if jr != 0.0:
+        hs = 0.0
+        for j in range(n):  # rotor angular momentum along body +z
+            w = st[wf + j] if on_speed else (math.sqrt(out[ow + j]) if out[ow + j] > 0.0 else 0.0)
+            hs += pa[_P_SPINS + j] * w
+        hr = jr * hs
+    # J ω̇ = τ − ω×Jω − ω×(0,0,h_r) − k_ω ω
+    a3 = (u1 + (jy - jz) * q * r - q * hr - pa[_P_KW] * p) / jx
+    a4 = (u2 + (jz - jx) * r * p + p * hr - pa[_P_KW + 1] * q) / jy
+    a5 = (u3 + (jx - jy) * p * q - pa[_P_KW + 2] * r) / jz
+    # ZYX Euler kinematics minus the body rate of the same axis (exact split): angle' = rate + kin
+    tt = s_t / ct
+    k0 = sf * tt * q + cf * tt * r
+    k1 = (cf - 1.0) * q - sf * r
+    k2 = (sf * q + cf * r) / ct - r
+    y5 = st[_S_PSI_UNW]
+    out[_O_U] = u0
+    out[_O_U + 1] = u1
+    out[_O_U + 2] = u2
+    out[_O_U + 3] = u3
+    for i in range(4):
+        out[_O_R + i] = 0.0
+        out[_O_NEW + i] = 0.0
+    if action == _A_INIT:
+        # states from the measurement; f̂ to zero unless kept
+        st[_S_POS], st[_S_POS + 1], st[_S_POS + 2] = px, py, pz
+        st[_S_VEL], st[_S_VEL + 1], st[_S_VEL + 2] = vx, vy, vz
+        st[_S_ROT], st[_S_ROT + 1] = phi, p
+        st[_S_ROT + 3], st[_S_ROT + 4] = theta, q
+        st[_S_ROT + 6], st[_S_ROT + 7] = y5, r
+        if not keep:
+            st[_S_ROT + 2] = st[_S_ROT + 5] = st[_S_ROT + 8] = st[_S_FT] = 0.0
+    elif action != _A_FROZEN:
+        # -- estimator: the b3 component (taken before the step) by the 3-state channel that
+        # carries f̂_T; all three axes by the 2-state channel, whose b3 part is then replaced
+        pp, pv = _S_POS, _S_VEL
+        x0 = b0 * st[pp] + b1 * st[pp + 1] + b2 * st[pp + 2]
+        x1 = b0 * st[pv] + b1 * st[pv + 1] + b2 * st[pv + 2]
+        x2 = st[_S_FT]
+        c = _C_PERP
+        for i in range(3):
+            e0, e1 = st[pp + i], st[pv + i]
+            w0, v0 = st[_S_PY + i], st[_S_PACC + i]
+            w1 = px if i == 0 else py if i == 1 else pz
+            v1 = a0 if i == 0 else a1 if i == 1 else a2
+            st[pp + i] = co[c] * e0 + co[c + 1] * e1 + co[c + 2] * w0 + co[c + 3] * v0 + co[c + 5] * w1 \
+                + co[c + 6] * v1
+            st[pv + i] = co[c + 8] * e0 + co[c + 9] * e1 + co[c + 10] * w0 + co[c + 11] * v0 \
+                + co[c + 13] * w1 + co[c + 14] * v1
+        c0 = b0 * st[_S_PY] + b1 * st[_S_PY + 1] + b2 * st[_S_PY + 2]
+        c1 = b0 * st[_S_PACC] + b1 * st[_S_PACC + 1] + b2 * st[_S_PACC + 2]
+        c3 = b0 * px + b1 * py + b2 * pz
+        c4 = b0 * a0 + b1 * a1 + b2 * a2
+        c = _C_THRUST
+        n0 = co[c] * x0 + co[c + 1] * x1 + co[c + 2] * x2 + co[c + 3] * c0 + co[c + 4] * c1 \
+            + co[c + 5] * 0.0 + co[c + 6] * c3 + co[c + 7] * c4 + co[c + 8] * 0.0
+        n1 = co[c + 9] * x0 + co[c + 10] * x1 + co[c + 11] * x2 + co[c + 12] * c0 + co[c + 13] * c1 \
+            + co[c + 14] * 0.0 + co[c + 15] * c3 + co[c + 16] * c4 + co[c + 17] * 0.0
+        n2 = co[c + 18] * x0 + co[c + 19] * x1 + co[c + 20] * x2 + co[c + 21] * c0 + co[c + 22] * c1 \
+            + co[c + 23] * 0.0 + co[c + 24] * c3 + co[c + 25] * c4 + co[c + 26] * 0.0
+        dp = n0 - (b0 * st[pp] + b1 * st[pp + 1] + b2 * st[pp + 2])
+        dv = n1 - (b0 * st[pv] + b1 * st[pv + 1] + b2 * st[pv + 2])
+        st[pp] += b0 * dp
+        st[pp + 1] += b1 * dp
+        st[pp + 2] += b2 * dp
+        st[pv] += b0 * dv
+        st[pv + 1] += b1 * dv
+        st[pv + 2] += b2 * dv
+        st[_S_FT] = n2
+        for i in range(3):  # torques: (angle, body rate, f̂) per axis
+            c = _C_ROT + 27 * i
+            s = _S_ROT + 3 * i
+            e0, e1, e2 = st[s], st[s + 1], st[s + 2]
+            w0, v0, g0 = st[_S_PY + 3 + i], st[_S_PACC + 3 + i], st[_S_PKIN + i]
+            w1 = phi if i == 0 else theta if i == 1 else y5
+            v1 = a3 if i == 0 else a4 if i == 1 else a5
+            g1 = k0 if i == 0 else k1 if i == 1 else k2
+            for j in range(3):
+                cj = c + 9 * j
+                st[s + j] = co[cj] * e0 + co[cj + 1] * e1 + co[cj + 2] * e2 + co[cj + 3] * w0 \
+                        + co[cj + 4] * v0 + co[cj + 5] * g0 + co[cj + 6] * w1 + co[cj + 7] * v1 \
+                    + co[cj + 8] * g1
+    # -- detection observer (Thau, no fault input) -------------------------------------------
+    if action == _A_INIT or action == _A_RESTART:
+        sd = _S_DET
+        st[sd], st[sd + 1], st[sd + 2], st[sd + 3], st[sd + 4], st[sd + 5] = px, vx, py, vy, pz, vz
+        st[sd + 6], st[sd + 7], st[sd + 8], st[sd + 9], st[sd + 10], st[sd + 11] = phi, p, theta, q, y5, r
+    elif action == _A_RUN:
+        for i in range(6):
+            s = _S_DET + 2 * i
+            e0, e1 = st[s], st[s + 1]
+            w0, v0 = st[_S_PY + i], st[_S_PACC + i]
+            if i < 3:
+                # x, y, z share the thrust channel's gains and have no kinematic input
+                c = _C_DET
+                w1 = px if i == 0 else py if i == 1 else pz
+                v1 = a0 if i == 0 else a1 if i == 1 else a2
+                st[s] = co[c] * e0 + co[c + 1] * e1 + co[c + 2] * w0 + co[c + 3] * v0 + co[c + 5] * w1 \
+                    + co[c + 6] * v1
+                st[s + 1] = co[c + 8] * e0 + co[c + 9] * e1 + co[c + 10] * w0 + co[c + 11] * v0 \
+                    + co[c + 13] * w1 + co[c + 14] * v1
+            else:
+                c = _C_DET + 16 * (i - 2)
+                g0 = st[_S_PKIN + i - 3]
+                w1 = phi if i == 3 else theta if i == 4 else y5
+                v1 = a3 if i == 3 else a4 if i == 4 else a5
+                g1 = k0 if i == 3 else k1 if i == 4 else k2
+                st[s] = co[c] * e0 + co[c + 1] * e1 + co[c + 2] * w0 + co[c + 3] * v0 + co[c + 4] * g0 \
+                    + co[c + 5] * w1 + co[c + 6] * v1 + co[c + 7] * g1
+                st[s + 1] = co[c + 8] * e0 + co[c + 9] * e1 + co[c + 10] * w0 + co[c + 11] * v0 \
+                    + co[c + 12] * g0 + co[c + 13] * w1 + co[c + 14] * v1 + co[c + 15] * g1
+        sd = _S_DET
+        out[_O_R] = b0 * (px - st[sd]) + b1 * (py - st[sd + 2]) + b2 * (pz - st[sd + 4])
+        out[_O_R + 1] = phi - st[sd + 6]
+        out[_O_R + 2] = theta - st[sd + 8]
+        out[_O_R + 3] = y5 - st[sd + 10]
+    # -- residual evaluation: threshold + confirmation time per channel ----------------------
+    if action == _A_INIT:
+        for i in range(4):
+            st[_S_FILT + i] = 0.0
+            st[_S_DIFF + i] = 0.0
+            st[_S_ABOVE + i] = math.nan
+            st[_S_BELOW + i] = math.nan
+            st[_S_DETECTED + i] = 0.0
+            fl = pa[_P_FLOORS + i]
+            x = pa[_P_KSIGMA] * math.sqrt(pa[_P_DIST_VAR + i])
+            st[_S_THR + i] = x if x > fl else fl
+        st[_S_HASP] = 0.0
+        st[_S_WARM] = t_s + pa[_P_WARMUP]
+    elif action == _A_RESTART:
+        for i in range(4):
+            st[_S_FILT + i] = 0.0
+    elif action == _A_RUN:
+        if dt_s != st[_S_EV_DT]:
+            st[_S_EV_DT] = dt_s
+            a = 1.0 - math.exp(-dt_s / pa[_P_FILTER_S])
+            st[_S_EV_A] = a
+            st[_S_EV_AN] = 1.0 - math.exp(-dt_s / pa[_P_NOISE_S])
+            # variance of white noise (std σ per sample) after the first-order filter: σ² a/(2−a)
+            st[_S_EV_SHRINK] = a / (2.0 - a)
+        a, an, shrink2, ksq = st[_S_EV_A], st[_S_EV_AN], st[_S_EV_SHRINK], pa[_P_K2]
+        adaptive = pa[_P_ADAPTIVE] != 0.0
+        warm = t_s < st[_S_WARM]
+        has_prev = st[_S_HASP] != 0.0
+        for i in range(4):
+            ri = out[_O_R + i]
+            f = st[_S_FILT + i] + a * (ri - st[_S_FILT + i])
+            st[_S_FILT + i] = f
+            det = st[_S_DETECTED + i] != 0.0
+            if adaptive:
+                if has_prev and not det:
+                    dr = ri - st[_S_RAWP + i]
+                    st[_S_DIFF + i] += an * (0.5 * dr * dr - st[_S_DIFF + i])
+                thr = math.sqrt(ksq * (st[_S_DIFF + i] * shrink2 + pa[_P_DIST_VAR + i]))
+            else:
+                thr = math.sqrt(ksq * pa[_P_DIST_VAR + i])
+            if thr < pa[_P_FLOORS + i]:
+                thr = pa[_P_FLOORS + i]
+            st[_S_THR + i] = thr
             if warm:
                 continue
             if f > thr or f < -thr:
-                self.below_since[i] = None
-                since = self.above_since[i]
-                if since is None:
-                    self.above_since[i] = since = t_s
-                if not detected[i] and t_s - since >= cfg.confirm_s:
-                    detected[i] = True
-                    new = new + (CHANNELS[i],)
+                st[_S_BELOW + i] = math.nan
+                since = st[_S_ABOVE + i]
+                if since != since:
+                    st[_S_ABOVE + i] = since = t_s
+                if not det and t_s - since >= pa[_P_CONFIRM]:
+                    st[_S_DETECTED + i] = 1.0
+                    out[_O_NEW + i] = 1.0
             else:
-                self.above_since[i] = None
-                if detected[i]:
-                    since = self.below_since[i]
-                    if since is None:
-                        self.below_since[i] = since = t_s
-                    if t_s - since >= cfg.release_s:
-                        detected[i] = False
-        if rp is None:
-            self.raw_prev = [r[0], r[1], r[2], r[3]]
+                st[_S_ABOVE + i] = math.nan
+                if det:
+                    since = st[_S_BELOW + i]
+                    if since != since:
+                        st[_S_BELOW + i] = since = t_s
+                    if t_s - since >= pa[_P_RELEASE]:
+                        st[_S_DETECTED + i] = 0.0
+        for i in range(4):
+            st[_S_RAWP + i] = out[_O_R + i]
+        st[_S_HASP] = 1.0
+    # -- this sample becomes the previous one (not while frozen: the next is an init) --------
+    if action != _A_FROZEN:
+        st[_S_PY], st[_S_PY + 1], st[_S_PY + 2] = px, py, pz
+        st[_S_PY + 3], st[_S_PY + 4], st[_S_PY + 5] = phi, theta, y5
+        st[_S_PACC], st[_S_PACC + 1], st[_S_PACC + 2] = a0, a1, a2
+        st[_S_PACC + 3], st[_S_PACC + 4], st[_S_PACC + 5] = a3, a4, a5
+        st[_S_PKIN], st[_S_PKIN + 1], st[_S_PKIN + 2] = k0, k1, k2
+    # -- f̂, per-rotor ω² offsets (mixer inverse) and effectiveness ----------------------------
+    f0, f1, f2, f3 = st[_S_FT], st[_S_ROT + 2], st[_S_ROT + 5], st[_S_ROT + 8]
+    out[_O_F], out[_O_F + 1], out[_O_F + 2], out[_O_F + 3] = f0, f1, f2, f3
+    for i in range(4):
+        out[_O_THR + i] = st[_S_THR + i]
+        out[_O_DET + i] = st[_S_DETECTED + i]
+    inv = _P_SPINS + 5 * n
+    lo = pa[_P_EFF_MIN_W]
+    for j in range(n):
+        ij = inv + 4 * j
+        o = pa[ij] * f0 + pa[ij + 1] * f1 + pa[ij + 2] * f2 + pa[ij + 3] * f3
+        out[_O_OFF + j] = o
+        w = out[ow + j]
+        if w > lo:
+            ef = (w + o) / w
+            out[_O_OFF + n + j] = 1.0 if ef > 1.0 else (MIN_EFFECTIVENESS if ef < MIN_EFFECTIVENESS else ef)
         else:
-            rp[0], rp[1], rp[2], rp[3] = r
-        return new
+            out[_O_OFF + n + j] = 1.0
 
 
 # ----------------------------------------------------------------------------- isolation
@@ -870,6 +837,28 @@ class Estimate:
         return any(self.detected)
 
 
+def _compiled_kernel() -> Any:
+    """The kernel compiled by numba (cached on disk), or None: then it runs as plain Python."""
+    global _KERNEL_JIT
+    if _KERNEL_JIT is None:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a dependency; the fallback still works
+            _KERNEL_JIT = False
+            return None
+        if getattr(numba.config, "DISABLE_JIT", 0):
+            _KERNEL_JIT = False
+            return None
+        f8, i8, arr = numba.float64, numba.int64, numba.float64[::1]
+        sig = numba.void(arr, arr, arr, arr, arr, i8, i8, i8, i8, f8, f8, i8, *(f8,) * 12)
+        # No fastmath: the compiled code must round as the interpreter does.
+        _KERNEL_JIT = numba.njit(sig, cache=True, nogil=True)(_observer_kernel)
+    return _KERNEL_JIT or None
+
+
+_KERNEL_JIT: Any = None
+
+
 class ObserverBank:
     """Detection + estimation + isolation for one vehicle; the thing the link feeds.
 
@@ -878,6 +867,10 @@ class ObserverBank:
     reaction is not a fault) or when ``freeze`` is set (link lost); the first sample after a
     freeze or a gap longer than ``max_gap_s`` re-initialises position/rate states from the
     measurement while f̂ is kept. ``reset()`` forgets everything (f̂ = 0).
+
+    The arithmetic is :func:`_observer_kernel` (compiled when numba is there, ``jit=False`` or
+    no numba: the same function as plain Python); this class keeps the decisions around it
+    (which step a sample takes, contact, rollback, isolation).
     """
 
     def __init__(
@@ -886,26 +879,72 @@ class ObserverBank:
         observer: ObserverConfig | None = None,
         detection: DetectionConfig | None = None,
         isolation: IsolationConfig | None = None,
+        *,
+        jit: bool = True,
     ) -> None:
         self.profile = profile
-        self.cfg = observer or ObserverConfig()
-        self.det_cfg = detection or DetectionConfig()
+        self.cfg = cfg = observer or ObserverConfig()
+        self.det_cfg = det = detection or DetectionConfig()
         self.iso_cfg = isolation or IsolationConfig()
         self.mixer = Mixer(profile)
-        self._model = _Model(profile, self.mixer, self.cfg)
-        self.estimator = AdaptiveThauObserver(profile, self.cfg)
-        self.detector = ThauObserver(self.det_cfg)
+        n = self.n_rotors = profile.n_rotors
+        self.gains = estimator_gains(profile, cfg)
+        inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
+        g0 = self.gains[0]
+        #: estimator perpendicular, thrust, roll, pitch, yaw; then the detection channels
+        self._channels = ((_two_state_channel(g0.k1_per_s, g0.k2_per_s2),)
+                          + tuple(_estimator_channel(g, inertia[i]) for i, g in enumerate(self.gains))
+                          + tuple(_two_state_channel(k1, k2) for k1, k2 in detection_gains(det)))
         jx, jy, jz = profile.inertia_kg_m2
-        self.evaluator = ResidualEvaluator(self.det_cfg, (profile.mass_kg, jx, jy, jz))
-        self.isolator = RotorIsolator(self.iso_cfg, profile.n_rotors)
-        self._eff_min_w = self.cfg.effectiveness_min_cmd_frac_hover * profile.hover_omega_sq_rad2_s2
-        self.contact = LandingContact(self.cfg)
-        #: Mixer.inverse_unclipped as plain rows (ω² offset per rotor = row · f̂).
-        self._inverse = tuple((r[0], r[1], r[2], r[3]) for r in self.mixer.inverse)
+        dist_var = disturbance_residual_var(det, (profile.mass_kg, jx, jy, jz))
+        rows = [v for row in self.mixer.matrix for v in row]
+        inverse = [v for row in self.mixer.inverse for v in row[:4]]
+        pa = [
+            profile.mass_kg, profile.gravity_m_s2, jx, jy, jz,
+            profile.rotor_inertia_kg_m2 if cfg.gyroscopic else 0.0,
+            *profile.linear_drag_n_s_m, *profile.angular_drag_n_m_s,
+            profile.motor_time_constant_s if cfg.motor_lag else 0.0,
+            1.0 if cfg.motor_lag_on == "omega" else 0.0, 1.0 if cfg.command_hold == "foh" else 0.0,
+            det.k_sigma * det.k_sigma, det.k_sigma, det.confirm_s, det.release_s,
+            1.0 if det.adaptive else 0.0, det.warmup_s, det.residual_filter_s, det.noise_time_constant_s,
+            det.floor_thrust_m, det.floor_torque_rad, det.floor_torque_rad, det.floor_torque_rad,
+            *dist_var, cfg.effectiveness_min_cmd_frac_hover * profile.hover_omega_sq_rad2_s2,
+            *(float(r.spin) for r in profile.rotors_by_number), *rows, *inverse,
+        ]
+        assert len(pa) == _P_SPINS + 9 * n
+        st = [0.0] * _state_size(n)
+        st[_S_EV_DT] = st[_S_LAG_DT] = -1.0
+        kernel = _compiled_kernel() if jit else None
+        self.jit = kernel is not None
+        if kernel is not None:
+            self._kernel = kernel
+            self._st: Any = np.array(st)
+            self._pa: Any = np.array(pa)
+            self._out: Any = np.zeros(_O_OFF + 3 * n)
+            self._cmd: Any = np.zeros(n)
+            self._array: Any = np.array
+        else:
+            self._kernel = _observer_kernel
+            self._st, self._pa, self._out, self._cmd = st, pa, [0.0] * (_O_OFF + 3 * n), None
+            self._array = list
+        self._co_dt = -1.0
+        self._co: Any = self._array([0.0] * _C_SIZE)
+        self._co_cache: dict[float, Any] = {}
+        self.isolator = RotorIsolator(self.iso_cfg, n)
+        self.contact = LandingContact(cfg)
         #: (t_s, f̂) of recent unfrozen samples, for the rollback on ground contact.
         self._history: deque[tuple[float, Vec4]] = deque(maxlen=1024)
         self.dropped = 0
         self.reset()
+
+    @property
+    def f_hat(self) -> Vec4:
+        st = self._st
+        return (float(st[_S_FT]), float(st[_S_ROT + 2]), float(st[_S_ROT + 5]), float(st[_S_ROT + 8]))
+
+    def _set_f_hat(self, f: Vec4) -> None:
+        st = self._st
+        st[_S_FT], st[_S_ROT + 2], st[_S_ROT + 5], st[_S_ROT + 8] = f
 
     def reset(self) -> None:
         """Forget all state; the next sample initialises the observers with f̂ = 0."""
@@ -914,9 +953,7 @@ class ObserverBank:
         self._det_restart_s: float | None = None
         self._need_init = True
         self._keep = False
-        self.estimator.f_thrust = 0.0
-        for r in self.estimator.rot:
-            r[2] = 0.0
+        self._set_f_hat((0.0, 0.0, 0.0, 0.0))
         self.isolator.reset()
         self._history.clear()
         self._was_frozen = False
@@ -927,60 +964,99 @@ class ObserverBank:
         self._need_init = True
         self._keep = True
 
+    def _coefficients(self, dt_s: float) -> Any:
+        """All channels' discretized rows for this interval (cached per interval)."""
+        co = self._co_cache.get(dt_s)
+        if co is None:
+            if len(self._co_cache) > 256:  # jittery clocks: bound the memory, rebuild as needed
+                self._co_cache.clear()
+            flat: tuple[float, ...] = ()
+            for ch in self._channels:
+                flat += ch.flat(dt_s)
+            assert len(flat) == _C_SIZE
+            co = self._co_cache[dt_s] = self._array(flat)
+        self._co_dt, self._co = dt_s, co
+        return co
+
     def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate:
         """One sample. ``landing``: the vehicle is being landed (fault parking's LAND phase and
         after), which arms the physical touchdown detector (:class:`LandingContact`)."""
         t = s.t_s
-        if self._t_prev is not None and t <= self._t_prev:
+        t_prev = self._t_prev
+        if t_prev is not None and t <= t_prev:
             # The link drops these; if one slips through, count it and change nothing.
             self.dropped += 1
             if self._last is None:
-                raise SampleOrderError(f"sample at {t} s not after {self._t_prev} s")
+                raise SampleOrderError(f"sample at {t} s not after {t_prev} s")
             return self._last
         contact = self.contact.update(s, landing) or bool(s.on_ground)
         frozen = freeze or contact
         # The interval in whole µs (the discretizations are cached per µs): the difference of two
         # float times jitters in its last bits, which would miss every per-interval cache.
-        dt = 0.0 if self._t_prev is None else round((t - self._t_prev) * 1e6) * 1e-6
+        dt = 0.0 if t_prev is None else round((t - t_prev) * 1e6) * 1e-6
         self._t_prev = t
-        if self._fresh:
-            self._model.reset(s)
-            self._fresh = False
-            mi = self._model.inputs(s, 0.0)
-        else:
-            # The motor lag keeps running through a freeze or a gap: at liftoff the rotors are
-            # still spinning up, and assuming them settled would be a phantom thrust loss.
-            mi = self._model.inputs(s, dt)
+        fresh = self._fresh
+        self._fresh = False
+        # The motor lag keeps running through a freeze or a gap (the kernel always updates it):
+        # at liftoff the rotors are still spinning up, and assuming them settled would be a
+        # phantom thrust loss.
         if frozen:
             if contact and not self._was_frozen:
                 self._roll_back(t - self.cfg.contact_rollback_s)
             self._was_frozen = True
             self._need_init = True
             self._keep = True
-            return self._emit(s, mi, (0.0,) * 4, (), True)
-        self._was_frozen = False
-        if self._need_init or dt > self.cfg.max_gap_s:
-            self.estimator.reset(mi, keep_estimate=self._keep)
-            self.detector.reset(mi)
-            self.evaluator.reset(t)
-            self._det_restart_s = t + self.det_cfg.warmup_s
-            self._need_init = False
-            self._keep = False
-            return self._emit(s, mi, (0.0,) * 4, (), False)
-        if self._det_restart_s is not None and t >= self._det_restart_s:
+            action = _A_FROZEN
+        elif self._need_init or dt > self.cfg.max_gap_s:
+            action = _A_INIT
+        elif self._det_restart_s is not None and t >= self._det_restart_s:
             # End of the warm-up: restart the detection observer from the measurement. The
             # low-gain residual would otherwise carry the (re-)initialisation transient (a
             # liftoff, motors spinning up) for many seconds; the noise estimate is kept.
             self._det_restart_s = None
-            self.estimator.update(mi, dt)
-            self.detector.reset(mi)
-            self.evaluator.filtered = [0.0] * 4
-            return self._emit(s, mi, (0.0,) * 4, (), False)
-        f = self.estimator.update(mi, dt)
-        self._history.append((t, f))
-        r = self.detector.update(mi, dt)
-        new = self.evaluator.update(t, dt, r)
-        return self._emit(s, mi, r, new, False, f)
+            action = _A_RESTART
+        else:
+            action = _A_RUN
+        if not frozen:
+            self._was_frozen = False
+        keep = self._keep
+        if action == _A_INIT:
+            self._det_restart_s = t + self.det_cfg.warmup_s
+            self._need_init = False
+            self._keep = False
+        # only the steps that integrate need this interval's matrices (a gap's are not built)
+        co = self._co if action < _A_RESTART or dt == self._co_dt else self._coefficients(dt)
+        cmd = s.omega_sq_cmd_rad2_s2
+        if self.jit:
+            self._cmd[:] = cmd
+            cmd = self._cmd
+        (px, py, pz), (vx, vy, vz) = s.position_m, s.velocity_m_s
+        (phi, theta, psi), (p, q, r) = s.euler_rad, s.rates_rad_s
+        out = self._out
+        self._kernel(self._st, self._pa, co, cmd, out, self.n_rotors, fresh, action, keep, t, dt,
+                     bool(s.on_ground or s.armed is False), px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r)
+        o = out.tolist() if self.jit else out[:]
+        n = self.n_rotors
+        f = (o[0], o[1], o[2], o[3])
+        if action == _A_RUN:
+            self._history.append((t, f))
+            new = tuple([CHANNELS[i] for i in range(4) if o[_O_NEW + i]]) if (
+                o[16] or o[17] or o[18] or o[19]) else ()
+            res = (o[4], o[5], o[6], o[7])
+        else:
+            new = ()
+            res = (0.0, 0.0, 0.0, 0.0)
+        detected = (o[12] != 0.0, o[13] != 0.0, o[14] != 0.0, o[15] != 0.0)
+        off = tuple(o[_O_OFF:_O_OFF + n])
+        if frozen:
+            iso, changed = self.isolator.current, False
+        else:
+            iso, changed = self.isolator.update(t, off, True in detected)
+        e = Estimate(s.t_boot_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
+                     (o[8], o[9], o[10], o[11]), detected, new, iso, changed, frozen,
+                     (o[20], o[21], o[22], o[23]), tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n]))
+        self._last = e
+        return e
 
     def _roll_back(self, t_s: float) -> None:
         """Restore f̂ to its value at ``t_s`` (the oldest kept if earlier): the samples since
@@ -993,40 +1069,8 @@ class ObserverBank:
             if tk <= t_s:
                 f = fk
                 break
-        est = self.estimator
-        est.f_thrust = f[0]
-        for i in range(3):
-            est.rot[i][2] = f[i + 1]
+        self._set_f_hat(f)
         h.clear()
-
-    def _emit(self, s: Sample, mi: ModelInputs, r: Vec4, new: tuple[str, ...], frozen: bool,
-              f: Vec4 | None = None) -> Estimate:
-        """The estimate of this sample; ``f`` is ``estimator.f_hat`` when the caller has it already."""
-        if f is None:
-            f = self.estimator.f_hat
-        f0, f1, f2, f3 = f
-        off = tuple([a * f0 + b * f1 + c * f2 + d * f3 for a, b, c, d in self._inverse])
-        w = mi.omega_sq_eff
-        lo = self._eff_min_w
-        eff_l = []
-        for wi, oi in zip(w, off, strict=True):
-            if wi > lo:
-                ef = (wi + oi) / wi
-                eff_l.append(1.0 if ef > 1.0 else (MIN_EFFECTIVENESS if ef < MIN_EFFECTIVENESS else ef))
-            else:
-                eff_l.append(1.0)
-        eff = tuple(eff_l)
-        det = self.evaluator.detected
-        detected = (det[0], det[1], det[2], det[3])
-        if frozen:
-            iso, changed = self.isolator.current, False
-        else:
-            iso, changed = self.isolator.update(mi.t_s, off, any(detected))
-        th = self.evaluator.thresholds
-        e = Estimate(s.t_boot_ms, f, off, eff, r, (th[0], th[1], th[2], th[3]), detected, new, iso,
-                     changed, frozen, mi.u, w)
-        self._last = e
-        return e
 
 
 class NoFaultObserver:

@@ -322,3 +322,49 @@ def test_null_observer() -> None:
     est = NoFaultObserver(PROFILE).step(_hover_sample(0))
     assert est.f_hat == (0.0, 0.0, 0.0, 0.0) and est.effectiveness == (1.0,) * 4
     assert not est.any_detected and est.isolation is None
+
+
+def _mixed_run() -> list[tuple[Sample, bool, bool]]:
+    """Samples that take every path of ObserverBank.step: warm-up, detection, isolation, a
+    freeze, a gap, jittery intervals, ground contact and a landing; (sample, freeze, landing)."""
+    import random
+
+    rng = random.Random(7)
+    out: list[tuple[Sample, bool, bool]] = []
+    for s, _ in Plant(PROFILE, rotor_sine(2, 2000.0, 2 * math.pi / 5.0, t_on_s=72.0)).run(
+            PlantRun(t_end_s=82.0, sample_hz=125)):
+        if rng.random() < 0.2 and s.t_boot_ms % 40:
+            continue  # irregular intervals
+        if 78_000 <= s.t_boot_ms < 78_700:
+            continue  # a 0.7 s gap: re-initialisation
+        out.append((s, 76_000 <= s.t_boot_ms < 76_300, False))
+    t0 = out[-1][0].t_boot_ms
+    out += [(bank_s, False, True) for bank_s in (
+        _hover_sample(t0 + 10 * k, z=max(0.0, 1.0 - 0.005 * k), vz=-0.5 if k < 200 else 0.0,
+                      on_ground=True if k > 260 else None) for k in range(1, 300))]
+    return out
+
+
+@pytest.mark.parametrize("cfg", [ObserverConfig(),
+                                 ObserverConfig(motor_lag_on="omega_sq", command_hold="zoh")])
+def test_compiled_kernel_matches_plain_python(cfg: ObserverConfig) -> None:
+    # The observers' arithmetic is one kernel, compiled by numba when it is there; without it
+    # the same function runs as plain Python. Both must give the same estimates (the replays
+    # of the shared logs are byte-identical); within 1e-12 is the contract, exact is expected.
+    jit, plain = ObserverBank(PROFILE, cfg), ObserverBank(PROFILE, cfg, jit=False)
+    assert jit.jit and not plain.jit
+    worst, paths = 0.0, set()
+    for s, freeze, landing in _mixed_run():
+        a, b = jit.step(s, freeze, landing), plain.step(s, freeze, landing)
+        paths.add((a.frozen, bool(a.new_detections), a.isolation is not None))
+        assert (a.detected, a.new_detections, a.isolation, a.isolation_changed, a.frozen) == (
+            b.detected, b.new_detections, b.isolation, b.isolation_changed, b.frozen)
+        for x, y in ((a.f_hat, b.f_hat), (a.residuals, b.residuals), (a.thresholds, b.thresholds),
+                     (a.rotor_omega_sq_offset, b.rotor_omega_sq_offset), (a.effectiveness, b.effectiveness),
+                     (a.u_model, b.u_model), (a.omega_sq_model, b.omega_sq_model)):
+            for u, v in zip(x, y, strict=True):
+                assert type(u) is float and type(v) is float
+                worst = max(worst, abs(u - v) / max(1.0, abs(v)))
+    assert worst <= 1e-12, worst
+    # the run did go through the frozen, detecting and isolating paths
+    assert {p[0] for p in paths} == {True, False} and any(p[1] for p in paths) and any(p[2] for p in paths)
