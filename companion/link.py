@@ -74,51 +74,29 @@ _USED_MESSAGES = frozenset(_TELEMETRY) | {
 _mcrf4xx = getattr(mavftc, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, as the dialect uses
 
 
-class _FastDecoder:
-    """CRC check + struct unpack of one hot telemetry message, without a message object.
+def _fast_decoder(cls: Any) -> tuple[Any, int, bytes]:
+    """(struct unpacker, full payload size, CRC_EXTRA byte) of one hot telemetry message.
 
     pymavlink's decode builds a message object field by field (~9–13 µs per message here); the
-    link needs only the values. Same checks: length, CRC with the message's CRC_EXTRA; MAVLink 2
-    trailing-zero truncation is undone by padding. Signed packets take the full decoder.
-    tests/unit/test_link_frames.py checks the values equal pymavlink's.
+    link needs only the values, so :meth:`Link._split_datagram` checks and unpacks these itself.
+    Same checks: length, CRC with the message's CRC_EXTRA; MAVLink 2 trailing-zero truncation is
+    undone by padding. Signed packets take the full decoder. tests/unit/test_link_frames.py
+    checks the values equal pymavlink's.
     """
-
-    __slots__ = ("unpacker", "size", "crc_extra")
-
-    def __init__(self, cls: Any) -> None:
-        self.unpacker = cls.unpacker
-        self.size = cls.unpacker.size
-        self.crc_extra = bytes((cls.crc_extra,))
-
-    def unpack(self, chunk: bytes) -> tuple[Any, ...] | None:
-        mlen = chunk[1]
-        if mlen > self.size:
-            return None
-        crc = _mcrf4xx(self.crc_extra, _mcrf4xx(chunk[1:10 + mlen], 0xFFFF))  # type: ignore[misc]
-        if crc != chunk[10 + mlen] | (chunk[11 + mlen] << 8):
-            return None
-        payload = chunk[10:10 + mlen]
-        if mlen < self.size:
-            payload += bytes(self.size - mlen)
-        return self.unpacker.unpack(payload)  # a tuple already
+    return cls.unpacker, cls.unpacker.size, bytes((cls.crc_extra,))
 
 
 _FAST = {
-    MSG_ATTITUDE: _FastDecoder(mavftc.MAVLink_attitude_message),
-    MSG_LOCAL_POSITION_NED: _FastDecoder(mavftc.MAVLink_local_position_ned_message),
-    MSG_ACTUATOR_OUTPUT_STATUS: _FastDecoder(mavftc.MAVLink_actuator_output_status_message),
-    MSG_SERVO_OUTPUT_RAW: _FastDecoder(mavftc.MAVLink_servo_output_raw_message),
+    MSG_ATTITUDE: _fast_decoder(mavftc.MAVLink_attitude_message),
+    MSG_LOCAL_POSITION_NED: _fast_decoder(mavftc.MAVLink_local_position_ned_message),
+    MSG_ACTUATOR_OUTPUT_STATUS: _fast_decoder(mavftc.MAVLink_actuator_output_status_message),
+    MSG_SERVO_OUTPUT_RAW: _fast_decoder(mavftc.MAVLink_servo_output_raw_message),
 }
 
-
-# Not frozen: a frozen dataclass's __init__ goes through object.__setattr__ per field (~1 µs for
-# four fields here), and three of these are made per sample. Nothing mutates them.
-@dataclass(slots=True)
-class _Fast:
-    msg_id: int
-    src_system: int
-    src_component: int
-    values: tuple[Any, ...]
+#: A message decoded by the link's own UDP path is the plain tuple ``(msg_id, src_system,
+#: src_component, values)`` (values in wire order); pymavlink's are message objects. A tuple,
+#: not a class: one is made per message, 2,000 a second.
+_Fast = tuple
 
 
 class _Raw(enum.Enum):
@@ -444,14 +422,19 @@ class Link:
         deadline = time.monotonic() + timeout_s
         handled = 0
         rx = self._rx
+        handle = self._handle
         while handled < max_messages:
+            if rx:
+                handled += 1
+                handle(rx.popleft(), out)
+                continue
             try:
-                msg = rx.popleft() if rx else self._recv_one(conn)
+                msgs = self._recv(conn)
             except OSError as exc:
                 if self.replay:
                     raise LinkError(f"reading {self.master}: {exc}") from exc
-                msg = None  # udpout before the peer exists (ECONNREFUSED): treat as silence
-            if msg is None:
+                msgs = None  # udpout before the peer exists (ECONNREFUSED): treat as silence
+            if not msgs:
                 if self.replay:
                     if not self.eof and self._pending is not None:
                         self._emit(self._pending, out, exact=False)  # the file's last frame
@@ -462,15 +445,20 @@ class Link:
                     break
                 conn.select(min(remaining, 0.01))
                 continue
-            handled += 1
-            self._handle(msg, out)
+            room = max_messages - handled
+            if len(msgs) > room:
+                rx.extend(msgs[room:])  # the next poll's
+                del msgs[room:]
+            handled += len(msgs)
+            for msg in msgs:
+                handle(msg, out)
         self._housekeeping()
         out.events.extend(self._events)
         self._events.clear()
         return out
 
-    def _recv_one(self, conn: Any) -> Any:
-        """The next message, or None when nothing is waiting.
+    def _recv(self, conn: Any) -> list[Any] | None:
+        """The messages of the next read, or None / [] when nothing is waiting.
 
         Live links read whole buffers: mavutil's ``recv_msg`` costs ~3× the parse itself per
         message in bookkeeping the link does not use (per-system caches, sequence statistics),
@@ -483,9 +471,11 @@ class Link:
         log = self._on_message
         if self._raw is _Raw.NONE:
             msg = conn.recv_msg()
-            if msg is not None and log is not None and not self.replay and msg.get_type() != "BAD_DATA":
+            if msg is None:
+                return None
+            if log is not None and not self.replay and msg.get_type() != "BAD_DATA":
                 log(msg.get_msgbuf(), self._wall_clock())
-            return msg
+            return [msg]
         data = conn.recv(65536)
         if not data:
             return None
@@ -498,11 +488,7 @@ class Link:
                 for m in msgs:
                     if m.get_type() != "BAD_DATA":
                         log(m.get_msgbuf(), wall)
-        if not msgs:
-            return None
-        if len(msgs) > 1:
-            self._rx.extend(msgs[1:])
-        return msgs[0]
+        return msgs
 
     def _split_datagram(self, mav: Any, data: bytes) -> list[Any]:
         out: list[Any] = []
@@ -528,11 +514,16 @@ class Link:
                 continue
             fast = _FAST.get(msg_id)
             if fast is not None and _mcrf4xx is not None and not chunk[2] & 0x01:
-                f = fast.unpack(chunk)
-                if f is None:
-                    self.stats.unknown += 1  # bad CRC
-                else:
-                    out.append(_Fast(msg_id, chunk[5], chunk[6], f))
+                unpacker, size, crc_extra = fast
+                mlen = chunk[1]
+                if mlen > size or _mcrf4xx(crc_extra, _mcrf4xx(chunk[1:10 + mlen], 0xFFFF)) != (
+                        chunk[10 + mlen] | (chunk[11 + mlen] << 8)):
+                    self.stats.unknown += 1  # bad CRC or length
+                    continue
+                payload = chunk[10:10 + mlen]
+                if mlen < size:
+                    payload += bytes(size - mlen)
+                out.append((msg_id, chunk[5], chunk[6], unpacker.unpack(payload)))
                 continue
             try:
                 out.append(mav.decode(bytearray(chunk)))
@@ -562,13 +553,12 @@ class Link:
     # -- receive path -------------------------------------------------------------------
     def _handle(self, msg: Any, out: PollResult) -> None:
         self.stats.messages_in += 1
-        if type(msg) is _Fast:
+        if type(msg) is tuple:  # the link's own decode (_Fast): floats already
+            mid, src_system, src_component, v = msg
             ap = self.autopilot
-            if ap is None or msg.src_system != ap.system_id or msg.src_component != ap.component_id:
+            if ap is None or src_system != ap.system_id or src_component != ap.component_id:
                 self.stats.not_autopilot += 1
                 return
-            v = msg.values
-            mid = msg.msg_id
             if mid == MSG_ATTITUDE:
                 self._attitude(v[0], v[1:7], out)
             elif mid == MSG_LOCAL_POSITION_NED:

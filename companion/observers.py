@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 from scipy.linalg import expm
@@ -691,6 +691,7 @@ class SlidingMax:
         self._q.clear()
 
     def push(self, t_s: float, value: float) -> float:
+        # RotorIsolator.update has this loop inline (per rotor per sample); keep the two alike
         q = self._q
         while q and q[-1][1] <= value:
             q.pop()
@@ -738,9 +739,18 @@ class RotorIsolator:
 
     def update(self, t_s: float, offsets: tuple[float, ...], armed: bool) -> tuple[Isolation | None, bool]:
         """Return (isolation, changed). ``armed`` gates a new decision (a fault was detected)."""
-        vals = [e.push(t_s, o if o >= 0.0 else -o) for e, o in zip(self.env, offsets, strict=True)]
         best, top, second = 0, -1.0, 0.0
-        for i, v in enumerate(vals):
+        limit = t_s - self.cfg.window_s
+        for i, (e, o) in enumerate(zip(self.env, offsets, strict=True)):
+            # SlidingMax.push inline: a method call per rotor per sample is ~10 % of this
+            v = o if o >= 0.0 else -o
+            q = e._q
+            while q and q[-1][1] <= v:
+                q.pop()
+            q.append((t_s, v))
+            while q[0][0] < limit:
+                q.popleft()
+            v = q[0][1]
             if v > top:
                 best, second, top = i, (top if top > 0.0 else 0.0), v
             elif v > second:
@@ -814,9 +824,12 @@ class LandingContact:
 
 
 # ----------------------------------------------------------------------------- the bank
-@dataclass(frozen=True, slots=True)
-class Estimate:
-    """Everything the observers say about one sample (units: N, N m, rad²/s², m, rad)."""
+class Estimate(NamedTuple):
+    """Everything the observers say about one sample (units: N, N m, rad²/s², m, rad).
+
+    An immutable typed record; a NamedTuple rather than a frozen dataclass because one is built
+    per sample (~0.7 µs against ~3.5 µs for thirteen fields set through object.__setattr__).
+    """
 
     t_boot_ms: int
     f_hat: Vec4

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 from companion.config import require
 from companion.observers import SlidingMax
@@ -96,9 +97,12 @@ class SeverityConfig:
         return (self.thrust_n, self.roll_n_m, self.pitch_n_m, self.yaw_n_m)
 
 
-@dataclass(frozen=True, slots=True)
-class SeverityState:
-    """The overall level, the signal that sets it and whether it changed at this sample."""
+class SeverityState(NamedTuple):
+    """The overall level, the signal that sets it and whether it changed at this sample.
+
+    An immutable typed record, one per sample: a NamedTuple (a frozen dataclass costs
+    ~1.4 µs more to build).
+    """
 
     level: Severity
     channel: Channel

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from companion.config import require
 from companion.mixer import Mixer
@@ -399,8 +399,9 @@ def _with_id(a: Command, cid: int) -> Command:
 _LANDING_PHASES = frozenset((ParkingPhase.LAND, ParkingPhase.DISARM, ParkingPhase.DONE, ParkingPhase.FAILED))
 
 
-@dataclass(frozen=True, slots=True)
-class StepResult:
+class StepResult(NamedTuple):
+    """What one sample gave; an immutable typed record, one per sample (hence a NamedTuple)."""
+
     estimate: Estimate
     severity: SeverityState
     decision: Decision
