@@ -464,8 +464,6 @@ class Companion:
                 self._start_params(self.link.autopilot)
                 if self.cfg.calibrate_thrust:
                     self._start_calibration()
-                if getattr(self.adapter, "streams_hz", None):
-                    self.link.request_streams = False  # the adapter asks for its own rates
                 caps = self.adapter.capabilities
                 self.outputs.event(ev.t_boot_ms, "capabilities", adapter=self.adapter.name,
                                    capabilities=capability_names(caps), bits=caps,

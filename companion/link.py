@@ -32,7 +32,7 @@ import math
 import socket
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,7 +40,7 @@ from typing import Any
 import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
 from companion import frames
 from companion.adapters.ardupilot import GroundContact
-from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig
+from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig, CommandOutcome
 from companion.adapters.px4 import FlippedOnGround, StoppedOutputHold
 from companion.dialect import mavftc
 from companion.samples import Sample
@@ -331,9 +331,13 @@ class Link:
         self.stats = LinkStats()
         self.eof = False
         self.commands = CommandChannel(self.send, CommandConfig())
-        #: False once an adapter requests its own stream rates (ArduPilot/PX4 adapters do):
-        #: the link then only checks what arrives.
+        #: False once an adapter has asked for its own stream rates (:meth:`request_stream_rates`,
+        #: the ArduPilot/PX4 adapters): the link then only checks what arrives, against them.
         self.request_streams = True
+        #: Expected rate per message id (Hz) where an adapter asked for one; the others are
+        #: judged against ``config.stream_rate_hz``. One stream check, here, for every adapter.
+        self.expected_rates_hz: dict[int, float] = {}
+        self._stream_outcomes: dict[int, CommandOutcome] = {}
         # Real autopilots (docs/real_autopilots.md): PX4 stops a failed motor's output in flight
         # (hold its last command), and land detectors lag lift-off and touchdown (GroundContact).
         self._stopped_hold = StoppedOutputHold(profile.n_rotors)
@@ -546,6 +550,22 @@ class Link:
         except OSError:
             pass
 
+    def request_stream_rates(self, rates_hz: Mapping[int, float], now_s: float) -> None:
+        """An adapter's stream table: ask the autopilot for each message at its rate
+        (MAV_CMD_SET_MESSAGE_INTERVAL, one queued command each, sent even when nothing can be sent
+        so the log shows them) and judge each stream against its own rate from now on."""
+        ap = self.autopilot
+        if ap is None:
+            raise LinkError("request_stream_rates before the autopilot is known")
+        self.request_streams = False
+        self.expected_rates_hz = dict(rates_hz)
+        for msg_id, rate_hz in rates_hz.items():
+            def done(result: CommandOutcome, msg_id: int = msg_id) -> None:
+                self._stream_outcomes[msg_id] = result
+
+            self.commands.submit(mavftc.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 1e6 / rate_hz), ap.system_id,
+                                 ap.component_id, now_s, on_done=done)
+
     def stream_rates_hz(self) -> dict[str, float]:
         return {mavftc.mavlink_map[k].msgname: round(self._streams.rate_hz(k), 2)
                 for k in _TELEMETRY if k in self._streams.count}
@@ -606,6 +626,8 @@ class Link:
                 self._on_ack(msg)
             elif mid == MSG_EXTENDED_SYS_STATE:
                 self.landed_state = int(msg.landed_state)
+                # no time field: counted at the newest autopilot time, for the stream check
+                self._streams.note(mid, self._t_latest_ms)
             out.messages.append(msg)
 
     def _on_ack(self, msg: Any) -> None:
@@ -852,14 +874,24 @@ class Link:
             return
         ap = self.autopilot
         assert ap is not None
-        want = self.config.stream_rate_hz
-        ok_rate = want * self.config.stream_ok_fraction
-        actuator = MSG_ACTUATOR_OUTPUT_STATUS if MSG_ACTUATOR_OUTPUT_STATUS in self._streams.count \
-            else MSG_SERVO_OUTPUT_RAW
-        needed = (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, actuator)
+        default_hz = self.config.stream_rate_hz
+        table = self.expected_rates_hz
+        actuator, other = MSG_ACTUATOR_OUTPUT_STATUS, MSG_SERVO_OUTPUT_RAW
+        if actuator not in self._streams.count:
+            actuator, other = other, actuator
+        # The actuator outputs are one stream in either message (PX4 answers a SERVO_OUTPUT_RAW
+        # request with ACTUATOR_OUTPUT_STATUS): the one arriving is judged, at either's rate.
+        expected = {MSG_ATTITUDE: table.get(MSG_ATTITUDE, default_hz),
+                    MSG_LOCAL_POSITION_NED: table.get(MSG_LOCAL_POSITION_NED, default_hz),
+                    actuator: table.get(actuator, table.get(other, default_hz))}
+        for mid, hz in table.items():
+            if mid not in expected and mid != other:
+                expected[mid] = hz
+        ok_fraction = self.config.stream_ok_fraction
         if self._stream_phase == 0:
-            for mid in needed:
-                if self._streams.rate_hz(mid) < ok_rate and self.can_send and self.request_streams:
+            want = default_hz
+            for mid in expected:
+                if self._streams.rate_hz(mid) < want * ok_fraction and self.can_send and self.request_streams:
                     interval_us = 1e6 / want
                     self.commands.submit(mavftc.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, interval_us),
                                          ap.system_id, ap.component_id, now)
@@ -871,10 +903,17 @@ class Link:
             self._stream_phase = 1
             self._stream_check_at_s = now + self.config.stream_check_window_s
             return
-        for mid in needed:
+        refused = (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED)
+        for mid, want in expected.items():
             r = self._streams.rate_hz(mid)
-            status = "ok" if r >= ok_rate else "missing" if r == 0.0 else "slow"
+            if r >= want * ok_fraction:
+                status = "ok"
+            elif self._stream_outcomes.get(mid) in refused:
+                status = "refused"
+            else:
+                status = "missing" if r == 0.0 else "slow"
             self._events.append(LinkEvent("stream", self._t_latest_ms, {
                 "message": mavftc.mavlink_map[mid].msgname, "status": status, "rate_hz": round(r, 2),
+                "expected_hz": want,
             }))
         self._stream_phase = 2

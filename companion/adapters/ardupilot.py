@@ -2,17 +2,18 @@
 
 Owns: how the supervisor's actions are said to ArduCopter, the streams it must be asked for, and
 the shared machinery of "mode-based" adapters (:class:`ModeParkingAdapter`, reused by the PX4
-adapter): stream requests and their check, parking through flight modes, the disarm rule, and the
-honest refusal of what the autopilot has no MAVLink interface for. Must not touch: sockets,
-clocks, decisions, the observers, pymavlink's connection layer (messages go out through the
+adapter): the stream table (the link requests and checks it), parking through flight modes, the
+disarm rule, and the honest refusal of what the autopilot has no MAVLink interface for. Must not
+touch: sockets, clocks, decisions, the observers, pymavlink's connection layer (messages go out through the
 link's :class:`~companion.adapters.base.CommandChannel`), or ``sitl``.
 
 ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.md):
 
 - Streams are not sent until asked: ATTITUDE and SERVO_OUTPUT_RAW at 100 Hz, LOCAL_POSITION_NED at
-  50 Hz with MAV_CMD_SET_MESSAGE_INTERVAL; the rates are checked after a window on the link's
-  clock, and a refused or slow stream is reported (LOCAL_POSITION_NED only starts once the EKF
-  has an origin, so "missing" before that is expected).
+  50 Hz with MAV_CMD_SET_MESSAGE_INTERVAL, through :meth:`companion.link.Link.request_stream_rates`;
+  the link's one stream check then judges each stream against the rate asked for it and reports
+  ok / slow / missing / refused (LOCAL_POSITION_NED only starts once the EKF has an origin, so
+  "missing" before that is expected).
 - Motor model: MOT_PWM_MIN/MAX, MOT_SPIN_MIN/MAX, MOT_THST_EXPO, FRAME_CLASS/TYPE are asked for with
   PARAM_REQUEST_READ at start; the PARAM_VALUE answers (or a tlog's) go to
   :mod:`companion.autopilot_params`.
@@ -30,7 +31,6 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 from companion.adapters.base import (
@@ -94,27 +94,9 @@ class LinkView(Protocol):
     @property
     def now_s(self) -> float: ...
 
-    def stream_rates_hz(self) -> dict[str, float]: ...
+    def request_stream_rates(self, rates_hz: dict[int, float], now_s: float) -> None: ...
 
     def send(self, msg: Any) -> bool: ...
-
-
-@dataclass(frozen=True)
-class StreamCheckConfig:
-    #: Rates are judged this long (link clock) after the requests.
-    check_after_s: float = 3.0
-    #: A stream below this fraction of the asked rate is "slow".
-    ok_fraction: float = 0.8
-
-
-@dataclass(frozen=True)
-class StreamReport:
-    """One stream's outcome: ``status`` ok / slow / missing / refused."""
-
-    message: str
-    requested_hz: float
-    rate_hz: float
-    status: str
 
 
 class ModeParkingAdapter(AckQueue):
@@ -133,7 +115,7 @@ class ModeParkingAdapter(AckQueue):
     param_names: tuple[str, ...] = ()
 
     def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
-                 stream_check: StreamCheckConfig | None = None, request_streams: bool = True) -> None:
+                 request_streams: bool = True) -> None:
         self.autopilot = autopilot
         self._link = link
         self._commands = link.commands
@@ -143,10 +125,6 @@ class ModeParkingAdapter(AckQueue):
         self.status = AdapterStatus()
         self._acks: list[CommandAck] = []
         self._said: set[str] = set()
-        self._stream_cfg = stream_check or StreamCheckConfig()
-        self._stream_outcomes: dict[int, CommandOutcome] = {}
-        self._stream_check_at_s: float | None = None
-        self.stream_reports: list[StreamReport] = []
         self.status.notes.append(
             f"{self.autopilot_name}: detection, estimation, isolation and fault parking; no mixer "
             "compensation (no MAVLink interface for it): an AFTA-level fault is handled by parking")
@@ -156,15 +134,9 @@ class ModeParkingAdapter(AckQueue):
 
     # -- streams -------------------------------------------------------------------------
     def request_streams(self, now_s: float) -> None:
-        """Ask for each stream at its rate (SET_MESSAGE_INTERVAL, one queued command per stream)."""
-        for msg_id, rate_hz in self.streams_hz.items():
-            def done(result: CommandOutcome, msg_id: int = msg_id) -> None:
-                self._stream_outcomes[msg_id] = result
-
-            self._commands.submit(mavftc.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, 1e6 / rate_hz),
-                                  self.autopilot.system_id, self.autopilot.component_id, now_s,
-                                  on_done=done)
-        self._stream_check_at_s = now_s + self._stream_cfg.check_after_s
+        """Hand the link this autopilot's stream table: it asks for each stream at its rate
+        (SET_MESSAGE_INTERVAL) and its stream check judges each against that rate."""
+        self._link.request_stream_rates(self.streams_hz, now_s)
 
     def request_params(self, names: Sequence[str] | None = None) -> int:
         """PARAM_REQUEST_READ for each motor-model parameter (or ``names``); returns how many went out."""
@@ -174,30 +146,6 @@ class ModeParkingAdapter(AckQueue):
                 self.autopilot.system_id, self.autopilot.component_id, name.encode(), -1)
             sent += bool(self._link.send(msg))
         return sent
-
-    def check_streams(self, now_s: float) -> list[StreamReport] | None:
-        """Once, after the window: each requested stream's rate and status (None until then)."""
-        if self._stream_check_at_s is None or now_s < self._stream_check_at_s:
-            return None
-        self._stream_check_at_s = None
-        rates = self._link.stream_rates_hz()
-        out = []
-        for msg_id, want in self.streams_hz.items():
-            name = mavftc.mavlink_map[msg_id].msgname
-            got = float(rates.get(name, 0.0))
-            outcome = self._stream_outcomes.get(msg_id)
-            if got >= self._stream_cfg.ok_fraction * want:
-                status = "ok"
-            elif outcome in (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED):
-                status = "refused"
-            else:
-                status = "missing" if got == 0.0 else "slow"
-            out.append(StreamReport(name, want, got, status))
-            if status != "ok":
-                self.status.notes.append(f"{self.autopilot_name}: stream {name} {status} "
-                                         f"({got:.1f} Hz of {want:g} Hz asked)")
-        self.stream_reports = out
-        return out
 
     # -- actions -------------------------------------------------------------------------
     def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None:
@@ -229,8 +177,7 @@ class ModeParkingAdapter(AckQueue):
                            f"{self.autopilot_name}: no MAVLink for action {type(action).__name__}")
 
     def stream(self, t_boot_ms: int, now_s: float) -> None:
-        """Once per sample: nothing is streamed to these autopilots; the stream check runs here."""
-        self.check_streams(now_s)
+        """Once per sample: nothing is streamed to these autopilots (the link checks the streams)."""
 
     def on_link_lost(self) -> None:
         # Nothing to withdraw: these autopilots run their own failsafes; commands in flight were

@@ -7,6 +7,7 @@ from typing import Any
 import pytest
 
 from companion.adapters.ardupilot import (
+    ARDUPILOT_STREAMS_HZ,
     FORCE_DISARM_MAGIC,
     ArduPilotAdapter,
     CopterMode,
@@ -14,12 +15,14 @@ from companion.adapters.ardupilot import (
 )
 from companion.adapters.base import AutopilotIdentity, CommandChannel
 from companion.adapters.px4 import (
+    PX4_STREAMS_HZ,
     Px4Adapter,
     StoppedOutputHold,
     px4_custom_mode,
     px4_mode_name,
     px4_mode_parts,
 )
+from companion.autopilot_params import PX4_MOTOR_PARAMS
 from companion.dialect import mavftc
 from companion.samples import AckResult
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
@@ -36,7 +39,7 @@ class FakeLink:
         self.landed_state = mavftc.MAV_LANDED_STATE_IN_AIR
         self.custom_mode = 0
         self.now_s = 0.0
-        self.rates: dict[str, float] = {}
+        self.stream_table: dict[int, float] = {}
         self.params_asked: list[str] = []
 
     def _send(self, msg: Any) -> bool:
@@ -47,8 +50,8 @@ class FakeLink:
         self.params_asked.append(msg.param_id)
         return True
 
-    def stream_rates_hz(self) -> dict[str, float]:
-        return dict(self.rates)
+    def request_stream_rates(self, rates_hz: dict[int, float], now_s: float) -> None:
+        self.stream_table = dict(rates_hz)  # the real link requests and checks them (test_link_frames)
 
     def last(self) -> tuple[int, tuple[float, ...]]:
         m = self.sent[-1]
@@ -62,28 +65,20 @@ class FakeLink:
 def make(cls: type, ident: AutopilotIdentity) -> tuple[Any, FakeLink]:
     link = FakeLink()
     adapter = cls(ident, link)
-    for _ in range(len(adapter.streams_hz)):  # the stream requests are queued one per id
-        link.ack_last(mavftc.MAV_RESULT_ACCEPTED)
     link.sent.clear()
     return adapter, link
 
 
-def test_streams_requested_at_their_rates_and_checked() -> None:
-    link = FakeLink()
-    ad = ArduPilotAdapter(AP, link)
-    asked = {}
-    for _ in range(4):
-        m = link.sent[-1]
-        asked[int(m.param1)] = m.param2
-        link.ack_last(mavftc.MAV_RESULT_DENIED if int(m.param1) == 245 else mavftc.MAV_RESULT_ACCEPTED)
-    assert asked == {30: 10000.0, 36: 10000.0, 32: 20000.0, 245: 500000.0}
-    link.rates = {"ATTITUDE": 99.9, "SERVO_OUTPUT_RAW": 60.0}
-    assert ad.check_streams(1.0) is None  # before the window
-    reports = {r.message: r.status for r in ad.check_streams(10.0) or []}
-    assert reports == {"ATTITUDE": "ok", "SERVO_OUTPUT_RAW": "slow", "LOCAL_POSITION_NED": "missing",
-                       "EXTENDED_SYS_STATE": "refused"}
-    assert any("LOCAL_POSITION_NED missing" in n for n in ad.status.notes)
-    assert "MOT_THST_EXPO" in link.params_asked and "FRAME_CLASS" in link.params_asked
+def test_streams_handed_to_the_link_at_their_rates() -> None:
+    # The adapter only says which rates it wants; the link asks for them and runs the one stream
+    # check (test_link_frames.test_stream_check_judges_each_stream_at_the_rate_asked_for_it).
+    for cls, want, param in ((ArduPilotAdapter, ARDUPILOT_STREAMS_HZ, "MOT_THST_EXPO"),
+                             (Px4Adapter, PX4_STREAMS_HZ, PX4_MOTOR_PARAMS[0])):
+        link = FakeLink()
+        ad = cls(AP, link)
+        assert link.stream_table == want and want[mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == 50.0
+        assert not hasattr(ad, "check_streams")
+        assert param in link.params_asked
 
 
 def test_ardupilot_hold_brake_then_loiter_and_land_mode() -> None:

@@ -210,3 +210,48 @@ def test_udp_fast_decoder_matches_pymavlink(tmp_path: Path) -> None:
     for a, b in zip(fast.samples, ref.samples, strict=True):
         assert a == b
     assert link.stats.unknown == 1
+
+
+def _ardupilot_rates_tlog(path: Path) -> Path:
+    """ArduPilot as its adapter asks it: ATTITUDE and SERVO_OUTPUT_RAW at 100 Hz, position at
+    50 Hz, EXTENDED_SYS_STATE at 2 Hz, for 6 s (the link checks the streams 2 + 2 s after connect)."""
+    ap = FakeAutopilot()
+    recs = []
+    for t in range(0, 6000, 10):
+        wall = WALL0 + t / 1000.0
+        if t % 1000 == 0:
+            recs.append((wall, ap.heartbeat(autopilot=mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA)))
+        recs.append((wall, ap.attitude(t + 1)))
+        recs.append((wall, ap.servo(t + 3)))
+        if t % 20 == 0:
+            recs.append((wall, ap.position(t + 2)))
+        if t % 500 == 0:
+            recs.append((wall, ap.landed(mavftc.MAV_LANDED_STATE_IN_AIR)))
+    return write_tlog(path, recs)
+
+
+def _stream_statuses(link: Link, table: dict[int, float] | None) -> dict[str, tuple[str, float]]:
+    out: dict[str, tuple[str, float]] = {}
+    while not link.eof:
+        if table is not None and link.autopilot is not None and not link.expected_rates_hz:
+            link.request_stream_rates(table, link.now_s)  # what the adapter does on connect
+        for ev in link.poll(max_messages=50).events:
+            if ev.kind == "stream" and ev.detail["status"] != "requested":
+                out[ev.detail["message"]] = (ev.detail["status"], ev.detail["expected_hz"])
+    link.close()
+    return out
+
+
+def test_stream_check_judges_each_stream_at_the_rate_asked_for_it(tmp_path: Path) -> None:
+    from companion.adapters.ardupilot import ARDUPILOT_STREAMS_HZ
+
+    tlog = _ardupilot_rates_tlog(tmp_path / "ap.tlog")
+    # The ArduPilot adapter asked 50 Hz position: that is ok, not slow against the link's 100 Hz
+    # (the one stream check is the link's; the adapter only hands it the table).
+    got = _stream_statuses(Link(str(tlog), PELICAN), ARDUPILOT_STREAMS_HZ)
+    assert got == {"ATTITUDE": ("ok", 100.0), "LOCAL_POSITION_NED": ("ok", 50.0),
+                   "SERVO_OUTPUT_RAW": ("ok", 100.0), "EXTENDED_SYS_STATE": ("ok", 2.0)}
+    # Without a table (the project's SITL) every stream is judged at --stream-rate.
+    got = _stream_statuses(Link(str(tlog), PELICAN), None)
+    assert got == {"ATTITUDE": ("ok", 100.0), "LOCAL_POSITION_NED": ("slow", 100.0),
+                   "SERVO_OUTPUT_RAW": ("ok", 100.0)}
