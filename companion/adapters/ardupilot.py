@@ -34,10 +34,10 @@ from collections.abc import Sequence
 from typing import Any, Protocol
 
 from companion.adapters.base import (
-    AckQueue,
     AdapterStatus,
     AutopilotIdentity,
     CommandChannel,
+    CommandingAdapter,
     CommandOutcome,
     ack_result,
 )
@@ -99,7 +99,7 @@ class LinkView(Protocol):
     def send(self, msg: Any) -> bool: ...
 
 
-class ModeParkingAdapter(AckQueue):
+class ModeParkingAdapter(CommandingAdapter):
     """Parking through flight modes, stream requests and honest refusals; see the module docstring.
 
     Subclasses say how a hold and a land are commanded (:meth:`_hold_commands`,
@@ -196,28 +196,6 @@ class ModeParkingAdapter(AckQueue):
         if key not in self._said:
             self._said.add(key)
             self.status.notes.append(text)
-
-    def _send(self, command_id: int, params: tuple[float, ...], now_s: float,
-              on_done: Any) -> None:
-        self._commands.submit(command_id, params, self.autopilot.system_id, self.autopilot.component_id,
-                              now_s, on_done=on_done)
-
-    def _try(self, alternatives: list[tuple[int, tuple[float, ...]]], now_s: float, action_id: int,
-             done_phase: int | None = None) -> None:
-        """Send the first alternative; on a refusal the next one; report the last outcome."""
-        first, rest = alternatives[0], alternatives[1:]
-
-        def done(result: CommandOutcome) -> None:
-            refused = result in (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED,
-                                 CommandOutcome.TEMPORARILY_REJECTED)
-            if refused and rest:
-                self._try(rest, now_s, action_id, done_phase)
-                return
-            if done_phase is not None and result is CommandOutcome.ACCEPTED:
-                self.status.parking_phase = done_phase
-            self._report(action_id, result)
-
-        self._send(first[0], first[1], now_s, done)
 
     def _disarm(self, now_s: float, action_id: int) -> None:
         link = self._link

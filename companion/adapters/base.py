@@ -303,3 +303,36 @@ class AckQueue:
             if self.status.parking_phase != mavftc.MAVFTC_PARKING_NONE:
                 self.status.parking_phase = mavftc.MAVFTC_PARKING_FAILED
         self._acks.append(CommandAck(action_id, ack_result(result, self._assume_accepted)))
+
+
+#: A command refusal that makes an adapter try its next alternative (BRAKE → LOITER, ...).
+REFUSED = (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED,
+           CommandOutcome.TEMPORARILY_REJECTED)
+
+
+class CommandingAdapter(AckQueue):
+    """An adapter that says actions as COMMAND_LONGs with fallbacks: :meth:`_try` (one place for
+    "send the first alternative, on a refusal the next, report the last outcome")."""
+
+    autopilot: AutopilotIdentity
+    _commands: CommandChannel
+
+    def _send(self, command_id: int, params: tuple[float, ...], now_s: float, on_done: Any) -> None:
+        self._commands.submit(command_id, params, self.autopilot.system_id, self.autopilot.component_id,
+                              now_s, on_done=on_done)
+
+    def _try(self, alternatives: Sequence[tuple[int, tuple[float, ...]]], now_s: float, action_id: int,
+             done_phase: int | None = None) -> None:
+        """Send the first alternative; on a refusal the next one; report the last outcome
+        (and, if it was accepted, set ``done_phase`` as the parking phase)."""
+        first, rest = alternatives[0], alternatives[1:]
+
+        def done(result: CommandOutcome) -> None:
+            if result in REFUSED and rest:
+                self._try(rest, now_s, action_id, done_phase)
+                return
+            if done_phase is not None and result is CommandOutcome.ACCEPTED:
+                self.status.parking_phase = done_phase
+            self._report(action_id, result)
+
+        self._send(first[0], first[1], now_s, done)

@@ -11,7 +11,8 @@ speaks the MAVLink the SITL documents).
   zero offsets). FTC_COMPENSATION has no acknowledgement, so a strategy change is reported
   accepted once sent; a stream strategy back to NONE is sent once (it clears the SITL's
   compensation) and then the stream stops.
-- Hold → MAV_CMD_DO_SET_STANDARD_MODE(POSITION_HOLD); if refused, MAV_CMD_NAV_LOITER_UNLIM.
+- Hold → MAV_CMD_DO_SET_STANDARD_MODE(POSITION_HOLD); if refused (denied, unsupported, failed or
+  temporarily rejected: ``CommandingAdapter._try``, shared with ArduPilot/PX4), MAV_CMD_NAV_LOITER_UNLIM.
 - Land → MAV_CMD_NAV_LAND (the SITL lands at its LAND_SPEED, 0.5 m/s by default).
 - Disarm → MAV_CMD_COMPONENT_ARM_DISARM(0).
 Each command's final outcome (after the MAVLink retries of :class:`CommandChannel`) is
@@ -23,10 +24,10 @@ from __future__ import annotations
 from typing import Any
 
 from companion.adapters.base import (
-    AckQueue,
     AdapterStatus,
     AutopilotIdentity,
     CommandChannel,
+    CommandingAdapter,
     CommandOutcome,
     SendFn,
 )
@@ -48,7 +49,7 @@ _PHASE_FOR = {Hold: mavftc.MAVFTC_PARKING_HOLD, Land: mavftc.MAVFTC_PARKING_LAND
               Disarm: mavftc.MAVFTC_PARKING_DISARM}
 
 
-class SitlAdapter(AckQueue):
+class SitlAdapter(CommandingAdapter):
     """Says actions to the project's SITL; see the module docstring for the mapping."""
 
     name = "sitl"
@@ -57,7 +58,7 @@ class SitlAdapter(AckQueue):
     def __init__(self, autopilot: AutopilotIdentity, send: SendFn, commands: CommandChannel,
                  n_rotors: int, *, assume_accepted: bool = False) -> None:
         self.autopilot = autopilot
-        self._send = send
+        self._send_msg = send
         self._commands = commands
         self._n_rotors = n_rotors
         #: Dry run / replay: nothing is sent, and the supervisor is told commands were accepted
@@ -87,24 +88,15 @@ class SitlAdapter(AckQueue):
             self._report(action.command_id, CommandOutcome.ACCEPTED if sent else CommandOutcome.NOT_SENT)
         elif isinstance(action, Hold):
             self.status.parking_phase = _PHASE_FOR[Hold]
-            cid = action.command_id
-
-            def hold_done(result: CommandOutcome) -> None:
-                if result in (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED):
-                    self._command(mavftc.MAV_CMD_NAV_LOITER_UNLIM, (), now_s, cid)
-                else:
-                    self._report(cid, result)
-
-            self._commands.submit(mavftc.MAV_CMD_DO_SET_STANDARD_MODE,
-                                  (mavftc.MAV_STANDARD_MODE_POSITION_HOLD,), self.autopilot.system_id,
-                                  self.autopilot.component_id, now_s, on_done=hold_done)
+            self._try([(mavftc.MAV_CMD_DO_SET_STANDARD_MODE, (mavftc.MAV_STANDARD_MODE_POSITION_HOLD,)),
+                       (mavftc.MAV_CMD_NAV_LOITER_UNLIM, ())], now_s, action.command_id)
         elif isinstance(action, Land):
             self.status.parking_phase = _PHASE_FOR[Land]
-            self._command(mavftc.MAV_CMD_NAV_LAND, (), now_s, action.command_id)
+            self._try([(mavftc.MAV_CMD_NAV_LAND, ())], now_s, action.command_id)
         elif isinstance(action, Disarm):
             self.status.parking_phase = _PHASE_FOR[Disarm]
-            self._command(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s, action.command_id,
-                          done_phase=mavftc.MAVFTC_PARKING_DONE)
+            self._try([(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))], now_s, action.command_id,
+                      done_phase=mavftc.MAVFTC_PARKING_DONE)
         else:
             self.status.notes.append(f"sitl adapter: no MAVLink for action {type(action).__name__}")
 
@@ -127,18 +119,8 @@ class SitlAdapter(AckQueue):
             int(t_boot_ms) & 0xFFFFFFFF, self.autopilot.system_id, self.autopilot.component_id,
             self._strategy, self._u_offset, n, eff,
         )
-        sent = self._send(msg)
+        sent = self._send_msg(msg)
         if sent:
             self.compensation_sent += 1
         return sent
-
-    def _command(self, command_id: int, params: tuple[float, ...], now_s: float, action_id: int,
-                 done_phase: int | None = None) -> None:
-        def done(result: CommandOutcome) -> None:
-            if done_phase is not None and result is CommandOutcome.ACCEPTED:
-                self.status.parking_phase = done_phase
-            self._report(action_id, result)
-
-        self._commands.submit(command_id, params, self.autopilot.system_id, self.autopilot.component_id,
-                              now_s, on_done=done)
 

@@ -177,3 +177,21 @@ def test_not_sending_reports_accepted_for_the_log() -> None:
     ad.apply(Land(9, 0.5), 100, 0.0)
     assert wire.sent == []
     assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(9, AckResult.ACCEPTED)]
+
+
+def test_hold_fallback_is_the_mode_adapters_one() -> None:
+    # One implementation of "first alternative, on a refusal the next" (CommandingAdapter._try):
+    # a temporarily rejected hold falls back to LOITER on the SITL as on ArduPilot/PX4 (the
+    # SITL adapter's own copy used to wait for the supervisor's retry instead).
+    from companion.adapters.ardupilot import ModeParkingAdapter
+    from companion.adapters.base import CommandingAdapter
+
+    assert issubclass(SitlAdapter, CommandingAdapter) and issubclass(ModeParkingAdapter, CommandingAdapter)
+    assert "_try" not in vars(SitlAdapter) and "_try" not in vars(ModeParkingAdapter)
+    ad, ch, wire = make()
+    ad.apply(Hold(7, (0.0, 0.0, 10.0)), 100, 0.0)
+    ch.on_ack(mavftc.MAV_CMD_DO_SET_STANDARD_MODE, mavftc.MAV_RESULT_TEMPORARILY_REJECTED)
+    assert wire.sent[-1].command == mavftc.MAV_CMD_NAV_LOITER_UNLIM
+    ch.on_ack(mavftc.MAV_CMD_NAV_LOITER_UNLIM, mavftc.MAV_RESULT_DENIED)  # nothing left: reported
+    assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(7, AckResult.REJECTED)]
+    assert ad.status.parking_phase == mavftc.MAVFTC_PARKING_FAILED
