@@ -373,6 +373,30 @@ def plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2_eff: np.
     return u0
 
 
+_kernels_ready = False
+
+
+def load_kernels() -> None:
+    """Compile the plant step's kernels (or load them from numba's disk cache) now, once per
+    process. The Simulator calls this on construction so that the first tick of a paced endpoint
+    does not stall for the ~0.5 s a cache load takes (~4 s compiling on a fresh checkout)."""
+    global _kernels_ready
+    if _kernels_ready:
+        return
+    n = 4
+    s = np.zeros(12)
+    om = np.ones(n)
+    cols = np.zeros((5, n))
+    pc = np.ones(N_CONST)
+    for rk4 in (True, False):
+        for faulted in (False, True):
+            plant_tick(s, om, om.copy(), om.copy(), cols, pc, not faulted, faulted, 0.0, 0.0, 0.0, 0.0,
+                       -math.inf, rk4)
+    motor_lag(om, om.copy(), 0.5)
+    integrate(s, pc, True, 0.0, 0.0, 0.0, 0.0, 0.0)
+    _kernels_ready = True
+
+
 class Stepper:
     """The compiled step for list-based callers (tests, scripts): ``stepper(s, U_T, U_phi,
     U_theta, U_psi, Ω) -> new state list``. The Simulator calls :func:`plant_tick` directly."""

@@ -24,7 +24,7 @@ from companion.frames import wrap_pi
 from sitl.control import CascadeController, Compensation, ControlConfig, Reference
 from sitl.faults import Fault, FaultSet
 from sitl.noise import BandLimitedNoise, NoiseConfig
-from sitl.physics import PhysicsParams, motor_lag, motor_lag_factor, plant_tick
+from sitl.physics import PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
 from sitl.trajectory import Trajectory
 
@@ -117,6 +117,7 @@ class Simulator:
         # the compiled plant step's inputs (sitl.physics.plant_tick): constants, eq. 5 + spins
         self._pc = self.params.kernel_constants(self.dt_s, self._alpha)
         self._cols = self.params.kernel_columns()
+        load_kernels()  # now, not inside the first tick (a paced endpoint would miss deadlines)
         self._weight_n = prof.weight_n
         self.tick = 0
         rng = rng if rng is not None else np.random.default_rng(sc.seed)
@@ -482,18 +483,12 @@ class Simulator:
 
 
 def compile_kernels() -> float:
-    """Compile the plant step's kernels on both paths (healthy, faulted) or load them from numba's
-    disk cache; returns the seconds it took (~4 s compiling, ~0.1 s cached)."""
+    """Compile the plant step's kernels (or load them from numba's disk cache) if this process has
+    not yet; returns the seconds it took (~4 s compiling, ~0.5 s loading, 0 once loaded)."""
     import time
 
-    from sitl.faults import Fault
-    from sitl.scenario import load_scenario
-
     t0 = time.monotonic()
-    sim = Simulator(load_scenario("rectangle_fault_free"))
-    sim.step()
-    sim.add_fault(Fault(target="rotor", kind="loe", rotor=1, amplitude=0.1))
-    sim.step()
+    load_kernels()
     return time.monotonic() - t0
 
 
