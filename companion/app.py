@@ -177,7 +177,8 @@ class Companion:
         self.outputs = Outputs(cfg.events, cfg.trace, cfg.tlog, channels=CHANNELS, n_rotors=profile.n_rotors)
         self.link = link or Link(
             cfg.master, profile,
-            LinkConfig(source_system=cfg.sysid, dry_run=cfg.dry_run, stream_rate_hz=cfg.stream_rate_hz),
+            LinkConfig(source_system=cfg.sysid, dry_run=cfg.dry_run, stream_rate_hz=cfg.stream_rate_hz,
+                       contact=self.settings.observer.contact),
             on_message=self.outputs.tlog_packet,
         )
         self.core = FtcCore(profile, self.settings)

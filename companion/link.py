@@ -39,9 +39,9 @@ from typing import Any
 
 import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
 from companion import frames
-from companion.adapters.ardupilot import GroundContact
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig, CommandOutcome
 from companion.adapters.px4 import FlippedOnGround, StoppedOutputHold
+from companion.contact import ContactConfig, GroundContactRule
 from companion.dialect import mavftc
 from companion.samples import Sample
 from companion.vehicle import PwmMap, VehicleProfile
@@ -195,6 +195,8 @@ class LinkConfig:
     reboot_backstep_ms: int = 5000
     target_system: int | None = None  # lock onto this system id only (None: first autopilot)
     baud: int = 57600
+    #: The contact rule's thresholds (the bounds file's ``[observer.contact]``, as the observers').
+    contact: ContactConfig = field(default_factory=ContactConfig)
 
 
 def is_tlog(master: str) -> bool:
@@ -339,9 +341,9 @@ class Link:
         self.expected_rates_hz: dict[int, float] = {}
         self._stream_outcomes: dict[int, CommandOutcome] = {}
         # Real autopilots (docs/real_autopilots.md): PX4 stops a failed motor's output in flight
-        # (hold its last command), and land detectors lag lift-off and touchdown (GroundContact).
+        # (hold its last command), and land detectors lag lift-off and touchdown (the contact rule).
         self._stopped_hold = StoppedOutputHold(profile.n_rotors)
-        self._ground = GroundContact()
+        self._ground = GroundContactRule(self.config.contact)
         self._flipped = FlippedOnGround()
         #: Tilted beyond 60° and still for 2 s (autopilot time): on the ground whatever it reports.
         self.flipped_on_ground = False
@@ -816,7 +818,8 @@ class Link:
         if ap is not None and ap.autopilot != mavftc.MAV_AUTOPILOT_GENERIC:
             # ArduPilot/PX4 flag lift-off early and touchdown seconds late; the project's SITL
             # reports ground contact as it happens, so it keeps its own flag.
-            if self._ground.update(ls, self._pos[2], self._vel[2]):
+            if self._ground.update(t / 1000.0, self._pos[2], self._vel[2], on_ground,
+                                   ls == mavftc.MAV_LANDED_STATE_LANDING):
                 on_ground = True
             self.flipped_on_ground = self._flipped.update(t / 1000.0, p.euler, self._vel)
         out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u,

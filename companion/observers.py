@@ -43,13 +43,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 from scipy.linalg import expm
 
 from companion.config import require
+from companion.contact import ContactConfig, GroundContactRule
 from companion.mixer import MIN_EFFECTIVENESS, Mixer
 from companion.samples import Sample, Vec4
 
@@ -97,16 +98,12 @@ class ObserverConfig:
     gyroscopic: bool = True
     #: Rotors commanded below this fraction of hover ω² report effectiveness 1 (unknown).
     effectiveness_min_cmd_frac_hover: float = 0.1
-    #: Ground contact while landing (``step(..., landing=True)``), detected physically because
-    #: a landed flag lags the contact (0.34 s on the SITL's EXTENDED_SYS_STATE, seconds on real
-    #: land detectors) and the estimator would take the ground's reaction for a thrust fault
-    #: (3.5 N on the fatal run). Contact = the vehicle has descended faster than
-    #: ``contact_descent_m_s`` and now its vertical speed is below ``contact_stop_m_s``, or it
-    #: is within ``contact_height_m`` of the ground altitude (the last on-ground sample's,
-    #: else 0: the autopilots' local origin is where they armed).
-    contact_descent_m_s: float = 0.2
-    contact_stop_m_s: float = 0.1
-    contact_height_m: float = 0.05
+    #: Ground contact (:mod:`companion.contact`, the companion's one touchdown / lift-off
+    #: rule), detected physically while landing because a landed flag lags the contact (0.34 s
+    #: on the SITL's EXTENDED_SYS_STATE, seconds on real land detectors) and the estimator would
+    #: take the ground's reaction for a thrust fault (3.5 N on the fatal run). ``[observer.contact]``
+    #: in a bounds file; the link and the supervisor use the same thresholds.
+    contact: ContactConfig = field(default_factory=ContactConfig)
     #: On contact (physical or ``on_ground``) f̂ is rolled back to its value this long before,
     #: the last estimate the ground had not touched.
     contact_rollback_s: float = 0.5
@@ -116,10 +113,6 @@ class ObserverConfig:
         require(self.omega_b_torque_rad_s > 0.0, "observer.omega_b_torque_rad_s", "must be > 0")
         require(0.0 <= self.sigma_gamma_per_s, "observer.sigma_gamma_per_s", "must be >= 0")
         require(self.max_gap_s > 0.0, "observer.max_gap_s", "must be > 0")
-        require(self.contact_stop_m_s > 0.0, "observer.contact_stop_m_s", "must be > 0")
-        require(self.contact_descent_m_s >= self.contact_stop_m_s, "observer.contact_descent_m_s",
-                "must be >= contact_stop_m_s")
-        require(self.contact_height_m >= 0.0, "observer.contact_height_m", "must be >= 0")
         require(self.contact_rollback_s >= 0.0, "observer.contact_rollback_s", "must be >= 0")
 
 
@@ -780,49 +773,6 @@ class RotorIsolator:
         return iso, False
 
 
-# ----------------------------------------------------------------------------- ground contact
-class LandingContact:
-    """Physical touchdown detector (a landed flag lags the contact).
-
-    While ``landing``: contact once the vehicle has been seen descending faster than
-    ``contact_descent_m_s`` and its vertical speed has then dropped below ``contact_stop_m_s``
-    (the ground stopped it), or when it is within ``contact_height_m`` of the ground altitude
-    (the last ``on_ground`` sample's, else 0: the autopilots' local origin is where they armed);
-    latched until ``landing`` ends. Otherwise only the height test, and only once a ground
-    altitude has been seen (a stop in mid-air is not a contact).
-    """
-
-    __slots__ = ("descent", "stop", "height", "ground_z_m", "_ground_known", "_descended", "contact")
-
-    def __init__(self, cfg: ObserverConfig) -> None:
-        self.descent = cfg.contact_descent_m_s
-        self.stop = cfg.contact_stop_m_s
-        self.height = cfg.contact_height_m
-        self.ground_z_m = 0.0
-        self._ground_known = False
-        self._descended = False
-        self.contact = False
-
-    def update(self, s: Sample, landing: bool) -> bool:
-        z = s.position_m[2]
-        if s.on_ground:
-            self.ground_z_m = z
-            self._ground_known = True
-        near = z - self.ground_z_m <= self.height
-        if not landing:
-            self._descended = self.contact = False
-            return near and self._ground_known
-        if not self.contact:
-            vz = s.velocity_m_s[2]
-            if vz < -self.descent:
-                self._descended = True
-            elif self._descended and vz > -self.stop:
-                self.contact = True
-            if near:
-                self.contact = True
-        return self.contact
-
-
 # ----------------------------------------------------------------------------- the bank
 class Estimate(NamedTuple):
     """Everything the observers say about one sample (units: N, N m, rad²/s², m, rad).
@@ -944,7 +894,7 @@ class ObserverBank:
         self._co: Any = self._array([0.0] * _C_SIZE)
         self._co_cache: dict[float, Any] = {}
         self.isolator = RotorIsolator(self.iso_cfg, n)
-        self.contact = LandingContact(cfg)
+        self.contact = GroundContactRule(cfg.contact)
         #: (t_s, f̂) of recent unfrozen samples, for the rollback on ground contact.
         self._history: deque[tuple[float, Vec4]] = deque(maxlen=1024)
         self.dropped = 0
@@ -993,7 +943,7 @@ class ObserverBank:
 
     def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate:
         """One sample. ``landing``: the vehicle is being landed (fault parking's LAND phase and
-        after), which arms the physical touchdown detector (:class:`LandingContact`)."""
+        after), which arms the touchdown part of the contact rule (:mod:`companion.contact`)."""
         t = s.t_s
         t_prev = self._t_prev
         if t_prev is not None and t <= t_prev:
@@ -1002,7 +952,7 @@ class ObserverBank:
             if self._last is None:
                 raise SampleOrderError(f"sample at {t} s not after {t_prev} s")
             return self._last
-        contact = self.contact.update(s, landing) or bool(s.on_ground)
+        contact = self.contact.update(t, s.position_m[2], s.velocity_m_s[2], s.on_ground, landing)
         frozen = freeze or contact
         # The interval in whole µs (the discretizations are cached per µs): the difference of two
         # float times jitters in its last bits, which would miss every per-interval cache.

@@ -24,6 +24,7 @@ from enum import IntEnum
 from typing import TYPE_CHECKING, NamedTuple
 
 from companion.config import require
+from companion.contact import ContactConfig, GroundContactRule
 from companion.mixer import Mixer
 from companion.observers import CHANNELS, Estimate, ObserverBank
 from companion.samples import AckResult, CommandAck, Sample, Vec3, Vec4
@@ -73,9 +74,6 @@ class SupervisorConfig:
     ack_timeout_s: float = 10.0
     #: After a land or disarm command has failed for good, try again this often.
     failed_retry_interval_s: float = 5.0
-    #: Touchdown without an on_ground flag: vertical speed below this for touchdown_hold_s.
-    touchdown_speed_m_s: float = 0.1
-    touchdown_hold_s: float = 1.0
     use_rotor_effectiveness: bool = True
 
     def __post_init__(self) -> None:
@@ -203,9 +201,12 @@ def command_name(a: Command) -> str:
 class Supervisor:
     """Maps severity to actions; runs fault parking. One instance per vehicle."""
 
-    def __init__(self, cfg: SupervisorConfig, mixer: Mixer) -> None:
+    def __init__(self, cfg: SupervisorConfig, mixer: Mixer, contact: ContactConfig | None = None) -> None:
         self.cfg = cfg
         self.mixer = mixer
+        #: Touchdown is the companion's one contact rule (companion.contact), fed from the land
+        #: command on; it disarms on the autopilot's own on-ground flag or a settled contact.
+        self.contact_cfg = contact or ContactConfig()
         self.n_rotors = mixer.n_rotors
         self._next_id = 1
         self.reset()
@@ -217,7 +218,7 @@ class Supervisor:
         self._stable_since: float | None = None
         self._phase_since = 0.0
         self._hold_resolved = False
-        self._touch_since: float | None = None
+        self._contact = GroundContactRule(self.contact_cfg)
         self._failed_cmd: Command | None = None
         self._failed_since = 0.0
         self._compensating = False
@@ -310,17 +311,9 @@ class Supervisor:
             elif t - self._phase_since >= cfg.hold_timeout_s:
                 self._start_land("hold timeout", actions, events)
         elif ph in (ParkingPhase.LAND, ParkingPhase.FAILED) and self._failed_cmd is None:
-            if s.on_ground is None:
-                slow = abs(s.velocity_m_s[2]) < cfg.touchdown_speed_m_s
-                if slow and t - self._phase_since > cfg.touchdown_hold_s:
-                    if self._touch_since is None:
-                        self._touch_since = t
-                else:
-                    self._touch_since = None
-                down = self._touch_since is not None and t - self._touch_since >= cfg.touchdown_hold_s
-            else:
-                down = s.on_ground
-            if down:
+            c = self._contact
+            c.update(t, s.position_m[2], s.velocity_m_s[2], s.on_ground, True)
+            if s.on_ground or c.settled(t):
                 self._enter_phase(ParkingPhase.DISARM, "touchdown", events)
                 actions.append(self._command(Disarm(0)))
         elif ph is ParkingPhase.DISARM and s.armed is False:
@@ -332,7 +325,7 @@ class Supervisor:
 
     def _start_land(self, reason: str, actions: list[Action], events: list[Event]) -> None:
         self._enter_phase(ParkingPhase.LAND, reason, events)
-        self._touch_since = None
+        self._contact = GroundContactRule(self.contact_cfg)
         actions.append(self._command(Land(0, self.cfg.land_speed_m_s)))
 
     def _enter_phase(self, phase: ParkingPhase, reason: str, events: list[Event]) -> None:
@@ -431,7 +424,7 @@ class FtcCore:
         self.settings = settings
         self.observers = ObserverBank(profile, settings.observer, settings.detection, settings.isolation)
         self.classifier = SeverityClassifier(settings.severity, profile.n_rotors)
-        self.supervisor = Supervisor(settings.supervisor, self.observers.mixer)
+        self.supervisor = Supervisor(settings.supervisor, self.observers.mixer, settings.observer.contact)
         self._link_up = True
         self._zeros = (0.0,) * profile.n_rotors
 

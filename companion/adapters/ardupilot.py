@@ -227,49 +227,6 @@ class ModeParkingAdapter(CommandingAdapter):
 
 
 
-class GroundContact:
-    """Ground contact that the autopilot's landed state does not show yet (lift-off, touchdown).
-
-    Both ArduCopter and PX4 flag a takeoff (landed_state TAKEOFF/IN_AIR) as soon as they command
-    it, while the ground still carries part of the weight (PX4 SIH: +4.7 N of phantom "thrust
-    gain" 0.5 s after the flag); and they report ON_GROUND only once their land detectors are sure,
-    2.6 s (ArduPilot log) to 6.2 s (PX4 log) after touchdown, LANDING in between. Observers that
-    believe the vehicle airborne then read the ground reaction as a fault. So:
-
-    - lift-off: still on the ground until the height is ``liftoff_height_m`` above where the
-      vehicle last stood (position is the EKF's; its drift over a few seconds is centimetres);
-    - touchdown: once the vertical speed falls below ``touchdown_speed_m_s`` while LANDING, on
-      the ground until the landed state leaves LANDING (latched: bounces must not re-arm it).
-
-    ``update`` returns True while in contact; use it as ``Sample.on_ground`` (OR-ed with the
-    autopilot's own flag).
-    """
-
-    def __init__(self, liftoff_height_m: float = 0.3, touchdown_speed_m_s: float = 0.15) -> None:
-        self.liftoff_height_m = liftoff_height_m
-        self.touchdown_speed_m_s = touchdown_speed_m_s
-        self.touchdown = False
-        self.ground_z_m: float | None = None
-        self.lifted = False
-
-    def update(self, landed_state: int, z_up_m: float, vertical_speed_m_s: float) -> bool:
-        if landed_state == mavftc.MAV_LANDED_STATE_ON_GROUND:
-            self.ground_z_m, self.lifted, self.touchdown = z_up_m, False, False
-            return True
-        if landed_state == mavftc.MAV_LANDED_STATE_UNDEFINED:
-            return False
-        if not self.lifted:
-            if self.ground_z_m is None or z_up_m - self.ground_z_m >= self.liftoff_height_m:
-                self.lifted = True  # never seen on the ground (started in the air): airborne
-            else:
-                return True
-        if landed_state != mavftc.MAV_LANDED_STATE_LANDING:
-            self.touchdown = False
-        elif abs(vertical_speed_m_s) < self.touchdown_speed_m_s:
-            self.touchdown = True
-        return self.touchdown
-
-
 def set_copter_mode(mode: int) -> tuple[int, tuple[float, ...]]:
     """MAV_CMD_DO_SET_MODE with the custom-mode flag and an ArduCopter mode number."""
     return mavftc.MAV_CMD_DO_SET_MODE, (float(mavftc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode))

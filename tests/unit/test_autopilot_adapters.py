@@ -11,7 +11,6 @@ from companion.adapters.ardupilot import (
     FORCE_DISARM_MAGIC,
     ArduPilotAdapter,
     CopterMode,
-    GroundContact,
 )
 from companion.adapters.base import AutopilotIdentity, CommandChannel
 from companion.adapters.px4 import (
@@ -168,21 +167,6 @@ def test_stopped_output_hold() -> None:
     assert h([900.0] * 4, True) == [900.0] * 4  # all stopped: not a stopped motor in flight
     assert h([900.0, 1500.0, 1500.0, 1500.0], False)[0] == 900.0  # disarmed: as is
     assert h([900.0, 1500.0, 1500.0, 1500.0], True)[0] == 900.0  # reset by the disarm
-
-
-def test_ground_contact_liftoff_and_touchdown() -> None:
-    g = GroundContact()
-    on, take, air, land = (mavftc.MAV_LANDED_STATE_ON_GROUND, mavftc.MAV_LANDED_STATE_TAKEOFF,
-                           mavftc.MAV_LANDED_STATE_IN_AIR, mavftc.MAV_LANDED_STATE_LANDING)
-    assert g.update(on, 0.1, 0.0)
-    assert g.update(take, 0.2, 0.3)  # 0.1 m up: the ground still carries it
-    assert not g.update(take, 0.5, 1.0)
-    assert not g.update(air, 10.0, 0.0)  # hover: slow, but not landing
-    assert not g.update(land, 5.0, -0.5)
-    assert g.update(land, 0.2, -0.05)  # touchdown
-    assert g.update(land, 0.25, 0.3)  # a bounce: latched
-    assert g.update(on, 0.2, 0.0)
-    assert not GroundContact().update(air, 10.0, 0.0)  # started in the air
 
 
 def test_flipped_px4_reporting_in_air_is_force_disarmed_only_once_still() -> None:
