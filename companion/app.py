@@ -280,23 +280,24 @@ class Companion:
         self.samples += 1
         if self._motor_model_unreported:
             self._report_motor_model()
-        res = self.core.step(s, freeze=self._calibrator is not None and self._calibrating(s))
-        self._last_estimate = res.estimate
-        sev = res.severity
-        est = res.estimate
+        est, sev, decision = self.core.step(s, freeze=self._calibrator is not None and self._calibrating(s))
+        self._last_estimate = est
         tel = self.telemetry
         if sev.changed:
             self._severity, self._severity_channel = int(sev.level), int(sev.channel)
-        self._apply(res.decision, s.t_boot_ms)
+        if decision.events or decision.actions:  # (most samples have neither: no call)
+            self._apply(decision, s.t_boot_ms)
         if sev.changed:
-            tel.publish_severity(s.t_boot_ms, sev.level.name, int(sev.channel), res.decision.strategy.name)
-        norm = residual_norm(est)  # for the telemetry and the trace: computed once per sample
-        tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, norm)
+            tel.publish_severity(s.t_boot_ms, sev.level.name, int(sev.channel), decision.strategy.name)
+        trace = self.outputs.trace
+        if trace is not None or tel.enabled:
+            norm = residual_norm(est)  # for the telemetry and the trace: computed once per sample
+            tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, norm)
+            if trace is not None:
+                trace.write(self._trace_row(s, est, norm))
         adapter = self.adapter
         if adapter is not None and self.link.state is LinkState.CONNECTED:
             adapter.stream(s.t_boot_ms, self.link.now_s)
-        if self.outputs.trace is not None:
-            self.outputs.trace.write(self._trace_row(s, est, norm))
 
     # -- thrust-scale calibration ------------------------------------------------------------
     def _start_calibration(self) -> None:

@@ -32,7 +32,7 @@ import math
 import socket
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -166,13 +166,18 @@ class LinkStats:
         return self.duplicate + self.out_of_order + self.non_finite + self.incomplete
 
 
-@dataclass
 class PollResult:
-    samples: list[Sample] = field(default_factory=list)
-    events: list[LinkEvent] = field(default_factory=list)
-    #: Non-telemetry messages from the autopilot the caller may want (COMMAND_ACK, STATUSTEXT,
-    #: EXTENDED_SYS_STATE, HEARTBEAT ...), in arrival order.
-    messages: list[Any] = field(default_factory=list)
+    """What one :meth:`Link.poll` gave. A plain slots class: one is made per poll (a dataclass
+    with three ``default_factory`` lists costs ~3× as much to build)."""
+
+    __slots__ = ("samples", "events", "messages")
+
+    def __init__(self) -> None:
+        self.samples: list[Sample] = []
+        self.events: list[LinkEvent] = []
+        #: Non-telemetry messages from the autopilot the caller may want (COMMAND_ACK,
+        #: STATUSTEXT, EXTENDED_SYS_STATE, HEARTBEAT ...), in arrival order.
+        self.messages: list[Any] = []
 
 
 @dataclass(frozen=True)
@@ -237,8 +242,8 @@ def open_connection(master: str, config: LinkConfig) -> Any:
     return conn
 
 
-def _finite(values: tuple[float, ...] | list[float]) -> bool:
-    return all(map(math.isfinite, values))  # the loop in C: this runs for every message
+#: ``all(map(_isfinite, values))``: the finiteness check of every telemetry message, its loop in C.
+_isfinite = math.isfinite
 
 
 class _StreamMonitor:
@@ -582,9 +587,9 @@ class Link:
                 self.stats.not_autopilot += 1
                 return
             if mid == MSG_ATTITUDE:
-                self._attitude(v[0], v[1:7], out)
+                self._attitude(v, out)
             elif mid == MSG_LOCAL_POSITION_NED:
-                self._position(v[0], v[1:7], out)
+                self._position(v, out)
             elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
                 # wire order: time_usec, active, actuator[32]; only the motors' are used
                 self._actuator_status(v[0], v[2:2 + self._n_rotors], out)
@@ -668,19 +673,24 @@ class Link:
             }))
 
     def _on_position(self, msg: Any, out: PollResult) -> None:
-        self._position(int(msg.time_boot_ms), (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz), out)
+        self._position((int(msg.time_boot_ms), float(msg.x), float(msg.y), float(msg.z), float(msg.vx),
+                        float(msg.vy), float(msg.vz)), out)
 
-    def _position(self, t: int, v: tuple[float, ...], out: PollResult) -> None:
-        if not _finite(v):
+    def _position(self, v: tuple[Any, ...], out: PollResult) -> None:
+        """LOCAL_POSITION_NED in wire order (time_boot_ms, x, y, z, vx, vy, vz), floats."""
+        if not all(map(_isfinite, v)):
             self.stats.non_finite += 1
             return
+        t = v[0]
         if not self._accept_part(t, self._pos_t_ms):
             return
         self._streams.note(MSG_LOCAL_POSITION_NED, t)
         self._pos_t_ms = t
-        self._pos = frames.ned_to_nwu((float(v[0]), float(v[1]), float(v[2])))
-        self._vel = frames.ned_to_nwu((float(v[3]), float(v[4]), float(v[5])))
-        self._try_complete(out)
+        self._pos = frames.ned_to_nwu((v[1], v[2], v[3]))
+        self._vel = frames.ned_to_nwu((v[4], v[5], v[6]))
+        p = self._pending
+        if p is not None and t >= p.t_ms and self._act_t_ms >= p.t_ms:
+            self._emit(p, out, exact=True)  # complete: see _attitude
 
     def _on_servo_raw(self, msg: Any, out: PollResult) -> None:
         raw = (msg.servo1_raw, msg.servo2_raw, msg.servo3_raw, msg.servo4_raw, msg.servo5_raw,
@@ -696,21 +706,20 @@ class Link:
         self._set_actuator(t, [float(v) for v in raw[: self._n_rotors]], MSG_SERVO_OUTPUT_RAW, out)
 
     def _on_actuator_status(self, msg: Any, out: PollResult) -> None:
-        self._actuator_status(int(msg.time_usec), msg.actuator, out)
+        self._actuator_status(int(msg.time_usec), [float(v) for v in msg.actuator[: self._n_rotors]], out)
 
-    def _actuator_status(self, time_usec: int, actuator: Any, out: PollResult) -> None:
+    def _actuator_status(self, time_usec: int, vals: Sequence[float], out: PollResult) -> None:
+        """The motors' outputs (the first n_rotors of ACTUATOR_OUTPUT_STATUS.actuator), floats."""
         if not self._have_actuator_status:
             # Switching source: a SERVO_OUTPUT_RAW of the same stamp is not a duplicate of this.
             self._have_actuator_status = True
             self._act_t_ms = -1
-        t = time_usec // 1000
-        vals = [float(v) for v in actuator[: self._n_rotors]]
-        if not _finite(vals):
+        if not all(map(_isfinite, vals)):
             self.stats.non_finite += 1
             return
-        self._set_actuator(t, vals, MSG_ACTUATOR_OUTPUT_STATUS, out)
+        self._set_actuator(time_usec // 1000, vals, MSG_ACTUATOR_OUTPUT_STATUS, out)
 
-    def _set_actuator(self, t: int, pwm_us: list[float], mid: int, out: PollResult) -> None:
+    def _set_actuator(self, t: int, pwm_us: Sequence[float], mid: int, out: PollResult) -> None:
         if not self._accept_part(t, self._act_t_ms):
             return
         ap = self.autopilot
@@ -719,9 +728,11 @@ class Link:
         self._streams.note(mid, t)
         self._act_t_ms = t
         self._omega_sq = self._pwm_to_omega_sq(pwm_us)
-        self._try_complete(out)
+        p = self._pending
+        if p is not None and t >= p.t_ms and self._pos_t_ms >= p.t_ms:
+            self._emit(p, out, exact=True)  # complete: see _attitude
 
-    def _pwm_to_omega_sq(self, pwm_us: list[float]) -> tuple[float, ...]:
+    def _pwm_to_omega_sq(self, pwm_us: Sequence[float]) -> tuple[float, ...]:
         # VehicleProfile.pwm_to_omega_sq per rotor with its constants hoisted into locals (it runs
         # for every rotor of every sample); tests check the two agree.
         lo, inv_span, w2_max, expo = self._pwm_lo, self._pwm_inv_span, self._w2_max, self._expo
@@ -747,13 +758,15 @@ class Link:
         return True
 
     def _on_attitude(self, msg: Any, out: PollResult) -> None:
-        self._attitude(int(msg.time_boot_ms),
-                       (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed), out)
+        self._attitude((int(msg.time_boot_ms), float(msg.roll), float(msg.pitch), float(msg.yaw),
+                        float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)), out)
 
-    def _attitude(self, t: int, vals: tuple[float, ...], out: PollResult) -> None:
-        if not _finite(vals):
+    def _attitude(self, vals: tuple[Any, ...], out: PollResult) -> None:
+        """ATTITUDE in wire order (time_boot_ms, roll, pitch, yaw, three rates), floats."""
+        if not all(map(_isfinite, vals)):
             self.stats.non_finite += 1
             return
+        t = vals[0]
         newest = self._pending.t_ms if self._pending is not None else self._last_sample_ms
         if self._last_sample_ms >= 0 and newest - t > self.config.reboot_backstep_ms:
             self.stats.reboots += 1
@@ -770,18 +783,13 @@ class Link:
         self._t_latest_ms = max(self._t_latest_ms, t)
         if self._pending is not None:
             self._emit(self._pending, out, exact=False)
-        euler = frames.euler_mavlink_to_model(float(vals[0]), float(vals[1]), float(vals[2]))
-        rates = frames.frd_to_flu((float(vals[3]), float(vals[4]), float(vals[5])))
-        self._pending = _Attitude(t, euler, rates)
-        self._try_complete(out)
-
-    def _try_complete(self, out: PollResult) -> None:
-        p = self._pending
-        if p is None:
-            return
+        euler = frames.euler_mavlink_to_model(vals[1], vals[2], vals[3])
+        rates = frames.frd_to_flu((vals[4], vals[5], vals[6]))
+        self._pending = p = _Attitude(t, euler, rates)
         # A frame is complete once both parts are at least as new as its attitude: nothing newer
-        # for this stamp can come (the project's SITL stamps a whole frame alike, so this is exact).
-        if self._pos_t_ms >= p.t_ms and self._act_t_ms >= p.t_ms:
+        # for this stamp can come (the project's SITL stamps a whole frame alike, so this is
+        # exact). The same test ends _position and _set_actuator (inline: it runs per message).
+        if self._pos_t_ms >= t and self._act_t_ms >= t:
             self._emit(p, out, exact=True)
 
     def _emit(self, p: _Attitude, out: PollResult, exact: bool) -> None:

@@ -203,7 +203,7 @@ class SeverityClassifier:
             c, d = cfg.escalate_confirm_s, cfg.deescalate_dwell_s
             cmin, margin = cfg.escalate_confirm_min_s, cfg.escalate_margin_frac
             na = Severity.NA
-            vals = (f_hat[0], f_hat[1], f_hat[2], f_hat[3]) + tuple(rotor_offsets[:self.n_rotors])
+            vals = tuple(f_hat[:4]) + tuple(rotor_offsets[:self.n_rotors])
             for sg, v in zip(sig, vals, strict=True):
                 if v < 0.0:
                     v = -v

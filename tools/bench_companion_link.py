@@ -150,18 +150,23 @@ def bench_in_process(profile: VehicleProfile, n_samples: int, rate_hz: float) ->
 #: imports to the baseline's modules loaded before it; everything else is the working tree's).
 #: ``bounds`` must come along: its settings carry the severity module's enums, which the
 #: classifier compares by identity.
-BASELINE_MODULES = ("samples", "mixer", "observers", "severity", "supervisor", "bounds", "adapters.sitl",
-                    "link", "app")
+#: A name the baseline tree does not have (a module added since) stays the working tree's.
+BASELINE_MODULES = ("samples", "mixer", "contact", "observers", "severity", "supervisor", "bounds",
+                    "adapters.base", "adapters.px4", "adapters.ardupilot", "adapters.sitl", "link", "app")
 
 
 def load_baseline(directory: Path, names: tuple[str, ...] = BASELINE_MODULES) -> dict[str, ModuleType]:
     """Import ``directory``'s copies of ``companion.<names>`` beside the working tree's."""
+    for n in names:
+        importlib.import_module(f"companion.{n}")  # the working tree's, to put back afterwards
     current = {n: sys.modules[f"companion.{n}"] for n in names}
     out: dict[str, ModuleType] = {}
     try:
         for n in names:
             path = directory / "companion" / (n.replace(".", "/") + ".py")
             package = path.with_suffix("")
+            if not path.is_file() and not package.is_dir():
+                continue  # added since the baseline: both use the working tree's
             if package.is_dir():  # a package (companion.bounds): its __init__ and data files
                 spec = importlib.util.spec_from_file_location(f"companion.{n}", package / "__init__.py",
                                                               submodule_search_locations=[str(package)])
