@@ -507,37 +507,41 @@ class Link:
         log = self._on_message
         wall = self._wall_clock() if log is not None else 0.0
         skip = self._skip_ids
+        # Offsets into ``data`` rather than a slice per packet: only the tlog and pymavlink's
+        # decoder get a copy of one (this runs for every message).
         while i < n:
             if data[i] != 0xFD or n - i < 12:
                 out.extend(mav.parse_buffer(data[i:]) or [])  # MAVLink 1, garbage: the full parser
                 break
-            total = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
-            if i + total > n:
+            mlen = data[i + 1]
+            signed = data[i + 2] & 0x01
+            end = i + 12 + mlen + (13 if signed else 0)
+            if end > n:
                 out.extend(mav.parse_buffer(data[i:]) or [])
                 break
-            chunk = data[i:i + total]
-            msg_id = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-            i += total
+            start, i = i, end
+            msg_id = data[start + 7] | (data[start + 8] << 8) | (data[start + 9] << 16)
             if log is not None:
-                log(chunk, wall)
+                log(data[start:end], wall)
             if msg_id in skip or (msg_id == MSG_SERVO_OUTPUT_RAW and self._have_actuator_status):
                 self.stats.not_decoded += 1
                 continue
             fast = _FAST.get(msg_id)
-            if fast is not None and _mcrf4xx is not None and not chunk[2] & 0x01:
+            if fast is not None and _mcrf4xx is not None and not signed:
                 unpacker, size, crc_extra = fast
-                mlen = chunk[1]
-                if mlen > size or _mcrf4xx(crc_extra, _mcrf4xx(chunk[1:10 + mlen], 0xFFFF)) != (
-                        chunk[10 + mlen] | (chunk[11 + mlen] << 8)):
+                p = start + 10  # payload
+                if mlen > size or _mcrf4xx(crc_extra, _mcrf4xx(data[start + 1:p + mlen], 0xFFFF)) != (
+                        data[p + mlen] | (data[p + mlen + 1] << 8)):
                     self.stats.unknown += 1  # bad CRC or length
                     continue
-                payload = chunk[10:10 + mlen]
-                if mlen < size:
-                    payload += bytes(size - mlen)
-                out.append((msg_id, chunk[5], chunk[6], unpacker.unpack(payload)))
+                if mlen == size:
+                    values = unpacker.unpack_from(data, p)
+                else:  # MAVLink 2 trailing-zero truncation: pad back
+                    values = unpacker.unpack(data[p:p + mlen] + bytes(size - mlen))
+                out.append((msg_id, data[start + 5], data[start + 6], values))
                 continue
             try:
-                out.append(mav.decode(bytearray(chunk)))
+                out.append(mav.decode(bytearray(data[start:end])))
             except mavftc.MAVError:
                 self.stats.unknown += 1  # bad CRC or length
         return out
@@ -860,7 +864,7 @@ class Link:
                 mavftc.MAV_STATE_ACTIVE, 3,
             ))
         self._check_lost()
-        if self.state is LinkState.CONNECTED:
+        if self.state is LinkState.CONNECTED and self._stream_phase < 2:
             self._check_streams(now)
         self.commands.service(now)
 

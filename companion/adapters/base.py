@@ -169,6 +169,8 @@ class CommandChannel:
 
     def service(self, now_s: float) -> None:
         """Send what is due and give up on what has used all its attempts."""
+        if not self._pending:
+            return  # the common case, once per poll
         for cid in list(self._pending):
             p = self._pending[cid]
             if cid in self._in_progress:
