@@ -507,8 +507,10 @@ class Link:
         log = self._on_message
         wall = self._wall_clock() if log is not None else 0.0
         skip = self._skip_ids
+        fast_ids, crc16, append = _FAST, _mcrf4xx, out.append  # locals: this runs per message
+        servo_skipped = self._have_actuator_status  # SERVO_OUTPUT_RAW is not needed then
         # Offsets into ``data`` rather than a slice per packet: only the tlog and pymavlink's
-        # decoder get a copy of one (this runs for every message).
+        # decoder get a copy of one.
         while i < n:
             if data[i] != 0xFD or n - i < 12:
                 out.extend(mav.parse_buffer(data[i:]) or [])  # MAVLink 1, garbage: the full parser
@@ -523,14 +525,14 @@ class Link:
             msg_id = data[start + 7] | (data[start + 8] << 8) | (data[start + 9] << 16)
             if log is not None:
                 log(data[start:end], wall)
-            if msg_id in skip or (msg_id == MSG_SERVO_OUTPUT_RAW and self._have_actuator_status):
+            if msg_id in skip or (servo_skipped and msg_id == MSG_SERVO_OUTPUT_RAW):
                 self.stats.not_decoded += 1
                 continue
-            fast = _FAST.get(msg_id)
-            if fast is not None and _mcrf4xx is not None and not signed:
+            fast = fast_ids.get(msg_id)
+            if fast is not None and crc16 is not None and not signed:
                 unpacker, size, crc_extra = fast
                 p = start + 10  # payload
-                if mlen > size or _mcrf4xx(crc_extra, _mcrf4xx(data[start + 1:p + mlen], 0xFFFF)) != (
+                if mlen > size or crc16(crc_extra, crc16(data[start + 1:p + mlen], 0xFFFF)) != (
                         data[p + mlen] | (data[p + mlen + 1] << 8)):
                     self.stats.unknown += 1  # bad CRC or length
                     continue
@@ -538,7 +540,7 @@ class Link:
                     values = unpacker.unpack_from(data, p)
                 else:  # MAVLink 2 trailing-zero truncation: pad back
                     values = unpacker.unpack(data[p:p + mlen] + bytes(size - mlen))
-                out.append((msg_id, data[start + 5], data[start + 6], values))
+                append((msg_id, data[start + 5], data[start + 6], values))
                 continue
             try:
                 out.append(mav.decode(bytearray(data[start:end])))
