@@ -233,7 +233,9 @@ class Companion:
                 if self.cfg.duration_s is not None:
                     now = self.link.now_s
                     if self._start_s is None:
-                        self._start_s = now
+                        # A replay's clock is its records' stamps: it starts at the first record
+                        # (before one is read it reads 0).
+                        self._start_s = self.link.first_record_s if self.link.replay else now
                     elif now - self._start_s >= self.cfg.duration_s:
                         reason = "duration"
                         break

@@ -356,6 +356,8 @@ class Link:
         self._last_hb_s: float | None = None  # link-lost clock (see module docstring)
         self._next_hb_out_s = -math.inf
         self._replay_now_s = 0.0
+        #: A replay's first record stamp (where its clock starts); None live or before one.
+        self.first_record_s: float | None = None
         self._t_latest_ms = 0  # newest autopilot time seen in any accepted telemetry
         self._streams = _StreamMonitor()
         self._stream_check_at_s: float | None = None
@@ -606,6 +608,8 @@ class Link:
             ts = getattr(msg, "_timestamp", None)
             if ts is not None:
                 self._replay_now_s = float(ts)
+                if self.first_record_s is None:
+                    self.first_record_s = self._replay_now_s
         if self.replay:
             self._check_lost()
         mid = msg.get_msgId()

@@ -269,3 +269,20 @@ def test_status_query_answers_json(autopilot_socket: socket.socket, tmp_path: Pa
     assert last["severity"] == "NA" and last["strategy"] == "NONE"
     assert "DETECTION" in last["capabilities"]  # type: ignore[operator]
     assert last["config"]["vehicle"] == "pelican" and last["config"]["thrust_scale"] == 1.0  # type: ignore[index]
+
+
+def test_duration_of_a_replay_counts_from_its_first_record(tmp_path: Path) -> None:
+    # --duration on a tlog: the link's clock is the records' stamps, so the duration runs from
+    # the first record. (It used to start at 0 s, before any record was read, so the first
+    # record's wall-clock stamp, ~1.7e9 s, ended the run after one poll.)
+    ap = FakeAutopilot()
+    tlog = write_tlog(tmp_path / "f.tlog", flight(ap, 0, 8000, period_ms=10))  # 8 s at 100 Hz
+    ev = tmp_path / "ev.jsonl"
+    r = run_cli("--master", str(tlog), "--vehicle", "pelican", "--events", str(ev), "--duration", "4",
+                "--no-zenoh")
+    assert r.returncode == 0, r.stderr
+    stop = json.loads(ev.read_text().splitlines()[-1])
+    assert stop["type"] == "stop" and stop["reason"] == "duration"
+    # ~4 s of 100 Hz frames; a poll reads up to 500 messages (~1.6 s here), so the stop comes
+    # at the end of the poll that crosses 4 s
+    assert 400 <= stop["samples"] <= 600, stop
