@@ -822,6 +822,15 @@ def _compiled_kernel() -> Any:
 _KERNEL_JIT: Any = None
 
 
+def compile_kernel() -> bool:
+    """Compile the observer kernel now (or load it from numba's disk cache); False without numba.
+
+    The first ObserverBank does this anyway (~6 s on a fresh checkout, ~0.2 s from the cache);
+    a caller that starts companion processes with start-up timeouts (the tests) calls it first.
+    """
+    return _compiled_kernel() is not None
+
+
 class ObserverBank:
     """Detection + estimation + isolation for one vehicle; the thing the link feeds.
 
