@@ -30,6 +30,7 @@ from __future__ import annotations
 import enum
 import math
 import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -74,8 +75,10 @@ _USED_MESSAGES = frozenset(_TELEMETRY) | {
 _mcrf4xx = getattr(mavftc, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, as the dialect uses
 
 
-def _fast_decoder(cls: Any) -> tuple[Any, int, bytes]:
-    """(struct unpacker, full payload size, CRC_EXTRA byte) of one hot telemetry message.
+def _fast_decoder(cls: Any, unpacker: struct.Struct | None = None) -> tuple[Any, int, int, bytes]:
+    """(struct unpacker, the bytes it reads, the full payload size, CRC_EXTRA byte) of one hot
+    telemetry message; ``unpacker`` reads only a leading part of the payload (the motors' outputs
+    of ACTUATOR_OUTPUT_STATUS, not all 32).
 
     pymavlink's decode builds a message object field by field (~9–13 µs per message here); the
     link needs only the values, so :meth:`Link._split_datagram` checks and unpacks these itself.
@@ -83,7 +86,16 @@ def _fast_decoder(cls: Any) -> tuple[Any, int, bytes]:
     undone by padding. Signed packets take the full decoder. tests/unit/test_link_frames.py
     checks the values equal pymavlink's.
     """
-    return cls.unpacker, cls.unpacker.size, bytes((cls.crc_extra,))
+    u = unpacker or cls.unpacker
+    return u, u.size, cls.unpacker.size, bytes((cls.crc_extra,))
+
+
+def _actuator_head(n_rotors: int) -> struct.Struct:
+    """ACTUATOR_OUTPUT_STATUS up to the motors' outputs: time_usec, active, actuator[:n]."""
+    full = mavftc.MAVLink_actuator_output_status_message.unpacker.format
+    if not str(full).startswith("<QI"):  # wire order (sorted by size) as the dialect packs it
+        raise LinkError(f"unexpected ACTUATOR_OUTPUT_STATUS layout {full!r}")
+    return struct.Struct(f"<QI{n_rotors}f")
 
 
 _FAST = {
@@ -317,6 +329,9 @@ class Link:
         else:
             self._raw = _Raw.NONE
         self._skip_ids = frozenset(mavftc.mavlink_map) - _USED_MESSAGES
+        self._fast = dict(_FAST)
+        self._fast[MSG_ACTUATOR_OUTPUT_STATUS] = _fast_decoder(mavftc.MAVLink_actuator_output_status_message,
+                                                               _actuator_head(profile.n_rotors))
         self._rx: deque[Any] = deque()
         self._mixer = profile.mixer()
         #: The PWM map in use (the profile's until :meth:`set_pwm_map`) and the thrust scale
@@ -509,7 +524,7 @@ class Link:
         log = self._on_message
         wall = self._wall_clock() if log is not None else 0.0
         skip = self._skip_ids
-        fast_ids, crc16, append = _FAST, _mcrf4xx, out.append  # locals: this runs per message
+        fast_ids, crc16, append = self._fast, _mcrf4xx, out.append  # locals: this runs per message
         servo_skipped = self._have_actuator_status  # SERVO_OUTPUT_RAW is not needed then
         # Offsets into ``data`` rather than a slice per packet: only the tlog and pymavlink's
         # decoder get a copy of one.
@@ -532,16 +547,17 @@ class Link:
                 continue
             fast = fast_ids.get(msg_id)
             if fast is not None and crc16 is not None and not signed:
-                unpacker, size, crc_extra = fast
+                unpacker, need, size, crc_extra = fast
                 p = start + 10  # payload
-                if mlen > size or crc16(crc_extra, crc16(data[start + 1:p + mlen], 0xFFFF)) != (
+                # one CRC call over header, payload and CRC_EXTRA (a call costs more than the bytes)
+                if mlen > size or crc16(data[start + 1:p + mlen] + crc_extra, 0xFFFF) != (
                         data[p + mlen] | (data[p + mlen + 1] << 8)):
                     self.stats.unknown += 1  # bad CRC or length
                     continue
-                if mlen == size:
+                if mlen >= need:
                     values = unpacker.unpack_from(data, p)
                 else:  # MAVLink 2 trailing-zero truncation: pad back
-                    values = unpacker.unpack(data[p:p + mlen] + bytes(size - mlen))
+                    values = unpacker.unpack(data[p:p + mlen] + bytes(need - mlen))
                 append((msg_id, data[start + 5], data[start + 6], values))
                 continue
             try:
