@@ -26,7 +26,7 @@ run on the measured outputs and the commanded rotor ω² at the observer rate (t
 ``ObserverBank`` estimator path, no oracle). The compensation is engaged from the start of the
 flight (the severity gate of the supervisor is not modelled): the sweep asks what AFTC can
 tolerate once engaged. Not supported (a :class:`BatchError` says so): actuator noise,
-``engine_mul``, compensation effectiveness, ``stuck`` faults, disarmed starts.
+``engine_mul``, compensation effectiveness, disarmed starts.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ import numpy as np
 
 from companion.frames import wrap_pi
 from sitl.control import CascadeController
-from sitl.faults import Fault
+from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
 from sitl.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange
 from sitl.physics import PhysicsParams, motor_lag_factor, rk_step, sincos_shift
 from sitl.scenario import Scenario
@@ -83,12 +83,7 @@ S_NOISE = 79        # 12: the held sensor-noise value (BandLimitedNoise.value)
 S_A_FRESH = 91      # ATO: no sample seen yet (0/1)
 NS = 92
 
-# -- fault table columns: (B, F, NF) --------------------------------------------------------------
-F_TARGET, F_KIND, F_ROTOR, F_WAVE, F_AMP, F_FREQ, F_PHASE, F_START, F_END, F_RAMP, F_REL = range(11)
-NF = 11
-_TARGETS = {"thrust": 0, "roll": 1, "pitch": 2, "yaw": 3, "rotor": 4}
-_KINDS = {"offset": 0, "omega_sq_offset": 1, "loe": 2, "total_loss": 3}
-_WAVES = {"constant": 0, "step": 0, "ramp": 1, "sine": 2}
+# -- the fault table: (B, F, NF), one sitl.faults table per vehicle (its stuck state included)
 
 # -- shared float parameters: indices of the P vector ---------------------------------------------
 (P_M, P_G, P_KX, P_KY, P_KZ, P_JX, P_JY, P_JZ, P_KP, P_KQ, P_KR, P_JT, P_DT, P_ALPHA, P_HZ,
@@ -252,60 +247,6 @@ def _allocate(u0: float, u1: float, u2: float, u3: float, inv: np.ndarray, d: np
     for i in range(n):
         out[i] = min(hi, max(lo, base[i] + c * d[i]))
     return True
-
-
-@jit()
-def _fault_value(fr: np.ndarray, t: float) -> float:
-    if not (t >= fr[F_START] and t < fr[F_END]):
-        return 0.0
-    w = fr[F_WAVE]
-    if w == 2.0:
-        tt = t - fr[F_START] if fr[F_REL] != 0.0 else t
-        return fr[F_AMP] * math.sin(2.0 * math.pi * fr[F_FREQ] * tt + fr[F_PHASE])
-    if w == 1.0:
-        return fr[F_AMP] * min(1.0, (t - fr[F_START]) / fr[F_RAMP])
-    return fr[F_AMP]
-
-
-@jit()
-def _apply_faults(ft: np.ndarray, nf: int, t: float, w2: np.ndarray, b: float, mix: np.ndarray,
-                  chan: np.ndarray, prod: np.ndarray) -> None:
-    """FaultSet.apply: rotor faults in list order on ω², then channel offsets / losses."""
-    for k in range(4):
-        chan[k] = 0.0
-    for k in range(nf):
-        fr = ft[k]
-        if fr[F_TARGET] != 4.0 or not (t >= fr[F_START] and t < fr[F_END]):
-            continue
-        a = _fault_value(fr, t)
-        i = int(fr[F_ROTOR])
-        kind = fr[F_KIND]
-        if kind == 1.0:
-            w2[i] = max(0.0, w2[i] + a)
-        elif kind == 0.0:
-            w2[i] = max(0.0, w2[i] + a / b)
-        elif kind == 2.0:
-            w2[i] = max(0.0, (1.0 - a) * w2[i])
-        else:
-            w2[i] = 0.0
-    produced_done = False
-    for k in range(nf):
-        fr = ft[k]
-        if fr[F_TARGET] == 4.0 or not (t >= fr[F_START] and t < fr[F_END]):
-            continue
-        a = _fault_value(fr, t)
-        ch = int(fr[F_TARGET])
-        if fr[F_KIND] == 0.0:
-            chan[ch] += a
-        else:
-            if not produced_done:
-                for j in range(4):
-                    acc = 0.0
-                    for i in range(w2.shape[0]):
-                        acc += mix[j, i] * w2[i]
-                    prod[j] = acc
-                produced_done = True
-            chan[ch] -= a * prod[ch]
 
 
 @jit()
@@ -667,7 +608,7 @@ def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io
         if nf > 0:
             for i in range(n):
                 w2[i] = om[i] * om[i]
-            _apply_faults(ft, nf, t, w2, b_coeff, mix, chan, prod)
+            apply_faults(ft, nf, t, w2, b_coeff, mix, chan, prod)
             for i in range(n):
                 u0 += mix0[i] * w2[i]
                 u1 += mix1[i] * w2[i]
@@ -763,26 +704,11 @@ def _fly_batch(P: np.ndarray, IP: np.ndarray, S: np.ndarray, OM: np.ndarray, OMT
 
 
 # ================================================================== the Python side
-def fault_row(f: Fault, n_rotors: int) -> np.ndarray:
-    """One :class:`sitl.faults.Fault` as a row of the kernel's fault table."""
-    if f.kind not in _KINDS:
-        raise BatchError(f"fault kind {f.kind!r} is not supported by the batched simulator "
-                         f"({', '.join(_KINDS)})")
+def _fault_row(f: Fault, n_rotors: int) -> np.ndarray:
+    """One fault as a row of the kernel's fault table (:func:`sitl.faults.fault_row`)."""
     if f.target == "rotor" and not 1 <= f.rotor <= n_rotors:
         raise BatchError(f"rotor {f.rotor} does not exist (1..{n_rotors})")
-    row = np.zeros(NF)
-    row[F_TARGET] = _TARGETS[f.target]
-    row[F_KIND] = _KINDS[f.kind]
-    row[F_ROTOR] = max(0, f.rotor - 1)
-    row[F_WAVE] = _WAVES[f.waveform]
-    row[F_AMP] = f.amplitude
-    row[F_FREQ] = f.frequency_hz
-    row[F_PHASE] = f.phase_rad
-    row[F_START] = f.start_s
-    row[F_END] = np.inf if f.end_s is None else f.end_s
-    row[F_RAMP] = f.ramp_s
-    row[F_REL] = 1.0 if f.relative_time else 0.0
-    return row
+    return fault_row(f)
 
 
 def _check_base(sc: Scenario) -> None:
@@ -952,7 +878,7 @@ def run_batch(
     NFV = np.zeros(nb, dtype=np.int64)
     for b, vs in enumerate(vehicles):
         for k, f in enumerate(vs.faults):
-            FT[b, k] = fault_row(f, n)
+            FT[b, k] = _fault_row(f, n)
         NFV[b] = len(vs.faults)
     sensor_rngs = [np.random.default_rng(v.seed).spawn(2)[0] for v in vehicles] if IP[I_SENSOR] else []
 
@@ -1014,5 +940,5 @@ def warm_up() -> float:
 
 __all__ = [
     "AtoMatrices", "BatchError", "BatchResult", "CONTROLLERS", "HAVE_NUMBA", "JIT_ACTIVE", "VehicleSetup",
-    "fault_row", "run_batch", "warm_up",
+    "run_batch", "warm_up",
 ]

@@ -2,7 +2,9 @@
 
 Owns: the :class:`Fault` record (target, kind, waveform, window), the waveforms, the
 null model :class:`NoFault` and :class:`FaultSet`, which maps the healthy rotor ω² (after the
-motor lag) to the effective ω² and the channel offsets that act on the body.
+motor lag) to the effective ω² and the channel offsets that act on the body, through the fault
+table and its compiled application :func:`apply_faults` (numba via :mod:`sitl.jit`; shared with
+the batched kernel, :mod:`sitl.batch`).
 Must not touch: the motor state, the controller, time keeping, noise or I/O.
 
 Kinds and what ``amplitude`` means for each (the waveform scales it):
@@ -22,12 +24,16 @@ kind                target                effect
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Literal, Protocol
+
+import numpy as np
 
 from companion.config import require
+from sitl.jit import jit
 
 Target = Literal["thrust", "roll", "pitch", "yaw", "rotor"]
 Kind = Literal["offset", "omega_sq_offset", "loe", "total_loss", "stuck"]
@@ -92,19 +98,13 @@ class Fault:
         return self.amplitude
 
 
-#: healthy rotors' U for given ω² (``Mixer.forward``)
-ForwardFn = Callable[[Any], tuple[float, float, float, float]]
-
-
 class FaultModel(Protocol):
     """Maps healthy rotor ω² to what acts on the body at time t."""
 
-    def apply(
-        self, t_s: float, omega_sq_healthy: Sequence[float], forward: ForwardFn
-    ) -> tuple[list[float], tuple[float, float, float, float]]: ...
+    def apply(self, t_s: float, omega_sq_healthy: Sequence[float]
+              ) -> tuple[list[float], tuple[float, float, float, float]]: ...
 
     def edges(self, t_prev_s: float, t_s: float) -> list[tuple[str, int]]: ...
-
 
 
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
@@ -113,81 +113,183 @@ _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 class NoFault:
     """The null fault model: effective = healthy, no channel offsets."""
 
-    def apply(
-        self, t_s: float, omega_sq_healthy: Sequence[float], forward: ForwardFn
-    ) -> tuple[list[float], tuple[float, float, float, float]]:
+    def apply(self, t_s: float, omega_sq_healthy: Sequence[float]
+              ) -> tuple[list[float], tuple[float, float, float, float]]:
         return list(omega_sq_healthy), _ZERO4
 
     def edges(self, t_prev_s: float, t_s: float) -> list[tuple[str, int]]:
         return []
 
 
+# ============================================== the fault table and its compiled application
+# One row per fault (columns F_*), read by :func:`apply_faults`, which both the Simulator (through
+# FaultSet) and the batched kernel (sitl.batch) run: one implementation of the fault maths.
+F_TARGET, F_KIND, F_ROTOR, F_WAVE, F_AMP, F_FREQ, F_PHASE, F_START, F_END, F_RAMP, F_REL, F_STUCK = range(12)
+NF = 12
+TARGET_CODES = {"thrust": 0, "roll": 1, "pitch": 2, "yaw": 3, "rotor": 4}
+KIND_CODES = {"offset": 0, "omega_sq_offset": 1, "loe": 2, "total_loss": 3, "stuck": 4}
+WAVE_CODES = {"constant": 0, "step": 0, "ramp": 1, "sine": 2}
+
+
+def fault_row(f: Fault) -> np.ndarray:
+    """One :class:`Fault` as a row of the fault table (F_* columns; rotor 0-based; end +inf when
+    open; F_STUCK NaN until a stuck rotor freezes)."""
+    row = np.zeros(NF)
+    row[F_TARGET] = TARGET_CODES[f.target]
+    row[F_KIND] = KIND_CODES[f.kind]
+    row[F_ROTOR] = max(0, f.rotor - 1)
+    row[F_WAVE] = WAVE_CODES[f.waveform]
+    row[F_AMP] = f.amplitude
+    row[F_FREQ] = f.frequency_hz
+    row[F_PHASE] = f.phase_rad
+    row[F_START] = f.start_s
+    row[F_END] = np.inf if f.end_s is None else f.end_s
+    row[F_RAMP] = f.ramp_s
+    row[F_REL] = 1.0 if f.relative_time else 0.0
+    row[F_STUCK] = np.nan
+    return row
+
+
+@jit()
+def fault_value(fr: np.ndarray, t: float) -> float:
+    """:meth:`Fault.value` on a table row."""
+    if not (t >= fr[F_START] and t < fr[F_END]):
+        return 0.0
+    w = fr[F_WAVE]
+    if w == 2.0:
+        tt = t - fr[F_START] if fr[F_REL] != 0.0 else t
+        return fr[F_AMP] * math.sin(2.0 * math.pi * fr[F_FREQ] * tt + fr[F_PHASE])
+    if w == 1.0:
+        return fr[F_AMP] * min(1.0, (t - fr[F_START]) / fr[F_RAMP])
+    return fr[F_AMP]
+
+
+@jit()
+def apply_faults(ft: np.ndarray, nf: int, t: float, w2: np.ndarray, b: float, mix: np.ndarray,
+                 chan: np.ndarray, prod: np.ndarray) -> None:
+    """The faults of table ``ft`` (first ``nf`` rows) at time t: rotor faults in table order on
+    ``w2`` (healthy ω² in, effective out), then the channel offsets / losses into ``chan`` (4).
+    ``mix`` rows 0..3 are eq. 5 (for a channel loss: what the rotors produce); ``prod`` is
+    scratch (4). A stuck rotor's frozen ω² is kept in its row (F_STUCK) and dropped outside
+    its window."""
+    for k in range(4):
+        chan[k] = 0.0
+    for k in range(nf):
+        fr = ft[k]
+        if not (t >= fr[F_START] and t < fr[F_END]):
+            fr[F_STUCK] = np.nan
+            continue
+        if fr[F_TARGET] != 4.0:
+            continue
+        a = fault_value(fr, t)
+        i = int(fr[F_ROTOR])
+        kind = fr[F_KIND]
+        if kind == 1.0:
+            w2[i] = max(0.0, w2[i] + a)
+        elif kind == 0.0:
+            w2[i] = max(0.0, w2[i] + a / b)
+        elif kind == 2.0:
+            w2[i] = max(0.0, (1.0 - a) * w2[i])
+        elif kind == 3.0:
+            w2[i] = 0.0
+        else:  # stuck: frozen at the output it had when the fault began
+            if math.isnan(fr[F_STUCK]):
+                fr[F_STUCK] = w2[i]
+            w2[i] = fr[F_STUCK]
+    produced_done = False
+    for k in range(nf):
+        fr = ft[k]
+        if fr[F_TARGET] == 4.0 or not (t >= fr[F_START] and t < fr[F_END]):
+            continue
+        a = fault_value(fr, t)
+        ch = int(fr[F_TARGET])
+        if fr[F_KIND] == 0.0:
+            chan[ch] += a
+        else:  # loe on a channel: that channel delivers (1 - a) of what the rotors make
+            if not produced_done:
+                for j in range(4):
+                    acc = 0.0
+                    for i in range(w2.shape[0]):
+                        acc += mix[j, i] * w2[i]
+                    prod[j] = acc
+                produced_done = True
+            chan[ch] -= a * prod[ch]
+
+
 class FaultSet:
     """Several faults, applied in list order (rotor faults first, then channel faults).
 
-    Holds the only mutable fault state: the ω² a ``stuck`` rotor froze at (keyed by the fault
-    object, so adding or removing other faults does not unfreeze it). An empty set is the
+    The faults as :class:`Fault` records (``faults``) and as the table :func:`apply_faults`
+    reads; the table holds the only mutable fault state, the ω² a ``stuck`` rotor froze at (in
+    its own row, so adding or removing other faults does not unfreeze it). An empty set is the
     :class:`NoFault` behaviour.
     """
 
-    def __init__(self, faults: Sequence[Fault], thrust_coeff_n_s2: float) -> None:
-        self.faults: list[Fault] = list(faults)
+    def __init__(self, faults: Sequence[Fault], thrust_coeff_n_s2: float,
+                 mix_rows: Sequence[Sequence[float]]) -> None:
+        self.faults: list[Fault] = []
         self._b = thrust_coeff_n_s2
-        self._stuck: dict[int, float] = {}
+        self.mix = np.array(mix_rows, dtype=np.float64)
+        self.table = np.zeros((0, NF))
+        self._prod = np.zeros(4)
+        self._edge_times_s: list[float] = []
+        for f in faults:
+            self.add(f)
+
+    @property
+    def thrust_coeff_n_s2(self) -> float:
+        return self._b
 
     def add(self, fault: Fault) -> None:
         self.faults.append(fault)
+        self.table = np.vstack([self.table, fault_row(fault)[None, :]])
+        self._index_edges()
 
     def remove(self, pred: Callable[[Fault], bool]) -> None:
-        keep = [f for f in self.faults if not pred(f)]
-        alive = {id(f) for f in keep}
-        self._stuck = {k: v for k, v in self._stuck.items() if k in alive}
-        self.faults = keep
+        keep = [k for k, f in enumerate(self.faults) if not pred(f)]
+        self.faults = [self.faults[k] for k in keep]
+        self.table = np.ascontiguousarray(self.table[keep])
+        self._index_edges()
+
+    def _index_edges(self) -> None:
+        # sorted window edges: edges() answers "none in (t_prev, t]" with one bisect per tick
+        self._edge_times_s = sorted([f.start_s for f in self.faults]
+                                    + [f.end_s for f in self.faults if f.end_s is not None])
+
+    def any_active(self, t_s: float) -> bool:
+        """Whether any fault acts at ``t_s``. When none does, :meth:`apply` returns the healthy
+        ω² and no offsets, so a caller may skip it (a stuck rotor's frozen ω² lives only inside
+        its one window)."""
+        for f in self.faults:
+            if t_s >= f.start_s and (f.end_s is None or t_s < f.end_s):
+                return True
+        return False
 
     def describe(self, k: int) -> str:
         f = self.faults[k]
         where = f"rotor {f.rotor}" if f.target == "rotor" else f.target
         return f"{f.kind} on {where}, {f.waveform} amplitude {f.amplitude:g}"
 
-    def apply(
-        self, t_s: float, omega_sq_healthy: Sequence[float], forward: ForwardFn
-    ) -> tuple[list[float], tuple[float, float, float, float]]:
-        w = list(omega_sq_healthy)
-        chan_faults: list[tuple[int, Fault, float]] = []
-        for f in self.faults:
-            if not f.active(t_s):
-                self._stuck.pop(id(f), None)
-                continue
-            a = f.value(t_s)
-            if f.target != "rotor":
-                chan_faults.append((CHANNELS.index(f.target), f, a))
-                continue
-            i = f.rotor - 1
-            if f.kind == "omega_sq_offset":
-                w[i] = max(0.0, w[i] + a)
-            elif f.kind == "offset":
-                w[i] = max(0.0, w[i] + a / self._b)
-            elif f.kind == "loe":
-                w[i] = max(0.0, (1.0 - a) * w[i])
-            elif f.kind == "total_loss":
-                w[i] = 0.0
-            else:  # stuck: frozen at the output it had when the fault began
-                w[i] = self._stuck.setdefault(id(f), w[i])
-        if not chan_faults:
-            return w, _ZERO4
-        off = [0.0, 0.0, 0.0, 0.0]
-        produced: tuple[float, float, float, float] | None = None
-        for ch, f, a in chan_faults:
-            if f.kind == "offset":
-                off[ch] += a
-            else:  # loe on a channel: that channel delivers (1 - a) of what the rotors make
-                if produced is None:
-                    produced = forward(w)
-                off[ch] -= a * produced[ch]
-        return w, (off[0], off[1], off[2], off[3])
+    def apply_into(self, t_s: float, w2: np.ndarray, chan: np.ndarray) -> None:
+        """In place: ``w2`` healthy ω² → effective; ``chan`` (4) ← the channel offsets."""
+        apply_faults(self.table, len(self.faults), t_s, w2, self._b, self.mix, chan, self._prod)
+
+    def apply(self, t_s: float, omega_sq_healthy: Sequence[float]
+              ) -> tuple[list[float], tuple[float, float, float, float]]:
+        """(effective ω², channel offsets) for the healthy ω² at ``t_s``."""
+        w2 = np.array(omega_sq_healthy, dtype=np.float64)
+        chan = np.zeros(4)
+        self.apply_into(t_s, w2, chan)
+        c = chan.tolist()
+        out: list[float] = w2.tolist()
+        return out, (c[0], c[1], c[2], c[3])
 
     def edges(self, t_prev_s: float, t_s: float) -> list[tuple[str, int]]:
         """('fault_start' | 'fault_end', fault index) for windows crossed in (t_prev, t]."""
+        et = self._edge_times_s
+        k0 = bisect.bisect_right(et, t_prev_s)
+        if k0 == len(et) or et[k0] > t_s:
+            return []
         out: list[tuple[str, int]] = []
         for k, f in enumerate(self.faults):
             if t_prev_s < f.start_s <= t_s:

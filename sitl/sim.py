@@ -22,9 +22,10 @@ import numpy as np
 
 from companion.frames import wrap_pi
 from sitl.control import CascadeController, Compensation, ControlConfig, Reference
-from sitl.faults import Fault, FaultSet
+from sitl.faults import Fault, FaultSet, apply_faults
+from sitl.jit import jit
 from sitl.noise import BandLimitedNoise, NoiseConfig
-from sitl.physics import PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
+from sitl.physics import C_ALPHA, PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
 from sitl.trajectory import Trajectory
 
@@ -117,7 +118,7 @@ class Simulator:
         # the compiled plant step's inputs (sitl.physics.plant_tick): constants, eq. 5 + spins
         self._pc = self.params.kernel_constants(self.dt_s, self._alpha)
         self._cols = self.params.kernel_columns()
-        load_kernels()  # now, not inside the first tick (a paced endpoint would miss deadlines)
+        _load_kernels()  # now, not inside the first tick (a paced endpoint would miss deadlines)
         self._weight_n = prof.weight_n
         self.tick = 0
         rng = rng if rng is not None else np.random.default_rng(sc.seed)
@@ -151,7 +152,7 @@ class Simulator:
         self._mixer = prof.mixer(sc.compensation.effectiveness)
         self._forward = prof.mixer()
         self.engine_mul: list[float] = list(sc.engine_mul) if sc.engine_mul else [1.0] * self.n_rotors
-        self._faults = FaultSet(sc.faults, prof.thrust_coeff_n_s2)
+        self._faults = FaultSet(sc.faults, prof.thrust_coeff_n_s2, self._forward.matrix)
 
         self._target = Target(ini.pos_m, (0.0, 0.0, 0.0), ini.euler_rad[2])
         self._target_t0_s = 0.0
@@ -165,11 +166,12 @@ class Simulator:
         # "healthy" reference of truth() (engine_mul is a fault, so it must show in the truth).
         self._omega_h: np.ndarray | None = None
         self._omega_h_target: np.ndarray | None = None
-        self._w2_eff: list[float] | None = None  # None: no fault, effective = healthy
+        self._faulted = False  # a fault acted in the last tick: effective ω² in _w2_buf, offsets in _chan_buf
         self._w2_buf = np.zeros(self.n_rotors)  # the effective ω² handed to the compiled step
         self._healthy_truth = FaultTruth(_ZERO4, (0.0,) * self.n_rotors, (1.0,) * self.n_rotors)
         self._truth_memo: tuple[int, FaultTruth] = (-1, self._healthy_truth)
-        self._chan: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self._chan_buf = np.zeros(4)
+        self._prod_buf = np.zeros(4)
         self._events: list[SimEvent] = []
 
     # -- clock ------------------------------------------------------------------------------
@@ -300,8 +302,9 @@ class Simulator:
     @property
     def rotor_omega_sq_effective(self) -> tuple[float, ...]:
         """ω² that acts on the body (after engine_mul and faults)."""
-        e = self._w2_eff
-        return tuple(w * w for w in self._omega.tolist()) if e is None else tuple(e)
+        if self._faulted:
+            return tuple(self._w2_buf.tolist())
+        return tuple(w * w for w in self._omega.tolist())
 
     @property
     def rotor_omega_rad_s(self) -> tuple[float, ...]:
@@ -309,7 +312,7 @@ class Simulator:
         return tuple(self._omega.tolist())
 
     def truth(self) -> FaultTruth:
-        if self._w2_eff is None and self._omega_h is None:
+        if not self._faulted and self._omega_h is None:
             # No fault and no engine_mul: effective = healthy, and the general formula below gives
             # exactly zeros and ones (x - x == 0.0); recorded at 100 Hz, it costs ~15 µs.
             return self._healthy_truth
@@ -321,7 +324,7 @@ class Simulator:
         e = self.rotor_omega_sq_effective
         fe = self._forward.forward(e)
         fh = self._forward.forward(h)
-        c = self._chan
+        c = self._chan_buf.tolist() if self._faulted else _ZERO4
         u = (fe[0] + c[0] - fh[0], fe[1] + c[1] - fh[1], fe[2] + c[2] - fh[2], fe[3] + c[3] - fh[3])
         eff = tuple(ei / hi if hi > 1e-9 else 1.0 for ei, hi in zip(e, h, strict=True))
         truth = FaultTruth(u, tuple(ei - hi for ei, hi in zip(e, h, strict=True)), eff)
@@ -343,51 +346,44 @@ class Simulator:
             self._update_motor_targets()
         om = self._omega
         faults = self._faults
+        faulted = bool(faults.faults) and faults.any_active(t)
+        self._faulted = faulted
         ht = self._omega_h_target
-        # The fast path (healthy, no engine_mul, flying or resting) is one compiled call that
-        # also runs the motor lag; otherwise the lag runs first, explicitly, because the faults
-        # and the shadow motors need the lagged speeds.
-        lag = not (faults.faults or ht is not None or self.crashed)
-        if not lag:
-            if ht is not None:
-                # the shadow starts where the real motors are, before this tick's lag
-                oh = self._omega_h if self._omega_h is not None else om.copy()
-                motor_lag(oh, ht, self._alpha)
-                self._omega_h = oh
-            else:
-                self._omega_h = None
-            # (2) motors: first-order lag of each rotor speed toward its (engine_mul-scaled) command
-            motor_lag(om, self._omega_target, self._alpha)
+        if ht is not None:
+            # shadow motors (engine_mul): they start where the real motors are, before this lag
+            oh = self._omega_h if self._omega_h is not None else om.copy()
+            motor_lag(oh, ht, self._alpha)
+            self._omega_h = oh
         else:
             self._omega_h = None
-        # (3) faults act after the motors, on ω²; the motor state itself stays healthy
         if faults.faults:
-            eff, chan = faults.apply(t, [w * w for w in om.tolist()], self._forward.forward)
-            self._w2_eff = eff
-            self._w2_buf[:] = eff
             for kind, k in faults.edges(t - self.dt_s, t):
                 self._event(EventKind(kind), f"fault {k}: {faults.describe(k)}")
-        else:
-            self._w2_eff = None
-            chan = _ZERO4
-        self._chan = chan
         if self.crashed:
+            # (2) the motors still follow their commands; (3) the faults still act (truth)
+            motor_lag(om, self._omega_target, self._alpha)
+            if faulted:
+                self._w2_buf[:] = (om * om).tolist()
+                faults.apply_into(t, self._w2_buf, self._chan_buf)
             self.tick = tick + 1
             return
-        e0, e1, e2, e3 = chan
+        e0 = e1 = e2 = e3 = 0.0
         if self._act is not None:
             d = self._act.at(t)
             self.disturbance_u = (d[0], d[1], d[2], d[3])
-            e0 += d[0]
-            e1 += d[1]
-            e2 += d[2]
-            e3 += d[3]
-        # (4)–(5) dynamics (compiled: sitl.physics.plant_tick) and ground contact
+            e0, e1, e2, e3 = d[0], d[1], d[2], d[3]
+        # (2) motor lag, (3) faults after the motors (on ω²; the motor state stays healthy),
+        # (4) eq. 1 and the ground test: compiled (sitl.physics.plant_tick, sitl.faults)
         on_ground = self.on_ground
         weight = self._weight_n
-        u_t = plant_tick(self._s, om, self._omega_target, self._w2_buf, self._cols, self._pc, lag,
-                         self._w2_eff is not None, e0, e1, e2, e3, weight if on_ground else -math.inf,
-                         self._rk4)
+        min_thrust = weight if on_ground else -math.inf
+        if faulted:
+            u_t = _faulted_plant_tick(self._s, om, self._omega_target, self._w2_buf, self._cols, self._pc,
+                                      faults.table, len(faults.faults), t, faults.thrust_coeff_n_s2,
+                                      self._chan_buf, self._prod_buf, e0, e1, e2, e3, min_thrust, self._rk4)
+        else:
+            u_t = plant_tick(self._s, om, self._omega_target, self._w2_buf, self._cols, self._pc, True,
+                             False, e0, e1, e2, e3, min_thrust, self._rk4)
         if on_ground:
             if u_t > weight:
                 self.on_ground = False
@@ -482,13 +478,50 @@ class Simulator:
         self._events.append(SimEvent(self.tick, self.tick / self._physics_hz, kind, detail))
 
 
+@jit()
+def _faulted_plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2: np.ndarray,
+                        cols: np.ndarray, pc: np.ndarray, ft: np.ndarray, nf: int, t: float, b: float,
+                        chan: np.ndarray, prod: np.ndarray, d0: float, d1: float, d2: float, d3: float,
+                        min_thrust_n: float, rk4: bool) -> float:
+    """:func:`sitl.physics.plant_tick` with the faults of table ``ft`` acting after the motor
+    lag: lag, ω² = ω·ω, :func:`sitl.faults.apply_faults` (effective ω² into ``w2``, channel
+    offsets into ``chan``), then the plant with those and the disturbance (d0..d3) added."""
+    motor_lag(om, om_target, pc[C_ALPHA])
+    for i in range(om.shape[0]):
+        w2[i] = om[i] * om[i]
+    apply_faults(ft, nf, t, w2, b, cols, chan, prod)
+    return plant_tick(s, om, om_target, w2, cols, pc, False, True, chan[0] + d0, chan[1] + d1,
+                      chan[2] + d2, chan[3] + d3, min_thrust_n, rk4)
+
+
+_sim_kernels_ready = False
+
+
+def _load_kernels() -> None:
+    global _sim_kernels_ready
+    if _sim_kernels_ready:
+        return
+    load_kernels()
+    from sitl.faults import NF
+    from sitl.physics import N_CONST
+
+    n = 4
+    om = np.ones(n)
+    ft = np.zeros((1, NF))
+    ft[0, -1] = np.nan
+    _faulted_plant_tick(np.zeros(12), om, om.copy(), om.copy(), np.zeros((5, n)), np.ones(N_CONST), ft, 1,
+                        0.0, 1.0, np.zeros(4), np.zeros(4), 0.0, 0.0, 0.0, 0.0, -math.inf, True)
+    apply_faults(ft, 1, 0.0, om, 1.0, np.zeros((5, n)), np.zeros(4), np.zeros(4))
+    _sim_kernels_ready = True
+
+
 def compile_kernels() -> float:
-    """Compile the plant step's kernels (or load them from numba's disk cache) if this process has
-    not yet; returns the seconds it took (~4 s compiling, ~0.5 s loading, 0 once loaded)."""
+    """Compile the tick's kernels (or load them from numba's disk cache) if this process has not
+    yet; returns the seconds it took (~5 s compiling, ~0.5 s loading, 0 once loaded)."""
     import time
 
     t0 = time.monotonic()
-    load_kernels()
+    _load_kernels()
     return time.monotonic() - t0
 
 

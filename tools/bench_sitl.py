@@ -29,9 +29,15 @@ STEP_CASES = (("rectangle_fault_free", "rk4"), ("rectangle_fault_free", "rk2"),
 
 
 def step_cost_us(name: str, integrator: str, n: int = 50_000, repeats: int = 5) -> float:
-    """Best-of-``repeats`` µs per Simulator.step over ``n`` ticks (after 1,000 warm-up ticks,
-    which also compile or load the JIT kernels)."""
+    """Best-of-``repeats`` µs per Simulator.step over ``n`` ticks (after 1,000 warm-up ticks).
+
+    A scenario's faults are moved to start at 0 s, so a faulted scenario is timed with its
+    fault acting (scenario1_f2's starts at 75 s, after the timed window)."""
+    import dataclasses
+
     sc = load_scenario(name)
+    if sc.faults:
+        sc = sc.replace(faults=tuple(dataclasses.replace(f, start_s=0.0, end_s=None) for f in sc.faults))
     sc = sc.replace(rates=type(sc.rates)(physics_hz=sc.rates.physics_hz, control_hz=sc.rates.control_hz,
                                          output_hz=sc.rates.output_hz, integrator=integrator))  # type: ignore[arg-type]
     best = float("inf")
@@ -102,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         ab(args.baseline.resolve(), n, args.rounds)
         return 0
     for name, integ in STEP_CASES:
-        print(f"{name:22s} {integ}: {step_cost_us(name, integ, n):6.2f} µs per physics+control step "
+        label = f"{name}{' (fault on)' if load_scenario(name).faults else ''}"
+        print(f"{label:33s} {integ}: {step_cost_us(name, integ, n):6.2f} µs per physics+control step "
               "(1 kHz physics, 500 Hz control; best of 5; target <= 15)")
     d, wall, samples = offline_rtf(30.0 if args.quick else None)
     print(f"rectangle_fault_free offline: {d:g} s in {wall:.2f} s wall = "

@@ -73,6 +73,19 @@ def test_agrees_with_simulator_faulty_pftc_and_rotor_fault() -> None:
     assert np.abs(r.record[0, :, 0:12] - ref).max() < STATE_TOL
 
 
+def test_agrees_with_simulator_stuck_rotor_and_channel_loss() -> None:
+    """The fault table and its compiled application are sitl.faults' (one implementation): a
+    rotor stuck for 4 s (its frozen ω² kept in the table) and a thrust-channel loss."""
+    faults = (Fault(target="rotor", kind="stuck", rotor=3, start_s=2.0, end_s=6.0),
+              Fault(target="thrust", kind="loe", amplitude=0.1, start_s=8.0, end_s=12.0))
+    sc = _noisy_rectangle(32.0).replace(faults=faults)
+    r = run_batch(sc, [VehicleSetup.from_scenario(sc)], record_hz=100)
+    ref, _ = _simulate(sc, 10)
+    assert r.record is not None
+    assert np.abs(r.record[0, :, 0:12] - ref).max() < STATE_TOL
+    assert not r.crashed[0]
+
+
 def test_crash_agrees() -> None:
     # 12 N thrust loss: more than T_max - m g = 9.81 N, so the vehicle falls and hits the ground
     sc = load_scenario("rectangle_fault_free").replace(
@@ -128,8 +141,8 @@ def test_unsupported_is_a_batch_error() -> None:
     with pytest.raises(BatchError, match="actuator noise"):
         run_batch(sc, [VehicleSetup()])
     base = load_scenario("rectangle_fault_free").replace(duration_s=0.01)
-    with pytest.raises(BatchError, match="stuck"):
-        run_batch(base, [VehicleSetup(faults=(Fault(target="rotor", kind="stuck", rotor=1),))])
+    with pytest.raises(BatchError, match="rotor 5"):
+        run_batch(base, [VehicleSetup(faults=(Fault(target="rotor", kind="loe", rotor=5, amplitude=0.1),))])
     with pytest.raises(BatchError, match="observer matrices"):
         run_batch(base, [VehicleSetup("aftc")])
     with pytest.raises(BatchError, match="controller"):

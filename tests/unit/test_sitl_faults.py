@@ -7,8 +7,8 @@ import math
 import pytest
 
 from companion.vehicle import load_profile
-from sitl.faults import Fault
-from sitl.scenario import Scenario
+from sitl.faults import Fault, FaultSet
+from sitl.scenario import Scenario, load_scenario
 from sitl.sim import EventKind, Simulator
 
 PROFILE = load_profile("pelican")
@@ -98,3 +98,32 @@ def test_engine_mul_scales_pwm() -> None:
     # pwm' = (pwm - 1000)·0.5 + 1000 on a linear map halves ω² of rotor 1 (before lag, so healthy)
     cmd = sim.rotor_cmd_omega_sq[0]
     assert sim.state.rotor_omega_rad_s[0] ** 2 == pytest.approx(0.5 * cmd, rel=0.05)
+
+
+def test_window_edges_and_activity_follow_added_and_removed_faults() -> None:
+    fs = FaultSet([Fault(target="thrust", kind="offset", amplitude=1.0, start_s=2.0, end_s=3.0)], 3e-5,
+                  load_profile("pelican").mixer().matrix)
+    assert fs.edges(0.0, 1.999) == [] and not fs.any_active(1.999)
+    assert fs.edges(1.999, 2.0) == [("fault_start", 0)] and fs.any_active(2.0)
+    assert fs.edges(2.999, 3.0) == [("fault_end", 0)] and not fs.any_active(3.0)
+    fs.add(Fault(target="rotor", kind="loe", rotor=1, amplitude=0.5, start_s=2.5))  # open-ended
+    assert fs.edges(2.4, 2.5) == [("fault_start", 1)]
+    assert fs.any_active(100.0) and fs.edges(3.0, 100.0) == []
+    fs.remove(lambda f: f.target == "rotor")
+    assert fs.edges(2.4, 2.5) == [] and not fs.any_active(100.0)
+
+
+def test_simulator_events_at_fault_windows_and_healthy_outside() -> None:
+    """Outside every window the Simulator takes the healthy path: the truth is exactly healthy,
+    and the window edges still raise fault_start / fault_end."""
+    f = Fault(target="rotor", kind="loe", rotor=3, amplitude=0.2, start_s=0.5, end_s=0.8)
+    sim = Simulator(load_scenario("rectangle_fault_free").replace(faults=(f,)))
+    seen = []
+    for _ in range(1000):
+        sim.step()
+        seen += [(e.kind.value, round(e.time_s, 3)) for e in sim.pop_events()]
+        if 0.5 < sim.time_s <= 0.8:
+            assert sim.truth().rotor_effectiveness[2] == pytest.approx(0.8)
+        elif sim.time_s > 0.81:
+            assert sim.truth().rotor_effectiveness == (1.0,) * 4
+    assert seen == [("fault_start", 0.5), ("fault_end", 0.8)]
