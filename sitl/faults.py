@@ -177,7 +177,8 @@ def apply_faults(ft: np.ndarray, nf: int, t: float, w2: np.ndarray, b: float, mi
     for k in range(nf):
         fr = ft[k]
         if not (t >= fr[F_START] and t < fr[F_END]):
-            fr[F_STUCK] = np.nan
+            if not math.isnan(fr[F_STUCK]):  # a read, not a store, on the common path
+                fr[F_STUCK] = np.nan
             continue
         if fr[F_TARGET] != 4.0:
             continue
