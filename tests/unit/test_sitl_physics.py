@@ -132,3 +132,32 @@ def test_rk2_close_to_rk4_at_1khz() -> None:
     a = run(Scenario(vehicle=PROFILE, duration_s=40.0, trajectory=traj, rates=Rates(integrator="rk4")))
     b = run(Scenario(vehicle=PROFILE, duration_s=40.0, trajectory=traj, rates=Rates(integrator="rk2")))
     assert abs(a.pos_m - b.pos_m).max() < 1e-3
+
+
+def test_kernel_cache_follows_every_kernel_source(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """numba's own cache misses edits of functions compiled in from other files (batch's kernel
+    runs physics' and faults' code): the SITL's cache directory is keyed by all kernel sources,
+    so an edit of faults.py alone gives a fresh cache and the stale one is removed."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    shutil.copytree(repo / "sitl", tmp_path / "sitl", ignore=shutil.ignore_patterns("__pycache__"))
+    env = dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{repo}")
+
+    def cache_dir() -> Path:
+        out = subprocess.run([sys.executable, "-c", "from sitl.jit import CACHE_DIR; print(CACHE_DIR)"],
+                             env=env, cwd=tmp_path, capture_output=True, text=True, check=True, timeout=60)
+        return Path(out.stdout.strip())
+
+    first = cache_dir()
+    assert first.parent == tmp_path / "sitl" / "__pycache__" and first.name.startswith("numba-")
+    first.mkdir(parents=True, exist_ok=True)
+    assert cache_dir() == first  # unchanged sources: the same cache
+    with open(tmp_path / "sitl" / "faults.py", "a") as fh:
+        fh.write("\n# an edit\n")
+    second = cache_dir()
+    assert second != first and not first.exists()
