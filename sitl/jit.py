@@ -73,10 +73,10 @@ CACHE_DIR: Path | None = _cache_dir() if HAVE_NUMBA else None
 
 def jit(parallel: bool = False, inline: bool = False) -> Callable[[Any], Any]:
     """``numba.njit`` with the project's options, cached in :data:`CACHE_DIR`, or the function
-    unchanged without numba."""
+    unchanged without numba or with ``NUMBA_DISABLE_JIT=1``."""
 
     def deco(fn: Any) -> Any:
-        if not HAVE_NUMBA:
+        if not JIT_ACTIVE:  # no numba, or NUMBA_DISABLE_JIT (numba.njit would return fn itself)
             return fn
         disp = numba.njit(cache=False, fastmath=set(FASTMATH), parallel=parallel, error_model="numpy",
                           inline="always" if inline else "never")(fn)
