@@ -16,10 +16,10 @@ import sys
 from pathlib import Path
 from types import FrameType
 
-from companion.config import ConfigError
-from companion.telemetry import TelemetryConfigError, add_zenoh_arguments, options_from_args
-from companion.telemetry_schema import InvalidVehicleName, check_vehicle
-from companion.vehicle import VehicleProfile, list_profiles, load_profile
+from companion.model.config import ConfigError
+from companion.model.vehicle import VehicleProfile, list_profiles, load_profile
+from companion.telemetry.publish import TelemetryConfigError, add_zenoh_arguments, options_from_args
+from companion.telemetry.schema import InvalidVehicleName, check_vehicle
 
 EXIT_OK = 0
 EXIT_RUNTIME = 1

@@ -43,16 +43,16 @@ from companion.autopilot_params import (
 )
 from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
 from companion.calibration import HoverCalibrationConfig, ThrustCalibration, ThrustScaleCalibrator
-from companion.config import ConfigError
-from companion.dialect import mavftc
 from companion.link import Link, LinkConfig, LinkEvent, LinkState
+from companion.mavlink.dialect import mavftc
+from companion.model.config import ConfigError
+from companion.model.vehicle import VehicleProfile
 from companion.observers import CHANNELS, Estimate
 from companion.outputs import Outputs
 from companion.samples import CommandAck, Sample
 from companion.severity import Channel, LevelBounds
 from companion.supervisor import Compensate, Decision, FtcCore, IsolationEvent, ParkingEvent, SeverityEvent
-from companion.telemetry import NullTelemetry, TelemetryPublisher, ZenohOptions, open_telemetry
-from companion.vehicle import VehicleProfile
+from companion.telemetry.publish import NullTelemetry, TelemetryPublisher, ZenohOptions, open_telemetry
 
 #: What the companion can do without an autopilot that takes commands (or in a replay).
 MONITOR_CAPABILITIES = (mavftc.MAVFTC_CAPABILITY_DETECTION | mavftc.MAVFTC_CAPABILITY_ESTIMATION
@@ -118,7 +118,7 @@ class AppConfig:
     #: Stop after this long on the link's clock (None: until EOF / signal).
     duration_s: float | None = None
     stream_rate_hz: float = 100.0
-    #: Zenoh telemetry (``companion.telemetry``); None: none. ``name`` is the vehicle's key chunk.
+    #: Zenoh telemetry (``companion.telemetry.publish``); None: none. ``name`` is the vehicle's key chunk.
     zenoh: ZenohOptions | None = None
     name: str = "v1"
     #: Thrust-scale calibration from the first steady hover (companion.calibration): observers

@@ -2,7 +2,7 @@
 
 Owns: which parameters describe the PWM → thrust map and the frame, a small collector fed with
 PARAM_VALUE contents (live over the parameter protocol, or replayed from a tlog), and pure
-functions that turn them into a :class:`~companion.vehicle.PwmMap` / profile override, falling back
+functions that turn them into a :class:`~companion.model.vehicle.PwmMap` / profile override, falling back
 to the profile field by field. Must not touch: pymavlink or sockets (the caller feeds
 ``(param_id, value)`` pairs), observers, or anything ``SIM_*`` (simulator truth; ignored here on
 purpose even when a SITL log carries it).
@@ -23,7 +23,7 @@ import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
-from companion.vehicle import PwmMap, VehicleProfile
+from companion.model.vehicle import PwmMap, VehicleProfile
 
 ARDUPILOT_MOTOR_PARAMS = ("MOT_PWM_MIN", "MOT_PWM_MAX", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_THST_EXPO",
                           "FRAME_CLASS", "FRAME_TYPE")

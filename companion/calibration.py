@@ -12,7 +12,7 @@ Why a scale: a real vehicle's PWM → thrust map is known only roughly (battery 
 the profile's T_max), so f̂ in newtons is only as good as that map. One steady hover measures the
 product "thrust per command" against the weight; the profile's mass must be right.
 
-How a scale is applied: in :class:`~companion.vehicle.VehicleProfile` the thrust at a PWM is
+How a scale is applied: in :class:`~companion.model.vehicle.VehicleProfile` the thrust at a PWM is
 ``(omega_sq_max_frac_hover · m g / N) · thrust_fraction(pwm)`` — b cancels — so the scale
 multiplies ``omega_sq_max_frac_hover`` (yaw torque follows, as it is ``d·ω²``).
 """
@@ -23,9 +23,9 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from companion.config import require
+from companion.model.config import require
+from companion.model.vehicle import VehicleProfile
 from companion.samples import Sample
-from companion.vehicle import VehicleProfile
 
 
 @dataclass(frozen=True)

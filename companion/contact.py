@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from companion.config import require
+from companion.model.config import require
 
 
 @dataclass(frozen=True)

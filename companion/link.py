@@ -5,12 +5,12 @@ Owns: opening a pymavlink connection (``udpin:``, ``udpout:``, ``tcp:``, a seria
 MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, component 191); finding the autopilot by its
 HEARTBEAT; requesting the telemetry it needs (MAV_CMD_SET_MESSAGE_INTERVAL) and checking it
 arrives; assembling ATTITUDE + LOCAL_POSITION_NED + actuator outputs into typed samples on the
-autopilot's clock, converted to the model's frames (via :mod:`companion.frames`, the only place
+autopilot's clock, converted to the model's frames (via :mod:`companion.model.frames`, the only place
 that converts) and with the commanded ω² and U reconstructed through the profile's PWM map and
 the mixer; the link-lost state; the drop/gap counters. Sockets and clocks live here (and in the
 CLI) only. Must not touch: observers, severity, decisions, or anything in ``sitl``.
 
-Dialect: the companion's MAVLink module is :mod:`companion.dialect.mavftc` (common.xml plus the
+Dialect: the companion's MAVLink module is :mod:`companion.mavlink.dialect.mavftc` (common.xml plus the
 project's messages). pymavlink's ``mavutil`` builds every connection's parser from its
 module-global ``mavutil.mavlink`` (that is all ``mavutil.set_dialect`` does, but it can only
 import dialects from pymavlink's own package), so :func:`open_connection` sets that global to
@@ -39,13 +39,13 @@ from pathlib import Path
 from typing import Any
 
 import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
-from companion import frames
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig, CommandOutcome
 from companion.adapters.px4 import FlippedOnGround, StoppedOutputHold
 from companion.contact import ContactConfig, GroundContactRule
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
+from companion.model import frames
+from companion.model.vehicle import PwmMap, VehicleProfile
 from companion.samples import Sample
-from companion.vehicle import PwmMap, VehicleProfile
 
 from pymavlink import mavutil  # isort: skip  (after companion: MAVLINK20 must be set first)
 

@@ -49,13 +49,13 @@ from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
-from companion.config import require
 from companion.contact import ContactConfig, GroundContactRule
-from companion.mixer import MIN_EFFECTIVENESS, Mixer
+from companion.model.config import require
+from companion.model.mixer import MIN_EFFECTIVENESS, Mixer
 from companion.samples import Sample, Vec4
 
 if TYPE_CHECKING:
-    from companion.vehicle import VehicleProfile
+    from companion.model.vehicle import VehicleProfile
 
 CHANNELS: tuple[str, str, str, str] = ("thrust", "roll", "pitch", "yaw")
 

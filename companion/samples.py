@@ -2,7 +2,7 @@
 
 Owns: the :class:`Sample` dataclass (one telemetry frame of the vehicle on the autopilot's clock,
 model frames NWU/FLU) and :class:`CommandAck`. Must not touch: pymavlink, sockets, clocks, frame
-conversion (the link converts NED/FRD → NWU/FLU with :mod:`companion.frames` before building a
+conversion (the link converts NED/FRD → NWU/FLU with :mod:`companion.model.frames` before building a
 sample), or any estimation.
 
 The commanded rotor ω² are what the autopilot sent to its ESCs (actuator outputs through the
@@ -19,7 +19,7 @@ from enum import Enum
 from typing import TYPE_CHECKING, NamedTuple
 
 if TYPE_CHECKING:
-    from companion.mixer import Mixer
+    from companion.model.mixer import Mixer
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]

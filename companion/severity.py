@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
 
-from companion.config import require
+from companion.model.config import require
 from companion.observers import SlidingMax
 
 

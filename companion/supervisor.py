@@ -23,16 +23,16 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING, NamedTuple
 
-from companion.config import require
 from companion.contact import ContactConfig, GroundContactRule
-from companion.mixer import Mixer
+from companion.model.config import require
+from companion.model.mixer import Mixer
 from companion.observers import CHANNELS, Estimate, ObserverBank
 from companion.samples import AckResult, CommandAck, Sample, Vec3, Vec4
 from companion.severity import Channel, Severity, SeverityClassifier, SeverityState
 
 if TYPE_CHECKING:
     from companion.bounds import FtcSettings
-    from companion.vehicle import VehicleProfile
+    from companion.model.vehicle import VehicleProfile
 
 
 class Strategy(IntEnum):

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from companion.config import ConfigError
+from companion.model.config import ConfigError
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -39,7 +39,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from companion.frames import wrap_pi
+from companion.model.frames import wrap_pi
 from sitl.control import CascadeController
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
 from sitl.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange

@@ -20,8 +20,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from companion.dialect import mavftc
-from companion.frames import yaw_mavlink_to_model
+from companion.mavlink.dialect import mavftc
+from companion.model.frames import yaw_mavlink_to_model
 from sitl.faults import Fault, Kind
 from sitl.modes import STANDARD_MODES, Mode, ModeMachine, Outcome, px4_custom_mode
 from sitl.params import ParamTable

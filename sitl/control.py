@@ -20,9 +20,9 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from companion.config import require
-from companion.frames import wrap_pi
-from companion.vehicle import VehicleProfile
+from companion.model.config import require
+from companion.model.frames import wrap_pi
+from companion.model.vehicle import VehicleProfile
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]

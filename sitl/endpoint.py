@@ -36,9 +36,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
-from companion.config import ConfigError
-from companion.dialect import mavftc
-from companion.frames import ned_to_nwu, yaw_mavlink_to_model
+from companion.mavlink.dialect import mavftc
+from companion.model.config import ConfigError
+from companion.model.frames import ned_to_nwu, yaw_mavlink_to_model
 from sitl.commands import CommandDispatcher, CommandIn, Home
 from sitl.control import Compensation
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine

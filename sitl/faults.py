@@ -32,7 +32,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from companion.config import require
+from companion.model.config import require
 from sitl.jit import jit
 
 Target = Literal["thrust", "roll", "pitch", "yaw", "rotor"]

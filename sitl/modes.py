@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from sitl.params import ParamTable
 
 Vec3 = tuple[float, float, float]

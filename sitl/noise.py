@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import require
+from companion.model.config import require
 
 _BLOCK = 4096
 

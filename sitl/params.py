@@ -21,7 +21,7 @@ import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 
 REAL32 = mavftc.MAV_PARAM_TYPE_REAL32
 INT32 = mavftc.MAV_PARAM_TYPE_INT32

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.vehicle import VehicleProfile
+from companion.model.vehicle import VehicleProfile
 from sitl.jit import jit
 
 N_STATE = 12

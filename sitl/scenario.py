@@ -3,13 +3,13 @@
 Owns: the scenario schema (vehicle, rates, initial state, trajectory, controller and its gains,
 faults, noise, duration, seed) and its cross-field checks (rates divide the physics rate, faults
 name existing rotors, noise sample times are whole ticks). Errors are
-:class:`companion.config.ConfigError` naming the dotted field, e.g. ``faults[0].rotor``.
+:class:`companion.model.config.ConfigError` naming the dotted field, e.g. ``faults[0].rotor``.
 Must not touch: running anything (that is :mod:`sitl.sim` / :mod:`sitl.offline`), I/O beyond
 reading the file.
 
 The ``[vehicle]`` table names a shipped profile or a profile file (``profile = "pelican"``)
 and may override any profile field (``mass_kg = 1.2``); the merged table is validated as a
-:class:`companion.vehicle.VehicleProfile`, so ``mass_kg = -1`` fails as ``vehicle.mass_kg``.
+:class:`companion.model.vehicle.VehicleProfile`, so ``mass_kg = -1`` fails as ``vehicle.mass_kg``.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from companion.config import ConfigError, from_mapping, read_toml, require
-from companion.vehicle import PROFILE_DIR, VehicleProfile
+from companion.model.config import ConfigError, from_mapping, read_toml, require
+from companion.model.vehicle import PROFILE_DIR, VehicleProfile
 from sitl.control import Compensation, ControlConfig
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig

@@ -4,7 +4,7 @@ Owns: the ``serve`` subcommand's arguments, building the Simulator and the Endpo
 signal handling (SIGINT/SIGTERM stop the loop cleanly), the exit summary, and the optional zenoh
 truth publisher (:class:`TruthPublisher`, ``sim/<name>/truth``) hooked into the endpoint loop.
 Must not touch: the loop, links or MAVLink semantics (:mod:`sitl.endpoint` and friends); the
-key space and payloads (``companion.telemetry_schema``); zenoh sessions (``companion.telemetry``).
+key space and payloads (``companion.telemetry.schema``); zenoh sessions (``companion.telemetry.publish``).
 
 Usage::
 
@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError
+from companion.model.config import ConfigError
 
 #: ``--zenoh-*`` destinations whose presence on the command line turns truth publishing on
 _ZENOH_DESTS = ("zenoh_truth", "zenoh_connect", "zenoh_listen", "zenoh_config", "zenoh_mode",
@@ -126,7 +126,7 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--name", default=None, metavar="NAME",
                    help="vehicle name in the zenoh key space sim/NAME/truth (default v<sysid>, "
                    "as the companion's)")
-    from companion.telemetry import add_zenoh_arguments
+    from companion.telemetry.publish import add_zenoh_arguments
 
     g = add_zenoh_arguments(p, publisher=False)
     g.add_argument("--zenoh-truth", action="store_true",
@@ -144,7 +144,7 @@ add_parser = add_serve_parser
 
 
 def build_scenario(args: argparse.Namespace) -> Any:
-    from companion.vehicle import load_profile
+    from companion.model.vehicle import load_profile
     from sitl.scenario import InitialState, Scenario, load_scenario
 
     if args.scenario is not None:
@@ -180,8 +180,8 @@ def main_serve(args: argparse.Namespace) -> int:
     truth_pub: TruthPublisher | None = None
     tel: Any = None
     if zenoh_requested(args):
-        from companion.telemetry import TelemetryConfigError, open_telemetry, options_from_args
-        from companion.telemetry_schema import InvalidVehicleName, key
+        from companion.telemetry.publish import TelemetryConfigError, open_telemetry, options_from_args
+        from companion.telemetry.schema import InvalidVehicleName, key
 
         try:
             options = options_from_args(args)

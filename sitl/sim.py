@@ -20,7 +20,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from companion.frames import wrap_pi
+from companion.model.frames import wrap_pi
 from sitl.control import CascadeController, Compensation, ControlConfig, Reference
 from sitl.faults import Fault, FaultSet, apply_faults
 from sitl.jit import jit

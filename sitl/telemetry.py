@@ -2,7 +2,7 @@
 
 Owns: :class:`StreamScheduler` (per-message intervals in sim microseconds, one-shot requests,
 the limits of SET_MESSAGE_INTERVAL) and :class:`TelemetryBuilder` (one function per message,
-frames converted once through :mod:`companion.frames`). Every message of a frame carries the
+frames converted once through :mod:`companion.model.frames`). Every message of a frame carries the
 frame's one sim-time stamp (``time_boot_ms`` / ``time_usec``).
 Must not touch: sockets, the wall clock, packing/sending (the endpoint does that), the
 simulator's internals (only the public members of ``sitl.sim.Simulator``).
@@ -18,8 +18,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from companion.dialect import mavftc
-from companion.frames import euler_model_to_mavlink, flu_to_frd, nwu_to_ned
+from companion.mavlink.dialect import mavftc
+from companion.model.frames import euler_model_to_mavlink, flu_to_frd, nwu_to_ned
 from sitl.commands import Home
 from sitl.modes import ModeMachine
 

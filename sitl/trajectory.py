@@ -11,7 +11,7 @@ import bisect
 from dataclasses import dataclass
 from typing import Literal
 
-from companion.config import require
+from companion.model.config import require
 from sitl.control import Reference
 
 Vec3 = tuple[float, float, float]

@@ -6,7 +6,7 @@ thrust sine (so detection, estimation, isolation and compensation all run). Deco
 is the link's and is measured there. Usage: ``python -m tools.bench_companion [--samples N]
 [--baseline DIR]``.
 
-``--baseline DIR``: an A/B in one process. DIR holds an older ``companion/mixer.py``,
+``--baseline DIR``: an A/B in one process. DIR holds an older ``companion/model/mixer.py``,
 ``observers.py``, ``severity.py``, ``supervisor.py`` and ``bounds/`` (e.g. a ``git worktree`` of
 an older commit); they are
 loaded beside the working tree's and both are fed the same samples in alternating chunks of 250,
@@ -22,10 +22,10 @@ from pathlib import Path
 from types import ModuleType
 
 from companion.bounds import load_bounds
+from companion.model.vehicle import load_profile
 from companion.observers import ObserverBank
 from companion.samples import Sample
 from companion.supervisor import FtcCore
-from companion.vehicle import load_profile
 from tools.bench_companion_link import installed, load_baseline
 
 

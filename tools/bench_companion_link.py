@@ -38,9 +38,9 @@ from typing import Any
 
 import companion  # noqa: F401  (MAVLINK20 first)
 from companion.app import AppConfig, Companion
-from companion.dialect import mavftc
 from companion.link import Link, LinkConfig
-from companion.vehicle import VehicleProfile, load_profile
+from companion.mavlink.dialect import mavftc
+from companion.model.vehicle import VehicleProfile, load_profile
 
 MSGS_PER_FRAME = 4
 

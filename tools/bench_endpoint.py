@@ -20,8 +20,8 @@ import time
 from typing import Any
 
 import companion  # noqa: F401
-from companion.dialect import mavftc as C
-from companion.vehicle import load_profile
+from companion.mavlink.dialect import mavftc as C
+from companion.model.vehicle import load_profile
 from sitl.endpoint import Endpoint, EndpointConfig, Link
 from sitl.scenario import InitialState, Scenario
 from sitl.sim import Simulator

@@ -26,7 +26,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from companion.telemetry import Telemetry, ZenohOptions, open_session
+from companion.telemetry.publish import Telemetry, ZenohOptions, open_session
 
 
 class BenchError(RuntimeError):

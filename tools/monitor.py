@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any, TextIO
 
-from companion import telemetry_schema as schema
-from companion.telemetry import (
+from companion.telemetry import schema
+from companion.telemetry.publish import (
     DEFAULT_ROUTER_ENDPOINT,
     TelemetryConfigError,
     TelemetryUnavailable,

@@ -54,7 +54,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from companion.frames import euler_mavlink_to_model, ned_to_nwu
+from companion.model.frames import euler_mavlink_to_model, ned_to_nwu
 
 if TYPE_CHECKING:
     from sitl.scenario import Scenario
@@ -465,7 +465,7 @@ class PairData:
     def parking_bound_n(self) -> float:
         """The flown airframe's tolerable sustained thrust fault, min(m g, T_max − m g): where
         Table 1's ±10 N AFTC bound is capped (docs/paper_errata.md §4.1)."""
-        from companion.vehicle import load_profile
+        from companion.model.vehicle import load_profile
 
         return load_profile(self.vehicle).max_tolerable_thrust_fault_n
 
@@ -531,7 +531,7 @@ def iter_tlog(path: Path, wanted: tuple[str, ...]) -> Iterator[tuple[Any, bool]]
     by a killed companion, or MAVLink 1) ends the fast scan and pymavlink reads the rest.
     """
     import companion  # noqa: F401  (MAVLink 2 before pymavlink)
-    from companion.dialect import mavftc
+    from companion.mavlink.dialect import mavftc
 
     if not path.exists() or path.stat().st_size == 0:
         return
@@ -582,7 +582,7 @@ def read_pair(out: Path, vehicle: str | None = None) -> PairData:
     ``vehicle`` defaults to the profile the run flew (``pair.json``), so PWM is converted with the
     vehicle's own map; ``pelican`` only if the run left no pair.json.
     """
-    from companion.vehicle import load_profile
+    from companion.model.vehicle import load_profile
 
     if vehicle is None:
         meta = out / "pair.json"
@@ -597,7 +597,7 @@ def read_pair(out: Path, vehicle: str | None = None) -> PairData:
     armed: bool | None = None
     last_pwm: tuple[float, ...] = ()
     tlog = out / "companion.tlog"
-    from companion.dialect import mavftc
+    from companion.mavlink.dialect import mavftc
 
     for m, from_autopilot in iter_tlog(tlog, _WANTED):
         t = m.get_type()

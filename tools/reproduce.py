@@ -285,7 +285,7 @@ def reproduce(out: Path, figures: set[int], speedup: float, reuse: bool) -> Path
 
     def figs_8_11() -> None:
         free, faulty = traces["s1f2_free"], traces["s1f2"]
-        from companion.vehicle import load_profile
+        from companion.model.vehicle import load_profile
 
         b = load_profile("pelican").thrust_coeff_n_s2
         if 8 in figures:
@@ -412,7 +412,7 @@ def reproduce(out: Path, figures: set[int], speedup: float, reuse: bool) -> Path
         paths += p
 
     from companion.bounds import load_bounds
-    from companion.vehicle import load_profile
+    from companion.model.vehicle import load_profile
 
     tb = load_bounds("pelican", load_profile("pelican")).severity.thrust_n  # what the pair runs rate with
     rows.append(("Table 1: tolerable |U_1 fault|", "normal ±3, PFTC ±6, AFTC ±10 N, beyond: parking",

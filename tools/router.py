@@ -19,7 +19,7 @@ import threading
 from collections.abc import Sequence
 from types import FrameType
 
-from companion.telemetry import (
+from companion.telemetry.publish import (
     DEFAULT_ROUTER_ENDPOINT,
     TelemetryConfigError,
     TelemetryUnavailable,

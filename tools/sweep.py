@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from companion.bounds import load_bounds
+from companion.model.vehicle import VehicleProfile
 from companion.observers import ObserverConfig, _estimator_channel, _two_state_channel, estimator_gains
-from companion.vehicle import VehicleProfile
 from sitl.batch import JIT_ACTIVE, AtoMatrices, BatchResult, VehicleSetup, run_batch, warm_up
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig
@@ -283,7 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise SweepError("--seeds must be >= 1")
     base = load_scenario(a.scenario)
     if a.vehicle != base.vehicle.name:
-        from companion.vehicle import load_profile
+        from companion.model.vehicle import load_profile
         base = base.replace(vehicle=load_profile(a.vehicle))
     if a.duration_s is not None:
         base = base.replace(duration_s=a.duration_s)

@@ -42,7 +42,7 @@ from companion.adapters.base import (
     ack_result,
 )
 from companion.autopilot_params import ARDUPILOT_MOTOR_PARAMS
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from companion.samples import CommandAck
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
 

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from companion.samples import AckResult, CommandAck
 
 #: Sends one message (a pymavlink message object of the mavftc dialect); returns False when

@@ -38,7 +38,7 @@ from collections.abc import Sequence
 from companion.adapters.ardupilot import ModeParkingAdapter
 from companion.adapters.base import AutopilotIdentity
 from companion.autopilot_params import PX4_MOTOR_PARAMS
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 
 PX4_MAIN_MANUAL = 1
 PX4_MAIN_ALTCTL = 2

@@ -31,7 +31,7 @@ from companion.adapters.base import (
     CommandOutcome,
     SendFn,
 )
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from companion.samples import CommandAck
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
 

@@ -19,13 +19,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from companion.config import ConfigError, from_mapping, read_toml, require
+from companion.model.config import ConfigError, from_mapping, read_toml, require
 from companion.observers import DetectionConfig, IsolationConfig, ObserverConfig
 from companion.severity import LevelBounds, SeverityConfig
 from companion.supervisor import SupervisorConfig
 
 if TYPE_CHECKING:
-    from companion.vehicle import VehicleProfile
+    from companion.model.vehicle import VehicleProfile
 
 BOUNDS_DIR = Path(__file__).parent
 

@@ -19,7 +19,7 @@ from typing import Any
 from pymavlink import mavutil
 
 import companion  # noqa: F401  (MAVLINK20 before pymavlink, where import order allows)
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from sitl.endpoint import attach_dialect
 
 REPO = Path(__file__).resolve().parents[2]

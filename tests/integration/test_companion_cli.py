@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from companion.outputs import EVENT_FIELDS, SEVERITY_LEVELS
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
@@ -204,7 +204,7 @@ def test_killed_companion_loses_at_most_about_a_second(autopilot_socket: socket.
 def zenoh_peer() -> tuple[Any, str]:
     """A zenoh peer session listening on an ephemeral loopback port, and that endpoint."""
     pytest.importorskip("zenoh")
-    from companion.telemetry import ZenohOptions, open_session
+    from companion.telemetry.publish import ZenohOptions, open_session
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -237,7 +237,7 @@ def test_status_query_answers_json(autopilot_socket: socket.socket, tmp_path: Pa
     """A running companion answers ``get mavftc/<vehicle>/status`` with its current status (JSON)."""
     import threading
 
-    from companion import telemetry_schema as schema
+    from companion.telemetry import schema
 
     session, endpoint = zenoh_peer()
     port = autopilot_socket.getsockname()[1]

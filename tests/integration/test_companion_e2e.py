@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from companion_pair import REPO, PairRun, best_lag_s, estimate_vs_truth, rmse, run_pair
 
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]
 

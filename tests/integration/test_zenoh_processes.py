@@ -1,7 +1,7 @@
 """Zenoh telemetry across processes on loopback: publisher ↔ subscriber, monitor, a fleet via a router.
 
 Every endpoint is a free port picked at start (``tcp/127.0.0.1:0``); every process a test starts
-is stopped by that test. The synthetic vehicles are ``python -m companion.telemetry``.
+is stopped by that test. The synthetic vehicles are ``python -m companion.telemetry.publish``.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from typing import Any
 
 import pytest
 
-from companion import telemetry_schema as schema
-from companion.telemetry import ZenohOptions, open_session
+from companion.telemetry import schema
+from companion.telemetry.publish import ZenohOptions, open_session
 
 pytestmark = pytest.mark.integration
 
@@ -117,7 +117,7 @@ def test_two_processes_exchange_messages_and_the_queryable_answers() -> None:
     n = 50
     args = (
         "-m",
-        "companion.telemetry",
+        "companion.telemetry.publish",
         "--vehicle",
         "px",
         "--count",
@@ -153,7 +153,7 @@ def test_monitor_sees_a_vehicle_and_records_it(tmp_path: Path) -> None:
             "-m", "tools.monitor", "--connect", endpoint, "--duration", "4", "--record", str(record)
         ) as mon:
             mon.wait_line(mon.stderr, "monitoring ")
-            from companion.telemetry import Telemetry
+            from companion.telemetry.publish import Telemetry
 
             tel = Telemetry("fake1", ZenohOptions(connect=(endpoint,), estimate_period_ms=20))
             tel.set_status_provider(
@@ -211,7 +211,7 @@ def test_ten_vehicles_through_one_router_lose_nothing() -> None:
                 procs.append(
                     Proc(
                         "-m",
-                        "companion.telemetry",
+                        "companion.telemetry.publish",
                         "--vehicle",
                         v,
                         "--rate-hz",

@@ -16,8 +16,8 @@ from typing import Any
 
 import pytest
 
-from companion import telemetry_schema as schema
-from companion.telemetry import (
+from companion.telemetry import schema
+from companion.telemetry.publish import (
     NullTelemetry,
     Telemetry,
     TelemetryConfigError,

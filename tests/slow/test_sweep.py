@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from companion.bounds import load_bounds
-from companion.vehicle import load_profile
+from companion.model.vehicle import load_profile
 from tools.sweep import main
 
 

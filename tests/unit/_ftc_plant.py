@@ -11,9 +11,9 @@ import random
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-from companion.mixer import Mixer
+from companion.model.mixer import Mixer
+from companion.model.vehicle import VehicleProfile
 from companion.samples import Sample
-from companion.vehicle import VehicleProfile
 
 FaultFn = Callable[[float], tuple[tuple[float, float, float, float], tuple[float, ...]]]
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import companion  # noqa: F401  (MAVLINK20 before pymavlink)
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from companion.outputs import TlogWriter
 
 HOVER_PWM = 1500.0

@@ -22,7 +22,7 @@ from companion.adapters.px4 import (
     px4_mode_parts,
 )
 from companion.autopilot_params import PX4_MOTOR_PARAMS
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from companion.samples import AckResult
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
 

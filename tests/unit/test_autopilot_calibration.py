@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from companion.calibration import HoverCalibrationConfig, ThrustScaleCalibrator, apply_thrust_scale
+from companion.model.vehicle import load_profile
 from companion.samples import Sample
-from companion.vehicle import load_profile
 
 
 def hover_samples(true_scale: float, seconds: float, rate_hz: float = 50.0, tilt_rad: float = 0.05,

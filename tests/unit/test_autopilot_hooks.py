@@ -19,16 +19,16 @@ from typing import Any
 import pytest
 
 from companion.app import AppConfig, Companion
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
+from companion.model.vehicle import VehicleProfile, load_profile
 from companion.samples import Sample
-from companion.vehicle import VehicleProfile, load_profile
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO.parent / "shared" / "data"
 NOFAULT = DATA / "ardupilot-sitl" / "nofault.tlog"
 pytestmark = pytest.mark.skipif(not NOFAULT.exists(), reason=f"shared data not found at {DATA}")
 
-PROFILE_TOML = REPO / "companion" / "profiles" / "ardupilot_quad.toml"
+PROFILE_TOML = REPO / "companion" / "model" / "profiles" / "ardupilot_quad.toml"
 
 
 def replay(tlog: Path, profile: VehicleProfile, tmp_path: Path, *, until_ms: int | None = 70_000,

@@ -15,7 +15,7 @@ from companion.autopilot_params import (
     profile_with_motor_model,
     px4_motor_model,
 )
-from companion.vehicle import load_profile
+from companion.model.vehicle import load_profile
 
 AP_PARAMS = {"MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0, "MOT_SPIN_MIN": 0.15, "MOT_SPIN_MAX": 0.95,
              "MOT_THST_EXPO": 0.65, "FRAME_CLASS": 1.0, "FRAME_TYPE": 0.0}

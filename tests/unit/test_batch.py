@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from companion.bounds import load_bounds
-from companion.frames import wrap_pi
+from companion.model.frames import wrap_pi
 from companion.observers import ObserverBank
 from companion.samples import Sample
 from sitl.batch import BatchError, VehicleSetup, run_batch

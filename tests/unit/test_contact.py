@@ -8,6 +8,7 @@ import companion  # noqa: F401  (MAVLINK20 before pymavlink)
 from companion.bounds import load_bounds
 from companion.contact import ContactConfig, GroundContactRule
 from companion.link import Link, LinkConfig
+from companion.model.vehicle import load_profile
 from companion.observers import Estimate
 from companion.samples import AckResult, CommandAck, Sample
 from companion.severity import Channel, Severity, SeverityState
@@ -21,7 +22,6 @@ from companion.supervisor import (
     Supervisor,
     SupervisorConfig,
 )
-from companion.vehicle import load_profile
 
 PROFILE = load_profile("pelican")
 

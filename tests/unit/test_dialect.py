@@ -4,14 +4,14 @@ from pathlib import Path
 
 import pytest
 
-from companion.dialect import generate, mavftc
+from companion.mavlink.dialect import generate, mavftc
 
 
 def test_generated_module_matches_xml(tmp_path: Path) -> None:
     out = tmp_path / "mavftc.py"
     generate.generate(out)
     assert out.read_text() == generate.MODULE.read_text(), (
-        "companion/dialect/mavftc.py is stale: run `python -m companion.dialect.generate`"
+        "companion/mavlink/dialect/mavftc.py is stale: run `python -m companion.mavlink.dialect.generate`"
     )
 
 

@@ -1,8 +1,15 @@
-"""Dependency direction (DESIGN.md): nothing under companion/ imports sitl or tools.
+"""Dependency direction (DESIGN.md), both ways.
 
-The companion flies on a vehicle with no simulator; an import of ``sitl`` or ``tools`` from it
-would either fail there or, worse, make it use simulator knowledge. Imports are read with ast,
-so a lazy import inside a function is caught too.
+- Nothing under companion/ imports sitl or tools: the companion flies on a vehicle with no
+  simulator; an import of ``sitl`` or ``tools`` from it would either fail there or, worse, make
+  it use simulator knowledge.
+- sitl/ imports of companion only its shared homes (:data:`SHARED`): the model (vehicle,
+  profiles, mixer, frames, config, the laws), the MAVLink dialect and the telemetry plane; never
+  the companion's flight stack (link, observers, decisions, adapters).
+- The shared homes themselves import nothing of the companion outside the shared homes, so that
+  sharing them never drags the flight stack into the simulator.
+
+Imports are read with ast, so a lazy import inside a function is caught too.
 """
 
 from __future__ import annotations
@@ -14,7 +21,10 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 COMPANION = REPO / "companion"
+SITL = REPO / "sitl"
 FORBIDDEN = ("sitl", "tools")
+#: the parts of companion that sitl may import (and that import nothing else of companion)
+SHARED = ("companion.model", "companion.mavlink", "companion.telemetry")
 
 
 def imported_modules(path: Path) -> list[tuple[int, str]]:
@@ -42,8 +52,22 @@ def imported_modules(path: Path) -> list[tuple[int, str]]:
     return out
 
 
+def py_files(root: Path) -> list[Path]:
+    return sorted(p for p in root.rglob("*.py") if "__pycache__" not in p.parts)
+
+
 def companion_files() -> list[Path]:
-    return sorted(p for p in COMPANION.rglob("*.py") if "__pycache__" not in p.parts)
+    return py_files(COMPANION)
+
+
+def is_shared(module: str) -> bool:
+    return any(module == s or module.startswith(s + ".") for s in SHARED)
+
+
+def companion_imports_outside_shared(path: Path) -> list[str]:
+    """``file:line: imports X`` for each import of a companion module outside :data:`SHARED`."""
+    return [f"{path.relative_to(REPO)}:{line}: imports {mod}" for line, mod in imported_modules(path)
+            if mod.split(".")[0] == "companion" and mod != "companion" and not is_shared(mod)]
 
 
 def test_there_is_something_to_check() -> None:
@@ -70,3 +94,33 @@ def test_only_the_link_imports_pymavlink() -> None:
            if p not in allowed and "dialect" not in p.relative_to(COMPANION).parts
            for line, mod in imported_modules(p) if mod.split(".")[0] == "pymavlink"]
     assert not bad, "pymavlink imported outside companion/link.py: " + ", ".join(bad)
+
+
+@pytest.mark.parametrize("path", py_files(SITL), ids=lambda p: str(p.relative_to(REPO)))
+def test_sitl_imports_only_the_shared_part_of_companion(path: Path) -> None:
+    bad = companion_imports_outside_shared(path)
+    assert not bad, "\n".join(bad)
+
+
+def shared_files() -> list[Path]:
+    return [p for p in companion_files()
+            if is_shared(".".join(p.relative_to(REPO).with_suffix("").parts))]
+
+
+def test_the_shared_homes_exist() -> None:
+    assert {p.relative_to(COMPANION).parts[0] for p in shared_files()} == {"model", "mavlink", "telemetry"}
+
+
+@pytest.mark.parametrize("path", shared_files(), ids=lambda p: str(p.relative_to(REPO)))
+def test_the_shared_part_imports_nothing_else_of_companion(path: Path) -> None:
+    bad = companion_imports_outside_shared(path)
+    assert not bad, "\n".join(bad)
+
+
+def test_checker_catches_sitl_importing_the_flight_stack(tmp_path: Path) -> None:
+    f = tmp_path / "x.py"
+    f.write_text("from companion.model.mixer import Mixer\nfrom companion.observers import ObserverBank\n"
+                 "import companion.link\nfrom companion.telemetry.schema import key\n")
+    flagged = [mod for _, mod in imported_modules(f)
+               if mod.split(".")[0] == "companion" and not is_shared(mod)]
+    assert flagged == ["companion.observers", "companion.link"]

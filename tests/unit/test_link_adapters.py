@@ -15,7 +15,7 @@ from companion.adapters.base import (
     capability_names,
 )
 from companion.adapters.sitl import SitlAdapter
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from companion.samples import AckResult
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
 

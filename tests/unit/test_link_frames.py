@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 from link_fakes import NAN, FakeAutopilot, flight, write_tlog
 
-from companion.dialect import mavftc
 from companion.link import Link, LinkConfig, LinkState, PollResult
-from companion.vehicle import load_profile
+from companion.mavlink.dialect import mavftc
+from companion.model.vehicle import load_profile
 
 PELICAN = load_profile("pelican")
 WALL0 = 1.7e9

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from companion.link import Link, PollResult
-from companion.vehicle import load_profile
+from companion.model.vehicle import load_profile
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO.parent / "shared" / "data"

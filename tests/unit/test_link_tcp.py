@@ -9,7 +9,7 @@ import time
 from link_fakes import FakeAutopilot
 
 from companion.link import Link, LinkConfig, PollResult
-from companion.vehicle import load_profile
+from companion.model.vehicle import load_profile
 
 
 def test_tcp_stream_split_anywhere_gives_the_same_samples() -> None:

@@ -12,9 +12,9 @@ import pytest
 from link_fakes import FakeAutopilot, free_udp_socket, parse_all
 
 from companion.adapters.base import CommandConfig, CommandOutcome
-from companion.dialect import mavftc
 from companion.link import Link, LinkConfig, LinkState, PollResult
-from companion.vehicle import load_profile
+from companion.mavlink.dialect import mavftc
+from companion.model.vehicle import load_profile
 
 PELICAN = load_profile("pelican")
 

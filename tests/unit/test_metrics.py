@@ -134,7 +134,7 @@ def test_parking_bound_follows_the_flown_airframe(tmp_path) -> None:  # type: ig
     min(m g, T_max − m g), not the pelican's 9.81 N."""
     import json
 
-    from companion.vehicle import load_profile
+    from companion.model.vehicle import load_profile
     from tools.pair import read_pair
 
     for name in ("pelican", "ardupilot_quad"):

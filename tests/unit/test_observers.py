@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from _ftc_plant import Plant, PlantRun, rotor_sine, thrust_sine
 
+from companion.model.vehicle import load_profile
 from companion.observers import (
     DetectionConfig,
     Estimate,
@@ -20,7 +21,6 @@ from companion.observers import (
     foh_matrices,
 )
 from companion.samples import Sample
-from companion.vehicle import load_profile
 
 PROFILE = load_profile("pelican")
 T_ON = 75.0

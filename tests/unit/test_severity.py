@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from companion.bounds import load_bounds, torque_authority_n_m
-from companion.config import ConfigError
+from companion.model.config import ConfigError
+from companion.model.vehicle import load_profile
 from companion.severity import Channel, FixedSeverity, LevelBounds, Severity, SeverityClassifier
-from companion.vehicle import load_profile
 
 PROFILE = load_profile("pelican")
 SETTINGS = load_bounds("pelican", PROFILE)

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import frames
-from companion.config import ConfigError, from_mapping, read_toml
-from companion.mixer import Mixer
-from companion.vehicle import PROFILE_DIR, PwmMap, VehicleProfile, load_profile, profile_from_mapping
+from companion.model import frames
+from companion.model.config import ConfigError, from_mapping, read_toml
+from companion.model.mixer import Mixer
+from companion.model.vehicle import PROFILE_DIR, PwmMap, VehicleProfile, load_profile, profile_from_mapping
 
 PELICAN = load_profile("pelican")
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.vehicle import load_profile
+from companion.model.vehicle import load_profile
 from sitl.control import CascadeController, ControlConfig, Reference, design_pd
 from sitl.offline import run
 from sitl.physics import PhysicsParams, make_stepper

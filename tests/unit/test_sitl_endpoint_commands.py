@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from companion.dialect import mavftc as C
+from companion.mavlink.dialect import mavftc as C
 from sitl.commands import CommandDispatcher, CommandIn, Home
 from sitl.modes import Mode, ModeMachine
 from sitl.params import autopilot_params

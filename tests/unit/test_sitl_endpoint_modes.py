@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from companion.dialect import mavftc as C
+from companion.mavlink.dialect import mavftc as C
 from sitl.modes import Mode, ModeMachine
 from sitl.params import autopilot_params
 from tests.unit.sitl_fake import FakeSim, target

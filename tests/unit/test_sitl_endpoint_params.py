@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.dialect import mavftc
+from companion.mavlink.dialect import mavftc
 from sitl.params import INT32, ParamError, ParamSpec, ParamTable, autopilot_params, decode_param_id
 
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from companion.vehicle import load_profile
+from companion.model.vehicle import load_profile
 from sitl.faults import Fault, FaultSet
 from sitl.scenario import Scenario, load_scenario
 from sitl.sim import EventKind, Simulator

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from companion.vehicle import load_profile
+from companion.model.vehicle import load_profile
 from sitl.offline import run
 from sitl.physics import PhysicsParams, derivatives, make_stepper
 from sitl.scenario import Rates, Scenario

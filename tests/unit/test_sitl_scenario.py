@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.config import ConfigError
+from companion.model.config import ConfigError
 from sitl.scenario import list_scenarios, load_scenario
 
 GOOD = """

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.vehicle import load_profile
+from companion.model.vehicle import load_profile
 from sitl.faults import Fault
 from sitl.offline import run
 from sitl.scenario import InitialState, Scenario, load_scenario

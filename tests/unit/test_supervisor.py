@@ -8,7 +8,8 @@ import pytest
 from _ftc_plant import Plant, PlantRun, thrust_sine
 
 from companion.bounds import load_bounds
-from companion.mixer import Mixer
+from companion.model.mixer import Mixer
+from companion.model.vehicle import load_profile
 from companion.observers import Estimate, Isolation
 from companion.samples import AckResult, CommandAck, Sample
 from companion.severity import Channel, Severity, SeverityState
@@ -25,7 +26,6 @@ from companion.supervisor import (
     Supervisor,
     SupervisorConfig,
 )
-from companion.vehicle import load_profile
 
 PROFILE = load_profile("pelican")
 MIXER = Mixer(PROFILE)

@@ -1,11 +1,11 @@
 """Vehicle profiles: mass, inertia, rotor coefficients, geometry and the PWM map.
 
 Owns: the frozen :class:`VehicleProfile` dataclass, its TOML loader and the shipped profiles
-(``companion/profiles/*.toml``). Must not touch: dynamics or control (that is ``sitl``), I/O
+(``companion/model/profiles/*.toml``). Must not touch: dynamics or control (that is ``sitl``), I/O
 beyond reading the profile file.
 
 Frames: positions are in the body frame FLU (x forward, y left, z up), the frame of the
-paper's model. MAVLink's FRD is converted in :mod:`companion.frames`, never here.
+paper's model. MAVLink's FRD is converted in :mod:`companion.model.frames`, never here.
 
 The actuator variable everywhere is a rotor's squared speed ω² in rad²/s²: thrust is
 ``b·ω²`` and the reaction (yaw) torque ``-spin·d·ω²``, with ``spin = +1`` for a rotor turning
@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from companion.config import ConfigError, from_mapping, read_toml, require
+from companion.model.config import ConfigError, from_mapping, read_toml, require
 
 if TYPE_CHECKING:
-    from companion.mixer import Mixer
+    from companion.model.mixer import Mixer
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
 
@@ -178,7 +178,7 @@ class VehicleProfile:
         return self.pwm.thrust_fraction_to_pwm(omega_sq_rad2_s2 / self.omega_sq_max_rad2_s2)
 
     def mixer(self, effectiveness: tuple[float, ...] | None = None) -> Mixer:
-        from companion.mixer import Mixer
+        from companion.model.mixer import Mixer
 
         return Mixer(self, effectiveness)
 

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 if TYPE_CHECKING:
-    from companion.vehicle import VehicleProfile
+    from companion.model.vehicle import VehicleProfile
 
 Vec4 = tuple[float, float, float, float]
 

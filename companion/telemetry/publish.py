@@ -6,7 +6,7 @@ Owns: opening a zenoh session from :class:`ZenohOptions` (CLI flags via
 queryable that answers ``mavftc/<vehicle>/status``, decimation of estimates and truth, and
 degrading to :class:`NullTelemetry` with one warning when zenoh cannot be used.
 Must not touch: the MAVLink link, the FTC math, ``sitl`` (never imported here), wall-clock
-decisions of the FTC loop. The key space and payloads live in ``companion.telemetry_schema``.
+decisions of the FTC loop. The key space and payloads live in ``companion.telemetry.schema``.
 
 Zenoh never blocks the FTC loop: every publisher uses ``CongestionControl.DROP`` (a full queue
 drops the sample, counted in :attr:`Telemetry.stats`), a put never raises (errors are counted
@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from companion import telemetry_schema as schema
+from companion.telemetry import schema
 
 log = logging.getLogger(__name__)
 
@@ -618,7 +618,7 @@ def _demo_status(tel: Telemetry | NullTelemetry) -> StatusProvider:
             "severity": "NA",
             "strategy": "none",
             "capabilities": ["synthetic"],
-            "config": {"source": "python -m companion.telemetry"},
+            "config": {"source": "python -m companion.telemetry.publish"},
             "published": dict(tel.stats.published),
         }
 
@@ -626,7 +626,7 @@ def _demo_status(tel: Telemetry | NullTelemetry) -> StatusProvider:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m companion.telemetry``: publish a synthetic vehicle, to check the plumbing.
+    """``python -m companion.telemetry.publish``: publish a synthetic vehicle, to check the plumbing.
 
     Useful on a real companion computer too (is telemetry reaching the ground station?);
     it publishes estimates at ``--rate-hz``, a severity change, an event, and answers status.
@@ -635,7 +635,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import sys
     import time
 
-    p = argparse.ArgumentParser(prog="python -m companion.telemetry", description=main.__doc__)
+    p = argparse.ArgumentParser(prog="python -m companion.telemetry.publish", description=main.__doc__)
     p.add_argument("--vehicle", action="append", help="vehicle name; repeatable (default: demo)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="estimate rate per vehicle (default 50)")
     p.add_argument("--duration", type=float, default=5.0, metavar="S", help="seconds to publish (default 5)")

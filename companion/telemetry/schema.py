@@ -4,7 +4,7 @@ Owns: the key expressions (``mavftc/<vehicle>/{estimate,severity,event,status}``
 ``sim/<vehicle>/truth``), the JSON payload of each key, encoding to bytes and decoding with
 validation of the schema version. Pure functions and constants: no zenoh import, no sockets,
 no clocks, so that tools and tests can use it without a session.
-Must not touch: zenoh sessions (``companion.telemetry``), the FTC math, ``sitl``.
+Must not touch: zenoh sessions (``companion.telemetry.publish``), the FTC math, ``sitl``.
 
 Why JSON: the payloads are small (a few hundred bytes), the rates are at most ~100 Hz per key,
 and JSON is readable in a terminal, greppable in a JSONL recording and decodable by any

@@ -1,6 +1,6 @@
 """Regenerate ``mavftc.py`` from ``mavftc.xml`` with pymavlink's mavgen.
 
-``python -m companion.dialect.generate [--output PATH]``. The include of common.xml is resolved
+``python -m companion.mavlink.dialect.generate [--output PATH]``. The include of common.xml is resolved
 against the pymavlink installation, so the result depends on the pinned pymavlink version; the
 test ``tests/unit/test_dialect.py`` regenerates and compares byte for byte.
 """
