@@ -51,6 +51,7 @@ from scipy.linalg import expm
 
 from companion.contact import ContactConfig, GroundContactRule
 from companion.model.config import require
+from companion.model.jit import JIT_ACTIVE, jit, prune_stale_caches
 from companion.model.mixer import MIN_EFFECTIVENESS, Mixer
 from companion.samples import Sample, Vec4
 
@@ -804,18 +805,15 @@ def _compiled_kernel() -> Any:
     """The kernel compiled by numba (cached on disk), or None: then it runs as plain Python."""
     global _KERNEL_JIT
     if _KERNEL_JIT is None:
-        try:
-            import numba
-        except ImportError:  # pragma: no cover - numba is a dependency; the fallback still works
+        if not JIT_ACTIVE:
             _KERNEL_JIT = False
             return None
-        if getattr(numba.config, "DISABLE_JIT", 0):
-            _KERNEL_JIT = False
-            return None
+        import numba
+
         f8, i8, arr = numba.float64, numba.int64, numba.float64[::1]
         sig = numba.void(arr, arr, arr, arr, arr, i8, i8, i8, i8, f8, f8, i8, *(f8,) * 12)
-        # No fastmath: the compiled code must round as the interpreter does.
-        _KERNEL_JIT = numba.njit(sig, cache=True, nogil=True)(_observer_kernel)
+        # exact: the compiled code must round as the interpreter does.
+        _KERNEL_JIT = jit(exact=True, signature=sig)(_observer_kernel)
     return _KERNEL_JIT or None
 
 
@@ -828,6 +826,7 @@ def compile_kernel() -> bool:
     The first ObserverBank does this anyway (~6 s on a fresh checkout, ~0.2 s from the cache);
     a caller that starts companion processes with start-up timeouts (the tests) calls it first.
     """
+    prune_stale_caches()
     return _compiled_kernel() is not None
 
 

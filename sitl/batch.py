@@ -40,9 +40,9 @@ from typing import Any, Literal
 import numpy as np
 
 from companion.model.frames import wrap_pi
+from companion.model.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange
 from sitl.control import CascadeController
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
-from sitl.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange
 from sitl.physics import PhysicsParams, motor_lag_factor, rk_step, sincos_shift
 from sitl.scenario import Scenario
 

@@ -3,7 +3,7 @@
 Owns: the :class:`Fault` record (target, kind, waveform, window), the waveforms, the
 null model :class:`NoFault` and :class:`FaultSet`, which maps the healthy rotor ω² (after the
 motor lag) to the effective ω² and the channel offsets that act on the body, through the fault
-table and its compiled application :func:`apply_faults` (numba via :mod:`sitl.jit`; shared with
+table and its compiled application :func:`apply_faults` (numba via :mod:`companion.model.jit`; shared with
 the batched kernel, :mod:`sitl.batch`).
 Must not touch: the motor state, the controller, time keeping, noise or I/O.
 
@@ -33,7 +33,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from companion.model.config import require
-from sitl.jit import jit
+from companion.model.jit import jit
 
 Target = Literal["thrust", "roll", "pitch", "yaw", "rotor"]
 Kind = Literal["offset", "omega_sq_offset", "loe", "total_loss", "stuck"]

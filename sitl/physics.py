@@ -20,7 +20,7 @@ Corrections to the paper (see docs/sitl.md):
 
 Two forms of the same maths: the reference (``body_rates``, ``derivatives``, ``rk4_step``) in
 plain floats, readable and used by the tests, and the compiled step (``rk_step``,
-``plant_tick``; numba via :mod:`sitl.jit`) that the Simulator and the batched kernel run. Why
+``plant_tick``; numba via :mod:`companion.model.jit`) that the Simulator and the batched kernel run. Why
 compiled: one vehicle's whole 1 kHz tick must cost ≤ 15 µs, RK4 alone is ~6 µs interpreted and
 ~0.5 µs compiled (call included); small numpy array *operations* would cost ~15× more than
 either, so the compiled step works on scalars and only reads and writes arrays.
@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.model.jit import jit
 from companion.model.vehicle import VehicleProfile
-from sitl.jit import jit
 
 N_STATE = 12
 #: |cos θ| is kept above this so the Euler kinematics stay finite while a vehicle tumbles
@@ -199,7 +199,7 @@ def motor_lag_factor(dt_s: float, time_constant_s: float) -> float:
     return 1.0 - math.exp(-dt_s / time_constant_s)
 
 
-# ================================================================ the compiled step (sitl.jit)
+# ================================================================ the compiled step (companion.model.jit)
 # The same maths as body_rates/rk4_step, written for numba: the state as scalars, the stages
 # written out, sin/cos of the stage angles from the tick's own sin/cos. Used by the
 # single-vehicle Simulator (plant_tick) and the batched kernel (sitl.batch), so there is one

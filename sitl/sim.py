@@ -21,9 +21,9 @@ from enum import StrEnum
 import numpy as np
 
 from companion.model.frames import wrap_pi
+from companion.model.jit import jit, prune_stale_caches
 from sitl.control import CascadeController, Compensation, ControlConfig, Reference
 from sitl.faults import Fault, FaultSet, apply_faults
-from sitl.jit import jit
 from sitl.noise import BandLimitedNoise, NoiseConfig
 from sitl.physics import C_ALPHA, PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
@@ -521,6 +521,7 @@ def compile_kernels() -> float:
     import time
 
     t0 = time.monotonic()
+    prune_stale_caches()
     _load_kernels()
     return time.monotonic() - t0
 

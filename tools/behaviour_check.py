@@ -66,12 +66,20 @@ def record(out: Path, repo: Path, python: str, data: Path | None = None) -> None
         print(f"recorded scenario {sc.stem}")
 
 
+def _checkout_free(value: Any) -> Any:
+    """An absolute path as its last two parts: the two recordings come from two checkouts."""
+    if isinstance(value, str) and value.startswith("/"):
+        return "/".join(Path(value).parts[-2:])
+    return value
+
+
 def _events(path: Path) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     if path.suffix == ".jsonl":
         for line in path.read_text().splitlines():
             if line.strip():
-                rows.append({k: v for k, v in json.loads(line).items() if k not in WALL_FIELDS})
+                event = json.loads(line)
+                rows.append({k: _checkout_free(v) for k, v in event.items() if k not in WALL_FIELDS})
     else:
         with path.open(newline="") as f:
             rows = [dict(r) for r in csv.DictReader(f)]

@@ -136,8 +136,9 @@ def test_rk2_close_to_rk4_at_1khz() -> None:
 
 def test_kernel_cache_follows_every_kernel_source(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """numba's own cache misses edits of functions compiled in from other files (batch's kernel
-    runs physics' and faults' code): the SITL's cache directory is keyed by all kernel sources,
-    so an edit of faults.py alone gives a fresh cache and the stale one is removed."""
+    runs physics' and faults' code): the kernels' cache directory is keyed by all kernel sources,
+    so an edit of sitl/faults.py alone gives a fresh cache; import removes nothing, and the
+    explicit compile step's prune removes the stale one."""
     import os
     import shutil
     import subprocess
@@ -145,19 +146,26 @@ def test_kernel_cache_follows_every_kernel_source(tmp_path) -> None:  # type: ig
     from pathlib import Path
 
     repo = Path(__file__).resolve().parents[2]
-    shutil.copytree(repo / "sitl", tmp_path / "sitl", ignore=shutil.ignore_patterns("__pycache__"))
-    env = dict(os.environ, PYTHONPATH=f"{tmp_path}{os.pathsep}{repo}")
+    for pkg in ("sitl", "companion"):
+        shutil.copytree(repo / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+
+    def run(code: str) -> str:
+        out = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path, capture_output=True,
+                             text=True, check=True, timeout=60)
+        return out.stdout.strip()
 
     def cache_dir() -> Path:
-        out = subprocess.run([sys.executable, "-c", "from sitl.jit import CACHE_DIR; print(CACHE_DIR)"],
-                             env=env, cwd=tmp_path, capture_output=True, text=True, check=True, timeout=60)
-        return Path(out.stdout.strip())
+        return Path(run("from companion.model.jit import CACHE_DIR; print(CACHE_DIR)"))
 
     first = cache_dir()
-    assert first.parent == tmp_path / "sitl" / "__pycache__" and first.name.startswith("numba-")
+    assert first.parent == tmp_path / "companion" / "model" / "__pycache__"
+    assert first.name.startswith("numba-")
     first.mkdir(parents=True, exist_ok=True)
     assert cache_dir() == first  # unchanged sources: the same cache
     with open(tmp_path / "sitl" / "faults.py", "a") as fh:
         fh.write("\n# an edit\n")
     second = cache_dir()
-    assert second != first and not first.exists()
+    assert second != first and first.exists()  # importing deletes nothing
+    run("from companion.model.jit import prune_stale_caches; prune_stale_caches()")
+    assert not first.exists()
