@@ -183,7 +183,7 @@ def test_pymavlink_accepts_what_we_sign_and_we_accept_what_it_signs() -> None:
     rx = _mav(sysid=1, compid=1, key=KEY, ts_10us=T0_10US)
     for i in range(20):
         msgs = rx.parse_buffer(signer.sign(_unsigned(_command(i))))
-        assert msgs and msgs[0].get_type() == "COMMAND_LONG" and msgs[0].param2 == float(i)
+        assert msgs and msgs[0].get_type() == "COMMAND_LONG" and msgs[0].to_dict()["param2"] == float(i)
     assert rx.signing.goodsig_count == 20 and rx.signing.badsig_count == 0
     tx = _mav(key=KEY, link_id=2, ts_10us=T0_10US)
     verifier = _verifier(clock=clock)
