@@ -72,7 +72,7 @@ UNSIGNED_ALLOWED_IDS: frozenset[int] = frozenset({MSG_ID_RADIO_STATUS})
 
 _LINK_ID_AND_TIMESTAMP = struct.Struct("<BQ")  # packed to 9 bytes, the first 7 used
 _BLOCK_HEAD_LEN = LINK_ID_LEN + TIMESTAMP_LEN
-_CRC = struct.Struct("<H")
+_TIMESTAMP = struct.Struct("<IH")  # the 48-bit timestamp as its low 32 and high 16 bits
 
 
 class SigningError(ValueError):
@@ -304,12 +304,14 @@ class Signer:
             raise PacketError(f"packet of {n} bytes, its header says {MIN_V2_PACKET_LEN + mlen}")
         crc_at = n - CHECKSUM_LEN
         crc = (packet[crc_at] | (packet[crc_at + 1] << 8)) ^ _SIGNED_FLAG_CRC_DELTA[mlen]
-        body = b"".join((
-            bytes((STX_V2, mlen, incompat | INCOMPAT_SIGNED)), packet[3:crc_at], _CRC.pack(crc),
-            _LINK_ID_AND_TIMESTAMP.pack(self.link_id, self.next_timestamp_10us())[:_BLOCK_HEAD_LEN],
-        ))
+        out = bytearray(packet)
+        out[2] = incompat | INCOMPAT_SIGNED
+        out[crc_at] = crc & 0xFF
+        out[crc_at + 1] = crc >> 8
+        out += _LINK_ID_AND_TIMESTAMP.pack(self.link_id, self.next_timestamp_10us())[:_BLOCK_HEAD_LEN]
+        out += hashlib.sha256(self._key + out).digest()[:SIG_LEN]
         self.signed += 1
-        return body + hashlib.sha256(self._key + body).digest()[:SIG_LEN]
+        return bytes(out)
 
 
 class Verdict(enum.Enum):
@@ -385,21 +387,22 @@ class Verifier:
 
     def check(self, buf: bytes | bytearray | memoryview, p: Packet) -> Verdict:
         """The verdict on the framed packet ``buf[p.start:p.end]`` (counted in :attr:`stats`)."""
+        msg_id, sysid, compid, start, end, signed = p
         stats = self.stats
-        if p.msg_id in self.unsigned_allowed_ids:
+        if msg_id in self.unsigned_allowed_ids:
             stats.unsigned_allowed += 1
             return Verdict.UNSIGNED_ALLOWED
-        if not p.signed:
+        if not signed:
             stats.unsigned += 1
             return Verdict.UNSIGNED
-        end = p.end
         sig_at = end - SIG_LEN
         link_at = sig_at - _BLOCK_HEAD_LEN
-        if end > len(buf) or link_at < p.start + MIN_V2_PACKET_LEN:
+        if end > len(buf) or link_at < start + MIN_V2_PACKET_LEN:
             stats.malformed += 1
             return Verdict.MALFORMED
-        ts = int.from_bytes(buf[link_at + LINK_ID_LEN:sig_at], "little")
-        stream = (p.sysid, p.compid, buf[link_at])
+        ts_low, ts_high = _TIMESTAMP.unpack_from(buf, link_at + LINK_ID_LEN)
+        ts = ts_low | (ts_high << 32)
+        stream = (sysid, compid, buf[link_at])
         last = self.stream_timestamps_10us.get(stream)
         if last is not None and ts <= last:
             stats.replayed += 1
@@ -407,8 +410,9 @@ class Verifier:
         if ts + self.window_10us < timestamp_10us(self._clock_unix_ns()):
             stats.too_old += 1
             return Verdict.TOO_OLD
-        expected = hashlib.sha256(self._key + bytes(buf[p.start:sig_at])).digest()[:SIG_LEN]
-        if not hmac.compare_digest(expected, bytes(buf[sig_at:end])):
+        # bytes + any buffer is bytes; compare_digest takes any buffer: no copies for a memoryview
+        expected = hashlib.sha256(self._key + buf[start:sig_at]).digest()[:SIG_LEN]
+        if not hmac.compare_digest(expected, buf[sig_at:end]):
             stats.bad_signature += 1
             return Verdict.BAD_SIGNATURE
         self.stream_timestamps_10us[stream] = ts
