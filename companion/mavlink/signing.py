@@ -270,24 +270,37 @@ class Signer:
         self._store = store
         self._reserve_10us = reserve_10us
         stored = store.load() if store is not None else None
-        #: the last timestamp used (or the stored bound: the next one is above it)
-        self.last_timestamp_10us = stored if stored is not None else -1
+        # the last timestamp used (or the stored bound: the next one is above it)
+        self._last_10us = stored if stored is not None else -1
         self._reserved_10us = stored if stored is not None else -1
         self.signed = 0
 
     def __repr__(self) -> str:
-        return f"Signer(link_id={self.link_id}, last_timestamp_10us={self.last_timestamp_10us})"
+        return f"Signer(link_id={self.link_id}, last_timestamp_10us={self._last_10us})"
+
+    @property
+    def last_timestamp_10us(self) -> int:
+        """The last timestamp used (-1 before the first; the stored bound after a restart)."""
+        return self._last_10us
+
+    def advance_to(self, timestamp_10us: int) -> None:
+        """Make the next timestamp larger than ``timestamp_10us`` (never moves back). For the
+        spec's rule that a system follows a newer timestamp it accepted from a peer, or the
+        initial timestamp of SETUP_SIGNING."""
+        if not 0 <= timestamp_10us < TIMESTAMP_LIMIT_10US:
+            raise SigningError("timestamp outside 48 bits")
+        self._last_10us = max(self._last_10us, timestamp_10us)
 
     def next_timestamp_10us(self) -> int:
         """The timestamp for the next packet (consumed: each call returns a larger one)."""
-        ts = max(timestamp_10us(self._clock_unix_ns()), self.last_timestamp_10us + 1)
+        ts = max(timestamp_10us(self._clock_unix_ns()), self._last_10us + 1)
         if ts >= TIMESTAMP_LIMIT_10US:
             raise SigningError("signing timestamp overflowed 48 bits")
         if ts > self._reserved_10us and self._store is not None:
             reserved = min(ts + self._reserve_10us, TIMESTAMP_LIMIT_10US - 1)
             self._store.save(reserved)
             self._reserved_10us = reserved
-        self.last_timestamp_10us = ts
+        self._last_10us = ts
         return ts
 
     def sign(self, packet: bytes | bytearray | memoryview) -> bytes:

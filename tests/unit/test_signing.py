@@ -218,6 +218,19 @@ def test_timestamp_follows_the_clock_and_never_goes_back() -> None:
     assert [_ts(signer.sign(packet)) for _ in range(3)] == [T0_10US + 501, T0_10US + 502, T0_10US + 503]
 
 
+def test_advance_to_only_moves_forward(tmp_path: Path) -> None:
+    clock = Clock()
+    store = sg.TimestampFile(tmp_path / "ts")
+    signer = _signer(clock=clock, store=store, reserve_10us=100)
+    signer.advance_to(T0_10US + 5 * sg.TICKS_PER_S)  # a peer, or SETUP_SIGNING, 5 s ahead
+    assert signer.next_timestamp_10us() == T0_10US + 5 * sg.TICKS_PER_S + 1
+    assert (store.load() or 0) >= signer.last_timestamp_10us  # the jump went through the store
+    signer.advance_to(0)
+    assert signer.next_timestamp_10us() == T0_10US + 5 * sg.TICKS_PER_S + 2
+    with pytest.raises(sg.SigningError):
+        signer.advance_to(sg.TIMESTAMP_LIMIT_10US)
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.integers(0, sg.TIMESTAMP_LIMIT_10US // 2), min_size=1, max_size=50))
 def test_timestamps_strictly_increase_for_any_clock(readings: list[int]) -> None:
