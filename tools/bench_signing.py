@@ -109,27 +109,22 @@ def _sign_frame(signer: sg.Signer, frame: bytes) -> bytes:
     return b"".join(signer.sign(frame[p.start:p.end]) for p in framer.iter_packets(frame))
 
 
-class _VerifyingPipeline(_Pipeline):
-    """Verify the signed frame, then today's per-sample work on its unsigned twin."""
+def _verify_before_decode(pipe: _Pipeline, verifier: sg.Verifier, twins: dict[bytes, bytes]) -> None:
+    """Make ``pipe``'s connection verify each signed datagram and hand the link its unsigned twin
+    (what a link that verifies and then takes its fast path would do); anything else (the
+    heartbeat) passes as it is. The verification is then inside the pipeline's timed poll."""
+    pop = pipe.conn.recv
 
-    def __init__(self, profile: VehicleProfile, src: _FrameSource) -> None:
-        super().__init__(profile, src)
-        self.verifier = sg.Verifier(KEY)
+    def recv(n: int = 0) -> bytes:
+        data = pop(n)
+        plain = twins.get(data)
+        if plain is None:
+            return data
+        for _ in verifier.accepted_packets(data):
+            pass
+        return plain
 
-    def run_verified(self, frames: list[tuple[int, bytes, bytes]]) -> None:
-        conn, link, app, out, verifier = self.conn, self.link, self.app, self.per_sample, self.verifier
-        clock = time.perf_counter
-        for i, plain, signed in frames:
-            t0 = clock()
-            for _ in verifier.accepted_packets(signed):
-                pass
-            conn.chunks.append(plain)
-            r = link.poll(max_messages=MSGS_PER_FRAME, timeout_s=0.0)
-            for s in r.samples:
-                app.process(s)
-            out.append(clock() - t0)
-            if i % 1000 == 0:
-                conn.chunks.append(self.heartbeat)
+    pipe.conn.recv = recv  # type: ignore[method-assign]
 
 
 def bench_per_sample(profile: VehicleProfile, n_samples: int, rate_hz: float) -> dict[str, Any]:
@@ -139,15 +134,16 @@ def bench_per_sample(profile: VehicleProfile, n_samples: int, rate_hz: float) ->
     t0 = time.perf_counter()
     signed = [(i, _sign_frame(signer, f)) for i, f in plain]
     sign_frame_us = round((time.perf_counter() - t0) / n_samples * US_PER_S, 2)
-    both = [(i, f, s) for (i, f), (_, s) in zip(plain, signed, strict=True)]
-    unsigned_pipe, verifying, signed_as_is = _Pipeline(profile, src), _VerifyingPipeline(profile, src), \
-        _Pipeline(profile, src)
+    twins = {s: f for (_, f), (_, s) in zip(plain, signed, strict=True)}
+    unsigned_pipe, verifying, signed_as_is = (_Pipeline(profile, src) for _ in range(3))
+    verifier = sg.Verifier(KEY)
+    _verify_before_decode(verifying, verifier, twins)
     for k in range(0, n_samples, CHUNK_SAMPLES):
         unsigned_pipe.run(plain[k:k + CHUNK_SAMPLES])
-        verifying.run_verified(both[k:k + CHUNK_SAMPLES])
+        verifying.run(signed[k:k + CHUNK_SAMPLES])
         signed_as_is.run(signed[k:k + CHUNK_SAMPLES])
-    if verifying.verifier.stats.accepted != n_samples * MSGS_PER_FRAME:
-        raise RuntimeError(f"bench: the verifier dropped packets: {verifying.verifier.stats}")
+    if verifier.stats.accepted != n_samples * MSGS_PER_FRAME:
+        raise RuntimeError(f"bench: the verifier dropped packets: {verifier.stats}")
     a, b, c = unsigned_pipe.result(), verifying.result(), signed_as_is.result()
     return {
         "samples": n_samples, "messages_per_sample": MSGS_PER_FRAME,
