@@ -190,6 +190,12 @@ def test_pymavlink_accepts_what_we_sign_and_we_accept_what_it_signs() -> None:
     assert all(verifier.check_packet(bytes(_command(i).pack(tx))) is sg.Verdict.ACCEPTED for i in range(20))
 
 
+def test_pymavlink_with_signing_off_decodes_a_signed_packet() -> None:
+    """The wiring docs/signing.md gives: verify here, decode with pymavlink's signing off."""
+    msgs = _mav(1, 1).parse_buffer(_signer().sign(_unsigned(_command(7))))
+    assert msgs and msgs[0].get_type() == "COMMAND_LONG" and msgs[0].to_dict()["param2"] == 7.0
+
+
 def test_sign_refuses_what_is_not_one_unsigned_v2_packet() -> None:
     signer = _signer()
     packet = _unsigned(_command())
