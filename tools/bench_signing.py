@@ -12,7 +12,8 @@ Owns: two in-process measurements of :mod:`companion.mavlink.signing` (no socket
    four telemetry packets, (a) unsigned as today, (b) the same work plus verifying the signed
    frame first (what a link that verifies and then takes its fast path would do), (c) the signed
    frame handed to today's link unchanged (signed packets skip its fast decoder and go through
-   pymavlink's full one). The three companions get the same frames in alternating chunks of 250,
+   pymavlink's full one). Signing cost of a whole frame on the sending side too (median of
+   chunks of 25 frames). The three companions get the same frames in alternating chunks of 250,
    so load from other processes hits them alike: read the ratios.
 
 Must not touch: ``sitl``, the network, any key file (a fixed test passphrase is used).
@@ -38,6 +39,7 @@ from tools.bench_companion_link import MSGS_PER_FRAME, _FrameSource, _Pipeline
 KEY = sg.key_from_passphrase("bench-signing")
 WRONG_KEY = sg.key_from_passphrase("bench-signing-wrong")
 CHUNK_SAMPLES = 250
+SIGN_CHUNK_FRAMES = 25  # short timed chunks: the median one is then not preempted
 US_PER_S = 1e6
 
 
@@ -131,9 +133,14 @@ def bench_per_sample(profile: VehicleProfile, n_samples: int, rate_hz: float) ->
     src = _FrameSource(profile, rate_hz)
     signer = sg.Signer(KEY, 0)
     plain = [(i, src.frame(i)) for i in range(n_samples)]
-    t0 = time.perf_counter()
-    signed = [(i, _sign_frame(signer, f)) for i, f in plain]
-    sign_frame_us = round((time.perf_counter() - t0) / n_samples * US_PER_S, 2)
+    signed: list[tuple[int, bytes]] = []
+    chunk_us: list[float] = []
+    for k in range(0, n_samples, SIGN_CHUNK_FRAMES):
+        t0 = time.perf_counter()
+        part = [(i, _sign_frame(signer, f)) for i, f in plain[k:k + SIGN_CHUNK_FRAMES]]
+        chunk_us.append((time.perf_counter() - t0) / len(part) * US_PER_S)
+        signed += part
+    sign_frame_us = round(statistics.median(chunk_us), 2)
     twins = {s: f for (_, f), (_, s) in zip(plain, signed, strict=True)}
     unsigned_pipe, verifying, signed_as_is = (_Pipeline(profile, src) for _ in range(3))
     verifier = sg.Verifier(KEY)
@@ -157,8 +164,9 @@ def bench_per_sample(profile: VehicleProfile, n_samples: int, rate_hz: float) ->
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.bench_signing", description=__doc__.split("\n")[0])
     p.add_argument("--vehicle", default="pelican")
-    p.add_argument("--messages", type=int, default=3000, help="messages per round (default 3000)")
-    p.add_argument("--rounds", type=int, default=7, help="rounds, the median is reported (default 7)")
+    # many short rounds: on a shared machine the median round is then one nothing else preempted
+    p.add_argument("--messages", type=int, default=300, help="messages per round (default 300)")
+    p.add_argument("--rounds", type=int, default=31, help="rounds, the median is reported (default 31)")
     p.add_argument("--samples", type=int, default=5000, help="per-sample A/B: samples (default 5000)")
     p.add_argument("--rate", type=float, default=500.0, help="telemetry frame rate, Hz (default 500)")
     args = p.parse_args(argv)
