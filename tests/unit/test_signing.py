@@ -481,3 +481,15 @@ def test_none_of_1000_unsigned_wrong_key_or_replayed_commands_pass_all_1000_sign
     n = N_FIGURE
     assert v.stats.as_dict() == {"accepted": n, "unsigned_allowed": 0, "unsigned": n, "bad_signature": n,
                                  "replayed": n, "too_old": 0, "malformed": 0}
+
+
+def test_the_benchmark_runs_and_every_pipeline_makes_every_sample() -> None:
+    from companion.model.vehicle import load_profile
+    from tools import bench_signing
+
+    per_message = bench_signing.bench_per_message(30, 3)
+    assert all(per_message[k] > 0 for k in ("sign_us", "verify_accepted_us", "verify_unsigned_us"))
+    n = 2 * bench_signing.CHUNK_SAMPLES
+    per_sample = bench_signing.bench_per_sample(load_profile("pelican"), n, 500.0)
+    for variant in ("unsigned", "verified_then_fast_path", "signed_into_todays_link"):
+        assert per_sample[variant]["samples_made"] == n
