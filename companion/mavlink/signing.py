@@ -58,14 +58,14 @@ SIG_LEN = SIGNATURE_LEN - LINK_ID_LEN - TIMESTAMP_LEN  # the 6-byte truncated SH
 TIMESTAMP_LIMIT_10US = 1 << (8 * TIMESTAMP_LEN)  # the 48-bit field: first value that does not fit
 #: 2015-01-01 00:00:00 GMT, the signing epoch, in Unix time
 SIGNING_EPOCH_UNIX_S = 1_420_070_400
-NS_PER_TICK = 10_000  # one timestamp unit (10 µs) in ns
-TICKS_PER_S = 1_000_000_000 // NS_PER_TICK
+NS_PER_TIMESTAMP_UNIT = 10_000  # one timestamp unit (10 µs) in ns
+TIMESTAMP_UNITS_PER_S = 1_000_000_000 // NS_PER_TIMESTAMP_UNIT
 #: The spec's window: a stream's timestamp may lag the receiver's clock by at most one minute
 #: ("not more than 6 million (one minute) behind the current timestamp").
-REPLAY_WINDOW_10US = 60 * TICKS_PER_S
+REPLAY_WINDOW_10US = 60 * TIMESTAMP_UNITS_PER_S
 #: How far ahead of the last timestamp used the state file is written (see :class:`Signer`): one
 #: synchronous write per this much timestamp progress, i.e. about once a minute.
-STATE_RESERVE_10US = 60 * TICKS_PER_S
+STATE_RESERVE_10US = 60 * TIMESTAMP_UNITS_PER_S
 MSG_ID_RADIO_STATUS = 109  # common.xml; ArduPilot takes it unsigned (a radio modem cannot sign)
 #: Message ids accepted without a valid signature, as ArduPilot's GCS_Signing accepts them.
 UNSIGNED_ALLOWED_IDS: frozenset[int] = frozenset({MSG_ID_RADIO_STATUS})
@@ -164,7 +164,7 @@ def load_key(path: str | Path) -> SigningKey:
 
 def timestamp_10us(unix_ns: int) -> int:
     """Unix time in ns as a signing timestamp (10 µs units since 2015-01-01 00:00 GMT)."""
-    return max(0, unix_ns // NS_PER_TICK - SIGNING_EPOCH_UNIX_S * TICKS_PER_S)
+    return max(0, unix_ns // NS_PER_TIMESTAMP_UNIT - SIGNING_EPOCH_UNIX_S * TIMESTAMP_UNITS_PER_S)
 
 
 def _crc_step(crc: int, byte: int) -> int:

@@ -21,13 +21,13 @@ PASSPHRASE = "correct-horse-battery-staple"
 KEY = sg.key_from_passphrase(PASSPHRASE)
 WRONG_KEY = sg.key_from_passphrase("not-the-passphrase")
 #: a signing timestamp in 2026 (10 µs units since 2015-01-01)
-T0_10US = 11 * 365 * 86_400 * sg.TICKS_PER_S
+T0_10US = 11 * 365 * 86_400 * sg.TIMESTAMP_UNITS_PER_S
 GCS_SYSID, GCS_COMPID = 255, 190
 
 
 def unix_ns(ts_10us: int) -> int:
     """The Unix time in ns at which :func:`sg.timestamp_10us` reads ``ts_10us``."""
-    return (sg.SIGNING_EPOCH_UNIX_S * sg.TICKS_PER_S + ts_10us) * sg.NS_PER_TICK
+    return (sg.SIGNING_EPOCH_UNIX_S * sg.TIMESTAMP_UNITS_PER_S + ts_10us) * sg.NS_PER_TIMESTAMP_UNIT
 
 
 class Clock:
@@ -220,7 +220,7 @@ def test_timestamp_follows_the_clock_and_never_goes_back() -> None:
     assert _ts(signer.sign(packet)) == T0_10US
     clock.ts_10us += 500
     assert _ts(signer.sign(packet)) == T0_10US + 500
-    clock.ts_10us -= 10 * sg.TICKS_PER_S  # the wall clock stepped back 10 s
+    clock.ts_10us -= 10 * sg.TIMESTAMP_UNITS_PER_S  # the wall clock stepped back 10 s
     assert [_ts(signer.sign(packet)) for _ in range(3)] == [T0_10US + 501, T0_10US + 502, T0_10US + 503]
 
 
@@ -228,11 +228,11 @@ def test_advance_to_only_moves_forward(tmp_path: Path) -> None:
     clock = Clock()
     store = sg.TimestampFile(tmp_path / "ts")
     signer = _signer(clock=clock, store=store, reserve_10us=100)
-    signer.advance_to(T0_10US + 5 * sg.TICKS_PER_S)  # a peer, or SETUP_SIGNING, 5 s ahead
-    assert signer.next_timestamp_10us() == T0_10US + 5 * sg.TICKS_PER_S + 1
+    signer.advance_to(T0_10US + 5 * sg.TIMESTAMP_UNITS_PER_S)  # a peer, or SETUP_SIGNING, 5 s ahead
+    assert signer.next_timestamp_10us() == T0_10US + 5 * sg.TIMESTAMP_UNITS_PER_S + 1
     assert (store.load() or 0) >= signer.last_timestamp_10us  # the jump went through the store
     signer.advance_to(0)
-    assert signer.next_timestamp_10us() == T0_10US + 5 * sg.TICKS_PER_S + 2
+    assert signer.next_timestamp_10us() == T0_10US + 5 * sg.TIMESTAMP_UNITS_PER_S + 2
     with pytest.raises(sg.SigningError):
         signer.advance_to(sg.TIMESTAMP_LIMIT_10US)
 
@@ -258,7 +258,7 @@ def test_restart_resumes_past_every_timestamp_used(tmp_path: Path) -> None:
     used = [_ts(first.sign(packet)) for _ in range(1000)]  # a stuck clock: +1 each
     assert used[-1] == T0_10US + 999
     del first  # a crash: nothing is flushed or closed on the way out
-    clock.ts_10us = T0_10US - 3600 * sg.TICKS_PER_S  # and the clock came back an hour early
+    clock.ts_10us = T0_10US - 3600 * sg.TIMESTAMP_UNITS_PER_S  # and the clock came back an hour early
     second = _signer(clock=clock, store=sg.TimestampFile(tmp_path / "signing.ts"))
     assert _ts(second.sign(packet)) > max(used)
 
@@ -428,7 +428,7 @@ GENUINE = 100
 def _forged_and_genuine(clock: Clock) -> tuple[list[bytes], list[bytes]]:
     """Five wrong-key frames on the GCS's stream with a timestamp a day ahead, then 100 genuine
     ones from the GCS on the same (link id, system, component) stream."""
-    future = _signer(WRONG_KEY, link_id=0, clock=Clock(T0_10US + 86_400 * sg.TICKS_PER_S))
+    future = _signer(WRONG_KEY, link_id=0, clock=Clock(T0_10US + 86_400 * sg.TIMESTAMP_UNITS_PER_S))
     forged = [future.sign(_unsigned(_command(i))) for i in range(FORGED)]
     gcs = _signer(KEY, link_id=0, clock=clock)
     genuine = [gcs.sign(_unsigned(_command(i))) for i in range(GENUINE)]
