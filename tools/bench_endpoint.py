@@ -19,10 +19,10 @@ import sys
 import time
 from typing import Any
 
-import companion  # noqa: F401
 from companion.mavlink.dialect import mavftc as C
 from companion.model.vehicle import load_profile
-from sitl.endpoint import Endpoint, EndpointConfig, Link
+from sitl.endpoint import Endpoint, EndpointConfig
+from sitl.links import Link
 from sitl.scenario import InitialState, Scenario
 from sitl.sim import Simulator
 

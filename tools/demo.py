@@ -20,12 +20,20 @@ import sys
 import time
 from pathlib import Path
 
-from tools.pair import PairConfig, Strategy, md_cell, read_pair, run_pair, summarize, write_pair_report
-from tools.reproduce import fatal_section
+from tools.pair import (
+    DEFAULT_SPEEDUP,
+    PairConfig,
+    Strategy,
+    md_cell,
+    read_pair,
+    run_pair,
+    summarize,
+    write_pair_report,
+)
+from tools.reproduce import TOUCHDOWN_SPEED_MAX_M_S, fatal_section
 
 SCENARIO = "rectangle_fatal"
 DURATION_S = 180.0
-TOUCHDOWN_LIMIT_M_S = 0.6  # issue 4's acceptance
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
@@ -36,7 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default out/demo)")
-    ap.add_argument("--speedup", type=float, default=20.0, help="sim seconds per wall second (default 20)")
+    ap.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP,
+                    help=f"sim seconds per wall second (default {DEFAULT_SPEEDUP:g})")
     ap.add_argument("--duration", type=float, default=DURATION_S,
                     help=f"sim seconds (default {DURATION_S:g})")
     args = ap.parse_args(argv)
@@ -75,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             timeline.append((p.touchdown.t_s, f"touchdown at {p.touchdown.speed_m_s:.2f} m/s"))
     for t, what in sorted(timeline, key=lambda row: row[0]):  # one timeline, in sim time
         print(f"  {t:7.2f} s  {what}")
-    ok = (p is not None and p.touchdown is not None and p.touchdown.speed_m_s <= TOUCHDOWN_LIMIT_M_S
+    ok = (p is not None and p.touchdown is not None and p.touchdown.speed_m_s <= TOUCHDOWN_SPEED_MAX_M_S
           and summary.armed_at_end is False and not summary.crashed)
     verdict = "parked safely" if ok else "PARKING DID NOT SUCCEED"
     print(f"demo: {verdict}; {time.perf_counter() - t0:.0f} s wall")

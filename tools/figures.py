@@ -3,7 +3,7 @@
 Owns: how each figure looks (panels, labels, the paper's numbering and captions) and writing the
 PNG. Must not touch: running anything or scoring it — callers pass arrays in model frames (NWU,
 z up) on sim time: an offline :class:`sitl.trace.Trace`, or a pair run's
-:class:`tools.pair.PairData` with the scenario's reference. Which runs feed which figure is
+:class:`tools.pair_records.PairData` with the scenario's reference. Which runs feed which figure is
 :mod:`tools.reproduce`'s business.
 """
 
@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 if TYPE_CHECKING:
     from sitl.trace import Trace
-    from tools.pair import PairData
+    from tools.pair_records import PairData
 
 #: the paper's captions, by figure number
 CAPTIONS: dict[int, str] = {

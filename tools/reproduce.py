@@ -49,6 +49,9 @@ if TYPE_CHECKING:
     from sitl.scenario import Scenario
     from sitl.trace import Trace
 
+#: the slowest contact that counts as a safe parking landing (the touchdown-speed requirement)
+TOUCHDOWN_SPEED_MAX_M_S = 0.6
+
 #: the fatal-fault pair run stops here: touchdown is at ~165 s and nothing happens after it
 FATAL_DURATION_S = 200.0
 
@@ -229,7 +232,8 @@ def fatal_section(data: PairData, summary: PairSummary, scenario_path: Path, out
         ("landing speed", "0.5 m/s", "–" if p.landing_speed_m_s is None else f"{p.landing_speed_m_s:.2f} m/s",
          "mean descent rate, LAND + 2 s to touchdown − 0.5 s"),
         ("touchdown / speed at contact", "lands slowly", "–" if p.touchdown is None else
-         f"{p.touchdown.t_s:.2f} s / {p.touchdown.speed_m_s:.2f} m/s", "issue 4: ≤ 0.6 m/s"),
+         f"{p.touchdown.t_s:.2f} s / {p.touchdown.speed_m_s:.2f} m/s",
+         f"touchdown-speed requirement: ≤ {TOUCHDOWN_SPEED_MAX_M_S:g} m/s"),
         ("motors off", "after touchdown", f"disarm {s(p.disarm_s)}; armed at end: {summary.armed_at_end}; "
          f"PWM {', '.join(f'{x:.0f}' for x in summary.last_pwm_us)}", ""),
         ("crash", "none", "yes" if summary.crashed else "none", ""),
@@ -265,8 +269,8 @@ def reproduce(out: Path, figures: set[int], speedup: float, reuse: bool) -> Path
             fn()
 
     # Figs. 6-7: scenario 1 estimate against the true fault.
-    for fig, name, acc in ((6, "p_s1f1", "issue 4: RMSE ≤ 0.4 N, lag ≤ 0.25 s, detection ≤ 0.6 s"),
-                           (7, "p_s1f2", "issue 4: RMSE ≤ 0.05 N, detection ≤ 1.3 s")):
+    for fig, name, acc in ((6, "p_s1f1", "accuracy required: RMSE ≤ 0.4 N, lag ≤ 0.25 s, detection ≤ 0.6 s"),
+                           (7, "p_s1f2", "accuracy required: RMSE ≤ 0.05 N, detection ≤ 1.3 s")):
         def fig_s1(fig: int = fig, name: str = name, acc: str = acc) -> None:
             data, sp = pairs[name]
             sm = summarize(data, sp)
@@ -327,7 +331,7 @@ def reproduce(out: Path, figures: set[int], speedup: float, reuse: bool) -> Path
                          "only F2 shows a sine of ≈2000; F1, F3, F4 ≈ 0",
                          f"isolated {list(iso.rotors)}; rotor 2 peak {iso.peak_abs[1]:.0f} rad²/s² (ratio "
                          f"{iso.peak_abs[1] / 2000.0:.3f}), others ≤ {others:.1f}; RMSE {e.rmse:.1f}, "
-                         f"lag {e.lag_s:.3f} s", "issue 4: within 5 % of 2000, others < 1 %"))
+                         f"lag {e.lag_s:.3f} s", "isolation required: within 5 % of 2000, others < 1 %"))
     if figures & {12, 13} and have("p_s2"):
         figs_12_13()
 
@@ -335,7 +339,7 @@ def reproduce(out: Path, figures: set[int], speedup: float, reuse: bool) -> Path
             (14, "p_noise_act", "actuator disturbance P = 1e-3", "bounds pelican_noisy (ωb = 3 rad/s, "
              "threshold from the disturbance); noise sample time 0.01 s (the paper gives none)"),
             (15, "p_noise_alt", "altitude noise P = 1e-4", "bounds pelican_noisy (ωb = 3 rad/s; "
-             "issue 4: RMSE ≤ 0.2 N)")):
+             "accuracy required: RMSE ≤ 0.2 N)")):
         def fig_noise(fig: int = fig, name: str = name, what: str = what, note: str = note) -> None:
             data, sp = pairs[name]
             sm = summarize(data, sp)

@@ -1,7 +1,7 @@
 """Run the SITL and the companion as two processes over loopback UDP, and score the result.
 
 Not a test module: helpers for tests/integration/test_companion_*.py. Every process started
-here is stopped here (tools.pair's _Proc: SIGTERM, then kill), whatever happens in the caller.
+here is stopped here (tools.pair's ChildProcess: SIGTERM, then kill), whatever happens in the caller.
 Child logs: ``<out>/{companion,sitl}.{stdout,stderr}.log``.
 """
 
@@ -19,7 +19,7 @@ from typing import Any
 # What the pair runner shares with tools.pair (the lead's pair runner): the repository root, the
 # free-port helper, the child-process wrapper (own session; SIGTERM, then kill; logs in files)
 # and the tlog scan.
-from tools.pair import REPO, _Proc, free_udp_port, iter_tlog
+from tools.pair import REPO, ChildProcess, free_udp_port, iter_tlog
 
 __all__ = ["REPO", "PairRun", "free_udp_port", "load_run", "read_tlog", "run_pair"]
 
@@ -55,8 +55,8 @@ def run_pair(out: Path, scenario: str, *, speedup: float = 10.0, duration_s: flo
     if duration_s is not None:
         sitl_cmd += ["--duration", str(duration_s)]
     run = PairRun(out)
-    comp = _Proc("companion", comp_cmd, out)
-    sitl: _Proc | None = None
+    comp = ChildProcess("companion", comp_cmd, out)
+    sitl: ChildProcess | None = None
     try:
         # the companion must be listening before the SITL's first frame
         deadline = time.monotonic() + 20.0
@@ -64,7 +64,7 @@ def run_pair(out: Path, scenario: str, *, speedup: float = 10.0, duration_s: flo
             if comp.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"companion did not start: {_log(out, 'companion')}")
             time.sleep(0.05)
-        sitl = _Proc("sitl", sitl_cmd, out)
+        sitl = ChildProcess("sitl", sitl_cmd, out)
         run.sitl_rc = sitl.popen.wait(timeout=timeout_s)
         time.sleep(0.5)  # let the companion drain its socket
     finally:

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from tools import metrics as M
-from tools.pair import md_cell, set_toml_line
+from tools.pair import md_cell
+from tools.pair_inputs import PairConfig, Strategy, derive_bounds, derive_scenario, with_values
 
 
 def test_common_samples_matches_on_stamps_not_order() -> None:
@@ -116,13 +117,37 @@ def test_results_do_not_depend_on_the_record_rate() -> None:
     assert a.lag_s == pytest.approx(b.lag_s, abs=2e-3) and a.rmse == pytest.approx(b.rmse, rel=1e-2)
 
 
-def test_set_toml_line_replaces_in_the_right_table_and_keeps_comments() -> None:
-    text = ('name = "x"\ncontroller = "normal"  # why\n\n'
-            "[observer]\nomega_b = 10.0\n\n[other]\nomega_b = 1.0\n")
-    out = set_toml_line(text, "omega_b", "3.0", "observer")
-    assert "[observer]\nomega_b = 3.0" in out and "[other]\nomega_b = 1.0" in out
-    assert 'controller = "pftc"' in set_toml_line(text, "controller", '"pftc"')
-    assert "[observer]\nomega_b = 10.0\nnew = 1" in set_toml_line(text, "new", "1", "observer")
+def test_with_values_sets_keys_in_their_tables_and_leaves_the_source_alone() -> None:
+    data = {"name": "x", "controller": "normal", "observer": {"omega_b": 10.0}, "other": {"omega_b": 1.0}}
+    out = with_values(data, {("observer", "omega_b"): 3.0, ("controller",): "pftc", ("new", "k"): 1})
+    assert out["observer"] == {"omega_b": 3.0} and out["other"] == {"omega_b": 1.0}
+    assert out["controller"] == "pftc" and out["new"] == {"k": 1}
+    assert data["observer"] == {"omega_b": 10.0} and "new" not in data
+
+
+def test_derived_scenario_and_bounds_parse_back_with_the_strategy_applied(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The copies a strategy flies are whole TOML files the loaders accept, with only its keys changed."""
+    import tomllib
+
+    from companion.bounds import BOUNDS_DIR, load_bounds
+    from companion.model.vehicle import load_profile
+    from sitl.scenario import load_scenario, resolve_path
+
+    pftc = derive_scenario(PairConfig("rectangle_fatal", tmp_path, strategy=Strategy.PFTC))
+    assert pftc.parent == tmp_path and load_scenario(pftc).controller == "pftc"
+    src = tomllib.loads(resolve_path("rectangle_fatal").read_text())
+    got = tomllib.loads(pftc.read_text())
+    assert {k: v for k, v in got.items() if k != "controller"} == \
+        {k: v for k, v in src.items() if k != "controller"}
+    assert derive_scenario(PairConfig("rectangle_fatal", tmp_path)) == resolve_path("rectangle_fatal")
+
+    bounds = derive_bounds(PairConfig("rectangle_fatal", tmp_path, strategy=Strategy.AFTC))
+    assert bounds is not None
+    thrust = tomllib.loads(bounds.read_text())["severity"]["thrust_n"]
+    shipped = tomllib.loads((BOUNDS_DIR / "pelican.toml").read_text())["severity"]["thrust_n"]
+    assert thrust == dict(shipped, na=0.1, pfta=0.1)  # the parking (AFTA) bound is the file's
+    load_bounds(bounds, load_profile("pelican"))  # the companion accepts it
+    assert derive_bounds(PairConfig("rectangle_fatal", tmp_path)) is None
 
 
 def test_md_cell_escapes_pipes() -> None:
