@@ -162,7 +162,8 @@ def build_scenario(args: argparse.Namespace) -> Any:
 
 def main_serve(args: argparse.Namespace) -> int:
     from sitl.commands import Home
-    from sitl.endpoint import Endpoint, EndpointConfig, EndpointError, Link
+    from sitl.endpoint import Endpoint, EndpointConfig
+    from sitl.links import EndpointError, Link
     from sitl.sim import Simulator
 
     try:

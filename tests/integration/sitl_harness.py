@@ -18,9 +18,8 @@ from typing import Any
 
 from pymavlink import mavutil
 
-import companion  # noqa: F401  (MAVLINK20 before pymavlink, where import order allows)
 from companion.mavlink.dialect import mavftc
-from sitl.endpoint import attach_dialect
+from sitl.links import attach_dialect
 
 REPO = Path(__file__).resolve().parents[2]
 C = mavftc

@@ -1,0 +1,159 @@
+"""The SITL's links: one pymavlink connection per link used as a byte transport, with its own dialect.
+
+Owns: opening a link from a connection string, reading it (a bounded number of datagrams or
+reads, each UDP datagram parsed on its own so a truncated frame never swallows the next),
+writing to it, and its per-link state: a parser and an encoder of the project dialect (common.xml
+included) with their own sequence numbers, as ArduPilot keeps one per channel; the systems seen
+on it (for routing), its stream schedule, its pending parameter list and the bad-input counts.
+The pymavlink connection's own ``conn.mav`` is not used. Must not touch: what messages mean,
+routing decisions, pacing (:mod:`sitl.endpoint` and its parts own those).
+"""
+
+from __future__ import annotations
+
+import socket
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from companion.mavlink.dialect import mavftc
+
+if TYPE_CHECKING:
+    from sitl.telemetry import StreamScheduler
+
+#: bytes asked of a stream (TCP, serial) transport per read
+STREAM_READ_BYTES = 4096
+
+
+class EndpointError(ValueError):
+    """A link or endpoint configuration that cannot work (bad connection string, bad rate)."""
+
+
+def attach_dialect(conn: Any, src_system: int, src_component: int) -> Any:
+    """Make a pymavlink ``mavutil`` connection speak the project dialect (for clients and tools).
+
+    ``mavutil.mavlink_connection(..., dialect=...)`` only finds dialects inside pymavlink, so the
+    clean way is to replace the connection's ``mav`` with the project's generated MAVLink object;
+    everything else of the connection (``recv_match``, ``messages``, ``target_system``) keeps
+    working, and FTC_* messages are decoded. Returns ``conn``.
+    """
+    mav = mavftc.MAVLink(conn, srcSystem=src_system, srcComponent=src_component)
+    mav.robust_parsing = True
+    conn.mav = mav
+    conn.robust_parsing = True
+    # mavutil swaps in its own dialect on the first MAVLink 2 byte if it believes it is on
+    # MAVLink 1 (when pymavlink was imported before MAVLINK20 was set); this is MAVLink 2 already
+    conn.WIRE_PROTOCOL_VERSION = "2.0"
+    conn.first_byte = False
+    return conn
+
+
+def _new_parser() -> Any:
+    p = mavftc.MAVLink(None, 0, 0)
+    p.robust_parsing = True
+    return p
+
+
+def _reset_parser(p: Any) -> int:
+    """Drop what a datagram left in the parser; returns the number of bytes dropped (truncation)."""
+    left = len(p.buf) - p.buf_index
+    p.buf = bytearray()
+    p.buf_index = 0
+    p.expected_length = mavftc.HEADER_LEN_V1 + 2
+    p.have_prefix_error = False
+    return left
+
+
+@dataclass
+class LinkStats:
+    rx_bytes: int = 0
+    rx_msgs: int = 0
+    tx_msgs: int = 0
+    bad_frames: int = 0
+    unknown_ids: int = 0
+    truncated: int = 0
+    invalid: int = 0
+    for_others: int = 0
+    routed_out: int = 0
+    budget_hits: int = 0
+
+
+class Link:
+    """One pymavlink connection used as a byte transport, with its own parser and encoder."""
+
+    def __init__(self, url: str, sysid: int, compid: int) -> None:
+        from pymavlink import mavutil
+
+        self.url = url
+        try:
+            self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
+                                                   autoreconnect=True)
+        except (OSError, ValueError) as e:
+            raise EndpointError(f"cannot open link {url!r}: {e}") from e
+        self.is_udp = isinstance(self.conn, mavutil.mavudp)
+        self._sock: Any = getattr(self.conn, "port", None)
+        self._udp_dest: tuple[str, int] | None = None
+        if self.is_udp and not self.conn.udp_server and not self.conn.broadcast:
+            host, port = self.conn.destination_addr
+            self._udp_dest = (socket.gethostbyname(host), int(port))
+        self.encoder = mavftc.MAVLink(self.conn, srcSystem=sysid, srcComponent=compid)
+        self.parser = _new_parser()
+        self.seen: set[tuple[int, int]] = set()
+        self.stats = LinkStats()
+        self.param_queue: list[str] = []
+        #: this link's clients encode integer parameters bytewise (PX4 style); see sitl.param_protocol
+        self.param_bytewise = False
+        self.streams: StreamScheduler  # set by the Endpoint (rates are per link)
+
+    def fileno(self) -> int:
+        return int(self.conn.fd)
+
+    def send(self, msg: Any) -> None:
+        enc = self.encoder
+        buf = msg.pack(enc)
+        enc.seq = (enc.seq + 1) % 256
+        self.stats.tx_msgs += 1
+        try:
+            if self._udp_dest is not None:
+                # udpout: straight to the socket (mavudp.write re-checks its addressing on every
+                # call, which is a visible share of the cost at 500 Hz telemetry)
+                self._sock.sendto(buf, self._udp_dest)
+            else:
+                self.conn.write(buf)
+        except OSError:
+            pass  # a peer that went away must not stop the autopilot; UDP has no delivery anyway
+
+    def write_raw(self, buf: bytes) -> None:
+        try:
+            self.conn.write(buf)
+            self.stats.routed_out += 1
+        except OSError:
+            pass
+
+    def receive(self, budget: int) -> list[Any]:
+        """Up to ``budget`` datagrams / reads, parsed. Bad frames come back as BAD_DATA."""
+        out: list[Any] = []
+        for _ in range(budget):
+            try:
+                data = self.conn.recv(STREAM_READ_BYTES) if not self.is_udp else self.conn.recv()
+            except OSError:
+                return out  # nothing more to read now: not a budget hit
+            if not data:
+                return out
+            if isinstance(data, str):
+                data = data.encode("latin-1")
+            self.stats.rx_bytes += len(data)
+            msgs = self.parser.parse_buffer(data) or []
+            out.extend(msgs)
+            if self.is_udp and _reset_parser(self.parser):
+                self.stats.truncated += 1
+        self.stats.budget_hits += 1
+        return out
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except OSError:
+            pass
+
+
+__all__ = ["EndpointError", "Link", "LinkStats", "attach_dialect"]
