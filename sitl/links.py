@@ -3,7 +3,8 @@
 Owns: opening a link from a connection string, reading it (a bounded number of datagrams or
 reads, each UDP datagram parsed on its own so a truncated frame never swallows the next),
 writing to it, and its per-link state: a parser and an encoder of the project dialect (common.xml
-included) with their own sequence numbers, as ArduPilot keeps one per channel; the systems seen
+included, bound per connection by :mod:`companion.mavlink.connection`, as the companion's link
+binds its own) with their own sequence numbers, as ArduPilot keeps one per channel; the systems seen
 on it (for routing), its stream schedule, its pending parameter list and the bad-input counts.
 The pymavlink connection's own ``conn.mav`` is not used. Must not touch: what messages mean,
 routing decisions, pacing (:mod:`sitl.endpoint` and its parts own those).
@@ -15,6 +16,7 @@ import socket
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from companion.mavlink.connection import new_parser, open_connection
 from companion.mavlink.dialect import mavftc
 
 if TYPE_CHECKING:
@@ -28,37 +30,12 @@ class EndpointError(ValueError):
     """A link or endpoint configuration that cannot work (bad connection string, bad rate)."""
 
 
-def attach_dialect(conn: Any, src_system: int, src_component: int) -> Any:
-    """Make a pymavlink ``mavutil`` connection speak the project dialect (for clients and tools).
-
-    ``mavutil.mavlink_connection(..., dialect=...)`` only finds dialects inside pymavlink, so the
-    clean way is to replace the connection's ``mav`` with the project's generated MAVLink object;
-    everything else of the connection (``recv_match``, ``messages``, ``target_system``) keeps
-    working, and FTC_* messages are decoded. Returns ``conn``.
-    """
-    mav = mavftc.MAVLink(conn, srcSystem=src_system, srcComponent=src_component)
-    mav.robust_parsing = True
-    conn.mav = mav
-    conn.robust_parsing = True
-    # mavutil swaps in its own dialect on the first MAVLink 2 byte if it believes it is on
-    # MAVLink 1 (when pymavlink was imported before MAVLINK20 was set); this is MAVLink 2 already
-    conn.WIRE_PROTOCOL_VERSION = "2.0"
-    conn.first_byte = False
-    return conn
-
-
-def _new_parser() -> Any:
-    p = mavftc.MAVLink(None, 0, 0)
-    p.robust_parsing = True
-    return p
-
-
 def _reset_parser(p: Any) -> int:
     """Drop what a datagram left in the parser; returns the number of bytes dropped (truncation)."""
     left = len(p.buf) - p.buf_index
     p.buf = bytearray()
     p.buf_index = 0
-    p.expected_length = mavftc.HEADER_LEN_V1 + 2
+    p.expected_length = mavftc.HEADER_LEN_V1 + 2  # what a fresh parser waits for: a v1 header and CRC
     p.have_prefix_error = False
     return left
 
@@ -85,8 +62,7 @@ class Link:
 
         self.url = url
         try:
-            self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
-                                                   autoreconnect=True)
+            self.conn = open_connection(url, sysid, compid)
         except (OSError, ValueError) as e:
             raise EndpointError(f"cannot open link {url!r}: {e}") from e
         self.is_udp = isinstance(self.conn, mavutil.mavudp)
@@ -95,8 +71,8 @@ class Link:
         if self.is_udp and not self.conn.udp_server and not self.conn.broadcast:
             host, port = self.conn.destination_addr
             self._udp_dest = (socket.gethostbyname(host), int(port))
-        self.encoder = mavftc.MAVLink(self.conn, srcSystem=sysid, srcComponent=compid)
-        self.parser = _new_parser()
+        self.encoder = self.conn.mav
+        self.parser = new_parser()
         self.seen: set[tuple[int, int]] = set()
         self.stats = LinkStats()
         self.param_queue: list[str] = []
@@ -156,4 +132,4 @@ class Link:
             pass
 
 
-__all__ = ["EndpointError", "Link", "LinkStats", "attach_dialect"]
+__all__ = ["EndpointError", "Link", "LinkStats"]

@@ -54,10 +54,6 @@ CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | C.MAV_PROTOCOL_CAPABILITY_C
                 | C.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 
 
-class StreamError(ValueError):
-    """A stream request the scheduler cannot honour."""
-
-
 class StreamScheduler:
     """Which message ids are due at a sim time; intervals in integer microseconds of sim time.
 

@@ -16,10 +16,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from pymavlink import mavutil
-
+from companion.mavlink.connection import open_connection
 from companion.mavlink.dialect import mavftc
-from sitl.links import attach_dialect
 
 REPO = Path(__file__).resolve().parents[2]
 C = mavftc
@@ -29,9 +27,7 @@ class Client:
     """A ground station / companion on its own ephemeral UDP port (``udpin:127.0.0.1:0``)."""
 
     def __init__(self, sysid: int = 255, compid: int = 190) -> None:
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=sysid,
-                                               source_component=compid)
-        attach_dialect(self.conn, sysid, compid)
+        self.conn = open_connection("udpin:127.0.0.1:0", sysid, compid, autoreconnect=False)
         self.port = int(self.conn.port.getsockname()[1])
         self.time_boot_ms = 0
         self.texts: list[str] = []
