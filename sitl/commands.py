@@ -23,8 +23,9 @@ from typing import Any, Protocol
 from companion.mavlink.dialect import mavftc
 from companion.model.frames import yaw_mavlink_to_model
 from sitl.faults import Fault, Kind
-from sitl.modes import STANDARD_MODES, Mode, ModeMachine, Outcome, px4_custom_mode
+from sitl.modes import FORCE_DISARM_MAGIC, STANDARD_MODES, Mode, ModeMachine, Outcome, px4_custom_mode
 from sitl.params import ParamTable
+from sitl.units import DEGE7_PER_DEG
 
 C = mavftc
 ACCEPTED = C.MAV_RESULT_ACCEPTED
@@ -33,10 +34,15 @@ DENIED = C.MAV_RESULT_DENIED
 UNSUPPORTED = C.MAV_RESULT_UNSUPPORTED
 FAILED = C.MAV_RESULT_FAILED
 
-FORCE_MAGIC = 21196
 DUPLICATE_WINDOW_S = 5.0
 INT32_MAX = 2**31 - 1
+#: a reposition target further than this from the vehicle, or outside this height window above home,
+#: is refused as a typo rather than flown
+REPOSITION_MAX_M = 5000.0
+REPOSITION_UP_MIN_M = -10.0
+REPOSITION_UP_MAX_M = 1000.0
 EARTH_RADIUS_M = 6_378_137.0
+DEG_PER_DEGE7 = 1.0 / DEGE7_PER_DEG
 
 FAILURE_UNIT_SYSTEM_MOTOR = 101
 FAILURE_TYPE_OK = 0
@@ -178,7 +184,7 @@ class CommandDispatcher:
     # -- handlers ----------------------------------------------------------------------------
     def _arm_disarm(self, c: CommandIn) -> Outcome:
         p1, p2 = c.params[0], c.params[1]
-        force = p2 == FORCE_MAGIC
+        force = p2 == FORCE_DISARM_MAGIC
         if p1 == 1.0:
             return self.modes.arm(self.sim.time_s, force=force)
         if p1 == 0.0:
@@ -224,13 +230,14 @@ class CommandDispatcher:
         if c.is_int:
             x, y = int(p[4]), int(p[5])
             if x != INT32_MAX and y != INT32_MAX and (x != 0 or y != 0):
-                north, west = self.home.to_local_nwu(x * 1e-7, y * 1e-7)
+                north, west = self.home.to_local_nwu(x * DEG_PER_DEGE7, y * DEG_PER_DEGE7)
         elif not (math.isnan(p[4]) or math.isnan(p[5])) and (p[4] != 0.0 or p[5] != 0.0):
             north, west = self.home.to_local_nwu(p[4], p[5])
         up = float(pos[2])
         if not math.isnan(p[6]):
             up = p[6] - self.home.alt_m if c.frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT) else p[6]
-        if math.hypot(north - pos[0], west - pos[1]) > 5000.0 or not -10.0 < up < 1000.0:
+        if (math.hypot(north - pos[0], west - pos[1]) > REPOSITION_MAX_M
+                or not REPOSITION_UP_MIN_M < up < REPOSITION_UP_MAX_M):
             return Outcome(DENIED, "Reposition: target too far from home")
         yaw = None if math.isnan(p[3]) else yaw_mavlink_to_model(math.radians(p[3]))  # heading in deg
         return self.modes.goto((north, west, up), yaw)

@@ -35,12 +35,22 @@ from sitl.control import Compensation
 from sitl.links import EndpointError, Link
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.pacing import LoopStats, Pacer
-from sitl.param_protocol import STATUSTEXT_LEN, ParamProtocol
+from sitl.param_protocol import ParamProtocol
 from sitl.params import STREAM_PARAMS, ParamError, autopilot_params
 from sitl.routing import Router
 from sitl.sim import SimError
 from sitl.sim_params import SimParams
-from sitl.telemetry import DEFAULT_RATES_HZ, LinkHealth, StreamScheduler, TelemetryBuilder
+from sitl.telemetry import (
+    DEFAULT_RATES_HZ,
+    DROP_RATE_FULL_CPCT,
+    LOAD_FULL_PERMILLE,
+    NEVER_US,
+    STATUSTEXT_LEN,
+    LinkHealth,
+    StreamScheduler,
+    TelemetryBuilder,
+)
+from sitl.units import NS_PER_US, US_PER_S
 
 C = mavftc
 
@@ -55,12 +65,6 @@ POLL_PERIOD_S = 0.001
 DROP_WINDOW_S = 2.0
 #: MAV_COMP_ID_ONBOARD_COMPUTER .. MAV_COMP_ID_ONBOARD_COMPUTER4: a heartbeat from one is the companion's
 COMPANION_COMPIDS = range(C.MAV_COMP_ID_ONBOARD_COMPUTER, C.MAV_COMP_ID_ONBOARD_COMPUTER4 + 1)
-#: SYS_STATUS drop_rate_comm is in centi-percent; load in per mille
-DROP_RATE_FULL = 10000
-LOAD_FULL = 1000
-#: no stream is due before this stamp [µs]: the scheduler's "never"
-NEVER_US = 2**62
-US_PER_S = 1_000_000
 #: SET_POSITION_TARGET_LOCAL_NED type_mask bits that ignore position, velocity, yaw
 IGNORE_POSITION = 0b111
 IGNORE_VELOCITY = 0b111000
@@ -171,15 +175,15 @@ class Endpoint:
     def health(self) -> LinkHealth:
         good = sum(w[1] for w in self._window)
         dropped = sum(w[2] for w in self._window)
-        rate = int(round(DROP_RATE_FULL * dropped / (good + dropped))) if good + dropped else 0
+        rate = int(round(DROP_RATE_FULL_CPCT * dropped / (good + dropped))) if good + dropped else 0
         # load: the fraction of wall time not spent sleeping since the previous report
         now = self.clock()
         d_wall = now - self._load_mark[0]
         slept_s = self.pacer.slept_s
         d_slept = slept_s - self._load_mark[1]
         self._load_mark = (now, slept_s)
-        load = int(LOAD_FULL * (1.0 - d_slept / d_wall)) if d_wall > 0 else 0
-        return LinkHealth(self._errors, rate, max(0, min(LOAD_FULL, load)))
+        load = int(LOAD_FULL_PERMILLE * (1.0 - d_slept / d_wall)) if d_wall > 0 else 0
+        return LinkHealth(self._errors, rate, max(0, min(LOAD_FULL_PERMILLE, load)))
 
     def _count_error(self, n: int = 1) -> None:
         self._errors += n
@@ -363,7 +367,7 @@ class Endpoint:
 
     def _on_timesync(self, link: Link, msg: Any, wall_s: float) -> None:
         if msg.tc1 == 0:  # a request: answer with our (sim) clock in ns
-            link.send(C.MAVLink_timesync_message(self.sim.time_usec * 1000, msg.ts1))
+            link.send(C.MAVLink_timesync_message(self.sim.time_usec * NS_PER_US, msg.ts1))
 
     _handlers: dict[str, Callable[[Endpoint, Link, Any, float], None]] = {
         "HEARTBEAT": _on_heartbeat,

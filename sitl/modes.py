@@ -84,6 +84,10 @@ SEV_EMERGENCY = mavftc.MAV_SEVERITY_EMERGENCY
 TAKEOFF_DONE_TOL_M = 0.3
 #: Speed of the descending target that keeps an armed, landed vehicle pressed down [m/s].
 PRESS_DOWN_SPEED_M_S = 1.0
+#: a hold target this little above the vehicle on the ground is the ground: press down, do not hop
+HOLD_ON_GROUND_TOL_M = 0.05
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming or disarming (as ArduPilot and PX4 take it)
+FORCE_DISARM_MAGIC = 21196
 MIN_TAKEOFF_ALT_M = 0.5
 MAX_TAKEOFF_ALT_M = 500.0
 
@@ -203,7 +207,7 @@ class ModeMachine:
 
     def _apply_hold(self) -> None:
         x, y, z = self._hold_pos
-        if self.sim.on_ground and z <= self._pos()[2] + 0.05:
+        if self.sim.on_ground and z <= self._pos()[2] + HOLD_ON_GROUND_TOL_M:
             # Armed on the ground without a takeoff: a target below the ground presses the vehicle
             # down (the core clamps a descending target at ground_ref_floor_m) instead of hopping.
             self.sim.set_target(self._target((x, y, z), (0.0, 0.0, -PRESS_DOWN_SPEED_M_S), self._yaw_rad))
@@ -231,7 +235,7 @@ class ModeMachine:
             self.mode = Mode.DISARMED
             return OK
         if not force and not self.sim.on_ground:
-            return Outcome(DENIED, "Disarm: in the air (use force 21196)")
+            return Outcome(DENIED, f"Disarm: in the air (use force {FORCE_DISARM_MAGIC})")
         if self.mode == Mode.MISSION:
             self.sim.set_trajectory(None)
         self.sim.disarm()

@@ -19,13 +19,12 @@ from companion.mavlink.dialect import mavftc
 from sitl.links import Link
 from sitl.modes import SEV_WARNING
 from sitl.params import REAL32, ParamError, ParamTable, decode_param_id
+from sitl.telemetry import STATUSTEXT_LEN
 
 #: PARAM_VALUEs of a PARAM_REQUEST_LIST sent per control period (per link)
 PARAM_BURST = 8
 #: the smallest normal float32: an int32's bit pattern below 2^23 reads as a denormal
 FLOAT32_MIN_NORMAL = 1.1754943508222875e-38
-#: STATUSTEXT carries 50 characters
-STATUSTEXT_LEN = 50
 
 
 def bytewise_int(value: float) -> int | None:

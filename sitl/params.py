@@ -155,9 +155,6 @@ class ParamTable:
         return ParamValue(name, self._values[name], spec.param_type, len(self._order),
                           self._order.index(name))
 
-    def all_values(self) -> list[ParamValue]:
-        return [self.value_msg(n) for n in self._order]
-
     def read(self, param_id: str, index: int) -> ParamValue:
         """PARAM_REQUEST_READ: by index when index >= 0, else by name."""
         if index >= 0:

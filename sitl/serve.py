@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.model.config import ConfigError
+from sitl.units import US_PER_MS, US_PER_S
 
 #: ``--zenoh-*`` destinations whose presence on the command line turns truth publishing on
 _ZENOH_DESTS = ("zenoh_truth", "zenoh_connect", "zenoh_listen", "zenoh_config", "zenoh_mode",
@@ -56,7 +57,7 @@ class TruthPublisher:
     def __init__(self, sim: Any, telemetry: Any, period_ms: int) -> None:
         self.sim = sim
         self.telemetry = telemetry
-        self.period_us = max(0, int(period_ms)) * 1000
+        self.period_us = max(0, int(period_ms)) * US_PER_MS
         self._next_us = 0
         self.calls = 0
         self.published = 0
@@ -73,7 +74,7 @@ class TruthPublisher:
             sim = self.sim
             tr = sim.truth()
             st = sim.state
-            if self.telemetry.publish_truth(stamp_us // 1000, tr.u_offset, tr.rotor_omega_sq_offset,
+            if self.telemetry.publish_truth(stamp_us // US_PER_MS, tr.u_offset, tr.rotor_omega_sq_offset,
                                             tr.rotor_effectiveness, st.pos_m, st.euler_rad, st.vel_m_s):
                 self.published += 1
         self.cpu_s += time.thread_time() - c0
@@ -84,9 +85,9 @@ class TruthPublisher:
         calls, n = max(self.calls, 1), max(self.published, 1)
         return {
             "zenoh_truth_published": self.published,
-            "zenoh_truth_us_per_frame": 1e6 * self.cost_s / calls,
-            "zenoh_truth_us_per_sample": 1e6 * self.cost_s / n,
-            "zenoh_truth_cpu_us_per_sample": 1e6 * self.cpu_s / n,
+            "zenoh_truth_us_per_frame": US_PER_S * self.cost_s / calls,
+            "zenoh_truth_us_per_sample": US_PER_S * self.cost_s / n,
+            "zenoh_truth_cpu_us_per_sample": US_PER_S * self.cpu_s / n,
         }
 
 

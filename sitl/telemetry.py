@@ -22,9 +22,34 @@ from companion.mavlink.dialect import mavftc
 from companion.model.frames import euler_model_to_mavlink, flu_to_frd, nwu_to_ned
 from sitl.commands import Home
 from sitl.modes import ModeMachine
+from sitl.units import CDEG_PER_DEG, CM_PER_M, DEGE7_PER_DEG, MM_PER_M, US_PER_MS, US_PER_S
 
 C = mavftc
 Msg = Any  # a generated MAVLink_*_message
+
+
+def _array_len(cls: Any, field_name: str) -> int:
+    """The length of an array field of a generated message class (the dialect's, not a copy)."""
+    return int(dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))[field_name])
+
+
+#: rotors FTC_SIM_TRUTH carries; a vehicle with more reports its first ones
+TRUTH_ROTORS = _array_len(C.MAVLink_ftc_sim_truth_message, "rotor_omega_sq_offset")
+ACTUATOR_CHANNELS = _array_len(C.MAVLink_actuator_output_status_message, "actuator")
+SERVO_CHANNELS = sum(1 for f in C.MAVLink_servo_output_raw_message.fieldnames if f.startswith("servo"))
+#: STATUSTEXT's text field: longer texts are cut there
+STATUSTEXT_LEN = _array_len(C.MAVLink_statustext_message, "text")
+#: SYS_STATUS scales: load in per mille, drop_rate_comm in centi-percent (both saturate there)
+LOAD_FULL_PERMILLE = 1000
+DROP_RATE_FULL_CPCT = 10000
+UINT16_MAX = 0xFFFF
+INT16_MIN, INT16_MAX = -(2**15), 2**15 - 1
+#: HEARTBEAT.mavlink_version (the MAVLink protocol's, 3 since MAVLink 1.0)
+MAVLINK_VERSION = 3
+#: a stream schedule with nothing due has this as its next stamp [µs]
+NEVER_US = 2**62
+#: a requested interval this much (relative) below the control period still counts as the period
+INTERVAL_TOLERANCE = 1e-6
 
 #: streams the scheduler knows (SET_MESSAGE_INTERVAL works for these), default rates in Hz.
 #: ``None`` = follow the scenario's output rate (``rates.output_hz``).
@@ -71,14 +96,6 @@ class StreamScheduler:
         self._one_shot_ok = one_shot_ok or (lambda m: m in self.interval_us)
         self.next_due_us = 0
 
-    @property
-    def streamable(self) -> tuple[int, ...]:
-        return tuple(self.interval_us)
-
-    def rate_hz(self, msg_id: int) -> float:
-        iv = self.interval_us.get(msg_id, 0)
-        return 1e6 / iv if iv > 0 else 0.0
-
     def set_rate_hz(self, msg_id: int, hz: float, now_us: int = 0) -> None:
         self._set(msg_id, _hz_to_us(hz), now_us)
 
@@ -92,9 +109,9 @@ class StreamScheduler:
             iv = self._defaults_us[msg_id]
         elif interval_us < 0:
             return f"Interval: {interval_us:g} us is not valid"
-        elif interval_us < self.min_interval_us * (1.0 - 1e-6):
+        elif interval_us < self.min_interval_us * (1.0 - INTERVAL_TOLERANCE):
             return (f"Interval: {interval_us:g} us is faster than the control rate "
-                    f"({1e6 / self.min_interval_us:g} Hz)")
+                    f"({US_PER_S / self.min_interval_us:g} Hz)")
         else:
             iv = int(round(interval_us))
         self._set(msg_id, iv, self._last_now_us if now_us is None else now_us)
@@ -117,7 +134,7 @@ class StreamScheduler:
 
     def _recompute(self) -> None:
         due = [self._next_us[m] for m, iv in self.interval_us.items() if iv > 0]
-        self.next_due_us = min(due) if due else 2**62
+        self.next_due_us = min(due) if due else NEVER_US
         if self._pending:
             self.next_due_us = 0
 
@@ -139,7 +156,7 @@ class StreamScheduler:
 
 
 def _hz_to_us(hz: float) -> int:
-    return int(round(1e6 / hz)) if hz > 0 else 0
+    return int(round(US_PER_S / hz)) if hz > 0 else 0
 
 
 @dataclass
@@ -201,7 +218,7 @@ class TelemetryBuilder:
 
     @property
     def time_boot_ms(self) -> int:
-        return self.stamp_us // 1000
+        return self.stamp_us // US_PER_MS
 
     def _m(self) -> Any:
         if self._frame_tick != self.sim.tick:
@@ -215,7 +232,7 @@ class TelemetryBuilder:
         if self.modes.armed:
             base |= C.MAV_MODE_FLAG_SAFETY_ARMED
         return C.MAVLink_heartbeat_message(C.MAV_TYPE_QUADROTOR, C.MAV_AUTOPILOT_GENERIC, base,
-                                           int(self.modes.mode), self.modes.system_status(), 3)
+                                           int(self.modes.mode), self.modes.system_status(), MAVLINK_VERSION)
 
     def attitude(self) -> Msg:
         m = self._m()
@@ -230,14 +247,14 @@ class TelemetryBuilder:
         return C.MAVLink_local_position_ned_message(self.time_boot_ms, x, y, z, vx, vy, vz)
 
     def servo_output_raw(self) -> Msg:
-        pwm = [int(round(p)) for p in self._pwm_us()[:16]]
-        pwm += [0] * (16 - len(pwm))
+        pwm = [int(round(p)) for p in self._pwm_us()[:SERVO_CHANNELS]]
+        pwm += [0] * (SERVO_CHANNELS - len(pwm))
         return C.MAVLink_servo_output_raw_message(self.stamp_us & 0xFFFFFFFF, 0, *pwm)
 
     def actuator_output_status(self) -> Msg:
-        pwm = list(self._pwm_us()[:32])
+        pwm = list(self._pwm_us()[:ACTUATOR_CHANNELS])
         return C.MAVLink_actuator_output_status_message(self.stamp_us, (1 << len(pwm)) - 1,
-                                                        pwm + [0.0] * (32 - len(pwm)))
+                                                        pwm + [0.0] * (ACTUATOR_CHANNELS - len(pwm)))
 
     def global_position_int(self) -> Msg:
         m = self._m()
@@ -246,9 +263,10 @@ class TelemetryBuilder:
         vn, ve, vd = nwu_to_ned(m.vel_m_s)
         hdg = math.degrees(euler_model_to_mavlink(*m.euler_rad)[2]) % 360.0
         return C.MAVLink_global_position_int_message(
-            self.time_boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round((self.home.alt_m - d) * 1000.0)), int(round(-d * 1000.0)),
-            _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), int(round(hdg * 100.0)) % 36000)
+            self.time_boot_ms, int(round(lat * DEGE7_PER_DEG)), int(round(lon * DEGE7_PER_DEG)),
+            int(round((self.home.alt_m - d) * MM_PER_M)), int(round(-d * MM_PER_M)),
+            _i16(vn * CM_PER_M), _i16(ve * CM_PER_M), _i16(vd * CM_PER_M),
+            int(round(hdg * CDEG_PER_DEG)) % int(360 * CDEG_PER_DEG))
 
     def sys_status(self) -> Msg:
         health = SENSORS
@@ -259,17 +277,20 @@ class TelemetryBuilder:
         if not self.modes.armed and not self.modes.can_arm().ok:
             health &= ~C.MAV_SYS_STATUS_PREARM_CHECK
         h = self.health()
-        return C.MAVLink_sys_status_message(SENSORS, SENSORS, health, min(h.load_permille, 1000),
-                                            0xFFFF, -1, -1, min(h.drop_rate_comm_cpct, 10000),
-                                            min(h.errors_comm, 0xFFFF), 0, 0, 0, 0)
+        # voltage UINT16_MAX, current and remaining -1: "not sent" (no battery is simulated)
+        load = min(h.load_permille, LOAD_FULL_PERMILLE)
+        drop = min(h.drop_rate_comm_cpct, DROP_RATE_FULL_CPCT)
+        return C.MAVLink_sys_status_message(SENSORS, SENSORS, health, load, UINT16_MAX, -1, -1, drop,
+                                            min(h.errors_comm, UINT16_MAX), 0, 0, 0, 0)
 
     def extended_sys_state(self) -> Msg:
         return C.MAVLink_extended_sys_state_message(C.MAV_VTOL_STATE_UNDEFINED, self.modes.landed_state())
 
     def home_position(self) -> Msg:
         h = self.home
-        return C.MAVLink_home_position_message(int(round(h.lat_deg * 1e7)), int(round(h.lon_deg * 1e7)),
-                                               int(round(h.alt_m * 1000.0)), 0.0, 0.0, 0.0,
+        return C.MAVLink_home_position_message(int(round(h.lat_deg * DEGE7_PER_DEG)),
+                                               int(round(h.lon_deg * DEGE7_PER_DEG)),
+                                               int(round(h.alt_m * MM_PER_M)), 0.0, 0.0, 0.0,
                                                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.stamp_us)
 
     def system_time(self) -> Msg:
@@ -280,10 +301,11 @@ class TelemetryBuilder:
         tr = self.sim.truth()
         st = self.sim.state
         n = self.n_rotors
-        pad = [0.0] * (8 - min(n, 8))
+        pad = [0.0] * (TRUTH_ROTORS - min(n, TRUTH_ROTORS))
         return C.MAVLink_ftc_sim_truth_message(
             self.stamp_us, self.time_boot_ms, list(tr.u_offset), n,
-            list(tr.rotor_omega_sq_offset[:8]) + pad, list(tr.rotor_effectiveness[:8]) + pad,
+            list(tr.rotor_omega_sq_offset[:TRUTH_ROTORS]) + pad,
+            list(tr.rotor_effectiveness[:TRUTH_ROTORS]) + pad,
             list(nwu_to_ned(st.pos_m)), list(nwu_to_ned(st.vel_m_s)),
             list(euler_model_to_mavlink(*st.euler_rad)), 1 if self.sim.crashed else 0)
 
@@ -293,8 +315,8 @@ class TelemetryBuilder:
 
     @staticmethod
     def statustext(severity: int, text: str) -> Msg:
-        return C.MAVLink_statustext_message(severity, text.encode("ascii", errors="replace")[:50])
+        return C.MAVLink_statustext_message(severity, text.encode("ascii", errors="replace")[:STATUSTEXT_LEN])
 
 
 def _i16(v: float) -> int:
-    return max(-32768, min(32767, int(round(v))))
+    return max(INT16_MIN, min(INT16_MAX, int(round(v))))

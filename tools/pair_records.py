@@ -22,13 +22,12 @@ import numpy as np
 from companion.mavlink import framer
 from companion.mavlink.dialect import mavftc
 from companion.model.frames import euler_mavlink_to_model, ned_to_nwu
+from sitl.units import MS_PER_S, US_PER_MS
 
 #: the autopilot's component id: its messages in the companion's tlog are the vehicle's
 AUTOPILOT_COMPID = mavftc.MAV_COMP_ID_AUTOPILOT1
 #: the profile a run is read with when it left no ``pair.json`` to say which it flew
 DEFAULT_VEHICLE = "pelican"
-MS_PER_S = 1000.0
-US_PER_MS = 1000
 #: columns of the companion's trace that hold text, not numbers
 TRACE_TEXT = ("severity", "strategy", "parking_phase")
 #: the message types :func:`read_pair` reads from the tlog

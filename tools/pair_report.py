@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from sitl.units import MS_PER_S
 from tools.pair_processes import PairRun
-from tools.pair_records import MS_PER_S, PairData, read_pair
+from tools.pair_records import PairData, read_pair
 
 #: a true fault (N, N m or rad²/s²) smaller than this is no fault: the simulator's zero is exact
 FAULT_PRESENT = 1e-6

@@ -23,7 +23,8 @@ def test_defaults_and_read_by_name_and_index() -> None:
     assert t.get("SR_ATTITUDE") == 100.0
     v = t.read("LAND_SPEED\x00\x00", -1)
     assert (v.param_id, v.value, v.index, v.count) == ("LAND_SPEED", 0.5, 0, len(t))
-    assert t.read("", 1).param_id == t.all_values()[1].param_id
+    second = list(t)[1].name
+    assert t.read("", 1).param_id == second and t.read("", 1).index == 1
 
 
 @pytest.mark.parametrize("value", [99.0, -1.0, math.nan, math.inf, -math.inf])

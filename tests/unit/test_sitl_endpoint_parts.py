@@ -1,0 +1,142 @@
+"""The SITL endpoint's parts on their own: routing, the parameter protocol's integer encoding, pacing."""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+import pytest
+
+from companion.mavlink.dialect import mavftc
+from sitl.pacing import DEADLINE_SLACK_S, RESYNC_LAG_S, LoopStats, Pacer
+from sitl.param_protocol import PARAM_BURST, ParamProtocol, bytewise_int
+from sitl.params import REAL32, autopilot_params
+from sitl.routing import Router
+
+
+class FakeLink:
+    """What routing and the parameter protocol use of a link: ``seen``, ``send``, ``write_raw``."""
+
+    def __init__(self, seen: set[tuple[int, int]] | None = None) -> None:
+        self.seen = set(seen or ())
+        self.raw: list[bytes] = []
+        self.sent: list[Any] = []
+        self.param_queue: list[str] = []
+        self.param_bytewise = False
+
+    def write_raw(self, buf: bytes) -> None:
+        self.raw.append(buf)
+
+    def send(self, msg: Any) -> None:
+        self.sent.append(msg)
+
+
+class FakeMsg:
+    def get_msgbuf(self) -> bytes:
+        return b"packet"
+
+
+def router() -> tuple[Router, FakeLink, FakeLink, FakeLink]:
+    origin, gcs, other = FakeLink(), FakeLink({(255, 190)}), FakeLink({(2, 1)})
+    return Router([origin, gcs, other], 1, 1), origin, gcs, other  # type: ignore[list-item]
+
+
+def test_only_broadcasts_and_our_own_address_are_ours() -> None:
+    r = router()[0]
+    assert r.for_us(0, 0) and r.for_us(0, 7) and r.for_us(1, 0) and r.for_us(1, 1)
+    assert not r.for_us(1, 2) and not r.for_us(2, 0) and not r.for_us(2, 1)
+
+
+def test_a_message_goes_where_its_target_was_seen_and_never_back() -> None:
+    r, origin, gcs, other = router()
+    r.route(origin, FakeMsg(), 2, 1)  # type: ignore[arg-type]
+    assert other.raw == [b"packet"] and gcs.raw == [] and origin.raw == []
+    r.route(origin, FakeMsg(), 2, 0)  # any component of system 2
+    assert len(other.raw) == 2
+    r.route(origin, FakeMsg(), 0, 0)  # broadcast: every other link
+    assert len(gcs.raw) == 1 and len(other.raw) == 3 and origin.raw == []
+    r.route(origin, FakeMsg(), 1, 1)  # ours alone
+    assert len(gcs.raw) == 1 and len(other.raw) == 3
+    assert r.routable(origin, 255, 190) and not r.routable(origin, 9, 1)
+    assert not r.routable(gcs, 255, 190)  # seen only on the link it came from
+
+
+def test_bytewise_int_reads_only_denormals() -> None:
+    for i in (1, 2, 15, 255, 2**22):
+        as_float = struct.unpack("<f", struct.pack("<i", i))[0]
+        assert bytewise_int(as_float) == i
+    for v in (0.0, 1.0, 3.0, 0.5, float("nan"), float("inf")):
+        assert bytewise_int(v) is None
+
+
+def protocol() -> tuple[ParamProtocol, list[FakeLink], list[str]]:
+    params = autopilot_params(4, 500.0, {mavftc.MAVLINK_MSG_ID_ATTITUDE: 100.0})
+    links = [FakeLink(), FakeLink()]
+    texts: list[str] = []
+    errors: list[int] = []
+    proto = ParamProtocol(params, links, lambda: errors.append(1), lambda sev, t: texts.append(t))  # type: ignore[arg-type]
+    return proto, links, texts
+
+
+def test_a_list_goes_out_in_bursts_and_a_repeat_does_not_restart_it() -> None:
+    proto, links, _ = protocol()
+    link = links[0]
+    proto.on_request_list(link, None)  # type: ignore[arg-type]
+    n = len(link.param_queue)
+    assert n == len(proto.params) > PARAM_BURST
+    proto.send_burst(link)  # type: ignore[arg-type]
+    assert len(link.sent) == PARAM_BURST and len(link.param_queue) == n - PARAM_BURST
+    proto.on_request_list(link, None)  # type: ignore[arg-type]
+    assert len(link.param_queue) == n - PARAM_BURST
+    assert [m.param_index for m in link.sent] == list(range(PARAM_BURST))
+
+
+class SetMsg:
+    def __init__(self, name: str, value: float, param_type: int) -> None:
+        self.param_id = name
+        self.param_value = value
+        self.param_type = param_type
+
+
+def test_a_bytewise_set_switches_that_link_to_bytewise_answers() -> None:
+    proto, links, texts = protocol()
+    bits = struct.unpack("<f", struct.pack("<i", 1))[0]
+    assert proto.on_set(links[0], SetMsg("SYS_FAILURE_EN", bits, mavftc.MAV_PARAM_TYPE_INT32)) == 2  # type: ignore[arg-type]
+    assert proto.params.get_int("SYS_FAILURE_EN") == 1 and not texts
+    assert links[0].param_bytewise and not links[1].param_bytewise
+    assert links[0].sent[-1].param_value == pytest.approx(bits, abs=0.0)  # bytewise on this link
+    assert links[1].sent[-1].param_value == 1.0  # C cast on the other
+    assert links[1].sent[-1].param_type != REAL32
+
+
+def test_a_refused_set_sends_nothing_and_says_why() -> None:
+    proto, links, texts = protocol()
+    assert proto.on_set(links[0], SetMsg("NO_SUCH_PARAM", 1.0, REAL32)) == 0  # type: ignore[arg-type]
+    assert texts and links[0].sent == [] and links[1].sent == []
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_pacer_counts_a_miss_resyncs_when_far_behind_and_waits_when_ahead() -> None:
+    clock, st = Clock(), LoopStats()
+    pacer = Pacer(clock, 2.0, lambda: None)
+    pacer.anchor(clock.t, 0.0)
+    pacer.pace(clock.t + DEADLINE_SLACK_S / 2, 0.0, [], st)  # late, but within the slack
+    assert st.deadline_misses == 0 and st.resyncs == 0
+    pacer.pace(clock.t + 2 * DEADLINE_SLACK_S, 0.0, [], st)
+    assert st.deadline_misses == 1 and st.resyncs == 0
+    clock.t += 2 * RESYNC_LAG_S
+    pacer.pace(clock.t, 0.0, [], st)  # far behind: re-anchored at now
+    assert st.deadline_misses == 2 and st.resyncs == 1
+    assert st.max_lag_s == pytest.approx(2 * RESYNC_LAG_S)
+    # ahead of the target (sim 0.02 s at 2x = 0.01 s wall after the anchor): it sleeps that long
+    slept = pacer.slept_s
+    pacer.pace(clock.t, 0.02, [], st)
+    assert pacer.slept_s - slept == pytest.approx(0.01)
+    assert st.deadline_misses == 2
