@@ -16,8 +16,16 @@ from typing import Any
 
 import numpy as np
 
+from sitl.units import MS_PER_S
+
 #: body height above which the vehicle counts as airborne [m] (the SITL's ground is z = 0)
 GROUND_M = 0.01
+#: fewest samples a lag or an estimate score is computed from (the lag's parabola needs 3)
+MIN_SAMPLES = 3
+#: the landing speed is the mean descent from this long after LAND (the descent has settled) ...
+LANDING_SPEED_AFTER_LAND_S = 2.0
+#: ... to this long before touchdown (the ground effect and contact are left out)
+LANDING_SPEED_BEFORE_TOUCHDOWN_S = 0.5
 
 
 class MetricsError(ValueError):
@@ -75,12 +83,12 @@ def lag_xcorr_s(t_s: Any, est: Any, truth: Any, max_lag_s: float = 1.0) -> float
     """
     t, e, tr = _as_1d("t_s", t_s), _as_1d("est", est), _as_1d("truth", truth)
     _same_len(t_s=t, est=e, truth=tr)
-    if len(t) < 3:
-        raise MetricsError("lag needs at least 3 samples")
+    if len(t) < MIN_SAMPLES:
+        raise MetricsError(f"lag needs at least {MIN_SAMPLES} samples")
     dt = float(np.median(np.diff(t)))
     if dt <= 0.0:
         raise MetricsError("time must increase")
-    kmax = max(1, min(int(round(max_lag_s / dt)), len(t) - 3))
+    kmax = max(1, min(int(round(max_lag_s / dt)), len(t) - MIN_SAMPLES))
     lags = np.arange(-kmax, kmax + 1)
     # c[k] = Pearson correlation of est[i + k] with truth[i] over their overlap: an estimate that is
     # the truth delayed by k samples gives exactly 1 there. Normalising each overlap (rather than
@@ -128,8 +136,8 @@ def score_estimate(t_s: Any, est: Any, truth: Any, t0_s: float, t1_s: float,
     t, e, tr = _as_1d("t_s", t_s), _as_1d("est", est), _as_1d("truth", truth)
     _same_len(t_s=t, est=e, truth=tr)
     m = window_mask(t, t0_s, t1_s)
-    if m.sum() < 3:
-        raise MetricsError(f"fewer than 3 samples in [{t0_s}, {t1_s})")
+    if m.sum() < MIN_SAMPLES:
+        raise MetricsError(f"fewer than {MIN_SAMPLES} samples in [{t0_s}, {t1_s})")
     tw, ew, trw = t[m], e[m], tr[m]
     try:
         ratio = amplitude_ratio(ew, trw)
@@ -141,7 +149,7 @@ def score_estimate(t_s: Any, est: Any, truth: Any, t0_s: float, t1_s: float,
 # -- detection and isolation -------------------------------------------------------------------
 def event_times_s(events: Iterable[Mapping[str, Any]], kind: str, **match: Any) -> list[float]:
     """Autopilot times [s] of the events of one type whose fields equal ``match``."""
-    return [float(e["t_boot_ms"]) / 1000.0 for e in events
+    return [float(e["t_boot_ms"]) / MS_PER_S for e in events
             if e.get("type") == kind and all(e.get(k) == v for k, v in match.items())]
 
 
@@ -179,7 +187,7 @@ def isolation(events: Iterable[Mapping[str, Any]], rotor_estimates: Any,
 
     ``rotor_estimates`` is (N, n) over the window to rate (the caller picks the window).
     """
-    evs = [e for e in events if e.get("type") == "isolation" and float(e["t_boot_ms"]) / 1000.0 >= after_s]
+    evs = [e for e in events if e.get("type") == "isolation" and float(e["t_boot_ms"]) / MS_PER_S >= after_s]
     order: list[int] = []
     for e in evs:
         r = int(e["rotor"])
@@ -189,7 +197,7 @@ def isolation(events: Iterable[Mapping[str, Any]], rotor_estimates: Any,
     mags = [float(e["magnitude"]) for e in evs if first is not None and int(e["rotor"]) == first]
     est = np.asarray(rotor_estimates, dtype=float)
     peak = tuple(float(x) for x in np.nanmax(np.abs(est), axis=0)) if est.size else ()
-    return IsolationScore(tuple(order), first, float(evs[0]["t_boot_ms"]) / 1000.0 if evs else None,
+    return IsolationScore(tuple(order), first, float(evs[0]["t_boot_ms"]) / MS_PER_S if evs else None,
                           mags[-1] if mags else None, peak)
 
 
@@ -228,12 +236,12 @@ class Step:
 
 
 def severity_timeline(events: Iterable[Mapping[str, Any]]) -> list[Step]:
-    return [Step(float(e["t_boot_ms"]) / 1000.0, str(e["level"]), str(e.get("channel", "")))
+    return [Step(float(e["t_boot_ms"]) / MS_PER_S, str(e["level"]), str(e.get("channel", "")))
             for e in events if e.get("type") == "severity"]
 
 
 def strategy_timeline(events: Iterable[Mapping[str, Any]]) -> list[Step]:
-    return [Step(float(e["t_boot_ms"]) / 1000.0, str(e["strategy"])) for e in events
+    return [Step(float(e["t_boot_ms"]) / MS_PER_S, str(e["strategy"])) for e in events
             if e.get("type") == "strategy"]
 
 
@@ -285,7 +293,8 @@ class ParkingTimeline:
     disarm_s: float | None  # parking phase DISARM
     done_s: float | None
     touchdown: Touchdown | None
-    landing_speed_m_s: float | None  # mean descent speed from LAND + 2 s to touchdown − 0.5 s
+    #: mean descent speed, LAND + LANDING_SPEED_AFTER_LAND_S to touchdown − LANDING_SPEED_BEFORE_TOUCHDOWN_S
+    landing_speed_m_s: float | None
     crashed: bool
 
 
@@ -304,8 +313,10 @@ def parking_timeline(events: Sequence[Mapping[str, Any]], t_s: Any, z_m: Any, vz
     land = first("parking", phase="LAND")
     td = touchdown(t, z_m, vz_m_s, after_s=land if land is not None else -np.inf)
     speed = None
-    if land is not None and td is not None and td.t_s - 0.5 > land + 2.0:
-        speed = mean_descent_speed_m_s(t, vz_m_s, land + 2.0, td.t_s - 0.5)
+    if land is not None and td is not None:
+        t0_s, t1_s = land + LANDING_SPEED_AFTER_LAND_S, td.t_s - LANDING_SPEED_BEFORE_TOUCHDOWN_S
+        if t1_s > t0_s:
+            speed = mean_descent_speed_m_s(t, vz_m_s, t0_s, t1_s)
     return ParkingTimeline(
         fault_onset_s=onset, detected_s=det,
         bound_exceeded_s=first_crossing_s(t, fault_thrust_n, bound_n),
