@@ -230,7 +230,8 @@ def fatal_section(data: PairData, summary: PairSummary, scenario_path: Path, out
         ("hovering (freeze and hover)", "132 s", s(p.hover_s), "MAV_CMD_DO_SET_STANDARD_MODE(POSITION_HOLD)"),
         ("landing starts", "137 s", s(p.land_s), "after speeds/rates stay under thresholds for 1 s"),
         ("landing speed", "0.5 m/s", "–" if p.landing_speed_m_s is None else f"{p.landing_speed_m_s:.2f} m/s",
-         "mean descent rate, LAND + 2 s to touchdown − 0.5 s"),
+         f"mean descent rate, LAND + {M.LANDING_SPEED_AFTER_LAND_S:g} s to touchdown − "
+         f"{M.LANDING_SPEED_BEFORE_TOUCHDOWN_S:g} s"),
         ("touchdown / speed at contact", "lands slowly", "–" if p.touchdown is None else
          f"{p.touchdown.t_s:.2f} s / {p.touchdown.speed_m_s:.2f} m/s",
          f"touchdown-speed requirement: ≤ {TOUCHDOWN_SPEED_MAX_M_S:g} m/s"),
