@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -179,3 +180,29 @@ def test_pair_refuses_a_ground_start_scenario_before_starting_anything(tmp_path)
         run_pair(PairConfig("takeoff_land", tmp_path / "run"))
     assert not (tmp_path / "run" / "sitl.stdout.log").exists()
     assert not list((tmp_path / "run").glob("*.stdout.log"))
+
+
+def test_tlog_reader_frames_with_the_project_framer_and_skips_what_does_not_frame(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Wanted messages come back in order with who sent them; garbage between records is skipped
+    to the next record that checks, and a record cut at the end is dropped."""
+    from companion.mavlink.dialect import mavftc
+    from tools.pair_records import AUTOPILOT_COMPID, iter_tlog
+
+    autopilot = mavftc.MAVLink(None, srcSystem=1, srcComponent=AUTOPILOT_COMPID)
+    companion = mavftc.MAVLink(None, srcSystem=1, srcComponent=mavftc.MAV_COMP_ID_ONBOARD_COMPUTER)
+
+    def record(t_us: int, mav: Any, msg: Any) -> bytes:
+        return t_us.to_bytes(8, "big") + bytes(msg.pack(mav))
+
+    hb = mavftc.MAVLink_heartbeat_message(mavftc.MAV_TYPE_QUADROTOR, mavftc.MAV_AUTOPILOT_GENERIC,
+                                          mavftc.MAV_MODE_FLAG_SAFETY_ARMED, 0, 0, 3)
+    att = mavftc.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)  # not wanted
+    comp = mavftc.MAVLink_ftc_compensation_message(20, 1, 1, mavftc.MAVFTC_STRATEGY_AFTC,
+                                                   [1.0, 0.0, 0.0, 0.0], 0, [1.0] * 8)
+    buf = (record(1, autopilot, hb) + record(2, autopilot, att) + b"\xfd\x09garbage!"
+           + record(3, companion, comp) + record(4, autopilot, hb))
+    path = tmp_path / "run.tlog"
+    path.write_bytes(buf + record(5, autopilot, hb)[:-3])
+    got = [(m.get_type(), from_autopilot) for m, from_autopilot in
+           iter_tlog(path, ("HEARTBEAT", "FTC_COMPENSATION"))]
+    assert got == [("HEARTBEAT", True), ("FTC_COMPENSATION", False), ("HEARTBEAT", True)]
