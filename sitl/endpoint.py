@@ -94,7 +94,7 @@ class Endpoint:
         self.links = links
         self.cfg = cfg = cfg or EndpointConfig()
         if not 1 <= cfg.sysid <= MAX_SYSID:
-            raise EndpointError(f"sysid must be 1..255, got {cfg.sysid}")
+            raise EndpointError(f"sysid must be 1..{MAX_SYSID}, got {cfg.sysid}")
         if not (cfg.speedup == 0.0 or (math.isfinite(cfg.speedup) and cfg.speedup > 0.0)):
             raise EndpointError(f"speedup must be > 0 (or 0 = unpaced), got {cfg.speedup}")
         self.clock = clock
