@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
 from tools import metrics as M
-from tools.pair import md_cell, set_toml_line
+from tools.pair import md_cell
+from tools.pair_inputs import PairConfig, Strategy, derive_bounds, derive_scenario, with_values
 
 
 def test_common_samples_matches_on_stamps_not_order() -> None:
@@ -116,13 +118,37 @@ def test_results_do_not_depend_on_the_record_rate() -> None:
     assert a.lag_s == pytest.approx(b.lag_s, abs=2e-3) and a.rmse == pytest.approx(b.rmse, rel=1e-2)
 
 
-def test_set_toml_line_replaces_in_the_right_table_and_keeps_comments() -> None:
-    text = ('name = "x"\ncontroller = "normal"  # why\n\n'
-            "[observer]\nomega_b = 10.0\n\n[other]\nomega_b = 1.0\n")
-    out = set_toml_line(text, "omega_b", "3.0", "observer")
-    assert "[observer]\nomega_b = 3.0" in out and "[other]\nomega_b = 1.0" in out
-    assert 'controller = "pftc"' in set_toml_line(text, "controller", '"pftc"')
-    assert "[observer]\nomega_b = 10.0\nnew = 1" in set_toml_line(text, "new", "1", "observer")
+def test_with_values_sets_keys_in_their_tables_and_leaves_the_source_alone() -> None:
+    data = {"name": "x", "controller": "normal", "observer": {"omega_b": 10.0}, "other": {"omega_b": 1.0}}
+    out = with_values(data, {("observer", "omega_b"): 3.0, ("controller",): "pftc", ("new", "k"): 1})
+    assert out["observer"] == {"omega_b": 3.0} and out["other"] == {"omega_b": 1.0}
+    assert out["controller"] == "pftc" and out["new"] == {"k": 1}
+    assert data["observer"] == {"omega_b": 10.0} and "new" not in data
+
+
+def test_derived_scenario_and_bounds_parse_back_with_the_strategy_applied(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The copies a strategy flies are whole TOML files the loaders accept, with only its keys changed."""
+    import tomllib
+
+    from companion.bounds import BOUNDS_DIR, load_bounds
+    from companion.model.vehicle import load_profile
+    from sitl.scenario import load_scenario, resolve_path
+
+    pftc = derive_scenario(PairConfig("rectangle_fatal", tmp_path, strategy=Strategy.PFTC))
+    assert pftc.parent == tmp_path and load_scenario(pftc).controller == "pftc"
+    src = tomllib.loads(resolve_path("rectangle_fatal").read_text())
+    got = tomllib.loads(pftc.read_text())
+    assert {k: v for k, v in got.items() if k != "controller"} == \
+        {k: v for k, v in src.items() if k != "controller"}
+    assert derive_scenario(PairConfig("rectangle_fatal", tmp_path)) == resolve_path("rectangle_fatal")
+
+    bounds = derive_bounds(PairConfig("rectangle_fatal", tmp_path, strategy=Strategy.AFTC))
+    assert bounds is not None
+    thrust = tomllib.loads(bounds.read_text())["severity"]["thrust_n"]
+    shipped = tomllib.loads((BOUNDS_DIR / "pelican.toml").read_text())["severity"]["thrust_n"]
+    assert thrust == dict(shipped, na=0.1, pfta=0.1)  # the parking (AFTA) bound is the file's
+    load_bounds(bounds, load_profile("pelican"))  # the companion accepts it
+    assert derive_bounds(PairConfig("rectangle_fatal", tmp_path)) is None
 
 
 def test_md_cell_escapes_pipes() -> None:
@@ -154,3 +180,29 @@ def test_pair_refuses_a_ground_start_scenario_before_starting_anything(tmp_path)
         run_pair(PairConfig("takeoff_land", tmp_path / "run"))
     assert not (tmp_path / "run" / "sitl.stdout.log").exists()
     assert not list((tmp_path / "run").glob("*.stdout.log"))
+
+
+def test_tlog_reader_frames_with_the_project_framer_and_skips_what_does_not_frame(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Wanted messages come back in order with who sent them; garbage between records is skipped
+    to the next record that checks, and a record cut at the end is dropped."""
+    from companion.mavlink.dialect import mavftc
+    from tools.pair_records import AUTOPILOT_COMPID, iter_tlog
+
+    autopilot = mavftc.MAVLink(None, srcSystem=1, srcComponent=AUTOPILOT_COMPID)
+    companion = mavftc.MAVLink(None, srcSystem=1, srcComponent=mavftc.MAV_COMP_ID_ONBOARD_COMPUTER)
+
+    def record(t_us: int, mav: Any, msg: Any) -> bytes:
+        return t_us.to_bytes(8, "big") + bytes(msg.pack(mav))
+
+    hb = mavftc.MAVLink_heartbeat_message(mavftc.MAV_TYPE_QUADROTOR, mavftc.MAV_AUTOPILOT_GENERIC,
+                                          mavftc.MAV_MODE_FLAG_SAFETY_ARMED, 0, 0, 3)
+    att = mavftc.MAVLink_attitude_message(10, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)  # not wanted
+    comp = mavftc.MAVLink_ftc_compensation_message(20, 1, 1, mavftc.MAVFTC_STRATEGY_AFTC,
+                                                   [1.0, 0.0, 0.0, 0.0], 0, [1.0] * 8)
+    buf = (record(1, autopilot, hb) + record(2, autopilot, att) + b"\xfd\x09garbage!"
+           + record(3, companion, comp) + record(4, autopilot, hb))
+    path = tmp_path / "run.tlog"
+    path.write_bytes(buf + record(5, autopilot, hb)[:-3])
+    got = [(m.get_type(), from_autopilot) for m, from_autopilot in
+           iter_tlog(path, ("HEARTBEAT", "FTC_COMPENSATION"))]
+    assert got == [("HEARTBEAT", True), ("FTC_COMPENSATION", False), ("HEARTBEAT", True)]
