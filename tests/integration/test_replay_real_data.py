@@ -1,6 +1,6 @@
-"""Replay of real ArduPilot SITL and PX4 SIH tlogs (../shared/data) through the whole companion.
+"""Replay of real ArduPilot SITL and PX4 SIH tlogs (tests/data) through the whole companion.
 
-Acceptance of issue 7: on each shared tlog the faulty motor is isolated, detection comes within
+Acceptance: on each recorded tlog the faulty motor is isolated, detection comes within
 2 s of the onset (0.5 s for a total loss), the faulty motor's effectiveness is within ±0.1 of the
 manifest's truth while the vehicle still flies, and the fault-free files give no detection. The
 companion must not need simulator truth (SIMSTATE, SIM_STATE, SIM_* parameters,
@@ -12,8 +12,15 @@ Every run goes through the shipped command line,
 ArduPilot/PX4 adapter by HEARTBEAT.autopilot, holds PX4's stopped-output (900 µs) commands and
 applies the ground-contact rule of docs/real_autopilots.md.
 
-The data lives outside the repository (``Path(repo_root).parent / 'shared' / 'data'``); the tests
-skip, saying so, only if it is truly absent.
+The tlogs are the shared recordings (ArduPilot SITL and PX4 SIH flights) trimmed by
+``tools/trim_tlog.py`` (tests/data/README.md): each keeps its recording's set-up (heartbeats,
+parameters, stream requests) and one window of flight, on the autopilot's unchanged clock, so the
+onsets of the source manifests hold. ArduPilot: from the ground before lift-off (40/42 s) to 76 s
+(fault-free), 80 s (m1_080, onset 72.175 s) and 77 s (m2_050); PX4: 10 s of hover (fault-free),
+7 s of hover before the onset at 40.18 s to 43 s (m1_off). Between the set-up and the window the
+replayed link is lost and reconnected; the landing and the ground phase after each window are
+not kept. On these windows the replays give the full recordings' detections, isolations,
+severities and effectiveness.
 """
 
 from __future__ import annotations
@@ -30,11 +37,7 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-DATA = REPO.parent / "shared" / "data"
-
-HAVE_DATA = (DATA / "README.md").exists()
-pytestmark = pytest.mark.skipif(not HAVE_DATA,
-                                reason=f"shared data not found at {DATA} (expected ../shared/data)")
+DATA = REPO / "tests" / "data"
 
 # -- what must not be needed ------------------------------------------------------------------
 MSG_PARAM_VALUE, MSG_PARAM_SET = 22, 23
@@ -43,6 +46,10 @@ MSG_COMMAND_INT, MSG_COMMAND_LONG, MSG_COMMAND_ACK = 75, 76, 77
 #: ESC_TELEMETRY_1_TO_4 .. _29_TO_32 (11030-11032, 11039-11041).
 TRUTH_IDS = frozenset({108, 115, 164, 290, 291, 11030, 11031, 11032, 11039, 11040, 11041})
 CMD_INJECT_FAILURE = 420
+#: SIMSTATE (ArduPilot) and HIL_STATE_QUATERNION (PX4) are each sent at 50 Hz ...
+TRUTH_STREAM_HZ = 50.0
+#: ... of which at least this share arrives (PX4's SIH steps every 4 ms: 46-49 Hz in these logs)
+TRUTH_STREAM_MIN_FRACTION = 0.9
 
 
 def _frame_len(frame: bytes) -> int:
@@ -95,21 +102,30 @@ def filter_tlog(src: Path, dst: Path) -> dict[str, int]:
 
 # -- runs ---------------------------------------------------------------------------------------
 AP, PX4 = "ardupilot_quad", "px4_sih_quadx"
-ARDU = json.loads((DATA / "ardupilot-sitl" / "manifest.json").read_text()) if HAVE_DATA else None
-PX4M = json.loads((DATA / "px4-sih" / "manifest.json").read_text()) if HAVE_DATA else None
+
+
+def _folder(case: str) -> str:
+    return "px4-sih" if case.startswith("px4") else "ardupilot-sitl"
+
+
+def _manifest_entry(case: str) -> dict[str, Any]:
+    manifest = json.loads((DATA / _folder(case) / "manifest.json").read_text())
+    return next(x for x in manifest["files"] if x["case"] == case)
 
 
 def _onset_ms(case: str) -> int | None:
-    if case.startswith("px4"):
-        assert PX4M is not None
-        f = next(x for x in PX4M["files"] if x["case"] == case)
-        return f["fault"]["onset_time_boot_ms"] if f["fault"] else None
-    assert ARDU is not None
-    return next(x for x in ARDU["files"] if x["case"] == case)["onset_time_boot_ms"]
+    onset: int | None = _manifest_entry(case)["onset_time_boot_ms"]
+    return onset
+
+
+def _flight_s(case: str) -> float:
+    """Seconds of flight the trimmed file keeps: its windows after the set-up piece."""
+    windows = _manifest_entry(case)["kept"]["windows_time_boot_ms"]
+    return sum(end - start for start, end in windows[1:]) / 1000.0
 
 
 def _tlog(case: str) -> Path:
-    return DATA / ("px4-sih" if case.startswith("px4") else "ardupilot-sitl") / f"{case}.tlog"
+    return DATA / _folder(case) / f"{case}.tlog"
 
 
 @dataclasses.dataclass
@@ -167,7 +183,7 @@ def get_run(case: str, filtered: bool, tmp_path_factory: pytest.TempPathFactory)
 def test_filter_removes_every_truth_record(case: str, tmp_path: Path) -> None:
     dst = tmp_path / "f.tlog"
     n = filter_tlog(_tlog(case), dst)["removed"]
-    assert n > 1000  # SIMSTATE 50 Hz / HIL_STATE_QUATERNION 50 Hz
+    assert n >= TRUTH_STREAM_MIN_FRACTION * TRUTH_STREAM_HZ * _flight_s(case)
     data, i, left = dst.read_bytes(), 0, 0
     while i < len(data):
         ln = _frame_len(data[i + 8:i + 11])

@@ -1,4 +1,4 @@
-"""The real-autopilot hooks in the whole companion, on the shared ArduPilot tlogs.
+"""The real-autopilot hooks in the whole companion, on the recorded ArduPilot tlog in tests/data.
 
 - Hook 5: PARAM_VALUEs (here from a tlog) → ParamCollector → the autopilot's motor model applied to
   the link's PWM map (``Link.set_pwm_map``), with a ``motor_model`` event saying where each field
@@ -7,6 +7,9 @@
   gives a phantom detection without it, none with it, and the calibration reports 1/0.85.
 
 Replays run in process and stop once the hover is well established (t_boot ≈ 70 s) to stay quick.
+``ardupilot-sitl/nofault.tlog`` is the shared fault-free ArduPilot SITL flight trimmed by
+``tools/trim_tlog.py`` (tests/data/README.md): its set-up (the PARAM_VALUEs read here, ~3.6 s),
+then 40–76 s of the flight: lift-off at 43 s, hover from 52 s; the landing is not kept.
 """
 
 from __future__ import annotations
@@ -24,9 +27,8 @@ from companion.model.vehicle import VehicleProfile, load_profile
 from companion.samples import Sample
 
 REPO = Path(__file__).resolve().parents[2]
-DATA = REPO.parent / "shared" / "data"
+DATA = REPO / "tests" / "data"
 NOFAULT = DATA / "ardupilot-sitl" / "nofault.tlog"
-pytestmark = pytest.mark.skipif(not NOFAULT.exists(), reason=f"shared data not found at {DATA}")
 
 PROFILE_TOML = REPO / "companion" / "model" / "profiles" / "ardupilot_quad.toml"
 
@@ -129,7 +131,9 @@ def test_calibration_removes_a_phantom_thrust_fault(tmp_path: Path) -> None:
     assert applied["scale"] == pytest.approx(1 / 0.85, rel=0.02)
     assert applied["segment_s"] >= 3.0 and 0.0 < applied["residual_std"] < 0.05
     # applied to the commanded thrust the observers see: the hover's U_T is the weight again
-    assert hover_thrust_n(samples, 80_000, 95_000) == pytest.approx(prof.weight_n, rel=0.01)
+    # (calibration accepted at ~58 s; the hover after it, to the end of the recorded window)
+    assert applied["t_boot_ms"] < 65_000
+    assert hover_thrust_n(samples, 65_000, 75_000) == pytest.approx(prof.weight_n, rel=0.01)
 
 
 def test_calibration_gives_way_to_violent_motion(tmp_path: Path) -> None:
