@@ -36,10 +36,6 @@ def require(condition: bool, field: str, problem: str) -> None:
         raise ConfigError(field, problem)
 
 
-def require_finite(value: float, field: str) -> None:
-    require(math.isfinite(value), field, f"must be finite, got {value!r}")
-
-
 def read_toml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     try:

@@ -1,4 +1,5 @@
-"""Vehicle profile, mixer, frames and the strict config loader (shared by sitl and companion)."""
+"""Vehicle profile, mixer and the strict config loader (shared by sitl and companion); the frames
+have tests/unit/test_frames.py."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.model import frames
 from companion.model.config import ConfigError, from_mapping, read_toml
 from companion.model.mixer import Mixer
 from companion.model.vehicle import PROFILE_DIR, PwmMap, VehicleProfile, load_profile, profile_from_mapping
@@ -117,27 +117,6 @@ def test_pwm_map_expo_round_trip() -> None:
     assert ap.pwm_to_thrust_fraction(900.0) == 0.0
 
 
-@given(st.floats(-50, 50), st.floats(-50, 50), st.floats(-50, 50))
-def test_frames_round_trip(x: float, y: float, z: float) -> None:
-    assert frames.ned_to_nwu(frames.nwu_to_ned((x, y, z))) == (x, y, z)
-    assert frames.frd_to_flu(frames.flu_to_frd((x, y, z))) == (x, y, z)
-
-
-@given(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(-3.1, 3.1))
-def test_euler_round_trip(phi: float, theta: float, psi: float) -> None:
-    back = frames.euler_mavlink_to_model(*frames.euler_model_to_mavlink(phi, theta, psi))
-    assert back == pytest.approx((phi, theta, psi), abs=1e-12)
-
-
-def test_frames_physical_meaning() -> None:
-    # 10 m up in the model is z_ned = -10; flying west is -east... y_nwu>0 is west so y_ned<0.
-    assert frames.nwu_to_ned((1.0, 2.0, 10.0)) == (1.0, -2.0, -10.0)
-    # Positive model pitch accelerates +x (nose down); MAVLink's nose-down pitch is negative.
-    assert frames.euler_model_to_mavlink(0.0, 0.1, 0.0)[1] == pytest.approx(-0.1)
-    assert frames.wrap_pi(3 * math.pi) == pytest.approx(math.pi)
-    assert frames.wrap_pi(-math.pi) == pytest.approx(math.pi)
-
-
 def test_bad_profile_errors_name_the_field() -> None:
     data = read_toml(PROFILE_DIR / "pelican.toml")
     with pytest.raises(ConfigError, match=r"^mass_kg: must be > 0"):
@@ -208,9 +187,3 @@ def test_autopilot_profiles_match_their_simulators(
         w = [p.hover_omega_sq_rad2_s2] * 4
         w[k - 1] *= 1.1
         assert -m.forward(w)[3] > 0.0
-
-
-def test_yaw_mavlink_to_model() -> None:
-    # Heading east (90° clockwise from north in NED) is -90° in NWU (counter-clockwise from north).
-    assert frames.yaw_mavlink_to_model(math.pi / 2) == pytest.approx(-math.pi / 2)
-    assert frames.yaw_mavlink_to_model(-3.0) == pytest.approx(frames.euler_mavlink_to_model(0, 0, -3.0)[2])
