@@ -36,6 +36,8 @@ from typing import Any
 
 import pytest
 
+from companion.mavlink.framer import STX_V2, V1_HEADER_LEN, V2_HEADER_LEN, Packet, iter_tlog
+
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "tests" / "data"
 
@@ -52,50 +54,38 @@ TRUTH_STREAM_HZ = 50.0
 TRUTH_STREAM_MIN_FRACTION = 0.9
 
 
-def _frame_len(frame: bytes) -> int:
-    if frame[0] == 0xFD:
-        return 12 + frame[1] + (13 if frame[2] & 0x01 else 0)
-    if frame[0] == 0xFE:
-        return 8 + frame[1]
-    raise ValueError(f"not a MAVLink frame start: {frame[0]:#x}")
+def _payload(buf: bytes, p: Packet) -> bytes:
+    """The packet's payload, zero-padded (MAVLink 2 cuts trailing zeros off)."""
+    header = V2_HEADER_LEN if buf[p.start] == STX_V2 else V1_HEADER_LEN
+    return buf[p.start + header:p.start + header + buf[p.start + 1]] + bytes(64)
 
 
-def _msg_id_and_payload(frame: bytes) -> tuple[int, bytes]:
-    if frame[0] == 0xFD:
-        n = frame[1]
-        return frame[7] | frame[8] << 8 | frame[9] << 16, frame[10:10 + n]
-    return frame[5], frame[6:6 + frame[1]]
-
-
-def is_truth(frame: bytes) -> bool:
+def is_truth(buf: bytes, p: Packet) -> bool:
     """A record the companion must not need (see the module docstring)."""
-    mid, payload = _msg_id_and_payload(frame)
+    mid = p.msg_id
     if mid in TRUTH_IDS:
         return True
-    p = payload + bytes(64)  # MAVLink 2 truncates trailing zeros
     if mid in (MSG_PARAM_VALUE, MSG_PARAM_SET):
         off = 8 if mid == MSG_PARAM_VALUE else 6  # PARAM_SET: float value, 2 target bytes, then id
-        return p[off:off + 16].rstrip(b"\0").startswith(b"SIM_")
+        return _payload(buf, p)[off:off + 16].rstrip(b"\0").startswith(b"SIM_")
     if mid in (MSG_COMMAND_LONG, MSG_COMMAND_INT):
-        return struct.unpack_from("<H", p, 28)[0] == CMD_INJECT_FAILURE
+        return struct.unpack_from("<H", _payload(buf, p), 28)[0] == CMD_INJECT_FAILURE
     if mid == MSG_COMMAND_ACK:
-        return struct.unpack_from("<H", p, 0)[0] == CMD_INJECT_FAILURE
+        return struct.unpack_from("<H", _payload(buf, p), 0)[0] == CMD_INJECT_FAILURE
     return False
 
 
 def filter_tlog(src: Path, dst: Path) -> dict[str, int]:
-    """Copy a tlog (8-byte big-endian µs + one raw frame per record) without the truth records."""
+    """Copy a tlog (8-byte big-endian µs + one raw packet per record) without the truth records."""
     data = src.read_bytes()
-    kept, removed, i = bytearray(), 0, 0
-    while i + 9 <= len(data):
-        n = _frame_len(data[i + 8:i + 11])
-        rec = data[i:i + 8 + n]
-        if is_truth(rec[8:]):
+    kept, removed, start = bytearray(), 0, 0
+    for rec in iter_tlog(data):
+        if is_truth(data, rec.packet):
             removed += 1
         else:
-            kept += rec
-        i += 8 + n
-    assert i == len(data), f"{src}: trailing {len(data) - i} bytes do not form a record"
+            kept += data[start:rec.packet.end]
+        start = rec.packet.end
+    assert start == len(data), f"{src}: trailing {len(data) - start} bytes do not form a record"
     dst.write_bytes(bytes(kept))
     return {"removed": removed}
 
@@ -184,12 +174,8 @@ def test_filter_removes_every_truth_record(case: str, tmp_path: Path) -> None:
     dst = tmp_path / "f.tlog"
     n = filter_tlog(_tlog(case), dst)["removed"]
     assert n >= TRUTH_STREAM_MIN_FRACTION * TRUTH_STREAM_HZ * _flight_s(case)
-    data, i, left = dst.read_bytes(), 0, 0
-    while i < len(data):
-        ln = _frame_len(data[i + 8:i + 11])
-        left += is_truth(data[i + 8:i + 8 + ln])
-        i += 8 + ln
-    assert left == 0
+    data = dst.read_bytes()
+    assert not [r for r in iter_tlog(data) if is_truth(data, r.packet)]
 
 
 # -- acceptance ----------------------------------------------------------------------------------

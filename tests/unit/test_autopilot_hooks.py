@@ -23,6 +23,7 @@ import pytest
 
 from companion.app import AppConfig, Companion
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.framer import STX_V2, TLOG_STAMP_LEN, iter_tlog
 from companion.model.vehicle import VehicleProfile, load_profile
 from companion.samples import Sample
 
@@ -51,20 +52,19 @@ def replay(tlog: Path, profile: VehicleProfile, tmp_path: Path, *, until_ms: int
 
 def rewrite_param(src: Path, dst: Path, name: str, value: float) -> int:
     """Copy a tlog with every PARAM_VALUE of ``name`` re-encoded with ``value`` (same header)."""
-    data, out, i, n = src.read_bytes(), bytearray(), 0, 0
+    data, out, n, start = src.read_bytes(), bytearray(), 0, 0
     mav = mavftc.MAVLink(None)
-    while i + 9 <= len(data):
-        f = data[i + 8:]
-        size = 12 + f[1] + (13 if f[2] & 1 else 0) if f[0] == 0xFD else 8 + f[1]
-        rec = data[i:i + 8 + size]
-        i += 8 + size
-        if f[0] == 0xFD and (f[7] | f[8] << 8 | f[9] << 16) == mavftc.MAVLINK_MSG_ID_PARAM_VALUE:
-            msg = mav.decode(bytearray(rec[8:]))
+    for r in iter_tlog(data):
+        p = r.packet
+        rec = data[start:p.end]
+        start = p.end
+        if p.msg_id == mavftc.MAVLINK_MSG_ID_PARAM_VALUE and data[p.start] == STX_V2:
+            msg = mav.decode(bytearray(data[p.start:p.end]))
             if msg.param_id == name:
                 new = mavftc.MAVLink_param_value_message(name.encode(), value, msg.param_type,
                                                          msg.param_count, msg.param_index)
-                mav.seq, mav.srcSystem, mav.srcComponent = f[4], f[5], f[6]
-                rec = rec[:8] + new.pack(mav)
+                mav.seq, mav.srcSystem, mav.srcComponent = data[p.start + 4], p.sysid, p.compid
+                rec = rec[:TLOG_STAMP_LEN] + new.pack(mav)
                 n += 1
         out += rec
     dst.write_bytes(bytes(out))
