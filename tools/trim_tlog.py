@@ -12,7 +12,7 @@ A .tlog is records of an 8-byte big-endian µs stamp and one MAVLink packet
 ``time_boot_ms`` — the clock of the source manifests and of every event the companion writes, so
 a trimmed file keeps the onsets and landmarks of its source unchanged — and are cut at ATTITUDE
 records: the window ``[t0, t1)`` keeps every record from the first ATTITUDE stamped ``>= t0`` up
-to, not including, the first ATTITUDE stamped ``>= t1`` (``None``: to the end). Everything the
+to, not including, the first ATTITUDE stamped ``>= t1`` (or the end). Everything the
 recorder wrote in between stays, in order: heartbeats both ways, parameters, commands and their
 acks, the simulator's truth records (the tests filter those themselves).
 
@@ -38,20 +38,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import STX_V2, V2_HEADER_LEN, Packet, iter_tlog
 
 REPO = Path(__file__).resolve().parents[1]
 
-MSG_HEARTBEAT = 0
-MSG_ATTITUDE = 30
-MSG_EXTENDED_SYS_STATE = 245
+MSG_HEARTBEAT = mavftc.MAVLINK_MSG_ID_HEARTBEAT
+MSG_ATTITUDE = mavftc.MAVLINK_MSG_ID_ATTITUDE
+MSG_EXTENDED_SYS_STATE = mavftc.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 #: ATTITUDE's first field, time_boot_ms (uint32, little-endian), starts its payload
 _TIME_BOOT_MS = struct.Struct("<I")
 #: EXTENDED_SYS_STATE's payload: vtol_state (uint8), landed_state (uint8)
 LANDED_STATE_BYTE = 1
 
-#: A window of the autopilot's clock: [start_ms, end_ms), end None = to the end of the recording.
-Window = tuple[int, int | None]
+#: A window of the autopilot's clock: [start_ms, end_ms).
+Window = tuple[int, int]
 
 
 class TrimError(ValueError):
@@ -77,14 +78,14 @@ class Cut:
 #: eight SET_MESSAGE_INTERVAL acks by ~3.6 s.
 SETUP_END_MS = {"ardupilot-sitl": 3_600, "px4-sih": 3_700}
 
-#: ArduPilot windows start on the ground, before arming: ArduPilot's SET_MESSAGE_INTERVAL set-up
-#: gives no position before the EKF origin (41.6 s), so the set-up piece holds no sample, and a
-#: replay that met the vehicle first in the air would judge its ground from the set-up's last
-#: "on the ground" report. The motor faults start at 72 175 ms (hover from 52 152 ms); the
-#: fault-free flight gives the link test its frames before the EKF origin, lift-off at 43 s, and
-#: the hover the calibration (accepted at ~58 s) and thrust checks read. PX4 reports position from
-#: boot, so its windows start in the hover (see :func:`check_landed_state`); the fault starts at
-#: 40 180 ms and the vehicle hits the ground 2.3 s later.
+#: ArduPilot windows start on the ground, before arming: ArduPilot sends no LOCAL_POSITION_NED
+#: before its EKF origin (41.6 s), so the set-up piece holds no sample, and a replay that met the
+#: vehicle first in the air would judge its ground from the set-up's last "on the ground" report.
+#: The motor faults start at 72 175 ms (hover from 52 152 ms); the fault-free flight gives the
+#: link test its frames before the EKF origin, lift-off at 43 s, and the hover the calibration
+#: (accepted at ~58 s) and the thrust checks read. PX4 reports position from boot, so its windows
+#: start in the hover (see :func:`check_landed_state`); the fault starts at 40 180 ms and the
+#: vehicle hits the ground 2.3 s later.
 PLAN: tuple[Cut, ...] = (
     Cut("ardupilot-sitl", "nofault", ((0, SETUP_END_MS["ardupilot-sitl"]), (40_000, 76_000)),
         "EKF origin, lift-off, climb and 24 s of hover: the link's rates and frame counts, the "
@@ -119,23 +120,25 @@ class Rec(NamedTuple):
     landed_state: int | None  # EXTENDED_SYS_STATE's landed_state, None for any other message
 
 
-def _payload_byte(buf: bytes, p: Packet, index: int) -> int:
-    """Byte ``index`` of a MAVLink 2 payload (MAVLink 2 cuts trailing zero bytes off)."""
-    n = buf[p.start + 1]
-    return buf[p.start + V2_HEADER_LEN + index] if index < n else 0
+def _payload(buf: bytes, p: Packet, size: int) -> bytes:
+    """The first ``size`` bytes of a MAVLink 2 payload, zero-filled: MAVLink 2 cuts a payload's
+    trailing zero bytes off (an ATTITUDE at t = 0 of a level, still vehicle is one byte long)."""
+    start = p.start + V2_HEADER_LEN
+    return (buf[start:start + min(size, buf[p.start + 1])] + bytes(size))[:size]
 
 
 def records(buf: bytes) -> list[Rec]:
-    """Every record of a recording, in order."""
+    """Every record of a recording, in order (the cuts read MAVLink 2 packets only: the recordings
+    are all MAVLink 2)."""
     out: list[Rec] = []
     pos = 0
     for rec in iter_tlog(buf):
         p = rec.packet
         t = landed = None
         if buf[p.start] == STX_V2 and p.msg_id == MSG_ATTITUDE:
-            t = _TIME_BOOT_MS.unpack_from(buf, p.start + V2_HEADER_LEN)[0]
+            t = _TIME_BOOT_MS.unpack(_payload(buf, p, _TIME_BOOT_MS.size))[0]
         elif buf[p.start] == STX_V2 and p.msg_id == MSG_EXTENDED_SYS_STATE:
-            landed = _payload_byte(buf, p, LANDED_STATE_BYTE)
+            landed = _payload(buf, p, LANDED_STATE_BYTE + 1)[LANDED_STATE_BYTE]
         out.append(Rec(pos, p.end, p.msg_id, (p.sysid, p.compid), t, landed))
         pos = p.end
     if pos != len(buf):
@@ -150,8 +153,8 @@ def window_records(recs: Sequence[Rec], window: Window) -> range:
         (i for i, r in enumerate(recs) if r.attitude_ms is not None and r.attitude_ms >= start_ms), None)
     if first is None:
         raise TrimError(f"no ATTITUDE at or after {start_ms} ms")
-    last = len(recs) if end_ms is None else next(
-        (i for i, r in enumerate(recs) if r.attitude_ms is not None and r.attitude_ms >= end_ms), len(recs))
+    last = next((i for i, r in enumerate(recs) if r.attitude_ms is not None and r.attitude_ms >= end_ms),
+                len(recs))
     if last <= first:
         raise TrimError(f"window {window} holds no records")
     return range(first, last)
