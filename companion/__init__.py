@@ -2,13 +2,8 @@
 
 Reads a MAVLink link, detects faults (Thau observer), estimates them (adaptive Thau observer),
 rates their severity and commands a response. Never imports ``sitl``: it must run on a vehicle
-with no simulator. The vehicle profile, the mixer, the frames conversions and the MAVLink
-dialect live here so that ``sitl`` can share them.
+with no simulator. The vehicle model (:mod:`companion.model`), the MAVLink dialect, framer and
+connection binding (:mod:`companion.mavlink`) and the telemetry plane live here so that ``sitl``
+can share them. Importing this package changes nothing process-wide: each MAVLink connection is
+bound to the project dialect on its own (:mod:`companion.mavlink.connection`).
 """
-
-import os as _os
-
-# MAVLink 2 everywhere. pymavlink reads MAVLINK20 when mavutil is first imported; setting it
-# here (every sitl/companion/tools module imports this package first) means it is set before
-# pymavlink is imported, instead of relying on pymavlink flipping the environment later.
-_os.environ.setdefault("MAVLINK20", "1")
