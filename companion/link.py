@@ -1,4 +1,4 @@
-"""The companion's MAVLink link: the only companion module that imports pymavlink's mavutil.
+"""The companion's MAVLink link: transport, stream check, frame assembly into typed samples.
 
 Owns: opening a pymavlink connection (``udpin:``, ``udpout:``, ``tcp:``, a serial port
 ``/dev/ttyUSB0,57600``) or replaying a ``.tlog``; announcing the companion (HEARTBEAT 1 Hz,
@@ -10,11 +10,9 @@ that converts) and with the commanded ω² and U reconstructed through the profi
 the mixer; the link-lost state; the drop/gap counters. Sockets and clocks live here (and in the
 CLI) only. Must not touch: observers, severity, decisions, or anything in ``sitl``.
 
-Dialect: the companion's MAVLink module is :mod:`companion.mavlink.dialect.mavftc` (common.xml plus the
-project's messages). pymavlink's ``mavutil`` builds every connection's parser from its
-module-global ``mavutil.mavlink`` (that is all ``mavutil.set_dialect`` does, but it can only
-import dialects from pymavlink's own package), so :func:`open_connection` sets that global to
-our module before opening, and checks the connection's parser is ours.
+Dialect: every connection is bound on its own to :mod:`companion.mavlink.dialect.mavftc`
+(common.xml plus the project's messages) by :mod:`companion.mavlink.connection`; nothing of
+pymavlink's module globals or the process environment is changed.
 
 Clocks (deliberately two):
 - Samples, gaps, drops and every event carry the autopilot's time (``time_boot_ms`` /
@@ -38,16 +36,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import companion  # noqa: F401  (sets MAVLINK20 before pymavlink is imported)
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig, CommandOutcome
 from companion.adapters.px4 import FlippedOnGround, StoppedOutputHold
 from companion.contact import ContactConfig, GroundContactRule
+from companion.mavlink import connection as mavconn
 from companion.mavlink.dialect import mavftc
 from companion.model import frames
 from companion.model.vehicle import PwmMap, VehicleProfile
 from companion.samples import Sample
-
-from pymavlink import mavutil  # isort: skip  (after companion: MAVLINK20 must be set first)
 
 #: The companion's own identity on the link (DESIGN.md "Protocol").
 COMPANION_COMPONENT_ID = mavftc.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
@@ -222,8 +218,6 @@ def is_tlog(master: str) -> bool:
 
 def open_connection(master: str, config: LinkConfig) -> Any:
     """Open a pymavlink connection with the mavftc dialect; raise :class:`LinkError` if it fails."""
-    mavutil.mavlink = mavftc
-    mavutil.current_dialect = "mavftc"
     device, baud = master, config.baud
     if "," in master and not master.startswith(("udp", "tcp")):
         device, _, baud_s = master.partition(",")
@@ -234,10 +228,7 @@ def open_connection(master: str, config: LinkConfig) -> Any:
     if is_tlog(device) and not Path(device).is_file():
         raise LinkError(f"--master {master!r}: no such tlog file")
     try:
-        conn = mavutil.mavlink_connection(
-            device, baud=baud, source_system=config.source_system,
-            source_component=config.source_component, autoreconnect=True,
-        )
+        conn = mavconn.open_connection(device, config.source_system, config.source_component, baud=baud)
     except (OSError, ValueError) as exc:
         raise LinkError(f"--master {master!r}: {exc}") from exc
     port = getattr(conn, "port", None)
@@ -248,9 +239,8 @@ def open_connection(master: str, config: LinkConfig) -> Any:
             port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
         except OSError:
             pass
-    if not isinstance(conn.mav, mavftc.MAVLink):  # a pymavlink change would silently lose our messages
-        conn.mav = mavftc.MAVLink(conn, srcSystem=config.source_system, srcComponent=config.source_component)
-        conn.mav.robust_parsing = True
+    if not mavconn.is_bound(conn):  # a pymavlink change would silently lose our messages
+        raise LinkError(f"--master {master!r}: the connection does not parse the mavftc dialect")
     return conn
 
 

@@ -87,13 +87,25 @@ def test_checker_catches_a_lazy_import(tmp_path: Path) -> None:
     assert [m for _, m in imported_modules(f)] == ["sitl", "tools.bench"]
 
 
-def test_only_the_link_imports_pymavlink() -> None:
-    """One transport boundary: the link (the dialect package is pymavlink's generated code)."""
-    allowed = {COMPANION / "link.py"}
-    bad = [f"{p.relative_to(REPO)}:{line}" for p in companion_files()
-           if p not in allowed and "dialect" not in p.relative_to(COMPANION).parts
+def imports_pymavlink_allowed(path: Path) -> bool:
+    """The transport boundary: the link (a module or a package) and the shared MAVLink home
+    (the dialect is pymavlink's generated code; the connection binding wraps ``mavutil``)."""
+    parts = path.relative_to(COMPANION).with_suffix("").parts
+    return parts[0] in ("link", "mavlink")
+
+
+def test_only_the_link_and_the_mavlink_home_import_pymavlink() -> None:
+    bad = [f"{p.relative_to(REPO)}:{line}" for p in companion_files() if not imports_pymavlink_allowed(p)
            for line, mod in imported_modules(p) if mod.split(".")[0] == "pymavlink"]
-    assert not bad, "pymavlink imported outside companion/link.py: " + ", ".join(bad)
+    assert not bad, "pymavlink imported outside companion/link and companion/mavlink: " + ", ".join(bad)
+
+
+def test_the_pymavlink_rule_names_what_it_allows() -> None:
+    assert imports_pymavlink_allowed(COMPANION / "link.py")
+    assert imports_pymavlink_allowed(COMPANION / "link" / "transport.py")
+    assert imports_pymavlink_allowed(COMPANION / "mavlink" / "connection.py")
+    assert not imports_pymavlink_allowed(COMPANION / "app.py")
+    assert not imports_pymavlink_allowed(COMPANION / "adapters" / "px4.py")
 
 
 @pytest.mark.parametrize("path", py_files(SITL), ids=lambda p: str(p.relative_to(REPO)))
