@@ -49,7 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid", type=int, default=1, metavar="N",
                    help="the companion's MAVLink system id (default 1: the vehicle's, as MAVLink recommends)")
     p.add_argument("--adapter", choices=("auto", "sitl", "none"), default="auto",
-                   help="how to command the autopilot: by its HEARTBEAT (auto), the project's SITL, or none")
+                   help="how to command the autopilot: by the plugin that recognises it (auto: its "
+                        "HEARTBEAT, "
+                        "else its AUTOPILOT_VERSION), the project's SITL, or none (monitor only)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (link clock)")
     p.add_argument("--status-rate", type=float, default=5.0, metavar="HZ", help="FTC_STATUS rate (default 5)")
     p.add_argument("--stream-rate", type=float, default=100.0, metavar="HZ",

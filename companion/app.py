@@ -1,7 +1,8 @@
 """The companion application: link → observers → severity → supervisor → adapter, plus outputs.
 
-Owns: the wiring and the per-sample loop; choosing the adapter by the autopilot's HEARTBEAT
-(or ``--adapter``); link-loss handling (observers frozen while lost and re-initialised on
+Owns: the wiring and the per-sample loop; starting the adapter and the motor-model reading of
+the plugin the link chose (:mod:`companion.adapters.registry`, ``--adapter``); link-loss
+handling (observers frozen while lost and re-initialised on
 reconnect, no commands on stale data); the FTC_STATUS message at a modest rate and a
 STATUSTEXT on every severity change; the events / trace / tlog outputs. Must not touch:
 pymavlink (the link owns it), the observer or classifier math, ``sitl``.
@@ -20,27 +21,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.adapters.ardupilot import ArduPilotAdapter
 from companion.adapters.base import (
-    AckQueue,
     Adapter,
-    AdapterStatus,
     AutopilotIdentity,
     CommandEvent,
     CommandOutcome,
-    ack_result,
+    array_length,
     capability_names,
 )
-from companion.adapters.px4 import Px4Adapter
-from companion.adapters.sitl import SitlAdapter
-from companion.autopilot_params import (
-    ARDUPILOT_MOTOR_PARAMS,
-    PX4_MOTOR_PARAMS,
-    MotorModel,
-    ParamCollector,
-    ParamMismatch,
-    motor_model,
-)
+from companion.adapters.monitor import MONITOR_CAPABILITIES
+from companion.adapters.plugin import AutopilotPlugin
+from companion.adapters.registry import PluginChooser
+from companion.autopilot_params import MotorModel, ParamCollector, ParamMismatch
 from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
 from companion.calibration import HoverCalibrationConfig, ThrustCalibration, ThrustScaleCalibrator
 from companion.link import Link, LinkConfig, LinkEvent, LinkState
@@ -54,10 +46,6 @@ from companion.severity import Channel, LevelBounds
 from companion.supervisor import Compensate, Decision, FtcCore, IsolationEvent, ParkingEvent, SeverityEvent
 from companion.telemetry.publish import NullTelemetry, TelemetryPublisher, ZenohOptions, open_telemetry
 
-#: What the companion can do without an autopilot that takes commands (or in a replay).
-MONITOR_CAPABILITIES = (mavftc.MAVFTC_CAPABILITY_DETECTION | mavftc.MAVFTC_CAPABILITY_ESTIMATION
-                        | mavftc.MAVFTC_CAPABILITY_ISOLATION)
-
 #: While calibrating (observers frozen), motion beyond these ends the calibration at once.
 CALIBRATION_ABORT_TILT_RAD = 0.5
 CALIBRATION_ABORT_RATE_RAD_S = 1.5
@@ -66,41 +54,12 @@ CALIBRATION_ABORT_RATE_RAD_S = 1.5
 PARAM_RETRY_S = 5.0
 
 SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING")
+#: FTC_STATUS.rotor_fault_estimate holds this many rotors
+FTC_STATUS_ROTORS = array_length(mavftc.MAVLink_ftc_status_message, "rotor_fault_estimate")
+#: Zenoh status refresh period [s] (the status queryable answers the last snapshot between)
+ZENOH_STATUS_PERIOD_S = 1.0
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
                         mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL)
-
-
-class MonitorOnlyAdapter(AckQueue):
-    """For autopilots without an adapter (neither the SITL, ArduPilot nor PX4) and ``--adapter none``.
-
-    Detects, estimates and isolates; commands nothing (capabilities say so). The supervisor is
-    told its commands were accepted, as in a dry run, so the events show what it would do; each
-    action kind is noted once as not commanded.
-    """
-
-    name = "monitor"
-    capabilities = MONITOR_CAPABILITIES
-
-    def __init__(self, reason: str) -> None:
-        self.status = AdapterStatus()
-        self.reason = reason
-        self._said: set[str] = set()
-        self._acks: list[CommandAck] = []
-
-    def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None:
-        kind = type(action).__name__
-        if kind not in self._said:
-            self._said.add(kind)
-            self.status.notes.append(f"{kind} not commanded: {self.reason}")
-        cid = getattr(action, "command_id", None)
-        if cid is not None:
-            self._acks.append(CommandAck(cid, ack_result(CommandOutcome.NOT_SENT, assume_accepted=True)))
-
-    def stream(self, t_boot_ms: int, now_s: float) -> None:
-        pass
-
-    def on_link_lost(self) -> None:
-        pass
 
 
 @dataclass(frozen=True)
@@ -113,7 +72,7 @@ class AppConfig:
     tlog: Path | None = None
     dry_run: bool = False
     sysid: int = 1
-    adapter: str = "auto"  # auto | sitl | none
+    adapter: str = "auto"  # auto | sitl | none (companion.adapters.registry.ADAPTER_CHOICES)
     status_rate_hz: float = 5.0
     #: Stop after this long on the link's clock (None: until EOF / signal).
     duration_s: float | None = None
@@ -149,19 +108,6 @@ def load_settings(profile: VehicleProfile, bounds: Path | None) -> FtcSettings:
     return settings_from_file(bf, profile, "table1-default")
 
 
-def choose_adapter(kind: str, autopilot: AutopilotIdentity, link: Link) -> Adapter:
-    if kind == "none":
-        return MonitorOnlyAdapter("--adapter none")
-    if kind == "sitl" or (kind == "auto" and autopilot.autopilot == mavftc.MAV_AUTOPILOT_GENERIC):
-        return SitlAdapter(autopilot, link.send, link.commands, link.profile.n_rotors,
-                           assume_accepted=not link.can_send)
-    if kind == "auto" and autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return ArduPilotAdapter(autopilot, link, assume_accepted=not link.can_send)
-    if kind == "auto" and autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4:
-        return Px4Adapter(autopilot, link, assume_accepted=not link.can_send)
-    return MonitorOnlyAdapter(f"no adapter for MAV_AUTOPILOT {autopilot.autopilot} (monitoring only)")
-
-
 def _event_fields(ev: Any) -> dict[str, Any]:
     return {k: getattr(ev, k) for k in ev.__dataclass_fields__ if k not in ("t_boot_ms", "type")}
 
@@ -181,6 +127,8 @@ class Companion:
                        contact=self.settings.observer.contact),
             on_message=self.outputs.tlog_packet,
         )
+        self.plugins = PluginChooser(cfg.adapter)
+        self.link.use_plugins(self.plugins)
         self.core = FtcCore(profile, self.settings)
         # Telemetry never stops the vehicle: open_telemetry degrades to a null publisher.
         self.telemetry: TelemetryPublisher = (open_telemetry(cfg.name, cfg.zenoh) if cfg.zenoh is not None
@@ -191,9 +139,9 @@ class Companion:
             self.outputs.on_event = self.telemetry.publish_event
         self.adapter: Adapter | None = None
         self._notes_seen = 0
-        # Hook 5: the autopilot's own motor model from its PARAM_VALUEs (live or in a tlog).
+        # The autopilot's own motor model from its PARAM_VALUEs (live or in a tlog), by its plugin.
         self._params: ParamCollector | None = None
-        self._params_autopilot = ""
+        self._params_plugin: AutopilotPlugin | None = None
         self._motor_model: MotorModel | None = None
         self._param_retry_at_s: float | None = None
         self._motor_model_unreported = False
@@ -303,7 +251,8 @@ class Companion:
 
     # -- thrust-scale calibration ------------------------------------------------------------
     def _start_calibration(self) -> None:
-        cfg = HoverCalibrationConfig(min_segment_s=min(3.0, self.cfg.calibration_segment_s),
+        cfg = HoverCalibrationConfig(min_segment_s=min(HoverCalibrationConfig.min_segment_s,
+                                                        self.cfg.calibration_segment_s),
                                      max_segment_s=self.cfg.calibration_segment_s)
         self._calibrator = ThrustScaleCalibrator(self.profile, cfg)
         self.outputs.event(self.link.t_boot_ms, "calibration", state="started", scale=1.0, segment_s=0.0,
@@ -356,16 +305,11 @@ class Companion:
                            accepted=True)
 
     # -- the autopilot's motor model (PARAM_VALUE) -------------------------------------------
-    def _start_params(self, autopilot: AutopilotIdentity) -> None:
-        names: tuple[str, ...]
-        if autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            self._params_autopilot, names = "ardupilot", ARDUPILOT_MOTOR_PARAMS
-        elif autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4:
-            self._params_autopilot, names = "px4", PX4_MOTOR_PARAMS
-        else:
-            return  # the project's SITL: its PWM map is the profile's by construction
-        # PX4 encodes integer parameters bytewise; ArduPilot casts them to float.
-        self._params = ParamCollector(names, bytewise=self._params_autopilot == "px4")
+    def _start_params(self, plugin: AutopilotPlugin) -> None:
+        if not plugin.motor_params or plugin.motor_model is None:
+            return  # e.g. the project's SITL: its PWM map is the profile's by construction
+        self._params_plugin = plugin
+        self._params = ParamCollector(plugin.motor_params, bytewise=plugin.params_bytewise)
         if self.link.can_send:
             self._param_retry_at_s = self.link.now_s + PARAM_RETRY_S
 
@@ -379,10 +323,12 @@ class Companion:
                 or params.values.get(pid.rstrip("\0")) == old:
             return
         t = self.link.t_boot_ms
+        plugin = self._params_plugin
+        assert plugin is not None and plugin.motor_model is not None
         try:
-            model = motor_model(self._params_autopilot, params.values, self.profile)
+            model = plugin.motor_model(params.values, self.profile)
         except ParamMismatch as exc:
-            self.outputs.event(t, "motor_model", autopilot=self._params_autopilot, sources={},
+            self.outputs.event(t, "motor_model", autopilot=plugin.name, sources={},
                                error=str(exc), params=dict(params.values))
             self._statustext(t, mavftc.MAV_SEVERITY_CRITICAL, f"FTC: profile mismatch: {exc}"[:50])
             return
@@ -399,13 +345,13 @@ class Companion:
 
     def _report_motor_model(self) -> None:
         self._motor_model_unreported = False
-        model, params = self._motor_model, self._params
-        if model is None or params is None:
+        model, params, plugin = self._motor_model, self._params, self._params_plugin
+        if model is None or params is None or plugin is None:
             return
         ev = model.as_event()
         for k in ("min_us", "max_us", "spin_min", "spin_max", "thrust_expo"):
             ev[k] = round(float(ev[k]), 6)  # type: ignore[arg-type]
-        self.outputs.event(self.link.t_boot_ms, "motor_model", autopilot=self._params_autopilot, **ev,
+        self.outputs.event(self.link.t_boot_ms, "motor_model", autopilot=plugin.name, **ev,
                            params={k: round(v, 6) for k, v in params.values.items()},
                            missing=params.missing(params.names_in_order))
 
@@ -463,20 +409,26 @@ class Companion:
                 # Re-initialise from the first sample after the silence (f̂ kept): integrating
                 # across the hole would read the missing motion as a fault.
                 self.core.link_restored()
-            if state in ("connected", "reconnected") and self.adapter is None and self.link.autopilot:
-                self.adapter = choose_adapter(self.cfg.adapter, self.link.autopilot, self.link)
-                self._start_params(self.link.autopilot)
-                if self.cfg.calibrate_thrust:
-                    self._start_calibration()
-                caps = self.adapter.capabilities
-                self.outputs.event(ev.t_boot_ms, "capabilities", adapter=self.adapter.name,
-                                   capabilities=capability_names(caps), bits=caps,
-                                   autopilot=self.link.autopilot.autopilot, sends=self.link.can_send)
+        elif ev.kind == "plugin":
+            # The link chose the autopilot's plugin (once): start what it says to the autopilot.
+            ap, plugin = self.link.autopilot, self.link.plugin
+            assert ap is not None and plugin is not None
+            self._start_plugin(ev.t_boot_ms, ap, plugin)
         elif ev.kind == "reboot":
             self.outputs.event(ev.t_boot_ms, "reboot", **ev.detail)
             self.core.observers.reset()
         else:
             self.outputs.event(ev.t_boot_ms, ev.kind, **ev.detail)
+
+    def _start_plugin(self, t_boot_ms: int, ap: AutopilotIdentity, plugin: AutopilotPlugin) -> None:
+        self.adapter = self.plugins.adapter(plugin, ap, self.link, not self.link.can_send)
+        self._start_params(plugin)
+        if self.cfg.calibrate_thrust:
+            self._start_calibration()
+        caps = self.adapter.capabilities
+        self.outputs.event(t_boot_ms, "capabilities", adapter=self.adapter.name,
+                           capabilities=capability_names(caps), bits=caps, autopilot=ap.autopilot,
+                           sends=self.link.can_send)
 
     def _on_message(self, msg: Any) -> None:
         if msg.get_type() == "PARAM_VALUE":
@@ -516,7 +468,7 @@ class Companion:
     def _zenoh_status(self, now: float) -> None:
         if now < self._next_zenoh_status_s:
             return
-        self._next_zenoh_status_s = now + 1.0
+        self._next_zenoh_status_s = now + ZENOH_STATUS_PERIOD_S
         # replaced, never mutated: the provider runs on a zenoh thread and returns this snapshot
         self._status = self.status_snapshot()
         self.telemetry.publish_status(self._status)
@@ -550,7 +502,7 @@ class Companion:
         if not self.link.can_send or self.link.state is not LinkState.CONNECTED:
             return
         est = self._last_estimate
-        n = min(self.profile.n_rotors, 8)
+        n = min(self.profile.n_rotors, FTC_STATUS_ROTORS)
         f = est.f_hat if est is not None else (0.0, 0.0, 0.0, 0.0)
         rotor = list(est.rotor_omega_sq_offset[:n]) if est is not None else [0.0] * n
         iso = est.isolation.rotor if est is not None and est.isolation is not None else 0
@@ -559,7 +511,7 @@ class Companion:
         self.link.send(mavftc.MAVLink_ftc_status_message(
             self.link.t_boot_ms & 0xFFFFFFFF, self._severity, int(sup.strategy), self._severity_channel,
             iso, int(sup.phase), int(est.any_detected) if est is not None else 0, caps, list(f),
-            residual_norm(est) if est is not None else 0.0, n, rotor + [0.0] * (8 - n),
+            residual_norm(est) if est is not None else 0.0, n, rotor + [0.0] * (FTC_STATUS_ROTORS - n),
         ))
 
     def _trace_row(self, s: Sample, est: Estimate, norm: float) -> list[Any]:

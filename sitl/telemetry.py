@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
 from companion.model.frames import euler_model_to_mavlink, flu_to_frd, nwu_to_ned
 from sitl.commands import Home
 from sitl.modes import ModeMachine
@@ -292,7 +293,9 @@ class TelemetryBuilder:
             list(euler_model_to_mavlink(*st.euler_rad)), 1 if self.sim.crashed else 0)
 
     def autopilot_version(self) -> Msg:
-        return C.MAVLink_autopilot_version_message(CAPABILITIES, 0x00010000, 0, 0, 0, [0] * 8, [0] * 8,
+        # flight_custom_version carries the signature the companion recognises the SITL by
+        return C.MAVLink_autopilot_version_message(CAPABILITIES, 0x00010000, 0, 0, 0,
+                                                   list(SITL_FLIGHT_CUSTOM_VERSION), [0] * 8,
                                                    [0] * 8, 0, 0, 0x6D6176667463)  # uid "mavftc"
 
     @staticmethod

@@ -1,11 +1,10 @@
-"""Adapter for ArduPilot (ArduCopter), recognised by HEARTBEAT.autopilot = MAV_AUTOPILOT_ARDUPILOTMEGA.
+"""The ArduPilot (ArduCopter) plugin, recognised by HEARTBEAT.autopilot = MAV_AUTOPILOT_ARDUPILOTMEGA.
 
-Owns: how the supervisor's actions are said to ArduCopter, the streams it must be asked for, and
-the shared machinery of "mode-based" adapters (:class:`ModeParkingAdapter`, reused by the PX4
-adapter): the stream table (the link requests and checks it), parking through flight modes, the
-disarm rule, and the honest refusal of what the autopilot has no MAVLink interface for. Must not
-touch: sockets, clocks, decisions, the observers, pymavlink's connection layer (messages go out through the
-link's :class:`~companion.adapters.base.CommandChannel`), or ``sitl``.
+Owns: everything ArduPilot-specific: how the supervisor's actions are said to ArduCopter (its
+modes, through :class:`~companion.adapters.mode_parking.ModeParkingAdapter`), the streams it must
+be asked for, its motor-model parameters (MOT_*, FRAME_*) and their reading into a PWM map, and
+what the link must judge itself (:data:`PLUGIN`). Must not touch: sockets, clocks, decisions, the
+observers, pymavlink's connection layer, or ``sitl``.
 
 ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.md):
 
@@ -15,8 +14,15 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
   ok / slow / missing / refused (LOCAL_POSITION_NED only starts once the EKF has an origin, so
   "missing" before that is expected).
 - Motor model: MOT_PWM_MIN/MAX, MOT_SPIN_MIN/MAX, MOT_THST_EXPO, FRAME_CLASS/TYPE are asked for with
-  PARAM_REQUEST_READ at start; the PARAM_VALUE answers (or a tlog's) go to
-  :mod:`companion.autopilot_params`.
+  PARAM_REQUEST_READ at start; the PARAM_VALUE answers (or a tlog's) are collected by
+  :class:`companion.autopilot_params.ParamCollector` and read by :func:`ardupilot_motor_model`:
+  the output maps command c ∈ [0, 1] to
+  ``PWM = MOT_PWM_MIN + (MOT_SPIN_MIN + c·(MOT_SPIN_MAX − MOT_SPIN_MIN))·(MOT_PWM_MAX − MOT_PWM_MIN)``
+  and thrust ∝ ``(1 − MOT_THST_EXPO)·c + MOT_THST_EXPO·c²`` (AP_MotorsMulticopter), exactly the
+  profile's :class:`~companion.model.vehicle.PwmMap`. MOT_PWM_MIN/MAX = 0 means "use the throttle
+  channel's RC3_MIN/MAX"; those are not read, so the profile's values stand.
+- Its land detector flags lift-off early and touchdown late: the link judges ground contact
+  itself (:mod:`companion.contact`) and watches for a vehicle lying flipped.
 - Modes: MAV_CMD_DO_SET_MODE, param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = custom mode.
 - Fault parking: Hold → BRAKE (stops in place), LOITER if BRAKE is refused; Land → LAND mode
   (ArduCopter descends at LAND_SPEED and disarms by itself once landed); Disarm → nothing to send
@@ -30,33 +36,28 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any, Protocol
+from collections.abc import Mapping
+from typing import Any
 
-from companion.adapters.base import (
-    AdapterStatus,
-    AutopilotIdentity,
-    CommandChannel,
-    CommandingAdapter,
-    CommandOutcome,
-    ack_result,
-)
-from companion.autopilot_params import ARDUPILOT_MOTOR_PARAMS
+from companion.adapters.base import Adapter, AutopilotIdentity
+from companion.adapters.mode_parking import ModeParkingAdapter
+from companion.adapters.plugin import AutopilotPlugin
+from companion.autopilot_params import MotorModel, ParamMismatch
 from companion.mavlink.dialect import mavftc
-from companion.samples import CommandAck
-from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
+from companion.model.vehicle import PwmMap, VehicleProfile
 
-#: What both ArduPilot and PX4 really accept from a companion (no compensation, no PFTC).
-MODE_ADAPTER_CAPABILITIES = (
-    mavftc.MAVFTC_CAPABILITY_DETECTION
-    | mavftc.MAVFTC_CAPABILITY_ESTIMATION
-    | mavftc.MAVFTC_CAPABILITY_ISOLATION
-    | mavftc.MAVFTC_CAPABILITY_PARKING
-)
+ARDUPILOT_MOTOR_PARAMS = ("MOT_PWM_MIN", "MOT_PWM_MAX", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_THST_EXPO",
+                          "FRAME_CLASS", "FRAME_TYPE")
 
-#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm (ArduPilot and PX4 alike).
-FORCE_DISARM_MAGIC = 21196.0
-
+#: ArduPilot FRAME_CLASS → rotor count (AP_Motors_Class.h), for the frames a profile can describe.
+ARDUPILOT_FRAME_CLASS_ROTORS = {1: 4, 2: 6, 3: 8, 4: 8, 5: 6, 7: 3, 10: 8, 12: 12, 14: 10}
+ARDUPILOT_FRAME_TYPE_NAMES = {0: "plus", 1: "x", 2: "v", 3: "h", 4: "v-tail", 5: "a-tail", 10: "y6b",
+                              12: "dji-x", 13: "clockwise-x", 14: "i", 18: "bf-x"}
+#: FRAME_TYPE values whose rotor positions are checked against a quad profile's
+FRAME_TYPE_PLUS = 0
+FRAME_TYPE_X = 1
+#: A rotor closer than this to a body axis is on it (plus frame) [m].
+ON_AXIS_TOLERANCE_M = 1e-6
 
 class CopterMode:
     """ArduCopter custom modes (HEARTBEAT.custom_mode, DO_SET_MODE param2)."""
@@ -83,150 +84,6 @@ ARDUPILOT_STREAMS_HZ: dict[int, float] = {
 }
 
 
-class LinkView(Protocol):
-    """What an adapter reads from the link (duck-typed: :class:`companion.link.Link` fits)."""
-
-    commands: CommandChannel
-    armed: bool
-    landed_state: int
-    custom_mode: int
-
-    @property
-    def now_s(self) -> float: ...
-
-    def request_stream_rates(self, rates_hz: dict[int, float], now_s: float) -> None: ...
-
-    def send(self, msg: Any) -> bool: ...
-
-
-class ModeParkingAdapter(CommandingAdapter):
-    """Parking through flight modes, stream requests and honest refusals; see the module docstring.
-
-    Subclasses say how a hold and a land are commanded (:meth:`_hold_commands`,
-    :meth:`_land_commands`: ordered alternatives, each tried when the one before is refused).
-    """
-
-    name = "mode"
-    capabilities = MODE_ADAPTER_CAPABILITIES
-    autopilot_name = "autopilot"
-    streams_hz: dict[int, float] = {}
-    #: Motor-model parameters read at start (PARAM_REQUEST_READ); the answers arrive as
-    #: PARAM_VALUE for :class:`companion.autopilot_params.ParamCollector`.
-    param_names: tuple[str, ...] = ()
-
-    def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
-                 request_streams: bool = True) -> None:
-        self.autopilot = autopilot
-        self._link = link
-        self._commands = link.commands
-        #: Dry run / replay: nothing is sent; the supervisor is told commands were accepted so
-        #: the log shows the whole decision sequence it would have run.
-        self._assume_accepted = assume_accepted
-        self.status = AdapterStatus()
-        self._acks: list[CommandAck] = []
-        self._said: set[str] = set()
-        self.status.notes.append(
-            f"{self.autopilot_name}: detection, estimation, isolation and fault parking; no mixer "
-            "compensation (no MAVLink interface for it): an AFTA-level fault is handled by parking")
-        if request_streams:
-            self.request_streams(link.now_s)
-            self.request_params()
-
-    # -- streams -------------------------------------------------------------------------
-    def request_streams(self, now_s: float) -> None:
-        """Hand the link this autopilot's stream table: it asks for each stream at its rate
-        (SET_MESSAGE_INTERVAL) and its stream check judges each against that rate."""
-        self._link.request_stream_rates(self.streams_hz, now_s)
-
-    def request_params(self, names: Sequence[str] | None = None) -> int:
-        """PARAM_REQUEST_READ for each motor-model parameter (or ``names``); returns how many went out."""
-        sent = 0
-        for name in self.param_names if names is None else names:
-            msg = mavftc.MAVLink_param_request_read_message(
-                self.autopilot.system_id, self.autopilot.component_id, name.encode(), -1)
-            sent += bool(self._link.send(msg))
-        return sent
-
-    # -- actions -------------------------------------------------------------------------
-    def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None:
-        if isinstance(action, Compensate):
-            self._say_once("compensate", f"{self.autopilot_name}: compensation not sent (no MAVLink "
-                                         "interface for the motor mix)")
-        elif isinstance(action, SetStrategy):
-            if action.strategy in (Strategy.AFTC, Strategy.PFTC):
-                self.status.notes.append(
-                    f"{self.autopilot_name}: {action.strategy.name} refused: the autopilot's mixer "
-                    "cannot be compensated over MAVLink; parking is the response to a fault it "
-                    "cannot fly through")
-                self._acks.append(CommandAck(action.command_id, ack_result(CommandOutcome.UNSUPPORTED)))
-            else:
-                # NONE or PARKING: the autopilot's own controller stays; parking's modes follow.
-                self.status.strategy = int(action.strategy)
-                self._acks.append(CommandAck(action.command_id, ack_result(CommandOutcome.ACCEPTED)))
-        elif isinstance(action, Hold):
-            self.status.parking_phase = mavftc.MAVFTC_PARKING_HOLD
-            self._try(self._hold_commands(), now_s, action.command_id)
-        elif isinstance(action, Land):
-            self.status.parking_phase = mavftc.MAVFTC_PARKING_LAND
-            self._try(self._land_commands(), now_s, action.command_id)
-        elif isinstance(action, Disarm):
-            self.status.parking_phase = mavftc.MAVFTC_PARKING_DISARM
-            self._disarm(now_s, action.command_id)
-        else:
-            self._say_once(type(action).__name__,
-                           f"{self.autopilot_name}: no MAVLink for action {type(action).__name__}")
-
-    def stream(self, t_boot_ms: int, now_s: float) -> None:
-        """Once per sample: nothing is streamed to these autopilots (the link checks the streams)."""
-
-    def on_link_lost(self) -> None:
-        # Nothing to withdraw: these autopilots run their own failsafes; commands in flight were
-        # cancelled by the link and the supervisor re-issues them after the reconnect.
-        pass
-
-    # -- per autopilot -------------------------------------------------------------------
-    def _hold_commands(self) -> list[tuple[int, tuple[float, ...]]]:
-        raise NotImplementedError
-
-    def _land_commands(self) -> list[tuple[int, tuple[float, ...]]]:
-        raise NotImplementedError
-
-    # -- helpers -------------------------------------------------------------------------
-    def _say_once(self, key: str, text: str) -> None:
-        if key not in self._said:
-            self._said.add(key)
-            self.status.notes.append(text)
-
-    def _disarm(self, now_s: float, action_id: int) -> None:
-        link = self._link
-        if not link.armed:
-            # ArduCopter's LAND and PX4's land detector disarm by themselves: nothing to send.
-            self.status.parking_phase = mavftc.MAVFTC_PARKING_DONE
-            self._acks.append(CommandAck(action_id, ack_result(CommandOutcome.ACCEPTED)))
-            return
-
-        def normal_done(result: CommandOutcome) -> None:
-            # On the ground: the autopilot says so, or the vehicle lies flipped and still (PX4 keeps
-            # reporting IN_AIR after a flip; see FlippedOnGround). Never force in the air.
-            on_ground = (link.landed_state == mavftc.MAV_LANDED_STATE_ON_GROUND
-                         or bool(getattr(link, "flipped_on_ground", False)))
-            if result is CommandOutcome.ACCEPTED or result is CommandOutcome.NOT_SENT:
-                if result is CommandOutcome.ACCEPTED:
-                    self.status.parking_phase = mavftc.MAVFTC_PARKING_DONE
-                self._report(action_id, result)
-            elif result is CommandOutcome.NO_ACK or not on_ground:
-                # Never force a disarm in the air: a flying vehicle would fall.
-                self._report(action_id, result)
-            else:
-                self.status.notes.append(f"{self.autopilot_name}: disarm refused on the ground after "
-                                         "landing: force-disarm")
-                self._try([(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, FORCE_DISARM_MAGIC))], now_s,
-                          action_id, done_phase=mavftc.MAVFTC_PARKING_DONE)
-
-        self._send(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s, normal_done)
-
-
-
 def set_copter_mode(mode: int) -> tuple[int, tuple[float, ...]]:
     """MAV_CMD_DO_SET_MODE with the custom-mode flag and an ArduCopter mode number."""
     return mavftc.MAV_CMD_DO_SET_MODE, (float(mavftc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode))
@@ -247,5 +104,72 @@ class ArduPilotAdapter(ModeParkingAdapter):
         return [set_copter_mode(CopterMode.LAND)]
 
 
-def is_ardupilot(autopilot: AutopilotIdentity) -> bool:
+def ardupilot_motor_model(params: Mapping[str, float], profile: VehicleProfile) -> MotorModel:
+    """ArduPilot MOT_* parameters over the profile's PWM map, field by field; frame checked."""
+    base = profile.pwm
+    fields = {"min_us": base.min_us, "max_us": base.max_us, "spin_min": base.spin_min,
+              "spin_max": base.spin_max, "thrust_expo": base.thrust_expo}
+    sources = dict.fromkeys(fields, "profile")
+    warnings: list[str] = []
+    pwm_min, pwm_max = params.get("MOT_PWM_MIN"), params.get("MOT_PWM_MAX")
+    if pwm_min is not None and pwm_max is not None and pwm_min > 0 and pwm_max > pwm_min:
+        fields["min_us"], fields["max_us"] = pwm_min, pwm_max
+        sources["min_us"] = sources["max_us"] = "param"
+    elif pwm_min is not None or pwm_max is not None:
+        warnings.append(f"MOT_PWM_MIN/MAX = {pwm_min}/{pwm_max}: range taken from RC3 by ArduPilot, "
+                        "not read here; profile values used")
+    spin_min, spin_max = params.get("MOT_SPIN_MIN"), params.get("MOT_SPIN_MAX")
+    if spin_min is not None and spin_max is not None and 0.0 <= spin_min < spin_max <= 1.0:
+        fields["spin_min"], fields["spin_max"] = spin_min, spin_max
+        sources["spin_min"] = sources["spin_max"] = "param"
+    elif spin_min is not None or spin_max is not None:
+        warnings.append(f"MOT_SPIN_MIN/MAX = {spin_min}/{spin_max} incomplete or invalid; "
+                        "profile values used")
+    expo = params.get("MOT_THST_EXPO")
+    if expo is not None:
+        if -1.0 < expo <= 1.0:
+            fields["thrust_expo"] = expo
+            sources["thrust_expo"] = "param"
+        else:
+            warnings.append(f"MOT_THST_EXPO = {expo} out of (-1, 1]; profile value used")
+    frame = _check_ardupilot_frame(params, profile)
+    return MotorModel(PwmMap(**fields), sources, frame, tuple(warnings))
+
+
+def _check_ardupilot_frame(params: Mapping[str, float], profile: VehicleProfile) -> str | None:
+    fc, ft = params.get("FRAME_CLASS"), params.get("FRAME_TYPE")
+    if fc is None:
+        return None
+    n = ARDUPILOT_FRAME_CLASS_ROTORS.get(int(fc))
+    if n is not None and n != profile.n_rotors:
+        raise ParamMismatch(f"FRAME_CLASS {int(fc)} has {n} motors, profile {profile.name} has "
+                            f"{profile.n_rotors}")
+    kind = ARDUPILOT_FRAME_TYPE_NAMES.get(int(ft), f"type {int(ft)}") if ft is not None else "?"
+    if ft is not None and profile.n_rotors == 4 and int(ft) in (FRAME_TYPE_PLUS, FRAME_TYPE_X):
+        # plus: every rotor on a body axis; x: none on an axis
+        on_axis = [abs(r.x_m) < ON_AXIS_TOLERANCE_M or abs(r.y_m) < ON_AXIS_TOLERANCE_M
+                   for r in profile.rotors]
+        if (int(ft) == FRAME_TYPE_PLUS) != all(on_axis) or (int(ft) == FRAME_TYPE_X and any(on_axis)):
+            raise ParamMismatch(f"FRAME_TYPE {int(ft)} ({kind}) does not match profile {profile.name}'s "
+                                "rotor positions")
+    return f"class {int(fc)}, {kind}"
+
+
+def _make_adapter(autopilot: AutopilotIdentity, link: Any, assume_accepted: bool) -> Adapter:
+    return ArduPilotAdapter(autopilot, link, assume_accepted=assume_accepted)
+
+
+def _is_ardupilot(autopilot: AutopilotIdentity) -> bool:
     return autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+PLUGIN = AutopilotPlugin(
+    name="ardupilot", by_heartbeat=_is_ardupilot, make_adapter=_make_adapter, judge_contact=True,
+    motor_params=ARDUPILOT_MOTOR_PARAMS, motor_model=ardupilot_motor_model,
+    # ArduPilot casts integer parameters to float (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+    params_bytewise=False,
+)
+
+__all__ = ["ARDUPILOT_MOTOR_PARAMS", "ARDUPILOT_STREAMS_HZ", "COPTER_MODE_NAMES", "PLUGIN",
+           "ArduPilotAdapter",
+           "CopterMode", "ardupilot_motor_model", "set_copter_mode"]

@@ -277,6 +277,11 @@ class Adapter(Protocol):
     def on_link_lost(self) -> None: ...
 
 
+def array_length(msg_cls: Any, field_name: str) -> int:
+    """The length of an array field of a dialect message class (e.g. how many rotors fit)."""
+    return int(msg_cls.array_lengths[msg_cls.ordered_fieldnames.index(field_name)])
+
+
 def capability_names(bits: int) -> list[str]:
     """Names of the MAVFTC_CAPABILITY bits set in ``bits`` (for start-up messages)."""
     out = []

@@ -1,9 +1,12 @@
-"""Adapter for PX4, recognised by HEARTBEAT.autopilot = MAV_AUTOPILOT_PX4.
+"""The PX4 plugin, recognised by HEARTBEAT.autopilot = MAV_AUTOPILOT_PX4.
 
-Owns: how the supervisor's actions are said to PX4, PX4's custom-mode encoding, and the reading
-of PX4's actuator outputs for a stopped motor. Must not touch: sockets, clocks, decisions, the
-observers, pymavlink's connection layer, or ``sitl``. The parking machinery is shared with the
-ArduPilot adapter (:class:`~companion.adapters.ardupilot.ModeParkingAdapter`).
+Owns: everything PX4-specific: how the supervisor's actions are said to PX4 (standard modes,
+then its custom-mode encoding), its stream table, its motor-model parameters (THR_MDL_FAC,
+CA_ROTOR_COUNT) and their reading, the reading of its actuator outputs for a stopped motor
+(:class:`StoppedOutputHold`), and what the link must judge itself (:data:`PLUGIN`). Must not
+touch: sockets, clocks, decisions, the observers, pymavlink's connection layer, or ``sitl``.
+The parking machinery is shared with ArduPilot's
+(:class:`~companion.adapters.mode_parking.ModeParkingAdapter`).
 
 PX4, as flown here (PX4 SITL with SIH, v1.17 alpha; see docs/real_autopilots.md):
 
@@ -29,16 +32,27 @@ PX4, as flown here (PX4 SITL with SIH, v1.17 alpha; see docs/real_autopilots.md)
   :class:`StoppedOutputHold` turns that into "the allocation still wants the last running
   command, the rotor gives nothing", which is what the observers need to see the loss; without
   it a stopped motor reads as "commanded to zero" and the motion matches the commands.
+- Its land detector lags lift-off and touchdown, and after a flip it keeps reporting IN_AIR:
+  the link judges ground contact itself and watches for a vehicle lying flipped.
+- Motor model: THR_MDL_FAC is the thrust expo (rel. thrust = (1 − f)·c + f·c²); the PWM range
+  stays the profile's (PWM_MAIN_MINn vary per channel); CA_ROTOR_COUNT is checked. PX4 sends
+  integer parameters bytewise (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
 
-from companion.adapters.ardupilot import ModeParkingAdapter
-from companion.adapters.base import AutopilotIdentity
-from companion.autopilot_params import PX4_MOTOR_PARAMS
+from companion.adapters.base import Adapter, AutopilotIdentity
+from companion.adapters.mode_parking import ModeParkingAdapter
+from companion.adapters.plugin import AutopilotPlugin
+from companion.autopilot_params import PWM_FIELDS, MotorModel, ParamMismatch
 from companion.mavlink.dialect import mavftc
+from companion.model.vehicle import VehicleProfile
+
+PX4_MOTOR_PARAMS = ("THR_MDL_FAC", "CA_ROTOR_COUNT")
 
 PX4_MAIN_MANUAL = 1
 PX4_MAIN_ALTCTL = 2
@@ -52,9 +66,21 @@ PX4_AUTO_LOITER = 3
 PX4_AUTO_MISSION = 4
 PX4_AUTO_RTL = 5
 PX4_AUTO_LAND = 6
+#: PX4's main modes (px4_custom_mode.h), for messages
+PX4_MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
+#: PX4's AUTO sub-modes, for messages
+PX4_AUTO_NAMES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW",
+                  9: "PRECLAND"}
+#: custom_mode bit positions of the main and sub mode
+PX4_MAIN_SHIFT = 16
+PX4_SUB_SHIFT = 24
 
 #: PX4's disarmed / stopped motor output (pwm_out defaults, fixed in pwm_out_sim).
 PX4_PWM_DISARMED_US = 900.0
+#: An output at or below this is a stopped motor: above the disarmed value, below any running one.
+PX4_PWM_STOPPED_BELOW_US = 950.0
+#: An output at or above this is a running motor (PX4 never commands a running motor below PWM min).
+PX4_PWM_RUNNING_FROM_US = 1000.0
 
 PX4_STREAMS_HZ: dict[int, float] = {
     mavftc.MAVLINK_MSG_ID_ATTITUDE: 100.0,
@@ -66,21 +92,18 @@ PX4_STREAMS_HZ: dict[int, float] = {
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     """HEARTBEAT.custom_mode for a PX4 main/sub mode: main << 16 | sub << 24."""
-    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
+    return (main & 0xFF) << PX4_MAIN_SHIFT | (sub & 0xFF) << PX4_SUB_SHIFT
 
 
 def px4_mode_parts(custom_mode: int) -> tuple[int, int]:
     """(main, sub) from HEARTBEAT.custom_mode."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    return (custom_mode >> PX4_MAIN_SHIFT) & 0xFF, (custom_mode >> PX4_SUB_SHIFT) & 0xFF
 
 
 def px4_mode_name(custom_mode: int) -> str:
     main, sub = px4_mode_parts(custom_mode)
-    mains = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
-    subs = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW",
-            9: "PRECLAND"}
-    name = mains.get(main, f"MAIN{main}")
-    return f"{name}.{subs.get(sub, f'SUB{sub}')}" if main == PX4_MAIN_AUTO else name
+    name = PX4_MAIN_NAMES.get(main, f"MAIN{main}")
+    return f"{name}.{PX4_AUTO_NAMES.get(sub, f'SUB{sub}')}" if main == PX4_MAIN_AUTO else name
 
 
 def set_px4_mode(main: int, sub: int = 0) -> tuple[int, tuple[float, ...]]:
@@ -120,8 +143,8 @@ class StoppedOutputHold:
     again or the vehicle disarms. ``stopped`` says which motors (1-based) are held, for the events.
     """
 
-    def __init__(self, n_rotors: int, stopped_below_us: float = 950.0,
-                 running_from_us: float = 1000.0) -> None:
+    def __init__(self, n_rotors: int, stopped_below_us: float = PX4_PWM_STOPPED_BELOW_US,
+                 running_from_us: float = PX4_PWM_RUNNING_FROM_US) -> None:
         self.n = n_rotors
         self.stopped_below_us = stopped_below_us
         self.running_from_us = running_from_us
@@ -150,35 +173,37 @@ class StoppedOutputHold:
         return out
 
 
-def is_px4(autopilot: AutopilotIdentity) -> bool:
+def px4_motor_model(params: Mapping[str, float], profile: VehicleProfile) -> MotorModel:
+    """PX4: THR_MDL_FAC as the thrust expo; PWM range from the profile (PWM_MAIN_MINn vary per channel)."""
+    base = profile.pwm
+    sources = dict.fromkeys(PWM_FIELDS, "profile")
+    expo = base.thrust_expo
+    fac = params.get("THR_MDL_FAC")
+    warnings: list[str] = []
+    if fac is not None and 0.0 <= fac <= 1.0:
+        expo, sources["thrust_expo"] = fac, "param"
+    count = params.get("CA_ROTOR_COUNT")
+    if count is not None and int(count) != profile.n_rotors:
+        raise ParamMismatch(f"CA_ROTOR_COUNT {int(count)} but profile {profile.name} has "
+                            f"{profile.n_rotors} rotors")
+    pwm = dataclasses.replace(base, thrust_expo=expo)
+    return MotorModel(pwm, sources, None, tuple(warnings))
+
+
+def _make_adapter(autopilot: AutopilotIdentity, link: Any, assume_accepted: bool) -> Adapter:
+    return Px4Adapter(autopilot, link, assume_accepted=assume_accepted)
+
+
+def _is_px4(autopilot: AutopilotIdentity) -> bool:
     return autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4
 
 
-class FlippedOnGround:
-    """Evidence that a vehicle lies on the ground upside down or on its side, whatever its landed state.
+PLUGIN = AutopilotPlugin(
+    name="px4", by_heartbeat=_is_px4, make_adapter=_make_adapter, judge_contact=True,
+    actuator_filter=StoppedOutputHold, motor_params=PX4_MOTOR_PARAMS, motor_model=px4_motor_model,
+    params_bytewise=True,
+)
 
-    PX4 after a total rotor loss flips, hits the ground and keeps reporting IN_AIR, armed (the
-    shared px4_m1_off log: roll 132°, "Attitude failure (roll)" only). The evidence: tilt above
-    ``tilt_rad`` with speed below ``speed_m_s`` (all axes) for ``hold_s`` of autopilot time. No
-    flight holds that: at 60° of tilt the thrust that carries the weight pushes sideways at
-    g·tan 60° ≈ 17 m/s², so a vehicle that stays still that tilted is resting on something.
-    ``update`` returns True once the evidence holds; any sample outside it clears it.
-    """
-
-    def __init__(self, tilt_rad: float = 1.05, speed_m_s: float = 0.3, hold_s: float = 2.0) -> None:
-        self.tilt_rad = tilt_rad
-        self.speed_m_s = speed_m_s
-        self.hold_s = hold_s
-        self._since_s: float | None = None
-        self.holds = False
-
-    def update(self, t_s: float, euler_rad: Sequence[float], velocity_m_s: Sequence[float]) -> bool:
-        tilted = max(abs(euler_rad[0]), abs(euler_rad[1])) > self.tilt_rad
-        still = max(abs(v) for v in velocity_m_s) < self.speed_m_s
-        if not (tilted and still):
-            self._since_s, self.holds = None, False
-            return False
-        if self._since_s is None:
-            self._since_s = t_s
-        self.holds = t_s - self._since_s >= self.hold_s
-        return self.holds
+__all__ = ["PLUGIN", "PX4_MOTOR_PARAMS", "PX4_PWM_DISARMED_US", "PX4_STREAMS_HZ", "Px4Adapter",
+           "StoppedOutputHold", "px4_custom_mode", "px4_mode_name", "px4_mode_parts", "px4_motor_model",
+           "set_px4_mode", "set_standard_mode"]

@@ -1,8 +1,11 @@
-"""Adapter for the project's own SITL autopilot (``python -m sitl serve``).
+"""The plugin of the project's own SITL autopilot (``python -m sitl serve``).
 
-Owns: how the supervisor's actions are said to the project's SITL. Must not touch: sockets,
-clocks, decisions, or the ``sitl`` package (the companion never imports it; this adapter only
-speaks the MAVLink the SITL documents).
+Owns: how the SITL is recognised (its AUTOPILOT_VERSION signature,
+:mod:`companion.mavlink.identity`: its HEARTBEAT says MAV_AUTOPILOT_GENERIC, as any autopilot
+without an id of its own does) and how the supervisor's actions are said to it. Must not touch:
+sockets, clocks, decisions, or the ``sitl`` package (the companion never imports it; this plugin
+only speaks the MAVLink the SITL documents). The link applies nothing to its outputs: the SITL
+reports ground contact as it happens and never stops a motor's output behind the allocation.
 
 - Compensate (AFTA, and through parking) → FTC_COMPENSATION with offsets and per-rotor
   effectiveness, streamed at the telemetry rate (one per sample): a lost message is replaced
@@ -24,14 +27,18 @@ from __future__ import annotations
 from typing import Any
 
 from companion.adapters.base import (
+    Adapter,
     AdapterStatus,
     AutopilotIdentity,
     CommandChannel,
     CommandingAdapter,
     CommandOutcome,
     SendFn,
+    array_length,
 )
+from companion.adapters.plugin import AutopilotPlugin
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.identity import is_project_sitl
 from companion.samples import CommandAck
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
 
@@ -44,7 +51,8 @@ CAPABILITIES = (
     | mavftc.MAVFTC_CAPABILITY_PARKING
 )
 
-_MAX_ROTORS = 8
+#: FTC_COMPENSATION.rotor_effectiveness holds this many rotors
+_MAX_ROTORS = array_length(mavftc.MAVLink_ftc_compensation_message, "rotor_effectiveness")
 _PHASE_FOR = {Hold: mavftc.MAVFTC_PARKING_HOLD, Land: mavftc.MAVFTC_PARKING_LAND,
               Disarm: mavftc.MAVFTC_PARKING_DISARM}
 
@@ -124,3 +132,16 @@ class SitlAdapter(CommandingAdapter):
             self.compensation_sent += 1
         return sent
 
+
+def _make_adapter(autopilot: AutopilotIdentity, link: Any, assume_accepted: bool) -> Adapter:
+    return SitlAdapter(autopilot, link.send, link.commands, link.profile.n_rotors,
+                       assume_accepted=assume_accepted)
+
+
+def _is_project_sitl(version: Any) -> bool:
+    return is_project_sitl(version.flight_custom_version)
+
+
+PLUGIN = AutopilotPlugin(name="sitl", by_version=_is_project_sitl, make_adapter=_make_adapter)
+
+__all__ = ["CAPABILITIES", "PLUGIN", "SitlAdapter"]

@@ -6,14 +6,11 @@ from typing import Any
 
 import pytest
 
-from companion.adapters.ardupilot import (
-    ARDUPILOT_STREAMS_HZ,
-    FORCE_DISARM_MAGIC,
-    ArduPilotAdapter,
-    CopterMode,
-)
+from companion.adapters.ardupilot import ARDUPILOT_STREAMS_HZ, ArduPilotAdapter, CopterMode
 from companion.adapters.base import AutopilotIdentity, CommandChannel
+from companion.adapters.mode_parking import FORCE_DISARM_MAGIC
 from companion.adapters.px4 import (
+    PX4_MOTOR_PARAMS,
     PX4_STREAMS_HZ,
     Px4Adapter,
     StoppedOutputHold,
@@ -21,7 +18,7 @@ from companion.adapters.px4 import (
     px4_mode_name,
     px4_mode_parts,
 )
-from companion.autopilot_params import PX4_MOTOR_PARAMS
+from companion.link.ground import FlippedOnGround
 from companion.mavlink.dialect import mavftc
 from companion.samples import AckResult
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
@@ -171,8 +168,6 @@ def test_stopped_output_hold() -> None:
 
 def test_flipped_px4_reporting_in_air_is_force_disarmed_only_once_still() -> None:
     """PX4 keeps IN_AIR after a flip: forced only on the FlippedOnGround evidence, never while moving."""
-    from companion.adapters.px4 import FlippedOnGround
-
     ev = FlippedOnGround()
     upside_down, still, falling = (2.3, 0.1, 0.0), (0.05, 0.0, 0.02), (0.0, 0.5, -7.6)
     assert not ev.update(0.0, upside_down, falling)

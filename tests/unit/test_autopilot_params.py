@@ -6,14 +6,14 @@ import struct
 
 import pytest
 
+from companion.adapters.ardupilot import ARDUPILOT_MOTOR_PARAMS, ardupilot_motor_model
+from companion.adapters.px4 import PX4_MOTOR_PARAMS, px4_motor_model
 from companion.autopilot_params import (
     ParamCollector,
     ParamMismatch,
-    ardupilot_motor_model,
     decode_param_value,
-    motor_model,
+    profile_motor_model,
     profile_with_motor_model,
-    px4_motor_model,
 )
 from companion.model.vehicle import load_profile
 
@@ -22,7 +22,7 @@ AP_PARAMS = {"MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0, "MOT_SPIN_MIN": 0.15,
 
 
 def test_collector_keeps_motor_params_only() -> None:
-    c = ParamCollector()
+    c = ParamCollector(ARDUPILOT_MOTOR_PARAMS)
     assert c.feed(b"MOT_SPIN_MIN\0\0\0\0", 0.12)
     assert not c.feed("SIM_ENGINE_MUL", 0.8)  # simulator truth is never collected
     assert not c.feed("WPNAV_SPEED", 500.0)
@@ -35,7 +35,7 @@ def test_bytewise_integers_px4() -> None:
     as_float = struct.unpack("<f", struct.pack("<i", 4))[0]  # how PX4 sends CA_ROTOR_COUNT = 4
     assert decode_param_value(as_float, 6, bytewise=True) == 4.0
     assert decode_param_value(4.0, 6, bytewise=False) == 4.0  # ArduPilot casts
-    c = ParamCollector(bytewise=True)
+    c = ParamCollector(PX4_MOTOR_PARAMS, bytewise=True)
     c.feed("CA_ROTOR_COUNT", as_float, 6)
     c.feed("THR_MDL_FAC", 0.3, 9)
     assert c.values == {"CA_ROTOR_COUNT": 4.0, "THR_MDL_FAC": pytest.approx(0.3)}
@@ -77,7 +77,8 @@ def test_px4_model_and_profile() -> None:
     # SIH: T = 5 N · (PWM − 1000)/1000, hover command 0.4903 -> m g
     assert prof.thrust_coeff_n_s2 * prof.pwm_to_omega_sq(1490.3) == pytest.approx(9.80665 / 4, rel=1e-3)
     assert prof.thrust_coeff_n_s2 * prof.pwm_to_omega_sq(900.0) == 0.0  # stopped motor
-    assert motor_model("other", {}, prof).pwm == prof.pwm
+    assert profile_motor_model(prof).pwm == prof.pwm
+    assert set(profile_motor_model(prof).sources.values()) == {"profile"}
 
 
 def test_profiles_geometry_matches_manifests() -> None:

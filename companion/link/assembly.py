@@ -1,0 +1,272 @@
+"""Frame assembly: ATTITUDE + LOCAL_POSITION_NED + actuator outputs → one typed sample.
+
+Owns: putting the parts of one telemetry frame together on the autopilot's clock (duplicates,
+out-of-order and late parts dropped and counted, a reboot when time jumps back, a gap when the
+spacing jumps up), converting them to the model's frames (via :mod:`companion.model.frames`,
+the only place that converts), the commanded ω² (:mod:`companion.link.omega`) and U (the mixer)
+of each sample, and the filters a plugin gave (an actuator filter; the link's own contact
+judgement, :mod:`companion.link.ground`). Must not touch: sockets, pymavlink, the link's state
+machine (it says whether the link is connected through :attr:`FrameAssembler.connected`).
+
+A frame is complete once both parts are at least as new as its attitude: nothing newer for this
+stamp can come (the project's SITL stamps a whole frame alike, so this is exact); otherwise the
+next ATTITUDE emits it with the parts held (no older than ``max_hold_ms``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from companion.adapters.plugin import ActuatorFilter
+from companion.link.ground import GroundJudge
+from companion.link.omega import PwmToOmegaSq
+from companion.link.records import LinkConfig, LinkEvent, LinkStats, PollResult
+from companion.link.streams import StreamMonitor
+from companion.link.transport import (
+    MSG_ACTUATOR_OUTPUT_STATUS,
+    MSG_ATTITUDE,
+    MSG_LOCAL_POSITION_NED,
+    MSG_SERVO_OUTPUT_RAW,
+)
+from companion.mavlink.dialect import mavftc
+from companion.model import frames
+from companion.model.mixer import Mixer
+from companion.samples import Sample
+
+#: ``all(map(_isfinite, values))``: the finiteness check of every telemetry message, its loop in C.
+_isfinite = math.isfinite
+#: Weight of each new spacing in the nominal sample period's running average (memory ~20 samples):
+#: slow enough that one late frame does not move it, fast enough to follow a rate change.
+PERIOD_SMOOTHING = 0.05
+MS_PER_S = 1000.0
+US_PER_MS = 1000
+#: SERVO_OUTPUT_RAW.time_usec is uint32: it wraps every 2³² µs (71.6 min).
+USEC32_BITS = 32
+
+
+@dataclass(slots=True)  # not frozen: one per sample; nothing mutates it
+class _Attitude:
+    t_ms: int
+    euler: frames.Vec3
+    rates: frames.Vec3
+
+
+class FrameAssembler:
+    """One link's frame assembly (see the module docstring); the link feeds it decoded values."""
+
+    def __init__(self, config: LinkConfig, n_rotors: int, mixer: Mixer, omega: PwmToOmegaSq,
+                 stats: LinkStats, events: list[LinkEvent], streams: StreamMonitor,
+                 ground: GroundJudge) -> None:
+        self.config = config
+        self._n_rotors = n_rotors
+        self._mixer = mixer
+        self.omega = omega
+        self.stats = stats
+        self._events = events
+        self._streams = streams
+        self.ground = ground
+        #: Set by the plugin: a filter of the motor outputs, and whether contact is judged here.
+        self.actuator_filter: ActuatorFilter | None = None
+        self.judge_contact = False
+        #: Kept by the link: whether it is connected (no sample while lost), the autopilot's armed
+        #: and landed states.
+        self.connected = False
+        self.armed = False
+        self.landed_state = mavftc.MAV_LANDED_STATE_UNDEFINED
+        #: Tilted beyond 60° and still for 2 s (autopilot time): on the ground whatever it reports.
+        self.flipped_on_ground = False
+        self.t_latest_ms = 0  # newest autopilot time seen in any accepted telemetry
+        self._pending: _Attitude | None = None
+        self._pos_t_ms = -1
+        self._act_t_ms = -1
+        self._pos: frames.Vec3 = (0.0, 0.0, 0.0)
+        self._vel: frames.Vec3 = (0.0, 0.0, 0.0)
+        self._omega_sq: tuple[float, ...] = ()
+        self.have_actuator_status = False
+        self._last_sample_ms = -1
+        self._period_ms = 0.0
+        self.reset()
+
+    @property
+    def pending_t_ms(self) -> int | None:
+        return self._pending.t_ms if self._pending is not None else None
+
+    def reset(self) -> None:
+        """Forget the frame being assembled and the spacing (after a silence or a reboot)."""
+        self._pending = None
+        self._pos_t_ms = -1
+        self._act_t_ms = -1
+        self._pos = (0.0, 0.0, 0.0)
+        self._vel = (0.0, 0.0, 0.0)
+        self._omega_sq = (0.0,) * self._n_rotors
+        self.have_actuator_status = False
+        self._last_sample_ms = -1
+        self._period_ms = 0.0
+
+    def drop_pending(self) -> None:
+        """The link was lost: a pending frame would be stale by the time anything could act on it."""
+        self._pending = None
+
+    def flush(self, out: PollResult) -> None:
+        """Emit the frame being assembled with what is held (a replay's last frame)."""
+        if self._pending is not None:
+            self._emit(self._pending, out, exact=False)
+
+    # -- pymavlink message objects (serial, TCP, tlog, signed) ------------------------------
+    def on_position(self, m: Any, out: PollResult) -> None:
+        self.position((int(m.time_boot_ms), float(m.x), float(m.y), float(m.z), float(m.vx),
+                       float(m.vy), float(m.vz)), out)
+
+    def on_servo_raw(self, m: Any, out: PollResult) -> None:
+        raw = (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw, m.servo5_raw,
+               m.servo6_raw, m.servo7_raw, m.servo8_raw)
+        self.servo_raw(int(m.time_usec), int(m.port), raw, out)
+
+    def on_actuator_status(self, m: Any, out: PollResult) -> None:
+        self.actuator_status(int(m.time_usec), [float(v) for v in m.actuator[: self._n_rotors]], out)
+
+    def on_attitude(self, m: Any, out: PollResult) -> None:
+        self.attitude((int(m.time_boot_ms), float(m.roll), float(m.pitch), float(m.yaw),
+                       float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed)), out)
+
+    # -- values in wire order (the link's own decode) ----------------------------------------
+    def position(self, v: tuple[Any, ...], out: PollResult) -> None:
+        """LOCAL_POSITION_NED in wire order (time_boot_ms, x, y, z, vx, vy, vz), floats."""
+        if not all(map(_isfinite, v)):
+            self.stats.non_finite += 1
+            return
+        t = v[0]
+        if not self._accept_part(t, self._pos_t_ms):
+            return
+        self._streams.note(MSG_LOCAL_POSITION_NED, t)
+        self._pos_t_ms = t
+        self._pos = frames.ned_to_nwu((v[1], v[2], v[3]))
+        self._vel = frames.ned_to_nwu((v[4], v[5], v[6]))
+        p = self._pending
+        if p is not None and t >= p.t_ms and self._act_t_ms >= p.t_ms:
+            self._emit(p, out, exact=True)  # complete (module docstring)
+
+    def servo_raw(self, time_usec: int, port: int, raw: Sequence[int], out: PollResult) -> None:
+        if self.have_actuator_status:
+            return  # ACTUATOR_OUTPUT_STATUS carries the same outputs as floats: prefer it
+        if port != 0:
+            return  # servo 9-16 bank: not motors on the frames we support
+        t = self._unwrap_usec32_to_ms(time_usec)
+        self._set_actuator(t, [float(v) for v in raw[: self._n_rotors]], MSG_SERVO_OUTPUT_RAW, out)
+
+    def actuator_status(self, time_usec: int, vals: Sequence[float], out: PollResult) -> None:
+        """The motors' outputs (the first n_rotors of ACTUATOR_OUTPUT_STATUS.actuator), floats."""
+        if not self.have_actuator_status:
+            # Switching source: a SERVO_OUTPUT_RAW of the same stamp is not a duplicate of this.
+            self.have_actuator_status = True
+            self._act_t_ms = -1
+        if not all(map(_isfinite, vals)):
+            self.stats.non_finite += 1
+            return
+        self._set_actuator(time_usec // US_PER_MS, vals, MSG_ACTUATOR_OUTPUT_STATUS, out)
+
+    def attitude(self, vals: tuple[Any, ...], out: PollResult) -> None:
+        """ATTITUDE in wire order (time_boot_ms, roll, pitch, yaw, three rates), floats."""
+        if not all(map(_isfinite, vals)):
+            self.stats.non_finite += 1
+            return
+        t = vals[0]
+        newest = self._pending.t_ms if self._pending is not None else self._last_sample_ms
+        if self._last_sample_ms >= 0 and newest - t > self.config.reboot_backstep_ms:
+            self.stats.reboots += 1
+            self._events.append(LinkEvent("reboot", t, {"from_ms": newest}))
+            self.reset()
+            newest = -1
+        if t == newest:
+            self.stats.duplicate += 1
+            return
+        if t < newest:
+            self.stats.out_of_order += 1
+            return
+        self._streams.note(MSG_ATTITUDE, t)
+        self.t_latest_ms = max(self.t_latest_ms, t)
+        if self._pending is not None:
+            self._emit(self._pending, out, exact=False)
+        euler = frames.euler_mavlink_to_model(vals[1], vals[2], vals[3])
+        rates = frames.frd_to_flu((vals[4], vals[5], vals[6]))
+        self._pending = p = _Attitude(t, euler, rates)
+        # The same completeness test ends position and _set_actuator (inline: it runs per message).
+        if self._pos_t_ms >= t and self._act_t_ms >= t:
+            self._emit(p, out, exact=True)
+
+    # -- internals ---------------------------------------------------------------------------
+    def _set_actuator(self, t: int, pwm_us: Sequence[float], mid: int, out: PollResult) -> None:
+        if not self._accept_part(t, self._act_t_ms):
+            return
+        f = self.actuator_filter
+        if f is not None:
+            pwm_us = f(pwm_us, self.armed)
+        self._streams.note(mid, t)
+        self._act_t_ms = t
+        self._omega_sq = self.omega.convert(pwm_us)
+        p = self._pending
+        if p is not None and t >= p.t_ms and self._pos_t_ms >= p.t_ms:
+            self._emit(p, out, exact=True)  # complete (module docstring)
+
+    def _accept_part(self, t: int, last_t: int) -> bool:
+        """Position/actuator parts: duplicates and out-of-order parts are dropped and counted."""
+        if t == last_t:
+            self.stats.duplicate += 1
+            return False
+        if t < last_t:
+            if last_t - t > self.config.reboot_backstep_ms:
+                return True  # the ATTITUDE path declares the reboot; accept the new timeline
+            self.stats.out_of_order += 1
+            return False
+        if t <= self._last_sample_ms and self._pending is None:
+            self.stats.late += 1  # its frame has been emitted with held data; still the newest part
+        return True
+
+    def _emit(self, p: _Attitude, out: PollResult, exact: bool) -> None:
+        self._pending = None
+        t = p.t_ms
+        if (self._pos_t_ms < 0 or self._act_t_ms < 0
+                or abs(t - self._pos_t_ms) > self.config.max_hold_ms
+                or abs(t - self._act_t_ms) > self.config.max_hold_ms):
+            self.stats.incomplete += 1
+            return
+        if not self.connected:
+            self.stats.while_lost += 1
+            return
+        last = self._last_sample_ms
+        if last >= 0:
+            dt = t - last
+            nominal = self._period_ms
+            if nominal > 0.0 and dt > self.config.gap_factor * nominal:
+                self.stats.gaps += 1
+                self.stats.gap_ms_total += dt
+                self._events.append(LinkEvent("gap", t, {"gap_ms": dt, "expected_ms": round(nominal, 2)}))
+            else:
+                # the nominal period follows the normal spacing (gaps excluded)
+                self._period_ms = float(dt) if nominal <= 0.0 else nominal + PERIOD_SMOOTHING * (dt - nominal)
+        self._last_sample_ms = t
+        self.t_latest_ms = max(self.t_latest_ms, t)
+        omega_sq = self._omega_sq
+        u = self._mixer.forward(omega_sq)
+        self.stats.samples += 1
+        ls = self.landed_state
+        on_ground = None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else (
+            ls == mavftc.MAV_LANDED_STATE_ON_GROUND)
+        if self.judge_contact:
+            on_ground, self.flipped_on_ground = self.ground.update(
+                t / MS_PER_S, self._pos, self._vel, p.euler, on_ground, ls == mavftc.MAV_LANDED_STATE_LANDING)
+        out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u,
+                                  on_ground=on_ground, armed=self.armed))
+
+    def _unwrap_usec32_to_ms(self, time_usec: int) -> int:
+        """SERVO_OUTPUT_RAW.time_usec is uint32: unwrap near the newest time."""
+        ref_us = max(self.t_latest_ms, self._pending.t_ms if self._pending else 0) * US_PER_MS
+        half = 1 << (USEC32_BITS - 1)
+        wraps = (ref_us - time_usec + half) >> USEC32_BITS
+        return (time_usec + (max(wraps, 0) << USEC32_BITS)) // US_PER_MS
+
+
+__all__ = ["FrameAssembler", "PERIOD_SMOOTHING"]

@@ -1,0 +1,491 @@
+"""The link to one autopilot: its state machine, the poll loop and what goes out.
+
+Owns: announcing the companion (HEARTBEAT 1 Hz, MAV_TYPE_ONBOARD_CONTROLLER,
+MAV_AUTOPILOT_INVALID, component 191); finding the autopilot by its HEARTBEAT; having its plugin
+chosen once (by HEARTBEAT, else by the AUTOPILOT_VERSION it is asked for) and applying what the
+plugin gives (an actuator filter, the link's own contact judgement); the link-lost state; the
+command channel and the stream check's schedule; the poll loop that hands each message to frame
+assembly (:mod:`companion.link.assembly`) or to the caller. Sockets and clocks live here, in
+:mod:`companion.link.transport` and in the CLI only. Must not touch: observers, severity,
+decisions, which autopilot this is (the plugin knows), or anything in ``sitl``.
+
+Clocks (deliberately two):
+- Samples, gaps, drops and every event carry the autopilot's time (``time_boot_ms`` /
+  ``time_usec``), never arrival time.
+- The link-lost timer cannot run on the autopilot's clock: an autopilot that went silent sends
+  no timestamps. On a live link it is the companion's monotonic wall clock; on a replayed tlog
+  it is the tlog's own record timestamps (the 8-byte header, the wall time at recording), so a
+  replay sees the link losses the recording companion would have seen, at any replay speed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
+
+from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig
+from companion.adapters.plugin import AutopilotPlugin
+from companion.link.assembly import FrameAssembler
+from companion.link.ground import GroundJudge
+from companion.link.omega import PwmToOmegaSq
+from companion.link.records import (
+    LinkConfig,
+    LinkError,
+    LinkEvent,
+    LinkState,
+    LinkStats,
+    LinkTimeout,
+    PollResult,
+)
+from companion.link.streams import StreamCheck, StreamMonitor
+from companion.link.transport import (
+    MAX_READ_BYTES,
+    MSG_ACTUATOR_OUTPUT_STATUS,
+    MSG_ATTITUDE,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_LOCAL_POSITION_NED,
+    MSG_SERVO_OUTPUT_RAW,
+    TELEMETRY,
+    DatagramSplitter,
+    ReadPath,
+    is_tlog,
+    open_connection,
+    read_path,
+)
+from companion.mavlink.dialect import mavftc
+from companion.model.vehicle import PwmMap, VehicleProfile
+
+HEARTBEAT_PERIOD_S = 1.0
+#: MAVLink protocol version the companion's HEARTBEAT declares (mavlink_version field)
+MAVLINK_VERSION = 3
+#: The longest a live poll sleeps in one select (keeps the loop responsive to its deadline) [s].
+SELECT_SLICE_S = 0.01
+
+#: Heartbeats from these vehicle types are never taken for the autopilot.
+_NOT_AUTOPILOT_TYPES = {
+    mavftc.MAV_TYPE_GCS, mavftc.MAV_TYPE_ONBOARD_CONTROLLER, mavftc.MAV_TYPE_GIMBAL,
+    mavftc.MAV_TYPE_ADSB, mavftc.MAV_TYPE_CAMERA, mavftc.MAV_TYPE_ANTENNA_TRACKER,
+}
+#: COMMAND_ACK target ids that mean "any system / component"
+_BROADCAST = 0
+
+
+class PluginChoice(Protocol):
+    """How the link has its autopilot's plugin chosen (:class:`companion.adapters.registry.PluginChooser`)."""
+
+    def by_heartbeat(self, autopilot: AutopilotIdentity) -> AutopilotPlugin | None: ...
+
+    def by_version(self, autopilot: AutopilotIdentity, version: Any) -> AutopilotPlugin: ...
+
+    def unidentified(self, autopilot: AutopilotIdentity) -> AutopilotPlugin: ...
+
+
+class Link:
+    """A MAVLink connection to one autopilot, yielding :class:`~companion.samples.Sample`.
+
+    Call :meth:`poll` repeatedly; each call handles at most ``max_messages`` messages and waits
+    at most ``timeout_s`` for them (a replay never waits), so a caller's loop stays responsive.
+    Without :meth:`use_plugins` no plugin is ever chosen and the outputs are taken as they are.
+    """
+
+    def __init__(
+        self,
+        master: str,
+        profile: VehicleProfile,
+        config: LinkConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        on_message: Callable[[bytes, float], None] | None = None,
+        connection: Any = None,
+    ) -> None:
+        self.master = master
+        self.config = config or LinkConfig()
+        self.profile = profile
+        self.replay = is_tlog(master)
+        self._clock = clock
+        self._wall_clock = wall_clock
+        #: Called with (raw bytes, wall time s) for every message received and sent (the tlog).
+        self._on_message = on_message
+        self._conn = connection if connection is not None else open_connection(master, self.config)
+        self._path = read_path(self._conn)
+        self._n_rotors = profile.n_rotors
+        self.stats = LinkStats()
+        self._events: list[LinkEvent] = []
+        self._splitter = DatagramSplitter(profile.n_rotors, self.stats)
+        self._rx: deque[Any] = deque()
+        self._omega = PwmToOmegaSq(profile)
+        self._streams = StreamMonitor()
+        self._stream_check = StreamCheck(self._streams, self.config.stream_rate_hz,
+                                         self.config.stream_ok_fraction, self.config.stream_check_window_s)
+        judge = GroundJudge(self.config.contact)
+        #: The contact rule the link judges with when its plugin asks (one config with the observers').
+        self._ground = judge.rule
+        self._asm = FrameAssembler(self.config, profile.n_rotors, profile.mixer(), self._omega, self.stats,
+                                   self._events, self._streams, judge)
+        self.state = LinkState.WAITING
+        self.autopilot: AutopilotIdentity | None = None
+        self.custom_mode = 0
+        self.base_mode = 0
+        self.eof = False
+        self.commands = CommandChannel(self.send, CommandConfig())
+        #: The autopilot's plugin once chosen (None before, or without :meth:`use_plugins`).
+        self.plugin: AutopilotPlugin | None = None
+        self._plugins: PluginChoice | None = None
+        self._identify_by_s: float | None = None  # waiting for AUTOPILOT_VERSION until then
+        self._last_hb_s: float | None = None  # link-lost clock (see module docstring)
+        self._next_hb_out_s = -math.inf
+        self._replay_now_s = 0.0
+        #: A replay's first record stamp (where its clock starts); None live or before one.
+        self.first_record_s: float | None = None
+
+    # -- public -------------------------------------------------------------------------
+    @property
+    def now_s(self) -> float:
+        """The link's clock: monotonic wall time live, tlog record time in a replay."""
+        return self._replay_now_s if self.replay else self._clock()
+
+    @property
+    def t_boot_ms(self) -> int:
+        """Newest autopilot time seen (ATTITUDE), for stamping things that are not samples."""
+        return self._asm.t_latest_ms
+
+    @property
+    def can_send(self) -> bool:
+        return not self.replay and not self.config.dry_run
+
+    @property
+    def armed(self) -> bool:
+        return self._asm.armed
+
+    @property
+    def landed_state(self) -> int:
+        return self._asm.landed_state
+
+    @property
+    def flipped_on_ground(self) -> bool:
+        """Tilted beyond 60° and still for 2 s (autopilot time): on the ground whatever it reports."""
+        return self._asm.flipped_on_ground
+
+    @property
+    def pwm_map(self) -> PwmMap:
+        """The PWM map in use: the profile's until :meth:`set_pwm_map`."""
+        return self._omega.pwm_map
+
+    @property
+    def thrust_scale(self) -> float:
+        """The thrust scale in use: 1 until :meth:`set_thrust_scale`."""
+        return self._omega.thrust_scale
+
+    @property
+    def request_streams(self) -> bool:
+        """False once a plugin has asked for its own stream rates (:meth:`request_stream_rates`)."""
+        return self._stream_check.request_streams
+
+    @property
+    def expected_rates_hz(self) -> dict[int, float]:
+        return self._stream_check.expected_rates_hz
+
+    def use_plugins(self, plugins: PluginChoice) -> None:
+        """Have the autopilot's plugin chosen by ``plugins`` once it is found."""
+        if self.autopilot is not None:
+            raise LinkError("use_plugins after the autopilot was found: its plugin is chosen once")
+        self._plugins = plugins
+
+    def set_pwm_map(self, pwm: PwmMap) -> None:
+        """Use ``pwm`` (e.g. the autopilot's own motor model) for the commanded ω² from now on.
+
+        Samples already emitted keep the map they were made with; the actuator values held for
+        the frame being assembled are not re-converted (one frame at most, ~10 ms).
+        """
+        self._omega.set_pwm_map(pwm)
+
+    def set_thrust_scale(self, scale: float) -> None:
+        """Multiply the thrust per command by ``scale`` (a hover calibration, companion.calibration)."""
+        self._omega.set_thrust_scale(scale)
+
+    def send(self, msg: Any) -> bool:
+        """Send a dialect message object; False (and nothing sent) in replay or dry run."""
+        if not self.can_send:
+            return False
+        try:
+            self._conn.mav.send(msg)
+        except OSError:
+            # udpout to a closed port etc.: the link-lost logic reports the consequences
+            return False
+        self.stats.messages_out += 1
+        if self._on_message is not None:
+            self._on_message(msg.get_msgbuf(), self._wall_clock())
+        return True
+
+    def poll(self, max_messages: int = 500, timeout_s: float = 0.02) -> PollResult:
+        """Receive and process up to ``max_messages``; wait up to ``timeout_s`` for the first."""
+        out = PollResult()
+        conn = self._conn
+        # The wait is about the socket, not the link's logic: always real monotonic time (an
+        # injected test clock may stand still).
+        deadline = time.monotonic() + timeout_s
+        handled = 0
+        rx = self._rx
+        handle = self._handle
+        while handled < max_messages:
+            if rx:
+                handled += 1
+                handle(rx.popleft(), out)
+                continue
+            try:
+                msgs = self._recv(conn)
+            except OSError as exc:
+                if self.replay:
+                    raise LinkError(f"reading {self.master}: {exc}") from exc
+                msgs = None  # udpout before the peer exists (ECONNREFUSED): treat as silence
+            if not msgs:
+                if self.replay:
+                    if not self.eof:
+                        self._asm.flush(out)  # the file's last frame
+                    self.eof = True
+                    break
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or handled:
+                    break
+                conn.select(min(remaining, SELECT_SLICE_S))
+                continue
+            room = max_messages - handled
+            if len(msgs) > room:
+                rx.extend(msgs[room:])  # the next poll's
+                del msgs[room:]
+            handled += len(msgs)
+            for msg in msgs:
+                handle(msg, out)
+        self._housekeeping()
+        out.events.extend(self._events)
+        self._events.clear()
+        return out
+
+    def _recv(self, conn: Any) -> list[Any] | None:
+        """The messages of the next read, or None / [] when nothing is waiting.
+
+        Live links read whole buffers: mavutil's ``recv_msg`` costs ~3× the parse itself per
+        message in bookkeeping the link does not use (per-system caches, sequence statistics),
+        which matters at 2,000 messages/s. UDP datagrams hold whole packets, so they are split
+        by :class:`~companion.link.transport.DatagramSplitter`; a datagram that is not clean
+        MAVLink 2 goes to pymavlink's parser. TCP streams go through ``parse_buffer`` (packets
+        may straddle reads). Serial ports and tlogs (whose record timestamps mavutil reads) use
+        ``recv_msg``.
+        """
+        log = self._on_message
+        if self._path is ReadPath.MESSAGES:
+            msg = conn.recv_msg()
+            if msg is None:
+                return None
+            if log is not None and not self.replay and msg.get_type() != "BAD_DATA":
+                log(msg.get_msgbuf(), self._wall_clock())
+            return [msg]
+        data = conn.recv(MAX_READ_BYTES)
+        if not data:
+            return None
+        if self._path is ReadPath.DATAGRAM and not conn.mav.buf_len():
+            return self._splitter.split(conn.mav, data, log, self._wall_clock() if log is not None else 0.0,
+                                        self._asm.have_actuator_status)
+        msgs: list[Any] = conn.mav.parse_buffer(data) or []
+        if log is not None:
+            wall = self._wall_clock()
+            for m in msgs:
+                if m.get_type() != "BAD_DATA":
+                    log(m.get_msgbuf(), wall)
+        return msgs
+
+    def wait_for_autopilot(self, timeout_s: float) -> AutopilotIdentity:
+        """Poll until an autopilot heartbeat is seen; :class:`LinkTimeout` otherwise."""
+        end = time.monotonic() + timeout_s
+        while self.autopilot is None:
+            if time.monotonic() > end or self.eof:
+                raise LinkTimeout(f"no autopilot HEARTBEAT on {self.master} within {timeout_s:g} s")
+            self.poll(timeout_s=0.05)
+        return self.autopilot
+
+    def close(self) -> None:
+        try:
+            self._conn.close()
+        except OSError:
+            pass
+
+    def request_stream_rates(self, rates_hz: Mapping[int, float], now_s: float) -> None:
+        """A plugin's stream table: ask the autopilot for each message at its rate
+        (MAV_CMD_SET_MESSAGE_INTERVAL) and judge each stream against its own rate from now on."""
+        ap = self.autopilot
+        if ap is None:
+            raise LinkError("request_stream_rates before the autopilot is known")
+        self._stream_check.request_rates(rates_hz, ap, self.commands, now_s)
+
+    def stream_rates_hz(self) -> dict[str, float]:
+        return {mavftc.mavlink_map[k].msgname: round(self._streams.rate_hz(k), 2)
+                for k in TELEMETRY if k in self._streams.count}
+
+    # -- receive path -------------------------------------------------------------------
+    def _handle(self, msg: Any, out: PollResult) -> None:
+        self.stats.messages_in += 1
+        asm = self._asm
+        if type(msg) is tuple:  # the splitter's own decode: floats already
+            mid, src_system, src_component, v = msg
+            ap = self.autopilot
+            if ap is None or src_system != ap.system_id or src_component != ap.component_id:
+                self.stats.not_autopilot += 1
+                return
+            if mid == MSG_ATTITUDE:
+                asm.attitude(v, out)
+            elif mid == MSG_LOCAL_POSITION_NED:
+                asm.position(v, out)
+            elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
+                # wire order: time_usec, active, actuator[32]; only the motors' are used
+                asm.actuator_status(v[0], v[2:2 + self._n_rotors], out)
+            else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
+                asm.servo_raw(v[0], v[9], v[1:9], out)
+            return
+        if self.replay:
+            ts = getattr(msg, "_timestamp", None)
+            if ts is not None:
+                self._replay_now_s = float(ts)
+                if self.first_record_s is None:
+                    self.first_record_s = self._replay_now_s
+            self._check_lost()
+        mid = msg.get_msgId()
+        if mid < 0:
+            self.stats.unknown += 1
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if mid == mavftc.MAVLINK_MSG_ID_HEARTBEAT:
+            self._on_heartbeat(msg, src)
+            out.messages.append(msg)
+            return
+        ap = self.autopilot
+        if ap is None or src != (ap.system_id, ap.component_id):
+            # COMMAND_ACKs may come from another component of the autopilot's system
+            if ap is not None and src[0] == ap.system_id and mid == mavftc.MAVLINK_MSG_ID_COMMAND_ACK:
+                self._on_ack(msg)
+                out.messages.append(msg)
+            elif mid in TELEMETRY:
+                self.stats.not_autopilot += 1
+            return
+        if mid == MSG_ATTITUDE:
+            asm.on_attitude(msg, out)
+        elif mid == MSG_LOCAL_POSITION_NED:
+            asm.on_position(msg, out)
+        elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
+            asm.on_actuator_status(msg, out)
+        elif mid == MSG_SERVO_OUTPUT_RAW:
+            asm.on_servo_raw(msg, out)
+        else:
+            if mid == mavftc.MAVLINK_MSG_ID_COMMAND_ACK:
+                self._on_ack(msg)
+            elif mid == MSG_EXTENDED_SYS_STATE:
+                asm.landed_state = int(msg.landed_state)
+                # no time field: counted at the newest autopilot time, for the stream check
+                self._streams.note(mid, asm.t_latest_ms)
+            elif mid == mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION and self._identify_by_s is not None:
+                self._identified(self._choice().by_version(ap, msg), "version")
+            out.messages.append(msg)
+
+    def _on_ack(self, msg: Any) -> None:
+        if msg.target_system in (_BROADCAST, self.config.source_system) and msg.target_component in (
+            _BROADCAST, self.config.source_component
+        ):
+            self.commands.on_ack(int(msg.command), int(msg.result))
+
+    def _on_heartbeat(self, msg: Any, src: tuple[int, int]) -> None:
+        if msg.type in _NOT_AUTOPILOT_TYPES or msg.autopilot == mavftc.MAV_AUTOPILOT_INVALID:
+            return
+        found = False
+        if self.autopilot is None:
+            if self.config.target_system is not None and src[0] != self.config.target_system:
+                return
+            self.autopilot = AutopilotIdentity(src[0], src[1], int(msg.autopilot), int(msg.type))
+            found = True
+        elif src != (self.autopilot.system_id, self.autopilot.component_id):
+            return
+        asm = self._asm
+        asm.armed = bool(msg.base_mode & mavftc.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.base_mode = int(msg.base_mode)
+        self.custom_mode = int(msg.custom_mode)
+        self._last_hb_s = self.now_s
+        if self.state is not LinkState.CONNECTED:
+            reconnect = self.state is LinkState.LOST
+            self.state = LinkState.CONNECTED
+            asm.connected = True
+            if reconnect:
+                self.stats.reconnects += 1
+            # Held position/actuator data is from before the silence: never reuse it.
+            asm.reset()
+            self._stream_check.restart(self.now_s)
+            self._events.append(LinkEvent("link", asm.t_latest_ms, {
+                "state": "reconnected" if reconnect else "connected",
+                "system_id": src[0], "component_id": src[1],
+                "autopilot": int(msg.autopilot), "vehicle_type": int(msg.type),
+            }))
+        if found and self._plugins is not None:
+            self._choose_plugin(self.autopilot)
+
+    # -- the autopilot's plugin ---------------------------------------------------------
+    def _choice(self) -> PluginChoice:
+        assert self._plugins is not None
+        return self._plugins
+
+    def _choose_plugin(self, ap: AutopilotIdentity) -> None:
+        plugin = self._choice().by_heartbeat(ap)
+        if plugin is not None:
+            self._identified(plugin, "heartbeat")
+            return
+        # Not recognisable by HEARTBEAT (MAV_AUTOPILOT_GENERIC and the like): ask what it is.
+        self._identify_by_s = self.now_s + self.config.identify_timeout_s
+        self.commands.submit(mavftc.MAV_CMD_REQUEST_MESSAGE, (mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION,),
+                             ap.system_id, ap.component_id, self.now_s)
+
+    def _identified(self, plugin: AutopilotPlugin, by: str) -> None:
+        """Apply the chosen plugin's filters (chosen once: later answers change nothing)."""
+        self._identify_by_s = None
+        self.plugin = plugin
+        asm = self._asm
+        asm.judge_contact = plugin.judge_contact
+        make_filter = plugin.actuator_filter
+        asm.actuator_filter = make_filter(self._n_rotors) if make_filter is not None else None
+        self._events.append(LinkEvent("plugin", asm.t_latest_ms, {"name": plugin.name, "by": by}))
+
+    # -- periodic -----------------------------------------------------------------------
+    def _housekeeping(self) -> None:
+        now = self.now_s
+        if self.can_send and now >= self._next_hb_out_s:
+            self._next_hb_out_s = now + HEARTBEAT_PERIOD_S
+            self.send(mavftc.MAVLink_heartbeat_message(
+                mavftc.MAV_TYPE_ONBOARD_CONTROLLER, mavftc.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavftc.MAV_STATE_ACTIVE, MAVLINK_VERSION,
+            ))
+        self._check_lost()
+        if self._identify_by_s is not None and now >= self._identify_by_s and self.autopilot is not None:
+            self._identified(self._choice().unidentified(self.autopilot), "unidentified")
+        if self.state is LinkState.CONNECTED and not self._stream_check.done:
+            assert self.autopilot is not None
+            self._stream_check.check(now, self.autopilot, self.commands, self.can_send, self._asm.t_latest_ms,
+                                     self._events)
+        self.commands.service(now)
+
+    def _check_lost(self) -> None:
+        # In a replay this runs per message, so the loss is declared at the exact record; live it
+        # runs once per poll (bounded by poll's timeout), which is well inside the 3 s.
+        if self.state is not LinkState.CONNECTED or self._last_hb_s is None:
+            return
+        now = self.now_s
+        if now - self._last_hb_s <= self.config.heartbeat_timeout_s:
+            return
+        self.state = LinkState.LOST
+        self._asm.connected = False
+        self._asm.drop_pending()
+        self.commands.cancel_all()
+        self._events.append(LinkEvent("link", self._asm.t_latest_ms, {
+            "state": "lost", "silent_s": round(now - self._last_hb_s, 3),
+        }))
+
+
+__all__ = ["HEARTBEAT_PERIOD_S", "Link", "PluginChoice"]
