@@ -36,10 +36,10 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-import companion  # noqa: F401  (MAVLINK20 first)
 from companion.app import AppConfig, Companion
 from companion.link import Link, LinkConfig
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
 from companion.model.vehicle import VehicleProfile, load_profile
 
 MSGS_PER_FRAME = 4
@@ -63,6 +63,12 @@ class _FrameSource:
             mavftc.MAV_TYPE_QUADROTOR, mavftc.MAV_AUTOPILOT_GENERIC,
             mavftc.MAV_MODE_FLAG_SAFETY_ARMED | mavftc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0,
             mavftc.MAV_STATE_ACTIVE, 3))
+
+    def autopilot_version(self) -> bytes:
+        """What the project's SITL answers a REQUEST_MESSAGE(AUTOPILOT_VERSION) with: its signature."""
+        return self._pack(mavftc.MAVLink_autopilot_version_message(
+            mavftc.MAV_PROTOCOL_CAPABILITY_MAVLINK2, 0, 0, 0, 0, list(SITL_FLIGHT_CUSTOM_VERSION),
+            [0] * 8, [0] * 8, 0, 0, 0))
 
     def frame(self, i: int) -> bytes:
         t_ms = int(round(i * self.period_ms))
@@ -113,7 +119,9 @@ class _Pipeline:
         self.app = app_cls(app_config_cls(master="bench", vehicle=profile.name, dry_run=True), profile,
                            link=self.link)
         self.heartbeat = src.heartbeat()
-        self.conn.chunks.append(self.heartbeat)
+        # the SITL's heartbeat and its AUTOPILOT_VERSION (the link asks for it; a baseline link
+        # that does not ask ignores it): both pipelines run the SITL's plugin
+        self.conn.chunks.append(self.heartbeat + src.autopilot_version())
         self.app.step(timeout_s=0.0)
         self.per_sample: list[float] = []
 
@@ -150,16 +158,22 @@ def bench_in_process(profile: VehicleProfile, n_samples: int, rate_hz: float) ->
 #: imports to the baseline's modules loaded before it; everything else is the working tree's).
 #: ``bounds`` must come along: its settings carry the severity module's enums, which the
 #: classifier compares by identity.
-#: A name the baseline tree does not have (a module added since) stays the working tree's.
-BASELINE_MODULES = ("samples", "mixer", "contact", "observers", "severity", "supervisor", "bounds",
-                    "adapters.base", "adapters.px4", "adapters.ardupilot", "adapters.sitl", "link", "app")
+#: A name the baseline tree does not have (a module added since) stays the working tree's; one the
+#: working tree does not have (a module moved since, e.g. ``companion.mixer``) is the baseline's
+#: only while the baseline's objects are built and run.
+BASELINE_MODULES = ("config", "dialect", "frames", "mixer", "vehicle", "samples", "contact", "observers",
+                    "severity", "supervisor", "bounds", "telemetry_schema", "telemetry", "autopilot_params",
+                    "adapters.base", "adapters.ardupilot", "adapters.px4", "adapters.sitl", "link", "app")
 
 
 def load_baseline(directory: Path, names: tuple[str, ...] = BASELINE_MODULES) -> dict[str, ModuleType]:
     """Import ``directory``'s copies of ``companion.<names>`` beside the working tree's."""
+    current: dict[str, ModuleType | None] = {}
     for n in names:
-        importlib.import_module(f"companion.{n}")  # the working tree's, to put back afterwards
-    current = {n: sys.modules[f"companion.{n}"] for n in names}
+        try:
+            current[n] = importlib.import_module(f"companion.{n}")  # the working tree's, put back afterwards
+        except ModuleNotFoundError:
+            current[n] = None  # moved since the baseline: only the baseline has it
     out: dict[str, ModuleType] = {}
     try:
         for n in names:
@@ -179,9 +193,16 @@ def load_baseline(directory: Path, names: tuple[str, ...] = BASELINE_MODULES) ->
             spec.loader.exec_module(mod)
             out[n] = mod
     finally:
-        for n, mod in current.items():
-            sys.modules[f"companion.{n}"] = mod
+        _restore(current)
     return out
+
+
+def _restore(saved: dict[str, ModuleType | None]) -> None:
+    for n, mod in saved.items():
+        if mod is None:
+            sys.modules.pop(f"companion.{n}", None)
+        else:
+            sys.modules[f"companion.{n}"] = mod
 
 
 @contextlib.contextmanager
@@ -191,12 +212,12 @@ def installed(modules: dict[str, ModuleType]) -> Iterator[None]:
     Build the baseline's objects inside: config loading resolves type hints through
     ``sys.modules``, which would otherwise hand the baseline the working tree's classes and enums.
     """
-    saved = {n: sys.modules[f"companion.{n}"] for n in modules}
+    saved = {n: sys.modules.get(f"companion.{n}") for n in modules}
     sys.modules.update({f"companion.{n}": m for n, m in modules.items()})
     try:
         yield
     finally:
-        sys.modules.update({f"companion.{n}": m for n, m in saved.items()})
+        _restore(saved)
 
 
 def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: Path) -> dict[str, Any]:

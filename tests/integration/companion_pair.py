@@ -104,10 +104,10 @@ PAIR_TLOG_TYPES = ("FTC_SIM_TRUTH", "ACTUATOR_OUTPUT_STATUS", "FTC_COMPENSATION"
 
 def read_tlog(path: Path, last: dict[str, Any] | None = None) -> tuple[dict[int, Any], dict[str, int]]:
     """Every message of a tlog through pymavlink's own tlog reader (the CLI test checks that it can)."""
-    import companion  # noqa: F401
-    from companion.link import LinkConfig, open_connection
+    from companion.mavlink.connection import open_connection
+    from companion.mavlink.dialect import mavftc
 
-    conn = open_connection(str(path), LinkConfig())
+    conn = open_connection(str(path), source_system=0, source_component=0)  # a reader: never sends
     truth: dict[int, Any] = {}
     counts: dict[str, int] = {}
     try:
@@ -117,7 +117,7 @@ def read_tlog(path: Path, last: dict[str, Any] | None = None) -> tuple[dict[int,
                 break
             t = m.get_type()
             counts[t] = counts.get(t, 0) + 1
-            if last is not None and m.get_srcComponent() == 1:
+            if last is not None and m.get_srcComponent() == mavftc.MAV_COMP_ID_AUTOPILOT1:
                 last[t] = m
             if t == "FTC_SIM_TRUTH":
                 truth[int(m.time_boot_ms)] = m

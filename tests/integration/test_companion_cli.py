@@ -103,7 +103,8 @@ def wait_started(path: Path, proc: subprocess.Popen[str], timeout_s: float = 30.
 
 
 def serve_fake_autopilot(sock: socket.socket, seconds: float) -> list[object]:
-    """Answer as an autopilot: heartbeats and 100 Hz frames to whoever talks to us; ack commands."""
+    """Answer as the project's SITL: heartbeats and 100 Hz frames to whoever talks to us; ack
+    commands; AUTOPILOT_VERSION (with the SITL's signature) when asked for it."""
     ap = FakeAutopilot()
     got: list[object] = []
     peer = None
@@ -116,6 +117,9 @@ def serve_fake_autopilot(sock: socket.socket, seconds: float) -> list[object]:
                 got.append(m)
                 if m.get_type() == "COMMAND_LONG":
                     sock.sendto(ap.ack(m.command), peer)
+                    if (m.command == mavftc.MAV_CMD_REQUEST_MESSAGE
+                            and int(m.param1) == mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
+                        sock.sendto(ap.autopilot_version(), peer)
         except TimeoutError:
             pass
         if peer is not None:

@@ -12,8 +12,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-import companion  # noqa: F401  (MAVLINK20 before pymavlink)
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
 from companion.outputs import TlogWriter
 
 HOVER_PWM = 1500.0
@@ -34,6 +34,12 @@ class FakeAutopilot:
         base = mavftc.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavftc.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
         return self.pack(mavftc.MAVLink_heartbeat_message(
             mavftc.MAV_TYPE_QUADROTOR, autopilot, base, 0, mavftc.MAV_STATE_ACTIVE, 3))
+
+    def autopilot_version(self, flight_custom_version: Sequence[int] = SITL_FLIGHT_CUSTOM_VERSION) -> bytes:
+        """AUTOPILOT_VERSION; by default with the project SITL's signature (what it answers)."""
+        return self.pack(mavftc.MAVLink_autopilot_version_message(
+            mavftc.MAV_PROTOCOL_CAPABILITY_MAVLINK2, 0, 0, 0, 0, list(flight_custom_version), [0] * 8,
+            [0] * 8, 0, 0, 0))
 
     def attitude(self, t_ms: int, rpy: Sequence[float] = (0.0, 0.0, 0.0),
                  rates: Sequence[float] = (0.0, 0.0, 0.0)) -> bytes:

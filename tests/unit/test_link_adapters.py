@@ -183,8 +183,8 @@ def test_hold_fallback_is_the_mode_adapters_one() -> None:
     # One implementation of "first alternative, on a refusal the next" (CommandingAdapter._try):
     # a temporarily rejected hold falls back to LOITER on the SITL as on ArduPilot/PX4 (the
     # SITL adapter's own copy used to wait for the supervisor's retry instead).
-    from companion.adapters.mode_parking import ModeParkingAdapter
     from companion.adapters.base import CommandingAdapter
+    from companion.adapters.mode_parking import ModeParkingAdapter
 
     assert issubclass(SitlAdapter, CommandingAdapter) and issubclass(ModeParkingAdapter, CommandingAdapter)
     assert "_try" not in vars(SitlAdapter) and "_try" not in vars(ModeParkingAdapter)
