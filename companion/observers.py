@@ -952,7 +952,7 @@ class ObserverBank:
     def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate:
         """One sample. ``landing``: the vehicle is being landed (fault parking's LAND phase and
         after), which arms the touchdown part of the contact rule (:mod:`companion.contact`)."""
-        t = s.t_us * 1e-6 if s.t_us is not None else s.t_boot_ms * 1e-3  # Sample.t_s, inline
+        t = s.t_boot_ms * 1e-3  # Sample.t_s, inline
         t_prev = self._t_prev
         if t_prev is not None and t <= t_prev:
             # The link drops these; if one slips through, count it and change nothing.

@@ -13,13 +13,14 @@ first-order lag themselves, so ``u_cmd`` here is deliberately the unfiltered com
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from enum import Enum
 from typing import TYPE_CHECKING, NamedTuple
 
 if TYPE_CHECKING:
     from companion.model.mixer import Mixer
+
+MS_TO_S = 1e-3
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
@@ -45,23 +46,11 @@ class Sample(NamedTuple):
     u_cmd: Vec4  # Mixer.forward(omega_sq_cmd): (U_T N, U_phi N m, U_theta N m, U_psi N m)
     on_ground: bool | None = None
     armed: bool | None = None
-    #: Finer timestamp (MAVLink time_usec) when the link has one; t_s prefers it.
-    t_us: int | None = None
 
     @property
     def t_s(self) -> float:
-        if self.t_us is not None:
-            return self.t_us * 1e-6
-        return self.t_boot_ms * 1e-3
-
-    def is_finite(self) -> bool:
-        """True when every float field is finite (the link drops and counts the others)."""
-        for group in (self.position_m, self.velocity_m_s, self.euler_rad, self.rates_rad_s,
-                      self.omega_sq_cmd_rad2_s2, self.u_cmd):
-            for v in group:
-                if not math.isfinite(v):
-                    return False
-        return True
+        """``t_boot_ms`` in seconds (the autopilot's clock)."""
+        return self.t_boot_ms * MS_TO_S
 
     @classmethod
     def from_outputs(
@@ -75,12 +64,11 @@ class Sample(NamedTuple):
         mixer: Mixer,
         on_ground: bool | None = None,
         armed: bool | None = None,
-        t_us: int | None = None,
     ) -> Sample:
         """Build a sample, deriving ``u_cmd`` through ``mixer.forward`` (healthy rotors)."""
         w = tuple(float(x) for x in omega_sq_cmd_rad2_s2)
         return cls(t_boot_ms, position_m, velocity_m_s, euler_rad, rates_rad_s, w,
-                   mixer.forward(w), on_ground, armed, t_us)
+                   mixer.forward(w), on_ground, armed)
 
 
 class AckResult(Enum):

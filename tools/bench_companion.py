@@ -42,7 +42,7 @@ def synthetic_samples(n: int, rate_hz: float = 250.0) -> list[Sample]:
         w = (h + dw + 50 * wob, h + dw, h + dw - 50 * wob, h + dw)
         out.append(Sample.from_outputs(int(t * 1000), (0.0, 0.0, 10.0 + 0.01 * math.sin(t)), (0.0, 0.0, 0.01),
                                        (wob, -wob, 0.1), (0.1 * wob, 0.0, 0.0), w, mixer, on_ground=False,
-                                       armed=True, t_us=int(t * 1e6)))
+                                       armed=True))
     return out
 
 

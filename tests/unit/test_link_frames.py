@@ -100,7 +100,10 @@ def test_duplicates_out_of_order_and_nan_dropped_and_counted(tmp_path: Path) -> 
     assert link.stats.duplicate == 3
     assert link.stats.out_of_order == 1
     assert link.stats.non_finite == 2
-    assert all(s.is_finite() for s in out.samples)
+    assert all(math.isfinite(v) for s in out.samples
+               for group in (s.position_m, s.velocity_m_s, s.euler_rad, s.rates_rad_s,
+                             s.omega_sq_cmd_rad2_s2, s.u_cmd)
+               for v in group)
 
 
 def test_gap_detected_on_autopilot_clock(tmp_path: Path) -> None:
