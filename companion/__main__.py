@@ -24,6 +24,8 @@ from companion.telemetry.schema import InvalidVehicleName, check_vehicle
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
+#: MAVLink system ids are uint8; 0 means "broadcast", not a sender
+MAX_SYSTEM_ID = 255
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,7 +88,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Vehic
         parser.error(f"--vehicle {args.vehicle}: {exc}")
     if args.bounds is not None and not args.bounds.is_file():
         parser.error(f"--bounds {args.bounds}: no such file")
-    if not 1 <= args.sysid <= 255:
+    if not 1 <= args.sysid <= MAX_SYSTEM_ID:
         parser.error(f"--sysid {args.sysid}: must be 1..255")
     if args.duration is not None and not args.duration > 0:
         parser.error(f"--duration {args.duration}: must be > 0")

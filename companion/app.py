@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.adapters.base import (
+    UINT32_MASK,
     Adapter,
     AutopilotIdentity,
     CommandEvent,
@@ -36,6 +37,7 @@ from companion.autopilot_params import MotorModel, ParamCollector, ParamMismatch
 from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
 from companion.calibration import HoverCalibrationConfig, ThrustCalibration, ThrustScaleCalibrator
 from companion.link import Link, LinkConfig, LinkEvent, LinkState
+from companion.link.records import MS_PER_S
 from companion.mavlink.dialect import mavftc
 from companion.model.config import ConfigError
 from companion.model.vehicle import VehicleProfile
@@ -509,7 +511,7 @@ class Companion:
         sup = self.core.supervisor
         caps = self.adapter.capabilities if self.adapter is not None else MONITOR_CAPABILITIES
         self.link.send(mavftc.MAVLink_ftc_status_message(
-            self.link.t_boot_ms & 0xFFFFFFFF, self._severity, int(sup.strategy), self._severity_channel,
+            self.link.t_boot_ms & UINT32_MASK, self._severity, int(sup.strategy), self._severity_channel,
             iso, int(sup.phase), int(est.any_detected) if est is not None else 0, caps, list(f),
             residual_norm(est) if est is not None else 0.0, n, rotor + [0.0] * (FTC_STATUS_ROTORS - n),
         ))
@@ -517,7 +519,7 @@ class Companion:
     def _trace_row(self, s: Sample, est: Estimate, norm: float) -> list[Any]:
         """One trace row; ``norm`` is ``residual_norm(est)``."""
         sup = self.core.supervisor
-        return [s.t_boot_ms, s.t_boot_ms / 1000.0, *est.residuals, norm, int(est.any_detected),
+        return [s.t_boot_ms, s.t_boot_ms / MS_PER_S, *est.residuals, norm, int(est.any_detected),
                 *est.f_hat, *est.rotor_omega_sq_offset, *est.effectiveness,
                 est.isolation.rotor if est.isolation is not None else 0,
                 SEVERITY_NAMES[self._severity], sup.strategy.name, sup.phase.name]

@@ -18,6 +18,9 @@ from typing import Any, Protocol
 from companion.mavlink.dialect import mavftc
 from companion.samples import AckResult, CommandAck
 
+#: time_boot_ms is uint32 on the wire (wraps after 49.7 days)
+UINT32_MASK = 0xFFFFFFFF
+
 #: Sends one message (a pymavlink message object of the mavftc dialect); returns False when
 #: nothing was sent (replay, dry run, no autopilot yet).
 SendFn = Callable[[Any], bool]

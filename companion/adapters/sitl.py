@@ -27,6 +27,7 @@ from __future__ import annotations
 from typing import Any
 
 from companion.adapters.base import (
+    UINT32_MASK,
     Adapter,
     AdapterStatus,
     AutopilotIdentity,
@@ -124,7 +125,7 @@ class SitlAdapter(CommandingAdapter):
         n = min(self._n_rotors, _MAX_ROTORS)
         eff = self._effectiveness[:n] + [0.0] * (_MAX_ROTORS - n)
         msg = mavftc.MAVLink_ftc_compensation_message(
-            int(t_boot_ms) & 0xFFFFFFFF, self.autopilot.system_id, self.autopilot.component_id,
+            int(t_boot_ms) & UINT32_MASK, self.autopilot.system_id, self.autopilot.component_id,
             self._strategy, self._u_offset, n, eff,
         )
         sent = self._send_msg(msg)

@@ -23,7 +23,7 @@ from typing import Any
 from companion.adapters.plugin import ActuatorFilter
 from companion.link.ground import GroundJudge
 from companion.link.omega import PwmToOmegaSq
-from companion.link.records import LinkConfig, LinkEvent, LinkStats, PollResult
+from companion.link.records import MS_PER_S, US_PER_MS, LinkConfig, LinkEvent, LinkStats, PollResult
 from companion.link.streams import StreamMonitor
 from companion.link.transport import (
     MSG_ACTUATOR_OUTPUT_STATUS,
@@ -41,8 +41,6 @@ _isfinite = math.isfinite
 #: Weight of each new spacing in the nominal sample period's running average (memory ~20 samples):
 #: slow enough that one late frame does not move it, fast enough to follow a rate change.
 PERIOD_SMOOTHING = 0.05
-MS_PER_S = 1000.0
-US_PER_MS = 1000
 #: SERVO_OUTPUT_RAW.time_usec is uint32: it wraps every 2³² µs (71.6 min).
 USEC32_BITS = 32
 

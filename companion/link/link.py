@@ -61,6 +61,8 @@ from companion.model.vehicle import PwmMap, VehicleProfile
 HEARTBEAT_PERIOD_S = 1.0
 #: MAVLink protocol version the companion's HEARTBEAT declares (mavlink_version field)
 MAVLINK_VERSION = 3
+#: One poll's wait while waiting for the autopilot [s].
+WAIT_POLL_S = 0.05
 #: The longest a live poll sleeps in one select (keeps the loop responsive to its deadline) [s].
 SELECT_SLICE_S = 0.01
 
@@ -304,7 +306,7 @@ class Link:
         while self.autopilot is None:
             if time.monotonic() > end or self.eof:
                 raise LinkTimeout(f"no autopilot HEARTBEAT on {self.master} within {timeout_s:g} s")
-            self.poll(timeout_s=0.05)
+            self.poll(timeout_s=WAIT_POLL_S)
         return self.autopilot
 
     def close(self) -> None:

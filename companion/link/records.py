@@ -21,6 +21,10 @@ COMPANION_COMPONENT_ID = mavftc.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 DEFAULT_SYSTEM_ID = 1
 DEFAULT_HEARTBEAT_TIMEOUT_S = 3.0
 
+MS_PER_S = 1000.0
+US_PER_S = 1e6
+US_PER_MS = 1000
+
 
 class LinkError(ConnectionError):
     """The connection could not be opened or used."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandOutcome
-from companion.link.records import LinkEvent
+from companion.link.records import MS_PER_S, US_PER_S, LinkEvent
 from companion.link.transport import (
     MSG_ACTUATOR_OUTPUT_STATUS,
     MSG_ATTITUDE,
@@ -22,8 +22,6 @@ from companion.link.transport import (
 )
 from companion.mavlink.dialect import mavftc
 
-US_PER_S = 1e6
-MS_PER_S = 1000.0
 #: A command refusal: the stream's status is ``refused`` rather than slow or missing.
 _REFUSED = (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED)
 

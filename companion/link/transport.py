@@ -179,10 +179,11 @@ class DatagramSplitter:
             if fast is not None and crc16 is not None and not signed:
                 unpacker, need, size, crc_extra = fast
                 p = start + V2_HEADER_LEN  # payload
-                mlen = end - CHECKSUM_LEN - p
+                crc_at = end - CHECKSUM_LEN  # little-endian, after the payload
+                mlen = crc_at - p
                 # one CRC call over header, payload and CRC_EXTRA (a call costs more than the bytes)
-                if mlen > size or crc16(data[start + 1:end - CHECKSUM_LEN] + crc_extra, CRC_SEED) != (
-                        data[end - 2] | (data[end - 1] << 8)):
+                if mlen > size or crc16(data[start + 1:crc_at] + crc_extra, CRC_SEED) != (
+                        data[crc_at] | (data[crc_at + 1] << 8)):
                     stats.unknown += 1  # bad CRC or length
                     continue
                 if mlen >= need:

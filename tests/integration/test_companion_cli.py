@@ -156,8 +156,9 @@ def test_live_link_announces_reports_and_stops_cleanly(autopilot_socket: socket.
     assert rc == 0, err
     hb = [m for m in got if m.get_type() == "HEARTBEAT"]  # type: ignore[attr-defined]
     assert len(hb) >= 3
-    assert all(m.type == mavftc.MAV_TYPE_ONBOARD_CONTROLLER and m.autopilot == mavftc.MAV_AUTOPILOT_INVALID
-               and m.get_srcComponent() == 191 for m in hb)  # type: ignore[attr-defined]
+    assert all(m.type == mavftc.MAV_TYPE_ONBOARD_CONTROLLER  # type: ignore[attr-defined]
+               and m.autopilot == mavftc.MAV_AUTOPILOT_INVALID  # type: ignore[attr-defined]
+               and m.get_srcComponent() == mavftc.MAV_COMP_ID_ONBOARD_COMPUTER for m in hb)  # type: ignore[attr-defined]
     status = [m for m in got if m.get_type() == "FTC_STATUS"]  # type: ignore[attr-defined]
     assert len(status) >= 5  # 5 Hz for ~3 s after the autopilot was found
     assert status[-1].severity == mavftc.MAVFTC_SEVERITY_NA  # type: ignore[attr-defined]

@@ -1,6 +1,6 @@
-"""The real-autopilot hooks in the whole companion, on the shared ArduPilot tlogs.
+"""What the whole companion takes from a real autopilot, on the shared ArduPilot tlogs.
 
-- Hook 5: PARAM_VALUEs (here from a tlog) → ParamCollector → the autopilot's motor model applied to
+- The motor model: PARAM_VALUEs (here from a tlog) → ParamCollector → the autopilot's motor model applied to
   the link's PWM map (``Link.set_pwm_map``), with a ``motor_model`` event saying where each field
   came from; a crafted tlog whose MOT_THST_EXPO differs from the profile changes the samples.
 - Thrust-scale calibration (``--calibrate-thrust``): a profile whose thrust per command is 15 % low

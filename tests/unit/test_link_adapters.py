@@ -181,8 +181,8 @@ def test_not_sending_reports_accepted_for_the_log() -> None:
 
 def test_hold_fallback_is_the_mode_adapters_one() -> None:
     # One implementation of "first alternative, on a refusal the next" (CommandingAdapter._try):
-    # a temporarily rejected hold falls back to LOITER on the SITL as on ArduPilot/PX4 (the
-    # SITL adapter's own copy used to wait for the supervisor's retry instead).
+    # a temporarily rejected hold falls back to LOITER on the SITL as on ArduPilot/PX4, rather than
+    # waiting for the supervisor's retry.
     from companion.adapters.base import CommandingAdapter
     from companion.adapters.mode_parking import ModeParkingAdapter
 
