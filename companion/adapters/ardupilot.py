@@ -37,11 +37,8 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
 
-from companion.adapters.base import Adapter, AutopilotIdentity
-from companion.adapters.mode_parking import ModeParkingAdapter
-from companion.adapters.plugin import AutopilotPlugin
+from companion.adapters.mode_parking import ModeParkingAdapter, mode_parking_plugin
 from companion.autopilot_params import MotorModel, ParamMismatch
 from companion.mavlink.dialect import mavftc
 from companion.model.vehicle import PwmMap, VehicleProfile
@@ -155,16 +152,8 @@ def _check_ardupilot_frame(params: Mapping[str, float], profile: VehicleProfile)
     return f"class {int(fc)}, {kind}"
 
 
-def _make_adapter(autopilot: AutopilotIdentity, link: Any, assume_accepted: bool) -> Adapter:
-    return ArduPilotAdapter(autopilot, link, assume_accepted=assume_accepted)
-
-
-def _is_ardupilot(autopilot: AutopilotIdentity) -> bool:
-    return autopilot.autopilot == mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA
-
-
-PLUGIN = AutopilotPlugin(
-    name="ardupilot", by_heartbeat=_is_ardupilot, make_adapter=_make_adapter, judge_contact=True,
+PLUGIN = mode_parking_plugin(
+    "ardupilot", mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA, ArduPilotAdapter, judge_contact=True,
     motor_params=ARDUPILOT_MOTOR_PARAMS, motor_model=ardupilot_motor_model,
     # ArduPilot casts integer parameters to float (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
     params_bytewise=False,

@@ -22,6 +22,7 @@ from companion.adapters.base import (
     CommandOutcome,
     ack_result,
 )
+from companion.adapters.plugin import AutopilotPlugin
 from companion.mavlink.dialect import mavftc
 from companion.samples import CommandAck
 from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
@@ -181,4 +182,19 @@ class ModeParkingAdapter(CommandingAdapter):
         self._send(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s, normal_done)
 
 
-__all__ = ["FORCE_DISARM_MAGIC", "MODE_ADAPTER_CAPABILITIES", "LinkView", "ModeParkingAdapter"]
+def mode_parking_plugin(name: str, heartbeat_autopilot: int, adapter: type[ModeParkingAdapter],
+                        **fields: Any) -> AutopilotPlugin:
+    """The plugin of an autopilot recognised by its HEARTBEAT.autopilot (``heartbeat_autopilot``,
+    a MAV_AUTOPILOT value) whose adapter parks through modes; ``fields``: the rest of
+    :class:`~companion.adapters.plugin.AutopilotPlugin`."""
+    def by_heartbeat(autopilot: AutopilotIdentity) -> bool:
+        return autopilot.autopilot == heartbeat_autopilot
+
+    def make_adapter(autopilot: AutopilotIdentity, link: Any, assume_accepted: bool) -> ModeParkingAdapter:
+        return adapter(autopilot, link, assume_accepted=assume_accepted)
+
+    return AutopilotPlugin(name=name, by_heartbeat=by_heartbeat, make_adapter=make_adapter, **fields)
+
+
+__all__ = ["FORCE_DISARM_MAGIC", "MODE_ADAPTER_CAPABILITIES", "LinkView", "ModeParkingAdapter",
+           "mode_parking_plugin"]

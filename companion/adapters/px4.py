@@ -43,11 +43,8 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
-from typing import Any
 
-from companion.adapters.base import Adapter, AutopilotIdentity
-from companion.adapters.mode_parking import ModeParkingAdapter
-from companion.adapters.plugin import AutopilotPlugin
+from companion.adapters.mode_parking import ModeParkingAdapter, mode_parking_plugin
 from companion.autopilot_params import PWM_FIELDS, MotorModel, ParamMismatch
 from companion.mavlink.dialect import mavftc
 from companion.model.vehicle import VehicleProfile
@@ -190,18 +187,9 @@ def px4_motor_model(params: Mapping[str, float], profile: VehicleProfile) -> Mot
     return MotorModel(pwm, sources, None, tuple(warnings))
 
 
-def _make_adapter(autopilot: AutopilotIdentity, link: Any, assume_accepted: bool) -> Adapter:
-    return Px4Adapter(autopilot, link, assume_accepted=assume_accepted)
-
-
-def _is_px4(autopilot: AutopilotIdentity) -> bool:
-    return autopilot.autopilot == mavftc.MAV_AUTOPILOT_PX4
-
-
-PLUGIN = AutopilotPlugin(
-    name="px4", by_heartbeat=_is_px4, make_adapter=_make_adapter, judge_contact=True,
-    actuator_filter=StoppedOutputHold, motor_params=PX4_MOTOR_PARAMS, motor_model=px4_motor_model,
-    params_bytewise=True,
+PLUGIN = mode_parking_plugin(
+    "px4", mavftc.MAV_AUTOPILOT_PX4, Px4Adapter, judge_contact=True, actuator_filter=StoppedOutputHold,
+    motor_params=PX4_MOTOR_PARAMS, motor_model=px4_motor_model, params_bytewise=True,
 )
 
 __all__ = ["PLUGIN", "PX4_MOTOR_PARAMS", "PX4_PWM_DISARMED_US", "PX4_STREAMS_HZ", "Px4Adapter",

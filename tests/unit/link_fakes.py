@@ -111,6 +111,16 @@ def parse_all(data: bytes) -> list[Any]:
 NAN = math.nan
 
 
+class FakeClock:
+    """A link clock that moves only when a test moves it (``clock.t += dt``)."""
+
+    def __init__(self, t: float = 1000.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
 class DatagramConnection:
     """A UDP-like connection handing out given datagrams (the link's UDP fast path, no socket)."""
 

@@ -3,7 +3,7 @@ SITL by its AUTOPILOT_VERSION (never by MAV_AUTOPILOT_GENERIC), anything else mo
 
 from __future__ import annotations
 
-from link_fakes import DatagramConnection, FakeAutopilot, parse_all
+from link_fakes import DatagramConnection, FakeAutopilot, FakeClock, parse_all
 
 from companion.adapters.monitor import MonitorOnlyAdapter
 from companion.adapters.px4 import StoppedOutputHold
@@ -18,16 +18,8 @@ from sitl.telemetry import TelemetryBuilder
 PROFILE = load_profile("pelican")
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
-def make_link(kind: str = "auto", dry_run: bool = False) -> tuple[Link, DatagramConnection, Clock]:
-    conn, clock = DatagramConnection(), Clock()
+def make_link(kind: str = "auto", dry_run: bool = False) -> tuple[Link, DatagramConnection, FakeClock]:
+    conn, clock = DatagramConnection(), FakeClock()
     link = Link("udpin:fake", PROFILE, LinkConfig(dry_run=dry_run), connection=conn, clock=clock)
     link.use_plugins(PluginChooser(kind))
     return link, conn, clock

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from link_fakes import FakeAutopilot, free_udp_socket, parse_all
+from link_fakes import FakeAutopilot, FakeClock, free_udp_socket, parse_all
 
 from companion.adapters.base import CommandConfig, CommandOutcome
 from companion.link import Link, LinkConfig, LinkState, PollResult
@@ -17,14 +17,6 @@ from companion.mavlink.dialect import mavftc
 from companion.model.vehicle import load_profile
 
 PELICAN = load_profile("pelican")
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        return self.t
 
 
 @pytest.fixture
