@@ -18,12 +18,11 @@ from companion.link.records import (
     LinkEvent,
     LinkState,
     LinkStats,
-    LinkTimeout,
     PollResult,
 )
 from companion.link.transport import is_tlog, open_connection
 
 __all__ = ["COMPANION_COMPONENT_ID", "DEFAULT_HEARTBEAT_TIMEOUT_S", "HEARTBEAT_PERIOD_S", "Link",
            "LinkConfig",
-           "LinkError", "LinkEvent", "LinkState", "LinkStats", "LinkTimeout", "PluginChoice", "PollResult",
+           "LinkError", "LinkEvent", "LinkState", "LinkStats", "PluginChoice", "PollResult",
            "is_tlog", "open_connection"]

@@ -59,6 +59,10 @@ class FrameAssembler:
                  stats: LinkStats, events: list[LinkEvent], streams: StreamMonitor,
                  ground: GroundJudge) -> None:
         self.config = config
+        # the config's limits as attributes: read for every message
+        self._max_hold_ms = config.max_hold_ms
+        self._gap_factor = config.gap_factor
+        self._reboot_backstep_ms = config.reboot_backstep_ms
         self._n_rotors = n_rotors
         self._mixer = mixer
         self.omega = omega
@@ -87,10 +91,6 @@ class FrameAssembler:
         self._last_sample_ms = -1
         self._period_ms = 0.0
         self.reset()
-
-    @property
-    def pending_t_ms(self) -> int | None:
-        return self._pending.t_ms if self._pending is not None else None
 
     def reset(self) -> None:
         """Forget the frame being assembled and the spacing (after a silence or a reboot)."""
@@ -173,7 +173,7 @@ class FrameAssembler:
             return
         t = vals[0]
         newest = self._pending.t_ms if self._pending is not None else self._last_sample_ms
-        if self._last_sample_ms >= 0 and newest - t > self.config.reboot_backstep_ms:
+        if self._last_sample_ms >= 0 and newest - t > self._reboot_backstep_ms:
             self.stats.reboots += 1
             self._events.append(LinkEvent("reboot", t, {"from_ms": newest}))
             self.reset()
@@ -215,7 +215,7 @@ class FrameAssembler:
             self.stats.duplicate += 1
             return False
         if t < last_t:
-            if last_t - t > self.config.reboot_backstep_ms:
+            if last_t - t > self._reboot_backstep_ms:
                 return True  # the ATTITUDE path declares the reboot; accept the new timeline
             self.stats.out_of_order += 1
             return False
@@ -227,8 +227,8 @@ class FrameAssembler:
         self._pending = None
         t = p.t_ms
         if (self._pos_t_ms < 0 or self._act_t_ms < 0
-                or abs(t - self._pos_t_ms) > self.config.max_hold_ms
-                or abs(t - self._act_t_ms) > self.config.max_hold_ms):
+                or abs(t - self._pos_t_ms) > self._max_hold_ms
+                or abs(t - self._act_t_ms) > self._max_hold_ms):
             self.stats.incomplete += 1
             return
         if not self.connected:
@@ -238,7 +238,7 @@ class FrameAssembler:
         if last >= 0:
             dt = t - last
             nominal = self._period_ms
-            if nominal > 0.0 and dt > self.config.gap_factor * nominal:
+            if nominal > 0.0 and dt > self._gap_factor * nominal:
                 self.stats.gaps += 1
                 self.stats.gap_ms_total += dt
                 self._events.append(LinkEvent("gap", t, {"gap_ms": dt, "expected_ms": round(nominal, 2)}))

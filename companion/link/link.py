@@ -37,7 +37,6 @@ from companion.link.records import (
     LinkEvent,
     LinkState,
     LinkStats,
-    LinkTimeout,
     PollResult,
 )
 from companion.link.streams import StreamCheck, StreamMonitor
@@ -61,8 +60,6 @@ from companion.model.vehicle import PwmMap, VehicleProfile
 HEARTBEAT_PERIOD_S = 1.0
 #: MAVLink protocol version the companion's HEARTBEAT declares (mavlink_version field)
 MAVLINK_VERSION = 3
-#: One poll's wait while waiting for the autopilot [s].
-WAIT_POLL_S = 0.05
 #: The longest a live poll sleeps in one select (keeps the loop responsive to its deadline) [s].
 SELECT_SLICE_S = 0.01
 
@@ -131,7 +128,6 @@ class Link:
         self.state = LinkState.WAITING
         self.autopilot: AutopilotIdentity | None = None
         self.custom_mode = 0
-        self.base_mode = 0
         self.eof = False
         self.commands = CommandChannel(self.send, CommandConfig())
         #: The autopilot's plugin once chosen (None before, or without :meth:`use_plugins`).
@@ -300,15 +296,6 @@ class Link:
                     log(m.get_msgbuf(), wall)
         return msgs
 
-    def wait_for_autopilot(self, timeout_s: float) -> AutopilotIdentity:
-        """Poll until an autopilot heartbeat is seen; :class:`LinkTimeout` otherwise."""
-        end = time.monotonic() + timeout_s
-        while self.autopilot is None:
-            if time.monotonic() > end or self.eof:
-                raise LinkTimeout(f"no autopilot HEARTBEAT on {self.master} within {timeout_s:g} s")
-            self.poll(timeout_s=WAIT_POLL_S)
-        return self.autopilot
-
     def close(self) -> None:
         try:
             self._conn.close()
@@ -410,7 +397,6 @@ class Link:
             return
         asm = self._asm
         asm.armed = bool(msg.base_mode & mavftc.MAV_MODE_FLAG_SAFETY_ARMED)
-        self.base_mode = int(msg.base_mode)
         self.custom_mode = int(msg.custom_mode)
         self._last_hb_s = self.now_s
         if self.state is not LinkState.CONNECTED:

@@ -1,7 +1,7 @@
 """What the link reports and how it is configured: its states, events, counters and config.
 
 Owns: :class:`LinkState`, :class:`LinkEvent`, :class:`LinkStats`, :class:`PollResult`,
-:class:`LinkConfig` and the link's typed errors. Must not touch: sockets, pymavlink, samples'
+:class:`LinkConfig` and the link's typed error. Must not touch: sockets, pymavlink, samples'
 contents (plain records, shared by the link's modules).
 """
 
@@ -28,10 +28,6 @@ US_PER_MS = 1000
 
 class LinkError(ConnectionError):
     """The connection could not be opened or used."""
-
-
-class LinkTimeout(TimeoutError):
-    """Waited for the autopilot (or a message) longer than allowed."""
 
 
 class LinkState(enum.Enum):
@@ -123,4 +119,4 @@ class LinkConfig:
 
 
 __all__ = ["COMPANION_COMPONENT_ID", "DEFAULT_HEARTBEAT_TIMEOUT_S", "DEFAULT_SYSTEM_ID", "LinkConfig",
-           "LinkError", "LinkEvent", "LinkState", "LinkStats", "LinkTimeout", "PollResult"]
+           "LinkError", "LinkEvent", "LinkState", "LinkStats", "PollResult"]

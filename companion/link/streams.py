@@ -73,16 +73,15 @@ class StreamCheck:
         self.expected_rates_hz: dict[int, float] = {}
         self._outcomes: dict[int, CommandOutcome] = {}
         self.phase = self.FIRST_LOOK
+        #: Both looks taken (a plain attribute: the link reads it once per poll)
+        self.done = False
         self._check_at_s: float | None = None
-
-    @property
-    def done(self) -> bool:
-        return self.phase >= self.DONE
 
     def restart(self, now_s: float) -> None:
         """The autopilot was (re)found: count afresh and look after a window."""
         self.monitor.reset()
         self.phase = self.FIRST_LOOK
+        self.done = False
         self._check_at_s = now_s + self.window_s
 
     def request_rates(self, rates_hz: Mapping[int, float], autopilot: AutopilotIdentity,
@@ -145,6 +144,7 @@ class StreamCheck:
                 "expected_hz": want,
             }))
         self.phase = self.DONE
+        self.done = True
 
 
 __all__ = ["StreamCheck", "StreamMonitor"]
