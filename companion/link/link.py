@@ -105,6 +105,8 @@ class Link:
         self.config = config or LinkConfig()
         self.profile = profile
         self.replay = is_tlog(master)
+        #: False in a replay or a dry run: nothing is sent (a plain attribute: read per poll and send)
+        self.can_send = not self.replay and not self.config.dry_run
         self._clock = clock
         self._wall_clock = wall_clock
         #: Called with (raw bytes, wall time s) for every message received and sent (the tlog).
@@ -150,10 +152,6 @@ class Link:
     def t_boot_ms(self) -> int:
         """Newest autopilot time seen (ATTITUDE), for stamping things that are not samples."""
         return self._asm.t_latest_ms
-
-    @property
-    def can_send(self) -> bool:
-        return not self.replay and not self.config.dry_run
 
     @property
     def armed(self) -> bool:
@@ -340,7 +338,7 @@ class Link:
                 self._replay_now_s = float(ts)
                 if self.first_record_s is None:
                     self.first_record_s = self._replay_now_s
-            self._check_lost()
+            self._check_lost(self._replay_now_s)
         mid = msg.get_msgId()
         if mid < 0:
             self.stats.unknown += 1
@@ -450,7 +448,7 @@ class Link:
                 mavftc.MAV_TYPE_ONBOARD_CONTROLLER, mavftc.MAV_AUTOPILOT_INVALID, 0, 0,
                 mavftc.MAV_STATE_ACTIVE, MAVLINK_VERSION,
             ))
-        self._check_lost()
+        self._check_lost(now)
         if self._identify_by_s is not None and now >= self._identify_by_s and self.autopilot is not None:
             self._identified(self._choice().unidentified(self.autopilot), "unidentified")
         if self.state is LinkState.CONNECTED and not self._stream_check.done:
@@ -459,12 +457,12 @@ class Link:
                                      self._events)
         self.commands.service(now)
 
-    def _check_lost(self) -> None:
-        # In a replay this runs per message, so the loss is declared at the exact record; live it
-        # runs once per poll (bounded by poll's timeout), which is well inside the 3 s.
+    def _check_lost(self, now: float) -> None:
+        """``now``: the link's clock (:attr:`now_s`). In a replay this runs per message, so the loss
+        is declared at the exact record; live it runs once per poll (bounded by poll's timeout),
+        which is well inside the 3 s."""
         if self.state is not LinkState.CONNECTED or self._last_hb_s is None:
             return
-        now = self.now_s
         if now - self._last_hb_s <= self.config.heartbeat_timeout_s:
             return
         self.state = LinkState.LOST

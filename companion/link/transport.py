@@ -159,16 +159,17 @@ class DatagramSplitter:
         i, n = 0, len(data)
         skip, stats = self._skip_ids, self.stats
         fast_ids, crc16, append = self._fast, _mcrf4xx, out.append  # locals: this runs per message
+        length_at, msg_id_at = packet_length, v2_msg_id
         # Offsets into ``data`` rather than a slice per packet: only the tlog and pymavlink's
         # decoder get a copy of one.
         while i < n:
-            length = packet_length(data, i) if data[i] == STX_V2 else 0
+            length = length_at(data, i) if data[i] == STX_V2 else 0
             end = i + length
             if not length or end > n:
                 out.extend(mav.parse_buffer(data[i:]) or [])  # MAVLink 1, garbage, cut short
                 break
             start, i = i, end
-            msg_id = v2_msg_id(data, start)
+            msg_id = msg_id_at(data, start)
             if log is not None:
                 log(data[start:end], wall_s)
             if msg_id in skip or (servo_skipped and msg_id == MSG_SERVO_OUTPUT_RAW):
