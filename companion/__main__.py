@@ -24,6 +24,8 @@ from companion.telemetry.schema import InvalidVehicleName, check_vehicle
 EXIT_OK = 0
 EXIT_RUNTIME = 1
 EXIT_USAGE = 2
+#: MAVLink system ids are uint8; 0 means "broadcast", not a sender
+MAX_SYSTEM_ID = 255
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,7 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid", type=int, default=1, metavar="N",
                    help="the companion's MAVLink system id (default 1: the vehicle's, as MAVLink recommends)")
     p.add_argument("--adapter", choices=("auto", "sitl", "none"), default="auto",
-                   help="how to command the autopilot: by its HEARTBEAT (auto), the project's SITL, or none")
+                   help="how to command the autopilot: by the plugin that recognises it (auto: its "
+                        "HEARTBEAT, "
+                        "else its AUTOPILOT_VERSION), the project's SITL, or none (monitor only)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (link clock)")
     p.add_argument("--status-rate", type=float, default=5.0, metavar="HZ", help="FTC_STATUS rate (default 5)")
     p.add_argument("--stream-rate", type=float, default=100.0, metavar="HZ",
@@ -84,7 +88,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Vehic
         parser.error(f"--vehicle {args.vehicle}: {exc}")
     if args.bounds is not None and not args.bounds.is_file():
         parser.error(f"--bounds {args.bounds}: no such file")
-    if not 1 <= args.sysid <= 255:
+    if not 1 <= args.sysid <= MAX_SYSTEM_ID:
         parser.error(f"--sysid {args.sysid}: must be 1..255")
     if args.duration is not None and not args.duration > 0:
         parser.error(f"--duration {args.duration}: must be > 0")

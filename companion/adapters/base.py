@@ -18,6 +18,9 @@ from typing import Any, Protocol
 from companion.mavlink.dialect import mavftc
 from companion.samples import AckResult, CommandAck
 
+#: time_boot_ms is uint32 on the wire (wraps after 49.7 days)
+UINT32_MASK = 0xFFFFFFFF
+
 #: Sends one message (a pymavlink message object of the mavftc dialect); returns False when
 #: nothing was sent (replay, dry run, no autopilot yet).
 SendFn = Callable[[Any], bool]
@@ -275,6 +278,11 @@ class Adapter(Protocol):
     def pop_acks(self) -> list[CommandAck]: ...
 
     def on_link_lost(self) -> None: ...
+
+
+def array_length(msg_cls: Any, field_name: str) -> int:
+    """The length of an array field of a dialect message class (e.g. how many rotors fit)."""
+    return int(msg_cls.array_lengths[msg_cls.ordered_fieldnames.index(field_name)])
 
 
 def capability_names(bits: int) -> list[str]:

@@ -103,7 +103,8 @@ def wait_started(path: Path, proc: subprocess.Popen[str], timeout_s: float = 30.
 
 
 def serve_fake_autopilot(sock: socket.socket, seconds: float) -> list[object]:
-    """Answer as an autopilot: heartbeats and 100 Hz frames to whoever talks to us; ack commands."""
+    """Answer as the project's SITL: heartbeats and 100 Hz frames to whoever talks to us; ack
+    commands; AUTOPILOT_VERSION (with the SITL's signature) when asked for it."""
     ap = FakeAutopilot()
     got: list[object] = []
     peer = None
@@ -116,6 +117,9 @@ def serve_fake_autopilot(sock: socket.socket, seconds: float) -> list[object]:
                 got.append(m)
                 if m.get_type() == "COMMAND_LONG":
                     sock.sendto(ap.ack(m.command), peer)
+                    if (m.command == mavftc.MAV_CMD_REQUEST_MESSAGE
+                            and int(m.param1) == mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
+                        sock.sendto(ap.autopilot_version(), peer)
         except TimeoutError:
             pass
         if peer is not None:
@@ -152,8 +156,9 @@ def test_live_link_announces_reports_and_stops_cleanly(autopilot_socket: socket.
     assert rc == 0, err
     hb = [m for m in got if m.get_type() == "HEARTBEAT"]  # type: ignore[attr-defined]
     assert len(hb) >= 3
-    assert all(m.type == mavftc.MAV_TYPE_ONBOARD_CONTROLLER and m.autopilot == mavftc.MAV_AUTOPILOT_INVALID
-               and m.get_srcComponent() == 191 for m in hb)  # type: ignore[attr-defined]
+    assert all(m.type == mavftc.MAV_TYPE_ONBOARD_CONTROLLER  # type: ignore[attr-defined]
+               and m.autopilot == mavftc.MAV_AUTOPILOT_INVALID  # type: ignore[attr-defined]
+               and m.get_srcComponent() == mavftc.MAV_COMP_ID_ONBOARD_COMPUTER for m in hb)  # type: ignore[attr-defined]
     status = [m for m in got if m.get_type() == "FTC_STATUS"]  # type: ignore[attr-defined]
     assert len(status) >= 5  # 5 Hz for ~3 s after the autopilot was found
     assert status[-1].severity == mavftc.MAVFTC_SEVERITY_NA  # type: ignore[attr-defined]
