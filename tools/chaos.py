@@ -8,7 +8,7 @@ companion (they are two ordinary UDP peers on either side).
 
 Topology (``--listen A --forward B``)::
 
-    peer 1 (e.g. sitl serve --out udpout:127.0.0.1:A)          peer 2 (e.g. companion --master udpin:127.0.0.1:B)
+    peer 1: sitl serve --out udpout:127.0.0.1:A      peer 2: companion --master udpin:127.0.0.1:B
         ──▶ A [listen socket] ── forward ──▶ [own ephemeral socket] ──▶ B
         ◀── (to where peer 1's last datagram came from) ◀── reverse ── (what B sends back)
 
@@ -332,10 +332,10 @@ def decide(spec: ChaosSpec, direction: Direction, index: int, t_s: float, in_bur
             return Decision(DropReason.BURST, (), bad)
     elif spec.loss > 0.0 and uniform(seed, direction, index, _Draw.LOSS) < spec.loss:
         return Decision(DropReason.LOSS, (), bad)
-    delays = (_delay(spec, direction, index, _Draw.DELAY),)
+    first = _delay(spec, direction, index, _Draw.DELAY)
     if spec.dup > 0.0 and uniform(seed, direction, index, _Draw.DUP) < spec.dup:
-        delays += (_delay(spec, direction, index, _Draw.DUP_DELAY),)
-    return Decision(None, delays, bad)
+        return Decision(None, (first, _delay(spec, direction, index, _Draw.DUP_DELAY)), bad)
+    return Decision(None, (first,), bad)
 
 
 def _delay(spec: ChaosSpec, direction: Direction, index: int, draw: _Draw) -> float:
@@ -491,6 +491,12 @@ class ChaosProxy:
     @property
     def forward_address(self) -> tuple[str, int]:
         return self._forward_addr
+
+    @property
+    def reply_address(self) -> tuple[str, int]:
+        """The proxy's own socket towards peer 2 (where peer 2's replies arrive)."""
+        host, port = self._b.getsockname()[:2]
+        return str(host), int(port)
 
     def now_s(self) -> float:
         """The outage clock."""
