@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import argparse
 import enum
+import functools
 import json
 import math
 import os
@@ -62,6 +63,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import companion  # noqa: F401  (MAVLINK20 before pymavlink)
@@ -82,6 +84,8 @@ FIRST_DATAGRAM_TIMEOUT_S = 15.0
 FUZZER_SYSID = 255
 FUZZER_COMPID = 190
 CLOCK_REQUEST_PERIOD_S = 1.0
+#: the wall window of the slowest-pace figure
+PACE_WINDOW_S = 1.0
 COMMAND_TRIES = 5
 COMMAND_TIMEOUT_S = 1.0
 #: bytes of each float kind's IEEE bit pattern
@@ -204,6 +208,12 @@ def message_plan(cls: Any) -> MessagePlan:
     return MessagePlan(cls, tuple(out), unpacker)
 
 
+@functools.cache
+def dialect_plans() -> Mapping[int, MessagePlan]:
+    """The plan of every message of the dialect, by message id (built once: ~200 classes)."""
+    return MappingProxyType({mid: message_plan(cls) for mid, cls in sorted(C.mavlink_map.items())})
+
+
 @dataclass(frozen=True)
 class FuzzFrame:
     """One datagram of a storm. ``msg_id``/``values`` describe the valid message it claims
@@ -233,7 +243,7 @@ class FrameGenerator:
         if not self.kinds:
             raise FuzzError("the frame mix has no kind with a positive weight")
         self.weights = tuple(mix[k] for k in self.kinds)
-        self.plans = {mid: message_plan(cls) for mid, cls in sorted(C.mavlink_map.items())}
+        self.plans = dialect_plans()
         self._all = tuple(self.plans.values())
         self._focus = tuple(self.plans[getattr(C, f"MAVLINK_MSG_ID_{n}")] for n in FOCUS_MESSAGES
                             if hasattr(C, f"MAVLINK_MSG_ID_{n}"))
@@ -438,6 +448,9 @@ class PhaseStats:
     datagrams: int = 0
     #: sim time over wall time from the first to the last stamp seen in the phase
     pace: float | None = None
+    #: the slowest whole PACE_WINDOW_S of wall time in the phase (a stall shows here even when
+    #: the target catches up later in the phase)
+    min_window_pace: float | None = None
     sim_s: float = 0.0
     wall_s: float = 0.0
 
@@ -516,6 +529,28 @@ class Watcher:
             st.wall_s = w1 - w0
             st.sim_s = (best - s0) / 1000.0
             st.pace = st.sim_s / st.wall_s if st.wall_s > 0 else None
+            st.min_window_pace = _min_window_pace(stamps, PACE_WINDOW_S)
+
+
+def _min_window_pace(stamps: Sequence[tuple[float, int]], window_s: float) -> float | None:
+    """The least sim-time progress over consecutive wall windows of ``window_s`` (the newest
+    stamp seen by each window's end), as a pace; None when the stamps span less than one window."""
+    w0 = stamps[0][0]
+    n_windows = int((stamps[-1][0] - w0) / window_s)
+    if n_windows < 1:
+        return None
+    newest = [stamps[0][1]] * (n_windows + 1)  # newest stamp [ms] by the end of each window
+    top = stamps[0][1]
+    k = 0
+    for w, s_ms in stamps:
+        while k < n_windows and w > w0 + (k + 1) * window_s:
+            k += 1
+            newest[k] = top
+        top = max(top, s_ms)
+    while k < n_windows:
+        k += 1
+        newest[k] = top
+    return min(newest[i + 1] - newest[i] for i in range(n_windows)) / 1000.0 / window_s
 
 
 # -- the run -----------------------------------------------------------------------------------------
@@ -583,8 +618,10 @@ class FuzzReport:
             pace = "n/a" if st.pace is None else f"{st.pace:.2f}"
             if st.pace is not None and expect_speedup:
                 pace += f" ({100.0 * st.pace / expect_speedup:.0f} % of x{expect_speedup:g})"
+            slowest = ("" if st.min_window_pace is None
+                       else f", slowest {PACE_WINDOW_S:g} s {st.min_window_pace:.2f}")
             lines.append(f"  {name:6s}: heartbeats {st.heartbeats}, max gap {st.max_heartbeat_gap_s:.2f} s, "
-                         f"pace {pace} ({st.sim_s:.1f} sim s in {st.wall_s:.1f} wall s), "
+                         f"pace {pace} ({st.sim_s:.1f} sim s in {st.wall_s:.1f} wall s{slowest}), "
                          f"{st.datagrams} datagrams in")
         lines.append(f"max heartbeat gap {self.max_heartbeat_gap_s:.2f} s")
         rtt = self.command_rtt_s
