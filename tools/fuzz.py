@@ -31,8 +31,10 @@ so a frame that upsets a target can be regenerated from its index alone. Kinds (
 Liveness. While it sends, and for ``--after`` seconds afterwards, the fuzzer reads what the
 target sends to its socket: HEARTBEATs (the largest gap between two, wall time), and the
 ``time_boot_ms`` of ATTITUDE and SYSTEM_TIME (sim time), whose progress over wall time is the
-target's pace (a SITL at ``--speedup 5`` that keeps up shows 5.0). It asks for SYSTEM_TIME at
-``--clock-hz`` once a second so that a fuzz frame turning a stream off cannot hide the clock.
+target's pace (a SITL at ``--speedup 5`` that keeps up shows 5.0). Every 0.5 s it asks for SYSTEM_TIME at
+``--clock-hz`` and for HEARTBEAT at its default interval, so that a fuzz SET_MESSAGE_INTERVAL
+turning either off (the SITL takes one from any sender) hides the target's liveness for at most
+that long; ``--clock-hz 0`` leaves the streams as the storm sets them.
 Then it sends MAV_CMD_REQUEST_MESSAGE(AUTOPILOT_VERSION) a few times and times the COMMAND_ACK.
 
 CLI::
@@ -83,7 +85,9 @@ FIRST_DATAGRAM_TIMEOUT_S = 15.0
 #: the fuzzer's own ids on the wire for its measuring messages (a ground station's)
 FUZZER_SYSID = 255
 FUZZER_COMPID = 190
-CLOCK_REQUEST_PERIOD_S = 1.0
+#: how often the fuzzer re-asks for the streams it measures with (and says where it is): a fuzz
+#: SET_MESSAGE_INTERVAL can turn a stream off, and the gap it leaves is at most this long
+RESTORE_PERIOD_S = 0.5
 #: the wall window of the slowest-pace figure
 PACE_WINDOW_S = 1.0
 COMMAND_TRIES = 5
@@ -569,6 +573,10 @@ class FuzzConfig:
     clock_hz: float = 10.0
     command: bool = True
     mix: Mapping[Kind, float] | None = None
+    #: impersonate the autopilot with these ids (its HEARTBEAT every RESTORE_PERIOD_S from the
+    #: settle phase on): a companion then takes the storm's frames with these source ids as its
+    #: autopilot's, instead of locking onto the first random id that sent a HEARTBEAT
+    autopilot_ids: tuple[int, int] | None = None
     #: > 0: generate this many distinct frames and send them round-robin (frame i is frame
     #: i mod pool): a faster storm than generating every frame (~60 µs each), still reproducible
     pool: int = 0
@@ -725,9 +733,10 @@ class Target:
 class _Meter:
     """The fuzzer's own valid messages (the clock request, the command after the storm)."""
 
-    def __init__(self, target_ids: tuple[int, int]) -> None:
+    def __init__(self, target_ids: tuple[int, int], autopilot_ids: tuple[int, int] | None = None) -> None:
         self.mav = C.MAVLink(None, FUZZER_SYSID, FUZZER_COMPID)
         self.target_ids = target_ids
+        self.autopilot = None if autopilot_ids is None else C.MAVLink(None, *autopilot_ids)
 
     def command(self, cmd: int, *params: float, confirmation: int = 0) -> bytes:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -737,12 +746,17 @@ class _Meter:
         return buf
 
     def heartbeat(self) -> bytes:
-        """A ground station's HEARTBEAT: tells a ``udpin`` target where to send (never taken for
-        an autopilot)."""
-        msg = C.MAVLink_heartbeat_message(C.MAV_TYPE_GCS, C.MAV_AUTOPILOT_INVALID, 0, 0,
-                                          C.MAV_STATE_ACTIVE, 3)
-        buf: bytes = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
+        """A ground station's HEARTBEAT (tells a ``udpin`` target where to send; never taken for an
+        autopilot), or with ``autopilot_ids`` an autopilot's from those ids."""
+        mav = self.autopilot or self.mav
+        if self.autopilot is not None:
+            msg = C.MAVLink_heartbeat_message(C.MAV_TYPE_QUADROTOR, C.MAV_AUTOPILOT_GENERIC,
+                                              C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, C.MAV_STATE_ACTIVE, 3)
+        else:
+            msg = C.MAVLink_heartbeat_message(C.MAV_TYPE_GCS, C.MAV_AUTOPILOT_INVALID, 0, 0,
+                                              C.MAV_STATE_ACTIVE, 3)
+        buf: bytes = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
         return buf
 
     def clock_request(self, hz: float) -> bytes:
@@ -766,7 +780,7 @@ def run(target: Target, cfg: FuzzConfig, *, pid: int | None = None, stderr_log: 
         progress: Callable[[int], None] | None = None) -> FuzzReport:
     """Settle, storm, watch afterwards, time a command; the report of it all."""
     watcher = Watcher(cfg.watch_ids)
-    meter = _Meter(cfg.target_ids)
+    meter = _Meter(cfg.target_ids, cfg.autopilot_ids)
     gen = FrameGenerator(cfg.seed, cfg.target_ids, cfg.mix)
     report = FuzzReport()
     log_offset = stderr_log.stat().st_size if stderr_log is not None and stderr_log.exists() else 0
@@ -774,15 +788,17 @@ def run(target: Target, cfg: FuzzConfig, *, pid: int | None = None, stderr_log: 
         target.wait_first(watcher)
     next_clock = [0.0]
 
-    def keep_clock() -> None:
+    def restore_streams() -> None:
         now = time.monotonic()
         if now >= next_clock[0]:
-            next_clock[0] = now + CLOCK_REQUEST_PERIOD_S
+            next_clock[0] = now + RESTORE_PERIOD_S
             target.send(meter.heartbeat())
             if cfg.clock_hz > 0:
                 target.send(meter.clock_request(cfg.clock_hz))
+                # HEARTBEAT back to its default interval: liveness, not a fuzzed stream setting
+                target.send(meter.command(C.MAV_CMD_SET_MESSAGE_INTERVAL, C.MAVLINK_MSG_ID_HEARTBEAT, 0))
 
-    _wait(target, watcher, cfg.settle_s, keep_clock)
+    _wait(target, watcher, cfg.settle_s, restore_streams)
     if pid is not None:
         report.rss_before_kb = rss_kb(pid)
     kinds: Counter[str] = Counter()
@@ -806,7 +822,7 @@ def run(target: Target, cfg: FuzzConfig, *, pid: int | None = None, stderr_log: 
         report.bytes_sent += len(f.data)
         if i % READ_EVERY_FRAMES == 0:
             target.drain(watcher)
-            keep_clock()
+            restore_streams()
             if progress is not None:
                 progress(i)
     report.storm_wall_s = time.monotonic() - t0
@@ -814,7 +830,7 @@ def run(target: Target, cfg: FuzzConfig, *, pid: int | None = None, stderr_log: 
     report.frames_by_kind = dict(kinds)
     report.frames_per_s = cfg.frames / report.storm_wall_s if report.storm_wall_s > 0 else 0.0
     watcher.enter(Phase.AFTER)
-    _wait(target, watcher, cfg.after_s, keep_clock)
+    _wait(target, watcher, cfg.after_s, restore_streams)
     if cfg.command:
         for attempt in range(COMMAND_TRIES):
             n_acks = len(watcher.acks)
@@ -898,9 +914,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--pool", type=int, default=0, metavar="N",
                    help="send N distinct frames round-robin (a faster storm; default: every frame new)")
     p.add_argument("--only", default=None, metavar="KINDS", help="comma-separated frame kinds to send")
+    p.add_argument("--as-autopilot", default=None, metavar="SYS:COMP",
+                   help="send an autopilot's HEARTBEAT from these ids every 0.5 s (to fuzz a companion's "
+                        "telemetry path: the storm's frames from these ids are then its autopilot's)")
     p.add_argument("--settle", type=float, default=2.0, metavar="S", help="watch this long before the storm")
     p.add_argument("--after", type=float, default=3.0, metavar="S", help="watch this long after it")
-    p.add_argument("--clock-hz", type=float, default=10.0, help="SYSTEM_TIME rate asked for (0: never ask)")
+    p.add_argument("--clock-hz", type=float, default=10.0,
+                   help="SYSTEM_TIME rate asked for, with HEARTBEAT at its default, every 0.5 s "
+                        "(0: ask for nothing)")
     p.add_argument("--no-command", action="store_true", help="no command round trip after the storm")
     p.add_argument("--pid", type=int, default=None, help="the target's pid (RSS, alive)")
     p.add_argument("--stderr-log", type=Path, default=None, help="the target's stderr file (Traceback)")
@@ -918,7 +939,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                          target_ids=_ids(a.target_ids, "--target-ids"),
                          watch_ids=None if a.watch is None else _ids(a.watch, "--watch"), settle_s=a.settle,
                          after_s=a.after, clock_hz=a.clock_hz, command=not a.no_command,
-                         mix=None if a.only is None else _kinds(a.only), pool=max(0, a.pool))
+                         mix=None if a.only is None else _kinds(a.only), pool=max(0, a.pool),
+                         autopilot_ids=(None if a.as_autopilot is None
+                                        else _ids(a.as_autopilot, "--as-autopilot")))
         target = Target(listen=_address(a.listen, "--listen") if a.listen else None,
                         connect=_address(a.connect, "--connect") if a.connect else None)
     except FuzzError as e:

@@ -34,26 +34,28 @@ def _popen(cmd: list[str], log: Path) -> subprocess.Popen[Any]:
         return subprocess.Popen(cmd, cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=err)
 
 
-def _print(what: str, report: FuzzReport) -> None:
+def _fuzz(target: Target, proc: subprocess.Popen[Any], log: Path, what: str, cfg: FuzzConfig) -> FuzzReport:
+    """Run the storm, stop the process whatever happens, print the report and check what every
+    target must show: alive, no traceback, every frame sent, heartbeats during and after."""
+    try:
+        report = run(target, cfg, pid=proc.pid, stderr_log=log)
+        alive = proc.poll() is None
+    finally:
+        target.close()
+        stop_process(proc)
     print(f"\n-- fuzz {what} --\n{report.text(SPEEDUP if what == 'sitl' else None)}")
+    assert alive and report.pid_alive, log.read_text()
+    assert report.traceback is False, report.log_excerpt
+    assert report.frames_sent == FRAMES and sum(report.frames_by_kind.values()) == FRAMES
+    assert report.phases["during"].heartbeats > 0 and report.phases["after"].heartbeats > 0
+    return report
 
 
 def test_fuzz_storm_against_the_sitl(tmp_path: Path) -> None:
     target = Target(listen=("127.0.0.1", 0))
     log = tmp_path / "sitl.stderr.log"
     proc = _popen(sitl_cmd([f"udpout:127.0.0.1:{target.port}"], speedup=SPEEDUP), log)
-    try:
-        report = run(target, FuzzConfig(frames=FRAMES, seed=SEED, settle_s=1.5, after_s=2.0),
-                     pid=proc.pid, stderr_log=log)
-        alive = proc.poll() is None
-    finally:
-        target.close()
-        stop_process(proc)
-    _print("sitl", report)
-    assert alive and report.pid_alive, log.read_text()
-    assert report.traceback is False, report.log_excerpt
-    assert report.frames_sent == FRAMES and sum(report.frames_by_kind.values()) == FRAMES
-    assert report.phases["during"].heartbeats > 0 and report.phases["after"].heartbeats > 0
+    report = _fuzz(target, proc, log, "sitl", FuzzConfig(frames=FRAMES, seed=SEED, settle_s=1.5, after_s=2.0))
     assert report.max_heartbeat_gap_s <= MAX_HEARTBEAT_GAP_S
     rtt = report.command_rtt_s
     assert rtt is not None and rtt <= MAX_COMMAND_RTT_S, report.command_rtts_s
@@ -66,23 +68,18 @@ def test_fuzz_storm_against_the_companion(tmp_path: Path) -> None:
     events = tmp_path / "events.jsonl"
     proc = _popen([sys.executable, "-m", "companion", "--master", f"udpin:127.0.0.1:{port}", "--vehicle",
                    "pelican", "--events", str(events)], log)
-    target = Target(connect=("127.0.0.1", port))
-    try:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while not (events.exists() and events.stat().st_size > 0):  # listening once it writes events
-            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
-            time.sleep(0.05)
-        # the companion answers no commands and has no sim clock: heartbeats are its liveness
-        report = run(target, FuzzConfig(frames=FRAMES, seed=SEED, settle_s=2.5, after_s=2.5, clock_hz=0,
-                                        command=False), pid=proc.pid, stderr_log=log)
-        alive = proc.poll() is None
-    finally:
-        target.close()
-        stop_process(proc)
-    _print("companion", report)
-    assert alive and report.pid_alive, log.read_text()
-    assert report.traceback is False, report.log_excerpt
-    assert report.phases["during"].heartbeats > 0 and report.phases["after"].heartbeats > 0
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while not (events.exists() and events.stat().st_size > 0):  # listening once it writes events
+        if proc.poll() is not None or time.monotonic() > deadline:
+            stop_process(proc)
+            pytest.fail(f"companion did not start: {log.read_text()}")
+        time.sleep(0.05)
+    # the companion answers no commands and has no sim clock: heartbeats are its liveness. The
+    # fuzzer plays its autopilot (1, 1), so the storm's frames from those ids reach its telemetry path.
+    cfg = FuzzConfig(frames=FRAMES, seed=SEED, settle_s=2.5, after_s=2.5, clock_hz=0, command=False,
+                     autopilot_ids=(1, 1))
+    report = _fuzz(Target(connect=("127.0.0.1", port)), proc, log, "companion", cfg)
     # its heartbeat is 1 Hz on its own clock, so a gap is that period at best: no heartbeat may
     # come more than MAX_HEARTBEAT_GAP_S late
     assert report.max_heartbeat_gap_s <= HEARTBEAT_PERIOD_S + MAX_HEARTBEAT_GAP_S
+    assert '"state":"connected","system_id":1,"component_id":1' in events.read_text()
