@@ -473,6 +473,11 @@ class Watcher:
         self.acks: list[tuple[float, int, int]] = []  # (wall, command, result)
         self.bad_frames = 0
         self.max_heartbeat_gap_s = 0.0
+        #: the storm's frame index as the sender last set it, and where the longest gap began
+        #: (the first frame sent after the heartbeat before it: where to look when it is long)
+        self.frame_index = -1
+        self.max_gap_from_frame = -1
+        self._index_at_last_hb = -1
 
     def enter(self, phase: Phase) -> None:
         self.phase = phase
@@ -500,8 +505,11 @@ class Watcher:
                 if self._last_hb is not None:
                     gap = now - self._last_hb
                     st.max_heartbeat_gap_s = max(st.max_heartbeat_gap_s, gap)
-                    self.max_heartbeat_gap_s = max(self.max_heartbeat_gap_s, gap)
+                    if gap > self.max_heartbeat_gap_s:
+                        self.max_heartbeat_gap_s = gap
+                        self.max_gap_from_frame = self._index_at_last_hb + 1
                 self._last_hb = now
+                self._index_at_last_hb = self.frame_index
             elif p.msg_id == C.MAVLINK_MSG_ID_COMMAND_ACK:
                 u = cls.unpacker
                 padded = payload + bytes(max(0, u.size - len(payload)))
@@ -592,6 +600,8 @@ class FuzzReport:
     frames_per_s: float = 0.0
     phases: dict[str, PhaseStats] = field(default_factory=dict)
     max_heartbeat_gap_s: float = 0.0
+    #: the longest gap (before, during or after) began after this many storm frames
+    max_gap_from_frame: int = -1
     #: round-trip times of the command after the storm [s]; None for a try left unanswered
     command_rtts_s: list[float | None] = field(default_factory=list)
     rss_before_kb: int | None = None
@@ -631,7 +641,8 @@ class FuzzReport:
             lines.append(f"  {name:6s}: heartbeats {st.heartbeats}, max gap {st.max_heartbeat_gap_s:.2f} s, "
                          f"pace {pace} ({st.sim_s:.1f} sim s in {st.wall_s:.1f} wall s{slowest}), "
                          f"{st.datagrams} datagrams in")
-        lines.append(f"max heartbeat gap {self.max_heartbeat_gap_s:.2f} s")
+        lines.append(f"max heartbeat gap {self.max_heartbeat_gap_s:.2f} s during and after the storm "
+                     f"(the longest began after frame {self.max_gap_from_frame})")
         rtt = self.command_rtt_s
         lines.append("command after the storm: " + (
             "not sent" if not self.command_rtts_s else
@@ -816,6 +827,7 @@ def run(target: Target, cfg: FuzzConfig, *, pid: int | None = None, stderr_log: 
                     break
                 select.select([target.sock], [], [], left)
                 target.drain(watcher)
+        watcher.frame_index = i
         if not target.send(f.data):
             report.send_errors += 1
         kinds[f.kind.value] += 1
@@ -848,6 +860,7 @@ def run(target: Target, cfg: FuzzConfig, *, pid: int | None = None, stderr_log: 
     report.phases = {p.value: watcher.phases[p] for p in Phase}
     report.max_heartbeat_gap_s = max(watcher.phases[Phase.DURING].max_heartbeat_gap_s,
                                      watcher.phases[Phase.AFTER].max_heartbeat_gap_s)
+    report.max_gap_from_frame = watcher.max_gap_from_frame
     if pid is not None:
         report.rss_after_kb = rss_kb(pid)
         report.pid_alive = pid_alive(pid)
