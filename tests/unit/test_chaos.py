@@ -168,9 +168,23 @@ def _socket() -> socket.socket:
     return s
 
 
-def _recv_all(s: socket.socket, idle_s: float = 0.3) -> list[tuple[bytes, tuple[str, int]]]:
+#: how long a test waits for datagrams it expects (a loaded machine may starve the proxy thread)
+RECV_TIMEOUT_S = 10.0
+#: after the expected ones, how long to look for extras
+EXTRA_WAIT_S = 0.2
+
+
+def _recv_all(s: socket.socket, n: int) -> list[tuple[bytes, tuple[str, int]]]:
+    """The ``n`` datagrams expected, then any extra that arrives within EXTRA_WAIT_S."""
     out = []
-    s.settimeout(idle_s)
+    end = time.monotonic() + RECV_TIMEOUT_S
+    while len(out) < n and time.monotonic() < end:
+        s.settimeout(max(0.01, end - time.monotonic()))
+        try:
+            out.append(s.recvfrom(65535))
+        except TimeoutError:
+            break
+    s.settimeout(EXTRA_WAIT_S)
     while True:
         try:
             out.append(s.recvfrom(65535))
@@ -184,13 +198,13 @@ def test_udp_round_trip_both_directions() -> None:
     try:
         for i in range(50):
             peer1.sendto(b"up %d" % i, proxy.listen_address)
-        got = _recv_all(peer2)
+        got = _recv_all(peer2, 50)
         assert [d for d, _ in got] == [b"up %d" % i for i in range(50)]
         reply_to = got[0][1]
         assert reply_to != peer1.getsockname()  # the proxy's own socket, not peer 1
         for i in range(20):
             peer2.sendto(b"down %d" % i, reply_to)
-        back = _recv_all(peer1)
+        back = _recv_all(peer1, 20)
         assert [d for d, _ in back] == [b"down %d" % i for i in range(20)]
         assert {a for _, a in back} == {proxy.listen_address}
     finally:
@@ -206,6 +220,8 @@ def test_live_drops_and_duplicates_are_the_decision_functions() -> None:
     """Whatever the timing, the live counts are exactly what decide() says for those indices."""
     spec = ChaosSpec(loss=0.3, dup=0.2, delay_s=0.002, jitter_s=0.004, seed=11)
     n = 300
+    want = list(decisions(spec, F, n))
+    expect = Counter(i for i, d in enumerate(want) for _ in d.delays_s)
     peer1, peer2 = _socket(), _socket()
     proxy = ChaosProxy(spec, ("127.0.0.1", 0), peer2.getsockname()).start()
     try:
@@ -213,13 +229,11 @@ def test_live_drops_and_duplicates_are_the_decision_functions() -> None:
             peer1.sendto(b"%d" % i, proxy.listen_address)
             if i % 50 == 0:
                 time.sleep(0.002)
-        got = _recv_all(peer2, 0.5)
+        got = _recv_all(peer2, sum(expect.values()))
     finally:
         stats = proxy.stop()
         peer1.close()
         peer2.close()
-    want = list(decisions(spec, F, n))
-    expect = Counter(i for i, d in enumerate(want) for _ in d.delays_s)
     assert Counter(int(d) for d, _ in got) == expect
     assert stats.forward.received == n
     assert stats.forward.dropped_loss == sum(d.drop is DropReason.LOSS for d in want)
