@@ -472,9 +472,9 @@ class Watcher:
         self._stamps: dict[Phase, list[tuple[float, int]]] = {p: [] for p in Phase}
         self.acks: list[tuple[float, int, int]] = []  # (wall, command, result)
         self.bad_frames = 0
-        self.max_heartbeat_gap_s = 0.0
-        #: the storm's frame index as the sender last set it, and where the longest gap began
-        #: (the first frame sent after the heartbeat before it: where to look when it is long)
+        self.max_heartbeat_gap_s = 0.0  # during and after the storm
+        #: the storm's frame index as the sender last set it, and where the longest gap during or
+        #: after the storm began (the first frame sent after the heartbeat before it)
         self.frame_index = -1
         self.max_gap_from_frame = -1
         self._index_at_last_hb = -1
@@ -505,7 +505,7 @@ class Watcher:
                 if self._last_hb is not None:
                     gap = now - self._last_hb
                     st.max_heartbeat_gap_s = max(st.max_heartbeat_gap_s, gap)
-                    if gap > self.max_heartbeat_gap_s:
+                    if gap > self.max_heartbeat_gap_s and self.phase is not Phase.BEFORE:
                         self.max_heartbeat_gap_s = gap
                         self.max_gap_from_frame = self._index_at_last_hb + 1
                 self._last_hb = now
@@ -528,7 +528,9 @@ class Watcher:
             gap = self.silence_s()
             st = self.phases[self.phase]
             st.max_heartbeat_gap_s = max(st.max_heartbeat_gap_s, gap)
-            self.max_heartbeat_gap_s = max(self.max_heartbeat_gap_s, gap)
+            if gap > self.max_heartbeat_gap_s and self.phase is not Phase.BEFORE:
+                self.max_heartbeat_gap_s = gap
+                self.max_gap_from_frame = self._index_at_last_hb + 1
         for phase, stamps in self._stamps.items():
             st = self.phases[phase]
             if len(stamps) < 2:
@@ -600,7 +602,8 @@ class FuzzReport:
     frames_per_s: float = 0.0
     phases: dict[str, PhaseStats] = field(default_factory=dict)
     max_heartbeat_gap_s: float = 0.0
-    #: the longest gap (before, during or after) began after this many storm frames
+    #: the longest gap during or after the storm began after this many storm frames (0: it
+    #: spans the storm's start)
     max_gap_from_frame: int = -1
     #: round-trip times of the command after the storm [s]; None for a try left unanswered
     command_rtts_s: list[float | None] = field(default_factory=list)
@@ -858,8 +861,7 @@ def run(target: Target, cfg: FuzzConfig, *, pid: int | None = None, stderr_log: 
     target.drain(watcher)
     watcher.finish()
     report.phases = {p.value: watcher.phases[p] for p in Phase}
-    report.max_heartbeat_gap_s = max(watcher.phases[Phase.DURING].max_heartbeat_gap_s,
-                                     watcher.phases[Phase.AFTER].max_heartbeat_gap_s)
+    report.max_heartbeat_gap_s = watcher.max_heartbeat_gap_s
     report.max_gap_from_frame = watcher.max_gap_from_frame
     if pid is not None:
         report.rss_after_kb = rss_kb(pid)
