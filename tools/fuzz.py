@@ -31,16 +31,19 @@ so a frame that upsets a target can be regenerated from its index alone. Kinds (
 Liveness. While it sends, and for ``--after`` seconds afterwards, the fuzzer reads what the
 target sends to its socket: HEARTBEATs (the largest gap between two, wall time), and the
 ``time_boot_ms`` of ATTITUDE and SYSTEM_TIME (sim time), whose progress over wall time is the
-target's pace (a SITL at ``--speedup 5`` that keeps up shows 5.0). Every 0.5 s it asks for SYSTEM_TIME at
-``--clock-hz`` and for HEARTBEAT at its default interval, so that a fuzz SET_MESSAGE_INTERVAL
-turning either off (the SITL takes one from any sender) hides the target's liveness for at most
-that long; ``--clock-hz 0`` leaves the streams as the storm sets them.
+target's pace (a SITL at ``--speedup 5`` that keeps up shows 5.0). Every 0.5 s it asks for
+SYSTEM_TIME at ``--clock-hz`` and for HEARTBEAT at its default interval, so that a fuzz
+SET_MESSAGE_INTERVAL turning either off (the SITL takes one from any sender) hides the target's
+liveness for at most that long; ``--clock-hz 0`` leaves the streams as the storm sets them.
 Then it sends MAV_CMD_REQUEST_MESSAGE(AUTOPILOT_VERSION) a few times and times the COMMAND_ACK.
+With ``--as-autopilot SYS:COMP`` it plays a companion's autopilot (a HEARTBEAT from those ids
+every 0.5 s), so that the storm's frames from those ids reach the companion's telemetry path.
 
 CLI::
 
     python -m tools.fuzz (--listen HOST:PORT | --connect HOST:PORT) [-n N] [--seed S] [--rate FPS]
-                         [--pid PID] [--stderr-log FILE] [--expect-speedup X] [--json FILE]
+                         [--pool N] [--only KINDS] [--as-autopilot SYS:COMP] [--pid PID]
+                         [--stderr-log FILE] [--expect-speedup X] [--json FILE]
 
 ``--listen``: the target sends to us (the SITL's ``--out udpout:HOST:PORT``); its address is learnt
 from its first datagram. ``--connect``: we send to the target (the companion's ``--master
@@ -119,6 +122,18 @@ DEFAULT_MIX: Mapping[Kind, float] = {
     Kind.TRUNCATED: 0.08, Kind.EXTENDED: 0.06, Kind.WRONG_LENGTH: 0.06, Kind.OVERLONG: 0.05,
     Kind.SPLICED: 0.05, Kind.GARBAGE: 0.05,
 }
+
+#: the shape of the mutations (see the module docstring)
+GARBAGE_MAX_BYTES = 300
+GARBAGE_STX_SHARE = 1 / 3
+BATCH_MAX_FRAMES = 8
+OVERLONG_MAX_EXTRA_BYTES = 32
+FLIP_MAX_BYTES = 4
+EXTEND_MAX_BYTES = 64
+#: valid frames drawn from FOCUS_MESSAGES rather than the whole dialect
+FOCUS_SHARE = 0.5
+#: valid frames whose arrays end in zeros (exercises MAVLink 2's trailing-zero truncation)
+ZERO_TAIL_SHARE = 0.2
 
 #: messages one of the two processes decodes or acts on: drawn for half of the valid frames, so
 #: that a storm reaches every handler many times (the other half is any message of the dialect)
@@ -261,8 +276,8 @@ class FrameGenerator:
         if kind is None:
             kind = r.choices(self.kinds, self.weights)[0]
         if kind is Kind.GARBAGE:
-            junk = bytearray(r.randbytes(r.randint(1, 300)))
-            if r.random() < 1 / 3:
+            junk = bytearray(r.randbytes(r.randint(1, GARBAGE_MAX_BYTES)))
+            if r.random() < GARBAGE_STX_SHARE:
                 junk[0] = framer.STX_V2
             return FuzzFrame(index, kind, bytes(junk))
         if kind is Kind.VALID_V1:
@@ -274,10 +289,11 @@ class FrameGenerator:
         if kind is Kind.VALID:
             return FuzzFrame(index, kind, data, plan.msg_id, values, (), sysid, compid)
         if kind is Kind.BATCH:
-            parts = [data] + [self._valid(r, self._pick(r))[0] for _ in range(r.randint(1, 7))]
+            more = r.randint(1, BATCH_MAX_FRAMES - 1)
+            parts = [data] + [self._valid(r, self._pick(r))[0] for _ in range(more)]
             return FuzzFrame(index, kind, b"".join(parts), plan.msg_id, values, tuple(parts), sysid, compid)
         if kind is Kind.OVERLONG:
-            extra = r.randbytes(r.randint(1, 32))
+            extra = r.randbytes(r.randint(1, OVERLONG_MAX_EXTRA_BYTES))
             payload = data[framer.V2_HEADER_LEN:-framer.CHECKSUM_LEN]
             full = plan.unpacker.size
             payload = payload + bytes(full - len(payload)) + extra
@@ -286,12 +302,12 @@ class FrameGenerator:
             return FuzzFrame(index, kind, longer, plan.msg_id, values, (data,), sysid, compid)
         out = bytearray(data)
         if kind is Kind.FLIPPED:
-            for pos in r.sample(range(len(out)), min(len(out), r.randint(1, 4))):
+            for pos in r.sample(range(len(out)), min(len(out), r.randint(1, FLIP_MAX_BYTES))):
                 out[pos] ^= r.randint(1, 255)
         elif kind is Kind.TRUNCATED:
             del out[r.randint(0, len(out) - 1):]
         elif kind is Kind.EXTENDED:
-            out += r.randbytes(r.randint(1, 64))
+            out += r.randbytes(r.randint(1, EXTEND_MAX_BYTES))
         elif kind is Kind.WRONG_LENGTH:
             out[1] = (out[1] + r.randint(1, 255)) % 256
         elif kind is Kind.SPLICED:
@@ -308,7 +324,7 @@ class FrameGenerator:
 
     # -- valid messages ------------------------------------------------------------------------
     def _pick(self, r: random.Random) -> MessagePlan:
-        return r.choice(self._focus if r.random() < 0.5 else self._all)
+        return r.choice(self._focus if r.random() < FOCUS_SHARE else self._all)
 
     def _ids(self, r: random.Random) -> tuple[int, int]:
         u = r.random()
@@ -324,7 +340,7 @@ class FrameGenerator:
                ) -> tuple[bytes, dict[str, Any], int, int]:
         values: dict[str, Any] = {}
         flat: list[Any] = []
-        zero_tail = r.random() < 0.2  # arrays ending in zeros: exercise MAVLink 2 truncation
+        zero_tail = r.random() < ZERO_TAIL_SHARE
         for f in plan.fields:
             if f.code in "sc":
                 v = _char_value(r, f.count)

@@ -16,7 +16,17 @@ from companion.link import Link, LinkConfig
 from companion.mavlink import framer
 from companion.mavlink.dialect import mavftc
 from companion.model.vehicle import load_profile
-from tools.fuzz import FOCUS_MESSAGES, FrameGenerator, FuzzFrame, Kind, message_plan
+from tools.fuzz import (
+    BATCH_MAX_FRAMES,
+    EXTEND_MAX_BYTES,
+    FLIP_MAX_BYTES,
+    FOCUS_MESSAGES,
+    GARBAGE_MAX_BYTES,
+    FrameGenerator,
+    FuzzFrame,
+    Kind,
+    message_plan,
+)
 
 GEN = FrameGenerator(seed=0)
 SEEDS = st.integers(0, 2**31)
@@ -104,7 +114,7 @@ def test_valid_v1_frames_decode_too(seed: int, index: int) -> None:
 @given(SEEDS, INDICES)
 def test_a_batch_is_whole_valid_frames_back_to_back(seed: int, index: int) -> None:
     f = _gen(seed).frame(index, Kind.BATCH)
-    assert len(f.sources) >= 2 and f.data == b"".join(f.sources)
+    assert 2 <= len(f.sources) <= BATCH_MAX_FRAMES and f.data == b"".join(f.sources)
     packets = list(framer.iter_packets(f.data))
     assert [f.data[p.start:p.end] for p in packets] == list(f.sources)
     msgs = _parser().parse_buffer(f.data) or []
@@ -119,7 +129,7 @@ def test_mutated_frames_are_what_their_kind_says(seed: int, index: int) -> None:
     flipped = g.frame(index, Kind.FLIPPED)
     (src,) = flipped.sources
     assert len(flipped.data) == len(src)
-    assert 1 <= sum(a != b for a, b in zip(flipped.data, src, strict=True)) <= 4
+    assert 1 <= sum(a != b for a, b in zip(flipped.data, src, strict=True)) <= FLIP_MAX_BYTES
 
     truncated = g.frame(index, Kind.TRUNCATED)
     (src,) = truncated.sources
@@ -127,7 +137,7 @@ def test_mutated_frames_are_what_their_kind_says(seed: int, index: int) -> None:
 
     extended = g.frame(index, Kind.EXTENDED)
     (src,) = extended.sources
-    assert extended.data.startswith(src) and 1 <= len(extended.data) - len(src) <= 64
+    assert extended.data.startswith(src) and 1 <= len(extended.data) - len(src) <= EXTEND_MAX_BYTES
 
     wrong = g.frame(index, Kind.WRONG_LENGTH)
     (src,) = wrong.sources
@@ -138,7 +148,7 @@ def test_mutated_frames_are_what_their_kind_says(seed: int, index: int) -> None:
     assert any(spliced.data == a[:k] + b[len(b) - (len(spliced.data) - k):] for k in range(1, len(a)))
 
     garbage = g.frame(index, Kind.GARBAGE)
-    assert 1 <= len(garbage.data) <= 300 and garbage.msg_id is None
+    assert 1 <= len(garbage.data) <= GARBAGE_MAX_BYTES and garbage.msg_id is None
 
 
 @FAST
