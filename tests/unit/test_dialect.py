@@ -15,7 +15,7 @@ def test_generated_module_matches_xml(tmp_path: Path) -> None:
     )
 
 
-@pytest.mark.parametrize("msgid", [52000, 52001, 52002])
+@pytest.mark.parametrize("msgid", [52000, 52001, 52002, 52003])
 def test_ids_outside_reserved_ranges(msgid: int) -> None:
     assert msgid in mavftc.mavlink_map
     assert not (0 <= msgid <= 255 or 300 <= msgid <= 10000 or 11000 <= msgid <= 11999)

@@ -6401,6 +6401,7 @@ MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_FTC_COMPENSATION = 52000
 MAVLINK_MSG_ID_FTC_STATUS = 52001
 MAVLINK_MSG_ID_FTC_SIM_TRUTH = 52002
+MAVLINK_MSG_ID_FTC_COMPENSATION_STATE = 52003
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6755,6 +6756,54 @@ class MAVLink_ftc_sim_truth_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_ftc_sim_truth_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_ftc_compensation_state_message(MAVLink_message):
+    """
+    Autopilot to companion: the compensation the autopilot is applying
+    now, sent at 1 Hz and at every change, so that a companion that
+    (re)starts mid-flight sees what the vehicle flies with.
+    """
+
+    id = MAVLINK_MSG_ID_FTC_COMPENSATION_STATE
+    msgname = "FTC_COMPENSATION_STATE"
+    fieldnames = ["time_boot_ms", "estimate_time_boot_ms", "strategy", "source_system", "source_component", "u_offset", "rotor_count", "rotor_effectiveness", "failsafe"]
+    ordered_fieldnames = ["time_boot_ms", "estimate_time_boot_ms", "u_offset", "rotor_effectiveness", "strategy", "source_system", "source_component", "rotor_count", "failsafe"]
+    fieldtypes = ["uint32_t", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "float", "uint8_t", "float", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"strategy": "MAVFTC_STRATEGY"}
+    fieldunits_by_name: Dict[str, str] = {"time_boot_ms": "ms", "estimate_time_boot_ms": "ms"}
+    native_format = bytearray(b"<IIffBBBBB")
+    orders = [0, 1, 4, 5, 6, 2, 7, 3, 8]
+    lengths = [1, 1, 4, 8, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 4, 8, 0, 0, 0, 0, 0]
+    crc_extra = 141
+    unpacker = struct.Struct("<II4f8fBBBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_boot_ms: int, estimate_time_boot_ms: int, strategy: int, source_system: int, source_component: int, u_offset: Sequence[float], rotor_count: int, rotor_effectiveness: Sequence[float], failsafe: int):
+        MAVLink_message.__init__(self, MAVLink_ftc_compensation_state_message.id, MAVLink_ftc_compensation_state_message.msgname)
+        self._fieldnames = MAVLink_ftc_compensation_state_message.fieldnames
+        self._instance_field = MAVLink_ftc_compensation_state_message.instance_field
+        self._instance_offset = MAVLink_ftc_compensation_state_message.instance_offset
+        self.time_boot_ms = time_boot_ms
+        self.estimate_time_boot_ms = estimate_time_boot_ms
+        self.strategy = strategy
+        self.source_system = source_system
+        self.source_component = source_component
+        self.u_offset = u_offset
+        self.rotor_count = rotor_count
+        self.rotor_effectiveness = rotor_effectiveness
+        self.failsafe = failsafe
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.estimate_time_boot_ms, self.u_offset[0], self.u_offset[1], self.u_offset[2], self.u_offset[3], self.rotor_effectiveness[0], self.rotor_effectiveness[1], self.rotor_effectiveness[2], self.rotor_effectiveness[3], self.rotor_effectiveness[4], self.rotor_effectiveness[5], self.rotor_effectiveness[6], self.rotor_effectiveness[7], self.strategy, self.source_system, self.source_component, self.rotor_count, self.failsafe), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_ftc_compensation_state_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16833,6 +16882,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_FTC_COMPENSATION: MAVLink_ftc_compensation_message,
     MAVLINK_MSG_ID_FTC_STATUS: MAVLink_ftc_status_message,
     MAVLINK_MSG_ID_FTC_SIM_TRUTH: MAVLink_ftc_sim_truth_message,
+    MAVLINK_MSG_ID_FTC_COMPENSATION_STATE: MAVLink_ftc_compensation_state_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17552,6 +17602,44 @@ class MAVLink(object):
 
         """
         self.send(self.ftc_sim_truth_encode(time_usec, time_boot_ms, u_fault, rotor_count, rotor_omega_sq_offset, rotor_effectiveness, position_ned, velocity_ned, attitude_rpy, crashed), force_mavlink1=force_mavlink1)
+
+    def ftc_compensation_state_encode(self, time_boot_ms: int, estimate_time_boot_ms: int, strategy: int, source_system: int, source_component: int, u_offset: Sequence[float], rotor_count: int, rotor_effectiveness: Sequence[float], failsafe: int) -> MAVLink_ftc_compensation_state_message:
+        """
+        Autopilot to companion: the compensation the autopilot is applying
+        now, sent at 1 Hz and at every change, so that a companion
+        that (re)starts mid-flight sees what the vehicle flies with.
+
+        time_boot_ms              : Autopilot time of this report. [ms] (type:uint32_t)
+        estimate_time_boot_ms        : time_boot_ms of the FTC_COMPENSATION in force (0: none applied since boot). [ms] (type:uint32_t)
+        strategy                  : Strategy in force. (type:uint8_t, values:MAVFTC_STRATEGY)
+        source_system             : System ID of the sender of the compensation in force (0: none). (type:uint8_t)
+        source_component          : Component ID of the sender of the compensation in force (0: none). (type:uint8_t)
+        u_offset                  : Additive offsets in force on (U_T [N], U_roll [N m], U_pitch [N m], U_yaw [N m]), model axes (FLU), as in FTC_COMPENSATION. (type:float)
+        rotor_count               : Number of valid entries in rotor_effectiveness. (type:uint8_t)
+        rotor_effectiveness        : Per-rotor effectiveness in force, by motor number (1 = healthy). (type:float)
+        failsafe                  : 1 if the companion-loss failsafe has taken over (the compensation is no longer being updated). (type:uint8_t)
+
+        """
+        return MAVLink_ftc_compensation_state_message(time_boot_ms, estimate_time_boot_ms, strategy, source_system, source_component, u_offset, rotor_count, rotor_effectiveness, failsafe)
+
+    def ftc_compensation_state_send(self, time_boot_ms: int, estimate_time_boot_ms: int, strategy: int, source_system: int, source_component: int, u_offset: Sequence[float], rotor_count: int, rotor_effectiveness: Sequence[float], failsafe: int, force_mavlink1: bool = False) -> None:
+        """
+        Autopilot to companion: the compensation the autopilot is applying
+        now, sent at 1 Hz and at every change, so that a companion
+        that (re)starts mid-flight sees what the vehicle flies with.
+
+        time_boot_ms              : Autopilot time of this report. [ms] (type:uint32_t)
+        estimate_time_boot_ms        : time_boot_ms of the FTC_COMPENSATION in force (0: none applied since boot). [ms] (type:uint32_t)
+        strategy                  : Strategy in force. (type:uint8_t, values:MAVFTC_STRATEGY)
+        source_system             : System ID of the sender of the compensation in force (0: none). (type:uint8_t)
+        source_component          : Component ID of the sender of the compensation in force (0: none). (type:uint8_t)
+        u_offset                  : Additive offsets in force on (U_T [N], U_roll [N m], U_pitch [N m], U_yaw [N m]), model axes (FLU), as in FTC_COMPENSATION. (type:float)
+        rotor_count               : Number of valid entries in rotor_effectiveness. (type:uint8_t)
+        rotor_effectiveness        : Per-rotor effectiveness in force, by motor number (1 = healthy). (type:float)
+        failsafe                  : 1 if the companion-loss failsafe has taken over (the compensation is no longer being updated). (type:uint8_t)
+
+        """
+        self.send(self.ftc_compensation_state_encode(time_boot_ms, estimate_time_boot_ms, strategy, source_system, source_component, u_offset, rotor_count, rotor_effectiveness, failsafe), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -90,5 +90,17 @@
       <field type="float[3]" name="attitude_rpy" units="rad">True roll, pitch, yaw (FRD).</field>
       <field type="uint8_t" name="crashed">1 if the simulator has recorded a crash.</field>
     </message>
+    <message id="52003" name="FTC_COMPENSATION_STATE">
+      <description>Autopilot to companion: the compensation the autopilot is applying now, sent at 1 Hz and at every change, so that a companion that (re)starts mid-flight sees what the vehicle flies with.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Autopilot time of this report.</field>
+      <field type="uint32_t" name="estimate_time_boot_ms" units="ms">time_boot_ms of the FTC_COMPENSATION in force (0: none applied since boot).</field>
+      <field type="uint8_t" name="strategy" enum="MAVFTC_STRATEGY">Strategy in force.</field>
+      <field type="uint8_t" name="source_system">System ID of the sender of the compensation in force (0: none).</field>
+      <field type="uint8_t" name="source_component">Component ID of the sender of the compensation in force (0: none).</field>
+      <field type="float[4]" name="u_offset">Additive offsets in force on (U_T [N], U_roll [N m], U_pitch [N m], U_yaw [N m]), model axes (FLU), as in FTC_COMPENSATION.</field>
+      <field type="uint8_t" name="rotor_count">Number of valid entries in rotor_effectiveness.</field>
+      <field type="float[8]" name="rotor_effectiveness">Per-rotor effectiveness in force, by motor number (1 = healthy).</field>
+      <field type="uint8_t" name="failsafe">1 if the companion-loss failsafe has taken over (the compensation is no longer being updated).</field>
+    </message>
   </messages>
 </mavlink>
