@@ -266,6 +266,14 @@ class DiscreteChannel:
         self._flat_dt = -1.0
         self._flat: tuple[float, ...] = ()
 
+    @property
+    def a(self) -> np.ndarray:
+        return self._a
+
+    @property
+    def b(self) -> np.ndarray:
+        return self._b
+
     def matrices(self, dt_s: float) -> tuple[Mat, Mat, Mat]:
         if dt_s == self._last_dt:  # regular sampling: the same interval again
             return self._last

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import types
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from companion.model.jit import jit
@@ -191,6 +191,183 @@ def out_size(n_rotors: int) -> int:
 #: hold every state / initialise from the measurement / restart the detection observer only /
 #: integrate
 A_FROZEN, A_INIT, A_RESTART, A_RUN = 0, 1, 2, 3
+
+
+# ============================================================================ §3 in plain floats
+# The reference: the same law as the kernels below, written as the paper writes it, one
+# function per equation and a per-sample observer on tuples. It is what the kernels are tested
+# against (tests/unit/test_thau.py); nothing at run time uses it.
+Vec = tuple[float, ...]
+#: a discretized channel: (Φ, G0, G1), rows of floats
+Matrices = tuple[tuple[Vec, ...], tuple[Vec, ...], tuple[Vec, ...]]
+
+
+def body_z_axis(phi: float, theta: float, psi: float) -> Vec:
+    """b3 = R(φ, θ, ψ)·(0, 0, 1): the vector eq. 9 multiplies the thrust by."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return (cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct)
+
+
+def h_translational(b3: Vec, u_t: float, velocity: Vec, mass: float, g: float, k_v: Vec) -> Vec:
+    """Eq. 9 with linear drag: ẍ = b3·U_T/m − (0, 0, g) − k_v∘v/m, the model's known part."""
+    return tuple(b3[i] * (u_t / mass) - (g if i == 2 else 0.0) - k_v[i] * velocity[i] / mass
+                 for i in range(3))
+
+
+def h_rotational(rates: Vec, u_tau: Vec, inertia: Vec, h_rotor: float, k_w: Vec) -> Vec:
+    """Eq. 1's torque rows (gyroscopic sign corrected, docs/paper_errata.md):
+    J ω̇ = U_τ − ω × Jω − ω × (0, 0, h_r) − k_ω∘ω."""
+    (p, q, r), (jx, jy, jz) = rates, inertia
+    return ((u_tau[0] + (jy - jz) * q * r - q * h_rotor - k_w[0] * p) / jx,
+            (u_tau[1] + (jz - jx) * r * p + p * h_rotor - k_w[1] * q) / jy,
+            (u_tau[2] + (jx - jy) * p * q - k_w[2] * r) / jz)
+
+
+def euler_rate_excess(euler: Vec, rates: Vec) -> Vec:
+    """c in ``angle' = rate + c``: the ZYX Euler kinematics W(φ, θ)·ω minus ω, exact."""
+    (phi, theta, _), (_, q, r) = euler, rates
+    cf, sf, tt = math.cos(phi), math.sin(phi), math.tan(theta)
+    return (sf * tt * q + cf * tt * r, (cf - 1.0) * q - sf * r, (sf * q + cf * r) / math.cos(theta) - r)
+
+
+def thau_rhs(x_hat: Vec, w: Vec, k1: float, k2: float) -> Vec:
+    """Eq. 12 for one channel, K = [k1, k2] = [2θ, θ²] (eqs. 13–14 with θP): with w = (y, a, c),
+    ŷ' = rate + c + k1 (y − ŷ), rate' = a + k2 (y − ŷ)."""
+    y, a, c = w
+    e_y = y - x_hat[0]
+    return (x_hat[1] + c + k1 * e_y, a + k2 * e_y)
+
+
+def ato_rhs(x_hat: Vec, w: Vec, k1: float, k2: float, gamma_g: float, sigma_gamma: float,
+            inertia: float) -> Vec:
+    """Eq. 16 with the adaptive law eq. 20 for one channel on (ŷ, rate, f̂), F = 1/J:
+    f̂' = ΓG (y − ŷ) − σΓ f̂."""
+    y, a, c = w
+    e_y = y - x_hat[0]
+    f_hat = x_hat[2]
+    return (x_hat[1] + c + k1 * e_y, a + f_hat / inertia + k2 * e_y, gamma_g * e_y - sigma_gamma * f_hat)
+
+
+def hold_step(m: Matrices, x: Vec, w0: Vec, w1: Vec) -> Vec:
+    """One interval of a channel for inputs linear from w0 to w1: x₁ = Φ x + G0 w₀ + G1 w₁."""
+    phi, g0, g1 = m
+    return tuple(sum(phi[i][j] * x[j] for j in range(len(x))) + sum(g0[i][k] * w0[k] for k in range(N_INPUTS))
+                 + sum(g1[i][k] * w1[k] for k in range(N_INPUTS)) for i in range(len(x)))
+
+
+#: the channels' order in ``matrices(dt_s)`` (as in ``co``)
+_CH_PERP, _CH_THRUST, _CH_ROT, _CH_DET = 0, 1, 2, 5
+
+
+def _dot(a: Sequence[float], b: Sequence[float]) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+class ThauReference:
+    """One vehicle's observers per sample in plain floats: motor lag, h(x, u), the adaptive
+    Thau estimator and the Thau detection observer's raw residuals.
+
+    ``pa`` the kernels' parameters (read into named fields here); ``matrices(dt_s)`` the
+    discretized channels in the kernels' ``co`` order (perpendicular, thrust, roll, pitch, yaw,
+    then detection thrust, roll, pitch, yaw). :meth:`step` takes the kernels' arguments."""
+
+    def __init__(self, pa: Sequence[float], n_rotors: int,
+                 matrices: Callable[[float], Sequence[Matrices]]) -> None:
+        n = self.n = n_rotors
+        self.mass, self.g = pa[P_MASS], pa[P_G]
+        self.inertia = tuple(pa[P_J:P_J + 3])
+        self.rotor_inertia, self.tau = pa[P_JR], pa[P_TAU]
+        self.k_v, self.k_w = tuple(pa[P_KV:P_KV + 3]), tuple(pa[P_KW:P_KW + 3])
+        self.on_speed, self.foh = pa[P_ON_SPEED] != 0.0, pa[P_FOH] != 0.0
+        self.spins = tuple(pa[P_ROTORS:P_ROTORS + n])
+        self.mix = tuple(tuple(pa[P_ROTORS + n * (1 + i):P_ROTORS + n * (2 + i)]) for i in range(4))
+        self.matrices = matrices
+        self.lagged = [0.0] * n  # ω or ω² after the lag
+        self.cmd_prev = [0.0] * n  # the previous command, same variable
+        self.pos, self.vel = [0.0] * 3, [0.0] * 3
+        self.f_t = 0.0
+        self.rot: list[Vec] = [(0.0, 0.0, 0.0)] * 3  # (angle, rate, f̂) per torque axis
+        self.det: list[Vec] = [(0.0, 0.0)] * 6  # (ŷ, rate) for x, y, z, φ, θ, ψ
+        self.w_prev: list[Vec] = [(0.0, 0.0, 0.0)] * 6
+        self.psi_prev = self.psi = 0.0
+
+    @property
+    def f_hat(self) -> Vec:
+        return (self.f_t, self.rot[0][2], self.rot[1][2], self.rot[2][2])
+
+    @f_hat.setter
+    def f_hat(self, f: Vec) -> None:
+        self.f_t = f[0]
+        self.rot = [(x[0], x[1], f[1 + i]) for i, x in enumerate(self.rot)]
+
+    def _lag(self, cmd: Sequence[float], fresh: int, dt_s: float, at_rest: int) -> None:
+        cur = [(math.sqrt(w) if w > 0.0 else 0.0) if self.on_speed else w for w in cmd]
+        if fresh:
+            self.lagged = [0.0 if at_rest else c for c in cur]
+        elif dt_s > 0.0:
+            k = math.exp(-dt_s / self.tau) if self.tau > 0.0 else 0.0
+            ramp = 1.0 - (self.tau / dt_s) * (1.0 - k) if self.tau > 0.0 else 1.0
+            self.lagged = [k * x + (1.0 - k) * p + ramp * (c - p) if self.foh else p + (x - p) * k
+                           for x, p, c in zip(self.lagged, self.cmd_prev, cur, strict=True)]
+        self.cmd_prev = cur
+
+    def step(self, cmd: Sequence[float], fresh: int, action: int, keep: int, dt_s: float, at_rest: int,
+             position: Vec, velocity: Vec, euler: Vec, rates: Vec) -> tuple[Vec, Vec, Vec, Vec]:
+        """One sample; returns (f̂, raw residuals (0 unless integrating), U, lagged ω²)."""
+        self._lag(cmd, fresh, dt_s, at_rest)
+        w2 = tuple(x * x if self.on_speed else x for x in self.lagged)
+        u = tuple(sum(row[j] * w2[j] for j in range(self.n)) for row in self.mix)
+        # ψ unwrapped, so that a yaw through ±π is no step for the observers
+        if fresh:
+            self.psi_prev = self.psi = euler[2]
+        d = euler[2] - self.psi_prev
+        d = d - 2.0 * math.pi if d > math.pi else d + 2.0 * math.pi if d < -math.pi else d
+        self.psi_prev, self.psi = euler[2], self.psi + d
+        b3 = body_z_axis(*euler)
+        speeds = self.lagged if self.on_speed else tuple(math.sqrt(x) if x > 0.0 else 0.0 for x in w2)
+        h_rotor = self.rotor_inertia * sum(s * w for s, w in zip(self.spins, speeds, strict=True))
+        acc = h_translational(b3, u[0], velocity, self.mass, self.g, self.k_v) \
+            + h_rotational(rates, u[1:], self.inertia, h_rotor, self.k_w)
+        kin = (0.0, 0.0, 0.0) + euler_rate_excess(euler, rates)
+        y = tuple(position) + (euler[0], euler[1], self.psi)
+        rate = tuple(velocity) + tuple(rates)
+        w: list[Vec] = [(y[i], acc[i], kin[i]) for i in range(6)]
+        ch = self.matrices(dt_s) if action in (A_RESTART, A_RUN) else ()
+        residuals: Vec = (0.0, 0.0, 0.0, 0.0)
+        if action == A_INIT:
+            self.pos, self.vel = list(y[:3]), list(rate[:3])
+            f = self.f_hat if keep else (0.0, 0.0, 0.0, 0.0)
+            self.rot = [(y[3 + i], rate[3 + i], f[1 + i]) for i in range(3)]
+            self.f_t = f[0]
+        elif action != A_FROZEN:
+            # the thrust acts along b3: that component by the 3-state channel, which carries
+            # f̂_T; the perpendicular ones by the 2-state (k1, k2) channel
+            along = (_dot(b3, self.pos), _dot(b3, self.vel), self.f_t)
+            w0 = tuple(_dot(b3, tuple(wp[k] for wp in self.w_prev[:3])) for k in (IN_Y, IN_ACC)) + (0.0,)
+            w1 = tuple(_dot(b3, tuple(wn[k] for wn in w[:3])) for k in (IN_Y, IN_ACC)) + (0.0,)
+            for i in range(3):
+                across = (self.pos[i], self.vel[i])
+                self.pos[i], self.vel[i] = hold_step(ch[_CH_PERP], across, self.w_prev[i], w[i])
+            x_along = hold_step(ch[_CH_THRUST], along, w0, w1)
+            dp, dv = x_along[0] - _dot(b3, self.pos), x_along[1] - _dot(b3, self.vel)
+            self.pos = [self.pos[i] + b3[i] * dp for i in range(3)]
+            self.vel = [self.vel[i] + b3[i] * dv for i in range(3)]
+            self.f_t = x_along[2]
+            self.rot = [hold_step(ch[_CH_ROT + i], self.rot[i], self.w_prev[3 + i], w[3 + i])
+                        for i in range(3)]
+        if action in (A_INIT, A_RESTART):
+            self.det = [(y[i], rate[i]) for i in range(6)]
+        elif action == A_RUN:
+            # x, y, z share the thrust channel's gains
+            self.det = [hold_step(ch[_CH_DET + max(0, i - 2)], self.det[i], self.w_prev[i], w[i])
+                        for i in range(6)]
+            miss = tuple(y[i] - self.det[i][0] for i in range(6))
+            residuals = (_dot(b3, miss[:3]), miss[3], miss[4], miss[5])
+        if action != A_FROZEN:
+            self.w_prev = w
+        return self.f_hat, residuals, u, w2
 
 
 # ============================================================================ the compiled kernels
@@ -598,6 +775,6 @@ def python_version(kernel: Callable[..., Any]) -> Callable[..., Any]:
 
 
 __all__ = [
-    "A_FROZEN", "A_INIT", "A_RESTART", "A_RUN", "C_SIZE", "F_HAT", "ato_step", "observer_kernel",
-    "out_size", "params_size", "python_version", "state_size",
+    "A_FROZEN", "A_INIT", "A_RESTART", "A_RUN", "C_SIZE", "F_HAT", "ThauReference", "ato_rhs", "ato_step",
+    "new_state", "observer_kernel", "out_size", "params_size", "python_version", "state_size", "thau_rhs",
 ]
