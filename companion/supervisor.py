@@ -5,9 +5,12 @@ MAVFTC_PARKING_PHASE), the action dataclasses (Compensate, SetStrategy, Hold, La
 event dataclasses for the JSONL log, the parking state machine (hold → stable or timeout → land
 → touchdown → disarm, compensation kept on throughout), what to do with a rejected or
 timed-out command, and :class:`FtcCore`, which chains observers → classifier → supervisor for
-one sample. Must not touch: MAVLink, sockets, clocks (time is the sample's), the command retry
-protocol (the adapter retries until COMMAND_ACK and reports the outcome as a
-:class:`~companion.samples.CommandAck`), how an action is said to a given autopilot.
+one sample through two small seams (:class:`FaultObserver`, :class:`SeverityRater`; the nulls
+``companion.observers.NoFaultObserver`` and ``companion.severity.FixedSeverity`` fit them).
+Must not touch: the bounds files (the caller loads the settings), MAVLink, sockets, clocks (time
+is the sample's), the command retry protocol (the adapter retries until COMMAND_ACK and reports
+the outcome as a :class:`~companion.samples.CommandAck`), how an action is said to a given
+autopilot.
 
 Sign convention: the autopilot *adds* ``u_offset`` to its U command. The observers estimate the
 fault f as "what acts on the body minus what healthy rotors would give", so the offset that
@@ -21,17 +24,23 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from companion.contact import ContactConfig, GroundContactRule
 from companion.model.config import require
 from companion.model.mixer import Mixer
-from companion.observers import CHANNELS, Estimate, ObserverBank
+from companion.observers import (
+    CHANNELS,
+    DetectionConfig,
+    Estimate,
+    IsolationConfig,
+    ObserverBank,
+    ObserverConfig,
+)
 from companion.samples import AckResult, CommandAck, Sample, Vec3, Vec4
-from companion.severity import Channel, Severity, SeverityClassifier, SeverityState
+from companion.severity import Channel, Severity, SeverityClassifier, SeverityConfig, SeverityState
 
 if TYPE_CHECKING:
-    from companion.bounds import FtcSettings
     from companion.model.vehicle import VehicleProfile
 
 
@@ -408,22 +417,67 @@ class StepResult(NamedTuple):
         return self.decision.events
 
 
+class FaultObserver(Protocol):
+    """What FtcCore asks of fault detection and estimation, one sample at a time
+    (:class:`~companion.observers.ObserverBank`; the null one is
+    :class:`~companion.observers.NoFaultObserver`)."""
+
+    mixer: Mixer
+
+    def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate: ...
+
+    def reset(self) -> None: ...
+
+    def reinitialise(self) -> None: ...
+
+
+class SeverityRater(Protocol):
+    """What FtcCore asks of the severity rating (:class:`~companion.severity.SeverityClassifier`;
+    the null one is :class:`~companion.severity.FixedSeverity`)."""
+
+    def update(self, t_s: float, f_hat: tuple[float, ...], rotor_offsets: tuple[float, ...],
+               frozen: bool = False) -> SeverityState: ...
+
+    def reset(self) -> None: ...
+
+
+class CoreSettings(Protocol):
+    """The parts of ``companion.bounds.FtcSettings`` the core reads (the bounds loader builds
+    them; this module does not import it, since the bounds schema holds a SupervisorConfig)."""
+
+    @property
+    def severity(self) -> SeverityConfig: ...
+
+    @property
+    def observer(self) -> ObserverConfig: ...
+
+    @property
+    def detection(self) -> DetectionConfig: ...
+
+    @property
+    def isolation(self) -> IsolationConfig: ...
+
+    @property
+    def supervisor(self) -> SupervisorConfig: ...
+
+
 class FtcCore:
     """observers → severity → supervisor for one vehicle, one sample at a time.
 
     The link calls ``step(sample)`` per sample (``freeze=True`` while it has no fresh data),
     ``on_ack(ack)`` per command outcome, ``link_lost()`` / ``link_restored()`` on heartbeat
-    loss; an adapter turns the returned actions into MAVLink.
+    loss; an adapter turns the returned actions into MAVLink. ``observer`` and ``classifier``
+    replace the parts built from ``settings`` (an ObserverBank, a SeverityClassifier): a new
+    estimator, or a null one for a monitor-only run, plugs in here.
     """
 
-    def __init__(self, profile: VehicleProfile, settings: FtcSettings | None = None) -> None:
-        if settings is None:
-            from companion.bounds import load_bounds
-
-            settings = load_bounds(profile.name, profile)
+    def __init__(self, profile: VehicleProfile, settings: CoreSettings, *,
+                 observer: FaultObserver | None = None, classifier: SeverityRater | None = None) -> None:
         self.settings = settings
-        self.observers = ObserverBank(profile, settings.observer, settings.detection, settings.isolation)
-        self.classifier = SeverityClassifier(settings.severity, profile.n_rotors)
+        self.observers: FaultObserver = observer if observer is not None else ObserverBank(
+            profile, settings.observer, settings.detection, settings.isolation)
+        self.classifier: SeverityRater = classifier if classifier is not None else SeverityClassifier(
+            settings.severity, profile.n_rotors)
         self.supervisor = Supervisor(settings.supervisor, self.observers.mixer, settings.observer.contact)
         self._link_up = True
         self._zeros = (0.0,) * profile.n_rotors

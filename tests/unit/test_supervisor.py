@@ -10,9 +10,9 @@ from _ftc_plant import Plant, PlantRun, thrust_sine
 from companion.bounds import load_bounds
 from companion.model.mixer import Mixer
 from companion.model.vehicle import load_profile
-from companion.observers import Estimate, Isolation
+from companion.observers import Estimate, Isolation, NoFaultObserver
 from companion.samples import AckResult, CommandAck, Sample
-from companion.severity import Channel, Severity, SeverityState
+from companion.severity import Channel, FixedSeverity, Severity, SeverityState
 from companion.supervisor import (
     Compensate,
     Decision,
@@ -28,6 +28,7 @@ from companion.supervisor import (
 )
 
 PROFILE = load_profile("pelican")
+SETTINGS = load_bounds("pelican", PROFILE)
 MIXER = Mixer(PROFILE)
 H = PROFILE.hover_omega_sq_rad2_s2
 
@@ -200,8 +201,28 @@ def test_core_end_to_end_events_on_a_4n_thrust_sine() -> None:
     assert all("t_boot_ms" in e and "type" in e for e in events)
 
 
+def test_core_with_the_null_observer_never_detects() -> None:
+    # the fault that the default bank detects and rates in the test above
+    core = FtcCore(PROFILE, SETTINGS, observer=NoFaultObserver(PROFILE))
+    results = [core.step(s) for s, _ in Plant(PROFILE, thrust_sine(4.0, 50.0)).run(PlantRun(t_end_s=85.0))]
+    assert isinstance(core.observers, NoFaultObserver)
+    assert not any(r.estimate.any_detected or r.events for r in results)
+    assert {r.severity.level for r in results} == {Severity.NA}
+    assert {r.decision.strategy for r in results} == {Strategy.NONE}
+
+
+def test_core_with_a_fixed_severity_keeps_its_level() -> None:
+    core = FtcCore(PROFILE, SETTINGS, classifier=FixedSeverity(Severity.PFTA, PROFILE.n_rotors))
+    results = [core.step(_sample(10 * k)) for k in range(50)]
+    assert {r.severity.level for r in results} == {Severity.PFTA}
+    # the supervisor acts on the fixed level: the PFTC profile, requested once
+    assert {r.decision.strategy for r in results} == {Strategy.PFTC}
+    assert [c.strategy for r in results for c in _commands(r.decision) if isinstance(c, SetStrategy)] == [
+        Strategy.PFTC]
+
+
 def test_core_freezes_and_sends_nothing_while_the_link_is_lost() -> None:
-    core = FtcCore(PROFILE)
+    core = FtcCore(PROFILE, SETTINGS)
     core.step(_sample(0))
     core.link_lost()
     r = core.step(_sample(10))
@@ -214,7 +235,7 @@ def test_core_streams_no_ground_reaction_as_compensation_at_touchdown() -> None:
     # The fatal run's touchdown: landing at 0.5 m/s in fault parking, the landed flag 0.34 s
     # after the contact, the rotors still at 80 % of hover thrust on the ground. Before the
     # physical contact detector, f̂_T rose to ~3.5 N and -3.5 N of compensation was streamed.
-    core = FtcCore(PROFILE)
+    core = FtcCore(PROFILE, SETTINGS)
     m, g = PROFILE.mass_kg, PROFILE.gravity_m_s2
     kv, b = PROFILE.linear_drag_n_s_m[2], PROFILE.thrust_coeff_n_s2
     offsets, events = [], []
