@@ -35,8 +35,9 @@ Design (measured facts; see docs/observers.md for the derivation and the numbers
 Discretization: each linear channel is discretized *exactly* for a first-order hold of its
 inputs (measured output, known model acceleration, kinematic term) between two samples
 (van Loan's block exponential), cached per sample interval, so 50–500 Hz and jittery intervals
-are handled without a fixed step. The per-sample path then is plain-float matrix products
-(small numpy arrays cost ~15× more per call).
+are handled without a fixed step. The per-sample arithmetic is the compiled kernel of
+:mod:`companion.model.thau` (the law, its layout and its plain-float reference live there); this
+module builds its inputs and keeps the decisions around it.
 """
 
 from __future__ import annotations
@@ -71,6 +72,10 @@ PAPER_GAMMA = 1e-8
 PAPER_SIGMA = 2e8
 
 Mat = tuple[tuple[float, ...], ...]
+
+#: The f̂ history is pruned once its oldest entry is this many rollback times old (once per
+#: rollback time rather than every sample), back to the newest entry the rollback can still need.
+ROLLBACK_PRUNE_FACTOR = 2.0
 
 #: Discretizations kept per distinct sample interval: jittery clocks make new intervals without
 #: end, so the caches are bounded and rebuilt as needed.
@@ -432,6 +437,13 @@ class Isolation:
     unit: str = "rad2/s2"
 
 
+#: The isolated rotor's envelope is still growing while it exceeds its peak by more than 1 %
+#: (noise on a settled envelope stays below that), and a settled envelope is reported again when
+#: ≥ 5 % above the last report (the amplitude, not every wobble of it).
+ENVELOPE_GROWTH_RATIO = 1.01
+SETTLED_REPORT_RATIO = 1.05
+
+
 class RotorIsolator:
     """Per-rotor ω² offsets via ``Mixer.inverse_unclipped(f̂)``; decides which rotor.
 
@@ -488,10 +500,10 @@ class RotorIsolator:
             self._grow_t = t_s
             return iso, True
         self.current = iso
-        if top > 1.01 * self._peak:
+        if top > ENVELOPE_GROWTH_RATIO * self._peak:
             self._peak = top
             self._grow_t = t_s
-        elif t_s - self._grow_t >= self.cfg.settle_s and top >= 1.05 * self._reported:
+        elif t_s - self._grow_t >= self.cfg.settle_s and top >= SETTLED_REPORT_RATIO * self._reported:
             self._reported = top
             return iso, True
         return iso, False
@@ -615,8 +627,11 @@ class ObserverBank:
         self._co_cache: dict[float, Any] = {}
         self.isolator = RotorIsolator(self.iso_cfg, n)
         self.contact = GroundContactRule(cfg.contact)
-        #: (t_s, f̂) of recent unfrozen samples, for the rollback on ground contact.
-        self._history: deque[tuple[float, Vec4]] = deque(maxlen=1024)
+        #: (t_s, f̂) of recent integrated samples, for the rollback on ground contact: every one
+        #: since ``contact_rollback_s`` ago and the newest before (pruned by time, so any sample
+        #: rate reaches back the whole rollback time).
+        self._history: deque[tuple[float, Vec4]] = deque()
+        self._rollback_s = cfg.contact_rollback_s
         self.dropped = 0
         self.reset()
 
@@ -720,7 +735,12 @@ class ObserverBank:
         n = self.n_rotors
         f = (o[_O_F], o[_O_F + 1], o[_O_F + 2], o[_O_F + 3])
         if action == thau.A_RUN:
-            self._history.append((t, f))
+            h = self._history
+            h.append((t, f))
+            if h[0][0] < t - ROLLBACK_PRUNE_FACTOR * self._rollback_s:
+                keep_from = t - self._rollback_s
+                while len(h) > 1 and h[1][0] <= keep_from:
+                    h.popleft()
             new = tuple([CHANNELS[i] for i in range(4) if o[_O_NEW + i]]) if (
                 o[_O_NEW] or o[_O_NEW + 1] or o[_O_NEW + 2] or o[_O_NEW + 3]) else ()
             res = (o[_O_R], o[_O_R + 1], o[_O_R + 2], o[_O_R + 3])

@@ -29,6 +29,10 @@ if TYPE_CHECKING:
 
 BOUNDS_DIR = Path(__file__).parent
 
+#: A mixer-inverse entry below this [rad²/s² per N m] is rounding: the rotor does not act on
+#: that axis and sets no limit to its authority.
+NO_AUTHORITY = 1e-15
+
 
 @dataclass(frozen=True)
 class Fractions:
@@ -96,7 +100,7 @@ def torque_authority_n_m(profile: VehicleProfile) -> tuple[float, float, float]:
         best = float("inf")
         for row in mixer.inverse:
             c = row[k]
-            if abs(c) < 1e-15:
+            if abs(c) < NO_AUTHORITY:
                 continue
             best = min(best, (hi - h) / abs(c), (h - lo) / abs(c))
         out.append(best)

@@ -278,8 +278,8 @@ def _landing(bank: ObserverBank, landing: bool, on_ground_lag_s: float) -> list[
 
 
 def test_touchdown_reaction_is_not_a_fault() -> None:
-    # The fatal run: the landed flag comes 0.34 s after the contact; before this fix f̂_T rose to
-    # ~3.5 N in that time and stayed there (and was streamed as compensation).
+    # The fatal run: the landed flag comes 0.34 s after the contact; an unguarded estimator takes
+    # f̂_T to ~3.5 N in that time and keeps it (it would be streamed as compensation).
     naive = _landing(ObserverBank(PROFILE), landing=False, on_ground_lag_s=10.0)
     assert max(e.f_hat[0] for e in naive) > 1.0  # what an unguarded estimator makes of the ground
     for landing, lag in ((True, 0.34), (True, 10.0), (False, 0.34)):
@@ -292,6 +292,33 @@ def test_touchdown_reaction_is_not_a_fault() -> None:
         if landing:
             assert max(abs(e.f_hat[0]) for e in after) < 0.05
             assert not any(e.new_detections for e in rows)
+
+
+def test_contact_rollback_reaches_back_its_whole_time_at_any_sample_rate() -> None:
+    # 2 kHz and a 1 s rollback: 2000 samples back. A 1 N thrust deficit from 1.0 s, contact at
+    # 1.7 s: the rollback restores f̂ from before the fault (0.7 s later it is most of -1 N).
+    rate_hz, rollback_s, t_fault_s, t_contact_s = 2000, 1.0, 1.0, 1.7
+    bank = ObserverBank(PROFILE, ObserverConfig(contact_rollback_s=rollback_s))
+    h = PROFILE.hover_omega_sq_rad2_s2
+    f_at: dict[int, float] = {}
+    k_contact = int(t_contact_s * rate_hz)
+    longest = 0
+    for k in range(k_contact + 1):
+        t_us = k * 1_000_000 // rate_hz
+        scale = 1.0 + 1.0 / PROFILE.weight_n if t_us >= t_fault_s * 1e6 else 1.0
+        s = Sample.from_outputs(t_us // 1000, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                (0.0, 0.0, 0.0), (h * scale,) * 4, PROFILE.mixer(),
+                                on_ground=True if k == k_contact else None, t_us=t_us)
+        est = bank.step(s)
+        f_at[k] = est.f_hat[0]
+        longest = max(longest, len(bank._history))
+    assert est.frozen
+    assert f_at[k_contact - 1] < -0.5  # the fault's estimate just before the contact
+    k_target = k_contact - int(rollback_s * rate_hz)
+    assert abs(f_at[k_target]) < 1e-6
+    assert est.f_hat[0] == f_at[k_target]
+    # the history is bounded by time, not by a sample count
+    assert longest <= 2 * rollback_s * rate_hz + 2
 
 
 def test_freeze_on_request_and_gap_keep_the_estimate() -> None:
