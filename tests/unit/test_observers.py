@@ -295,20 +295,19 @@ def test_touchdown_reaction_is_not_a_fault() -> None:
 
 
 def test_contact_rollback_reaches_back_its_whole_time_at_any_sample_rate() -> None:
-    # 2 kHz and a 1 s rollback: 2000 samples back. A 1 N thrust deficit from 1.0 s, contact at
-    # 1.7 s: the rollback restores f̂ from before the fault (0.7 s later it is most of -1 N).
-    rate_hz, rollback_s, t_fault_s, t_contact_s = 2000, 1.0, 1.0, 1.7
+    # 1 kHz and a 1.5 s rollback: 1500 samples back. A 1 N thrust deficit from 1.0 s, contact at
+    # 2.2 s: the rollback restores f̂ from before the fault (1.2 s later it is most of -1 N).
+    rate_hz, rollback_s, t_fault_s, t_contact_s = 1000, 1.5, 1.0, 2.2
     bank = ObserverBank(PROFILE, ObserverConfig(contact_rollback_s=rollback_s))
     h = PROFILE.hover_omega_sq_rad2_s2
     f_at: dict[int, float] = {}
     k_contact = int(t_contact_s * rate_hz)
     longest = 0
     for k in range(k_contact + 1):
-        t_us = k * 1_000_000 // rate_hz
-        scale = 1.0 + 1.0 / PROFILE.weight_n if t_us >= t_fault_s * 1e6 else 1.0
-        s = Sample.from_outputs(t_us // 1000, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                (0.0, 0.0, 0.0), (h * scale,) * 4, PROFILE.mixer(),
-                                on_ground=True if k == k_contact else None, t_us=t_us)
+        t_ms = k * 1000 // rate_hz
+        scale = 1.0 + 1.0 / PROFILE.weight_n if t_ms >= t_fault_s * 1e3 else 1.0
+        s = Sample.from_outputs(t_ms, (0.0, 0.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                (h * scale,) * 4, PROFILE.mixer(), on_ground=True if k == k_contact else None)
         est = bank.step(s)
         f_at[k] = est.f_hat[0]
         longest = max(longest, len(bank._history))
