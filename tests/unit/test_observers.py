@@ -350,7 +350,7 @@ def test_null_observer() -> None:
     assert not est.any_detected and est.isolation is None
 
 
-def _mixed_run() -> list[tuple[Sample, bool, bool]]:
+def every_path_run() -> list[tuple[Sample, bool, bool]]:
     """Samples that take every path of ObserverBank.step: warm-up, detection, isolation, a
     freeze, a gap, jittery intervals, ground contact and a landing; (sample, freeze, landing)."""
     import random
@@ -380,7 +380,7 @@ def test_compiled_kernel_matches_plain_python(cfg: ObserverConfig) -> None:
     jit, plain = ObserverBank(PROFILE, cfg), ObserverBank(PROFILE, cfg, jit=False)
     assert jit.jit and not plain.jit
     worst, paths = 0.0, set()
-    for s, freeze, landing in _mixed_run():
+    for s, freeze, landing in every_path_run():
         a, b = jit.step(s, freeze, landing), plain.step(s, freeze, landing)
         paths.add((a.frozen, bool(a.new_detections), a.isolation is not None))
         assert (a.detected, a.new_detections, a.isolation, a.isolation_changed, a.frozen) == (

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_observers import _mixed_run
+from test_observers import every_path_run
 
 from companion.model import thau
 from companion.model.vehicle import load_profile
@@ -97,7 +97,7 @@ def test_kernel_equals_the_reference(cfg: ObserverConfig) -> None:
 
     bank._kernel = spy
     steps = 0
-    for s, freeze, landing in _mixed_run():
+    for s, freeze, landing in every_path_run():
         bank.step(s, freeze, landing)
         steps += 1
     assert actions == {thau.A_FROZEN, thau.A_INIT, thau.A_RESTART, thau.A_RUN}
