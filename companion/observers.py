@@ -73,17 +73,21 @@ PAPER_SIGMA = 2e8
 
 Mat = tuple[tuple[float, ...], ...]
 
-#: The f̂ history is pruned once its oldest entry is this many rollback times old (once per
-#: rollback time rather than every sample), back to the newest entry the rollback can still need.
-ROLLBACK_PRUNE_FACTOR = 2.0
+#: The f̂ history of the contact rollback keeps ceil(contact_rollback_s / shortest interval
+#: seen) + 2 samples, which reach back the whole rollback time at that rate, and at most this
+#: many (a 0.5 s rollback at 200 kHz), so that a pathological clock cannot grow it without bound.
+MAX_HISTORY_SAMPLES = 100_000
 
 #: Discretizations kept per distinct sample interval: jittery clocks make new intervals without
 #: end, so the caches are bounded and rebuilt as needed.
 MAX_CACHED_INTERVALS = 256
 
-# the kernel's outputs, as module globals for the per-sample unpacking
-_O_F, _O_R, _O_THR, _O_DET, _O_NEW, _O_U, _O_OFF = (
-    thau.O_F, thau.O_R, thau.O_THR, thau.O_DET, thau.O_NEW, thau.O_U, thau.O_ROTORS)
+#: The kernel's per-channel outputs: 4-wide blocks in this order from 0 (test_thau checks it),
+#: which ObserverBank.step unpacks in one statement; the per-rotor blocks follow.
+OUT_CHANNEL_BLOCKS = (thau.O_F, thau.O_R, thau.O_THR, thau.O_DET, thau.O_NEW, thau.O_U)
+_O_OFF = thau.O_ROTORS
+#: what the kernel does with a sample, as module globals for the per-sample code
+_A_FROZEN, _A_INIT, _A_RESTART, _A_RUN = thau.A_FROZEN, thau.A_INIT, thau.A_RESTART, thau.A_RUN
 
 
 class SampleOrderError(ValueError):
@@ -627,11 +631,10 @@ class ObserverBank:
         self._co_cache: dict[float, Any] = {}
         self.isolator = RotorIsolator(self.iso_cfg, n)
         self.contact = GroundContactRule(cfg.contact)
-        #: (t_s, f̂) of recent integrated samples, for the rollback on ground contact: every one
-        #: since ``contact_rollback_s`` ago and the newest before (pruned by time, so any sample
-        #: rate reaches back the whole rollback time).
-        self._history: deque[tuple[float, Vec4]] = deque()
-        self._rollback_s = cfg.contact_rollback_s
+        #: (t_s, f̂) of recent integrated samples, for the rollback on ground contact; sized by
+        #: the shortest interval seen (MAX_HISTORY_SAMPLES).
+        self._history: deque[tuple[float, Vec4]] = deque(maxlen=2)
+        self._history_dt_s = math.inf
         self.dropped = 0
         self.reset()
 
@@ -702,26 +705,26 @@ class ObserverBank:
             self._was_frozen = True
             self._need_init = True
             self._keep = True
-            action = thau.A_FROZEN
+            action = _A_FROZEN
         elif self._need_init or dt > self.cfg.max_gap_s:
-            action = thau.A_INIT
+            action = _A_INIT
         elif self._det_restart_s is not None and t >= self._det_restart_s:
             # End of the warm-up: restart the detection observer from the measurement. The
             # low-gain residual would otherwise carry the (re-)initialisation transient (a
             # liftoff, motors spinning up) for many seconds; the noise estimate is kept.
             self._det_restart_s = None
-            action = thau.A_RESTART
+            action = _A_RESTART
         else:
-            action = thau.A_RUN
+            action = _A_RUN
         if not frozen:
             self._was_frozen = False
         keep = self._keep
-        if action == thau.A_INIT:
+        if action == _A_INIT:
             self._det_restart_s = t + self.det_cfg.warmup_s
             self._need_init = False
             self._keep = False
         # only the steps that integrate need this interval's matrices (a gap's are not built)
-        co = self._co if action < thau.A_RESTART or dt == self._co_dt else self._coefficients(dt)
+        co = self._co if action < _A_RESTART or dt == self._co_dt else self._coefficients(dt)
         cmd = s.omega_sq_cmd_rad2_s2
         if self.jit:
             self._cmd[:] = cmd
@@ -733,32 +736,39 @@ class ObserverBank:
                      bool(s.on_ground or s.armed is False), px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r)
         o = out.tolist() if self.jit else out[:]
         n = self.n_rotors
-        f = (o[_O_F], o[_O_F + 1], o[_O_F + 2], o[_O_F + 3])
-        if action == thau.A_RUN:
-            h = self._history
-            h.append((t, f))
-            if h[0][0] < t - ROLLBACK_PRUNE_FACTOR * self._rollback_s:
-                keep_from = t - self._rollback_s
-                while len(h) > 1 and h[1][0] <= keep_from:
-                    h.popleft()
-            new = tuple([CHANNELS[i] for i in range(4) if o[_O_NEW + i]]) if (
-                o[_O_NEW] or o[_O_NEW + 1] or o[_O_NEW + 2] or o[_O_NEW + 3]) else ()
-            res = (o[_O_R], o[_O_R + 1], o[_O_R + 2], o[_O_R + 3])
+        (f0, f1, f2, f3, r0, r1, r2, r3, th0, th1, th2, th3, d0, d1, d2, d3, n0, n1, n2, n3,
+         u0, u1, u2, u3) = o[:_O_OFF]
+        f = (f0, f1, f2, f3)
+        if action == _A_RUN:
+            if dt < self._history_dt_s:
+                self._size_history(dt)
+            self._history.append((t, f))
+            new = tuple([CHANNELS[i] for i, x in enumerate((n0, n1, n2, n3)) if x]) if (
+                n0 or n1 or n2 or n3) else ()
+            res = (r0, r1, r2, r3)
         else:
             new = ()
             res = (0.0, 0.0, 0.0, 0.0)
-        detected = (o[_O_DET] != 0.0, o[_O_DET + 1] != 0.0, o[_O_DET + 2] != 0.0, o[_O_DET + 3] != 0.0)
+        detected = (d0 != 0.0, d1 != 0.0, d2 != 0.0, d3 != 0.0)
         off = tuple(o[_O_OFF:_O_OFF + n])
         if frozen:
             iso, changed = self.isolator.current, False
         else:
             iso, changed = self.isolator.update(t, off, True in detected)
         e = Estimate(s.t_boot_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
-                     (o[_O_THR], o[_O_THR + 1], o[_O_THR + 2], o[_O_THR + 3]), detected, new, iso, changed,
-                     frozen, (o[_O_U], o[_O_U + 1], o[_O_U + 2], o[_O_U + 3]),
+                     (th0, th1, th2, th3), detected, new, iso, changed, frozen, (u0, u1, u2, u3),
                      tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n]))
         self._last = e
         return e
+
+    def _size_history(self, dt_s: float) -> None:
+        """Enough history for the whole rollback time at samples ``dt_s`` apart."""
+        self._history_dt_s = dt_s
+        rollback_s = self.cfg.contact_rollback_s
+        need = MAX_HISTORY_SAMPLES if dt_s <= 0.0 else min(
+            MAX_HISTORY_SAMPLES, math.ceil(rollback_s / dt_s) + 2)
+        if need > (self._history.maxlen or 0):
+            self._history = deque(self._history, maxlen=need)
 
     def _roll_back(self, t_s: float) -> None:
         """Restore f̂ to its value at ``t_s`` (the oldest kept if earlier): the samples since

@@ -13,6 +13,7 @@ from test_observers import every_path_run
 from companion.model import thau
 from companion.model.vehicle import load_profile
 from companion.observers import (
+    OUT_CHANNEL_BLOCKS,
     DetectionConfig,
     ObserverBank,
     ObserverConfig,
@@ -59,6 +60,9 @@ def test_layout_follows_from_the_channel_sizes() -> None:
     assert (thau.C_PERP, thau.C_THRUST, thau.C_ROT, thau.C_DET, thau.C_SIZE) == (
         starts[0], starts[1], starts[2], starts[5], starts[9])
     assert len(kernel_params(PROFILE)) == thau.params_size(PROFILE.n_rotors)
+    # ObserverBank.step unpacks the per-channel outputs in one statement: 4-wide blocks from 0
+    assert OUT_CHANNEL_BLOCKS == tuple(range(0, 4 * len(OUT_CHANNEL_BLOCKS), 4))
+    assert thau.O_ROTORS == 4 * len(OUT_CHANNEL_BLOCKS)
     # f̂ sits where the estimator's channels keep it
     assert thau.F_HAT[1:] == tuple(thau.S_ROT + thau.ATO_STATES * i + thau.ROT_F for i in range(3))
 
