@@ -786,7 +786,8 @@ class ObserverBank:
 
 
 class NoFaultObserver:
-    """Null observer: always healthy. A new estimator starts from a working stub."""
+    """Null observer: always healthy; fits ``FtcCore``'s ``FaultObserver`` seam (a monitor-only
+    run, or the working stub a new estimator starts from)."""
 
     def __init__(self, profile: VehicleProfile) -> None:
         self.n = profile.n_rotors

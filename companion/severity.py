@@ -242,9 +242,10 @@ class SeverityClassifier:
 
 
 class FixedSeverity:
-    """Null classifier: always the given level (NA by default)."""
+    """Null classifier: always the given level (NA by default); fits ``FtcCore``'s
+    ``SeverityRater`` seam (fly a strategy without rating, or rate nothing at all)."""
 
-    def __init__(self, level: Severity = Severity.NA, n_rotors: int = 4) -> None:
+    def __init__(self, n_rotors: int, level: Severity = Severity.NA) -> None:
         self.level = level
         self.n_rotors = n_rotors
 

@@ -137,4 +137,4 @@ def test_channel_follows_the_signal_that_holds_the_level() -> None:
 
 
 def test_fixed_severity_null() -> None:
-    assert FixedSeverity().update(0.0, Z4, (0.0,) * 4).level is Severity.NA
+    assert FixedSeverity(4).update(0.0, Z4, (0.0,) * 4).level is Severity.NA

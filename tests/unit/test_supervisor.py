@@ -212,7 +212,7 @@ def test_core_with_the_null_observer_never_detects() -> None:
 
 
 def test_core_with_a_fixed_severity_keeps_its_level() -> None:
-    core = FtcCore(PROFILE, SETTINGS, classifier=FixedSeverity(Severity.PFTA, PROFILE.n_rotors))
+    core = FtcCore(PROFILE, SETTINGS, classifier=FixedSeverity(PROFILE.n_rotors, Severity.PFTA))
     results = [core.step(_sample(10 * k)) for k in range(50)]
     assert {r.severity.level for r in results} == {Severity.PFTA}
     # the supervisor acts on the fixed level: the PFTC profile, requested once
