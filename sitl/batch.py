@@ -41,10 +41,12 @@ import numpy as np
 
 from companion.model.frames import wrap_pi
 from companion.model.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange
-from sitl.control import CascadeController
+from companion.model.mixer import allocate_into
+from sitl.control import CascadeController, cascade_law
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
 from sitl.physics import PhysicsParams, motor_lag_factor, rk_step, sincos_shift
 from sitl.scenario import Scenario
+from sitl.trajectory import reference_at
 
 ControllerName = Literal["normal", "pftc", "aftc"]
 CONTROLLERS: tuple[str, ...] = ("normal", "pftc", "aftc")
@@ -86,12 +88,11 @@ NS = 92
 # -- the fault table: (B, F, NF), one sitl.faults table per vehicle (its stuck state included)
 
 # -- shared float parameters: indices of the P vector ---------------------------------------------
+#: (the controller's gains are a separate vector, sitl.control's G_* indices)
 (P_M, P_G, P_KX, P_KY, P_KZ, P_JX, P_JY, P_JZ, P_KP, P_KQ, P_KR, P_JT, P_DT, P_ALPHA, P_HZ,
- P_W2LO, P_W2HI, P_WEIGHT, P_DTC, P_ALT_KP, P_ALT_KD, P_KI, P_ILIM, P_POS_KP, P_POS_KD, P_UPMAX,
- P_DOWNMAX, P_AXYMAX, P_TAN_TILT, P_COS_TILT, P_TILT_MAX, P_ROLL_KP, P_ROLL_KD, P_PITCH_KP,
- P_PITCH_KD, P_YAW_KP, P_YAW_KD, P_PFTC_T, P_PFTC_P, P_PFTC_Q, P_PFTC_R, P_CRASH_V, P_CRASH_TILT,
- P_NOISE_TS, P_A_JR, P_ERR_LIM, P_KVX, P_KVY, P_KVZ, P_KWX, P_KWY, P_KWZ, P_A_TAU) = range(53)
-NP = 53
+ P_W2LO, P_W2HI, P_WEIGHT, P_PFTC_T, P_PFTC_P, P_PFTC_Q, P_PFTC_R, P_CRASH_V, P_CRASH_TILT,
+ P_NOISE_TS, P_A_JR, P_ERR_LIM, P_KVX, P_KVY, P_KVZ, P_KWX, P_KWY, P_KWZ, P_A_TAU) = range(34)
+NP = 34
 
 # -- integer parameters ---------------------------------------------------------------------------
 I_CTRL_EVERY, I_OBS_EVERY, I_RK4, I_REC_EVERY, I_SENSOR, I_A_SPEED, I_A_FOH = range(7)
@@ -177,76 +178,8 @@ class BatchResult:
 
 
 # ================================================================== the kernel (numba or Python)
-@jit()
-def _wrap_pi(a: float) -> float:
-    if -math.pi < a < math.pi:
-        return (a + math.pi) - math.pi  # what the fmod path gives here, without the fmod
-    a = np.fmod(a + math.pi, 2.0 * math.pi)  # C fmod, as math.fmod (numba lacks math.fmod)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
-
-
 #: the carried sin/cos of the attitude are recomputed exactly this often (rounding stays ~1e-15)
 _TRIG_REFRESH_TICKS = 50
-
-
-@jit()
-def _max_scale(base: np.ndarray, delta: np.ndarray, d: np.ndarray, lo: float, hi: float) -> float:
-    """Mixer._max_scale: largest s in [0, 1] such that base + s·delta fits after a collective shift."""
-    n = base.shape[0]
-    s_max = 1.0
-    for i in range(n):
-        for j in range(n):
-            if i == j or d[i] <= 1e-12 or d[j] <= 1e-12:
-                continue
-            coef = delta[j] / d[j] - delta[i] / d[i]
-            slack = hi / d[j] - lo / d[i] - (base[j] / d[j] - base[i] / d[i])
-            if coef > 1e-15:
-                s_max = min(s_max, slack / coef)
-    return max(0.0, s_max)
-
-
-@jit()
-def _allocate(u0: float, u1: float, u2: float, u3: float, inv: np.ndarray, d: np.ndarray,
-              lo: float, hi: float, out: np.ndarray, work: np.ndarray) -> bool:
-    """Mixer.allocate (prioritized saturation: roll/pitch, then yaw, then thrust) into ``out``."""
-    n = out.shape[0]
-    inside = True
-    for i in range(n):
-        w = inv[i, 0] * u0 + inv[i, 1] * u1 + inv[i, 2] * u2 + inv[i, 3] * u3
-        out[i] = w
-        if w < lo or w > hi:
-            inside = False
-    if inside:
-        return False
-    rp = work[0]
-    yaw = work[1]
-    base = work[2]
-    zero = work[3]
-    for i in range(n):
-        rp[i] = inv[i, 1] * u1 + inv[i, 2] * u2
-        yaw[i] = inv[i, 3] * u3
-        zero[i] = 0.0
-    k_rp = _max_scale(zero, rp, d, lo, hi)
-    for i in range(n):
-        base[i] = k_rp * rp[i]
-    k_yaw = _max_scale(base, yaw, d, lo, hi)
-    c_lo = -np.inf
-    c_hi = np.inf
-    for i in range(n):
-        base[i] = base[i] + k_yaw * yaw[i]
-        base[i] = base[i] + inv[i, 0] * u0  # the target
-        if d[i] > 1e-12:
-            c_lo = max(c_lo, (lo - base[i]) / d[i])
-            c_hi = min(c_hi, (hi - base[i]) / d[i])
-    if c_lo > c_hi:
-        c = 0.5 * (c_lo + c_hi)
-    else:
-        c = 0.0 if c_lo <= 0.0 <= c_hi else (c_lo if c_lo > 0.0 else c_hi)
-    for i in range(n):
-        out[i] = min(hi, max(lo, base[i] + c * d[i]))
-    return True
 
 
 @jit()
@@ -420,7 +353,7 @@ def _ato_step(P: np.ndarray, IP: np.ndarray, v: np.ndarray, t: float, cmd: np.nd
 
 
 @jit()
-def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io: np.ndarray,
+def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io: np.ndarray,
          cmd_io: np.ndarray, wf: np.ndarray, wcp: np.ndarray, mode: int, ft: np.ndarray, nf: int,
          noise: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray, inv: np.ndarray,
          coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray, traj_p: np.ndarray,
@@ -453,12 +386,6 @@ def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io
     st_, sp_, sq_, sr_ = 1.0, 1.0, 1.0, 1.0
     if pftc:
         st_, sp_, sq_, sr_ = P[P_PFTC_T], P[P_PFTC_P], P[P_PFTC_Q], P[P_PFTC_R]
-    im = 1.0 / mass
-    ki = P[P_KI]
-    ilim = P[P_ILIM] / ki if ki > 0.0 else 0.0
-    alt_kp, alt_kd = P[P_ALT_KP], P[P_ALT_KD]
-    kpos = P[P_POS_KP] * im
-    dpos = P[P_POS_KD] * im
     w2lo, w2hi = P[P_W2LO], P[P_W2HI]
     om = om_io.copy()
     omt = omt_io.copy()
@@ -475,7 +402,6 @@ def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io
     mix3 = mix[3].copy()
     spin = spins.copy()
     kdraw = 0
-    nw = traj_t.shape[0]
     tk = int(v[S_TRAJ_K])
     b_coeff = mix0[0] if mix0[0] > 0.0 else 1.0
     # Channel-only faults leave every rotor's ω² as the motor made it, and sqrt(fl(ω·ω)) = ω
@@ -509,29 +435,7 @@ def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io
             v[S_Y + 9] = p + v[S_NOISE + 9]
             v[S_Y + 10] = q + v[S_NOISE + 10]
             v[S_Y + 11] = r + v[S_NOISE + 11]
-            # reference r(t): piecewise linear (Trajectory.at)
-            if t <= traj_t[0] or nw == 1:
-                rx, ry, rz = traj_p[0, 0], traj_p[0, 1], traj_p[0, 2]
-                rvx = rvy = rvz = 0.0
-                ryaw = traj_yaw[0]
-            elif t >= traj_t[nw - 1]:
-                rx, ry, rz = traj_p[nw - 1, 0], traj_p[nw - 1, 1], traj_p[nw - 1, 2]
-                rvx = rvy = rvz = 0.0
-                ryaw = traj_yaw[nw - 1]
-            else:
-                while tk + 1 < nw and traj_t[tk + 1] <= t:
-                    tk += 1
-                span = traj_t[tk + 1] - traj_t[tk]
-                sg = (t - traj_t[tk]) / span
-                ax_, ay_, az_ = traj_p[tk, 0], traj_p[tk, 1], traj_p[tk, 2]
-                bx_, by_, bz_ = traj_p[tk + 1, 0], traj_p[tk + 1, 1], traj_p[tk + 1, 2]
-                rx = ax_ + sg * (bx_ - ax_)
-                ry = ay_ + sg * (by_ - ay_)
-                rz = az_ + sg * (bz_ - az_)
-                rvx = (bx_ - ax_) / span
-                rvy = (by_ - ay_) / span
-                rvz = (bz_ - az_) / span
-                ryaw = traj_yaw[tk] + sg * (traj_yaw[tk + 1] - traj_yaw[tk])
+            rx, ry, rz, rvx, rvy, rvz, ryaw, tk = reference_at(t, traj_t, traj_p, traj_yaw, tk)
             if not crashed and not gnd:
                 e2 = (x - rx) ** 2 + (y - ry) ** 2 + (z - rz) ** 2
                 v[S_ERR_SQ] += e2
@@ -556,42 +460,15 @@ def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io
                     fh[j, 2] = v[S_A_ROT + 5]
                     fh[j, 3] = v[S_A_ROT + 8]
             # -- CascadeController.update on the measurement
-            ym = v[S_Y:S_Y + 12]
             integrate = not gnd and v[S_SAT] == 0.0
-            ez = rz - ym[2]
-            if integrate and ki > 0.0:
-                v[S_INT] = min(ilim, max(-ilim, v[S_INT] + ez * P[P_DTC]))
-            az_fb = (alt_kp * ez + alt_kd * (rvz - ym[5])) * im
-            az_fb += ki * v[S_INT]
-            az = min(P[P_UPMAX], max(-P[P_DOWNMAX], st_ * az_fb))
-            axc = kpos * (rx - ym[0]) + dpos * (rvx - ym[3])
-            ayc = kpos * (ry - ym[1]) + dpos * (rvy - ym[4])
-            # (cym, sym: the measured yaw's; cps, sps are the carried true-attitude values)
-            cym = math.cos(ym[8])
-            sym = math.sin(ym[8])
-            a_fwd = cym * axc + sym * ayc
-            a_left = -sym * axc + cym * ayc
-            gz = g + az
-            a_max = min(P[P_AXYMAX], gz * P[P_TAN_TILT])
-            # sqrt rather than hypot: no overflow risk at these magnitudes, and 4x cheaper
-            a_h = math.sqrt(a_fwd * a_fwd + a_left * a_left)
-            if a_h > a_max:
-                a_fwd *= a_max / a_h
-                a_left *= a_max / a_h
-            tmax = P[P_TILT_MAX]
-            th_d = min(tmax, max(-tmax, math.atan2(a_fwd, gz)))
-            ph_d = min(tmax, max(-tmax, math.atan2(-a_left, math.sqrt(a_fwd * a_fwd + gz * gz))))
-            u1 = sp_ * (P[P_ROLL_KP] * (ph_d - ym[6]) - P[P_ROLL_KD] * ym[9])
-            u2 = sq_ * (P[P_PITCH_KP] * (th_d - ym[7]) - P[P_PITCH_KD] * ym[10])
-            u3 = sr_ * (P[P_YAW_KP] * _wrap_pi(ryaw - ym[8]) - P[P_YAW_KD] * ym[11])
-            cc = max(P[P_COS_TILT] * P[P_COS_TILT], math.cos(ym[6]) * math.cos(ym[7]))
-            u0 = mass * gz / cc
+            u0, u1, u2, u3, v[S_INT] = cascade_law(gains, v[S_Y:S_Y + 12], rx, ry, rz, rvx, rvy, rvz, ryaw,
+                                                   v[S_INT], integrate, st_, sp_, sq_, sr_)
             u0 = u0 + v[S_UOFF]
             u1 = u1 + v[S_UOFF + 1]
             u2 = u2 + v[S_UOFF + 2]
             u3 = u3 + v[S_UOFF + 3]
             v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = u0, u1, u2, u3
-            sat = _allocate(u0, u1, u2, u3, inv, coll, w2lo, w2hi, cmd, work)
+            sat, _, _ = allocate_into(u0, u1, u2, u3, inv, coll, w2lo, w2hi, cmd, work)
             v[S_SAT] = 1.0 if sat else 0.0
             if sat:
                 v[S_SAT_N] += 1.0
@@ -691,14 +568,14 @@ def _fly(P: np.ndarray, IP: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io
 
 
 @jit(parallel=True)
-def _fly_batch(P: np.ndarray, IP: np.ndarray, S: np.ndarray, OM: np.ndarray, OMT: np.ndarray,
+def _fly_batch(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, S: np.ndarray, OM: np.ndarray, OMT: np.ndarray,
                CMD: np.ndarray, WF: np.ndarray, WCP: np.ndarray, modes: np.ndarray, FT: np.ndarray,
                NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray,
                inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
                traj_p: np.ndarray, traj_yaw: np.ndarray, ch3: np.ndarray, perp: np.ndarray,
                tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
     for b in prange(S.shape[0]):
-        _fly(P, IP, S[b], OM[b], OMT[b], CMD[b], WF[b], WCP[b], modes[b], FT[b], NFV[b], NOISE[b],
+        _fly(P, IP, gains, S[b], OM[b], OMT[b], CMD[b], WF[b], WCP[b], modes[b], FT[b], NFV[b], NOISE[b],
              sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ch3, perp, tick0, tick1,
              REC[b], FH[b])
 
@@ -725,9 +602,7 @@ def _check_base(sc: Scenario) -> None:
 def _params(sc: Scenario, err_limit_m: float, ato: AtoMatrices | None) -> np.ndarray:
     prof = sc.vehicle
     pp = PhysicsParams.from_profile(prof)
-    cfg = sc.control
-    # Gains from the same design code the single-vehicle controller uses (eq. 34).
-    ctl = CascadeController(prof, cfg, 1.0 / sc.rates.control_hz)
+    ctl = CascadeController(prof, sc.control, 1.0 / sc.rates.control_hz)
     P = np.zeros(NP)
     P[P_M], P[P_G] = pp.mass_kg, pp.gravity_m_s2
     P[P_KX], P[P_KY], P[P_KZ] = pp.kx_over_m_1_s, pp.ky_over_m_1_s, pp.kz_over_m_1_s
@@ -739,17 +614,6 @@ def _params(sc: Scenario, err_limit_m: float, ato: AtoMatrices | None) -> np.nda
     P[P_HZ] = sc.rates.physics_hz
     P[P_W2LO], P[P_W2HI] = prof.omega_sq_min_rad2_s2, prof.omega_sq_max_rad2_s2
     P[P_WEIGHT] = prof.weight_n
-    P[P_DTC] = ctl.dt_s
-    P[P_ALT_KP], P[P_ALT_KD] = ctl.alt.kp, ctl.alt.kd
-    P[P_KI], P[P_ILIM] = cfg.altitude_ki_1_s3, cfg.altitude_integral_limit_m_s2
-    P[P_POS_KP], P[P_POS_KD] = ctl.pos.kp, ctl.pos.kd
-    P[P_UPMAX], P[P_DOWNMAX] = cfg.accel_up_max_m_s2, cfg.accel_down_max_m_s2
-    P[P_AXYMAX] = cfg.accel_xy_max_m_s2
-    P[P_TAN_TILT], P[P_COS_TILT] = ctl._tan_tilt, ctl._cos_tilt
-    P[P_TILT_MAX] = cfg.tilt_max_rad
-    P[P_ROLL_KP], P[P_ROLL_KD] = ctl.roll.kp, ctl.roll.kd
-    P[P_PITCH_KP], P[P_PITCH_KD] = ctl.pitch.kp, ctl.pitch.kd
-    P[P_YAW_KP], P[P_YAW_KD] = ctl.yaw.kp, ctl.yaw.kd
     P[P_PFTC_T], P[P_PFTC_P], P[P_PFTC_Q], P[P_PFTC_R] = ctl.pftc_scale
     P[P_CRASH_V], P[P_CRASH_TILT] = sc.contact.crash_speed_m_s, sc.contact.crash_tilt_rad
     P[P_NOISE_TS] = sc.noise.sample_time_s
@@ -820,6 +684,8 @@ def run_batch(
     dur = base.duration_s if duration_s is None else duration_s
     n_ticks = round(dur * hz)
     P = _params(base, err_limit_m, ato)
+    # the controller's gains from the same design code the Simulator's controller uses (eq. 34)
+    gains = CascadeController(prof, base.control, 1.0 / rates.control_hz).gains
     IP = np.zeros(NI, dtype=np.int64)
     IP[I_CTRL_EVERY] = ce
     IP[I_OBS_EVERY] = oe
@@ -840,7 +706,7 @@ def run_batch(
     mixer = prof.mixer()
     mix = np.array(mixer.matrix)
     inv = np.array(mixer.inverse)
-    coll = np.array(mixer._collective)
+    coll = np.array(mixer.collective)
     spins = np.array(PhysicsParams.from_profile(prof).spins, dtype=np.float64)
     traj = base.trajectory.build()
     traj_t = np.array([w.t_s for w in traj.waypoints])
@@ -898,7 +764,7 @@ def run_batch(
             NOISE = np.stack([g.standard_normal(nd * 12).reshape(nd, 12) for g in sensor_rngs])
         else:
             NOISE = np.zeros((nb, 1, 12))
-        _fly_batch(P, IP, S, OM, OMT, CMD, WF, WCP, modes, FT, NFV, NOISE, sensor_std, mix, inv, coll,
+        _fly_batch(P, IP, gains, S, OM, OMT, CMD, WF, WCP, modes, FT, NFV, NOISE, sensor_std, mix, inv, coll,
                    spins, traj_t, traj_p, traj_yaw, ch3, perp, t0, t1, REC, FH)
         if progress is not None:
             progress(t1 / n_ticks)

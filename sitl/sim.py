@@ -22,12 +22,13 @@ import numpy as np
 
 from companion.model.frames import wrap_pi
 from companion.model.jit import jit, prune_stale_caches
-from sitl.control import CascadeController, Compensation, ControlConfig, Reference
+from companion.model.mixer import allocate_into
+from sitl.control import N_GAINS, CascadeController, Compensation, ControlConfig, Reference, cascade_law
 from sitl.faults import Fault, FaultSet, apply_faults
 from sitl.noise import BandLimitedNoise, NoiseConfig
 from sitl.physics import C_ALPHA, PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
-from sitl.trajectory import Trajectory
+from sitl.trajectory import Trajectory, reference_at
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
@@ -512,6 +513,10 @@ def _load_kernels() -> None:
     _faulted_plant_tick(np.zeros(12), om, om.copy(), om.copy(), np.zeros((5, n)), np.ones(N_CONST), ft, 1,
                         0.0, 1.0, np.zeros(4), np.zeros(4), 0.0, 0.0, 0.0, 0.0, -math.inf, True)
     apply_faults(ft, 1, 0.0, om, 1.0, np.zeros((5, n)), np.zeros(4), np.zeros(4))
+    # the laws of the control tick, with the argument types the tick passes
+    cascade_law(np.ones(N_GAINS), (0.0,) * 12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1.0, 1.0, 1.0, 1.0)
+    reference_at(0.0, np.zeros(1), np.zeros((1, 3)), np.zeros(1), 0)
+    allocate_into(1.0, 0.0, 0.0, 0.0, np.ones((n, 4)), np.ones(n), 0.0, 0.5, om, np.zeros((4, n)))
     _sim_kernels_ready = True
 
 

@@ -1,17 +1,21 @@
 """Reference trajectories r(t): hover at a point, timed waypoints, the §5.2 rectangle.
 
-Owns: :class:`TrajectoryConfig` (the scenario's ``[trajectory]`` table) and
-:class:`Trajectory`, a piecewise-linear path in time with its velocity as feedforward.
+Owns: :class:`TrajectoryConfig` (the scenario's ``[trajectory]`` table),
+:class:`Trajectory`, a piecewise-linear path in time with its velocity as feedforward, and its
+law as one compiled kernel (:func:`reference_at`, exact: the Simulator through
+:meth:`Trajectory.at` and the batched simulator both run it).
 Must not touch: the controller, the simulator, I/O. Frame: model NWU, metres, seconds.
 """
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
+
 from companion.model.config import require
+from companion.model.jit import jit
 from sitl.control import Reference
 
 Vec3 = tuple[float, float, float]
@@ -72,6 +76,30 @@ def rectangle(
     return Trajectory(wps)
 
 
+@jit(exact=True)
+def reference_at(t_s: float, times_s: np.ndarray, pos_m: np.ndarray, yaw_rad: np.ndarray,
+                 k: int) -> tuple[float, float, float, float, float, float, float, int]:
+    """r(t) of the waypoints (``times_s`` (N,), ``pos_m`` (N, 3), ``yaw_rad`` (N,)): position,
+    velocity (feedforward), yaw, and the segment it lies in. ``k`` is the segment of the last
+    call (a hint: searched forward from it, from 0 when ``t_s`` went back before it). Before the
+    first point it holds the first, after the last the last, with zero velocity."""
+    n = times_s.shape[0]
+    if t_s <= times_s[0] or n == 1:
+        return pos_m[0, 0], pos_m[0, 1], pos_m[0, 2], 0.0, 0.0, 0.0, yaw_rad[0], k
+    if t_s >= times_s[n - 1]:
+        return pos_m[n - 1, 0], pos_m[n - 1, 1], pos_m[n - 1, 2], 0.0, 0.0, 0.0, yaw_rad[n - 1], k
+    if k > n - 2 or times_s[k] > t_s:
+        k = 0
+    while times_s[k + 1] <= t_s:
+        k += 1
+    span = times_s[k + 1] - times_s[k]
+    s = (t_s - times_s[k]) / span
+    ax, ay, az = pos_m[k, 0], pos_m[k, 1], pos_m[k, 2]
+    bx, by, bz = pos_m[k + 1, 0], pos_m[k + 1, 1], pos_m[k + 1, 2]
+    return (ax + s * (bx - ax), ay + s * (by - ay), az + s * (bz - az), (bx - ax) / span,
+            (by - ay) / span, (bz - az) / span, yaw_rad[k] + s * (yaw_rad[k + 1] - yaw_rad[k]), k)
+
+
 class Trajectory:
     """Piecewise-linear in time; before the first point it holds the first, after the last the last."""
 
@@ -79,25 +107,17 @@ class Trajectory:
         if not waypoints:
             raise ValueError("a trajectory needs at least one waypoint")
         self.waypoints = waypoints
-        self._t = [w.t_s for w in waypoints]
+        #: the waypoints as :func:`reference_at`'s arrays
+        self.times_s = np.array([w.t_s for w in waypoints], dtype=np.float64)
+        self.pos_m = np.array([w.pos_m for w in waypoints], dtype=np.float64).reshape(-1, 3)
+        self.yaw_rad = np.array([w.yaw_rad for w in waypoints], dtype=np.float64)
+        self._segment = 0
 
     @property
     def end_s(self) -> float:
-        return self._t[-1]
+        return float(self.times_s[-1])
 
     def at(self, t_s: float) -> Reference:
-        wps = self.waypoints
-        if t_s <= self._t[0] or len(wps) == 1:
-            w = wps[0]
-            return Reference(w.pos_m, (0.0, 0.0, 0.0), w.yaw_rad)
-        if t_s >= self._t[-1]:
-            w = wps[-1]
-            return Reference(w.pos_m, (0.0, 0.0, 0.0), w.yaw_rad)
-        k = bisect.bisect_right(self._t, t_s) - 1
-        a, b = wps[k], wps[k + 1]
-        span = b.t_s - a.t_s
-        s = (t_s - a.t_s) / span
-        pa, pb = a.pos_m, b.pos_m
-        pos = (pa[0] + s * (pb[0] - pa[0]), pa[1] + s * (pb[1] - pa[1]), pa[2] + s * (pb[2] - pa[2]))
-        vel = ((pb[0] - pa[0]) / span, (pb[1] - pa[1]) / span, (pb[2] - pa[2]) / span)
-        return Reference(pos, vel, a.yaw_rad + s * (b.yaw_rad - a.yaw_rad))
+        x, y, z, vx, vy, vz, yaw, self._segment = reference_at(
+            t_s, self.times_s, self.pos_m, self.yaw_rad, self._segment)
+        return Reference((x, y, z), (vx, vy, vz), yaw)

@@ -50,7 +50,8 @@ SOURCE_ROOT = Path(__file__).resolve().parents[2]
 #: ``sitl``) is left out of the hash. A new module with kernels belongs in this list.
 KERNEL_SOURCES = (
     "companion/model/jit.py", "companion/model/mixer.py", "companion/observers.py",
-    "sitl/physics.py", "sitl/faults.py", "sitl/sim.py", "sitl/batch.py",
+    "sitl/physics.py", "sitl/faults.py", "sitl/control.py", "sitl/trajectory.py", "sitl/sim.py",
+    "sitl/batch.py",
 )
 #: a cache directory's name: this prefix and the first hex digits of the sources' hash
 CACHE_PREFIX = "numba-"

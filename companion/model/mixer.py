@@ -2,7 +2,10 @@
 
 Owns: the effectiveness matrix of eq. 5 built from the profile's rotor geometry (so plus and
 X quads, hexa and octo share one code path), its inverse, per-rotor effectiveness
-(1 - f̂_i) for active FTC, and prioritized saturation. Must not touch: I/O, time, dynamics.
+(1 - f̂_i) for active FTC, and prioritized saturation as one compiled kernel
+(:func:`allocate_into`, exact: :meth:`Mixer.allocate` and the batched simulator both run it).
+Must not touch: I/O, time, dynamics. It knows a vehicle only through :class:`RotorGeometry`
+(what it reads of a profile), so the profile module may build mixers without an import circle.
 
 Eq. 5 in the paper omits the arm length from the torque rows (U_phi = b(w4² - w2²)); a torque
 needs it, so here the rows are:
@@ -13,24 +16,118 @@ needs it, so here the rows are:
     U_psi   = -Σ spin_i d ω_i²       (reaction torque of a rotor is opposite to its spin)
 
 Hot-path methods use plain floats: one vehicle's step must stay in the ~10 µs range, and small
-numpy arrays cost ~15× more per call. numpy is used only once, at construction, for the
-(pseudo-)inverse.
+numpy array operations cost ~15× more per call. numpy is used at construction, for the
+(pseudo-)inverse, and as the saturation kernel's arguments.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from operator import mul
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from companion.model.vehicle import VehicleProfile
+from companion.model.jit import jit
 
 Vec4 = tuple[float, float, float, float]
 
 #: A rotor with less effectiveness than this is treated as this (the inverse would explode).
 MIN_EFFECTIVENESS = 0.05
+#: a rotor whose entry in the collective direction is at most this [1] cannot be shifted by a
+#: collective change (it does not lift), so it bounds neither the shift nor the scales
+COLLECTIVE_MIN = 1e-12
+#: a torque scale is limited by a rotor pair only where the pair's room shrinks faster than this
+#: per unit of scale [rad²/s²]; flatter pairs are round-off of parallel rows
+SLOPE_MIN = 1e-15
+
+
+class RotorLike(Protocol):
+    @property
+    def x_m(self) -> float: ...
+    @property
+    def y_m(self) -> float: ...
+    @property
+    def spin(self) -> int: ...
+
+
+class RotorGeometry(Protocol):
+    """What the mixer reads of a vehicle profile (:class:`companion.model.vehicle.VehicleProfile`)."""
+
+    @property
+    def rotors_by_number(self) -> Sequence[RotorLike]: ...
+    @property
+    def thrust_coeff_n_s2(self) -> float: ...
+    @property
+    def drag_coeff_n_m_s2(self) -> float: ...
+    @property
+    def omega_sq_min_rad2_s2(self) -> float: ...
+    @property
+    def omega_sq_max_rad2_s2(self) -> float: ...
+
+
+@jit(exact=True)
+def max_scale(base: np.ndarray, delta: np.ndarray, d: np.ndarray, lo: float, hi: float) -> float:
+    """Largest s in [0, 1] such that ``base + s·delta`` can be shifted along the collective
+    direction ``d`` into [lo, hi]."""
+    n = base.shape[0]
+    s_max = 1.0
+    for i in range(n):
+        for j in range(n):
+            if i == j or d[i] <= COLLECTIVE_MIN or d[j] <= COLLECTIVE_MIN:
+                continue
+            # need (lo - base_i - s δ_i)/d_i <= (hi - base_j - s δ_j)/d_j
+            coef = delta[j] / d[j] - delta[i] / d[i]
+            slack = hi / d[j] - lo / d[i] - (base[j] / d[j] - base[i] / d[i])
+            if coef > SLOPE_MIN:
+                s_max = min(s_max, slack / coef)
+    return max(0.0, s_max)
+
+
+@jit(exact=True)
+def allocate_into(u0: float, u1: float, u2: float, u3: float, inv: np.ndarray, d: np.ndarray,
+                  lo: float, hi: float, out: np.ndarray, work: np.ndarray) -> tuple[bool, float, float]:
+    """ω² commands for U within [lo, hi] into ``out``: roll/pitch first, then yaw, then thrust.
+
+    ``inv`` is the (n, 4) inverse of eq. 5, ``d`` the collective direction, ``work`` (4, n)
+    scratch. Returns (saturated, roll/pitch scale kept, yaw scale kept)."""
+    n = out.shape[0]
+    inside = True
+    for i in range(n):
+        w = inv[i, 0] * u0 + inv[i, 1] * u1 + inv[i, 2] * u2 + inv[i, 3] * u3
+        out[i] = w
+        if w < lo or w > hi:
+            inside = False
+    if inside:
+        return False, 1.0, 1.0
+    rp = work[0]
+    yaw = work[1]
+    base = work[2]
+    zero = work[3]
+    for i in range(n):
+        rp[i] = inv[i, 1] * u1 + inv[i, 2] * u2
+        yaw[i] = inv[i, 3] * u3
+        zero[i] = 0.0
+    k_rp = max_scale(zero, rp, d, lo, hi)
+    for i in range(n):
+        base[i] = k_rp * rp[i]
+    k_yaw = max_scale(base, yaw, d, lo, hi)
+    # the range [c_lo, c_hi] of collective shifts c with lo <= target_i + c·d_i <= hi
+    c_lo = -np.inf
+    c_hi = np.inf
+    for i in range(n):
+        base[i] = base[i] + k_yaw * yaw[i]
+        base[i] = base[i] + inv[i, 0] * u0  # the target
+        if d[i] > COLLECTIVE_MIN:
+            c_lo = max(c_lo, (lo - base[i]) / d[i])
+            c_hi = min(c_hi, (hi - base[i]) / d[i])
+    if c_lo > c_hi:  # only by rounding after the fits above
+        c = 0.5 * (c_lo + c_hi)
+    else:
+        c = 0.0 if c_lo <= 0.0 <= c_hi else (c_lo if c_lo > 0.0 else c_hi)
+    for i in range(n):
+        out[i] = min(hi, max(lo, base[i] + c * d[i]))
+    return True, k_rp, k_yaw
 
 
 class MixResult(NamedTuple):
@@ -56,7 +153,7 @@ class Mixer:
     allocation then uses ``M · diag(effectiveness)`` so a weak rotor is commanded harder.
     """
 
-    def __init__(self, profile: VehicleProfile, effectiveness: tuple[float, ...] | None = None) -> None:
+    def __init__(self, profile: RotorGeometry, effectiveness: tuple[float, ...] | None = None) -> None:
         rotors = profile.rotors_by_number
         n = len(rotors)
         b = profile.thrust_coeff_n_s2
@@ -88,7 +185,12 @@ class Mixer:
         # normalised so its largest entry is 1; used to shift commands into range.
         col = [row[0] for row in self.inverse]
         top = max(col)
-        self._collective = tuple(c / top for c in col)
+        self.collective: tuple[float, ...] = tuple(c / top for c in col)
+        # allocate_into's arguments and scratch
+        self._inv_arr = np.array(self.inverse)
+        self._coll_arr = np.array(self.collective)
+        self._out = np.empty(n)
+        self._work = np.empty((4, n))
 
     # -- forward ------------------------------------------------------------------------
     def forward(self, omega_sq: tuple[float, ...] | list[float]) -> Vec4:
@@ -108,29 +210,17 @@ class Mixer:
 
     # -- allocation with saturation ------------------------------------------------------
     def allocate(self, u: Vec4 | tuple[float, ...]) -> MixResult:
-        """ω² commands for U within rotor limits: roll/pitch first, then yaw, then thrust."""
+        """ω² commands for U within rotor limits: roll/pitch first, then yaw, then thrust
+        (:func:`allocate_into`; inside the limits, the unclipped inverse without the kernel call)."""
         w = self.inverse_unclipped(u)
         lo, hi = self.omega_sq_min, self.omega_sq_max
         if min(w) >= lo and max(w) <= hi:
             return MixResult(w, False)
-        inv = self.inverse
+        out = self._out
+        _, k_rp, k_yaw = allocate_into(u[0], u[1], u[2], u[3], self._inv_arr, self._coll_arr, lo, hi, out,
+                                       self._work)
+        cmd = tuple(out.tolist())
         n = self.n_rotors
-        rp = [inv[i][1] * u[1] + inv[i][2] * u[2] for i in range(n)]
-        yaw = [inv[i][3] * u[3] for i in range(n)]
-        thr = [inv[i][0] * u[0] for i in range(n)]
-        zero = [0.0] * n
-        k_rp = self._max_scale(zero, rp, lo, hi)
-        base = [k_rp * v for v in rp]
-        k_yaw = self._max_scale(base, yaw, lo, hi)
-        base = [base[i] + k_yaw * yaw[i] for i in range(n)]
-        target = [base[i] + thr[i] for i in range(n)]
-        c_lo, c_hi = self._shift_interval(target, lo, hi)
-        if c_lo > c_hi:  # only by rounding after the fits above
-            c = 0.5 * (c_lo + c_hi)
-        else:
-            c = 0.0 if c_lo <= 0.0 <= c_hi else (c_lo if c_lo > 0.0 else c_hi)
-        d = self._collective
-        cmd = tuple(min(hi, max(lo, target[i] + c * d[i])) for i in range(n))
         achieved_t = sum(self.matrix[0][i] * cmd[i] * self.effectiveness[i] for i in range(n))
         return MixResult(
             omega_sq_cmd=cmd,
@@ -139,29 +229,3 @@ class Mixer:
             yaw_scale=k_yaw,
             thrust_error_n=achieved_t - u[0],
         )
-
-    def _shift_interval(self, w: list[float], lo: float, hi: float) -> tuple[float, float]:
-        """Range of c such that lo <= w_i + c·d_i <= hi for all rotors."""
-        c_lo, c_hi = -float("inf"), float("inf")
-        for wi, di in zip(w, self._collective, strict=True):
-            if di <= 1e-12:
-                continue
-            c_lo = max(c_lo, (lo - wi) / di)
-            c_hi = min(c_hi, (hi - wi) / di)
-        return c_lo, c_hi
-
-    def _max_scale(self, base: list[float], delta: list[float], lo: float, hi: float) -> float:
-        """Largest s in [0, 1] such that base + s·delta can be shifted into [lo, hi]."""
-        d = self._collective
-        n = self.n_rotors
-        s_max = 1.0
-        for i in range(n):
-            for j in range(n):
-                if i == j or d[i] <= 1e-12 or d[j] <= 1e-12:
-                    continue
-                # need (lo - base_i - s δ_i)/d_i <= (hi - base_j - s δ_j)/d_j
-                coef = delta[j] / d[j] - delta[i] / d[i]
-                slack = hi / d[j] - lo / d[i] - (base[j] / d[j] - base[i] / d[i])
-                if coef > 1e-15:
-                    s_max = min(s_max, slack / coef)
-        return max(0.0, s_max)

@@ -17,12 +17,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from companion.model.config import ConfigError, from_mapping, read_toml, require
-
-if TYPE_CHECKING:
-    from companion.model.mixer import Mixer
+from companion.model.mixer import Mixer
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
 
@@ -178,8 +176,6 @@ class VehicleProfile:
         return self.pwm.thrust_fraction_to_pwm(omega_sq_rad2_s2 / self.omega_sq_max_rad2_s2)
 
     def mixer(self, effectiveness: tuple[float, ...] | None = None) -> Mixer:
-        from companion.model.mixer import Mixer
-
         return Mixer(self, effectiveness)
 
 
