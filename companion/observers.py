@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
@@ -50,9 +51,10 @@ import numpy as np
 from scipy.linalg import expm
 
 from companion.contact import ContactConfig, GroundContactRule
+from companion.model import thau
 from companion.model.config import require
-from companion.model.jit import JIT_ACTIVE, jit, prune_stale_caches
-from companion.model.mixer import MIN_EFFECTIVENESS, Mixer
+from companion.model.jit import JIT_ACTIVE, prune_stale_caches
+from companion.model.mixer import Mixer
 from companion.samples import Sample, Vec4
 
 if TYPE_CHECKING:
@@ -69,6 +71,14 @@ PAPER_GAMMA = 1e-8
 PAPER_SIGMA = 2e8
 
 Mat = tuple[tuple[float, ...], ...]
+
+#: Discretizations kept per distinct sample interval: jittery clocks make new intervals without
+#: end, so the caches are bounded and rebuilt as needed.
+MAX_CACHED_INTERVALS = 256
+
+# the kernel's outputs, as module globals for the per-sample unpacking
+_O_F, _O_R, _O_THR, _O_DET, _O_NEW, _O_U, _O_OFF = (
+    thau.O_F, thau.O_R, thau.O_THR, thau.O_DET, thau.O_NEW, thau.O_U, thau.O_ROTORS)
 
 
 class SampleOrderError(ValueError):
@@ -237,12 +247,12 @@ def foh_matrices(a: np.ndarray, b: np.ndarray, h: float) -> tuple[Mat, Mat, Mat]
     return tup(phi), tup(g_zoh - g_ramp), tup(g_ramp)
 
 
-class _DiscreteChannel:
+class DiscreteChannel:
     """A linear channel x' = A x + B w with w = (y, a, c), cached per interval (µs).
 
     ``matrices`` gives (Φ, G0, G1) as nested tuples; ``flat`` the same row by row as one tuple
-    of floats (row i: Φ[i][:], G0[i][:], G1[i][:]), which the per-sample code unpacks into
-    locals (one tuple index per coefficient is what plain-float Python costs least for).
+    of floats (row i: Φ[i][:], G0[i][:], G1[i][:]), the layout the kernels of
+    :mod:`companion.model.thau` read (``thau.row_size``).
     """
 
     __slots__ = ("_a", "_b", "_cache", "_last_dt", "_last", "_flat_dt", "_flat")
@@ -275,24 +285,85 @@ class _DiscreteChannel:
         key = int(round(dt_s * 1e6))
         m = self._cache.get(key)
         if m is None:
-            if len(self._cache) > 256:  # jittery clocks: bound the memory, rebuild as needed
+            if len(self._cache) > MAX_CACHED_INTERVALS:  # jittery clocks: rebuild as needed
                 self._cache.clear()
             m = foh_matrices(self._a, self._b, key * 1e-6)
             self._cache[key] = m
         return m
 
 
-def _estimator_channel(g: ChannelGains, inertia: float) -> _DiscreteChannel:
+def estimator_channel(g: ChannelGains, inertia: float) -> DiscreteChannel:
+    """Eqs. 16 + 20 on (ŷ, rate, f̂) as x' = A x + B (y, a, c) (:func:`thau.ato_rhs`)."""
     a = np.array([[-g.k1_per_s, 1.0, 0.0], [-g.k2_per_s2, 0.0, 1.0 / inertia], [-g.gamma_g, 0.0,
                                                                                    -g.sigma_gamma_per_s]])
     b = np.array([[g.k1_per_s, 0.0, 1.0], [g.k2_per_s2, 1.0, 0.0], [g.gamma_g, 0.0, 0.0]])
-    return _DiscreteChannel(a, b)
+    return DiscreteChannel(a, b)
 
 
-def _two_state_channel(k1: float, k2: float) -> _DiscreteChannel:
+def two_state_channel(k1: float, k2: float) -> DiscreteChannel:
+    """Eq. 12 on (ŷ, rate) as x' = A x + B (y, a, c) (:func:`thau.thau_rhs`)."""
     a = np.array([[-k1, 1.0], [-k2, 0.0]])
     b = np.array([[k1, 0.0, 1.0], [k2, 1.0, 0.0]])
-    return _DiscreteChannel(a, b)
+    return DiscreteChannel(a, b)
+
+
+def kernel_channels(profile: VehicleProfile, observer: ObserverConfig | None = None,
+                    detection: DetectionConfig | None = None) -> tuple[DiscreteChannel, ...]:
+    """The channels in the order of the kernels' ``co`` (``thau.C_PERP`` … ``thau.C_DET``):
+    the estimator's perpendicular 2-state channel, its thrust, roll, pitch, yaw channels, then
+    the four detection channels."""
+    gains = estimator_gains(profile, observer or ObserverConfig())
+    inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
+    g0 = gains[0]
+    return ((two_state_channel(g0.k1_per_s, g0.k2_per_s2),)
+            + tuple(estimator_channel(g, inertia[i]) for i, g in enumerate(gains))
+            + tuple(two_state_channel(k1, k2) for k1, k2 in detection_gains(detection or DetectionConfig())))
+
+
+def kernel_coefficients(channels: Sequence[DiscreteChannel], dt_s: float) -> tuple[float, ...]:
+    """The kernels' ``co`` for one sample interval (``thau.C_SIZE`` floats)."""
+    flat: tuple[float, ...] = ()
+    for ch in channels:
+        flat += ch.flat(dt_s)
+    if len(flat) != thau.C_SIZE:
+        raise ValueError(f"{len(flat)} coefficients for a layout of {thau.C_SIZE}")
+    return flat
+
+
+def kernel_params(profile: VehicleProfile, observer: ObserverConfig | None = None,
+                  detection: DetectionConfig | None = None) -> list[float]:
+    """The kernels' constant ``pa`` (``thau.params_size(n)`` floats): vehicle and configuration."""
+    cfg = observer or ObserverConfig()
+    det = detection or DetectionConfig()
+    jx, jy, jz = profile.inertia_kg_m2
+    dist_var = disturbance_residual_var(det, (profile.mass_kg, jx, jy, jz))
+    mixer = Mixer(profile)
+    rows = [v for row in mixer.matrix for v in row]
+    inverse = [v for row in mixer.inverse for v in row[:4]]
+    pa = [
+        profile.mass_kg, profile.gravity_m_s2, jx, jy, jz,
+        profile.rotor_inertia_kg_m2 if cfg.gyroscopic else 0.0,
+        *profile.linear_drag_n_s_m, *profile.angular_drag_n_m_s,
+        profile.motor_time_constant_s if cfg.motor_lag else 0.0,
+        1.0 if cfg.motor_lag_on == "omega" else 0.0, 1.0 if cfg.command_hold == "foh" else 0.0,
+        det.k_sigma * det.k_sigma, det.k_sigma, det.confirm_s, det.release_s,
+        1.0 if det.adaptive else 0.0, det.warmup_s, det.residual_filter_s, det.noise_time_constant_s,
+        det.floor_thrust_m, det.floor_torque_rad, det.floor_torque_rad, det.floor_torque_rad,
+        *dist_var, cfg.effectiveness_min_cmd_frac_hover * profile.hover_omega_sq_rad2_s2,
+        *(float(r.spin) for r in profile.rotors_by_number), *rows, *inverse,
+    ]
+    if len(pa) != thau.params_size(profile.n_rotors):
+        raise ValueError(f"{len(pa)} parameters for a layout of {thau.params_size(profile.n_rotors)}")
+    return pa
+
+
+def kernel_inputs(profile: VehicleProfile, observer: ObserverConfig | None = None,
+                  detection: DetectionConfig | None = None, *,
+                  dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(``pa``, ``co``) as float64 arrays for the kernels of :mod:`companion.model.thau` at a
+    fixed sample interval: what a simulator hands to ``thau.ato_step``."""
+    co = kernel_coefficients(kernel_channels(profile, observer, detection), dt_s)
+    return np.array(kernel_params(profile, observer, detection)), np.array(co)
 
 
 def disturbance_residual_var(cfg: DetectionConfig, inertia: Vec4) -> tuple[float, ...]:
@@ -313,362 +384,6 @@ def disturbance_residual_var(cfg: DetectionConfig, inertia: Vec4) -> tuple[float
         else:
             out.append(sv / (2.0 * k1 * k2 * j * j))
     return tuple(out)
-
-
-# ----------------------------------------------------------------------------- the per-sample kernel
-# The observers' per-sample arithmetic (motor lag, h(x, u), estimator, detector, residual
-# evaluation, per-rotor offsets) is one function on flat float buffers, compiled by numba when
-# it is there: in plain Python floats it cost ~45 µs a sample (some 600 float operations at
-# ~30-70 ns each in the interpreter), compiled ~2 µs including the call. Without numba (or with
-# NUMBA_DISABLE_JIT=1) the same function runs as plain Python on lists: same operations in the
-# same order, so the same results (tests/unit/test_observers.py compares the two). No fastmath:
-# the compiled code must round exactly as the interpreter does (the replays are byte-identical).
-#
-# Buffers: ``st`` the state (layout below), ``pa`` the constant parameters (vehicle, config),
-# ``co`` the discretized channels for the current interval, ``cmd`` the commanded ω², ``out``
-# what one sample yields. Times that may be "none" are NaN.
-
-# state: estimator
-_S_POS = 0  # 3: position states (world)
-_S_VEL = 3  # 3: velocity states (world)
-_S_ROT = 6  # 9: (angle, rate, f̂) per torque axis
-_S_FT = 15  # f̂_T [N]
-_S_DET = 16  # 12: detection observer (output, rate) for x, y, z, φ, θ, ψ
-_S_PY = 28  # 6: previous sample's y
-_S_PACC = 34  # 6: previous sample's known accelerations
-_S_PKIN = 40  # 3: previous sample's kinematic terms
-_S_FILT = 43  # 4: filtered residuals
-_S_RAWP = 47  # 4: previous raw residuals
-_S_HASP = 51  # previous raw residuals exist (0/1)
-_S_DIFF = 52  # 4: EWMA of (Δr)²/2
-_S_ABOVE = 56  # 4: over the threshold since [s] (NaN: not)
-_S_BELOW = 60  # 4: under it (while detected) since [s] (NaN: not)
-_S_DETECTED = 64  # 4: detected (0/1)
-_S_THR = 68  # 4: thresholds
-_S_WARM = 72  # no decisions before this time [s]
-_S_EV_DT = 73  # interval the evaluator coefficients are for [s]
-_S_EV_A = 74  # evaluation filter gain per sample
-_S_EV_AN = 75  # noise EWMA gain per sample
-_S_EV_SHRINK = 76  # white-noise variance ratio through the filter, a/(2−a)
-_S_PSI_PREV = 77  # last wrapped ψ
-_S_PSI_UNW = 78  # unwrapped ψ
-_S_LAG_DT = 79  # interval the lag coefficients are for [s]
-_S_LAG_K = 80
-_S_LAG_R = 81
-_S_WF = 82  # n: the lagged motor variable (ω or ω²)
-# _S_WF + n: n, the previous command in the lagged variable
-
-
-def _state_size(n: int) -> int:
-    return _S_WF + 2 * n
-
-
-# parameters
-_P_MASS, _P_G, _P_J, _P_JR, _P_KV, _P_KW, _P_TAU, _P_ON_SPEED, _P_FOH = 0, 1, 2, 5, 6, 9, 12, 13, 14
-_P_K2, _P_KSIGMA, _P_CONFIRM, _P_RELEASE, _P_ADAPTIVE, _P_WARMUP, _P_FILTER_S, _P_NOISE_S = (
-    15, 16, 17, 18, 19, 20, 21, 22)
-_P_FLOORS = 23  # 4
-_P_DIST_VAR = 27  # 4
-_P_EFF_MIN_W = 31
-_P_SPINS = 32  # n, then the mixer rows (4 × n, row-major), then its inverse (n × 4)
-
-# discretized channels (_DiscreteChannel.flat rows): the estimator's perpendicular 2-state
-# channel, thrust, roll, pitch, yaw 3-state channels, then the four detection channels
-_C_PERP, _C_THRUST, _C_ROT, _C_DET = 0, 16, 43, 124
-_C_SIZE = 188
-
-# out
-_O_F, _O_R, _O_THR, _O_DET, _O_NEW, _O_U, _O_OFF = 0, 4, 8, 12, 16, 20, 24  # then off, eff, w_eff (n each)
-
-#: what the kernel does after the model inputs
-_A_FROZEN, _A_INIT, _A_RESTART, _A_RUN = 0, 1, 2, 3
-
-
-def _observer_kernel(st: Any, pa: Any, co: Any, cmd: Any, out: Any, n: int, fresh: int, action: int,
-                     keep: int, t_s: float, dt_s: float, at_rest: int,
-                     px: float, py: float, pz: float, vx: float, vy: float, vz: float,
-                     phi: float, theta: float, psi: float, p: float, q: float, r: float) -> None:
-    wf = _S_WF
-    wp = _S_WF + n
-    on_speed = pa[_P_ON_SPEED] != 0.0
-    # -- motor lag (exact first-order update; ZOH or a command ramp) -------------------------
-    if fresh:
-        # Airborne, the motors are assumed settled on the first command seen (no better
-        # knowledge); on the ground or disarmed at rest, so that a takeoff right after
-        # start-up does not begin with a phantom thrust loss.
-        st[_S_LAG_DT] = -1.0
-        for i in range(n):
-            w = cmd[i]
-            lagged = (math.sqrt(w) if w > 0.0 else 0.0) if on_speed else w
-            st[wf + i] = 0.0 if at_rest else lagged
-            st[wp + i] = lagged
-        st[_S_PSI_PREV] = psi
-        st[_S_PSI_UNW] = psi
-    elif dt_s > 0.0:
-        tau = pa[_P_TAU]
-        if dt_s != st[_S_LAG_DT]:
-            # k for the state, r for a command ramp (FOH); kept while the interval repeats
-            st[_S_LAG_DT] = dt_s
-            k = math.exp(-dt_s / tau) if tau > 0.0 else 0.0
-            st[_S_LAG_K] = k
-            st[_S_LAG_R] = 1.0 - (tau / dt_s) * (1.0 - k) if tau > 0.0 else 1.0
-        k = st[_S_LAG_K]
-        rr = st[_S_LAG_R]
-        foh = pa[_P_FOH] != 0.0
-        for i in range(n):
-            w = cmd[i]
-            cur = (math.sqrt(w) if w > 0.0 else 0.0) if on_speed else w
-            pi = st[wp + i]
-            if foh:
-                # the command ramping from the previous sample's to this one's (the autopilot
-                # updates it several times per telemetry interval): exact response to a ramp
-                st[wf + i] = k * st[wf + i] + (1.0 - k) * pi + rr * (cur - pi)
-            else:
-                st[wf + i] = pi + (st[wf + i] - pi) * k
-            st[wp + i] = cur
-    else:
-        for i in range(n):
-            w = cmd[i]
-            st[wp + i] = (math.sqrt(w) if w > 0.0 else 0.0) if on_speed else w
-    # -- h(x, u) with the measured attitude --------------------------------------------------
-    ow = _O_OFF + 2 * n  # ω² after the lag, into out
-    for i in range(n):
-        w = st[wf + i]
-        out[ow + i] = w * w if on_speed else w
-    rows = _P_SPINS + n
-    u0 = u1 = u2 = u3 = 0.0
-    for j in range(n):  # U = rows · ω² (healthy rotors), summed in rotor order
-        w = out[ow + j]
-        u0 += pa[rows + j] * w
-        u1 += pa[rows + n + j] * w
-        u2 += pa[rows + 2 * n + j] * w
-        u3 += pa[rows + 3 * n + j] * w
-    d = psi - st[_S_PSI_PREV]
-    if d > math.pi:
-        d -= 2.0 * math.pi
-    elif d < -math.pi:
-        d += 2.0 * math.pi
-    st[_S_PSI_PREV] = psi
-    st[_S_PSI_UNW] += d
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, s_t = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    b0 = cf * s_t * cp + sf * sp
-    b1 = cf * s_t * sp - sf * cp
-    b2 = cf * ct
-    m = pa[_P_MASS]
-    ut = u0 / m
-    a0 = b0 * ut - pa[_P_KV] * vx / m
-    a1 = b1 * ut - pa[_P_KV + 1] * vy / m
-    a2 = b2 * ut - pa[_P_G] - pa[_P_KV + 2] * vz / m
-    jx, jy, jz = pa[_P_J], pa[_P_J + 1], pa[_P_J + 2]
-    jr = pa[_P_JR]
-    hr = 0.0
-    if jr != 0.0:
-        hs = 0.0
-        for j in range(n):  # rotor angular momentum along body +z
-            w = st[wf + j] if on_speed else (math.sqrt(out[ow + j]) if out[ow + j] > 0.0 else 0.0)
-            hs += pa[_P_SPINS + j] * w
-        hr = jr * hs
-    # J ω̇ = τ − ω×Jω − ω×(0,0,h_r) − k_ω ω
-    a3 = (u1 + (jy - jz) * q * r - q * hr - pa[_P_KW] * p) / jx
-    a4 = (u2 + (jz - jx) * r * p + p * hr - pa[_P_KW + 1] * q) / jy
-    a5 = (u3 + (jx - jy) * p * q - pa[_P_KW + 2] * r) / jz
-    # ZYX Euler kinematics minus the body rate of the same axis (exact split): angle' = rate + kin
-    tt = s_t / ct
-    k0 = sf * tt * q + cf * tt * r
-    k1 = (cf - 1.0) * q - sf * r
-    k2 = (sf * q + cf * r) / ct - r
-    y5 = st[_S_PSI_UNW]
-    out[_O_U] = u0
-    out[_O_U + 1] = u1
-    out[_O_U + 2] = u2
-    out[_O_U + 3] = u3
-    for i in range(4):
-        out[_O_R + i] = 0.0
-        out[_O_NEW + i] = 0.0
-    if action == _A_INIT:
-        # states from the measurement; f̂ to zero unless kept
-        st[_S_POS], st[_S_POS + 1], st[_S_POS + 2] = px, py, pz
-        st[_S_VEL], st[_S_VEL + 1], st[_S_VEL + 2] = vx, vy, vz
-        st[_S_ROT], st[_S_ROT + 1] = phi, p
-        st[_S_ROT + 3], st[_S_ROT + 4] = theta, q
-        st[_S_ROT + 6], st[_S_ROT + 7] = y5, r
-        if not keep:
-            st[_S_ROT + 2] = st[_S_ROT + 5] = st[_S_ROT + 8] = st[_S_FT] = 0.0
-    elif action != _A_FROZEN:
-        # -- estimator: the b3 component (taken before the step) by the 3-state channel that
-        # carries f̂_T; all three axes by the 2-state channel, whose b3 part is then replaced
-        pp, pv = _S_POS, _S_VEL
-        x0 = b0 * st[pp] + b1 * st[pp + 1] + b2 * st[pp + 2]
-        x1 = b0 * st[pv] + b1 * st[pv + 1] + b2 * st[pv + 2]
-        x2 = st[_S_FT]
-        c = _C_PERP
-        for i in range(3):
-            e0, e1 = st[pp + i], st[pv + i]
-            w0, v0 = st[_S_PY + i], st[_S_PACC + i]
-            w1 = px if i == 0 else py if i == 1 else pz
-            v1 = a0 if i == 0 else a1 if i == 1 else a2
-            st[pp + i] = co[c] * e0 + co[c + 1] * e1 + co[c + 2] * w0 + co[c + 3] * v0 + co[c + 5] * w1 \
-                + co[c + 6] * v1
-            st[pv + i] = co[c + 8] * e0 + co[c + 9] * e1 + co[c + 10] * w0 + co[c + 11] * v0 \
-                + co[c + 13] * w1 + co[c + 14] * v1
-        c0 = b0 * st[_S_PY] + b1 * st[_S_PY + 1] + b2 * st[_S_PY + 2]
-        c1 = b0 * st[_S_PACC] + b1 * st[_S_PACC + 1] + b2 * st[_S_PACC + 2]
-        c3 = b0 * px + b1 * py + b2 * pz
-        c4 = b0 * a0 + b1 * a1 + b2 * a2
-        c = _C_THRUST
-        n0 = co[c] * x0 + co[c + 1] * x1 + co[c + 2] * x2 + co[c + 3] * c0 + co[c + 4] * c1 \
-            + co[c + 5] * 0.0 + co[c + 6] * c3 + co[c + 7] * c4 + co[c + 8] * 0.0
-        n1 = co[c + 9] * x0 + co[c + 10] * x1 + co[c + 11] * x2 + co[c + 12] * c0 + co[c + 13] * c1 \
-            + co[c + 14] * 0.0 + co[c + 15] * c3 + co[c + 16] * c4 + co[c + 17] * 0.0
-        n2 = co[c + 18] * x0 + co[c + 19] * x1 + co[c + 20] * x2 + co[c + 21] * c0 + co[c + 22] * c1 \
-            + co[c + 23] * 0.0 + co[c + 24] * c3 + co[c + 25] * c4 + co[c + 26] * 0.0
-        dp = n0 - (b0 * st[pp] + b1 * st[pp + 1] + b2 * st[pp + 2])
-        dv = n1 - (b0 * st[pv] + b1 * st[pv + 1] + b2 * st[pv + 2])
-        st[pp] += b0 * dp
-        st[pp + 1] += b1 * dp
-        st[pp + 2] += b2 * dp
-        st[pv] += b0 * dv
-        st[pv + 1] += b1 * dv
-        st[pv + 2] += b2 * dv
-        st[_S_FT] = n2
-        for i in range(3):  # torques: (angle, body rate, f̂) per axis
-            c = _C_ROT + 27 * i
-            s = _S_ROT + 3 * i
-            e0, e1, e2 = st[s], st[s + 1], st[s + 2]
-            w0, v0, g0 = st[_S_PY + 3 + i], st[_S_PACC + 3 + i], st[_S_PKIN + i]
-            w1 = phi if i == 0 else theta if i == 1 else y5
-            v1 = a3 if i == 0 else a4 if i == 1 else a5
-            g1 = k0 if i == 0 else k1 if i == 1 else k2
-            for j in range(3):
-                cj = c + 9 * j
-                st[s + j] = co[cj] * e0 + co[cj + 1] * e1 + co[cj + 2] * e2 + co[cj + 3] * w0 \
-                        + co[cj + 4] * v0 + co[cj + 5] * g0 + co[cj + 6] * w1 + co[cj + 7] * v1 \
-                    + co[cj + 8] * g1
-    # -- detection observer (Thau, no fault input) -------------------------------------------
-    if action == _A_INIT or action == _A_RESTART:
-        sd = _S_DET
-        st[sd], st[sd + 1], st[sd + 2], st[sd + 3], st[sd + 4], st[sd + 5] = px, vx, py, vy, pz, vz
-        st[sd + 6], st[sd + 7], st[sd + 8], st[sd + 9], st[sd + 10], st[sd + 11] = phi, p, theta, q, y5, r
-    elif action == _A_RUN:
-        for i in range(6):
-            s = _S_DET + 2 * i
-            e0, e1 = st[s], st[s + 1]
-            w0, v0 = st[_S_PY + i], st[_S_PACC + i]
-            if i < 3:
-                # x, y, z share the thrust channel's gains and have no kinematic input
-                c = _C_DET
-                w1 = px if i == 0 else py if i == 1 else pz
-                v1 = a0 if i == 0 else a1 if i == 1 else a2
-                st[s] = co[c] * e0 + co[c + 1] * e1 + co[c + 2] * w0 + co[c + 3] * v0 + co[c + 5] * w1 \
-                    + co[c + 6] * v1
-                st[s + 1] = co[c + 8] * e0 + co[c + 9] * e1 + co[c + 10] * w0 + co[c + 11] * v0 \
-                    + co[c + 13] * w1 + co[c + 14] * v1
-            else:
-                c = _C_DET + 16 * (i - 2)
-                g0 = st[_S_PKIN + i - 3]
-                w1 = phi if i == 3 else theta if i == 4 else y5
-                v1 = a3 if i == 3 else a4 if i == 4 else a5
-                g1 = k0 if i == 3 else k1 if i == 4 else k2
-                st[s] = co[c] * e0 + co[c + 1] * e1 + co[c + 2] * w0 + co[c + 3] * v0 + co[c + 4] * g0 \
-                    + co[c + 5] * w1 + co[c + 6] * v1 + co[c + 7] * g1
-                st[s + 1] = co[c + 8] * e0 + co[c + 9] * e1 + co[c + 10] * w0 + co[c + 11] * v0 \
-                    + co[c + 12] * g0 + co[c + 13] * w1 + co[c + 14] * v1 + co[c + 15] * g1
-        sd = _S_DET
-        out[_O_R] = b0 * (px - st[sd]) + b1 * (py - st[sd + 2]) + b2 * (pz - st[sd + 4])
-        out[_O_R + 1] = phi - st[sd + 6]
-        out[_O_R + 2] = theta - st[sd + 8]
-        out[_O_R + 3] = y5 - st[sd + 10]
-    # -- residual evaluation: threshold + confirmation time per channel ----------------------
-    if action == _A_INIT:
-        for i in range(4):
-            st[_S_FILT + i] = 0.0
-            st[_S_DIFF + i] = 0.0
-            st[_S_ABOVE + i] = math.nan
-            st[_S_BELOW + i] = math.nan
-            st[_S_DETECTED + i] = 0.0
-            fl = pa[_P_FLOORS + i]
-            x = pa[_P_KSIGMA] * math.sqrt(pa[_P_DIST_VAR + i])
-            st[_S_THR + i] = x if x > fl else fl
-        st[_S_HASP] = 0.0
-        st[_S_WARM] = t_s + pa[_P_WARMUP]
-    elif action == _A_RESTART:
-        for i in range(4):
-            st[_S_FILT + i] = 0.0
-    elif action == _A_RUN:
-        if dt_s != st[_S_EV_DT]:
-            st[_S_EV_DT] = dt_s
-            a = 1.0 - math.exp(-dt_s / pa[_P_FILTER_S])
-            st[_S_EV_A] = a
-            st[_S_EV_AN] = 1.0 - math.exp(-dt_s / pa[_P_NOISE_S])
-            # variance of white noise (std σ per sample) after the first-order filter: σ² a/(2−a)
-            st[_S_EV_SHRINK] = a / (2.0 - a)
-        a, an, shrink2, ksq = st[_S_EV_A], st[_S_EV_AN], st[_S_EV_SHRINK], pa[_P_K2]
-        adaptive = pa[_P_ADAPTIVE] != 0.0
-        warm = t_s < st[_S_WARM]
-        has_prev = st[_S_HASP] != 0.0
-        for i in range(4):
-            ri = out[_O_R + i]
-            f = st[_S_FILT + i] + a * (ri - st[_S_FILT + i])
-            st[_S_FILT + i] = f
-            det = st[_S_DETECTED + i] != 0.0
-            if adaptive:
-                if has_prev and not det:
-                    dr = ri - st[_S_RAWP + i]
-                    st[_S_DIFF + i] += an * (0.5 * dr * dr - st[_S_DIFF + i])
-                thr = math.sqrt(ksq * (st[_S_DIFF + i] * shrink2 + pa[_P_DIST_VAR + i]))
-            else:
-                thr = math.sqrt(ksq * pa[_P_DIST_VAR + i])
-            if thr < pa[_P_FLOORS + i]:
-                thr = pa[_P_FLOORS + i]
-            st[_S_THR + i] = thr
-            if warm:
-                continue
-            if f > thr or f < -thr:
-                st[_S_BELOW + i] = math.nan
-                since = st[_S_ABOVE + i]
-                if since != since:
-                    st[_S_ABOVE + i] = since = t_s
-                if not det and t_s - since >= pa[_P_CONFIRM]:
-                    st[_S_DETECTED + i] = 1.0
-                    out[_O_NEW + i] = 1.0
-            else:
-                st[_S_ABOVE + i] = math.nan
-                if det:
-                    since = st[_S_BELOW + i]
-                    if since != since:
-                        st[_S_BELOW + i] = since = t_s
-                    if t_s - since >= pa[_P_RELEASE]:
-                        st[_S_DETECTED + i] = 0.0
-        for i in range(4):
-            st[_S_RAWP + i] = out[_O_R + i]
-        st[_S_HASP] = 1.0
-    # -- this sample becomes the previous one (not while frozen: the next is an init) --------
-    if action != _A_FROZEN:
-        st[_S_PY], st[_S_PY + 1], st[_S_PY + 2] = px, py, pz
-        st[_S_PY + 3], st[_S_PY + 4], st[_S_PY + 5] = phi, theta, y5
-        st[_S_PACC], st[_S_PACC + 1], st[_S_PACC + 2] = a0, a1, a2
-        st[_S_PACC + 3], st[_S_PACC + 4], st[_S_PACC + 5] = a3, a4, a5
-        st[_S_PKIN], st[_S_PKIN + 1], st[_S_PKIN + 2] = k0, k1, k2
-    # -- f̂, per-rotor ω² offsets (mixer inverse) and effectiveness ----------------------------
-    f0, f1, f2, f3 = st[_S_FT], st[_S_ROT + 2], st[_S_ROT + 5], st[_S_ROT + 8]
-    out[_O_F], out[_O_F + 1], out[_O_F + 2], out[_O_F + 3] = f0, f1, f2, f3
-    for i in range(4):
-        out[_O_THR + i] = st[_S_THR + i]
-        out[_O_DET + i] = st[_S_DETECTED + i]
-    inv = _P_SPINS + 5 * n
-    lo = pa[_P_EFF_MIN_W]
-    for j in range(n):
-        ij = inv + 4 * j
-        o = pa[ij] * f0 + pa[ij + 1] * f1 + pa[ij + 2] * f2 + pa[ij + 3] * f3
-        out[_O_OFF + j] = o
-        w = out[ow + j]
-        if w > lo:
-            ef = (w + o) / w
-            out[_O_OFF + n + j] = 1.0 if ef > 1.0 else (MIN_EFFECTIVENESS if ef < MIN_EFFECTIVENESS else ef)
-        else:
-            out[_O_OFF + n + j] = 1.0
 
 
 # ----------------------------------------------------------------------------- isolation
@@ -802,22 +517,33 @@ class Estimate(NamedTuple):
 
 
 def _compiled_kernel() -> Any:
-    """The kernel compiled by numba (cached on disk), or None: then it runs as plain Python."""
-    global _KERNEL_JIT
-    if _KERNEL_JIT is None:
-        if not JIT_ACTIVE:
-            _KERNEL_JIT = False
-            return None
+    """The compiled :func:`thau.observer_kernel` (numba's disk cache), or None without numba."""
+    global _KERNEL_COMPILED
+    if not JIT_ACTIVE:
+        return None
+    if not _KERNEL_COMPILED:
         import numba
 
         f8, i8, arr = numba.float64, numba.int64, numba.float64[::1]
-        sig = numba.void(arr, arr, arr, arr, arr, i8, i8, i8, i8, f8, f8, i8, *(f8,) * 12)
-        # exact: the compiled code must round as the interpreter does.
-        _KERNEL_JIT = jit(exact=True, signature=sig)(_observer_kernel)
-    return _KERNEL_JIT or None
+        thau.observer_kernel.compile(numba.void(arr, arr, arr, arr, arr, i8, i8, i8, i8, f8, f8, i8,
+                                                *(f8,) * 12))
+        _KERNEL_COMPILED = True
+    return thau.observer_kernel
 
 
-_KERNEL_JIT: Any = None
+_KERNEL_COMPILED = False
+
+
+def _python_kernel() -> Any:
+    """:func:`thau.observer_kernel` as plain Python (``jit=False``: the reference for the
+    compiled code, and the path without numba)."""
+    global _KERNEL_PYTHON
+    if _KERNEL_PYTHON is None:
+        _KERNEL_PYTHON = thau.python_version(thau.observer_kernel)
+    return _KERNEL_PYTHON
+
+
+_KERNEL_PYTHON: Any = None
 
 
 def compile_kernel() -> bool:
@@ -839,9 +565,9 @@ class ObserverBank:
     freeze or a gap longer than ``max_gap_s`` re-initialises position/rate states from the
     measurement while f̂ is kept. ``reset()`` forgets everything (f̂ = 0).
 
-    The arithmetic is :func:`_observer_kernel` (compiled when numba is there, ``jit=False`` or
-    no numba: the same function as plain Python); this class keeps the decisions around it
-    (which step a sample takes, contact, rollback, isolation).
+    The arithmetic is :func:`companion.model.thau.observer_kernel` (compiled when numba is
+    there; ``jit=False`` or no numba: the same function as plain Python); this class keeps the
+    decisions around it (which step a sample takes, contact, rollback, isolation).
     """
 
     def __init__(
@@ -860,46 +586,24 @@ class ObserverBank:
         self.mixer = Mixer(profile)
         n = self.n_rotors = profile.n_rotors
         self.gains = estimator_gains(profile, cfg)
-        inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
-        g0 = self.gains[0]
-        #: estimator perpendicular, thrust, roll, pitch, yaw; then the detection channels
-        self._channels = ((_two_state_channel(g0.k1_per_s, g0.k2_per_s2),)
-                          + tuple(_estimator_channel(g, inertia[i]) for i, g in enumerate(self.gains))
-                          + tuple(_two_state_channel(k1, k2) for k1, k2 in detection_gains(det)))
-        jx, jy, jz = profile.inertia_kg_m2
-        dist_var = disturbance_residual_var(det, (profile.mass_kg, jx, jy, jz))
-        rows = [v for row in self.mixer.matrix for v in row]
-        inverse = [v for row in self.mixer.inverse for v in row[:4]]
-        pa = [
-            profile.mass_kg, profile.gravity_m_s2, jx, jy, jz,
-            profile.rotor_inertia_kg_m2 if cfg.gyroscopic else 0.0,
-            *profile.linear_drag_n_s_m, *profile.angular_drag_n_m_s,
-            profile.motor_time_constant_s if cfg.motor_lag else 0.0,
-            1.0 if cfg.motor_lag_on == "omega" else 0.0, 1.0 if cfg.command_hold == "foh" else 0.0,
-            det.k_sigma * det.k_sigma, det.k_sigma, det.confirm_s, det.release_s,
-            1.0 if det.adaptive else 0.0, det.warmup_s, det.residual_filter_s, det.noise_time_constant_s,
-            det.floor_thrust_m, det.floor_torque_rad, det.floor_torque_rad, det.floor_torque_rad,
-            *dist_var, cfg.effectiveness_min_cmd_frac_hover * profile.hover_omega_sq_rad2_s2,
-            *(float(r.spin) for r in profile.rotors_by_number), *rows, *inverse,
-        ]
-        assert len(pa) == _P_SPINS + 9 * n
-        st = [0.0] * _state_size(n)
-        st[_S_EV_DT] = st[_S_LAG_DT] = -1.0
+        self._channels = kernel_channels(profile, cfg, det)
+        pa = kernel_params(profile, cfg, det)
+        st = thau.new_state(n)
         kernel = _compiled_kernel() if jit else None
         self.jit = kernel is not None
         if kernel is not None:
             self._kernel = kernel
             self._st: Any = np.array(st)
             self._pa: Any = np.array(pa)
-            self._out: Any = np.zeros(_O_OFF + 3 * n)
+            self._out: Any = np.zeros(thau.out_size(n))
             self._cmd: Any = np.zeros(n)
             self._array: Any = np.array
         else:
-            self._kernel = _observer_kernel
-            self._st, self._pa, self._out, self._cmd = st, pa, [0.0] * (_O_OFF + 3 * n), None
+            self._kernel = _python_kernel()
+            self._st, self._pa, self._out, self._cmd = st, pa, [0.0] * thau.out_size(n), None
             self._array = list
         self._co_dt = -1.0
-        self._co: Any = self._array([0.0] * _C_SIZE)
+        self._co: Any = self._array([0.0] * thau.C_SIZE)
         self._co_cache: dict[float, Any] = {}
         self.isolator = RotorIsolator(self.iso_cfg, n)
         self.contact = GroundContactRule(cfg.contact)
@@ -911,11 +615,13 @@ class ObserverBank:
     @property
     def f_hat(self) -> Vec4:
         st = self._st
-        return (float(st[_S_FT]), float(st[_S_ROT + 2]), float(st[_S_ROT + 5]), float(st[_S_ROT + 8]))
+        i0, i1, i2, i3 = thau.F_HAT
+        return (float(st[i0]), float(st[i1]), float(st[i2]), float(st[i3]))
 
     def _set_f_hat(self, f: Vec4) -> None:
         st = self._st
-        st[_S_FT], st[_S_ROT + 2], st[_S_ROT + 5], st[_S_ROT + 8] = f
+        i0, i1, i2, i3 = thau.F_HAT
+        st[i0], st[i1], st[i2], st[i3] = f
 
     def reset(self) -> None:
         """Forget all state; the next sample initialises the observers with f̂ = 0."""
@@ -939,13 +645,9 @@ class ObserverBank:
         """All channels' discretized rows for this interval (cached per interval)."""
         co = self._co_cache.get(dt_s)
         if co is None:
-            if len(self._co_cache) > 256:  # jittery clocks: bound the memory, rebuild as needed
+            if len(self._co_cache) > MAX_CACHED_INTERVALS:  # jittery clocks: rebuild as needed
                 self._co_cache.clear()
-            flat: tuple[float, ...] = ()
-            for ch in self._channels:
-                flat += ch.flat(dt_s)
-            assert len(flat) == _C_SIZE
-            co = self._co_cache[dt_s] = self._array(flat)
+            co = self._co_cache[dt_s] = self._array(kernel_coefficients(self._channels, dt_s))
         self._co_dt, self._co = dt_s, co
         return co
 
@@ -977,26 +679,26 @@ class ObserverBank:
             self._was_frozen = True
             self._need_init = True
             self._keep = True
-            action = _A_FROZEN
+            action = thau.A_FROZEN
         elif self._need_init or dt > self.cfg.max_gap_s:
-            action = _A_INIT
+            action = thau.A_INIT
         elif self._det_restart_s is not None and t >= self._det_restart_s:
             # End of the warm-up: restart the detection observer from the measurement. The
             # low-gain residual would otherwise carry the (re-)initialisation transient (a
             # liftoff, motors spinning up) for many seconds; the noise estimate is kept.
             self._det_restart_s = None
-            action = _A_RESTART
+            action = thau.A_RESTART
         else:
-            action = _A_RUN
+            action = thau.A_RUN
         if not frozen:
             self._was_frozen = False
         keep = self._keep
-        if action == _A_INIT:
+        if action == thau.A_INIT:
             self._det_restart_s = t + self.det_cfg.warmup_s
             self._need_init = False
             self._keep = False
         # only the steps that integrate need this interval's matrices (a gap's are not built)
-        co = self._co if action < _A_RESTART or dt == self._co_dt else self._coefficients(dt)
+        co = self._co if action < thau.A_RESTART or dt == self._co_dt else self._coefficients(dt)
         cmd = s.omega_sq_cmd_rad2_s2
         if self.jit:
             self._cmd[:] = cmd
@@ -1008,24 +710,25 @@ class ObserverBank:
                      bool(s.on_ground or s.armed is False), px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r)
         o = out.tolist() if self.jit else out[:]
         n = self.n_rotors
-        f = (o[0], o[1], o[2], o[3])
-        if action == _A_RUN:
+        f = (o[_O_F], o[_O_F + 1], o[_O_F + 2], o[_O_F + 3])
+        if action == thau.A_RUN:
             self._history.append((t, f))
             new = tuple([CHANNELS[i] for i in range(4) if o[_O_NEW + i]]) if (
-                o[16] or o[17] or o[18] or o[19]) else ()
-            res = (o[4], o[5], o[6], o[7])
+                o[_O_NEW] or o[_O_NEW + 1] or o[_O_NEW + 2] or o[_O_NEW + 3]) else ()
+            res = (o[_O_R], o[_O_R + 1], o[_O_R + 2], o[_O_R + 3])
         else:
             new = ()
             res = (0.0, 0.0, 0.0, 0.0)
-        detected = (o[12] != 0.0, o[13] != 0.0, o[14] != 0.0, o[15] != 0.0)
+        detected = (o[_O_DET] != 0.0, o[_O_DET + 1] != 0.0, o[_O_DET + 2] != 0.0, o[_O_DET + 3] != 0.0)
         off = tuple(o[_O_OFF:_O_OFF + n])
         if frozen:
             iso, changed = self.isolator.current, False
         else:
             iso, changed = self.isolator.update(t, off, True in detected)
         e = Estimate(s.t_boot_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
-                     (o[8], o[9], o[10], o[11]), detected, new, iso, changed, frozen,
-                     (o[20], o[21], o[22], o[23]), tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n]))
+                     (o[_O_THR], o[_O_THR + 1], o[_O_THR + 2], o[_O_THR + 3]), detected, new, iso, changed,
+                     frozen, (o[_O_U], o[_O_U + 1], o[_O_U + 2], o[_O_U + 3]),
+                     tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n]))
         self._last = e
         return e
 

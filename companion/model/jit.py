@@ -49,9 +49,9 @@ SOURCE_ROOT = Path(__file__).resolve().parents[2]
 #: edit of any of them is a fresh cache. A file missing here (the companion installed without
 #: ``sitl``) is left out of the hash. A new module with kernels belongs in this list.
 KERNEL_SOURCES = (
-    "companion/model/jit.py", "companion/model/mixer.py", "companion/observers.py",
-    "sitl/physics.py", "sitl/faults.py", "sitl/control.py", "sitl/trajectory.py", "sitl/sim.py",
-    "sitl/batch.py",
+    "companion/model/jit.py", "companion/model/mixer.py", "companion/model/thau.py",
+    "companion/observers.py", "sitl/physics.py", "sitl/faults.py", "sitl/control.py",
+    "sitl/trajectory.py", "sitl/sim.py", "sitl/batch.py",
 )
 #: a cache directory's name: this prefix and the first hex digits of the sources' hash
 CACHE_PREFIX = "numba-"
