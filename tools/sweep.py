@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.bounds import load_bounds
 from companion.model.vehicle import VehicleProfile
-from companion.observers import ObserverConfig, _estimator_channel, _two_state_channel, estimator_gains
+from companion.observers import ObserverConfig, estimator_channel, estimator_gains, two_state_channel
 from sitl.batch import JIT_ACTIVE, AtoMatrices, BatchResult, VehicleSetup, run_batch, warm_up
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig
@@ -78,8 +78,8 @@ def ato_matrices(profile: VehicleProfile, cfg: ObserverConfig, dt_s: float) -> A
     """The companion's estimator channels (``companion.observers``), discretised for ``dt_s``."""
     gains = estimator_gains(profile, cfg)
     inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
-    ch3 = np.array([_estimator_channel(g, inertia[i]).matrices(dt_s) for i, g in enumerate(gains)])
-    phi, g0, g1 = _two_state_channel(gains[0].k1_per_s, gains[0].k2_per_s2).matrices(dt_s)
+    ch3 = np.array([estimator_channel(g, inertia[i]).matrices(dt_s) for i, g in enumerate(gains)])
+    phi, g0, g1 = two_state_channel(gains[0].k1_per_s, gains[0].k2_per_s2).matrices(dt_s)
     perp = np.zeros((3, 2, 3))
     perp[0, :, :2] = np.array(phi)
     perp[1] = np.array(g0)
