@@ -39,12 +39,13 @@ from typing import Any, Literal
 
 import numpy as np
 
+from companion.model import thau
 from companion.model.frames import wrap_pi
 from companion.model.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange
 from companion.model.mixer import allocate_into
-from sitl.control import CascadeController, cascade_law
+from sitl.control import CascadeController, cascade_law, wrap_pi_kernel
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
-from sitl.physics import PhysicsParams, motor_lag_factor, rk_step, sincos_shift
+from sitl.physics import N_STATE, PhysicsParams, motor_lag_factor, rk_step, sincos_shift
 from sitl.scenario import Scenario
 from sitl.trajectory import reference_at
 
@@ -56,34 +57,30 @@ class BatchError(ValueError):
     """A scenario or vehicle setup the batched simulator does not support."""
 
 
-# -- per-vehicle float state: column indices of the (B, NS) array ---------------------------------
-S_INT = 12          # altitude integral [m s]
-S_SAT = 13          # mixer saturated at the last control tick (0/1)
-S_GND = 14          # on the ground (0/1)
-S_CRASH = 15        # crashed (0/1)
-S_NEXT_NOISE = 16   # next sensor-noise sample instant [s]
-S_UOFF = 17         # 4: AFTC offsets added to U
-S_ERR_MAX = 21      # max |p - r|² [m²] on control ticks while flying
-S_ERR_SQ = 22       # Σ |p - r|² on control ticks
-S_ERR_N = 23        # number of those ticks
-S_TILT_MAX = 24     # min cos(φ)cos(θ) (the max tilt) while flying
-S_SAT_N = 25        # control ticks with the mixer saturated
-S_CRASH_T = 26      # crash time [s] (NaN: none)
-S_Y = 27            # 12: the last measurement
-S_UCMD = 39         # 4: U commanded at the last control tick (after offsets)
-S_A_INIT = 43       # ATO: re-initialise at the next sample (0/1)
-S_A_KEEP = 44       # ATO: keep f̂ when re-initialising (0/1)
-S_A_POS = 45        # 3: ATO position states (world)
-S_A_VEL = 48        # 3: ATO velocity states (world)
-S_A_ROT = 51        # 9: ATO (angle, rate, f̂) per torque axis
-S_A_FT = 60         # ATO f̂_T [N]
-S_A_PREV = 61       # 15: previous sample's model inputs: y(6), acc(6), kin(3)
-S_A_TPREV = 76      # previous sample time [s] (NaN: none)
-S_TRAJ_K = 77       # current trajectory segment (float-coded int)
-S_ERR_T = 78        # first time |p - r| exceeded the criterion distance [s] (NaN: never)
-S_NOISE = 79        # 12: the held sensor-noise value (BandLimitedNoise.value)
-S_A_FRESH = 91      # ATO: no sample seen yet (0/1)
-NS = 92
+# -- per-vehicle float state: column indices of the (B, NS) array; the scalars first, then the
+# vectors, each offset following from the sizes before it
+(S_INT,             # altitude integral [m s]
+ S_SAT,             # mixer saturated at the last control tick (0/1)
+ S_GND,             # on the ground (0/1)
+ S_CRASH,           # crashed (0/1)
+ S_NEXT_NOISE,      # next sensor-noise sample instant [s]
+ S_ERR_MAX,         # max |p - r|² [m²] on control ticks while flying
+ S_ERR_SQ,          # Σ |p - r|² on control ticks
+ S_ERR_N,           # number of those ticks
+ S_TILT_MAX,        # min cos(φ)cos(θ) (the max tilt) while flying
+ S_SAT_N,           # control ticks with the mixer saturated
+ S_CRASH_T,         # crash time [s] (NaN: none)
+ S_TRAJ_K,          # current trajectory segment (float-coded int)
+ S_ERR_T,           # first time |p - r| exceeded the criterion distance [s] (NaN: never)
+ S_A_FRESH,         # observer: no sample seen yet (0/1)
+ S_A_INIT,          # observer: initialise from the measurement at the next sample (0/1)
+ S_A_KEEP,          # observer: keep f̂ when initialising (0/1)
+ ) = range(N_STATE, N_STATE + 16)
+S_UOFF = S_A_KEEP + 1           # 4: AFTC offsets added to U
+S_Y = S_UOFF + 4                # 12: the last measurement
+S_UCMD = S_Y + N_STATE          # 4: U commanded at the last control tick (after offsets)
+S_NOISE = S_UCMD + 4            # 12: the held sensor-noise value (BandLimitedNoise.value)
+NS = S_NOISE + N_STATE
 
 # -- the fault table: (B, F, NF), one sitl.faults table per vehicle (its stuck state included)
 
@@ -91,12 +88,12 @@ NS = 92
 #: (the controller's gains are a separate vector, sitl.control's G_* indices)
 (P_M, P_G, P_KX, P_KY, P_KZ, P_JX, P_JY, P_JZ, P_KP, P_KQ, P_KR, P_JT, P_DT, P_ALPHA, P_HZ,
  P_W2LO, P_W2HI, P_WEIGHT, P_PFTC_T, P_PFTC_P, P_PFTC_Q, P_PFTC_R, P_CRASH_V, P_CRASH_TILT,
- P_NOISE_TS, P_A_JR, P_ERR_LIM, P_KVX, P_KVY, P_KVZ, P_KWX, P_KWY, P_KWZ, P_A_TAU) = range(34)
-NP = 34
+ P_NOISE_TS, P_ERR_LIM) = range(26)
+NP = 26
 
 # -- integer parameters ---------------------------------------------------------------------------
-I_CTRL_EVERY, I_OBS_EVERY, I_RK4, I_REC_EVERY, I_SENSOR, I_A_SPEED, I_A_FOH = range(7)
-NI = 7
+I_CTRL_EVERY, I_OBS_EVERY, I_RK4, I_REC_EVERY, I_SENSOR = range(5)
+NI = 5
 
 #: record columns: true state (12), measured (12), U commanded (4), rotor commands (n), f̂ (4)
 R_STATE, R_MEAS, R_UCMD, R_CMD = 0, 12, 24, 28
@@ -122,31 +119,26 @@ class VehicleSetup:
 
 
 @dataclass(frozen=True)
-class AtoMatrices:
-    """The adaptive Thau observer's exact (first-order-hold) matrices for one sample period.
+class AtoInputs:
+    """The adaptive Thau observer's inputs for one sample period: what
+    :func:`companion.model.thau.ato_step` reads besides the samples.
 
-    ``ch3[k]`` = (Φ, G0, G1) of channel k (thrust, roll, pitch, yaw) as 3×3 blocks;
-    ``perp`` = (Φ padded to 2×3, G0, G1) of the 2-state observer on the position components
-    perpendicular to the body z axis. Built from :mod:`companion.observers` by the caller
-    (``tools.sweep.ato_matrices``) so that ``sitl`` does not import the companion's estimator.
+    ``params`` (``thau.params_size(n)``: vehicle, motor lag, configuration) and ``coefficients``
+    (``thau.C_SIZE``: the channels discretized for ``dt_s``), from
+    :func:`companion.observers.kernel_inputs` by the caller (``tools.sweep.ato_inputs``), so that
+    ``sitl`` does not import the companion's estimator configuration.
     """
 
     dt_s: float
-    ch3: np.ndarray  # (4, 3, 3, 3)
-    perp: np.ndarray  # (3, 2, 3)
-    motor_time_constant_s: float
-    rotor_inertia_kg_m2: float
-    #: the motor lag acts on ω (``motor_lag_on = "omega"``) rather than on ω²
-    lag_on_speed: bool = True
-    #: the command ramps linearly between two samples (``command_hold = "foh"``)
-    command_foh: bool = True
+    params: np.ndarray
+    coefficients: np.ndarray
 
     def __post_init__(self) -> None:
-        if self.ch3.shape != (4, 3, 3, 3) or self.perp.shape != (3, 2, 3):
-            raise BatchError(f"AtoMatrices shapes {self.ch3.shape}, {self.perp.shape}; "
-                             "need (4, 3, 3, 3) and (3, 2, 3)")
+        if self.coefficients.shape != (thau.C_SIZE,):
+            raise BatchError(f"AtoInputs.coefficients has shape {self.coefficients.shape}, "
+                             f"need ({thau.C_SIZE},)")
         if self.dt_s <= 0.0:
-            raise BatchError("AtoMatrices.dt_s must be > 0")
+            raise BatchError("AtoInputs.dt_s must be > 0")
 
 
 @dataclass
@@ -183,181 +175,11 @@ _TRIG_REFRESH_TICKS = 50
 
 
 @jit()
-def _ato_inputs(P: np.ndarray, v: np.ndarray, wf: np.ndarray, mix: np.ndarray, spins: np.ndarray,
-                out: np.ndarray) -> None:
-    """companion.observers._Model._evaluate: y(6), acc(6), kin(3) and b3(3) into ``out`` (18)."""
-    y = v[S_Y:S_Y + 12]
-    n = wf.shape[0]
-    u0 = 0.0
-    u1 = 0.0
-    u2 = 0.0
-    u3 = 0.0
-    om = 0.0
-    for i in range(n):
-        u0 += mix[0, i] * wf[i]
-        u1 += mix[1, i] * wf[i]
-        u2 += mix[2, i] * wf[i]
-        u3 += mix[3, i] * wf[i]
-        om += spins[i] * math.sqrt(wf[i]) if wf[i] > 0.0 else 0.0
-    phi, theta, psi = y[6], y[7], y[8]
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    b30 = cf * st * cp + sf * sp
-    b31 = cf * st * sp - sf * cp
-    b32 = cf * ct
-    m = P[P_M]
-    ut = u0 / m
-    out[6] = b30 * ut - P[P_KVX] * y[3] / m
-    out[7] = b31 * ut - P[P_KVY] * y[4] / m
-    out[8] = b32 * ut - P[P_G] - P[P_KVZ] * y[5] / m
-    p, q, r = y[9], y[10], y[11]
-    jx, jy, jz = P[P_JX], P[P_JY], P[P_JZ]
-    hr = P[P_A_JR] * om
-    out[9] = (u1 + (jy - jz) * q * r - q * hr - P[P_KWX] * p) / jx
-    out[10] = (u2 + (jz - jx) * r * p + p * hr - P[P_KWY] * q) / jy
-    out[11] = (u3 + (jx - jy) * p * q - P[P_KWZ] * r) / jz
-    tt = st / ct
-    out[12] = sf * tt * q + cf * tt * r
-    out[13] = (cf - 1.0) * q - sf * r
-    out[14] = (sf * q + cf * r) / ct - r
-    out[0], out[1], out[2], out[3], out[4], out[5] = y[0], y[1], y[2], phi, theta, psi
-    out[15], out[16], out[17] = b30, b31, b32
-
-
-@jit()
-def _step3(m: np.ndarray, x0: float, x1: float, x2: float, a0: float, a1: float, a2: float,
-           c0: float, c1: float, c2: float) -> tuple[float, float, float]:
-    """companion.observers._step3: x' = Φ x + G0 w0 + G1 w1 (3 states)."""
-    phi = m[0]
-    g0 = m[1]
-    g1 = m[2]
-    r0 = (phi[0, 0] * x0 + phi[0, 1] * x1 + phi[0, 2] * x2 + g0[0, 0] * a0 + g0[0, 1] * a1
-          + g0[0, 2] * a2 + g1[0, 0] * c0 + g1[0, 1] * c1 + g1[0, 2] * c2)
-    r1 = (phi[1, 0] * x0 + phi[1, 1] * x1 + phi[1, 2] * x2 + g0[1, 0] * a0 + g0[1, 1] * a1
-          + g0[1, 2] * a2 + g1[1, 0] * c0 + g1[1, 1] * c1 + g1[1, 2] * c2)
-    r2 = (phi[2, 0] * x0 + phi[2, 1] * x1 + phi[2, 2] * x2 + g0[2, 0] * a0 + g0[2, 1] * a1
-          + g0[2, 2] * a2 + g1[2, 0] * c0 + g1[2, 1] * c1 + g1[2, 2] * c2)
-    return r0, r1, r2
-
-
-@jit()
-def _step2(m: np.ndarray, x0: float, x1: float, a0: float, a1: float, c0: float,
-           c1: float) -> tuple[float, float]:
-    """companion.observers._step2 with the kinematic input 0 (position axes)."""
-    phi = m[0]
-    g0 = m[1]
-    g1 = m[2]
-    n0 = phi[0, 0] * x0 + phi[0, 1] * x1 + g0[0, 0] * a0 + g0[0, 1] * a1 + g1[0, 0] * c0 + g1[0, 1] * c1
-    n1 = phi[1, 0] * x0 + phi[1, 1] * x1 + g0[1, 0] * a0 + g0[1, 1] * a1 + g1[1, 0] * c0 + g1[1, 1] * c1
-    return n0, n1
-
-
-@jit()
-def _ato_step(P: np.ndarray, IP: np.ndarray, v: np.ndarray, t: float, cmd: np.ndarray, wf: np.ndarray,
-              wcp: np.ndarray, ch3: np.ndarray, perp: np.ndarray, mix: np.ndarray,
-              spins: np.ndarray, mi: np.ndarray, weff: np.ndarray, on_ground: bool) -> None:
-    """ObserverBank.step's estimator path for one sample (measurement in v[S_Y:], ``cmd``).
-
-    The motor-lag model (companion.observers._Model) runs through freezes; ``wf`` holds the
-    lagged rotor speed (``motor_lag_on = "omega"``) or ω², ``wcp`` the previous command (ω²).
-    """
-    n = cmd.shape[0]
-    speed = IP[I_A_SPEED] != 0
-    dt = 0.0 if math.isnan(v[S_A_TPREV]) else t - v[S_A_TPREV]
-    v[S_A_TPREV] = t
-    if v[S_A_FRESH] != 0.0:
-        # _Model.reset: settled on the first command airborne, at rest on the ground
-        for i in range(n):
-            if on_ground:
-                wf[i] = 0.0
-            elif speed:
-                wf[i] = math.sqrt(cmd[i]) if cmd[i] > 0.0 else 0.0
-            else:
-                wf[i] = cmd[i]
-            wcp[i] = cmd[i]
-        v[S_A_FRESH] = 0.0
-    elif dt > 0.0:
-        tau = P[P_A_TAU]
-        k = math.exp(-dt / tau) if tau > 0.0 else 0.0
-        rr = 1.0 - (tau / dt) * (1.0 - k) if tau > 0.0 else 1.0
-        for i in range(n):
-            pr = wcp[i]
-            cu = cmd[i]
-            if speed:
-                pr = math.sqrt(pr) if pr > 0.0 else 0.0
-                cu = math.sqrt(cu) if cu > 0.0 else 0.0
-            if IP[I_A_FOH] != 0:
-                wf[i] = k * wf[i] + (1.0 - k) * pr + rr * (cu - pr)
-            else:
-                wf[i] = pr + (wf[i] - pr) * k
-            wcp[i] = cmd[i]
-    else:
-        for i in range(n):
-            wcp[i] = cmd[i]
-    for i in range(n):
-        weff[i] = wf[i] * wf[i] if speed else wf[i]
-    _ato_inputs(P, v, weff, mix, spins, mi)
-    if on_ground:
-        # frozen: the ground reaction is not a fault; re-initialise at liftoff, keep f̂
-        v[S_A_INIT] = 1.0
-        v[S_A_KEEP] = 1.0
-        return
-    if v[S_A_INIT] != 0.0:
-        # AdaptiveThauObserver.reset from the measurement
-        keep = v[S_A_KEEP] != 0.0
-        for i in range(3):
-            v[S_A_POS + i] = mi[i]
-            v[S_A_VEL + i] = v[S_Y + 3 + i]
-            v[S_A_ROT + 3 * i] = mi[3 + i]
-            v[S_A_ROT + 3 * i + 1] = v[S_Y + 9 + i]
-            if not keep:
-                v[S_A_ROT + 3 * i + 2] = 0.0
-        if not keep:
-            v[S_A_FT] = 0.0
-        for i in range(15):
-            v[S_A_PREV + i] = mi[i]
-        v[S_A_INIT] = 0.0
-        v[S_A_KEEP] = 0.0
-        return
-    # AdaptiveThauObserver.update
-    b0, b1, b2 = mi[15], mi[16], mi[17]
-    pv = v[S_A_PREV:S_A_PREV + 15]
-    x0 = b0 * v[S_A_POS] + b1 * v[S_A_POS + 1] + b2 * v[S_A_POS + 2]
-    x1 = b0 * v[S_A_VEL] + b1 * v[S_A_VEL + 1] + b2 * v[S_A_VEL + 2]
-    x2 = v[S_A_FT]
-    for i in range(3):
-        v[S_A_POS + i], v[S_A_VEL + i] = _step2(perp, v[S_A_POS + i], v[S_A_VEL + i], pv[i], pv[6 + i],
-                                                mi[i], mi[6 + i])
-    w00 = b0 * pv[0] + b1 * pv[1] + b2 * pv[2]
-    w01 = b0 * pv[6] + b1 * pv[7] + b2 * pv[8]
-    w10 = b0 * mi[0] + b1 * mi[1] + b2 * mi[2]
-    w11 = b0 * mi[6] + b1 * mi[7] + b2 * mi[8]
-    x0, x1, x2 = _step3(ch3[0], x0, x1, x2, w00, w01, 0.0, w10, w11, 0.0)
-    dp = x0 - (b0 * v[S_A_POS] + b1 * v[S_A_POS + 1] + b2 * v[S_A_POS + 2])
-    dv = x1 - (b0 * v[S_A_VEL] + b1 * v[S_A_VEL + 1] + b2 * v[S_A_VEL + 2])
-    v[S_A_POS] += b0 * dp
-    v[S_A_POS + 1] += b1 * dp
-    v[S_A_POS + 2] += b2 * dp
-    v[S_A_VEL] += b0 * dv
-    v[S_A_VEL + 1] += b1 * dv
-    v[S_A_VEL + 2] += b2 * dv
-    v[S_A_FT] = x2
-    for i in range(3):
-        o = S_A_ROT + 3 * i
-        r0, r1, r2 = _step3(ch3[i + 1], v[o], v[o + 1], v[o + 2], pv[3 + i], pv[9 + i], pv[12 + i],
-                            mi[3 + i], mi[9 + i], mi[12 + i])
-        v[o], v[o + 1], v[o + 2] = r0, r1, r2
-    for i in range(15):
-        v[S_A_PREV + i] = mi[i]
-
-
-@jit()
-def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io: np.ndarray, omt_io: np.ndarray,
-         cmd_io: np.ndarray, wf: np.ndarray, wcp: np.ndarray, mode: int, ft: np.ndarray, nf: int,
+def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io: np.ndarray,
+         omt_io: np.ndarray, cmd_io: np.ndarray, ato: np.ndarray, mode: int, ft: np.ndarray, nf: int,
          noise: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray, inv: np.ndarray,
          coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray, traj_p: np.ndarray,
-         traj_yaw: np.ndarray, ch3: np.ndarray, perp: np.ndarray, tick0: int, tick1: int,
+         traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray, tick0: int, tick1: int,
          rec: np.ndarray, fh: np.ndarray) -> None:
     """One vehicle from tick0 to tick1 (sitl.sim.Simulator.step, tick for tick).
 
@@ -394,8 +216,6 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
     chan = np.zeros(4)
     prod = np.zeros(4)
     work = np.empty((4, n))
-    mi = np.empty(18)
-    weff = np.empty(n)
     mix0 = mix[0].copy()
     mix1 = mix[1].copy()
     mix2 = mix[2].copy()
@@ -448,17 +268,29 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
                 if ct < v[S_TILT_MAX]:
                     v[S_TILT_MAX] = ct  # min cos(tilt) until the end of the run
             if aftc and tick % oe == 0:
-                _ato_step(P, IP, v, t, cmd, wf, wcp, ch3, perp, mix, spin, mi, weff, gnd)
-                v[S_UOFF] = -v[S_A_FT]
-                v[S_UOFF + 1] = -v[S_A_ROT + 2]
-                v[S_UOFF + 2] = -v[S_A_ROT + 5]
-                v[S_UOFF + 3] = -v[S_A_ROT + 8]
+                # ObserverBank.step's estimator path: frozen on the ground (the ground reaction
+                # is not a fault), initialised from the measurement at liftoff keeping f̂
+                fresh = v[S_A_FRESH] != 0.0
+                if gnd:
+                    action = thau.A_FROZEN
+                elif v[S_A_INIT] != 0.0:
+                    action = thau.A_INIT
+                else:
+                    action = thau.A_RUN
+                thau.ato_step(ato, ato_pa, ato_co, cmd, n, 1 if fresh else 0, action,
+                              1 if v[S_A_KEEP] != 0.0 else 0, 0.0 if fresh else oe / hz, 1 if gnd else 0,
+                              v[S_Y], v[S_Y + 1], v[S_Y + 2], v[S_Y + 3], v[S_Y + 4], v[S_Y + 5],
+                              v[S_Y + 6], v[S_Y + 7], wrap_pi_kernel(v[S_Y + 8]), v[S_Y + 9],
+                              v[S_Y + 10], v[S_Y + 11])
+                v[S_A_FRESH] = 0.0
+                v[S_A_INIT] = 1.0 if gnd else 0.0
+                v[S_A_KEEP] = 1.0 if gnd else 0.0
                 j = tick // oe
-                if j < fh.shape[0]:
-                    fh[j, 0] = v[S_A_FT]
-                    fh[j, 1] = v[S_A_ROT + 2]
-                    fh[j, 2] = v[S_A_ROT + 5]
-                    fh[j, 3] = v[S_A_ROT + 8]
+                for i in range(4):
+                    f_hat = ato[thau.F_HAT[i]]
+                    v[S_UOFF + i] = -f_hat
+                    if j < fh.shape[0]:
+                        fh[j, i] = f_hat
             # -- CascadeController.update on the measurement
             integrate = not gnd and v[S_SAT] == 0.0
             u0, u1, u2, u3, v[S_INT] = cascade_law(gains, v[S_Y:S_Y + 12], rx, ry, rz, rvx, rvy, rvz, ryaw,
@@ -568,15 +400,15 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
 
 
 @jit(parallel=True)
-def _fly_batch(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, S: np.ndarray, OM: np.ndarray, OMT: np.ndarray,
-               CMD: np.ndarray, WF: np.ndarray, WCP: np.ndarray, modes: np.ndarray, FT: np.ndarray,
+def _fly_batch(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, S: np.ndarray, OM: np.ndarray,
+               OMT: np.ndarray, CMD: np.ndarray, ATO: np.ndarray, modes: np.ndarray, FT: np.ndarray,
                NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray,
                inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
-               traj_p: np.ndarray, traj_yaw: np.ndarray, ch3: np.ndarray, perp: np.ndarray,
+               traj_p: np.ndarray, traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray,
                tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
     for b in prange(S.shape[0]):
-        _fly(P, IP, gains, S[b], OM[b], OMT[b], CMD[b], WF[b], WCP[b], modes[b], FT[b], NFV[b], NOISE[b],
-             sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ch3, perp, tick0, tick1,
+        _fly(P, IP, gains, S[b], OM[b], OMT[b], CMD[b], ATO[b], modes[b], FT[b], NFV[b], NOISE[b],
+             sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, tick0, tick1,
              REC[b], FH[b])
 
 
@@ -599,7 +431,7 @@ def _check_base(sc: Scenario) -> None:
         raise BatchError("the batched simulator starts armed (initial.armed = true)")
 
 
-def _params(sc: Scenario, err_limit_m: float, ato: AtoMatrices | None) -> np.ndarray:
+def _params(sc: Scenario, err_limit_m: float) -> np.ndarray:
     prof = sc.vehicle
     pp = PhysicsParams.from_profile(prof)
     ctl = CascadeController(prof, sc.control, 1.0 / sc.rates.control_hz)
@@ -618,11 +450,6 @@ def _params(sc: Scenario, err_limit_m: float, ato: AtoMatrices | None) -> np.nda
     P[P_CRASH_V], P[P_CRASH_TILT] = sc.contact.crash_speed_m_s, sc.contact.crash_tilt_rad
     P[P_NOISE_TS] = sc.noise.sample_time_s
     P[P_ERR_LIM] = err_limit_m
-    P[P_KVX], P[P_KVY], P[P_KVZ] = prof.linear_drag_n_s_m
-    P[P_KWX], P[P_KWY], P[P_KWZ] = prof.angular_drag_n_m_s
-    if ato is not None:
-        P[P_A_TAU] = ato.motor_time_constant_s
-        P[P_A_JR] = ato.rotor_inertia_kg_m2
     return P
 
 
@@ -648,7 +475,7 @@ def run_batch(
     base: Scenario,
     vehicles: Sequence[VehicleSetup],
     *,
-    ato: AtoMatrices | None = None,
+    ato: AtoInputs | None = None,
     duration_s: float | None = None,
     err_limit_m: float = 1.0,
     record_hz: float | None = None,
@@ -675,7 +502,7 @@ def run_batch(
     ce = hz // rates.control_hz
     if any(v.controller == "aftc" for v in vehicles):
         if ato is None:
-            raise BatchError("AFTC vehicles need the observer matrices (ato=AtoMatrices(...))")
+            raise BatchError("AFTC vehicles need the observer's inputs (ato=AtoInputs(...))")
     oe = ce
     if ato is not None:
         oe = round(ato.dt_s * hz)
@@ -683,7 +510,7 @@ def run_batch(
             raise BatchError(f"observer period {ato.dt_s} s must be a whole number of control periods")
     dur = base.duration_s if duration_s is None else duration_s
     n_ticks = round(dur * hz)
-    P = _params(base, err_limit_m, ato)
+    P = _params(base, err_limit_m)
     # the controller's gains from the same design code the Simulator's controller uses (eq. 34)
     gains = CascadeController(prof, base.control, 1.0 / rates.control_hz).gains
     IP = np.zeros(NI, dtype=np.int64)
@@ -698,9 +525,6 @@ def run_batch(
     IP[I_REC_EVERY] = max(1, rec_every)
     nz = base.noise
     IP[I_SENSOR] = 1 if nz.has_sensor_noise else 0
-    if ato is not None:
-        IP[I_A_SPEED] = 1 if ato.lag_on_speed else 0
-        IP[I_A_FOH] = 1 if ato.command_foh else 0
     sensor_std = np.array([math.sqrt(p / nz.sample_time_s) for p in nz.sensor_power])
 
     mixer = prof.mixer()
@@ -712,8 +536,11 @@ def run_batch(
     traj_t = np.array([w.t_s for w in traj.waypoints])
     traj_p = np.array([w.pos_m for w in traj.waypoints])
     traj_yaw = np.array([w.yaw_rad for w in traj.waypoints])
-    ch3 = ato.ch3 if ato is not None else np.zeros((4, 3, 3, 3))
-    perp = ato.perp if ato is not None else np.zeros((3, 2, 3))
+    ato_pa = ato.params if ato is not None else np.zeros(thau.params_size(n))
+    ato_co = ato.coefficients if ato is not None else np.zeros(thau.C_SIZE)
+    if ato_pa.shape != (thau.params_size(n),):
+        raise BatchError(f"AtoInputs.params has shape {ato_pa.shape}, "
+                         f"need ({thau.params_size(n)},) for {n} rotors")
 
     # -- initial per-vehicle state (Simulator.__init__)
     ini = base.initial
@@ -729,15 +556,13 @@ def run_batch(
     S[:, S_TILT_MAX] = 1.0  # min cos(tilt) while running
     S[:, S_A_INIT] = 1.0
     S[:, S_A_FRESH] = 1.0
-    S[:, S_A_TPREV] = np.nan
     hover_w2 = prof.hover_omega_sq_rad2_s2
     spin = ini.hover_rotors
     OM = np.full((nb, n), math.sqrt(hover_w2) if spin else 0.0)
     OMT = OM.copy()
     CMD = np.full((nb, n), hover_w2 if spin else 0.0)
     S[:, S_UCMD] = prof.weight_n if spin else 0.0
-    WF = CMD.copy()
-    WCP = CMD.copy()
+    ATO = np.array([thau.new_state(n)] * nb)
     modes = np.array([CONTROLLERS.index(v.controller) for v in vehicles], dtype=np.int64)
     nfmax = max(1, max(len(v.faults) for v in vehicles))
     FT = np.zeros((nb, nfmax, NF))
@@ -764,8 +589,8 @@ def run_batch(
             NOISE = np.stack([g.standard_normal(nd * 12).reshape(nd, 12) for g in sensor_rngs])
         else:
             NOISE = np.zeros((nb, 1, 12))
-        _fly_batch(P, IP, gains, S, OM, OMT, CMD, WF, WCP, modes, FT, NFV, NOISE, sensor_std, mix, inv, coll,
-                   spins, traj_t, traj_p, traj_yaw, ch3, perp, t0, t1, REC, FH)
+        _fly_batch(P, IP, gains, S, OM, OMT, CMD, ATO, modes, FT, NFV, NOISE, sensor_std, mix, inv, coll,
+                   spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, t0, t1, REC, FH)
         if progress is not None:
             progress(t1 / n_ticks)
 
@@ -805,6 +630,6 @@ def warm_up() -> float:
 
 
 __all__ = [
-    "AtoMatrices", "BatchError", "BatchResult", "CONTROLLERS", "HAVE_NUMBA", "JIT_ACTIVE", "VehicleSetup",
+    "AtoInputs", "BatchError", "BatchResult", "CONTROLLERS", "HAVE_NUMBA", "JIT_ACTIVE", "VehicleSetup",
     "run_batch", "warm_up",
 ]

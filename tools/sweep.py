@@ -5,7 +5,7 @@
 Owns: the sweep grid (fault types × magnitudes × controllers × seeds on the §5.2 rectangle),
 the tolerance criterion, the bounds it derives, their markdown table beside Table 1, the
 bounds TOML in the format :func:`companion.bounds.load_bounds` reads, and the bridge that
-builds the adaptive Thau observer's matrices for the batched simulator from
+builds the adaptive Thau observer's inputs for the batched simulator from
 :mod:`companion.observers` (``sitl`` does not import the companion's estimator).
 Must not touch: the simulator's or the observer's maths (it only configures them), the shipped
 bounds file ``companion/bounds/pelican.toml`` (``--write-bounds`` writes where it is told).
@@ -27,12 +27,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from companion.bounds import load_bounds
 from companion.model.vehicle import VehicleProfile
-from companion.observers import ObserverConfig, estimator_channel, estimator_gains, two_state_channel
-from sitl.batch import JIT_ACTIVE, AtoMatrices, BatchResult, VehicleSetup, run_batch, warm_up
+from companion.observers import ObserverConfig, kernel_inputs
+from sitl.batch import JIT_ACTIVE, AtoInputs, BatchResult, VehicleSetup, run_batch, warm_up
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig
 from sitl.scenario import Scenario, load_scenario
@@ -74,20 +72,10 @@ FAULT_TYPES: dict[str, FaultType] = {
 THRUST_TYPES = tuple(n for n, f in FAULT_TYPES.items() if f.rotor == 0)
 
 
-def ato_matrices(profile: VehicleProfile, cfg: ObserverConfig, dt_s: float) -> AtoMatrices:
-    """The companion's estimator channels (``companion.observers``), discretised for ``dt_s``."""
-    gains = estimator_gains(profile, cfg)
-    inertia = (profile.mass_kg,) + tuple(profile.inertia_kg_m2)
-    ch3 = np.array([estimator_channel(g, inertia[i]).matrices(dt_s) for i, g in enumerate(gains)])
-    phi, g0, g1 = two_state_channel(gains[0].k1_per_s, gains[0].k2_per_s2).matrices(dt_s)
-    perp = np.zeros((3, 2, 3))
-    perp[0, :, :2] = np.array(phi)
-    perp[1] = np.array(g0)
-    perp[2] = np.array(g1)
-    return AtoMatrices(dt_s=dt_s, ch3=ch3, perp=perp,
-                       motor_time_constant_s=profile.motor_time_constant_s if cfg.motor_lag else 0.0,
-                       rotor_inertia_kg_m2=profile.rotor_inertia_kg_m2 if cfg.gyroscopic else 0.0,
-                       lag_on_speed=cfg.motor_lag_on == "omega", command_foh=cfg.command_hold == "foh")
+def ato_inputs(profile: VehicleProfile, cfg: ObserverConfig, dt_s: float) -> AtoInputs:
+    """The companion's adaptive Thau observer (``companion.observers``) for samples ``dt_s`` apart."""
+    params, coefficients = kernel_inputs(profile, cfg, dt_s=dt_s)
+    return AtoInputs(dt_s=dt_s, params=params, coefficients=coefficients)
 
 
 @dataclass(frozen=True)
@@ -234,7 +222,7 @@ thrust_n = {{ na = {na:g}, pfta = {pf:g}, afta = {af:g} }}
 Rows = list[dict[str, object]]
 
 
-def run_sweep(plan: SweepPlan, ato: AtoMatrices, progress: bool = True) -> tuple[Rows, float, BatchResult]:
+def run_sweep(plan: SweepPlan, ato: AtoInputs, progress: bool = True) -> tuple[Rows, float, BatchResult]:
     items = plan.setups()
     t0 = time.monotonic()
     res = run_batch(plan.base, [s for *_, s in items], ato=ato, err_limit_m=plan.err_limit_m,
@@ -291,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     base = base.replace(noise=NoiseConfig(sample_time_s=0.01, pos_power=(p, p, p)))
     settings = load_bounds(a.bounds or base.vehicle.name, base.vehicle)
     obs_cfg = settings.observer
-    ato = ato_matrices(base.vehicle, obs_cfg, 1.0 / a.observer_hz)
+    ato = ato_inputs(base.vehicle, obs_cfg, 1.0 / a.observer_hz)
     plan = SweepPlan(base, tuple(FAULT_TYPES[n] for n in a.faults), tuple(sorted(set(a.magnitudes))),
                      tuple(a.controllers), tuple(range(a.seeds)), a.fault_start_s, a.err_limit_m)
     out = Path(a.out)
@@ -333,4 +321,4 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["FAULT_TYPES", "SweepError", "SweepPlan", "ato_matrices", "bounds_from", "main", "run_sweep"]
+__all__ = ["FAULT_TYPES", "SweepError", "SweepPlan", "ato_inputs", "bounds_from", "main", "run_sweep"]

@@ -27,7 +27,7 @@ from sitl.faults import Fault
 from sitl.noise import NoiseConfig
 from sitl.scenario import Scenario, load_scenario
 from sitl.sim import Simulator
-from tools.sweep import ato_matrices
+from tools.sweep import ato_inputs
 
 STATE_TOL = 1e-9
 F_HAT_TOL_N = 1e-9
@@ -111,7 +111,7 @@ def test_aftc_observer_matches_companion_observer_bank() -> None:
     sc = load_scenario("rectangle_fault_free").replace(
         duration_s=36.0, faults=(Fault(target="thrust", kind="offset", amplitude=-5.0, start_s=31.0),))
     cfg = load_bounds("pelican", sc.vehicle).observer
-    ato = ato_matrices(sc.vehicle, cfg, 0.01)
+    ato = ato_inputs(sc.vehicle, cfg, 0.01)
     r = run_batch(sc, [VehicleSetup("aftc", sc.faults, 0)], ato=ato, record_hz=100)
     assert r.record is not None and r.f_hat is not None
     # Noise-free, the sample at observer tick 10(j+1) is the state recorded after tick 10(j+1)-1
@@ -143,7 +143,7 @@ def test_unsupported_is_a_batch_error() -> None:
     base = load_scenario("rectangle_fault_free").replace(duration_s=0.01)
     with pytest.raises(BatchError, match="rotor 5"):
         run_batch(base, [VehicleSetup(faults=(Fault(target="rotor", kind="loe", rotor=5, amplitude=0.1),))])
-    with pytest.raises(BatchError, match="observer matrices"):
+    with pytest.raises(BatchError, match="observer.s inputs"):
         run_batch(base, [VehicleSetup("aftc")])
     with pytest.raises(BatchError, match="controller"):
         VehicleSetup("bogus")  # type: ignore[arg-type]
