@@ -1,18 +1,18 @@
 """The batched simulator: many vehicles of one profile stepped together, results as arrays.
 
 Owns: :class:`VehicleSetup` (what differs per vehicle: controller, faults, seed),
-:class:`AtoMatrices` (the adaptive Thau observer's discrete matrices, handed in by the caller),
-:func:`run_batch` and :class:`BatchResult`. The maths per vehicle is the single-vehicle SITL's
-(:mod:`sitl.sim`): the same tick order (control on control ticks → motor lag → faults after the
-motors → eq. 1 by RK4/RK2 → ground contact), the same cascade/PFTC controller, the same
-prioritized mixer saturation, the same band-limited sensor noise streams (so one scenario and
-one seed give the same flight, see tests/unit/test_batch.py).
-Must not touch: the single-vehicle modules' state, I/O, wall clocks, MAVLink, the companion's
-decision logic. Gains, limits, mixer matrices and the reference trajectory come from the
-existing objects (``CascadeController``, ``Mixer``, ``Trajectory``). Eq. 1's step is the one
-compiled step of :mod:`sitl.physics` (``rk_step``, shared with the Simulator); the per-tick maths of
-the controller, the mixer's saturation, the faults and the observer is restated here, because a
-compiled kernel cannot call back into those Python objects (tests/unit/test_batch.py pins them).
+:class:`AtoInputs` (the adaptive Thau observer's inputs, handed in by the caller),
+:func:`run_batch` and :class:`BatchResult`: the set-up of the per-vehicle arrays and the parallel
+loop over vehicles. Must not touch: the single-vehicle modules' state, I/O, wall clocks, MAVLink,
+the companion's decision logic, and any law: each one is the kernel the Simulator (or the
+companion) runs, called per vehicle and tick — the cascade controller
+(:func:`sitl.control.cascade_law`), the reference (:func:`sitl.trajectory.reference_at`), the
+mixer's prioritized saturation (:func:`companion.model.mixer.allocate_into`), the faults
+(:func:`sitl.faults.apply_faults`), eq. 1's step (:func:`sitl.physics.rk_step`) and the adaptive
+Thau observer (:func:`companion.model.thau.ato_step`). The tick order is the Simulator's
+(:mod:`sitl.sim`: control on control ticks → motor lag → faults after the motors → eq. 1 by
+RK4/RK2 → ground contact), and so are the band-limited sensor noise streams, so one scenario and
+one seed give the same flight (tests/unit/test_batch.py states the tolerances).
 
 Why a JIT (numba) and vehicle-major loops: a vectorized numpy step over a batch pays ~1 µs per
 array operation and needs ~300 of them per tick, which gives ~4 flights/s at a batch of 1,000;
@@ -46,6 +46,7 @@ from companion.model.mixer import allocate_into
 from sitl.control import CascadeController, cascade_law, wrap_pi_kernel
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
 from sitl.physics import N_STATE, PhysicsParams, motor_lag_factor, rk_step, sincos_shift
+from sitl.noise import DUE_SLACK_S, next_sample_s
 from sitl.scenario import Scenario
 from sitl.trajectory import reference_at
 
@@ -94,6 +95,12 @@ NP = 26
 # -- integer parameters ---------------------------------------------------------------------------
 I_CTRL_EVERY, I_OBS_EVERY, I_RK4, I_REC_EVERY, I_SENSOR = range(5)
 NI = 5
+
+#: a period given in seconds is a whole number of ticks when within this many ticks of one
+WHOLE_TICKS_TOL = 1e-6
+#: vehicle-ticks beyond which a run without the JIT warns that it will take minutes (~1 s of
+#: plain Python per 10,000 vehicle-ticks)
+SLOW_WITHOUT_JIT_TICKS = 100_000
 
 #: record columns: true state (12), measured (12), U commanded (4), rotor commands (n), f̂ (4)
 R_STATE, R_MEAS, R_UCMD, R_CMD = 0, 12, 24, 28
@@ -244,11 +251,11 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
         if tick == next_ctl:
             next_ctl += ce
             # -- (1) measurement, reference, observer, controller, mixer
-            if sensor and t + 1e-12 >= v[S_NEXT_NOISE]:
+            if sensor and t + DUE_SLACK_S >= v[S_NEXT_NOISE]:
                 for i in range(12):
                     v[S_NOISE + i] = sensor_std[i] * noise[kdraw, i]
                 kdraw += 1
-                v[S_NEXT_NOISE] = (math.floor(t / P[P_NOISE_TS] + 1e-9) + 1.0) * P[P_NOISE_TS]
+                v[S_NEXT_NOISE] = next_sample_s(t, P[P_NOISE_TS])
             v[S_Y], v[S_Y + 1], v[S_Y + 2] = x + v[S_NOISE], y + v[S_NOISE + 1], z + v[S_NOISE + 2]
             v[S_Y + 3], v[S_Y + 4], v[S_Y + 5] = vx + v[S_NOISE + 3], vy + v[S_NOISE + 4], vz + v[S_NOISE + 5]
             v[S_Y + 6], v[S_Y + 7], v[S_Y + 8] = ph + v[S_NOISE + 6], th + v[S_NOISE + 7], ps + v[S_NOISE + 8]
@@ -464,9 +471,9 @@ def _draw_counts(sc: Scenario, bounds: Sequence[tuple[int, int]]) -> list[int]:
         k = 0
         for tick in range(((t0 + ce - 1) // ce) * ce, t1, ce):
             t = tick / hz
-            if t + 1e-12 >= nxt:
+            if t + DUE_SLACK_S >= nxt:
                 k += 1
-                nxt = (math.floor(t / ts + 1e-9) + 1.0) * ts
+                nxt = next_sample_s(t, ts)
         out.append(k)
     return out
 
@@ -506,7 +513,7 @@ def run_batch(
     oe = ce
     if ato is not None:
         oe = round(ato.dt_s * hz)
-        if abs(oe - ato.dt_s * hz) > 1e-6 or oe % ce != 0:
+        if abs(oe - ato.dt_s * hz) > WHOLE_TICKS_TOL or oe % ce != 0:
             raise BatchError(f"observer period {ato.dt_s} s must be a whole number of control periods")
     dur = base.duration_s if duration_s is None else duration_s
     n_ticks = round(dur * hz)
@@ -520,7 +527,7 @@ def run_batch(
     rec_every = 0
     if record_hz is not None:
         rec_every = round(hz / record_hz)
-        if rec_every < 1 or abs(rec_every * record_hz - hz) > 1e-6:
+        if rec_every < 1 or abs(rec_every * record_hz - hz) > WHOLE_TICKS_TOL:
             raise BatchError(f"record_hz {record_hz} must divide the physics rate {hz} Hz")
     IP[I_REC_EVERY] = max(1, rec_every)
     nz = base.noise
@@ -581,7 +588,7 @@ def run_batch(
     chunk = max(ce, round(chunk_s * hz) // ce * ce)
     bounds = [(t0, min(n_ticks, t0 + chunk)) for t0 in range(0, n_ticks, chunk)]
     draws = _draw_counts(base, bounds) if IP[I_SENSOR] else [0] * len(bounds)
-    if not JIT_ACTIVE and nb * n_ticks > 100_000:
+    if not JIT_ACTIVE and nb * n_ticks > SLOW_WITHOUT_JIT_TICKS:
         warnings.warn(f"no JIT (numba missing or NUMBA_DISABLE_JIT): {nb} flights of {dur:g} s in plain "
                       "Python take ~40 s per 300 s flight", stacklevel=2)
     for (t0, t1), nd in zip(bounds, draws, strict=True):

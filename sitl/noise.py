@@ -1,7 +1,8 @@
 """Band-limited white noise (Simulink's block, §5.1.3) for sensors and actuators.
 
-Owns: :class:`NoiseConfig` (powers per measured output and per U channel, sample time) and
-:class:`BandLimitedNoise`, a zero-order-held Gaussian sequence of std ``sqrt(P/Ts)``.
+Owns: :class:`NoiseConfig` (powers per measured output and per U channel, sample time),
+:class:`BandLimitedNoise`, a zero-order-held Gaussian sequence of std ``sqrt(P/Ts)``, and its
+schedule (:data:`DUE_SLACK_S`, :func:`next_sample_s`: compiled, the batched simulator runs it too).
 Must not touch: the global numpy random state (a seeded ``np.random.Generator`` is passed in),
 the dynamics, I/O.
 
@@ -17,8 +18,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.model.config import require
+from companion.model.jit import jit
 
 _BLOCK = 4096
+
+#: a sample instant counts as reached this early [s]: tick times and sample instants are
+#: separately rounded multiples of their periods, so an instant may lie an ulp after its tick
+DUE_SLACK_S = 1e-12
+#: slack in counting the whole sample periods up to t [periods], for the same rounding
+PERIOD_SLACK = 1e-9
+
+
+@jit(exact=True)
+def next_sample_s(t_s: float, sample_time_s: float) -> float:
+    """The first sample instant after the one drawn at ``t_s``."""
+    return (math.floor(t_s / sample_time_s + PERIOD_SLACK) + 1.0) * sample_time_s
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
@@ -70,7 +84,7 @@ class BandLimitedNoise:
 
     def at(self, t_s: float) -> tuple[float, ...]:
         """The held value at sim time t (a new draw each time t passes a sample instant)."""
-        if t_s + 1e-12 >= self._next_sample_s:
+        if t_s + DUE_SLACK_S >= self._next_sample_s:
             n = self._n
             if self._pos + n > len(self._buf):
                 self._buf = self._rng.standard_normal(_BLOCK * n).tolist()
@@ -79,6 +93,5 @@ class BandLimitedNoise:
             k = self._pos
             self.value = tuple(self._std[i] * b[k + i] for i in range(n))
             self._pos = k + n
-            periods = math.floor(t_s / self.sample_time_s + 1e-9) + 1
-            self._next_sample_s = periods * self.sample_time_s
+            self._next_sample_s = next_sample_s(t_s, self.sample_time_s)
         return self.value

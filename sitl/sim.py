@@ -25,7 +25,7 @@ from companion.model.jit import jit, prune_stale_caches
 from companion.model.mixer import allocate_into
 from sitl.control import N_GAINS, CascadeController, Compensation, ControlConfig, Reference, cascade_law
 from sitl.faults import Fault, FaultSet, apply_faults
-from sitl.noise import BandLimitedNoise, NoiseConfig
+from sitl.noise import BandLimitedNoise, NoiseConfig, next_sample_s
 from sitl.physics import C_ALPHA, PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
 from sitl.trajectory import Trajectory, reference_at
@@ -518,6 +518,7 @@ def _load_kernels() -> None:
                 1.0)
     reference_at(0.0, np.zeros(1), np.zeros((1, 3)), np.zeros(1), 0)
     allocate_into(1.0, 0.0, 0.0, 0.0, np.ones((n, 4)), np.ones(n), 0.0, 0.5, om, np.zeros((4, n)))
+    next_sample_s(0.0, 1.0)
     _sim_kernels_ready = True
 
 
