@@ -45,9 +45,9 @@ from companion.model.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange
 from companion.model.mixer import allocate_into
 from sitl.control import CascadeController, cascade_law, wrap_pi_kernel
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
-from sitl.physics import N_STATE, PhysicsParams, motor_lag_factor, rk_step, sincos_shift
 from sitl.noise import DUE_SLACK_S, next_sample_s
-from sitl.scenario import Scenario
+from sitl.physics import N_STATE, PhysicsParams, motor_lag_factor, rk_step, sincos_shift
+from sitl.scenario import WHOLE_TICKS_TOL, Scenario
 from sitl.trajectory import reference_at
 
 ControllerName = Literal["normal", "pftc", "aftc"]
@@ -96,8 +96,6 @@ NP = 26
 I_CTRL_EVERY, I_OBS_EVERY, I_RK4, I_REC_EVERY, I_SENSOR = range(5)
 NI = 5
 
-#: a period given in seconds is a whole number of ticks when within this many ticks of one
-WHOLE_TICKS_TOL = 1e-6
 #: vehicle-ticks beyond which a run without the JIT warns that it will take minutes (~1 s of
 #: plain Python per 10,000 vehicle-ticks)
 SLOW_WITHOUT_JIT_TICKS = 100_000

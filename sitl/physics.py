@@ -218,7 +218,7 @@ N_CONST = 19
 @jit(inline=True)
 def sincos_shift(a: float, sa: float, ca: float, d: float) -> tuple[float, float]:
     """(sin, cos) of a + d from (sin a, cos a). Why: the RK4 stages move each angle by ~1e-4 rad,
-    and four sin/cos pairs per angle per tick were two thirds of the compiled step's time."""
+    and four sin/cos pairs per angle per tick would be two thirds of the compiled step's time."""
     if -_SMALL_ANGLE_RAD < d < _SMALL_ANGLE_RAD:
         # Horner with reciprocal constants: a division costs ~5 multiplications here.
         d2 = d * d

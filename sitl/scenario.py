@@ -30,6 +30,8 @@ from sitl.trajectory import TrajectoryConfig
 Vec3 = tuple[float, float, float]
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
+#: a period given in seconds is a whole number of ticks when within this many ticks of one
+WHOLE_TICKS_TOL = 1e-6
 
 
 class ScenarioError(ConfigError):
@@ -114,7 +116,7 @@ class Scenario:
                 raise ScenarioError(f"faults[{i}].rotor",
                                     f"rotor {f.rotor} does not exist: {self.vehicle.name} has rotors 1..{n}")
         ticks = self.noise.sample_time_s * self.rates.physics_hz
-        require(abs(ticks - round(ticks)) < 1e-6 and round(ticks) >= 1, "noise.sample_time_s",
+        require(abs(ticks - round(ticks)) < WHOLE_TICKS_TOL and round(ticks) >= 1, "noise.sample_time_s",
                 f"must be a whole number of physics ticks (1/{self.rates.physics_hz} s)")
         eff = self.compensation.effectiveness
         require(eff is None or len(eff) == n, "compensation.effectiveness", f"needs {n} entries")

@@ -35,6 +35,8 @@ Vec4 = tuple[float, float, float, float]
 
 
 _ZERO4: Vec4 = (0.0, 0.0, 0.0, 0.0)
+#: a healthy rotor at or below this ω² [rad²/s²] is stopped: its effectiveness is reported as 1
+_STOPPED_OMEGA_SQ = 1e-9
 
 
 class SimError(ValueError):
@@ -119,7 +121,7 @@ class Simulator:
         # the compiled plant step's inputs (sitl.physics.plant_tick): constants, eq. 5 + spins
         self._pc = self.params.kernel_constants(self.dt_s, self._alpha)
         self._cols = self.params.kernel_columns()
-        _load_kernels()  # now, not inside the first tick (a paced endpoint would miss deadlines)
+        _load_kernels()  # here, not inside the first tick (a paced endpoint would miss deadlines)
         self._weight_n = prof.weight_n
         self.tick = 0
         rng = rng if rng is not None else np.random.default_rng(sc.seed)
@@ -327,7 +329,7 @@ class Simulator:
         fh = self._forward.forward(h)
         c = self._chan_buf.tolist() if self._faulted else _ZERO4
         u = (fe[0] + c[0] - fh[0], fe[1] + c[1] - fh[1], fe[2] + c[2] - fh[2], fe[3] + c[3] - fh[3])
-        eff = tuple(ei / hi if hi > 1e-9 else 1.0 for ei, hi in zip(e, h, strict=True))
+        eff = tuple(ei / hi if hi > _STOPPED_OMEGA_SQ else 1.0 for ei, hi in zip(e, h, strict=True))
         truth = FaultTruth(u, tuple(ei - hi for ei, hi in zip(e, h, strict=True)), eff)
         self._truth_memo = (self.tick, truth)
         return truth

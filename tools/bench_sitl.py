@@ -1,7 +1,7 @@
 """Benchmark of the SITL core: µs per physics + control step, and the offline real-time factor.
 
-Owns: timing only (wall clock via time.perf_counter). Targets (issue 2): <= 15 µs per 1 kHz
-physics step with 500 Hz control for one vehicle, and >= 50x real time for the 300 s §5.2
+Owns: timing only (wall clock via time.perf_counter). Targets (the SITL's speed requirement):
+<= 15 µs per 1 kHz physics step with 500 Hz control for one vehicle, and >= 50x real time for the 300 s §5.2
 rectangle offline (recording at 100 Hz included). Not a test: the numbers depend on the machine.
 
 ``--baseline DIR``: an A/B in one run. DIR is another checkout of the project (e.g.

@@ -205,7 +205,7 @@ class Mixer:
     def inverse_unclipped(self, u: Vec4 | tuple[float, ...]) -> tuple[float, ...]:
         """ω² commands that produce U exactly, ignoring rotor limits."""
         u0, u1, u2, u3 = u[0], u[1], u[2], u[3]
-        # a list comprehension turned into a tuple: ~2x cheaper than a generator into tuple()
+        # a list comprehension into tuple(): ~2x cheaper than a generator (runs once per control tick)
         return tuple([r0 * u0 + r1 * u1 + r2 * u2 + r3 * u3 for r0, r1, r2, r3 in self.inverse])
 
     # -- allocation with saturation ------------------------------------------------------

@@ -23,6 +23,8 @@ from companion.model.config import ConfigError, from_mapping, read_toml, require
 from companion.model.mixer import Mixer
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
+#: a thrust expo below this is linear: the quadratic's root formula would divide by ~0
+LINEAR_EXPO = 1e-9
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,7 @@ class PwmMap:
     def thrust_fraction_to_pwm(self, fraction: float) -> float:
         f = 0.0 if fraction < 0.0 else 1.0 if fraction > 1.0 else fraction
         e = self.thrust_expo
-        if abs(e) < 1e-9:
+        if abs(e) < LINEAR_EXPO:
             c = f
         else:  # solve e c² + (1-e) c - f = 0 for the root in [0, 1]
             c = (-(1.0 - e) + math.sqrt((1.0 - e) ** 2 + 4.0 * e * f)) / (2.0 * e)
