@@ -1,8 +1,9 @@
 """Benchmark of the SITL core: µs per physics + control step, and the offline real-time factor.
 
 Owns: timing only (wall clock via time.perf_counter). Targets (the SITL's speed requirement):
-<= 15 µs per 1 kHz physics step with 500 Hz control for one vehicle, and >= 50x real time for the 300 s §5.2
-rectangle offline (recording at 100 Hz included). Not a test: the numbers depend on the machine.
+<= 15 µs per 1 kHz physics step with 500 Hz control for one vehicle, and >= 50x real time for
+the 300 s §5.2 rectangle offline (recording at 100 Hz included). Not a test: the numbers depend
+on the machine.
 
 ``--baseline DIR``: an A/B in one run. DIR is another checkout of the project (e.g.
 ``git worktree add /tmp/base HEAD~3``); each measurement runs in a fresh subprocess, alternating
