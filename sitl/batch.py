@@ -546,6 +546,14 @@ def run_batch(
     if ato_pa.shape != (thau.params_size(n),):
         raise BatchError(f"AtoInputs.params has shape {ato_pa.shape}, "
                          f"need ({thau.params_size(n)},) for {n} rotors")
+    # Read-only copies: the observer's kernels then compile for the batch as specializations of
+    # their own (numba keys them by the arrays' mutability). Sharing the companion's made its
+    # replays round differently in the last bits whenever the batch had filled numba's disk
+    # cache first (the same signature, compiled in the batch's process, gave other code).
+    ato_pa = ato_pa.copy()
+    ato_co = ato_co.copy()
+    ato_pa.setflags(write=False)
+    ato_co.setflags(write=False)
 
     # -- initial per-vehicle state (Simulator.__init__)
     ini = base.initial

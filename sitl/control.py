@@ -126,24 +126,23 @@ N_GAINS = 21
 
 #: 2**27 + 1: Veltkamp's constant, splitting a double into two halves whose products are exact
 _VELTKAMP_SPLIT = 134217729.0
+#: a squared norm below this fraction of a squared limit is below the limit whatever the rounding
+_CLEARLY_BELOW = 1.0 - 1e-9
 #: the smallest normal double; below it :func:`cpython_hypot`'s power-of-two scale would overflow
 _DBL_MIN = 2.2250738585072014e-308
 
 
-@jit(exact=True)
-def _two_product(x: float, y: float) -> tuple[float, float]:
-    """x·y as the rounded product and its exact rounding error (Dekker's algorithm)."""
-    z = x * y
+@jit(exact=True, inline=True)
+def _square_error(x: float, z: float) -> float:
+    """The exact rounding error x·x - z of z = fl(x·x) (Dekker's product for a square: x split
+    once into halves whose products are exact)."""
     c = _VELTKAMP_SPLIT * x
     xh = c - (c - x)
     xl = x - xh
-    c = _VELTKAMP_SPLIT * y
-    yh = c - (c - y)
-    yl = y - yh
-    return z, ((xh * yh - z) + xh * yl + xl * yh) + xl * yl
+    return ((xh * xh - z) + 2.0 * xh * xl) + xl * xl
 
 
-@jit(exact=True)
+@jit(exact=True, inline=True)
 def cpython_hypot(a: float, b: float) -> float:
     """``math.hypot(a, b)`` as CPython (≥ 3.10) computes it: scaled, compensated sum of squares
     and one differential correction. Compiled code would otherwise call the C library's hypot,
@@ -163,18 +162,27 @@ def cpython_hypot(a: float, b: float) -> float:
         b /= _DBL_MIN
         mx /= _DBL_MIN
         post = _DBL_MIN
-    scale = math.ldexp(1.0, -math.frexp(mx)[1])
+    # 2**-e with mx = m·2**e, 0.5 <= m < 1 (frexp's exponent): found by exact halvings and
+    # doublings, a few for the magnitudes of a controller, instead of two C library calls
+    scale = 1.0
+    while mx * scale >= 1.0:
+        scale *= 0.5
+    while mx * scale < 0.5:
+        scale *= 2.0
     csum = 1.0
     frac1 = 0.0
     frac2 = 0.0
     for x in (a * scale, b * scale):
-        hi, lo = _two_product(x, x)
+        hi = x * x
         s = csum + hi
         frac2 += (csum - s) + hi
         csum = s
-        frac1 += lo
+        frac1 += _square_error(x, hi)
     h = math.sqrt(csum - 1.0 + (frac1 + frac2))
-    hi, lo = _two_product(-h, h)
+    # (-h)·h and its error: the negated square's
+    sq = h * h
+    hi = -sq
+    lo = -_square_error(h, sq)
     s = csum + hi
     frac2 += (csum - s) + hi
     csum = s
@@ -183,7 +191,7 @@ def cpython_hypot(a: float, b: float) -> float:
     return post * (h / scale) if post != 1.0 else h / scale
 
 
-@jit(exact=True)
+@jit(exact=True, inline=True)
 def wrap_pi_kernel(a: float) -> float:
     """:func:`companion.model.frames.wrap_pi` to the bit, compilable. Inside (-π, π) the C fmod
     of ``a + π`` by 2π is ``a + π`` itself, so the common case needs no fmod."""
@@ -195,7 +203,7 @@ def wrap_pi_kernel(a: float) -> float:
     return a - math.pi
 
 
-@jit(exact=True)
+@jit(exact=True, inline=True)
 def attitude_pd(gains: np.ndarray, ph_d: float, th_d: float, psi_d: float, phi: float, th: float,
                 psi: float, p: float, q: float, r: float, s_p: float, s_q: float,
                 s_r: float) -> tuple[float, float, float]:
@@ -205,7 +213,7 @@ def attitude_pd(gains: np.ndarray, ph_d: float, th_d: float, psi_d: float, phi: 
             s_r * (gains[G_YAW_KP] * wrap_pi_kernel(psi_d - psi) - gains[G_YAW_KD] * r))
 
 
-@jit(exact=True)
+@jit(exact=True, inline=True)
 def cascade_law(gains: np.ndarray, y: Any, rx: float, ry: float, rz: float, rvx: float, rvy: float,
                 rvz: float, ryaw: float, integral_m_s: float, integrate: bool, s_t: float, s_p: float,
                 s_q: float, s_r: float) -> tuple[float, float, float, float, float]:
@@ -232,10 +240,13 @@ def cascade_law(gains: np.ndarray, y: Any, rx: float, ry: float, rz: float, rvx:
     a_left = -sps * ax + cps * ay
     gz = gains[G_GRAVITY_M_S2] + az
     a_max = min(gains[G_XY_MAX_M_S2], gz * gains[G_TAN_TILT_MAX])
-    a_h = cpython_hypot(a_fwd, a_left)
-    if a_h > a_max:
-        a_fwd *= a_max / a_h
-        a_left *= a_max / a_h
+    # |a| > a_max decided on the squares where they are clearly apart (hypot and the squares'
+    # sum differ by a few ulp), by hypot itself near the limit
+    if a_fwd * a_fwd + a_left * a_left > a_max * a_max * _CLEARLY_BELOW:
+        a_h = cpython_hypot(a_fwd, a_left)
+        if a_h > a_max:
+            a_fwd *= a_max / a_h
+            a_left *= a_max / a_h
     # -- eq. 38 (yaw-rotated): θ_d = atan(a_f / (z̈+g)), φ_d = atan(-a_l / sqrt(a_f² + (z̈+g)²))
     tmax = gains[G_TILT_MAX_RAD]
     th_d = min(tmax, max(-tmax, math.atan2(a_fwd, gz)))

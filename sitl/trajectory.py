@@ -76,7 +76,7 @@ def rectangle(
     return Trajectory(wps)
 
 
-@jit(exact=True)
+@jit(exact=True, inline=True)
 def reference_at(t_s: float, times_s: np.ndarray, pos_m: np.ndarray, yaw_rad: np.ndarray,
                  k: int) -> tuple[float, float, float, float, float, float, float, int]:
     """r(t) of the waypoints (``times_s`` (N,), ``pos_m`` (N, 3), ``yaw_rad`` (N,)): position,

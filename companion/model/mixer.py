@@ -66,7 +66,7 @@ class RotorGeometry(Protocol):
     def omega_sq_max_rad2_s2(self) -> float: ...
 
 
-@jit(exact=True)
+@jit(exact=True, inline=True)
 def max_scale(base: np.ndarray, delta: np.ndarray, d: np.ndarray, lo: float, hi: float) -> float:
     """Largest s in [0, 1] such that ``base + s·delta`` can be shifted along the collective
     direction ``d`` into [lo, hi]."""
@@ -84,7 +84,7 @@ def max_scale(base: np.ndarray, delta: np.ndarray, d: np.ndarray, lo: float, hi:
     return max(0.0, s_max)
 
 
-@jit(exact=True)
+@jit(exact=True, inline=True)
 def allocate_into(u0: float, u1: float, u2: float, u3: float, inv: np.ndarray, d: np.ndarray,
                   lo: float, hi: float, out: np.ndarray, work: np.ndarray) -> tuple[bool, float, float]:
     """ω² commands for U within [lo, hi] into ``out``: roll/pitch first, then yaw, then thrust.

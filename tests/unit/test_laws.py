@@ -131,3 +131,21 @@ def test_reference_at_compiled_is_its_reference_and_interpolates() -> None:
     r = wps.at(3.5)
     assert r.pos_m == (4.0, -0.5, 1.5) and r.vel_m_s == (0.0, 1.0, -1.0) and r.yaw_rad == 0.0
     assert wps.at(9.0).vel_m_s == (0.0, 0.0, 0.0) and wps.at(9.0).pos_m == (4.0, 1.0, 0.0)
+
+
+def test_acceleration_limit_decided_on_squares_only_where_clearly_apart() -> None:
+    """cascade_law skips hypot when |a|² is below the limit's square by the factor
+    _CLEARLY_BELOW: then hypot itself is below the limit, whatever the rounding. Pinned at the
+    boundary of the shortcut, where it is tightest."""
+    from sitl.control import _CLEARLY_BELOW
+
+    rng = np.random.default_rng(6)
+    skipped = 0
+    for _ in range(N_CASES * 20):
+        x, y = rng.normal(0.0, 3.0, 2).tolist()
+        # limits within a few ulp of where the shortcut stops applying, either side
+        limit = math.sqrt((x * x + y * y) / _CLEARLY_BELOW) * (1.0 + float(rng.uniform(-4e-16, 4e-16)))
+        if x * x + y * y <= limit * limit * _CLEARLY_BELOW:
+            skipped += 1
+            assert math.hypot(x, y) < limit
+    assert 0 < skipped < N_CASES * 20
