@@ -22,18 +22,21 @@ import numpy as np
 
 from companion.model.frames import wrap_pi
 from companion.model.jit import jit, prune_stale_caches
-from sitl.control import CascadeController, Compensation, ControlConfig, Reference
+from companion.model.mixer import allocate_into
+from sitl.control import N_GAINS, CascadeController, Compensation, ControlConfig, Reference, cascade_law
 from sitl.faults import Fault, FaultSet, apply_faults
-from sitl.noise import BandLimitedNoise, NoiseConfig
+from sitl.noise import BandLimitedNoise, NoiseConfig, next_sample_s
 from sitl.physics import C_ALPHA, PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
-from sitl.trajectory import Trajectory
+from sitl.trajectory import Trajectory, reference_at
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
 
 _ZERO4: Vec4 = (0.0, 0.0, 0.0, 0.0)
+#: a healthy rotor at or below this ω² [rad²/s²] is stopped: its effectiveness is reported as 1
+_STOPPED_OMEGA_SQ = 1e-9
 
 
 class SimError(ValueError):
@@ -118,7 +121,7 @@ class Simulator:
         # the compiled plant step's inputs (sitl.physics.plant_tick): constants, eq. 5 + spins
         self._pc = self.params.kernel_constants(self.dt_s, self._alpha)
         self._cols = self.params.kernel_columns()
-        _load_kernels()  # now, not inside the first tick (a paced endpoint would miss deadlines)
+        _load_kernels()  # here, not inside the first tick (a paced endpoint would miss deadlines)
         self._weight_n = prof.weight_n
         self.tick = 0
         rng = rng if rng is not None else np.random.default_rng(sc.seed)
@@ -326,7 +329,7 @@ class Simulator:
         fh = self._forward.forward(h)
         c = self._chan_buf.tolist() if self._faulted else _ZERO4
         u = (fe[0] + c[0] - fh[0], fe[1] + c[1] - fh[1], fe[2] + c[2] - fh[2], fe[3] + c[3] - fh[3])
-        eff = tuple(ei / hi if hi > 1e-9 else 1.0 for ei, hi in zip(e, h, strict=True))
+        eff = tuple(ei / hi if hi > _STOPPED_OMEGA_SQ else 1.0 for ei, hi in zip(e, h, strict=True))
         truth = FaultTruth(u, tuple(ei - hi for ei, hi in zip(e, h, strict=True)), eff)
         self._truth_memo = (self.tick, truth)
         return truth
@@ -512,6 +515,12 @@ def _load_kernels() -> None:
     _faulted_plant_tick(np.zeros(12), om, om.copy(), om.copy(), np.zeros((5, n)), np.ones(N_CONST), ft, 1,
                         0.0, 1.0, np.zeros(4), np.zeros(4), 0.0, 0.0, 0.0, 0.0, -math.inf, True)
     apply_faults(ft, 1, 0.0, om, 1.0, np.zeros((5, n)), np.zeros(4), np.zeros(4))
+    # the laws of the control tick, with the argument types the tick passes
+    cascade_law(np.ones(N_GAINS), (0.0,) * 12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1.0, 1.0, 1.0,
+                1.0)
+    reference_at(0.0, np.zeros(1), np.zeros((1, 3)), np.zeros(1), 0)
+    allocate_into(1.0, 0.0, 0.0, 0.0, np.ones((n, 4)), np.ones(n), 0.0, 0.5, om, np.zeros((4, n)))
+    next_sample_s(0.0, 1.0)
     _sim_kernels_ready = True
 
 

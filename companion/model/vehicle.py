@@ -17,14 +17,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from companion.model.config import ConfigError, from_mapping, read_toml, require
-
-if TYPE_CHECKING:
-    from companion.model.mixer import Mixer
+from companion.model.mixer import Mixer
 
 PROFILE_DIR = Path(__file__).with_name("profiles")
+#: a thrust expo below this is linear: the quadratic's root formula would divide by ~0
+LINEAR_EXPO = 1e-9
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ class PwmMap:
     def thrust_fraction_to_pwm(self, fraction: float) -> float:
         f = 0.0 if fraction < 0.0 else 1.0 if fraction > 1.0 else fraction
         e = self.thrust_expo
-        if abs(e) < 1e-9:
+        if abs(e) < LINEAR_EXPO:
             c = f
         else:  # solve e c² + (1-e) c - f = 0 for the root in [0, 1]
             c = (-(1.0 - e) + math.sqrt((1.0 - e) ** 2 + 4.0 * e * f)) / (2.0 * e)
@@ -178,8 +178,6 @@ class VehicleProfile:
         return self.pwm.thrust_fraction_to_pwm(omega_sq_rad2_s2 / self.omega_sq_max_rad2_s2)
 
     def mixer(self, effectiveness: tuple[float, ...] | None = None) -> Mixer:
-        from companion.model.mixer import Mixer
-
         return Mixer(self, effectiveness)
 
 
