@@ -29,7 +29,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import companion  # noqa: F401  (MAVLINK20 first)
 from companion.mavlink import framer
 from companion.mavlink import signing as sg
 from companion.mavlink.dialect import mavftc

@@ -71,7 +71,6 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import companion  # noqa: F401  (MAVLINK20 before pymavlink)
 from companion.mavlink import framer
 from companion.mavlink.dialect import mavftc
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from link_fakes import DatagramConnection
 
-import companion  # noqa: F401  (MAVLINK20 before pymavlink)
 from companion.bounds import load_bounds
 from companion.contact import ContactConfig, GroundContactRule
 from companion.link import Link, LinkConfig

@@ -12,7 +12,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import companion  # noqa: F401  (MAVLINK20 first)
 from companion.mavlink import framer
 from companion.mavlink import signing as sg
 from companion.mavlink.dialect import mavftc
