@@ -136,3 +136,81 @@ def test_checker_catches_sitl_importing_the_flight_stack(tmp_path: Path) -> None
     flagged = [mod for _, mod in imported_modules(f)
                if mod.split(".")[0] == "companion" and not is_shared(mod)]
     assert flagged == ["companion.observers", "companion.link"]
+
+
+def module_graph() -> dict[str, set[str]]:
+    """Every project module (companion, sitl, tools) → the project modules it imports, lazy and
+    TYPE_CHECKING imports included; a package's import of its own submodules does not count."""
+    mods: dict[str, Path] = {}
+    for root in ("companion", "sitl", "tools"):
+        for p in py_files(REPO / root):
+            if p.name == "mavftc.py":  # the generated dialect imports nothing of the project
+                continue
+            parts = p.relative_to(REPO).with_suffix("").parts
+            mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+
+    def owner(module: str) -> str:
+        while module and module not in mods:
+            module = module.rpartition(".")[0]
+        return module
+
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for m, p in mods.items():
+        for _, imp in imported_modules(p):
+            target = owner(imp)
+            if target and target != m and not target.startswith(m + "."):
+                graph[m].add(target)
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan, iteratively)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles: list[list[str]] = []
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            v, children = work[-1]
+            w = next(children, None)
+            if w is not None:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                elif w in on_stack:
+                    low[v] = min(low[v], index[w])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[v])
+            if low[v] == index[v]:
+                comp = []
+                while True:
+                    x = stack.pop()
+                    on_stack.discard(x)
+                    comp.append(x)
+                    if x == v:
+                        break
+                if len(comp) > 1:
+                    cycles.append(sorted(comp))
+    return cycles
+
+
+def test_no_import_circles() -> None:
+    graph = module_graph()
+    assert len(graph) > 50
+    assert import_cycles(graph) == []
+
+
+def test_cycle_finder_finds_a_circle() -> None:
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert import_cycles(graph) == [["a", "b", "c"]]
