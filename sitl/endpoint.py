@@ -24,7 +24,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from companion.mavlink.dialect import mavftc
@@ -32,6 +32,7 @@ from companion.model.config import ConfigError
 from companion.model.frames import ned_to_nwu, yaw_mavlink_to_model
 from sitl.commands import CommandDispatcher, CommandIn, Home
 from sitl.control import Compensation
+from sitl.failsafe import ThrustFaultObserver
 from sitl.links import EndpointError, Link
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.pacing import LoopStats, Pacer
@@ -50,7 +51,7 @@ from sitl.telemetry import (
     StreamScheduler,
     TelemetryBuilder,
 )
-from sitl.units import NS_PER_US, US_PER_S
+from sitl.units import NS_PER_US, US_PER_MS, US_PER_S
 
 C = mavftc
 
@@ -69,6 +70,40 @@ COMPANION_COMPIDS = range(C.MAV_COMP_ID_ONBOARD_COMPUTER, C.MAV_COMP_ID_ONBOARD_
 IGNORE_POSITION = 0b111
 IGNORE_VELOCITY = 0b111000
 IGNORE_YAW = 1 << 10
+
+
+#: FTC_COMPENSATION_STATE is sent at least this often [µs sim time] (and at every change)
+COMP_STATE_PERIOD_US = US_PER_S
+#: what the companion-loss failsafe flies with: the passive FTC controller, the autopilot's own
+#: thrust-fault estimate (sitl.failsafe) in place of the companion's offsets, the last rotor
+#: effectiveness
+FAILSAFE_CONTROLLER = "pftc"
+ZERO_OFFSETS = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class CompensationInForce:
+    """The compensation the simulator flies with, as FTC_COMPENSATION_STATE reports it."""
+
+    strategy: int = C.MAVFTC_STRATEGY_NONE
+    u_offset: tuple[float, float, float, float] = ZERO_OFFSETS
+    effectiveness: tuple[float, ...] | None = None
+    #: (system, component) of the sender of the compensation in force; (0, 0): none
+    source: tuple[int, int] = (0, 0)
+    #: time_boot_ms of the FTC_COMPENSATION in force (0: none applied since boot)
+    estimate_ms: int = 0
+    failsafe: bool = False
+
+
+@dataclass
+class CompensationStats:
+    applied: int = 0
+    #: time_boot_ms not newer than the one in force (reordered or replayed): dropped
+    stale: int = 0
+    #: a field outside its rule (docs/sitl_mavlink.md): dropped
+    invalid: int = 0
+    #: frames from a component that is not a companion's (MAV_COMP_ID_ONBOARD_COMPUTER*)
+    foreign: int = 0
 
 
 @dataclass
@@ -128,8 +163,15 @@ class Endpoint:
         self._good = 0
         self._dropped = 0
         self._errors = 0
-        self._comp_source: tuple[int, int] | None = None
-        self._comp_strategy = C.MAVFTC_STRATEGY_NONE
+        self.comp = CompensationInForce()
+        # FTC_COMPENSATION's envelope: no offset beyond what all rotors together can produce
+        # (thrust) or produce at the arm (moments); larger ones are no estimate of a real fault
+        thrust_max_n = float(sc.vehicle.max_total_thrust_n)
+        moment_max_nm = thrust_max_n * float(sc.vehicle.arm_length_m)
+        self.offset_limits = (thrust_max_n, moment_max_nm, moment_max_nm, moment_max_nm)
+        self.thrust_observer = ThrustFaultObserver(sc.vehicle)
+        self.comp_stats = CompensationStats()
+        self._next_comp_state_us = 0
         self._stop = False
         self._last_poll_s = -1.0
         self._load_mark = (clock(), 0.0)
@@ -223,6 +265,10 @@ class Endpoint:
         if sent:
             self.stats.frames += 1
 
+    def _send_comp_state(self, stamp_us: int) -> None:
+        self._next_comp_state_us = stamp_us + COMP_STATE_PERIOD_US
+        self.broadcast(self.telemetry.compensation_state(stamp_us // US_PER_MS, self.comp))
+
     # -- receiving --------------------------------------------------------------------------
     def poll_links(self, wall_s: float) -> None:
         for link in self.links:
@@ -274,8 +320,8 @@ class Endpoint:
     def _on_heartbeat(self, link: Link, msg: Any, wall_s: float) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if (msg.type == C.MAV_TYPE_ONBOARD_CONTROLLER or src[1] in COMPANION_COMPIDS
-                or src == self._comp_source):
-            self.modes.companion_heartbeat(self.sim.time_s, wall_s)
+                or src == self.comp.source):
+            self.modes.companion_heartbeat(self.sim.time_s)
 
     def _on_command(self, link: Link, msg: Any, wall_s: float) -> None:
         is_int = msg.get_type() == "COMMAND_INT"
@@ -332,11 +378,24 @@ class Endpoint:
         self.modes.guided_setpoint(pos, vel, yaw_mavlink_to_model(msg.yaw) if use_yaw else None)
 
     def _on_compensation(self, link: Link, msg: Any, wall_s: float) -> None:
+        cs = self.comp_stats
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src[1] not in COMPANION_COMPIDS:
+            cs.foreign += 1
+            self._count_error()
+            return
+        stamp_ms = int(msg.time_boot_ms)
+        if self.comp.estimate_ms and stamp_ms <= self.comp.estimate_ms:
+            # reordered or replayed: applying it would step the strategy backwards
+            cs.stale += 1
+            self._dropped += 1
+            return
         strategy = msg.strategy
         n = self.sim.n_rotors
         u = tuple(float(x) for x in msg.u_offset)
         eff_all = [float(x) for x in msg.rotor_effectiveness]
-        ok = all(math.isfinite(x) for x in u) and strategy <= C.MAVFTC_STRATEGY_PARKING
+        ok = all(math.isfinite(x) and abs(x) <= lim for x, lim in zip(u, self.offset_limits, strict=True))
+        ok = ok and strategy <= C.MAVFTC_STRATEGY_PARKING
         eff: tuple[float, ...] | None = None
         if msg.rotor_count:
             if msg.rotor_count != n:
@@ -345,25 +404,68 @@ class Endpoint:
                 eff = tuple(eff_all[:n])
                 ok = ok and all(math.isfinite(e) and 0.0 < e <= 1.0 for e in eff)
         if not ok:
+            cs.invalid += 1
             self._count_error()
             return
+        if strategy == C.MAVFTC_STRATEGY_NONE:
+            new = CompensationInForce(strategy, ZERO_OFFSETS, None, src, stamp_ms)
+        else:
+            new = CompensationInForce(strategy, (u[0], u[1], u[2], u[3]), eff, src, stamp_ms)
+        if not self._apply_compensation(new, "pftc" if strategy == C.MAVFTC_STRATEGY_PFTC else "normal"):
+            cs.invalid += 1
+            self._count_error()
+            return
+        cs.applied += 1
+        self.modes.set_compensation_active(strategy != C.MAVFTC_STRATEGY_NONE, self.sim.time_s)
+
+    def _apply_compensation(self, new: CompensationInForce, controller: str) -> bool:
+        """Put ``new`` in force on the simulator; False (nothing changed) if the simulator refuses it."""
         try:
-            if strategy == C.MAVFTC_STRATEGY_NONE:
-                self.sim.set_controller("normal")
-                self.sim.set_compensation(Compensation())
-            else:
-                self.sim.set_controller("pftc" if strategy == C.MAVFTC_STRATEGY_PFTC else "normal")
-                self.sim.set_compensation(Compensation(u_offset=(u[0], u[1], u[2], u[3]), effectiveness=eff))
+            self.sim.set_controller(controller)
+            self.sim.set_compensation(Compensation(u_offset=new.u_offset, effectiveness=new.effectiveness))
         except (SimError, ConfigError):
-            self._count_error()
-            return
-        self._comp_source = (msg.get_srcSystem(), msg.get_srcComponent())
-        active = strategy != C.MAVFTC_STRATEGY_NONE
-        self.modes.set_compensation_active(active, self.sim.time_s, wall_s)
-        if strategy != self._comp_strategy:
-            self._comp_strategy = strategy
-            name = C.enums["MAVFTC_STRATEGY"][strategy].name.replace("MAVFTC_STRATEGY_", "")
+            return False
+        old, self.comp = self.comp, new
+        if new.strategy != old.strategy:
+            name = C.enums["MAVFTC_STRATEGY"][new.strategy].name.replace("MAVFTC_STRATEGY_", "")
             self.statustext(SEV_INFO, f"Compensation: {name}")
+        if (new.strategy, new.u_offset, new.effectiveness, new.source, new.failsafe) != (
+                old.strategy, old.u_offset, old.effectiveness, old.source, old.failsafe):
+            self._next_comp_state_us = 0  # every change is reported at the next control period
+        return True
+
+    def _companion_failsafe(self) -> None:
+        """The companion is gone: fly on without the offsets nobody updates any more.
+
+        The offsets were right for the fault at the moment of their estimate; a time-varying
+        fault moves on (in rectangle_serious it swings from +8 N to -8 N within 5 s), so offsets
+        held past their sender turn into a fault of their own. The per-rotor effectiveness
+        describes the rotor (a partial loss stays as it is), so it is kept; the passive FTC
+        controller takes what is left. docs/sitl_mavlink.md has the reasoning and the figures.
+        """
+        old = self.comp
+        new = CompensationInForce(C.MAVFTC_STRATEGY_PFTC, self._observed_offsets(), old.effectiveness,
+                                  old.source, old.estimate_ms, failsafe=True)
+        if self._apply_compensation(new, FAILSAFE_CONTROLLER):
+            kept = "effectiveness kept" if old.effectiveness is not None else "no effectiveness"
+            self.statustext(C.MAV_SEVERITY_CRITICAL, f"Failsafe: own thrust estimate, PFTC, {kept}")
+
+    def _observed_offsets(self) -> tuple[float, float, float, float]:
+        lim = self.offset_limits[0]
+        return (max(-lim, min(lim, -self.thrust_observer.estimate_n)), 0.0, 0.0, 0.0)
+
+    def _failsafe_period(self) -> None:
+        """Each control period of the failsafe: the offsets follow the autopilot's own estimate.
+
+        Not a change of the compensation in the FTC_COMPENSATION_STATE sense (it would be one
+        every period): the report carries the newest offsets at its 1 Hz.
+        """
+        comp = replace(self.comp, u_offset=self._observed_offsets())
+        try:
+            self.sim.set_compensation(Compensation(u_offset=comp.u_offset, effectiveness=comp.effectiveness))
+        except (SimError, ConfigError):
+            return
+        self.comp = comp
 
     def _on_timesync(self, link: Link, msg: Any, wall_s: float) -> None:
         if msg.tc1 == 0:  # a request: answer with our (sim) clock in ns
@@ -428,6 +530,8 @@ class Endpoint:
                 stamp_us = k * US_PER_S // physics_hz
                 if stamp_us >= self._next_due_us:
                     self._send_frame(stamp_us)
+                if stamp_us >= self._next_comp_state_us:
+                    self._send_comp_state(stamp_us)
                 if self.on_frame is not None:
                     self.on_frame(stamp_us)
                 now = self.clock()
@@ -447,7 +551,15 @@ class Endpoint:
         if wall_s - self._last_poll_s >= POLL_PERIOD_S:
             self._last_poll_s = wall_s
             self.poll_links(wall_s)
-        self.modes.update(sim.time_s, wall_s, self.control_dt_s)
+        modes = self.modes
+        if modes.compensation_active and modes.armed:
+            self.thrust_observer.update(sim.measurement(), sim.rotor_omega_sq_healthy)
+        modes.update(sim.time_s, self.control_dt_s)
+        if modes.failsafe_active and modes.armed:
+            if not self.comp.failsafe:
+                self._companion_failsafe()
+            else:
+                self._failsafe_period()
         self._sim_events()
         self._flush_texts()
         self._window.append((sim.time_s, self._good, self._dropped))

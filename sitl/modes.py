@@ -3,8 +3,9 @@
 Owns: the mode state machine, what each mode asks of the simulator (a position target or a
 trajectory), arming rules, takeoff completion, land-and-disarm, the crash reaction, and the
 companion-loss failsafe (compensation active and the companion's HEARTBEAT missing → LAND).
-Must not touch: sockets, MAVLink encoding, the wall clock (wall time is passed in by the
-endpoint), the physics or the controller's internals.
+Must not touch: sockets, MAVLink encoding, the wall clock (every rule here is in sim time), the
+physics or the controller's internals; what the failsafe flies with (the endpoint owns the
+compensation and applies its failsafe choice when :attr:`ModeMachine.failsafe_active` turns on).
 
 custom_mode numbers use PX4's layout (``main_mode << 16 | sub_mode << 24``) so that MAVSDK and
 QGroundControl, which decode a non-ArduPilot autopilot's custom_mode that way, name the modes
@@ -142,7 +143,6 @@ class ModeMachine:
         # companion-loss failsafe
         self.compensation_active = False
         self._companion_seen_sim_s: float | None = None
-        self._companion_seen_wall_s: float | None = None
         self._failsafe_fired = False
 
     # -- queries ---------------------------------------------------------------------------
@@ -346,27 +346,30 @@ class ModeMachine:
         return True
 
     # -- companion failsafe ----------------------------------------------------------------
-    def companion_heartbeat(self, sim_s: float, wall_s: float) -> None:
-        self._companion_seen_sim_s = sim_s
-        self._companion_seen_wall_s = wall_s
+    @property
+    def failsafe_active(self) -> bool:
+        """The companion-loss failsafe has taken over (until the next arm)."""
+        return self._failsafe_fired
 
-    def set_compensation_active(self, active: bool, sim_s: float, wall_s: float) -> None:
+    def companion_heartbeat(self, sim_s: float) -> None:
+        self._companion_seen_sim_s = sim_s
+
+    def set_compensation_active(self, active: bool, sim_s: float) -> None:
         if active and not self.compensation_active and self._companion_seen_sim_s is None:
             # the compensation itself proves the companion was alive just now
-            self.companion_heartbeat(sim_s, wall_s)
+            self.companion_heartbeat(sim_s)
         self.compensation_active = active
 
-    def _companion_lost(self, sim_s: float, wall_s: float) -> bool:
-        if self._companion_seen_sim_s is None or self._companion_seen_wall_s is None:
+    def _companion_lost(self, sim_s: float) -> bool:
+        # Sim time only: the companion paces its heartbeat on the autopilot's clock
+        # (time_boot_ms of the telemetry it receives), so a killed companion is noticed after the
+        # same flight time at any --speedup, and a faster or slower host changes nothing.
+        if self._companion_seen_sim_s is None:
             return False
-        timeout_s = self.params.get("FS_COMP_TMO")
-        # Both clocks must agree: the companion beats on its own (wall) clock, so at --speedup 20
-        # three sim seconds pass between two of its 1 Hz heartbeats; at speedup 1 they are equal.
-        return (sim_s - self._companion_seen_sim_s > timeout_s
-                and wall_s - self._companion_seen_wall_s > timeout_s)
+        return sim_s - self._companion_seen_sim_s > self.params.get("FS_COMP_TMO")
 
     # -- per control period ----------------------------------------------------------------
-    def update(self, sim_s: float, wall_s: float, dt_s: float) -> None:
+    def update(self, sim_s: float, dt_s: float) -> None:
         if self.sim.crashed:
             if not self._crash_reported:
                 self._crash_reported = True
@@ -378,11 +381,13 @@ class ModeMachine:
         if not self.armed:
             self.mode = Mode.DISARMED
             return
-        if (self.compensation_active and not self._failsafe_fired and self.mode != Mode.LAND
-                and not self.sim.on_ground and self._companion_lost(sim_s, wall_s)):
+        if (self.compensation_active and not self._failsafe_fired and not self.sim.on_ground
+                and self._companion_lost(sim_s)):
+            # also in LAND (the companion's own parking): its compensation must not outlive it
             self._failsafe_fired = True
             self.say(SEV_CRITICAL, "Failsafe: companion heartbeat lost, LAND")
-            self.land()
+            if self.mode != Mode.LAND:
+                self.land()
         if self.mode == Mode.TAKEOFF:
             self._update_takeoff(dt_s)
         elif self.mode == Mode.LAND:

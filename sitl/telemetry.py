@@ -34,6 +34,8 @@ def _array_len(cls: Any, field_name: str) -> int:
     return int(dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))[field_name])
 
 
+#: rotors FTC_COMPENSATION_STATE carries
+COMP_STATE_ROTORS = _array_len(C.MAVLink_ftc_compensation_state_message, "rotor_effectiveness")
 #: rotors FTC_SIM_TRUTH carries; a vehicle with more reports its first ones
 TRUTH_ROTORS = _array_len(C.MAVLink_ftc_sim_truth_message, "rotor_omega_sq_offset")
 ACTUATOR_CHANNELS = _array_len(C.MAVLink_actuator_output_status_message, "actuator")
@@ -315,6 +317,16 @@ class TelemetryBuilder:
         return C.MAVLink_autopilot_version_message(CAPABILITIES, 0x00010000, 0, 0, 0,
                                                    list(SITL_FLIGHT_CUSTOM_VERSION), [0] * 8,
                                                    [0] * 8, 0, 0, 0x6D6176667463)  # uid "mavftc"
+
+    @staticmethod
+    def compensation_state(time_boot_ms: int, comp: Any) -> Msg:
+        """FTC_COMPENSATION_STATE of ``comp`` (a :class:`sitl.endpoint.CompensationInForce`)."""
+        eff = list(comp.effectiveness or ())
+        n = len(eff)
+        width = COMP_STATE_ROTORS
+        return C.MAVLink_ftc_compensation_state_message(
+            time_boot_ms, comp.estimate_ms, comp.strategy, comp.source[0], comp.source[1],
+            list(comp.u_offset), min(n, width), (eff + [1.0] * width)[:width], int(comp.failsafe))
 
     @staticmethod
     def statustext(severity: int, text: str) -> Msg:

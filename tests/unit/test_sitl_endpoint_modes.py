@@ -62,7 +62,7 @@ def test_takeoff_ramps_then_holds() -> None:
     assert m.landed_state() == C.MAV_LANDED_STATE_TAKEOFF
     dt = 0.002
     for _ in range(int(10.0 / 1.5 / dt) + 10):
-        m.update(sim.time_s, sim.time_s, dt)
+        m.update(sim.time_s, dt)
         sim.fly_to(sim.targets[-1][0][2])  # a perfect vehicle follows the target
     assert m.mode == Mode.HOLD and sim.targets[-1][0] == (0.0, 0.0, 10.0)
     assert m.landed_state() == C.MAV_LANDED_STATE_IN_AIR
@@ -79,9 +79,9 @@ def test_land_disarms_after_touchdown_delay() -> None:
     assert pos[2] == 5.0 and vel == (0.0, 0.0, -0.5)  # LAND_SPEED default
     assert m.landed_state() == C.MAV_LANDED_STATE_LANDING
     sim.fly_to(0.0)
-    m.update(10.0, 10.0, 0.002)
+    m.update(10.0, 0.002)
     assert sim.armed
-    m.update(10.6, 10.6, 0.002)
+    m.update(10.6, 0.002)
     assert not sim.armed and m.mode == Mode.DISARMED
     texts = [t for _, t in m.pop_texts()]
     assert "Touchdown" in texts and any("Landed" in t for t in texts)
@@ -96,16 +96,16 @@ def test_disarm_in_air_needs_force() -> None:
     assert m.disarm(force=True).ok and not sim.armed
 
 
-@pytest.mark.parametrize("wall_gap_s, lands", [(10.0, True), (0.5, False)])
-def test_companion_failsafe_needs_both_clocks(wall_gap_s: float, lands: bool) -> None:
+@pytest.mark.parametrize("sim_gap_s, lands", [(3.1, True), (2.9, False)])
+def test_companion_failsafe_is_sim_time(sim_gap_s: float, lands: bool) -> None:
     sim = FakeSim()
     m = machine(sim)
     m.arm(0.0)
     sim.fly_to(10.0)
     m.set_mode(Mode.HOLD, 0.0)
-    m.companion_heartbeat(1.0, 100.0)
-    m.set_compensation_active(True, 1.0, 100.0)
-    m.update(10.0, 100.0 + wall_gap_s, 0.002)  # 9 sim s later
+    m.companion_heartbeat(1.0)
+    m.set_compensation_active(True, 1.0)
+    m.update(1.0 + sim_gap_s, 0.002)  # FS_COMP_TMO is 3 s
     assert (m.mode == Mode.LAND) is lands
     if lands:
         assert any("Failsafe" in t for _, t in m.pop_texts())
@@ -117,8 +117,8 @@ def test_no_failsafe_without_compensation() -> None:
     m = machine(sim)
     m.arm(0.0)
     sim.fly_to(10.0)
-    m.companion_heartbeat(0.0, 0.0)
-    m.update(100.0, 100.0, 0.002)
+    m.companion_heartbeat(0.0)
+    m.update(100.0, 0.002)
     assert m.mode == Mode.HOLD
 
 
@@ -127,7 +127,7 @@ def test_crash_disarms_and_reports_emergency() -> None:
     m = machine(sim)
     m.arm(0.0)
     sim.crashed = True
-    m.update(1.0, 1.0, 0.002)
+    m.update(1.0, 0.002)
     assert not sim.armed and m.mode == Mode.DISARMED and m.system_status() == C.MAV_STATE_EMERGENCY
     assert any("Crash" in t for _, t in m.pop_texts())
 
