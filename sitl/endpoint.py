@@ -12,14 +12,17 @@ Must not touch: physics, control, fault models (the simulator owns those); the m
 modes, commands and parameters (their modules own those).
 
 The loop: one ``sim.step()`` per physics tick, never skipped. On control ticks the mode machine
-runs and the links are polled with a bounded budget (a flood costs at most
-``rx_budget`` datagrams per link per control period, so physics cannot stall); telemetry is
-sent on the tick its stream is due, every message of that tick with the same sim stamp. When the
-loop is ahead of the wall clock it waits in the pacer, which handles input arriving meanwhile.
+runs and the links are polled within a time budget (``rx_budget_s``, a share of the control
+period's wall time: a flood costs at most that much per period, however cheap or dear its frames,
+so physics cannot stall); telemetry is sent on the tick its stream is due, every message of that
+tick with the same sim stamp. When the loop is ahead of the wall clock it waits in the pacer,
+which handles input arriving meanwhile until the pacing target and no longer. On a single link
+nothing is routed, so packets of ids no handler takes are dropped by the framer unread.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -57,8 +60,10 @@ C = mavftc
 
 #: the highest MAVLink system id
 MAX_SYSID = 255
-#: datagrams (UDP) or reads (TCP) per link per control period
-RX_BUDGET = 32
+#: share of a control period's wall time (control_dt / speedup) the input may take in the loop
+RX_SHARE_OF_PERIOD = 0.25
+#: the input's time budget per poll when unpaced (--speedup 0) [s]
+RX_BUDGET_UNPACED_S = 0.0005
 #: links are polled at most this often in wall time (each poll is a syscall per link); pacing
 #: sleeps in select() on the sockets, so a paced loop still reacts to input at once
 POLL_PERIOD_S = 0.001
@@ -66,6 +71,8 @@ POLL_PERIOD_S = 0.001
 DROP_WINDOW_S = 2.0
 #: MAV_COMP_ID_ONBOARD_COMPUTER .. MAV_COMP_ID_ONBOARD_COMPUTER4: a heartbeat from one is the companion's
 COMPANION_COMPIDS = range(C.MAV_COMP_ID_ONBOARD_COMPUTER, C.MAV_COMP_ID_ONBOARD_COMPUTER4 + 1)
+#: senders remembered as companions (a bound: a storm of forged heartbeats must not grow memory)
+MAX_COMPANIONS = 16
 #: SET_POSITION_TARGET_LOCAL_NED type_mask bits that ignore position, velocity, yaw
 IGNORE_POSITION = 0b111
 IGNORE_VELOCITY = 0b111000
@@ -102,7 +109,8 @@ class CompensationStats:
     stale: int = 0
     #: a field outside its rule (docs/sitl_mavlink.md): dropped
     invalid: int = 0
-    #: frames from a component that is not a companion's (MAV_COMP_ID_ONBOARD_COMPUTER*)
+    #: frames from a sender that is not a companion (neither MAV_COMP_ID_ONBOARD_COMPUTER* nor
+    #: announced by a MAV_TYPE_ONBOARD_CONTROLLER HEARTBEAT)
     foreign: int = 0
 
 
@@ -113,7 +121,9 @@ class EndpointConfig:
     speedup: float = 1.0  # 0 = as fast as possible
     truth: bool = False
     home: Home = field(default_factory=Home)
-    rx_budget: int = RX_BUDGET
+    #: wall time the input may take per control period [s] (None: RX_SHARE_OF_PERIOD of the
+    #: period at this speedup, or RX_BUDGET_UNPACED_S unpaced)
+    rx_budget_s: float | None = None
 
 
 class Endpoint:
@@ -155,6 +165,12 @@ class Endpoint:
         self.commands = CommandDispatcher(sim, self.modes, self.params, cfg.home)
         self.router = Router(links, cfg.sysid, cfg.compid)
         self.param_protocol = ParamProtocol(self.params, links, self._count_error, self.statustext)
+        paced_budget_s = RX_SHARE_OF_PERIOD * self.control_dt_s / cfg.speedup if cfg.speedup > 0.0 else 0.0
+        self.rx_budget_s = cfg.rx_budget_s if cfg.rx_budget_s is not None else (
+            paced_budget_s if cfg.speedup > 0.0 else RX_BUDGET_UNPACED_S)
+        if len(links) == 1:
+            wanted = frozenset(getattr(C, f"MAVLINK_MSG_ID_{name}") for name in self._handlers)
+            links[0].wanted = wanted
         self._next_due_us = 0
         self._wire_params()
         self.stats = LoopStats()
@@ -171,6 +187,8 @@ class Endpoint:
         self.offset_limits = (thrust_max_n, moment_max_nm, moment_max_nm, moment_max_nm)
         self.thrust_observer = ThrustFaultObserver(sc.vehicle)
         self.comp_stats = CompensationStats()
+        #: senders that announced themselves MAV_TYPE_ONBOARD_CONTROLLER by HEARTBEAT
+        self._companions: set[tuple[int, int]] = set()
         self._next_comp_state_us = 0
         self._stop = False
         self._last_poll_s = -1.0
@@ -270,11 +288,15 @@ class Endpoint:
         self.broadcast(self.telemetry.compensation_state(stamp_us // US_PER_MS, self.comp))
 
     # -- receiving --------------------------------------------------------------------------
-    def poll_links(self, wall_s: float) -> None:
-        for link in self.links:
+    def poll_links(self, wall_s: float, deadline_s: float) -> None:
+        """Read and handle each link's input until ``deadline_s`` (wall), the time shared fairly."""
+        n = len(self.links)
+        for i, link in enumerate(self.links):
             truncated = link.stats.truncated
-            for msg in link.receive(self.cfg.rx_budget):
+            share_deadline_s = wall_s + (deadline_s - wall_s) / (n - i)
+            for msg in link.receive(share_deadline_s, self.clock):
                 self._on_message(link, msg, wall_s)
+            wall_s = self.clock()
             if link.stats.truncated > truncated:
                 # a truncated frame yields no BAD_DATA from the parser: count it here
                 self._count_error(link.stats.truncated - truncated)
@@ -319,8 +341,9 @@ class Endpoint:
     # -- handlers ---------------------------------------------------------------------------
     def _on_heartbeat(self, link: Link, msg: Any, wall_s: float) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if (msg.type == C.MAV_TYPE_ONBOARD_CONTROLLER or src[1] in COMPANION_COMPIDS
-                or src == self.comp.source):
+        if msg.type == C.MAV_TYPE_ONBOARD_CONTROLLER and len(self._companions) < MAX_COMPANIONS:
+            self._companions.add(src)
+        if src[1] in COMPANION_COMPIDS or src in self._companions or src == self.comp.source:
             self.modes.companion_heartbeat(self.sim.time_s)
 
     def _on_command(self, link: Link, msg: Any, wall_s: float) -> None:
@@ -380,7 +403,7 @@ class Endpoint:
     def _on_compensation(self, link: Link, msg: Any, wall_s: float) -> None:
         cs = self.comp_stats
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src[1] not in COMPANION_COMPIDS:
+        if src[1] not in COMPANION_COMPIDS and src not in self._companions:
             cs.foreign += 1
             self._count_error()
             return
@@ -550,7 +573,7 @@ class Endpoint:
         self.stats.control_periods += 1
         if wall_s - self._last_poll_s >= POLL_PERIOD_S:
             self._last_poll_s = wall_s
-            self.poll_links(wall_s)
+            self.poll_links(wall_s, wall_s + self.rx_budget_s)
         modes = self.modes
         if modes.compensation_active and modes.armed:
             self.thrust_observer.update(sim.measurement(), sim.rotor_omega_sq_healthy)
@@ -568,9 +591,20 @@ class Endpoint:
         while self._window and self._window[0][0] < horizon:
             self._window.popleft()
 
-    def _on_input_while_waiting(self) -> None:
-        self.poll_links(self.clock())
+    def _on_input_while_waiting(self, deadline_s: float) -> None:
+        self.poll_links(self.clock(), deadline_s)
         self._flush_texts()
+
+    def link_summary(self) -> dict[str, int]:
+        """The input counters of every link (summed) and of the compensation handler."""
+        out: dict[str, int] = {}
+        for link in self.links:
+            for k, v in dataclasses.asdict(link.stats).items():
+                name = k if k.startswith(("rx_", "tx_")) else f"rx_{k}"
+                out[name] = out.get(name, 0) + int(v)
+        for k, v in dataclasses.asdict(self.comp_stats).items():
+            out[f"compensation_{k}"] = int(v)
+        return out
 
     def close(self) -> None:
         for link in self.links:

@@ -13,11 +13,14 @@ routing decisions, pacing (:mod:`sitl.endpoint` and its parts own those).
 from __future__ import annotations
 
 import socket
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from companion.mavlink.connection import new_parser, open_connection
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.framer import iter_packets
 
 if TYPE_CHECKING:
     from sitl.telemetry import StreamScheduler
@@ -51,7 +54,10 @@ class LinkStats:
     invalid: int = 0
     for_others: int = 0
     routed_out: int = 0
+    #: polls that ended at their time budget with input possibly left in the socket
     budget_hits: int = 0
+    #: whole packets dropped by their message id before any decoding (not ours to handle)
+    dropped_unread: int = 0
 
 
 class Link:
@@ -79,6 +85,9 @@ class Link:
         #: this link's clients encode integer parameters bytewise (PX4 style); see sitl.param_protocol
         self.param_bytewise = False
         self.streams: StreamScheduler  # set by the Endpoint (rates are per link)
+        #: message ids worth decoding on this link (None: every one, e.g. when frames are routed
+        #: on to other links); set by the Endpoint, used on datagram links only
+        self.wanted: frozenset[int] | None = None
 
     def fileno(self) -> int:
         return int(self.conn.fd)
@@ -105,10 +114,16 @@ class Link:
         except OSError:
             pass
 
-    def receive(self, budget: int) -> list[Any]:
-        """Up to ``budget`` datagrams / reads, parsed. Bad frames come back as BAD_DATA."""
+    def receive(self, deadline_s: float, clock: Callable[[], float] = time.perf_counter) -> list[Any]:
+        """Datagrams / reads until ``clock()`` passes ``deadline_s`` or nothing is left, parsed.
+
+        At least one read is made (input is never starved by a late loop). Bad frames come back
+        as BAD_DATA. Whole packets of a datagram whose id is not in :attr:`wanted` are counted
+        and dropped unread: framing them costs ~1 µs, decoding ~10-50 µs.
+        """
         out: list[Any] = []
-        for _ in range(budget):
+        st = self.stats
+        while True:
             try:
                 data = self.conn.recv(STREAM_READ_BYTES) if not self.is_udp else self.conn.recv()
             except OSError:
@@ -117,13 +132,36 @@ class Link:
                 return out
             if isinstance(data, str):
                 data = data.encode("latin-1")
-            self.stats.rx_bytes += len(data)
-            msgs = self.parser.parse_buffer(data) or []
-            out.extend(msgs)
-            if self.is_udp and _reset_parser(self.parser):
-                self.stats.truncated += 1
-        self.stats.budget_hits += 1
-        return out
+            st.rx_bytes += len(data)
+            if self.is_udp and self.wanted is not None:
+                data = self._wanted_part(data)
+            if data:
+                out.extend(self.parser.parse_buffer(data) or [])
+                if self.is_udp and _reset_parser(self.parser):
+                    st.truncated += 1
+            if clock() >= deadline_s:
+                st.budget_hits += 1
+                return out
+
+    def _wanted_part(self, data: bytes) -> bytes:
+        """The bytes of ``data`` worth decoding: its wanted packets, and whatever does not frame."""
+        wanted = self.wanted
+        assert wanted is not None
+        keep: list[bytes] = []
+        end = 0
+        dropped = 0
+        for p in iter_packets(data):
+            end = p.end
+            if p.msg_id in wanted:
+                keep.append(data[p.start:p.end])
+            else:
+                dropped += 1
+        if not dropped:
+            return data
+        self.stats.dropped_unread += dropped
+        if end < len(data):
+            keep.append(data[end:])  # not a whole packet: the parser says what it is (BAD_DATA)
+        return b"".join(keep)
 
     def close(self) -> None:
         try:

@@ -49,12 +49,14 @@ class LoopStats:
 
 
 class Pacer:
-    """Keeps sim time at ``speedup`` × wall time; ``on_input`` handles input while it waits.
+    """Keeps sim time at ``speedup`` × wall time; ``on_input(deadline)`` handles input while it
+    waits, and must return by that wall time (the pacing target).
 
     ``slept_s`` is the total time spent blocked (for the load figure in SYS_STATUS).
     """
 
-    def __init__(self, clock: Callable[[], float], speedup: float, on_input: Callable[[], None]) -> None:
+    def __init__(self, clock: Callable[[], float], speedup: float,
+                 on_input: Callable[[float], None]) -> None:
         self.clock = clock
         self.speedup = speedup
         self.on_input = on_input
@@ -79,7 +81,7 @@ class Pacer:
             self.slept_s += self.wait_until(target, fds)
 
     def wait_until(self, target: float, fds: list[int]) -> float:
-        """Sleep until the pacing target; input arriving meanwhile is handled (bounded) at once.
+        """Sleep until the pacing target; input arriving meanwhile is handled at once, until the target.
 
         Returns the time spent blocked. Handling input here, instead of returning early, keeps a
         flood from pulling sim time ahead of the wall clock.
@@ -100,7 +102,7 @@ class Pacer:
                 return blocked + left
             blocked += self.clock() - now
             if ready:
-                self.on_input()
+                self.on_input(target)
 
 
 __all__ = ["DEADLINE_SLACK_S", "RESYNC_LAG_S", "LoopStats", "Pacer"]

@@ -235,6 +235,7 @@ def main_serve(args: argparse.Namespace) -> int:
     summary["errors_comm"] = ep.health().errors_comm
     summary["commands_executed"] = ep.commands.stats.executed
     summary["commands_duplicate"] = ep.commands.stats.duplicates
+    summary.update(ep.link_summary())
     line = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in summary.items())
     print(f"sitl serve: done: {line}", flush=True)
     if args.stats_json:

@@ -241,8 +241,10 @@ def test_bad_input_counted_and_survived(sitl: Client) -> None:
     c.mav.command_long_send(7, 1, C.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
     c.mav.set_position_target_local_ned_send(0, 1, 1, C.MAV_FRAME_LOCAL_NED, 0, math.nan, 0, -5, 0, 0, 0,
                                              0, 0, 0, 0, 0)
-    st = c.wait_type("SYS_STATUS", lambda m: m.errors_comm >= 7, wall_timeout_s=10.0)
-    assert st.errors_comm >= 7
+    # 6 errors: the frame of an unknown id is not one (the framer drops it unread: the link's
+    # dropped_unread in the exit summary)
+    st = c.wait_type("SYS_STATUS", lambda m: m.errors_comm >= 6, wall_timeout_s=10.0)
+    assert st.errors_comm >= 6
     # flood: 10,000 datagrams in about a second while the vehicle flies
     t0_ms = c.wait_type("ATTITUDE").time_boot_ms
     c.keep = {"SYS_STATUS"}

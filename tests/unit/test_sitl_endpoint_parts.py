@@ -125,7 +125,7 @@ class Clock:
 
 def test_pacer_counts_a_miss_resyncs_when_far_behind_and_waits_when_ahead() -> None:
     clock, st = Clock(), LoopStats()
-    pacer = Pacer(clock, 2.0, lambda: None)
+    pacer = Pacer(clock, 2.0, lambda _deadline_s: None)
     pacer.anchor(clock.t, 0.0)
     pacer.pace(clock.t + DEADLINE_SLACK_S / 2, 0.0, [], st)  # late, but within the slack
     assert st.deadline_misses == 0 and st.resyncs == 0

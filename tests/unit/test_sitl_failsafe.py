@@ -41,7 +41,7 @@ class Companion:
         self.parser = new_parser()
         self.link: Any = SimpleNamespace(stats=LinkStats(), seen=set(), send=lambda m: None,
                                          streams=ep._new_streams(), fileno=lambda: -1,
-                                         receive=lambda budget: [], param_queue=[])
+                                         receive=lambda deadline_s, clock: [], param_queue=[])
 
     def deliver(self, msg: Any) -> None:
         for m in self.parser.parse_buffer(msg.pack(self.enc)) or []:
