@@ -31,12 +31,13 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.signing import TIMESTAMP_LIMIT_10US
 from companion.model.config import ConfigError
 from companion.model.frames import ned_to_nwu, yaw_mavlink_to_model
 from sitl.commands import CommandDispatcher, CommandIn, Home
 from sitl.control import Compensation
 from sitl.failsafe import ThrustFaultObserver
-from sitl.links import EndpointError, Link
+from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.pacing import LoopStats, Pacer
 from sitl.param_protocol import ParamProtocol
@@ -165,9 +166,12 @@ class Endpoint:
         self.commands = CommandDispatcher(sim, self.modes, self.params, cfg.home)
         self.router = Router(links, cfg.sysid, cfg.compid)
         self.param_protocol = ParamProtocol(self.params, links, self._count_error, self.statustext)
-        paced_budget_s = RX_SHARE_OF_PERIOD * self.control_dt_s / cfg.speedup if cfg.speedup > 0.0 else 0.0
-        self.rx_budget_s = cfg.rx_budget_s if cfg.rx_budget_s is not None else (
-            paced_budget_s if cfg.speedup > 0.0 else RX_BUDGET_UNPACED_S)
+        if cfg.rx_budget_s is not None:
+            self.rx_budget_s = cfg.rx_budget_s
+        elif cfg.speedup > 0.0:
+            self.rx_budget_s = RX_SHARE_OF_PERIOD * self.control_dt_s / cfg.speedup
+        else:
+            self.rx_budget_s = RX_BUDGET_UNPACED_S
         if len(links) == 1:
             wanted = frozenset(getattr(C, f"MAVLINK_MSG_ID_{name}") for name in self._handlers)
             links[0].wanted = wanted
@@ -490,6 +494,30 @@ class Endpoint:
             return
         self.comp = comp
 
+    def _on_setup_signing(self, link: Link, msg: Any, wall_s: float) -> None:
+        """A new key for every link, on a link marked secure only (ArduPilot's USB-only rule).
+
+        MAVLink has no answer to SETUP_SIGNING: a refusal is a STATUSTEXT on that link. An
+        all-zero key turns signing off. The key is never shown.
+        """
+        if not link.secure:
+            self.stats.setup_signing_refused += 1
+            link.send(self.telemetry.statustext(C.MAV_SEVERITY_WARNING,
+                                                "SETUP_SIGNING refused: link not marked secure"))
+            return
+        key = bytes(msg.secret_key)
+        for i, lk in enumerate(self.links):
+            if not any(key):
+                lk.signing = None
+                continue
+            old = lk.signing
+            lk.signing = LinkSigning.with_key(key, old.signer.link_id if old else i, lk.secure)
+            if old is not None:
+                lk.signing.signer.advance_to(old.signer.last_timestamp_10us)
+            if 0 < msg.initial_timestamp < TIMESTAMP_LIMIT_10US:
+                lk.signing.signer.advance_to(int(msg.initial_timestamp))
+        self.statustext(C.MAV_SEVERITY_NOTICE, "Signing: key set" if any(key) else "Signing: off")
+
     def _on_timesync(self, link: Link, msg: Any, wall_s: float) -> None:
         if msg.tc1 == 0:  # a request: answer with our (sim) clock in ns
             link.send(C.MAVLink_timesync_message(self.sim.time_usec * NS_PER_US, msg.ts1))
@@ -505,6 +533,7 @@ class Endpoint:
         "SET_POSITION_TARGET_LOCAL_NED": _on_set_position_target,
         "FTC_COMPENSATION": _on_compensation,
         "TIMESYNC": _on_timesync,
+        "SETUP_SIGNING": _on_setup_signing,
     }
 
     # -- events -----------------------------------------------------------------------------
@@ -602,6 +631,9 @@ class Endpoint:
             for k, v in dataclasses.asdict(link.stats).items():
                 name = k if k.startswith(("rx_", "tx_")) else f"rx_{k}"
                 out[name] = out.get(name, 0) + int(v)
+            if link.signing is not None:
+                for k, v in link.signing.verifier.stats.as_dict().items():
+                    out[f"signing_{k}"] = out.get(f"signing_{k}", 0) + int(v)
         for k, v in dataclasses.asdict(self.comp_stats).items():
             out[f"compensation_{k}"] = int(v)
         return out

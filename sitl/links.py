@@ -5,9 +5,13 @@ reads, each UDP datagram parsed on its own so a truncated frame never swallows t
 writing to it, and its per-link state: a parser and an encoder of the project dialect (common.xml
 included, bound per connection by :mod:`companion.mavlink.connection`, as the companion's link
 binds its own) with their own sequence numbers, as ArduPilot keeps one per channel; the systems seen
-on it (for routing), its stream schedule, its pending parameter list and the bad-input counts.
-The pymavlink connection's own ``conn.mav`` is not used. Must not touch: what messages mean,
-routing decisions, pacing (:mod:`sitl.endpoint` and its parts own those).
+on it (for routing), its stream schedule, its pending parameter list and the bad-input counts;
+MAVLink 2 signing of the link (:class:`LinkSigning`: one Signer and one Verifier of
+:mod:`companion.mavlink.signing` per link, every packet sent signed, only verified packets decoded)
+and whether the link is marked secure (the one where SETUP_SIGNING is obeyed). The pymavlink
+connection's own ``conn.mav`` is not used and pymavlink's own signing stays off. Must not touch:
+what messages mean, routing decisions, pacing (:mod:`sitl.endpoint` and its parts own those); the
+key (it lives in the Signer and Verifier, which never show it).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 from companion.mavlink.connection import new_parser, open_connection
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import iter_packets
+from companion.mavlink.signing import UNSIGNED_ALLOWED_IDS, Signer, TimestampStore, Verifier
 
 if TYPE_CHECKING:
     from sitl.telemetry import StreamScheduler
@@ -29,8 +34,35 @@ if TYPE_CHECKING:
 STREAM_READ_BYTES = 4096
 
 
+#: the suffix of a ``--out`` connection string that marks the link secure (SETUP_SIGNING obeyed)
+SECURE_SUFFIX = ",secure"
+#: on a secure link SETUP_SIGNING is taken unsigned too: it is how a key gets there first
+SECURE_UNSIGNED_IDS = UNSIGNED_ALLOWED_IDS | {mavftc.MAVLINK_MSG_ID_SETUP_SIGNING}
+
+
 class EndpointError(ValueError):
     """A link or endpoint configuration that cannot work (bad connection string, bad rate)."""
+
+
+def split_secure(url: str) -> tuple[str, bool]:
+    """``CONN,secure`` → (CONN, True); anything else → (url, False)."""
+    if url.endswith(SECURE_SUFFIX):
+        return url[: -len(SECURE_SUFFIX)], True
+    return url, False
+
+
+@dataclass
+class LinkSigning:
+    """Signing of one link: what is sent is signed, what is received is verified."""
+
+    signer: Signer
+    verifier: Verifier
+
+    @classmethod
+    def with_key(cls, key: bytes, link_id: int, secure: bool,
+                 store: TimestampStore | None = None) -> LinkSigning:
+        allowed = SECURE_UNSIGNED_IDS if secure else UNSIGNED_ALLOWED_IDS
+        return cls(Signer(key, link_id, store=store), Verifier(key, unsigned_allowed_ids=allowed))
 
 
 def _reset_parser(p: Any) -> int:
@@ -63,15 +95,21 @@ class LinkStats:
 class Link:
     """One pymavlink connection used as a byte transport, with its own parser and encoder."""
 
-    def __init__(self, url: str, sysid: int, compid: int) -> None:
+    def __init__(self, url: str, sysid: int, compid: int, *, secure: bool = False,
+                 signing: LinkSigning | None = None) -> None:
         from pymavlink import mavutil
 
         self.url = url
+        self.secure = secure
+        self.signing = signing
         try:
             self.conn = open_connection(url, sysid, compid)
         except (OSError, ValueError) as e:
             raise EndpointError(f"cannot open link {url!r}: {e}") from e
         self.is_udp = isinstance(self.conn, mavutil.mavudp)
+        if signing is not None and not self.is_udp:
+            self.conn.close()
+            raise EndpointError(f"link {url!r}: signing needs a UDP link (udpin/udpout)")
         self._sock: Any = getattr(self.conn, "port", None)
         self._udp_dest: tuple[str, int] | None = None
         if self.is_udp and not self.conn.udp_server and not self.conn.broadcast:
@@ -96,6 +134,8 @@ class Link:
         enc = self.encoder
         buf = msg.pack(enc)
         enc.seq = (enc.seq + 1) % 256
+        if self.signing is not None:
+            buf = self.signing.signer.sign(buf)
         self.stats.tx_msgs += 1
         try:
             if self._udp_dest is not None:
@@ -133,7 +173,9 @@ class Link:
             if isinstance(data, str):
                 data = data.encode("latin-1")
             st.rx_bytes += len(data)
-            if self.is_udp and self.wanted is not None:
+            if self.signing is not None:
+                data = self._verified_part(data, self.signing.verifier)
+            elif self.is_udp and self.wanted is not None:
                 data = self._wanted_part(data)
             if data:
                 out.extend(self.parser.parse_buffer(data) or [])
@@ -142,6 +184,25 @@ class Link:
             if clock() >= deadline_s:
                 st.budget_hits += 1
                 return out
+
+    def _verified_part(self, data: bytes, verifier: Verifier) -> bytes:
+        """The packets of ``data`` whose signature holds (and that are wanted); nothing unframed.
+
+        Unwanted ids are dropped before their signature is checked (a SHA-256 saved); the rest
+        are counted by the verifier, an unframed tail as one malformed packet.
+        """
+        wanted = self.wanted
+        keep: list[bytes] = []
+        end = 0
+        for p in iter_packets(data):
+            end = p.end
+            if wanted is not None and p.msg_id not in wanted:
+                self.stats.dropped_unread += 1
+            elif verifier.check(data, p).accepted:
+                keep.append(data[p.start:p.end])
+        if end < len(data):
+            verifier.stats.malformed += 1
+        return b"".join(keep)
 
     def _wanted_part(self, data: bytes) -> bytes:
         """The bytes of ``data`` worth decoding: its wanted packets, and whatever does not frame."""
@@ -170,4 +231,4 @@ class Link:
             pass
 
 
-__all__ = ["EndpointError", "Link", "LinkStats"]
+__all__ = ["SECURE_SUFFIX", "EndpointError", "Link", "LinkSigning", "LinkStats", "split_secure"]

@@ -35,6 +35,8 @@ class LoopStats:
     sim_s: float = 0.0
     cpu_s: float = 0.0
     busy_s: float = 0.0
+    #: SETUP_SIGNING received on a link not marked secure (ignored)
+    setup_signing_refused: int = 0
 
     @property
     def realtime_factor(self) -> float:

@@ -20,7 +20,15 @@ system id, so the monitor shows the truth and the estimates of one pair in one r
 
 Each ``--out`` is a pymavlink connection string: ``udpout:HOST:PORT`` (send to a listener),
 ``udpin:HOST:PORT`` (listen; replies go to whoever sent), ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``.
-Without ``--scenario`` the vehicle starts disarmed on the ground at home.
+A trailing ``,secure`` marks that link secure: SETUP_SIGNING is obeyed there only (as ArduPilot
+obeys it on USB only). Without ``--scenario`` the vehicle starts disarmed on the ground at home.
+
+``--signing-key FILE``: MAVLink 2 signing on every link (UDP only): FILE holds a passphrase (the key
+is its SHA-256, as MAVProxy's ``signing setup`` and QGroundControl derive it) or 64 hex digits.
+Link ids are 0, 1, ... in ``--out`` order. Everything sent is signed; what is received unsigned,
+badly signed or replayed is dropped and counted (``signing_*`` in the exit summary), RADIO_STATUS
+excepted. ``--signing-state FILE`` keeps the signing timestamp from going backwards across a
+restart. A bad key file is exit 2 naming the file; the key is never printed.
 """
 
 from __future__ import annotations
@@ -124,6 +132,10 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--home-alt", type=float, default=None, help="home altitude AMSL [m]")
     p.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     p.add_argument("--stats-json", default=None, help="write the loop statistics here at exit")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="sign every packet and accept only signed ones (FILE: passphrase or 64 hex digits)")
+    p.add_argument("--signing-state", default=None, metavar="FILE",
+                   help="the signing timestamp's bound, kept across restarts (with --signing-key)")
     p.add_argument("--name", default=None, metavar="NAME",
                    help="vehicle name in the zenoh key space sim/NAME/truth (default v<sysid>, "
                    "as the companion's)")
@@ -162,9 +174,10 @@ def build_scenario(args: argparse.Namespace) -> Any:
 
 
 def main_serve(args: argparse.Namespace) -> int:
+    from companion.mavlink.signing import KeyFileError, SigningError, TimestampFile, load_key
     from sitl.commands import Home
     from sitl.endpoint import Endpoint, EndpointConfig
-    from sitl.links import EndpointError, Link
+    from sitl.links import EndpointError, Link, LinkSigning, split_secure
     from sitl.sim import Simulator
 
     try:
@@ -198,17 +211,30 @@ def main_serve(args: argparse.Namespace) -> int:
         if tel.enabled:
             print(f"sitl serve: zenoh truth on {truth_key} every {options.truth_period_ms} ms sim time, "
                   f"listening on {' '.join(tel.locators) or '(nothing)'}", flush=True)
+    signing_key: bytes | None = None
+    store: TimestampFile | None = None
+    if args.signing_key is not None:
+        try:
+            signing_key = load_key(args.signing_key)
+        except KeyFileError as e:
+            print(f"sitl serve: --signing-key: {e}", file=sys.stderr)
+            return 2
+        if args.signing_state is not None:
+            store = TimestampFile(args.signing_state)
     links: list[Link] = []
     try:
-        for url in args.out:
-            links.append(Link(url, args.sysid, args.compid))
+        for link_id, out in enumerate(args.out):
+            url, secure = split_secure(out)
+            signing = (LinkSigning.with_key(signing_key, link_id, secure, store)
+                       if signing_key is not None else None)
+            links.append(Link(url, args.sysid, args.compid, secure=secure, signing=signing))
         sim = Simulator(sc)
         if tel is not None and tel.enabled:
             truth_pub = TruthPublisher(sim, tel, options.truth_period_ms)
         ep = Endpoint(sim, links, EndpointConfig(sysid=args.sysid, compid=args.compid,
                                                  speedup=args.speedup, truth=args.truth, home=home),
                       on_frame=truth_pub)
-    except EndpointError as e:
+    except (EndpointError, SigningError) as e:
         for link in links:
             link.conn.close()
         if tel is not None:
@@ -222,7 +248,8 @@ def main_serve(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print(f"sitl serve: sysid {args.sysid}, {sc.vehicle.name}, scenario {sc.name!r}, "
-          f"speedup {args.speedup:g}, links: {', '.join(args.out)}", flush=True)
+          f"speedup {args.speedup:g}, links: {', '.join(args.out)}"
+          f"{', signed' if signing_key is not None else ''}", flush=True)
     try:
         stats = ep.run(args.duration)
     finally:

@@ -158,7 +158,8 @@ def stop_process(proc: subprocess.Popen[Any]) -> str:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5.0)
-    out = proc.stdout.read() if proc.stdout is not None else ""
-    if proc.stdout is not None:
-        proc.stdout.close()
+    if proc.stdout is None or proc.stdout.closed:
+        return ""  # stopped before: its output went to that caller
+    out = proc.stdout.read()
+    proc.stdout.close()
     return out or ""
