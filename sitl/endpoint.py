@@ -506,6 +506,11 @@ class Endpoint:
                                                 "SETUP_SIGNING refused: link not marked secure"))
             return
         key = bytes(msg.secret_key)
+        if any(key) and not all(lk.is_udp for lk in self.links):
+            self.stats.setup_signing_refused += 1
+            link.send(self.telemetry.statustext(C.MAV_SEVERITY_WARNING,
+                                                "SETUP_SIGNING refused: signing needs UDP links"))
+            return
         for i, lk in enumerate(self.links):
             if not any(key):
                 lk.signing = None
