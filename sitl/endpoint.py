@@ -34,7 +34,14 @@ from companion.mavlink.dialect import mavftc
 from companion.mavlink.signing import TIMESTAMP_LIMIT_10US
 from companion.model.config import ConfigError
 from companion.model.frames import ned_to_nwu, yaw_mavlink_to_model
-from sitl.commands import CommandDispatcher, CommandIn, Home
+from sitl.commands import (
+    REPOSITION_MAX_M,
+    REPOSITION_UP_MAX_M,
+    REPOSITION_UP_MIN_M,
+    CommandDispatcher,
+    CommandIn,
+    Home,
+)
 from sitl.control import Compensation
 from sitl.failsafe import ThrustFaultObserver
 from sitl.links import EndpointError, Link, LinkSigning
@@ -72,6 +79,12 @@ POLL_PERIOD_S = 0.001
 DROP_WINDOW_S = 2.0
 #: MAV_COMP_ID_ONBOARD_COMPUTER .. MAV_COMP_ID_ONBOARD_COMPUTER4: a heartbeat from one is the companion's
 COMPANION_COMPIDS = range(C.MAV_COMP_ID_ONBOARD_COMPUTER, C.MAV_COMP_ID_ONBOARD_COMPUTER4 + 1)
+#: SET_POSITION_TARGET_LOCAL_NED envelope: the reposition command's box around home (sitl.commands),
+#: a speed no quadrotor of the profiles flies, and a yaw of at most one turn either way
+SETPOINT_MAX_SPEED_M_S = 20.0
+SETPOINT_MAX_YAW_RAD = 2.0 * math.pi
+#: MAVLink system id 0 addresses everyone; no sender has it
+BROADCAST_SYSID = 0
 #: senders remembered as companions (a bound: a storm of forged heartbeats must not grow memory)
 MAX_COMPANIONS = 16
 #: SET_POSITION_TARGET_LOCAL_NED type_mask bits that ignore position, velocity, yaw
@@ -327,6 +340,10 @@ class Endpoint:
         if src == (self.cfg.sysid, self.cfg.compid):
             self._dropped += 1  # our own messages looped back by a router: never act on them
             return
+        if src[0] == BROADCAST_SYSID:
+            st.invalid += 1
+            self._count_error()  # not a sender's id: nobody to answer, nothing to route back to
+            return
         link.seen.add(src)
         tsys = getattr(msg, "target_system", 0)
         tcomp = getattr(msg, "target_component", 0)
@@ -379,7 +396,9 @@ class Endpoint:
 
     def _on_set_mode(self, link: Link, msg: Any, wall_s: float) -> None:
         mode = Mode.from_custom_mode(msg.custom_mode)
-        if mode is None or msg.target_system != self.cfg.sysid:
+        if (mode is None or msg.target_system != self.cfg.sysid
+                or not msg.base_mode & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            self._count_error()  # SET_MODE has no answer: a counted drop
             return
         out = self.modes.set_mode(mode, self.sim.time_s)
         if not out.ok and out.reason:
@@ -402,6 +421,12 @@ class Endpoint:
             return
         pos = ned_to_nwu((msg.x, msg.y, msg.z))
         vel = ned_to_nwu((msg.vx, msg.vy, msg.vz)) if use_vel else (0.0, 0.0, 0.0)
+        if (math.hypot(pos[0], pos[1]) > REPOSITION_MAX_M
+                or not REPOSITION_UP_MIN_M < pos[2] < REPOSITION_UP_MAX_M
+                or math.hypot(*vel) > SETPOINT_MAX_SPEED_M_S
+                or (use_yaw and abs(msg.yaw) > SETPOINT_MAX_YAW_RAD)):
+            self._count_error()  # outside the setpoint envelope (docs/sitl_mavlink.md)
+            return
         self.modes.guided_setpoint(pos, vel, yaw_mavlink_to_model(msg.yaw) if use_yaw else None)
 
     def _on_compensation(self, link: Link, msg: Any, wall_s: float) -> None:

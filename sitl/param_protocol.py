@@ -27,6 +27,16 @@ PARAM_BURST = 8
 FLOAT32_MIN_NORMAL = 1.1754943508222875e-38
 
 
+#: MAV_PARAM_TYPE_UINT8 .. MAV_PARAM_TYPE_INT64: the integer encodings a client may use
+INTEGER_PARAM_TYPES = range(mavftc.MAV_PARAM_TYPE_UINT8, mavftc.MAV_PARAM_TYPE_INT64 + 1)
+
+
+def type_fits(is_int: bool, param_type: int) -> bool:
+    """Whether a PARAM_SET's ``param_type`` fits a parameter: a float one takes REAL32 only; an
+    integer one REAL32 (a C cast, ArduPilot style) or an integer type (bytewise, PX4 style)."""
+    return param_type == REAL32 or (is_int and param_type in INTEGER_PARAM_TYPES)
+
+
 def bytewise_int(value: float) -> int | None:
     """The int32 whose bytes this float carries, if it is plainly not a C-cast integer.
 
@@ -75,6 +85,12 @@ class ParamProtocol:
         """Set a value; returns the PARAM_VALUEs sent (one per link; 0 when the set is refused)."""
         value = float(msg.param_value)
         name = decode_param_id(msg.param_id)
+        if name in self.params and not type_fits(self.params.spec(name).is_int, msg.param_type):
+            self._count_error()
+            why = f"{name}: param_type {msg.param_type} does not fit"
+            self._statustext(SEV_WARNING, why[:STATUSTEXT_LEN])
+            link.send(self.value_msg(name, link))  # the protocol's refusal: the value unchanged
+            return 1
         if name in self.params and self.params.spec(name).is_int and msg.param_type != REAL32:
             spec = self.params.spec(name)
             as_int = bytewise_int(value)
@@ -105,4 +121,4 @@ class ParamProtocol:
                 link.send(self.value_msg(name, link))
 
 
-__all__ = ["PARAM_BURST", "ParamProtocol", "bytewise_int"]
+__all__ = ["INTEGER_PARAM_TYPES", "PARAM_BURST", "ParamProtocol", "bytewise_int", "type_fits"]

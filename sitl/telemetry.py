@@ -82,6 +82,13 @@ CAPABILITIES = (C.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | C.MAV_PROTOCOL_CAPABILITY_C
                 | C.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 
 
+#: the longest interval a stream can be set to [µs]: slower than this, turn it off (-1)
+MAX_STREAM_INTERVAL_US = 60 * US_PER_S
+#: HEARTBEAT cannot be turned off or slowed past 1 Hz (MAVLink's rate, what every peer's link-loss
+#: timer expects) nor sped up past 10 Hz by a request: it is how peers know the autopilot is alive
+HEARTBEAT_INTERVAL_RANGE_US = (US_PER_S // 10, US_PER_S)
+
+
 class StreamScheduler:
     """Which message ids are due at a sim time; intervals in integer microseconds of sim time.
 
@@ -106,6 +113,12 @@ class StreamScheduler:
         """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, else the interval. None = ok."""
         if msg_id not in self.interval_us:
             return f"Interval: message {msg_id} is not streamed"
+        if msg_id == C.MAVLINK_MSG_ID_HEARTBEAT and interval_us != 0:
+            lo, hi = HEARTBEAT_INTERVAL_RANGE_US
+            if not lo <= interval_us <= hi:
+                return f"Interval: HEARTBEAT stays within {lo:d}..{hi:d} us"
+        if interval_us > MAX_STREAM_INTERVAL_US:
+            return f"Interval: {interval_us:g} us is longer than {MAX_STREAM_INTERVAL_US:d} us (use -1: off)"
         if interval_us == -1:
             iv = 0
         elif interval_us == 0:
