@@ -87,8 +87,8 @@ class ParamProtocol:
         name = decode_param_id(msg.param_id)
         if name in self.params and not type_fits(self.params.spec(name).is_int, msg.param_type):
             self._count_error()
-            why = f"{name}: param_type {msg.param_type} does not fit"
-            self._statustext(SEV_WARNING, why[:STATUSTEXT_LEN])
+            misfit = f"{name}: param_type {msg.param_type} does not fit"
+            self._statustext(SEV_WARNING, misfit[:STATUSTEXT_LEN])
             link.send(self.value_msg(name, link))  # the protocol's refusal: the value unchanged
             return 1
         if name in self.params and self.params.spec(name).is_int and msg.param_type != REAL32:
