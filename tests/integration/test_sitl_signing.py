@@ -58,6 +58,22 @@ def acks(c: Client, window_s: float) -> int:
     return n
 
 
+def round_trips(c: Client, enc: Any, n: int, sent: list[bytes]) -> int:
+    """Send ``n`` commands packed by ``enc`` one at a time (kept in ``sent``); the ACKs received."""
+    answered = 0
+    for _ in range(n):
+        buf = request_version(enc)
+        sent.append(buf)
+        c.conn.write(buf)
+        try:
+            c.wait_type("COMMAND_ACK", lambda m: m.command == C.MAV_CMD_REQUEST_MESSAGE,
+                        wall_timeout_s=ACK_TIMEOUT_S)
+            answered += 1
+        except TimeoutError:
+            pass
+    return answered
+
+
 def test_signed_sitl_obeys_only_signed_commands(tmp_path: Path) -> None:
     key_file = tmp_path / "key.txt"
     key_file.write_text(PASSPHRASE + "\n")
@@ -71,17 +87,7 @@ def test_signed_sitl_obeys_only_signed_commands(tmp_path: Path) -> None:
             assert hb._signed
             good = signed_encoder(PASSPHRASE)
             sent_signed: list[bytes] = []
-            accepted = 0
-            for _ in range(N_COMMANDS):
-                buf = request_version(good)
-                sent_signed.append(buf)
-                c.conn.write(buf)
-                try:
-                    c.wait_type("COMMAND_ACK", lambda m: m.command == C.MAV_CMD_REQUEST_MESSAGE,
-                                wall_timeout_s=ACK_TIMEOUT_S)
-                    accepted += 1
-                except TimeoutError:
-                    pass
+            accepted = round_trips(c, good, N_COMMANDS, sent_signed)
             assert accepted == N_COMMANDS
             refused: dict[str, int] = {}
             unsigned = C.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -102,16 +108,7 @@ def test_signed_sitl_obeys_only_signed_commands(tmp_path: Path) -> None:
             future.signing.timestamp = good.signing.timestamp + FAR_FUTURE_10US
             for _ in range(FORGED_FUTURE_FRAMES):
                 c.conn.write(request_version(future))
-            after = 0
-            for _ in range(GENUINE_AFTER):
-                c.conn.write(request_version(good))
-                try:
-                    c.wait_type("COMMAND_ACK", lambda m: m.command == C.MAV_CMD_REQUEST_MESSAGE,
-                                wall_timeout_s=ACK_TIMEOUT_S)
-                    after += 1
-                except TimeoutError:
-                    pass
-            assert after == GENUINE_AFTER
+            assert round_trips(c, good, GENUINE_AFTER, []) == GENUINE_AFTER
             out = stop_process(proc)
     finally:
         c.close()
