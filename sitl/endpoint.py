@@ -506,6 +506,11 @@ class Endpoint:
         lim = self.offset_limits[0]
         return (max(-lim, min(lim, -self.thrust_observer.estimate_n)), 0.0, 0.0, 0.0)
 
+    def _end_failsafe(self) -> None:
+        """Armed again after the failsafe: the dead companion's compensation is gone for good."""
+        if self._apply_compensation(CompensationInForce(estimate_ms=self.comp.estimate_ms), "normal"):
+            self.modes.set_compensation_active(False, self.sim.time_s)
+
     def _failsafe_period(self) -> None:
         """Each control period of the failsafe: the offsets follow the autopilot's own estimate.
 
@@ -642,6 +647,8 @@ class Endpoint:
                 self._companion_failsafe()
             else:
                 self._failsafe_period()
+        elif self.comp.failsafe and not modes.failsafe_active:
+            self._end_failsafe()
         self._sim_events()
         self._flush_texts()
         self._window.append((sim.time_s, self._good, self._dropped))

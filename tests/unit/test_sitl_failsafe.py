@@ -194,3 +194,13 @@ def test_compensation_state_at_1_hz_and_on_every_change() -> None:
     assert not states(sent)  # no change, and the 1 Hz report is not due yet
     ep.run(0.6)
     assert len(states(sent)) == 1
+
+
+def test_rearmed_after_the_failsafe_flies_without_the_dead_companions_compensation() -> None:
+    sim, ep, _, _ = fly(constant_partial_loss(), 20.0, 30.0, True)
+    assert not sim.armed and ep.comp.failsafe
+    assert ep.modes.arm(sim.time_s).ok
+    ep.run(0.01)
+    assert not ep.comp.failsafe and ep.comp.strategy == C.MAVFTC_STRATEGY_NONE
+    assert sim.compensation.u_offset == (0.0, 0.0, 0.0, 0.0) and sim.compensation.effectiveness is None
+    assert sim.controller_name == "normal" and not ep.modes.compensation_active
