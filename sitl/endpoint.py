@@ -12,27 +12,39 @@ Must not touch: physics, control, fault models (the simulator owns those); the m
 modes, commands and parameters (their modules own those).
 
 The loop: one ``sim.step()`` per physics tick, never skipped. On control ticks the mode machine
-runs and the links are polled with a bounded budget (a flood costs at most
-``rx_budget`` datagrams per link per control period, so physics cannot stall); telemetry is
-sent on the tick its stream is due, every message of that tick with the same sim stamp. When the
-loop is ahead of the wall clock it waits in the pacer, which handles input arriving meanwhile.
+runs and the links are polled within a time budget (``rx_budget_s``, a share of the control
+period's wall time: a flood costs at most that much per period, however cheap or dear its frames,
+so physics cannot stall); telemetry is sent on the tick its stream is due, every message of that
+tick with the same sim stamp. When the loop is ahead of the wall clock it waits in the pacer,
+which handles input arriving meanwhile until the pacing target and no longer. On a single link
+nothing is routed, so packets of ids no handler takes are dropped by the framer unread.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.signing import TIMESTAMP_LIMIT_10US
 from companion.model.config import ConfigError
 from companion.model.frames import ned_to_nwu, yaw_mavlink_to_model
-from sitl.commands import CommandDispatcher, CommandIn, Home
+from sitl.commands import (
+    REPOSITION_MAX_M,
+    REPOSITION_UP_MAX_M,
+    REPOSITION_UP_MIN_M,
+    CommandDispatcher,
+    CommandIn,
+    Home,
+)
 from sitl.control import Compensation
-from sitl.links import EndpointError, Link
+from sitl.failsafe import ThrustFaultObserver
+from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.pacing import LoopStats, Pacer
 from sitl.param_protocol import ParamProtocol
@@ -50,14 +62,16 @@ from sitl.telemetry import (
     StreamScheduler,
     TelemetryBuilder,
 )
-from sitl.units import NS_PER_US, US_PER_S
+from sitl.units import NS_PER_US, US_PER_MS, US_PER_S
 
 C = mavftc
 
 #: the highest MAVLink system id
 MAX_SYSID = 255
-#: datagrams (UDP) or reads (TCP) per link per control period
-RX_BUDGET = 32
+#: share of a control period's wall time (control_dt / speedup) the input may take in the loop
+RX_SHARE_OF_PERIOD = 0.25
+#: the input's time budget per poll when unpaced (--speedup 0) [s]
+RX_BUDGET_UNPACED_S = 0.0005
 #: links are polled at most this often in wall time (each poll is a syscall per link); pacing
 #: sleeps in select() on the sockets, so a paced loop still reacts to input at once
 POLL_PERIOD_S = 0.001
@@ -65,10 +79,53 @@ POLL_PERIOD_S = 0.001
 DROP_WINDOW_S = 2.0
 #: MAV_COMP_ID_ONBOARD_COMPUTER .. MAV_COMP_ID_ONBOARD_COMPUTER4: a heartbeat from one is the companion's
 COMPANION_COMPIDS = range(C.MAV_COMP_ID_ONBOARD_COMPUTER, C.MAV_COMP_ID_ONBOARD_COMPUTER4 + 1)
+#: SET_POSITION_TARGET_LOCAL_NED envelope: the reposition command's box around home (sitl.commands),
+#: a speed no quadrotor of the profiles flies, and a yaw of at most one turn either way
+SETPOINT_MAX_SPEED_M_S = 20.0
+SETPOINT_MAX_YAW_RAD = 2.0 * math.pi
+#: MAVLink system id 0 addresses everyone; no sender has it
+BROADCAST_SYSID = 0
+#: senders remembered as companions (a bound: a storm of forged heartbeats must not grow memory)
+MAX_COMPANIONS = 16
 #: SET_POSITION_TARGET_LOCAL_NED type_mask bits that ignore position, velocity, yaw
 IGNORE_POSITION = 0b111
 IGNORE_VELOCITY = 0b111000
 IGNORE_YAW = 1 << 10
+
+
+#: FTC_COMPENSATION_STATE is sent at least this often [µs sim time] (and at every change)
+COMP_STATE_PERIOD_US = US_PER_S
+#: what the companion-loss failsafe flies with: the passive FTC controller, the autopilot's own
+#: thrust-fault estimate (sitl.failsafe) in place of the companion's offsets, the last rotor
+#: effectiveness
+FAILSAFE_CONTROLLER = "pftc"
+ZERO_OFFSETS = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class CompensationInForce:
+    """The compensation the simulator flies with, as FTC_COMPENSATION_STATE reports it."""
+
+    strategy: int = C.MAVFTC_STRATEGY_NONE
+    u_offset: tuple[float, float, float, float] = ZERO_OFFSETS
+    effectiveness: tuple[float, ...] | None = None
+    #: (system, component) of the sender of the compensation in force; (0, 0): none
+    source: tuple[int, int] = (0, 0)
+    #: time_boot_ms of the FTC_COMPENSATION in force (0: none applied since boot)
+    estimate_ms: int = 0
+    failsafe: bool = False
+
+
+@dataclass
+class CompensationStats:
+    applied: int = 0
+    #: time_boot_ms not newer than the one in force (reordered or replayed): dropped
+    stale: int = 0
+    #: a field outside its rule (docs/sitl_mavlink.md): dropped
+    invalid: int = 0
+    #: frames from a sender that is not a companion (neither MAV_COMP_ID_ONBOARD_COMPUTER* nor
+    #: announced by a MAV_TYPE_ONBOARD_CONTROLLER HEARTBEAT)
+    foreign: int = 0
 
 
 @dataclass
@@ -78,7 +135,9 @@ class EndpointConfig:
     speedup: float = 1.0  # 0 = as fast as possible
     truth: bool = False
     home: Home = field(default_factory=Home)
-    rx_budget: int = RX_BUDGET
+    #: wall time the input may take per control period [s] (None: RX_SHARE_OF_PERIOD of the
+    #: period at this speedup, or RX_BUDGET_UNPACED_S unpaced)
+    rx_budget_s: float | None = None
 
 
 class Endpoint:
@@ -120,6 +179,15 @@ class Endpoint:
         self.commands = CommandDispatcher(sim, self.modes, self.params, cfg.home)
         self.router = Router(links, cfg.sysid, cfg.compid)
         self.param_protocol = ParamProtocol(self.params, links, self._count_error, self.statustext)
+        if cfg.rx_budget_s is not None:
+            self.rx_budget_s = cfg.rx_budget_s
+        elif cfg.speedup > 0.0:
+            self.rx_budget_s = RX_SHARE_OF_PERIOD * self.control_dt_s / cfg.speedup
+        else:
+            self.rx_budget_s = RX_BUDGET_UNPACED_S
+        if len(links) == 1:
+            wanted = frozenset(getattr(C, f"MAVLINK_MSG_ID_{name}") for name in self._handlers)
+            links[0].wanted = wanted
         self._next_due_us = 0
         self._wire_params()
         self.stats = LoopStats()
@@ -128,8 +196,17 @@ class Endpoint:
         self._good = 0
         self._dropped = 0
         self._errors = 0
-        self._comp_source: tuple[int, int] | None = None
-        self._comp_strategy = C.MAVFTC_STRATEGY_NONE
+        self.comp = CompensationInForce()
+        # FTC_COMPENSATION's envelope: no offset beyond what all rotors together can produce
+        # (thrust) or produce at the arm (moments); larger ones are no estimate of a real fault
+        thrust_max_n = float(sc.vehicle.max_total_thrust_n)
+        moment_max_nm = thrust_max_n * float(sc.vehicle.arm_length_m)
+        self.offset_limits = (thrust_max_n, moment_max_nm, moment_max_nm, moment_max_nm)
+        self.thrust_observer = ThrustFaultObserver(sc.vehicle)
+        self.comp_stats = CompensationStats()
+        #: senders that announced themselves MAV_TYPE_ONBOARD_CONTROLLER by HEARTBEAT
+        self._companions: set[tuple[int, int]] = set()
+        self._next_comp_state_us = 0
         self._stop = False
         self._last_poll_s = -1.0
         self._load_mark = (clock(), 0.0)
@@ -223,12 +300,20 @@ class Endpoint:
         if sent:
             self.stats.frames += 1
 
+    def _send_comp_state(self, stamp_us: int) -> None:
+        self._next_comp_state_us = stamp_us + COMP_STATE_PERIOD_US
+        self.broadcast(self.telemetry.compensation_state(stamp_us // US_PER_MS, self.comp))
+
     # -- receiving --------------------------------------------------------------------------
-    def poll_links(self, wall_s: float) -> None:
-        for link in self.links:
+    def poll_links(self, wall_s: float, deadline_s: float) -> None:
+        """Read and handle each link's input until ``deadline_s`` (wall), the time shared fairly."""
+        n = len(self.links)
+        for i, link in enumerate(self.links):
             truncated = link.stats.truncated
-            for msg in link.receive(self.cfg.rx_budget):
+            share_deadline_s = wall_s + (deadline_s - wall_s) / (n - i)
+            for msg in link.receive(share_deadline_s, self.clock):
                 self._on_message(link, msg, wall_s)
+            wall_s = self.clock()
             if link.stats.truncated > truncated:
                 # a truncated frame yields no BAD_DATA from the parser: count it here
                 self._count_error(link.stats.truncated - truncated)
@@ -255,6 +340,10 @@ class Endpoint:
         if src == (self.cfg.sysid, self.cfg.compid):
             self._dropped += 1  # our own messages looped back by a router: never act on them
             return
+        if src[0] == BROADCAST_SYSID:
+            st.invalid += 1
+            self._count_error()  # not a sender's id: nobody to answer, nothing to route back to
+            return
         link.seen.add(src)
         tsys = getattr(msg, "target_system", 0)
         tcomp = getattr(msg, "target_component", 0)
@@ -273,9 +362,10 @@ class Endpoint:
     # -- handlers ---------------------------------------------------------------------------
     def _on_heartbeat(self, link: Link, msg: Any, wall_s: float) -> None:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if (msg.type == C.MAV_TYPE_ONBOARD_CONTROLLER or src[1] in COMPANION_COMPIDS
-                or src == self._comp_source):
-            self.modes.companion_heartbeat(self.sim.time_s, wall_s)
+        if msg.type == C.MAV_TYPE_ONBOARD_CONTROLLER and len(self._companions) < MAX_COMPANIONS:
+            self._companions.add(src)
+        if src[1] in COMPANION_COMPIDS or src in self._companions or src == self.comp.source:
+            self.modes.companion_heartbeat(self.sim.time_s)
 
     def _on_command(self, link: Link, msg: Any, wall_s: float) -> None:
         is_int = msg.get_type() == "COMMAND_INT"
@@ -306,7 +396,9 @@ class Endpoint:
 
     def _on_set_mode(self, link: Link, msg: Any, wall_s: float) -> None:
         mode = Mode.from_custom_mode(msg.custom_mode)
-        if mode is None or msg.target_system != self.cfg.sysid:
+        if (mode is None or msg.target_system != self.cfg.sysid
+                or not msg.base_mode & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            self._count_error()  # SET_MODE has no answer: a counted drop
             return
         out = self.modes.set_mode(mode, self.sim.time_s)
         if not out.ok and out.reason:
@@ -329,14 +421,33 @@ class Endpoint:
             return
         pos = ned_to_nwu((msg.x, msg.y, msg.z))
         vel = ned_to_nwu((msg.vx, msg.vy, msg.vz)) if use_vel else (0.0, 0.0, 0.0)
+        if (math.hypot(pos[0], pos[1]) > REPOSITION_MAX_M
+                or not REPOSITION_UP_MIN_M < pos[2] < REPOSITION_UP_MAX_M
+                or math.hypot(*vel) > SETPOINT_MAX_SPEED_M_S
+                or (use_yaw and abs(msg.yaw) > SETPOINT_MAX_YAW_RAD)):
+            self._count_error()  # outside the setpoint envelope (docs/sitl_mavlink.md)
+            return
         self.modes.guided_setpoint(pos, vel, yaw_mavlink_to_model(msg.yaw) if use_yaw else None)
 
     def _on_compensation(self, link: Link, msg: Any, wall_s: float) -> None:
+        cs = self.comp_stats
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src[1] not in COMPANION_COMPIDS and src not in self._companions:
+            cs.foreign += 1
+            self._count_error()
+            return
+        stamp_ms = int(msg.time_boot_ms)
+        if self.comp.estimate_ms and stamp_ms <= self.comp.estimate_ms:
+            # reordered or replayed: applying it would step the strategy backwards
+            cs.stale += 1
+            self._dropped += 1
+            return
         strategy = msg.strategy
         n = self.sim.n_rotors
         u = tuple(float(x) for x in msg.u_offset)
         eff_all = [float(x) for x in msg.rotor_effectiveness]
-        ok = all(math.isfinite(x) for x in u) and strategy <= C.MAVFTC_STRATEGY_PARKING
+        ok = all(math.isfinite(x) and abs(x) <= lim for x, lim in zip(u, self.offset_limits, strict=True))
+        ok = ok and strategy <= C.MAVFTC_STRATEGY_PARKING
         eff: tuple[float, ...] | None = None
         if msg.rotor_count:
             if msg.rotor_count != n:
@@ -345,25 +456,102 @@ class Endpoint:
                 eff = tuple(eff_all[:n])
                 ok = ok and all(math.isfinite(e) and 0.0 < e <= 1.0 for e in eff)
         if not ok:
+            cs.invalid += 1
             self._count_error()
             return
+        if strategy == C.MAVFTC_STRATEGY_NONE:
+            new = CompensationInForce(strategy, ZERO_OFFSETS, None, src, stamp_ms)
+        else:
+            new = CompensationInForce(strategy, (u[0], u[1], u[2], u[3]), eff, src, stamp_ms)
+        if not self._apply_compensation(new, "pftc" if strategy == C.MAVFTC_STRATEGY_PFTC else "normal"):
+            cs.invalid += 1
+            self._count_error()
+            return
+        cs.applied += 1
+        self.modes.set_compensation_active(strategy != C.MAVFTC_STRATEGY_NONE, self.sim.time_s)
+
+    def _apply_compensation(self, new: CompensationInForce, controller: str) -> bool:
+        """Put ``new`` in force on the simulator; False (nothing changed) if the simulator refuses it."""
         try:
-            if strategy == C.MAVFTC_STRATEGY_NONE:
-                self.sim.set_controller("normal")
-                self.sim.set_compensation(Compensation())
-            else:
-                self.sim.set_controller("pftc" if strategy == C.MAVFTC_STRATEGY_PFTC else "normal")
-                self.sim.set_compensation(Compensation(u_offset=(u[0], u[1], u[2], u[3]), effectiveness=eff))
+            self.sim.set_controller(controller)
+            self.sim.set_compensation(Compensation(u_offset=new.u_offset, effectiveness=new.effectiveness))
         except (SimError, ConfigError):
-            self._count_error()
-            return
-        self._comp_source = (msg.get_srcSystem(), msg.get_srcComponent())
-        active = strategy != C.MAVFTC_STRATEGY_NONE
-        self.modes.set_compensation_active(active, self.sim.time_s, wall_s)
-        if strategy != self._comp_strategy:
-            self._comp_strategy = strategy
-            name = C.enums["MAVFTC_STRATEGY"][strategy].name.replace("MAVFTC_STRATEGY_", "")
+            return False
+        old, self.comp = self.comp, new
+        if new.strategy != old.strategy:
+            name = C.enums["MAVFTC_STRATEGY"][new.strategy].name.replace("MAVFTC_STRATEGY_", "")
             self.statustext(SEV_INFO, f"Compensation: {name}")
+        if (new.strategy, new.u_offset, new.effectiveness, new.source, new.failsafe) != (
+                old.strategy, old.u_offset, old.effectiveness, old.source, old.failsafe):
+            self._next_comp_state_us = 0  # every change is reported at the next control period
+        return True
+
+    def _companion_failsafe(self) -> None:
+        """The companion is gone: fly on without the offsets nobody updates any more.
+
+        The offsets were right for the fault at the moment of their estimate; a time-varying
+        fault moves on (in rectangle_serious it swings from +8 N to -8 N within 5 s), so offsets
+        held past their sender turn into a fault of their own. The per-rotor effectiveness
+        describes the rotor (a partial loss stays as it is), so it is kept; the passive FTC
+        controller takes what is left. docs/sitl_mavlink.md has the reasoning and the figures.
+        """
+        old = self.comp
+        new = CompensationInForce(C.MAVFTC_STRATEGY_PFTC, self._observed_offsets(), old.effectiveness,
+                                  old.source, old.estimate_ms, failsafe=True)
+        if self._apply_compensation(new, FAILSAFE_CONTROLLER):
+            kept = "effectiveness kept" if old.effectiveness is not None else "no effectiveness"
+            self.statustext(C.MAV_SEVERITY_CRITICAL, f"Failsafe: own thrust estimate, PFTC, {kept}")
+
+    def _observed_offsets(self) -> tuple[float, float, float, float]:
+        lim = self.offset_limits[0]
+        return (max(-lim, min(lim, -self.thrust_observer.estimate_n)), 0.0, 0.0, 0.0)
+
+    def _end_failsafe(self) -> None:
+        """Armed again after the failsafe: the dead companion's compensation is gone for good."""
+        if self._apply_compensation(CompensationInForce(estimate_ms=self.comp.estimate_ms), "normal"):
+            self.modes.set_compensation_active(False, self.sim.time_s)
+
+    def _failsafe_period(self) -> None:
+        """Each control period of the failsafe: the offsets follow the autopilot's own estimate.
+
+        Not a change of the compensation in the FTC_COMPENSATION_STATE sense (it would be one
+        every period): the report carries the newest offsets at its 1 Hz.
+        """
+        comp = replace(self.comp, u_offset=self._observed_offsets())
+        try:
+            self.sim.set_compensation(Compensation(u_offset=comp.u_offset, effectiveness=comp.effectiveness))
+        except (SimError, ConfigError):
+            return
+        self.comp = comp
+
+    def _on_setup_signing(self, link: Link, msg: Any, wall_s: float) -> None:
+        """A new key for every link, on a link marked secure only (ArduPilot's USB-only rule).
+
+        MAVLink has no answer to SETUP_SIGNING: a refusal is a STATUSTEXT on that link. An
+        all-zero key turns signing off. The key is never shown.
+        """
+        if not link.secure:
+            self.stats.setup_signing_refused += 1
+            link.send(self.telemetry.statustext(C.MAV_SEVERITY_WARNING,
+                                                "SETUP_SIGNING refused: link not marked secure"))
+            return
+        key = bytes(msg.secret_key)
+        if any(key) and not all(lk.is_udp for lk in self.links):
+            self.stats.setup_signing_refused += 1
+            link.send(self.telemetry.statustext(C.MAV_SEVERITY_WARNING,
+                                                "SETUP_SIGNING refused: signing needs UDP links"))
+            return
+        for i, lk in enumerate(self.links):
+            if not any(key):
+                lk.signing = None
+                continue
+            old = lk.signing
+            lk.signing = LinkSigning.with_key(key, old.signer.link_id if old else i, lk.secure)
+            if old is not None:
+                lk.signing.signer.advance_to(old.signer.last_timestamp_10us)
+            if 0 < msg.initial_timestamp < TIMESTAMP_LIMIT_10US:
+                lk.signing.signer.advance_to(int(msg.initial_timestamp))
+        self.statustext(C.MAV_SEVERITY_NOTICE, "Signing: key set" if any(key) else "Signing: off")
 
     def _on_timesync(self, link: Link, msg: Any, wall_s: float) -> None:
         if msg.tc1 == 0:  # a request: answer with our (sim) clock in ns
@@ -380,6 +568,7 @@ class Endpoint:
         "SET_POSITION_TARGET_LOCAL_NED": _on_set_position_target,
         "FTC_COMPENSATION": _on_compensation,
         "TIMESYNC": _on_timesync,
+        "SETUP_SIGNING": _on_setup_signing,
     }
 
     # -- events -----------------------------------------------------------------------------
@@ -428,6 +617,8 @@ class Endpoint:
                 stamp_us = k * US_PER_S // physics_hz
                 if stamp_us >= self._next_due_us:
                     self._send_frame(stamp_us)
+                if stamp_us >= self._next_comp_state_us:
+                    self._send_comp_state(stamp_us)
                 if self.on_frame is not None:
                     self.on_frame(stamp_us)
                 now = self.clock()
@@ -446,8 +637,18 @@ class Endpoint:
         self.stats.control_periods += 1
         if wall_s - self._last_poll_s >= POLL_PERIOD_S:
             self._last_poll_s = wall_s
-            self.poll_links(wall_s)
-        self.modes.update(sim.time_s, wall_s, self.control_dt_s)
+            self.poll_links(wall_s, wall_s + self.rx_budget_s)
+        modes = self.modes
+        if modes.compensation_active and modes.armed:
+            self.thrust_observer.update(sim.measurement(), sim.rotor_omega_sq_healthy)
+        modes.update(sim.time_s, self.control_dt_s)
+        if modes.failsafe_active and modes.armed:
+            if not self.comp.failsafe:
+                self._companion_failsafe()
+            else:
+                self._failsafe_period()
+        elif self.comp.failsafe and not modes.failsafe_active:
+            self._end_failsafe()
         self._sim_events()
         self._flush_texts()
         self._window.append((sim.time_s, self._good, self._dropped))
@@ -456,9 +657,23 @@ class Endpoint:
         while self._window and self._window[0][0] < horizon:
             self._window.popleft()
 
-    def _on_input_while_waiting(self) -> None:
-        self.poll_links(self.clock())
+    def _on_input_while_waiting(self, deadline_s: float) -> None:
+        self.poll_links(self.clock(), deadline_s)
         self._flush_texts()
+
+    def link_summary(self) -> dict[str, int]:
+        """The input counters of every link (summed) and of the compensation handler."""
+        out: dict[str, int] = {}
+        for link in self.links:
+            for k, v in dataclasses.asdict(link.stats).items():
+                name = k if k.startswith(("rx_", "tx_")) else f"rx_{k}"
+                out[name] = out.get(name, 0) + int(v)
+            if link.signing is not None:
+                for k, v in link.signing.verifier.stats.as_dict().items():
+                    out[f"signing_{k}"] = out.get(f"signing_{k}", 0) + int(v)
+        for k, v in dataclasses.asdict(self.comp_stats).items():
+            out[f"compensation_{k}"] = int(v)
+        return out
 
     def close(self) -> None:
         for link in self.links:
