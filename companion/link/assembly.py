@@ -8,6 +8,15 @@ of each sample, and the filters a plugin gave (an actuator filter; the link's ow
 judgement, :mod:`companion.link.ground`). Must not touch: sockets, pymavlink, the link's state
 machine (it says whether the link is connected through :attr:`FrameAssembler.connected`).
 
+Jitter: once a telemetry message has arrived out of order (older than the newest stamp seen),
+every telemetry message first enters a reorder buffer keyed by its autopilot stamp and is
+released, in stamp order, once a message ``reorder_window_ms`` newer has been seen (or at a
+replay's end, or dropped when the link is lost): parts that arrive out of order within the
+window are put back in order instead of being dropped; older ones, and duplicates, are still
+dropped and counted by the rules below. Until then (an in-order link) messages go straight
+through: no latency. The cost once open is ``reorder_window_ms`` of autopilot time between a
+message's arrival and its sample.
+
 A frame is complete once both parts are at least as new as its attitude: nothing newer for this
 stamp can come (the project's SITL stamps a whole frame alike, so this is exact); otherwise the
 next ATTITUDE emits it with the parts held (no older than ``max_hold_ms``).
@@ -15,8 +24,9 @@ next ATTITUDE emits it with the parts held (no older than ``max_hold_ms``).
 
 from __future__ import annotations
 
+import heapq
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -90,6 +100,14 @@ class FrameAssembler:
         self.have_actuator_status = False
         self._last_sample_ms = -1
         self._period_ms = 0.0
+        #: The reorder window in force: 0 until the first out-of-order message, then the config's
+        self._window_ms = 0
+        self._max_window_ms = config.reorder_window_ms
+        #: The reorder buffer: (stamp ms, arrival number, handler, its arguments)
+        self._held: list[tuple[int, int, Callable[..., None], tuple[Any, ...]]] = []
+        self._held_seq = 0
+        #: Newest stamp that entered the buffer (-1: none since the last reset)
+        self.t_newest_ms = -1
         self.reset()
 
     def reset(self) -> None:
@@ -103,13 +121,20 @@ class FrameAssembler:
         self.have_actuator_status = False
         self._last_sample_ms = -1
         self._period_ms = 0.0
+        self._held.clear()
+        self.t_newest_ms = -1
 
     def drop_pending(self) -> None:
-        """The link was lost: a pending frame would be stale by the time anything could act on it."""
+        """The link was lost: a pending frame (or a held message) would be stale by the time
+        anything could act on it."""
         self._pending = None
+        self._held.clear()
+        self.t_newest_ms = -1
 
     def flush(self, out: PollResult) -> None:
-        """Emit the frame being assembled with what is held (a replay's last frame)."""
+        """Release the reorder buffer and emit the frame being assembled with what is held (a
+        replay's last frame)."""
+        self.flush_held(out)
         if self._pending is not None:
             self._emit(self._pending, out, exact=False)
 
@@ -130,9 +155,65 @@ class FrameAssembler:
         self.attitude((int(m.time_boot_ms), float(m.roll), float(m.pitch), float(m.yaw),
                        float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed)), out)
 
-    # -- values in wire order (the link's own decode) ----------------------------------------
+    # -- values in wire order (the link's own decode): through the reorder buffer -------------
     def position(self, v: tuple[Any, ...], out: PollResult) -> None:
         """LOCAL_POSITION_NED in wire order (time_boot_ms, x, y, z, vx, vy, vz), floats."""
+        self._hold(v[0], self._position, (v,), out)
+
+    def servo_raw(self, time_usec: int, port: int, raw: Sequence[int], out: PollResult) -> None:
+        """SERVO_OUTPUT_RAW's stamp (uint32 µs, unwrapped here), port and servo1..8."""
+        self._hold(self._unwrap_usec32_to_ms(time_usec), self._servo_raw, (time_usec, port, raw), out)
+
+    def actuator_status(self, time_usec: int, vals: Sequence[float], out: PollResult) -> None:
+        """The motors' outputs (the first n_rotors of ACTUATOR_OUTPUT_STATUS.actuator), floats."""
+        self._hold(time_usec // US_PER_MS, self._actuator_status, (time_usec, vals), out)
+
+    def attitude(self, vals: tuple[Any, ...], out: PollResult) -> None:
+        """ATTITUDE in wire order (time_boot_ms, roll, pitch, yaw, three rates), floats."""
+        self._hold(vals[0], self._attitude, (vals,), out)
+
+    def _hold(self, t: Any, handler: Callable[..., None], args: tuple[Any, ...], out: PollResult) -> None:
+        """Put one message in the reorder buffer; release what is ``reorder_window_ms`` older than
+        the newest stamp. A stamp that is not a finite number goes straight to its handler (which
+        drops and counts it)."""
+        window = self._window_ms
+        if not _isfinite(t):
+            handler(*args, out)
+            return
+        newest = self.t_newest_ms
+        if window <= 0:
+            if t > newest:
+                self.t_newest_ms = t
+            elif newest - t < self._reboot_backstep_ms and t < newest:
+                window = self._window_ms = self._max_window_ms  # jitter: open the buffer
+            if window <= 0:
+                handler(*args, out)
+                return
+        held = self._held
+        if newest >= 0 and newest - t > self._reboot_backstep_ms:
+            # a new timeline (reboot): what is held belongs to the old one; the handler declares it
+            self.flush_held(out)
+            newest = -1
+        if t > newest:
+            self.t_newest_ms = newest = t
+        elif t < newest:
+            self.stats.reordered += 1
+        self._held_seq += 1
+        heapq.heappush(held, (t, self._held_seq, handler, args))
+        release_to = newest - window
+        while held and held[0][0] <= release_to:
+            _, _, h, a = heapq.heappop(held)
+            h(*a, out)
+
+    def flush_held(self, out: PollResult) -> None:
+        """Release every held message in stamp order (without emitting the pending frame)."""
+        held = self._held
+        while held:
+            _, _, handler, args = heapq.heappop(held)
+            handler(*args, out)
+        self.t_newest_ms = -1
+
+    def _position(self, v: tuple[Any, ...], out: PollResult) -> None:
         if not all(map(_isfinite, v)):
             self.stats.non_finite += 1
             return
@@ -147,7 +228,7 @@ class FrameAssembler:
         if p is not None and t >= p.t_ms and self._act_t_ms >= p.t_ms:
             self._emit(p, out, exact=True)  # complete (module docstring)
 
-    def servo_raw(self, time_usec: int, port: int, raw: Sequence[int], out: PollResult) -> None:
+    def _servo_raw(self, time_usec: int, port: int, raw: Sequence[int], out: PollResult) -> None:
         if self.have_actuator_status:
             return  # ACTUATOR_OUTPUT_STATUS carries the same outputs as floats: prefer it
         if port != 0:
@@ -155,8 +236,7 @@ class FrameAssembler:
         t = self._unwrap_usec32_to_ms(time_usec)
         self._set_actuator(t, [float(v) for v in raw[: self._n_rotors]], MSG_SERVO_OUTPUT_RAW, out)
 
-    def actuator_status(self, time_usec: int, vals: Sequence[float], out: PollResult) -> None:
-        """The motors' outputs (the first n_rotors of ACTUATOR_OUTPUT_STATUS.actuator), floats."""
+    def _actuator_status(self, time_usec: int, vals: Sequence[float], out: PollResult) -> None:
         if not self.have_actuator_status:
             # Switching source: a SERVO_OUTPUT_RAW of the same stamp is not a duplicate of this.
             self.have_actuator_status = True
@@ -166,8 +246,7 @@ class FrameAssembler:
             return
         self._set_actuator(time_usec // US_PER_MS, vals, MSG_ACTUATOR_OUTPUT_STATUS, out)
 
-    def attitude(self, vals: tuple[Any, ...], out: PollResult) -> None:
-        """ATTITUDE in wire order (time_boot_ms, roll, pitch, yaw, three rates), floats."""
+    def _attitude(self, vals: tuple[Any, ...], out: PollResult) -> None:
         if not all(map(_isfinite, vals)):
             self.stats.non_finite += 1
             return

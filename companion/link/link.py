@@ -1,7 +1,10 @@
 """The link to one autopilot: its state machine, the poll loop and what goes out.
 
-Owns: announcing the companion (HEARTBEAT 1 Hz, MAV_TYPE_ONBOARD_CONTROLLER,
-MAV_AUTOPILOT_INVALID, component 191); finding the autopilot by its HEARTBEAT; having its plugin
+Owns: announcing the companion (HEARTBEAT every second of the autopilot's time, and every
+second of wall time while nothing arrives; MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
+component 191); MAVLink 2 signing of everything sent and verification of everything received
+(with a key, :mod:`companion.mavlink.signing`); binding the autopilot to the source address of
+its first HEARTBEAT (``bind_source``); finding the autopilot by its HEARTBEAT; having its plugin
 chosen once (by HEARTBEAT, else by the AUTOPILOT_VERSION it is asked for) and applying what the
 plugin gives (an actuator filter, the link's own contact judgement); the link-lost state; the
 command channel and the stream check's schedule; the poll loop that hands each message to frame
@@ -16,6 +19,12 @@ Clocks (deliberately two):
   no timestamps. On a live link it is the companion's monotonic wall clock; on a replayed tlog
   it is the tlog's own record timestamps (the 8-byte header, the wall time at recording), so a
   replay sees the link losses the recording companion would have seen, at any replay speed.
+  Two rules: no HEARTBEAT for ``heartbeat_timeout_s``, or no frame at all of the autopilot's ids
+  for ``silence_timeout_s`` (a killed autopilot is noticed within 2 s); only a HEARTBEAT
+  re-acquires a lost link.
+- The companion's own HEARTBEAT is paced on the autopilot's clock (the newest telemetry stamp),
+  so the autopilot's sim-time companion-loss rule sees the same rate at any ``--speedup``; the
+  wall-clock leg keeps announcing it while nothing arrives.
 """
 
 from __future__ import annotations
@@ -54,10 +63,16 @@ from companion.link.transport import (
     open_connection,
     read_path,
 )
+from companion.link.transport import recv_from
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.framer import iter_packets
+from companion.mavlink.signing import Signer, Verifier
 from companion.model.vehicle import PwmMap, VehicleProfile
 
 HEARTBEAT_PERIOD_S = 1.0
+HEARTBEAT_PERIOD_MS = int(HEARTBEAT_PERIOD_S * 1000)
+#: The signing link id of the companion's one link (contract: link ids 0.. in command-line order)
+SIGNING_LINK_ID = 0
 #: MAVLink protocol version the companion's HEARTBEAT declares (mavlink_version field)
 MAVLINK_VERSION = 3
 #: The longest a live poll sleeps in one select (keeps the loop responsive to its deadline) [s].
@@ -70,6 +85,12 @@ _NOT_AUTOPILOT_TYPES = {
 }
 #: COMMAND_ACK target ids that mean "any system / component"
 _BROADCAST = 0
+#: The values an autopilot's HEARTBEAT may carry (the dialect's enums, without their _ENUM_END)
+_MAV_TYPES = frozenset(k for k, v in mavftc.enums["MAV_TYPE"].items() if not v.name.endswith("_ENUM_END"))
+_LANDED_STATES = frozenset(k for k, v in mavftc.enums["MAV_LANDED_STATE"].items()
+                           if not v.name.endswith("_ENUM_END"))
+_MAV_AUTOPILOTS = frozenset(k for k, v in mavftc.enums["MAV_AUTOPILOT"].items()
+                            if not v.name.endswith("_ENUM_END"))
 
 
 class PluginChoice(Protocol):
@@ -137,7 +158,18 @@ class Link:
         self._plugins: PluginChoice | None = None
         self._identify_by_s: float | None = None  # waiting for AUTOPILOT_VERSION until then
         self._last_hb_s: float | None = None  # link-lost clock (see module docstring)
+        self._last_frame_s: float | None = None  # any frame of the autopilot's (the silence rule)
         self._next_hb_out_s = -math.inf
+        self._hb_out_ap_ms = -HEARTBEAT_PERIOD_MS  # autopilot time of the last HEARTBEAT sent
+        self._ap_frames = 0  # frames of the autopilot's ids handled (liveness, read per poll)
+        self._ap_frames_seen = 0
+        key = self.config.signing_key
+        self._signer = Signer(key, SIGNING_LINK_ID) if key is not None else None
+        #: Verifies every received packet before it is decoded; a replay is not verified (its
+        #: packets were when recorded, and their timestamps are past the one-minute window).
+        self.verifier = Verifier(key) if key is not None and not self.replay else None
+        self._bound_addr: Any = None  # bind_source: the autopilot's address once found
+        self._rx_addr: Any = None  # source address of the datagram being handled
         self._replay_now_s = 0.0
         #: A replay's first record stamp (where its clock starts); None live or before one.
         self.first_record_s: float | None = None
@@ -207,14 +239,25 @@ class Link:
         """Send a dialect message object; False (and nothing sent) in replay or dry run."""
         if not self.can_send:
             return False
+        signer = self._signer
         try:
-            self._conn.mav.send(msg)
+            if signer is None:
+                self._conn.mav.send(msg)
+                buf = msg.get_msgbuf()
+            else:
+                # pymavlink's own signing stays off: its packet is signed here
+                mav = self._conn.mav
+                buf = signer.sign(msg.pack(mav))
+                mav.seq = (mav.seq + 1) % 256
+                mav.total_packets_sent += 1
+                mav.total_bytes_sent += len(buf)
+                self._conn.write(buf)
         except OSError:
             # udpout to a closed port etc.: the link-lost logic reports the consequences
             return False
         self.stats.messages_out += 1
         if self._on_message is not None:
-            self._on_message(msg.get_msgbuf(), self._wall_clock())
+            self._on_message(buf, self._wall_clock())
         return True
 
     def poll(self, max_messages: int = 500, timeout_s: float = 0.02) -> PollResult:
@@ -273,16 +316,29 @@ class Link:
         ``recv_msg``.
         """
         log = self._on_message
+        verifier = self.verifier
         if self._path is ReadPath.MESSAGES:
             msg = conn.recv_msg()
             if msg is None:
                 return None
-            if log is not None and not self.replay and msg.get_type() != "BAD_DATA":
+            if msg.get_type() == "BAD_DATA":
+                return [msg]
+            if verifier is not None and not verifier.check_packet(msg.get_msgbuf()).accepted:
+                self.stats.signing_dropped += 1
+                return []
+            if log is not None and not self.replay:
                 log(msg.get_msgbuf(), self._wall_clock())
             return [msg]
-        data = conn.recv(MAX_READ_BYTES)
+        if self.config.bind_source and self._path is ReadPath.DATAGRAM:
+            data, self._rx_addr = recv_from(conn, MAX_READ_BYTES)
+        else:
+            data = conn.recv(MAX_READ_BYTES)
         if not data:
             return None
+        if verifier is not None or self._bound_addr is not None:
+            data = self._screen(data)
+            if not data:
+                return []
         if self._path is ReadPath.DATAGRAM and not conn.mav.buf_len():
             return self._splitter.split(conn.mav, data, log, self._wall_clock() if log is not None else 0.0,
                                         self._asm.have_actuator_status)
@@ -293,6 +349,33 @@ class Link:
                 if m.get_type() != "BAD_DATA":
                     log(m.get_msgbuf(), wall)
         return msgs
+
+    def _screen(self, data: bytes) -> bytes:
+        """The packets of ``data`` that may be used: signature verified (with a key; each refusal
+        counted in :attr:`verifier`'s stats and ``signing_dropped``), and not claiming the
+        autopilot's ids from another address (``bind_source``; counted as ``foreign_source``).
+        A stream (TCP) is verified per read: a packet cut by the read is refused, not waited for."""
+        verifier = self.verifier
+        ap = self.autopilot
+        foreign = self._bound_addr is not None and self._rx_addr != self._bound_addr and ap is not None
+        parts: list[bytes] = []
+        end = 0
+        for p in iter_packets(data):
+            end = p.end
+            if verifier is not None and not verifier.check(data, p).accepted:
+                self.stats.signing_dropped += 1
+                continue
+            if foreign and ap is not None and p.sysid == ap.system_id and p.compid == ap.component_id:
+                self.stats.foreign_source += 1
+                continue
+            parts.append(data[p.start:p.end])
+        if end < len(data):
+            if verifier is not None:
+                verifier.stats.malformed += 1
+                self.stats.signing_dropped += 1
+            else:
+                parts.append(data[end:])  # MAVLink 1 or garbage: pymavlink's parser judges it
+        return b"".join(parts)
 
     def close(self) -> None:
         try:
@@ -322,6 +405,7 @@ class Link:
             if ap is None or src_system != ap.system_id or src_component != ap.component_id:
                 self.stats.not_autopilot += 1
                 return
+            self._ap_frames += 1
             if mid == MSG_ATTITUDE:
                 asm.attitude(v, out)
             elif mid == MSG_LOCAL_POSITION_NED:
@@ -357,6 +441,9 @@ class Link:
             elif mid in TELEMETRY:
                 self.stats.not_autopilot += 1
             return
+        self._ap_frames += 1
+        if self.replay:
+            self._last_frame_s = self._replay_now_s  # per record (see _check_lost)
         if mid == MSG_ATTITUDE:
             asm.on_attitude(msg, out)
         elif mid == MSG_LOCAL_POSITION_NED:
@@ -369,6 +456,9 @@ class Link:
             if mid == mavftc.MAVLINK_MSG_ID_COMMAND_ACK:
                 self._on_ack(msg)
             elif mid == MSG_EXTENDED_SYS_STATE:
+                if int(msg.landed_state) not in _LANDED_STATES:
+                    self.stats.invalid_field += 1
+                    return
                 asm.landed_state = int(msg.landed_state)
                 # no time field: counted at the newest autopilot time, for the stream check
                 self._streams.note(mid, asm.t_latest_ms)
@@ -385,18 +475,24 @@ class Link:
     def _on_heartbeat(self, msg: Any, src: tuple[int, int]) -> None:
         if msg.type in _NOT_AUTOPILOT_TYPES or msg.autopilot == mavftc.MAV_AUTOPILOT_INVALID:
             return
+        if src[0] == _BROADCAST or msg.type not in _MAV_TYPES or msg.autopilot not in _MAV_AUTOPILOTS:
+            # system 0 is "everyone", and values outside the enums are no autopilot's (fuzzed frames)
+            self.stats.invalid_heartbeat += 1
+            return
         found = False
         if self.autopilot is None:
             if self.config.target_system is not None and src[0] != self.config.target_system:
                 return
             self.autopilot = AutopilotIdentity(src[0], src[1], int(msg.autopilot), int(msg.type))
+            if self.config.bind_source:
+                self._bound_addr = self._rx_addr
             found = True
         elif src != (self.autopilot.system_id, self.autopilot.component_id):
             return
         asm = self._asm
         asm.armed = bool(msg.base_mode & mavftc.MAV_MODE_FLAG_SAFETY_ARMED)
         self.custom_mode = int(msg.custom_mode)
-        self._last_hb_s = self.now_s
+        self._last_hb_s = self._last_frame_s = self.now_s
         if self.state is not LinkState.CONNECTED:
             reconnect = self.state is LinkState.LOST
             self.state = LinkState.CONNECTED
@@ -442,12 +538,22 @@ class Link:
     # -- periodic -----------------------------------------------------------------------
     def _housekeeping(self) -> None:
         now = self.now_s
-        if self.can_send and now >= self._next_hb_out_s:
-            self._next_hb_out_s = now + HEARTBEAT_PERIOD_S
-            self.send(mavftc.MAVLink_heartbeat_message(
-                mavftc.MAV_TYPE_ONBOARD_CONTROLLER, mavftc.MAV_AUTOPILOT_INVALID, 0, 0,
-                mavftc.MAV_STATE_ACTIVE, MAVLINK_VERSION,
-            ))
+        if self._ap_frames != self._ap_frames_seen:
+            self._ap_frames_seen = self._ap_frames
+            if not self.replay:
+                self._last_frame_s = now
+        if self.can_send:
+            asm = self._asm
+            t_ap = max(asm.t_latest_ms, asm.t_newest_ms)
+            # a second of the autopilot's time, or a second of wall time with no newer telemetry
+            if t_ap - self._hb_out_ap_ms >= HEARTBEAT_PERIOD_MS or (
+                    now >= self._next_hb_out_s and t_ap == self._hb_out_ap_ms):
+                self._hb_out_ap_ms = t_ap
+                self._next_hb_out_s = now + HEARTBEAT_PERIOD_S
+                self.send(mavftc.MAVLink_heartbeat_message(
+                    mavftc.MAV_TYPE_ONBOARD_CONTROLLER, mavftc.MAV_AUTOPILOT_INVALID, 0, 0,
+                    mavftc.MAV_STATE_ACTIVE, MAVLINK_VERSION,
+                ))
         self._check_lost(now)
         if self._identify_by_s is not None and now >= self._identify_by_s and self.autopilot is not None:
             self._identified(self._choice().unidentified(self.autopilot), "unidentified")
@@ -460,18 +566,24 @@ class Link:
     def _check_lost(self, now: float) -> None:
         """``now``: the link's clock (:attr:`now_s`). In a replay this runs per message, so the loss
         is declared at the exact record; live it runs once per poll (bounded by poll's timeout),
-        which is well inside the 3 s."""
+        well inside the timeouts."""
         if self.state is not LinkState.CONNECTED or self._last_hb_s is None:
             return
-        if now - self._last_hb_s <= self.config.heartbeat_timeout_s:
+        cfg = self.config
+        last_frame = self._last_frame_s if self._last_frame_s is not None else self._last_hb_s
+        if now - self._last_hb_s <= cfg.heartbeat_timeout_s and now - last_frame <= cfg.silence_timeout_s:
             return
         self.state = LinkState.LOST
         self._asm.connected = False
         self._asm.drop_pending()
+        # what the autopilot said about the ground is as stale as its positions: never carry an
+        # old "on ground" past the silence (it would freeze the observers after the reconnect)
+        self._asm.landed_state = mavftc.MAV_LANDED_STATE_UNDEFINED
         self.commands.cancel_all()
-        self._events.append(LinkEvent("link", self._asm.t_latest_ms, {
-            "state": "lost", "silent_s": round(now - self._last_hb_s, 3),
-        }))
+        detail: dict[str, Any] = {"state": "lost", "silent_s": round(now - self._last_hb_s, 3)}
+        if now - self._last_hb_s <= cfg.heartbeat_timeout_s:
+            detail["rule"] = "silence"  # nothing at all from the autopilot (a killed process)
+        self._events.append(LinkEvent("link", self._asm.t_latest_ms, detail))
 
 
-__all__ = ["HEARTBEAT_PERIOD_S", "Link", "PluginChoice"]
+__all__ = ["HEARTBEAT_PERIOD_MS", "HEARTBEAT_PERIOD_S", "Link", "PluginChoice"]

@@ -19,7 +19,17 @@ from companion.samples import Sample
 COMPANION_COMPONENT_ID = mavftc.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 #: The companion's system id unless told otherwise (``--sysid``): the vehicle's own.
 DEFAULT_SYSTEM_ID = 1
+#: No HEARTBEAT from the autopilot for this long: the link is lost (even if telemetry flows).
 DEFAULT_HEARTBEAT_TIMEOUT_S = 3.0
+#: No frame at all of the autopilot's ids (heartbeat or telemetry) for this long: the link is
+#: lost. Below 2 s so that a killed autopilot is reported within 2 s of wall time (one poll's
+#: slack included); telemetry at tens of Hz keeps it far from a false loss on a lossy link.
+DEFAULT_SILENCE_TIMEOUT_S = 1.8
+#: Telemetry arriving out of order by up to this much autopilot time is put back in order
+#: (``reorder_window_ms``, ``--reorder-window-ms``; 0: never). The buffer opens at the first
+#: out-of-order telemetry message only: an in-order link pays no latency; a jittery one pays the
+#: window on every sample from then on. 80 ms covers 20 ms ± 50 ms of delay.
+DEFAULT_REORDER_WINDOW_MS = 80
 
 MS_PER_S = 1000.0
 US_PER_S = 1e6
@@ -71,6 +81,16 @@ class LinkStats:
     gap_ms_total: int = 0
     reboots: int = 0
     reconnects: int = 0
+    #: Frames with the autopilot's ids from another source address (``bind_source``), dropped.
+    foreign_source: int = 0
+    #: Packets the signature verifier refused (unsigned, bad signature, replayed, too old, malformed).
+    signing_dropped: int = 0
+    #: Messages from the autopilot with a field outside its rules (docs/companion.md "Input rules").
+    invalid_field: int = 0
+    #: HEARTBEATs that cannot be an autopilot's (system 0, a MAV_TYPE / MAV_AUTOPILOT not in the enum).
+    invalid_heartbeat: int = 0
+    #: Samples put back in order by the reorder buffer (kept, not dropped).
+    reordered: int = 0
 
     @property
     def dropped_samples(self) -> int:
@@ -96,6 +116,7 @@ class LinkConfig:
     source_system: int = DEFAULT_SYSTEM_ID
     source_component: int = COMPANION_COMPONENT_ID
     heartbeat_timeout_s: float = DEFAULT_HEARTBEAT_TIMEOUT_S
+    silence_timeout_s: float = DEFAULT_SILENCE_TIMEOUT_S
     dry_run: bool = False
     #: Rate asked for each telemetry stream (SET_MESSAGE_INTERVAL) when it arrives slower.
     stream_rate_hz: float = 100.0
@@ -113,10 +134,18 @@ class LinkConfig:
     #: Autopilot time jumping back by more than this is a reboot, not an out-of-order sample.
     reboot_backstep_ms: int = 5000
     target_system: int | None = None  # lock onto this system id only (None: first autopilot)
+    #: Telemetry stamped up to this much older than the newest seen is put back in order (0: off).
+    reorder_window_ms: int = DEFAULT_REORDER_WINDOW_MS
+    #: After the autopilot's first HEARTBEAT, take its ids only from that source address (UDP).
+    bind_source: bool = False
+    #: The MAVLink 2 signing key (companion.mavlink.signing): everything sent is signed and only
+    #: verified packets are used. None: no signing. Its repr hides the value.
+    signing_key: bytes | None = field(default=None, repr=False)
     baud: int = 57600
     #: The contact rule's thresholds (the bounds file's ``[observer.contact]``, as the observers').
     contact: ContactConfig = field(default_factory=ContactConfig)
 
 
-__all__ = ["COMPANION_COMPONENT_ID", "DEFAULT_HEARTBEAT_TIMEOUT_S", "DEFAULT_SYSTEM_ID", "LinkConfig",
+__all__ = ["COMPANION_COMPONENT_ID", "DEFAULT_HEARTBEAT_TIMEOUT_S", "DEFAULT_REORDER_WINDOW_MS",
+           "DEFAULT_SILENCE_TIMEOUT_S", "DEFAULT_SYSTEM_ID", "LinkConfig",
            "LinkError", "LinkEvent", "LinkState", "LinkStats", "PollResult"]

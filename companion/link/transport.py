@@ -12,7 +12,9 @@ modules), the clocks.
 from __future__ import annotations
 
 import enum
+import errno
 import socket
+import time
 import struct
 from collections.abc import Callable
 from pathlib import Path
@@ -24,6 +26,7 @@ from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import (
     CHECKSUM_LEN,
     INCOMPAT_SIGNED,
+    SIGNATURE_LEN,
     STX_V2,
     V2_HEADER_LEN,
     packet_length,
@@ -111,6 +114,36 @@ def open_connection(master: str, config: LinkConfig) -> Any:
     return conn
 
 
+#: recvfrom errors that mean "nothing waiting" (as mavutil's own recv treats them)
+_NOTHING_WAITING = (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED)
+
+
+def recv_from(conn: Any, n: int) -> tuple[bytes, Any]:
+    """One datagram and its source address. A pymavlink UDP connection's own ``recv`` hides the
+    address, so its socket is read here, keeping what mavutil's ``recv`` records (a ``udpin``
+    connection answers every client it has heard from). Anything else with ``recv_from`` (a test
+    connection) is asked; without either the address is None."""
+    port = getattr(conn, "port", None)
+    if type(conn).__name__ == "mavudp" and port is not None:
+        try:
+            data, addr = port.recvfrom(n)
+        except OSError as exc:
+            if exc.errno in _NOTHING_WAITING:
+                return b"", None
+            raise
+        if conn.udp_server:
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
+        elif conn.broadcast:
+            conn.last_address = addr
+        return data, addr
+    own = getattr(conn, "recv_from", None)
+    if own is not None:
+        data, addr = own(n)
+        return data, addr
+    return conn.recv(n), None
+
+
 def _fast_decoder(cls: Any, unpacker: struct.Struct | None = None) -> tuple[Any, int, int, bytes]:
     """(struct unpacker, the bytes it reads, the full payload size, CRC_EXTRA byte) of one hot
     telemetry message; ``unpacker`` reads only a leading part of the payload (the motors' outputs
@@ -135,7 +168,9 @@ class DatagramSplitter:
     same checks (length, CRC with the message's CRC_EXTRA; MAVLink 2 trailing-zero truncation is
     undone by padding). A hot message is the tuple ``(msg_id, src_system, src_component,
     values)`` (values in wire order): a tuple, not a class, as one is made per message, 2,000 a
-    second. Signed packets, MAVLink 1 and bytes that do not frame take pymavlink's parser.
+    second. A signed packet is decoded alike (its payload is where it is unsigned; the 13-byte
+    signature block follows the CRC): it reaches the splitter only after its signature was
+    verified. MAVLink 1 and bytes that do not frame take pymavlink's parser.
     tests/unit/test_link_frames.py checks the values equal pymavlink's.
     """
 
@@ -176,11 +211,12 @@ class DatagramSplitter:
                 stats.not_decoded += 1
                 continue
             fast = fast_ids.get(msg_id)
-            signed = data[start + V2_INCOMPAT_OFFSET] & INCOMPAT_SIGNED
-            if fast is not None and crc16 is not None and not signed:
+            if fast is not None and crc16 is not None:
                 unpacker, need, size, crc_extra = fast
                 p = start + V2_HEADER_LEN  # payload
-                crc_at = end - CHECKSUM_LEN  # little-endian, after the payload
+                # little-endian, after the payload (and before a signature block)
+                crc_at = end - CHECKSUM_LEN - (SIGNATURE_LEN if data[start + V2_INCOMPAT_OFFSET]
+                                               & INCOMPAT_SIGNED else 0)
                 mlen = crc_at - p
                 # one CRC call over header, payload and CRC_EXTRA (a call costs more than the bytes)
                 if mlen > size or crc16(data[start + 1:crc_at] + crc_extra, CRC_SEED) != (
@@ -201,4 +237,4 @@ class DatagramSplitter:
 
 
 __all__ = ["MAX_READ_BYTES", "TELEMETRY", "UDP_RCVBUF_BYTES", "USED_MESSAGES", "DatagramSplitter", "ReadPath",
-           "is_tlog", "open_connection", "read_path"]
+           "is_tlog", "open_connection", "read_path", "recv_from"]

@@ -95,7 +95,8 @@ def test_duplicates_out_of_order_and_nan_dropped_and_counted(tmp_path: Path) -> 
     recs += [(WALL0, ap.attitude(108, rpy=(NAN, 0.0, 0.0)))]  # non-finite attitude
     recs += [(WALL0, ap.position(108, xyz=(0.0, math.inf, 0.0)))]  # non-finite position
     recs += [(WALL0, b) for b in ap.frame(112)]
-    link, out = replay(write_tlog(tmp_path / "d.tlog", recs))
+    # without the reorder buffer: the drop rules themselves
+    link, out = replay(write_tlog(tmp_path / "d.tlog", recs), LinkConfig(reorder_window_ms=0))
     assert [s.t_boot_ms for s in out.samples] == [100, 104, 112]
     assert link.stats.duplicate == 3
     assert link.stats.out_of_order == 1
@@ -258,3 +259,27 @@ def test_stream_check_judges_each_stream_at_the_rate_asked_for_it(tmp_path: Path
     got = _stream_statuses(Link(str(tlog), PELICAN), None)
     assert got == {"ATTITUDE": ("ok", 100.0), "LOCAL_POSITION_NED": ("slow", 100.0),
                    "SERVO_OUTPUT_RAW": ("ok", 100.0)}
+
+
+def test_reorder_buffer_puts_late_parts_back_in_order(tmp_path: Path) -> None:
+    """Parts arriving out of order within the window are re-ordered by stamp, not dropped (from
+    the first out-of-order frame on, which opens the buffer and is itself dropped); one older
+    than the window (and a duplicate) still is dropped and counted."""
+    ap = FakeAutopilot()
+    frames = {t: ap.frame(t) for t in range(100, 400, 10)}
+    recs = [(WALL0, ap.heartbeat())]
+    order = list(frames)
+    # swap neighbours pairwise: every other frame arrives after its successor
+    for i in range(0, len(order) - 1, 2):
+        order[i], order[i + 1] = order[i + 1], order[i]
+    for t in order:
+        recs += [(WALL0, b) for b in frames[t]]
+    recs += [(WALL0, ap.attitude(200))]  # far older than the window by now: dropped
+    recs += [(WALL0, b) for b in ap.frame(400)]
+    recs += [(WALL0, b) for b in ap.frame(400)]  # duplicate: 3 duplicate parts
+    link, out = replay(write_tlog(tmp_path / "r.tlog", recs), LinkConfig(reorder_window_ms=40))
+    assert [s.t_boot_ms for s in out.samples] == list(range(110, 410, 10))
+    assert link.stats.out_of_order == 3 + 1 and link.stats.duplicate == 3
+    assert link.stats.reordered >= len(order) // 2
+    _, out0 = replay(tmp_path / "r.tlog", LinkConfig(reorder_window_ms=0))
+    assert len(out0.samples) < len(out.samples)  # what the buffer saves

@@ -15,6 +15,7 @@ from companion.adapters.base import CommandConfig, CommandOutcome
 from companion.link import Link, LinkConfig, LinkState, PollResult
 from companion.mavlink.dialect import mavftc
 from companion.model.vehicle import load_profile
+from companion.link.records import DEFAULT_SILENCE_TIMEOUT_S
 
 PELICAN = load_profile("pelican")
 
@@ -143,8 +144,9 @@ def test_command_gives_up_after_n(autopilot_socket: socket.socket) -> None:
         link.close()
 
 
-def test_link_lost_after_3_s_of_wall_clock(autopilot_socket: socket.socket) -> None:
-    """Live link: the autopilot going silent has no timestamps, so the timer is the wall clock."""
+def test_silent_autopilot_lost_within_2_s_of_wall_clock(autopilot_socket: socket.socket) -> None:
+    """Live link: the autopilot going silent (a killed SITL) has no timestamps, so the timer is
+    the wall clock; nothing at all for the silence timeout (< 2 s) is a loss."""
     ap = FakeAutopilot()
     clock = FakeClock()
     link = open_link(autopilot_socket, clock=clock)
@@ -154,11 +156,12 @@ def test_link_lost_after_3_s_of_wall_clock(autopilot_socket: socket.socket) -> N
         autopilot_socket.sendto(ap.heartbeat() + b"".join(ap.frame(100)), addr)
         out = pump(link, 0.1)
         assert link.state is LinkState.CONNECTED and len(out.samples) == 1
-        clock.t += 2.9
+        clock.t += DEFAULT_SILENCE_TIMEOUT_S - 0.05
         assert [e for e in link.poll(timeout_s=0.0).events if e.kind == "link"] == []
-        clock.t += 0.2
+        clock.t += 0.1
         ev = [e for e in link.poll(timeout_s=0.0).events if e.kind == "link"]
         assert [e.detail["state"] for e in ev] == ["lost"] and ev[0].t_boot_ms == 100
+        assert ev[0].detail["rule"] == "silence" and DEFAULT_SILENCE_TIMEOUT_S < 2.0
         # telemetry without a heartbeat while lost: withheld
         autopilot_socket.sendto(b"".join(ap.frame(200)), addr)
         assert pump(link, 0.1).samples == [] and link.stats.while_lost == 1
