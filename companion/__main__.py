@@ -4,8 +4,10 @@ Owns: argument parsing and validation (a bad argument is a clear message naming 
 2), signal handling (SIGINT/SIGTERM stop cleanly, files flushed and closed), and the process
 exit code. Must not touch: MAVLink, observers, decisions (that is :mod:`companion.app`).
 
-Exit codes: 0 finished (tlog end, --duration, signal); 1 the link failed at run time;
-2 bad arguments (including a connection string that cannot be opened).
+Exit codes: 0 finished (tlog end, --duration, signal); 1 the link failed at run time, or was
+lost with ``--on-link-lost exit``; 2 bad arguments (including a connection string that cannot
+be opened, and a signing key file that is missing, unreadable or empty: the message names the
+file, never the key).
 """
 
 from __future__ import annotations
@@ -63,6 +65,19 @@ def build_parser() -> argparse.ArgumentParser:
                         "lift-off until then; see docs/real_autopilots.md). Default off")
     p.add_argument("--calibration-timeout", type=float, default=30.0, metavar="S",
                    help="with --calibrate-thrust: give up (profile scale) after S s of flight (default 30)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing: FILE holds a passphrase (the key is its SHA-256, as MAVProxy "
+                        "and QGroundControl derive it) or 64 hex digits. Everything sent is signed; only "
+                        "verified packets are used (RADIO_STATUS excepted). See docs/signing.md")
+    p.add_argument("--bind-source", action="store_true",
+                   help="without signing: after the autopilot's first HEARTBEAT, take frames with its ids "
+                        "only from that UDP source address (the others are counted and dropped)")
+    p.add_argument("--reorder-window-ms", type=int, default=None, metavar="MS",
+                   help="put telemetry arriving out of order by up to MS ms (autopilot time) back in "
+                        "order; the buffer opens at the first out-of-order message (default 80; 0: off)")
+    p.add_argument("--on-link-lost", choices=("wait", "exit"), default="wait",
+                   help="when the autopilot goes silent: keep waiting for it (default; observers frozen, "
+                        "nothing commanded) or stop with exit code 1, files complete")
     p.add_argument("--name", metavar="NAME",
                    help="vehicle name in the zenoh key space mavftc/NAME/... (default v<sysid>)")
     add_zenoh_arguments(p)
@@ -105,6 +120,15 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Vehic
         parser.error(f"--master {master}: no such tlog file")
     if args.tlog is not None and Path(master).resolve() == args.tlog.resolve():
         parser.error("--tlog: must not be the --master file being replayed")
+    if args.reorder_window_ms is not None and args.reorder_window_ms < 0:
+        parser.error(f"--reorder-window-ms {args.reorder_window_ms}: must be >= 0")
+    args.key = None
+    if args.signing_key is not None:
+        from companion.mavlink.signing import KeyFileError, load_key
+        try:
+            args.key = load_key(args.signing_key)
+        except KeyFileError as exc:
+            parser.error(f"--signing-key: {exc}")  # names the file and the reason only
     if args.name is None:
         args.name = f"v{args.sysid}"
     try:
@@ -118,7 +142,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, Vehic
 def main(argv: list[str] | None = None) -> int:
     args, profile = parse_args(argv)
     # Imported after argument checks so `--help` and usage errors stay fast (pymavlink ~0.3 s).
-    from companion.app import AppConfig, Companion
+    from companion.app import LINK_LOST_REASON, AppConfig, Companion
     from companion.link import LinkError
 
     cfg = AppConfig(master=args.master, vehicle=args.vehicle, bounds=args.bounds, events=args.events,
@@ -126,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
                     adapter=args.adapter, status_rate_hz=args.status_rate, duration_s=args.duration,
                     stream_rate_hz=args.stream_rate, zenoh=args.zenoh, name=args.name,
                     calibrate_thrust=args.calibrate_thrust,
-                    calibration_timeout_s=args.calibration_timeout)
+                    calibration_timeout_s=args.calibration_timeout, signing_key=args.key,
+                    bind_source=args.bind_source, reorder_window_ms=args.reorder_window_ms,
+                    on_link_lost=args.on_link_lost)
     try:
         app = Companion(cfg, profile)
     except LinkError as exc:
@@ -149,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     st = app.link.stats
     print(f"companion: {reason}; {st.samples} samples, dropped {st.dropped_samples}, gaps {st.gaps}, "
           f"link {app.link.state.value}", file=sys.stderr)
-    return EXIT_OK
+    return EXIT_RUNTIME if reason == LINK_LOST_REASON else EXIT_OK
 
 
 if __name__ == "__main__":

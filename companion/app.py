@@ -37,7 +37,7 @@ from companion.autopilot_params import MotorModel, ParamCollector, ParamMismatch
 from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
 from companion.calibration import HoverCalibrationConfig, ThrustCalibration, ThrustScaleCalibrator
 from companion.link import Link, LinkConfig, LinkEvent, LinkState
-from companion.link.records import MS_PER_S
+from companion.link.records import DEFAULT_REORDER_WINDOW_MS, MS_PER_S
 from companion.mavlink.dialect import mavftc
 from companion.model.config import ConfigError
 from companion.model.vehicle import VehicleProfile
@@ -60,6 +60,12 @@ SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING")
 FTC_STATUS_ROTORS = array_length(mavftc.MAVLink_ftc_status_message, "rotor_fault_estimate")
 #: Zenoh status refresh period [s] (the status queryable answers the last snapshot between)
 ZENOH_STATUS_PERIOD_S = 1.0
+#: The autopilot's STATUSTEXT into the events file: a burst of this many, then this rate (link
+#: clock); the rest is counted (``statustext_suppressed``), so a flood cannot fill the file.
+STATUSTEXT_BURST = 20
+STATUSTEXT_RATE_HZ = 2.0
+#: ``run()``'s reason when the link was lost with ``on_link_lost="exit"``
+LINK_LOST_REASON = "link_lost"
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
                         mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL)
 
@@ -89,6 +95,14 @@ class AppConfig:
     calibration_timeout_s: float = 30.0
     #: Hover segment length judged by the calibration (it closes the segment at this length).
     calibration_segment_s: float = 5.0
+    #: MAVLink 2 signing key (companion.mavlink.signing.load_key); its repr hides it. None: off.
+    signing_key: bytes | None = None
+    #: Take the autopilot's ids only from the source address of its first HEARTBEAT.
+    bind_source: bool = False
+    #: Reorder window [ms] (None: the link's default, DEFAULT_REORDER_WINDOW_MS).
+    reorder_window_ms: int | None = None
+    #: "wait" (keep waiting for the autopilot) or "exit" (stop, reason LINK_LOST_REASON).
+    on_link_lost: str = "wait"
 
 
 #: Without a bounds file for the profile: the paper's Table 1 on thrust (±3 / ±6 / ±10 N),
@@ -126,7 +140,10 @@ class Companion:
         self.link = link or Link(
             cfg.master, profile,
             LinkConfig(source_system=cfg.sysid, dry_run=cfg.dry_run, stream_rate_hz=cfg.stream_rate_hz,
-                       contact=self.settings.observer.contact),
+                       contact=self.settings.observer.contact, signing_key=cfg.signing_key,
+                       bind_source=cfg.bind_source,
+                       reorder_window_ms=(DEFAULT_REORDER_WINDOW_MS if cfg.reorder_window_ms is None
+                                          else cfg.reorder_window_ms)),
             on_message=self.outputs.tlog_packet,
         )
         self.plugins = PluginChooser(cfg.adapter)
@@ -160,11 +177,20 @@ class Companion:
         self.samples = 0
         self.sample_work_s: list[float] = []  # per-sample processing time, when measuring
         self.measure = False
+        self._statustext_tokens = float(STATUSTEXT_BURST)
+        self._statustext_at_s: float | None = None
+        self.statustext_suppressed = 0
+        self._statustext_suppressed_unreported = 0
         self._status = self.status_snapshot()  # answered by the status queryable until the 1 Hz refresh
         self.telemetry.set_status_provider(lambda: self._status)
+        extra: dict[str, Any] = {}
+        if cfg.signing_key is not None:
+            extra["signing"] = True  # that it is on; the key itself never leaves the link
+        if cfg.bind_source:
+            extra["bind_source"] = True
         self.outputs.event(0, "start", vehicle=profile.name, master=cfg.master, dry_run=cfg.dry_run,
                            replay=self.link.replay, bounds=self.settings.source,
-                           caps_applied=list(self.settings.caps_applied))
+                           caps_applied=list(self.settings.caps_applied), **extra)
 
     # -- loop ----------------------------------------------------------------------------
     def stop(self) -> None:
@@ -190,6 +216,9 @@ class Companion:
                         reason = "duration"
                         break
                 self.step()
+                if self.cfg.on_link_lost == "exit" and self.link.state is LinkState.LOST:
+                    reason = LINK_LOST_REASON
+                    break
         finally:
             self.close(reason)
         return reason
@@ -220,11 +249,25 @@ class Companion:
                                     "late": st.late, "non_finite": st.non_finite,
                                     "incomplete": st.incomplete, "while_lost": st.while_lost},
                            gaps=st.gaps, messages_in=st.messages_in, messages_out=st.messages_out,
-                           link=self.link.state.value)
+                           link=self.link.state.value, **self._input_counts(stop=True))
         self.outputs.flush()
         self.outputs.close()
         self.telemetry.close()
         self.link.close()
+
+    def _input_counts(self, stop: bool = False) -> dict[str, Any]:
+        """What the link refused or repaired beyond the sample drops: {"input": {...}} when any
+        of it happened or signing is on (a clean unsigned run's events stay as they are)."""
+        st = self.link.stats
+        counts: dict[str, Any] = {"reordered": st.reordered, "foreign_source": st.foreign_source,
+                                  "invalid_field": st.invalid_field, "invalid_heartbeat": st.invalid_heartbeat,
+                                  "statustext_suppressed": self.statustext_suppressed}
+        verifier = self.link.verifier
+        if verifier is not None:
+            counts["signing"] = verifier.stats.as_dict()
+        elif not any(counts.values()) and stop:
+            return {}
+        return {"input": counts}
 
     # -- per sample ------------------------------------------------------------------------
     def process(self, s: Sample) -> None:
@@ -438,9 +481,30 @@ class Companion:
             return
         if msg.get_type() == "STATUSTEXT" and self.link.autopilot is not None \
                 and msg.get_srcSystem() == self.link.autopilot.system_id:
+            if not self._statustext_allowed():
+                return
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
+            extra: dict[str, Any] = {}
+            if self._statustext_suppressed_unreported:
+                extra["suppressed_before"] = self._statustext_suppressed_unreported
+                self._statustext_suppressed_unreported = 0
             self.outputs.event(self.link.t_boot_ms, "statustext", severity=int(msg.severity),
-                               text=text.rstrip("\0"), source="autopilot")
+                               text=text.rstrip("\0"), source="autopilot", **extra)
+
+    def _statustext_allowed(self) -> bool:
+        """Token bucket on the link clock: STATUSTEXT_BURST, refilled at STATUSTEXT_RATE_HZ."""
+        now = self.link.now_s
+        last = self._statustext_at_s
+        self._statustext_at_s = now
+        if last is not None and now > last:
+            self._statustext_tokens = min(float(STATUSTEXT_BURST),
+                                          self._statustext_tokens + (now - last) * STATUSTEXT_RATE_HZ)
+        if self._statustext_tokens >= 1.0:
+            self._statustext_tokens -= 1.0
+            return True
+        self.statustext_suppressed += 1
+        self._statustext_suppressed_unreported += 1
+        return False
 
     def _drain_commands(self) -> None:
         evs: list[CommandEvent] = self.link.commands.pop_events()
@@ -483,7 +547,7 @@ class Companion:
         mm = self._motor_model
         return {
             "link": {"state": self.link.state.value, "master": self.cfg.master, "samples": st.samples,
-                     "gaps": st.gaps, "dropped": st.dropped_samples},
+                     "gaps": st.gaps, "dropped": st.dropped_samples, **self._input_counts()},
             "severity": SEVERITY_NAMES[self._severity], "strategy": sup.strategy.name,
             "parking_phase": sup.phase.name, "capabilities": capability_names(caps),
             "config": {"vehicle": self.profile.name, "bounds": self.settings.source,

@@ -106,6 +106,8 @@ class FrameAssembler:
         #: The reorder buffer: (stamp ms, arrival number, handler, its arguments)
         self._held: list[tuple[int, int, Callable[..., None], tuple[Any, ...]]] = []
         self._held_seq = 0
+        #: Newest stamp per message kind (its handler) while the buffer is closed
+        self._newest_by_kind: dict[Callable[..., None], int] = {}
         #: Newest stamp that entered the buffer (-1: none since the last reset)
         self.t_newest_ms = -1
         self.reset()
@@ -122,6 +124,7 @@ class FrameAssembler:
         self._last_sample_ms = -1
         self._period_ms = 0.0
         self._held.clear()
+        self._newest_by_kind.clear()
         self.t_newest_ms = -1
 
     def drop_pending(self) -> None:
@@ -182,10 +185,17 @@ class FrameAssembler:
             return
         newest = self.t_newest_ms
         if window <= 0:
+            # Jitter is a message older than the newest of its own kind: the kinds of a frame
+            # need not share a stamp (PX4 stamps each stream on its own), so across kinds an
+            # older stamp is normal.
+            kinds = self._newest_by_kind
+            last = kinds.get(handler, -1)
+            if t > last:
+                kinds[handler] = t
+            elif t < last and last - t < self._reboot_backstep_ms:
+                window = self._window_ms = self._max_window_ms  # open the buffer
             if t > newest:
                 self.t_newest_ms = t
-            elif newest - t < self._reboot_backstep_ms and t < newest:
-                window = self._window_ms = self._max_window_ms  # jitter: open the buffer
             if window <= 0:
                 handler(*args, out)
                 return
