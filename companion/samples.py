@@ -46,6 +46,9 @@ class Sample(NamedTuple):
     u_cmd: Vec4  # Mixer.forward(omega_sq_cmd): (U_T N, U_phi N m, U_theta N m, U_psi N m)
     on_ground: bool | None = None
     armed: bool | None = None
+    #: The autopilot reports itself landing or on the ground (EXTENDED_SYS_STATE LANDING /
+    #: ON_GROUND); None when it reports no landed state.
+    landing_reported: bool | None = None
 
     @property
     def t_s(self) -> float:

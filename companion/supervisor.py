@@ -84,12 +84,22 @@ class SupervisorConfig:
     #: After a land or disarm command has failed for good, try again this often.
     failed_retry_interval_s: float = 5.0
     use_rotor_effectiveness: bool = True
+    #: Touchdown needs the vehicle within this height above the take-off level (the last height
+    #: reported on the ground before the landing, else the local origin where it armed) ...
+    touchdown_height_m: float = 1.0
+    #: ... moving vertically slower than this ...
+    touchdown_speed_m_s: float = 0.3
+    #: ... for this long, on the autopilot's clock, with the autopilot itself landing.
+    touchdown_dwell_s: float = 0.3
 
     def __post_init__(self) -> None:
         require(self.land_speed_m_s > 0.0, "supervisor.land_speed_m_s", "must be > 0")
         require(self.max_attempts >= 1, "supervisor.max_attempts", "must be >= 1")
         require(self.hold_timeout_s > 0.0, "supervisor.hold_timeout_s", "must be > 0")
         require(self.ack_timeout_s > 0.0, "supervisor.ack_timeout_s", "must be > 0")
+        require(self.touchdown_height_m > 0.0, "supervisor.touchdown_height_m", "must be > 0")
+        require(self.touchdown_speed_m_s > 0.0, "supervisor.touchdown_speed_m_s", "must be > 0")
+        require(self.touchdown_dwell_s >= 0.0, "supervisor.touchdown_dwell_s", "must be >= 0")
 
 
 # ----------------------------------------------------------------------------- actions
@@ -231,6 +241,10 @@ class Supervisor:
         self._failed_cmd: Command | None = None
         self._failed_since = 0.0
         self._compensating = False
+        #: The take-off level (height last reported on the ground outside a landing)
+        self._ground_z_m = 0.0
+        self._land_accepted = False  # the autopilot accepted fault parking's LAND
+        self._near_since_s: float | None = None
         self._t_s = 0.0
         self._t_ms = 0
         self._quiet = Decision((), (), Strategy.NONE, ParkingPhase.NONE)
@@ -238,6 +252,8 @@ class Supervisor:
     # -- inputs -------------------------------------------------------------------------
     def step(self, s: Sample, est: Estimate, sev: SeverityState) -> Decision:
         self._t_s, self._t_ms = s.t_s, s.t_boot_ms
+        if s.on_ground and self.phase not in _LANDING_PHASES:
+            self._ground_z_m = s.position_m[2]
         if (sev.level is Severity.NA and self.strategy is Strategy.NONE and not self._pending
                 and not self._compensating):
             return self._quiet  # nothing to decide: the common sample, without allocations
@@ -322,7 +338,7 @@ class Supervisor:
         elif ph in (ParkingPhase.LAND, ParkingPhase.FAILED) and self._failed_cmd is None:
             c = self._contact
             c.update(t, s.position_m[2], s.velocity_m_s[2], s.on_ground, True)
-            if s.on_ground or c.settled(t):
+            if self._touchdown(s, t, bool(s.on_ground) or c.settled(t)):
                 self._enter_phase(ParkingPhase.DISARM, "touchdown", events)
                 actions.append(self._command(Disarm(0)))
         elif ph is ParkingPhase.DISARM and s.armed is False:
@@ -331,6 +347,24 @@ class Supervisor:
             cmd = self._failed_cmd
             self._failed_cmd = None
             actions.append(self._command(cmd))
+
+    def _touchdown(self, s: Sample, t: float, contact: bool) -> bool:
+        """Touchdown: the autopilot is landing (it reports LANDING / ON_GROUND, or, when it
+        reports no landed state, it accepted the LAND), the vehicle is on the ground by its flag
+        or a settled contact (``contact``, the contact rule's), and it is within ``touchdown_height_m`` of the take-off level, vertically slower than
+        ``touchdown_speed_m_s``, for ``touchdown_dwell_s``. Never the companion's own LAND
+        phase alone, never a stop in the air (a wobble at hold height is not near the ground)."""
+        cfg = self.cfg
+        reported = s.landing_reported
+        autopilot_landing = reported if reported is not None else self._land_accepted
+        near = (s.position_m[2] - self._ground_z_m <= cfg.touchdown_height_m
+                and abs(s.velocity_m_s[2]) <= cfg.touchdown_speed_m_s)
+        if not near:
+            self._near_since_s = None
+            return False
+        if self._near_since_s is None:
+            self._near_since_s = t
+        return bool(autopilot_landing) and contact and t - self._near_since_s >= cfg.touchdown_dwell_s
 
     def _start_land(self, reason: str, actions: list[Action], events: list[Event]) -> None:
         self._enter_phase(ParkingPhase.LAND, reason, events)
@@ -358,6 +392,8 @@ class Supervisor:
             self._failed(self._pending.pop(cid), AckResult.TIMEOUT, actions, events)
 
     def _accepted(self, a: Command, events: list[Event]) -> None:
+        if isinstance(a, Land):
+            self._land_accepted = True
         if isinstance(a, Hold):
             self._hold_resolved = True
         elif isinstance(a, Land) and self.phase is ParkingPhase.FAILED:

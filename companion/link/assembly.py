@@ -51,6 +51,8 @@ _isfinite = math.isfinite
 #: Weight of each new spacing in the nominal sample period's running average (memory ~20 samples):
 #: slow enough that one late frame does not move it, fast enough to follow a rate change.
 PERIOD_SMOOTHING = 0.05
+#: What the autopilot reports while it lands or has landed (Sample.landing_reported)
+_LANDING_OR_LANDED = (mavftc.MAV_LANDED_STATE_LANDING, mavftc.MAV_LANDED_STATE_ON_GROUND)
 #: SERVO_OUTPUT_RAW.time_usec is uint32: it wraps every 2³² µs (71.6 min).
 USEC32_BITS = 32
 
@@ -345,8 +347,9 @@ class FrameAssembler:
         if self.judge_contact:
             on_ground, self.flipped_on_ground = self.ground.update(
                 t / MS_PER_S, self._pos, self._vel, p.euler, on_ground, ls == mavftc.MAV_LANDED_STATE_LANDING)
-        out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u,
-                                  on_ground=on_ground, armed=self.armed))
+        out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u, on_ground,
+                                  self.armed, None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else
+                                  ls in _LANDING_OR_LANDED))
 
     def _unwrap_usec32_to_ms(self, time_usec: int) -> int:
         """SERVO_OUTPUT_RAW.time_usec is uint32: unwrap near the newest time."""

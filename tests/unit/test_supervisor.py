@@ -34,9 +34,10 @@ H = PROFILE.hover_omega_sq_rad2_s2
 
 
 def _sample(t_ms: int, vel: tuple[float, float, float] = (0.0, 0.0, 0.0), on_ground: bool | None = False,
-            armed: bool | None = True) -> Sample:
-    return Sample.from_outputs(t_ms, (1.0, 2.0, 10.0), vel, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (H,) * 4, MIXER,
-                               on_ground=on_ground, armed=armed)
+            armed: bool | None = True, z: float = 10.0, landing: bool | None = None) -> Sample:
+    s = Sample.from_outputs(t_ms, (1.0, 2.0, z), vel, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (H,) * 4, MIXER,
+                            on_ground=on_ground, armed=armed)
+    return s._replace(landing_reported=landing)
 
 
 def _est(t_ms: int, f: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
@@ -120,15 +121,23 @@ def test_parking_hold_stable_land_touchdown_disarm() -> None:
     sup.on_ack(CommandAck(land.command_id, AckResult.ACCEPTED))
     d = sup.step(_sample(5000, vel=(0, 0, -0.5)), _est(5000), _sev(Severity.PARKING))
     assert _commands(d) == []
-    d = sup.step(_sample(9000, on_ground=True), _est(9000), _sev(Severity.PARKING))
-    dis = _commands(d)
+    # reported on the ground at 10 m above the take-off level: no touchdown
+    for t in range(6000, 7000, 10):
+        assert _commands(sup.step(_sample(t, on_ground=True), _est(t), _sev(Severity.PARKING))) == []
+    # on the ground at the take-off level: touchdown after the dwell
+    dis = []
+    for t in range(9000, 9500, 10):
+        dis = _commands(sup.step(_sample(t, on_ground=True, z=0.0), _est(t), _sev(Severity.PARKING)))
+        if dis:
+            break
     assert len(dis) == 1 and isinstance(dis[0], Disarm) and sup.phase is ParkingPhase.DISARM
-    d = sup.step(_sample(9100, on_ground=True, armed=False), _est(9100), _sev(Severity.PARKING))
+    assert t - 9000 == pytest.approx(SupervisorConfig().touchdown_dwell_s * 1000, abs=10)
+    d = sup.step(_sample(9600, on_ground=True, armed=False, z=0.0), _est(9600), _sev(Severity.PARKING))
     assert sup.phase is ParkingPhase.DONE
     # Motors off: the compensation is cleared once, then nothing more is sent.
-    d = sup.step(_sample(9200, on_ground=True, armed=False), _est(9200), _sev(Severity.PARKING))
+    d = sup.step(_sample(9700, on_ground=True, armed=False, z=0.0), _est(9700), _sev(Severity.PARKING))
     assert [type(a) for a in d.actions] == [Compensate]
-    d = sup.step(_sample(9300, on_ground=True, armed=False), _est(9300), _sev(Severity.PARKING))
+    d = sup.step(_sample(9800, on_ground=True, armed=False, z=0.0), _est(9800), _sev(Severity.PARKING))
     assert d.actions == ()
 
 
@@ -250,10 +259,56 @@ def test_core_streams_no_ground_reaction_as_compensation_at_touchdown() -> None:
         w = u_t / (4.0 * b)
         on_ground = False if airborne else t_ms >= 6340
         s = Sample.from_outputs(t_ms, (0.0, 0.0, z), (0.0, 0.0, vz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                (w,) * 4, MIXER, on_ground=on_ground, armed=True)
+                                (w,) * 4, MIXER, on_ground=on_ground, armed=True)._replace(landing_reported=True)
         r = core.step(s)
         offsets += [a.u_offset[0] for a in r.actions if isinstance(a, Compensate)]
         events += [e for e in r.events if e.type in ("detection", "severity")]
     assert offsets and max(abs(o) for o in offsets) < 0.05
     assert not events
     assert any(isinstance(a, Disarm) for a in core.supervisor.pending_commands)
+
+
+def _to_land_phase(sup: Supervisor) -> None:
+    sid, hid = _park_to_land(sup)
+    sup.on_ack(CommandAck(sid, AckResult.ACCEPTED))
+    sup.on_ack(CommandAck(hid, AckResult.ACCEPTED))
+    for k in range(1, 300):
+        cmds = _commands(sup.step(_sample(k * 10), _est(k * 10, (-11.0, 0, 0, 0)), _sev(Severity.NA)))
+        if cmds:
+            sup.on_ack(CommandAck(cmds[0].command_id, AckResult.ACCEPTED))  # type: ignore[attr-defined]
+            break
+    assert sup.phase is ParkingPhase.LAND
+
+
+def test_wobble_at_hold_height_is_no_touchdown() -> None:
+    """The false touchdown in parking: a small up-and-down wobble at 12 m hold height, with the
+    companion in its LAND phase (before and after the autopilot is in LAND), even with a contact
+    judged from it: never a disarm in the air."""
+    import math
+    sup = Supervisor(SupervisorConfig(), MIXER)
+    _to_land_phase(sup)
+    disarms = []
+    for k in range(3000):  # 30 s of wobble: ±0.4 m/s at 0.5 Hz around 12 m
+        t = 3000 + k * 10
+        vz = 0.4 * math.sin(math.pi * t / 1000.0)
+        landing = k > 156  # the autopilot in LAND 1.56 s after the companion's LAND phase
+        for on_ground in (False, True if k % 200 > 150 else False):
+            d = sup.step(_sample(t, vel=(0.0, 0.0, vz), z=12.0 + 0.05 * math.sin(t / 300.0), landing=landing,
+                                 on_ground=on_ground), _est(t), _sev(Severity.PARKING))
+            disarms += [c for c in _commands(d) if isinstance(c, Disarm)]
+    assert disarms == [] and sup.phase is ParkingPhase.LAND
+
+
+def test_touchdown_needs_the_autopilots_land() -> None:
+    """Near the ground and still, but the autopilot says it is not landing: no disarm; once it
+    reports LANDING: disarm after the dwell."""
+    sup = Supervisor(SupervisorConfig(), MIXER)
+    _to_land_phase(sup)
+    for t in range(5000, 7000, 10):
+        d = sup.step(_sample(t, on_ground=True, z=0.05, landing=False), _est(t), _sev(Severity.PARKING))
+        assert not any(isinstance(c, Disarm) for c in _commands(d))
+    got = []
+    for t in range(7000, 8000, 10):
+        got += [c for c in _commands(sup.step(_sample(t, on_ground=True, z=0.05, landing=True), _est(t),
+                                              _sev(Severity.PARKING))) if isinstance(c, Disarm)]
+    assert len(got) == 1
