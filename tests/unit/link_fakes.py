@@ -17,6 +17,8 @@ from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
 from companion.outputs import TlogWriter
 
 HOVER_PWM = 1500.0
+#: Where DatagramConnection says a datagram came from unless told otherwise
+AUTOPILOT_ADDR = ("127.0.0.1", 14555)
 
 
 class FakeAutopilot:
@@ -130,10 +132,17 @@ class DatagramConnection:
         self.mav = mavftc.MAVLink(self, 1, 191)
         self.mav.robust_parsing = True
         self.chunks: list[bytes] = []
+        #: Source address of each chunk (``recv_from``); missing entries are AUTOPILOT_ADDR.
+        self.sources: list[tuple[str, int]] = []
         self.written: list[bytes] = []
 
     def recv(self, n: int = 0) -> bytes:
-        return self.chunks.pop(0) if self.chunks else b""
+        return self.recv_from(n)[0]
+
+    def recv_from(self, n: int = 0) -> tuple[bytes, tuple[str, int] | None]:
+        if not self.chunks:
+            return b"", None
+        return self.chunks.pop(0), (self.sources.pop(0) if self.sources else AUTOPILOT_ADDR)
 
     def select(self, timeout: float) -> bool:
         return False
