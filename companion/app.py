@@ -45,7 +45,16 @@ from companion.observers import CHANNELS, Estimate
 from companion.outputs import Outputs
 from companion.samples import CommandAck, Sample
 from companion.severity import Channel, LevelBounds
-from companion.supervisor import Compensate, Decision, FtcCore, IsolationEvent, ParkingEvent, SeverityEvent
+from companion.supervisor import (
+    Compensate,
+    Decision,
+    FtcCore,
+    IsolationEvent,
+    ParkingEvent,
+    SetStrategy,
+    SeverityEvent,
+    Strategy,
+)
 from companion.telemetry.publish import NullTelemetry, TelemetryPublisher, ZenohOptions, open_telemetry
 
 #: While calibrating (observers frozen), motion beyond these ends the calibration at once.
@@ -177,6 +186,9 @@ class Companion:
         self.samples = 0
         self.sample_work_s: list[float] = []  # per-sample processing time, when measuring
         self.measure = False
+        #: FTC_COMPENSATION_STATE of a compensation in force when we started, not yet taken over
+        self._resume_msg: Any = None
+        self._resume_decided = False
         self._statustext_tokens = float(STATUSTEXT_BURST)
         self._statustext_at_s: float | None = None
         self.statustext_suppressed = 0
@@ -229,6 +241,8 @@ class Companion:
             self._on_link_event(ev)
         for msg in r.messages:
             self._on_message(msg)
+        if self._resume_msg is not None and self.adapter is not None:
+            self._resume(self._resume_msg)
         measure = self.measure
         for s in r.samples:
             if measure:
@@ -479,6 +493,9 @@ class Companion:
         if msg.get_type() == "PARAM_VALUE":
             self._on_param_value(msg)
             return
+        if msg.get_type() == "FTC_COMPENSATION_STATE":
+            self._on_compensation_state(msg)
+            return
         if msg.get_type() == "STATUSTEXT" and self.link.autopilot is not None \
                 and msg.get_srcSystem() == self.link.autopilot.system_id:
             if not self._statustext_allowed():
@@ -490,6 +507,50 @@ class Companion:
                 self._statustext_suppressed_unreported = 0
             self.outputs.event(self.link.t_boot_ms, "statustext", severity=int(msg.severity),
                                text=text.rstrip("\0"), source="autopilot", **extra)
+
+    def _on_compensation_state(self, msg: Any) -> None:
+        """The compensation the autopilot applies. Taken over once, if it is in force when the
+        companion has decided nothing yet (a restarted companion); otherwise only checked."""
+        if self._resume_decided:
+            return
+        n = min(int(msg.rotor_count), self.profile.n_rotors)
+        offsets = [float(v) for v in msg.u_offset]
+        eff = [float(v) for v in msg.rotor_effectiveness[:n]]
+        valid_strategies = {int(s) for s in Strategy}
+        if (int(msg.strategy) not in valid_strategies or not all(math.isfinite(v) for v in offsets)
+                or not all(math.isfinite(e) and 0.0 < e <= 1.0 for e in eff) or n < 1):
+            self.link.stats.invalid_field += 1
+            return
+        if self.core.supervisor.strategy is not Strategy.NONE or self._severity != 0:
+            self._resume_decided = True  # we decide ourselves already
+            return
+        if Strategy(int(msg.strategy)) is Strategy.NONE:
+            return  # nothing in force yet: keep looking until we decide something
+        self._resume_msg = msg
+
+    def _resume(self, msg: Any) -> None:
+        self._resume_msg = None
+        self._resume_decided = True
+        strategy = Strategy(int(msg.strategy))
+        n = self.profile.n_rotors
+        eff = [float(v) for v in msg.rotor_effectiveness[:min(int(msg.rotor_count), n)]]
+        eff += [1.0] * (n - len(eff))
+        u = tuple(float(v) for v in msg.u_offset)
+        t = self.link.t_boot_ms
+        f_hat = self.core.resume(t, strategy, (u[0], u[1], u[2], u[3]), eff,
+                                 self.profile.hover_omega_sq_rad2_s2)
+        sev = self.core.classifier
+        self._severity = int(getattr(sev, "level", 0))
+        self._severity_channel = int(getattr(sev, "channel", 0))
+        self.outputs.event(t, "resume", strategy=strategy.name, u_offset=list(u), effectiveness=eff,
+                           f_hat=[round(v, 6) for v in f_hat], source_system=int(msg.source_system),
+                           source_component=int(msg.source_component))
+        adapter = self.adapter
+        assert adapter is not None
+        now = self.link.now_s
+        # what is in force first, then the strategy: the first stream repeats it, never zeros
+        adapter.apply(Compensate(u, tuple(eff), strategy), t, now)
+        adapter.apply(SetStrategy(0, strategy), t, now)
 
     def _statustext_allowed(self) -> bool:
         """Token bucket on the link clock: STATUSTEXT_BURST, refilled at STATUSTEXT_RATE_HZ."""

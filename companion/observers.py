@@ -667,6 +667,13 @@ class ObserverBank:
         self._need_init = True
         self._keep = True
 
+    def seed(self, f_hat: Vec4) -> None:
+        """Start from ``f_hat`` (a compensation already in force when the companion starts):
+        states re-initialised from the next sample with this f̂, so the compensated plant is
+        not read as a new fault."""
+        self._set_f_hat(f_hat)
+        self.reinitialise()
+
     def _coefficients(self, dt_s: float) -> Any:
         """All channels' discretized rows for this interval (cached per interval)."""
         co = self._co_cache.get(dt_s)

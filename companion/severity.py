@@ -191,6 +191,26 @@ class SeverityClassifier:
         self._levels: tuple[Severity, ...] = tuple(x.level for x in self._sig)
         self._best = 0
 
+    def seed(self, t_s: float, f_hat: tuple[float, ...], level: Severity) -> tuple[Severity, ...]:
+        """Start at ``level`` (the strategy an autopilot already applies when the companion
+        starts), each channel at the level its |f̂| has, the strongest one (relative to its
+        bounds) raised to ``level`` if the values alone rate lower; de-escalation then follows
+        the ordinary dwell. Returns the four channels' levels (thrust, roll, pitch, yaw)."""
+        self.reset()
+        sig = self._sig
+        for sg, v in zip(sig[:4], f_hat[:4], strict=True):
+            sg.level = sg.bounds.classify(abs(v))
+            sg.env.push(t_s, abs(v))
+        strongest = max(range(4), key=lambda i: abs(f_hat[i]) / sig[i].na_bound if sig[i].na_bound > 0 else 0.0)
+        if sig[strongest].level < level:
+            sig[strongest].level = level
+        levels = tuple(x.level for x in sig)
+        self._levels = levels
+        self._best = max(range(len(levels)), key=lambda i: levels[i])
+        self.level = levels[self._best]
+        self.channel = Channel(self._best + 1) if self.level is not Severity.NA else Channel.NONE
+        return levels[:4]
+
     def update(self, t_s: float, f_hat: tuple[float, ...], rotor_offsets: tuple[float, ...],
                frozen: bool = False) -> SeverityState:
         """Rate one sample. ``frozen`` (on ground, link lost) holds every level as it is."""

@@ -22,6 +22,7 @@ compensated twice.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING, NamedTuple, Protocol
@@ -66,6 +67,10 @@ STRATEGY_FOR: dict[Severity, Strategy] = {
     Severity.AFTA: Strategy.AFTC,
     Severity.PARKING: Strategy.PARKING,
 }
+#: The severity each strategy answers (a resumed strategy's starting level)
+SEVERITY_FOR: dict[Strategy, Severity] = {v: k for k, v in STRATEGY_FOR.items()}
+#: Autopilot time in ms per second
+MS_PER_S = 1000.0
 
 
 @dataclass(frozen=True)
@@ -248,6 +253,17 @@ class Supervisor:
         self._t_s = 0.0
         self._t_ms = 0
         self._quiet = Decision((), (), Strategy.NONE, ParkingPhase.NONE)
+
+    def resume(self, strategy: Strategy) -> None:
+        """Take over a strategy the autopilot already applies (a restarted companion): no
+        command to switch to it; compensation streamed from the next sample (AFTC, PARKING);
+        fault parking resumes at its hold, the hold taken as granted."""
+        self.strategy = strategy
+        self._compensating = strategy in (Strategy.AFTC, Strategy.PARKING)
+        if strategy is Strategy.PARKING:
+            self.phase = ParkingPhase.HOLD
+            self._phase_since = self._t_s
+            self._hold_resolved = True
 
     # -- inputs -------------------------------------------------------------------------
     def step(self, s: Sample, est: Estimate, sev: SeverityState) -> Decision:
@@ -517,6 +533,8 @@ class FtcCore:
         self.supervisor = Supervisor(settings.supervisor, self.observers.mixer, settings.observer.contact)
         self._link_up = True
         self._zeros = (0.0,) * profile.n_rotors
+        #: Channels of a resumed compensation whose first detection is not a new fault
+        self._known: frozenset[str] = frozenset()
 
     def step(self, s: Sample, freeze: bool = False) -> StepResult:
         freeze = freeze or not self._link_up
@@ -532,8 +550,14 @@ class FtcCore:
             k = iso.rotor - 1
             rotor_off = tuple(v if i == k else 0.0 for i, v in enumerate(est.rotor_omega_sq_offset))
         sev = self.classifier.update(s.t_s, est.f_hat, rotor_off, est.frozen)
-        events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in est.new_detections] \
-            if est.new_detections else []
+        new = est.new_detections
+        if new and self._known:
+            # a resumed compensation's own channels: the detector finding the fault in force
+            # again is no new fault (each is passed over once)
+            known = self._known
+            self._known = known - set(new)
+            new = tuple(ch for ch in new if ch not in known)
+        events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in new] if new else []
         if est.isolation_changed and iso is not None:
             events.append(IsolationEvent(s.t_boot_ms, iso.rotor, iso.magnitude, iso.unit))
         if sev.changed:
@@ -551,6 +575,30 @@ class FtcCore:
 
     def on_ack(self, ack: CommandAck) -> Decision:
         return self.supervisor.on_ack(ack)
+
+    def resume(self, t_ms: int, strategy: Strategy, u_offset: Vec4, effectiveness: Sequence[float],
+               omega_sq_rad2_s2: float) -> Vec4:
+        """Start from a compensation the autopilot already applies (FTC_COMPENSATION_STATE):
+        f̂ is what that compensation says (u_offset = -(f̂ - the effectiveness' share at
+        ``omega_sq_rad2_s2`` per rotor), the inverse of :meth:`Supervisor.compensation`), the
+        observers and the classifier are seeded with it, the supervisor takes the strategy
+        over. Returns the seeded f̂."""
+        m = self.supervisor.mixer.matrix
+        f = [-u_offset[k] for k in range(4)]
+        for i, e in enumerate(effectiveness[:self.supervisor.n_rotors]):
+            dw = (e - 1.0) * omega_sq_rad2_s2
+            for k in range(4):
+                f[k] += m[k][i] * dw
+        f_hat = (f[0], f[1], f[2], f[3])
+        seed = getattr(self.observers, "seed", None)
+        if seed is not None:
+            seed(f_hat)
+        seed_sev = getattr(self.classifier, "seed", None)
+        if seed_sev is not None:
+            levels = seed_sev(t_ms / MS_PER_S, f_hat, SEVERITY_FOR[strategy])
+            self._known = frozenset(CHANNELS[i] for i in range(4) if levels[i] is not Severity.NA)
+        self.supervisor.resume(strategy)
+        return f_hat
 
     def link_lost(self) -> None:
         self._link_up = False

@@ -312,3 +312,42 @@ def test_touchdown_needs_the_autopilots_land() -> None:
         got += [c for c in _commands(sup.step(_sample(t, on_ground=True, z=0.05, landing=True), _est(t),
                                               _sev(Severity.PARKING))) if isinstance(c, Disarm)]
     assert len(got) == 1
+
+
+CONSTANT_FAULT_N = -7.0  # AFTA on pelican's thrust bounds
+
+
+def _constant_thrust_fault(t: float) -> tuple[tuple[float, float, float, float], tuple[float, ...]]:
+    return (CONSTANT_FAULT_N, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)
+
+
+def _restarted_core_run(resume: bool) -> tuple[list[str], set[Strategy], list[float], FtcCore]:
+    """A companion started while the autopilot compensates a constant fault (the plant's own
+    controller has absorbed it, as the SITL's mixer does once compensated)."""
+    core = FtcCore(PROFILE, SETTINGS)
+    if resume:
+        core.resume(70_000, Strategy.AFTC, (-CONSTANT_FAULT_N, 0.0, 0.0, 0.0), (1.0,) * 4, H)
+    kinds, strategies, offsets = [], set(), []
+    for s, _ in Plant(PROFILE, _constant_thrust_fault).run(PlantRun(t_start_s=70.0, t_end_s=90.0)):
+        r = core.step(s)
+        kinds += [e.type for e in r.events]
+        strategies.add(r.decision.strategy)
+        strategies |= {a.strategy for a in r.actions if isinstance(a, SetStrategy)}
+        offsets += [a.u_offset[0] for a in r.actions if isinstance(a, Compensate)]
+    return kinds, strategies, offsets, core
+
+
+def test_resumed_compensation_raises_no_false_detection() -> None:
+    kinds, strategies, offsets, core = _restarted_core_run(resume=True)
+    assert "detection" not in kinds and "strategy" not in kinds
+    assert strategies == {Strategy.AFTC}
+    assert offsets and all(abs(o + CONSTANT_FAULT_N) < 1.0 for o in offsets)
+    assert core.observers.f_hat[0] == pytest.approx(CONSTANT_FAULT_N, abs=1.0)
+
+
+def test_without_resume_the_compensated_plant_is_a_new_detection() -> None:
+    """What the resume prevents: a fresh start reads the fault in force as a new one and walks
+    the strategy up from NONE (through PFTC: the compensation in force withdrawn)."""
+    kinds, strategies, _, _ = _restarted_core_run(resume=False)
+    assert "detection" in kinds
+    assert Strategy.PFTC in strategies or Strategy.NONE in strategies
