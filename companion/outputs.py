@@ -49,6 +49,7 @@ EVENT_FIELDS: dict[str, tuple[str, ...]] = {
     "stop": ("reason",),
     "motor_model": ("autopilot", "sources"),
     "calibration": ("state", "scale", "segment_s", "residual_std", "accepted"),
+    "resume": ("strategy", "u_offset", "effectiveness", "f_hat"),
 }
 
 SEVERITY_LEVELS = ("NA", "PFTA", "AFTA", "PARKING")
