@@ -44,6 +44,8 @@ def run_cli(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[
     (["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--bounds", "missing.toml"], "--bounds"),
     (["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--duration", "-1"], "--duration"),
     (["--master", "udpin:999.1.1.1:5", "--vehicle", "pelican"], "udpin:999.1.1.1:5"),
+    (["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--signing-key", "/no/such.key"],
+     "/no/such.key"),
 ])
 def test_bad_arguments_exit_2_naming_the_problem(args: list[str], names: str) -> None:
     r = run_cli(*args)
@@ -291,3 +293,45 @@ def test_duration_of_a_replay_counts_from_its_first_record(tmp_path: Path) -> No
     # ~4 s of 100 Hz frames; a poll reads up to 500 messages (~1.6 s here), so the stop comes
     # at the end of the poll that crosses 4 s
     assert 400 <= stop["samples"] <= 600, stop
+
+
+#: The issue's bound: a killed SITL is reported lost within this much wall time
+LINK_LOST_BOUND_S = 2.0
+
+
+def test_sigkilled_sitl_is_reported_lost_within_2_s(tmp_path: Path) -> None:
+    """A real SITL (``python -m sitl serve``) killed with SIGKILL: the companion (with
+    ``--on-link-lost exit``) writes the loss, closes its files and exits 1; the loss is declared
+    within 2 s of the kill (its own ``silent_s``), the exit follows at once."""
+    from tools.pair import ChildProcess, free_udp_port
+
+    port = free_udp_port()
+    events = tmp_path / "events.jsonl"
+    comp = ChildProcess("companion", [sys.executable, "-m", "companion", "--master", f"udpin:127.0.0.1:{port}",
+                                      "--vehicle", "pelican", "--events", str(events), "--no-zenoh",
+                                      "--tlog", str(tmp_path / "c.tlog"), "--on-link-lost", "exit"], tmp_path)
+    sitl = None
+    try:
+        wait_started(events, comp.popen)  # type: ignore[arg-type]
+        sitl = ChildProcess("sitl", [sys.executable, "-m", "sitl", "serve", "--scenario", "takeoff_land",
+                                     "--out", f"udpout:127.0.0.1:{port}", "--speedup", "1"], tmp_path)
+        end = time.monotonic() + 60.0
+        while '"connected"' not in events.read_text() and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(1.0)
+        sitl.popen.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        rc = comp.popen.wait(timeout=30)
+        exited_after_s = time.monotonic() - killed
+    finally:
+        if sitl is not None:
+            sitl.stop()
+        comp.stop()
+    assert rc == 1
+    ev = [json.loads(x) for x in events.read_text().splitlines()]
+    lost = [e for e in ev if e["type"] == "link" and e["state"] == "lost"]
+    assert len(lost) == 1 and lost[0]["rule"] == "silence"
+    assert lost[0]["silent_s"] <= LINK_LOST_BOUND_S
+    assert ev[-1]["type"] == "stop" and ev[-1]["reason"] == "link_lost"
+    assert exited_after_s <= LINK_LOST_BOUND_S + 3.0, exited_after_s  # + teardown on a loaded VM
+    print(f"link lost after {lost[0]['silent_s']} s of silence; companion exited {exited_after_s:.2f} s after the kill")

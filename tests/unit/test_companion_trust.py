@@ -112,3 +112,48 @@ def test_signing_key_never_in_the_events(tmp_path: Path) -> None:
     ev = _events(tmp_path)
     assert ev[0]["signing"] is True
     assert ev[-1]["input"]["signing"]["unsigned"] == 1  # type: ignore[index]
+
+
+def test_missing_signing_key_file_is_exit_2_naming_it(tmp_path: Path, capsys: object) -> None:
+    import pytest
+
+    from companion.__main__ import EXIT_USAGE, parse_args
+    missing = tmp_path / "no.key"
+    with pytest.raises(SystemExit) as exc:
+        parse_args(["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--signing-key", str(missing)])
+    assert exc.value.code == EXIT_USAGE
+    err = capsys.readouterr().err  # type: ignore[attr-defined]
+    assert str(missing) in err and "does not exist" in err
+    empty = tmp_path / "empty.key"
+    empty.write_text("\n")
+    with pytest.raises(SystemExit):
+        parse_args(["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--signing-key", str(empty)])
+    assert "is empty" in capsys.readouterr().err  # type: ignore[attr-defined]
+    good = tmp_path / "good.key"
+    good.write_text("correct horse battery staple\n")
+    args, _ = parse_args(["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--signing-key", str(good)])
+    assert "correct horse" not in repr(args)
+
+
+def test_on_link_lost_exit_stops_with_the_files_complete(tmp_path: Path) -> None:
+    from companion.app import LINK_LOST_REASON
+    from companion.link.records import DEFAULT_SILENCE_TIMEOUT_S
+    conn, clock = DatagramConnection(), FakeClock()
+    link = Link("udpin:fake", PROFILE, LinkConfig(), connection=conn, clock=clock)
+    app = Companion(AppConfig(master="udpin:fake", vehicle="pelican", events=tmp_path / "e.jsonl",
+                              on_link_lost="exit"), PROFILE, link=link)
+    ap = FakeAutopilot()
+    conn.chunks = [ap.heartbeat(), b"".join(ap.frame(100))]
+    steps = 0
+
+    def advance() -> bool:
+        nonlocal steps
+        steps += 1
+        clock.t += 0.1
+        return steps > 100  # a backstop: the link must be lost long before
+
+    assert app.run(advance) == LINK_LOST_REASON
+    assert steps * 0.1 <= DEFAULT_SILENCE_TIMEOUT_S + 0.3
+    ev = _events(tmp_path)
+    assert ev[-1]["type"] == "stop" and ev[-1]["reason"] == LINK_LOST_REASON
+    assert any(e["type"] == "link" and e["state"] == "lost" for e in ev)
