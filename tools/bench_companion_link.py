@@ -11,6 +11,9 @@ Owns: two measurements of the companion as it runs (no mocks of the math):
    samples received vs sent, the link's drop/gap counters and this process's CPU use (target:
    zero dropped samples at < 30 % of one core).
 
+``--signed``: measurement 1 only, unsigned and MAVLink 2 signed (every packet verified before it
+is decoded) side by side in one process, in alternating chunks: the per-sample cost of signing.
+
 ``--baseline DIR`` (e.g. a ``git worktree`` of an older commit): measurement 1 only, for DIR's
 companion modules and the working tree's side by side in one process, fed the same frames in
 alternating chunks of 250, so load from other processes hits both alike; read the ratios.
@@ -39,7 +42,9 @@ from typing import Any
 from companion.app import AppConfig, Companion
 from companion.link import Link, LinkConfig
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.framer import iter_packets
 from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
+from companion.mavlink.signing import Signer, key_from_passphrase
 from companion.model.vehicle import VehicleProfile, load_profile
 
 MSGS_PER_FRAME = 4
@@ -113,19 +118,31 @@ class _Pipeline:
 
     def __init__(self, profile: VehicleProfile, src: _FrameSource, link_cls: Any = Link,
                  link_config_cls: Any = LinkConfig, app_cls: Any = Companion,
-                 app_config_cls: Any = AppConfig) -> None:
+                 app_config_cls: Any = AppConfig, signer: Signer | None = None) -> None:
         self.conn = _BytesConnection()
-        self.link = link_cls("bench", profile, link_config_cls(dry_run=True), connection=self.conn)
+        cfg = link_config_cls(dry_run=True) if signer is None else link_config_cls(dry_run=True,
+                                                                                    signing_key=BENCH_KEY)
+        self.link = link_cls("bench", profile, cfg, connection=self.conn)
         self.app = app_cls(app_config_cls(master="bench", vehicle=profile.name, dry_run=True), profile,
                            link=self.link)
-        self.heartbeat = src.heartbeat()
+        self._signer = signer
+        self.heartbeat = self.sign(src.heartbeat())
         # the SITL's heartbeat and its AUTOPILOT_VERSION (the link asks for it; a baseline link
         # that does not ask ignores it): both pipelines run the SITL's plugin
-        self.conn.chunks.append(self.heartbeat + src.autopilot_version())
+        self.conn.chunks.append(self.heartbeat + self.sign(src.autopilot_version()))
         self.app.step(timeout_s=0.0)
         self.per_sample: list[float] = []
 
-    def run(self, frames: list[tuple[int, bytes]]) -> None:
+    def sign(self, data: bytes) -> bytes:
+        """``data``'s packets signed (with a signer), else ``data``."""
+        signer = self._signer
+        if signer is None:
+            return data
+        return b"".join(signer.sign(data[p.start:p.end]) for p in iter_packets(data))
+
+    def run(self, frames: list[tuple[int, bytes]], heartbeats: bool = True) -> None:
+        """``heartbeats``: add the autopilot's HEARTBEAT every 1000 frames (False: ``frames``
+        carry their own, as the signed variant's, signed in order with them)."""
         conn, link, app, out = self.conn, self.link, self.app, self.per_sample
         clock = time.perf_counter
         for i, data in frames:
@@ -135,7 +152,7 @@ class _Pipeline:
             for s in r.samples:
                 app.process(s)
             out.append(clock() - t0)
-            if i % 1000 == 0:
+            if heartbeats and i % 1000 == 0:
                 conn.chunks.append(self.heartbeat)
 
     def result(self) -> dict[str, Any]:
@@ -239,6 +256,31 @@ def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: 
             "ratio_p99": round(c["p99_us"] / b["p99_us"], 3)}
 
 
+#: The signed variant's key (a benchmark's own: nothing is secret here)
+BENCH_KEY = key_from_passphrase("bench_companion_link")
+
+
+def bench_signing(profile: VehicleProfile, n_samples: int, rate_hz: float) -> dict[str, Any]:
+    """Unsigned and signed pipelines of this tree in one process, fed the same frames (the signed
+    one signed beforehand, as the autopilot would) in alternating chunks of 250."""
+    src = _FrameSource(profile, rate_hz)
+    pipes = {"unsigned": _Pipeline(profile, src), "signed": _Pipeline(profile, src, signer=Signer(BENCH_KEY, 0))}
+    # the heartbeat every 1000 frames inside the frames, so the signed ones are signed in order
+    raw = [(i, (src.heartbeat() if i % 1000 == 0 else b"") + src.frame(i)) for i in range(n_samples)]
+    frames = {"unsigned": raw, "signed": [(i, pipes["signed"].sign(d)) for i, d in raw]}
+    for k in range(0, n_samples, 250):
+        for name, pipe in pipes.items():
+            pipe.run(frames[name][k:k + 250], heartbeats=False)
+    res = {k: p.result() for k, p in pipes.items()}
+    u, sg = res["unsigned"], res["signed"]
+    verifier = pipes["signed"].link.verifier
+    assert verifier is not None
+    return {"unsigned": u, "signed": sg, "verified": verifier.stats.accepted,
+            "refused": verifier.stats.dropped,
+            "signing_cost_p50_us": round(sg["p50_us"] - u["p50_us"], 1),
+            "ratio_p50": round(sg["p50_us"] / u["p50_us"], 3)}
+
+
 def run_sender(port_file: Path, rate_hz: float, seconds: float, vehicle: str) -> int:
     """Sender subprocess: bind, wait for the companion's first datagram, stream, then stop."""
     profile = load_profile(vehicle)
@@ -326,6 +368,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baseline", type=Path, metavar="DIR",
                    help="A/B the in-process path against DIR's companion modules (e.g. a git worktree of "
                         "an older commit), interleaved in one process; implies --skip-udp")
+    p.add_argument("--signed", action="store_true",
+                   help="A/B unsigned against MAVLink 2 signed input (verified per packet) in one process; "
+                        "implies --skip-udp")
     p.add_argument("--send", type=Path, metavar="PORTFILE", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.send is not None:
@@ -333,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
     profile = load_profile(args.vehicle)
     if args.baseline is not None:
         print(json.dumps(bench_ab(profile, args.samples, args.rate, args.baseline)), flush=True)
+        return 0
+    if args.signed:
+        print(json.dumps(bench_signing(profile, args.samples, args.rate)), flush=True)
         return 0
     result: dict[str, Any] = {"in_process": bench_in_process(profile, args.samples, args.rate)}
     print(json.dumps(result["in_process"]), flush=True)

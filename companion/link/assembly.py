@@ -108,8 +108,7 @@ class FrameAssembler:
         #: The reorder buffer: (stamp ms, arrival number, handler, its arguments)
         self._held: list[tuple[int, int, Callable[..., None], tuple[Any, ...]]] = []
         self._held_seq = 0
-        #: Newest stamp per message kind (its handler) while the buffer is closed
-        self._newest_by_kind: dict[Callable[..., None], int] = {}
+        self._releasing = False  # a held message is being handled (it must not be held again)
         #: Newest stamp that entered the buffer (-1: none since the last reset)
         self.t_newest_ms = -1
         self.reset()
@@ -126,7 +125,6 @@ class FrameAssembler:
         self._last_sample_ms = -1
         self._period_ms = 0.0
         self._held.clear()
-        self._newest_by_kind.clear()
         self.t_newest_ms = -1
 
     def drop_pending(self) -> None:
@@ -160,48 +158,26 @@ class FrameAssembler:
         self.attitude((int(m.time_boot_ms), float(m.roll), float(m.pitch), float(m.yaw),
                        float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed)), out)
 
-    # -- values in wire order (the link's own decode): through the reorder buffer -------------
-    def position(self, v: tuple[Any, ...], out: PollResult) -> None:
-        """LOCAL_POSITION_NED in wire order (time_boot_ms, x, y, z, vx, vy, vz), floats."""
-        self._hold(v[0], self._position, (v,), out)
-
-    def servo_raw(self, time_usec: int, port: int, raw: Sequence[int], out: PollResult) -> None:
-        """SERVO_OUTPUT_RAW's stamp (uint32 µs, unwrapped here), port and servo1..8."""
-        self._hold(self._unwrap_usec32_to_ms(time_usec), self._servo_raw, (time_usec, port, raw), out)
-
-    def actuator_status(self, time_usec: int, vals: Sequence[float], out: PollResult) -> None:
-        """The motors' outputs (the first n_rotors of ACTUATOR_OUTPUT_STATUS.actuator), floats."""
-        self._hold(time_usec // US_PER_MS, self._actuator_status, (time_usec, vals), out)
-
-    def attitude(self, vals: tuple[Any, ...], out: PollResult) -> None:
-        """ATTITUDE in wire order (time_boot_ms, roll, pitch, yaw, three rates), floats."""
-        self._hold(vals[0], self._attitude, (vals,), out)
+    # -- the reorder buffer ---------------------------------------------------------------------
+    def _open_buffer(self) -> None:
+        """A message older than the newest of its own kind arrived (jitter): from now on every
+        telemetry message goes through the buffer. Its own kinds only: the kinds of one frame
+        need not share a stamp (PX4 stamps each stream on its own)."""
+        if self._max_window_ms > 0 and not self._window_ms:
+            self._window_ms = self._max_window_ms
+            p = self._pending
+            self.t_newest_ms = max(self.t_latest_ms, self._pos_t_ms, self._act_t_ms,
+                                   p.t_ms if p is not None else -1)
 
     def _hold(self, t: Any, handler: Callable[..., None], args: tuple[Any, ...], out: PollResult) -> None:
-        """Put one message in the reorder buffer; release what is ``reorder_window_ms`` older than
-        the newest stamp. A stamp that is not a finite number goes straight to its handler (which
-        drops and counts it)."""
-        window = self._window_ms
+        """Put one message in the reorder buffer; release, in stamp order, what is
+        ``reorder_window_ms`` older than the newest stamp. A stamp that is not a finite number
+        goes straight to its handler (which drops and counts it)."""
         if not _isfinite(t):
-            handler(*args, out)
+            self._release(handler, args, out)
             return
-        newest = self.t_newest_ms
-        if window <= 0:
-            # Jitter is a message older than the newest of its own kind: the kinds of a frame
-            # need not share a stamp (PX4 stamps each stream on its own), so across kinds an
-            # older stamp is normal.
-            kinds = self._newest_by_kind
-            last = kinds.get(handler, -1)
-            if t > last:
-                kinds[handler] = t
-            elif t < last and last - t < self._reboot_backstep_ms:
-                window = self._window_ms = self._max_window_ms  # open the buffer
-            if t > newest:
-                self.t_newest_ms = t
-            if window <= 0:
-                handler(*args, out)
-                return
         held = self._held
+        newest = self.t_newest_ms
         if newest >= 0 and newest - t > self._reboot_backstep_ms:
             # a new timeline (reboot): what is held belongs to the old one; the handler declares it
             self.flush_held(out)
@@ -212,20 +188,35 @@ class FrameAssembler:
             self.stats.reordered += 1
         self._held_seq += 1
         heapq.heappush(held, (t, self._held_seq, handler, args))
-        release_to = newest - window
+        release_to = newest - self._window_ms
         while held and held[0][0] <= release_to:
             _, _, h, a = heapq.heappop(held)
-            h(*a, out)
+            self._release(h, a, out)
+
+    def _release(self, handler: Callable[..., None], args: tuple[Any, ...], out: PollResult) -> None:
+        self._releasing = True
+        try:
+            handler(*args, out)
+        finally:
+            self._releasing = False
 
     def flush_held(self, out: PollResult) -> None:
         """Release every held message in stamp order (without emitting the pending frame)."""
         held = self._held
         while held:
             _, _, handler, args = heapq.heappop(held)
-            handler(*args, out)
-        self.t_newest_ms = -1
+            self._release(handler, args, out)
+        if self._window_ms:
+            self.t_newest_ms = -1
 
-    def _position(self, v: tuple[Any, ...], out: PollResult) -> None:
+    # -- values in wire order (the link's own decode) ------------------------------------------
+    # Each first hands its message to the reorder buffer while it is open (one attribute read
+    # while it is not: these run per message).
+    def position(self, v: tuple[Any, ...], out: PollResult) -> None:
+        """LOCAL_POSITION_NED in wire order (time_boot_ms, x, y, z, vx, vy, vz), floats."""
+        if self._window_ms and not self._releasing:
+            self._hold(v[0], self.position, (v,), out)
+            return
         if not all(map(_isfinite, v)):
             self.stats.non_finite += 1
             return
@@ -240,7 +231,11 @@ class FrameAssembler:
         if p is not None and t >= p.t_ms and self._act_t_ms >= p.t_ms:
             self._emit(p, out, exact=True)  # complete (module docstring)
 
-    def _servo_raw(self, time_usec: int, port: int, raw: Sequence[int], out: PollResult) -> None:
+    def servo_raw(self, time_usec: int, port: int, raw: Sequence[int], out: PollResult) -> None:
+        """SERVO_OUTPUT_RAW's stamp (uint32 µs, unwrapped here), port and servo1..8."""
+        if self._window_ms and not self._releasing:
+            self._hold(self._unwrap_usec32_to_ms(time_usec), self.servo_raw, (time_usec, port, raw), out)
+            return
         if self.have_actuator_status:
             return  # ACTUATOR_OUTPUT_STATUS carries the same outputs as floats: prefer it
         if port != 0:
@@ -248,7 +243,11 @@ class FrameAssembler:
         t = self._unwrap_usec32_to_ms(time_usec)
         self._set_actuator(t, [float(v) for v in raw[: self._n_rotors]], MSG_SERVO_OUTPUT_RAW, out)
 
-    def _actuator_status(self, time_usec: int, vals: Sequence[float], out: PollResult) -> None:
+    def actuator_status(self, time_usec: int, vals: Sequence[float], out: PollResult) -> None:
+        """The motors' outputs (the first n_rotors of ACTUATOR_OUTPUT_STATUS.actuator), floats."""
+        if self._window_ms and not self._releasing:
+            self._hold(time_usec // US_PER_MS, self.actuator_status, (time_usec, vals), out)
+            return
         if not self.have_actuator_status:
             # Switching source: a SERVO_OUTPUT_RAW of the same stamp is not a duplicate of this.
             self.have_actuator_status = True
@@ -258,7 +257,11 @@ class FrameAssembler:
             return
         self._set_actuator(time_usec // US_PER_MS, vals, MSG_ACTUATOR_OUTPUT_STATUS, out)
 
-    def _attitude(self, vals: tuple[Any, ...], out: PollResult) -> None:
+    def attitude(self, vals: tuple[Any, ...], out: PollResult) -> None:
+        """ATTITUDE in wire order (time_boot_ms, roll, pitch, yaw, three rates), floats."""
+        if self._window_ms and not self._releasing:
+            self._hold(vals[0], self.attitude, (vals,), out)
+            return
         if not all(map(_isfinite, vals)):
             self.stats.non_finite += 1
             return
@@ -274,6 +277,7 @@ class FrameAssembler:
             return
         if t < newest:
             self.stats.out_of_order += 1
+            self._open_buffer()
             return
         self._streams.note(MSG_ATTITUDE, t)
         self.t_latest_ms = max(self.t_latest_ms, t)
@@ -309,6 +313,7 @@ class FrameAssembler:
             if last_t - t > self._reboot_backstep_ms:
                 return True  # the ATTITUDE path declares the reboot; accept the new timeline
             self.stats.out_of_order += 1
+            self._open_buffer()
             return False
         if t <= self._last_sample_ms and self._pending is None:
             self.stats.late += 1  # its frame has been emitted with held data; still the newest part

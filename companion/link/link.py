@@ -169,6 +169,7 @@ class Link:
         #: packets were when recorded, and their timestamps are past the one-minute window).
         self.verifier = Verifier(key) if key is not None and not self.replay else None
         self._bound_addr: Any = None  # bind_source: the autopilot's address once found
+        self._bind_source = self.config.bind_source and self._path is ReadPath.DATAGRAM
         self._rx_addr: Any = None  # source address of the datagram being handled
         self._replay_now_s = 0.0
         #: A replay's first record stamp (where its clock starts); None live or before one.
@@ -329,7 +330,7 @@ class Link:
             if log is not None and not self.replay:
                 log(msg.get_msgbuf(), self._wall_clock())
             return [msg]
-        if self.config.bind_source and self._path is ReadPath.DATAGRAM:
+        if self._bind_source:
             data, self._rx_addr = recv_from(conn, MAX_READ_BYTES)
         else:
             data = conn.recv(MAX_READ_BYTES)
