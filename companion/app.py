@@ -274,7 +274,8 @@ class Companion:
         of it happened or signing is on (a clean unsigned run's events stay as they are)."""
         st = self.link.stats
         counts: dict[str, Any] = {"reordered": st.reordered, "foreign_source": st.foreign_source,
-                                  "invalid_field": st.invalid_field, "invalid_heartbeat": st.invalid_heartbeat,
+                                  "invalid_field": st.invalid_field,
+                                  "invalid_heartbeat": st.invalid_heartbeat,
                                   "statustext_suppressed": self.statustext_suppressed}
         verifier = self.link.verifier
         if verifier is not None:
@@ -535,10 +536,10 @@ class Companion:
         n = self.profile.n_rotors
         eff = [float(v) for v in msg.rotor_effectiveness[:min(int(msg.rotor_count), n)]]
         eff += [1.0] * (n - len(eff))
-        u = tuple(float(v) for v in msg.u_offset)
+        o = [float(v) for v in msg.u_offset]
+        u = (o[0], o[1], o[2], o[3])
         t = self.link.t_boot_ms
-        f_hat = self.core.resume(t, strategy, (u[0], u[1], u[2], u[3]), eff,
-                                 self.profile.hover_omega_sq_rad2_s2)
+        f_hat = self.core.resume(t, strategy, u, eff, self.profile.hover_omega_sq_rad2_s2)
         sev = self.core.classifier
         self._severity = int(getattr(sev, "level", 0))
         self._severity_channel = int(getattr(sev, "channel", 0))

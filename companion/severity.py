@@ -201,7 +201,10 @@ class SeverityClassifier:
         for sg, v in zip(sig[:4], f_hat[:4], strict=True):
             sg.level = sg.bounds.classify(abs(v))
             sg.env.push(t_s, abs(v))
-        strongest = max(range(4), key=lambda i: abs(f_hat[i]) / sig[i].na_bound if sig[i].na_bound > 0 else 0.0)
+        def relative(i: int) -> float:
+            return abs(f_hat[i]) / sig[i].na_bound if sig[i].na_bound > 0 else 0.0
+
+        strongest = max(range(4), key=relative)
         if sig[strongest].level < level:
             sig[strongest].level = level
         levels = tuple(x.level for x in sig)

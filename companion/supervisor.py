@@ -367,7 +367,8 @@ class Supervisor:
     def _touchdown(self, s: Sample, t: float, contact: bool) -> bool:
         """Touchdown: the autopilot is landing (it reports LANDING / ON_GROUND, or, when it
         reports no landed state, it accepted the LAND), the vehicle is on the ground by its flag
-        or a settled contact (``contact``, the contact rule's), and it is within ``touchdown_height_m`` of the take-off level, vertically slower than
+        or a settled contact (``contact``, the contact rule's), and it has been within
+        ``touchdown_height_m`` of the take-off level, vertically slower than
         ``touchdown_speed_m_s``, for ``touchdown_dwell_s``. Never the companion's own LAND
         phase alone, never a stop in the air (a wobble at hold height is not near the ground)."""
         cfg = self.cfg

@@ -264,7 +264,8 @@ def bench_signing(profile: VehicleProfile, n_samples: int, rate_hz: float) -> di
     """Unsigned and signed pipelines of this tree in one process, fed the same frames (the signed
     one signed beforehand, as the autopilot would) in alternating chunks of 250."""
     src = _FrameSource(profile, rate_hz)
-    pipes = {"unsigned": _Pipeline(profile, src), "signed": _Pipeline(profile, src, signer=Signer(BENCH_KEY, 0))}
+    pipes = {"unsigned": _Pipeline(profile, src),
+             "signed": _Pipeline(profile, src, signer=Signer(BENCH_KEY, 0))}
     # the heartbeat every 1000 frames inside the frames, so the signed ones are signed in order
     raw = [(i, (src.heartbeat() if i % 1000 == 0 else b"") + src.frame(i)) for i in range(n_samples)]
     frames = {"unsigned": raw, "signed": [(i, pipes["signed"].sign(d)) for i, d in raw]}

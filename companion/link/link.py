@@ -62,8 +62,8 @@ from companion.link.transport import (
     is_tlog,
     open_connection,
     read_path,
+    recv_from,
 )
-from companion.link.transport import recv_from
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import iter_packets
 from companion.mavlink.signing import Signer, Verifier

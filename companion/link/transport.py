@@ -14,8 +14,8 @@ from __future__ import annotations
 import enum
 import errno
 import socket
-import time
 import struct
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any

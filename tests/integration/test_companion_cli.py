@@ -307,9 +307,10 @@ def test_sigkilled_sitl_is_reported_lost_within_2_s(tmp_path: Path) -> None:
 
     port = free_udp_port()
     events = tmp_path / "events.jsonl"
-    comp = ChildProcess("companion", [sys.executable, "-m", "companion", "--master", f"udpin:127.0.0.1:{port}",
-                                      "--vehicle", "pelican", "--events", str(events), "--no-zenoh",
-                                      "--tlog", str(tmp_path / "c.tlog"), "--on-link-lost", "exit"], tmp_path)
+    cmd = [sys.executable, "-m", "companion", "--master", f"udpin:127.0.0.1:{port}", "--vehicle", "pelican",
+           "--events", str(events), "--no-zenoh", "--tlog", str(tmp_path / "c.tlog"),
+           "--on-link-lost", "exit"]
+    comp = ChildProcess("companion", cmd, tmp_path)
     sitl = None
     try:
         wait_started(events, comp.popen)  # type: ignore[arg-type]
@@ -334,4 +335,5 @@ def test_sigkilled_sitl_is_reported_lost_within_2_s(tmp_path: Path) -> None:
     assert lost[0]["silent_s"] <= LINK_LOST_BOUND_S
     assert ev[-1]["type"] == "stop" and ev[-1]["reason"] == "link_lost"
     assert exited_after_s <= LINK_LOST_BOUND_S + 3.0, exited_after_s  # + teardown on a loaded VM
-    print(f"link lost after {lost[0]['silent_s']} s of silence; companion exited {exited_after_s:.2f} s after the kill")
+    print(f"link lost after {lost[0]['silent_s']} s of silence; "
+          f"companion exited {exited_after_s:.2f} s after the kill")

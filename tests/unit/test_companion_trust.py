@@ -21,7 +21,8 @@ PROFILE = load_profile("pelican")
 FAULT_N = -7.0  # AFTA on pelican's thrust bounds: the compensation in force is +7 N
 
 
-def _sitl_companion(tmp_path: Path, **cfg: object) -> tuple[Companion, DatagramConnection, FakeAutopilot, FakeClock]:
+def _sitl_companion(tmp_path: Path,
+                    **cfg: object) -> tuple[Companion, DatagramConnection, FakeAutopilot, FakeClock]:
     conn, clock = DatagramConnection(), FakeClock()
     link = Link("udpin:fake", PROFILE, LinkConfig(signing_key=cfg.get("signing_key")),  # type: ignore[arg-type]
                 connection=conn, clock=clock)
@@ -42,7 +43,8 @@ def _events(tmp_path: Path) -> list[dict[str, object]]:
 
 def _compensation_state(ap: FakeAutopilot, t_ms: int) -> bytes:
     return ap.pack(mavftc.MAVLink_ftc_compensation_state_message(
-        t_ms, t_ms - 20, mavftc.MAVFTC_STRATEGY_AFTC, 1, 191, [-FAULT_N, 0.0, 0.0, 0.0], 4, [1.0] * 4 + [0.0] * 4, 0))
+        t_ms, t_ms - 20, mavftc.MAVFTC_STRATEGY_AFTC, 1, 191, [-FAULT_N, 0.0, 0.0, 0.0], 4,
+        [1.0] * 4 + [0.0] * 4, 0))
 
 
 def test_restarted_companion_takes_over_the_compensation_in_force(tmp_path: Path) -> None:
@@ -82,7 +84,8 @@ def test_autopilot_statustext_flood_is_rate_limited_and_counted(tmp_path: Path) 
     app, conn, ap, clock = _sitl_companion(tmp_path)
     n = 4000
     for k in range(n):
-        conn.chunks.append(ap.pack(mavftc.MAVLink_statustext_message(mavftc.MAV_SEVERITY_INFO, b"flood %d" % k)))
+        text = mavftc.MAVLink_statustext_message(mavftc.MAV_SEVERITY_INFO, b"flood %d" % k)
+        conn.chunks.append(ap.pack(text))
         if k % 100 == 0:
             app.step(timeout_s=0.0)
             clock.t += 0.1  # 4000 texts in 4 s
@@ -131,7 +134,8 @@ def test_missing_signing_key_file_is_exit_2_naming_it(tmp_path: Path, capsys: ob
     assert "is empty" in capsys.readouterr().err  # type: ignore[attr-defined]
     good = tmp_path / "good.key"
     good.write_text("correct horse battery staple\n")
-    args, _ = parse_args(["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican", "--signing-key", str(good)])
+    args, _ = parse_args(["--master", "udpin:127.0.0.1:0", "--vehicle", "pelican",
+                          "--signing-key", str(good)])
     assert "correct horse" not in repr(args)
 
 

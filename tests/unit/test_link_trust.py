@@ -129,7 +129,8 @@ def test_without_bind_source_forged_frames_are_taken() -> None:
 
 
 def _heartbeat(ap: FakeAutopilot, vehicle_type: int, autopilot: int) -> bytes:
-    return ap.pack(mavftc.MAVLink_heartbeat_message(vehicle_type, autopilot, 0, 0, mavftc.MAV_STATE_ACTIVE, 3))
+    return ap.pack(mavftc.MAVLink_heartbeat_message(vehicle_type, autopilot, 0, 0,
+                                                    mavftc.MAV_STATE_ACTIVE, 3))
 
 
 def test_heartbeat_of_an_invalid_type_or_system_0_is_never_the_autopilot() -> None:

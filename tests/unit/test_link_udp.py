@@ -13,9 +13,9 @@ from link_fakes import FakeAutopilot, FakeClock, free_udp_socket, parse_all
 
 from companion.adapters.base import CommandConfig, CommandOutcome
 from companion.link import Link, LinkConfig, LinkState, PollResult
+from companion.link.records import DEFAULT_SILENCE_TIMEOUT_S
 from companion.mavlink.dialect import mavftc
 from companion.model.vehicle import load_profile
-from companion.link.records import DEFAULT_SILENCE_TIMEOUT_S
 
 PELICAN = load_profile("pelican")
 

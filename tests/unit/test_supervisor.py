@@ -259,7 +259,8 @@ def test_core_streams_no_ground_reaction_as_compensation_at_touchdown() -> None:
         w = u_t / (4.0 * b)
         on_ground = False if airborne else t_ms >= 6340
         s = Sample.from_outputs(t_ms, (0.0, 0.0, z), (0.0, 0.0, vz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                (w,) * 4, MIXER, on_ground=on_ground, armed=True)._replace(landing_reported=True)
+                                (w,) * 4, MIXER, on_ground=on_ground,
+                                armed=True)._replace(landing_reported=True)
         r = core.step(s)
         offsets += [a.u_offset[0] for a in r.actions if isinstance(a, Compensate)]
         events += [e for e in r.events if e.type in ("detection", "severity")]
