@@ -377,6 +377,9 @@ class Companion:
         params = self._params
         if params is None:
             return
+        if not math.isfinite(float(msg.param_value)):
+            self.link.stats.invalid_field += 1
+            return
         pid = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode(errors="replace")
         old = params.values.get(pid.rstrip("\0"))
         if not params.feed(pid, float(msg.param_value), int(msg.param_type)) \

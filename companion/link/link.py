@@ -87,6 +87,7 @@ _NOT_AUTOPILOT_TYPES = {
 _BROADCAST = 0
 #: The values an autopilot's HEARTBEAT may carry (the dialect's enums, without their _ENUM_END)
 _MAV_TYPES = frozenset(k for k, v in mavftc.enums["MAV_TYPE"].items() if not v.name.endswith("_ENUM_END"))
+_MAV_RESULTS = frozenset(k for k, v in mavftc.enums["MAV_RESULT"].items() if not v.name.endswith("_ENUM_END"))
 _LANDED_STATES = frozenset(k for k, v in mavftc.enums["MAV_LANDED_STATE"].items()
                            if not v.name.endswith("_ENUM_END"))
 _MAV_AUTOPILOTS = frozenset(k for k, v in mavftc.enums["MAV_AUTOPILOT"].items()
@@ -468,6 +469,9 @@ class Link:
             out.messages.append(msg)
 
     def _on_ack(self, msg: Any) -> None:
+        if int(msg.result) not in _MAV_RESULTS:
+            self.stats.invalid_field += 1
+            return
         if msg.target_system in (_BROADCAST, self.config.source_system) and msg.target_component in (
             _BROADCAST, self.config.source_component
         ):

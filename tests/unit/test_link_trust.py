@@ -237,3 +237,17 @@ def test_jitter_keeps_95_percent_of_samples_with_the_reorder_window() -> None:
     assert link.stats.reordered > 0
     without, _ = _jittered_samples(window_ms=0)
     assert without < 0.7 * N_JITTER_FRAMES  # what dropping everything out of order loses
+
+
+# -- field rules ------------------------------------------------------------------------------
+def test_pwm_beyond_the_map_and_an_unknown_ack_result_are_dropped() -> None:
+    ap = FakeAutopilot()
+    link, conn = _link(LinkConfig(dry_run=True))
+    garbage = (1500, 65000, 1500, 1500)
+    conn.chunks = [ap.heartbeat(), b"".join(ap.frame(100)), b"".join(ap.frame(110, pwm=garbage)),
+                   b"".join(ap.frame(120)), ap.ack(mavftc.MAV_CMD_NAV_LAND, result=200)]
+    out = _pump(link, conn)
+    # 110 is made with the actuator data held from 100: never the garbage clamped to full thrust
+    assert [s.t_boot_ms for s in out.samples] == [100, 110, 120]
+    assert out.samples[1].omega_sq_cmd_rad2_s2 == out.samples[0].omega_sq_cmd_rad2_s2
+    assert link.stats.invalid_field == 2
