@@ -51,9 +51,6 @@ _isfinite = math.isfinite
 #: Weight of each new spacing in the nominal sample period's running average (memory ~20 samples):
 #: slow enough that one late frame does not move it, fast enough to follow a rate change.
 PERIOD_SMOOTHING = 0.05
-#: A motor output above this multiple of the PWM map's high end is no command (a uint16 of
-#: garbage): dropped, not clamped to full thrust (which would read as a fault).
-MAX_PWM_OVER_HIGH = 1.5
 #: What the autopilot reports while it lands or has landed (Sample.landing_reported)
 _LANDING_OR_LANDED = (mavftc.MAV_LANDED_STATE_LANDING, mavftc.MAV_LANDED_STATE_ON_GROUND)
 #: SERVO_OUTPUT_RAW.time_usec is uint32: it wraps every 2³² µs (71.6 min).
@@ -295,17 +292,18 @@ class FrameAssembler:
 
     # -- internals ---------------------------------------------------------------------------
     def _set_actuator(self, t: int, pwm_us: Sequence[float], mid: int, out: PollResult) -> None:
-        if min(pwm_us) < 0.0 or max(pwm_us) > self.omega.pwm_map.pwm_high_us * MAX_PWM_OVER_HIGH:
-            self.stats.invalid_field += 1  # no ESC command: garbage, never clamped into thrust
-            return
         if not self._accept_part(t, self._act_t_ms):
             return
         f = self.actuator_filter
         if f is not None:
             pwm_us = f(pwm_us, self.armed)
+        omega_sq = self.omega.convert(pwm_us)
+        if omega_sq is None:
+            self.stats.invalid_field += 1  # no ESC command: garbage, never clamped into thrust
+            return
         self._streams.note(mid, t)
         self._act_t_ms = t
-        self._omega_sq = self.omega.convert(pwm_us)
+        self._omega_sq = omega_sq
         p = self._pending
         if p is not None and t >= p.t_ms and self._pos_t_ms >= p.t_ms:
             self._emit(p, out, exact=True)  # complete (module docstring)

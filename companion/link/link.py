@@ -1,7 +1,7 @@
 """The link to one autopilot: its state machine, the poll loop and what goes out.
 
-Owns: announcing the companion (HEARTBEAT every second of the autopilot's time, and every
-second of wall time while nothing arrives; MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
+Owns: announcing the companion (HEARTBEAT every second of the autopilot's time, and at least
+every second of wall time; MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
 component 191); MAVLink 2 signing of everything sent and verification of everything received
 (with a key, :mod:`companion.mavlink.signing`); binding the autopilot to the source address of
 its first HEARTBEAT (``bind_source``); finding the autopilot by its HEARTBEAT; having its plugin
@@ -19,12 +19,13 @@ Clocks (deliberately two):
   no timestamps. On a live link it is the companion's monotonic wall clock; on a replayed tlog
   it is the tlog's own record timestamps (the 8-byte header, the wall time at recording), so a
   replay sees the link losses the recording companion would have seen, at any replay speed.
-  Two rules: no HEARTBEAT for ``heartbeat_timeout_s``, or no frame at all of the autopilot's ids
-  for ``silence_timeout_s`` (a killed autopilot is noticed within 2 s); only a HEARTBEAT
-  re-acquires a lost link.
+  Two rules: no HEARTBEAT for ``heartbeat_timeout_s``, or neither a HEARTBEAT nor newer
+  telemetry from the autopilot for ``silence_timeout_s`` (a killed autopilot is noticed within
+  2 s); only a HEARTBEAT re-acquires a lost link.
 - The companion's own HEARTBEAT is paced on the autopilot's clock (the newest telemetry stamp),
-  so the autopilot's sim-time companion-loss rule sees the same rate at any ``--speedup``; the
-  wall-clock leg keeps announcing it while nothing arrives.
+  so the autopilot's sim-time companion-loss rule sees the same rate at any ``--speedup``; a
+  wall-clock leg sends one at least every second as well (a silent autopilot, or one whose
+  stamps stall, still sees it).
 """
 
 from __future__ import annotations
@@ -162,8 +163,9 @@ class Link:
         self._last_frame_s: float | None = None  # any frame of the autopilot's (the silence rule)
         self._next_hb_out_s = -math.inf
         self._hb_out_ap_ms = -HEARTBEAT_PERIOD_MS  # autopilot time of the last HEARTBEAT sent
-        self._ap_frames = 0  # frames of the autopilot's ids handled (liveness, read per poll)
-        self._ap_frames_seen = 0
+        #: The autopilot's newest telemetry stamp at the last poll: its advance is the live
+        #: link's liveness (read once per poll, nothing per message)
+        self._alive_t_ms = -1
         key = self.config.signing_key
         self._signer = Signer(key, SIGNING_LINK_ID) if key is not None else None
         #: Verifies every received packet before it is decoded; a replay is not verified (its
@@ -407,7 +409,6 @@ class Link:
             if ap is None or src_system != ap.system_id or src_component != ap.component_id:
                 self.stats.not_autopilot += 1
                 return
-            self._ap_frames += 1
             if mid == MSG_ATTITUDE:
                 asm.attitude(v, out)
             elif mid == MSG_LOCAL_POSITION_NED:
@@ -443,7 +444,6 @@ class Link:
             elif mid in TELEMETRY:
                 self.stats.not_autopilot += 1
             return
-        self._ap_frames += 1
         if self.replay:
             self._last_frame_s = self._replay_now_s  # per record (see _check_lost)
         if mid == MSG_ATTITUDE:
@@ -543,16 +543,16 @@ class Link:
     # -- periodic -----------------------------------------------------------------------
     def _housekeeping(self) -> None:
         now = self.now_s
-        if self._ap_frames != self._ap_frames_seen:
-            self._ap_frames_seen = self._ap_frames
+        asm = self._asm
+        t_ap = asm.t_latest_ms if asm.t_latest_ms > asm.t_newest_ms else asm.t_newest_ms
+        if t_ap != self._alive_t_ms:
+            self._alive_t_ms = t_ap
             if not self.replay:
                 self._last_frame_s = now
         if self.can_send:
-            asm = self._asm
-            t_ap = max(asm.t_latest_ms, asm.t_newest_ms)
-            # a second of the autopilot's time, or a second of wall time with no newer telemetry
-            if t_ap - self._hb_out_ap_ms >= HEARTBEAT_PERIOD_MS or (
-                    now >= self._next_hb_out_s and t_ap == self._hb_out_ap_ms):
+            # a second of the autopilot's time, or a second of wall time whatever its stamps say
+            # (a silent autopilot, or one whose stamps cannot be trusted, still sees us)
+            if t_ap - self._hb_out_ap_ms >= HEARTBEAT_PERIOD_MS or now >= self._next_hb_out_s:
                 self._hb_out_ap_ms = t_ap
                 self._next_hb_out_s = now + HEARTBEAT_PERIOD_S
                 self.send(mavftc.MAVLink_heartbeat_message(
@@ -575,8 +575,9 @@ class Link:
         if self.state is not LinkState.CONNECTED or self._last_hb_s is None:
             return
         cfg = self.config
-        last_frame = self._last_frame_s if self._last_frame_s is not None else self._last_hb_s
-        if now - self._last_hb_s <= cfg.heartbeat_timeout_s and now - last_frame <= cfg.silence_timeout_s:
+        last_frame = self._last_frame_s  # set with _last_hb_s, never None after it
+        if now - self._last_hb_s <= cfg.heartbeat_timeout_s and (
+                last_frame is None or now - last_frame <= cfg.silence_timeout_s):
             return
         self.state = LinkState.LOST
         self._asm.connected = False

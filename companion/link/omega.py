@@ -17,6 +17,10 @@ from collections.abc import Sequence
 from companion.model.vehicle import PwmMap, VehicleProfile
 
 
+#: A motor output above this multiple of the PWM map's high end is no command (a uint16 of
+#: garbage): dropped by frame assembly, not clamped to full thrust (which would read as a fault).
+MAX_PWM_OVER_HIGH = 1.5
+
 class PwmToOmegaSq:
     """The commanded ω² of every sample: the PWM map in use and the thrust scale."""
 
@@ -34,6 +38,8 @@ class PwmToOmegaSq:
         self.pwm_map = pwm
         self._lo = pwm.pwm_low_us
         self._inv_span = 1.0 / (pwm.pwm_high_us - pwm.pwm_low_us)
+        #: A motor output above this is no command (frame assembly drops it)
+        self.max_pwm_us = pwm.pwm_high_us * MAX_PWM_OVER_HIGH
         self._expo = pwm.thrust_expo
         self.set_thrust_scale(self.thrust_scale)
 
@@ -45,14 +51,17 @@ class PwmToOmegaSq:
         self.thrust_scale = float(scale)
         self._w2_max = self.profile.omega_sq_max_rad2_s2 * self.thrust_scale
 
-    def convert(self, pwm_us: Sequence[float]) -> tuple[float, ...]:
-        lo, inv_span, w2_max, expo = self._lo, self._inv_span, self._w2_max, self._expo
+    def convert(self, pwm_us: Sequence[float]) -> tuple[float, ...] | None:
+        """ω² per motor; None when an output is negative or above :attr:`max_pwm_us` (no command)."""
+        lo, inv_span, w2_max, expo, top = self._lo, self._inv_span, self._w2_max, self._expo, self.max_pwm_us
         out = []
         for v in pwm_us:
+            if not 0.0 <= v <= top:
+                return None
             c = (v - lo) * inv_span
             c = 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
             out.append(w2_max * ((1.0 - expo) * c + expo * c * c))
         return tuple(out)
 
 
-__all__ = ["PwmToOmegaSq"]
+__all__ = ["MAX_PWM_OVER_HIGH", "PwmToOmegaSq"]
