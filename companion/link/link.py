@@ -160,7 +160,7 @@ class Link:
         self._plugins: PluginChoice | None = None
         self._identify_by_s: float | None = None  # waiting for AUTOPILOT_VERSION until then
         self._last_hb_s: float | None = None  # link-lost clock (see module docstring)
-        self._last_frame_s: float | None = None  # any frame of the autopilot's (the silence rule)
+        self._lost_at_s = math.inf  # the link clock's time after which the link is lost
         self._next_hb_out_s = -math.inf
         self._hb_out_ap_ms = -HEARTBEAT_PERIOD_MS  # autopilot time of the last HEARTBEAT sent
         #: The autopilot's newest telemetry stamp at the last poll: its advance is the live
@@ -173,6 +173,8 @@ class Link:
         self.verifier = Verifier(key) if key is not None and not self.replay else None
         self._bound_addr: Any = None  # bind_source: the autopilot's address once found
         self._bind_source = self.config.bind_source and self._path is ReadPath.DATAGRAM
+        #: Received data is screened (:meth:`_screen`): with a verifier, or once bound
+        self._screening = self.verifier is not None
         self._rx_addr: Any = None  # source address of the datagram being handled
         self._replay_now_s = 0.0
         #: A replay's first record stamp (where its clock starts); None live or before one.
@@ -339,7 +341,7 @@ class Link:
             data = conn.recv(MAX_READ_BYTES)
         if not data:
             return None
-        if verifier is not None or self._bound_addr is not None:
+        if self._screening:
             data = self._screen(data)
             if not data:
                 return []
@@ -445,7 +447,7 @@ class Link:
                 self.stats.not_autopilot += 1
             return
         if self.replay:
-            self._last_frame_s = self._replay_now_s  # per record (see _check_lost)
+            self._frame_seen(self._replay_now_s)  # per record (see _check_lost)
         if mid == MSG_ATTITUDE:
             asm.on_attitude(msg, out)
         elif mid == MSG_LOCAL_POSITION_NED:
@@ -491,13 +493,15 @@ class Link:
             self.autopilot = AutopilotIdentity(src[0], src[1], int(msg.autopilot), int(msg.type))
             if self.config.bind_source:
                 self._bound_addr = self._rx_addr
+                self._screening = True
             found = True
         elif src != (self.autopilot.system_id, self.autopilot.component_id):
             return
         asm = self._asm
         asm.armed = bool(msg.base_mode & mavftc.MAV_MODE_FLAG_SAFETY_ARMED)
         self.custom_mode = int(msg.custom_mode)
-        self._last_hb_s = self._last_frame_s = self.now_s
+        self._last_hb_s = self.now_s
+        self._frame_seen(self._last_hb_s)
         if self.state is not LinkState.CONNECTED:
             reconnect = self.state is LinkState.LOST
             self.state = LinkState.CONNECTED
@@ -543,12 +547,11 @@ class Link:
     # -- periodic -----------------------------------------------------------------------
     def _housekeeping(self) -> None:
         now = self.now_s
-        asm = self._asm
-        t_ap = asm.t_latest_ms if asm.t_latest_ms > asm.t_newest_ms else asm.t_newest_ms
+        t_ap = self._asm.t_latest_ms
         if t_ap != self._alive_t_ms:
             self._alive_t_ms = t_ap
             if not self.replay:
-                self._last_frame_s = now
+                self._frame_seen(now)
         if self.can_send:
             # a second of the autopilot's time, or a second of wall time whatever its stamps say
             # (a silent autopilot, or one whose stamps cannot be trusted, still sees us)
@@ -568,17 +571,21 @@ class Link:
                                      self._events)
         self.commands.service(now)
 
+    def _frame_seen(self, now: float) -> None:
+        """Something of the autopilot's arrived at ``now`` (link clock): the loss moves out to the
+        nearer of the two rules' deadlines (one comparison per check)."""
+        hb = self._last_hb_s
+        cfg = self.config
+        silence_at = now + cfg.silence_timeout_s
+        self._lost_at_s = silence_at if hb is None else min(hb + cfg.heartbeat_timeout_s, silence_at)
+
     def _check_lost(self, now: float) -> None:
         """``now``: the link's clock (:attr:`now_s`). In a replay this runs per message, so the loss
         is declared at the exact record; live it runs once per poll (bounded by poll's timeout),
         well inside the timeouts."""
-        if self.state is not LinkState.CONNECTED or self._last_hb_s is None:
+        if now <= self._lost_at_s or self.state is not LinkState.CONNECTED or self._last_hb_s is None:
             return
         cfg = self.config
-        last_frame = self._last_frame_s  # set with _last_hb_s, never None after it
-        if now - self._last_hb_s <= cfg.heartbeat_timeout_s and (
-                last_frame is None or now - last_frame <= cfg.silence_timeout_s):
-            return
         self.state = LinkState.LOST
         self._asm.connected = False
         self._asm.drop_pending()
