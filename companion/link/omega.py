@@ -16,7 +16,6 @@ from collections.abc import Sequence
 
 from companion.model.vehicle import PwmMap, VehicleProfile
 
-
 #: A motor output above this multiple of the PWM map's high end is no command (a uint16 of
 #: garbage): dropped by frame assembly, not clamped to full thrust (which would read as a fault).
 MAX_PWM_OVER_HIGH = 1.5
