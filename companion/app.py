@@ -73,6 +73,8 @@ ZENOH_STATUS_PERIOD_S = 1.0
 #: clock); the rest is counted (``statustext_suppressed``), so a flood cannot fill the file.
 STATUSTEXT_BURST = 20
 STATUSTEXT_RATE_HZ = 2.0
+#: PARAM_VALUE types whose value is a float (a non-finite one is invalid)
+_FLOAT_PARAM_TYPES = (mavftc.MAV_PARAM_TYPE_REAL32, mavftc.MAV_PARAM_TYPE_REAL64)
 #: ``run()``'s reason when the link was lost with ``on_link_lost="exit"``
 LINK_LOST_REASON = "link_lost"
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
@@ -377,7 +379,8 @@ class Companion:
         params = self._params
         if params is None:
             return
-        if not math.isfinite(float(msg.param_value)):
+        if int(msg.param_type) in _FLOAT_PARAM_TYPES and not math.isfinite(float(msg.param_value)):
+            # an integer parameter sent bytewise (PX4) may read as a NaN float: only real ones count
             self.link.stats.invalid_field += 1
             return
         pid = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode(errors="replace")
