@@ -37,7 +37,7 @@ from companion.autopilot_params import MotorModel, ParamCollector, ParamMismatch
 from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
 from companion.calibration import HoverCalibrationConfig, ThrustCalibration, ThrustScaleCalibrator
 from companion.link import Link, LinkConfig, LinkEvent, LinkState
-from companion.link.records import MS_PER_S
+from companion.link.records import DEFAULT_REORDER_WINDOW_MS, MS_PER_S
 from companion.mavlink.dialect import mavftc
 from companion.model.config import ConfigError
 from companion.model.vehicle import VehicleProfile
@@ -45,7 +45,16 @@ from companion.observers import CHANNELS, Estimate
 from companion.outputs import Outputs
 from companion.samples import CommandAck, Sample
 from companion.severity import Channel, LevelBounds
-from companion.supervisor import Compensate, Decision, FtcCore, IsolationEvent, ParkingEvent, SeverityEvent
+from companion.supervisor import (
+    Compensate,
+    Decision,
+    FtcCore,
+    IsolationEvent,
+    ParkingEvent,
+    SetStrategy,
+    SeverityEvent,
+    Strategy,
+)
 from companion.telemetry.publish import NullTelemetry, TelemetryPublisher, ZenohOptions, open_telemetry
 
 #: While calibrating (observers frozen), motion beyond these ends the calibration at once.
@@ -60,6 +69,14 @@ SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING")
 FTC_STATUS_ROTORS = array_length(mavftc.MAVLink_ftc_status_message, "rotor_fault_estimate")
 #: Zenoh status refresh period [s] (the status queryable answers the last snapshot between)
 ZENOH_STATUS_PERIOD_S = 1.0
+#: The autopilot's STATUSTEXT into the events file: a burst of this many, then this rate (link
+#: clock); the rest is counted (``statustext_suppressed``), so a flood cannot fill the file.
+STATUSTEXT_BURST = 20
+STATUSTEXT_RATE_HZ = 2.0
+#: PARAM_VALUE types whose value is a float (a non-finite one is invalid)
+_FLOAT_PARAM_TYPES = (mavftc.MAV_PARAM_TYPE_REAL32, mavftc.MAV_PARAM_TYPE_REAL64)
+#: ``run()``'s reason when the link was lost with ``on_link_lost="exit"``
+LINK_LOST_REASON = "link_lost"
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
                         mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL)
 
@@ -89,6 +106,14 @@ class AppConfig:
     calibration_timeout_s: float = 30.0
     #: Hover segment length judged by the calibration (it closes the segment at this length).
     calibration_segment_s: float = 5.0
+    #: MAVLink 2 signing key (companion.mavlink.signing.load_key); its repr hides it. None: off.
+    signing_key: bytes | None = None
+    #: Take the autopilot's ids only from the source address of its first HEARTBEAT.
+    bind_source: bool = False
+    #: Reorder window [ms] (None: the link's default, DEFAULT_REORDER_WINDOW_MS).
+    reorder_window_ms: int | None = None
+    #: "wait" (keep waiting for the autopilot) or "exit" (stop, reason LINK_LOST_REASON).
+    on_link_lost: str = "wait"
 
 
 #: Without a bounds file for the profile: the paper's Table 1 on thrust (±3 / ±6 / ±10 N),
@@ -126,7 +151,10 @@ class Companion:
         self.link = link or Link(
             cfg.master, profile,
             LinkConfig(source_system=cfg.sysid, dry_run=cfg.dry_run, stream_rate_hz=cfg.stream_rate_hz,
-                       contact=self.settings.observer.contact),
+                       contact=self.settings.observer.contact, signing_key=cfg.signing_key,
+                       bind_source=cfg.bind_source,
+                       reorder_window_ms=(DEFAULT_REORDER_WINDOW_MS if cfg.reorder_window_ms is None
+                                          else cfg.reorder_window_ms)),
             on_message=self.outputs.tlog_packet,
         )
         self.plugins = PluginChooser(cfg.adapter)
@@ -160,11 +188,23 @@ class Companion:
         self.samples = 0
         self.sample_work_s: list[float] = []  # per-sample processing time, when measuring
         self.measure = False
+        #: FTC_COMPENSATION_STATE of a compensation in force when we started, not yet taken over
+        self._resume_msg: Any = None
+        self._resume_decided = False
+        self._statustext_tokens = float(STATUSTEXT_BURST)
+        self._statustext_at_s: float | None = None
+        self.statustext_suppressed = 0
+        self._statustext_suppressed_unreported = 0
         self._status = self.status_snapshot()  # answered by the status queryable until the 1 Hz refresh
         self.telemetry.set_status_provider(lambda: self._status)
+        extra: dict[str, Any] = {}
+        if cfg.signing_key is not None:
+            extra["signing"] = True  # that it is on; the key itself never leaves the link
+        if cfg.bind_source:
+            extra["bind_source"] = True
         self.outputs.event(0, "start", vehicle=profile.name, master=cfg.master, dry_run=cfg.dry_run,
                            replay=self.link.replay, bounds=self.settings.source,
-                           caps_applied=list(self.settings.caps_applied))
+                           caps_applied=list(self.settings.caps_applied), **extra)
 
     # -- loop ----------------------------------------------------------------------------
     def stop(self) -> None:
@@ -190,6 +230,9 @@ class Companion:
                         reason = "duration"
                         break
                 self.step()
+                if self.cfg.on_link_lost == "exit" and self.link.state is LinkState.LOST:
+                    reason = LINK_LOST_REASON
+                    break
         finally:
             self.close(reason)
         return reason
@@ -200,6 +243,8 @@ class Companion:
             self._on_link_event(ev)
         for msg in r.messages:
             self._on_message(msg)
+        if self._resume_msg is not None and self.adapter is not None:
+            self._resume(self._resume_msg)
         measure = self.measure
         for s in r.samples:
             if measure:
@@ -220,11 +265,26 @@ class Companion:
                                     "late": st.late, "non_finite": st.non_finite,
                                     "incomplete": st.incomplete, "while_lost": st.while_lost},
                            gaps=st.gaps, messages_in=st.messages_in, messages_out=st.messages_out,
-                           link=self.link.state.value)
+                           link=self.link.state.value, **self._input_counts(stop=True))
         self.outputs.flush()
         self.outputs.close()
         self.telemetry.close()
         self.link.close()
+
+    def _input_counts(self, stop: bool = False) -> dict[str, Any]:
+        """What the link refused or repaired beyond the sample drops: {"input": {...}} when any
+        of it happened or signing is on (a clean unsigned run's events stay as they are)."""
+        st = self.link.stats
+        counts: dict[str, Any] = {"reordered": st.reordered, "foreign_source": st.foreign_source,
+                                  "invalid_field": st.invalid_field,
+                                  "invalid_heartbeat": st.invalid_heartbeat,
+                                  "statustext_suppressed": self.statustext_suppressed}
+        verifier = self.link.verifier
+        if verifier is not None:
+            counts["signing"] = verifier.stats.as_dict()
+        elif not any(counts.values()) and stop:
+            return {}
+        return {"input": counts}
 
     # -- per sample ------------------------------------------------------------------------
     def process(self, s: Sample) -> None:
@@ -318,6 +378,10 @@ class Companion:
     def _on_param_value(self, msg: Any) -> None:
         params = self._params
         if params is None:
+            return
+        if int(msg.param_type) in _FLOAT_PARAM_TYPES and not math.isfinite(float(msg.param_value)):
+            # an integer parameter sent bytewise (PX4) may read as a NaN float: only real ones count
+            self.link.stats.invalid_field += 1
             return
         pid = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode(errors="replace")
         old = params.values.get(pid.rstrip("\0"))
@@ -436,11 +500,79 @@ class Companion:
         if msg.get_type() == "PARAM_VALUE":
             self._on_param_value(msg)
             return
+        if msg.get_type() == "FTC_COMPENSATION_STATE":
+            self._on_compensation_state(msg)
+            return
         if msg.get_type() == "STATUSTEXT" and self.link.autopilot is not None \
                 and msg.get_srcSystem() == self.link.autopilot.system_id:
+            if not self._statustext_allowed():
+                return
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
+            extra: dict[str, Any] = {}
+            if self._statustext_suppressed_unreported:
+                extra["suppressed_before"] = self._statustext_suppressed_unreported
+                self._statustext_suppressed_unreported = 0
             self.outputs.event(self.link.t_boot_ms, "statustext", severity=int(msg.severity),
-                               text=text.rstrip("\0"), source="autopilot")
+                               text=text.rstrip("\0"), source="autopilot", **extra)
+
+    def _on_compensation_state(self, msg: Any) -> None:
+        """The compensation the autopilot applies. Taken over once, if it is in force when the
+        companion has decided nothing yet (a restarted companion); otherwise only checked."""
+        if self._resume_decided:
+            return
+        n = min(int(msg.rotor_count), self.profile.n_rotors)
+        offsets = [float(v) for v in msg.u_offset]
+        eff = [float(v) for v in msg.rotor_effectiveness[:n]]
+        valid_strategies = {int(s) for s in Strategy}
+        if (int(msg.strategy) not in valid_strategies or not all(math.isfinite(v) for v in offsets)
+                or not all(math.isfinite(e) and 0.0 < e <= 1.0 for e in eff) or n < 1):
+            self.link.stats.invalid_field += 1
+            return
+        if self.core.supervisor.strategy is not Strategy.NONE or self._severity != 0:
+            self._resume_decided = True  # we decide ourselves already
+            return
+        if Strategy(int(msg.strategy)) is Strategy.NONE:
+            return  # nothing in force yet: keep looking until we decide something
+        self._resume_msg = msg
+
+    def _resume(self, msg: Any) -> None:
+        self._resume_msg = None
+        self._resume_decided = True
+        strategy = Strategy(int(msg.strategy))
+        n = self.profile.n_rotors
+        eff = [float(v) for v in msg.rotor_effectiveness[:min(int(msg.rotor_count), n)]]
+        eff += [1.0] * (n - len(eff))
+        o = [float(v) for v in msg.u_offset]
+        u = (o[0], o[1], o[2], o[3])
+        t = self.link.t_boot_ms
+        f_hat = self.core.resume(t, strategy, u, eff, self.profile.hover_omega_sq_rad2_s2)
+        sev = self.core.classifier
+        self._severity = int(getattr(sev, "level", 0))
+        self._severity_channel = int(getattr(sev, "channel", 0))
+        self.outputs.event(t, "resume", strategy=strategy.name, u_offset=list(u), effectiveness=eff,
+                           f_hat=[round(v, 6) for v in f_hat], source_system=int(msg.source_system),
+                           source_component=int(msg.source_component))
+        adapter = self.adapter
+        assert adapter is not None
+        now = self.link.now_s
+        # what is in force first, then the strategy: the first stream repeats it, never zeros
+        adapter.apply(Compensate(u, tuple(eff), strategy), t, now)
+        adapter.apply(SetStrategy(0, strategy), t, now)
+
+    def _statustext_allowed(self) -> bool:
+        """Token bucket on the link clock: STATUSTEXT_BURST, refilled at STATUSTEXT_RATE_HZ."""
+        now = self.link.now_s
+        last = self._statustext_at_s
+        self._statustext_at_s = now
+        if last is not None and now > last:
+            self._statustext_tokens = min(float(STATUSTEXT_BURST),
+                                          self._statustext_tokens + (now - last) * STATUSTEXT_RATE_HZ)
+        if self._statustext_tokens >= 1.0:
+            self._statustext_tokens -= 1.0
+            return True
+        self.statustext_suppressed += 1
+        self._statustext_suppressed_unreported += 1
+        return False
 
     def _drain_commands(self) -> None:
         evs: list[CommandEvent] = self.link.commands.pop_events()
@@ -483,7 +615,7 @@ class Companion:
         mm = self._motor_model
         return {
             "link": {"state": self.link.state.value, "master": self.cfg.master, "samples": st.samples,
-                     "gaps": st.gaps, "dropped": st.dropped_samples},
+                     "gaps": st.gaps, "dropped": st.dropped_samples, **self._input_counts()},
             "severity": SEVERITY_NAMES[self._severity], "strategy": sup.strategy.name,
             "parking_phase": sup.phase.name, "capabilities": capability_names(caps),
             "config": {"vehicle": self.profile.name, "bounds": self.settings.source,
