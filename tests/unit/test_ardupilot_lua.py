@@ -1,0 +1,203 @@
+"""mavftc_mix.lua under a real Lua 5.3 (lupa.lua53; ArduPilot embeds 5.3.6) against a fake of the
+ArduPilot bindings it uses (tests/unit/ardupilot_lua_fake.lua, written from AP_Scripting's docs.lua):
+the tables it loads are companion.model.ardupilot_mix's, bad commands are denied and change
+nothing, disarm and script errors leave the nominal table."""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+
+import pytest
+
+from companion.model import ardupilot_mix as law
+from companion.model.vehicle import load_profile
+
+lua53 = pytest.importorskip("lupa.lua53")
+
+FAKE = Path(__file__).with_name("ardupilot_lua_fake.lua")
+SCRIPT = resources.files("companion.adapters").joinpath("ardupilot_lua/mavftc_mix.lua").read_text()
+MAV_CMD_USER_1 = 31010
+ACCEPTED, DENIED = 0, 2
+COMPANION = (1, 191)
+#: the Lua tables are computed in floats of another order of operations
+TOL = 1e-12
+PROFILES = {0: "ardupilot_quad", 1: "px4_sih_quadx"}  # FRAME_TYPE → a profile of that geometry
+EFFECTIVENESS = [(1.0, 1.0, 1.0, 1.0), (1.0, 1.0, 0.49, 1.0), (0.36, 1.0, 1.0, 1.0),
+                 (0.8, 0.9, 0.7, 0.6), (1.0, 0.05, 1.0, 1.0)]
+
+
+class Vehicle:
+    """The script running on the fake bindings."""
+
+    def __init__(self, frame_type: int = 0) -> None:
+        self.lua = lua53.LuaRuntime(unpack_returned_tuples=True)
+        self.lua.execute(FAKE.read_text())
+        self.fake = self.lua.globals().fake
+        self.fake.params["FRAME_TYPE"] = frame_type
+        chunk = self.lua.eval("function(src) return assert(load(src, '=mavftc_mix')) end")(SCRIPT)
+        self.update, _ = chunk()
+        self.seq = 0
+
+    def tick(self, dt_ms: int = 10) -> None:
+        self.fake.now_ms += dt_ms
+        self.update, _ = self.update()
+
+    def command(self, e: tuple[float, ...] = (1.0, 1.0, 0.5, 1.0), *, kind: float = 1, seq: float | None = None,
+                count: float = 4, sender: tuple[int, int] = COMPANION) -> int:
+        """Send MAV_CMD_USER_1; returns the ACK's result."""
+        if seq is None:
+            self.seq += 1
+            seq = self.seq
+        msg = self.lua.table_from({"msgid": 76, "command": MAV_CMD_USER_1, "sysid": sender[0],
+                                   "compid": sender[1], "param1": e[0], "param2": e[1], "param3": e[2],
+                                   "param4": e[3], "param5": seq, "param6": kind, "param7": count})
+        self.fake.rx[len(self.fake.rx) + 1] = msg
+        n_sent = len(self.fake.sent)
+        self.tick()
+        acks = [s.msg for s in self.sent_since(n_sent) if s.msgid == 77]
+        assert len(acks) == 1
+        assert acks[0].target_system == sender[0] and acks[0].target_component == sender[1]
+        return int(acks[0].result)
+
+    def sent_since(self, n: int) -> list:
+        return [self.fake.sent[i] for i in range(n + 1, len(self.fake.sent) + 1)]
+
+    def loaded(self) -> list[tuple[float, ...]]:
+        last = self.fake.loaded[len(self.fake.loaded)]
+        return [tuple(last[i][k] for k in range(1, 5)) for i in range(1, 5)]
+
+    def texts(self) -> list[str]:
+        return [self.fake.texts[i][2] for i in range(1, len(self.fake.texts) + 1)]
+
+
+def _close(a: list[tuple[float, ...]], b: list[tuple[float, float, float, float]]) -> bool:
+    return all(math.isclose(x, y, abs_tol=TOL) for ra, rb in zip(a, b, strict=True)
+               for x, y in zip(ra, rb, strict=True))
+
+
+@pytest.mark.parametrize("frame_type", [0, 1])
+def test_setup_loads_the_nominal_table_and_blocks_the_command(frame_type: int) -> None:
+    v = Vehicle(frame_type)
+    profile = load_profile(PROFILES[frame_type])
+    assert _close(v.loaded(), law.nominal_table(profile).rows())
+    assert v.fake.init_n == 4 and sorted(v.fake.motors.keys()) == [0, 1, 2, 3]
+    assert list(v.fake.blocked.values()) == [MAV_CMD_USER_1]
+    assert list(v.fake.registered.values()) == [76]
+
+
+@pytest.mark.parametrize("frame_type", [0, 1])
+@pytest.mark.parametrize("e", EFFECTIVENESS)
+def test_loaded_tables_equal_the_python_law(frame_type: int, e: tuple[float, ...]) -> None:
+    profile = load_profile(PROFILES[frame_type])
+    v = Vehicle(frame_type)
+    v.fake.armed = True
+    v.tick()
+    assert v.command(e, kind=1) == ACCEPTED
+    assert _close(v.loaded(), law.compensated_table(profile, e).rows())
+    assert v.command(e, kind=2) == ACCEPTED
+    assert _close(v.loaded(), law.yaw_sacrificing_table(profile, e).rows())
+    assert v.command(e, kind=0) == ACCEPTED
+    assert _close(v.loaded(), law.nominal_table(profile).rows())
+
+
+def test_announces_its_version_at_1_hz() -> None:
+    v = Vehicle()
+    n = len(v.fake.sent)
+    for _ in range(250):  # 2.5 s
+        v.tick()
+    announced = [s.msg for s in v.sent_since(n) if s.msgid == 252]
+    # 8 channels per announcement, 2 or 3 announcements in 2.5 s
+    assert len(announced) in (16, 24)
+    assert all(m.name == "MFTC_VER" and m.value == 1 for m in announced)
+
+
+def test_unknown_frame_is_announced_inactive_and_loads_nothing() -> None:
+    v = Vehicle(frame_type=3)
+    v.tick(1000)
+    announced = [s.msg for s in v.sent_since(0) if s.msgid == 252]
+    assert announced and all(m.value == -1 for m in announced)
+    assert len(v.fake.loaded) == 0
+    assert any("FRAME_TYPE 3" in t for t in v.texts())
+
+
+@pytest.mark.parametrize("bad", [
+    {"e": (1.0, 1.0, float("nan"), 1.0)},
+    {"e": (1.0, 1.0, float("inf"), 1.0)},
+    {"e": (1.0, 1.0, 0.01, 1.0)},
+    {"e": (1.0, 1.2, 1.0, 1.0)},
+    {"sender": (1, 190)},
+    {"sender": (2, 191)},
+    {"count": 6},
+    {"seq": 1},  # replayed: 1 was accepted before
+    {"seq": 1.5},
+    {"kind": 3},
+])
+def test_bad_commands_are_denied_and_change_nothing(bad: dict) -> None:
+    v = Vehicle()
+    v.fake.armed = True
+    v.tick()
+    assert v.command((1.0, 1.0, 0.5, 1.0), seq=1) == ACCEPTED
+    before = v.loaded()
+    n_loaded = len(v.fake.loaded)
+    n_texts = len(v.fake.texts)
+    assert v.command(**bad) == DENIED
+    assert len(v.fake.loaded) == n_loaded and v.loaded() == before
+    assert any("denied" in t for t in v.texts()[n_texts:])
+    # the sequence was not consumed: the next one is still accepted
+    assert v.command((1.0, 1.0, 0.6, 1.0), seq=2) == ACCEPTED
+
+
+def test_disarmed_commands_are_denied() -> None:
+    v = Vehicle()
+    v.tick()
+    assert v.command() == DENIED
+    assert len(v.fake.loaded) == 1  # the nominal table of the set-up only
+
+
+def test_disarm_restores_the_nominal_table_and_restarts_the_sequence() -> None:
+    profile = load_profile(PROFILES[0])
+    v = Vehicle()
+    v.fake.armed = True
+    v.tick()
+    assert v.command(seq=5) == ACCEPTED
+    assert not _close(v.loaded(), law.nominal_table(profile).rows())
+    v.fake.armed = False
+    v.tick()
+    assert _close(v.loaded(), law.nominal_table(profile).rows())
+    v.fake.armed = True
+    v.tick()
+    assert v.command(seq=1) == ACCEPTED
+
+
+def test_a_lua_error_in_the_handler_leaves_the_nominal_table() -> None:
+    profile = load_profile(PROFILES[0])
+    v = Vehicle()
+    v.fake.armed = True
+    v.tick()
+    assert v.command((1.0, 1.0, 0.5, 1.0)) == ACCEPTED
+    # the handler fails inside load_factors; the recovery's own load then succeeds
+    v.lua.execute("""
+        local real = Motors_dynamic.load_factors
+        local calls = 0
+        Motors_dynamic.load_factors = function(self, t)
+          calls = calls + 1
+          if calls == 1 then error("boom") end
+          return real(self, t)
+        end""")
+    assert v.command((1.0, 1.0, 0.4, 1.0)) == DENIED
+    assert _close(v.loaded(), law.nominal_table(profile).rows())
+    assert any("error" in t and "boom" in t for t in v.texts())
+
+
+def test_a_lua_error_in_the_step_leaves_the_nominal_table() -> None:
+    profile = load_profile(PROFILES[0])
+    v = Vehicle()
+    v.fake.armed = True
+    v.tick()
+    assert v.command((1.0, 1.0, 0.5, 1.0)) == ACCEPTED
+    v.lua.execute("mavlink.receive_chan = function() error('rx broken') end")
+    v.tick()
+    assert _close(v.loaded(), law.nominal_table(profile).rows())
+    assert any("rx broken" in t for t in v.texts())
