@@ -433,6 +433,9 @@ class Companion:
                            sends=self.link.can_send)
 
     def _on_message(self, msg: Any) -> None:
+        hear = getattr(self.adapter, "on_message", None)  # a plugin that listens (ArduPilot's script)
+        if hear is not None:
+            hear(msg)
         if msg.get_type() == "PARAM_VALUE":
             self._on_param_value(msg)
             return

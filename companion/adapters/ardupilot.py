@@ -28,20 +28,38 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
   (ArduCopter descends at LAND_SPEED and disarms by itself once landed); Disarm → nothing to send
   if it has already disarmed, a normal disarm otherwise, and the force-disarm magic (21196) only if
   the normal disarm is refused while the vehicle is on the ground after landing.
-- No mixer compensation: ArduPilot has no MAVLink interface for the motor mix, so AFTC and PFTC
-  are refused (the supervisor is told REJECTED and the status says why) and an AFTA-level fault
-  is handled by parking. Nothing that ArduPilot would not accept from a companion is sent: no
-  RC override, no actuator override, no parameter writes.
+- Mixer compensation only through the project's Lua script (ardupilot_lua/mavftc_mix.lua, on a
+  vehicle with FRAME_CLASS 17; docs/real_autopilots.md): once the script's 1 Hz announcement
+  (NAMED_VALUE_INT ``MFTC_VER`` > 0 from the autopilot) is heard, COMPENSATION is listed, AFTC is
+  accepted once the script has ACKed the first table, and each change of the effectiveness
+  (by more than :data:`EFFECTIVENESS_STEP`) goes out as MAV_CMD_USER_1 through the command
+  channel (retries, ACK): the compensated table at AFTC, the yaw-sacrificing one with parking
+  when the weak motor cannot carry its hover share (:mod:`companion.model.ardupilot_mix`).
+  Without the announcement, with a profile that is not a quad, or after the script denies or
+  does not answer a table: AFTC and PFTC are refused as without the script (the supervisor is
+  told REJECTED, the status says why) and an AFTA-level fault is handled by parking; a denied
+  table is followed by a reset to the nominal one. Nothing else that ArduPilot would not accept
+  from a companion is sent: no RC override, no actuator override, no parameter writes.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
-from companion.adapters.mode_parking import ModeParkingAdapter, mode_parking_plugin
+from companion.adapters.base import AutopilotIdentity, CommandOutcome, ack_result
+from companion.adapters.mode_parking import (
+    MODE_ADAPTER_CAPABILITIES,
+    LinkView,
+    ModeParkingAdapter,
+    mode_parking_plugin,
+)
 from companion.autopilot_params import MotorModel, ParamMismatch
 from companion.mavlink.dialect import mavftc
+from companion.model import ardupilot_mix
 from companion.model.vehicle import PwmMap, VehicleProfile
+from companion.samples import CommandAck
+from companion.supervisor import Compensate, SetStrategy, Strategy
 
 ARDUPILOT_MOTOR_PARAMS = ("MOT_PWM_MIN", "MOT_PWM_MAX", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_THST_EXPO",
                           "FRAME_CLASS", "FRAME_TYPE")
@@ -55,6 +73,19 @@ FRAME_TYPE_PLUS = 0
 FRAME_TYPE_X = 1
 #: A rotor closer than this to a body axis is on it (plus frame) [m].
 ON_AXIS_TOLERANCE_M = 1e-6
+
+#: What the script announces itself with (NAMED_VALUE_INT.name) and the command it takes.
+SCRIPT_ANNOUNCEMENT = "MFTC_VER"
+MAV_CMD_MIX = mavftc.MAV_CMD_USER_1
+#: param6 of MAV_CMD_MIX: which table the script loads (mavftc_mix.lua's TABLE_*)
+TABLE_NOMINAL = 0
+TABLE_COMPENSATED = 1
+TABLE_YAW_SACRIFICE = 2
+#: The script announces at 1 Hz: three missed announcements after start mean it is not there [s].
+SCRIPT_DETECT_S = 3.0
+#: An effectiveness change smaller than this is not sent (one command per step, not per sample) [1].
+EFFECTIVENESS_STEP = 0.02
+
 
 class CopterMode:
     """ArduCopter custom modes (HEARTBEAT.custom_mode, DO_SET_MODE param2)."""
@@ -94,11 +125,174 @@ class ArduPilotAdapter(ModeParkingAdapter):
     streams_hz = ARDUPILOT_STREAMS_HZ
     param_names = ARDUPILOT_MOTOR_PARAMS
 
+    def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
+                 request_streams: bool = True) -> None:
+        super().__init__(autopilot, link, assume_accepted=assume_accepted, request_streams=request_streams)
+        self.mix = ScriptMix(self, getattr(link, "profile", None), link.now_s,
+                             replay=bool(getattr(link, "replay", False)))
+
+    @property
+    def capabilities(self) -> int:  # type: ignore[override]
+        return MODE_ADAPTER_CAPABILITIES | (mavftc.MAVFTC_CAPABILITY_COMPENSATION if self.mix.usable else 0)
+
+    def on_message(self, msg: Any) -> None:
+        """A message from the link (the app forwards each one): the script's announcement."""
+        self.mix.on_message(msg)
+
+    def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None:
+        if not self.mix.usable:
+            super().apply(action, t_boot_ms, now_s)
+        elif isinstance(action, Compensate):
+            self.mix.compensate(action, now_s)
+        elif isinstance(action, SetStrategy) and action.strategy is Strategy.AFTC:
+            self.status.strategy = int(action.strategy)
+            self.mix.await_first_table(action.command_id)
+        else:
+            if isinstance(action, SetStrategy) and action.strategy is Strategy.NONE:
+                self.mix.reset(now_s)
+            super().apply(action, t_boot_ms, now_s)
+
+    def stream(self, t_boot_ms: int, now_s: float) -> None:
+        self.mix.check_detection(now_s)
+
     def _hold_commands(self) -> list[tuple[int, tuple[float, ...]]]:
         return [set_copter_mode(CopterMode.BRAKE), set_copter_mode(CopterMode.LOITER)]
 
     def _land_commands(self) -> list[tuple[int, tuple[float, ...]]]:
         return [set_copter_mode(CopterMode.LAND)]
+
+
+class ScriptMix:
+    """The plugin's side of mavftc_mix.lua: detection by announcement, the tables sent, fallback.
+
+    One command in flight at a time; a newer wish waits and replaces an older waiting one, so
+    the script always ends on the latest table. ``usable`` turns False for good on a denial or
+    an unanswered table (the vehicle then parks as without the script)."""
+
+    def __init__(self, adapter: ArduPilotAdapter, profile: VehicleProfile | None, now_s: float, *,
+                 replay: bool) -> None:
+        self._adapter = adapter
+        self._profile = profile
+        self._quad = profile is not None and profile.n_rotors == ardupilot_mix.QUAD_ROTORS
+        self._detect_by_s = now_s + SCRIPT_DETECT_S
+        self._replay = replay
+        self.version: int | None = None
+        self.usable = False
+        self._failed = False
+        self._seq = 0
+        self._applied: tuple[int, tuple[float, ...]] | None = None
+        self._in_flight = False
+        self._wanted: tuple[int, tuple[float, ...]] | None = None
+        self._aftc_ack_id: int | None = None
+
+    def _note(self, key: str, text: str) -> None:
+        self._adapter._say_once(key, f"ArduPilot: {text}")
+
+    # -- detection -----------------------------------------------------------------------
+    def on_message(self, msg: Any) -> None:
+        if msg.get_type() != "NAMED_VALUE_INT" or msg.get_srcSystem() != self._adapter.autopilot.system_id:
+            return
+        name = msg.name if isinstance(msg.name, str) else bytes(msg.name).decode(errors="replace")
+        if name.rstrip("\0") != SCRIPT_ANNOUNCEMENT or self.version is not None:
+            return
+        self.version = int(msg.value)
+        if self.version <= 0:
+            self._note("script", f"mavftc_mix.lua v{-self.version} is loaded but inactive "
+                                 "(unknown frame or a failed set-up, see its STATUSTEXT): "
+                                 "parking handles an AFTA-level fault")
+        elif not self._quad:
+            self._note("script", f"mavftc_mix.lua v{self.version} found, but profile is not a quad: "
+                                 "no compensation, parking handles an AFTA-level fault")
+        else:
+            self.usable = True
+            self._note("script", f"mavftc_mix.lua v{self.version} found: COMPENSATION (motor-mix tables "
+                                 "over MAV_CMD_USER_1) at AFTA and with parking")
+
+    def check_detection(self, now_s: float) -> None:
+        """Once per sample: say once why there is no compensation if no announcement came."""
+        if self.version is None and not self._replay and now_s >= self._detect_by_s:
+            self._note("script", f"no mavftc_mix.lua announcement in {SCRIPT_DETECT_S:g} s: no motor-mix "
+                                 "compensation, parking handles an AFTA-level fault "
+                                 "(docs/real_autopilots.md: installing the script)")
+
+    # -- tables --------------------------------------------------------------------------
+    def await_first_table(self, action_id: int) -> None:
+        """AFTC is acknowledged to the supervisor with the script's answer to the first table."""
+        self._aftc_ack_id = action_id
+
+    def compensate(self, action: Compensate, now_s: float) -> None:
+        assert self._profile is not None
+        eff = ardupilot_mix.clamp_effectiveness(action.effectiveness)
+        if all(e >= 1.0 for e in eff):
+            kind = TABLE_NOMINAL
+        elif action.strategy is Strategy.PARKING and ardupilot_mix.needs_yaw_sacrifice(self._profile, eff):
+            kind = TABLE_YAW_SACRIFICE
+        else:
+            kind = TABLE_COMPENSATED
+        wish = (kind, eff)
+        last = self._wanted or self._applied
+        if last is not None and last[0] == kind and all(
+                abs(a - b) < EFFECTIVENESS_STEP for a, b in zip(last[1], eff, strict=True)):
+            return
+        if last is None and kind == TABLE_NOMINAL and self._aftc_ack_id is None:
+            return  # nothing was changed: nothing to restore
+        self._wanted = wish
+        self._send_wanted(now_s)
+
+    def reset(self, now_s: float) -> None:
+        if self._applied is not None and self._applied[0] != TABLE_NOMINAL:
+            self._wanted = (TABLE_NOMINAL, (1.0,) * ardupilot_mix.QUAD_ROTORS)
+            self._send_wanted(now_s)
+
+    def _send_wanted(self, now_s: float) -> None:
+        if self._in_flight or self._wanted is None:
+            return
+        kind, eff = self._wanted
+        self._wanted = None
+        self._in_flight = True
+        self._seq += 1
+        params = (*eff, float(self._seq), float(kind), float(ardupilot_mix.QUAD_ROTORS))
+
+        def done(outcome: CommandOutcome) -> None:
+            self._in_flight = False
+            self._table_done(kind, eff, outcome, now_s)
+
+        self._adapter._send(MAV_CMD_MIX, params, now_s, done)
+
+    def _table_done(self, kind: int, eff: tuple[float, ...], outcome: CommandOutcome, now_s: float) -> None:
+        adapter = self._adapter
+        dry = outcome is CommandOutcome.NOT_SENT and adapter._assume_accepted
+        if outcome is CommandOutcome.ACCEPTED or dry:
+            self._applied = (kind, eff)
+            self._ack_aftc(outcome)
+            self._send_wanted(now_s)
+            return
+        if outcome is CommandOutcome.NOT_SENT:
+            return  # link lost: the next Compensate after the reconnect sends the table again
+        was_usable = self.usable
+        self.usable = False
+        self._wanted = None
+        if was_usable:
+            adapter.status.notes.append(
+                f"ArduPilot: mavftc_mix.lua answered a motor-mix table {outcome.value}: compensation off, "
+                "falls back to parking (as without the script); nominal table requested")
+            # best effort: a denied table changed nothing in the script, but an older one may be loaded
+            self._seq += 1
+            adapter._send(MAV_CMD_MIX, (1.0,) * ardupilot_mix.QUAD_ROTORS
+                          + (float(self._seq), float(TABLE_NOMINAL), float(ardupilot_mix.QUAD_ROTORS)),
+                          now_s, lambda _outcome: None)
+        if self._aftc_ack_id is not None:
+            adapter.status.strategy = mavftc.MAVFTC_STRATEGY_NONE
+        self._ack_aftc(outcome)
+
+    def _ack_aftc(self, outcome: CommandOutcome) -> None:
+        if self._aftc_ack_id is None:
+            return
+        action_id, self._aftc_ack_id = self._aftc_ack_id, None
+        if outcome is CommandOutcome.ACCEPTED or outcome is CommandOutcome.NOT_SENT:
+            self._adapter._report(action_id, outcome)
+        else:
+            self._adapter._acks.append(CommandAck(action_id, ack_result(CommandOutcome.UNSUPPORTED)))
 
 
 def ardupilot_motor_model(params: Mapping[str, float], profile: VehicleProfile) -> MotorModel:
@@ -159,6 +353,6 @@ PLUGIN = mode_parking_plugin(
     params_bytewise=False,
 )
 
-__all__ = ["ARDUPILOT_MOTOR_PARAMS", "ARDUPILOT_STREAMS_HZ", "COPTER_MODE_NAMES", "PLUGIN",
-           "ArduPilotAdapter",
+__all__ = ["ARDUPILOT_MOTOR_PARAMS", "ARDUPILOT_STREAMS_HZ", "COPTER_MODE_NAMES", "MAV_CMD_MIX", "PLUGIN",
+           "SCRIPT_ANNOUNCEMENT", "ArduPilotAdapter", "ScriptMix",
            "CopterMode", "ardupilot_motor_model", "set_copter_mode"]

@@ -44,8 +44,8 @@ class Vehicle:
         self.fake.now_ms += dt_ms
         self.update, _ = self.update()
 
-    def command(self, e: tuple[float, ...] = (1.0, 1.0, 0.5, 1.0), *, kind: float = 1, seq: float | None = None,
-                count: float = 4, sender: tuple[int, int] = COMPANION) -> int:
+    def command(self, e: tuple[float, ...] = (1.0, 1.0, 0.5, 1.0), *, kind: float = 1,
+                seq: float | None = None, count: float = 4, sender: tuple[int, int] = COMPANION) -> int:
         """Send MAV_CMD_USER_1; returns the ACK's result."""
         if seq is None:
             self.seq += 1
