@@ -171,12 +171,17 @@ def test_disarm_restores_the_nominal_table_and_restarts_the_sequence() -> None:
     assert v.command(seq=1) == ACCEPTED
 
 
-def test_a_lua_error_in_the_handler_leaves_the_nominal_table() -> None:
-    profile = load_profile(PROFILES[0])
+def armed_with_a_compensated_table() -> Vehicle:
     v = Vehicle()
     v.fake.armed = True
     v.tick()
     assert v.command((1.0, 1.0, 0.5, 1.0)) == ACCEPTED
+    return v
+
+
+def test_a_lua_error_in_the_handler_leaves_the_nominal_table() -> None:
+    profile = load_profile(PROFILES[0])
+    v = armed_with_a_compensated_table()
     # the handler fails inside load_factors; the recovery's own load then succeeds
     v.lua.execute("""
         local real = Motors_dynamic.load_factors
@@ -193,10 +198,7 @@ def test_a_lua_error_in_the_handler_leaves_the_nominal_table() -> None:
 
 def test_a_lua_error_in_the_step_leaves_the_nominal_table() -> None:
     profile = load_profile(PROFILES[0])
-    v = Vehicle()
-    v.fake.armed = True
-    v.tick()
-    assert v.command((1.0, 1.0, 0.5, 1.0)) == ACCEPTED
+    v = armed_with_a_compensated_table()
     v.lua.execute("mavlink.receive_chan = function() error('rx broken') end")
     v.tick()
     assert _close(v.loaded(), law.nominal_table(profile).rows())

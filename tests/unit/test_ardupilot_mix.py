@@ -18,13 +18,14 @@ from companion.adapters.ardupilot import (
     TABLE_YAW_SACRIFICE,
     ArduPilotAdapter,
 )
-from companion.adapters.base import AutopilotIdentity, CommandChannel
+from companion.adapters.base import AutopilotIdentity
 from companion.mavlink.dialect import mavftc
 from companion.model import ardupilot_mix as law
 from companion.model.vehicle import load_profile
 from companion.samples import AckResult
 from companion.supervisor import Compensate, SetStrategy, Strategy
 from tests.unit.link_fakes import FakeAutopilot, parse_all
+from tests.unit.test_autopilot_adapters import FakeLink as ModeFakeLink
 
 AP = AutopilotIdentity(1, 1, mavftc.MAV_AUTOPILOT_ARDUPILOTMEGA, mavftc.MAV_TYPE_QUADROTOR)
 PLUS = load_profile("ardupilot_quad")
@@ -72,29 +73,21 @@ def test_yaw_sacrifice_only_below_the_hover_share() -> None:
 
 
 # -- the plugin --------------------------------------------------------------------------------
-class FakeLink:
+class FakeLink(ModeFakeLink):
+    """The mode adapters' fake link, with what the script's side reads: a profile, replay, can_send."""
+
     def __init__(self, *, replay: bool = False, can_send: bool = True) -> None:
-        self.sent: list[Any] = []
-        self.commands = CommandChannel(self._send)
-        self.armed = True
-        self.landed_state = mavftc.MAV_LANDED_STATE_IN_AIR
-        self.custom_mode = 0
+        self.can_send = can_send
+        super().__init__()
         self.now_s = 100.0
         self.profile = PLUS
         self.replay = replay
-        self.can_send = can_send
 
     def _send(self, msg: Any) -> bool:
-        if not self.can_send:
-            return False
-        self.sent.append(msg)
-        return True
+        return self.can_send and super()._send(msg)
 
     def send(self, msg: Any) -> bool:
-        return self.can_send
-
-    def request_stream_rates(self, rates_hz: dict[int, float], now_s: float) -> None:
-        pass
+        return self.can_send and super().send(msg)
 
     def mix_commands(self) -> list[Any]:
         return [m for m in self.sent if m.command == MAV_CMD_MIX]
