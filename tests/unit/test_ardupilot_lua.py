@@ -9,12 +9,11 @@ import math
 from importlib import resources
 from pathlib import Path
 
+import lupa.lua53 as lua53  # the test extra's: a missing interpreter fails here, it is never skipped
 import pytest
 
 from companion.model import ardupilot_mix as law
 from companion.model.vehicle import load_profile
-
-lua53 = pytest.importorskip("lupa.lua53")
 
 FAKE = Path(__file__).with_name("ardupilot_lua_fake.lua")
 SCRIPT = resources.files("companion.adapters").joinpath("ardupilot_lua/mavftc_mix.lua").read_text()
