@@ -222,6 +222,8 @@ class ScriptMix:
 
     def compensate(self, action: Compensate, now_s: float) -> None:
         assert self._profile is not None
+        if not self._adapter._link.armed:
+            return  # the script denies tables while disarmed and is on its nominal table then
         eff = ardupilot_mix.clamp_effectiveness(action.effectiveness)
         if all(e >= 1.0 for e in eff):
             kind = TABLE_NOMINAL
@@ -269,6 +271,13 @@ class ScriptMix:
             return
         if outcome is CommandOutcome.NOT_SENT:
             return  # link lost: the next Compensate after the reconnect sends the table again
+        if kind == TABLE_NOMINAL and self._aftc_ack_id is None:
+            # a refused reset changed nothing; compensation itself did not fail (e.g. it was
+            # disarmed in between: the script is on its nominal table then)
+            self._applied = None
+            self._note("reset", f"mavftc_mix.lua answered the nominal table {outcome.value} "
+                                "(see its STATUSTEXT)")
+            return
         was_usable = self.usable
         self.usable = False
         self._wanted = None

@@ -214,3 +214,18 @@ def test_a_profile_that_is_not_a_quad_never_lists_compensation() -> None:
     ad = ArduPilotAdapter(AP, link)
     ad.on_message(announcement(1))
     assert not ad.capabilities & mavftc.MAVFTC_CAPABILITY_COMPENSATION
+
+
+def test_no_tables_while_disarmed_and_a_refused_reset_is_no_fallback() -> None:
+    ad, link = adapter()
+    link.armed = False
+    ad.apply(comp((1.0, 1.0, 0.5, 1.0)), 0, link.now_s)
+    assert link.mix_commands() == []
+    link.armed = True
+    ad.apply(comp((1.0, 1.0, 0.5, 1.0)), 0, link.now_s)
+    link.ack(mavftc.MAV_RESULT_ACCEPTED)
+    ad.apply(comp((1.0, 1.0, 1.0, 1.0)), 0, link.now_s)
+    assert link.mix_commands()[-1].param6 == TABLE_NOMINAL
+    link.ack(mavftc.MAV_RESULT_DENIED)
+    assert ad.capabilities & mavftc.MAVFTC_CAPABILITY_COMPENSATION
+    assert any("nominal table DENIED" in n for n in ad.status.notes)
