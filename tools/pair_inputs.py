@@ -56,6 +56,10 @@ class PairConfig:
     companion_args: tuple[str, ...] = ()
     sitl_args: tuple[str, ...] = ()
     stall_s: float = STALL_S
+    #: a key file passed to both processes (``--signing-key``): the link is signed both ways
+    signing_key: Path | None = None
+    #: an impairment SPEC (:mod:`tools.chaos`) for a proxy between the two; durations in sim seconds
+    chaos: str | None = None
 
     def wall_budget_s(self, duration_s: float) -> float:
         if self.timeout_s is not None:

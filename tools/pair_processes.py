@@ -47,6 +47,14 @@ class PairError(RuntimeError):
         super().__init__(f"{process}: {reason}\n  last lines of the {process}'s stderr:\n{tail}")
 
 
+def rejected_flag(log_tail: list[str], flags: tuple[str, ...]) -> str | None:
+    """The first of ``flags`` a process's argparse refused (``unrecognized arguments: ...``), if any."""
+    for line in log_tail:
+        if "unrecognized arguments" in line:
+            return next((f for f in flags if f in line), None)
+    return None
+
+
 class PairTimeout(PairError, TimeoutError):
     """The run did not finish within its wall-clock budget, or a process stopped making progress."""
 
@@ -64,6 +72,9 @@ class PairRun:
     wall_s: float = 0.0
     error: PairError | None = None
     files: dict[str, Path] = field(default_factory=dict)
+    #: the impairment proxy's SPEC as applied (wall-clock delays) and its per-direction counts
+    chaos_spec: str | None = None
+    chaos_stats: dict[str, dict[str, int]] | None = None
 
     @property
     def ok(self) -> bool:
@@ -75,6 +86,8 @@ class PairRun:
                 "strategy": c.strategy.value,
                 "speedup": c.speedup, "duration_s": self.duration_s, "vehicle": c.vehicle,
                 "bounds": None if c.bounds is None else str(c.bounds), "port": self.port,
+                "signed": c.signing_key is not None, "chaos": c.chaos, "chaos_applied": self.chaos_spec,
+                "chaos_stats": self.chaos_stats,
                 "sitl_rc": self.sitl_rc, "companion_rc": self.companion_rc, "wall_s": round(self.wall_s, 2),
                 "error": None if self.error is None else {"process": self.error.process,
                                                           "reason": self.error.reason,
@@ -211,6 +224,7 @@ def watch_pair(comp: ChildProcess, sitl: ChildProcess, events: Path, trace: Path
 
 
 __all__ = [
-    "REPO", "ChildProcess", "PairError", "PairRun", "PairTimeout", "free_udp_port", "tail_lines",
+    "REPO", "ChildProcess", "PairError", "PairRun", "PairTimeout", "free_udp_port", "rejected_flag",
+    "tail_lines",
     "wait_companion_started", "watch_pair",
 ]

@@ -211,6 +211,17 @@ def summary_rows(s: PairSummary) -> list[tuple[str, str]]:
     return rows
 
 
+#: the proxy counters a report shows, in this order
+CHAOS_ROWS = ("received", "forwarded", "dropped", "dropped_loss", "dropped_outage", "dropped_overflow",
+              "dropped_no_peer", "duplicated", "reordered", "max_queue", "send_errors")
+
+
+def chaos_rows(stats: dict[str, dict[str, int]]) -> list[tuple[str, str]]:
+    """(counter, "forward / reverse") rows of the chaos proxy's counts (forward: SITL → companion)."""
+    fw, rv = stats.get("forward", {}), stats.get("reverse", {})
+    return [(name, f"{fw.get(name, 0)} / {rv.get(name, 0)}") for name in CHAOS_ROWS]
+
+
 def md_cell(text: str) -> str:
     """A table cell: a bare | (as in |f̂|) would end the cell."""
     return text.replace("|", "\\|")
@@ -232,6 +243,12 @@ def write_pair_report(run: PairRun) -> Path:
              f"SITL (`python -m sitl serve --truth`) and companion (`python -m companion`) as two processes "
              f"over UDP on 127.0.0.1:{run.port}, speedup {cfg.speedup:g}, {run.duration_s:g} s of sim time "
              f"in {run.wall_s:.1f} s wall. Every time below is the autopilot's `time_boot_ms`.", ""]
+    if cfg.signing_key is not None:
+        lines += ["The link is MAVLink 2 signed both ways (`--signing-key`).", ""]
+    if run.chaos_stats is not None:
+        lines += [f"Link impaired by `tools.chaos` (SPEC `{cfg.chaos}` in sim time; applied on the wall "
+                  f"clock as `{run.chaos_spec}`):", "",
+                  markdown_table(chaos_rows(run.chaos_stats), ("counter", "SITL → companion / back")), ""]
     if run.error is not None:
         lines += ["## FAILED", "", "```", str(run.error), "```", "",
                   f"Exit codes: sitl {run.sitl_rc}, companion {run.companion_rc}. What was recorded up to "
@@ -255,5 +272,5 @@ def write_pair_report(run: PairRun) -> Path:
     return report
 
 
-__all__ = ["PairSummary", "markdown_table", "md_cell", "scenario_reference_m", "summarize", "summary_rows",
-           "timeline_marks", "write_pair_report"]
+__all__ = ["PairSummary", "chaos_rows", "markdown_table", "md_cell", "scenario_reference_m", "summarize",
+           "summary_rows", "timeline_marks", "write_pair_report"]
