@@ -13,8 +13,8 @@ Usage::
                          [--json FILE] [--keep]
 
 RSS growth is the last sample minus the first sample taken after :data:`WARMUP_FRACTION` of the
-flight (imports, buffers and the observers' windows filling are start-up, not growth). The
-companion's ``stop`` event gives the samples it used and dropped (by reason). The records are
+flight and :data:`WARMUP_MIN_S` (imports, buffers and the observers' windows filling are start-up,
+not growth). The companion's ``stop`` event gives the samples it used and dropped (by reason). The records are
 compared with their hashes; on a difference the first differing line is printed. The trace and
 tlog are deleted after the comparison unless ``--keep`` (an hour at 500 Hz is ~0.8 GB per run).
 
@@ -45,12 +45,14 @@ PHYSICS_HZ = 1000
 CONTROL_HZ = 500
 HOVER_ALTITUDE_M = 10.0
 #: sim seconds per wall second: what this 2-core machine keeps at 500 Hz without dropping
-DEFAULT_SPEEDUP = 4.0
+DEFAULT_SPEEDUP = 8.0
 DEFAULT_SEED = 1
 #: the target [MB]
 RSS_GROWTH_MAX_MB = 10.0
-#: share of the flight before the first RSS sample that counts
+#: share of the flight before the first RSS sample that counts, and at least this long [wall s]
+#: (a process's start-up, loading its compiled kernels, lasts a few seconds)
 WARMUP_FRACTION = 0.1
+WARMUP_MIN_S = 5.0
 #: how often RSS is sampled [wall s]
 RSS_PERIOD_S = 1.0
 KB_PER_MB = 1024.0
@@ -126,7 +128,7 @@ class RssSampler:
         if len(s) < 2:
             return None
         t_end = s[-1][0]
-        after = [kb for t, kb in s if t >= WARMUP_FRACTION * t_end]
+        after = [kb for t, kb in s if t >= max(WARMUP_FRACTION * t_end, WARMUP_MIN_S)]
         first, last = (after[0], after[-1]) if len(after) >= 2 else (s[0][1], s[-1][1])
         return first / KB_PER_MB, last / KB_PER_MB, (last - first) / KB_PER_MB
 
