@@ -63,6 +63,9 @@ WALL_FIELDS = ("wall_s", "wall_time", "unix_s", "rtt_ms", "wall_ms")
 #: events timed by the wall clock (the companion's stream-rate check runs on wall-time windows and
 #: is stamped with the newest autopilot time then): left out of the comparison, counted
 WALL_TIMED_EVENTS = ("stream",)
+#: counts in the companion's ``stop`` event that follow wall-timed traffic (its heartbeat and stream
+#: checks, the SITL's answers to them): left out of the comparison
+WALL_TIMED_COUNTS = ("messages_in", "messages_out")
 #: the companion's drop counter that is no dropped sample: a part that came after its sample was
 #: emitted with the held value (the sample was used)
 NOT_A_DROP = ("late",)
@@ -169,6 +172,9 @@ def _comparable_events(events: Path) -> list[str]:
             ev.pop(k, None)
         if ev.get("type") in WALL_TIMED_EVENTS:
             continue
+        if ev.get("type") == "stop":
+            for k in WALL_TIMED_COUNTS:
+                ev.pop(k, None)
         if ev.get("type") == "start":
             ev.pop("master", None)  # names the run's ephemeral port
         rows.append(json.dumps(ev, sort_keys=True))
