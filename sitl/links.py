@@ -5,19 +5,27 @@ reads, each UDP datagram parsed on its own so a truncated frame never swallows t
 writing to it, and its per-link state: a parser and an encoder of the project dialect (common.xml
 included, bound per connection by :mod:`companion.mavlink.connection`, as the companion's link
 binds its own) with their own sequence numbers, as ArduPilot keeps one per channel; the systems seen
-on it (for routing), its stream schedule, its pending parameter list and the bad-input counts.
-The pymavlink connection's own ``conn.mav`` is not used. Must not touch: what messages mean,
-routing decisions, pacing (:mod:`sitl.endpoint` and its parts own those).
+on it (for routing), its stream schedule, its pending parameter list and the bad-input counts;
+MAVLink 2 signing of the link (:class:`LinkSigning`: one Signer and one Verifier of
+:mod:`companion.mavlink.signing` per link, every packet sent signed, only verified packets decoded)
+and whether the link is marked secure (the one where SETUP_SIGNING is obeyed). The pymavlink
+connection's own ``conn.mav`` is not used and pymavlink's own signing stays off. Must not touch:
+what messages mean, routing decisions, pacing (:mod:`sitl.endpoint` and its parts own those); the
+key (it lives in the Signer and Verifier, which never show it).
 """
 
 from __future__ import annotations
 
 import socket
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from companion.mavlink.connection import new_parser, open_connection
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.framer import iter_packets
+from companion.mavlink.signing import UNSIGNED_ALLOWED_IDS, Signer, TimestampStore, Verifier
 
 if TYPE_CHECKING:
     from sitl.telemetry import StreamScheduler
@@ -26,8 +34,35 @@ if TYPE_CHECKING:
 STREAM_READ_BYTES = 4096
 
 
+#: the suffix of a ``--out`` connection string that marks the link secure (SETUP_SIGNING obeyed)
+SECURE_SUFFIX = ",secure"
+#: on a secure link SETUP_SIGNING is taken unsigned too: it is how a key gets there first
+SECURE_UNSIGNED_IDS = UNSIGNED_ALLOWED_IDS | {mavftc.MAVLINK_MSG_ID_SETUP_SIGNING}
+
+
 class EndpointError(ValueError):
     """A link or endpoint configuration that cannot work (bad connection string, bad rate)."""
+
+
+def split_secure(url: str) -> tuple[str, bool]:
+    """``CONN,secure`` → (CONN, True); anything else → (url, False)."""
+    if url.endswith(SECURE_SUFFIX):
+        return url[: -len(SECURE_SUFFIX)], True
+    return url, False
+
+
+@dataclass
+class LinkSigning:
+    """Signing of one link: what is sent is signed, what is received is verified."""
+
+    signer: Signer
+    verifier: Verifier
+
+    @classmethod
+    def with_key(cls, key: bytes, link_id: int, secure: bool,
+                 store: TimestampStore | None = None) -> LinkSigning:
+        allowed = SECURE_UNSIGNED_IDS if secure else UNSIGNED_ALLOWED_IDS
+        return cls(Signer(key, link_id, store=store), Verifier(key, unsigned_allowed_ids=allowed))
 
 
 def _reset_parser(p: Any) -> int:
@@ -51,21 +86,30 @@ class LinkStats:
     invalid: int = 0
     for_others: int = 0
     routed_out: int = 0
+    #: polls that ended at their time budget with input possibly left in the socket
     budget_hits: int = 0
+    #: whole packets dropped by their message id before any decoding (not ours to handle)
+    dropped_unread: int = 0
 
 
 class Link:
     """One pymavlink connection used as a byte transport, with its own parser and encoder."""
 
-    def __init__(self, url: str, sysid: int, compid: int) -> None:
+    def __init__(self, url: str, sysid: int, compid: int, *, secure: bool = False,
+                 signing: LinkSigning | None = None) -> None:
         from pymavlink import mavutil
 
         self.url = url
+        self.secure = secure
+        self.signing = signing
         try:
             self.conn = open_connection(url, sysid, compid)
         except (OSError, ValueError) as e:
             raise EndpointError(f"cannot open link {url!r}: {e}") from e
         self.is_udp = isinstance(self.conn, mavutil.mavudp)
+        if signing is not None and not self.is_udp:
+            self.conn.close()
+            raise EndpointError(f"link {url!r}: signing needs a UDP link (udpin/udpout)")
         self._sock: Any = getattr(self.conn, "port", None)
         self._udp_dest: tuple[str, int] | None = None
         if self.is_udp and not self.conn.udp_server and not self.conn.broadcast:
@@ -79,6 +123,9 @@ class Link:
         #: this link's clients encode integer parameters bytewise (PX4 style); see sitl.param_protocol
         self.param_bytewise = False
         self.streams: StreamScheduler  # set by the Endpoint (rates are per link)
+        #: message ids worth decoding on this link (None: every one, e.g. when frames are routed
+        #: on to other links); set by the Endpoint, used on datagram links only
+        self.wanted: frozenset[int] | None = None
 
     def fileno(self) -> int:
         return int(self.conn.fd)
@@ -87,6 +134,8 @@ class Link:
         enc = self.encoder
         buf = msg.pack(enc)
         enc.seq = (enc.seq + 1) % 256
+        if self.signing is not None:
+            buf = self.signing.signer.sign(buf)
         self.stats.tx_msgs += 1
         try:
             if self._udp_dest is not None:
@@ -105,10 +154,16 @@ class Link:
         except OSError:
             pass
 
-    def receive(self, budget: int) -> list[Any]:
-        """Up to ``budget`` datagrams / reads, parsed. Bad frames come back as BAD_DATA."""
+    def receive(self, deadline_s: float, clock: Callable[[], float] = time.perf_counter) -> list[Any]:
+        """Datagrams / reads until ``clock()`` passes ``deadline_s`` or nothing is left, parsed.
+
+        At least one read is made (input is never starved by a late loop). Bad frames come back
+        as BAD_DATA. Whole packets of a datagram whose id is not in :attr:`wanted` are counted
+        and dropped unread: framing them costs ~1 µs, decoding ~10-50 µs.
+        """
         out: list[Any] = []
-        for _ in range(budget):
+        st = self.stats
+        while True:
             try:
                 data = self.conn.recv(STREAM_READ_BYTES) if not self.is_udp else self.conn.recv()
             except OSError:
@@ -117,13 +172,57 @@ class Link:
                 return out
             if isinstance(data, str):
                 data = data.encode("latin-1")
-            self.stats.rx_bytes += len(data)
-            msgs = self.parser.parse_buffer(data) or []
-            out.extend(msgs)
-            if self.is_udp and _reset_parser(self.parser):
-                self.stats.truncated += 1
-        self.stats.budget_hits += 1
-        return out
+            st.rx_bytes += len(data)
+            if self.signing is not None:
+                data = self._verified_part(data, self.signing.verifier)
+            elif self.is_udp and self.wanted is not None:
+                data = self._wanted_part(data)
+            if data:
+                out.extend(self.parser.parse_buffer(data) or [])
+                if self.is_udp and _reset_parser(self.parser):
+                    st.truncated += 1
+            if clock() >= deadline_s:
+                st.budget_hits += 1
+                return out
+
+    def _verified_part(self, data: bytes, verifier: Verifier) -> bytes:
+        """The packets of ``data`` whose signature holds (and that are wanted); nothing unframed.
+
+        Unwanted ids are dropped before their signature is checked (a SHA-256 saved); the rest
+        are counted by the verifier, an unframed tail as one malformed packet.
+        """
+        wanted = self.wanted
+        keep: list[bytes] = []
+        end = 0
+        for p in iter_packets(data):
+            end = p.end
+            if wanted is not None and p.msg_id not in wanted:
+                self.stats.dropped_unread += 1
+            elif verifier.check(data, p).accepted:
+                keep.append(data[p.start:p.end])
+        if end < len(data):
+            verifier.stats.malformed += 1
+        return b"".join(keep)
+
+    def _wanted_part(self, data: bytes) -> bytes:
+        """The bytes of ``data`` worth decoding: its wanted packets, and whatever does not frame."""
+        wanted = self.wanted
+        assert wanted is not None
+        keep: list[bytes] = []
+        end = 0
+        dropped = 0
+        for p in iter_packets(data):
+            end = p.end
+            if p.msg_id in wanted:
+                keep.append(data[p.start:p.end])
+            else:
+                dropped += 1
+        if not dropped:
+            return data
+        self.stats.dropped_unread += dropped
+        if end < len(data):
+            keep.append(data[end:])  # not a whole packet: the parser says what it is (BAD_DATA)
+        return b"".join(keep)
 
     def close(self) -> None:
         try:
@@ -132,4 +231,4 @@ class Link:
             pass
 
 
-__all__ = ["EndpointError", "Link", "LinkStats"]
+__all__ = ["SECURE_SUFFIX", "EndpointError", "Link", "LinkSigning", "LinkStats", "split_secure"]
