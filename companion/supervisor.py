@@ -22,6 +22,7 @@ compensated twice.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING, NamedTuple, Protocol
@@ -66,6 +67,10 @@ STRATEGY_FOR: dict[Severity, Strategy] = {
     Severity.AFTA: Strategy.AFTC,
     Severity.PARKING: Strategy.PARKING,
 }
+#: The severity each strategy answers (a resumed strategy's starting level)
+SEVERITY_FOR: dict[Strategy, Severity] = {v: k for k, v in STRATEGY_FOR.items()}
+#: Autopilot time in ms per second
+MS_PER_S = 1000.0
 
 
 @dataclass(frozen=True)
@@ -84,12 +89,22 @@ class SupervisorConfig:
     #: After a land or disarm command has failed for good, try again this often.
     failed_retry_interval_s: float = 5.0
     use_rotor_effectiveness: bool = True
+    #: Touchdown needs the vehicle within this height above the take-off level (the last height
+    #: reported on the ground before the landing, else the local origin where it armed) ...
+    touchdown_height_m: float = 1.0
+    #: ... moving vertically slower than this ...
+    touchdown_speed_m_s: float = 0.3
+    #: ... for this long, on the autopilot's clock, with the autopilot itself landing.
+    touchdown_dwell_s: float = 0.3
 
     def __post_init__(self) -> None:
         require(self.land_speed_m_s > 0.0, "supervisor.land_speed_m_s", "must be > 0")
         require(self.max_attempts >= 1, "supervisor.max_attempts", "must be >= 1")
         require(self.hold_timeout_s > 0.0, "supervisor.hold_timeout_s", "must be > 0")
         require(self.ack_timeout_s > 0.0, "supervisor.ack_timeout_s", "must be > 0")
+        require(self.touchdown_height_m > 0.0, "supervisor.touchdown_height_m", "must be > 0")
+        require(self.touchdown_speed_m_s > 0.0, "supervisor.touchdown_speed_m_s", "must be > 0")
+        require(self.touchdown_dwell_s >= 0.0, "supervisor.touchdown_dwell_s", "must be >= 0")
 
 
 # ----------------------------------------------------------------------------- actions
@@ -231,13 +246,30 @@ class Supervisor:
         self._failed_cmd: Command | None = None
         self._failed_since = 0.0
         self._compensating = False
+        #: The take-off level (height last reported on the ground outside a landing)
+        self._ground_z_m = 0.0
+        self._land_accepted = False  # the autopilot accepted fault parking's LAND
+        self._near_since_s: float | None = None
         self._t_s = 0.0
         self._t_ms = 0
         self._quiet = Decision((), (), Strategy.NONE, ParkingPhase.NONE)
 
+    def resume(self, strategy: Strategy) -> None:
+        """Take over a strategy the autopilot already applies (a restarted companion): no
+        command to switch to it; compensation streamed from the next sample (AFTC, PARKING);
+        fault parking resumes at its hold, the hold taken as granted."""
+        self.strategy = strategy
+        self._compensating = strategy in (Strategy.AFTC, Strategy.PARKING)
+        if strategy is Strategy.PARKING:
+            self.phase = ParkingPhase.HOLD
+            self._phase_since = self._t_s
+            self._hold_resolved = True
+
     # -- inputs -------------------------------------------------------------------------
     def step(self, s: Sample, est: Estimate, sev: SeverityState) -> Decision:
         self._t_s, self._t_ms = s.t_s, s.t_boot_ms
+        if s.on_ground and self.phase not in _LANDING_PHASES:
+            self._ground_z_m = s.position_m[2]
         if (sev.level is Severity.NA and self.strategy is Strategy.NONE and not self._pending
                 and not self._compensating):
             return self._quiet  # nothing to decide: the common sample, without allocations
@@ -322,7 +354,7 @@ class Supervisor:
         elif ph in (ParkingPhase.LAND, ParkingPhase.FAILED) and self._failed_cmd is None:
             c = self._contact
             c.update(t, s.position_m[2], s.velocity_m_s[2], s.on_ground, True)
-            if s.on_ground or c.settled(t):
+            if self._touchdown(s, t, bool(s.on_ground) or c.settled(t)):
                 self._enter_phase(ParkingPhase.DISARM, "touchdown", events)
                 actions.append(self._command(Disarm(0)))
         elif ph is ParkingPhase.DISARM and s.armed is False:
@@ -331,6 +363,24 @@ class Supervisor:
             cmd = self._failed_cmd
             self._failed_cmd = None
             actions.append(self._command(cmd))
+
+    def _touchdown(self, s: Sample, t: float, contact: bool) -> bool:
+        """Touchdown: the autopilot is landing (it reports LANDING / ON_GROUND, or, when it
+        reports no landed state, it accepted the LAND), the vehicle is on the ground by its flag
+        or a settled contact (``contact``, the contact rule's), and it is within ``touchdown_height_m`` of the take-off level, vertically slower than
+        ``touchdown_speed_m_s``, for ``touchdown_dwell_s``. Never the companion's own LAND
+        phase alone, never a stop in the air (a wobble at hold height is not near the ground)."""
+        cfg = self.cfg
+        reported = s.landing_reported
+        autopilot_landing = reported if reported is not None else self._land_accepted
+        near = (s.position_m[2] - self._ground_z_m <= cfg.touchdown_height_m
+                and abs(s.velocity_m_s[2]) <= cfg.touchdown_speed_m_s)
+        if not near:
+            self._near_since_s = None
+            return False
+        if self._near_since_s is None:
+            self._near_since_s = t
+        return bool(autopilot_landing) and contact and t - self._near_since_s >= cfg.touchdown_dwell_s
 
     def _start_land(self, reason: str, actions: list[Action], events: list[Event]) -> None:
         self._enter_phase(ParkingPhase.LAND, reason, events)
@@ -358,6 +408,8 @@ class Supervisor:
             self._failed(self._pending.pop(cid), AckResult.TIMEOUT, actions, events)
 
     def _accepted(self, a: Command, events: list[Event]) -> None:
+        if isinstance(a, Land):
+            self._land_accepted = True
         if isinstance(a, Hold):
             self._hold_resolved = True
         elif isinstance(a, Land) and self.phase is ParkingPhase.FAILED:
@@ -481,6 +533,8 @@ class FtcCore:
         self.supervisor = Supervisor(settings.supervisor, self.observers.mixer, settings.observer.contact)
         self._link_up = True
         self._zeros = (0.0,) * profile.n_rotors
+        #: Channels of a resumed compensation whose first detection is not a new fault
+        self._known: frozenset[str] = frozenset()
 
     def step(self, s: Sample, freeze: bool = False) -> StepResult:
         freeze = freeze or not self._link_up
@@ -496,8 +550,14 @@ class FtcCore:
             k = iso.rotor - 1
             rotor_off = tuple(v if i == k else 0.0 for i, v in enumerate(est.rotor_omega_sq_offset))
         sev = self.classifier.update(s.t_s, est.f_hat, rotor_off, est.frozen)
-        events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in est.new_detections] \
-            if est.new_detections else []
+        new = est.new_detections
+        if new and self._known:
+            # a resumed compensation's own channels: the detector finding the fault in force
+            # again is no new fault (each is passed over once)
+            known = self._known
+            self._known = known - set(new)
+            new = tuple(ch for ch in new if ch not in known)
+        events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in new] if new else []
         if est.isolation_changed and iso is not None:
             events.append(IsolationEvent(s.t_boot_ms, iso.rotor, iso.magnitude, iso.unit))
         if sev.changed:
@@ -515,6 +575,30 @@ class FtcCore:
 
     def on_ack(self, ack: CommandAck) -> Decision:
         return self.supervisor.on_ack(ack)
+
+    def resume(self, t_ms: int, strategy: Strategy, u_offset: Vec4, effectiveness: Sequence[float],
+               omega_sq_rad2_s2: float) -> Vec4:
+        """Start from a compensation the autopilot already applies (FTC_COMPENSATION_STATE):
+        f̂ is what that compensation says (u_offset = -(f̂ - the effectiveness' share at
+        ``omega_sq_rad2_s2`` per rotor), the inverse of :meth:`Supervisor.compensation`), the
+        observers and the classifier are seeded with it, the supervisor takes the strategy
+        over. Returns the seeded f̂."""
+        m = self.supervisor.mixer.matrix
+        f = [-u_offset[k] for k in range(4)]
+        for i, e in enumerate(effectiveness[:self.supervisor.n_rotors]):
+            dw = (e - 1.0) * omega_sq_rad2_s2
+            for k in range(4):
+                f[k] += m[k][i] * dw
+        f_hat = (f[0], f[1], f[2], f[3])
+        seed = getattr(self.observers, "seed", None)
+        if seed is not None:
+            seed(f_hat)
+        seed_sev = getattr(self.classifier, "seed", None)
+        if seed_sev is not None:
+            levels = seed_sev(t_ms / MS_PER_S, f_hat, SEVERITY_FOR[strategy])
+            self._known = frozenset(CHANNELS[i] for i in range(4) if levels[i] is not Severity.NA)
+        self.supervisor.resume(strategy)
+        return f_hat
 
     def link_lost(self) -> None:
         self._link_up = False
