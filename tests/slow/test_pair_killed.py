@@ -52,6 +52,9 @@ LOSS_START_S = 20.0
 #: the restart test starts the loss earlier: it flies at half real time
 RESTART_LOSS_START_S = 8.0
 RESTART_AFTER_LOSS_S = 12.0
+#: the first companion is killed once its compensation has been in force this long [sim s]
+#: (its FTC_COMPENSATION offsets have followed the estimate, not just the strategy switch)
+COMPENSATING_FOR_S = 2.0
 HOVER_M = 10.0
 US_PER_S = 1e6
 MS_PER_S = 1000.0
@@ -233,8 +236,15 @@ def test_restarted_companion_resumes_without_false_detection(tmp_path: Path, pai
     pair.start_monitor()
     comp = pair.start_companion("first")
     sitl = pair.start_sitl()
-    _wait_for("Compensation: AFTC", _has_text(pair.files("first")["events"], "Compensation: AFTC"),
-              timeout_s=EVENT_TIMEOUT_S / speedup)
+    first = pair.files("first")
+    aftc = _wait_for("Compensation: AFTC", _has_text(first["events"], "Compensation: AFTC"),
+                     timeout_s=EVENT_TIMEOUT_S / speedup)
+
+    def compensated_a_while() -> bool:
+        t = read_trace(first["trace"])["t_boot_ms"]
+        return len(t) > 0 and t[-1] >= aftc[0] + COMPENSATING_FOR_S * MS_PER_S
+
+    _wait_for("compensation in force for a while", compensated_a_while, timeout_s=EVENT_TIMEOUT_S / speedup)
     os.kill(comp.pid, signal.SIGKILL)
     comp.popen.wait(timeout=5.0)
     pair.start_companion("second")
