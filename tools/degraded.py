@@ -126,8 +126,11 @@ def fly(cfg: PairConfig) -> tuple[PairSummary, dict[str, Any]]:
     return summary, run.to_json()
 
 
-def _dropped(s: PairSummary) -> str:
-    return f"{sum(s.dropped.values())} of {(s.samples or 0) + sum(s.dropped.values())}"
+def _used(s: PairSummary) -> str:
+    """Samples the companion used, and its drop counters (messages, not samples: one sample is
+    assembled from several messages)."""
+    counts = ", ".join(f"{k} {n}" for k, n in s.dropped.items() if n)
+    return f"{s.samples} ({counts or 'no drops'})"
 
 
 def _rmse_ratio(fig: Figures, case: str, clean: PairSummary, bad: PairSummary) -> None:
@@ -138,8 +141,8 @@ def _rmse_ratio(fig: Figures, case: str, clean: PairSummary, bad: PairSummary) -
     ratio = d / c if c > 0 else float("inf")
     fig.add(case, "f̂_T RMSE degraded / clean", f"{d:.4g} / {c:.4g} N = {ratio:.2f}×",
             f"≤ {RMSE_RATIO_MAX:g}×", ratio <= RMSE_RATIO_MAX)
-    fig.add(case, "samples dropped by the companion (clean, degraded)",
-            f"{_dropped(clean)}; {_dropped(bad)}", "(reported)", True)
+    fig.add(case, "samples used by the companion: clean; degraded", f"{_used(clean)}; {_used(bad)}",
+            "(reported)", True)
 
 
 def _parking(fig: Figures, case: str, s: PairSummary) -> None:

@@ -231,6 +231,8 @@ def run_pair(cfg: PairConfig, on_started: Callable[[dict[str, int]], None] | Non
             run.sitl_rc = sitl.stop()
         if proxy is not None:
             run.chaos_stats = proxy.stop().as_dict()
+            if proxy.error is not None and run.error is None:
+                run.error = PairError("chaos proxy", f"failed: {proxy.error!r}")
         if comp is not None:
             run.companion_rc = comp.stop()
         run.wall_s = time.monotonic() - wall0
