@@ -33,7 +33,9 @@ def _key_file(tmp_path: Path) -> Path:
 def test_signed_pair_flies_the_paper_demo(tmp_path: Path) -> None:
     """§1 interop: the companion with a key talks to a signed SITL through the fatal-fault demo."""
     key = _key_file(tmp_path)
-    run = run_pair(PairConfig("rectangle_fatal", tmp_path / "run", speedup=20.0, duration_s=175.0,
+    # ×5: at ×20 a loaded machine's wall-clock lag of the companion is 20× as much sim time, and
+    # the fatal climb-and-hold is marginal enough for that to decide a crash (docs/reliability.md)
+    run = run_pair(PairConfig("rectangle_fatal", tmp_path / "run", speedup=5.0, duration_s=175.0,
                               signing_key=key))
     report = write_pair_report(run)
     assert run.ok, run.error
