@@ -60,9 +60,10 @@ KB_PER_MB = 1024.0
 DIFF_TEXT_CHARS = 160
 #: event fields that are wall time by nature (left out of the comparison of two runs)
 WALL_FIELDS = ("wall_s", "wall_time", "unix_s", "rtt_ms", "wall_ms")
-#: events timed by the wall clock (the companion's stream-rate check runs on wall-time windows and
-#: is stamped with the newest autopilot time then): left out of the comparison, counted
-WALL_TIMED_EVENTS = ("stream",)
+#: events timed by the wall clock, stamped with the newest autopilot time when they happen: the
+#: stream-rate check (wall-time windows) and the plugin's capabilities (when the answer to the
+#: companion's request arrived): left out of the comparison
+WALL_TIMED_EVENTS = ("stream", "capabilities")
 #: counts in the companion's ``stop`` event that follow wall-timed traffic (its heartbeat and stream
 #: checks, the SITL's answers to them): left out of the comparison
 WALL_TIMED_COUNTS = ("messages_in", "messages_out")
