@@ -73,6 +73,8 @@ ZENOH_STATUS_PERIOD_S = 1.0
 #: clock); the rest is counted (``statustext_suppressed``), so a flood cannot fill the file.
 STATUSTEXT_BURST = 20
 STATUSTEXT_RATE_HZ = 2.0
+#: PARAM_VALUE types whose value is a float (a non-finite one is invalid)
+_FLOAT_PARAM_TYPES = (mavftc.MAV_PARAM_TYPE_REAL32, mavftc.MAV_PARAM_TYPE_REAL64)
 #: ``run()``'s reason when the link was lost with ``on_link_lost="exit"``
 LINK_LOST_REASON = "link_lost"
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
@@ -274,7 +276,8 @@ class Companion:
         of it happened or signing is on (a clean unsigned run's events stay as they are)."""
         st = self.link.stats
         counts: dict[str, Any] = {"reordered": st.reordered, "foreign_source": st.foreign_source,
-                                  "invalid_field": st.invalid_field, "invalid_heartbeat": st.invalid_heartbeat,
+                                  "invalid_field": st.invalid_field,
+                                  "invalid_heartbeat": st.invalid_heartbeat,
                                   "statustext_suppressed": self.statustext_suppressed}
         verifier = self.link.verifier
         if verifier is not None:
@@ -375,6 +378,10 @@ class Companion:
     def _on_param_value(self, msg: Any) -> None:
         params = self._params
         if params is None:
+            return
+        if int(msg.param_type) in _FLOAT_PARAM_TYPES and not math.isfinite(float(msg.param_value)):
+            # an integer parameter sent bytewise (PX4) may read as a NaN float: only real ones count
+            self.link.stats.invalid_field += 1
             return
         pid = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode(errors="replace")
         old = params.values.get(pid.rstrip("\0"))
@@ -535,10 +542,10 @@ class Companion:
         n = self.profile.n_rotors
         eff = [float(v) for v in msg.rotor_effectiveness[:min(int(msg.rotor_count), n)]]
         eff += [1.0] * (n - len(eff))
-        u = tuple(float(v) for v in msg.u_offset)
+        o = [float(v) for v in msg.u_offset]
+        u = (o[0], o[1], o[2], o[3])
         t = self.link.t_boot_ms
-        f_hat = self.core.resume(t, strategy, (u[0], u[1], u[2], u[3]), eff,
-                                 self.profile.hover_omega_sq_rad2_s2)
+        f_hat = self.core.resume(t, strategy, u, eff, self.profile.hover_omega_sq_rad2_s2)
         sev = self.core.classifier
         self._severity = int(getattr(sev, "level", 0))
         self._severity_channel = int(getattr(sev, "channel", 0))

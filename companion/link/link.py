@@ -1,7 +1,7 @@
 """The link to one autopilot: its state machine, the poll loop and what goes out.
 
-Owns: announcing the companion (HEARTBEAT every second of the autopilot's time, and every
-second of wall time while nothing arrives; MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
+Owns: announcing the companion (HEARTBEAT every second of the autopilot's time, and at least
+every second of wall time; MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID,
 component 191); MAVLink 2 signing of everything sent and verification of everything received
 (with a key, :mod:`companion.mavlink.signing`); binding the autopilot to the source address of
 its first HEARTBEAT (``bind_source``); finding the autopilot by its HEARTBEAT; having its plugin
@@ -19,12 +19,13 @@ Clocks (deliberately two):
   no timestamps. On a live link it is the companion's monotonic wall clock; on a replayed tlog
   it is the tlog's own record timestamps (the 8-byte header, the wall time at recording), so a
   replay sees the link losses the recording companion would have seen, at any replay speed.
-  Two rules: no HEARTBEAT for ``heartbeat_timeout_s``, or no frame at all of the autopilot's ids
-  for ``silence_timeout_s`` (a killed autopilot is noticed within 2 s); only a HEARTBEAT
-  re-acquires a lost link.
+  Two rules: no HEARTBEAT for ``heartbeat_timeout_s``, or neither a HEARTBEAT nor newer
+  telemetry from the autopilot for ``silence_timeout_s`` (a killed autopilot is noticed within
+  2 s); only a HEARTBEAT re-acquires a lost link.
 - The companion's own HEARTBEAT is paced on the autopilot's clock (the newest telemetry stamp),
-  so the autopilot's sim-time companion-loss rule sees the same rate at any ``--speedup``; the
-  wall-clock leg keeps announcing it while nothing arrives.
+  so the autopilot's sim-time companion-loss rule sees the same rate at any ``--speedup``; a
+  wall-clock leg sends one at least every second as well (a silent autopilot, or one whose
+  stamps stall, still sees it).
 """
 
 from __future__ import annotations
@@ -62,8 +63,8 @@ from companion.link.transport import (
     is_tlog,
     open_connection,
     read_path,
+    recv_from,
 )
-from companion.link.transport import recv_from
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import iter_packets
 from companion.mavlink.signing import Signer, Verifier
@@ -87,6 +88,7 @@ _NOT_AUTOPILOT_TYPES = {
 _BROADCAST = 0
 #: The values an autopilot's HEARTBEAT may carry (the dialect's enums, without their _ENUM_END)
 _MAV_TYPES = frozenset(k for k, v in mavftc.enums["MAV_TYPE"].items() if not v.name.endswith("_ENUM_END"))
+_MAV_RESULTS = frozenset(k for k, v in mavftc.enums["MAV_RESULT"].items() if not v.name.endswith("_ENUM_END"))
 _LANDED_STATES = frozenset(k for k, v in mavftc.enums["MAV_LANDED_STATE"].items()
                            if not v.name.endswith("_ENUM_END"))
 _MAV_AUTOPILOTS = frozenset(k for k, v in mavftc.enums["MAV_AUTOPILOT"].items()
@@ -158,17 +160,21 @@ class Link:
         self._plugins: PluginChoice | None = None
         self._identify_by_s: float | None = None  # waiting for AUTOPILOT_VERSION until then
         self._last_hb_s: float | None = None  # link-lost clock (see module docstring)
-        self._last_frame_s: float | None = None  # any frame of the autopilot's (the silence rule)
+        self._lost_at_s = math.inf  # the link clock's time after which the link is lost
         self._next_hb_out_s = -math.inf
         self._hb_out_ap_ms = -HEARTBEAT_PERIOD_MS  # autopilot time of the last HEARTBEAT sent
-        self._ap_frames = 0  # frames of the autopilot's ids handled (liveness, read per poll)
-        self._ap_frames_seen = 0
+        #: The autopilot's newest telemetry stamp at the last poll: its advance is the live
+        #: link's liveness (read once per poll, nothing per message)
+        self._alive_t_ms = -1
         key = self.config.signing_key
         self._signer = Signer(key, SIGNING_LINK_ID) if key is not None else None
         #: Verifies every received packet before it is decoded; a replay is not verified (its
         #: packets were when recorded, and their timestamps are past the one-minute window).
         self.verifier = Verifier(key) if key is not None and not self.replay else None
         self._bound_addr: Any = None  # bind_source: the autopilot's address once found
+        self._bind_source = self.config.bind_source and self._path is ReadPath.DATAGRAM
+        #: Received data is screened (:meth:`_screen`): with a verifier, or once bound
+        self._screening = self.verifier is not None
         self._rx_addr: Any = None  # source address of the datagram being handled
         self._replay_now_s = 0.0
         #: A replay's first record stamp (where its clock starts); None live or before one.
@@ -329,13 +335,13 @@ class Link:
             if log is not None and not self.replay:
                 log(msg.get_msgbuf(), self._wall_clock())
             return [msg]
-        if self.config.bind_source and self._path is ReadPath.DATAGRAM:
+        if self._bind_source:
             data, self._rx_addr = recv_from(conn, MAX_READ_BYTES)
         else:
             data = conn.recv(MAX_READ_BYTES)
         if not data:
             return None
-        if verifier is not None or self._bound_addr is not None:
+        if self._screening:
             data = self._screen(data)
             if not data:
                 return []
@@ -405,7 +411,6 @@ class Link:
             if ap is None or src_system != ap.system_id or src_component != ap.component_id:
                 self.stats.not_autopilot += 1
                 return
-            self._ap_frames += 1
             if mid == MSG_ATTITUDE:
                 asm.attitude(v, out)
             elif mid == MSG_LOCAL_POSITION_NED:
@@ -441,9 +446,8 @@ class Link:
             elif mid in TELEMETRY:
                 self.stats.not_autopilot += 1
             return
-        self._ap_frames += 1
         if self.replay:
-            self._last_frame_s = self._replay_now_s  # per record (see _check_lost)
+            self._frame_seen(self._replay_now_s)  # per record (see _check_lost)
         if mid == MSG_ATTITUDE:
             asm.on_attitude(msg, out)
         elif mid == MSG_LOCAL_POSITION_NED:
@@ -467,6 +471,9 @@ class Link:
             out.messages.append(msg)
 
     def _on_ack(self, msg: Any) -> None:
+        if int(msg.result) not in _MAV_RESULTS:
+            self.stats.invalid_field += 1
+            return
         if msg.target_system in (_BROADCAST, self.config.source_system) and msg.target_component in (
             _BROADCAST, self.config.source_component
         ):
@@ -486,13 +493,15 @@ class Link:
             self.autopilot = AutopilotIdentity(src[0], src[1], int(msg.autopilot), int(msg.type))
             if self.config.bind_source:
                 self._bound_addr = self._rx_addr
+                self._screening = True
             found = True
         elif src != (self.autopilot.system_id, self.autopilot.component_id):
             return
         asm = self._asm
         asm.armed = bool(msg.base_mode & mavftc.MAV_MODE_FLAG_SAFETY_ARMED)
         self.custom_mode = int(msg.custom_mode)
-        self._last_hb_s = self._last_frame_s = self.now_s
+        self._last_hb_s = self.now_s
+        self._frame_seen(self._last_hb_s)
         if self.state is not LinkState.CONNECTED:
             reconnect = self.state is LinkState.LOST
             self.state = LinkState.CONNECTED
@@ -538,16 +547,15 @@ class Link:
     # -- periodic -----------------------------------------------------------------------
     def _housekeeping(self) -> None:
         now = self.now_s
-        if self._ap_frames != self._ap_frames_seen:
-            self._ap_frames_seen = self._ap_frames
+        t_ap = self._asm.t_latest_ms
+        if t_ap != self._alive_t_ms:
+            self._alive_t_ms = t_ap
             if not self.replay:
-                self._last_frame_s = now
+                self._frame_seen(now)
         if self.can_send:
-            asm = self._asm
-            t_ap = max(asm.t_latest_ms, asm.t_newest_ms)
-            # a second of the autopilot's time, or a second of wall time with no newer telemetry
-            if t_ap - self._hb_out_ap_ms >= HEARTBEAT_PERIOD_MS or (
-                    now >= self._next_hb_out_s and t_ap == self._hb_out_ap_ms):
+            # a second of the autopilot's time, or a second of wall time whatever its stamps say
+            # (a silent autopilot, or one whose stamps cannot be trusted, still sees us)
+            if t_ap - self._hb_out_ap_ms >= HEARTBEAT_PERIOD_MS or now >= self._next_hb_out_s:
                 self._hb_out_ap_ms = t_ap
                 self._next_hb_out_s = now + HEARTBEAT_PERIOD_S
                 self.send(mavftc.MAVLink_heartbeat_message(
@@ -563,16 +571,21 @@ class Link:
                                      self._events)
         self.commands.service(now)
 
+    def _frame_seen(self, now: float) -> None:
+        """Something of the autopilot's arrived at ``now`` (link clock): the loss moves out to the
+        nearer of the two rules' deadlines (one comparison per check)."""
+        hb = self._last_hb_s
+        cfg = self.config
+        silence_at = now + cfg.silence_timeout_s
+        self._lost_at_s = silence_at if hb is None else min(hb + cfg.heartbeat_timeout_s, silence_at)
+
     def _check_lost(self, now: float) -> None:
         """``now``: the link's clock (:attr:`now_s`). In a replay this runs per message, so the loss
         is declared at the exact record; live it runs once per poll (bounded by poll's timeout),
         well inside the timeouts."""
-        if self.state is not LinkState.CONNECTED or self._last_hb_s is None:
+        if now <= self._lost_at_s or self.state is not LinkState.CONNECTED or self._last_hb_s is None:
             return
         cfg = self.config
-        last_frame = self._last_frame_s if self._last_frame_s is not None else self._last_hb_s
-        if now - self._last_hb_s <= cfg.heartbeat_timeout_s and now - last_frame <= cfg.silence_timeout_s:
-            return
         self.state = LinkState.LOST
         self._asm.connected = False
         self._asm.drop_pending()
