@@ -28,7 +28,10 @@ def _gone(pid: int) -> bool:
 
 
 def test_fatal_fault_parks_lands_softly_and_reports(tmp_path: Path) -> None:
-    run = run_pair(PairConfig("rectangle_fatal", tmp_path, speedup=20.0, duration_s=175.0))
+    # ×5, not ×20: on a loaded machine the companion's wall-clock lag is speedup × as much flight
+    # time, and the fatal climb-and-hold is marginal enough for that to decide a crash
+    # (docs/reliability.md, "Degraded link")
+    run = run_pair(PairConfig("rectangle_fatal", tmp_path, speedup=5.0, duration_s=175.0))
     report = write_pair_report(run)
     assert run.ok, run.error
     assert run.sitl_rc == 0 and run.companion_rc == 0
