@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml Makefile
 	$(PY) -m pip install -q -e '.[test]'
 	# MAVProxy without its GUI dependencies (~1 GB otherwise); pymavlink/pyserial/numpy come from above.
 	$(PY) -m pip install -q --no-deps mavproxy
+	# numba's kernels compiled once here (minutes on a fresh machine), then loaded from its cache.
+	$(VENV)/bin/mavftc-compile
 	touch $(STAMP)
 
 lint: $(STAMP)

@@ -2,13 +2,15 @@
 
 Owns: subscribing to ``mavftc/**`` and ``sim/**``, querying each new vehicle's status once,
 folding samples into one row per vehicle (severity, channel, strategy, largest estimate with
-its unit and generalized input, link state, rates), drawing it (ANSI redraw on a terminal,
-plain ``key=value`` lines otherwise),
+its unit and generalized input beside the SITL's true fault on that input when it publishes
+its truth, link state, rates), drawing it (one table redrawn in place on a terminal by rich's
+``Live``, worst severity first and coloured by it; plain lines otherwise),
 and recording every sample to a JSONL file.
 Must not touch: the vehicles (it only listens and queries), ``sitl`` internals.
 
-Output modes: on a terminal, the table is redrawn at ``--refresh-hz``; when stdout is not a
-terminal, each severity/event/status sample is printed as a line as it arrives; ``--once``
+Output modes: on a terminal, the table is redrawn in place at ``--refresh-hz``; when stdout is
+not a terminal, or with ``--log``, each severity/event/status sample is printed as a line as it
+arrives; ``--once``
 collects for ``--duration`` seconds (default 2) and prints one summary line per vehicle. In
 every mode a summary line per vehicle is printed at exit. Once subscribed, the monitor says
 ``monitoring mavftc/** sim/**`` on stderr.
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import queue
+import re
 import signal
 import sys
 import threading
@@ -31,6 +34,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any, TextIO
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
 
 from companion.telemetry import schema
 from companion.telemetry.publish import (
@@ -60,6 +68,8 @@ class VehicleRow:
     residual_norm: float | None = None
     t_boot_ms: int | None = None
     truth_max_u_fault: float | None = None
+    #: the SITL's true generalized-input fault (U_T, U_phi, U_theta, U_psi), when it publishes truth
+    truth_u_fault: tuple[float | None, ...] = ()
     last_event: Any = None
     first_wall_s: float = 0.0
     last_wall_s: float = 0.0
@@ -100,7 +110,8 @@ class VehicleRow:
             ev = payload["event"]
             self.last_event = ev.get("kind", ev.get("type", ev)) if isinstance(ev, dict) else ev
         elif kind == schema.TRUTH:
-            u = [abs(v) for v in payload["u_fault"] if v is not None]
+            self.truth_u_fault = tuple(payload["u_fault"])
+            u = [abs(v) for v in self.truth_u_fault if v is not None]
             self.truth_max_u_fault = max(u) if u else None
 
     def summary(self, now_s: float) -> str:
@@ -146,26 +157,65 @@ def with_unit(value: float | None, index: int | None) -> str:
     return f"{value:.3g} {unit} {name}"
 
 
-_HEADER = (
-    f"{'vehicle':<14}{'severity':<10}{'ch':>3} {'strategy':<14}{'max|f_hat|':>18}{'link':>11}{'est Hz':>8}"
-)
-_HEADER += f"{'age s':>7}{'events':>7}{'truth max|u|':>14}"
+#: severity levels, mildest first: a row's rank is its index (unknown ranks below NA)
+SEVERITY_ORDER = ("NA", "PFTA", "AFTA", "PARKING")
+#: the colour of each level in the live table, and of a row whose vehicle went quiet or lost its link
+SEVERITY_STYLE = {"NA": "green", "PFTA": "yellow", "AFTA": "dark_orange", "PARKING": "bold red"}
+STALE_STYLE = "dim"
+LINK_LOST_STYLE = "bold red"
 
 
-def table_lines(rows: dict[str, VehicleRow], now_s: float) -> list[str]:
-    """The terminal table (one line per vehicle, sorted by name)."""
-    out = [_HEADER]
-    for name in sorted(rows):
-        r = rows[name]
-        f_hat = with_unit(r.max_f_hat, r.max_f_hat_index)
-        out.append(
-            f"{name[:13]:<14}{str(r.level or '-'):<10}{str('-' if r.channel is None else r.channel):>3} "
-            f"{str(r.strategy or '-')[:13]:<14}{f_hat:>18}{str(r.link or '-')[:10]:>11}"
-            f"{r.rate_hz(schema.ESTIMATE):>8.1f}{now_s - r.last_wall_s:>7.1f}"
-            f"{r.counts.get(schema.EVENT, 0):>7}"
-            f"{'-' if r.truth_max_u_fault is None else f'{r.truth_max_u_fault:.3g}':>14}"
-        )
-    return out
+def severity_rank(level: Any) -> int:
+    try:
+        return SEVERITY_ORDER.index(str(level))
+    except ValueError:
+        return -1
+
+
+def is_stale(row: VehicleRow, now_s: float) -> bool:
+    return now_s - row.last_wall_s > STALE_AFTER_S
+
+
+def natural_key(name: str) -> tuple[tuple[int, int | str], ...]:
+    """``v2`` before ``v10``: digit runs compare as numbers."""
+    return tuple((0, int(part)) if part.isdigit() else (1, part) for part in re.split(r"(\d+)", name) if part)
+
+
+def by_severity(rows: dict[str, VehicleRow], now_s: float) -> list[VehicleRow]:
+    """Worst first: the highest severity, then a lost link, then a quiet vehicle, then by name."""
+    return sorted(rows.values(), key=lambda r: (-severity_rank(r.level), str(r.link) != "lost",
+                                                not is_stale(r, now_s), natural_key(r.vehicle)))
+
+
+def truth_on_channel(row: VehicleRow) -> str:
+    """The true fault on the input of the largest |f_hat| (``-`` without published truth)."""
+    i = row.max_f_hat_index
+    if i is None or not 0 <= i < len(row.truth_u_fault) or row.truth_u_fault[i] is None:
+        return "-" if row.truth_max_u_fault is None else f"max {row.truth_max_u_fault:.3g}"
+    return with_unit(abs(float(row.truth_u_fault[i])), i)  # type: ignore[arg-type]
+
+
+LIVE_COLUMNS = ("vehicle", "severity", "ch", "strategy", "max|f̂|", "truth", "link", "est Hz", "age s",
+                "events")
+
+
+def live_table(rows: dict[str, VehicleRow], now_s: float) -> Table:
+    """The terminal's one table: a row per vehicle, worst severity first, coloured by it."""
+    t = Table(title=f"mavftc monitor: {len(rows)} vehicles", expand=False, pad_edge=False)
+    for name in LIVE_COLUMNS:
+        t.add_column(name, justify="left" if name in ("vehicle", "severity", "strategy", "link") else "right",
+                     no_wrap=True)
+    for r in by_severity(rows, now_s):
+        level = str(r.level or "-")
+        stale = is_stale(r, now_s)
+        style = STALE_STYLE if stale else SEVERITY_STYLE.get(level, "")
+        link = Text(str(r.link or "-"), style=LINK_LOST_STYLE if str(r.link) == "lost" else "")
+        t.add_row(r.vehicle, Text(level, style=SEVERITY_STYLE.get(level, "")),
+                  "-" if r.channel is None else str(r.channel), str(r.strategy or "-"),
+                  with_unit(r.max_f_hat, r.max_f_hat_index), truth_on_channel(r), link,
+                  f"{r.rate_hz(schema.ESTIMATE):.1f}", f"{now_s - r.last_wall_s:.1f}",
+                  str(r.counts.get(schema.EVENT, 0)), style=style)
+    return t
 
 
 class Monitor:
@@ -273,6 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--refresh-hz", type=float, default=4.0, help="table redraw rate on a terminal (default 4)"
     )
     p.add_argument("--no-status-query", action="store_true", help="do not query a new vehicle's status")
+    p.add_argument("--log", action="store_true",
+                   help="plain lines as samples arrive, even on a terminal (no live table)")
     return p
 
 
@@ -291,7 +343,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"tools.monitor: {exc}", file=sys.stderr)
         return 2
     duration_s = ns.duration if ns.duration is not None else (2.0 if ns.once else None)
-    live_table = sys.stdout.isatty() and not ns.once
+    live = sys.stdout.isatty() and not ns.once and not ns.log
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -303,22 +355,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     mon = Monitor(session, record=record, query_status=not ns.no_status_query)
     # Readiness on stderr (stdout carries the data): scripts and tests wait for this line.
     print(f"monitoring {schema.ROOT}/** {schema.SIM_ROOT}/**", file=sys.stderr, flush=True)
-    on_line = None if (live_table or ns.once) else (lambda line: print(line, flush=True))
+    on_line = None if (live or ns.once) else (lambda line: print(line, flush=True))
     t_end = None if duration_s is None else time.monotonic() + duration_s
     period_s = 1.0 / max(ns.refresh_hz, 0.1)
+    # the live view redraws only when told (auto_refresh off): one drain, one draw per period
+    view = Live(live_table(mon.rows, time.time()), console=Console(), auto_refresh=False,
+                screen=False) if live else None
     try:
+        if view is not None:
+            view.start()
         while not stop.is_set():
             now = time.monotonic()
             if t_end is not None and now >= t_end:
                 break
             mon.drain(on_line)
-            if live_table:
-                lines = table_lines(mon.rows, time.time())
-                sys.stdout.write("\x1b[H\x1b[2J" + "\n".join(lines) + "\n")
-                sys.stdout.flush()
+            if view is not None:
+                view.update(live_table(mon.rows, time.time()), refresh=True)
             stop.wait(period_s if t_end is None else min(period_s, max(t_end - now, 0.0)))
         mon.drain(on_line)
     finally:
+        if view is not None:
+            view.stop()
         mon.close()
         session.close()
         if record is not None:

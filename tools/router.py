@@ -18,6 +18,7 @@ import sys
 import threading
 from collections.abc import Sequence
 from types import FrameType
+from typing import Any
 
 from companion.telemetry.publish import (
     DEFAULT_ROUTER_ENDPOINT,
@@ -28,6 +29,21 @@ from companion.telemetry.publish import (
 )
 
 log = logging.getLogger("tools.router")
+
+#: what an in-process router for one machine's fleet listens on: loopback, a free port
+LOOPBACK_FREE_PORT = "tcp/127.0.0.1:0"
+
+
+def open_router(listen: Sequence[str] = (LOOPBACK_FREE_PORT,), connect: Sequence[str] = (),
+                config_file: str | None = None,
+                multicast_scouting: bool = False) -> tuple[Any, tuple[str, ...]]:
+    """A zenoh session in router mode and the endpoints it listens on (port 0 resolved).
+
+    Raises :class:`TelemetryUnavailable` / :class:`TelemetryConfigError`; the caller closes it.
+    """
+    options = ZenohOptions(mode="router", listen=tuple(listen) or None, connect=tuple(connect) or None,
+                           config_file=config_file, multicast_scouting=multicast_scouting)
+    return open_session(options, default_mode="router", default_listen=(DEFAULT_ROUTER_ENDPOINT,))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,16 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        options = ZenohOptions(
-            mode="router",
-            listen=tuple(ns.listen) if ns.listen else None,
-            connect=tuple(ns.connect) if ns.connect else None,
-            config_file=ns.config,
-            multicast_scouting=ns.multicast_scouting,
-        )
-        session, locators = open_session(
-            options, default_mode="router", default_listen=(DEFAULT_ROUTER_ENDPOINT,)
-        )
+        session, locators = open_router(ns.listen or (), ns.connect or (), ns.config, ns.multicast_scouting)
     except (TelemetryUnavailable, TelemetryConfigError) as exc:
         print(f"tools.router: {exc}", file=sys.stderr)
         return 2

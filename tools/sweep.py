@@ -1,10 +1,13 @@
 """Tolerance-bound sweep (the paper's Table 1): which thrust fault each controller tolerates.
 
-``python -m tools.sweep [--vehicle pelican] [--magnitudes 0 1 2 ...] [--seeds N] [--out DIR]``
+``python -m tools.sweep [--vehicle pelican] [--magnitudes 0 1 2 ...] [--seeds N] [--out DIR]
+[--scheduler tcp://HOST:8786 | --workers N] [--batch FLIGHTS]``
 
 Owns: the sweep grid (fault types × magnitudes × controllers × seeds on the §5.2 rectangle),
 the tolerance criterion, the bounds it derives, their markdown table beside Table 1, the
-bounds TOML in the format :func:`companion.bounds.load_bounds` reads, and the bridge that
+bounds TOML in the format :func:`companion.bounds.load_bounds` reads, where the batches fly (in
+this process by default, on a Dask cluster's workers with ``--scheduler``/``--workers``: the same
+rows for the same seeds), and the bridge that
 builds the adaptive Thau observer's inputs for the batched simulator from
 :mod:`companion.observers` (``sitl`` does not import the companion's estimator).
 Must not touch: the simulator's or the observer's maths (it only configures them), the shipped
@@ -19,13 +22,26 @@ that it and every smaller swept magnitude are tolerated for every seed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    Progress,
+    TaskProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from companion.bounds import load_bounds
 from companion.model.vehicle import VehicleProfile
@@ -114,19 +130,6 @@ def bounds_from(rows: Sequence[dict[str, object]], plan: SweepPlan) -> dict[tupl
                 bound = mag
             out[(ft.name, ctl)] = bound
     return out
-
-
-def _progress_bar(t0: float) -> object:
-    def show(frac: float) -> None:
-        n = 30
-        k = int(round(frac * n))
-        el = time.monotonic() - t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        sys.stderr.write(f"\r[{'#' * k}{'.' * (n - k)}] {100 * frac:5.1f} %  {el:6.1f} s  eta {eta:6.1f} s")
-        if frac >= 1.0:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-    return show
 
 
 def _fmt(values: Sequence[float]) -> str:
@@ -221,12 +224,82 @@ thrust_n = {{ na = {na:g}, pfta = {pf:g}, afta = {af:g} }}
 
 Rows = list[dict[str, object]]
 
+#: flights per task when the sweep runs on a Dask cluster: large enough that a task's kernel call
+#: dwarfs its scheduling and pickling (~ms), small enough that a 10^5-flight sweep spreads over
+#: hundreds of workers and shows progress
+CLUSTER_BATCH = 200
+#: per-vehicle outcome arrays of a BatchResult: what a sweep reads, joined across cluster tasks
+OUTCOME_FIELDS = ("crashed", "crash_time_s", "max_pos_err_m", "rms_pos_err_m", "first_exceed_s",
+                  "max_tilt_rad", "saturated_frac", "final_state")
 
-def run_sweep(plan: SweepPlan, ato: AtoInputs, progress: bool = True) -> tuple[Rows, float, BatchResult]:
+
+def _progress(description: str) -> Progress:
+    """A rich progress bar on stderr (stdout carries the table)."""
+    return Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True))
+
+
+def fly_batch(base: Scenario, setups: Sequence[VehicleSetup], ato: AtoInputs,
+              err_limit_m: float) -> BatchResult:
+    """One task of a cluster sweep: ``run_batch`` on a worker (it compiles or loads the kernel there)."""
+    return run_batch(base, setups, ato=ato, err_limit_m=err_limit_m)
+
+
+def join_results(parts: Sequence[BatchResult]) -> BatchResult:
+    """The outcomes of consecutive batches as one result, vehicles in the order of ``parts``.
+
+    A vehicle's flight depends on its own setup and seed only (its noise generator is its seed's),
+    so batches split anywhere give the outcomes of one batch of all of them."""
+    first = parts[0]
+    arrays = {f: np.concatenate([getattr(r, f) for r in parts]) for f in OUTCOME_FIELDS}
+    joined = BatchResult(setups=tuple(s for r in parts for s in r.setups), duration_s=first.duration_s,
+                         err_limit_m=first.err_limit_m, **arrays)
+    joined.extra["final_psi_wrapped"] = np.concatenate([r.extra["final_psi_wrapped"] for r in parts])
+    return joined
+
+
+def _run_local(plan: SweepPlan, setups: list[VehicleSetup], ato: AtoInputs, progress: bool) -> BatchResult:
+    if not progress:
+        return run_batch(plan.base, setups, ato=ato, err_limit_m=plan.err_limit_m)
+    with _progress("flying") as bar:
+        task = bar.add_task(f"{len(setups)} flights", total=1.0)
+        return run_batch(plan.base, setups, ato=ato, err_limit_m=plan.err_limit_m,
+                         progress=lambda frac: bar.update(task, completed=frac))
+
+
+def _run_cluster(plan: SweepPlan, setups: list[VehicleSetup], ato: AtoInputs, progress: bool,
+                 client: Any, batch: int) -> BatchResult:
+    from distributed import as_completed
+
+    chunks = [setups[i:i + batch] for i in range(0, len(setups), batch)]
+    # scattered once: every task reads the same scenario and observer inputs
+    base_f, ato_f = client.scatter([plan.base, ato], broadcast=True)
+    futures = [client.submit(fly_batch, base_f, chunk, ato_f, plan.err_limit_m, pure=False)
+               for chunk in chunks]
+    order = {f.key: k for k, f in enumerate(futures)}
+    parts: list[BatchResult | None] = [None] * len(futures)
+    with _progress("flying on the cluster") as bar:
+        task = bar.add_task(f"{len(setups)} flights in {len(chunks)} tasks", total=len(setups),
+                            visible=progress)
+        for fut in as_completed(futures):
+            res = fut.result()
+            parts[order[fut.key]] = res
+            bar.update(task, advance=res.n)
+            fut.release()
+    return join_results([p for p in parts if p is not None])
+
+
+def run_sweep(plan: SweepPlan, ato: AtoInputs, progress: bool = True, *, client: Any = None,
+              batch: int = CLUSTER_BATCH) -> tuple[Rows, float, BatchResult]:
+    """Fly the plan: in this process (one batch), or on a Dask ``client``'s workers in tasks of
+    ``batch`` flights; the rows are the same either way for the same seeds."""
     items = plan.setups()
+    setups = [s for *_, s in items]
     t0 = time.monotonic()
-    res = run_batch(plan.base, [s for *_, s in items], ato=ato, err_limit_m=plan.err_limit_m,
-                    progress=_progress_bar(t0) if progress else None)  # type: ignore[arg-type]
+    if client is None:
+        res = _run_local(plan, setups, ato, progress)
+    else:
+        res = _run_cluster(plan, setups, ato, progress, client, batch)
     wall = time.monotonic() - t0
     rows: list[dict[str, object]] = []
     for k, (fname, ctl, mag, seed, _) in enumerate(items):
@@ -241,6 +314,27 @@ def run_sweep(plan: SweepPlan, ato: AtoInputs, progress: bool = True) -> tuple[R
             "saturated_frac": float(res.saturated_frac[k]),
         })
     return rows, wall, res
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
+    """A Dask client for ``--scheduler`` (an existing cluster) or ``--workers`` (a LocalCluster of
+    processes on 127.0.0.1, no dashboard); None for neither (the in-process default)."""
+    if scheduler is None and workers is None:
+        yield None
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError as e:
+        raise SweepError("--scheduler/--workers need Dask distributed: pip install 'mavftc[cluster]'") from e
+    if scheduler is not None:
+        with Client(scheduler) as client:
+            yield client
+        return
+    assert workers is not None
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        yield client
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -266,9 +360,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", default="out/sweep")
     ap.add_argument("--write-bounds", default=None, help="also write the bounds TOML here")
     ap.add_argument("--no-progress", action="store_true")
+    where = ap.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                       help="run the batches on this Dask scheduler's workers (docs/sweep.md)")
+    where.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="run the batches on a LocalCluster of N worker processes on 127.0.0.1")
+    ap.add_argument("--batch", type=int, default=CLUSTER_BATCH,
+                    help=f"flights per cluster task (default {CLUSTER_BATCH})")
     a = ap.parse_args(argv)
     if a.seeds < 1:
         raise SweepError("--seeds must be >= 1")
+    if a.workers is not None and a.workers < 1:
+        raise SweepError("--workers must be >= 1")
+    if a.batch < 1:
+        raise SweepError("--batch must be >= 1")
     base = load_scenario(a.scenario)
     if a.vehicle != base.vehicle.name:
         from companion.model.vehicle import load_profile
@@ -291,7 +396,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_jit = warm_up()  # compiling the kernel (~40 s, once; then numba's cache) is not the sweep's time
     print(f"kernel ready in {t_jit:.1f} s ({'numba' if JIT_ACTIVE else 'no JIT: plain Python, slow'})",
           file=sys.stderr)
-    rows, wall, _ = run_sweep(plan, ato, progress=not a.no_progress)
+    with dask_client(a.scheduler, a.workers) as client:
+        if client is not None:
+            print(f"cluster: {client.scheduler.address}, {len(client.scheduler_info()['workers'])} workers, "
+                  f"{a.batch} flights per task", file=sys.stderr)
+        rows, wall, _ = run_sweep(plan, ato, progress=not a.no_progress, client=client, batch=a.batch)
     bounds = bounds_from(rows, plan)
     cap = base.vehicle.max_tolerable_thrust_fault_n
     with (out / "results.csv").open("w", newline="") as fh:
@@ -321,4 +430,5 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["FAULT_TYPES", "SweepError", "SweepPlan", "ato_inputs", "bounds_from", "main", "run_sweep"]
+__all__ = ["CLUSTER_BATCH", "FAULT_TYPES", "SweepError", "SweepPlan", "ato_inputs", "bounds_from",
+           "dask_client", "fly_batch", "join_results", "main", "run_sweep"]

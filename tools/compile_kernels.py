@@ -1,0 +1,59 @@
+"""``mavftc-compile`` (``python -m tools.compile_kernels``): every numba kernel compiled once, into the cache.
+
+Owns: calling the three compile entry points in order — the Simulator's tick kernels
+(:func:`sitl.sim.compile_kernels`), the companion's observer (:func:`companion.observers.compile_kernel`)
+and the batched simulator (:func:`sitl.batch.warm_up`) — and printing what each took. On a fresh
+checkout that is minutes of CPU (docs/performance.md); ``make`` runs it once at install, so that a
+first test, demo or sweep loads the kernels from numba's cache (< 1 s) instead of compiling them
+under a start-up timeout. Must not touch: the kernels themselves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+
+def _observer() -> float:
+    from companion.observers import compile_kernel
+
+    t0 = time.monotonic()
+    compile_kernel()
+    return time.monotonic() - t0
+
+
+def _simulator() -> float:
+    from sitl.sim import compile_kernels
+
+    return compile_kernels()
+
+
+def _batch() -> float:
+    from sitl.batch import warm_up
+
+    return warm_up()
+
+
+#: what is compiled, in this order (the batch reuses the observer's and the tick's kernels)
+STEPS: tuple[tuple[str, Callable[[], float]], ...] = (
+    ("simulator tick (sitl.sim.compile_kernels)", _simulator),
+    ("observer (companion.observers.compile_kernel)", _observer),
+    ("batched simulator (sitl.batch.warm_up)", _batch),
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argparse.ArgumentParser(prog="mavftc-compile", description=__doc__.split("\n")[0]).parse_args(argv)
+    total_s = 0.0
+    for what, step in STEPS:
+        took_s = step()
+        total_s += took_s
+        print(f"mavftc-compile: {what}: {took_s:.1f} s", file=sys.stderr, flush=True)
+    print(f"mavftc-compile: kernels compiled or loaded from numba's cache in {total_s:.1f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,456 @@
+"""``python -m tools.fleet N``: N SITL + companion pairs on one zenoh router, watched as one fleet.
+
+Owns: the fleet's order of a run — one in-process zenoh router (:func:`tools.router.open_router`,
+loopback, a free port), optionally the monitor (``python -m tools.monitor``) on this terminal,
+then N pairs, each flown by :func:`tools.pair.run_pair` in its own thread with a distinct
+system id and name (``v1`` … ``vN``, the SITL publishing its truth) into ``DIR/vK/`` — sampling
+every child's CPU from ``/proc`` while it runs, stopping everything at the end, on Ctrl-C or on
+an error, and the fleet summary (``DIR/fleet.json``, ``DIR/summary.md``): samples received and
+dropped per vehicle (the companion's ``stop`` event), the SITL's deadline misses and real-time
+factor (its ``--stats-json``), CPU per process.
+Must not touch: how one pair is started, watched or read (:mod:`tools.pair` and its parts), the
+processes' flight code, the monitor's view.
+
+Usage::
+
+    python -m tools.fleet N --out DIR [--scenario NAME] [--speedup X] [--duration S] [--monitor]
+                          [--strategy auto|none|pftc|aftc] [--vehicle PROFILE] [--reports]
+
+Exit code 0 when every pair ran to the end, 1 when one failed (its message is in the summary),
+2 for bad arguments, 130 on Ctrl-C (every process stopped; what was recorded stays in DIR).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tools.pair import (
+    REPO,
+    PairConfig,
+    PairConfigError,
+    PairRun,
+    Strategy,
+    md_cell,
+    read_events,
+    run_pair,
+    write_pair_report,
+)
+from tools.router import open_router
+
+#: the fleet flies paced at real time unless told otherwise (the point is to hold it)
+DEFAULT_SPEEDUP = 1.0
+DEFAULT_SCENARIO = "rectangle_fault_free"
+#: sim seconds a fleet flies unless told (long enough for steady rates, short enough to bench)
+DEFAULT_DURATION_S = 30.0
+#: the telemetry rate the companion asks for (its --stream-rate default) [Hz]
+STREAM_HZ = 100.0
+#: how often the children's CPU times are read from /proc [wall s]
+CPU_SAMPLE_S = 1.0
+#: CPU before this long after a process started is start-up (imports, compile cache), not its load
+CPU_WARMUP_S = 5.0
+#: a vehicle holds real time when the SITL's sim/wall ratio is at least this ...
+REALTIME_MIN = 0.98
+#: ... and the companion received at least this share of the samples the flight's sim time holds
+RECEIVED_MIN = 0.98
+#: how long the monitor gets to print its exit summary after SIGTERM
+MONITOR_GRACE_S = 5.0
+#: the kernel's clock ticks per second, for /proc/PID/stat's utime and stime
+CLOCK_TICKS_HZ = os.sysconf("SC_CLK_TCK")
+#: utime and stime in /proc/PID/stat, counted after the command's closing parenthesis (fields 14, 15)
+STAT_UTIME, STAT_STIME = 11, 12
+
+
+class FleetError(ValueError):
+    """Bad fleet arguments."""
+
+
+def proc_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a live process (None once it is gone)."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    return (int(fields[STAT_UTIME]) + int(fields[STAT_STIME])) / CLOCK_TICKS_HZ
+
+
+@dataclass
+class CpuTrack:
+    """CPU samples of one process: total, and the steady share of a core after start-up."""
+
+    pid: int
+    started_wall_s: float
+    first: tuple[float, float] | None = None  # (wall s, cpu s) at the first sample after warm-up
+    last: tuple[float, float] | None = None
+
+    def sample(self, now_s: float) -> None:
+        cpu = proc_cpu_s(self.pid)
+        if cpu is None:
+            return
+        if self.first is None and now_s - self.started_wall_s >= CPU_WARMUP_S:
+            self.first = (now_s, cpu)
+        self.last = (now_s, cpu)
+
+    @property
+    def cpu_s(self) -> float | None:
+        return None if self.last is None else self.last[1]
+
+    @property
+    def steady_cores(self) -> float | None:
+        if self.first is None or self.last is None or self.last[0] <= self.first[0]:
+            return None
+        return (self.last[1] - self.first[1]) / (self.last[0] - self.first[0])
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    n: int
+    out: Path
+    scenario: str = DEFAULT_SCENARIO
+    speedup: float = DEFAULT_SPEEDUP
+    duration_s: float | None = DEFAULT_DURATION_S
+    strategy: Strategy = Strategy.AUTO
+    vehicle: str = "pelican"
+    monitor: bool = False
+    monitor_log: bool = False
+    reports: bool = False
+    timeout_s: float | None = None
+
+
+def vehicle_name(sysid: int) -> str:
+    """The key chunk both processes of a pair use (the companion's and the SITL's default)."""
+    return f"v{sysid}"
+
+
+def pair_config(cfg: FleetConfig, sysid: int, router: str) -> PairConfig:
+    """Pair ``sysid``'s run: its own directory, system id and name, both processes on the router."""
+    name = vehicle_name(sysid)
+    out = cfg.out / name
+    zenoh = ("--zenoh-connect", router)
+    return PairConfig(scenario=cfg.scenario, out=out, speedup=cfg.speedup, strategy=cfg.strategy,
+                      vehicle=cfg.vehicle, duration_s=cfg.duration_s, timeout_s=cfg.timeout_s,
+                      companion_args=("--sysid", str(sysid), "--name", name, *zenoh),
+                      sitl_args=("--sysid", str(sysid), "--name", name, *zenoh, "--zenoh-truth",
+                                 "--stats-json", str(out / "sitl_stats.json")))
+
+
+@dataclass
+class VehicleResult:
+    """One vehicle's line of the fleet summary."""
+
+    name: str
+    ok: bool
+    error: str | None
+    duration_s: float
+    samples: int | None
+    dropped: dict[str, int]
+    gaps: int | None
+    deadline_misses: int | None
+    realtime_factor: float | None
+    cpu: dict[str, CpuTrack] = field(default_factory=dict)
+
+    @property
+    def expected_samples(self) -> int:
+        return round(self.duration_s * STREAM_HZ)
+
+    @property
+    def dropped_total(self) -> int | None:
+        if self.samples is None:
+            return None
+        return sum(self.dropped.values()) + (self.gaps or 0)
+
+    @property
+    def holds_real_time(self) -> bool:
+        return (self.ok and self.samples is not None and self.dropped_total == 0
+                and self.samples >= RECEIVED_MIN * self.expected_samples
+                and self.realtime_factor is not None and self.realtime_factor >= REALTIME_MIN)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "ok": self.ok, "error": self.error, "duration_s": self.duration_s,
+                "samples": self.samples, "expected_samples": self.expected_samples,
+                "dropped": self.dropped, "gaps": self.gaps, "dropped_total": self.dropped_total,
+                "deadline_misses": self.deadline_misses, "realtime_factor": self.realtime_factor,
+                "holds_real_time": self.holds_real_time,
+                "cpu_s": {k: c.cpu_s for k, c in self.cpu.items()},
+                "steady_cores": {k: c.steady_cores for k, c in self.cpu.items()}}
+
+
+def vehicle_result(name: str, run: PairRun | None, error: str | None,
+                   cpu: dict[str, CpuTrack]) -> VehicleResult:
+    """Read what a pair left: the companion's stop event and the SITL's loop statistics."""
+    out = run.config.out if run is not None else Path()
+    stop = next((e for e in reversed(read_events(out / "events.jsonl")) if e.get("type") == "stop"), None)
+    stats: dict[str, Any] = {}
+    try:
+        stats = json.loads((out / "sitl_stats.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        pass
+    if run is not None and run.error is not None:
+        error = str(run.error).splitlines()[0]
+    return VehicleResult(
+        name=name, ok=error is None, error=error, duration_s=run.duration_s if run is not None else 0.0,
+        samples=None if stop is None else int(stop.get("samples", 0)),
+        dropped={} if stop is None else {k: int(v) for k, v in stop.get("dropped", {}).items()},
+        gaps=None if stop is None else int(stop.get("gaps", 0)),
+        deadline_misses=stats.get("deadline_misses"), realtime_factor=stats.get("realtime_factor"),
+        cpu=cpu)
+
+
+@dataclass
+class FleetResult:
+    config: FleetConfig
+    router: str
+    vehicles: list[VehicleResult]
+    wall_s: float
+    fleet_cpu: CpuTrack
+    monitor_cpu: CpuTrack | None = None
+    interrupted: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return not self.interrupted and all(v.ok for v in self.vehicles)
+
+    @property
+    def holds_real_time(self) -> bool:
+        return self.ok and all(v.holds_real_time for v in self.vehicles)
+
+    def cores(self, process: str) -> float:
+        """The steady share of a core all processes of a kind took together."""
+        return sum(v.cpu[process].steady_cores or 0.0 for v in self.vehicles if process in v.cpu)
+
+    def to_json(self) -> dict[str, Any]:
+        c = self.config
+        return {"n": c.n, "scenario": c.scenario, "speedup": c.speedup, "duration_s": c.duration_s,
+                "strategy": c.strategy.value, "vehicle": c.vehicle, "router": self.router,
+                "wall_s": round(self.wall_s, 2), "ok": self.ok, "interrupted": self.interrupted,
+                "holds_real_time": self.holds_real_time,
+                "cores": {"sitl": self.cores("sitl"), "companion": self.cores("companion"),
+                          "fleet": self.fleet_cpu.steady_cores,
+                          "monitor": None if self.monitor_cpu is None else self.monitor_cpu.steady_cores},
+                "vehicles": [v.to_json() for v in self.vehicles]}
+
+
+def table_md(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(md_cell(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _cell(x: float | int | None, fmt: str = "") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def summary_markdown(res: FleetResult) -> str:
+    rows = []
+    for v in res.vehicles:
+        sitl, comp = v.cpu.get("sitl"), v.cpu.get("companion")
+        rows.append([v.name, "yes" if v.holds_real_time else "no",
+                     f"{_cell(v.samples)} / {v.expected_samples}",
+                     _cell(v.dropped_total), _cell(v.deadline_misses), _cell(v.realtime_factor, ".3f"),
+                     _cell(sitl and sitl.steady_cores, ".3f"), _cell(comp and comp.steady_cores, ".3f"),
+                     _cell(sitl and sitl.cpu_s, ".1f"), _cell(comp and comp.cpu_s, ".1f"), v.error or ""])
+    c = res.config
+    head = ["vehicle", "real time", "samples / expected", "dropped", "deadline misses", "sim/wall",
+            "SITL cores", "companion cores", "SITL CPU s", "companion CPU s", "error"]
+    lines = [f"# Fleet of {c.n}: {c.scenario}, {_cell(c.duration_s, 'g')} s at speedup {c.speedup:g}", "",
+             f"Router {res.router}; wall {res.wall_s:.1f} s; "
+             f"{'holds real time with 0 drops' if res.holds_real_time else 'does NOT hold real time'}"
+             f"{' (interrupted)' if res.interrupted else ''}.", "",
+             f"Steady CPU (after {CPU_WARMUP_S:g} s of start-up), in cores: SITLs {res.cores('sitl'):.2f}, "
+             f"companions {res.cores('companion'):.2f}, this process (router, watchers) "
+             f"{_cell(res.fleet_cpu.steady_cores, '.2f')}"
+             + ("" if res.monitor_cpu is None else f", monitor {_cell(res.monitor_cpu.steady_cores, '.2f')}")
+             + ".", "", table_md(head, rows), ""]
+    return "\n".join(lines)
+
+
+class Fleet:
+    """The running fleet: its router, monitor and pairs; :meth:`stop` ends every process."""
+
+    def __init__(self, cfg: FleetConfig) -> None:
+        if cfg.n < 1:
+            raise FleetError("N must be >= 1")
+        self.cfg = cfg
+        self._stopping = threading.Event()
+        self._lock = threading.Lock()
+        self._pids: dict[str, dict[str, int]] = {}
+        self.cpu: dict[str, dict[str, CpuTrack]] = {}
+        self.runs: dict[str, PairRun] = {}
+        self.errors: dict[str, str] = {}
+        self.monitor: subprocess.Popen[bytes] | None = None
+        self.monitor_cpu: CpuTrack | None = None
+
+    # -- the pairs' threads ----------------------------------------------------------------
+    def _started(self, name: str, pids: dict[str, int]) -> None:
+        now = time.monotonic()
+        with self._lock:
+            self._pids[name] = dict(pids)
+            self.cpu[name] = {k: CpuTrack(pid, now) for k, pid in pids.items()}
+        if self._stopping.is_set():  # started after a Ctrl-C: end it at once
+            self._signal_pair(pids)
+
+    def _fly(self, name: str, pcfg: PairConfig) -> None:
+        try:
+            self.runs[name] = run_pair(pcfg, on_started=lambda pids: self._started(name, pids))
+        except PairConfigError as e:
+            self.errors[name] = str(e)
+        except Exception as e:  # noqa: BLE001 - one pair's failure is its row, not the fleet's end
+            self.errors[name] = f"{type(e).__name__}: {e}"
+
+    @staticmethod
+    def _signal_pair(pids: dict[str, int]) -> None:
+        # The SITL first: run_pair then sees it end and stops the companion itself (records flushed).
+        for kind in ("sitl", "companion"):
+            try:
+                os.kill(pids[kind], signal.SIGTERM)
+            except (KeyError, ProcessLookupError):
+                pass
+
+    def stop(self) -> None:
+        """End every pair (SIGTERM; run_pair's own stop escalates to SIGKILL) and the monitor."""
+        self._stopping.set()
+        with self._lock:
+            pids = list(self._pids.values())
+        for p in pids:
+            self._signal_pair(p)
+
+    def _sample_cpu(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            tracks = [t for d in self.cpu.values() for t in d.values()]
+        for t in tracks:
+            t.sample(now)
+        if self.monitor_cpu is not None:
+            self.monitor_cpu.sample(now)
+
+    def _start_monitor(self, router: str) -> None:
+        cmd = [sys.executable, "-m", "tools.monitor", "--connect", router,
+               "--record", str(self.cfg.out / "monitor.jsonl")]
+        if self.cfg.monitor_log:
+            cmd.append("--log")
+        env = dict(os.environ, PYTHONPATH=str(REPO))
+        # stdout stays this terminal's: the monitor draws its live table there
+        self.monitor = subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True)
+        self.monitor_cpu = CpuTrack(self.monitor.pid, time.monotonic())
+
+    def _stop_monitor(self) -> None:
+        m = self.monitor
+        if m is None or m.poll() is not None:
+            return
+        m.send_signal(signal.SIGTERM)
+        try:
+            m.wait(timeout=MONITOR_GRACE_S)
+        except subprocess.TimeoutExpired:
+            m.kill()
+            m.wait(timeout=MONITOR_GRACE_S)
+
+    # -- the run ---------------------------------------------------------------------------
+    def run(self) -> FleetResult:
+        cfg = self.cfg
+        cfg.out.mkdir(parents=True, exist_ok=True)
+        t0 = time.monotonic()
+        fleet_cpu = CpuTrack(os.getpid(), t0)
+        session, locators = open_router()
+        router = locators[0]
+        threads: list[threading.Thread] = []
+        interrupted = False
+        try:
+            if cfg.monitor:
+                self._start_monitor(router)
+            for sysid in range(1, cfg.n + 1):
+                name = vehicle_name(sysid)
+                th = threading.Thread(target=self._fly, args=(name, pair_config(cfg, sysid, router)),
+                                      name=f"pair-{name}")
+                th.start()
+                threads.append(th)
+            while any(th.is_alive() for th in threads):
+                fleet_cpu.sample(time.monotonic())
+                self._sample_cpu()
+                for th in threads:
+                    th.join(timeout=CPU_SAMPLE_S / len(threads))
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            self.stop()
+            for th in threads:
+                th.join()
+            self._stop_monitor()
+            session.close()
+        names = [vehicle_name(k) for k in range(1, cfg.n + 1)]
+        vehicles = [vehicle_result(n, self.runs.get(n), self.errors.get(n), self.cpu.get(n, {}))
+                    for n in names]
+        res = FleetResult(cfg, router, vehicles, time.monotonic() - t0, fleet_cpu, self.monitor_cpu,
+                          interrupted)
+        (cfg.out / "fleet.json").write_text(json.dumps(res.to_json(), indent=2))
+        (cfg.out / "summary.md").write_text(summary_markdown(res))
+        if cfg.reports and not interrupted:
+            for run in self.runs.values():
+                write_pair_report(run)
+        return res
+
+
+def run_fleet(cfg: FleetConfig) -> FleetResult:
+    """Fly the fleet; every process it started is stopped when this returns or raises."""
+    return Fleet(cfg).run()
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m tools.fleet", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("n", type=int, help="number of SITL + companion pairs")
+    ap.add_argument("--out", required=True, type=Path, help="output directory (DIR/vK/ per vehicle)")
+    ap.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                    help=f"scenario every vehicle flies (default {DEFAULT_SCENARIO})")
+    ap.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP,
+                    help=f"sim seconds per wall second (default {DEFAULT_SPEEDUP:g}: real time)")
+    ap.add_argument("--duration", type=float, default=DEFAULT_DURATION_S,
+                    help=f"sim seconds to fly (default {DEFAULT_DURATION_S:g})")
+    ap.add_argument("--timeout", type=float, default=None, help="wall budget per pair in s")
+    ap.add_argument("--strategy", choices=[s.value for s in Strategy], default="auto")
+    ap.add_argument("--vehicle", default="pelican", help="vehicle profile (default pelican)")
+    ap.add_argument("--monitor", action="store_true",
+                    help="show the monitor's live table on this terminal (recorded to DIR/monitor.jsonl)")
+    ap.add_argument("--monitor-log", action="store_true", help="the monitor writes plain rows (--log)")
+    ap.add_argument("--reports", action="store_true", help="also write each pair's report.md and figures")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    if a.n < 1:
+        ap.error("N must be >= 1")
+    if a.speedup <= 0.0:
+        ap.error("--speedup must be > 0 (a fleet runs paced)")
+    cfg = FleetConfig(n=a.n, out=a.out, scenario=a.scenario, speedup=a.speedup, duration_s=a.duration,
+                      strategy=Strategy(a.strategy), vehicle=a.vehicle, monitor=a.monitor or a.monitor_log,
+                      monitor_log=a.monitor_log, reports=a.reports, timeout_s=a.timeout)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    res = run_fleet(cfg)
+    print(summary_markdown(res))
+    if res.interrupted:
+        print(f"tools.fleet: interrupted; every process stopped; records in {a.out}", file=sys.stderr)
+        return 130
+    return 0 if res.ok else 1
+
+
+__all__ = ["CpuTrack", "Fleet", "FleetConfig", "FleetError", "FleetResult", "VehicleResult", "main",
+           "pair_config", "proc_cpu_s", "run_fleet", "summary_markdown", "vehicle_name"]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
