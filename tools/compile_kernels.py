@@ -44,6 +44,14 @@ STEPS: tuple[tuple[str, Callable[[], float]], ...] = (
 )
 
 
+def pair_kernels() -> float:
+    """Compile (or load) what a SITL and a companion process load at start-up; returns seconds.
+
+    A caller about to start many of them at once does this first: otherwise each compiles the
+    same kernels in parallel, and their start-up outlasts the pair's watchdogs."""
+    return sum(step() for _, step in STEPS[:2])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argparse.ArgumentParser(prog="mavftc-compile", description=__doc__.split("\n")[0]).parse_args(argv)
     total_s = 0.0

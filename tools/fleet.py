@@ -45,6 +45,7 @@ from tools.pair import (
     run_pair,
     write_pair_report,
 )
+from tools.compile_kernels import pair_kernels
 from tools.router import open_router
 
 #: the fleet flies paced at real time unless told otherwise (the point is to hold it)
@@ -360,6 +361,7 @@ class Fleet:
         cfg.out.mkdir(parents=True, exist_ok=True)
         t0 = time.monotonic()
         fleet_cpu = CpuTrack(os.getpid(), t0)
+        pair_kernels()
         session, locators = open_router()
         router = locators[0]
         threads: list[threading.Thread] = []

@@ -77,11 +77,10 @@ def test_twenty_vehicles_one_row_each_in_severity_order() -> None:
 
 def test_rows_coloured_by_severity() -> None:
     rows = {"v1": _row("v1", "PARKING"), "v2": _row("v2", "NA")}
-    console = Console(width=WIDTH, record=True, force_terminal=True, color_system="truecolor")
+    console = Console(width=WIDTH, record=True, force_terminal=True, color_system="standard")
     console.print(live_table(rows, NOW_S))
-    html = console.export_html(inline_styles=True)
-    assert SEVERITY_STYLE["PARKING"] == "bold red" and SEVERITY_STYLE["NA"] == "green"
-    parking = html[html.index(">PARKING") - 120:html.index(">PARKING")]
-    na = html[html.index(">NA") - 120:html.index(">NA")]
-    assert "#800000" in parking and "font-weight: bold" in parking
-    assert "#008000" in na
+    lines = console.export_text(styles=True).splitlines()
+    parking = next(ln for ln in lines if "PARKING" in ln)
+    na = next(ln for ln in lines if " NA " in ln or "NA\x1b" in ln)
+    assert SEVERITY_STYLE["PARKING"] == "bold red" and "\x1b[1;31m" in parking
+    assert SEVERITY_STYLE["NA"] == "green" and "\x1b[32m" in na and "\x1b[1;31m" not in na
