@@ -80,7 +80,8 @@ def test_rows_coloured_by_severity() -> None:
     console = Console(width=WIDTH, record=True, force_terminal=True, color_system="standard")
     console.print(live_table(rows, NOW_S))
     lines = console.export_text(styles=True).splitlines()
-    parking = next(ln for ln in lines if "PARKING" in ln)
-    na = next(ln for ln in lines if " NA " in ln or "NA\x1b" in ln)
+    parking = next(ln for ln in lines if "v1" in ln)
+    na = next(ln for ln in lines if "v2" in ln)
+    assert "PARKING" in parking and "NA" in na
     assert SEVERITY_STYLE["PARKING"] == "bold red" and "\x1b[1;31m" in parking
     assert SEVERITY_STYLE["NA"] == "green" and "\x1b[32m" in na and "\x1b[1;31m" not in na
