@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tools.compile_kernels import pair_kernels
 from tools.pair import (
     REPO,
     PairConfig,
@@ -45,7 +46,6 @@ from tools.pair import (
     run_pair,
     write_pair_report,
 )
-from tools.compile_kernels import pair_kernels
 from tools.router import open_router
 
 #: the fleet flies paced at real time unless told otherwise (the point is to hold it)
@@ -63,6 +63,12 @@ CPU_WARMUP_S = 5.0
 REALTIME_MIN = 0.98
 #: ... and the companion received at least this share of the samples the flight's sim time holds
 RECEIVED_MIN = 0.98
+#: how long one pair may take from its start to the companion's first trace row, before the next
+#: pair starts anyway [wall s]: pairs start one after another, so that N processes importing and
+#: loading their kernels at once do not starve each other past the pair's watchdogs
+PAIR_START_WAIT_S = 60.0
+#: the companion's trace starts with its header: a pair flies once a row follows it
+TRACE_HEADER_LINES = 1
 #: how long the monitor gets to print its exit summary after SIGTERM
 MONITOR_GRACE_S = 5.0
 #: the kernel's clock ticks per second, for /proc/PID/stat's utime and stime
@@ -334,6 +340,24 @@ class Fleet:
         if self.monitor_cpu is not None:
             self.monitor_cpu.sample(now)
 
+    def _watch(self, threads: list[threading.Thread], fleet_cpu: CpuTrack) -> None:
+        """One CPU sample of everything, then wait up to a sample period for the pairs."""
+        fleet_cpu.sample(time.monotonic())
+        self._sample_cpu()
+        for th in threads:
+            th.join(timeout=CPU_SAMPLE_S / len(threads))
+
+    def _wait_flying(self, th: threading.Thread, trace: Path, fleet_cpu: CpuTrack) -> None:
+        """Until the pair's companion wrote its first trace row (or the pair ended, or waited long)."""
+        deadline = time.monotonic() + PAIR_START_WAIT_S
+        while th.is_alive() and time.monotonic() < deadline and not self._stopping.is_set():
+            try:
+                if trace.read_bytes().count(b"\n") > TRACE_HEADER_LINES:
+                    return
+            except OSError:
+                pass
+            self._watch([th], fleet_cpu)
+
     def _start_monitor(self, router: str) -> None:
         cmd = [sys.executable, "-m", "tools.monitor", "--connect", router,
                "--record", str(self.cfg.out / "monitor.jsonl")]
@@ -370,16 +394,16 @@ class Fleet:
             if cfg.monitor:
                 self._start_monitor(router)
             for sysid in range(1, cfg.n + 1):
+                if self._stopping.is_set():
+                    break
                 name = vehicle_name(sysid)
-                th = threading.Thread(target=self._fly, args=(name, pair_config(cfg, sysid, router)),
-                                      name=f"pair-{name}")
+                pcfg = pair_config(cfg, sysid, router)
+                th = threading.Thread(target=self._fly, args=(name, pcfg), name=f"pair-{name}")
                 th.start()
                 threads.append(th)
+                self._wait_flying(th, pcfg.out / "trace.csv", fleet_cpu)
             while any(th.is_alive() for th in threads):
-                fleet_cpu.sample(time.monotonic())
-                self._sample_cpu()
-                for th in threads:
-                    th.join(timeout=CPU_SAMPLE_S / len(threads))
+                self._watch(threads, fleet_cpu)
         except KeyboardInterrupt:
             interrupted = True
         finally:

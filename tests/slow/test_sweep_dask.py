@@ -6,6 +6,7 @@ vehicle's flight depends on its setup and seed only, so the rows must be equal, 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -48,7 +49,8 @@ def test_local_cluster_rows_equal_local_rows() -> None:
     n = len(plan.setups())
     assert n > TASK_FLIGHTS * 2  # several tasks, so the split is exercised
     assert res.n == n and len(remote) == n
-    assert remote == local
+    # as text: a NaN (no crash, never beyond the limit) equals only itself as an object
+    assert [json.dumps(r) for r in remote] == [json.dumps(r) for r in local]
     # the grid is not degenerate: some flights tolerate their fault and some do not
     assert {r["tolerated"] for r in local} == {True, False}
 
