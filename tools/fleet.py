@@ -46,6 +46,7 @@ from tools.pair import (
     run_pair,
     write_pair_report,
 )
+from tools.pair_inputs import STALL_S
 from tools.router import open_router
 
 #: the fleet flies paced at real time unless told otherwise (the point is to hold it)
@@ -55,6 +56,9 @@ DEFAULT_SCENARIO = "rectangle_fault_free"
 DEFAULT_DURATION_S = 30.0
 #: the telemetry rate the companion asks for (its --stream-rate default) [Hz]
 STREAM_HZ = 100.0
+#: the kinds of the companion's ``stop`` event's ``dropped`` that lost a sample (as the link's
+#: ``LinkStats.dropped_samples`` counts them; ``late`` parts and samples while lost are not drops)
+DROPPED_KINDS = ("duplicate", "out_of_order", "non_finite", "incomplete")
 #: how often the children's CPU times are read from /proc [wall s]
 CPU_SAMPLE_S = 1.0
 #: CPU before this long after a process started is start-up (imports, compile cache), not its load
@@ -63,12 +67,13 @@ CPU_WARMUP_S = 5.0
 REALTIME_MIN = 0.98
 #: ... and the companion received at least this share of the samples the flight's sim time holds
 RECEIVED_MIN = 0.98
-#: how long one pair may take from its start to the companion's first trace row, before the next
-#: pair starts anyway [wall s]: pairs start one after another, so that N processes importing and
-#: loading their kernels at once do not starve each other past the pair's watchdogs
+#: how long one pair may take to start its companion before the next pair starts anyway [wall s]:
+#: pairs start one after another (N companions importing at once would starve each other past
+#: their start-up timeout); each SITL then loads its kernels while the next pair starts
 PAIR_START_WAIT_S = 60.0
-#: the companion's trace starts with its header: a pair flies once a row follows it
-TRACE_HEADER_LINES = 1
+#: wall seconds of start-up a SITL may need per pair starting beside it, added to the pair's
+#: hang watchdog (no companion output while the SITL loads is not a hang)
+START_ALLOWANCE_PER_PAIR_S = 3.0
 #: how long the monitor gets to print its exit summary after SIGTERM
 MONITOR_GRACE_S = 5.0
 #: the kernel's clock ticks per second, for /proc/PID/stat's utime and stime
@@ -146,6 +151,7 @@ def pair_config(cfg: FleetConfig, sysid: int, router: str) -> PairConfig:
     zenoh = ("--zenoh-connect", router)
     return PairConfig(scenario=cfg.scenario, out=out, speedup=cfg.speedup, strategy=cfg.strategy,
                       vehicle=cfg.vehicle, duration_s=cfg.duration_s, timeout_s=cfg.timeout_s,
+                      stall_s=STALL_S + START_ALLOWANCE_PER_PAIR_S * cfg.n,
                       companion_args=("--sysid", str(sysid), "--name", name, *zenoh),
                       sitl_args=("--sysid", str(sysid), "--name", name, *zenoh, "--zenoh-truth",
                                  "--stats-json", str(out / "sitl_stats.json")))
@@ -174,7 +180,7 @@ class VehicleResult:
     def dropped_total(self) -> int | None:
         if self.samples is None:
             return None
-        return sum(self.dropped.values()) + (self.gaps or 0)
+        return sum(self.dropped.get(k, 0) for k in DROPPED_KINDS) + (self.gaps or 0)
 
     @property
     def holds_real_time(self) -> bool:
@@ -264,8 +270,10 @@ def summary_markdown(res: FleetResult) -> str:
         rows.append([v.name, "yes" if v.holds_real_time else "no",
                      f"{_cell(v.samples)} / {v.expected_samples}",
                      _cell(v.dropped_total), _cell(v.deadline_misses), _cell(v.realtime_factor, ".3f"),
-                     _cell(sitl and sitl.steady_cores, ".3f"), _cell(comp and comp.steady_cores, ".3f"),
-                     _cell(sitl and sitl.cpu_s, ".1f"), _cell(comp and comp.cpu_s, ".1f"), v.error or ""])
+                     _cell(sitl.steady_cores if sitl else None, ".3f"),
+                     _cell(comp.steady_cores if comp else None, ".3f"),
+                     _cell(sitl.cpu_s if sitl else None, ".1f"), _cell(comp.cpu_s if comp else None, ".1f"),
+                     v.error or ""])
     c = res.config
     head = ["vehicle", "real time", "samples / expected", "dropped", "deadline misses", "sim/wall",
             "SITL cores", "companion cores", "SITL CPU s", "companion CPU s", "error"]
@@ -316,15 +324,15 @@ class Fleet:
 
     @staticmethod
     def _signal_pair(pids: dict[str, int]) -> None:
-        # The SITL first: run_pair then sees it end and stops the companion itself (records flushed).
-        for kind in ("sitl", "companion"):
-            try:
-                os.kill(pids[kind], signal.SIGTERM)
-            except (KeyError, ProcessLookupError):
-                pass
+        # The SITL only: run_pair sees it end as at the end of its flight, and stops the companion
+        # itself after the drain (SIGTERM, then SIGKILL), its records flushed.
+        try:
+            os.kill(pids["sitl"], signal.SIGTERM)
+        except (KeyError, ProcessLookupError):
+            pass
 
     def stop(self) -> None:
-        """End every pair (SIGTERM; run_pair's own stop escalates to SIGKILL) and the monitor."""
+        """End every pair: its SITL now, its companion by run_pair after it (the monitor at the end of :meth:`run`)."""
         self._stopping.set()
         with self._lock:
             pids = list(self._pids.values())
@@ -347,15 +355,13 @@ class Fleet:
         for th in threads:
             th.join(timeout=CPU_SAMPLE_S / len(threads))
 
-    def _wait_flying(self, th: threading.Thread, trace: Path, fleet_cpu: CpuTrack) -> None:
-        """Until the pair's companion wrote its first trace row (or the pair ended, or waited long)."""
+    def _wait_started(self, th: threading.Thread, name: str, fleet_cpu: CpuTrack) -> None:
+        """Until the pair's companion is up and its SITL started (or the pair ended, or waited long)."""
         deadline = time.monotonic() + PAIR_START_WAIT_S
         while th.is_alive() and time.monotonic() < deadline and not self._stopping.is_set():
-            try:
-                if trace.read_bytes().count(b"\n") > TRACE_HEADER_LINES:
+            with self._lock:
+                if name in self._pids:
                     return
-            except OSError:
-                pass
             self._watch([th], fleet_cpu)
 
     def _start_monitor(self, router: str) -> None:
@@ -401,7 +407,7 @@ class Fleet:
                 th = threading.Thread(target=self._fly, args=(name, pcfg), name=f"pair-{name}")
                 th.start()
                 threads.append(th)
-                self._wait_flying(th, pcfg.out / "trace.csv", fleet_cpu)
+                self._wait_started(th, name, fleet_cpu)
             while any(th.is_alive() for th in threads):
                 self._watch(threads, fleet_cpu)
         except KeyboardInterrupt:

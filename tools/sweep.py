@@ -251,7 +251,7 @@ def join_results(parts: Sequence[BatchResult]) -> BatchResult:
     A vehicle's flight depends on its own setup and seed only (its noise generator is its seed's),
     so batches split anywhere give the outcomes of one batch of all of them."""
     first = parts[0]
-    arrays = {f: np.concatenate([getattr(r, f) for r in parts]) for f in OUTCOME_FIELDS}
+    arrays: dict[str, Any] = {f: np.concatenate([getattr(r, f) for r in parts]) for f in OUTCOME_FIELDS}
     joined = BatchResult(setups=tuple(s for r in parts for s in r.setups), duration_s=first.duration_s,
                          err_limit_m=first.err_limit_m, **arrays)
     joined.extra["final_psi_wrapped"] = np.concatenate([r.extra["final_psi_wrapped"] for r in parts])
