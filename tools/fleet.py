@@ -332,7 +332,7 @@ class Fleet:
             pass
 
     def stop(self) -> None:
-        """End every pair: its SITL now, its companion by run_pair after it (the monitor at the end of :meth:`run`)."""
+        """End every pair: its SITL now, its companion by run_pair after it (the monitor: in run)."""
         self._stopping.set()
         with self._lock:
             pids = list(self._pids.values())
