@@ -224,10 +224,15 @@ thrust_n = {{ na = {na:g}, pfta = {pf:g}, afta = {af:g} }}
 
 Rows = list[dict[str, object]]
 
-#: flights per task when the sweep runs on a Dask cluster: large enough that a task's kernel call
-#: dwarfs its scheduling and pickling (~ms), small enough that a 10^5-flight sweep spreads over
-#: hundreds of workers and shows progress
+#: most flights per task when the sweep runs on a Dask cluster: large enough that a task's kernel
+#: call dwarfs its scheduling and pickling (~ms), small enough that a 10^5-flight sweep spreads
+#: over hundreds of workers and shows progress; a smaller sweep is cut so every worker has a task
 CLUSTER_BATCH = 200
+
+
+def cluster_batch(n_flights: int, n_workers: int, most: int = CLUSTER_BATCH) -> int:
+    """Flights per task: at most ``most``, and few enough that each worker gets one."""
+    return max(1, min(most, math.ceil(n_flights / max(1, n_workers))))
 #: per-vehicle outcome arrays of a BatchResult: what a sweep reads, joined across cluster tasks
 OUTCOME_FIELDS = ("crashed", "crash_time_s", "max_pos_err_m", "rms_pos_err_m", "first_exceed_s",
                   "max_tilt_rad", "saturated_frac", "final_state")
@@ -290,15 +295,18 @@ def _run_cluster(plan: SweepPlan, setups: list[VehicleSetup], ato: AtoInputs, pr
 
 
 def run_sweep(plan: SweepPlan, ato: AtoInputs, progress: bool = True, *, client: Any = None,
-              batch: int = CLUSTER_BATCH) -> tuple[Rows, float, BatchResult]:
+              batch: int | None = None) -> tuple[Rows, float, BatchResult]:
     """Fly the plan: in this process (one batch), or on a Dask ``client``'s workers in tasks of
-    ``batch`` flights; the rows are the same either way for the same seeds."""
+    ``batch`` flights (default :func:`cluster_batch`); the rows are the same either way for the
+    same seeds."""
     items = plan.setups()
     setups = [s for *_, s in items]
     t0 = time.monotonic()
     if client is None:
         res = _run_local(plan, setups, ato, progress)
     else:
+        if batch is None:
+            batch = cluster_batch(len(setups), len(client.scheduler_info()["workers"]))
         res = _run_cluster(plan, setups, ato, progress, client, batch)
     wall = time.monotonic() - t0
     rows: list[dict[str, object]] = []
@@ -365,14 +373,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                        help="run the batches on this Dask scheduler's workers (docs/sweep.md)")
     where.add_argument("--workers", type=int, default=None, metavar="N",
                        help="run the batches on a LocalCluster of N worker processes on 127.0.0.1")
-    ap.add_argument("--batch", type=int, default=CLUSTER_BATCH,
-                    help=f"flights per cluster task (default {CLUSTER_BATCH})")
+    ap.add_argument("--batch", type=int, default=None,
+                    help=f"flights per cluster task (default: at most {CLUSTER_BATCH}, a task per worker "
+                         "at least)")
     a = ap.parse_args(argv)
     if a.seeds < 1:
         raise SweepError("--seeds must be >= 1")
     if a.workers is not None and a.workers < 1:
         raise SweepError("--workers must be >= 1")
-    if a.batch < 1:
+    if a.batch is not None and a.batch < 1:
         raise SweepError("--batch must be >= 1")
     base = load_scenario(a.scenario)
     if a.vehicle != base.vehicle.name:
@@ -398,8 +407,11 @@ def main(argv: Sequence[str] | None = None) -> int:
           file=sys.stderr)
     with dask_client(a.scheduler, a.workers) as client:
         if client is not None:
-            print(f"cluster: {client.scheduler.address}, {len(client.scheduler_info()['workers'])} workers, "
-                  f"{a.batch} flights per task", file=sys.stderr)
+            workers = len(client.scheduler_info()["workers"])
+            t_jit = max(client.run(warm_up).values(), default=0.0)  # as above: not the sweep's time
+            batch = a.batch or cluster_batch(n, workers)
+            print(f"cluster: {client.scheduler.address}, {workers} workers (kernel ready in {t_jit:.1f} s), "
+                  f"{batch} flights per task", file=sys.stderr)
         rows, wall, _ = run_sweep(plan, ato, progress=not a.no_progress, client=client, batch=a.batch)
     bounds = bounds_from(rows, plan)
     cap = base.vehicle.max_tolerable_thrust_fault_n
@@ -431,4 +443,4 @@ if __name__ == "__main__":
 
 
 __all__ = ["CLUSTER_BATCH", "FAULT_TYPES", "SweepError", "SweepPlan", "ato_inputs", "bounds_from",
-           "dask_client", "fly_batch", "join_results", "main", "run_sweep"]
+           "cluster_batch", "dask_client", "fly_batch", "join_results", "main", "run_sweep"]
