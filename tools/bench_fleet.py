@@ -39,7 +39,7 @@ def fleet_row(res: FleetResult) -> dict[str, object]:
     received = [x.samples / x.expected_samples for x in v if x.samples is not None and x.expected_samples]
     sitl, comp = res.cores("sitl"), res.cores("companion")
     return {
-        "n": n, "holds": res.holds_real_time,
+        "n": n, "holds": res.holds_real_time, "peak": res.peak_sitls,
         "min_received": min(received) if len(received) == n else None,
         "dropped": sum(x.dropped_total or 0 for x in v),
         "deadline_misses": sum(x.deadline_misses or 0 for x in v),
@@ -52,19 +52,20 @@ def fleet_row(res: FleetResult) -> dict[str, object]:
 
 
 def table(rows: list[dict[str, object]]) -> str:
-    head = ("| N | real time, 0 drops | min received | dropped | deadline misses | min sim/wall | "
-            "SITLs (cores) | companions (cores) | per SITL | per companion | fleet process |")
+    head = ("| N | real time, 0 drops | most at once | min received | dropped | deadline misses | "
+            "min sim/wall | SITLs (cores) | companions (cores) | per SITL | per companion | fleet process |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     cols = (("min_received", ".3f"), ("dropped", "d"), ("deadline_misses", "d"), ("min_realtime", ".3f"),
             ("sitl_cores", ".2f"), ("companion_cores", ".2f"), ("sitl_core_each", ".3f"),
             ("companion_core_each", ".3f"), ("fleet_cores", ".2f"))
     for r in rows:
         cells = ["-" if r[k] is None else format(r[k], fmt) for k, fmt in cols]
-        lines.append(f"| {r['n']} | {'yes' if r['holds'] else 'no'} | " + " | ".join(cells) + " |")
+        lead = f"| {r['n']} | {'yes' if r['holds'] else 'no'} | {r['peak']} | "
+        lines.append(lead + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def search(start: int, limit: int, fly: object) -> tuple[int, list[dict[str, object]]]:
+def search(start: int, limit: int, fly: object, quiet: bool = False) -> tuple[int, list[dict[str, object]]]:
     """The largest N in [1, limit] for which ``fly(N)`` holds (0 if not even ``start``/1 does)."""
     rows: list[dict[str, object]] = []
     seen: dict[int, bool] = {}
@@ -74,7 +75,8 @@ def search(start: int, limit: int, fly: object) -> tuple[int, list[dict[str, obj
             row = fly(n)  # type: ignore[operator]
             rows.append(row)
             seen[n] = bool(row["holds"])
-            print(table(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
+            if not quiet:
+                print(table(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
         return seen[n]
 
     good, bad = 0, None

@@ -105,13 +105,15 @@ class CpuTrack:
     first: tuple[float, float] | None = None  # (wall s, cpu s) at the first sample after warm-up
     last: tuple[float, float] | None = None
 
-    def sample(self, now_s: float) -> None:
+    def sample(self, now_s: float) -> bool:
+        """Read the process's CPU; False once it is gone."""
         cpu = proc_cpu_s(self.pid)
         if cpu is None:
-            return
+            return False
         if self.first is None and now_s - self.started_wall_s >= CPU_WARMUP_S:
             self.first = (now_s, cpu)
         self.last = (now_s, cpu)
+        return True
 
     @property
     def cpu_s(self) -> float | None:
@@ -228,6 +230,7 @@ class FleetResult:
     fleet_cpu: CpuTrack
     monitor_cpu: CpuTrack | None = None
     interrupted: bool = False
+    peak_sitls: int = 0
 
     @property
     def ok(self) -> bool:
@@ -246,7 +249,7 @@ class FleetResult:
         return {"n": c.n, "scenario": c.scenario, "speedup": c.speedup, "duration_s": c.duration_s,
                 "strategy": c.strategy.value, "vehicle": c.vehicle, "router": self.router,
                 "wall_s": round(self.wall_s, 2), "ok": self.ok, "interrupted": self.interrupted,
-                "holds_real_time": self.holds_real_time,
+                "holds_real_time": self.holds_real_time, "peak_sitls_running": self.peak_sitls,
                 "cores": {"sitl": self.cores("sitl"), "companion": self.cores("companion"),
                           "fleet": self.fleet_cpu.steady_cores,
                           "monitor": None if self.monitor_cpu is None else self.monitor_cpu.steady_cores},
@@ -278,7 +281,7 @@ def summary_markdown(res: FleetResult) -> str:
     head = ["vehicle", "real time", "samples / expected", "dropped", "deadline misses", "sim/wall",
             "SITL cores", "companion cores", "SITL CPU s", "companion CPU s", "error"]
     lines = [f"# Fleet of {c.n}: {c.scenario}, {_cell(c.duration_s, 'g')} s at speedup {c.speedup:g}", "",
-             f"Router {res.router}; wall {res.wall_s:.1f} s; "
+             f"Router {res.router}; wall {res.wall_s:.1f} s; at most {res.peak_sitls} SITLs ran at once; "
              f"{'holds real time with 0 drops' if res.holds_real_time else 'does NOT hold real time'}"
              f"{' (interrupted)' if res.interrupted else ''}.", "",
              f"Steady CPU (after {CPU_WARMUP_S:g} s of start-up), in cores: SITLs {res.cores('sitl'):.2f}, "
@@ -304,6 +307,9 @@ class Fleet:
         self.errors: dict[str, str] = {}
         self.monitor: subprocess.Popen[bytes] | None = None
         self.monitor_cpu: CpuTrack | None = None
+        #: the most SITLs running at one CPU sample: pairs start one after another, so a fleet
+        #: whose flights are shorter than its start-up never has all N in the air at once
+        self.peak_sitls = 0
 
     # -- the pairs' threads ----------------------------------------------------------------
     def _started(self, name: str, pids: dict[str, int]) -> None:
@@ -342,9 +348,9 @@ class Fleet:
     def _sample_cpu(self) -> None:
         now = time.monotonic()
         with self._lock:
-            tracks = [t for d in self.cpu.values() for t in d.values()]
-        for t in tracks:
-            t.sample(now)
+            tracks = [(kind, t) for d in self.cpu.values() for kind, t in d.items()]
+        alive = [kind for kind, t in tracks if t.sample(now)]
+        self.peak_sitls = max(self.peak_sitls, alive.count("sitl"))
         if self.monitor_cpu is not None:
             self.monitor_cpu.sample(now)
 
@@ -422,7 +428,7 @@ class Fleet:
         vehicles = [vehicle_result(n, self.runs.get(n), self.errors.get(n), self.cpu.get(n, {}))
                     for n in names]
         res = FleetResult(cfg, router, vehicles, time.monotonic() - t0, fleet_cpu, self.monitor_cpu,
-                          interrupted)
+                          interrupted, self.peak_sitls)
         (cfg.out / "fleet.json").write_text(json.dumps(res.to_json(), indent=2))
         (cfg.out / "summary.md").write_text(summary_markdown(res))
         if cfg.reports and not interrupted:
