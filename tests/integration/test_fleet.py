@@ -50,9 +50,9 @@ def test_two_pairs_and_the_monitor(tmp_path: Path) -> None:
         assert v.deadline_misses is not None and v.realtime_factor is not None
         assert set(v.cpu) == {"sitl", "companion"}
         assert all(c.cpu_s is not None and c.cpu_s > 0 for c in v.cpu.values())
-    # distinct system ids: each SITL was told its own, and its stats say it served
-    sysids = [json.loads((tmp_path / n / "pair.json").read_text()) for n in names]
-    assert all(p["sitl_rc"] == 0 and p["companion_rc"] == 0 for p in sysids)
+    # both processes of every pair ended cleanly (the SITL at its --duration, the companion stopped)
+    pairs = [json.loads((tmp_path / n / "pair.json").read_text()) for n in names]
+    assert all(p["sitl_rc"] == 0 and p["companion_rc"] == 0 for p in pairs)
     summary = json.loads((tmp_path / "fleet.json").read_text())
     assert [v["name"] for v in summary["vehicles"]] == names
     assert "| v1 |" in (tmp_path / "summary.md").read_text()
