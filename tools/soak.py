@@ -15,7 +15,10 @@ Usage::
 RSS growth is the last sample minus the first sample taken after :data:`WARMUP_FRACTION` of the
 flight and :data:`WARMUP_MIN_S` (imports, buffers and the observers' windows filling are start-up,
 not growth). The companion's ``stop`` event gives the samples it used and dropped (by reason). The records are
-compared with their hashes; on a difference the first differing line is printed. The trace and
+compared with their hashes; on a difference the first differing line is printed. The SITL's
+flight is deterministic, the pair is not: when the companion's first sample arrives and when its
+commands are ACKed (in sim time) depends on the wall clock, so two runs' traces and ACK events can
+differ; their decisions (detections, severities, strategies) must not. The trace and
 tlog are deleted after the comparison unless ``--keep`` (an hour at 500 Hz is ~0.8 GB per run).
 
 Exit code 0 when every target holds (RSS growth ≤ :data:`RSS_GROWTH_MAX_MB` per process, no

@@ -93,6 +93,14 @@ def test_degraded_fault_free_noisy_flight_raises_nothing(tmp_path: Path) -> None
     assert fig.rows and fig.all_hold, fig.table()
 
 
+#: companion events that are decisions about a fault (docs/companion.md, events schema)
+DECISION_EVENTS = frozenset({"detection", "isolation", "severity", "strategy", "parking", "action", "resume"})
+
+
+def _decision_events(path: Path) -> list[dict[str, object]]:
+    return [e for e in map(json.loads, path.read_text().splitlines()) if e.get("type") in DECISION_EVENTS]
+
+
 def test_short_soak_is_clean_and_repeatable(tmp_path: Path) -> None:
     # RSS growth is not judged here: 40 s of sim time is mostly the processes' start-up.
     soak.main(["--duration", "40", "--out", str(tmp_path), "--json", str(tmp_path / "soak.json")])
@@ -102,4 +110,9 @@ def test_short_soak_is_clean_and_repeatable(tmp_path: Path) -> None:
     for r in runs:
         assert r["samples"] == r["expected_samples"]
         assert sum(n for k, n in r["dropped"].items() if k not in soak.NOT_A_DROP) == 0
-    assert runs[0]["hashes"] == runs[1]["hashes"], runs[1]["differs"]
+    # The SITL's flight is deterministic, the pair is not: when the companion's first sample and
+    # its commands' ACKs fall (sim time) depends on the wall clock, so the two runs' traces and
+    # ACK events may differ (tools/soak.py says so). What must repeat are the decisions: in a
+    # fault-free soak, none in either run.
+    decisions = [_decision_events(tmp_path / name / "events.jsonl") for name in ("run1", "run2")]
+    assert decisions == [[], []], decisions
