@@ -292,7 +292,10 @@ class Companion:
         self.samples += 1
         if self._motor_model_unreported:
             self._report_motor_model()
-        est, sev, decision = self.core.step(s, freeze=self._calibrator is not None and self._calibrating(s))
+        # an adapter may hold every decision while it asks what the autopilot holds (the SITL's)
+        freeze = (self._calibrator is not None and self._calibrating(s)) or getattr(
+            self.adapter, "holds_decisions", False)
+        est, sev, decision = self.core.step(s, freeze=freeze)
         self._last_estimate = est
         tel = self.telemetry
         if sev.changed:

@@ -197,6 +197,9 @@ class Endpoint:
         self._dropped = 0
         self._errors = 0
         self.comp = CompensationInForce()
+        # REQUEST_MESSAGE(FTC_COMPENSATION_STATE) is answered on the asking link like any one-shot
+        self.telemetry.builders[C.MAVLINK_MSG_ID_FTC_COMPENSATION_STATE] = (
+            lambda: self.telemetry.compensation_state(self.telemetry.time_boot_ms, self.comp))
         # FTC_COMPENSATION's envelope: no offset beyond what all rotors together can produce
         # (thrust) or produce at the arm (moments); larger ones are no estimate of a real fault
         thrust_max_n = float(sc.vehicle.max_total_thrust_n)

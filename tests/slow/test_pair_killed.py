@@ -29,6 +29,7 @@ from typing import Any
 import pytest
 import tomli_w
 
+from companion.adapters.sitl import STATE_WAIT_MS
 from companion.mavlink import framer
 from companion.mavlink.dialect import mavftc
 from tools.metrics import touchdown
@@ -226,11 +227,14 @@ def test_killed_companion_while_compensating_failsafe_lands(tmp_path: Path, pair
     assert data.armed_at_end is False
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known open (issue 12 §5): the restarted companion can decide for itself before it takes over "
-    "the SITL's FTC_COMPENSATION_STATE — the first state arrives before its plugin is chosen and the "
-    "next 1 Hz one after its first decision; to do: ask for the state (REQUEST_MESSAGE 52003) when "
-    "the SITL plugin is chosen and hold decisions until it is answered"))
+def _compensation_states(tlog: Path) -> list[Any]:
+    """Every FTC_COMPENSATION_STATE the recorder received, in order."""
+    buf = tlog.read_bytes()
+    mav = mavftc.MAVLink(None)
+    return [mav.decode(bytearray(buf[rec.packet.start:rec.packet.end])) for rec in framer.iter_tlog(buf, 0)
+            if rec.packet.msg_id == mavftc.MAVLINK_MSG_ID_FTC_COMPENSATION_STATE]
+
+
 def test_restarted_companion_resumes_without_false_detection(tmp_path: Path, pairs: list[Pair]) -> None:
     # Slow enough that a new companion is up (imports, ~2–4 s of wall time here) before the SITL's
     # 3 s (sim) companion-loss timeout.
@@ -251,6 +255,7 @@ def test_restarted_companion_resumes_without_false_detection(tmp_path: Path, pai
 
     _wait_for("compensation in force for a while", compensated_a_while, timeout_s=EVENT_TIMEOUT_S / speedup)
     os.kill(comp.pid, signal.SIGKILL)
+    killed_at = time.time()
     comp.popen.wait(timeout=5.0)
     pair.start_companion("second")
     sitl.popen.wait(timeout=4 * pair.duration_s / speedup + 60.0)
@@ -258,14 +263,35 @@ def test_restarted_companion_resumes_without_false_detection(tmp_path: Path, pai
 
     second = _events(pair.files("second")["events"])
     monitor = _events(pair.files("monitor")["events"])
+    mf = pair.files("monitor")
+    k_ms = _sim_time_at_wall_s(mf["tlog"], killed_at) * MS_PER_S
     detections = [e for e in second if e.get("type") == "detection"]
+    resumes = [e for e in second if e.get("type") == "resume"]
+    asked = [e for e in second if e.get("type") == "command"
+             and e.get("params", [None])[0] == mavftc.MAVLINK_MSG_ID_FTC_COMPENSATION_STATE]
+    data = read_pair(tmp_path / "monitor")
+    td = touchdown(data.truth_t_s, data.truth_pos_m[:, 2], data.truth_vel_m_s[:, 2], after_s=k_ms / MS_PER_S)
+    figures = {"detections": len(detections), "touchdown": td,
+               "asked_after_kill_ms": asked[0]["t_boot_ms"] - k_ms if asked else None,
+               "resumed_after_asking_ms": resumes[0]["t_boot_ms"] - asked[0]["t_boot_ms"]
+               if asked and resumes else None}
+    print(f"restarted companion (sim time): {figures}")
     assert not detections, f"a new detection from the compensated plant: {detections}"
     failsafes = [t for t in _statustexts(monitor) if t[1].startswith("Failsafe")]
     assert not failsafes, f"the SITL's failsafe took over: {failsafes}"
+    # Taken over from the SITL's answer, before the wait for it ran out, and nothing decided afresh.
+    assert asked and len(resumes) == 1, (asked, resumes)
+    assert resumes[0]["strategy"] == "AFTC" and resumes[0]["u_offset"][0] == pytest.approx(-LOSS_N, abs=1.0)
+    assert resumes[0]["t_boot_ms"] - asked[0]["t_boot_ms"] < STATE_WAIT_MS
     strategies = [e.get("strategy") for e in second if e.get("type") == "strategy"]
-    assert strategies and all(s == "AFTC" for s in strategies), strategies
-    data = read_pair(tmp_path / "monitor")
+    assert all(s == "AFTC" for s in strategies), strategies
+    # What the SITL flew with after the restart: the second companion's AFTC offsets, never a gap.
+    after = [m for m in _compensation_states(mf["tlog"]) if m.time_boot_ms >= resumes[0]["t_boot_ms"]]
+    assert after, "no FTC_COMPENSATION_STATE after the resume"
+    assert all(m.strategy == mavftc.MAVFTC_STRATEGY_AFTC and m.failsafe == 0 for m in after)
+    assert all(abs(m.u_offset[0] + LOSS_N) < 1.0 for m in after), [m.u_offset[0] for m in after]
     assert not data.truth_crashed.any()
+    assert td is None, td  # it never came down
     assert abs(data.truth_pos_m[-1, 2] - HOVER_M) < 1.0  # still holding its hover after the restart
 
 

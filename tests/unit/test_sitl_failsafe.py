@@ -196,6 +196,26 @@ def test_compensation_state_at_1_hz_and_on_every_change() -> None:
     assert len(states(sent)) == 1
 
 
+def test_compensation_state_answers_request_message_at_the_next_frame() -> None:
+    """What a restarted companion asks first: the state in force, without waiting for the 1 Hz one."""
+    sim, ep, comp, sent = hovering_endpoint()
+    ep.run(1.2)
+    comp.heartbeat()
+    comp.compensation(sim.time_boot_ms, C.MAVFTC_STRATEGY_AFTC, [1.5, 0.0, 0.0, 0.0], [0.8, 1.0, 1.0, 1.0])
+    ep.run(0.2)  # the change is reported; the next 1 Hz report is at 2 s
+    sent.clear()
+    comp.deliver(C.MAVLink_command_long_message(1, 1, C.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                C.MAVLINK_MSG_ID_FTC_COMPENSATION_STATE, 0, 0, 0, 0, 0, 0))
+    acks = [m for m in sent if m.get_type() == "COMMAND_ACK"]
+    assert [(a.command, a.result) for a in acks] == [(C.MAV_CMD_REQUEST_MESSAGE, C.MAV_RESULT_ACCEPTED)]
+    t_asked_ms = sim.time_boot_ms
+    ep.run(0.01)
+    st = states(sent)
+    assert len(st) == 1 and st[0].time_boot_ms - t_asked_ms <= 1000 // ep.control_hz * 2
+    assert st[0].strategy == C.MAVFTC_STRATEGY_AFTC and st[0].u_offset[0] == pytest.approx(1.5)
+    assert st[0].rotor_count == 4 and st[0].rotor_effectiveness[0] == pytest.approx(0.8)
+
+
 def test_rearmed_after_the_failsafe_flies_without_the_dead_companions_compensation() -> None:
     sim, ep, _, _ = fly(constant_partial_loss(), 20.0, 30.0, True)
     assert not sim.armed and ep.comp.failsafe
