@@ -33,6 +33,7 @@ from companion.adapters.base import (
 from companion.adapters.monitor import MONITOR_CAPABILITIES
 from companion.adapters.plugin import AutopilotPlugin
 from companion.adapters.registry import PluginChooser
+from companion.adapters.sitl import compensation_state_valid
 from companion.autopilot_params import MotorModel, ParamCollector, ParamMismatch
 from companion.bounds import BoundsFile, FtcSettings, SeverityTable, load_bounds, settings_from_file
 from companion.calibration import HoverCalibrationConfig, ThrustCalibration, ThrustScaleCalibrator
@@ -526,12 +527,7 @@ class Companion:
         companion has decided nothing yet (a restarted companion); otherwise only checked."""
         if self._resume_decided:
             return
-        n = min(int(msg.rotor_count), self.profile.n_rotors)
-        offsets = [float(v) for v in msg.u_offset]
-        eff = [float(v) for v in msg.rotor_effectiveness[:n]]
-        valid_strategies = {int(s) for s in Strategy}
-        if (int(msg.strategy) not in valid_strategies or not all(math.isfinite(v) for v in offsets)
-                or not all(math.isfinite(e) and 0.0 < e <= 1.0 for e in eff) or n < 1):
+        if not compensation_state_valid(msg, self.profile.n_rotors):
             self.link.stats.invalid_field += 1
             return
         if self.core.supervisor.strategy is not Strategy.NONE or self._severity != 0:

@@ -77,9 +77,10 @@ _STRATEGIES = frozenset(int(s) for s in Strategy)
 
 def compensation_state_valid(msg: Any, n_rotors: int) -> bool:
     """FTC_COMPENSATION_STATE's rules (docs/companion.md, input rules): a known strategy, finite
-    offsets, each of the ``rotor_count`` (≥ 1) effectiveness values in (0, 1]."""
+    offsets, each of the first ``rotor_count`` effectiveness values in (0, 1] (``rotor_count`` 0:
+    no effectiveness in force, every rotor healthy, as the SITL reports a NONE or offsets-only one)."""
     n = min(int(msg.rotor_count), n_rotors)
-    return (int(msg.strategy) in _STRATEGIES and n >= 1 and all(math.isfinite(v) for v in msg.u_offset)
+    return (int(msg.strategy) in _STRATEGIES and all(math.isfinite(v) for v in msg.u_offset)
             and all(math.isfinite(e) and 0.0 < e <= 1.0 for e in msg.rotor_effectiveness[:n]))
 
 
