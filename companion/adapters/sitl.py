@@ -132,7 +132,6 @@ class CompensationStateWait:
         self._notes.append(f"sitl adapter: {note}")
 
 
-
 class SitlAdapter(CommandingAdapter):
     """Says actions to the project's SITL; see the module docstring for the mapping."""
 
