@@ -293,9 +293,11 @@ class Companion:
         self.samples += 1
         if self._motor_model_unreported:
             self._report_motor_model()
-        # an adapter may hold every decision while it asks what the autopilot holds (the SITL's)
-        freeze = (self._calibrator is not None and self._calibrating(s)) or getattr(
-            self.adapter, "holds_decisions", False)
+        # Nothing decided on a live link before the autopilot's plugin is chosen, nor while its
+        # adapter asks what the autopilot already flies with (a compensation in force)
+        adapter = self.adapter
+        freeze = (self._calibrator is not None and self._calibrating(s)) or (
+            self.link.can_send if adapter is None else getattr(adapter, "holds_decisions", False))
         est, sev, decision = self.core.step(s, freeze=freeze)
         self._last_estimate = est
         tel = self.telemetry

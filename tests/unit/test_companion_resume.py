@@ -6,8 +6,9 @@ thrust fault compensated by +7 N), which a companion starting afresh reads as a 
 a fraction of a second. Checked: nothing is decided (observers frozen, no detection, severity or
 strategy, nothing sent but the FTC_COMPENSATION_STATE request) until the SITL's state arrives,
 then its compensation is taken over; without an answer the companion decides afresh after
-STATE_WAIT_MS of the autopilot's clock, at once after a refusal, and says so; a dry run holds
-nothing. The wait itself (:class:`CompensationStateWait`) on the autopilot's clock.
+STATE_WAIT_MS of the autopilot's clock, at once after a refusal, and says so; nothing is decided
+before the plugin is chosen either; a dry run holds nothing. The wait itself
+(:class:`CompensationStateWait`) on the autopilot's clock.
 """
 
 from __future__ import annotations
@@ -39,9 +40,9 @@ FRESH_DECIDES_WITHIN_MS = 600
 AP = AutopilotIdentity(1, 1, mavftc.MAV_AUTOPILOT_GENERIC, mavftc.MAV_TYPE_QUADROTOR)
 
 
-def _sitl_companion(tmp_path: Path, dry_run: bool = False) -> tuple[Companion, DatagramConnection,
-                                                                     FakeAutopilot, FakeClock]:
-    """A companion that has found the SITL: its identification request answered, the plugin chosen."""
+def _companion(tmp_path: Path, dry_run: bool = False) -> tuple[Companion, DatagramConnection,
+                                                                FakeAutopilot, FakeClock]:
+    """A companion that has heard the SITL's HEARTBEAT (its plugin not chosen yet)."""
     conn, clock = DatagramConnection(), FakeClock()
     link = Link("udpin:fake", PROFILE, LinkConfig(dry_run=dry_run), connection=conn, clock=clock)
     app = Companion(AppConfig(master="udpin:fake", vehicle="pelican", events=tmp_path / "e.jsonl",
@@ -49,10 +50,22 @@ def _sitl_companion(tmp_path: Path, dry_run: bool = False) -> tuple[Companion, D
     ap = FakeAutopilot()
     conn.chunks.append(ap.heartbeat(autopilot=mavftc.MAV_AUTOPILOT_GENERIC))
     app.step(timeout_s=0.0)
+    return app, conn, ap, clock
+
+
+def _identified(app: Companion, conn: DatagramConnection, ap: FakeAutopilot) -> None:
+    """The link's AUTOPILOT_VERSION request answered: the SITL plugin chosen."""
     conn.chunks.append(ap.ack(mavftc.MAV_CMD_REQUEST_MESSAGE))
     conn.chunks.append(the_sitls_autopilot_version())
     app.step(timeout_s=0.0)
     assert isinstance(app.adapter, SitlAdapter)
+
+
+def _sitl_companion(tmp_path: Path, dry_run: bool = False) -> tuple[Companion, DatagramConnection,
+                                                                     FakeAutopilot, FakeClock]:
+    """A companion that has found the SITL: its identification request answered, the plugin chosen."""
+    app, conn, ap, clock = _companion(tmp_path, dry_run)
+    _identified(app, conn, ap)
     return app, conn, ap, clock
 
 
@@ -117,6 +130,23 @@ def test_decisions_are_held_until_the_state_answer_then_it_is_taken_over(tmp_pat
     comp = [m for m in _sent(conn) if m.get_type() == "FTC_COMPENSATION"]
     assert len(comp) >= 999 and all(m.strategy == mavftc.MAVFTC_STRATEGY_AFTC for m in comp)
     assert all(abs(m.u_offset[0] + FAULT_N) < 1.0 for m in comp)
+
+
+def test_nothing_is_decided_before_the_plugin_is_chosen(tmp_path: Path) -> None:
+    """The identification's round trip (320 ms of sim time in a loaded pair run) is held too."""
+    app, conn, ap, clock = _companion(tmp_path)
+    late_n = FRESH_DECIDES_WITHIN_MS // PERIOD_MS + 20  # the AUTOPILOT_VERSION answer comes late
+    frozen = _fly(app, conn, ap, clock, 0, late_n)
+    app.outputs.flush()
+    assert app.adapter is None and all(frozen)
+    assert not set(DECISIONS) & set(_kinds(tmp_path))
+    _identified(app, conn, ap)
+    conn.chunks.append(_compensation_state(ap, T0_MS + PERIOD_MS * late_n))
+    frozen = _fly(app, conn, ap, clock, late_n, 500)
+    app.close()
+    assert not any(frozen[1:])
+    kinds = _kinds(tmp_path)
+    assert kinds.count("resume") == 1 and not set(DECISIONS) & set(kinds)
 
 
 def test_without_an_answer_it_decides_afresh_after_the_wait(tmp_path: Path) -> None:
