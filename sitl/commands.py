@@ -44,6 +44,13 @@ REPOSITION_UP_MAX_M = 1000.0
 EARTH_RADIUS_M = 6_378_137.0
 DEG_PER_DEGE7 = 1.0 / DEGE7_PER_DEG
 
+#: The companion's rotor-loss landing (ROTOR_LOSS mode): param1 the lost rotor (1..n), param2 the
+#: descent speed [m/s] (NaN: the scenario's). A user-range MAV_CMD: common.xml has no such command.
+MAV_CMD_ROTOR_LOSS_LAND = C.MAV_CMD_USER_1
+#: the senders that may command it: MAV_COMP_ID_ONBOARD_COMPUTER .. ONBOARD_COMPUTER4
+ROTOR_LOSS_SENDER_COMPIDS = range(C.MAV_COMP_ID_ONBOARD_COMPUTER, C.MAV_COMP_ID_ONBOARD_COMPUTER4 + 1)
+MAX_DESCENT_SPEED_M_S = 3.0
+
 FAILURE_UNIT_SYSTEM_MOTOR = 101
 FAILURE_TYPE_OK = 0
 FAILURE_TYPE_OFF = 1
@@ -145,6 +152,7 @@ class CommandDispatcher:
                 lambda c: self._request(C.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
             C.MAV_CMD_GET_HOME_POSITION: lambda c: self._request(C.MAVLINK_MSG_ID_HOME_POSITION),
             C.MAV_CMD_INJECT_FAILURE: self._inject_failure,
+            MAV_CMD_ROTOR_LOSS_LAND: self._rotor_loss_land,
         }
 
     @property
@@ -264,6 +272,16 @@ class CommandDispatcher:
         return self._streams
 
     # -- fault injection ---------------------------------------------------------------------
+    def _rotor_loss_land(self, c: CommandIn) -> Outcome:
+        if c.source[1] not in ROTOR_LOSS_SENDER_COMPIDS:
+            return Outcome(DENIED, f"Rotor loss: only a companion may command it (component {c.source[1]})")
+        rotor, speed = c.params[0], c.params[1]
+        if math.isnan(rotor) or rotor != int(rotor) or not 1 <= rotor <= self.n_rotors:
+            return Outcome(DENIED, f"Rotor loss: param1 must be a rotor 1..{self.n_rotors}, got {rotor:g}")
+        if not math.isnan(speed) and not 0.0 < speed <= MAX_DESCENT_SPEED_M_S:
+            return Outcome(DENIED, f"Rotor loss: descent speed {speed:g} outside (0, {MAX_DESCENT_SPEED_M_S:g}] m/s")
+        return self.modes.rotor_loss_land(int(rotor), None if math.isnan(speed) else speed)
+
     def _inject_failure(self, c: CommandIn) -> Outcome:
         unit, ftype, instance = c.params[0], c.params[1], c.params[2]
         if self.params.get_int("SYS_FAILURE_EN") != 1:

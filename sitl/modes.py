@@ -1,4 +1,4 @@
-"""The SITL autopilot's flight modes: Disarmed, TAKEOFF, HOLD, MISSION, GUIDED, LAND.
+"""The SITL autopilot's flight modes: Disarmed, TAKEOFF, HOLD, MISSION, GUIDED, LAND, ROTOR_LOSS.
 
 Owns: the mode state machine, what each mode asks of the simulator (a position target or a
 trajectory), arming rules, takeoff completion, land-and-disarm, the crash reaction, and the
@@ -20,7 +20,12 @@ HOLD       AUTO.LOITER (4, 3)           50593792    hold the position where the 
 MISSION    AUTO.MISSION (4, 4)          67371008    follow the scenario's trajectory
 LAND       AUTO.LAND   (4, 6)           100925440   descend at LAND_SPEED, disarm on touchdown
 GUIDED     OFFBOARD    (6, 0)           393216      hold the last SET_POSITION_TARGET_LOCAL_NED
+ROTOR_LOSS (4, 16), no PX4 name         268697600   a rotor is lost: spin, hold, descend, off
 =========  ===========================  ==========  =====================================
+
+ROTOR_LOSS is entered only by the companion's rotor-loss command (sitl.commands), never by a
+mode request, and left only by disarming (the Simulator flies sitl.rotor_loss's law meanwhile;
+every other mode request is refused, the cascade cannot fly a vehicle with a rotor gone).
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ Vec3 = tuple[float, float, float]
 
 PX4_MAIN_AUTO = 4
 PX4_MAIN_OFFBOARD = 6
+#: an AUTO sub-mode PX4 does not use (its highest is VTOL_TAKEOFF 10)
+SUB_MODE_ROTOR_LOSS = 16
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -53,6 +60,7 @@ class Mode(enum.IntEnum):
     MISSION = px4_custom_mode(PX4_MAIN_AUTO, 4)
     LAND = px4_custom_mode(PX4_MAIN_AUTO, 6)
     GUIDED = px4_custom_mode(PX4_MAIN_OFFBOARD, 0)
+    ROTOR_LOSS = px4_custom_mode(PX4_MAIN_AUTO, SUB_MODE_ROTOR_LOSS)
 
     @classmethod
     def from_custom_mode(cls, value: int) -> Mode | None:
@@ -243,7 +251,35 @@ class ModeMachine:
         self.say(SEV_INFO, reason)
         return OK
 
+    def _rotor_loss_lock(self, what: str) -> Outcome | None:
+        """A refusal while ROTOR_LOSS flies (only disarming ends it)."""
+        if self.mode == Mode.ROTOR_LOSS and self.armed:
+            return Outcome(TEMPORARILY_REJECTED, f"{what}: rotor-loss landing in progress")
+        return None
+
+    def rotor_loss_land(self, lost_rotor: int, descent_speed_m_s: float | None) -> Outcome:
+        """The companion's rotor-loss command: fly on the other rotors, descend, motors off."""
+        if self.sim.crashed:
+            return Outcome(DENIED, "Rotor loss: vehicle has crashed")
+        if not self.armed or self.sim.on_ground:
+            return Outcome(TEMPORARILY_REJECTED, "Rotor loss: not flying")
+        if self.mode == Mode.ROTOR_LOSS:
+            return OK
+        from sitl.rotor_loss import RotorLossError
+
+        try:
+            self.sim.start_rotor_loss(lost_rotor, descent_speed_m_s)
+        except RotorLossError as exc:
+            return Outcome(FAILED, f"Rotor loss: {exc}")
+        if self.mode == Mode.MISSION:
+            self.sim.set_trajectory(None)
+        self._set_mode(Mode.ROTOR_LOSS)
+        self.say(SEV_CRITICAL, f"Rotor {lost_rotor} lost: spinning descent")
+        return OK
+
     def set_mode(self, mode: Mode, now_s: float) -> Outcome:
+        if (lock := self._rotor_loss_lock(f"Mode {mode.name}")) is not None:
+            return lock
         if mode == Mode.DISARMED:
             return Outcome(DENIED, "Mode: use the arm/disarm command to disarm")
         if mode == Mode.TAKEOFF:
@@ -266,6 +302,8 @@ class ModeMachine:
 
     def takeoff(self, alt_m: float | None) -> Outcome:
         """Climb to ``alt_m`` above home (None/NaN: param MIS_TAKEOFF_ALT), then HOLD."""
+        if (lock := self._rotor_loss_lock("Takeoff")) is not None:
+            return lock
         if self.sim.crashed:
             return Outcome(DENIED, "Takeoff: vehicle has crashed")
         if not self.armed:
@@ -289,6 +327,8 @@ class ModeMachine:
     def land(self) -> Outcome:
         if not self.armed:
             return OK  # already down and safe: nothing to do, and a GCS retrying LAND should not fail
+        if self.mode == Mode.ROTOR_LOSS:
+            return OK  # it is landing already
         if self.mode == Mode.MISSION:
             self.sim.set_trajectory(None)
         x, y, z = self._pos()
@@ -302,6 +342,8 @@ class ModeMachine:
         return OK
 
     def mission_start(self, now_s: float) -> Outcome:
+        if (lock := self._rotor_loss_lock("Mission")) is not None:
+            return lock
         if self.mission is None:
             return Outcome(DENIED, "Mission: the scenario has no trajectory")
         if not self.armed:
@@ -314,6 +356,8 @@ class ModeMachine:
 
     def hold_at(self, pos_m: Vec3 | None = None) -> Outcome:
         """NAV_LOITER_UNLIM / DO_REPOSITION without a mode change: hold here (or there)."""
+        if (lock := self._rotor_loss_lock("Hold")) is not None:
+            return lock
         if not self.armed:
             return Outcome(TEMPORARILY_REJECTED, "Hold: disarmed, arm first")
         if self.sim.on_ground:
@@ -323,6 +367,8 @@ class ModeMachine:
 
     def goto(self, pos_m: Vec3, yaw_rad: float | None = None) -> Outcome:
         """DO_REPOSITION: fly to ``pos_m`` (model NWU) and hold there, in GUIDED."""
+        if (lock := self._rotor_loss_lock("Reposition")) is not None:
+            return lock
         if not self.armed:
             return Outcome(TEMPORARILY_REJECTED, "Reposition: disarmed, arm first")
         if self.sim.on_ground:

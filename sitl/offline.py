@@ -30,7 +30,13 @@ def run(
     step = sim.step
     rec.record(sim)
     done = 0
+    # the companion's rotor-loss command in a run without a companion (Scenario.rotor_loss), on
+    # the first output sample at or after its time
+    rl_cmd_tick = None if (t := scenario.rotor_loss_command_s) is None else round(t * scenario.rates.physics_hz)
     while done < n:
+        if rl_cmd_tick is not None and sim.tick >= rl_cmd_tick:
+            sim.start_rotor_loss(scenario.rotor_loss.command_rotor)
+            rl_cmd_tick = None
         chunk = min(every, n - done)
         for _ in range(chunk):
             step()

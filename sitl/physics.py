@@ -18,6 +18,12 @@ Corrections to the paper (see docs/sitl.md):
 * The kinematics are the exact inverse of eq. 2, not the hover approximation ``(φ̇, θ̇, ψ̇) =
   (p, q, r)``.
 
+Beyond eq. 1: the body's aerodynamic yaw damping ``-c_r2·r·|r|`` (the arms' form drag,
+docs/rotor_loss.md), which only a vehicle spinning after a lost rotor feels. In the compiled
+tick it is a torque evaluated at the tick's start and held over the step like U (its time
+constant at tens of rad/s is seconds, the step a millisecond); with ``c_r2 = 0`` the tick is
+bit-identical to eq. 1 alone.
+
 Two forms of the same maths: the reference (``body_rates``, ``derivatives``, ``rk4_step``) in
 plain floats, readable and used by the tests, and the compiled step (``rk_step``,
 ``plant_tick``; numba via :mod:`companion.model.jit`) that the Simulator and the batched kernel run. Why
@@ -64,6 +70,7 @@ class PhysicsParams:
     spins: tuple[int, ...]
     # Rows of eq. 5 (with arm lengths), ω² → U = (U_T, U_phi, U_theta, U_psi).
     mix_rows: tuple[tuple[float, ...], ...]
+    yaw_drag_quadratic_n_m_s2: float = 0.0
 
     @classmethod
     def from_profile(cls, profile: VehicleProfile) -> PhysicsParams:
@@ -88,6 +95,7 @@ class PhysicsParams:
             motor_time_constant_s=profile.motor_time_constant_s,
             spins=tuple(r.spin for r in rotors),
             mix_rows=profile.mixer().matrix,
+            yaw_drag_quadratic_n_m_s2=profile.yaw_drag_quadratic_n_m_s2,
         )
 
     def kernel_constants(self, dt_s: float, motor_lag_alpha: float) -> np.ndarray:
@@ -101,6 +109,7 @@ class PhysicsParams:
         pc[C_IJX], pc[C_IJY] = 1.0 / jx, 1.0 / jy
         pc[C_M], pc[C_JX], pc[C_JY], pc[C_JZ] = self.mass_kg, jx, jy, jz
         pc[C_JT], pc[C_ALPHA], pc[C_DT] = self.rotor_inertia_kg_m2, motor_lag_alpha, dt_s
+        pc[C_KR2] = self.yaw_drag_quadratic_n_m_s2
         return pc
 
     def kernel_columns(self) -> np.ndarray:
@@ -174,8 +183,10 @@ def derivatives(
     del t
     u = generalized_input(omega_sq_eff, params)
     big_omega = rotor_momentum_speed(omega_sq_eff, params)
+    aero = yaw_aero_torque_n_m(state[11], params.yaw_drag_quadratic_n_m_s2)
     return body_rates(
-        state, u[0] + fault_u[0], u[1] + fault_u[1], u[2] + fault_u[2], u[3] + fault_u[3], big_omega, params
+        state, u[0] + fault_u[0], u[1] + fault_u[1], u[2] + fault_u[2], u[3] + fault_u[3] + aero, big_omega,
+        params,
     )
 
 
@@ -211,8 +222,14 @@ _SMALL_ANGLE_RAD = 0.02
 # Layout of the constants vector the compiled step reads (PhysicsParams.kernel_constants).
 # 0..11 are eq1_stage's ``c``: drag/m, g, Euler coefficients, angular drag/J, 1/jx, 1/jy.
 (C_KX, C_KY, C_KZ, C_G, C_AXC, C_AYC, C_AZC, C_KP, C_KQ, C_KR, C_IJX, C_IJY,
- C_M, C_JX, C_JY, C_JZ, C_JT, C_ALPHA, C_DT) = range(19)
-N_CONST = 19
+ C_M, C_JX, C_JY, C_JZ, C_JT, C_ALPHA, C_DT, C_KR2) = range(20)
+N_CONST = 20
+
+
+@jit(inline=True)
+def yaw_aero_torque_n_m(r_rad_s: float, c_n_m_s2: float) -> float:
+    """The body's aerodynamic yaw damping torque [N m] at yaw rate ``r``: ``-c·r·|r|``."""
+    return -c_n_m_s2 * r_rad_s * abs(r_rad_s)
 
 
 @jit(inline=True)
@@ -367,7 +384,7 @@ def plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2_eff: np.
     u0 += e0
     u1 += e1
     u2 += e2
-    u3 += e3
+    u3 += e3 + yaw_aero_torque_n_m(s[11], pc[C_KR2])
     if u0 > min_thrust_n:
         integrate(s, pc, rk4, u0, u1, u2, u3, big)
     return u0

@@ -25,6 +25,7 @@ from companion.model.vehicle import PROFILE_DIR, VehicleProfile
 from sitl.control import Compensation, ControlConfig
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig
+from sitl.rotor_loss import RotorLossConfig
 from sitl.trajectory import TrajectoryConfig
 
 Vec3 = tuple[float, float, float]
@@ -106,6 +107,8 @@ class Scenario:
     contact: ContactConfig = field(default_factory=ContactConfig)
     #: per-rotor PWM scale like ArduPilot's SIM_ENGINE_MUL; empty = all 1.0
     engine_mul: tuple[float, ...] = ()
+    #: the rotor-loss landing's design, and (offline) when its command arrives
+    rotor_loss: RotorLossConfig = field(default_factory=RotorLossConfig)
 
     def __post_init__(self) -> None:
         require(self.duration_s > 0.0, "duration_s", f"must be > 0, got {self.duration_s}")
@@ -123,6 +126,14 @@ class Scenario:
         require(not self.engine_mul or len(self.engine_mul) == n, "engine_mul", f"needs {n} entries")
         for i, m in enumerate(self.engine_mul):
             require(0.0 <= m <= 2.0, f"engine_mul[{i}]", f"must be in [0, 2], got {m}")
+        require(self.rotor_loss.command_rotor <= n, "rotor_loss.command_rotor", f"{self.vehicle.name} has rotors 1..{n}")
+
+    @property
+    def rotor_loss_command_s(self) -> float | None:
+        """When the offline runner commands the rotor-loss mode (None: never)."""
+        rl = self.rotor_loss
+        starts = tuple(f.start_s for f in self.faults if f.target == "rotor" and f.rotor == rl.command_rotor)
+        return rl.command_time_s(starts)
 
     @property
     def n_ticks(self) -> int:

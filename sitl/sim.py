@@ -27,6 +27,7 @@ from sitl.control import N_GAINS, CascadeController, Compensation, ControlConfig
 from sitl.faults import Fault, FaultSet, apply_faults
 from sitl.noise import BandLimitedNoise, NoiseConfig, next_sample_s
 from sitl.physics import C_ALPHA, PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
+from sitl.rotor_loss import RotorLossController
 from sitl.scenario import Scenario
 from sitl.trajectory import Trajectory, reference_at
 
@@ -176,6 +177,8 @@ class Simulator:
         self._chan_buf = np.zeros(4)
         self._prod_buf = np.zeros(4)
         self._events: list[SimEvent] = []
+        # while set, the rotor-loss law flies instead of the cascade and the mixer
+        self._rotor_loss: RotorLossController | None = None
 
     # -- clock ------------------------------------------------------------------------------
     @property
@@ -201,6 +204,7 @@ class Simulator:
         if self.armed:
             self.armed = False
             self.controller.reset()
+            self._rotor_loss = None
             self.rotor_cmd_omega_sq = (0.0,) * self.n_rotors
             self.u_cmd = (0.0, 0.0, 0.0, 0.0)
             self._update_motor_targets()
@@ -215,6 +219,23 @@ class Simulator:
         """Follow ``traj`` with its time 0 at now; ``None`` returns to the target."""
         self._traj = traj
         self._traj_t0_s = self.time_s
+
+    def start_rotor_loss(self, lost_rotor: int, descent_speed_m_s: float | None = None) -> None:
+        """Fly on the other rotors with the relaxed-hover law (sitl.rotor_loss) from the next
+        control tick until disarmed: hold the present horizontal position, descend, motors off at
+        touchdown. Raises :class:`sitl.rotor_loss.RotorLossError` if the vehicle has no such
+        equilibrium."""
+        if not 1 <= lost_rotor <= self.n_rotors:
+            raise SimError(f"rotor {lost_rotor} does not exist (1..{self.n_rotors})")
+        s = self._s
+        self._rotor_loss = RotorLossController(self.profile, lost_rotor, self._control_every * self.dt_s,
+                                               (float(s[0]), float(s[1])), self.scenario.rotor_loss,
+                                               descent_speed_m_s)
+
+    @property
+    def rotor_loss(self) -> RotorLossController | None:
+        """The rotor-loss law while it flies (None: the cascade flies)."""
+        return self._rotor_loss
 
     def set_controller(self, name: str) -> None:
         if name not in ("normal", "pftc"):
@@ -412,6 +433,15 @@ class Simulator:
         if not self.armed:
             self.rotor_cmd_omega_sq = (0.0,) * self.n_rotors
             self.u_cmd = (0.0, 0.0, 0.0, 0.0)
+            return
+        rl = self._rotor_loss
+        if rl is not None:
+            # controller selection: the rotor-loss law replaces the cascade, the compensation and
+            # the mixer; it turns the motors off at touchdown and the vehicle disarms
+            self.rotor_cmd_omega_sq, self.u_cmd = rl.update(self._y, self.on_ground)
+            self.saturated = False
+            if rl.landed:
+                self.disarm()
             return
         integrate = not self.on_ground and not self.saturated
         un = self.controller.update(self._y, ref, integrate, self._pftc)

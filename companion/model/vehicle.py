@@ -104,6 +104,9 @@ class VehicleProfile:
     description: str = ""
     linear_drag_n_s_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     angular_drag_n_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: the body's aerodynamic yaw damping, quadratic in the yaw rate: torque ``-c·r·|r|`` [N m s²]
+    #: (the arms' form drag; it sets where a vehicle spinning after a rotor loss settles)
+    yaw_drag_quadratic_n_m_s2: float = 0.0
     omega_sq_min_frac_hover: float = 0.05
     omega_sq_max_frac_hover: float = 2.0
     pwm: PwmMap = field(default_factory=PwmMap)
@@ -126,6 +129,7 @@ class VehicleProfile:
                 "must be > 1 (the vehicle must be able to hover)")
         for k, v in enumerate(self.linear_drag_n_s_m + self.angular_drag_n_m_s):
             require(v >= 0.0, "linear_drag_n_s_m" if k < 3 else "angular_drag_n_m_s", "must be >= 0")
+        require(self.yaw_drag_quadratic_n_m_s2 >= 0.0, "yaw_drag_quadratic_n_m_s2", "must be >= 0")
 
     # -- derived quantities ---------------------------------------------------------------
     @property
