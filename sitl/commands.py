@@ -279,7 +279,8 @@ class CommandDispatcher:
         if math.isnan(rotor) or rotor != int(rotor) or not 1 <= rotor <= self.n_rotors:
             return Outcome(DENIED, f"Rotor loss: param1 must be a rotor 1..{self.n_rotors}, got {rotor:g}")
         if not math.isnan(speed) and not 0.0 < speed <= MAX_DESCENT_SPEED_M_S:
-            return Outcome(DENIED, f"Rotor loss: descent speed {speed:g} outside (0, {MAX_DESCENT_SPEED_M_S:g}] m/s")
+            return Outcome(DENIED, f"Rotor loss: descent speed {speed:g} outside "
+                                   f"(0, {MAX_DESCENT_SPEED_M_S:g}] m/s")
         return self.modes.rotor_loss_land(int(rotor), None if math.isnan(speed) else speed)
 
     def _inject_failure(self, c: CommandIn) -> Outcome:

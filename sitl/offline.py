@@ -32,7 +32,8 @@ def run(
     done = 0
     # the companion's rotor-loss command in a run without a companion (Scenario.rotor_loss), on
     # the first output sample at or after its time
-    rl_cmd_tick = None if (t := scenario.rotor_loss_command_s) is None else round(t * scenario.rates.physics_hz)
+    rl_cmd_s = scenario.rotor_loss_command_s
+    rl_cmd_tick = None if rl_cmd_s is None else round(rl_cmd_s * scenario.rates.physics_hz)
     while done < n:
         if rl_cmd_tick is not None and sim.tick >= rl_cmd_tick:
             sim.start_rotor_loss(scenario.rotor_loss.command_rotor)

@@ -142,7 +142,8 @@ class _Rotors:
         if not 1 <= lost <= len(rotors):
             raise RotorLossError(f"rotor {lost} does not exist (1..{len(rotors)})")
         if len(rotors) != 4:
-            raise RotorLossError(f"the relaxed hover here is for quadrotors, {prof.name} has {len(rotors)} rotors")
+            raise RotorLossError(f"the relaxed hover here is for quadrotors, {prof.name} has "
+                                 f"{len(rotors)} rotors")
         self.prof = prof
         self.lost = lost - 1
         self.x = [r.x_m for r in rotors]
@@ -211,7 +212,8 @@ def _newton(fun: Any, z0: list[float]) -> np.ndarray:
 
 
 def solve_equilibrium(prof: VehicleProfile, lost_rotor: int, cfg: RotorLossConfig | None = None,
-                      yaw_rate_rad_s: float | None = None, opposite_ratio: float | None = None) -> Equilibrium:
+                      yaw_rate_rad_s: float | None = None,
+                      opposite_ratio: float | None = None) -> Equilibrium:
     """The relaxed hover of ``prof`` with ``lost_rotor`` (1-based) gone.
 
     Unknowns: body rates (p, q, r) and the two neighbours' thrusts f_a, f_b; the opposite rotor
@@ -226,7 +228,8 @@ def solve_equilibrium(prof: VehicleProfile, lost_rotor: int, cfg: RotorLossConfi
     jt = prof.rotor_inertia_kg_m2
     weight = prof.weight_n
 
-    def parts(p: float, q: float, r: float, fa: float, fb: float) -> tuple[list[float], tuple[float, ...], float]:
+    def parts(p: float, q: float, r: float, fa: float,
+              fb: float) -> tuple[list[float], tuple[float, ...], float]:
         f = g.thrusts(fa, fb, rho * 0.5 * (fa + fb))
         tau = g.torques(f)
         res = _euler_torques(prof, p, q, r, tau, jt * g.momentum_speed(f))
@@ -407,7 +410,8 @@ def rotor_loss_law(c: np.ndarray, sched: np.ndarray, minv: np.ndarray, fwd: np.n
     wn = math.sqrt(wx * wx + wy * wy + wz * wz)
     wx, wy, wz = wx / wn, wy / wn, wz / wn
     # into the body: e = Rᵀ w with R = Rz(ψ) Ry(θ) Rx(φ)
-    cf, sf, ct, stt, cp, sp = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+    cf, sf, ct, stt = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th)
+    cp, sp = math.cos(ps), math.sin(ps)
     ex = ct * cp * wx + ct * sp * wy - stt * wz
     ey = (sf * stt * cp - cf * sp) * wx + (sf * stt * sp + cf * cp) * wy + sf * ct * wz
     # the schedule point at this yaw rate (linear interpolation, clamped at both ends)
@@ -472,7 +476,8 @@ class RotorLossController:
     rate. On the ground the rotors are commanded off and :attr:`landed` turns on.
     """
 
-    def __init__(self, prof: VehicleProfile, lost_rotor: int, control_dt_s: float, target_xy_m: tuple[float, float],
+    def __init__(self, prof: VehicleProfile, lost_rotor: int, control_dt_s: float,
+                 target_xy_m: tuple[float, float],
                  cfg: RotorLossConfig | None = None, descent_speed_m_s: float | None = None) -> None:
         cfg = cfg or RotorLossConfig()
         self.config = cfg
@@ -490,7 +495,8 @@ class RotorLossController:
     def equilibrium(self) -> Equilibrium:
         return self.design.equilibrium
 
-    def update(self, y: tuple[float, ...], on_ground: bool) -> tuple[tuple[float, ...], tuple[float, float, float, float]]:
+    def update(self, y: tuple[float, ...],
+               on_ground: bool) -> tuple[tuple[float, ...], tuple[float, float, float, float]]:
         """Rotor ω² commands and (U_T, τx, τy, 0) for the measurement ``y``."""
         if on_ground or self.landed:
             self.landed = True

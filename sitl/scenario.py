@@ -126,7 +126,8 @@ class Scenario:
         require(not self.engine_mul or len(self.engine_mul) == n, "engine_mul", f"needs {n} entries")
         for i, m in enumerate(self.engine_mul):
             require(0.0 <= m <= 2.0, f"engine_mul[{i}]", f"must be in [0, 2], got {m}")
-        require(self.rotor_loss.command_rotor <= n, "rotor_loss.command_rotor", f"{self.vehicle.name} has rotors 1..{n}")
+        require(self.rotor_loss.command_rotor <= n, "rotor_loss.command_rotor",
+                f"{self.vehicle.name} has rotors 1..{n}")
 
     @property
     def rotor_loss_command_s(self) -> float | None:

@@ -82,7 +82,8 @@ def test_spin_direction_follows_the_lost_rotors_turn() -> None:
 
 
 def test_no_equilibrium_without_yaw_damping() -> None:
-    prof = dataclasses.replace(PELICAN, angular_drag_n_m_s=(0.0012, 0.0012, 0.0), yaw_drag_quadratic_n_m_s2=0.0)
+    prof = dataclasses.replace(PELICAN, angular_drag_n_m_s=(0.0012, 0.0012, 0.0),
+                               yaw_drag_quadratic_n_m_s2=0.0)
     with pytest.raises(RotorLossError):
         solve_equilibrium(prof, 1)
 
@@ -131,7 +132,8 @@ def test_mode_entered_only_by_the_companions_command() -> None:
         return d.handle(CommandIn(command, params7, src), 0.0, streams).result  # type: ignore[arg-type]
 
     custom = float(Mode.ROTOR_LOSS.value)
-    assert cmd(C.MAV_CMD_DO_SET_MODE, COMPANION, C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom) == C.MAV_RESULT_DENIED
+    flag = C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert cmd(C.MAV_CMD_DO_SET_MODE, COMPANION, flag, custom) == C.MAV_RESULT_DENIED
     assert cmd(MAV_CMD_ROTOR_LOSS_LAND, GCS, 1) == C.MAV_RESULT_DENIED
     assert cmd(MAV_CMD_ROTOR_LOSS_LAND, COMPANION, 5) == C.MAV_RESULT_DENIED
     assert cmd(MAV_CMD_ROTOR_LOSS_LAND, COMPANION, 1, 9.0) == C.MAV_RESULT_DENIED
