@@ -69,8 +69,8 @@ class RotorLossConfig:
     schedule_points: int = 12
     #: LQR weights as the largest acceptable deviations (Bryson): rates, axis direction, torque
     rate_dev_rad_s: float = 4.0
-    axis_dev: float = 0.05
-    torque_dev_n_m: float = 0.1
+    axis_dev: float = 0.15
+    torque_dev_n_m: float = 0.01
     #: position loop: acceleration per metre and per m/s of error [1/s², 1/s]
     position_kp_1_s2: float = 0.6
     position_kd_1_s: float = 1.2
@@ -279,15 +279,43 @@ def _reduced_dynamics(prof: VehicleProfile, r: float, h: float, tau_s: float,
                      (u[0] - tx) / tau_s, (u[1] - ty) / tau_s])
 
 
-def _lqr_gain(a: np.ndarray, b: np.ndarray, qm: np.ndarray, rm: np.ndarray, dt_s: float) -> np.ndarray:
-    """Discrete LQR gain at the control period (zero-order hold of the continuous model)."""
-    from scipy.linalg import expm, solve_discrete_are
+def linearise(prof: VehicleProfile, r: float, h: float, tau_s: float, xbar: np.ndarray,
+              ubar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of :func:`_reduced_dynamics` at (x̄, ū) by central differences."""
+    a = np.empty((N_LQR_STATE, N_LQR_STATE))
+    b = np.empty((N_LQR_STATE, 2))
+    for k in range(N_LQR_STATE):
+        d = _FD_REL_STEP * max(1.0, abs(xbar[k]))
+        xp, xm = xbar.copy(), xbar.copy()
+        xp[k] += d
+        xm[k] -= d
+        a[:, k] = (_reduced_dynamics(prof, r, h, tau_s, xp, ubar)
+                   - _reduced_dynamics(prof, r, h, tau_s, xm, ubar)) / (2 * d)
+    for k in range(2):
+        up, um = ubar.copy(), ubar.copy()
+        up[k] += _FD_REL_STEP
+        um[k] -= _FD_REL_STEP
+        b[:, k] = (_reduced_dynamics(prof, r, h, tau_s, xbar, up)
+                   - _reduced_dynamics(prof, r, h, tau_s, xbar, um)) / (2 * _FD_REL_STEP)
+    return a, b
+
+
+def discretise(a: np.ndarray, b: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation (the control period holds the command)."""
+    from scipy.linalg import expm
 
     n, m = b.shape
     big = np.zeros((n + m, n + m))
     big[:n, :n], big[:n, n:] = a, b
     e = expm(big * dt_s)
-    ad, bd = e[:n, :n], e[:n, n:]
+    return e[:n, :n], e[:n, n:]
+
+
+def _lqr_gain(a: np.ndarray, b: np.ndarray, qm: np.ndarray, rm: np.ndarray, dt_s: float) -> np.ndarray:
+    """Discrete LQR gain at the control period (zero-order hold of the continuous model)."""
+    from scipy.linalg import solve_discrete_are
+
+    ad, bd = discretise(a, b, dt_s)
     try:
         pm = solve_discrete_are(ad, bd, qm, rm)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -306,6 +334,8 @@ class RotorLossDesign:
     mix_inverse: np.ndarray    # (3, 3): (U_T, τx, τy) → thrust of rest[k]
     mix_forward: np.ndarray    # (3, 3): its inverse, thrusts → (U_T, τx, τy)
     rest: np.ndarray           # (3,) 0-based indices of the remaining rotors
+    rotor_momentum_n_m_s: float  # J_T Ω at the equilibrium (the linear models' gyroscopic term)
+    torque_lag_s: float        # the rotors' torque lag the linear models assume
 
 
 def design(prof: VehicleProfile, lost_rotor: int, control_dt_s: float,
@@ -320,6 +350,10 @@ def design(prof: VehicleProfile, lost_rotor: int, control_dt_s: float,
     """
     cfg = cfg or RotorLossConfig()
     eq = solve_equilibrium(prof, lost_rotor, cfg)
+    f_max = prof.thrust_coeff_n_s2 * prof.omega_sq_max_rad2_s2
+    if max(eq.thrust_n) > f_max:
+        raise RotorLossError(f"{prof.name} without rotor {lost_rotor}: the relaxed hover needs "
+                             f"{max(eq.thrust_n):.2f} N from a rotor that gives at most {f_max:.2f} N")
     g = _Rotors(prof, lost_rotor)
     n = np.array(eq.axis_body)
     tau_s = max(prof.motor_time_constant_s, control_dt_s)
@@ -335,7 +369,6 @@ def design(prof: VehicleProfile, lost_rotor: int, control_dt_s: float,
     d_o = np.array([g.y[so], -g.x[so]]) / arm_o
     dirs = np.column_stack([d_s, d_o])
     f_min = prof.thrust_coeff_n_s2 * prof.omega_sq_min_rad2_s2
-    f_max = prof.thrust_coeff_n_s2 * prof.omega_sq_max_rad2_s2
     rows = []
     r_bar = eq.yaw_rate_rad_s
     for j in range(cfg.schedule_points):
@@ -346,19 +379,7 @@ def design(prof: VehicleProfile, lost_rotor: int, control_dt_s: float,
         tx, ty, _ = _euler_torques(prof, p, q, r, (0.0, 0.0, 0.0), h)
         xbar = np.array([p, q, n[0], n[1], -tx, -ty])
         ubar = np.array([-tx, -ty])
-        a = np.empty((N_LQR_STATE, N_LQR_STATE))
-        b = np.empty((N_LQR_STATE, 2))
-        f0 = _reduced_dynamics(prof, r, h, tau_s, xbar, ubar)
-        for k in range(N_LQR_STATE):
-            d = _FD_REL_STEP * max(1.0, abs(xbar[k]))
-            xk = xbar.copy()
-            xk[k] += d
-            a[:, k] = (_reduced_dynamics(prof, r, h, tau_s, xk, ubar) - f0) / d
-        for k in range(2):
-            d = _FD_REL_STEP
-            uk = ubar.copy()
-            uk[k] += d
-            b[:, k] = (_reduced_dynamics(prof, r, h, tau_s, xbar, uk) - f0) / d
+        a, b = linearise(prof, r, h, tau_s, xbar, ubar)
         f_o = float(np.dot(d_o, -np.array([tx, ty]))) / arm_o
         room_n_m = max(min(f_o - f_min, f_max - f_o), 0.0) * arm_o
         dev_o = max(room_n_m, cfg.torque_dev_n_m * _MIN_ROOM_FRAC)
@@ -378,7 +399,8 @@ def design(prof: VehicleProfile, lost_rotor: int, control_dt_s: float,
     c[K_ALPHA] = 1.0 - math.exp(-control_dt_s / tau_s)
     c[K_DT], c[K_LOST] = control_dt_s, lost_rotor - 1
     minv = g.mix_inverse()
-    return RotorLossDesign(eq, c, np.array(rows), minv, np.linalg.inv(minv), np.array(g.rest, dtype=np.int64))
+    return RotorLossDesign(eq, c, np.array(rows), minv, np.linalg.inv(minv), np.array(g.rest, dtype=np.int64),
+                           h_bar, tau_s)
 
 
 def rotor_loss_law(c: np.ndarray, sched: np.ndarray, minv: np.ndarray, fwd: np.ndarray, rest: np.ndarray,

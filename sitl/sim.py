@@ -495,6 +495,8 @@ class Simulator:
             self._event(EventKind.CRASH, f"touchdown at {speed:.2f} m/s, tilt {math.degrees(tilt):.1f} deg")
         self.on_ground = True
         self.controller.reset()
+        if self._rotor_loss is not None:
+            self.disarm()  # the rotor-loss landing ends at touchdown: motors off at once, no hop
         s[2] = 0.0
         for k in (3, 4, 5, 9, 10, 11):
             s[k] = 0.0

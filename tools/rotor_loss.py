@@ -44,6 +44,8 @@ RECTANGLE_ONSET_S = 60.0
 HOVER_ONSET_S = 10.0
 #: onset-height bisection stops at this resolution [m]
 HEIGHT_RESOLUTION_M = 1.0
+#: isolation-time bisection stops at this resolution [s]
+ISOLATION_RESOLUTION_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,22 @@ def lowest_survivable_m(profile: str, rotor: int, isolation_s: float, lo: float,
     return hi
 
 
+def longest_isolation_s(profile: str, rotor: int, height_m: float, hi: float) -> float:
+    """Bisect the isolation time between a landing at 0 s and a crash at ``hi`` (seed 1)."""
+    if not measure(scenario(profile, rotor, height_m, 0.0, 1, False))[0].landed:
+        return math.nan
+    lo = 0.0
+    if measure(scenario(profile, rotor, height_m, hi, 1, False))[0].landed:
+        return hi
+    while hi - lo > ISOLATION_RESOLUTION_S:
+        mid = 0.5 * (lo + hi)
+        if measure(scenario(profile, rotor, height_m, mid, 1, False))[0].landed:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def figure(tr: Trace, sc: Scenario, path: Path) -> None:
     import matplotlib
 
@@ -171,8 +189,9 @@ def figure(tr: Trace, sc: Scenario, path: Path) -> None:
 
 def _row(o: Outcome) -> str:
     outcome = "landed" if o.landed else "CRASH" if o.crashed else "-"
+    disarmed = "-" if o.crashed else "yes" if o.disarmed else "no"
     return (f"| {o.rotor} | {o.seed} | {o.height_m:g} | {outcome} | "
-            f"{'yes' if o.disarmed else 'no'} | {o.touchdown_speed_m_s:.2f} | {o.stabilised_after_s:.2f} | "
+            f"{disarmed} | {o.touchdown_speed_m_s:.2f} | {o.stabilised_after_s:.2f} | "
             f"{o.peak_axis_tilt_deg:.1f} | {o.lowest_m:.2f} | {o.drift_m:.2f} |")
 
 
@@ -190,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rectangle", action="store_true", help="onset mid first leg of the paper's rectangle")
     ap.add_argument("--second-rotor", type=int, default=0, help="lose this rotor too, 2 s after the command")
     ap.add_argument("--lowest", action="store_true", help="bisect the lowest survivable onset height")
+    ap.add_argument("--longest-isolation", action="store_true",
+                    help="bisect the longest survivable isolation time (up to --isolation) at --height")
     ap.add_argument("--figure", type=Path, default=None, help="write the descent figure of rotor 1, seed 1")
     args = ap.parse_args(argv)
     rotors = [int(r) for r in args.rotors.split(",")]
@@ -198,6 +219,12 @@ def main(argv: list[str] | None = None) -> int:
         for r in rotors:
             low = lowest_survivable_m(args.profile, r, args.isolation, 0.0, 120.0)
             print(f"| {r} | {args.isolation:g} | {low:g} |")
+        return 0
+    if args.longest_isolation:
+        print("| rotor | onset m | longest survivable isolation s |\n|---|---|---|")
+        for r in rotors:
+            longest = longest_isolation_s(args.profile, r, args.height, args.isolation)
+            print(f"| {r} | {args.height:g} | {longest:g} |")
         return 0
     print(HEADER)
     n_ok = n = 0

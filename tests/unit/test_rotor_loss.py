@@ -88,11 +88,27 @@ def test_no_equilibrium_without_yaw_damping() -> None:
         solve_equilibrium(prof, 1)
 
 
-def test_schedule_gains_stabilise_the_linear_model_at_every_point() -> None:
-    d = design(PELICAN, 1, 0.002)
-    assert d.schedule.shape[0] == 12
-    assert np.all(np.isfinite(d.schedule))
+def test_no_design_where_the_rotors_cannot_carry_it() -> None:
+    # PX4 SIH's heavy roll/pitch damping tilts the axis ~65°: its rotors would need ~9 N of 5 N
+    with pytest.raises(RotorLossError, match="at most"):
+        design(load_profile("px4_sih_quadx"), 1, 0.002)
+
+
+@pytest.mark.parametrize("profile", ["pelican", "ardupilot_quad"])
+def test_schedule_gains_stabilise_the_linear_model_at_every_point(profile: str) -> None:
+    from sitl.rotor_loss import N_LQR_STATE, S_K, discretise, linearise
+
+    prof = load_profile(profile)
+    dt = 0.002
+    d = design(prof, 1, dt)
+    assert d.schedule.shape[0] == 12 and np.all(np.isfinite(d.schedule))
     assert d.schedule[-1, 0] == pytest.approx(d.equilibrium.yaw_rate_rad_s)
+    for row in d.schedule:
+        xbar, ubar = np.array(row[1:7]), np.array(row[5:7])
+        a, b = linearise(prof, row[0], d.rotor_momentum_n_m_s, d.torque_lag_s, xbar, ubar)
+        ad, bd = discretise(a, b, dt)
+        k = row[S_K:].reshape(2, N_LQR_STATE)
+        assert max(abs(np.linalg.eigvals(ad - bd @ k))) < 1.0
 
 
 def _equilibrium_start(height_m: float, duration_s: float, seed: int = 1):  # type: ignore[no-untyped-def]
