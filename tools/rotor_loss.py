@@ -59,7 +59,8 @@ class Outcome:
     touchdown_speed_m_s: float
     stabilised_after_s: float  # NaN: never
     peak_axis_tilt_deg: float
-    lowest_m: float
+    max_sink_m_s: float
+    stabilised_at_m: float  # altitude when spin-stabilised (NaN: never)
     drift_m: float
 
 
@@ -102,6 +103,7 @@ def measure(sc: Scenario) -> tuple[Outcome, Trace]:
     rate_ok = np.abs(tr.state[:, 11] - eq.yaw_rate_rad_s) < STABLE_RATE_FRAC * abs(eq.yaw_rate_rad_s)
     ok = rate_ok & (tilt < STABLE_TILT_RAD)
     stable = math.nan
+    stable_z = math.nan
     dt = float(t[1] - t[0])
     need = round(STABLE_HOLD_S / dt)
     run_len = 0
@@ -109,6 +111,7 @@ def measure(sc: Scenario) -> tuple[Outcome, Trace]:
         run_len = run_len + 1 if ok[k] else 0
         if run_len >= need:
             stable = float(t[k - need + 1]) - onset
+            stable_z = float(tr.state[k - need + 1, 2])
             break
     cmd_s = sc.rotor_loss_command_s or onset
     held = (t >= cmd_s) & flying
@@ -119,7 +122,7 @@ def measure(sc: Scenario) -> tuple[Outcome, Trace]:
     ref = tr.state[np.searchsorted(t, onset), :2]
     out = Outcome(rl.command_rotor, sc.seed, sc.initial.pos_m[2], bool(td) and EventKind.CRASH not in kinds,
                   EventKind.CRASH in kinds, EventKind.DISARMED in kinds, speed, stable, peak,
-                  float(np.min(tr.state[after, 2])), float(np.max(np.hypot(*(xy - ref).T))))
+                  float(-np.min(tr.state[flying, 5])), stable_z, float(np.max(np.hypot(*(xy - ref).T))))
     return out, tr
 
 
@@ -192,11 +195,13 @@ def _row(o: Outcome) -> str:
     disarmed = "-" if o.crashed else "yes" if o.disarmed else "no"
     return (f"| {o.rotor} | {o.seed} | {o.height_m:g} | {outcome} | "
             f"{disarmed} | {o.touchdown_speed_m_s:.2f} | {o.stabilised_after_s:.2f} | "
-            f"{o.peak_axis_tilt_deg:.1f} | {o.lowest_m:.2f} | {o.drift_m:.2f} |")
+            f"{o.peak_axis_tilt_deg:.1f} | {o.max_sink_m_s:.2f} | {o.stabilised_at_m:.2f} | "
+            f"{o.drift_m:.2f} |")
 
 
 HEADER = ("| rotor | seed | onset m | outcome | disarmed | touchdown m/s | stabilised after s "
-          "| peak axis tilt deg | lowest m | drift m |\n|---|---|---|---|---|---|---|---|---|---|")
+          "| peak axis tilt deg | max sink m/s | stabilised at m | drift m |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def main(argv: list[str] | None = None) -> int:
