@@ -171,7 +171,9 @@ def figure(tr: Trace, sc: Scenario, path: Path) -> None:
     ax[1].axhline(eq.yaw_rate_rad_s, ls="--", c="k", lw=0.8, label="equilibrium")
     ax[1].set_ylabel("spin rate [rad/s]")
     ax[1].legend()
-    ax[2].plot(t, np.degrees(axis_tilt_rad(tr, eq.axis_body)))
+    tilt = np.degrees(axis_tilt_rad(tr, eq.axis_body))
+    cmd_s = sc.rotor_loss_command_s
+    ax[2].plot(t, np.where(t >= (cmd_s if cmd_s is not None else math.inf), tilt, np.nan))
     ax[2].set_ylabel("spin axis tilt [deg]")
     for i in range(tr.rotor_cmd_omega_sq.shape[1]):
         ax[3].plot(t, tr.rotor_cmd_omega_sq[:, i], label=f"rotor {i + 1}")
