@@ -48,9 +48,9 @@ N_LAW_CONST = 19
 S_R, S_P, S_Q, S_NX, S_NY, S_TX, S_TY, S_K = 0, 1, 2, 3, 4, 5, 6, 7
 N_LQR_STATE = 6
 N_SCHED_COL = S_K + 2 * N_LQR_STATE
-# Layout of the law's state vector: torque model (x, y), vertical-speed integral, landed flag
-(L_TX, L_TY, L_IVZ, L_LANDED) = range(4)
-N_LAW_STATE = 4
+# Layout of the law's state vector: torque model (x, y), vertical-speed integral
+(L_TX, L_TY, L_IVZ) = range(3)
+N_LAW_STATE = 3
 
 
 class RotorLossError(ValueError):

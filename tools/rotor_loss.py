@@ -14,6 +14,7 @@ import argparse
 import dataclasses
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,33 +127,37 @@ def measure(sc: Scenario) -> tuple[Outcome, Trace]:
     return out, tr
 
 
-def lowest_survivable_m(profile: str, rotor: int, isolation_s: float, lo: float, hi: float) -> float:
-    """Bisect the onset height between a crash at ``lo`` and a landing at ``hi`` (seed 1)."""
-    if not measure(scenario(profile, rotor, hi, isolation_s, 1, False))[0].landed:
-        return math.inf
-    while hi - lo > HEIGHT_RESOLUTION_M:
-        mid = 0.5 * (lo + hi)
-        if measure(scenario(profile, rotor, mid, isolation_s, 1, False))[0].landed:
-            hi = mid
+def _boundary(lands: Callable[[float], bool], good: float, bad: float, resolution: float) -> float:
+    """Bisect between a value it lands from (``good``) and one it does not (``bad``): the last
+    good value within ``resolution`` of the boundary."""
+    while abs(good - bad) > resolution:
+        mid = 0.5 * (good + bad)
+        if lands(mid):
+            good = mid
         else:
-            lo = mid
-    return hi
+            bad = mid
+    return good
+
+
+def lowest_survivable_m(profile: str, rotor: int, isolation_s: float, lo: float, hi: float) -> float:
+    """The lowest onset height between a crash at ``lo`` and a landing at ``hi`` (seed 1).
+
+    Survival is not monotonic in the height near the ground (a vehicle that touches down before
+    it has sunk fast lands too): give ``lo`` above that band (see a ``--height`` scan)."""
+    def lands(h: float) -> bool:
+        return measure(scenario(profile, rotor, h, isolation_s, 1, False))[0].landed
+
+    return _boundary(lands, hi, lo, HEIGHT_RESOLUTION_M) if lands(hi) else math.inf
 
 
 def longest_isolation_s(profile: str, rotor: int, height_m: float, hi: float) -> float:
-    """Bisect the isolation time between a landing at 0 s and a crash at ``hi`` (seed 1)."""
-    if not measure(scenario(profile, rotor, height_m, 0.0, 1, False))[0].landed:
+    """The longest isolation time up to ``hi`` it still lands from at ``height_m`` (seed 1)."""
+    def lands(iso: float) -> bool:
+        return measure(scenario(profile, rotor, height_m, iso, 1, False))[0].landed
+
+    if not lands(0.0):
         return math.nan
-    lo = 0.0
-    if measure(scenario(profile, rotor, height_m, hi, 1, False))[0].landed:
-        return hi
-    while hi - lo > ISOLATION_RESOLUTION_S:
-        mid = 0.5 * (lo + hi)
-        if measure(scenario(profile, rotor, height_m, mid, 1, False))[0].landed:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    return hi if lands(hi) else _boundary(lands, 0.0, hi, ISOLATION_RESOLUTION_S)
 
 
 def figure(tr: Trace, sc: Scenario, path: Path) -> None:
@@ -211,40 +216,43 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", default="pelican")
     ap.add_argument("--rotors", default="1,2,3,4")
     ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--height", type=float, default=10.0, help="onset height [m]")
+    ap.add_argument("--height", default="10", help="onset height(s) [m], comma-separated")
     ap.add_argument("--isolation", type=float, default=0.3, help="onset → command [s]")
     ap.add_argument("--rectangle", action="store_true", help="onset mid first leg of the paper's rectangle")
     ap.add_argument("--second-rotor", type=int, default=0, help="lose this rotor too, 2 s after the command")
-    ap.add_argument("--lowest", action="store_true", help="bisect the lowest survivable onset height")
+    ap.add_argument("--lowest", action="store_true",
+                    help="bisect the lowest survivable onset height above --height (a crash there)")
     ap.add_argument("--longest-isolation", action="store_true",
                     help="bisect the longest survivable isolation time (up to --isolation) at --height")
     ap.add_argument("--figure", type=Path, default=None, help="write the descent figure of rotor 1, seed 1")
     args = ap.parse_args(argv)
     rotors = [int(r) for r in args.rotors.split(",")]
+    heights = [float(h) for h in args.height.split(",")]
     if args.lowest:
         print("| rotor | isolation s | lowest survivable onset m |\n|---|---|---|")
         for r in rotors:
-            low = lowest_survivable_m(args.profile, r, args.isolation, 0.0, 120.0)
+            low = lowest_survivable_m(args.profile, r, args.isolation, heights[0], 120.0)
             print(f"| {r} | {args.isolation:g} | {low:g} |")
         return 0
     if args.longest_isolation:
         print("| rotor | onset m | longest survivable isolation s |\n|---|---|---|")
         for r in rotors:
-            longest = longest_isolation_s(args.profile, r, args.height, args.isolation)
-            print(f"| {r} | {args.height:g} | {longest:g} |")
+            for h in heights:
+                longest = longest_isolation_s(args.profile, r, h, args.isolation)
+                print(f"| {r} | {h:g} | {longest:g} |")
         return 0
     print(HEADER)
     n_ok = n = 0
-    for r in rotors:
-        for seed in range(1, args.seeds + 1):
-            sc = scenario(args.profile, r, args.height, args.isolation, seed, args.rectangle,
-                          args.second_rotor)
-            out, tr = measure(sc)
-            print(_row(out), flush=True)
-            n += 1
-            n_ok += out.landed and out.disarmed and out.touchdown_speed_m_s <= 1.0
-            if args.figure is not None and r == rotors[0] and seed == 1:
-                figure(tr, sc, args.figure)
+    for h in heights:
+        for r in rotors:
+            for seed in range(1, args.seeds + 1):
+                sc = scenario(args.profile, r, h, args.isolation, seed, args.rectangle, args.second_rotor)
+                out, tr = measure(sc)
+                print(_row(out), flush=True)
+                n += 1
+                n_ok += out.landed and out.disarmed and out.touchdown_speed_m_s <= 1.0
+                if args.figure is not None and r == rotors[0] and seed == 1 and h == heights[0]:
+                    figure(tr, sc, args.figure)
     print(f"\n{n_ok}/{n} landed at <= 1 m/s and disarmed", file=sys.stderr)
     return 0
 
