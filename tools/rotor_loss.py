@@ -168,20 +168,25 @@ def figure(tr: Trace, sc: Scenario, path: Path) -> None:
 
     rl = sc.rotor_loss
     eq = solve_equilibrium(sc.vehicle, rl.command_rotor, rl)
-    t = tr.time_s
+    td = [e.time_s for e in tr.events if e.kind == EventKind.TOUCHDOWN]
+    end_s = td[0] + AFTER_TOUCHDOWN_S if td else math.inf
+    keep = tr.time_s <= end_s
+    t = tr.time_s[keep]
+    state, cmd = tr.state[keep], tr.rotor_cmd_omega_sq[keep]
     fig, ax = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
-    ax[0].plot(t, tr.state[:, 2])
+    ax[0].plot(t, state[:, 2])
     ax[0].set_ylabel("altitude [m]")
-    ax[1].plot(t, tr.state[:, 11], label="r")
+    ax[1].plot(t, state[:, 11], label="r")
     ax[1].axhline(eq.yaw_rate_rad_s, ls="--", c="k", lw=0.8, label="equilibrium")
     ax[1].set_ylabel("spin rate [rad/s]")
     ax[1].legend()
-    tilt = np.degrees(axis_tilt_rad(tr, eq.axis_body))
+    tilt = np.degrees(axis_tilt_rad(tr, eq.axis_body))[keep]
     cmd_s = sc.rotor_loss_command_s
-    ax[2].plot(t, np.where(t >= (cmd_s if cmd_s is not None else math.inf), tilt, np.nan))
+    flown = (t >= (cmd_s if cmd_s is not None else math.inf)) & (t < (td[0] if td else math.inf))
+    ax[2].plot(t, np.where(flown, tilt, np.nan))
     ax[2].set_ylabel("spin axis tilt [deg]")
-    for i in range(tr.rotor_cmd_omega_sq.shape[1]):
-        ax[3].plot(t, tr.rotor_cmd_omega_sq[:, i], label=f"rotor {i + 1}")
+    for i in range(cmd.shape[1]):
+        ax[3].plot(t, cmd[:, i], label=f"rotor {i + 1}")
     ax[3].set_ylabel("command ω² [rad²/s²]")
     ax[3].set_xlabel("time [s]")
     ax[3].legend()
