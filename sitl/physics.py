@@ -352,7 +352,8 @@ def plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2_eff: np.
 
     The rotors act with ω² = ``w2_eff`` when ``faulted`` (the caller applied the faults to the
     lagged speeds), else with ω² = ω·ω (and Ω needs no square roots). ``cols`` is (5, n): the
-    rows of eq. 5 and the spins. (e0..e3) are channel offsets added to U (faults, disturbance).
+    rows of eq. 5 and the spins. (e0..e3) are channel offsets added to U (faults, disturbance);
+    the body's yaw damping (``pc[C_KR2]``) is added to U_psi at the tick's yaw rate.
     The state is integrated only if U_T > ``min_thrust_n`` (the weight while resting on the
     ground, -inf in flight, +inf once crashed). Returns U_T [N].
     """

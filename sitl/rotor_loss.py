@@ -16,6 +16,7 @@ model's: world NWU, body FLU; state order x y z vx vy vz phi theta psi p q r.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -338,6 +339,12 @@ class RotorLossDesign:
     torque_lag_s: float        # the rotors' torque lag the linear models assume
 
 
+#: designs kept per (profile, rotor, period, config): the set-up costs 12 Riccati solutions
+#: (~50 ms, ten times that on a loaded host), paid once per vehicle and rotor, not per command
+DESIGN_CACHE_SIZE = 64
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE_SIZE)
 def design(prof: VehicleProfile, lost_rotor: int, control_dt_s: float,
            cfg: RotorLossConfig | None = None) -> RotorLossDesign:
     """The equilibrium, the quasi-equilibria of the spin-up and an LQR gain at each.
@@ -399,8 +406,10 @@ def design(prof: VehicleProfile, lost_rotor: int, control_dt_s: float,
     c[K_ALPHA] = 1.0 - math.exp(-control_dt_s / tau_s)
     c[K_DT], c[K_LOST] = control_dt_s, lost_rotor - 1
     minv = g.mix_inverse()
-    return RotorLossDesign(eq, c, np.array(rows), minv, np.linalg.inv(minv), np.array(g.rest, dtype=np.int64),
-                           h_bar, tau_s)
+    arrays = (c, np.array(rows), minv, np.linalg.inv(minv), np.array(g.rest, dtype=np.int64))
+    for arr in arrays:
+        arr.setflags(write=False)  # shared by every controller the cache hands it to
+    return RotorLossDesign(eq, *arrays, h_bar, tau_s)
 
 
 def rotor_loss_law(c: np.ndarray, sched: np.ndarray, minv: np.ndarray, fwd: np.ndarray, rest: np.ndarray,
