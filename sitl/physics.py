@@ -19,10 +19,13 @@ Corrections to the paper (see docs/sitl.md):
   (p, q, r)``.
 
 Beyond eq. 1: the body's aerodynamic yaw damping ``-c_r2·r·|r|`` (the arms' form drag,
-docs/rotor_loss.md), which only a vehicle spinning after a lost rotor feels. In the compiled
-tick it is a torque evaluated at the tick's start and held over the step like U (its time
-constant at tens of rad/s is seconds, the step a millisecond); with ``c_r2 = 0`` the tick is
-bit-identical to eq. 1 alone.
+docs/rotor_loss.md), which only a vehicle spinning after a lost rotor feels. It acts above
+:data:`YAW_DRAG_ONSET_RAD_S`: below, it is a small part of the linear damping (at 1 rad/s: 2 % on
+the Pelican, 12 % on the ArduPilot quad), and a flight that never yaws that fast (every fault-free
+one) stays bit-identical to eq. 1 alone, and so to the batched simulator, which does not model
+the term. In the compiled tick it is a torque
+evaluated at the tick's start and held over the step like U (its time constant at tens of rad/s
+is seconds, the step a millisecond).
 
 Two forms of the same maths: the reference (``body_rates``, ``derivatives``, ``rk4_step``) in
 plain floats, readable and used by the tests, and the compiled step (``rk_step``,
@@ -226,10 +229,21 @@ _SMALL_ANGLE_RAD = 0.02
 N_CONST = 20
 
 
-@jit(inline=True)
+#: the quadratic yaw damping acts above this yaw rate [rad/s] (see the module docstring)
+YAW_DRAG_ONSET_RAD_S = 1.0
+
+
 def yaw_aero_torque_n_m(r_rad_s: float, c_n_m_s2: float) -> float:
-    """The body's aerodynamic yaw damping torque [N m] at yaw rate ``r``: ``-c·r·|r|``."""
+    """The body's aerodynamic yaw damping torque [N m] at yaw rate ``r``: ``-c·r·|r|`` above
+    :data:`YAW_DRAG_ONSET_RAD_S`, 0 below."""
+    if -YAW_DRAG_ONSET_RAD_S < r_rad_s < YAW_DRAG_ONSET_RAD_S:
+        return 0.0
     return -c_n_m_s2 * r_rad_s * abs(r_rad_s)
+
+
+#: the same, compiled into the tick (Python callers use the plain function: calling a dispatcher
+#: from Python would compile it there)
+yaw_aero_torque_kernel = jit(inline=True)(yaw_aero_torque_n_m)
 
 
 @jit(inline=True)
@@ -385,7 +399,7 @@ def plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2_eff: np.
     u0 += e0
     u1 += e1
     u2 += e2
-    u3 += e3 + yaw_aero_torque_n_m(s[11], pc[C_KR2])
+    u3 += e3 + yaw_aero_torque_kernel(s[11], pc[C_KR2])
     if u0 > min_thrust_n:
         integrate(s, pc, rk4, u0, u1, u2, u3, big)
     return u0

@@ -25,6 +25,7 @@ import numpy as np
 
 from companion.model.config import require
 from companion.model.vehicle import VehicleProfile
+from sitl.physics import yaw_aero_torque_n_m
 
 #: Newton's iteration for the equilibrium stops when every residual is below this (N, N m)
 _NEWTON_TOL = 1e-12
@@ -183,10 +184,9 @@ def _euler_torques(prof: VehicleProfile, p: float, q: float, r: float, tau: tupl
     """J ω̇ of eq. 1 with the aerodynamic yaw damping: torque + Euler + gyroscopic - damping."""
     jx, jy, jz = prof.inertia_kg_m2
     kp, kq, kr = prof.angular_drag_n_m_s
-    c2 = prof.yaw_drag_quadratic_n_m_s2
     return (tau[0] + (jy - jz) * q * r - h * q - kp * p,
             tau[1] + (jz - jx) * p * r + h * p - kq * q,
-            tau[2] + (jx - jy) * p * q - kr * r - c2 * r * abs(r))
+            tau[2] + (jx - jy) * p * q - kr * r + yaw_aero_torque_n_m(r, prof.yaw_drag_quadratic_n_m_s2))
 
 
 def _newton(fun: Any, z0: list[float]) -> np.ndarray:
