@@ -50,7 +50,7 @@ ISOLATION_RESOLUTION_S = 0.01
 
 
 @dataclass(frozen=True)
-class Outcome:
+class LandingOutcome:
     rotor: int
     seed: int
     height_m: float
@@ -90,7 +90,7 @@ def axis_tilt_rad(tr: Trace, axis_body: tuple[float, float, float]) -> np.ndarra
     return np.arccos(np.clip(up, -1.0, 1.0))
 
 
-def measure(sc: Scenario) -> tuple[Outcome, Trace]:
+def measure(sc: Scenario) -> tuple[LandingOutcome, Trace]:
     tr = run(sc, stop_on_crash=True)
     rl = sc.rotor_loss
     onset = min(f.start_s for f in sc.faults)
@@ -121,9 +121,10 @@ def measure(sc: Scenario) -> tuple[Outcome, Trace]:
     speed = float(td[0].detail.split()[2]) if td else math.nan
     xy = tr.state[after, :2]
     ref = tr.state[np.searchsorted(t, onset), :2]
-    out = Outcome(rl.command_rotor, sc.seed, sc.initial.pos_m[2], bool(td) and EventKind.CRASH not in kinds,
-                  EventKind.CRASH in kinds, EventKind.DISARMED in kinds, speed, stable, peak,
-                  float(-np.min(tr.state[flying, 5])), stable_z, float(np.max(np.hypot(*(xy - ref).T))))
+    crashed = EventKind.CRASH in kinds
+    out = LandingOutcome(rl.command_rotor, sc.seed, sc.initial.pos_m[2], bool(td) and not crashed, crashed,
+                         EventKind.DISARMED in kinds, speed, stable, peak,
+                         float(-np.min(tr.state[flying, 5])), stable_z, float(np.max(np.hypot(*(xy - ref).T))))
     return out, tr
 
 
@@ -202,7 +203,7 @@ def figure(tr: Trace, sc: Scenario, path: Path) -> None:
     plt.close(fig)
 
 
-def _row(o: Outcome) -> str:
+def _row(o: LandingOutcome) -> str:
     outcome = "landed" if o.landed else "CRASH" if o.crashed else "-"
     disarmed = "-" if o.crashed else "yes" if o.disarmed else "no"
     return (f"| {o.rotor} | {o.seed} | {o.height_m:g} | {outcome} | "
