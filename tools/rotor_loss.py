@@ -124,7 +124,8 @@ def measure(sc: Scenario) -> tuple[LandingOutcome, Trace]:
     crashed = EventKind.CRASH in kinds
     out = LandingOutcome(rl.command_rotor, sc.seed, sc.initial.pos_m[2], bool(td) and not crashed, crashed,
                          EventKind.DISARMED in kinds, speed, stable, peak,
-                         float(-np.min(tr.state[flying, 5])), stable_z, float(np.max(np.hypot(*(xy - ref).T))))
+                         float(-np.min(tr.state[flying, 5])), stable_z,
+                         float(np.max(np.hypot(*(xy - ref).T))))
     return out, tr
 
 
