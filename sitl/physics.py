@@ -18,6 +18,15 @@ Corrections to the paper (see docs/sitl.md):
 * The kinematics are the exact inverse of eq. 2, not the hover approximation ``(φ̇, θ̇, ψ̇) =
   (p, q, r)``.
 
+Beyond eq. 1: the body's aerodynamic yaw damping ``-c_r2·r·|r|`` (the arms' form drag,
+docs/rotor_loss.md), which only a vehicle spinning after a lost rotor feels. It acts above
+:data:`YAW_DRAG_ONSET_RAD_S`: below, it is a small part of the linear damping (at 1 rad/s: 2 % on
+the Pelican, 12 % on the ArduPilot quad), and a flight that never yaws that fast (every fault-free
+one) stays bit-identical to eq. 1 alone, and so to the batched simulator, which does not model
+the term. In the compiled tick it is a torque
+evaluated at the tick's start and held over the step like U (its time constant at tens of rad/s
+is seconds, the step a millisecond).
+
 Two forms of the same maths: the reference (``body_rates``, ``derivatives``, ``rk4_step``) in
 plain floats, readable and used by the tests, and the compiled step (``rk_step``,
 ``plant_tick``; numba via :mod:`companion.model.jit`) that the Simulator and the batched kernel run. Why
@@ -64,6 +73,7 @@ class PhysicsParams:
     spins: tuple[int, ...]
     # Rows of eq. 5 (with arm lengths), ω² → U = (U_T, U_phi, U_theta, U_psi).
     mix_rows: tuple[tuple[float, ...], ...]
+    yaw_drag_quadratic_n_m_s2: float = 0.0
 
     @classmethod
     def from_profile(cls, profile: VehicleProfile) -> PhysicsParams:
@@ -88,6 +98,7 @@ class PhysicsParams:
             motor_time_constant_s=profile.motor_time_constant_s,
             spins=tuple(r.spin for r in rotors),
             mix_rows=profile.mixer().matrix,
+            yaw_drag_quadratic_n_m_s2=profile.yaw_drag_quadratic_n_m_s2,
         )
 
     def kernel_constants(self, dt_s: float, motor_lag_alpha: float) -> np.ndarray:
@@ -101,6 +112,7 @@ class PhysicsParams:
         pc[C_IJX], pc[C_IJY] = 1.0 / jx, 1.0 / jy
         pc[C_M], pc[C_JX], pc[C_JY], pc[C_JZ] = self.mass_kg, jx, jy, jz
         pc[C_JT], pc[C_ALPHA], pc[C_DT] = self.rotor_inertia_kg_m2, motor_lag_alpha, dt_s
+        pc[C_KR2] = self.yaw_drag_quadratic_n_m_s2
         return pc
 
     def kernel_columns(self) -> np.ndarray:
@@ -174,8 +186,10 @@ def derivatives(
     del t
     u = generalized_input(omega_sq_eff, params)
     big_omega = rotor_momentum_speed(omega_sq_eff, params)
+    aero = yaw_aero_torque_n_m(state[11], params.yaw_drag_quadratic_n_m_s2)
     return body_rates(
-        state, u[0] + fault_u[0], u[1] + fault_u[1], u[2] + fault_u[2], u[3] + fault_u[3], big_omega, params
+        state, u[0] + fault_u[0], u[1] + fault_u[1], u[2] + fault_u[2], u[3] + fault_u[3] + aero, big_omega,
+        params,
     )
 
 
@@ -211,8 +225,25 @@ _SMALL_ANGLE_RAD = 0.02
 # Layout of the constants vector the compiled step reads (PhysicsParams.kernel_constants).
 # 0..11 are eq1_stage's ``c``: drag/m, g, Euler coefficients, angular drag/J, 1/jx, 1/jy.
 (C_KX, C_KY, C_KZ, C_G, C_AXC, C_AYC, C_AZC, C_KP, C_KQ, C_KR, C_IJX, C_IJY,
- C_M, C_JX, C_JY, C_JZ, C_JT, C_ALPHA, C_DT) = range(19)
-N_CONST = 19
+ C_M, C_JX, C_JY, C_JZ, C_JT, C_ALPHA, C_DT, C_KR2) = range(20)
+N_CONST = 20
+
+
+#: the quadratic yaw damping acts above this yaw rate [rad/s] (see the module docstring)
+YAW_DRAG_ONSET_RAD_S = 1.0
+
+
+def yaw_aero_torque_n_m(r_rad_s: float, c_n_m_s2: float) -> float:
+    """The body's aerodynamic yaw damping torque [N m] at yaw rate ``r``: ``-c·r·|r|`` above
+    :data:`YAW_DRAG_ONSET_RAD_S`, 0 below."""
+    if -YAW_DRAG_ONSET_RAD_S < r_rad_s < YAW_DRAG_ONSET_RAD_S:
+        return 0.0
+    return -c_n_m_s2 * r_rad_s * abs(r_rad_s)
+
+
+#: the same, compiled into the tick (Python callers use the plain function: calling a dispatcher
+#: from Python would compile it there)
+yaw_aero_torque_kernel = jit(inline=True)(yaw_aero_torque_n_m)
 
 
 @jit(inline=True)
@@ -335,7 +366,8 @@ def plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2_eff: np.
 
     The rotors act with ω² = ``w2_eff`` when ``faulted`` (the caller applied the faults to the
     lagged speeds), else with ω² = ω·ω (and Ω needs no square roots). ``cols`` is (5, n): the
-    rows of eq. 5 and the spins. (e0..e3) are channel offsets added to U (faults, disturbance).
+    rows of eq. 5 and the spins. (e0..e3) are channel offsets added to U (faults, disturbance);
+    the body's yaw damping (``pc[C_KR2]``) is added to U_psi at the tick's yaw rate.
     The state is integrated only if U_T > ``min_thrust_n`` (the weight while resting on the
     ground, -inf in flight, +inf once crashed). Returns U_T [N].
     """
@@ -367,7 +399,7 @@ def plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2_eff: np.
     u0 += e0
     u1 += e1
     u2 += e2
-    u3 += e3
+    u3 += e3 + yaw_aero_torque_kernel(s[11], pc[C_KR2])
     if u0 > min_thrust_n:
         integrate(s, pc, rk4, u0, u1, u2, u3, big)
     return u0
