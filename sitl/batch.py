@@ -31,9 +31,12 @@ tolerate once engaged. Not supported (a :class:`BatchError` says so): actuator n
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -476,6 +479,59 @@ def _draw_counts(sc: Scenario, bounds: Sequence[tuple[int, int]]) -> list[int]:
     return out
 
 
+#: vehicles handed to a thread of the parallel loop at a time: a vehicle's 10 s chunk is ~1 ms of
+#: work, so dealing them out one by one costs nothing and keeps both cores busy to the end of the
+#: chunk when the vehicles differ in cost (crashed, AFTC) or another process holds a core
+PARALLEL_CHUNK_VEHICLES = 1
+
+
+@contextlib.contextmanager
+def _parallel_chunks() -> Iterator[None]:
+    """The parallel loop deals out vehicles dynamically (numba's default is one static share per
+    thread). Which thread flies a vehicle does not change its flight."""
+    if not JIT_ACTIVE:
+        yield
+        return
+    import numba
+
+    with numba.parallel_chunksize(PARALLEL_CHUNK_VEHICLES):
+        yield
+
+
+@contextlib.contextmanager
+def _noise_drawer(rngs: Sequence[np.random.Generator]) -> Iterator[Callable[[np.ndarray, int], None]]:
+    """``draw(buf, nd)``: each vehicle's next ``nd`` sensor-noise samples (12 normals each, the
+    stream ``BandLimitedNoise`` draws) into ``buf[b, :nd]``, in place. Why threads: NumPy's
+    generators fill an ``out`` array without the GIL, so the draws, serial otherwise, use every
+    core while the parallel loop waits for them; each vehicle has its own generator, so the
+    values do not depend on which thread draws them."""
+    n_threads = min(len(rngs), _num_threads())
+
+    def fill(buf: np.ndarray, nd: int, lo: int, hi: int) -> None:
+        for b in range(lo, hi):
+            rngs[b].standard_normal(out=buf[b, :nd])
+
+    if n_threads <= 1:
+        yield lambda buf, nd: fill(buf, nd, 0, len(rngs))
+        return
+    cuts = [len(rngs) * k // n_threads for k in range(n_threads + 1)]
+    with ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="batch-noise") as pool:
+        def draw(buf: np.ndarray, nd: int) -> None:
+            for f in [pool.submit(fill, buf, nd, lo, hi) for lo, hi in itertools.pairwise(cuts)]:
+                f.result()
+
+        yield draw
+
+
+def _num_threads() -> int:
+    """The threads of the parallel loop (numba's setting), 1 without the JIT."""
+    if not JIT_ACTIVE:
+        return 1
+    import numba
+
+    return int(numba.get_num_threads())
+
+
 def run_batch(
     base: Scenario,
     vehicles: Sequence[VehicleSetup],
@@ -597,15 +653,15 @@ def run_batch(
     if not JIT_ACTIVE and nb * n_ticks > SLOW_WITHOUT_JIT_TICKS:
         warnings.warn(f"no JIT (numba missing or NUMBA_DISABLE_JIT): {nb} flights of {dur:g} s in plain "
                       "Python take ~40 s per 300 s flight", stacklevel=2)
-    for (t0, t1), nd in zip(bounds, draws, strict=True):
-        if IP[I_SENSOR]:
-            NOISE = np.stack([g.standard_normal(nd * 12).reshape(nd, 12) for g in sensor_rngs])
-        else:
-            NOISE = np.zeros((nb, 1, 12))
-        _fly_batch(P, IP, gains, S, OM, OMT, CMD, ATO, modes, FT, NFV, NOISE, sensor_std, mix, inv, coll,
-                   spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, t0, t1, REC, FH)
-        if progress is not None:
-            progress(t1 / n_ticks)
+    # one noise buffer for every chunk, each vehicle's draws written in place by its own generator
+    NOISE = np.zeros((nb, max([1, *draws]), N_STATE))
+    with _noise_drawer(sensor_rngs) as draw, _parallel_chunks():
+        for (t0, t1), nd in zip(bounds, draws, strict=True):
+            draw(NOISE, nd)
+            _fly_batch(P, IP, gains, S, OM, OMT, CMD, ATO, modes, FT, NFV, NOISE, sensor_std, mix, inv,
+                       coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, t0, t1, REC, FH)
+            if progress is not None:
+                progress(t1 / n_ticks)
 
     err_n = np.maximum(S[:, S_ERR_N], 1.0)
     res = BatchResult(

@@ -1,25 +1,131 @@
 """Benchmark of the batched simulator: flights of 300 s at 1 kHz physics per second of wall time.
 
-``python -m tools.bench_batch [--sizes 10 100 400] [--duration-s 300] [--controller normal]``
+``python -m tools.bench_batch [--sizes 10 100 400] [--duration-s 300] [--controller normal]
+[--fault-n 0] [--baseline DIR [--rounds 3]]``
 
-Owns: timing :func:`sitl.batch.run_batch` on the §5.2 rectangle (fault-free, position noise,
-like the sweep) at a few batch sizes. Must not touch: the simulator. The first call compiles the
-kernel (or loads numba's cache); it is timed separately and left out of the rates.
+Owns: timing :func:`sitl.batch.run_batch` on the §5.2 rectangle (position noise, like the sweep;
+fault-free unless ``--fault-n`` puts a constant thrust loss on from a fifth of the flight) at a
+few batch sizes. Must not touch: the simulator. The first call compiles the kernel (or loads
+numba's cache); it is timed separately and left out of the rates.
 
 It prints wall-clock rates and, beside them, the process CPU time: on a shared machine the
 wall rate depends on what else runs; flights per CPU-second × cores is what an idle machine gives.
+
+``--baseline DIR``: an A/B in one run. DIR is another checkout of the project with its own
+``.venv`` (e.g. ``git worktree add /tmp/base HEAD~3 && make -C /tmp/base .venv/.installed-stamp``;
+without one this interpreter is used). Every measurement runs in a fresh interpreter, alternating
+between DIR and this tree (each tree's kernels compiled into its cache first, :func:`prime`),
+through the same code (:data:`MEASURE`, which uses only the API both
+trees have); the best of the rounds of each is compared as a ratio (this host's speed drifts
+during a day, alternating rounds see the same drift). The two trees' outcomes of the same flights
+are compared bit for bit (a SHA-256 of every per-vehicle outcome array).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
-import time
+import subprocess
+import sys
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
+HERE = Path(__file__).resolve().parents[1]
+
+#: The measurement, run as the body of ``python -c`` in either tree (so only what both trees'
+#: sitl.batch, sitl.scenario, sitl.noise, sitl.faults and tools.sweep offer). ``ARGS`` is set before
+#: it runs; it prints one JSON line per batch size.
+MEASURE = """
+import hashlib, json, os, time
+import numpy as np
 from sitl.batch import JIT_ACTIVE, VehicleSetup, run_batch, warm_up
+from sitl.faults import Fault
 from sitl.noise import NoiseConfig
 from sitl.scenario import load_scenario
+
+t_compile = warm_up()
+a = ARGS
+sc = load_scenario("rectangle_fault_free").replace(
+    duration_s=a["duration_s"], noise=NoiseConfig(sample_time_s=0.01, pos_power=(1e-6, 1e-6, 1e-6)))
+faults = ()
+if a["fault_n"]:
+    faults = (Fault(target="thrust", kind="offset", amplitude=-a["fault_n"], start_s=a["duration_s"] / 5.0),)
+ato = None
+if a["controller"] == "aftc":
+    from companion.bounds import load_bounds
+    from tools.sweep import ato_inputs
+    ato = ato_inputs(sc.vehicle, load_bounds(sc.vehicle.name, sc.vehicle).observer, 0.01)
+for n in a["sizes"]:
+    setups = [VehicleSetup(a["controller"], faults, seed) for seed in range(n)]
+    w0, c0 = time.monotonic(), time.process_time()
+    r = run_batch(sc, setups, ato=ato)
+    wall, cpu = time.monotonic() - w0, time.process_time() - c0
+    h = hashlib.sha256()
+    for f in ("crashed", "crash_time_s", "max_pos_err_m", "rms_pos_err_m", "first_exceed_s", "max_tilt_rad",
+              "saturated_frac", "final_state"):
+        h.update(np.ascontiguousarray(getattr(r, f)).tobytes())
+    print(json.dumps({"n": n, "wall_s": wall, "cpu_s": cpu, "vehicle_ticks": n * sc.n_ticks,
+                      "flights": n * a["duration_s"] / 300.0, "digest": h.hexdigest(),
+                      "compile_s": t_compile, "jit": JIT_ACTIVE}), flush=True)
+"""
+
+
+def _python_of(tree: Path) -> str:
+    """The tree's own interpreter (its venv has its dependencies and numba cache), else this one."""
+    own = tree / ".venv" / "bin" / "python"
+    return str(own) if own.exists() else sys.executable
+
+
+def measure_in(tree: Path, args: dict[str, Any]) -> list[dict[str, Any]]:
+    """:data:`MEASURE` in a fresh interpreter with ``tree`` first on the path."""
+    code = f"ARGS = {args!r}\n{MEASURE}"
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run([_python_of(tree), "-c", code], cwd=tree, env=env, check=True,
+                         capture_output=True, text=True).stdout
+    return [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+
+
+def prime(tree: Path) -> None:
+    """Compile the tree's kernels into numba's cache in a process of their own. Why: a process
+    that compiled the batch kernel itself flies it with last bits (~1e-19 m in the error metrics)
+    other than a process that loads the same kernel from the cache, and every sweep after the
+    install loads it from the cache; the measured processes then all do."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    subprocess.run([_python_of(tree), "-c", "from sitl.batch import warm_up; warm_up()"], cwd=tree, env=env,
+                   check=True, capture_output=True)
+
+
+def _ns_per_tick(row: dict[str, Any]) -> float:
+    return float(row["cpu_s"]) / float(row["vehicle_ticks"]) * 1e9
+
+
+def ab(baseline: Path, args: dict[str, Any], rounds: int) -> None:
+    print(f"A/B: baseline {baseline} vs current {HERE}, {rounds} alternating rounds, best of each; "
+          f"{args['controller']} controller, {args['duration_s']:g} s flights"
+          + (f", {args['fault_n']:g} N thrust loss" if args["fault_n"] else "")
+          + f"; load average {os.getloadavg()[0]:.2f}")
+    for tree in (baseline, HERE):
+        prime(tree)
+    best: dict[tuple[str, int], dict[str, Any]] = {}
+    digests: dict[tuple[str, int], set[str]] = {}
+    for _ in range(rounds):
+        for label, tree in (("baseline", baseline), ("current", HERE)):
+            for row in measure_in(tree, args):
+                key = (label, int(row["n"]))
+                digests.setdefault(key, set()).add(str(row["digest"]))
+                if key not in best or _ns_per_tick(row) < _ns_per_tick(best[key]):
+                    best[key] = row
+    print(f"{'batch':>6} {'ns/vehicle-tick (cpu) base':>27} {'current':>8} {'speed ratio':>12}"
+          f" {'flights/s (wall) base':>22} {'current':>8} {'outcomes':>10}")
+    for n in args["sizes"]:
+        b, c = best[("baseline", n)], best[("current", n)]
+        same = digests[("baseline", n)] == digests[("current", n)] and len(digests[("current", n)]) == 1
+        print(f"{n:>6} {_ns_per_tick(b):>27.1f} {_ns_per_tick(c):>8.1f} {_ns_per_tick(b) / _ns_per_tick(c):>11.2f}x"
+              f" {b['flights'] / b['wall_s']:>22.1f} {c['flights'] / c['wall_s']:>8.1f}"
+              f" {'identical' if same else 'DIFFER':>10}")
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -27,25 +133,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 400])
     ap.add_argument("--duration-s", type=float, default=300.0,
                     help="flight length (rates are per 300 s flight)")
-    ap.add_argument("--controller", default="normal", choices=["normal", "pftc"])
+    ap.add_argument("--controller", default="normal", choices=["normal", "pftc", "aftc"])
+    ap.add_argument("--fault-n", type=float, default=0.0,
+                    help="constant thrust loss [N] from a fifth of the flight on (0: fault-free)")
+    ap.add_argument("--baseline", type=Path, default=None, help="another checkout to compare against (A/B)")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of the A/B (default 3)")
     a = ap.parse_args(argv)
-    t_compile = warm_up()
-    sc = load_scenario("rectangle_fault_free").replace(
-        duration_s=a.duration_s, noise=NoiseConfig(sample_time_s=0.01, pos_power=(1e-6, 1e-6, 1e-6)))
+    args = {"sizes": a.sizes, "duration_s": a.duration_s, "controller": a.controller, "fault_n": a.fault_n}
+    if a.baseline is not None:
+        ab(a.baseline.resolve(), args, a.rounds)
+        return 0
+    prime(HERE)
+    rows = measure_in(HERE, args)
     cores = os.cpu_count() or 1
-    scale = a.duration_s / 300.0
-    print(f"jit={'numba' if JIT_ACTIVE else 'off (plain Python)'}  compile/cache load {t_compile:.1f} s  "
-          f"cores {cores}  load average {os.getloadavg()[0]:.2f}")
+    print(f"jit={'numba' if rows[0]['jit'] else 'off (plain Python)'}  compile/cache load "
+          f"{rows[0]['compile_s']:.1f} s  cores {cores}  load average {os.getloadavg()[0]:.2f}")
     print(f"{'batch':>6} {'wall s':>8} {'cpu s':>8} {'flights/s (wall)':>17} {'flights/cpu-s x cores':>22}"
           f" {'ns/vehicle-tick (cpu)':>22}")
-    for n in a.sizes:
-        setups = [VehicleSetup(a.controller, (), seed) for seed in range(n)]
-        w0, c0 = time.monotonic(), time.process_time()
-        run_batch(sc, setups)
-        wall, cpu = time.monotonic() - w0, time.process_time() - c0
-        flights = n * scale
-        print(f"{n:>6} {wall:>8.2f} {cpu:>8.2f} {flights / wall:>17.1f} {cores * flights / cpu:>22.1f}"
-              f" {cpu / (n * sc.n_ticks) * 1e9:>22.0f}")
+    for row in rows:
+        wall, cpu, flights = row["wall_s"], row["cpu_s"], row["flights"]
+        print(f"{row['n']:>6} {wall:>8.2f} {cpu:>8.2f} {flights / wall:>17.1f} {cores * flights / cpu:>22.1f}"
+              f" {_ns_per_tick(row):>22.0f}")
     return 0
 
 
