@@ -22,7 +22,7 @@ from companion.bounds import load_bounds
 from companion.model.frames import wrap_pi
 from companion.observers import ObserverBank
 from companion.samples import Sample
-from sitl.batch import BatchError, VehicleSetup, run_batch
+from sitl.batch import BatchError, VehicleSetup, _noise_drawer, run_batch
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig
 from sitl.scenario import Scenario, load_scenario
@@ -105,6 +105,38 @@ def test_batch_vehicles_are_independent() -> None:
     many = run_batch(sc, [VehicleSetup(seed=s) for s in (1, 3, 5)])
     assert np.array_equal(many.final_state[1], one.final_state[0])
     assert not np.array_equal(many.final_state[0], many.final_state[1])
+
+
+def test_a_vehicles_flight_does_not_depend_on_its_batch() -> None:
+    """Alone or among others (the noise of all drawn into one buffer by threads, chunks with fewer
+    draws than the buffer holds, vehicles dealt out to the threads in any order), a vehicle flies
+    bit for bit the same flight."""
+    sc = _noisy_rectangle(3.0).replace(
+        faults=(Fault(target="thrust", kind="offset", amplitude=-3.0, start_s=1.0),))
+    setups = [VehicleSetup(ctl, sc.faults, seed) for ctl in ("normal", "pftc") for seed in (0, 4, 9)]
+    chunk_s = 1.3  # chunks of 1.3, 1.3 and 0.4 s: the last one draws less than the buffer holds
+    many = run_batch(sc, setups, record_hz=100, chunk_s=chunk_s)
+    assert many.record is not None
+    for k in (0, 4, 5):
+        one = run_batch(sc, [setups[k]], record_hz=100, chunk_s=chunk_s)
+        assert one.record is not None
+        assert np.array_equal(one.record[0], many.record[k])
+        for f in ("final_state", "max_pos_err_m", "rms_pos_err_m", "max_tilt_rad", "saturated_frac"):
+            assert np.array_equal(getattr(one, f)[0], getattr(many, f)[k]), f
+
+
+def test_noise_drawer_gives_each_vehicle_its_own_stream() -> None:
+    """In place and in threads, each vehicle's buffer rows are its generator's next normals, in
+    the order ``standard_normal(nd * 12)`` draws them (BandLimitedNoise's stream)."""
+    n_vehicles, draws = 5, (7, 3, 7)
+    rngs = [np.random.default_rng(s).spawn(2)[0] for s in range(n_vehicles)]
+    ref = [np.random.default_rng(s).spawn(2)[0] for s in range(n_vehicles)]
+    buf = np.full((n_vehicles, max(draws), 12), np.nan)
+    with _noise_drawer(rngs) as draw:
+        for nd in draws:
+            draw(buf, nd)
+            for b in range(n_vehicles):
+                assert np.array_equal(buf[b, :nd], ref[b].standard_normal(nd * 12).reshape(nd, 12))
 
 
 def test_aftc_observer_matches_companion_observer_bank() -> None:
