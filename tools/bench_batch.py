@@ -1,7 +1,7 @@
 """Benchmark of the batched simulator: flights of 300 s at 1 kHz physics per second of wall time.
 
 ``python -m tools.bench_batch [--sizes 10 100 400] [--duration-s 300] [--controller normal]
-[--fault-n 0] [--baseline DIR [--rounds 3]]``
+[--fault-n 0] [--baseline DIR [--rounds 3]] [--profile]``
 
 Owns: timing :func:`sitl.batch.run_batch` on the §5.2 rectangle (position noise, like the sweep;
 fault-free unless ``--fault-n`` puts a constant thrust loss on from a fifth of the flight) at a
@@ -32,13 +32,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sitl.scenario import load_scenario
+
 HERE = Path(__file__).resolve().parents[1]
+#: --profile flies the control law at its rate divided by this, to see its cost per control tick
+SLOW_CONTROL_DIVISOR = 5
 
 #: The measurement, run as the body of ``python -c`` in either tree (so only what both trees'
 #: sitl.batch, sitl.scenario, sitl.noise, sitl.faults and tools.sweep offer). ``ARGS`` is set before
 #: it runs; it prints one JSON line per batch size.
 MEASURE = """
-import hashlib, json, os, time
+import dataclasses, hashlib, json, os, time
 import numpy as np
 from sitl.batch import JIT_ACTIVE, VehicleSetup, run_batch, warm_up
 from sitl.faults import Fault
@@ -47,8 +51,11 @@ from sitl.scenario import load_scenario
 
 t_compile = warm_up()
 a = ARGS
-sc = load_scenario("rectangle_fault_free").replace(
-    duration_s=a["duration_s"], noise=NoiseConfig(sample_time_s=0.01, pos_power=(1e-6, 1e-6, 1e-6)))
+sc = load_scenario("rectangle_fault_free")
+power = 1e-6 if a.get("noise", True) else 0.0
+sc = sc.replace(duration_s=a["duration_s"], noise=NoiseConfig(sample_time_s=0.01, pos_power=(power,) * 3),
+                rates=dataclasses.replace(sc.rates, control_hz=a.get("control_hz", sc.rates.control_hz),
+                                          integrator=a.get("integrator", sc.rates.integrator)))
 faults = ()
 if a["fault_n"]:
     faults = (Fault(target="thrust", kind="offset", amplitude=-a["fault_n"], start_s=a["duration_s"] / 5.0),)
@@ -122,10 +129,38 @@ def ab(baseline: Path, args: dict[str, Any], rounds: int) -> None:
     for n in args["sizes"]:
         b, c = best[("baseline", n)], best[("current", n)]
         same = digests[("baseline", n)] == digests[("current", n)] and len(digests[("current", n)]) == 1
-        print(f"{n:>6} {_ns_per_tick(b):>27.1f} {_ns_per_tick(c):>8.1f} {_ns_per_tick(b) / _ns_per_tick(c):>11.2f}x"
+        nb, nc = _ns_per_tick(b), _ns_per_tick(c)
+        print(f"{n:>6} {nb:>27.1f} {nc:>8.1f} {nb / nc:>11.2f}x"
               f" {b['flights'] / b['wall_s']:>22.1f} {c['flights'] / c['wall_s']:>8.1f}"
               f" {'identical' if same else 'DIFFER':>10}")
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
+
+
+def profile(args: dict[str, Any]) -> None:
+    """Where a vehicle-tick's CPU goes, from the same flights at other settings: without noise
+    (its draws and what noisy inputs cost the laws), the control law at a fifth of its rate (its
+    cost per control tick), RK2 for RK4 (the cost of two of eq. 1's stages)."""
+    n = args["sizes"][0]
+    rates = load_scenario("rectangle_fault_free").rates
+    low_hz = rates.control_hz // SLOW_CONTROL_DIVISOR
+    cases: dict[str, dict[str, Any]] = {
+        "as flown": {}, "no sensor noise": {"noise": False},
+        f"control at {low_hz} Hz": {"control_hz": low_hz}, "RK2 for RK4": {"integrator": "rk2"}}
+    ns = {}
+    prime(HERE)
+    for name, extra in cases.items():
+        ns[name] = _ns_per_tick(measure_in(HERE, {**args, "sizes": [n], **extra})[0])
+        print(f"{name:28s} {ns[name]:7.1f} ns per vehicle-tick (cpu)", flush=True)
+    full = ns["as flown"]
+    ticks_per_control = (rates.control_hz - low_hz) / rates.physics_hz
+    per_control_tick = (full - ns[f"control at {low_hz} Hz"]) / ticks_per_control
+    control = per_control_tick * rates.control_hz / rates.physics_hz
+    rk4 = 2.0 * (full - ns["RK2 for RK4"])  # RK4 has two stages more than RK2
+    noise = full - ns["no sensor noise"]
+    print(f"batch {n}, {args['controller']} controller, ns per vehicle-tick: eq. 1 by RK4 {rk4:.0f}; "
+          f"control {control:.0f} (reference, cascade, allocation: {per_control_tick:.0f} per control tick); "
+          f"sensor noise {noise:.0f}; the rest (motors, faults, ground, metrics, loop) "
+          f"{full - rk4 - control - noise:.0f}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -138,8 +173,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="constant thrust loss [N] from a fifth of the flight on (0: fault-free)")
     ap.add_argument("--baseline", type=Path, default=None, help="another checkout to compare against (A/B)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of the A/B (default 3)")
+    ap.add_argument("--profile", action="store_true",
+                    help="where the CPU of a vehicle-tick goes (at the first --sizes), this tree only")
     a = ap.parse_args(argv)
-    args = {"sizes": a.sizes, "duration_s": a.duration_s, "controller": a.controller, "fault_n": a.fault_n}
+    args: dict[str, Any] = {"sizes": a.sizes, "duration_s": a.duration_s, "controller": a.controller,
+                            "fault_n": a.fault_n}
+    if a.profile:
+        profile(args)
+        return 0
     if a.baseline is not None:
         ab(a.baseline.resolve(), args, a.rounds)
         return 0
