@@ -157,10 +157,12 @@ def profile(args: dict[str, Any]) -> None:
     control = per_control_tick * rates.control_hz / rates.physics_hz
     rk4 = 2.0 * (full - ns["RK2 for RK4"])  # RK4 has two stages more than RK2
     noise = full - ns["no sensor noise"]
-    print(f"batch {n}, {args['controller']} controller, ns per vehicle-tick: eq. 1 by RK4 {rk4:.0f}; "
-          f"control {control:.0f} (reference, cascade, allocation: {per_control_tick:.0f} per control tick); "
-          f"sensor noise {noise:.0f}; the rest (motors, faults, ground, metrics, loop) "
-          f"{full - rk4 - control - noise:.0f}")
+    # each cost is what removing it saves; they overlap (the noise makes the control law's
+    # trigonometry take its slower paths), so they need not add up to the whole
+    print(f"batch {n}, {args['controller']} controller, ns per vehicle-tick of {full:.0f}: eq. 1 by RK4 "
+          f"~{rk4:.0f}; control ~{control:.0f} (reference, cascade, allocation: ~{per_control_tick:.0f} per "
+          f"control tick); sensor noise ~{noise:.0f} (the draws, and what noisy inputs cost the laws); "
+          "each is what removing it saves, and they overlap")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
