@@ -15,10 +15,10 @@ wall rate depends on what else runs; flights per CPU-second × cores is what an 
 ``.venv`` (e.g. ``git worktree add /tmp/base HEAD~3 && make -C /tmp/base .venv/.installed-stamp``;
 without one this interpreter is used). Every measurement runs in a fresh interpreter, alternating
 between DIR and this tree (each tree's kernels compiled into its cache first, :func:`prime`),
-through the same code (:data:`MEASURE`, which uses only the API both
-trees have); the best of the rounds of each is compared as a ratio (this host's speed drifts
-during a day, alternating rounds see the same drift). The two trees' outcomes of the same flights
-are compared bit for bit (a SHA-256 of every per-vehicle outcome array).
+through the same code (:data:`MEASURE`, which uses only the API both trees have); the best of the
+rounds of each tree, CPU and wall apart, is compared as a ratio (this host's speed drifts during
+a day, alternating rounds see the same drift). The two trees' outcomes of the same flights are
+compared bit for bit (a SHA-256 of every per-vehicle outcome array).
 """
 
 from __future__ import annotations
@@ -123,7 +123,9 @@ def ab(baseline: Path, args: dict[str, Any], rounds: int) -> None:
                 key = (label, int(row["n"]))
                 digests.setdefault(key, set()).add(str(row["digest"]))
                 if key not in best or _ns_per_tick(row) < _ns_per_tick(best[key]):
-                    best[key] = row
+                    best[key] = {**row, "wall_s": min(row["wall_s"], best.get(key, row)["wall_s"])}
+                else:
+                    best[key]["wall_s"] = min(best[key]["wall_s"], row["wall_s"])
     print(f"{'batch':>6} {'ns/vehicle-tick (cpu) base':>27} {'current':>8} {'speed ratio':>12}"
           f" {'flights/s (wall) base':>22} {'current':>8} {'outcomes':>10}")
     for n in args["sizes"]:
