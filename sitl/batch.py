@@ -2,11 +2,10 @@
 
 Owns: :class:`VehicleSetup` (what differs per vehicle: controller, faults, seed),
 :class:`AtoInputs` (the adaptive Thau observer's inputs, handed in by the caller),
-:func:`run_batch` and :class:`BatchResult`: the set-up of the per-vehicle arrays and the loop over
-vehicles and time (threads of vehicles, chunks of time). Must not touch: the single-vehicle
-modules' state, I/O, wall clocks, MAVLink, the companion's decision logic, and any law: each one
-is the kernel the Simulator (or the companion) runs, called per vehicle and tick — the cascade
-controller
+:func:`run_batch` and :class:`BatchResult`: the set-up of the per-vehicle arrays and the parallel
+loop over vehicles. Must not touch: the single-vehicle modules' state, I/O, wall clocks, MAVLink,
+the companion's decision logic, and any law: each one is the kernel the Simulator (or the
+companion) runs, called per vehicle and tick — the cascade controller
 (:func:`sitl.control.cascade_law`), the reference (:func:`sitl.trajectory.reference_at`), the
 mixer's prioritized saturation (:func:`companion.model.mixer.allocate_into`), the faults
 (:func:`sitl.faults.apply_faults`), eq. 1's step (:func:`sitl.physics.rk_step`) and the adaptive
@@ -18,8 +17,7 @@ one seed give the same flight (tests/unit/test_batch.py states the tolerances).
 Why a JIT (numba) and vehicle-major loops: a vectorized numpy step over a batch pays ~1 µs per
 array operation and needs ~300 of them per tick, which gives ~4 flights/s at a batch of 1,000;
 compiled scalar code keeps each vehicle's state in registers and runs a 300 s flight in about
-0.05 s per core. Vehicles run side by side in a pool of threads (the kernel releases the GIL),
-each task a few vehicles through the whole flight, one time chunk after another.
+0.1 s per core. Vehicles run in parallel (``prange``), each one through a whole time chunk.
 Without numba the same kernel runs as plain Python (correct, ~40 s per 300 s flight): fine for
 tests of short flights, not for sweeps.
 
@@ -33,11 +31,12 @@ tolerate once engaged. Not supported (a :class:`BatchError` says so): actuator n
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import math
-import threading
 import warnings
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor, wait
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -45,7 +44,7 @@ import numpy as np
 
 from companion.model import thau
 from companion.model.frames import wrap_pi
-from companion.model.jit import HAVE_NUMBA, JIT_ACTIVE, jit
+from companion.model.jit import HAVE_NUMBA, JIT_ACTIVE, jit, prange
 from companion.model.mixer import allocate_into
 from sitl.control import CascadeController, cascade_law, wrap_pi_kernel
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
@@ -408,16 +407,15 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
     cmd_io[:] = cmd
 
 
-@jit()
-def _fly_vehicles(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, S: np.ndarray, OM: np.ndarray,
-                  OMT: np.ndarray, CMD: np.ndarray, ATO: np.ndarray, modes: np.ndarray, FT: np.ndarray,
-                  NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray,
-                  inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
-                  traj_p: np.ndarray, traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray,
-                  b0: int, b1: int, tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
-    """Vehicles b0..b1-1 from tick0 to tick1; ``NOISE`` holds their draws (row 0 = vehicle b0)."""
-    for b in range(b0, b1):
-        _fly(P, IP, gains, S[b], OM[b], OMT[b], CMD[b], ATO[b], modes[b], FT[b], NFV[b], NOISE[b - b0],
+@jit(parallel=True)
+def _fly_batch(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, S: np.ndarray, OM: np.ndarray,
+               OMT: np.ndarray, CMD: np.ndarray, ATO: np.ndarray, modes: np.ndarray, FT: np.ndarray,
+               NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray,
+               inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
+               traj_p: np.ndarray, traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray,
+               tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
+    for b in prange(S.shape[0]):
+        _fly(P, IP, gains, S[b], OM[b], OMT[b], CMD[b], ATO[b], modes[b], FT[b], NFV[b], NOISE[b],
              sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, tick0, tick1,
              REC[b], FH[b])
 
@@ -481,30 +479,38 @@ def _draw_counts(sc: Scenario, bounds: Sequence[tuple[int, int]]) -> list[int]:
     return out
 
 
-#: most vehicles in one task of the thread pool: a task flies its vehicles through the whole
-#: flight, so the pool's last tasks (its only idle time) are short; at ~0.05 core-seconds per
-#: 300 s flight, 4 vehicles are ~0.2 s, while a task's own cost (one kernel call per 10 s chunk,
-#: ~30 µs) stays far below 1 %
-TASK_VEHICLES = 4
-#: how often the calling thread looks at the tasks' progress [s]
-PROGRESS_POLL_S = 0.2
+@contextlib.contextmanager
+def _noise_drawer(rngs: Sequence[np.random.Generator]) -> Iterator[Callable[[np.ndarray, int], None]]:
+    """``draw(buf, nd)``: each vehicle's next ``nd`` sensor-noise samples (12 normals each, the
+    stream ``BandLimitedNoise`` draws) into ``buf[b, :nd]``, in place. Why threads: NumPy's
+    generators fill an ``out`` array without the GIL, so the draws, serial otherwise, use every
+    core while the parallel loop waits for them; each vehicle has its own generator, so the
+    values do not depend on which thread draws them."""
+    n_threads = min(len(rngs), _num_threads())
+
+    def fill(buf: np.ndarray, nd: int, lo: int, hi: int) -> None:
+        for b in range(lo, hi):
+            rngs[b].standard_normal(out=buf[b, :nd])
+
+    if n_threads <= 1:
+        yield lambda buf, nd: fill(buf, nd, 0, len(rngs))
+        return
+    cuts = [len(rngs) * k // n_threads for k in range(n_threads + 1)]
+    with ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="batch-noise") as pool:
+        def draw(buf: np.ndarray, nd: int) -> None:
+            for f in [pool.submit(fill, buf, nd, lo, hi) for lo, hi in itertools.pairwise(cuts)]:
+                f.result()
+
+        yield draw
 
 
 def _num_threads() -> int:
-    """Threads that fly vehicles side by side: numba's thread count (NUMBA_NUM_THREADS, the
-    cores), 1 without the JIT (plain Python holds the GIL)."""
+    """The threads of the parallel loop (numba's setting), 1 without the JIT."""
     if not JIT_ACTIVE:
         return 1
     import numba
 
     return int(numba.get_num_threads())
-
-
-def _tasks(n_vehicles: int, n_threads: int) -> list[tuple[int, int]]:
-    """Consecutive vehicle ranges of at most :data:`TASK_VEHICLES`, and at least one per thread
-    when there are vehicles enough."""
-    size = max(1, min(TASK_VEHICLES, math.ceil(n_vehicles / n_threads)))
-    return [(lo, min(n_vehicles, lo + size)) for lo in range(0, n_vehicles, size)]
 
 
 def run_batch(
@@ -628,40 +634,19 @@ def run_batch(
     if not JIT_ACTIVE and nb * n_ticks > SLOW_WITHOUT_JIT_TICKS:
         warnings.warn(f"no JIT (numba missing or NUMBA_DISABLE_JIT): {nb} flights of {dur:g} s in plain "
                       "Python take ~40 s per 300 s flight", stacklevel=2)
-    n_buf = max([1, *draws])
-
-    def fly(lo: int, hi: int) -> None:
-        """Vehicles lo..hi-1 through the whole flight, chunk by chunk: each chunk's sensor noise
-        drawn in place (each vehicle's own generator, the stream BandLimitedNoise draws), then
-        flown while it is still in the cache."""
-        noise = np.zeros((hi - lo, n_buf, N_STATE))
+    # One noise buffer for every chunk, each vehicle's draws written in place by its own generator.
+    # numba's parallel loop gives each thread a fixed share of the vehicles (with numba's OpenMP
+    # layer whatever numba.parallel_chunksize asks, measured); a pool of Python threads calling the
+    # kernel on a few vehicles at a time balanced better but cost ~20 % more CPU per vehicle-tick
+    # with the observer in the loop (measured), so the parallel loop stays.
+    NOISE = np.zeros((nb, max([1, *draws]), N_STATE))
+    with _noise_drawer(sensor_rngs) as draw:
         for (t0, t1), nd in zip(bounds, draws, strict=True):
-            for b in range(lo, hi) if nd else ():
-                sensor_rngs[b].standard_normal(out=noise[b - lo, :nd])
-            _fly_vehicles(P, IP, gains, S, OM, OMT, CMD, ATO, modes, FT, NFV, noise, sensor_std, mix, inv,
-                          coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, lo, hi, t0, t1, REC, FH)
-            with lock:
-                done[0] += (hi - lo) * (t1 - t0)
-
-    # Why a thread pool of serial kernel calls rather than a parallel loop: the kernel and NumPy's
-    # draws into ``out`` release the GIL, and tasks handed out as threads free up keep every core
-    # busy to the end (numba's parallel loop gives each thread one fixed share, so a costlier share
-    # or a core taken by another process left the other idle, every chunk). Which thread flies a
-    # vehicle does not change its flight.
-    lock = threading.Lock()
-    done = [0]
-    total = nb * n_ticks
-    n_threads = _num_threads()
-    with ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="batch") as pool:
-        futures = [pool.submit(fly, lo, hi) for lo, hi in _tasks(nb, n_threads)]
-        pending = set(futures)
-        while pending:
-            _, pending = wait(pending, timeout=PROGRESS_POLL_S if progress is not None else None)
+            draw(NOISE, nd)
+            _fly_batch(P, IP, gains, S, OM, OMT, CMD, ATO, modes, FT, NFV, NOISE, sensor_std, mix, inv,
+                       coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, t0, t1, REC, FH)
             if progress is not None:
-                with lock:
-                    progress(done[0] / max(1, total))
-        for fut in futures:
-            fut.result()  # a task's exception, raised here
+                progress(t1 / n_ticks)
 
     err_n = np.maximum(S[:, S_ERR_N], 1.0)
     res = BatchResult(

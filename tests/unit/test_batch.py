@@ -23,7 +23,7 @@ from companion.bounds import load_bounds
 from companion.model.frames import wrap_pi
 from companion.observers import ObserverBank
 from companion.samples import Sample
-from sitl.batch import BatchError, VehicleSetup, run_batch
+from sitl.batch import BatchError, VehicleSetup, _noise_drawer, run_batch
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig
 from sitl.scenario import Scenario, load_scenario
@@ -110,7 +110,7 @@ def test_batch_vehicles_are_independent() -> None:
 
 def test_a_vehicles_flight_does_not_depend_on_its_batch() -> None:
     """Alone or among others (the noise of all drawn into one buffer by threads, chunks with fewer
-    draws than the buffer holds, vehicles dealt out to the threads in any order), a vehicle flies
+    draws than the buffer holds, other vehicles beside it in the parallel loop), a vehicle flies
     bit for bit the same flight."""
     sc = _noisy_rectangle(3.0).replace(
         faults=(Fault(target="thrust", kind="offset", amplitude=-3.0, start_s=1.0),))
@@ -126,8 +126,22 @@ def test_a_vehicles_flight_does_not_depend_on_its_batch() -> None:
             assert np.array_equal(getattr(one, f)[0], getattr(many, f)[k]), f
 
 
+def test_noise_drawer_gives_each_vehicle_its_own_stream() -> None:
+    """In place and in threads, each vehicle's buffer rows are its generator's next normals, in
+    the order ``standard_normal(nd * 12)`` draws them (BandLimitedNoise's stream)."""
+    n_vehicles, draws = 5, (7, 3, 7)
+    rngs = [np.random.default_rng(s).spawn(2)[0] for s in range(n_vehicles)]
+    ref = [np.random.default_rng(s).spawn(2)[0] for s in range(n_vehicles)]
+    buf = np.full((n_vehicles, max(draws), 12), np.nan)
+    with _noise_drawer(rngs) as draw:
+        for nd in draws:
+            draw(buf, nd)
+            for b in range(n_vehicles):
+                assert np.array_equal(buf[b, :nd], ref[b].standard_normal(nd * 12).reshape(nd, 12))
+
+
 def test_progress_reaches_the_whole_flight() -> None:
-    """``progress(fraction)`` from the thread that called run_batch: never backwards, 1 at the end."""
+    """``progress(fraction)`` after each time chunk: never backwards, 1 at the end."""
     sc = _noisy_rectangle(2.0)
     seen: list[float] = []
     run_batch(sc, [VehicleSetup(seed=s) for s in range(5)], chunk_s=0.5, progress=seen.append)
