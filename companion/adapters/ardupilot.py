@@ -30,7 +30,7 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
   the normal disarm is refused while the vehicle is on the ground after landing.
 - Mixer compensation only through the project's Lua script (ardupilot_lua/mavftc_mix.lua, on a
   vehicle with FRAME_CLASS 17; docs/real_autopilots.md): once the script's 1 Hz announcement
-  (NAMED_VALUE_INT ``MFTC_VER`` > 0 from the autopilot) is heard, COMPENSATION is listed, AFTC is
+  (NAMED_VALUE_FLOAT ``MFTC_VER`` > 0 from the autopilot) is heard, COMPENSATION is listed, AFTC is
   accepted once the script has ACKed the first table, and each change of the effectiveness
   (by more than :data:`EFFECTIVENESS_STEP`) goes out as MAV_CMD_USER_1 through the command
   channel (retries, ACK): the compensated table at AFTC, the yaw-sacrificing one with parking
@@ -74,7 +74,8 @@ FRAME_TYPE_X = 1
 #: A rotor closer than this to a body axis is on it (plus frame) [m].
 ON_AXIS_TOLERANCE_M = 1e-6
 
-#: What the script announces itself with (NAMED_VALUE_INT.name) and the command it takes.
+#: What the script announces itself with (NAMED_VALUE_FLOAT.name, the value its version) and the
+#: command it takes.
 SCRIPT_ANNOUNCEMENT = "MFTC_VER"
 MAV_CMD_MIX = mavftc.MAV_CMD_USER_1
 #: param6 of MAV_CMD_MIX: which table the script loads (mavftc_mix.lua's TABLE_*)
@@ -190,12 +191,12 @@ class ScriptMix:
 
     # -- detection -----------------------------------------------------------------------
     def on_message(self, msg: Any) -> None:
-        if msg.get_type() != "NAMED_VALUE_INT" or msg.get_srcSystem() != self._adapter.autopilot.system_id:
+        if msg.get_type() != "NAMED_VALUE_FLOAT" or msg.get_srcSystem() != self._adapter.autopilot.system_id:
             return
         name = msg.name if isinstance(msg.name, str) else bytes(msg.name).decode(errors="replace")
         if name.rstrip("\0") != SCRIPT_ANNOUNCEMENT or self.version is not None:
             return
-        self.version = int(msg.value)
+        self.version = round(msg.value)
         if self.version <= 0:
             self._note("script", f"mavftc_mix.lua v{-self.version} is loaded but inactive "
                                  "(unknown frame or a failed set-up, see its STATUSTEXT): "

@@ -3,7 +3,8 @@
 -- stand-in for the MAVLink/mavlink_msgs module that passes decoded tables through unchanged.
 -- The test drives it through the global `fake`.
 fake = {params = {}, loaded = {}, texts = {}, sent = {}, rx = {}, armed = false, now_ms = 0,
-        motors = {}, init_n = nil, blocked = {}, registered = {}, fail_load = false}
+        motors = {}, init_n = nil, blocked = {}, registered = {}, fail_load = false, named = {},
+        rx_taken = false}
 
 param = {}
 function param:add_table(table_key, prefix, num_params) fake.prefix = prefix; return true end
@@ -49,14 +50,20 @@ arming = {}
 function arming:is_armed() return fake.armed end
 gcs = {}
 function gcs:send_text(severity, text) fake.texts[#fake.texts + 1] = {severity, text} end
+function gcs:send_named_float(name, value) fake.named[#fake.named + 1] = {name = name, value = value} end
 
 local uint32_mt = {__index = {toint = function(self) return self.v end, tofloat = function(self) return self.v + 0.0 end}}
 function millis() return setmetatable({v = fake.now_ms}, uint32_mt) end
 
 mavlink = {}
 function mavlink:init(a, b) fake.mavlink_init = {a, b} end
-function mavlink:register_rx_msgid(msg_id) fake.registered[#fake.registered + 1] = msg_id end
-function mavlink:block_command(command_id) fake.blocked[#fake.blocked + 1] = command_id end
+-- false: the id was registered already (by another script: the queue is shared)
+function mavlink:register_rx_msgid(msg_id)
+  if fake.rx_taken then return false end
+  fake.registered[#fake.registered + 1] = msg_id
+  return true
+end
+function mavlink:block_command(command_id) fake.blocked[#fake.blocked + 1] = command_id; return true end
 function mavlink:receive_chan()
   local m = table.remove(fake.rx, 1)
   if m == nil then return nil end

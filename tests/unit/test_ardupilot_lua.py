@@ -30,11 +30,12 @@ EFFECTIVENESS = [(1.0, 1.0, 1.0, 1.0), (1.0, 1.0, 0.49, 1.0), (0.36, 1.0, 1.0, 1
 class Vehicle:
     """The script running on the fake bindings."""
 
-    def __init__(self, frame_type: int = 0) -> None:
+    def __init__(self, frame_type: int = 0, *, rx_taken: bool = False) -> None:
         self.lua = lua53.LuaRuntime(unpack_returned_tuples=True)
         self.lua.execute(FAKE.read_text())
         self.fake = self.lua.globals().fake
         self.fake.params["FRAME_TYPE"] = frame_type
+        self.fake.rx_taken = rx_taken
         chunk = self.lua.eval("function(src) return assert(load(src, '=mavftc_mix')) end")(SCRIPT)
         self.update, _ = chunk()
         self.seq = 0
@@ -62,6 +63,9 @@ class Vehicle:
 
     def sent_since(self, n: int) -> list:
         return [self.fake.sent[i] for i in range(n + 1, len(self.fake.sent) + 1)]
+
+    def named_since(self, n: int) -> list:
+        return [self.fake.named[i] for i in range(n + 1, len(self.fake.named) + 1)]
 
     def loaded(self) -> list[tuple[float, ...]]:
         last = self.fake.loaded[len(self.fake.loaded)]
@@ -103,22 +107,37 @@ def test_loaded_tables_equal_the_python_law(frame_type: int, e: tuple[float, ...
 
 def test_announces_its_version_at_1_hz() -> None:
     v = Vehicle()
-    n = len(v.fake.sent)
+    n = len(v.fake.named)
     for _ in range(250):  # 2.5 s
         v.tick()
-    announced = [s.msg for s in v.sent_since(n) if s.msgid == 252]
-    # 8 channels per announcement, 2 or 3 announcements in 2.5 s
-    assert len(announced) in (16, 24)
+    announced = v.named_since(n)
+    assert len(announced) in (2, 3)
     assert all(m.name == "MFTC_VER" and m.value == 1 for m in announced)
 
 
 def test_unknown_frame_is_announced_inactive_and_loads_nothing() -> None:
     v = Vehicle(frame_type=3)
     v.tick(1000)
-    announced = [s.msg for s in v.sent_since(0) if s.msgid == 252]
+    announced = v.named_since(0)
     assert announced and all(m.value == -1 for m in announced)
     assert len(v.fake.loaded) == 0
     assert any("FRAME_TYPE 3" in t for t in v.texts())
+
+
+def test_a_command_long_another_script_took_leaves_it_inactive() -> None:
+    v = Vehicle(rx_taken=True)
+    v.tick(1000)
+    announced = v.named_since(0)
+    assert announced and all(m.value == -1 for m in announced)
+    assert any("already taken" in t for t in v.texts())
+    v.fake.armed = True
+    n_sent = len(v.fake.sent)
+    msg = v.lua.table_from({"msgid": 76, "command": MAV_CMD_USER_1, "sysid": 1, "compid": 191,
+                            "param1": 1.0, "param2": 1.0, "param3": 0.5, "param4": 1.0,
+                            "param5": 1, "param6": 1, "param7": 4})
+    v.fake.rx[len(v.fake.rx) + 1] = msg
+    v.tick()
+    assert len(v.fake.sent) == n_sent  # nothing read, nothing answered: the companion parks
 
 
 @pytest.mark.parametrize("bad", [

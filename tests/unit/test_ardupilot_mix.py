@@ -99,7 +99,7 @@ class FakeLink(ModeFakeLink):
 
 def announcement(value: int, system_id: int = 1) -> Any:
     ap = FakeAutopilot(system_id)
-    msg = mavftc.MAVLink_named_value_int_message(0, b"MFTC_VER", value)
+    msg = mavftc.MAVLink_named_value_float_message(0, b"MFTC_VER", float(value))
     return parse_all(ap.pack(msg))[0]
 
 

@@ -15,8 +15,9 @@
 --     from MFTC_SYSID / MFTC_COMPID only, only while armed; answers COMMAND_ACK ACCEPTED, or
 --     DENIED with the reason in a STATUSTEXT; a denied command changes nothing;
 --   * goes back to the nominal table on disarm (and the sequence starts again);
---   * announces itself at 1 Hz: NAMED_VALUE_INT "MFTC_VER" = its version (negative: present
---     but inactive, e.g. an unknown frame);
+--   * announces itself at 1 Hz: NAMED_VALUE_FLOAT "MFTC_VER" = its version on every active
+--     channel (gcs:send_named_float; negative: present but inactive, e.g. an unknown frame or a
+--     MAVLink set-up another script already took);
 --   * runs every in-flight step in pcall: on an error it loads the nominal table, never leaves
 --     a half-built one (a table is built completely before load_factors is called).
 -- The tables equal companion/model/ardupilot_mix.py's (tests/unit/test_ardupilot_lua.py).
@@ -40,6 +41,7 @@ local ANNOUNCE_PERIOD_MS = 1000
 -- mavlink:init's two arguments are named in opposite orders by docs.lua and the example:
 -- the same value for both is right under either reading
 local MAVLINK_QUEUE = 8
+local ANNOUNCEMENT = "MFTC_VER"
 
 -- script parameters: MFTC_ENABLE, MFTC_SYSID, MFTC_COMPID, MFTC_EMIN
 assert(param:add_table(PARAM_TABLE_KEY, PARAM_PREFIX, 4), "mavftc_mix: could not add param table")
@@ -212,14 +214,12 @@ local function send_ack(chan, cmd, result)
   mavlink:send_chan(chan, mavlink_msgs.encode("COMMAND_ACK", ack))
 end
 
+-- ArduPilot sends it on every active channel (the companion may be on any of them) and needs no
+-- MAVLink/ message module for it
 local function announce(now_ms, value)
   if now_ms - last_announce_ms < ANNOUNCE_PERIOD_MS then return end
   last_announce_ms = now_ms
-  local msg = {time_boot_ms = now_ms, name = "MFTC_VER", value = value}
-  -- every channel: the companion may be on any of them
-  for chan = 0, 7 do
-    mavlink:send_chan(chan, mavlink_msgs.encode("NAMED_VALUE_INT", msg))
-  end
+  gcs:send_named_float(ANNOUNCEMENT, value)
 end
 
 local function setup()
@@ -240,8 +240,16 @@ local function setup()
     return false
   end
   motors:set_frame_string("mavftc dynamic " .. (frame == FRAME_TYPE_PLUS and "plus" or "x"))
-  mavlink:register_rx_msgid(COMMAND_LONG_ID)
-  mavlink:block_command(MAV_CMD_USER_1)
+  -- one receive queue for every script: a COMMAND_LONG another script registered would be
+  -- taken by whichever script reads the queue first, so this script then stays inactive
+  if not mavlink:register_rx_msgid(COMMAND_LONG_ID) then
+    gcs:send_text(MAV_SEVERITY_WARNING, "mavftc_mix: COMMAND_LONG already taken by another script")
+    return false
+  end
+  if not mavlink:block_command(MAV_CMD_USER_1) then
+    gcs:send_text(MAV_SEVERITY_WARNING, "mavftc_mix: MAV_CMD_USER_1 could not be blocked")
+    return false
+  end
   gcs:send_text(MAV_SEVERITY_INFO, "mavftc_mix " .. VERSION .. ": nominal table loaded")
   return true
 end
@@ -287,5 +295,11 @@ local function update()
   return update, UPDATE_PERIOD_MS
 end
 
-active = setup()
+-- a set-up error (e.g. mavlink:init refused, "no registrations free") leaves the script inactive
+-- and announcing so, never half set up
+local setup_ok, setup_result = pcall(setup)
+if not setup_ok then
+  gcs:send_text(MAV_SEVERITY_WARNING, "mavftc_mix: set-up failed: " .. tostring(setup_result))
+end
+active = setup_ok and setup_result
 return update()
