@@ -1,9 +1,11 @@
 -- A fake of the ArduPilot scripting bindings mavftc_mix.lua uses, written from
--- libraries/AP_Scripting/docs/docs.lua (signatures and return types as documented there), plus a
--- stand-in for the MAVLink/mavlink_msgs module that passes decoded tables through unchanged.
--- The test drives it through the global `fake`.
+-- libraries/AP_Scripting/docs/docs.lua (signatures and return types as documented there) and
+-- lua_bindings.cpp (what mavlink:receive_chan hands over), plus a MAVLink/mavlink_msgs module of
+-- the same interface and byte conventions as ArduPilot's (modules/MAVLink/mavlink_msgs.lua):
+-- messages arrive as the bytes of a C mavlink_message_t and payloads leave as packed strings.
+-- The test drives it through the global `fake`; it fills fake.msg_defs from the MAVLink dialect.
 fake = {params = {}, loaded = {}, texts = {}, sent = {}, rx = {}, armed = false, now_ms = 0,
-        motors = {}, init_n = nil, blocked = {}, registered = {}, fail_load = false, named = {},
+        motors = {}, init_n = nil, blocked = {}, registered = {}, fail_load = false, named = {}, msg_defs = {},
         rx_taken = false}
 
 param = {}
@@ -73,11 +75,55 @@ function mavlink:send_chan(chan, msgid, message)
   fake.sent[#fake.sent + 1] = {chan = chan, msgid = msgid, msg = message}
 end
 
-local MSG_IDS = {COMMAND_LONG = 76, COMMAND_ACK = 77, NAMED_VALUE_INT = 252}
+-- fake.msg_defs[name] = {id = n, crc_extra = n, fields = {{name, "<fmt"}, ...}} in wire order,
+-- as in ArduPilot's generated mavlink_msg_NAME.lua
+local function msg_def(name)
+  local d = name ~= nil and fake.msg_defs[name] or nil
+  if d == nil then error("Unknown MAVLink message " .. tostring(name)) end
+  return d
+end
+
+-- MAVLink's X.25 CRC (CRC-16/MCRF4XX)
+local function crc_x25(buffer)
+  local crc = 0xFFFF
+  for i = 1, #buffer do
+    local tmp = string.byte(buffer, i) ~ (crc & 0xFF)
+    tmp = (tmp ~ (tmp << 4)) & 0xFF
+    crc = ((crc >> 8) ~ (tmp << 8) ~ (tmp << 3) ~ (tmp >> 4)) & 0xFFFF
+  end
+  return crc
+end
+
+-- mavlink_message_t: checksum (uint16), magic, len, incompat_flags, compat_flags, seq, sysid,
+-- compid (uint8 each), msgid (24 bit), then the payload (zero-filled past len)
+local HEADER_FORMAT = "<I2BBBBBBBI3"
+local PAYLOAD_OFFSET = 13
+-- the CRC covers len .. msgid and the payload as sent, then the message's crc_extra
+local CRC_FROM = 4
+
 package.preload["MAVLink/mavlink_msgs"] = function()
-  return {
-    get_msgid = function(name) return MSG_IDS[name] end,
-    decode = function(message, msg_map) if msg_map[message.msgid] then return message end return nil end,
-    encode = function(name, message) message._name = name; return MSG_IDS[name], message end,
-  }
+  local M = {}
+  function M.get_msgid(name) return msg_def(name).id end
+  function M.decode(message, msg_map)
+    local r = {}
+    r.checksum, r.magic, r.payload_length, r.incompat_flags, r.compat_flags, r.seq, r.sysid, r.compid,
+      r.msgid = string.unpack(HEADER_FORMAT, message)
+    local d = msg_def(msg_map[r.msgid])
+    local sent = string.sub(message, CRC_FROM, PAYLOAD_OFFSET - 1 + r.payload_length)
+    if crc_x25(sent .. string.char(d.crc_extra)) ~= r.checksum then return nil end
+    local offset = PAYLOAD_OFFSET
+    for _, f in ipairs(d.fields) do r[f[1]], offset = string.unpack(f[2], message, offset) end
+    return r
+  end
+  function M.encode(name, message)
+    local d = msg_def(name)
+    local format, values = "<", {}
+    for i, f in ipairs(d.fields) do
+      format = format .. string.sub(f[2], 2)
+      values[i] = message[f[1]]
+    end
+    -- a missing field is an error here as in ArduPilot's module (string.pack gets no value)
+    return d.id, string.pack(format, table.unpack(values, 1, #d.fields))
+  end
+  return M
 end

@@ -1,17 +1,22 @@
 """mavftc_mix.lua under a real Lua 5.3 (lupa.lua53; ArduPilot embeds 5.3.6) against a fake of the
 ArduPilot bindings it uses (tests/unit/ardupilot_lua_fake.lua, written from AP_Scripting's docs.lua):
 the tables it loads are companion.model.ardupilot_mix's, bad commands are denied and change
-nothing, disarm and script errors leave the nominal table."""
+nothing, disarm and script errors leave the nominal table. Commands reach the script as the bytes
+ArduPilot hands over (a mavlink_message_t of a frame packed by the project's dialect) and its
+answers leave as packed payloads, decoded here with the dialect."""
 
 from __future__ import annotations
 
 import math
+import struct
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import lupa.lua53 as lua53  # the test extra's: a missing interpreter fails here, it is never skipped
 import pytest
 
+from companion.mavlink.dialect import mavftc
 from companion.model import ardupilot_mix as law
 from companion.model.vehicle import load_profile
 
@@ -25,18 +30,64 @@ TOL = 1e-12
 PROFILES = {0: "ardupilot_quad", 1: "px4_sih_quadx"}  # FRAME_TYPE → a profile of that geometry
 EFFECTIVENESS = [(1.0, 1.0, 1.0, 1.0), (1.0, 1.0, 0.49, 1.0), (0.36, 1.0, 1.0, 1.0),
                  (0.8, 0.9, 0.7, 0.6), (1.0, 0.05, 1.0, 1.0)]
+#: the messages the script decodes or encodes with ArduPilot's MAVLink/mavlink_msgs module
+MESSAGES = (mavftc.MAVLink_command_long_message, mavftc.MAVLink_command_ack_message)
+#: Python struct code → Lua string.pack format (little-endian, sizes explicit)
+LUA_FORMAT = {"f": "<f", "d": "<d", "B": "<B", "b": "<b", "H": "<I2", "h": "<i2", "I": "<I4", "i": "<i4",
+              "Q": "<I8", "q": "<i8"}
+#: sizeof(mavlink_message_t): the 12 header bytes, payload64[(255 + 2 + 7) / 8], ck[2], signature[13]
+HEADER_BYTES = 12
+PAYLOAD_BYTES = (255 + 2 + 7) // 8 * 8
+MESSAGE_T_BYTES = HEADER_BYTES + PAYLOAD_BYTES + 2 + 13
+#: MAVLink 2 frame: magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
+FRAME_HEADER_BYTES = 10
+CRC_BYTES = 2
+LUA_STRING_ENCODING = "latin-1"
+
+
+def f32(x: float) -> float:
+    """x as it arrives in a COMMAND_LONG float parameter."""
+    return float(struct.unpack("<f", struct.pack("<f", x))[0])
+
+
+def message_t(msg: Any, sender: tuple[int, int]) -> bytes:
+    """The mavlink_message_t ArduPilot gives the script (lua_mavlink_receive_chan) for msg from sender:
+    the frame's checksum first, its header, the payload as sent zero-filled to the buffer's size."""
+    frame = bytes(msg.pack(mavftc.MAVLink(None, srcSystem=sender[0], srcComponent=sender[1])))
+    payload_len = frame[1]
+    payload = frame[FRAME_HEADER_BYTES:FRAME_HEADER_BYTES + payload_len]
+    checksum = frame[FRAME_HEADER_BYTES + payload_len:FRAME_HEADER_BYTES + payload_len + CRC_BYTES]
+    body = checksum + frame[:FRAME_HEADER_BYTES] + payload
+    return body + bytes(MESSAGE_T_BYTES - len(body))
+
+
+def unpack_payload(cls: Any, payload: bytes) -> dict[str, Any]:
+    """A payload the script packed, decoded with the dialect's wire layout."""
+    values = cls.unpacker.unpack(payload)
+    return dict(zip(cls.ordered_fieldnames, values, strict=True))
+
+
+def command_long(e: tuple[float, ...], kind: float = 1, seq: float = 1, count: float = 4) -> Any:
+    return mavftc.MAVLink_command_long_message(1, 1, MAV_CMD_USER_1, 0, e[0], e[1], e[2], e[3],
+                                               seq, kind, count)
 
 
 class Vehicle:
     """The script running on the fake bindings."""
 
     def __init__(self, frame_type: int = 0, *, rx_taken: bool = False) -> None:
-        self.lua = lua53.LuaRuntime(unpack_returned_tuples=True)
-        self.lua.execute(FAKE.read_text())
+        # Lua strings are bytes: latin-1 maps each byte to one character and back
+        self.lua = lua53.LuaRuntime(unpack_returned_tuples=True, encoding=LUA_STRING_ENCODING)
+        self.lua.execute(FAKE.read_bytes())
         self.fake = self.lua.globals().fake
         self.fake.params["FRAME_TYPE"] = frame_type
         self.fake.rx_taken = rx_taken
-        chunk = self.lua.eval("function(src) return assert(load(src, '=mavftc_mix')) end")(SCRIPT)
+        for cls in MESSAGES:
+            fields = [self.lua.table_from([name, LUA_FORMAT[code]]) for name, code in
+                      zip(cls.ordered_fieldnames, cls.unpacker.format.lstrip("<"), strict=True)]
+            self.fake.msg_defs[cls.msgname] = self.lua.table_from(
+                {"id": cls.id, "crc_extra": cls.crc_extra, "fields": self.lua.table_from(fields)})
+        chunk = self.lua.eval("function(src) return assert(load(src, '=mavftc_mix')) end")(SCRIPT.encode())
         self.update, _ = chunk()
         self.seq = 0
 
@@ -50,16 +101,20 @@ class Vehicle:
         if seq is None:
             self.seq += 1
             seq = self.seq
-        msg = self.lua.table_from({"msgid": 76, "command": MAV_CMD_USER_1, "sysid": sender[0],
-                                   "compid": sender[1], "param1": e[0], "param2": e[1], "param3": e[2],
-                                   "param4": e[3], "param5": seq, "param6": kind, "param7": count})
-        self.fake.rx[len(self.fake.rx) + 1] = msg
         n_sent = len(self.fake.sent)
-        self.tick()
-        acks = [s.msg for s in self.sent_since(n_sent) if s.msgid == 77]
+        self.receive(command_long(e, kind, seq, count), sender)
+        acks = [unpack_payload(mavftc.MAVLink_command_ack_message, s.msg.encode(LUA_STRING_ENCODING))
+                for s in self.sent_since(n_sent) if s.msgid == mavftc.MAVLINK_MSG_ID_COMMAND_ACK]
         assert len(acks) == 1
-        assert acks[0].target_system == sender[0] and acks[0].target_component == sender[1]
-        return int(acks[0].result)
+        ack = acks[0]
+        assert ack["command"] == MAV_CMD_USER_1
+        assert (ack["target_system"], ack["target_component"]) == sender
+        return int(ack["result"])
+
+    def receive(self, msg: Any, sender: tuple[int, int] = COMPANION, *, raw: bytes | None = None) -> None:
+        """msg reaches the script's receive queue (as raw bytes if given), then one update runs."""
+        self.fake.rx[len(self.fake.rx) + 1] = message_t(msg, sender) if raw is None else raw
+        self.tick()
 
     def sent_since(self, n: int) -> list:
         return [self.fake.sent[i] for i in range(n + 1, len(self.fake.sent) + 1)]
@@ -97,10 +152,11 @@ def test_loaded_tables_equal_the_python_law(frame_type: int, e: tuple[float, ...
     v = Vehicle(frame_type)
     v.fake.armed = True
     v.tick()
+    e_sent = tuple(f32(x) for x in e)  # what a COMMAND_LONG float parameter carries
     assert v.command(e, kind=1) == ACCEPTED
-    assert _close(v.loaded(), law.compensated_table(profile, e).rows())
+    assert _close(v.loaded(), law.compensated_table(profile, e_sent).rows())
     assert v.command(e, kind=2) == ACCEPTED
-    assert _close(v.loaded(), law.yaw_sacrificing_table(profile, e).rows())
+    assert _close(v.loaded(), law.yaw_sacrificing_table(profile, e_sent).rows())
     assert v.command(e, kind=0) == ACCEPTED
     assert _close(v.loaded(), law.nominal_table(profile).rows())
 
@@ -132,11 +188,7 @@ def test_a_command_long_another_script_took_leaves_it_inactive() -> None:
     assert any("already taken" in t for t in v.texts())
     v.fake.armed = True
     n_sent = len(v.fake.sent)
-    msg = v.lua.table_from({"msgid": 76, "command": MAV_CMD_USER_1, "sysid": 1, "compid": 191,
-                            "param1": 1.0, "param2": 1.0, "param3": 0.5, "param4": 1.0,
-                            "param5": 1, "param6": 1, "param7": 4})
-    v.fake.rx[len(v.fake.rx) + 1] = msg
-    v.tick()
+    v.receive(command_long((1.0, 1.0, 0.5, 1.0)))
     assert len(v.fake.sent) == n_sent  # nothing read, nothing answered: the companion parks
 
 
@@ -165,6 +217,18 @@ def test_bad_commands_are_denied_and_change_nothing(bad: dict) -> None:
     assert any("denied" in t for t in v.texts()[n_texts:])
     # the sequence was not consumed: the next one is still accepted
     assert v.command((1.0, 1.0, 0.6, 1.0), seq=2) == ACCEPTED
+
+
+def test_a_frame_whose_checksum_fails_is_ignored() -> None:
+    v = Vehicle()
+    v.fake.armed = True
+    v.tick()
+    raw = bytearray(message_t(command_long((1.0, 1.0, 0.5, 1.0)), COMPANION))
+    raw[HEADER_BYTES + 8] ^= 0x01  # a bit of param3
+    n_sent, n_loaded = len(v.fake.sent), len(v.fake.loaded)
+    v.receive(None, raw=bytes(raw))
+    assert len(v.fake.sent) == n_sent and len(v.fake.loaded) == n_loaded
+    assert v.command((1.0, 1.0, 0.5, 1.0)) == ACCEPTED  # the intact frame is taken
 
 
 def test_disarmed_commands_are_denied() -> None:
