@@ -31,8 +31,10 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
 - Mixer compensation only through the project's Lua script (ardupilot_lua/mavftc_mix.lua, on a
   vehicle with FRAME_CLASS 17; docs/real_autopilots.md): once the script's 1 Hz announcement
   (NAMED_VALUE_FLOAT ``MFTC_VER`` > 0 from the autopilot) is heard, COMPENSATION is listed, AFTC is
-  accepted once the script has ACKed the first table, and each change of the effectiveness
-  (by more than :data:`EFFECTIVENESS_STEP`) goes out as MAV_CMD_USER_1 through the command
+  accepted once the script has ACKed the first table, and each change of the table's
+  effectiveness (the estimate through the hand-over rule of
+  :class:`~companion.model.ardupilot_mix.TableHandover`, by more than :data:`EFFECTIVENESS_STEP`)
+  goes out as MAV_CMD_USER_1 through the command
   channel (retries, ACK): the compensated table at AFTC, the yaw-sacrificing one with parking
   when the weak motor cannot carry its hover share (:mod:`companion.model.ardupilot_mix`).
   Without the announcement, with a profile that is not a quad, or after the script denies or
@@ -125,6 +127,8 @@ class ArduPilotAdapter(ModeParkingAdapter):
     autopilot_name = "ArduPilot"
     streams_hz = ARDUPILOT_STREAMS_HZ
     param_names = ARDUPILOT_MOTOR_PARAMS
+    compensation_note = ("mixer compensation only through mavftc_mix.lua (FRAME_CLASS 17), once its "
+                         "announcement is heard; until then an AFTA-level fault is handled by parking")
 
     def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
                  request_streams: bool = True) -> None:
@@ -166,8 +170,10 @@ class ArduPilotAdapter(ModeParkingAdapter):
 class ScriptMix:
     """The plugin's side of mavftc_mix.lua: detection by announcement, the tables sent, fallback.
 
-    One command in flight at a time; a newer wish waits and replaces an older waiting one, so
-    the script always ends on the latest table. ``usable`` turns False for good on a denial or
+    The table follows the estimate through :class:`~companion.model.ardupilot_mix.TableHandover`
+    (first estimate at once, then only lower effectiveness, each confirmed over 50 ms). One
+    command in flight at a time; a newer wish waits and replaces an older waiting one, so the
+    script always ends on the latest table. ``usable`` turns False for good on a denial or
     an unanswered table (the vehicle then parks as without the script)."""
 
     def __init__(self, adapter: ArduPilotAdapter, profile: VehicleProfile | None, now_s: float, *,
@@ -182,9 +188,10 @@ class ScriptMix:
         self._failed = False
         self._seq = 0
         self._applied: tuple[int, tuple[float, ...]] | None = None
-        self._in_flight = False
+        self._sending: tuple[int, tuple[float, ...]] | None = None  # the table in flight
         self._wanted: tuple[int, tuple[float, ...]] | None = None
         self._aftc_ack_id: int | None = None
+        self._handover = ardupilot_mix.TableHandover(profile) if profile is not None and self._quad else None
 
     def _note(self, key: str, text: str) -> None:
         self._adapter._say_once(key, f"ArduPilot: {text}")
@@ -222,18 +229,19 @@ class ScriptMix:
         self._aftc_ack_id = action_id
 
     def compensate(self, action: Compensate, now_s: float) -> None:
-        assert self._profile is not None
+        assert self._handover is not None
         if not self._adapter._link.armed:
+            self._handover.reset()
             return  # the script denies tables while disarmed and is on its nominal table then
-        eff = ardupilot_mix.clamp_effectiveness(action.effectiveness)
+        eff = self._handover.update(action.effectiveness, now_s, parking=action.strategy is Strategy.PARKING)
         if all(e >= 1.0 for e in eff):
             kind = TABLE_NOMINAL
-        elif action.strategy is Strategy.PARKING and ardupilot_mix.needs_yaw_sacrifice(self._profile, eff):
+        elif self._handover.yaw_sacrifice:
             kind = TABLE_YAW_SACRIFICE
         else:
             kind = TABLE_COMPENSATED
         wish = (kind, eff)
-        last = self._wanted or self._applied
+        last = self._wanted or self._sending or self._applied
         if last is not None and last[0] == kind and all(
                 abs(a - b) < EFFECTIVENESS_STEP for a, b in zip(last[1], eff, strict=True)):
             return
@@ -243,21 +251,22 @@ class ScriptMix:
         self._send_wanted(now_s)
 
     def reset(self, now_s: float) -> None:
+        if self._handover is not None:
+            self._handover.reset()
         if self._applied is not None and self._applied[0] != TABLE_NOMINAL:
             self._wanted = (TABLE_NOMINAL, (1.0,) * ardupilot_mix.QUAD_ROTORS)
             self._send_wanted(now_s)
 
     def _send_wanted(self, now_s: float) -> None:
-        if self._in_flight or self._wanted is None:
+        if self._sending is not None or self._wanted is None:
             return
-        kind, eff = self._wanted
+        kind, eff = self._sending = self._wanted
         self._wanted = None
-        self._in_flight = True
         self._seq += 1
         params = (*eff, float(self._seq), float(kind), float(ardupilot_mix.QUAD_ROTORS))
 
         def done(outcome: CommandOutcome) -> None:
-            self._in_flight = False
+            self._sending = None
             self._table_done(kind, eff, outcome, now_s)
 
         self._adapter._send(MAV_CMD_MIX, params, now_s, done)

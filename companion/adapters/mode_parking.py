@@ -69,6 +69,8 @@ class ModeParkingAdapter(CommandingAdapter):
     #: Motor-model parameters read at start (PARAM_REQUEST_READ); the answers arrive as
     #: PARAM_VALUE for :class:`companion.autopilot_params.ParamCollector`.
     param_names: tuple[str, ...] = ()
+    #: What the start-up note says of mixer compensation.
+    compensation_note = "no mixer compensation (no MAVLink interface for it): an AFTA-level fault is handled by parking"
 
     def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
                  request_streams: bool = True) -> None:
@@ -82,8 +84,7 @@ class ModeParkingAdapter(CommandingAdapter):
         self._acks: list[CommandAck] = []
         self._said: set[str] = set()
         self.status.notes.append(
-            f"{self.autopilot_name}: detection, estimation, isolation and fault parking; no mixer "
-            "compensation (no MAVLink interface for it): an AFTA-level fault is handled by parking")
+            f"{self.autopilot_name}: detection, estimation, isolation and fault parking; {self.compensation_note}")
         if request_streams:
             self.request_streams(link.now_s)
             self.request_params()

@@ -1,8 +1,10 @@
 """ArduPilot motor-factor tables for rotor effectiveness: the companion's allocation law written
 in ArduPilot's factor convention, for its dynamic scripting matrix (FRAME_CLASS 17).
 
-Owns: the nominal, compensated and yaw-sacrificing factor tables of a quad profile, and the
-rule that picks between the last two. Must not touch: I/O, time, MAVLink, the adapters. The
+Owns: the nominal, compensated and yaw-sacrificing factor tables of a quad profile, the rule
+that picks between the last two, and the hand-over (:class:`TableHandover`: which effectiveness
+the table is built for while the estimate converges). Must not touch: I/O, clocks (times are
+passed in), MAVLink, the adapters. The
 law is :class:`~companion.model.mixer.Mixer`'s (the one the companion and the SITL allocate
 with), so the table ArduPilot mixes with is the same allocation, only re-expressed:
 
@@ -43,8 +45,10 @@ THROTTLE_FACTOR_MAX = 1.0
 #: FLU → FRD sign of each axis in (throttle, roll, pitch, yaw) order
 _FLU_TO_FRD = (1.0, 1.0, -1.0, -1.0)
 #: the yaw-sacrificing table is chosen when the weak motor's remaining full thrust is below its
-#: hover share times this margin (room left for roll and pitch) [1]
-HOVER_SHARE_MARGIN = 1.25
+#: hover share times this margin: at the margin the compensated weak motor hovers at 1/1.05 of
+#: its range. Measured on ArduPilot's SITL (docs/real_autopilots.md): with mul 0.7 the estimate
+#: settles at 0.46-0.49 and the compensated table holds; with mul 0.6 it cannot carry its share [1]
+HOVER_SHARE_MARGIN = 1.05
 #: the rotor count the ArduPilot tables are written for (COMMAND_LONG carries four effectivenesses)
 QUAD_ROTORS = 4
 
@@ -120,6 +124,53 @@ def needs_yaw_sacrifice(profile: VehicleProfile, effectiveness: Sequence[float])
     return weakest < hover_share(profile) * HOVER_SHARE_MARGIN
 
 
-__all__ = ["HOVER_SHARE_MARGIN", "QUAD_ROTORS", "RPY_FACTOR_MAX", "THROTTLE_FACTOR_MAX", "FactorTable",
+#: A lower effectiveness is taken into the table only once every estimate of this long window is
+#: below the table's: the table follows the estimate's convergence, not its transients (the
+#: estimate swings while the vehicle answers a new table) [s]
+HANDOVER_CONFIRM_S = 0.05
+#: The table follows the estimate for this long after its first table, then holds: on ArduPilot's
+#: SITL the estimate converges within ~0.5 s of isolation and afterwards undershoots while the
+#: vehicle answers the new table (each lower table makes the next estimate lower) [s]
+HANDOVER_FOLLOW_S = 0.6
+
+
+class TableHandover:
+    """The effectiveness the table is built for, from the stream of estimates during one fault.
+
+    The first estimate is taken as it comes (the estimate converges from above: an early one
+    under-compensates, which is safe). After that the table's effectiveness only goes down, per
+    motor, to the highest estimate of the last :data:`HANDOVER_CONFIRM_S`: a loss does not heal
+    in flight, an over-compensated table (effectiveness below the truth) is what can tip the
+    vehicle, and a transient dip of the estimate is not followed. :data:`HANDOVER_FOLLOW_S` after
+    the first table it holds. The yaw-sacrificing choice is kept once made. :meth:`reset` starts
+    over (the supervisor left AFTC, or a disarm)."""
+
+    def __init__(self, profile: VehicleProfile) -> None:
+        self._profile = profile
+        self.reset()
+
+    def reset(self) -> None:
+        self._window: list[tuple[float, tuple[float, ...]]] = []
+        self.effectiveness: tuple[float, ...] | None = None
+        self.yaw_sacrifice = False
+        self._first_s = 0.0
+
+    def update(self, effectiveness: Sequence[float], now_s: float, *, parking: bool) -> tuple[float, ...]:
+        """One estimate: the effectiveness the table is to have now (each in [MIN_EFFECTIVENESS, 1])."""
+        eff = clamp_effectiveness(effectiveness)
+        self._window = [(t, e) for t, e in self._window if now_s - t < HANDOVER_CONFIRM_S]
+        self._window.append((now_s, eff))
+        if self.effectiveness is None:
+            self.effectiveness = eff
+            self._first_s = now_s
+        elif now_s - self._first_s <= HANDOVER_FOLLOW_S:
+            highest = tuple(max(col) for col in zip(*(e for _, e in self._window), strict=True))
+            self.effectiveness = tuple(min(a, b) for a, b in zip(self.effectiveness, highest, strict=True))
+        if parking and needs_yaw_sacrifice(self._profile, self.effectiveness):
+            self.yaw_sacrifice = True
+        return self.effectiveness
+
+
+__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "HOVER_SHARE_MARGIN", "TableHandover", "QUAD_ROTORS", "RPY_FACTOR_MAX", "THROTTLE_FACTOR_MAX", "FactorTable",
            "clamp_effectiveness", "compensated_table", "hover_share", "needs_yaw_sacrifice",
            "nominal_table", "yaw_sacrificing_table"]

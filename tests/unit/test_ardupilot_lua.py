@@ -16,6 +16,8 @@ from typing import Any
 import lupa.lua53 as lua53  # the test extra's: a missing interpreter fails here, it is never skipped
 import pytest
 
+from companion.link.records import LinkStats
+from companion.link.transport import DatagramSplitter
 from companion.mavlink.dialect import mavftc
 from companion.model import ardupilot_mix as law
 from companion.model.vehicle import load_profile
@@ -169,6 +171,18 @@ def test_announces_its_version_at_1_hz() -> None:
     announced = v.named_since(n)
     assert len(announced) in (2, 3)
     assert all(m.name == "MFTC_VER" and m.value == 1 for m in announced)
+
+
+def test_the_announcement_survives_the_companions_udp_read_path() -> None:
+    v = Vehicle()
+    v.tick(1000)
+    m = v.named_since(0)[-1]
+    frame = mavftc.MAVLink_named_value_float_message(v.fake.now_ms, m.name.encode(), m.value).pack(
+        mavftc.MAVLink(None, srcSystem=1, srcComponent=1))
+    stats = LinkStats()
+    msgs = DatagramSplitter(4, stats).split(mavftc.MAVLink(None), bytes(frame), None, 0.0, False)
+    assert stats.not_decoded == 0
+    assert [(x.get_type(), x.name, x.value) for x in msgs] == [("NAMED_VALUE_FLOAT", "MFTC_VER", 1.0)]
 
 
 def test_unknown_frame_is_announced_inactive_and_loads_nothing() -> None:

@@ -72,6 +72,38 @@ def test_yaw_sacrifice_only_below_the_hover_share() -> None:
     assert law.needs_yaw_sacrifice(PLUS, (1.0, 1.0, share, 1.0))
 
 
+def test_handover_takes_the_first_estimate_then_only_confirmed_lower_ones() -> None:
+    h = law.TableHandover(PLUS)
+    assert h.update((1.0, 1.0, 0.79, 1.0), 0.0, parking=False)[2] == pytest.approx(0.79)
+    # a dip shorter than the confirmation window is not followed
+    assert h.update((1.0, 1.0, 0.05, 1.0), 0.01, parking=False)[2] == pytest.approx(0.79)
+    assert h.update((1.0, 1.0, 0.75, 1.0), 0.02, parking=False)[2] == pytest.approx(0.79)
+    # held below for the window: the highest estimate of the window is taken
+    t = 0.02
+    for e in (0.6, 0.55, 0.5) + (0.49,) * 10:
+        t += 0.01
+        got = h.update((1.0, 1.0, e, 1.0), t, parking=False)[2]
+    assert got == pytest.approx(0.49)
+    # never back up during the fault
+    assert h.update((1.0, 1.0, 1.0, 1.0), t + 0.1, parking=False)[2] == pytest.approx(0.49)
+    # held after the follow window, whatever the estimate does
+    for k in range(10):
+        h.update((1.0, 1.0, 0.2, 1.0), law.HANDOVER_FOLLOW_S + 0.01 * (k + 1), parking=False)
+    assert h.effectiveness is not None and h.effectiveness[2] == pytest.approx(0.49)
+    assert not h.yaw_sacrifice
+    h.reset()
+    assert h.update((1.0, 1.0, 1.0, 1.0), 2.0, parking=False) == (1.0, 1.0, 1.0, 1.0)
+
+
+def test_handover_keeps_the_yaw_sacrificing_choice() -> None:
+    h = law.TableHandover(PLUS)
+    h.update((1.0, 1.0, 0.36, 1.0), 0.0, parking=True)
+    assert h.yaw_sacrifice
+    h.update((1.0, 1.0, 0.36, 1.0), 0.1, parking=False)
+    assert h.yaw_sacrifice
+    assert not law.needs_yaw_sacrifice(PLUS, (1.0, 1.0, 0.49, 1.0))  # mul 0.7 stays compensated
+
+
 # -- the plugin --------------------------------------------------------------------------------
 class FakeLink(ModeFakeLink):
     """The mode adapters' fake link, with what the script's side reads: a profile, replay, can_send."""
@@ -152,9 +184,9 @@ def test_announced_script_gets_the_compensated_table_and_aftc_waits_for_its_ack(
     link.ack(mavftc.MAV_RESULT_ACCEPTED)
     assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(7, AckResult.ACCEPTED)]
     # a change below the step is not sent; a larger one is, with the next sequence number
-    ad.apply(comp((1.0, 1.0, 0.49 + EFFECTIVENESS_STEP / 2, 1.0)), 0, link.now_s)
+    ad.apply(comp((1.0, 1.0, 0.49 - EFFECTIVENESS_STEP / 2, 1.0)), 0, link.now_s + 0.1)
     assert len(link.mix_commands()) == 1
-    ad.apply(comp((1.0, 1.0, 0.6, 1.0)), 0, link.now_s)
+    ad.apply(comp((1.0, 1.0, 0.4, 1.0)), 0, link.now_s + 0.2)
     assert link.mix_commands()[-1].param5 == 2.0
 
 
@@ -166,12 +198,12 @@ def test_parking_with_a_motor_below_its_hover_share_sends_the_yaw_sacrificing_ta
 
 def test_only_one_table_in_flight_and_the_latest_wish_follows() -> None:
     ad, link = adapter()
-    ad.apply(comp((1.0, 1.0, 0.5, 1.0)), 0, link.now_s)
-    ad.apply(comp((1.0, 1.0, 0.7, 1.0)), 0, link.now_s)
     ad.apply(comp((1.0, 1.0, 0.8, 1.0)), 0, link.now_s)
+    ad.apply(comp((1.0, 1.0, 0.7, 1.0)), 0, link.now_s + 0.1)
+    ad.apply(comp((1.0, 1.0, 0.5, 1.0)), 0, link.now_s + 0.2)
     assert len(link.mix_commands()) == 1
     link.ack(mavftc.MAV_RESULT_ACCEPTED)
-    assert [m.param3 for m in link.mix_commands()] == pytest.approx([0.5, 0.8])
+    assert [m.param3 for m in link.mix_commands()] == pytest.approx([0.8, 0.5])
 
 
 def test_a_denied_table_falls_back_to_parking_and_asks_for_the_nominal_table() -> None:
@@ -224,7 +256,7 @@ def test_no_tables_while_disarmed_and_a_refused_reset_is_no_fallback() -> None:
     link.armed = True
     ad.apply(comp((1.0, 1.0, 0.5, 1.0)), 0, link.now_s)
     link.ack(mavftc.MAV_RESULT_ACCEPTED)
-    ad.apply(comp((1.0, 1.0, 1.0, 1.0)), 0, link.now_s)
+    ad.apply(SetStrategy(8, Strategy.NONE), 0, link.now_s)
     assert link.mix_commands()[-1].param6 == TABLE_NOMINAL
     link.ack(mavftc.MAV_RESULT_DENIED)
     assert ad.capabilities & mavftc.MAVFTC_CAPABILITY_COMPENSATION
