@@ -70,7 +70,8 @@ class ModeParkingAdapter(CommandingAdapter):
     #: PARAM_VALUE for :class:`companion.autopilot_params.ParamCollector`.
     param_names: tuple[str, ...] = ()
     #: What the start-up note says of mixer compensation.
-    compensation_note = "no mixer compensation (no MAVLink interface for it): an AFTA-level fault is handled by parking"
+    compensation_note = ("no mixer compensation (no MAVLink interface for it): an AFTA-level fault is "
+                         "handled by parking")
 
     def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
                  request_streams: bool = True) -> None:
@@ -83,8 +84,8 @@ class ModeParkingAdapter(CommandingAdapter):
         self.status = AdapterStatus()
         self._acks: list[CommandAck] = []
         self._said: set[str] = set()
-        self.status.notes.append(
-            f"{self.autopilot_name}: detection, estimation, isolation and fault parking; {self.compensation_note}")
+        self.status.notes.append(f"{self.autopilot_name}: detection, estimation, isolation and fault "
+                                 f"parking; {self.compensation_note}")
         if request_streams:
             self.request_streams(link.now_s)
             self.request_params()

@@ -171,6 +171,6 @@ class TableHandover:
         return self.effectiveness
 
 
-__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "HOVER_SHARE_MARGIN", "TableHandover", "QUAD_ROTORS", "RPY_FACTOR_MAX", "THROTTLE_FACTOR_MAX", "FactorTable",
-           "clamp_effectiveness", "compensated_table", "hover_share", "needs_yaw_sacrifice",
-           "nominal_table", "yaw_sacrificing_table"]
+__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "HOVER_SHARE_MARGIN", "QUAD_ROTORS", "RPY_FACTOR_MAX",
+           "THROTTLE_FACTOR_MAX", "FactorTable", "TableHandover", "clamp_effectiveness", "compensated_table",
+           "hover_share", "needs_yaw_sacrifice", "nominal_table", "yaw_sacrificing_table"]
