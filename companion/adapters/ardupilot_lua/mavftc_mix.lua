@@ -1,7 +1,9 @@
 -- mavftc_mix.lua: the mavftc companion's motor-mix compensation for ArduCopter's dynamic
 -- scripting matrix (FRAME_CLASS 17). Shipped with mavftc (companion/adapters/ardupilot_lua);
 -- install: copy to the vehicle's scripts/ folder with ArduPilot's MAVLink/ modules (see
--- docs/real_autopilots.md). Needs ArduPilot 4.5 or later (mavlink:block_command).
+-- docs/real_autopilots.md). Needs ArduPilot 4.5.0 or later: the mavlink: methods,
+-- mavlink:block_command and the MAVLink/mavlink_msgs module with COMMAND_LONG and COMMAND_ACK
+-- first shipped in Copter-4.5.0.
 --
 -- What it does:
 --   * sets up the matrix for a quad, plus (FRAME_TYPE 0) or X (FRAME_TYPE 1), motors numbered
