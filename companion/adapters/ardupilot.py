@@ -171,15 +171,14 @@ class ScriptMix:
     """The plugin's side of mavftc_mix.lua: detection by announcement, the tables sent, fallback.
 
     The table follows the estimate through :class:`~companion.model.ardupilot_mix.TableHandover`
-    (first estimate at once, then only lower effectiveness, each confirmed over 50 ms). One
-    command in flight at a time; a newer wish waits and replaces an older waiting one, so the
-    script always ends on the latest table. ``usable`` turns False for good on a denial or
-    an unanswered table (the vehicle then parks as without the script)."""
+    (first estimate at once, then only lower effectiveness, each confirmed over 50 ms, held 0.6 s
+    after the first table). One command in flight at a time; a newer wish waits and replaces an
+    older waiting one, so the script always ends on the latest table. ``usable`` turns False for
+    good on a denial or an unanswered table (the vehicle then parks as without the script)."""
 
     def __init__(self, adapter: ArduPilotAdapter, profile: VehicleProfile | None, now_s: float, *,
                  replay: bool) -> None:
         self._adapter = adapter
-        self._profile = profile
         self._quad = profile is not None and profile.n_rotors == ardupilot_mix.QUAD_ROTORS
         self._detect_by_s = now_s + SCRIPT_DETECT_S
         self._replay = replay
