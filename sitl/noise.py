@@ -76,22 +76,38 @@ class BandLimitedNoise:
         self._rng = rng
         self._std = tuple(math.sqrt(p / sample_time_s) for p in powers)
         self._n = len(powers)
+        #: the current block of standard normal draws, as an array (the compiled ticks read it)
+        #: and as a list (``at`` reads it, ~20 ns per sample against ~100 ns from the array)
+        self.block = np.zeros(0)
         self._buf: list[float] = []
-        self._pos = 0
+        #: draws of ``block`` used so far
+        self.pos = 0
         self.sample_time_s = sample_time_s
         self.value: tuple[float, ...] = (0.0,) * self._n
-        self._next_sample_s = 0.0
+        #: the next sample instant [s]: ``at`` draws when t reaches it
+        self.next_due_s = 0.0
+
+    @property
+    def std(self) -> tuple[float, ...]:
+        """Each channel's standard deviation, sqrt(P / sample_time_s)."""
+        return self._std
+
+    def draw_block(self) -> None:
+        """The next block of draws from the generator; ``at`` calls this when the block is used
+        up, and so does whoever consumes ``block`` in its place (the same draws in the same order)."""
+        self.block = self._rng.standard_normal(_BLOCK * self._n)
+        self._buf = self.block.tolist()
+        self.pos = 0
 
     def at(self, t_s: float) -> tuple[float, ...]:
         """The held value at sim time t (a new draw each time t passes a sample instant)."""
-        if t_s + DUE_SLACK_S >= self._next_sample_s:
+        if t_s + DUE_SLACK_S >= self.next_due_s:
             n = self._n
-            if self._pos + n > len(self._buf):
-                self._buf = self._rng.standard_normal(_BLOCK * n).tolist()
-                self._pos = 0
+            if self.pos + n > len(self._buf):
+                self.draw_block()
             b = self._buf
-            k = self._pos
+            k = self.pos
             self.value = tuple(self._std[i] * b[k + i] for i in range(n))
-            self._pos = k + n
-            self._next_sample_s = next_sample_s(t_s, self.sample_time_s)
+            self.pos = k + n
+            self.next_due_s = next_sample_s(t_s, self.sample_time_s)
         return self.value

@@ -22,25 +22,23 @@ def run(
     stop_on_crash: bool = False,
 ) -> Trace:
     """Run ``scenario`` for its duration; ``on_output`` is called at each output sample (after
-    recording), e.g. to command the simulator as a test or a supervisor would."""
+    recording), e.g. to command the simulator as a test or a supervisor would. ``stop_on_crash``
+    ends the run at the first output sample after a crash."""
     sim = Simulator(scenario, rng)
     rec = TraceRecorder(scenario.name)
     every = scenario.rates.physics_hz // scenario.rates.output_hz
     n = scenario.n_ticks
-    step = sim.step
     rec.record(sim)
-    done = 0
-    while done < n:
-        chunk = min(every, n - done)
-        for _ in range(chunk):
-            step()
-        done += chunk
-        if sim.tick % every == 0:
-            rec.record(sim)
-        rec.add_events(sim)
-        if on_output is not None:
+    if on_output is None:
+        # nothing looks between the output samples: the whole run in one call
+        sim.advance(n, rec, every, stop_on_crash)
+    else:
+        done = 0
+        while done < n:
+            done += sim.advance(min(every, n - done), rec, every)
+            rec.add_events(sim)
             on_output(sim)
-        if stop_on_crash and sim.crashed:
-            break
+            if stop_on_crash and sim.crashed:
+                break
     rec.add_events(sim)
     return rec.finish()

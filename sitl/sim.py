@@ -21,13 +21,16 @@ from enum import StrEnum
 import numpy as np
 
 from companion.model.frames import wrap_pi
-from companion.model.jit import jit, prune_stale_caches
-from companion.model.mixer import allocate_into
+from companion.model.jit import JIT_ACTIVE, prune_stale_caches
+from companion.model.mixer import Mixer, allocate_into
+from sitl import sim_kernel as K
 from sitl.control import N_GAINS, CascadeController, Compensation, ControlConfig, Reference, cascade_law
 from sitl.faults import Fault, FaultSet, apply_faults
 from sitl.noise import BandLimitedNoise, NoiseConfig, next_sample_s
-from sitl.physics import C_ALPHA, PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
+from sitl.physics import PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
+from sitl.sim_kernel import faulted_plant_tick
+from sitl.trace import TraceRecorder, row_widths
 from sitl.trajectory import Trajectory, reference_at
 
 Vec3 = tuple[float, float, float]
@@ -36,7 +39,11 @@ Vec4 = tuple[float, float, float, float]
 
 _ZERO4: Vec4 = (0.0, 0.0, 0.0, 0.0)
 #: a healthy rotor at or below this ω² [rad²/s²] is stopped: its effectiveness is reported as 1
-_STOPPED_OMEGA_SQ = 1e-9
+_STOPPED_OMEGA_SQ = K._STOPPED_OMEGA_SQ
+#: the controllers the compiled ticks run (sitl.sim_kernel); any other runs tick by tick
+_KERNEL_CONTROLLERS = ("normal", "pftc")
+#: event rows the compiled ticks may fill before they return, beyond one tick's worth
+_EVENT_ROWS = 64
 
 
 class SimError(ValueError):
@@ -103,7 +110,23 @@ class FaultTruth:
     rotor_effectiveness: tuple[float, ...]
 
 
+def _liftoff_detail(thrust_n: float) -> str:
+    return f"thrust {thrust_n:.2f} N"
+
+
+def _touchdown_detail(speed_m_s: float, tilt_rad: float) -> str:
+    return f"vertical speed {speed_m_s:.3f} m/s, tilt {math.degrees(tilt_rad):.1f} deg"
+
+
+def _crash_detail(speed_m_s: float, tilt_rad: float) -> str:
+    return f"touchdown at {speed_m_s:.2f} m/s, tilt {math.degrees(tilt_rad):.1f} deg"
+
+
 class Simulator:
+    """One vehicle: :meth:`step` advances one tick in Python (the reference), :meth:`advance`
+    many ticks, in one compiled call (:mod:`sitl.sim_kernel`) where :meth:`_kernel_supported`
+    says so and tick by tick otherwise; the results are the same to the bit."""
+
     def __init__(self, scenario: Scenario, rng: np.random.Generator | None = None) -> None:
         sc = scenario
         self.scenario = sc
@@ -176,6 +199,16 @@ class Simulator:
         self._chan_buf = np.zeros(4)
         self._prod_buf = np.zeros(4)
         self._events: list[SimEvent] = []
+        #: advance() runs the compiled ticks where they support the configuration (numba active)
+        self.use_kernel = JIT_ACTIVE
+        # the compiled ticks' state vectors (sitl.sim_kernel K_*/V_*), filled at each advance()
+        self._ki = np.zeros(K.N_KI, dtype=np.int64)
+        self._kv = np.zeros(K.N_KV)
+        self._cmd_arr = np.zeros(self.n_rotors)
+        self._mix_work = np.zeros((4, self.n_rotors))
+        self._mix_arrays: tuple[Mixer, np.ndarray, np.ndarray] | None = None
+        self._ev_rows = np.zeros((0, K.EVENT_FIELDS))
+        self._row_width = sum(row_widths(self.n_rotors))
 
     # -- clock ------------------------------------------------------------------------------
     @property
@@ -339,6 +372,196 @@ class Simulator:
         self._events = []
         return ev
 
+    # -- many ticks -------------------------------------------------------------------------
+    def advance(self, n_ticks: int, recorder: TraceRecorder | None = None, record_every: int = 0,
+                stop_on_crash: bool = False) -> int:
+        """Up to ``n_ticks`` ticks, as ``n_ticks`` calls of :meth:`step` would make them; events
+        wait for :meth:`pop_events` as after :meth:`step`. After each tick whose count is a
+        multiple of ``record_every`` (> 0) the state goes to ``recorder`` as
+        :meth:`TraceRecorder.record` takes it; with ``stop_on_crash`` it stops at the first such
+        tick (every tick when ``record_every`` is 0) once crashed. Returns the ticks advanced.
+
+        Commands (arm, targets, faults, compensation, ...) act between calls, as between steps.
+        """
+        if n_ticks <= 0:
+            return 0
+        if self.use_kernel and self._kernel_supported():
+            return self._advance_compiled(n_ticks, recorder, record_every, stop_on_crash)
+        done = 0
+        while done < n_ticks:
+            self.step()
+            done += 1
+            at_row = record_every > 0 and self.tick % record_every == 0
+            if at_row and recorder is not None:
+                recorder.record(self)
+            if stop_on_crash and self.crashed and (at_row or record_every <= 0):
+                break
+        return done
+
+    def _kernel_supported(self) -> bool:
+        """Whether the compiled ticks (:mod:`sitl.sim_kernel`) run this configuration: the
+        cascade controller (normal or PFTC), and no ``engine_mul`` (nor its shadow motors, which
+        live until the next control tick after engine_mul returns to 1)."""
+        return (self.controller_name in _KERNEL_CONTROLLERS and type(self.controller) is CascadeController
+                and self._omega_h_target is None and self.engine_mul.count(1.0) == len(self.engine_mul))
+
+    def _advance_compiled(self, n_ticks: int, recorder: TraceRecorder | None, record_every: int,
+                          stop_on_crash: bool) -> int:
+        ki, kv = self._ki, self._kv
+        self._pack()
+        faults = self._faults
+        nf = len(faults.faults)
+        n_ev = 2 * nf + K.CONTACT_EVENTS_PER_TICK + _EVENT_ROWS
+        if self._ev_rows.shape[0] < n_ev:
+            self._ev_rows = np.zeros((n_ev, K.EVENT_FIELDS))
+        ev = self._ev_rows
+        every = max(0, record_every)
+        n_rows = (self.tick + n_ticks) // every - self.tick // every if every else 0
+        rows = np.empty((n_rows, self._row_width))
+        mixer, inv, coll = self._mixer_arrays()
+        traj = self._traj
+        if traj is not None:
+            traj_t, traj_p, traj_yaw = traj.times_s, traj.pos_m, traj.yaw_rad
+        else:
+            traj_t, traj_p, traj_yaw = _NO_TRAJ
+        sn = self._sensor
+        an = self._act
+        done = 0
+        r0 = 0
+        while done < n_ticks:
+            d, why, nr, ne = K.advance_ticks(
+                n_ticks - done, ki, kv, self._s, self._omega, self._omega_target, self._w2_buf,
+                self._chan_buf, self._prod_buf, self._cmd_arr, self._mix_work, self._pc, self._cols,
+                self.controller.gains, inv, coll, faults.mix, faults.table, traj_t, traj_p, traj_yaw,
+                sn.block if sn is not None else _NO_BLOCK, an.block if an is not None else _NO_BLOCK,
+                rows[r0:], every, stop_on_crash, ev)
+            done += d
+            r0 += nr
+            for j in range(ne):
+                self._kernel_event(ev[j])
+            if why == K.X_SENSOR_BLOCK and sn is not None:
+                sn.draw_block()
+                ki[K.K_SN_POS] = 0
+            elif why == K.X_ACTUATOR_BLOCK and an is not None:
+                an.draw_block()
+                ki[K.K_AN_POS] = 0
+            elif why == K.X_CRASHED:
+                break
+        self._unpack()
+        if recorder is not None and r0:
+            recorder.add_rows(rows[:r0], self.n_rotors)
+        return done
+
+    def _mixer_arrays(self) -> tuple[Mixer, np.ndarray, np.ndarray]:
+        """The current mixer's inverse and collective direction as allocate_into's arrays."""
+        m = self._mix_arrays
+        if m is None or m[0] is not self._mixer:
+            mx = self._mixer
+            m = (mx, np.array(mx.inverse, dtype=np.float64), np.array(mx.collective, dtype=np.float64))
+            self._mix_arrays = m
+        return m
+
+    def _pack(self) -> None:
+        """The Simulator's state and configuration into the compiled ticks' vectors."""
+        ki, kv = self._ki, self._kv
+        ki[K.K_TICK] = self.tick
+        ki[K.K_GND] = self.on_ground
+        ki[K.K_CRASH] = self.crashed
+        ki[K.K_ARMED] = self.armed
+        ki[K.K_SAT] = self.saturated
+        ki[K.K_FAULTED] = self._faulted
+        ki[K.K_CTRL_EVERY] = self._control_every
+        ki[K.K_RK4] = self._rk4
+        ki[K.K_NF] = len(self._faults.faults)
+        ki[K.K_HZ] = self._physics_hz
+        traj = self._traj
+        ki[K.K_HAS_TRAJ] = traj is not None
+        if traj is not None:
+            ki[K.K_TRAJ_K] = traj._segment
+        kv[K.V_INT] = self.controller.integral_m_s
+        kv[K.V_Y_TIME] = self._y_time_s
+        kv[K.V_DT] = self.dt_s
+        kv[K.V_WEIGHT] = self._weight_n
+        kv[K.V_FLOOR] = self._ground_floor_m
+        ct = self.scenario.contact
+        kv[K.V_CRASH_V] = ct.crash_speed_m_s
+        kv[K.V_CRASH_TILT] = ct.crash_tilt_rad
+        kv[K.V_B] = self._faults.thrust_coeff_n_s2
+        mx = self._mixer
+        kv[K.V_W2LO] = mx.omega_sq_min
+        kv[K.V_W2HI] = mx.omega_sq_max
+        kv[K.V_TRAJ_T0] = self._traj_t0_s
+        kv[K.V_TGT_T0] = self._target_t0_s
+        kv[K.V_SCALE:K.V_SCALE + 4] = self.controller.pftc_scale if self._pftc else (1.0, 1.0, 1.0, 1.0)
+        kv[K.V_UOFF:K.V_UOFF + 4] = self._comp.u_offset
+        tg = self._target
+        kv[K.V_TGT:K.V_TGT + 7] = (*tg.pos_m, *tg.vel_m_s, tg.yaw_rad)
+        kv[K.V_Y:K.V_Y + 12] = self._y
+        ref = self.reference
+        kv[K.V_REF:K.V_REF + 7] = (*ref.pos_m, *ref.vel_m_s, ref.yaw_rad)
+        kv[K.V_UCMD:K.V_UCMD + 4] = self.u_cmd
+        kv[K.V_DIST:K.V_DIST + 4] = self.disturbance_u
+        self._cmd_arr[:] = self.rotor_cmd_omega_sq
+        for nz, on, pos, nxt, ts, val, std in ((self._sensor, K.K_SN_ON, K.K_SN_POS, K.V_SN_NEXT, K.V_SN_TS,
+                                                 K.V_SN_VAL, K.V_SN_STD),
+                                                (self._act, K.K_AN_ON, K.K_AN_POS, K.V_AN_NEXT, K.V_AN_TS,
+                                                 K.V_AN_VAL, K.V_AN_STD)):
+            ki[on] = nz is not None
+            if nz is not None:
+                ki[pos] = nz.pos
+                kv[nxt] = nz.next_due_s
+                kv[ts] = nz.sample_time_s
+                kv[val:val + len(nz.value)] = nz.value
+                kv[std:std + len(nz.value)] = nz.std
+
+    def _unpack(self) -> None:
+        """The compiled ticks' vectors back into the Simulator's attributes."""
+        ki, kv = self._ki, self._kv
+        self.tick = int(ki[K.K_TICK])
+        self.on_ground = bool(ki[K.K_GND])
+        self.crashed = bool(ki[K.K_CRASH])
+        self.saturated = bool(ki[K.K_SAT])
+        self._faulted = bool(ki[K.K_FAULTED])
+        self._omega_h = None
+        if self._traj is not None:
+            self._traj._segment = int(ki[K.K_TRAJ_K])
+        self.controller.integral_m_s = float(kv[K.V_INT])
+        self._y_time_s = float(kv[K.V_Y_TIME])
+        v = kv.tolist()
+        self._y = tuple(v[K.V_Y:K.V_Y + 12])
+        r = K.V_REF
+        self.reference = Reference((v[r], v[r + 1], v[r + 2]), (v[r + 3], v[r + 4], v[r + 5]), v[r + 6])
+        self.u_cmd = (v[K.V_UCMD], v[K.V_UCMD + 1], v[K.V_UCMD + 2], v[K.V_UCMD + 3])
+        self.rotor_cmd_omega_sq = tuple(self._cmd_arr.tolist())
+        for nz, pos, nxt, val in ((self._sensor, K.K_SN_POS, K.V_SN_NEXT, K.V_SN_VAL),
+                                  (self._act, K.K_AN_POS, K.V_AN_NEXT, K.V_AN_VAL)):
+            if nz is not None:
+                nz.pos = int(ki[pos])
+                nz.next_due_s = v[nxt]
+                nz.value = tuple(v[val:val + len(nz.value)])
+        if self._act is not None:
+            d = K.V_DIST
+            self.disturbance_u = (v[d], v[d + 1], v[d + 2], v[d + 3])
+
+    def _kernel_event(self, row: np.ndarray) -> None:
+        """One event row of the compiled ticks (code, tick, a, b) as the SimEvent step() makes."""
+        code, tick_f, a, b = row.tolist()
+        tick = int(tick_f)
+        code = int(code)
+        if code == K.EV_LIFTOFF:
+            kind, detail = EventKind.LIFTOFF, _liftoff_detail(a)
+        elif code == K.EV_TOUCHDOWN:
+            kind, detail = EventKind.TOUCHDOWN, _touchdown_detail(a, b)
+        elif code == K.EV_CRASH:
+            kind, detail = EventKind.CRASH, _crash_detail(a, b)
+        else:
+            kind = EventKind.FAULT_START if code == K.EV_FAULT_START else EventKind.FAULT_END
+            detail = self._fault_detail(int(a))
+        self._events.append(SimEvent(tick, tick / self._physics_hz, kind, detail))
+
+    def _fault_detail(self, k: int) -> str:
+        return f"fault {k}: {self._faults.describe(k)}"
+
     # -- the tick ---------------------------------------------------------------------------
     def step(self) -> None:
         """Exactly one physics tick."""
@@ -361,7 +584,7 @@ class Simulator:
             self._omega_h = None
         if faults.faults:
             for kind, k in faults.edges(t - self.dt_s, t):
-                self._event(EventKind(kind), f"fault {k}: {faults.describe(k)}")
+                self._event(EventKind(kind), self._fault_detail(k))
         if self.crashed:
             # (2) the motors still follow their commands; (3) the faults still act (truth)
             motor_lag(om, self._omega_target, self._alpha)
@@ -381,16 +604,16 @@ class Simulator:
         weight = self._weight_n
         min_thrust = weight if on_ground else -math.inf
         if faulted:
-            u_t = _faulted_plant_tick(self._s, om, self._omega_target, self._w2_buf, self._cols, self._pc,
+            u_t = faulted_plant_tick(self._s, om, self._omega_target, self._w2_buf, self._cols, self._pc,
                                       faults.table, len(faults.faults), t, faults.thrust_coeff_n_s2,
-                                      self._chan_buf, self._prod_buf, e0, e1, e2, e3, min_thrust, self._rk4)
+                                     self._chan_buf, self._prod_buf, e0, e1, e2, e3, min_thrust, self._rk4)
         else:
             u_t = plant_tick(self._s, om, self._omega_target, self._w2_buf, self._cols, self._pc, True,
                              False, e0, e1, e2, e3, min_thrust, self._rk4)
         if on_ground:
             if u_t > weight:
                 self.on_ground = False
-                self._event(EventKind.LIFTOFF, f"thrust {u_t:.2f} N")
+                self._event(EventKind.LIFTOFF, _liftoff_detail(u_t))
             else:
                 self.tick = tick + 1
                 return
@@ -459,10 +682,10 @@ class Simulator:
         speed = -float(s[5])
         tilt = math.acos(max(-1.0, min(1.0, math.cos(s[6]) * math.cos(s[7]))))
         ct = self.scenario.contact
-        self._event(EventKind.TOUCHDOWN, f"vertical speed {speed:.3f} m/s, tilt {math.degrees(tilt):.1f} deg")
+        self._event(EventKind.TOUCHDOWN, _touchdown_detail(speed, tilt))
         if speed > ct.crash_speed_m_s or tilt > ct.crash_tilt_rad:
             self.crashed = True
-            self._event(EventKind.CRASH, f"touchdown at {speed:.2f} m/s, tilt {math.degrees(tilt):.1f} deg")
+            self._event(EventKind.CRASH, _crash_detail(speed, tilt))
         self.on_ground = True
         self.controller.reset()
         s[2] = 0.0
@@ -481,21 +704,9 @@ class Simulator:
         self._events.append(SimEvent(self.tick, self.tick / self._physics_hz, kind, detail))
 
 
-@jit()
-def _faulted_plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2: np.ndarray,
-                        cols: np.ndarray, pc: np.ndarray, ft: np.ndarray, nf: int, t: float, b: float,
-                        chan: np.ndarray, prod: np.ndarray, d0: float, d1: float, d2: float, d3: float,
-                        min_thrust_n: float, rk4: bool) -> float:
-    """:func:`sitl.physics.plant_tick` with the faults of table ``ft`` acting after the motor
-    lag: lag, ω² = ω·ω, :func:`sitl.faults.apply_faults` (effective ω² into ``w2``, channel
-    offsets into ``chan``), then the plant with those and the disturbance (d0..d3) added."""
-    motor_lag(om, om_target, pc[C_ALPHA])
-    for i in range(om.shape[0]):
-        w2[i] = om[i] * om[i]
-    apply_faults(ft, nf, t, w2, b, cols, chan, prod)
-    return plant_tick(s, om, om_target, w2, cols, pc, False, True, chan[0] + d0, chan[1] + d1,
-                      chan[2] + d2, chan[3] + d3, min_thrust_n, rk4)
-
+#: the compiled ticks' stand-ins for what a Simulator may lack (a trajectory, a noise block)
+_NO_TRAJ = (np.zeros(1), np.zeros((1, 3)), np.zeros(1))
+_NO_BLOCK = np.zeros(0)
 
 _sim_kernels_ready = False
 
@@ -512,8 +723,8 @@ def _load_kernels() -> None:
     om = np.ones(n)
     ft = np.zeros((1, NF))
     ft[0, -1] = np.nan
-    _faulted_plant_tick(np.zeros(12), om, om.copy(), om.copy(), np.zeros((5, n)), np.ones(N_CONST), ft, 1,
-                        0.0, 1.0, np.zeros(4), np.zeros(4), 0.0, 0.0, 0.0, 0.0, -math.inf, True)
+    faulted_plant_tick(np.zeros(12), om, om.copy(), om.copy(), np.zeros((5, n)), np.ones(N_CONST), ft, 1,
+                       0.0, 1.0, np.zeros(4), np.zeros(4), 0.0, 0.0, 0.0, 0.0, -math.inf, True)
     apply_faults(ft, 1, 0.0, om, 1.0, np.zeros((5, n)), np.zeros(4), np.zeros(4))
     # the laws of the control tick, with the argument types the tick passes
     cascade_law(np.ones(N_GAINS), (0.0,) * 12, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1.0, 1.0, 1.0,
@@ -521,6 +732,7 @@ def _load_kernels() -> None:
     reference_at(0.0, np.zeros(1), np.zeros((1, 3)), np.zeros(1), 0)
     allocate_into(1.0, 0.0, 0.0, 0.0, np.ones((n, 4)), np.ones(n), 0.0, 0.5, om, np.zeros((4, n)))
     next_sample_s(0.0, 1.0)
+    K.load_kernel()
     _sim_kernels_ready = True
 
 

@@ -135,34 +135,55 @@ class Trace:
 
 
 class TraceRecorder:
-    """Appends one row per call; cheap enough to call at the output rate."""
+    """Appends one row per call; cheap enough to call at the output rate. Rows also come in
+    blocks, from the Simulator's compiled ticks (:meth:`add_rows`): one flat row holds
+    :attr:`Trace._ARRAYS` side by side (:func:`row_widths`)."""
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self._rows: dict[str, list[tuple[float, ...]]] = {k: [] for k in Trace._ARRAYS}
+        self._rows: list[tuple[float, ...]] = []
+        self._blocks: list[np.ndarray] = []
+        self._n_rotors: int | None = None
         self.events: list[TraceEvent] = []
 
     def record(self, sim: Simulator) -> None:
-        r = self._rows
         tr = sim.truth()
-        r["time_s"].append((sim.time_s,))
-        r["state"].append(sim.state_vector)
-        r["measured"].append(sim.measurement_vector)
-        r["reference_pos_m"].append(sim.reference.pos_m)
-        r["u_cmd"].append(sim.u_cmd)
-        r["rotor_cmd_omega_sq"].append(sim.rotor_cmd_omega_sq)
-        r["rotor_omega_rad_s"].append(sim.rotor_omega_rad_s)
-        r["rotor_omega_sq_eff"].append(sim.rotor_omega_sq_effective)
-        r["fault_u_offset"].append(tr.u_offset)
-        r["fault_rotor_omega_sq_offset"].append(tr.rotor_omega_sq_offset)
-        r["fault_rotor_effectiveness"].append(tr.rotor_effectiveness)
-        r["flags"].append((float(sim.armed), float(sim.on_ground), float(sim.crashed)))
+        self._n_rotors = sim.n_rotors
+        self._rows.append((sim.time_s, *sim.state_vector, *sim.measurement_vector, *sim.reference.pos_m,
+                           *sim.u_cmd, *sim.rotor_cmd_omega_sq, *sim.rotor_omega_rad_s,
+                           *sim.rotor_omega_sq_effective, *tr.u_offset, *tr.rotor_omega_sq_offset,
+                           *tr.rotor_effectiveness, float(sim.armed), float(sim.on_ground),
+                           float(sim.crashed)))
+
+    def add_rows(self, rows: np.ndarray, n_rotors: int) -> None:
+        """Rows (R, sum(row_widths(n_rotors))) recorded elsewhere, after those recorded so far."""
+        self._flush()
+        self._n_rotors = n_rotors
+        self._blocks.append(rows)
+
+    def _flush(self) -> None:
+        if self._rows:
+            self._blocks.append(np.asarray(self._rows, dtype=float))
+            self._rows = []
 
     def add_events(self, sim: Simulator) -> None:
         for e in sim.pop_events():
             self.events.append(TraceEvent(e.tick, e.time_s, e.kind.value, e.detail))
 
     def finish(self) -> Trace:
-        arrays = {k: np.asarray(v, dtype=float) for k, v in self._rows.items()}
+        self._flush()
+        widths = row_widths(self._n_rotors or 0)
+        flat = (np.concatenate(self._blocks) if self._blocks else np.zeros((0, sum(widths))))
+        arrays: dict[str, np.ndarray] = {}
+        k = 0
+        for name, w in zip(Trace._ARRAYS, widths, strict=True):
+            arrays[name] = np.ascontiguousarray(flat[:, k:k + w])
+            k += w
         arrays["time_s"] = arrays["time_s"].reshape(-1)
         return Trace(name=self.name, events=list(self.events), **arrays)
+
+
+def row_widths(n_rotors: int) -> tuple[int, ...]:
+    """Columns of each of :attr:`Trace._ARRAYS` in one flat row, for ``n_rotors`` rotors."""
+    n = n_rotors
+    return (1, 12, 12, 3, 4, n, n, n, 4, n, n, 3)
