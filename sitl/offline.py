@@ -24,7 +24,7 @@ def run(
     """Run ``scenario`` for its duration; ``on_output`` is called at each output sample (after
     recording), e.g. to command the simulator as a test or a supervisor would. ``stop_on_crash``
     ends the run at the first output sample after a crash."""
-    sim = Simulator(scenario, rng)
+    sim = Simulator(scenario, rng, per_tick_kernels=False)
     rec = TraceRecorder(scenario.name)
     every = scenario.rates.physics_hz // scenario.rates.output_hz
     n = scenario.n_ticks

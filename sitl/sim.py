@@ -127,7 +127,11 @@ class Simulator:
     many ticks, in one compiled call (:mod:`sitl.sim_kernel`) where :meth:`_kernel_supported`
     says so and tick by tick otherwise; the results are the same to the bit."""
 
-    def __init__(self, scenario: Scenario, rng: np.random.Generator | None = None) -> None:
+    def __init__(self, scenario: Scenario, rng: np.random.Generator | None = None, *,
+                 per_tick_kernels: bool = True) -> None:
+        """``per_tick_kernels=False``: leave the kernels of :meth:`step` to load at its first call
+        (~0.1 s; a caller that only calls :meth:`advance` on a supported configuration never
+        needs them)."""
         sc = scenario
         self.scenario = sc
         prof = sc.vehicle
@@ -144,7 +148,8 @@ class Simulator:
         # the compiled plant step's inputs (sitl.physics.plant_tick): constants, eq. 5 + spins
         self._pc = self.params.kernel_constants(self.dt_s, self._alpha)
         self._cols = self.params.kernel_columns()
-        _load_kernels()  # here, not inside the first tick (a paced endpoint would miss deadlines)
+        # here, not inside the first tick (a paced endpoint would miss deadlines)
+        _load_kernels(per_tick=per_tick_kernels, compiled_ticks=JIT_ACTIVE)
         self._weight_n = prof.weight_n
         self.tick = 0
         rng = rng if rng is not None else np.random.default_rng(sc.seed)
@@ -708,13 +713,24 @@ class Simulator:
 _NO_TRAJ = (np.zeros(1), np.zeros((1, 3)), np.zeros(1))
 _NO_BLOCK = np.zeros(0)
 
-_sim_kernels_ready = False
+_per_tick_kernels_ready = False
+_compiled_ticks_ready = False
 
 
-def _load_kernels() -> None:
-    global _sim_kernels_ready
-    if _sim_kernels_ready:
-        return
+def _load_kernels(per_tick: bool = True, compiled_ticks: bool = True) -> None:
+    """Load (or compile) the kernels of :meth:`Simulator.step` (``per_tick``) and of the compiled
+    ticks (``compiled_ticks``) once per process; numba would otherwise load each at its first
+    call, inside a tick."""
+    global _per_tick_kernels_ready, _compiled_ticks_ready
+    if compiled_ticks and not _compiled_ticks_ready:
+        K.load_kernel()
+        _compiled_ticks_ready = True
+    if per_tick and not _per_tick_kernels_ready:
+        _load_per_tick_kernels()
+        _per_tick_kernels_ready = True
+
+
+def _load_per_tick_kernels() -> None:
     load_kernels()
     from sitl.faults import NF
     from sitl.physics import N_CONST
@@ -732,8 +748,6 @@ def _load_kernels() -> None:
     reference_at(0.0, np.zeros(1), np.zeros((1, 3)), np.zeros(1), 0)
     allocate_into(1.0, 0.0, 0.0, 0.0, np.ones((n, 4)), np.ones(n), 0.0, 0.5, om, np.zeros((4, n)))
     next_sample_s(0.0, 1.0)
-    K.load_kernel()
-    _sim_kernels_ready = True
 
 
 def compile_kernels() -> float:

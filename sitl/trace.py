@@ -33,6 +33,7 @@ name                        ()        scenario name
 from __future__ import annotations
 
 import csv
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -41,6 +42,10 @@ import numpy as np
 
 if TYPE_CHECKING:
     from sitl.sim import Simulator
+
+#: zlib level of trace.npz: 1 writes a 300 s trace at 100 Hz in half the time of numpy's
+#: default (6) for a file ~1.5 % larger
+NPZ_DEFLATE_LEVEL = 1
 
 STATE_NAMES = ("x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "phi_rad", "theta_rad", "psi_rad",
                "p_rad_s", "q_rad_s", "r_rad_s")
@@ -107,15 +112,19 @@ class Trace:
         arrays = {k: getattr(self, k) for k in self._ARRAYS}
         ev = self.events
         path = d / "trace.npz"
-        np.savez_compressed(
-            path,
+        arrays.update(
             name=np.array(self.name),
             event_tick=np.array([e.tick for e in ev], dtype=np.int64),
             event_time_s=np.array([e.time_s for e in ev], dtype=float),
             event_kind=np.array([e.kind for e in ev], dtype=str),
             event_detail=np.array([e.detail for e in ev], dtype=str),
-            **arrays,
         )
+        # np.savez_compressed's format (a zip of .npy members) at a faster deflate level
+        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED,
+                             compresslevel=NPZ_DEFLATE_LEVEL) as z:
+            for key, a in arrays.items():
+                with z.open(f"{key}.npy", "w", force_zip64=True) as fh_npy:
+                    np.lib.format.write_array(fh_npy, np.asanyarray(a), allow_pickle=False)
         with (d / "events.csv").open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["tick", "time_s", "kind", "detail"])
