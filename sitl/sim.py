@@ -127,6 +127,10 @@ class Simulator:
     many ticks, in one compiled call (:mod:`sitl.sim_kernel`) where :meth:`_kernel_supported`
     says so and tick by tick otherwise; the results are the same to the bit."""
 
+    #: advance() runs the compiled ticks where :meth:`_kernel_supported` (numba active by
+    #: default; an instance or a test may set it either way, interpreted the kernel is slow)
+    use_kernel: bool = JIT_ACTIVE
+
     def __init__(self, scenario: Scenario, rng: np.random.Generator | None = None, *,
                  per_tick_kernels: bool = True) -> None:
         """``per_tick_kernels=False``: leave the kernels of :meth:`step` to load at its first call
@@ -204,8 +208,6 @@ class Simulator:
         self._chan_buf = np.zeros(4)
         self._prod_buf = np.zeros(4)
         self._events: list[SimEvent] = []
-        #: advance() runs the compiled ticks where they support the configuration (numba active)
-        self.use_kernel = JIT_ACTIVE
         # the compiled ticks' state vectors (sitl.sim_kernel K_*/V_*), filled at each advance()
         self._ki = np.zeros(K.N_KI, dtype=np.int64)
         self._kv = np.zeros(K.N_KV)

@@ -149,3 +149,28 @@ def test_acceleration_limit_decided_on_squares_only_where_clearly_apart() -> Non
             skipped += 1
             assert math.hypot(x, y) < limit
     assert 0 < skipped < N_CASES * 20
+
+
+def test_compiled_ticks_are_their_reference(monkeypatch: Any) -> None:
+    """sitl.sim_kernel.advance_ticks compiled gives its own source's floats, run interpreted
+    (the laws it calls are compiled either way): faults, both noises, a trajectory."""
+    from sitl import sim_kernel
+    from sitl.faults import Fault
+    from sitl.noise import NoiseConfig
+    from sitl.offline import run
+    from sitl.scenario import load_scenario
+    from sitl.sim import Simulator
+
+    sc = load_scenario("rectangle_fault_free").replace(
+        duration_s=1.5, noise=NoiseConfig(pos_power=(1e-6,) * 3, actuator_power=(1e-4, 0.0, 1e-6, 0.0)),
+        faults=(Fault(target="thrust", kind="loe", amplitude=0.1, start_s=0.5),
+                Fault(target="rotor", rotor=2, kind="omega_sq_offset", waveform="sine", amplitude=500.0,
+                      frequency_hz=3.0, start_s=0.2, end_s=1.0)))
+    monkeypatch.setattr(Simulator, "use_kernel", True)
+    compiled = run(sc)
+    monkeypatch.setattr(sim_kernel, "advance_ticks", _ref(sim_kernel.advance_ticks))
+    interpreted = run(sc)
+    for k in compiled._ARRAYS:
+        assert np.array_equal(getattr(compiled, k), getattr(interpreted, k)), k
+    assert compiled.events == interpreted.events
+    assert {e.kind for e in compiled.events} == {"fault_start", "fault_end"}

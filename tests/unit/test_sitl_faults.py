@@ -127,3 +127,30 @@ def test_simulator_events_at_fault_windows_and_healthy_outside() -> None:
         elif sim.time_s > 0.81:
             assert sim.truth().rotor_effectiveness == (1.0,) * 4
     assert seen == [("fault_start", 0.5), ("fault_end", 0.8)]
+
+
+@pytest.mark.parametrize("faults", [
+    (Fault(target="rotor", rotor=2, kind="omega_sq_offset", waveform="sine", amplitude=3000.0,
+           frequency_hz=2.0, start_s=0.2),),
+    (Fault(target="rotor", rotor=1, kind="offset", waveform="ramp", amplitude=-0.8, ramp_s=0.5, start_s=0.1),
+     Fault(target="roll", kind="offset", amplitude=0.02, start_s=0.3, end_s=0.9)),
+    (Fault(target="rotor", rotor=3, kind="stuck", start_s=0.4, end_s=1.2),
+     Fault(target="thrust", kind="loe", amplitude=0.2, start_s=0.0)),
+    # a crash, then the faults still acting on the crashed vehicle (the truth goes on)
+    (Fault(target="rotor", rotor=1, kind="total_loss", start_s=0.2),
+     Fault(target="pitch", kind="loe", amplitude=0.3, start_s=0.1)),
+])
+def test_faults_act_the_same_in_the_compiled_ticks(faults: tuple[Fault, ...]) -> None:
+    """sim.advance() (compiled) and sim.step() give the same truth, effective ω², state and events."""
+    sc = Scenario(vehicle=PROFILE, duration_s=6.0, faults=faults)
+    sims = [Simulator(sc), Simulator(sc)]
+    sims[1].use_kernel = False
+    crashed = False
+    for _ in range(30):
+        for sim in sims:
+            sim.advance(200)
+        a, b = sims
+        assert a.truth() == b.truth() and a.rotor_omega_sq_effective == b.rotor_omega_sq_effective
+        assert a.state_vector == b.state_vector and a.pop_events() == b.pop_events()
+        crashed = crashed or a.crashed
+    assert crashed == (faults[0].kind == "total_loss")

@@ -139,3 +139,122 @@ def test_truth_changes_only_with_a_step() -> None:
         sim.step()
     b = sim.truth()
     assert b.rotor_effectiveness[1] == 1.0 and b.rotor_effectiveness[0] < 0.9
+
+
+# -- the compiled ticks (Simulator.advance, sitl.sim_kernel) against the per-tick reference ------
+def _flights(sc: Scenario, monkeypatch: pytest.MonkeyPatch, **kw: object) -> tuple[Trace, Trace]:
+    """The same offline run through the compiled ticks and through step() (interpreted kernel
+    where numba is off: the comparison still bites)."""
+    monkeypatch.setattr(Simulator, "use_kernel", True)
+    compiled = run(sc, **kw)  # type: ignore[arg-type]
+    monkeypatch.setattr(Simulator, "use_kernel", False)
+    per_tick = run(sc, **kw)  # type: ignore[arg-type]
+    return compiled, per_tick
+
+
+def _assert_same(a: Trace, b: Trace) -> None:
+    assert len(a.time_s) == len(b.time_s)
+    # the stated bound: the true state within 1e-9 (in fact the flights agree to the bit)
+    assert np.max(np.abs(a.state - b.state), initial=0.0) <= 1e-9
+    for k in Trace._ARRAYS:
+        assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), k
+    assert a.events == b.events
+
+
+def _shortened(name: str, duration_s: float = 12.0, fault_at_s: float = 3.0) -> Scenario:
+    """A shipped scenario cut to ``duration_s`` with its faults moved to start at ``fault_at_s``
+    (keeping their durations), so that they act inside the short run."""
+    import dataclasses
+
+    sc = load_scenario(name)
+    faults = tuple(dataclasses.replace(f, start_s=fault_at_s,
+                                       end_s=None if f.end_s is None else fault_at_s + (f.end_s - f.start_s))
+                   for f in sc.faults)
+    return sc.replace(duration_s=min(sc.duration_s, duration_s), faults=faults)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(__file__).parents[2] / "sitl" / "scenarios")
+                                        .glob("*.toml")))
+def test_compiled_ticks_fly_the_per_tick_flight(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every shipped scenario (noise, faults of every kind, crash, take-off and landing)."""
+    a, b = _flights(_shortened(name), monkeypatch)
+    _assert_same(a, b)
+
+
+def test_compiled_ticks_across_noise_blocks_crash_and_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Sensor and actuator noise past their first block of draws (4096 samples at 100 Hz is
+    41 s); a crash stopped at the next output sample as the per-tick run stops."""
+    from sitl.noise import NoiseConfig
+
+    nz = NoiseConfig(pos_power=(1e-6, 1e-6, 1e-5), rates_power=(1e-7, 1e-7, 1e-7),
+                     actuator_power=(1e-4, 1e-6, 1e-6, 1e-7))
+    _assert_same(*_flights(load_scenario("rectangle_fault_free").replace(duration_s=45.0, noise=nz),
+                           monkeypatch))
+    sc = Scenario(vehicle=PROFILE, duration_s=15.0,
+                  faults=(Fault(target="rotor", rotor=1, kind="total_loss", start_s=1.0),))
+    a, b = _flights(sc, monkeypatch, stop_on_crash=True)
+    assert a.crashed and a.time_s[-1] < 14.0
+    _assert_same(a, b)
+
+
+def _commands(sim: Simulator) -> None:
+    """Commands at fixed ticks, as an endpoint or a supervisor gives them between looks."""
+    from sitl.control import Compensation
+    from sitl.noise import NoiseConfig
+
+    t = sim.tick
+    if t == 1000:
+        sim.add_fault(Fault(target="rotor", rotor=2, kind="loe", amplitude=0.3))
+    elif t == 2000:
+        sim.set_compensation(Compensation((0.5, 0.0, 0.01, 0.0), (1.0, 0.7, 1.0, 1.0)))
+        sim.set_controller("pftc")
+    elif t == 3000:
+        sim.set_noise(NoiseConfig(pos_power=(0.0, 0.0, 1e-5)))
+        sim.clear_faults(2)
+        sim.add_fault(Fault(target="rotor", rotor=3, kind="stuck", start_s=3.5, end_s=4.0))
+    elif t == 4500:
+        sim.set_controller("normal")
+        sim.set_compensation(Compensation())
+        sim.set_trajectory(None)
+        sim.set_target(Target((1.0, 0.0, 1.5), yaw_rad=0.3))
+    elif t == 8000:
+        sim.set_target(Target((1.0, 0.0, 1.5), (0.0, 0.0, -0.5), 0.3))
+    elif t == 12_000:
+        sim.disarm()
+    elif t == 13_000:
+        sim.arm()
+        sim.set_target(Target((0.0, 0.0, 2.0)))
+
+
+def test_compiled_ticks_take_commands_between_calls(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Faults added and cleared, compensation, PFTC, noise, a descending target to touchdown,
+    disarm and re-arm to lift off again: the same flight both ways."""
+    sc = load_scenario("rectangle_fault_free").replace(duration_s=16.0)
+    a, b = _flights(sc, monkeypatch, on_output=_commands)
+    kinds = [e.kind for e in a.events]
+    assert {"touchdown", "liftoff", "fault_start", "fault_end", "armed", "disarmed"} <= set(kinds), kinds
+    assert "crash" not in kinds
+    _assert_same(a, b)
+
+
+def test_kernel_predicate_sends_unsupported_configurations_tick_by_tick() -> None:
+    """engine_mul (and its shadow motors until the next control tick) and any controller but the
+    cascade run through step(); advance() works either way."""
+    sim = Simulator(load_scenario("rectangle_fault_free"))
+    assert sim._kernel_supported()
+    sim.engine_mul[0] = 0.8
+    assert not sim._kernel_supported()
+    assert sim.advance(101) == 101 and sim.tick == 101
+    sim.engine_mul[0] = 1.0
+    assert not sim._kernel_supported()  # the shadow motors act until the next control tick
+    sim.advance(1)  # tick 101: not a control tick
+    assert not sim._kernel_supported()
+    sim.advance(1)
+    assert sim._kernel_supported()
+    assert sim.advance(500) == 500 and sim.tick == 603
+
+    class OtherController(type(sim.controller)):  # type: ignore[misc]
+        pass
+
+    sim.controller = OtherController(sim.profile, sim.scenario.control, sim.controller.dt_s)
+    assert not sim._kernel_supported()
