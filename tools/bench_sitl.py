@@ -1,9 +1,10 @@
 """Benchmark of the SITL core: µs per physics + control step, and the offline real-time factor.
 
-Owns: timing only (wall clock via time.perf_counter). Targets (the SITL's speed requirement):
-<= 15 µs per 1 kHz physics step with 500 Hz control for one vehicle, and >= 50x real time for
-the 300 s §5.2 rectangle offline (recording at 100 Hz included). Not a test: the numbers depend
-on the machine.
+Owns: timing only (wall clock via time.perf_counter). Figures: µs per ``Simulator.step`` (the
+per-tick path: 1 kHz physics, 500 Hz control), the 300 s §5.2 rectangle offline inside the
+process (``sitl.offline.run``: the compiled ticks, recording at 100 Hz included; target
+>= 1,000x real time) and ``python -m sitl run`` of it as a whole command (start-up, kernel
+load, run, trace, plots; target >= 300x). Not a test: the numbers depend on the machine.
 
 ``--baseline DIR``: an A/B in one run. DIR is another checkout of the project (e.g.
 ``git worktree add /tmp/base HEAD~3``); each measurement runs in a fresh subprocess, alternating
@@ -54,6 +55,20 @@ def step_cost_us(name: str, integrator: str, n: int = 50_000, repeats: int = 5) 
     return best / n * 1e6
 
 
+def command_s(tree: Path = HERE, plots: bool = True) -> float:
+    """Wall seconds of ``python -m sitl run rectangle_fault_free`` (the whole command) from
+    ``tree``, in a fresh interpreter."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [sys.executable, "-m", "sitl", "run", "rectangle_fault_free", "--out", out,
+               *([] if plots else ["--no-plots"])]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, cwd=tree, check=True, capture_output=True,
+                       env=dict(os.environ, PYTHONPATH=str(tree)))
+        return time.perf_counter() - t0
+
+
 def offline_rtf(duration_s: float | None = None) -> tuple[float, float, int]:
     """(sim seconds, wall seconds, samples) of the offline rectangle run (kernels warmed first)."""
     sc = load_scenario("rectangle_fault_free")
@@ -67,6 +82,8 @@ def offline_rtf(duration_s: float | None = None) -> tuple[float, float, int]:
 
 def _measure_in(tree: Path, what: str, n: int) -> float:
     """One measurement in a fresh interpreter with ``tree`` first on the path."""
+    if what.startswith("command"):
+        return OFFLINE_S / command_s(tree, plots=what == "command")
     code = ("import sys; from tools.bench_sitl import step_cost_us, offline_rtf\n"
             f"w = {what!r}\n"
             "if w == 'offline':\n"
@@ -79,23 +96,31 @@ def _measure_in(tree: Path, what: str, n: int) -> float:
     return float(out.strip().splitlines()[-1])
 
 
+#: the rectangle's duration [s]; the offline and whole-command figures fly all of it
+OFFLINE_S = 300.0
+#: real-time factors (higher is better) rather than µs per step
+_RTF_CASES = ("offline", "command-no-plots", "command")
+_RTF_LABELS = {"offline": "offline 300 s, in-process", "command-no-plots": "python -m sitl run --no-plots",
+               "command": "python -m sitl run (plots)"}
+
+
 def ab(baseline: Path, n: int, rounds: int) -> None:
     print(f"A/B: baseline {baseline} vs current {HERE}, {rounds} alternating rounds, best of each")
-    cases = [f"{name}:{integ}" for name, integ in STEP_CASES] + ["offline"]
+    cases = [f"{name}:{integ}" for name, integ in STEP_CASES] + list(_RTF_CASES)
     for what in cases:
-        best = {"baseline": float("inf"), "current": float("inf")}
-        if what == "offline":
-            best = {"baseline": 0.0, "current": 0.0}
+        rtf = what in _RTF_CASES
+        worst = 0.0 if rtf else float("inf")
+        best = {"baseline": worst, "current": worst}
         for _ in range(rounds):
             for label, tree in (("baseline", baseline), ("current", HERE)):
-                v = _measure_in(tree, what, n if what != "offline" else 60_000)
-                best[label] = max(best[label], v) if what == "offline" else min(best[label], v)
+                v = _measure_in(tree, what, n if not rtf else round(OFFLINE_S * 1000))
+                best[label] = max(best[label], v) if rtf else min(best[label], v)
         b, c = best["baseline"], best["current"]
-        if what == "offline":
-            print(f"{'offline 60 s rectangle':30s} baseline {b:6.1f}x  current {c:6.1f}x real time  "
-                  f"speed ratio {c / b:.2f}")
+        if rtf:
+            print(f"{_RTF_LABELS[what]:30s} baseline {b:7.1f}x  current {c:7.1f}x real time  "
+                  f"speed ratio {c / b:.2f}  ({OFFLINE_S / b:.2f} s -> {OFFLINE_S / c:.2f} s)", flush=True)
         else:
-            print(f"{what:30s} baseline {b:6.2f} µs  current {c:6.2f} µs  ratio {c / b:.2f}")
+            print(f"{what:30s} baseline {b:6.2f} µs  current {c:6.2f} µs  ratio {c / b:.2f}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,8 +138,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{label:33s} {integ}: {step_cost_us(name, integ, n):6.2f} µs per physics+control step "
               "(1 kHz physics, 500 Hz control; best of 5; target <= 15)")
     d, wall, samples = offline_rtf(30.0 if args.quick else None)
-    print(f"rectangle_fault_free offline: {d:g} s in {wall:.2f} s wall = "
-          f"{d / wall:.0f}x real time (target >= 50x), {samples} samples recorded")
+    print(f"rectangle_fault_free offline, in-process: {d:g} s in {wall:.3f} s wall = {d / wall:.0f}x real "
+          f"time (target >= 1,000x), {samples} samples recorded; "
+          f"{wall / (d * load_scenario('rectangle_fault_free').rates.physics_hz) * 1e9:.0f} ns per tick")
+    if not args.quick:
+        for plots in (False, True):
+            wall = command_s(plots=plots)
+            print(f"python -m sitl run rectangle_fault_free{'' if plots else ' --no-plots'}: {wall:.2f} s = "
+                  f"{OFFLINE_S / wall:.0f}x real time (target >= 300x with plots)")
     return 0
 
 
