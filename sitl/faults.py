@@ -234,6 +234,8 @@ class FaultSet:
         self.table = np.zeros((0, NF))
         self._prod = np.zeros(4)
         self._edge_times_s: list[float] = []
+        #: counts the changes of the set (a caller holding a copy of the table compares it)
+        self.version = 0
         for f in faults:
             self.add(f)
 
@@ -245,12 +247,14 @@ class FaultSet:
         self.faults.append(fault)
         self.table = np.vstack([self.table, fault_row(fault)[None, :]])
         self._index_edges()
+        self.version += 1
 
     def remove(self, pred: Callable[[Fault], bool]) -> None:
         keep = [k for k, f in enumerate(self.faults) if not pred(f)]
         self.faults = [self.faults[k] for k in keep]
         self.table = np.ascontiguousarray(self.table[keep])
         self._index_edges()
+        self.version += 1
 
     def _index_edges(self) -> None:
         # sorted window edges: edges() answers "none in (t_prev, t]" with one bisect per tick

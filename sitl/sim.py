@@ -216,6 +216,7 @@ class Simulator:
         self._mix_arrays: tuple[Mixer, np.ndarray, np.ndarray] | None = None
         self._ev_rows = np.zeros((0, K.EVENT_FIELDS))
         self._row_width = sum(row_widths(self.n_rotors))
+        self._packed: tuple[object, ...] = ()
 
     # -- clock ------------------------------------------------------------------------------
     @property
@@ -415,7 +416,15 @@ class Simulator:
     def _advance_compiled(self, n_ticks: int, recorder: TraceRecorder | None, record_every: int,
                           stop_on_crash: bool) -> int:
         ki, kv = self._ki, self._kv
-        self._pack()
+        key = self._packed_key()
+        if key != self._packed:
+            self._pack()
+        else:
+            # what the vectors hold is the state the last call left, but for the flags a caller
+            # may set directly
+            ki[K.K_GND] = self.on_ground
+            ki[K.K_CRASH] = self.crashed
+            ki[K.K_ARMED] = self.armed
         faults = self._faults
         nf = len(faults.faults)
         n_ev = 2 * nf + K.CONTACT_EVENTS_PER_TICK + _EVENT_ROWS
@@ -455,6 +464,7 @@ class Simulator:
             elif why == K.X_CRASHED:
                 break
         self._unpack()
+        self._packed = self._packed_key()
         if recorder is not None and r0:
             recorder.add_rows(rows[:r0], self.n_rotors)
         return done
@@ -467,6 +477,17 @@ class Simulator:
             m = (mx, np.array(mx.inverse, dtype=np.float64), np.array(mx.collective, dtype=np.float64))
             self._mix_arrays = m
         return m
+
+    def _packed_key(self) -> tuple[object, ...]:
+        """What the compiled ticks' vectors were packed from: while it is unchanged (by identity
+        for the objects, by value for the rest), the vectors still hold the state and the
+        configuration, and packing them again (~8 µs) is skipped. Every command replaces one of
+        these (a target, a noise, a mixer, a controller), changes the fault set's version or
+        the tick."""
+        return (self.tick, self._target, self._target_t0_s, self._traj, self._traj_t0_s, self._pftc,
+                self.controller, self.controller.integral_m_s, self._sensor, self._act, self._comp,
+                self._mixer, self._faults.version, self.rotor_cmd_omega_sq, self.u_cmd, self.saturated,
+                self.scenario.contact)
 
     def _pack(self) -> None:
         """The Simulator's state and configuration into the compiled ticks' vectors."""
@@ -523,18 +544,18 @@ class Simulator:
 
     def _unpack(self) -> None:
         """The compiled ticks' vectors back into the Simulator's attributes."""
-        ki, kv = self._ki, self._kv
-        self.tick = int(ki[K.K_TICK])
-        self.on_ground = bool(ki[K.K_GND])
-        self.crashed = bool(ki[K.K_CRASH])
-        self.saturated = bool(ki[K.K_SAT])
-        self._faulted = bool(ki[K.K_FAULTED])
+        k = self._ki.tolist()
+        v = self._kv.tolist()
+        self.tick = k[K.K_TICK]
+        self.on_ground = k[K.K_GND] != 0
+        self.crashed = k[K.K_CRASH] != 0
+        self.saturated = k[K.K_SAT] != 0
+        self._faulted = k[K.K_FAULTED] != 0
         self._omega_h = None
         if self._traj is not None:
-            self._traj._segment = int(ki[K.K_TRAJ_K])
-        self.controller.integral_m_s = float(kv[K.V_INT])
-        self._y_time_s = float(kv[K.V_Y_TIME])
-        v = kv.tolist()
+            self._traj._segment = k[K.K_TRAJ_K]
+        self.controller.integral_m_s = v[K.V_INT]
+        self._y_time_s = v[K.V_Y_TIME]
         self._y = tuple(v[K.V_Y:K.V_Y + 12])
         r = K.V_REF
         self.reference = Reference((v[r], v[r + 1], v[r + 2]), (v[r + 3], v[r + 4], v[r + 5]), v[r + 6])
@@ -543,7 +564,7 @@ class Simulator:
         for nz, pos, nxt, val in ((self._sensor, K.K_SN_POS, K.V_SN_NEXT, K.V_SN_VAL),
                                   (self._act, K.K_AN_POS, K.V_AN_NEXT, K.V_AN_VAL)):
             if nz is not None:
-                nz.pos = int(ki[pos])
+                nz.pos = k[pos]
                 nz.next_due_s = v[nxt]
                 nz.value = tuple(v[val:val + len(nz.value)])
         if self._act is not None:
