@@ -231,11 +231,7 @@ def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, o
         if control:
             # -- (1) measurement, reference, controller, mixer (Simulator._control)
             if sn_on:
-                if t + DUE_SLACK_S >= kv[V_SN_NEXT]:
-                    for i in range(N_SENSOR):
-                        kv[V_SN_VAL + i] = kv[V_SN_STD + i] * sn_block[sn_pos + i]
-                    sn_pos += N_SENSOR
-                    kv[V_SN_NEXT] = next_sample_s(t, kv[V_SN_TS])
+                sn_pos = _noise_at(kv, t, sn_block, sn_pos, N_SENSOR, V_SN_VAL, V_SN_STD, V_SN_NEXT, V_SN_TS)
                 for i in range(12):
                     kv[V_Y + i] = s[i] + kv[V_SN_VAL + i]
             else:
@@ -291,11 +287,8 @@ def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, o
         else:
             e0 = e1 = e2 = e3 = 0.0
             if an_on:
-                if t + DUE_SLACK_S >= kv[V_AN_NEXT]:
-                    for i in range(N_CHANNELS):
-                        kv[V_AN_VAL + i] = kv[V_AN_STD + i] * an_block[an_pos + i]
-                    an_pos += N_CHANNELS
-                    kv[V_AN_NEXT] = next_sample_s(t, kv[V_AN_TS])
+                an_pos = _noise_at(kv, t, an_block, an_pos, N_CHANNELS, V_AN_VAL, V_AN_STD, V_AN_NEXT,
+                                   V_AN_TS)
                 for i in range(N_CHANNELS):
                     kv[V_DIST + i] = kv[V_AN_VAL + i]
                 e0, e1, e2, e3 = kv[V_DIST], kv[V_DIST + 1], kv[V_DIST + 2], kv[V_DIST + 3]
@@ -351,6 +344,20 @@ def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, o
     ki[K_AN_POS] = an_pos
     kv[V_INT] = integral
     return done, code, nr, ne
+
+
+@jit(exact=True, inline=True)
+def _noise_at(kv: np.ndarray, t: float, block: np.ndarray, pos: int, n: int, val: int, std: int, nxt: int,
+              ts: int) -> int:
+    """:meth:`sitl.noise.BandLimitedNoise.at` on the vectors: a new held value (``n`` channels
+    at ``kv[val:]``, scaled by ``kv[std:]``) from the block when t reached the sample instant
+    ``kv[nxt]``; returns the draws of the block used."""
+    if t + DUE_SLACK_S >= kv[nxt]:
+        for i in range(n):
+            kv[val + i] = kv[std + i] * block[pos + i]
+        pos += n
+        kv[nxt] = next_sample_s(t, kv[ts])
+    return pos
 
 
 @jit(exact=True, inline=True)
