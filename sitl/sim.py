@@ -217,6 +217,8 @@ class Simulator:
         self._ev_rows = np.zeros((0, K.EVENT_FIELDS))
         self._row_width = sum(row_widths(self.n_rotors))
         self._packed: tuple[object, ...] = ()
+        self._kernel_args: tuple[object, ...] = ()
+        self._no_rows = np.zeros((0, self._row_width))
 
     # -- clock ------------------------------------------------------------------------------
     @property
@@ -415,7 +417,7 @@ class Simulator:
 
     def _advance_compiled(self, n_ticks: int, recorder: TraceRecorder | None, record_every: int,
                           stop_on_crash: bool) -> int:
-        ki, kv = self._ki, self._kv
+        ki = self._ki
         key = self._packed_key()
         if key != self._packed:
             self._pack()
@@ -425,32 +427,22 @@ class Simulator:
             ki[K.K_GND] = self.on_ground
             ki[K.K_CRASH] = self.crashed
             ki[K.K_ARMED] = self.armed
-        faults = self._faults
-        nf = len(faults.faults)
-        n_ev = 2 * nf + K.CONTACT_EVENTS_PER_TICK + _EVENT_ROWS
-        if self._ev_rows.shape[0] < n_ev:
-            self._ev_rows = np.zeros((n_ev, K.EVENT_FIELDS))
         ev = self._ev_rows
         every = max(0, record_every)
-        n_rows = (self.tick + n_ticks) // every - self.tick // every if every else 0
-        rows = np.empty((n_rows, self._row_width))
-        mixer, inv, coll = self._mixer_arrays()
-        traj = self._traj
-        if traj is not None:
-            traj_t, traj_p, traj_yaw = traj.times_s, traj.pos_m, traj.yaw_rad
+        if every:
+            rows = np.empty(((self.tick + n_ticks) // every - self.tick // every, self._row_width))
         else:
-            traj_t, traj_p, traj_yaw = _NO_TRAJ
+            rows = self._no_rows
+        args = self._kernel_args
         sn = self._sensor
         an = self._act
         done = 0
         r0 = 0
         while done < n_ticks:
             d, why, nr, ne = K.advance_ticks(
-                n_ticks - done, ki, kv, self._s, self._omega, self._omega_target, self._w2_buf,
-                self._chan_buf, self._prod_buf, self._cmd_arr, self._mix_work, self._pc, self._cols,
-                self.controller.gains, inv, coll, faults.mix, faults.table, traj_t, traj_p, traj_yaw,
-                sn.block if sn is not None else _NO_BLOCK, an.block if an is not None else _NO_BLOCK,
-                rows[r0:], every, stop_on_crash, ev)
+                n_ticks - done, *args, sn.block if sn is not None else _NO_BLOCK,
+                an.block if an is not None else _NO_BLOCK, rows[r0:] if r0 else rows, every,
+                stop_on_crash, ev)
             done += d
             r0 += nr
             for j in range(ne):
@@ -490,8 +482,19 @@ class Simulator:
                 self.scenario.contact)
 
     def _pack(self) -> None:
-        """The Simulator's state and configuration into the compiled ticks' vectors."""
+        """The Simulator's state and configuration into the compiled ticks' vectors, and the
+        arrays the kernel reads (all but the noise blocks, which a call may replace)."""
         ki, kv = self._ki, self._kv
+        faults = self._faults
+        _, inv, coll = self._mixer_arrays()
+        traj = self._traj
+        traj_arrays = (traj.times_s, traj.pos_m, traj.yaw_rad) if traj is not None else _NO_TRAJ
+        self._kernel_args = (ki, kv, self._s, self._omega, self._omega_target, self._w2_buf, self._chan_buf,
+                             self._prod_buf, self._cmd_arr, self._mix_work, self._pc, self._cols,
+                             self.controller.gains, inv, coll, faults.mix, faults.table, *traj_arrays)
+        n_ev = 2 * len(faults.faults) + K.CONTACT_EVENTS_PER_TICK + _EVENT_ROWS
+        if self._ev_rows.shape[0] < n_ev:
+            self._ev_rows = np.zeros((n_ev, K.EVENT_FIELDS))
         ki[K.K_TICK] = self.tick
         ki[K.K_GND] = self.on_ground
         ki[K.K_CRASH] = self.crashed
@@ -502,7 +505,6 @@ class Simulator:
         ki[K.K_RK4] = self._rk4
         ki[K.K_NF] = len(self._faults.faults)
         ki[K.K_HZ] = self._physics_hz
-        traj = self._traj
         ki[K.K_HAS_TRAJ] = traj is not None
         if traj is not None:
             ki[K.K_TRAJ_K] = traj._segment
