@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Protocol
 
 import numpy as np
 
@@ -30,7 +31,6 @@ from sitl.noise import BandLimitedNoise, NoiseConfig, next_sample_s
 from sitl.physics import PhysicsParams, load_kernels, motor_lag, motor_lag_factor, plant_tick
 from sitl.scenario import Scenario
 from sitl.sim_kernel import faulted_plant_tick
-from sitl.trace import TraceRecorder, row_widths
 from sitl.trajectory import Trajectory, reference_at
 
 Vec3 = tuple[float, float, float]
@@ -44,6 +44,14 @@ _STOPPED_OMEGA_SQ = K._STOPPED_OMEGA_SQ
 _KERNEL_CONTROLLERS = ("normal", "pftc")
 #: event rows the compiled ticks may fill before they return, beyond one tick's worth
 _EVENT_ROWS = 64
+
+
+class RowRecorder(Protocol):
+    """Where :meth:`Simulator.advance` puts trace rows (:class:`sitl.trace.TraceRecorder`)."""
+
+    def record(self, sim: Simulator) -> None: ...
+
+    def add_rows(self, rows: np.ndarray, n_rotors: int) -> None: ...
 
 
 class SimError(ValueError):
@@ -215,7 +223,7 @@ class Simulator:
         self._mix_work = np.zeros((4, self.n_rotors))
         self._mix_arrays: tuple[Mixer, np.ndarray, np.ndarray] | None = None
         self._ev_rows = np.zeros((0, K.EVENT_FIELDS))
-        self._row_width = sum(row_widths(self.n_rotors))
+        self._row_width = K.row_width(self.n_rotors)
         self._packed: tuple[object, ...] = ()
         self._kernel_args: tuple[object, ...] = ()
         self._no_rows = np.zeros((0, self._row_width))
@@ -383,12 +391,12 @@ class Simulator:
         return ev
 
     # -- many ticks -------------------------------------------------------------------------
-    def advance(self, n_ticks: int, recorder: TraceRecorder | None = None, record_every: int = 0,
+    def advance(self, n_ticks: int, recorder: RowRecorder | None = None, record_every: int = 0,
                 stop_on_crash: bool = False) -> int:
         """Up to ``n_ticks`` ticks, as ``n_ticks`` calls of :meth:`step` would make them; events
         wait for :meth:`pop_events` as after :meth:`step`. After each tick whose count is a
         multiple of ``record_every`` (> 0) the state goes to ``recorder`` as
-        :meth:`TraceRecorder.record` takes it; with ``stop_on_crash`` it stops at the first such
+        :meth:`sitl.trace.TraceRecorder.record` takes it; with ``stop_on_crash`` it stops at the first such
         tick (every tick when ``record_every`` is 0) once crashed. Returns the ticks advanced.
 
         Commands (arm, targets, faults, compensation, ...) act between calls, as between steps.
@@ -415,7 +423,7 @@ class Simulator:
         return (self.controller_name in _KERNEL_CONTROLLERS and type(self.controller) is CascadeController
                 and self._omega_h_target is None and self.engine_mul.count(1.0) == len(self.engine_mul))
 
-    def _advance_compiled(self, n_ticks: int, recorder: TraceRecorder | None, record_every: int,
+    def _advance_compiled(self, n_ticks: int, recorder: RowRecorder | None, record_every: int,
                           stop_on_crash: bool) -> int:
         ki = self._ki
         key = self._packed_key()

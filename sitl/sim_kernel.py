@@ -100,6 +100,14 @@ X_CRASHED = 4         # crashed, at a row boundary (stop_on_crash)
 # -- trace row columns (sitl.trace.Trace's arrays in their order) -------------------------------
 #: (sitl.trace.row_widths gives the same widths; the rotor vectors follow R_CMD)
 R_TIME, R_STATE, R_MEAS, R_REF, R_UCMD, R_CMD = 0, 1, 13, 25, 28, 32
+#: per row after R_CMD: five rotor vectors (command, speed, effective ω², ω² offset,
+#: effectiveness), the U offset, and the flags armed, on the ground, crashed
+ROTOR_VECTORS, N_FLAGS = 5, 3
+
+
+def row_width(n_rotors: int) -> int:
+    """Columns of one trace row (:func:`sitl.trace.row_widths` summed)."""
+    return R_CMD + ROTOR_VECTORS * n_rotors + N_CHANNELS + N_FLAGS
 
 
 @jit()
@@ -395,7 +403,6 @@ def load_kernel() -> None:
     Simulator passes, one tick of a grounded, disarmed vehicle."""
     from sitl.faults import NF
     from sitl.physics import N_CONST
-    from sitl.trace import row_widths
 
     n = _N_WARM_ROTORS
     ki = np.zeros(N_KI, dtype=np.int64)
@@ -407,12 +414,12 @@ def load_kernel() -> None:
     advance_ticks(1, ki, kv, np.zeros(12), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(4), np.zeros(4),
                   np.zeros(n), np.zeros((4, n)), np.ones(N_CONST), np.zeros((5, n)), np.ones(21),
                   np.ones((n, 4)), np.ones(n), np.zeros((4, n)), ft, np.zeros(1), np.zeros((1, 3)),
-                  np.zeros(1), np.zeros(0), np.zeros(0), np.zeros((1, sum(row_widths(n)))), 1, False,
+                  np.zeros(1), np.zeros(0), np.zeros(0), np.zeros((1, row_width(n))), 1, False,
                   np.zeros((8, EVENT_FIELDS)))
 
 
 __all__ = [
     "EVENT_FIELDS", "EV_CRASH", "EV_FAULT_END", "EV_FAULT_START", "EV_LIFTOFF", "EV_TOUCHDOWN",
     "N_KI", "N_KV", "X_ACTUATOR_BLOCK", "X_CRASHED", "X_DONE", "X_EVENTS_FULL", "X_SENSOR_BLOCK",
-    "advance_ticks", "faulted_plant_tick", "load_kernel",
+    "advance_ticks", "faulted_plant_tick", "load_kernel", "row_width",
 ]

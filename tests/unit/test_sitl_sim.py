@@ -237,6 +237,14 @@ def test_compiled_ticks_take_commands_between_calls(monkeypatch: pytest.MonkeyPa
     _assert_same(a, b)
 
 
+def test_kernel_row_is_the_trace_row() -> None:
+    from sitl.sim_kernel import row_width
+    from sitl.trace import row_widths
+
+    for n in (4, 6, 8):
+        assert row_width(n) == sum(row_widths(n))
+
+
 def test_kernel_predicate_sends_unsupported_configurations_tick_by_tick() -> None:
     """engine_mul (and its shadow motors until the next control tick) and any controller but the
     cascade run through step(); advance() works either way."""
