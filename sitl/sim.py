@@ -118,6 +118,26 @@ class FaultTruth:
     rotor_effectiveness: tuple[float, ...]
 
 
+class _CompiledTicks:
+    """The compiled ticks' vectors (sitl.sim_kernel K_*/V_*), scratch and argument tuple."""
+
+    __slots__ = ("ki", "kv", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "row_width", "packed",
+                 "kernel_args", "no_rows")
+
+    def __init__(self, n_rotors: int) -> None:
+        self.ki = np.zeros(K.N_KI, dtype=np.int64)
+        self.kv = np.zeros(K.N_KV)
+        self.cmd_arr = np.zeros(n_rotors)
+        self.mix_work = np.zeros((4, n_rotors))
+        self.mix_arrays: tuple[Mixer, np.ndarray, np.ndarray] | None = None
+        self.ev_rows = np.zeros((0, K.EVENT_FIELDS))
+        self.row_width = K.row_width(n_rotors)
+        #: what the vectors were packed from (Simulator._packed_key)
+        self.packed: tuple[object, ...] = ()
+        self.kernel_args: tuple[object, ...] = ()
+        self.no_rows = np.zeros((0, self.row_width))
+
+
 def _liftoff_detail(thrust_n: float) -> str:
     return f"thrust {thrust_n:.2f} N"
 
@@ -216,17 +236,9 @@ class Simulator:
         self._chan_buf = np.zeros(4)
         self._prod_buf = np.zeros(4)
         self._events: list[SimEvent] = []
-        # the compiled ticks' state vectors (sitl.sim_kernel K_*/V_*), filled at each advance()
-        self._ki = np.zeros(K.N_KI, dtype=np.int64)
-        self._kv = np.zeros(K.N_KV)
-        self._cmd_arr = np.zeros(self.n_rotors)
-        self._mix_work = np.zeros((4, self.n_rotors))
-        self._mix_arrays: tuple[Mixer, np.ndarray, np.ndarray] | None = None
-        self._ev_rows = np.zeros((0, K.EVENT_FIELDS))
-        self._row_width = K.row_width(self.n_rotors)
-        self._packed: tuple[object, ...] = ()
-        self._kernel_args: tuple[object, ...] = ()
-        self._no_rows = np.zeros((0, self._row_width))
+        # what advance() hands the compiled ticks, in one attribute: step() reads this object's
+        # attributes at every tick, and each one more makes its dict lookups a little slower
+        self._kc = _CompiledTicks(self.n_rotors)
 
     # -- clock ------------------------------------------------------------------------------
     @property
@@ -425,9 +437,9 @@ class Simulator:
 
     def _advance_compiled(self, n_ticks: int, recorder: RowRecorder | None, record_every: int,
                           stop_on_crash: bool) -> int:
-        ki = self._ki
+        ki = self._kc.ki
         key = self._packed_key()
-        if key != self._packed:
+        if key != self._kc.packed:
             self._pack()
         else:
             # what the vectors hold is the state the last call left, but for the flags a caller
@@ -435,13 +447,13 @@ class Simulator:
             ki[K.K_GND] = self.on_ground
             ki[K.K_CRASH] = self.crashed
             ki[K.K_ARMED] = self.armed
-        ev = self._ev_rows
+        ev = self._kc.ev_rows
         every = max(0, record_every)
         if every:
-            rows = np.empty(((self.tick + n_ticks) // every - self.tick // every, self._row_width))
+            rows = np.empty(((self.tick + n_ticks) // every - self.tick // every, self._kc.row_width))
         else:
-            rows = self._no_rows
-        args = self._kernel_args
+            rows = self._kc.no_rows
+        args = self._kc.kernel_args
         sn = self._sensor
         an = self._act
         done = 0
@@ -464,18 +476,18 @@ class Simulator:
             elif why == K.X_CRASHED:
                 break
         self._unpack()
-        self._packed = self._packed_key()
+        self._kc.packed = self._packed_key()
         if recorder is not None and r0:
             recorder.add_rows(rows[:r0], self.n_rotors)
         return done
 
     def _mixer_arrays(self) -> tuple[Mixer, np.ndarray, np.ndarray]:
         """The current mixer's inverse and collective direction as allocate_into's arrays."""
-        m = self._mix_arrays
+        m = self._kc.mix_arrays
         if m is None or m[0] is not self._mixer:
             mx = self._mixer
             m = (mx, np.array(mx.inverse, dtype=np.float64), np.array(mx.collective, dtype=np.float64))
-            self._mix_arrays = m
+            self._kc.mix_arrays = m
         return m
 
     def _packed_key(self) -> tuple[object, ...]:
@@ -492,17 +504,18 @@ class Simulator:
     def _pack(self) -> None:
         """The Simulator's state and configuration into the compiled ticks' vectors, and the
         arrays the kernel reads (all but the noise blocks, which a call may replace)."""
-        ki, kv = self._ki, self._kv
+        ki, kv = self._kc.ki, self._kc.kv
         faults = self._faults
         _, inv, coll = self._mixer_arrays()
         traj = self._traj
         traj_arrays = (traj.times_s, traj.pos_m, traj.yaw_rad) if traj is not None else _NO_TRAJ
-        self._kernel_args = (ki, kv, self._s, self._omega, self._omega_target, self._w2_buf, self._chan_buf,
-                             self._prod_buf, self._cmd_arr, self._mix_work, self._pc, self._cols,
-                             self.controller.gains, inv, coll, faults.mix, faults.table, *traj_arrays)
+        kc = self._kc
+        kc.kernel_args = (ki, kv, self._s, self._omega, self._omega_target, self._w2_buf, self._chan_buf,
+                          self._prod_buf, kc.cmd_arr, kc.mix_work, self._pc, self._cols,
+                          self.controller.gains, inv, coll, faults.mix, faults.table, *traj_arrays)
         n_ev = 2 * len(faults.faults) + K.CONTACT_EVENTS_PER_TICK + _EVENT_ROWS
-        if self._ev_rows.shape[0] < n_ev:
-            self._ev_rows = np.zeros((n_ev, K.EVENT_FIELDS))
+        if self._kc.ev_rows.shape[0] < n_ev:
+            self._kc.ev_rows = np.zeros((n_ev, K.EVENT_FIELDS))
         ki[K.K_TICK] = self.tick
         ki[K.K_GND] = self.on_ground
         ki[K.K_CRASH] = self.crashed
@@ -539,7 +552,7 @@ class Simulator:
         kv[K.V_REF:K.V_REF + 7] = (*ref.pos_m, *ref.vel_m_s, ref.yaw_rad)
         kv[K.V_UCMD:K.V_UCMD + 4] = self.u_cmd
         kv[K.V_DIST:K.V_DIST + 4] = self.disturbance_u
-        self._cmd_arr[:] = self.rotor_cmd_omega_sq
+        self._kc.cmd_arr[:] = self.rotor_cmd_omega_sq
         for nz, on, pos, nxt, ts, val, std in ((self._sensor, K.K_SN_ON, K.K_SN_POS, K.V_SN_NEXT, K.V_SN_TS,
                                                  K.V_SN_VAL, K.V_SN_STD),
                                                 (self._act, K.K_AN_ON, K.K_AN_POS, K.V_AN_NEXT, K.V_AN_TS,
@@ -554,8 +567,8 @@ class Simulator:
 
     def _unpack(self) -> None:
         """The compiled ticks' vectors back into the Simulator's attributes."""
-        k = self._ki.tolist()
-        v = self._kv.tolist()
+        k = self._kc.ki.tolist()
+        v = self._kc.kv.tolist()
         self.tick = k[K.K_TICK]
         self.on_ground = k[K.K_GND] != 0
         self.crashed = k[K.K_CRASH] != 0
@@ -570,7 +583,7 @@ class Simulator:
         r = K.V_REF
         self.reference = Reference((v[r], v[r + 1], v[r + 2]), (v[r + 3], v[r + 4], v[r + 5]), v[r + 6])
         self.u_cmd = (v[K.V_UCMD], v[K.V_UCMD + 1], v[K.V_UCMD + 2], v[K.V_UCMD + 3])
-        self.rotor_cmd_omega_sq = tuple(self._cmd_arr.tolist())
+        self.rotor_cmd_omega_sq = tuple(self._kc.cmd_arr.tolist())
         for nz, pos, nxt, val in ((self._sensor, K.K_SN_POS, K.V_SN_NEXT, K.V_SN_VAL),
                                   (self._act, K.K_AN_POS, K.V_AN_NEXT, K.V_AN_VAL)):
             if nz is not None:
