@@ -161,3 +161,15 @@ def test_mode_entered_only_by_the_companions_command() -> None:
     assert cmd(C.MAV_CMD_NAV_LOITER_UNLIM, GCS) == C.MAV_RESULT_TEMPORARILY_REJECTED
     assert modes.set_mode(Mode.HOLD, 0.0).result == C.MAV_RESULT_TEMPORARILY_REJECTED
     assert modes.disarm(force=True).ok and modes.mode == Mode.DISARMED and sim.rotor_loss is None
+
+
+def test_offline_rotor_loss_run_equals_the_per_tick_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the offline runner advances in compiled calls up to the rotor-loss command, then per tick
+    # (the law is not compiled into the multi-tick kernel): the whole flight must be the per-tick one
+    sc = load_scenario("rotor_loss_hover")
+    compiled = run(sc)
+    monkeypatch.setattr(Simulator, "use_kernel", False)
+    per_tick = run(sc)
+    assert np.array_equal(compiled.state, per_tick.state)
+    assert np.array_equal(compiled.rotor_cmd_omega_sq, per_tick.rotor_cmd_omega_sq)
+    assert compiled.events == per_tick.events
