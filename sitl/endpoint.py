@@ -1,23 +1,26 @@
 """The MAVLink autopilot around a Simulator: the loop, dispatch of what arrives, telemetry frames.
 
-Owns: the loop that calls ``sim.step()`` and, on control ticks, sends the frame that is due,
-runs the mode machine and polls the links; dispatch of received messages that are ours to
-:mod:`sitl.commands`, :mod:`sitl.modes`, the parameter protocol and the compensation and
-setpoint handlers; the bad-input accounting and link health (SYS_STATUS). It composes the parts
-that own one job each: the links (:mod:`sitl.links`), routing (:mod:`sitl.routing`), the
+Owns: the loop that calls ``sim.step()`` and, on control ticks, sends the frame that is due
+and runs the mode machine, and reads the links when they have input; dispatch of received
+messages that are ours to :mod:`sitl.commands`, :mod:`sitl.modes`, the parameter protocol and
+the compensation and setpoint handlers; the bad-input accounting and link health
+(SYS_STATUS). It composes the parts that own one job each: the links (:mod:`sitl.links`), routing (:mod:`sitl.routing`), the
 parameter protocol (:mod:`sitl.param_protocol`), the simulator's tunables
 (:mod:`sitl.sim_params`) and pacing (:mod:`sitl.pacing`). It wraps a
 :class:`sitl.sim.Simulator` and never subclasses it.
 Must not touch: physics, control, fault models (the simulator owns those); the meaning of
 modes, commands and parameters (their modules own those).
 
-The loop: one ``sim.step()`` per physics tick, never skipped. On control ticks the mode machine
-runs and the links are polled within a time budget (``rx_budget_s``, a share of the control
-period's wall time: a flood costs at most that much per period, however cheap or dear its frames,
-so physics cannot stall); telemetry is sent on the tick its stream is due, every message of that
-tick with the same sim stamp. When the loop is ahead of the wall clock it waits in the pacer,
-which handles input arriving meanwhile until the pacing target and no longer. On a single link
-nothing is routed, so packets of ids no handler takes are dropped by the framer unread.
+The loop: one ``sim.step()`` per physics tick, never skipped; on control ticks the frame that is
+due (every message of that tick with the same sim stamp), the mode machine and the failsafe.
+Paced (``--speedup`` > 0) it sleeps in one ``select`` on the sockets until the period of the next
+frame (or compensation state, or parameter burst, or at most MAX_QUIET_S of sim time) is due or
+input arrives; on waking, every period whose wall time has come runs back to back, then the input
+is read until the next period is due (at least ``rx_budget_s``, a share of the control period's
+wall time, when behind): a flood costs at most that much per period, however cheap or dear its
+frames, so physics cannot stall. Unpaced, the links are polled within ``rx_budget_s`` at most
+every POLL_PERIOD_S. On a single link nothing is routed, so packets of ids no handler takes are
+dropped by the framer unread.
 """
 
 from __future__ import annotations
@@ -72,9 +75,12 @@ MAX_SYSID = 255
 RX_SHARE_OF_PERIOD = 0.25
 #: the input's time budget per poll when unpaced (--speedup 0) [s]
 RX_BUDGET_UNPACED_S = 0.0005
-#: links are polled at most this often in wall time (each poll is a syscall per link); pacing
-#: sleeps in select() on the sockets, so a paced loop still reacts to input at once
+#: unpaced, the links are polled at most this often in wall time (each poll is a syscall per
+#: link); the paced loop reads them only when select() says there is something
 POLL_PERIOD_S = 0.001
+#: the paced loop wakes at least this often in sim time, frames due or not: what the mode
+#: machine and the simulator say between frames (STATUSTEXT) goes out at most this late [s]
+MAX_QUIET_S = 0.02
 #: window of SYS_STATUS drop_rate_comm [sim s]
 DROP_WINDOW_S = 2.0
 #: MAV_COMP_ID_ONBOARD_COMPUTER .. MAV_COMP_ID_ONBOARD_COMPUTER4: a heartbeat from one is the companion's
@@ -191,7 +197,7 @@ class Endpoint:
         self._next_due_us = 0
         self._wire_params()
         self.stats = LoopStats()
-        self.pacer = Pacer(clock, cfg.speedup, self._on_input_while_waiting)
+        self.pacer = Pacer(clock, cfg.speedup)
         self._window: deque[tuple[float, int, int]] = deque()  # (sim_s, good, dropped) per period
         self._good = 0
         self._dropped = 0
@@ -209,6 +215,7 @@ class Endpoint:
         self._next_comp_state_us = 0
         self._stop = False
         self._last_poll_s = -1.0
+        self.max_quiet_ticks = max(self.control_every, int(round(MAX_QUIET_S * self.physics_hz)))
         self._load_mark = (clock(), 0.0)
         self._start_mode()
 
@@ -596,35 +603,17 @@ class Endpoint:
         sim = self.sim
         st = self.stats
         pacer = self.pacer
-        paced = self.cfg.speedup > 0.0
         end_tick = None if duration_s is None else sim.tick + int(round(duration_s * self.physics_hz))
-        fds = [link.fileno() for link in self.links]
         wall0 = self.clock()
         cpu0 = time.process_time()
         pacer.anchor(wall0, sim.time_s)
-        control_every = self.control_every
         slept0 = pacer.slept_s
-        physics_hz = self.physics_hz
         try:
-            while not self._stop and (end_tick is None or sim.tick < end_tick):
-                k = sim.tick
-                sim.step()
-                st.ticks += 1
-                if k % control_every:
-                    continue
-                # Tick k was a control tick: the controller sampled and commanded at t_k, so the
-                # frame is stamped t_k; commands received now act from the next control tick.
-                stamp_us = k * US_PER_S // physics_hz
-                if stamp_us >= self._next_due_us:
-                    self._send_frame(stamp_us)
-                if stamp_us >= self._next_comp_state_us:
-                    self._send_comp_state(stamp_us)
-                if self.on_frame is not None:
-                    self.on_frame(stamp_us)
-                now = self.clock()
-                self._control_period(now)
-                if paced:
-                    pacer.pace(now, sim.time_s, fds, st)
+            if self.cfg.speedup > 0.0:
+                self._run_paced(end_tick)
+            else:
+                while not self._stop and self._period(end_tick, poll=True):
+                    pass
         finally:
             st.wall_s = self.clock() - wall0
             st.cpu_s = time.process_time() - cpu0
@@ -632,10 +621,84 @@ class Endpoint:
             st.sim_s = sim.time_s
         return st
 
-    def _control_period(self, wall_s: float) -> None:
+    def _run_paced(self, end_tick: int | None) -> None:
+        """The paced loop: it sleeps until the next thing it has to do, one ``select`` at a time.
+
+        A period's work is due at the wall time of the sim instant it starts from. On waking
+        (the timer of the next frame, or input) every period whose time has come runs back to
+        back, then the input is read: it acts from the next control tick, as it would had every
+        period been waited for one by one, and nothing else needs the loop in between.
+        """
+        sim = self.sim
+        pacer = self.pacer
+        st = self.stats
+        fds = [link.fileno() for link in self.links]
+        input_ready = False
+        while not self._stop and (end_tick is None or sim.tick < end_tick):
+            now = self.clock()
+            if pacer.target(sim.time_s) <= now:
+                pacer.resync_if_far_behind(now, sim.time_s, st)
+                while pacer.target(sim.time_s) <= now:
+                    if not self._period(end_tick, poll=False):
+                        return
+                # the periods before the last ran late on purpose (nothing needed them sooner):
+                # the loop is late when the last one ends after the next one's start
+                now = self.clock()
+                pacer.account(now, sim.time_s, st)
+            if input_ready:
+                # until the next period is due, and at least the input's budget when behind
+                self._on_input_while_waiting(max(pacer.target(sim.time_s), now + self.rx_budget_s))
+                input_ready = False
+                continue
+            input_ready = pacer.sleep(pacer.target(self._wake_tick(end_tick) / self.physics_hz), fds)
+
+    def _wake_tick(self, end_tick: int | None) -> int:
+        """The tick whose period is the next one with something to send: a frame, the compensation
+        state, a parameter burst, or at the latest MAX_QUIET_S of sim time after this one (what
+        the mode machine and the simulator say between frames: STATUSTEXT, the per-period hook)."""
+        sim = self.sim
+        ce = self.control_every
+        due_us = min(self._next_due_us, self._next_comp_state_us)
+        if any(link.param_queue for link in self.links):
+            due_us = 0
+        due_tick = -(-due_us * self.physics_hz // US_PER_S)
+        control_tick = -(-due_tick // ce) * ce
+        # the period of a control tick starts right after the previous control tick
+        wake = max(sim.tick, min(control_tick - ce + 1, sim.tick + self.max_quiet_ticks))
+        return wake if end_tick is None else min(wake, end_tick)
+
+    def _period(self, end_tick: int | None, poll: bool) -> bool:
+        """Step the simulator through its next control tick, then that tick's frame and control
+        period; ``poll``: read the links too (the unpaced loop). False: ``end_tick`` came first."""
+        sim = self.sim
+        st = self.stats
+        while end_tick is None or sim.tick < end_tick:
+            k = sim.tick
+            sim.step()
+            st.ticks += 1
+            if k % self.control_every:
+                continue
+            # Tick k was a control tick: the controller sampled and commanded at t_k, so the
+            # frame is stamped t_k; commands received now act from the next control tick.
+            stamp_us = k * US_PER_S // self.physics_hz
+            if stamp_us >= self._next_due_us:
+                self._send_frame(stamp_us)
+            if stamp_us >= self._next_comp_state_us:
+                self._send_comp_state(stamp_us)
+            if self.on_frame is not None:
+                self.on_frame(stamp_us)
+            self._control_period(self.clock(), poll)
+            return True
+        return False
+
+    def _control_period(self, wall_s: float, poll: bool = True) -> None:
         sim = self.sim
         self.stats.control_periods += 1
-        if wall_s - self._last_poll_s >= POLL_PERIOD_S:
+        if not poll:
+            for link in self.links:
+                if link.param_queue:
+                    self.param_protocol.send_burst(link)
+        elif wall_s - self._last_poll_s >= POLL_PERIOD_S:
             self._last_poll_s = wall_s
             self.poll_links(wall_s, wall_s + self.rx_budget_s)
         modes = self.modes

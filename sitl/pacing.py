@@ -3,8 +3,8 @@
 Owns: where the loop should be in wall time (``anchor_wall + (sim_s - anchor_sim) / speedup``),
 deadline misses (a control period finished later than its wall deadline plus a slack: counted and
 reported, never hidden), re-anchoring after a large lag instead of bursting to catch up, and the
-wait until the target in ``select`` on the link sockets, so input arriving meanwhile is handled
-at once. Must not touch: the simulator, messages, links beyond their file descriptors.
+wait: one ``select`` on the link sockets until a wake-up time or input, whichever comes first
+(no polling). Must not touch: the simulator, messages, links beyond their file descriptors.
 """
 
 from __future__ import annotations
@@ -51,17 +51,14 @@ class LoopStats:
 
 
 class Pacer:
-    """Keeps sim time at ``speedup`` × wall time; ``on_input(deadline)`` handles input while it
-    waits, and must return by that wall time (the pacing target).
+    """Keeps sim time at ``speedup`` × wall time.
 
     ``slept_s`` is the total time spent blocked (for the load figure in SYS_STATUS).
     """
 
-    def __init__(self, clock: Callable[[], float], speedup: float,
-                 on_input: Callable[[float], None]) -> None:
+    def __init__(self, clock: Callable[[], float], speedup: float) -> None:
         self.clock = clock
         self.speedup = speedup
-        self.on_input = on_input
         self.slept_s = 0.0
         self._anchor_wall = 0.0
         self._anchor_sim = 0.0
@@ -69,42 +66,47 @@ class Pacer:
     def anchor(self, wall_s: float, sim_s: float) -> None:
         self._anchor_wall, self._anchor_sim = wall_s, sim_s
 
-    def pace(self, now: float, sim_s: float, fds: list[int], st: LoopStats) -> None:
-        """After a control period that ended at wall time ``now``: count a miss, resync, or wait."""
-        target = self._anchor_wall + (sim_s - self._anchor_sim) / self.speedup
-        lag = now - target
+    def target(self, sim_s: float) -> float:
+        """The wall time at which the loop should be at ``sim_s``."""
+        return self._anchor_wall + (sim_s - self._anchor_sim) / self.speedup
+
+    def account(self, now: float, sim_s: float, st: LoopStats) -> float:
+        """A control period that ended at wall time ``now`` with the simulation at ``sim_s``:
+        count a miss, re-anchor when far behind. Returns the lag [s] (negative: ahead)."""
+        lag = now - self.target(sim_s)
         if lag > DEADLINE_SLACK_S:
             st.deadline_misses += 1
-        st.max_lag_s = max(st.max_lag_s, lag)
-        if lag > RESYNC_LAG_S:
+        if lag > st.max_lag_s:
+            st.max_lag_s = lag
+        self.resync_if_far_behind(now, sim_s, st)
+        return lag
+
+    def resync_if_far_behind(self, now: float, sim_s: float, st: LoopStats) -> None:
+        """Re-anchor at ``now`` if the simulation at ``sim_s`` is more than RESYNC_LAG_S behind,
+        so the loop goes on from here instead of bursting through the lost time."""
+        if now - self.target(sim_s) > RESYNC_LAG_S:
             st.resyncs += 1
             self.anchor(now, sim_s)
-        elif lag < 0.0:
-            self.slept_s += self.wait_until(target, fds)
 
-    def wait_until(self, target: float, fds: list[int]) -> float:
-        """Sleep until the pacing target; input arriving meanwhile is handled at once, until the target.
+    def sleep(self, wake_s: float, fds: list[int]) -> bool:
+        """Block until wall time ``wake_s`` or until a socket of ``fds`` is readable: True if one is.
 
-        Returns the time spent blocked. Handling input here, instead of returning early, keeps a
-        flood from pulling sim time ahead of the wall clock.
+        One ``select`` (no polling); the time blocked counts into :attr:`slept_s`.
         """
-        blocked = 0.0
-        while True:
-            now = self.clock()
-            left = target - now
-            if left <= 0.0:
-                return blocked
-            if not fds:
-                time.sleep(left)
-                return blocked + left
+        now = self.clock()
+        left = wake_s - now
+        if left <= 0.0:
+            return False
+        ready = False
+        if fds:
             try:
-                ready, _, _ = select.select(fds, [], [], left)
+                ready = bool(select.select(fds, [], [], left)[0])
             except (OSError, ValueError):
                 time.sleep(left)
-                return blocked + left
-            blocked += self.clock() - now
-            if ready:
-                self.on_input(target)
+        else:
+            time.sleep(left)
+        self.slept_s += self.clock() - now
+        return ready
 
 
 __all__ = ["DEADLINE_SLACK_S", "RESYNC_LAG_S", "LoopStats", "Pacer"]

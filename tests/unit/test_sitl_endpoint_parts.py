@@ -123,20 +123,43 @@ class Clock:
         return self.t
 
 
-def test_pacer_counts_a_miss_resyncs_when_far_behind_and_waits_when_ahead() -> None:
+def test_pacer_counts_a_miss_and_resyncs_when_far_behind() -> None:
     clock, st = Clock(), LoopStats()
-    pacer = Pacer(clock, 2.0, lambda _deadline_s: None)
+    pacer = Pacer(clock, 2.0)
     pacer.anchor(clock.t, 0.0)
-    pacer.pace(clock.t + DEADLINE_SLACK_S / 2, 0.0, [], st)  # late, but within the slack
+    pacer.account(clock.t + DEADLINE_SLACK_S / 2, 0.0, st)  # late, but within the slack
     assert st.deadline_misses == 0 and st.resyncs == 0
-    pacer.pace(clock.t + 2 * DEADLINE_SLACK_S, 0.0, [], st)
+    pacer.account(clock.t + 2 * DEADLINE_SLACK_S, 0.0, st)
     assert st.deadline_misses == 1 and st.resyncs == 0
     clock.t += 2 * RESYNC_LAG_S
-    pacer.pace(clock.t, 0.0, [], st)  # far behind: re-anchored at now
+    pacer.account(clock.t, 0.0, st)  # far behind: re-anchored at now
     assert st.deadline_misses == 2 and st.resyncs == 1
     assert st.max_lag_s == pytest.approx(2 * RESYNC_LAG_S)
-    # ahead of the target (sim 0.02 s at 2x = 0.01 s wall after the anchor): it sleeps that long
-    slept = pacer.slept_s
-    pacer.pace(clock.t, 0.02, [], st)
-    assert pacer.slept_s - slept == pytest.approx(0.01)
-    assert st.deadline_misses == 2
+    assert pacer.target(0.0) == clock.t
+    pacer.resync_if_far_behind(clock.t + RESYNC_LAG_S / 2, 0.0, st)  # behind, not far: kept
+    assert st.resyncs == 1 and pacer.target(0.0) == clock.t
+    # sim 0.02 s at 2x is due 0.01 s of wall time after the anchor
+    assert pacer.target(0.02) == pytest.approx(clock.t + 0.01)
+
+
+def test_pacer_sleep_ends_at_input_not_at_the_timer() -> None:
+    import socket
+    import time
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        pacer = Pacer(time.monotonic, 1.0)
+        t0 = time.monotonic()
+        pacer.anchor(t0, 0.0)
+        assert pacer.sleep(t0 + 0.05, [rx.fileno()]) is False  # the timer, no input
+        assert time.monotonic() - t0 >= 0.05
+        assert pacer.slept_s >= 0.05
+        tx.sendto(b"x", rx.getsockname())
+        t1 = time.monotonic()
+        assert pacer.sleep(t1 + 10.0, [rx.fileno()]) is True  # input ends the sleep at once
+        assert time.monotonic() - t1 < 5.0
+    finally:
+        rx.close()
+        tx.close()
