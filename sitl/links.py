@@ -2,7 +2,8 @@
 
 Owns: opening a link from a connection string, reading it (a bounded number of datagrams or
 reads, each UDP datagram parsed on its own so a truncated frame never swallows the next),
-writing to it, and its per-link state: a parser and an encoder of the project dialect (common.xml
+writing to it (the hot messages through :mod:`sitl.packer`, the rest by pymavlink), and its
+per-link state: a parser and an encoder of the project dialect (common.xml
 included, bound per connection by :mod:`companion.mavlink.connection`, as the companion's link
 binds its own) with their own sequence numbers, as ArduPilot keeps one per channel; the systems seen
 on it (for routing), its stream schedule, its pending parameter list and the bad-input counts;
@@ -26,12 +27,15 @@ from companion.mavlink.connection import new_parser, open_connection
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import iter_packets
 from companion.mavlink.signing import UNSIGNED_ALLOWED_IDS, Signer, TimestampStore, Verifier
+from sitl.packer import HOT_PACKERS
 
 if TYPE_CHECKING:
     from sitl.telemetry import StreamScheduler
 
 #: bytes asked of a stream (TCP, serial) transport per read
 STREAM_READ_BYTES = 4096
+#: the MAVLink sequence number is one byte
+SEQ_MODULO = 256
 
 
 #: the suffix of a ``--out`` connection string that marks the link secure (SETUP_SIGNING obeyed)
@@ -132,8 +136,12 @@ class Link:
 
     def send(self, msg: Any) -> None:
         enc = self.encoder
-        buf = msg.pack(enc)
-        enc.seq = (enc.seq + 1) % 256
+        packer = HOT_PACKERS.get(type(msg))
+        if packer is not None:
+            buf = packer.pack(msg, enc.seq, enc.srcSystem, enc.srcComponent)
+        else:
+            buf = msg.pack(enc)
+        enc.seq = (enc.seq + 1) % SEQ_MODULO
         if self.signing is not None:
             buf = self.signing.signer.sign(buf)
         self.stats.tx_msgs += 1

@@ -6,17 +6,35 @@ LOCAL_POSITION_NED, SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS) at the requested r
 UDP link whose receiver is a plain socket in another process that drains and counts datagrams.
 
     python -m tools.bench_endpoint [--rates 100 500] [--sim-s 20] [--speedup 0 20 10]
+    python -m tools.bench_endpoint --realtime-cpu [--baseline DIR] [--rounds 3] [--wall-s 20]
+    python -m tools.bench_endpoint --packer [--n 20000]
 
 speedup 0 is unpaced (the loop's ceiling); a paced run reports deadline misses at that speedup.
+
+``--realtime-cpu``: the CPU of one ``python -m sitl serve`` at real time (``--speedup 1``), the
+300 s rectangle at its 100 Hz telemetry to one UDP receiver, in % of a core: the loop's own
+process time over its wall time (``cpu_fraction`` of ``--stats-json``, start-up excluded).
+With ``--baseline DIR`` (another checkout, run by its own ``.venv/bin/python`` if it has one)
+each round runs one SITL of each tree side by side, so both see the same load; the median of
+the rounds of each and their ratio are printed.
+
+``--packer``: µs per packet of :mod:`sitl.packer` against pymavlink's ``msg.pack`` for each hot
+message (the same message objects, best of 5 runs of ``--n``), unsigned and signed.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import os
+import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from companion.mavlink.dialect import mavftc as C
@@ -91,6 +109,137 @@ def _run(rate_hz: float, sim_s: float, speedup: float, port: int) -> dict[str, A
     }
 
 
+HERE = Path(__file__).resolve().parents[1]
+#: the flight of the real-time CPU figure: airborne from the start, 100 Hz telemetry
+REALTIME_SCENARIO = "rectangle_fault_free"
+#: the serve's own start-up (imports, kernels from cache) must be over before a round's wall time counts
+SERVE_START_TIMEOUT_S = 120.0
+
+
+def _tree_python(tree: Path) -> str:
+    own = tree / ".venv" / "bin" / "python"
+    return str(own) if own.exists() else sys.executable
+
+
+def _start_drain() -> tuple[subprocess.Popen[str], int]:
+    drain = subprocess.Popen([sys.executable, "-c", _DRAIN], stdout=subprocess.PIPE, text=True)
+    assert drain.stdout is not None
+    return drain, int(drain.stdout.readline())
+
+
+def _stop(proc: subprocess.Popen[str]) -> str:
+    proc.terminate()
+    try:
+        out, _ = proc.communicate(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out or ""
+
+
+def realtime_cpu_round(trees: dict[str, Path], wall_s: float) -> dict[str, dict[str, float]]:
+    """One SITL per tree at ``--speedup 1`` for ``wall_s``, all at once: each one's loop CPU."""
+    procs: dict[str, tuple[subprocess.Popen[str], subprocess.Popen[str], Path]] = {}
+    out: dict[str, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory(prefix="bench_endpoint_") as tmp:
+        try:
+            for name, tree in trees.items():
+                drain, port = _start_drain()
+                stats = Path(tmp) / f"{name}.json"
+                cmd = [_tree_python(tree), "-m", "sitl", "serve", "--scenario", REALTIME_SCENARIO,
+                       "--out", f"udpout:127.0.0.1:{port}", "--speedup", "1", "--duration", str(wall_s),
+                       "--stats-json", str(stats)]
+                env = dict(os.environ, PYTHONPATH=str(tree))
+                serve = subprocess.Popen(cmd, cwd=tree, env=env, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.DEVNULL, text=True)
+                procs[name] = (serve, drain, stats)
+            deadline = time.monotonic() + wall_s + SERVE_START_TIMEOUT_S
+            for name, (serve, _drain, stats) in procs.items():
+                serve.wait(timeout=max(1.0, deadline - time.monotonic()))
+                s = json.loads(stats.read_text())
+                out[name] = {"cpu_pct": 100.0 * float(s["cpu_fraction"]), "sim_s": float(s["sim_s"]),
+                             "msgs_out_per_s": float(s["msgs_out_per_s"]),
+                             "deadline_misses": float(s["deadline_misses"])}
+        finally:
+            for name, (serve, drain, _stats) in procs.items():
+                if serve.poll() is None:
+                    _stop(serve)
+                received = _stop(drain).strip()
+                if name in out:
+                    out[name]["datagrams_received"] = float(received or 0)
+    return out
+
+
+def realtime_cpu(baseline: Path | None, rounds: int, wall_s: float) -> dict[str, Any]:
+    trees = {"current": HERE} if baseline is None else {"baseline": baseline, "current": HERE}
+    per: dict[str, list[dict[str, float]]] = {n: [] for n in trees}
+    for _ in range(rounds):
+        for name, row in realtime_cpu_round(trees, wall_s).items():
+            per[name].append(row)
+    res: dict[str, Any] = {n: {"cpu_pct_rounds": [round(r["cpu_pct"], 2) for r in rows],
+                               "cpu_pct_median": round(statistics.median(r["cpu_pct"] for r in rows), 2),
+                               "msgs_out_per_s": round(statistics.median(r["msgs_out_per_s"] for r in rows)),
+                               "deadline_misses": [int(r["deadline_misses"]) for r in rows]}
+                           for n, rows in per.items()}
+    if baseline is not None:
+        res["ratio"] = round(res["current"]["cpu_pct_median"] / res["baseline"]["cpu_pct_median"], 3)
+    return res
+
+
+def _timed_us(f: Callable[[], object], n: int, repeats: int) -> float:
+    """Best-of-``repeats`` µs per call of ``f`` over ``n`` calls."""
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            f()
+        best = min(best, time.perf_counter() - t0)
+    return 1e6 * best / n
+
+
+def _sample_message(cls: Any, rng: Any) -> Any:
+    """A message of ``cls`` with nonzero values of its fields' wire types (nothing to truncate)."""
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+
+    def one(t: str) -> Any:
+        return rng.uniform(-100.0, 100.0) if t in ("float", "double") else rng.randint(1, 200)
+
+    args: list[Any] = [[one(types[f]) for _ in range(lengths[f])] if lengths[f] else one(types[f])
+                       for f in cls.fieldnames]
+    return cls(*args)
+
+
+def packer_cost(n: int, repeats: int = 5) -> list[dict[str, Any]]:
+    """Best-of-``repeats`` µs per packet of pymavlink's pack and of the cached packer, per hot message."""
+    import random
+
+    from companion.mavlink.signing import Signer
+    from sitl.packer import HOT_MESSAGES, HOT_PACKERS
+
+    rng = random.Random(1)
+    rows = []
+    for cls in HOT_MESSAGES:
+        msg = _sample_message(cls, rng)
+        mav = C.MAVLink(None, srcSystem=1, srcComponent=1)
+        pack = functools.partial(HOT_PACKERS[cls].pack, msg, 0, 1, 1)
+        sign = Signer(bytes(32), 0).sign
+
+        def pymavlink_signed(m: Any = msg, v: Any = mav, g: Callable[[bytes], bytes] = sign) -> bytes:
+            return g(m.pack(v))
+
+        def cached_signed(p: Callable[[], bytes] = pack, g: Callable[[bytes], bytes] = sign) -> bytes:
+            return g(p())
+        rows.append({
+            "message": cls.msgname,
+            "pymavlink_us": round(_timed_us(functools.partial(msg.pack, mav), n, repeats), 2),
+            "cached_us": round(_timed_us(pack, n, repeats), 2),
+            "pymavlink_signed_us": round(_timed_us(pymavlink_signed, n, repeats), 2),
+            "cached_signed_us": round(_timed_us(cached_signed, n, repeats), 2),
+        })
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.bench_endpoint", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -99,7 +248,42 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, nargs="+", default=None,
                     help="speedups to try per rate (default: 0, and 20 at 100 Hz / 10 at 500 Hz)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--realtime-cpu", action="store_true",
+                    help="CPU of one `sitl serve` at real time, 100 Hz telemetry (see above)")
+    ap.add_argument("--baseline", type=Path, default=None, metavar="DIR",
+                    help="with --realtime-cpu: another checkout, measured side by side")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--wall-s", type=float, default=20.0, help="with --realtime-cpu: seconds per round")
+    ap.add_argument("--packer", action="store_true",
+                    help="µs per packet, cached packer against pymavlink (see above)")
+    ap.add_argument("--n", type=int, default=20000, help="with --packer: packets per timed run")
     args = ap.parse_args(argv)
+    if args.packer:
+        rows = packer_cost(args.n)
+        if args.json:
+            print(json.dumps(rows, indent=2))
+            return 0
+        for r in rows:
+            print(f"{r['message']:24s} pymavlink {r['pymavlink_us']:5.2f} µs  "
+                  f"cached {r['cached_us']:5.2f} µs "
+                  f"({r['pymavlink_us'] / r['cached_us']:4.1f}x)   signed: pymavlink "
+                  f"{r['pymavlink_signed_us']:5.2f} µs  cached {r['cached_signed_us']:5.2f} µs")
+        return 0
+    if args.realtime_cpu:
+        res = realtime_cpu(args.baseline, args.rounds, args.wall_s)
+        if args.json:
+            print(json.dumps(res, indent=2))
+            return 0
+        for name in ("baseline", "current"):
+            if name in res:
+                r = res[name]
+                print(f"sitl serve --speedup 1, 100 Hz telemetry, {name:8s}: "
+                      f"CPU {r['cpu_pct_median']:5.2f} % of a core (rounds {r['cpu_pct_rounds']}), "
+                      f"{r['msgs_out_per_s']} msgs/s, "
+                      f"deadline misses {r['deadline_misses']}")
+        if "ratio" in res:
+            print(f"ratio current / baseline: {res['ratio']:.3f}")
+        return 0
     rows = []
     for hz in args.rates:
         speedups = args.speedup if args.speedup is not None else [0.0, 20.0 if hz <= 100 else 10.0]

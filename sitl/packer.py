@@ -1,0 +1,103 @@
+"""Cached MAVLink 2 packing of the messages the SITL sends every frame, byte for byte as pymavlink.
+
+Owns: :class:`HotPacker` (one message class: its payload ``struct.Struct``, the field getter,
+its id bytes and CRC_EXTRA, all computed once) and :data:`HOT_PACKERS` (the messages of every
+telemetry frame and the heartbeat). A packet is what pymavlink's ``msg.pack(mav)`` returns with
+its signing off: the payload packed with the message class's own struct, trailing zero bytes
+cut (never the first byte: MAVLink 2 payload truncation), the header with the link's sequence
+number and ids, the CRC-16/MCRF4XX over header and payload and CRC_EXTRA. Signing stays the
+link's (:class:`companion.mavlink.signing.Signer` signs the packet this returns, as it signs
+pymavlink's). ``tests/unit/test_sitl_endpoint_packer.py`` holds it to pymavlink's bytes.
+Must not touch: the sequence number (the link owns and advances it), sockets, what the fields
+mean (:mod:`sitl.telemetry` builds the messages).
+
+Why: pymavlink's ``pack`` rebuilds a header object, a bytearray and a CRC object per message
+(~5-12 µs); at 100 Hz telemetry that was most of what a frame cost.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from operator import attrgetter
+from typing import Any
+
+from companion.mavlink.dialect import mavftc
+from companion.mavlink.framer import STX_V2
+
+C = mavftc
+
+#: the header after the start byte: len incompat compat seq sysid compid (msgid follows)
+_HEAD = struct.Struct("<BBBBBB")
+_CRC = struct.Struct("<H")
+_STX = bytes((STX_V2,))
+CRC_SEED = 0xFFFF
+#: the unsigned packet: incompat and compat flags 0 (the Signer sets the SIGNED flag)
+NO_FLAGS = 0
+
+
+def _crc16_python(data: bytes, crc: int) -> int:
+    """CRC-16/MCRF4XX, for a pymavlink without fastcrc (the dialect's own slow path)."""
+    x = C.x25crc()
+    x.crc = crc
+    x.accumulate(data)
+    return int(x.crc)
+
+
+#: the dialect's binding of fastcrc's CRC-16/MCRF4XX (None when fastcrc is missing)
+_crc16: Callable[[bytes, int], int] = getattr(C, "mcrf4xx", None) or _crc16_python
+
+
+class HotPacker:
+    """Packs messages of one generated class; :meth:`pack` equals ``msg.pack(mav)`` unsigned."""
+
+    def __init__(self, cls: Any) -> None:
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        names = list(cls.ordered_fieldnames)
+        lengths = list(cls.array_lengths)
+        if any(types[n] == "char" for n in names):
+            raise ValueError(f"{cls.msgname}: char fields are not packed here")
+        self.msg_id = int(cls.id)
+        self.crc_extra = int(cls.crc_extra)
+        self._struct = cls.unpacker  # the class's own payload layout, the one its pack() uses
+        self._get = attrgetter(*names)
+        self._arrays = tuple(i for i, n in enumerate(lengths) if n > 0)
+        self._id_bytes = bytes((self.msg_id & 0xFF, (self.msg_id >> 8) & 0xFF, self.msg_id >> 16))
+        self._extra = bytes((self.crc_extra,))
+
+    def payload(self, msg: Any) -> bytes:
+        """The truncated payload of ``msg``: trailing zero bytes cut, at least one byte kept."""
+        values = self._get(msg)
+        if not isinstance(values, tuple):
+            values = (values,)
+        if self._arrays:
+            flat: list[Any] = []
+            arrays = self._arrays
+            for i, v in enumerate(values):
+                if i in arrays:
+                    flat.extend(v)
+                else:
+                    flat.append(v)
+            body = self._struct.pack(*flat)
+        else:
+            body = self._struct.pack(*values)
+        return body.rstrip(b"\0") or body[:1]
+
+    def packet(self, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
+        """The unsigned MAVLink 2 packet of a payload (from :meth:`payload`)."""
+        head = _HEAD.pack(len(payload), NO_FLAGS, NO_FLAGS, seq, sysid, compid) + self._id_bytes + payload
+        return _STX + head + _CRC.pack(_crc16(head + self._extra, CRC_SEED))
+
+    def pack(self, msg: Any, seq: int, sysid: int, compid: int) -> bytes:
+        return self.packet(self.payload(msg), seq, sysid, compid)
+
+
+#: the messages of every frame at the telemetry rate, the truth stream, and the heartbeat
+HOT_MESSAGES = (C.MAVLink_heartbeat_message, C.MAVLink_attitude_message,
+                C.MAVLink_local_position_ned_message, C.MAVLink_servo_output_raw_message,
+                C.MAVLink_actuator_output_status_message, C.MAVLink_ftc_sim_truth_message)
+#: by message class, not id: ``msg.id`` is a field of some messages (STATUSTEXT's chunk id)
+HOT_PACKERS: dict[type, HotPacker] = {cls: HotPacker(cls) for cls in HOT_MESSAGES}
+
+
+__all__ = ["HOT_MESSAGES", "HOT_PACKERS", "HotPacker"]
