@@ -1,12 +1,12 @@
 """The MAVLink autopilot around a Simulator: the loop, dispatch of what arrives, telemetry frames.
 
-Owns: the loop that calls ``sim.step()`` and, on control ticks, sends the frame that is due
-and runs the mode machine, and reads the links when they have input; dispatch of received
-messages that are ours to :mod:`sitl.commands`, :mod:`sitl.modes`, the parameter protocol and
-the compensation and setpoint handlers; the bad-input accounting and link health
-(SYS_STATUS). It composes the parts that own one job each: the links (:mod:`sitl.links`), routing (:mod:`sitl.routing`), the
-parameter protocol (:mod:`sitl.param_protocol`), the simulator's tunables
-(:mod:`sitl.sim_params`) and pacing (:mod:`sitl.pacing`). It wraps a
+Owns: the loop that calls ``sim.step()`` and, on control ticks, sends the frame that is due and
+runs the mode machine, and reads the links when they have input; dispatch of received messages
+that are ours to :mod:`sitl.commands`, :mod:`sitl.modes`, the parameter protocol and the
+compensation and setpoint handlers; the bad-input accounting and link health (SYS_STATUS). It
+composes the parts that own one job each: the links (:mod:`sitl.links`), routing
+(:mod:`sitl.routing`), the parameter protocol (:mod:`sitl.param_protocol`), the simulator's
+tunables (:mod:`sitl.sim_params`) and pacing (:mod:`sitl.pacing`). It wraps a
 :class:`sitl.sim.Simulator` and never subclasses it.
 Must not touch: physics, control, fault models (the simulator owns those); the meaning of
 modes, commands and parameters (their modules own those).
