@@ -283,12 +283,14 @@ class Endpoint:
         self.broadcast(self.telemetry.statustext(severity, text))
 
     def _send_frame(self, stamp_us: int) -> None:
-        """Send what is due on each link at this stamp; a message is built once per frame."""
+        """Send what is due on each link at this stamp, in one datagram per link if it fits; a
+        message is built once per frame."""
         self.telemetry.begin_frame(stamp_us)
         built: dict[int, Any] = {}
         sent = False
         nxt = NEVER_US
         for link in self.links:
+            out: list[Any] = []
             for msg_id, p2 in link.streams.due(stamp_us):
                 msg: Any
                 if msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
@@ -297,11 +299,13 @@ class Endpoint:
                 else:
                     msg = built.get(msg_id)
                     if msg is None:
-                        msg = built[msg_id] = self.telemetry.build(msg_id)
+                        msg = built[msg_id] = self.telemetry.build_for_wire(msg_id)
                 if msg is not None:
-                    link.send(msg)
-                    self.stats.msgs_out += 1
-                    sent = True
+                    out.append(msg)
+            if out:
+                link.send_all(out)  # the frame in one datagram
+                self.stats.msgs_out += len(out)
+                sent = True
             nxt = min(nxt, link.streams.next_due_us)
         self._next_due_us = nxt
         if sent:
@@ -714,11 +718,14 @@ class Endpoint:
             self._end_failsafe()
         self._sim_events()
         self._flush_texts()
-        self._window.append((sim.time_s, self._good, self._dropped))
-        self._good = self._dropped = 0
-        horizon = sim.time_s - DROP_WINDOW_S
-        while self._window and self._window[0][0] < horizon:
-            self._window.popleft()
+        window = self._window
+        if self._good or self._dropped:  # a period with nothing in it adds nothing to the sums
+            window.append((sim.time_s, self._good, self._dropped))
+            self._good = self._dropped = 0
+        if window:
+            horizon = sim.time_s - DROP_WINDOW_S
+            while window and window[0][0] < horizon:
+                window.popleft()
 
     def _on_input_while_waiting(self, deadline_s: float) -> None:
         self.poll_links(self.clock(), deadline_s)

@@ -27,7 +27,7 @@ from companion.mavlink.connection import new_parser, open_connection
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import iter_packets
 from companion.mavlink.signing import UNSIGNED_ALLOWED_IDS, Signer, TimestampStore, Verifier
-from sitl.packer import HOT_PACKERS
+from sitl.packer import HOT_PACKERS, Packed
 
 if TYPE_CHECKING:
     from sitl.telemetry import StreamScheduler
@@ -36,6 +36,9 @@ if TYPE_CHECKING:
 STREAM_READ_BYTES = 4096
 #: the MAVLink sequence number is one byte
 SEQ_MODULO = 256
+#: a datagram of several packets stays within one Ethernet frame (1500 bytes of MTU less the
+#: IPv4 and UDP headers), so a link over a real network never fragments it
+MAX_DATAGRAM_BYTES = 1500 - 20 - 8
 
 
 #: the suffix of a ``--out`` connection string that marks the link secure (SETUP_SIGNING obeyed)
@@ -134,17 +137,40 @@ class Link:
     def fileno(self) -> int:
         return int(self.conn.fd)
 
-    def send(self, msg: Any) -> None:
+    def _packet(self, msg: Any) -> bytes:
+        """``msg`` (a message, or a :class:`sitl.packer.Packed` payload) packed with this link's
+        next sequence number (and signed, with a key)."""
         enc = self.encoder
-        packer = HOT_PACKERS.get(type(msg))
-        if packer is not None:
-            buf = packer.pack(msg, enc.seq, enc.srcSystem, enc.srcComponent)
+        if type(msg) is Packed:
+            buf = msg.packer.packet(msg.payload, enc.seq, enc.srcSystem, enc.srcComponent)
         else:
-            buf = msg.pack(enc)
+            packer = HOT_PACKERS.get(type(msg))
+            buf = (packer.pack(msg, enc.seq, enc.srcSystem, enc.srcComponent) if packer is not None
+                   else msg.pack(enc))
         enc.seq = (enc.seq + 1) % SEQ_MODULO
         if self.signing is not None:
             buf = self.signing.signer.sign(buf)
         self.stats.tx_msgs += 1
+        return buf
+
+    def send(self, msg: Any) -> None:
+        self._write(self._packet(msg))
+
+    def send_all(self, msgs: list[Any]) -> None:
+        """``msgs`` in order, as few datagrams (writes) as fit MAX_DATAGRAM_BYTES each: MAVLink
+        takes any number of whole packets per datagram, and a send costs a syscall (and the
+        receiver a wake-up) whatever its size."""
+        out = b""
+        for msg in msgs:
+            buf = self._packet(msg)
+            if out and len(out) + len(buf) > MAX_DATAGRAM_BYTES:
+                self._write(out)
+                out = b""
+            out += buf
+        if out:
+            self._write(out)
+
+    def _write(self, buf: bytes) -> None:
         try:
             if self._udp_dest is not None:
                 # udpout: straight to the socket (mavudp.write re-checks its addressing on every

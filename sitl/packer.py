@@ -18,9 +18,9 @@ Why: pymavlink's ``pack`` rebuilds a header object, a bytearray and a CRC object
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from operator import attrgetter
-from typing import Any
+from typing import Any, NamedTuple
 
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import STX_V2
@@ -60,28 +60,33 @@ class HotPacker:
         self.msg_id = int(cls.id)
         self.crc_extra = int(cls.crc_extra)
         self._struct = cls.unpacker  # the class's own payload layout, the one its pack() uses
-        self._get = attrgetter(*names)
-        self._arrays = tuple(i for i, n in enumerate(lengths) if n > 0)
+        decl = list(cls.fieldnames)  # the constructor's order
+        self._get = attrgetter(*decl)
+        array = dict(zip(names, (n > 0 for n in lengths), strict=True))
+        #: per wire field: its index in the constructor's order, and whether it is an array
+        self._wire = tuple((decl.index(n), array[n]) for n in names)
+        self._plain = all(i == j and not arr for j, (i, arr) in enumerate(self._wire))
         self._id_bytes = bytes((self.msg_id & 0xFF, (self.msg_id >> 8) & 0xFF, self.msg_id >> 16))
         self._extra = bytes((self.crc_extra,))
 
-    def payload(self, msg: Any) -> bytes:
-        """The truncated payload of ``msg``: trailing zero bytes cut, at least one byte kept."""
-        values = self._get(msg)
-        if not isinstance(values, tuple):
-            values = (values,)
-        if self._arrays:
-            flat: list[Any] = []
-            arrays = self._arrays
-            for i, v in enumerate(values):
-                if i in arrays:
-                    flat.extend(v)
-                else:
-                    flat.append(v)
-            body = self._struct.pack(*flat)
+    def payload_of_args(self, args: Sequence[Any]) -> bytes:
+        """The truncated payload of the message ``cls(*args)`` would be (trailing zero bytes cut,
+        at least one byte kept), without building it."""
+        if self._plain:
+            body = self._struct.pack(*args)
         else:
-            body = self._struct.pack(*values)
+            flat: list[Any] = []
+            for i, arr in self._wire:
+                if arr:
+                    flat.extend(args[i])
+                else:
+                    flat.append(args[i])
+            body = self._struct.pack(*flat)
         return body.rstrip(b"\0") or body[:1]
+
+    def payload(self, msg: Any) -> bytes:
+        """The truncated payload of ``msg``."""
+        return self.payload_of_args(self._get(msg))
 
     def packet(self, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
         """The unsigned MAVLink 2 packet of a payload (from :meth:`payload`)."""
@@ -92,6 +97,13 @@ class HotPacker:
         return self.packet(self.payload(msg), seq, sysid, compid)
 
 
+class Packed(NamedTuple):
+    """A hot message as its payload, built once per frame and packed per link (seq, signature)."""
+
+    packer: HotPacker
+    payload: bytes
+
+
 #: the messages of every frame at the telemetry rate, the truth stream, and the heartbeat
 HOT_MESSAGES = (C.MAVLink_heartbeat_message, C.MAVLink_attitude_message,
                 C.MAVLink_local_position_ned_message, C.MAVLink_servo_output_raw_message,
@@ -100,4 +112,4 @@ HOT_MESSAGES = (C.MAVLink_heartbeat_message, C.MAVLink_attitude_message,
 HOT_PACKERS: dict[type, HotPacker] = {cls: HotPacker(cls) for cls in HOT_MESSAGES}
 
 
-__all__ = ["HOT_MESSAGES", "HOT_PACKERS", "HotPacker"]
+__all__ = ["HOT_MESSAGES", "HOT_PACKERS", "HotPacker", "Packed"]

@@ -4,7 +4,9 @@ Owns: :class:`StreamScheduler` (per-message intervals in sim microseconds, one-s
 the limits of SET_MESSAGE_INTERVAL) and :class:`TelemetryBuilder` (one function per message,
 frames converted once through :mod:`companion.model.frames`). Every message of a frame carries the
 frame's one sim-time stamp (``time_boot_ms`` / ``time_usec``).
-Must not touch: sockets, the wall clock, packing/sending (the endpoint does that), the
+The hot messages (every frame, and the heartbeat) are also built as their payload for the wire
+(:meth:`TelemetryBuilder.build_for_wire`, packed by :mod:`sitl.packer`).
+Must not touch: sockets, the wall clock, the packet (sequence number, signing) and sending, the
 simulator's internals (only the public members of ``sitl.sim.Simulator``).
 
 Streams are phase-aligned to multiples of their interval (100 Hz streams fire on the same
@@ -23,6 +25,7 @@ from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
 from companion.model.frames import euler_model_to_mavlink, flu_to_frd, nwu_to_ned
 from sitl.commands import Home
 from sitl.modes import ModeMachine
+from sitl.packer import HOT_PACKERS, Packed
 from sitl.units import CDEG_PER_DEG, CM_PER_M, DEGE7_PER_DEG, MM_PER_M, US_PER_MS, US_PER_S
 
 C = mavftc
@@ -197,6 +200,19 @@ class TelemetryBuilder:
         self._meas: Any = None
         #: the frame's stamp: the sim instant the controller sampled and commanded [µs]
         self.stamp_us = 0
+        #: the hot messages (every frame, and the heartbeat) by their constructor's arguments: the
+        #: endpoint packs those straight to a payload (sitl.packer), no message object in between
+        self._hot: dict[int, tuple[Any, Callable[[], tuple[Any, ...]]]] = {
+            C.MAVLINK_MSG_ID_HEARTBEAT: (C.MAVLink_heartbeat_message, self.heartbeat_args),
+            C.MAVLINK_MSG_ID_ATTITUDE: (C.MAVLink_attitude_message, self.attitude_args),
+            C.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (C.MAVLink_local_position_ned_message,
+                                                  self.local_position_ned_args),
+            C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: (C.MAVLink_servo_output_raw_message, self.servo_output_raw_args),
+            C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: (C.MAVLink_actuator_output_status_message,
+                                                      self.actuator_output_status_args),
+            C.MAVLINK_MSG_ID_FTC_SIM_TRUTH: (C.MAVLink_ftc_sim_truth_message, self.sim_truth_args),
+        }
+        self._hot_packed = {m: (HOT_PACKERS[cls], args) for m, (cls, args) in self._hot.items()}
         self.builders: dict[int, Callable[[], Msg]] = {
             C.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             C.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
@@ -219,6 +235,15 @@ class TelemetryBuilder:
         """The message for the current frame (MESSAGE_INTERVAL is per link: the endpoint builds it)."""
         b = self.builders.get(msg_id)
         return b() if b is not None else None
+
+    def build_for_wire(self, msg_id: int) -> Msg | Packed | None:
+        """What a link sends for ``msg_id`` in the current frame: a hot message as its payload
+        (packed once, sequence number and signature per link), any other as the message."""
+        hot = self._hot_packed.get(msg_id)
+        if hot is not None:
+            packer, args = hot
+            return Packed(packer, packer.payload_of_args(args()))
+        return self.build(msg_id)
 
     # -- frame cache: one measurement sample per tick ---------------------------------------
     def begin_frame(self, stamp_us: int) -> None:
@@ -243,34 +268,55 @@ class TelemetryBuilder:
         return self._meas
 
     # -- messages ---------------------------------------------------------------------------
-    def heartbeat(self) -> Msg:
+    def heartbeat_args(self) -> tuple[Any, ...]:
         base = C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.modes.armed:
             base |= C.MAV_MODE_FLAG_SAFETY_ARMED
-        return C.MAVLink_heartbeat_message(C.MAV_TYPE_QUADROTOR, C.MAV_AUTOPILOT_GENERIC, base,
-                                           int(self.modes.mode), self.modes.system_status(), MAVLINK_VERSION)
+        return (C.MAV_TYPE_QUADROTOR, C.MAV_AUTOPILOT_GENERIC, base, int(self.modes.mode),
+                self.modes.system_status(), MAVLINK_VERSION)
 
-    def attitude(self) -> Msg:
+    def attitude_args(self) -> tuple[Any, ...]:
         m = self._m()
         roll, pitch, yaw = euler_model_to_mavlink(*m.euler_rad)
         p, q, r = flu_to_frd(m.rates_rad_s)
-        return C.MAVLink_attitude_message(self.time_boot_ms, roll, pitch, yaw, p, q, r)
+        return (self.time_boot_ms, roll, pitch, yaw, p, q, r)
 
-    def local_position_ned(self) -> Msg:
+    def local_position_ned_args(self) -> tuple[Any, ...]:
         m = self._m()
         x, y, z = nwu_to_ned(m.pos_m)
         vx, vy, vz = nwu_to_ned(m.vel_m_s)
-        return C.MAVLink_local_position_ned_message(self.time_boot_ms, x, y, z, vx, vy, vz)
+        return (self.time_boot_ms, x, y, z, vx, vy, vz)
 
-    def servo_output_raw(self) -> Msg:
+    def servo_output_raw_args(self) -> tuple[Any, ...]:
         pwm = [int(round(p)) for p in self._pwm_us()[:SERVO_CHANNELS]]
         pwm += [0] * (SERVO_CHANNELS - len(pwm))
-        return C.MAVLink_servo_output_raw_message(self.stamp_us & 0xFFFFFFFF, 0, *pwm)
+        return (self.stamp_us & 0xFFFFFFFF, 0, *pwm)
+
+    def actuator_output_status_args(self) -> tuple[Any, ...]:
+        pwm = list(self._pwm_us()[:ACTUATOR_CHANNELS])
+        return (self.stamp_us, (1 << len(pwm)) - 1, pwm + [0.0] * (ACTUATOR_CHANNELS - len(pwm)))
+
+    def _hot_message(self, msg_id: int) -> Msg:
+        cls, args = self._hot[msg_id]
+        return cls(*args())
+
+    def heartbeat(self) -> Msg:
+        return self._hot_message(C.MAVLINK_MSG_ID_HEARTBEAT)
+
+    def attitude(self) -> Msg:
+        return self._hot_message(C.MAVLINK_MSG_ID_ATTITUDE)
+
+    def local_position_ned(self) -> Msg:
+        return self._hot_message(C.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+
+    def servo_output_raw(self) -> Msg:
+        return self._hot_message(C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
 
     def actuator_output_status(self) -> Msg:
-        pwm = list(self._pwm_us()[:ACTUATOR_CHANNELS])
-        return C.MAVLink_actuator_output_status_message(self.stamp_us, (1 << len(pwm)) - 1,
-                                                        pwm + [0.0] * (ACTUATOR_CHANNELS - len(pwm)))
+        return self._hot_message(C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
+
+    def sim_truth(self) -> Msg:
+        return self._hot_message(C.MAVLINK_MSG_ID_FTC_SIM_TRUTH)
 
     def global_position_int(self) -> Msg:
         m = self._m()
@@ -313,12 +359,12 @@ class TelemetryBuilder:
         # no wall-clock date in a simulation: time_unix_usec 0 means "unknown" in MAVLink
         return C.MAVLink_system_time_message(0, self.time_boot_ms)
 
-    def sim_truth(self) -> Msg:
+    def sim_truth_args(self) -> tuple[Any, ...]:
         tr = self.sim.truth()
         st = self.sim.state
         n = self.n_rotors
         pad = [0.0] * (TRUTH_ROTORS - min(n, TRUTH_ROTORS))
-        return C.MAVLink_ftc_sim_truth_message(
+        return (
             self.stamp_us, self.time_boot_ms, list(tr.u_offset), n,
             list(tr.rotor_omega_sq_offset[:TRUTH_ROTORS]) + pad,
             list(tr.rotor_effectiveness[:TRUTH_ROTORS]) + pad,

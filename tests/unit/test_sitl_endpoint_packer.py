@@ -136,3 +136,29 @@ def test_a_link_sends_pymavlinks_bytes_with_its_own_sequence_and_signature() -> 
         for link in links:
             link.close()
         rx.close()
+
+
+def test_the_frames_payloads_equal_pymavlinks_pack_of_the_built_messages() -> None:
+    from sitl.endpoint import Endpoint, EndpointConfig
+    from sitl.scenario import load_scenario
+    from sitl.sim import Simulator
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    link = Link(f"udpout:127.0.0.1:{rx.getsockname()[1]}", 1, 1)
+    ep = Endpoint(Simulator(load_scenario("rectangle_serious")), [link], EndpointConfig(speedup=0.0, truth=True))
+    try:
+        compared = 0
+        for _ in range(40):
+            ep.run(0.25)
+            tel = ep.telemetry
+            tel.begin_frame(ep.sim.time_usec)
+            for cls in HOT_MESSAGES:
+                seq = link.encoder.seq
+                got = link._packet(tel.build_for_wire(cls.id))
+                assert got == pymavlink_pack(tel.build(cls.id), seq, 1, 1), cls.msgname
+                compared += 1
+        assert compared == 40 * len(HOT_MESSAGES)
+    finally:
+        link.close()
+        rx.close()
