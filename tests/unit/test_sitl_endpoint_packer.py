@@ -146,7 +146,8 @@ def test_the_frames_payloads_equal_pymavlinks_pack_of_the_built_messages() -> No
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     link = Link(f"udpout:127.0.0.1:{rx.getsockname()[1]}", 1, 1)
-    ep = Endpoint(Simulator(load_scenario("rectangle_serious")), [link], EndpointConfig(speedup=0.0, truth=True))
+    ep = Endpoint(Simulator(load_scenario("rectangle_serious")), [link],
+                  EndpointConfig(speedup=0.0, truth=True))
     try:
         compared = 0
         for _ in range(40):
