@@ -16,9 +16,10 @@ due (every message of that tick with the same sim stamp), the mode machine and t
 Paced (``--speedup`` > 0) it sleeps in one ``select`` on the sockets until the period of the next
 frame (or compensation state, or parameter burst, or at most MAX_QUIET_S of sim time) is due or
 input arrives; on waking, every period whose wall time has come runs back to back, then the input
-is read until the next period is due (at least ``rx_budget_s``, a share of the control period's
-wall time, when behind): a flood costs at most that much per period, however cheap or dear its
-frames, so physics cannot stall. Unpaced, the links are polled within ``rx_budget_s`` at most
+is read until the next period is due and beyond that for ``rx_budget_s`` (a share of the control
+period's wall time) per period run: a flood costs at most that much per period, however cheap or
+dear its frames, so physics cannot stall, and the companion's input is read as fast per sim
+second at any speedup. Unpaced, the links are polled within ``rx_budget_s`` at most
 every POLL_PERIOD_S. On a single link nothing is routed, so packets of ids no handler takes are
 dropped by the framer unread.
 """
@@ -49,7 +50,7 @@ from sitl.control import Compensation
 from sitl.failsafe import ThrustFaultObserver
 from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
-from sitl.pacing import LoopStats, Pacer
+from sitl.pacing import Lockstep, LoopStats, Pacer
 from sitl.param_protocol import ParamProtocol
 from sitl.params import STREAM_PARAMS, ParamError, autopilot_params
 from sitl.routing import Router
@@ -144,6 +145,9 @@ class EndpointConfig:
     #: wall time the input may take per control period [s] (None: RX_SHARE_OF_PERIOD of the
     #: period at this speedup, or RX_BUDGET_UNPACED_S unpaced)
     rx_budget_s: float | None = None
+    #: lockstep with the companion: the simulation runs at most this far [ms sim time] ahead of
+    #: the newest autopilot time the companion has shown it processed (None: off; paced only)
+    lockstep_companion_ms: int | None = None
 
 
 class Endpoint:
@@ -194,6 +198,8 @@ class Endpoint:
         if len(links) == 1:
             wanted = frozenset(getattr(C, f"MAVLINK_MSG_ID_{name}") for name in self._handlers)
             links[0].wanted = wanted
+        if cfg.lockstep_companion_ms is not None and (cfg.speedup == 0.0 or cfg.lockstep_companion_ms <= 0):
+            raise EndpointError("lockstep with the companion needs a paced loop (--speedup > 0) and MS > 0")
         self._next_due_us = 0
         self._wire_params()
         self.stats = LoopStats()
@@ -213,6 +219,7 @@ class Endpoint:
         #: senders that announced themselves MAV_TYPE_ONBOARD_CONTROLLER by HEARTBEAT
         self._companions: set[tuple[int, int]] = set()
         self._next_comp_state_us = 0
+        self.lockstep = Lockstep(cfg.lockstep_companion_ms)
         self._stop = False
         self._last_poll_s = -1.0
         self.max_quiet_ticks = max(self.control_every, int(round(MAX_QUIET_S * self.physics_hz)))
@@ -283,14 +290,12 @@ class Endpoint:
         self.broadcast(self.telemetry.statustext(severity, text))
 
     def _send_frame(self, stamp_us: int) -> None:
-        """Send what is due on each link at this stamp, in one datagram per link if it fits; a
-        message is built once per frame."""
+        """Send what is due on each link at this stamp; a message is built once per frame."""
         self.telemetry.begin_frame(stamp_us)
         built: dict[int, Any] = {}
         sent = False
         nxt = NEVER_US
         for link in self.links:
-            out: list[Any] = []
             for msg_id, p2 in link.streams.due(stamp_us):
                 msg: Any
                 if msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
@@ -301,11 +306,9 @@ class Endpoint:
                     if msg is None:
                         msg = built[msg_id] = self.telemetry.build_for_wire(msg_id)
                 if msg is not None:
-                    out.append(msg)
-            if out:
-                link.send_all(out)  # the frame in one datagram
-                self.stats.msgs_out += len(out)
-                sent = True
+                    link.send(msg)
+                    self.stats.msgs_out += 1
+                    sent = True
             nxt = min(nxt, link.streams.next_due_us)
         self._next_due_us = nxt
         if sent:
@@ -375,7 +378,7 @@ class Endpoint:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if msg.type == C.MAV_TYPE_ONBOARD_CONTROLLER and len(self._companions) < MAX_COMPANIONS:
             self._companions.add(src)
-        if src[1] in COMPANION_COMPIDS or src in self._companions or src == self.comp.source:
+        if self._is_companion(src) or src == self.comp.source:
             self.modes.companion_heartbeat(self.sim.time_s)
 
     def _on_command(self, link: Link, msg: Any, wall_s: float) -> None:
@@ -443,10 +446,11 @@ class Endpoint:
     def _on_compensation(self, link: Link, msg: Any, wall_s: float) -> None:
         cs = self.comp_stats
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src[1] not in COMPANION_COMPIDS and src not in self._companions:
+        if not self._is_companion(src):
             cs.foreign += 1
             self._count_error()
             return
+        self._companion_progress(msg, wall_s)
         stamp_ms = int(msg.time_boot_ms)
         if self.comp.estimate_ms and stamp_ms <= self.comp.estimate_ms:
             # reordered or replayed: applying it would step the strategy backwards
@@ -564,6 +568,22 @@ class Endpoint:
                 lk.signing.signer.advance_to(int(msg.initial_timestamp))
         self.statustext(C.MAV_SEVERITY_NOTICE, "Signing: key set" if any(key) else "Signing: off")
 
+    def _is_companion(self, src: tuple[int, int]) -> bool:
+        return src[1] in COMPANION_COMPIDS or src in self._companions
+
+    def _companion_progress(self, msg: Any, wall_s: float) -> None:
+        """A companion's message stamped with the autopilot time of the newest sample it used:
+        how far it has got (for the lockstep and its lag figure). A stamp ahead of our own clock
+        is no sample of ours: counted, not believed."""
+        if not self._is_companion((msg.get_srcSystem(), msg.get_srcComponent())):
+            return
+        stamp_ms = int(msg.time_boot_ms)
+        if not self.lockstep.seen(stamp_ms, self.sim.time_boot_ms, wall_s):
+            self._count_error()
+
+    def _on_ftc_status(self, link: Link, msg: Any, wall_s: float) -> None:
+        self._companion_progress(msg, wall_s)
+
     def _on_timesync(self, link: Link, msg: Any, wall_s: float) -> None:
         if msg.tc1 == 0:  # a request: answer with our (sim) clock in ns
             link.send(C.MAVLink_timesync_message(self.sim.time_usec * NS_PER_US, msg.ts1))
@@ -579,6 +599,7 @@ class Endpoint:
         "SET_POSITION_TARGET_LOCAL_NED": _on_set_position_target,
         "FTC_COMPENSATION": _on_compensation,
         "TIMESYNC": _on_timesync,
+        "FTC_STATUS": _on_ftc_status,
         "SETUP_SIGNING": _on_setup_signing,
     }
 
@@ -632,26 +653,47 @@ class Endpoint:
         (the timer of the next frame, or input) every period whose time has come runs back to
         back, then the input is read: it acts from the next control tick, as it would had every
         period been waited for one by one, and nothing else needs the loop in between.
+
+        The input's time: until the next period is due (time the loop would sleep anyway), and
+        beyond that the budget of every period run since the last read (``rx_budget_s`` each,
+        saved up over at most MAX_QUIET_S of sim time). A loop that runs many periods per wake
+        (behind, or at a high speedup) reads as much input per sim second as one that waits for
+        each period: the companion's messages do not queue up in the socket and act late.
         """
         sim = self.sim
         pacer = self.pacer
         st = self.stats
         fds = [link.fileno() for link in self.links]
+        credit_max_s = self.rx_budget_s * max(1, self.max_quiet_ticks // self.control_every)
+        credit_s = 0.0
         input_ready = False
+        lockstep = self.lockstep
         while not self._stop and (end_tick is None or sim.tick < end_tick):
             now = self.clock()
+            if lockstep.hold(sim.time_boot_ms, now):
+                # waiting for the companion: no sim time passes, nothing is due but its input
+                if pacer.sleep(lockstep.release_at_s(), fds):
+                    self._on_input_while_waiting(self.clock() + credit_max_s)
+                now = self.clock()
+                if not lockstep.hold(sim.time_boot_ms, now):
+                    pacer.anchor(now, sim.time_s)  # on from here, no burst to catch up
+                continue
             if pacer.target(sim.time_s) <= now:
                 pacer.resync_if_far_behind(now, sim.time_s, st)
-                while pacer.target(sim.time_s) <= now:
+                periods = 0
+                while pacer.target(sim.time_s) <= now and not lockstep.hold(sim.time_boot_ms, now):
                     if not self._period(end_tick, poll=False):
                         return
+                    periods += 1
+                credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
                 # the periods before the last ran late on purpose (nothing needed them sooner):
                 # the loop is late when the last one ends after the next one's start
                 now = self.clock()
                 pacer.account(now, sim.time_s, st)
             if input_ready:
-                # until the next period is due, and at least the input's budget when behind
-                self._on_input_while_waiting(max(pacer.target(sim.time_s), now + self.rx_budget_s))
+                due = pacer.target(sim.time_s)
+                self._on_input_while_waiting(max(due, now + credit_s))
+                credit_s = max(0.0, credit_s - (self.clock() - max(now, due)))
                 input_ready = False
                 continue
             input_ready = pacer.sleep(pacer.target(self._wake_tick(end_tick) / self.physics_hz), fds)

@@ -36,9 +36,6 @@ if TYPE_CHECKING:
 STREAM_READ_BYTES = 4096
 #: the MAVLink sequence number is one byte
 SEQ_MODULO = 256
-#: a datagram of several packets stays within one Ethernet frame (1500 bytes of MTU less the
-#: IPv4 and UDP headers), so a link over a real network never fragments it
-MAX_DATAGRAM_BYTES = 1500 - 20 - 8
 
 
 #: the suffix of a ``--out`` connection string that marks the link secure (SETUP_SIGNING obeyed)
@@ -155,20 +152,6 @@ class Link:
 
     def send(self, msg: Any) -> None:
         self._write(self._packet(msg))
-
-    def send_all(self, msgs: list[Any]) -> None:
-        """``msgs`` in order, as few datagrams (writes) as fit MAX_DATAGRAM_BYTES each: MAVLink
-        takes any number of whole packets per datagram, and a send costs a syscall (and the
-        receiver a wake-up) whatever its size."""
-        out = b""
-        for msg in msgs:
-            buf = self._packet(msg)
-            if out and len(out) + len(buf) > MAX_DATAGRAM_BYTES:
-                self._write(out)
-                out = b""
-            out += buf
-        if out:
-            self._write(out)
 
     def _write(self, buf: bytes) -> None:
         try:

@@ -4,7 +4,9 @@ Owns: where the loop should be in wall time (``anchor_wall + (sim_s - anchor_sim
 deadline misses (a control period finished later than its wall deadline plus a slack: counted and
 reported, never hidden), re-anchoring after a large lag instead of bursting to catch up, and the
 wait: one ``select`` on the link sockets until a wake-up time or input, whichever comes first
-(no polling). Must not touch: the simulator, messages, links beyond their file descriptors.
+(no polling); the lockstep with the companion (:class:`Lockstep`: how far the simulation may run
+ahead of what the companion has shown it processed). Must not touch: the simulator, messages,
+links beyond their file descriptors.
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ from dataclasses import dataclass
 DEADLINE_SLACK_S = 0.005
 #: behind by more than this: count a resync and re-anchor pacing instead of bursting to catch up
 RESYNC_LAG_S = 0.5
+#: a companion that has shown no progress for this long [s wall] is not waited for until it
+#: shows some again: it may be gone, and the companion-loss failsafe needs sim time to pass
+LOCKSTEP_STALL_S = 1.0
 
 
 @dataclass
@@ -91,22 +96,87 @@ class Pacer:
     def sleep(self, wake_s: float, fds: list[int]) -> bool:
         """Block until wall time ``wake_s`` or until a socket of ``fds`` is readable: True if one is.
 
-        One ``select`` (no polling); the time blocked counts into :attr:`slept_s`.
+        One ``select`` (no polling); the time blocked counts into :attr:`slept_s`. A wake-up
+        time already passed still looks at the sockets (without blocking): a loop that is
+        always due must not stop reading its input.
         """
         now = self.clock()
-        left = wake_s - now
-        if left <= 0.0:
-            return False
+        left = max(0.0, wake_s - now)
         ready = False
         if fds:
             try:
                 ready = bool(select.select(fds, [], [], left)[0])
             except (OSError, ValueError):
                 time.sleep(left)
-        else:
+        elif left > 0.0:
             time.sleep(left)
         self.slept_s += self.clock() - now
         return ready
 
 
-__all__ = ["DEADLINE_SLACK_S", "RESYNC_LAG_S", "LoopStats", "Pacer"]
+class Lockstep:
+    """``--lockstep-companion MS``: the simulation runs at most ``ahead_ms`` of sim time ahead of
+    the newest autopilot time the companion has shown it processed (:meth:`seen`), the way
+    ArduPilot's lockstep keeps physics and controller together: what the companion decides
+    acts at the same flight time however fast the machine is. Off (``ahead_ms`` None) or before
+    the companion's first stamp nothing is held. A companion silent for LOCKSTEP_STALL_S of wall
+    time is not waited for until it shows progress again (``released``).
+
+    Also without a hold, ``max_lag_ms`` is the largest lag seen between our clock and the
+    companion's stamp at its arrival [ms sim time].
+    """
+
+    def __init__(self, ahead_ms: int | None) -> None:
+        self.ahead_ms = ahead_ms
+        #: the newest autopilot time [ms] the companion has shown it processed (None: none yet)
+        self.companion_ms: int | None = None
+        self.max_lag_ms = 0
+        self.holds = 0
+        self.held_s = 0.0
+        self.released = 0
+        self._progress_wall_s = 0.0
+        self._holding_since_s: float | None = None
+        self._released_at_ms: int | None = None
+
+    def seen(self, stamp_ms: int, sim_ms: int, wall_s: float) -> bool:
+        """The companion's message stamped ``stamp_ms`` arrived at our ``sim_ms``. False: a stamp
+        ahead of our clock (no sample of ours), ignored."""
+        if stamp_ms > sim_ms:
+            return False
+        self.max_lag_ms = max(self.max_lag_ms, sim_ms - stamp_ms)
+        if self.companion_ms is None or stamp_ms > self.companion_ms:
+            self.companion_ms = stamp_ms
+            self._progress_wall_s = wall_s
+        return True
+
+    def hold(self, sim_ms: int, wall_s: float) -> bool:
+        """Whether the simulation at ``sim_ms`` must wait for the companion now."""
+        if self.ahead_ms is None or self.companion_ms is None or sim_ms < self.companion_ms + self.ahead_ms:
+            self._end_hold(wall_s)
+            return False
+        if wall_s - self._progress_wall_s > LOCKSTEP_STALL_S:
+            if self._released_at_ms != self.companion_ms:
+                self._released_at_ms = self.companion_ms
+                self.released += 1
+            self._end_hold(wall_s)
+            return False
+        if self._holding_since_s is None:
+            self._holding_since_s = wall_s
+            self.holds += 1
+        return True
+
+    def release_at_s(self) -> float:
+        """The wall time at which a hold ends if the companion shows nothing new."""
+        return self._progress_wall_s + LOCKSTEP_STALL_S
+
+    def _end_hold(self, wall_s: float) -> None:
+        if self._holding_since_s is not None:
+            self.held_s += wall_s - self._holding_since_s
+            self._holding_since_s = None
+
+    def summary(self) -> dict[str, float]:
+        return {"companion_lag_max_ms": self.max_lag_ms, "lockstep_holds": self.holds,
+                "lockstep_held_s": self.held_s, "lockstep_released": self.released}
+
+
+__all__ = ["DEADLINE_SLACK_S", "LOCKSTEP_STALL_S", "RESYNC_LAG_S", "Lockstep", "LoopStats", "Pacer"]

@@ -9,7 +9,7 @@ key space and payloads (``companion.telemetry.schema``); zenoh sessions (``compa
 Usage::
 
     python -m sitl serve [--scenario FILE] [--vehicle PROFILE] --out CONN [--out CONN ...]
-                         [--speedup X] [--sysid N] [--truth] [--duration S]
+                         [--speedup X] [--sysid N] [--truth] [--duration S] [--lockstep-companion MS]
                          [--home-lat DEG --home-lon DEG --home-alt M] [--stats-json FILE]
                          [--name NAME] [--zenoh-truth] [--zenoh-connect EP] [--zenoh-listen EP] ...
 
@@ -136,6 +136,10 @@ def add_serve_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="sign every packet and accept only signed ones (FILE: passphrase or 64 hex digits)")
     p.add_argument("--signing-state", default=None, metavar="FILE",
                    help="the signing timestamp's bound, kept across restarts (with --signing-key)")
+    p.add_argument("--lockstep-companion", type=int, default=None, metavar="MS",
+                   help="run at most MS of sim time ahead of the newest autopilot time the companion "
+                   "has shown it processed (FTC_STATUS / FTC_COMPENSATION time_boot_ms): results "
+                   "independent of the machine's speed (docs/sitl_mavlink.md, Lockstep)")
     p.add_argument("--name", default=None, metavar="NAME",
                    help="vehicle name in the zenoh key space sim/NAME/truth (default v<sysid>, "
                    "as the companion's)")
@@ -232,7 +236,8 @@ def main_serve(args: argparse.Namespace) -> int:
         if tel is not None and tel.enabled:
             truth_pub = TruthPublisher(sim, tel, options.truth_period_ms)
         ep = Endpoint(sim, links, EndpointConfig(sysid=args.sysid, compid=args.compid,
-                                                 speedup=args.speedup, truth=args.truth, home=home),
+                                                 speedup=args.speedup, truth=args.truth, home=home,
+                                                 lockstep_companion_ms=args.lockstep_companion),
                       on_frame=truth_pub)
     except (EndpointError, SigningError) as e:
         for link in links:
@@ -263,6 +268,7 @@ def main_serve(args: argparse.Namespace) -> int:
     summary["commands_executed"] = ep.commands.stats.executed
     summary["commands_duplicate"] = ep.commands.stats.duplicates
     summary.update(ep.link_summary())
+    summary.update(ep.lockstep.summary())
     line = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in summary.items())
     print(f"sitl serve: done: {line}", flush=True)
     if args.stats_json:

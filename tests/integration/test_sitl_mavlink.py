@@ -8,9 +8,12 @@ import struct
 import time
 from collections.abc import Iterator
 
+import subprocess
+
 import pytest
 
-from tests.integration.sitl_harness import C, Client, sitl_process
+from sitl.pacing import LOCKSTEP_STALL_S
+from tests.integration.sitl_harness import REPO, C, Client, sitl_cmd, sitl_process
 
 pytestmark = pytest.mark.integration
 
@@ -322,3 +325,47 @@ def test_companion_loss_failsafe_lands(client: Client) -> None:
         assert any("Failsafe" in t for t in c.texts), c.texts
     finally:
         ctx.__exit__(None, None, None)
+
+
+def _ftc_status(c: Client, time_boot_ms: int) -> None:
+    c.mav.ftc_status_send(time_boot_ms, 0, 0, 0, 0, 0, 0, 0, [0.0] * 4, 0.0, 4, [0.0] * 8)
+
+
+#: how far past its allowance a held SITL may have been when the companion's stamp arrived (the
+#: client reads its telemetry late under load) [ms sim time]
+HOLD_SLACK_MS = 700
+
+
+def test_lockstep_holds_the_sim_at_the_companions_progress_and_lets_go_of_a_silent_one() -> None:
+    ahead_ms = 300
+    # a companion (component 191) that reports the autopilot time of the newest sample it used
+    comp = Client(sysid=1, compid=C.MAV_COMP_ID_ONBOARD_COMPUTER)
+    ctx, _ = _start(comp, "--lockstep-companion", str(ahead_ms), speedup=10.0)
+    try:
+        comp.wait_type("ATTITUDE")
+        stamp = comp.time_boot_ms
+        _ftc_status(comp, stamp)
+        # the sim runs to stamp + ahead and stops there: no frame stamped later while we are silent
+        t0 = time.monotonic()
+        late = []
+        while time.monotonic() - t0 < 0.5 * LOCKSTEP_STALL_S:
+            m = comp.recv(0.05)
+            if m is not None and m.get_type() == "ATTITUDE":
+                late.append(m.time_boot_ms)
+        # unheld, ×10 would have flown 0.5 × LOCKSTEP_STALL_S × 10 s of sim time by now
+        assert late and max(late) <= stamp + ahead_ms + HOLD_SLACK_MS, (stamp, late[-5:])
+        # progress releases it by that much again
+        _ftc_status(comp, stamp + 1000)
+        comp.wait_type("ATTITUDE", lambda m: m.time_boot_ms >= stamp + 1000, wall_timeout_s=5.0)
+        # silent for longer than LOCKSTEP_STALL_S: not waited for (a dead companion must not stop the sim)
+        comp.wait_type("ATTITUDE", lambda m: m.time_boot_ms >= stamp + 1000 + ahead_ms + 2000,
+                       wall_timeout_s=5.0 + 2 * LOCKSTEP_STALL_S)
+    finally:
+        ctx.__exit__(None, None, None)
+        comp.close()
+
+
+def test_lockstep_needs_a_paced_loop(client: Client) -> None:
+    out = subprocess.run(sitl_cmd([client.url], 0.0, ("--lockstep-companion", "100", "--duration", "1")),
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "lockstep" in out.stderr

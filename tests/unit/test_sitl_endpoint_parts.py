@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from companion.mavlink.dialect import mavftc
-from sitl.pacing import DEADLINE_SLACK_S, RESYNC_LAG_S, LoopStats, Pacer
+from sitl.pacing import DEADLINE_SLACK_S, LOCKSTEP_STALL_S, RESYNC_LAG_S, Lockstep, LoopStats, Pacer
 from sitl.param_protocol import PARAM_BURST, ParamProtocol, bytewise_int
 from sitl.params import REAL32, autopilot_params
 from sitl.routing import Router
@@ -160,6 +160,41 @@ def test_pacer_sleep_ends_at_input_not_at_the_timer() -> None:
         t1 = time.monotonic()
         assert pacer.sleep(t1 + 10.0, [rx.fileno()]) is True  # input ends the sleep at once
         assert time.monotonic() - t1 < 5.0
+        # a wake-up time already passed (a loop that is always due) still sees the input
+        assert pacer.sleep(t1 - 1.0, [rx.fileno()]) is True
+        rx.recv(16)
+        assert pacer.sleep(t1 - 1.0, [rx.fileno()]) is False
     finally:
         rx.close()
         tx.close()
+
+
+def test_lockstep_holds_at_the_companions_stamp_plus_its_allowance() -> None:
+    ls = Lockstep(200)
+    assert not ls.hold(10_000, 0.0)  # nothing from the companion yet: never held
+    assert ls.seen(1_000, 1_050, 0.0) and ls.companion_ms == 1_000 and ls.max_lag_ms == 50
+    assert not ls.hold(1_199, 0.1)
+    assert ls.hold(1_200, 0.1) and ls.holds == 1
+    assert ls.hold(1_200, 0.3) and ls.holds == 1  # one hold, however often asked
+    assert not ls.seen(5_000, 1_200, 0.4)  # a stamp ahead of our clock is no progress
+    assert ls.hold(1_200, 0.4)
+    assert ls.seen(1_100, 1_200, 0.5) and not ls.hold(1_200, 0.5)
+    assert ls.held_s == pytest.approx(0.4)
+    assert ls.seen(900, 1_200, 0.6) and ls.companion_ms == 1_100  # older stamps do not move it back
+    assert ls.max_lag_ms == 300
+
+
+def test_lockstep_lets_go_of_a_silent_companion_until_it_shows_progress() -> None:
+    ls = Lockstep(200)
+    ls.seen(1_000, 1_000, 0.0)
+    assert ls.hold(1_200, 0.5) and ls.release_at_s() == pytest.approx(LOCKSTEP_STALL_S)
+    assert not ls.hold(1_200, LOCKSTEP_STALL_S + 0.1) and ls.released == 1
+    assert not ls.hold(5_000, LOCKSTEP_STALL_S + 0.5) and ls.released == 1  # counted once per stall
+    ls.seen(4_900, 5_000, LOCKSTEP_STALL_S + 0.6)
+    assert ls.hold(5_100, LOCKSTEP_STALL_S + 0.7)  # progress again: held again
+
+
+def test_lockstep_off_never_holds() -> None:
+    ls = Lockstep(None)
+    ls.seen(0, 0, 0.0)
+    assert not ls.hold(10**9, 0.0) and ls.holds == 0
