@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 import socket
 import struct
+import subprocess
 import time
 from collections.abc import Iterator
-
-import subprocess
 
 import pytest
 
