@@ -1,9 +1,10 @@
 """What the SITL autopilot says: MAVLink messages built from the simulator's state, and when.
 
 Owns: :class:`StreamScheduler` (per-message intervals in sim microseconds, one-shot requests,
-the limits of SET_MESSAGE_INTERVAL) and :class:`TelemetryBuilder` (one function per message,
-frames converted once through :mod:`companion.model.frames`). Every message of a frame carries the
-frame's one sim-time stamp (``time_boot_ms`` / ``time_usec``).
+the limits of SET_MESSAGE_INTERVAL) and :class:`TelemetryBuilder` (one function per message, of
+its constructor's arguments for the hot ones, frames converted once through
+:mod:`companion.model.frames`). Every message of a frame carries the frame's one sim-time stamp
+(``time_boot_ms`` / ``time_usec``).
 The hot messages (every frame, and the heartbeat) are also built as their payload for the wire
 (:meth:`TelemetryBuilder.build_for_wire`, packed by :mod:`sitl.packer`).
 Must not touch: sockets, the wall clock, the packet (sequence number, signing) and sending, the
@@ -15,6 +16,7 @@ ticks), so a 100 Hz ATTITUDE and LOCAL_POSITION_NED pair shares one stamp.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -215,17 +217,12 @@ class TelemetryBuilder:
         }
         self._hot_packed = {m: (HOT_PACKERS[cls], args) for m, (cls, args) in self._hot.items()}
         self.builders: dict[int, Callable[[], Msg]] = {
-            C.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
-            C.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
-            C.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.local_position_ned,
-            C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self.servo_output_raw,
-            C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: self.actuator_output_status,
+            **{m: functools.partial(self._hot_message, m) for m in self._hot},
             C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
             C.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
             C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
             C.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
             C.MAVLINK_MSG_ID_SYSTEM_TIME: self.system_time,
-            C.MAVLINK_MSG_ID_FTC_SIM_TRUTH: self.sim_truth,
             C.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
         }
 
@@ -300,24 +297,6 @@ class TelemetryBuilder:
     def _hot_message(self, msg_id: int) -> Msg:
         cls, args = self._hot[msg_id]
         return cls(*args())
-
-    def heartbeat(self) -> Msg:
-        return self._hot_message(C.MAVLINK_MSG_ID_HEARTBEAT)
-
-    def attitude(self) -> Msg:
-        return self._hot_message(C.MAVLINK_MSG_ID_ATTITUDE)
-
-    def local_position_ned(self) -> Msg:
-        return self._hot_message(C.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
-
-    def servo_output_raw(self) -> Msg:
-        return self._hot_message(C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
-
-    def actuator_output_status(self) -> Msg:
-        return self._hot_message(C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
-
-    def sim_truth(self) -> Msg:
-        return self._hot_message(C.MAVLINK_MSG_ID_FTC_SIM_TRUTH)
 
     def global_position_int(self) -> Msg:
         m = self._m()

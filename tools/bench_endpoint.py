@@ -19,7 +19,7 @@ each round runs one SITL of each tree side by side, so both see the same load; t
 the rounds of each and their ratio are printed.
 
 ``--packer``: µs per packet of :mod:`sitl.packer` against pymavlink's ``msg.pack`` for each hot
-message (the same message objects, best of 5 runs of ``--n``), unsigned and signed.
+message (the same message objects, best of ``--repeats`` runs of ``--n``), unsigned and signed.
 """
 
 from __future__ import annotations
@@ -62,22 +62,32 @@ while True:
 """
 
 
+def _start_drain() -> tuple[subprocess.Popen[str], int]:
+    drain = subprocess.Popen([sys.executable, "-c", _DRAIN], stdout=subprocess.PIPE, text=True)
+    assert drain.stdout is not None
+    return drain, int(drain.stdout.readline())
+
+
+def _stop(proc: subprocess.Popen[str]) -> str:
+    proc.terminate()
+    try:
+        out, _ = proc.communicate(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out or ""
+
+
 def run_once(rate_hz: float, sim_s: float, speedup: float) -> dict[str, Any]:
     # The receiver is its own process: a thread here would take the GIL every time sendto
     # releases it and the benchmark would measure GIL hand-offs, not the endpoint.
-    drain = subprocess.Popen([sys.executable, "-c", _DRAIN], stdout=subprocess.PIPE, text=True)
+    drain, port = _start_drain()
+    out = ""
     try:
-        assert drain.stdout is not None
-        port = int(drain.stdout.readline())
         row = _run(rate_hz, sim_s, speedup, port)
         time.sleep(0.3)
     finally:
-        drain.terminate()
-        try:
-            out, _ = drain.communicate(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            drain.kill()
-            out, _ = drain.communicate()
+        out = _stop(drain)
     row["datagrams_received"] = int(out.strip() or 0)
     return row
 
@@ -119,22 +129,6 @@ SERVE_START_TIMEOUT_S = 120.0
 def _tree_python(tree: Path) -> str:
     own = tree / ".venv" / "bin" / "python"
     return str(own) if own.exists() else sys.executable
-
-
-def _start_drain() -> tuple[subprocess.Popen[str], int]:
-    drain = subprocess.Popen([sys.executable, "-c", _DRAIN], stdout=subprocess.PIPE, text=True)
-    assert drain.stdout is not None
-    return drain, int(drain.stdout.readline())
-
-
-def _stop(proc: subprocess.Popen[str]) -> str:
-    proc.terminate()
-    try:
-        out, _ = proc.communicate(timeout=5.0)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
 
 
 def realtime_cpu_round(trees: dict[str, Path], wall_s: float) -> dict[str, dict[str, float]]:
@@ -256,10 +250,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wall-s", type=float, default=20.0, help="with --realtime-cpu: seconds per round")
     ap.add_argument("--packer", action="store_true",
                     help="µs per packet, cached packer against pymavlink (see above)")
-    ap.add_argument("--n", type=int, default=20000, help="with --packer: packets per timed run")
+    ap.add_argument("--n", type=int, default=5000, help="with --packer: packets per timed run")
+    ap.add_argument("--repeats", type=int, default=15, help="with --packer: timed runs, the best kept")
     args = ap.parse_args(argv)
     if args.packer:
-        rows = packer_cost(args.n)
+        rows = packer_cost(args.n, args.repeats)
         if args.json:
             print(json.dumps(rows, indent=2))
             return 0
