@@ -58,6 +58,7 @@ class HotPacker:
         if any(types[n] == "char" for n in names):
             raise ValueError(f"{cls.msgname}: char fields are not packed here")
         self.msg_id = int(cls.id)
+        self.msgname = str(cls.msgname)
         self.crc_extra = int(cls.crc_extra)
         self._struct = cls.unpacker  # the class's own payload layout, the one its pack() uses
         decl = list(cls.fieldnames)  # the constructor's order
@@ -102,6 +103,10 @@ class Packed(NamedTuple):
 
     packer: HotPacker
     payload: bytes
+
+    def get_type(self) -> str:
+        """The message's name, as pymavlink's ``get_type`` gives it (for whatever looks at what is sent)."""
+        return self.packer.msgname
 
 
 #: the messages of every frame at the telemetry rate, the truth stream, and the heartbeat

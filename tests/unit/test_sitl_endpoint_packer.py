@@ -156,7 +156,9 @@ def test_the_frames_payloads_equal_pymavlinks_pack_of_the_built_messages() -> No
             tel.begin_frame(ep.sim.time_usec)
             for cls in HOT_MESSAGES:
                 seq = link.encoder.seq
-                got = link._packet(tel.build_for_wire(cls.id))
+                wire = tel.build_for_wire(cls.id)
+                assert wire is not None and wire.get_type() == cls.msgname
+                got = link._packet(wire)
                 assert got == pymavlink_pack(tel.build(cls.id), seq, 1, 1), cls.msgname
                 compared += 1
         assert compared == 40 * len(HOT_MESSAGES)
