@@ -39,6 +39,7 @@ from typing import Any
 
 import tomli_w
 
+from tools.lockstep_check import status_rate_hz
 from tools.pair import PairConfig, PairConfigError, run_pair
 
 #: §6's telemetry rate [Hz]
@@ -50,6 +51,8 @@ HOVER_ALTITUDE_M = 10.0
 #: sim seconds per wall second: what this 2-core machine keeps at 500 Hz without dropping
 DEFAULT_SPEEDUP = 8.0
 DEFAULT_SEED = 1
+#: the SITL runs at most this far ahead of the companion [ms sim time] (sitl serve --lockstep-companion)
+LOCKSTEP_MS = 100
 #: the target [MB]
 RSS_GROWTH_MAX_MB = 10.0
 #: share of the flight before the first RSS sample that counts, and at least this long [wall s]
@@ -224,8 +227,11 @@ def compare(first: SoakRun, second: SoakRun) -> dict[str, bool]:
 def fly_soak(out: Path, duration_s: float, speedup: float, seed: int) -> SoakRun:
     scenario = soak_scenario(out / "soak_hover.toml", duration_s, seed)
     sampler = RssSampler()
+    # in lockstep: the companion, not this machine's speed, sets how fast the flight goes
     cfg = PairConfig(str(scenario), out, speedup=speedup, duration_s=duration_s,
-                     companion_args=("--stream-rate", f"{TELEMETRY_HZ}"))
+                     companion_args=("--stream-rate", f"{TELEMETRY_HZ}",
+                                     "--status-rate", f"{status_rate_hz(speedup, LOCKSTEP_MS):g}"),
+                     sitl_args=("--lockstep-companion", str(LOCKSTEP_MS)))
     try:
         run = run_pair(cfg, on_started=sampler.start)
     finally:
