@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 
 from companion.mavlink.dialect import mavftc
-from sitl.pacing import DEADLINE_SLACK_S, RESYNC_LAG_S, LoopStats, Pacer
+from sitl.pacing import DEADLINE_SLACK_S, LOCKSTEP_STALL_S, RESYNC_LAG_S, Lockstep, LoopStats, Pacer
 from sitl.param_protocol import PARAM_BURST, ParamProtocol, bytewise_int
 from sitl.params import REAL32, autopilot_params
 from sitl.routing import Router
@@ -123,20 +123,78 @@ class Clock:
         return self.t
 
 
-def test_pacer_counts_a_miss_resyncs_when_far_behind_and_waits_when_ahead() -> None:
+def test_pacer_counts_a_miss_and_resyncs_when_far_behind() -> None:
     clock, st = Clock(), LoopStats()
-    pacer = Pacer(clock, 2.0, lambda _deadline_s: None)
+    pacer = Pacer(clock, 2.0)
     pacer.anchor(clock.t, 0.0)
-    pacer.pace(clock.t + DEADLINE_SLACK_S / 2, 0.0, [], st)  # late, but within the slack
+    pacer.account(clock.t + DEADLINE_SLACK_S / 2, 0.0, st)  # late, but within the slack
     assert st.deadline_misses == 0 and st.resyncs == 0
-    pacer.pace(clock.t + 2 * DEADLINE_SLACK_S, 0.0, [], st)
+    pacer.account(clock.t + 2 * DEADLINE_SLACK_S, 0.0, st)
     assert st.deadline_misses == 1 and st.resyncs == 0
     clock.t += 2 * RESYNC_LAG_S
-    pacer.pace(clock.t, 0.0, [], st)  # far behind: re-anchored at now
+    pacer.account(clock.t, 0.0, st)  # far behind: re-anchored at now
     assert st.deadline_misses == 2 and st.resyncs == 1
     assert st.max_lag_s == pytest.approx(2 * RESYNC_LAG_S)
-    # ahead of the target (sim 0.02 s at 2x = 0.01 s wall after the anchor): it sleeps that long
-    slept = pacer.slept_s
-    pacer.pace(clock.t, 0.02, [], st)
-    assert pacer.slept_s - slept == pytest.approx(0.01)
-    assert st.deadline_misses == 2
+    assert pacer.target(0.0) == clock.t
+    pacer.resync_if_far_behind(clock.t + RESYNC_LAG_S / 2, 0.0, st)  # behind, not far: kept
+    assert st.resyncs == 1 and pacer.target(0.0) == clock.t
+    # sim 0.02 s at 2x is due 0.01 s of wall time after the anchor
+    assert pacer.target(0.02) == pytest.approx(clock.t + 0.01)
+
+
+def test_pacer_sleep_ends_at_input_not_at_the_timer() -> None:
+    import socket
+    import time
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        pacer = Pacer(time.monotonic, 1.0)
+        t0 = time.monotonic()
+        pacer.anchor(t0, 0.0)
+        assert pacer.sleep(t0 + 0.05, [rx.fileno()]) is False  # the timer, no input
+        assert time.monotonic() - t0 >= 0.05
+        assert pacer.slept_s >= 0.05
+        tx.sendto(b"x", rx.getsockname())
+        t1 = time.monotonic()
+        assert pacer.sleep(t1 + 10.0, [rx.fileno()]) is True  # input ends the sleep at once
+        assert time.monotonic() - t1 < 5.0
+        # a wake-up time already passed (a loop that is always due) still sees the input
+        assert pacer.sleep(t1 - 1.0, [rx.fileno()]) is True
+        rx.recv(16)
+        assert pacer.sleep(t1 - 1.0, [rx.fileno()]) is False
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_lockstep_holds_at_the_companions_stamp_plus_its_allowance() -> None:
+    ls = Lockstep(200)
+    assert not ls.hold(10_000, 0.0)  # nothing from the companion yet: never held
+    assert ls.seen(1_000, 1_050, 0.0) and ls.companion_ms == 1_000 and ls.max_lag_ms == 50
+    assert not ls.hold(1_199, 0.1)
+    assert ls.hold(1_200, 0.1) and ls.holds == 1
+    assert ls.hold(1_200, 0.3) and ls.holds == 1  # one hold, however often asked
+    assert not ls.seen(5_000, 1_200, 0.4)  # a stamp ahead of our clock is no progress
+    assert ls.hold(1_200, 0.4)
+    assert ls.seen(1_100, 1_200, 0.5) and not ls.hold(1_200, 0.5)
+    assert ls.held_s == pytest.approx(0.4)
+    assert ls.seen(900, 1_200, 0.6) and ls.companion_ms == 1_100  # older stamps do not move it back
+    assert ls.max_lag_ms == 300
+
+
+def test_lockstep_lets_go_of_a_silent_companion_until_it_shows_progress() -> None:
+    ls = Lockstep(200)
+    ls.seen(1_000, 1_000, 0.0)
+    assert ls.hold(1_200, 0.5) and ls.release_at_s() == pytest.approx(LOCKSTEP_STALL_S)
+    assert not ls.hold(1_200, LOCKSTEP_STALL_S + 0.1) and ls.released == 1
+    assert not ls.hold(5_000, LOCKSTEP_STALL_S + 0.5) and ls.released == 1  # counted once per stall
+    ls.seen(4_900, 5_000, LOCKSTEP_STALL_S + 0.6)
+    assert ls.hold(5_100, LOCKSTEP_STALL_S + 0.7)  # progress again: held again
+
+
+def test_lockstep_off_never_holds() -> None:
+    ls = Lockstep(None)
+    ls.seen(0, 0, 0.0)
+    assert not ls.hold(10**9, 0.0) and ls.holds == 0
