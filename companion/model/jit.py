@@ -51,7 +51,7 @@ SOURCE_ROOT = Path(__file__).resolve().parents[2]
 KERNEL_SOURCES = (
     "companion/model/jit.py", "companion/model/mixer.py", "companion/model/thau.py",
     "companion/observers.py", "sitl/physics.py", "sitl/faults.py", "sitl/control.py",
-    "sitl/trajectory.py", "sitl/noise.py", "sitl/sim.py", "sitl/batch.py",
+    "sitl/trajectory.py", "sitl/noise.py", "sitl/sim.py", "sitl/sim_kernel.py", "sitl/batch.py",
 )
 #: a cache directory's name: this prefix and the first hex digits of the sources' hash
 CACHE_PREFIX = "numba-"
