@@ -56,6 +56,7 @@ from companion.supervisor import (
     Strategy,
 )
 from companion.telemetry.publish import NullTelemetry, TelemetryPublisher, ZenohOptions, open_telemetry
+from companion.telemetry_queue import QueuedTelemetry
 
 #: While calibrating (observers frozen), motion beyond these ends the calibration at once.
 CALIBRATION_ABORT_TILT_RAD = 0.5
@@ -77,6 +78,9 @@ STATUSTEXT_RATE_HZ = 2.0
 _FLOAT_PARAM_TYPES = (mavftc.MAV_PARAM_TYPE_REAL32, mavftc.MAV_PARAM_TYPE_REAL64)
 #: ``run()``'s reason when the link was lost with ``on_link_lost="exit"``
 LINK_LOST_REASON = "link_lost"
+#: The longest the live loop waits for input when nothing is due sooner [s]: how late a stop()
+#: from a signal handler (a select resumes after the handler) or ``should_stop`` is noticed.
+MAX_WAIT_S = 0.25
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
                         mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL)
 
@@ -160,9 +164,12 @@ class Companion:
         self.plugins = PluginChooser(cfg.adapter)
         self.link.use_plugins(self.plugins)
         self.core = FtcCore(profile, self.settings)
-        # Telemetry never stops the vehicle: open_telemetry degrades to a null publisher.
-        self.telemetry: TelemetryPublisher = (open_telemetry(cfg.name, cfg.zenoh) if cfg.zenoh is not None
-                                              else NullTelemetry(cfg.name))
+        # Telemetry never stops the vehicle: open_telemetry degrades to a null publisher, and a
+        # live one publishes on its own thread (the loop never waits on zenoh).
+        self.telemetry: TelemetryPublisher = NullTelemetry(cfg.name)
+        if cfg.zenoh is not None:
+            tel = open_telemetry(cfg.name, cfg.zenoh)
+            self.telemetry = QueuedTelemetry(tel) if tel.enabled else tel
         self._status: dict[str, Any] = {}
         self._next_zenoh_status_s = -math.inf
         if self.telemetry.enabled:
@@ -229,7 +236,7 @@ class Companion:
                     elif now - self._start_s >= self.cfg.duration_s:
                         reason = "duration"
                         break
-                self.step()
+                self.step(0.0 if self.link.replay else self.wait_s())
                 if self.cfg.on_link_lost == "exit" and self.link.state is LinkState.LOST:
                     reason = LINK_LOST_REASON
                     break
@@ -237,7 +244,28 @@ class Companion:
             self.close(reason)
         return reason
 
+    def next_due_s(self) -> float:
+        """When (link clock) the companion must next act without input: the link's schedule
+        (:meth:`~companion.link.Link.next_due_s`), FTC_STATUS, the zenoh status, the motor
+        parameters' retry, the end of ``duration_s``."""
+        due = self.link.next_due_s()
+        if self.cfg.status_rate_hz > 0.0 and self.link.can_send and self.link.state is LinkState.CONNECTED:
+            due = min(due, self._next_status_s)
+        if self.telemetry.enabled:
+            due = min(due, self._next_zenoh_status_s)
+        if self._param_retry_at_s is not None:
+            due = min(due, self._param_retry_at_s)
+        if self.cfg.duration_s is not None and self._start_s is not None:
+            due = min(due, self._start_s + self.cfg.duration_s)
+        return due
+
+    def wait_s(self) -> float:
+        """How long the live loop may wait for input: until :meth:`next_due_s`, at most
+        :data:`MAX_WAIT_S`."""
+        return min(MAX_WAIT_S, max(0.0, self.next_due_s() - self.link.now_s))
+
     def step(self, timeout_s: float = 0.02) -> None:
+        """One round: wait up to ``timeout_s`` for input, handle it, run what is due."""
         r = self.link.poll(max_messages=500, timeout_s=timeout_s)
         for ev in r.events:
             self._on_link_event(ev)

@@ -11,6 +11,7 @@ testable without a network and the same code serves the SITL, ArduPilot and PX4 
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -169,6 +170,16 @@ class CommandChannel:
         if command_id is None:
             return bool(self._pending)
         return command_id in self._pending
+
+    def next_due_s(self) -> float:
+        """When :meth:`service` next has something to do: a send, a retry or a time-out
+        (``math.inf`` with nothing in flight)."""
+        due = math.inf
+        for cid, p in self._pending.items():
+            at = (p.in_progress_since_s + self.config.in_progress_timeout_s
+                  if cid in self._in_progress and p.in_progress_since_s is not None else p.next_send_s)
+            due = min(due, at)
+        return due
 
     def service(self, now_s: float) -> None:
         """Send what is due and give up on what has used all its attempts."""

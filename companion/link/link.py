@@ -59,11 +59,12 @@ from companion.link.transport import (
     MSG_SERVO_OUTPUT_RAW,
     TELEMETRY,
     DatagramSplitter,
+    InputWait,
     ReadPath,
+    datagram_reader,
     is_tlog,
     open_connection,
     read_path,
-    recv_from,
 )
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import iter_packets
@@ -76,8 +77,10 @@ HEARTBEAT_PERIOD_MS = int(HEARTBEAT_PERIOD_S * 1000)
 SIGNING_LINK_ID = 0
 #: MAVLink protocol version the companion's HEARTBEAT declares (mavlink_version field)
 MAVLINK_VERSION = 3
-#: The longest a live poll sleeps in one select (keeps the loop responsive to its deadline) [s].
-SELECT_SLICE_S = 0.01
+#: The most input work one poll does before the link's schedule runs (its HEARTBEAT, the
+#: link-loss check, command retries), however much waits [s]: a fiftieth of the HEARTBEAT's
+#: period (20 ms), so a flood delays it by a few percent at most.
+INPUT_BUDGET_S = HEARTBEAT_PERIOD_S / 50
 
 #: Heartbeats from these vehicle types are never taken for the autopilot.
 _NOT_AUTOPILOT_TYPES = {
@@ -136,6 +139,10 @@ class Link:
         self._on_message = on_message
         self._conn = connection if connection is not None else open_connection(master, self.config)
         self._path = read_path(self._conn)
+        self._wait = InputWait(self._conn)
+        self._read_datagram = datagram_reader(self._conn)
+        self._recv = {ReadPath.DATAGRAM: self._recv_datagram, ReadPath.STREAM: self._recv_stream,
+                      ReadPath.MESSAGES: self._recv_message}[self._path]
         self._n_rotors = profile.n_rotors
         self.stats = LinkStats()
         self._events: list[LinkEvent] = []
@@ -172,7 +179,6 @@ class Link:
         #: packets were when recorded, and their timestamps are past the one-minute window).
         self.verifier = Verifier(key) if key is not None and not self.replay else None
         self._bound_addr: Any = None  # bind_source: the autopilot's address once found
-        self._bind_source = self.config.bind_source and self._path is ReadPath.DATAGRAM
         #: Received data is screened (:meth:`_screen`): with a verifier, or once bound
         self._screening = self.verifier is not None
         self._rx_addr: Any = None  # source address of the datagram being handled
@@ -267,37 +273,63 @@ class Link:
         return True
 
     def poll(self, max_messages: int = 500, timeout_s: float = 0.02) -> PollResult:
-        """Receive and process up to ``max_messages``; wait up to ``timeout_s`` for the first."""
+        """Wait up to ``timeout_s`` for input (one select on the link's socket: nothing runs in
+        between), handle what is waiting, then run the link's own schedule (HEARTBEAT, link
+        loss, stream check, command retries).
+
+        Input gets at most ``max_messages`` messages and :data:`INPUT_BUDGET_S` of work per
+        poll, whatever arrives: a flood waits in the socket and the schedule still runs on time.
+        A replay never waits. A caller that waits until :meth:`next_due_s` (as the companion's
+        loop does) wakes only for input or for something the link must do.
+        """
         out = PollResult()
-        conn = self._conn
-        # The wait is about the socket, not the link's logic: always real monotonic time (an
-        # injected test clock may stand still).
-        deadline = time.monotonic() + timeout_s
-        handled = 0
+        if self._rx or self.replay or self._wait.wait(timeout_s):
+            self._read(max_messages, out)
+        self._housekeeping()
+        out.events.extend(self._events)
+        self._events.clear()
+        return out
+
+    def next_due_s(self) -> float:
+        """When (link clock) the link must next act unasked: its HEARTBEAT's wall-clock leg, the
+        link-loss deadline, the stream check's next look, giving up on identification, a
+        command's retry or time-out; ``math.inf`` when nothing is scheduled (a replay: never).
+        The HEARTBEAT's leg on the autopilot's clock needs no timer: it is due on input."""
+        if not self.can_send and self.replay:
+            return math.inf
+        due = self.commands.next_due_s()
+        if self.can_send and self._next_hb_out_s < due:
+            due = self._next_hb_out_s
+        if self.state is LinkState.CONNECTED:
+            due = min(due, self._lost_at_s, self._stream_check.due_s)
+        if self._identify_by_s is not None and self._identify_by_s < due:
+            due = self._identify_by_s
+        return due
+
+    def _read(self, max_messages: int, out: PollResult) -> None:
+        """Handle waiting input until the socket is empty, ``max_messages`` or the time budget."""
         rx = self._rx
-        handle = self._handle
+        handle, recv = self._handle, self._recv
+        handled = 0
+        clock = time.monotonic  # the budget is real time whatever clock the link runs on
+        budget_end = clock() + INPUT_BUDGET_S
         while handled < max_messages:
             if rx:
                 handled += 1
                 handle(rx.popleft(), out)
                 continue
             try:
-                msgs = self._recv(conn)
+                msgs = recv()
             except OSError as exc:
                 if self.replay:
                     raise LinkError(f"reading {self.master}: {exc}") from exc
-                msgs = None  # udpout before the peer exists (ECONNREFUSED): treat as silence
-            if not msgs:
+                return  # udpout before the peer exists (ECONNREFUSED): silence
+            if msgs is None:  # nothing waiting (the end of a replay)
                 if self.replay:
                     if not self.eof:
                         self._asm.flush(out)  # the file's last frame
                     self.eof = True
-                    break
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0 or handled:
-                    break
-                conn.select(min(remaining, SELECT_SLICE_S))
-                continue
+                return
             room = max_messages - handled
             if len(msgs) > room:
                 rx.extend(msgs[room:])  # the next poll's
@@ -305,56 +337,69 @@ class Link:
             handled += len(msgs)
             for msg in msgs:
                 handle(msg, out)
-        self._housekeeping()
-        out.events.extend(self._events)
-        self._events.clear()
-        return out
+            if clock() >= budget_end:
+                self.stats.input_budget_hits += 1
+                return
 
-    def _recv(self, conn: Any) -> list[Any] | None:
-        """The messages of the next read, or None / [] when nothing is waiting.
-
-        Live links read whole buffers: mavutil's ``recv_msg`` costs ~3× the parse itself per
-        message in bookkeeping the link does not use (per-system caches, sequence statistics),
-        which matters at 2,000 messages/s. UDP datagrams hold whole packets, so they are split
-        by :class:`~companion.link.transport.DatagramSplitter`; a datagram that is not clean
-        MAVLink 2 goes to pymavlink's parser. TCP streams go through ``parse_buffer`` (packets
-        may straddle reads). Serial ports and tlogs (whose record timestamps mavutil reads) use
-        ``recv_msg``.
-        """
-        log = self._on_message
-        verifier = self.verifier
-        if self._path is ReadPath.MESSAGES:
-            msg = conn.recv_msg()
-            if msg is None:
-                return None
-            if msg.get_type() == "BAD_DATA":
-                return [msg]
-            if verifier is not None and not verifier.check_packet(msg.get_msgbuf()).accepted:
-                self.stats.signing_dropped += 1
-                return []
-            if log is not None and not self.replay:
-                log(msg.get_msgbuf(), self._wall_clock())
-            return [msg]
-        if self._bind_source:
-            data, self._rx_addr = recv_from(conn, MAX_READ_BYTES)
-        else:
-            data = conn.recv(MAX_READ_BYTES)
+    # The read paths (one is chosen at start, :func:`~companion.link.transport.read_path`): each
+    # returns the messages of the next read, [] when what was read holds none to use, None when
+    # nothing is waiting. Live links read whole buffers: mavutil's ``recv_msg`` costs ~3× the
+    # parse itself per message in bookkeeping the link does not use (per-system caches, sequence
+    # statistics), which matters at 2,000 messages/s.
+    def _recv_datagram(self) -> list[Any] | None:
+        """UDP: a datagram holds whole packets, split by
+        :class:`~companion.link.transport.DatagramSplitter`; one that is not clean MAVLink 2 goes
+        to pymavlink's parser."""
+        data, self._rx_addr = self._read_datagram()
         if not data:
             return None
         if self._screening:
             data = self._screen(data)
             if not data:
                 return []
-        if self._path is ReadPath.DATAGRAM and not conn.mav.buf_len():
-            return self._splitter.split(conn.mav, data, log, self._wall_clock() if log is not None else 0.0,
-                                        self._asm.have_actuator_status)
-        msgs: list[Any] = conn.mav.parse_buffer(data) or []
+        mav = self._conn.mav
+        if mav.buf_len():
+            return self._parse_buffer(data)
+        log = self._on_message
+        return self._splitter.split(mav, data, log, self._wall_clock() if log is not None else 0.0,
+                                    self._asm.have_actuator_status)
+
+    def _recv_stream(self) -> list[Any] | None:
+        """TCP: pymavlink's ``parse_buffer`` (packets may straddle reads)."""
+        data = self._conn.recv(MAX_READ_BYTES)
+        if not data:
+            return None
+        if self._screening:
+            data = self._screen(data)
+            if not data:
+                return []
+        return self._parse_buffer(data)
+
+    def _parse_buffer(self, data: bytes) -> list[Any]:
+        msgs: list[Any] = self._conn.mav.parse_buffer(data) or []
+        log = self._on_message
         if log is not None:
             wall = self._wall_clock()
             for m in msgs:
                 if m.get_type() != "BAD_DATA":
                     log(m.get_msgbuf(), wall)
         return msgs
+
+    def _recv_message(self) -> list[Any] | None:
+        """Serial ports and tlogs (whose record timestamps mavutil reads): ``recv_msg``."""
+        msg = self._conn.recv_msg()
+        if msg is None:
+            return None
+        if msg.get_type() == "BAD_DATA":
+            return [msg]
+        verifier = self.verifier
+        if verifier is not None and not verifier.check_packet(msg.get_msgbuf()).accepted:
+            self.stats.signing_dropped += 1
+            return []
+        log = self._on_message
+        if log is not None and not self.replay:
+            log(msg.get_msgbuf(), self._wall_clock())
+        return [msg]
 
     def _screen(self, data: bytes) -> bytes:
         """The packets of ``data`` that may be used: signature verified (with a key; each refusal
@@ -384,6 +429,7 @@ class Link:
         return b"".join(parts)
 
     def close(self) -> None:
+        self._wait.close()
         try:
             self._conn.close()
         except OSError:

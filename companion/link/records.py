@@ -91,6 +91,8 @@ class LinkStats:
     invalid_heartbeat: int = 0
     #: Samples put back in order by the reorder buffer (kept, not dropped).
     reordered: int = 0
+    #: Polls that ended at their input time budget with input possibly still waiting.
+    input_budget_hits: int = 0
 
     @property
     def dropped_samples(self) -> int:

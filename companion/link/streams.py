@@ -10,6 +10,7 @@ says what it expects).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandOutcome
@@ -76,6 +77,13 @@ class StreamCheck:
         #: Both looks taken (a plain attribute: the link reads it once per poll)
         self.done = False
         self._check_at_s: float | None = None
+
+    @property
+    def due_s(self) -> float:
+        """When (link clock) :meth:`check` next has something to do (``math.inf``: never)."""
+        if self.done or self._check_at_s is None:
+            return math.inf
+        return self._check_at_s
 
     def restart(self, now_s: float) -> None:
         """The autopilot was (re)found: count afresh and look after a window."""

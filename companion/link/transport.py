@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import errno
+import selectors
 import socket
 import struct
 import time
@@ -84,6 +85,33 @@ def read_path(conn: Any) -> ReadPath:
     return ReadPath.MESSAGES
 
 
+class InputWait:
+    """Waits for a connection's input without reading it: one selector on its file descriptor
+    (a pymavlink connection's ``fd``: the UDP or TCP socket, the serial port). A connection
+    without one (a test's or a benchmark's) is asked to wait itself (its ``select``)."""
+
+    def __init__(self, conn: Any) -> None:
+        self._conn = conn
+        fd = getattr(conn, "fd", None)
+        self._selector: selectors.BaseSelector | None = None
+        if isinstance(fd, int) and fd >= 0:
+            self._selector = selectors.DefaultSelector()
+            self._selector.register(fd, selectors.EVENT_READ)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Until input is waiting or ``timeout_s`` passed; whether input is waiting (a
+        connection without a descriptor answers True: only a read can tell)."""
+        sel = self._selector
+        if sel is None:
+            self._conn.select(timeout_s)
+            return True
+        return bool(sel.select(timeout_s))
+
+    def close(self) -> None:
+        if self._selector is not None:
+            self._selector.close()
+
+
 def is_tlog(master: str) -> bool:
     return master.lower().endswith((".tlog", ".mavlink")) and ":" not in master.split("/")[-1]
 
@@ -118,30 +146,43 @@ def open_connection(master: str, config: LinkConfig) -> Any:
 _NOTHING_WAITING = (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED)
 
 
-def recv_from(conn: Any, n: int) -> tuple[bytes, Any]:
-    """One datagram and its source address. A pymavlink UDP connection's own ``recv`` hides the
-    address, so its socket is read here, keeping what mavutil's ``recv`` records (a ``udpin``
-    connection answers every client it has heard from). Anything else with ``recv_from`` (a test
-    connection) is asked; without either the address is None."""
+#: A datagram reader: the next datagram and its source address, (b"", None) when none is waiting.
+DatagramRead = Callable[[], tuple[bytes, Any]]
+
+
+def datagram_reader(conn: Any, n: int = MAX_READ_BYTES) -> DatagramRead:
+    """The reader of ``conn``'s datagrams (at most ``n`` bytes each), with their source address.
+
+    A pymavlink UDP connection's own ``recv`` hides the address and costs a few µs per datagram
+    in bookkeeping, so its socket is read here, keeping what mavutil's ``recv`` records (a
+    ``udpin`` connection answers every client it has heard from; a broadcast one the last).
+    Anything else with ``recv_from`` (a test connection) is asked; without either the address
+    is None."""
     port = getattr(conn, "port", None)
     if type(conn).__name__ == "mavudp" and port is not None:
-        try:
-            data, addr = port.recvfrom(n)
-        except OSError as exc:
-            if exc.errno in _NOTHING_WAITING:
-                return b"", None
-            raise
-        if conn.udp_server:
-            conn.clients.add(addr)
-            conn.clients_last_alive[addr] = time.time()
-        elif conn.broadcast:
-            conn.last_address = addr
-        return data, addr
+        recvfrom = port.recvfrom
+        server, broadcast = conn.udp_server, conn.broadcast
+        clients, last_alive = conn.clients, conn.clients_last_alive
+
+        def read_socket() -> tuple[bytes, Any]:
+            try:
+                data, addr = recvfrom(n)
+            except OSError as exc:
+                if exc.errno in _NOTHING_WAITING:
+                    return b"", None
+                raise
+            if server:
+                clients.add(addr)
+                last_alive[addr] = time.time()
+            elif broadcast:
+                conn.last_address = addr
+            return data, addr
+
+        return read_socket
     own = getattr(conn, "recv_from", None)
     if own is not None:
-        data, addr = own(n)
-        return data, addr
-    return conn.recv(n), None
+        return lambda: own(n)  # type: ignore[no-any-return]
+    return lambda: (conn.recv(n), None)
 
 
 def _fast_decoder(cls: Any, unpacker: struct.Struct | None = None) -> tuple[Any, int, int, bytes]:
@@ -236,5 +277,5 @@ class DatagramSplitter:
         return out
 
 
-__all__ = ["MAX_READ_BYTES", "TELEMETRY", "UDP_RCVBUF_BYTES", "USED_MESSAGES", "DatagramSplitter", "ReadPath",
-           "is_tlog", "open_connection", "read_path", "recv_from"]
+__all__ = ["MAX_READ_BYTES", "TELEMETRY", "UDP_RCVBUF_BYTES", "USED_MESSAGES", "DatagramSplitter",
+           "InputWait", "ReadPath", "datagram_reader", "is_tlog", "open_connection", "read_path"]

@@ -1,0 +1,201 @@
+"""The companion's loop: it waits on its link socket until input or the next thing it must do,
+input has a time budget per poll (the HEARTBEAT cannot be starved), and zenoh is published on a
+thread of its own through a bounded queue."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from typing import Any
+
+from link_fakes import DatagramConnection, FakeAutopilot, FakeClock, free_udp_socket, parse_all
+
+from companion.app import MAX_WAIT_S, AppConfig, Companion
+from companion.link import HEARTBEAT_PERIOD_S, Link, LinkConfig, LinkState
+from companion.link.link import INPUT_BUDGET_S
+from companion.mavlink.dialect import mavftc
+from companion.model.vehicle import load_profile
+from companion.telemetry.publish import NullTelemetry
+from companion.telemetry_queue import QueuedTelemetry
+
+PELICAN = load_profile("pelican")
+
+
+def test_poll_sleeps_on_the_socket_until_its_timeout() -> None:
+    """No input: one poll blocks for its timeout (it does not spin) and sends what is due."""
+    sock = free_udp_socket()
+    link = Link(f"udpout:127.0.0.1:{sock.getsockname()[1]}", PELICAN, LinkConfig())
+    try:
+        link.poll(timeout_s=0.0)  # the first HEARTBEAT
+        cpu0, t0 = time.process_time(), time.monotonic()
+        link.poll(timeout_s=0.2)
+        waited, cpu = time.monotonic() - t0, time.process_time() - cpu0
+        assert waited >= 0.19
+        assert cpu < 0.05  # asleep, not polling
+    finally:
+        link.close()
+        sock.close()
+
+
+def test_poll_wakes_for_input_at_once() -> None:
+    sock = free_udp_socket()
+    ap = FakeAutopilot()
+    link = Link(f"udpout:127.0.0.1:{sock.getsockname()[1]}", PELICAN, LinkConfig())
+    try:
+        link.poll(timeout_s=0.0)
+        _, addr = sock.recvfrom(65536)
+        timer = threading.Timer(0.05, lambda: sock.sendto(ap.heartbeat(), addr))
+        timer.start()
+        t0 = time.monotonic()
+        link.poll(timeout_s=2.0)
+        assert time.monotonic() - t0 < 1.0
+        assert link.state is LinkState.CONNECTED
+        timer.join()
+    finally:
+        link.close()
+        sock.close()
+
+
+def test_next_due_is_the_heartbeat_then_the_loss_deadline() -> None:
+    clock = FakeClock(100.0)
+    conn = DatagramConnection()
+    ap = FakeAutopilot()
+    link = Link("fake", PELICAN, LinkConfig(stream_check_window_s=10.0), clock=clock, connection=conn)
+    link.poll(timeout_s=0.0)  # sends the first HEARTBEAT at 100.0
+    assert link.next_due_s() == 100.0 + HEARTBEAT_PERIOD_S  # nothing else is scheduled
+    conn.chunks.append(ap.heartbeat())
+    clock.t = 100.5
+    link.poll(timeout_s=0.0)
+    # connected: the loss rules' deadline is later than the next HEARTBEAT
+    assert link.next_due_s() == 101.0
+    clock.t = 101.0
+    link.poll(timeout_s=0.0)
+    heartbeats = [m for b in conn.written for m in parse_all(b) if m.get_type() == "HEARTBEAT"]
+    assert len(heartbeats) == 2
+    assert link.next_due_s() == min(102.0, 100.5 + link.config.silence_timeout_s)
+
+
+def test_command_retry_is_a_deadline() -> None:
+    clock = FakeClock(10.0)
+    link = Link("fake", PELICAN, LinkConfig(), clock=clock, connection=DatagramConnection())
+    link.poll(timeout_s=0.0)
+    link.commands.submit(mavftc.MAV_CMD_NAV_LAND, (), 1, 1, clock.t)
+    assert link.next_due_s() == 10.0 + link.commands.config.retry_interval_s
+
+
+class _Flood(DatagramConnection):
+    """Endless input whose every datagram costs a given time to read (a storm)."""
+
+    def __init__(self, datagram: bytes, cost_s: float) -> None:
+        super().__init__()
+        self.datagram = datagram
+        self.cost_s = cost_s
+        self.reads = 0
+
+    def recv_from(self, n: int = 0) -> tuple[bytes, Any]:
+        self.reads += 1
+        end = time.perf_counter() + self.cost_s
+        while time.perf_counter() < end:
+            pass
+        return self.datagram, ("127.0.0.1", 1)
+
+
+def test_a_flood_cannot_starve_the_heartbeat() -> None:
+    """Input that never ends: each poll stops at its time budget and the HEARTBEAT goes out."""
+    clock = FakeClock(0.0)
+    ap = FakeAutopilot(system_id=7)  # not ours to find: read and dropped
+    conn = _Flood(ap.attitude(1), 0.001)
+    link = Link("fake", PELICAN, LinkConfig(), clock=clock, connection=conn)
+    t0 = time.monotonic()
+    link.poll(max_messages=10**6, timeout_s=0.0)
+    took = time.monotonic() - t0
+    assert INPUT_BUDGET_S <= took < INPUT_BUDGET_S + 0.05
+    assert link.stats.input_budget_hits == 1
+    assert conn.reads < 10**6
+    assert [m.get_type() for b in conn.written for m in parse_all(b)] == ["HEARTBEAT"]
+
+
+def test_the_app_waits_until_its_next_due() -> None:
+    clock = FakeClock(50.0)
+    link = Link("fake", PELICAN, LinkConfig(), clock=clock, connection=DatagramConnection())
+    app = Companion(AppConfig(master="fake", vehicle="pelican"), PELICAN, link=link)
+    try:
+        app.step(timeout_s=0.0)
+        assert 0.0 < app.wait_s() <= MAX_WAIT_S
+        clock.t += HEARTBEAT_PERIOD_S  # the HEARTBEAT is due: no wait
+        assert app.wait_s() == 0.0
+    finally:
+        app.close()
+
+
+class _Recorder(NullTelemetry):
+    """A publisher that records what reached it and on which thread; can be made to stall."""
+
+    def __init__(self) -> None:
+        super().__init__("v1")
+        self.calls: list[tuple[str, Any]] = []
+        self.threads: set[str] = set()
+        self.stall = threading.Event()
+        self.stall.set()
+        self.closed = False
+
+    @property
+    def enabled(self) -> bool:
+        return True
+
+    def publish_estimate(self, t_boot_ms: int, f_hat: Any, rotor_f_hat: Any, residual_norm: float) -> bool:
+        self.stall.wait()
+        self.threads.add(threading.current_thread().name)
+        self.calls.append(("estimate", t_boot_ms))
+        return True
+
+    def publish_event(self, event: Any) -> bool:
+        self.threads.add(threading.current_thread().name)
+        self.calls.append(("event", event["type"]))
+        return True
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_queued_telemetry_publishes_in_order_on_its_thread() -> None:
+    rec = _Recorder()
+    q = QueuedTelemetry(rec, period_s=0.01)
+    for t in range(5):
+        q.publish_estimate(t, (0.0,) * 4, (0.0,) * 4, 0.0)
+    q.publish_event({"type": "severity"})
+    q.close()
+    assert rec.calls == [("estimate", t) for t in range(5)] + [("event", "severity")]
+    assert rec.threads == {"zenoh-publish"}
+    assert rec.closed
+
+
+def test_a_stalled_zenoh_never_blocks_the_loop() -> None:
+    rec = _Recorder()
+    rec.stall.clear()  # the publisher hangs in its first put
+    q = QueuedTelemetry(rec, period_s=0.001, capacity=8)
+    t0 = time.monotonic()
+    accepted = sum(q.publish_estimate(t, (0.0,) * 4, (0.0,) * 4, 0.0) for t in range(100))
+    assert time.monotonic() - t0 < 0.5
+    assert accepted <= 8 + 1  # the bound (one may be in the stalled put already)
+    assert q.dropped == 100 - accepted
+    rec.stall.set()
+    q.close()
+    assert len(rec.calls) == accepted
+
+
+def test_loss_of_the_socket_peer_is_not_a_busy_loop() -> None:
+    """udpout to a port nobody listens on: reads fail (ECONNREFUSED) and the poll still sleeps."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    link = Link(f"udpout:127.0.0.1:{port}", PELICAN, LinkConfig())
+    try:
+        cpu0 = time.process_time()
+        for _ in range(5):
+            link.poll(timeout_s=0.04)
+        assert time.process_time() - cpu0 < 0.1
+    finally:
+        link.close()
