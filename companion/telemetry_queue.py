@@ -26,8 +26,8 @@ from companion.telemetry.publish import StatusProvider, TelemetryPublisher
 log = logging.getLogger(__name__)
 
 #: How often the thread publishes what the loop queued (estimates: 50 Hz of vehicle time by
-#: default, so a few per wake-up) [s]
-PUBLISH_PERIOD_S = 0.05
+#: default, so five per wake-up) [s]
+PUBLISH_PERIOD_S = 0.1
 #: The queue's bound: a few seconds of estimates at 100 Hz; beyond it new items are dropped
 #: (zenoh itself stalled or the thread starved), never waited for.
 QUEUE_CAPACITY = 512

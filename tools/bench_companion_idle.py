@@ -6,6 +6,9 @@ trace and tlog and publishing on zenoh through one in-process router, as a fleet
 the companion's CPU (user + system, from ``/proc``) over a steady window after start-up, as a
 share of one core, with the samples it received in that window.
 
+``--no-sitl``: no autopilot at all, what a companion waiting for one costs. ``--no-zenoh``,
+``--no-files``: without the router, or without the trace and the tlog.
+
 ``--baseline DIR`` (a checkout with its own ``.venv``, e.g. ``/work/baseline``): DIR's companion
 and this tree's fly side by side at the same time (two SITLs of this tree, one per companion, on
 distinct system ids and names), so load from other processes hits both alike; read the ratio.
@@ -180,7 +183,7 @@ def stop_samples(v: Variant) -> int | None:
 
 
 def measure(variants: list[Variant], duration_s: float, warmup_s: float, window_s: float,
-            zenoh: bool, files: bool = True) -> None:
+            zenoh: bool, files: bool = True, sitl: bool = True) -> None:
     """Fly every variant at once; fills each one's CPU and sample counts over the window."""
     router_session = None
     router: str | None = None
@@ -194,7 +197,8 @@ def measure(variants: list[Variant], duration_s: float, warmup_s: float, window_
         for v in variants:
             _wait_started(v)
         for v in variants:
-            v.sitl = start("sitl", v.sitl_cmd(duration_s, router), REPO, v.out)
+            if sitl:
+                v.sitl = start("sitl", v.sitl_cmd(duration_s, router), REPO, v.out)
         time.sleep(warmup_s)
         for v in variants:
             v.cpu0_s, v.samples0 = _cpu(v), v.trace_rows()
@@ -214,8 +218,12 @@ def measure(variants: list[Variant], duration_s: float, warmup_s: float, window_
             router_session.close()
     for v in variants:
         share = (v.cpu1_s - v.cpu0_s) / wall_s
-        rate = f"{(v.samples1 - v.samples0) / wall_s:6.1f} samples/s in the window" if files else \
-            f"{stop_samples(v)} samples in all"
+        if not sitl:
+            rate = "no autopilot"
+        elif files:
+            rate = f"{(v.samples1 - v.samples0) / wall_s:6.1f} samples/s in the window"
+        else:
+            rate = f"{stop_samples(v)} samples in all"
         wakes = (v.wakes1 - v.wakes0) / wall_s
         print(f"{v.label:9s} companion {100 * share:5.2f} % of a core   {rate}   "
               f"main thread {wakes:5.0f} wake-ups/s   ({v.cpu1_s - v.cpu0_s:.2f} CPU s in {wall_s:.1f} s)")
@@ -239,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window", type=float, default=DEFAULT_WINDOW_S, metavar="S")
     ap.add_argument("--no-zenoh", action="store_true", help="no router, no zenoh flags")
     ap.add_argument("--no-files", action="store_true", help="no trace and no tlog (the events file stays)")
+    ap.add_argument("--no-sitl", action="store_true",
+                    help="no autopilot at all: what a companion waiting for one costs")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the runs' files here")
     args = ap.parse_args(argv)
     duration_s = max(DEFAULT_DURATION_S, args.warmup + args.window + DEFAULT_WARMUP_S)
@@ -255,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
         for v in variants:
             v.out.mkdir(parents=True, exist_ok=True)
         try:
-            measure(variants, duration_s, args.warmup, args.window, not args.no_zenoh, not args.no_files)
+            measure(variants, duration_s, args.warmup, args.window, not args.no_zenoh, not args.no_files,
+                    not args.no_sitl)
         except BenchError as exc:
             print(f"bench_companion_idle: {exc}", file=sys.stderr)
             return 1
