@@ -199,3 +199,17 @@ def test_loss_of_the_socket_peer_is_not_a_busy_loop() -> None:
         assert time.process_time() - cpu0 < 0.1
     finally:
         link.close()
+
+
+def test_heartbeat_gaps_reads_the_senders_own_stamps(tmp_path: Any) -> None:
+    from link_fakes import write_tlog
+
+    from tools.heartbeat_gaps import heartbeat_gaps
+
+    ours, theirs = FakeAutopilot(1, 191), FakeAutopilot(1, 1)
+    records = [(100.0, ours.heartbeat()), (100.5, theirs.heartbeat()), (101.0, ours.heartbeat()),
+               (102.4, ours.heartbeat()), (103.0, theirs.heartbeat())]
+    g = heartbeat_gaps(write_tlog(tmp_path / "c.tlog", records).read_bytes())
+    assert g is not None
+    assert g.heartbeats == 3 and g.over == 1
+    assert abs(g.longest_s - 1.4) < 1e-6 and abs(g.longest_at_s - 1.0) < 1e-6
