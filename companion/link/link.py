@@ -34,6 +34,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any, Protocol
 
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig
@@ -57,10 +58,14 @@ from companion.link.transport import (
     MSG_EXTENDED_SYS_STATE,
     MSG_LOCAL_POSITION_NED,
     MSG_SERVO_OUTPUT_RAW,
+    REC_BAD,
+    REC_DECODED,
+    REC_HOT,
     TELEMETRY,
     DatagramSplitter,
     InputWait,
     ReadPath,
+    TlogReader,
     datagram_reader,
     is_tlog,
     open_connection,
@@ -137,12 +142,20 @@ class Link:
         self._wall_clock = wall_clock
         #: Called with (raw bytes, wall time s) for every message received and sent (the tlog).
         self._on_message = on_message
-        self._conn = connection if connection is not None else open_connection(master, self.config)
+        if connection is not None:
+            self._conn = connection
+        elif self.replay:
+            if not Path(master).is_file():
+                raise LinkError(f"--master {master!r}: no such tlog file")
+            self._conn = TlogReader(master, profile.n_rotors)
+        else:
+            self._conn = open_connection(master, self.config)
         self._path = read_path(self._conn)
         self._wait = InputWait(self._conn)
         self._read_datagram = datagram_reader(self._conn)
         self._recv = {ReadPath.DATAGRAM: self._recv_datagram, ReadPath.STREAM: self._recv_stream,
-                      ReadPath.MESSAGES: self._recv_message}[self._path]
+                      ReadPath.MESSAGES: self._recv_message, ReadPath.TLOG: self._recv_records}[self._path]
+        self._handle_one = self._handle_record if self._path is ReadPath.TLOG else self._handle
         self._n_rotors = profile.n_rotors
         self.stats = LinkStats()
         self._events: list[LinkEvent] = []
@@ -309,7 +322,7 @@ class Link:
     def _read(self, max_messages: int, out: PollResult) -> None:
         """Handle waiting input until the socket is empty, ``max_messages`` or the time budget."""
         rx = self._rx
-        handle, recv = self._handle, self._recv
+        handle, recv = self._handle_one, self._recv
         handled = 0
         clock = time.monotonic  # the budget is real time whatever clock the link runs on
         budget_end = clock() + INPUT_BUDGET_S
@@ -385,6 +398,11 @@ class Link:
                     log(m.get_msgbuf(), wall)
         return msgs
 
+    def _recv_records(self) -> list[Any] | None:
+        """A replayed .tlog (:class:`~companion.link.transport.TlogReader`): records, sorted
+        by message id before decoding, handled by :meth:`_handle_record`."""
+        return self._conn.read() or None
+
     def _recv_message(self) -> list[Any] | None:
         """Serial ports and tlogs (whose record timestamps mavutil reads): ``recv_msg``."""
         msg = self._conn.recv_msg()
@@ -450,30 +468,67 @@ class Link:
     # -- receive path -------------------------------------------------------------------
     def _handle(self, msg: Any, out: PollResult) -> None:
         self.stats.messages_in += 1
-        asm = self._asm
         if type(msg) is tuple:  # the splitter's own decode: floats already
             mid, src_system, src_component, v = msg
             ap = self.autopilot
             if ap is None or src_system != ap.system_id or src_component != ap.component_id:
                 self.stats.not_autopilot += 1
                 return
-            if mid == MSG_ATTITUDE:
-                asm.attitude(v, out)
-            elif mid == MSG_LOCAL_POSITION_NED:
-                asm.position(v, out)
-            elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
-                # wire order: time_usec, active, actuator[32]; only the motors' are used
-                asm.actuator_status(v[0], v[2:2 + self._n_rotors], out)
-            else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
-                asm.servo_raw(v[0], v[9], v[1:9], out)
+            self._hot(mid, v, out)
             return
-        if self.replay:
+        if self.replay:  # a replay through pymavlink's own tlog reader (a test's connection)
             ts = getattr(msg, "_timestamp", None)
             if ts is not None:
-                self._replay_now_s = float(ts)
-                if self.first_record_s is None:
-                    self.first_record_s = self._replay_now_s
-            self._check_lost(self._replay_now_s)
+                self._replay_clock(float(ts))
+            else:
+                self._check_lost(self._replay_now_s)
+        self._handle_message(msg, out)
+
+    def _hot(self, mid: int, v: tuple[Any, ...], out: PollResult) -> None:
+        """Hot telemetry of the autopilot, its values in wire order."""
+        asm = self._asm
+        if mid == MSG_ATTITUDE:
+            asm.attitude(v, out)
+        elif mid == MSG_LOCAL_POSITION_NED:
+            asm.position(v, out)
+        elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
+            # wire order: time_usec, active, actuator[32]; only the motors' are used
+            asm.actuator_status(v[0], v[2:2 + self._n_rotors], out)
+        else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
+            asm.servo_raw(v[0], v[9], v[1:9], out)
+
+    def _replay_clock(self, t_s: float) -> None:
+        """A replay's record at ``t_s`` (its stamp): the link's clock, and the loss declared at
+        the exact record."""
+        self._replay_now_s = t_s
+        if self.first_record_s is None:
+            self.first_record_s = t_s
+        self._check_lost(t_s)
+
+    def _handle_record(self, rec: tuple[float, int, int, int, int, Any], out: PollResult) -> None:
+        """One record of a replayed .tlog (:class:`~companion.link.transport.TlogReader`): what
+        pymavlink's reader would have given, without decoding what nothing uses."""
+        t_s, kind, mid, src_system, src_component, payload = rec
+        self.stats.messages_in += 1
+        self._replay_clock(t_s)
+        if kind == REC_DECODED:
+            self._handle_message(payload, out)
+            return
+        if kind == REC_BAD:
+            self.stats.unknown += 1
+            return
+        ap = self.autopilot
+        if ap is None or src_system != ap.system_id or src_component != ap.component_id:
+            if kind == REC_HOT:
+                self.stats.not_autopilot += 1
+            return
+        self._frame_seen(t_s)
+        if kind == REC_HOT:
+            self._hot(mid, payload, out)
+
+    def _handle_message(self, msg: Any, out: PollResult) -> None:
+        """A decoded message object (a replay's clock already set to its record)."""
+        asm = self._asm
         mid = msg.get_msgId()
         if mid < 0:
             self.stats.unknown += 1

@@ -25,12 +25,13 @@ from companion.link.records import LinkConfig, LinkError, LinkStats
 from companion.mavlink import connection as mavconn
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import (
-    CHECKSUM_LEN,
-    INCOMPAT_SIGNED,
-    SIGNATURE_LEN,
     STX_V2,
+    TLOG_STAMP_LEN,
     V2_HEADER_LEN,
+    packet_at,
     packet_length,
+    v2_crc_offset,
+    v2_crc_ok_at,
     v2_msg_id,
 )
 
@@ -54,30 +55,34 @@ USED_MESSAGES = frozenset(TELEMETRY) | {
     MSG_EXTENDED_SYS_STATE, mavftc.MAVLINK_MSG_ID_SYS_STATUS, mavftc.MAVLINK_MSG_ID_PARAM_VALUE,
     mavftc.MAVLINK_MSG_ID_MESSAGE_INTERVAL, mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
     mavftc.MAVLINK_MSG_ID_HOME_POSITION, mavftc.MAVLINK_MSG_ID_FTC_COMPENSATION_STATE,
+    mavftc.MAVLINK_MSG_ID_NAMED_VALUE_INT,  # a plugin's announcement (ArduPilot's mix script)
 }
 
 #: Offsets in a MAVLink 2 header (framer's layout: STX len incompat compat seq sysid compid msgid)
-V2_INCOMPAT_OFFSET = 2
 V2_SYSID_OFFSET = 5
 V2_COMPID_OFFSET = 6
 
 #: CRC-16/MCRF4XX as the dialect computes it (pymavlink's fastcrc); None: every packet takes
 #: pymavlink's decoder.
 _mcrf4xx = getattr(mavftc, "mcrf4xx", None)
-#: The CRC's seed (X.25)
-CRC_SEED = 0xFFFF
+#: A .tlog record's µs stamp → s, as pymavlink's tlog reader converts it (bit for bit: a
+#: replay's clock is these values)
+TLOG_S_PER_US = 1.0e-6
 
 
 class ReadPath(enum.Enum):
-    MESSAGES = 0  # mavutil recv_msg (serial, tlog: mavutil reads a tlog's record stamps)
+    MESSAGES = 0  # mavutil recv_msg (serial)
     DATAGRAM = 1  # UDP: whole packets per read
     STREAM = 2  # TCP: parse_buffer (packets may straddle reads)
+    TLOG = 3  # a .tlog read whole (TlogReader): records framed here, stamps from the file
 
 
 def read_path(conn: Any) -> ReadPath:
     """How the link reads ``conn``; ``conn.datagrams = True`` puts a test or benchmark
     connection on the UDP path."""
     kind = type(conn).__name__
+    if isinstance(conn, TlogReader):
+        return ReadPath.TLOG
     if kind == "mavudp" or getattr(conn, "datagrams", False):
         return ReadPath.DATAGRAM
     if kind in ("mavtcp", "mavtcpin"):
@@ -93,10 +98,11 @@ class InputWait:
     def __init__(self, conn: Any) -> None:
         self._conn = conn
         fd = getattr(conn, "fd", None)
+        self._fd = fd if isinstance(fd, int) else -1
         self._selector: selectors.BaseSelector | None = None
-        if isinstance(fd, int) and fd >= 0:
+        if self._fd >= 0:
             self._selector = selectors.DefaultSelector()
-            self._selector.register(fd, selectors.EVENT_READ)
+            self._selector.register(self._fd, selectors.EVENT_READ)
 
     def wait(self, timeout_s: float) -> bool:
         """Until input is waiting or ``timeout_s`` passed; whether input is waiting (a
@@ -105,6 +111,11 @@ class InputWait:
         if sel is None:
             self._conn.select(timeout_s)
             return True
+        fd = self._conn.fd
+        if fd != self._fd:  # a TCP connection that reconnected has a new socket
+            sel.unregister(self._fd)
+            sel.register(fd, selectors.EVENT_READ)
+            self._fd = fd
         return bool(sel.select(timeout_s))
 
     def close(self) -> None:
@@ -185,7 +196,12 @@ def datagram_reader(conn: Any, n: int = MAX_READ_BYTES) -> DatagramRead:
     return lambda: (conn.recv(n), None)
 
 
-def _fast_decoder(cls: Any, unpacker: struct.Struct | None = None) -> tuple[Any, int, int, bytes]:
+#: How a hot telemetry message is unpacked (:func:`hot_decoders`): its unpacker, the bytes that
+#: reads, the full payload size, its CRC_EXTRA byte.
+HotDecoder = tuple[struct.Struct, int, int, bytes]
+
+
+def _fast_decoder(cls: Any, unpacker: struct.Struct | None = None) -> HotDecoder:
     """(struct unpacker, the bytes it reads, the full payload size, CRC_EXTRA byte) of one hot
     telemetry message; ``unpacker`` reads only a leading part of the payload (the motors' outputs
     of ACTUATOR_OUTPUT_STATUS, not all 32)."""
@@ -199,6 +215,31 @@ def _actuator_head(n_rotors: int) -> struct.Struct:
     if not str(full).startswith("<QI"):  # wire order (sorted by size) as the dialect packs it
         raise LinkError(f"unexpected ACTUATOR_OUTPUT_STATUS layout {full!r}")
     return struct.Struct(f"<QI{n_rotors}f")
+
+
+def hot_decoders(n_rotors: int) -> dict[int, HotDecoder]:
+    """The decoders of the hot telemetry (:func:`hot_values`), by message id."""
+    return {
+        MSG_ATTITUDE: _fast_decoder(mavftc.MAVLink_attitude_message),
+        MSG_LOCAL_POSITION_NED: _fast_decoder(mavftc.MAVLink_local_position_ned_message),
+        MSG_ACTUATOR_OUTPUT_STATUS: _fast_decoder(mavftc.MAVLink_actuator_output_status_message,
+                                                  _actuator_head(n_rotors)),
+        MSG_SERVO_OUTPUT_RAW: _fast_decoder(mavftc.MAVLink_servo_output_raw_message),
+    }
+
+
+def hot_values(data: bytes, start: int, end: int, decoder: HotDecoder) -> tuple[Any, ...] | None:
+    """The field values (wire order) of the MAVLink 2 hot telemetry packet ``data[start:end]``,
+    or None when its CRC or length is wrong (pymavlink's checks, without its message object)."""
+    unpacker, need, size, crc_extra = decoder
+    p = start + V2_HEADER_LEN  # payload
+    crc_at = v2_crc_offset(data, start, end)
+    mlen = crc_at - p
+    if mlen > size or not v2_crc_ok_at(data, start, crc_at, crc_extra, _mcrf4xx):  # type: ignore[arg-type]
+        return None
+    if mlen >= need:
+        return unpacker.unpack_from(data, p)
+    return unpacker.unpack(data[p:p + mlen] + bytes(need - mlen))  # trailing-zero truncation: pad back
 
 
 class DatagramSplitter:
@@ -218,13 +259,7 @@ class DatagramSplitter:
     def __init__(self, n_rotors: int, stats: LinkStats) -> None:
         self.stats = stats
         self._skip_ids = frozenset(mavftc.mavlink_map) - USED_MESSAGES
-        self._fast = {
-            MSG_ATTITUDE: _fast_decoder(mavftc.MAVLink_attitude_message),
-            MSG_LOCAL_POSITION_NED: _fast_decoder(mavftc.MAVLink_local_position_ned_message),
-            MSG_ACTUATOR_OUTPUT_STATUS: _fast_decoder(mavftc.MAVLink_actuator_output_status_message,
-                                                      _actuator_head(n_rotors)),
-            MSG_SERVO_OUTPUT_RAW: _fast_decoder(mavftc.MAVLink_servo_output_raw_message),
-        }
+        self._fast = hot_decoders(n_rotors)
 
     def split(self, mav: Any, data: bytes, log: Callable[[bytes, float], None] | None, wall_s: float,
               servo_skipped: bool) -> list[Any]:
@@ -235,7 +270,7 @@ class DatagramSplitter:
         i, n = 0, len(data)
         skip, stats = self._skip_ids, self.stats
         fast_ids, crc16, append = self._fast, _mcrf4xx, out.append  # locals: this runs per message
-        length_at, msg_id_at = packet_length, v2_msg_id
+        length_at, msg_id_at, unpack = packet_length, v2_msg_id, hot_values
         # Offsets into ``data`` rather than a slice per packet: only the tlog and pymavlink's
         # decoder get a copy of one.
         while i < n:
@@ -253,21 +288,10 @@ class DatagramSplitter:
                 continue
             fast = fast_ids.get(msg_id)
             if fast is not None and crc16 is not None:
-                unpacker, need, size, crc_extra = fast
-                p = start + V2_HEADER_LEN  # payload
-                # little-endian, after the payload (and before a signature block)
-                crc_at = end - CHECKSUM_LEN - (SIGNATURE_LEN if data[start + V2_INCOMPAT_OFFSET]
-                                               & INCOMPAT_SIGNED else 0)
-                mlen = crc_at - p
-                # one CRC call over header, payload and CRC_EXTRA (a call costs more than the bytes)
-                if mlen > size or crc16(data[start + 1:crc_at] + crc_extra, CRC_SEED) != (
-                        data[crc_at] | (data[crc_at + 1] << 8)):
+                values = unpack(data, start, end, fast)
+                if values is None:
                     stats.unknown += 1  # bad CRC or length
                     continue
-                if mlen >= need:
-                    values = unpacker.unpack_from(data, p)
-                else:  # MAVLink 2 trailing-zero truncation: pad back
-                    values = unpacker.unpack(data[p:p + mlen] + bytes(need - mlen))
                 append((msg_id, data[start + V2_SYSID_OFFSET], data[start + V2_COMPID_OFFSET], values))
                 continue
             try:
@@ -277,5 +301,84 @@ class DatagramSplitter:
         return out
 
 
+#: What a replayed record is (:class:`TlogReader`), for the link's replay handler:
+REC_DECODED = 0  # a message object (pymavlink's decode): what the link or the app reads
+REC_HOT = 1  # hot telemetry as its values (hot_values)
+REC_UNUSED = 2  # a message of the dialect no consumer uses, its CRC good: not decoded
+REC_BAD = 3  # not in the dialect, or a bad CRC or length (pymavlink: BAD_DATA / unknown)
+#: Records handed over per read (the link's poll takes what it has room for, keeps the rest)
+TLOG_RECORDS_PER_READ = 500
+
+
+class TlogReader:
+    """A ``.tlog`` replayed from memory, its records framed by the project's framer.
+
+    A replay needs only what a consumer uses: each record is sorted by its message id before any
+    decoding (:data:`USED_MESSAGES` are decoded, the hot telemetry unpacked by
+    :func:`hot_values`, the rest only CRC-checked, since an unused message of the autopilot's
+    still says it is alive), so ~60 % of a recording never reaches pymavlink's decoder. A record
+    is ``(t_s, kind, msg_id, sysid, compid, payload)``: the recorder's stamp (converted as
+    pymavlink's tlog reader does), one of the ``REC_*`` kinds, the payload (a message object with
+    ``_timestamp``, a tuple of values, or None). Reading stops at the first record that does not
+    frame (a file cut by a killed writer), as :func:`companion.mavlink.framer.iter_tlog` does.
+    Must not touch what the records mean (the link's).
+    """
+
+    #: no descriptor to wait on: a replay never waits
+    fd = None
+
+    def __init__(self, path: str | Path, n_rotors: int) -> None:
+        from companion.mavlink.connection import new_parser
+
+        self.data = Path(path).read_bytes()
+        self.mav = new_parser()
+        self._pos = 0
+        self._hot = hot_decoders(n_rotors) if _mcrf4xx is not None else {}
+        self._used = USED_MESSAGES
+        self._crc_extra = {mid: bytes((cls.crc_extra,)) for mid, cls in mavftc.mavlink_map.items()}
+
+    def read(self, n: int = TLOG_RECORDS_PER_READ) -> list[tuple[float, int, int, int, int, Any]]:
+        """Up to ``n`` records; [] at the end."""
+        data, i = self.data, self._pos
+        end_of_data = len(data)
+        out: list[tuple[float, int, int, int, int, Any]] = []
+        append = out.append
+        hot, used, crc_extra, crc16 = self._hot, self._used, self._crc_extra, _mcrf4xx
+        decode, mav_error = self.mav.decode, mavftc.MAVError
+        while len(out) < n and i + TLOG_STAMP_LEN < end_of_data:
+            p = packet_at(data, i + TLOG_STAMP_LEN)
+            if p is None:
+                i = end_of_data  # the clean part ends here
+                break
+            t_s = int.from_bytes(data[i:i + TLOG_STAMP_LEN], "big") * TLOG_S_PER_US
+            start, end, mid = p.start, p.end, p.msg_id
+            i = end
+            v2 = data[start] == STX_V2
+            decoder = hot.get(mid) if v2 else None
+            if decoder is not None:
+                values = hot_values(data, start, end, decoder)
+                append((t_s, REC_BAD, mid, p.sysid, p.compid, None) if values is None else
+                       (t_s, REC_HOT, mid, p.sysid, p.compid, values))
+            elif mid in used or not v2 or crc16 is None:
+                try:
+                    msg = decode(bytearray(data[start:end]))
+                except mav_error:
+                    append((t_s, REC_BAD, mid, p.sysid, p.compid, None))
+                    continue
+                msg._timestamp = t_s
+                append((t_s, REC_DECODED, mid, p.sysid, p.compid, msg))
+            else:
+                extra = crc_extra.get(mid)
+                good = extra is not None and v2_crc_ok_at(data, start, v2_crc_offset(data, start, end), extra,
+                                                          crc16)
+                append((t_s, REC_UNUSED if good else REC_BAD, mid, p.sysid, p.compid, None))
+        self._pos = i
+        return out
+
+    def close(self) -> None:
+        self.data = b""
+
+
 __all__ = ["MAX_READ_BYTES", "TELEMETRY", "UDP_RCVBUF_BYTES", "USED_MESSAGES", "DatagramSplitter",
-           "InputWait", "ReadPath", "datagram_reader", "is_tlog", "open_connection", "read_path"]
+           "InputWait", "ReadPath", "TlogReader", "datagram_reader", "hot_decoders", "hot_values", "is_tlog",
+           "open_connection", "read_path"]

@@ -31,6 +31,8 @@ INCOMPAT_SIGNED = 0x01
 MIN_V2_PACKET_LEN = V2_HEADER_LEN + CHECKSUM_LEN
 #: bytes of the time stamp before each packet in a .tlog
 TLOG_STAMP_LEN = 8
+#: the CRC's seed (CRC-16/MCRF4XX, X.25)
+CRC_SEED = 0xFFFF
 
 
 class Packet(NamedTuple):
@@ -123,13 +125,26 @@ def v2_crc_ok(buf: bytes | bytearray | memoryview, p: Packet, crc_extra: int,
 
     ``crc16(data, seed)`` is CRC-16/MCRF4XX (X.25), as the dialect module binds it
     (pymavlink's ``fastcrc``); passed in so this module imports nothing of pymavlink."""
-    payload_end = p.end - CHECKSUM_LEN - (SIGNATURE_LEN if p.signed else 0)
-    got = buf[payload_end] | (buf[payload_end + 1] << 8)
-    return crc16(bytes(buf[p.start + 1:payload_end]) + bytes((crc_extra,)), 0xFFFF) == got
+    return v2_crc_ok_at(buf, p.start, v2_crc_offset(buf, p.start, p.end), bytes((crc_extra,)), crc16)
+
+
+def v2_crc_offset(buf: bytes | bytearray | memoryview, start: int, end: int) -> int:
+    """Where the CRC of the MAVLink 2 packet ``buf[start:end]`` is: after its payload, before a
+    signature block."""
+    return end - CHECKSUM_LEN - (SIGNATURE_LEN if buf[start + 2] & INCOMPAT_SIGNED else 0)
+
+
+def v2_crc_ok_at(buf: bytes | bytearray | memoryview, start: int, crc_at: int, crc_extra: bytes,
+                 crc16: Callable[[bytes, int], int]) -> bool:
+    """:func:`v2_crc_ok` by offsets, for a per-message path: the packet starts at ``start``, its
+    CRC is at ``crc_at`` (:func:`v2_crc_offset`), ``crc_extra`` is the message's CRC_EXTRA as one
+    byte. One CRC call over header, payload and CRC_EXTRA (a call costs more than the bytes)."""
+    return crc16(bytes(buf[start + 1:crc_at]) + crc_extra, CRC_SEED) == (buf[crc_at] | (buf[crc_at + 1] << 8))
 
 
 __all__ = [
     "CHECKSUM_LEN", "INCOMPAT_SIGNED", "MIN_V2_PACKET_LEN", "SIGNATURE_LEN", "STX_V1", "STX_V2",
     "TLOG_STAMP_LEN", "V1_HEADER_LEN", "V2_HEADER_LEN", "Packet", "TlogRecord", "iter_packets",
-    "iter_tlog", "packet_at", "packet_length", "unframed_tail", "v2_crc_ok", "v2_msg_id",
+    "iter_tlog", "packet_at", "packet_length", "unframed_tail", "v2_crc_offset", "v2_crc_ok", "v2_crc_ok_at",
+    "v2_msg_id", "CRC_SEED",
 ]
