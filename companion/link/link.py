@@ -72,7 +72,7 @@ from companion.link.transport import (
     read_path,
 )
 from companion.mavlink.dialect import mavftc
-from companion.mavlink.framer import iter_packets
+from companion.mavlink.framer import MAX_PACKET_LEN, STX_V1, STX_V2, iter_packets
 from companion.mavlink.signing import Signer, Verifier
 from companion.model.vehicle import PwmMap, VehicleProfile
 
@@ -86,6 +86,17 @@ MAVLINK_VERSION = 3
 #: link-loss check, command retries), however much waits [s]: a fiftieth of the HEARTBEAT's
 #: period (20 ms), so a flood delays it by a few percent at most.
 INPUT_BUDGET_S = HEARTBEAT_PERIOD_S / 50
+
+#: The most a signed stream keeps of a packet cut by a read: one whole packet less a byte
+MAX_STREAM_TAIL = MAX_PACKET_LEN - 1
+_START_BYTES = (STX_V2, STX_V1)
+
+
+def _next_start(data: bytes, i: int) -> int:
+    """The offset of the first MAVLink start byte at or after ``i`` (``len(data)``: none)."""
+    found = [j for j in (data.find(bytes((b,)), i) for b in _START_BYTES) if j >= 0]
+    return min(found) if found else len(data)
+
 
 #: Heartbeats from these vehicle types are never taken for the autopilot.
 _NOT_AUTOPILOT_TYPES = {
@@ -195,6 +206,8 @@ class Link:
         #: Received data is screened (:meth:`_screen`): with a verifier, or once bound
         self._screening = self.verifier is not None
         self._rx_addr: Any = None  # source address of the datagram being handled
+        #: A signed stream's packet cut by the last read, completed by the next (:meth:`_screen`)
+        self._stream_tail = b""
         self._replay_now_s = 0.0
         #: A replay's first record stamp (where its clock starts); None live or before one.
         self.first_record_s: float | None = None
@@ -383,7 +396,7 @@ class Link:
         if not data:
             return None
         if self._screening:
-            data = self._screen(data)
+            data = self._screen(data, stream=True)
             if not data:
                 return []
         return self._parse_buffer(data)
@@ -419,31 +432,50 @@ class Link:
             log(msg.get_msgbuf(), self._wall_clock())
         return [msg]
 
-    def _screen(self, data: bytes) -> bytes:
+    def _screen(self, data: bytes, stream: bool = False) -> bytes:
         """The packets of ``data`` that may be used: signature verified (with a key; each refusal
         counted in :attr:`verifier`'s stats and ``signing_dropped``), and not claiming the
         autopilot's ids from another address (``bind_source``; counted as ``foreign_source``).
-        A stream (TCP) is verified per read: a packet cut by the read is refused, not waited for."""
+
+        A datagram holds whole packets: what does not frame is refused (with a key) or left to
+        pymavlink's parser. A ``stream`` (TCP) is verified per read, and a packet the read cut is
+        kept (at most one packet's bytes, :data:`MAX_STREAM_TAIL`) and joined with the next read,
+        so a signed stream loses nothing; bytes that cannot start a packet are refused up to the
+        next start byte."""
         verifier = self.verifier
         ap = self.autopilot
         foreign = self._bound_addr is not None and self._rx_addr != self._bound_addr and ap is not None
+        joined = stream and verifier is not None
+        if joined and self._stream_tail:
+            data = self._stream_tail + data
+            self._stream_tail = b""
         parts: list[bytes] = []
-        end = 0
-        for p in iter_packets(data):
-            end = p.end
-            if verifier is not None and not verifier.check(data, p).accepted:
-                self.stats.signing_dropped += 1
-                continue
-            if foreign and ap is not None and p.sysid == ap.system_id and p.compid == ap.component_id:
-                self.stats.foreign_source += 1
-                continue
-            parts.append(data[p.start:p.end])
-        if end < len(data):
-            if verifier is not None:
-                verifier.stats.malformed += 1
-                self.stats.signing_dropped += 1
-            else:
+        i, n = 0, len(data)
+        while i < n:
+            end = i
+            for p in iter_packets(data, i):
+                end = p.end
+                if verifier is not None and not verifier.check(data, p).accepted:
+                    self.stats.signing_dropped += 1
+                    continue
+                if foreign and ap is not None and p.sysid == ap.system_id and p.compid == ap.component_id:
+                    self.stats.foreign_source += 1
+                    continue
+                parts.append(data[p.start:p.end])
+            if end >= n:
+                break
+            # framing stopped at a start byte: its packet is cut by the read (the next completes it)
+            if joined and data[end] in _START_BYTES and n - end <= MAX_STREAM_TAIL:
+                self._stream_tail = data[end:]
+                break
+            if verifier is None:
                 parts.append(data[end:])  # MAVLink 1 or garbage: pymavlink's parser judges it
+                break
+            verifier.stats.malformed += 1
+            self.stats.signing_dropped += 1
+            if not joined:
+                break
+            i = _next_start(data, end + 1)  # a stream resynchronises at the next start byte
         return b"".join(parts)
 
     def close(self) -> None:

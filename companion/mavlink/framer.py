@@ -29,6 +29,10 @@ SIGNATURE_LEN = 13  # link id (1) + timestamp (6) + signature (6)
 INCOMPAT_SIGNED = 0x01
 #: the smallest whole MAVLink 2 packet (empty payload, unsigned)
 MIN_V2_PACKET_LEN = V2_HEADER_LEN + CHECKSUM_LEN
+#: the largest payload a length byte can say
+MAX_PAYLOAD_LEN = 255
+#: the largest packet (MAVLink 2, signed, the largest payload)
+MAX_PACKET_LEN = MIN_V2_PACKET_LEN + MAX_PAYLOAD_LEN + SIGNATURE_LEN
 #: bytes of the time stamp before each packet in a .tlog
 TLOG_STAMP_LEN = 8
 #: the CRC's seed (CRC-16/MCRF4XX, X.25)
@@ -143,7 +147,8 @@ def v2_crc_ok_at(buf: bytes | bytearray | memoryview, start: int, crc_at: int, c
 
 
 __all__ = [
-    "CHECKSUM_LEN", "INCOMPAT_SIGNED", "MIN_V2_PACKET_LEN", "SIGNATURE_LEN", "STX_V1", "STX_V2",
+    "CHECKSUM_LEN", "INCOMPAT_SIGNED", "MAX_PACKET_LEN", "MAX_PAYLOAD_LEN", "MIN_V2_PACKET_LEN",
+    "SIGNATURE_LEN", "STX_V1", "STX_V2",
     "TLOG_STAMP_LEN", "V1_HEADER_LEN", "V2_HEADER_LEN", "Packet", "TlogRecord", "iter_packets",
     "iter_tlog", "packet_at", "packet_length", "unframed_tail", "v2_crc_offset", "v2_crc_ok", "v2_crc_ok_at",
     "v2_msg_id", "CRC_SEED",
