@@ -25,6 +25,9 @@ from companion.link.records import LinkConfig, LinkError, LinkStats
 from companion.mavlink import connection as mavconn
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import (
+    CHECKSUM_LEN,
+    INCOMPAT_SIGNED,
+    SIGNATURE_LEN,
     STX_V2,
     TLOG_STAMP_LEN,
     V2_HEADER_LEN,
@@ -59,6 +62,7 @@ USED_MESSAGES = frozenset(TELEMETRY) | {
 }
 
 #: Offsets in a MAVLink 2 header (framer's layout: STX len incompat compat seq sysid compid msgid)
+V2_INCOMPAT_OFFSET = 2
 V2_SYSID_OFFSET = 5
 V2_COMPID_OFFSET = 6
 
@@ -233,7 +237,8 @@ def hot_values(data: bytes, start: int, end: int, decoder: HotDecoder) -> tuple[
     or None when its CRC or length is wrong (pymavlink's checks, without its message object)."""
     unpacker, need, size, crc_extra = decoder
     p = start + V2_HEADER_LEN  # payload
-    crc_at = v2_crc_offset(data, start, end)
+    # v2_crc_offset inline (this runs per message): after the payload, before a signature block
+    crc_at = end - CHECKSUM_LEN - (SIGNATURE_LEN if data[start + V2_INCOMPAT_OFFSET] & INCOMPAT_SIGNED else 0)
     mlen = crc_at - p
     if mlen > size or not v2_crc_ok_at(data, start, crc_at, crc_extra, _mcrf4xx):  # type: ignore[arg-type]
         return None

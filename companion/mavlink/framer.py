@@ -129,7 +129,8 @@ def v2_crc_ok(buf: bytes | bytearray | memoryview, p: Packet, crc_extra: int,
 
     ``crc16(data, seed)`` is CRC-16/MCRF4XX (X.25), as the dialect module binds it
     (pymavlink's ``fastcrc``); passed in so this module imports nothing of pymavlink."""
-    return v2_crc_ok_at(buf, p.start, v2_crc_offset(buf, p.start, p.end), bytes((crc_extra,)), crc16)
+    data = bytes(buf) if isinstance(buf, memoryview) else buf
+    return v2_crc_ok_at(data, p.start, v2_crc_offset(data, p.start, p.end), bytes((crc_extra,)), crc16)
 
 
 def v2_crc_offset(buf: bytes | bytearray | memoryview, start: int, end: int) -> int:
@@ -138,12 +139,12 @@ def v2_crc_offset(buf: bytes | bytearray | memoryview, start: int, end: int) -> 
     return end - CHECKSUM_LEN - (SIGNATURE_LEN if buf[start + 2] & INCOMPAT_SIGNED else 0)
 
 
-def v2_crc_ok_at(buf: bytes | bytearray | memoryview, start: int, crc_at: int, crc_extra: bytes,
-                 crc16: Callable[[bytes, int], int]) -> bool:
+def v2_crc_ok_at(buf: bytes | bytearray, start: int, crc_at: int, crc_extra: bytes,
+                 crc16: Callable[[bytes, int], int], seed: int = CRC_SEED) -> bool:
     """:func:`v2_crc_ok` by offsets, for a per-message path: the packet starts at ``start``, its
     CRC is at ``crc_at`` (:func:`v2_crc_offset`), ``crc_extra`` is the message's CRC_EXTRA as one
     byte. One CRC call over header, payload and CRC_EXTRA (a call costs more than the bytes)."""
-    return crc16(bytes(buf[start + 1:crc_at]) + crc_extra, CRC_SEED) == (buf[crc_at] | (buf[crc_at + 1] << 8))
+    return crc16(buf[start + 1:crc_at] + crc_extra, seed) == (buf[crc_at] | (buf[crc_at + 1] << 8))  # type: ignore[arg-type]
 
 
 __all__ = [
