@@ -20,19 +20,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
 
 from tools.fleet import proc_cpu_s
-from tools.pair_processes import free_udp_port
+from tools.pair_processes import ChildProcess, free_udp_port
 from tools.router import open_router
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,7 +44,6 @@ STREAM_HZ = 100.0
 #: how long a companion may take to write its start event [wall s]
 START_TIMEOUT_S = 120.0
 POLL_S = 0.1
-STOP_GRACE_S = 10.0
 #: the companion's events file holds its ``start`` event once it listens
 START_EVENT = '"start"'
 
@@ -58,31 +52,8 @@ class BenchError(RuntimeError):
     """A process of the benchmark failed to start or ended early."""
 
 
-@dataclass
-class Child:
-    name: str
-    popen: subprocess.Popen[bytes]
-    logs: Sequence[IO[bytes]] = ()
-
-    def stop(self) -> int:
-        p = self.popen
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout=STOP_GRACE_S)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=STOP_GRACE_S)
-        for f in self.logs:
-            f.close()
-        return int(p.returncode)
-
-
-def start(name: str, cmd: list[str], cwd: Path, out: Path) -> Child:
-    logs = [open(out / f"{name}.stdout.log", "wb"), open(out / f"{name}.stderr.log", "wb")]  # noqa: SIM115
-    env = dict(os.environ, PYTHONPATH=str(cwd), PYTHONUNBUFFERED="1")
-    popen = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=logs[0], stderr=logs[1], start_new_session=True)
-    return Child(name, popen, logs)
+def start(name: str, cmd: list[str], cwd: Path, out: Path) -> ChildProcess:
+    return ChildProcess(name, cmd, out, repo=cwd)
 
 
 @dataclass
@@ -95,8 +66,8 @@ class Variant:
     sysid: int
     out: Path
     port: int = 0
-    companion: Child | None = None
-    sitl: Child | None = None
+    companion: ChildProcess | None = None
+    sitl: ChildProcess | None = None
     cpu0_s: float = 0.0
     cpu1_s: float = 0.0
     samples0: int = 0

@@ -113,16 +113,17 @@ def tail_lines(path: Path, n: int = LOG_TAIL_LINES) -> list[str]:
 class ChildProcess:
     """A child process with its stdout/stderr in files; :meth:`stop` always ends it."""
 
-    def __init__(self, name: str, cmd: list[str], out: Path) -> None:
+    def __init__(self, name: str, cmd: list[str], out: Path, repo: Path = REPO) -> None:
+        """``repo``: the checkout it runs in (its working directory and PYTHONPATH)."""
         self.name = name
         self.cmd = cmd
         self.stdout_path = out / f"{name}.stdout.log"
         self.stderr_path = out / f"{name}.stderr.log"
         self._files: list[IO[str]] = [open(self.stdout_path, "w"), open(self.stderr_path, "w")]  # noqa: SIM115
-        env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONPATH=str(repo), PYTHONUNBUFFERED="1")
         # Own session: a Ctrl-C in the terminal reaches only us, and we stop the children in order
         # (SIGTERM lets each flush and close its files).
-        self.popen = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=self._files[0], stderr=self._files[1],
+        self.popen = subprocess.Popen(cmd, cwd=repo, env=env, stdout=self._files[0], stderr=self._files[1],
                                       start_new_session=True)
 
     @property
