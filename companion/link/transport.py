@@ -321,7 +321,7 @@ class TlogReader:
     A replay needs only what a consumer uses: each record is sorted by its message id before any
     decoding (:data:`USED_MESSAGES` are decoded, the hot telemetry unpacked by
     :func:`hot_values`, the rest only CRC-checked, since an unused message of the autopilot's
-    still says it is alive), so ~60 % of a recording never reaches pymavlink's decoder. A record
+    still says it is alive), so ~98 % of a recording never reaches pymavlink's decoder. A record
     is ``(t_s, kind, msg_id, sysid, compid, payload)``: the recorder's stamp (converted as
     pymavlink's tlog reader does), one of the ``REC_*`` kinds, the payload (a message object with
     ``_timestamp``, a tuple of values, or None). Reading stops at the first record that does not
