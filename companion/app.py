@@ -1,6 +1,7 @@
 """The companion application: link → observers → severity → supervisor → adapter, plus outputs.
 
-Owns: the wiring and the per-sample loop; starting the adapter and the motor-model reading of
+Owns: the wiring and the per-sample loop (each round waits for input until the next thing due,
+:meth:`Companion.next_due_s`); starting the adapter and the motor-model reading of
 the plugin the link chose (:mod:`companion.adapters.registry`, ``--adapter``); link-loss
 handling (observers frozen while lost and re-initialised on
 reconnect, no commands on stale data); the FTC_STATUS message at a modest rate and a
