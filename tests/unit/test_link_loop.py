@@ -109,10 +109,9 @@ def test_a_flood_cannot_starve_the_heartbeat() -> None:
     link = Link("fake", PELICAN, LinkConfig(), clock=clock, connection=conn)
     t0 = time.monotonic()
     link.poll(max_messages=10**6, timeout_s=0.0)
-    took = time.monotonic() - t0
-    assert INPUT_BUDGET_S <= took < INPUT_BUDGET_S + 0.05
+    assert time.monotonic() - t0 >= INPUT_BUDGET_S  # (no upper bound: a loaded host may preempt us)
     assert link.stats.input_budget_hits == 1
-    assert conn.reads < 10**6
+    assert conn.reads <= INPUT_BUDGET_S / conn.cost_s + 1  # stopped at the budget, not the count
     assert [m.get_type() for b in conn.written for m in parse_all(b)] == ["HEARTBEAT"]
 
 
