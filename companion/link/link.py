@@ -34,6 +34,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any, Protocol
 
 from companion.adapters.base import AutopilotIdentity, CommandChannel, CommandConfig
@@ -57,16 +58,21 @@ from companion.link.transport import (
     MSG_EXTENDED_SYS_STATE,
     MSG_LOCAL_POSITION_NED,
     MSG_SERVO_OUTPUT_RAW,
+    REC_BAD,
+    REC_DECODED,
+    REC_HOT,
     TELEMETRY,
     DatagramSplitter,
+    InputWait,
     ReadPath,
+    TlogReader,
+    datagram_reader,
     is_tlog,
     open_connection,
     read_path,
-    recv_from,
 )
 from companion.mavlink.dialect import mavftc
-from companion.mavlink.framer import iter_packets
+from companion.mavlink.framer import MAX_PACKET_LEN, STX_V1, STX_V2, iter_packets
 from companion.mavlink.signing import Signer, Verifier
 from companion.model.vehicle import PwmMap, VehicleProfile
 
@@ -76,8 +82,21 @@ HEARTBEAT_PERIOD_MS = int(HEARTBEAT_PERIOD_S * 1000)
 SIGNING_LINK_ID = 0
 #: MAVLink protocol version the companion's HEARTBEAT declares (mavlink_version field)
 MAVLINK_VERSION = 3
-#: The longest a live poll sleeps in one select (keeps the loop responsive to its deadline) [s].
-SELECT_SLICE_S = 0.01
+#: The most input work one poll does before the link's schedule runs (its HEARTBEAT, the
+#: link-loss check, command retries), however much waits [s]: a fiftieth of the HEARTBEAT's
+#: period (20 ms), so a flood delays it by a few percent at most.
+INPUT_BUDGET_S = HEARTBEAT_PERIOD_S / 50
+
+#: The most a signed stream keeps of a packet cut by a read: one whole packet less a byte
+MAX_STREAM_TAIL = MAX_PACKET_LEN - 1
+_START_BYTES = (STX_V2, STX_V1)
+
+
+def _next_start(data: bytes, i: int) -> int:
+    """The offset of the first MAVLink start byte at or after ``i`` (``len(data)``: none)."""
+    found = [j for j in (data.find(bytes((b,)), i) for b in _START_BYTES) if j >= 0]
+    return min(found) if found else len(data)
+
 
 #: Heartbeats from these vehicle types are never taken for the autopilot.
 _NOT_AUTOPILOT_TYPES = {
@@ -134,8 +153,20 @@ class Link:
         self._wall_clock = wall_clock
         #: Called with (raw bytes, wall time s) for every message received and sent (the tlog).
         self._on_message = on_message
-        self._conn = connection if connection is not None else open_connection(master, self.config)
+        if connection is not None:
+            self._conn = connection
+        elif self.replay:
+            if not Path(master).is_file():
+                raise LinkError(f"--master {master!r}: no such tlog file")
+            self._conn = TlogReader(master, profile.n_rotors)
+        else:
+            self._conn = open_connection(master, self.config)
         self._path = read_path(self._conn)
+        self._wait = InputWait(self._conn)
+        self._read_datagram = datagram_reader(self._conn)
+        self._recv = {ReadPath.DATAGRAM: self._recv_datagram, ReadPath.STREAM: self._recv_stream,
+                      ReadPath.MESSAGES: self._recv_message, ReadPath.TLOG: self._recv_records}[self._path]
+        self._handle_one = self._handle_record if self._path is ReadPath.TLOG else self._handle
         self._n_rotors = profile.n_rotors
         self.stats = LinkStats()
         self._events: list[LinkEvent] = []
@@ -172,10 +203,11 @@ class Link:
         #: packets were when recorded, and their timestamps are past the one-minute window).
         self.verifier = Verifier(key) if key is not None and not self.replay else None
         self._bound_addr: Any = None  # bind_source: the autopilot's address once found
-        self._bind_source = self.config.bind_source and self._path is ReadPath.DATAGRAM
         #: Received data is screened (:meth:`_screen`): with a verifier, or once bound
         self._screening = self.verifier is not None
         self._rx_addr: Any = None  # source address of the datagram being handled
+        #: A signed stream's packet cut by the last read, completed by the next (:meth:`_screen`)
+        self._stream_tail = b""
         self._replay_now_s = 0.0
         #: A replay's first record stamp (where its clock starts); None live or before one.
         self.first_record_s: float | None = None
@@ -267,37 +299,63 @@ class Link:
         return True
 
     def poll(self, max_messages: int = 500, timeout_s: float = 0.02) -> PollResult:
-        """Receive and process up to ``max_messages``; wait up to ``timeout_s`` for the first."""
+        """Wait up to ``timeout_s`` for input (one select on the link's socket: nothing runs in
+        between), handle what is waiting, then run the link's own schedule (HEARTBEAT, link
+        loss, stream check, command retries).
+
+        Input gets at most ``max_messages`` messages and :data:`INPUT_BUDGET_S` of work per
+        poll, whatever arrives: a flood waits in the socket and the schedule still runs on time.
+        A replay never waits. A caller that waits until :meth:`next_due_s` (as the companion's
+        loop does) wakes only for input or for something the link must do.
+        """
         out = PollResult()
-        conn = self._conn
-        # The wait is about the socket, not the link's logic: always real monotonic time (an
-        # injected test clock may stand still).
-        deadline = time.monotonic() + timeout_s
-        handled = 0
+        if self._rx or self.replay or self._wait.wait(timeout_s):
+            self._read(max_messages, out)
+        self._housekeeping()
+        out.events.extend(self._events)
+        self._events.clear()
+        return out
+
+    def next_due_s(self) -> float:
+        """When (link clock) the link must next act unasked: its HEARTBEAT's wall-clock leg, the
+        link-loss deadline, the stream check's next look, giving up on identification, a
+        command's retry or time-out; ``math.inf`` when nothing is scheduled (a replay: never).
+        The HEARTBEAT's leg on the autopilot's clock needs no timer: it is due on input."""
+        if not self.can_send and self.replay:
+            return math.inf
+        due = self.commands.next_due_s()
+        if self.can_send and self._next_hb_out_s < due:
+            due = self._next_hb_out_s
+        if self.state is LinkState.CONNECTED:
+            due = min(due, self._lost_at_s, self._stream_check.due_s)
+        if self._identify_by_s is not None and self._identify_by_s < due:
+            due = self._identify_by_s
+        return due
+
+    def _read(self, max_messages: int, out: PollResult) -> None:
+        """Handle waiting input until the socket is empty, ``max_messages`` or the time budget."""
         rx = self._rx
-        handle = self._handle
+        handle, recv = self._handle_one, self._recv
+        handled = 0
+        clock = time.monotonic  # the budget is real time whatever clock the link runs on
+        budget_end = clock() + INPUT_BUDGET_S
         while handled < max_messages:
             if rx:
                 handled += 1
                 handle(rx.popleft(), out)
                 continue
             try:
-                msgs = self._recv(conn)
+                msgs = recv()
             except OSError as exc:
                 if self.replay:
                     raise LinkError(f"reading {self.master}: {exc}") from exc
-                msgs = None  # udpout before the peer exists (ECONNREFUSED): treat as silence
-            if not msgs:
+                return  # udpout before the peer exists (ECONNREFUSED): silence
+            if msgs is None:  # nothing waiting (the end of a replay)
                 if self.replay:
                     if not self.eof:
                         self._asm.flush(out)  # the file's last frame
                     self.eof = True
-                    break
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0 or handled:
-                    break
-                conn.select(min(remaining, SELECT_SLICE_S))
-                continue
+                return
             room = max_messages - handled
             if len(msgs) > room:
                 rx.extend(msgs[room:])  # the next poll's
@@ -305,50 +363,47 @@ class Link:
             handled += len(msgs)
             for msg in msgs:
                 handle(msg, out)
-        self._housekeeping()
-        out.events.extend(self._events)
-        self._events.clear()
-        return out
+            if clock() >= budget_end:
+                self.stats.input_budget_hits += 1
+                return
 
-    def _recv(self, conn: Any) -> list[Any] | None:
-        """The messages of the next read, or None / [] when nothing is waiting.
-
-        Live links read whole buffers: mavutil's ``recv_msg`` costs ~3× the parse itself per
-        message in bookkeeping the link does not use (per-system caches, sequence statistics),
-        which matters at 2,000 messages/s. UDP datagrams hold whole packets, so they are split
-        by :class:`~companion.link.transport.DatagramSplitter`; a datagram that is not clean
-        MAVLink 2 goes to pymavlink's parser. TCP streams go through ``parse_buffer`` (packets
-        may straddle reads). Serial ports and tlogs (whose record timestamps mavutil reads) use
-        ``recv_msg``.
-        """
-        log = self._on_message
-        verifier = self.verifier
-        if self._path is ReadPath.MESSAGES:
-            msg = conn.recv_msg()
-            if msg is None:
-                return None
-            if msg.get_type() == "BAD_DATA":
-                return [msg]
-            if verifier is not None and not verifier.check_packet(msg.get_msgbuf()).accepted:
-                self.stats.signing_dropped += 1
-                return []
-            if log is not None and not self.replay:
-                log(msg.get_msgbuf(), self._wall_clock())
-            return [msg]
-        if self._bind_source:
-            data, self._rx_addr = recv_from(conn, MAX_READ_BYTES)
-        else:
-            data = conn.recv(MAX_READ_BYTES)
+    # The read paths (one is chosen at start, :func:`~companion.link.transport.read_path`): each
+    # returns the messages of the next read, [] when what was read holds none to use, None when
+    # nothing is waiting. Live links read whole buffers: mavutil's ``recv_msg`` costs ~3× the
+    # parse itself per message in bookkeeping the link does not use (per-system caches, sequence
+    # statistics), which matters at 2,000 messages/s.
+    def _recv_datagram(self) -> list[Any] | None:
+        """UDP: a datagram holds whole packets, split by
+        :class:`~companion.link.transport.DatagramSplitter`; one that is not clean MAVLink 2 goes
+        to pymavlink's parser."""
+        data, self._rx_addr = self._read_datagram()
         if not data:
             return None
         if self._screening:
             data = self._screen(data)
             if not data:
                 return []
-        if self._path is ReadPath.DATAGRAM and not conn.mav.buf_len():
-            return self._splitter.split(conn.mav, data, log, self._wall_clock() if log is not None else 0.0,
-                                        self._asm.have_actuator_status)
-        msgs: list[Any] = conn.mav.parse_buffer(data) or []
+        mav = self._conn.mav
+        if mav.buf_len():
+            return self._parse_buffer(data)
+        log = self._on_message
+        return self._splitter.split(mav, data, log, self._wall_clock() if log is not None else 0.0,
+                                    self._asm.have_actuator_status)
+
+    def _recv_stream(self) -> list[Any] | None:
+        """TCP: pymavlink's ``parse_buffer`` (packets may straddle reads)."""
+        data = self._conn.recv(MAX_READ_BYTES)
+        if not data:
+            return None
+        if self._screening:
+            data = self._screen(data, stream=True)
+            if not data:
+                return []
+        return self._parse_buffer(data)
+
+    def _parse_buffer(self, data: bytes) -> list[Any]:
+        msgs: list[Any] = self._conn.mav.parse_buffer(data) or []
+        log = self._on_message
         if log is not None:
             wall = self._wall_clock()
             for m in msgs:
@@ -356,34 +411,75 @@ class Link:
                     log(m.get_msgbuf(), wall)
         return msgs
 
-    def _screen(self, data: bytes) -> bytes:
+    def _recv_records(self) -> list[Any] | None:
+        """A replayed .tlog (:class:`~companion.link.transport.TlogReader`): records, sorted
+        by message id before decoding, handled by :meth:`_handle_record`."""
+        return self._conn.read() or None
+
+    def _recv_message(self) -> list[Any] | None:
+        """Serial ports and tlogs (whose record timestamps mavutil reads): ``recv_msg``."""
+        msg = self._conn.recv_msg()
+        if msg is None:
+            return None
+        if msg.get_type() == "BAD_DATA":
+            return [msg]
+        verifier = self.verifier
+        if verifier is not None and not verifier.check_packet(msg.get_msgbuf()).accepted:
+            self.stats.signing_dropped += 1
+            return []
+        log = self._on_message
+        if log is not None and not self.replay:
+            log(msg.get_msgbuf(), self._wall_clock())
+        return [msg]
+
+    def _screen(self, data: bytes, stream: bool = False) -> bytes:
         """The packets of ``data`` that may be used: signature verified (with a key; each refusal
         counted in :attr:`verifier`'s stats and ``signing_dropped``), and not claiming the
         autopilot's ids from another address (``bind_source``; counted as ``foreign_source``).
-        A stream (TCP) is verified per read: a packet cut by the read is refused, not waited for."""
+
+        A datagram holds whole packets: what does not frame is refused (with a key) or left to
+        pymavlink's parser. A ``stream`` (TCP) is verified per read, and a packet the read cut is
+        kept (at most one packet's bytes, :data:`MAX_STREAM_TAIL`) and joined with the next read,
+        so a signed stream loses nothing; bytes that cannot start a packet are refused up to the
+        next start byte."""
         verifier = self.verifier
         ap = self.autopilot
         foreign = self._bound_addr is not None and self._rx_addr != self._bound_addr and ap is not None
+        joined = stream and verifier is not None
+        if joined and self._stream_tail:
+            data = self._stream_tail + data
+            self._stream_tail = b""
         parts: list[bytes] = []
-        end = 0
-        for p in iter_packets(data):
-            end = p.end
-            if verifier is not None and not verifier.check(data, p).accepted:
-                self.stats.signing_dropped += 1
-                continue
-            if foreign and ap is not None and p.sysid == ap.system_id and p.compid == ap.component_id:
-                self.stats.foreign_source += 1
-                continue
-            parts.append(data[p.start:p.end])
-        if end < len(data):
-            if verifier is not None:
-                verifier.stats.malformed += 1
-                self.stats.signing_dropped += 1
-            else:
+        i, n = 0, len(data)
+        while i < n:
+            end = i
+            for p in iter_packets(data, i):
+                end = p.end
+                if verifier is not None and not verifier.check(data, p).accepted:
+                    self.stats.signing_dropped += 1
+                    continue
+                if foreign and ap is not None and p.sysid == ap.system_id and p.compid == ap.component_id:
+                    self.stats.foreign_source += 1
+                    continue
+                parts.append(data[p.start:p.end])
+            if end >= n:
+                break
+            # framing stopped at a start byte: its packet is cut by the read (the next completes it)
+            if joined and data[end] in _START_BYTES and n - end <= MAX_STREAM_TAIL:
+                self._stream_tail = data[end:]
+                break
+            if verifier is None:
                 parts.append(data[end:])  # MAVLink 1 or garbage: pymavlink's parser judges it
+                break
+            verifier.stats.malformed += 1
+            self.stats.signing_dropped += 1
+            if not joined:
+                break
+            i = _next_start(data, end + 1)  # a stream resynchronises at the next start byte
         return b"".join(parts)
 
     def close(self) -> None:
+        self._wait.close()
         try:
             self._conn.close()
         except OSError:
@@ -404,30 +500,67 @@ class Link:
     # -- receive path -------------------------------------------------------------------
     def _handle(self, msg: Any, out: PollResult) -> None:
         self.stats.messages_in += 1
-        asm = self._asm
         if type(msg) is tuple:  # the splitter's own decode: floats already
             mid, src_system, src_component, v = msg
             ap = self.autopilot
             if ap is None or src_system != ap.system_id or src_component != ap.component_id:
                 self.stats.not_autopilot += 1
                 return
-            if mid == MSG_ATTITUDE:
-                asm.attitude(v, out)
-            elif mid == MSG_LOCAL_POSITION_NED:
-                asm.position(v, out)
-            elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
-                # wire order: time_usec, active, actuator[32]; only the motors' are used
-                asm.actuator_status(v[0], v[2:2 + self._n_rotors], out)
-            else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
-                asm.servo_raw(v[0], v[9], v[1:9], out)
+            self._hot(mid, v, out)
             return
-        if self.replay:
+        if self.replay:  # a replay through pymavlink's own tlog reader (a test's connection)
             ts = getattr(msg, "_timestamp", None)
             if ts is not None:
-                self._replay_now_s = float(ts)
-                if self.first_record_s is None:
-                    self.first_record_s = self._replay_now_s
-            self._check_lost(self._replay_now_s)
+                self._replay_clock(float(ts))
+            else:
+                self._check_lost(self._replay_now_s)
+        self._handle_message(msg, out)
+
+    def _hot(self, mid: int, v: tuple[Any, ...], out: PollResult) -> None:
+        """Hot telemetry of the autopilot, its values in wire order."""
+        asm = self._asm
+        if mid == MSG_ATTITUDE:
+            asm.attitude(v, out)
+        elif mid == MSG_LOCAL_POSITION_NED:
+            asm.position(v, out)
+        elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
+            # wire order: time_usec, active, actuator[32]; only the motors' are used
+            asm.actuator_status(v[0], v[2:2 + self._n_rotors], out)
+        else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
+            asm.servo_raw(v[0], v[9], v[1:9], out)
+
+    def _replay_clock(self, t_s: float) -> None:
+        """A replay's record at ``t_s`` (its stamp): the link's clock, and the loss declared at
+        the exact record."""
+        self._replay_now_s = t_s
+        if self.first_record_s is None:
+            self.first_record_s = t_s
+        self._check_lost(t_s)
+
+    def _handle_record(self, rec: tuple[float, int, int, int, int, Any], out: PollResult) -> None:
+        """One record of a replayed .tlog (:class:`~companion.link.transport.TlogReader`): what
+        pymavlink's reader would have given, without decoding what nothing uses."""
+        t_s, kind, mid, src_system, src_component, payload = rec
+        self.stats.messages_in += 1
+        self._replay_clock(t_s)
+        if kind == REC_DECODED:
+            self._handle_message(payload, out)
+            return
+        if kind == REC_BAD:
+            self.stats.unknown += 1
+            return
+        ap = self.autopilot
+        if ap is None or src_system != ap.system_id or src_component != ap.component_id:
+            if kind == REC_HOT:
+                self.stats.not_autopilot += 1
+            return
+        self._frame_seen(t_s)
+        if kind == REC_HOT:
+            self._hot(mid, payload, out)
+
+    def _handle_message(self, msg: Any, out: PollResult) -> None:
+        """A decoded message object (a replay's clock already set to its record)."""
+        asm = self._asm
         mid = msg.get_msgId()
         if mid < 0:
             self.stats.unknown += 1
