@@ -43,7 +43,7 @@ from sitl.commands import (
     Home,
 )
 from sitl.control import Compensation
-from sitl.failsafe import ThrustFaultObserver
+from sitl.failsafe import CompensationHold, ThrustFaultObserver
 from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.pacing import LoopStats, Pacer
@@ -206,6 +206,8 @@ class Endpoint:
         moment_max_nm = thrust_max_n * float(sc.vehicle.arm_length_m)
         self.offset_limits = (thrust_max_n, moment_max_nm, moment_max_nm, moment_max_nm)
         self.thrust_observer = ThrustFaultObserver(sc.vehicle)
+        # the companion refreshes its compensation once per telemetry sample (sitl.failsafe)
+        self.comp_hold = CompensationHold.for_rate(output_hz)
         self.comp_stats = CompensationStats()
         #: senders that announced themselves MAV_TYPE_ONBOARD_CONTROLLER by HEARTBEAT
         self._companions: set[tuple[int, int]] = set()
@@ -471,6 +473,10 @@ class Endpoint:
             self._count_error()
             return
         cs.applied += 1
+        if strategy == C.MAVFTC_STRATEGY_NONE:
+            self.comp_hold.cleared()
+        else:
+            self.comp_hold.refreshed(self.sim.time_s)
         self.modes.set_compensation_active(strategy != C.MAVFTC_STRATEGY_NONE, self.sim.time_s)
 
     def _apply_compensation(self, new: CompensationInForce, controller: str) -> bool:
@@ -513,9 +519,10 @@ class Endpoint:
         """Armed again after the failsafe: the dead companion's compensation is gone for good."""
         if self._apply_compensation(CompensationInForce(estimate_ms=self.comp.estimate_ms), "normal"):
             self.modes.set_compensation_active(False, self.sim.time_s)
+            self.comp_hold.cleared()
 
     def _failsafe_period(self) -> None:
-        """Each control period of the failsafe: the offsets follow the autopilot's own estimate.
+        """Each control period of the failsafe or of a stale hold: the offsets follow the own estimate.
 
         Not a change of the compensation in the FTC_COMPENSATION_STATE sense (it would be one
         every period): the report carries the newest offsets at its 1 Hz.
@@ -652,6 +659,11 @@ class Endpoint:
                 self._failsafe_period()
         elif self.comp.failsafe and not modes.failsafe_active:
             self._end_failsafe()
+        elif modes.armed and modes.compensation_active and self.comp_hold.expired(sim.time_s):
+            if self.comp_hold.lapse(sim.time_s):
+                self.statustext(SEV_WARNING,
+                                f"Compensation stale after {self.comp_hold.hold_s:g} s: own thrust estimate")
+            self._failsafe_period()
         self._sim_events()
         self._flush_texts()
         self._window.append((sim.time_s, self._good, self._dropped))

@@ -2,9 +2,18 @@
 
 Owns: :class:`ThrustFaultObserver`, the autopilot's own estimate of a thrust fault from what an
 autopilot senses (measured vertical velocity and attitude) and what it commands (the rotor
-speeds of its outputs), which the companion-loss failsafe flies with in place of the dead
-companion's offsets. Must not touch: the simulator's truth (the fault itself), the controller's
-internals, modes, MAVLink.
+speeds of its outputs), which the SITL flies with in place of the companion's offsets once they
+are stale; and :class:`CompensationHold`, the rule for how long the companion's last offsets are
+trusted (the endpoint calls it; it is pure: sim time in, a verdict out). Must not touch: the
+simulator's truth (the fault itself), the controller's internals, modes, MAVLink.
+
+Two clocks, two decisions. The companion refreshes FTC_COMPENSATION at every telemetry sample it
+receives (companion/adapters/sitl.py, ``stream``), so at the SITL's output rate; its offsets are
+trusted for :data:`COMPENSATION_HOLD_SAMPLES` missed samples of that rate and no longer, after
+which the SITL flies its own thrust estimate at once (and takes the companion's offsets again as
+soon as a fresh one arrives). Whether the companion is gone — LAND — stays the heartbeat rule of
+FS_COMP_TMO (sitl/modes.py): a few hundred milliseconds of a stalled companion are no reason to
+land, but neither are they a reason to fly an estimate nobody updates while the fault moves on.
 
 Why an observer and not the last offsets: the companion's offsets were right for the fault at the
 instant of their estimate. A time-varying fault moves on (rectangle_serious swings from +8 N to
@@ -29,6 +38,54 @@ from typing import Any
 FAILSAFE_OBSERVER_TAU_S = 0.2
 #: below this cos(roll) cos(pitch) the vertical balance says nothing about the thrust (near 90° tilt)
 MIN_TILT_COS = 0.3
+#: how many of the companion's refresh periods (one per telemetry sample) its offsets are held:
+#: at the paper's 100 Hz output a 0.25 s hold. Why this long and no longer: the fastest fault the
+#: paper flies is the 8 N, 0.1 Hz sine of rectangle_serious, whose slope is at most
+#: 2 pi 0.1 Hz 8 N = 5.0 N/s, so a held offset is at most 1.3 N off when the hold ends — well
+#: inside the 3 N the normal controller tolerates (Table 1) — while a live companion that misses
+#: a few samples (scheduling, a lost datagram) keeps its own compensation
+COMPENSATION_HOLD_SAMPLES = 25
+
+
+class CompensationHold:
+    """Whether the companion's last offsets are still fresh enough to fly with [sim time].
+
+    ``refreshed`` at every compensation applied; ``cleared`` when there is nothing to hold (no
+    compensation in force, or the failsafe over). ``expired`` from ``hold_s`` after the last
+    refresh on; ``lapses`` counts the times it went stale (each one reported once).
+    """
+
+    def __init__(self, hold_s: float) -> None:
+        if not hold_s > 0.0:
+            raise ValueError(f"hold_s must be > 0, got {hold_s}")
+        self.hold_s = hold_s
+        self._fresh_until_s: float | None = None
+        self._lapsed = False
+        self.lapses = 0
+
+    @classmethod
+    def for_rate(cls, refresh_hz: float, samples: int = COMPENSATION_HOLD_SAMPLES) -> CompensationHold:
+        """The hold for a companion that refreshes at ``refresh_hz``."""
+        return cls(samples / refresh_hz)
+
+    def refreshed(self, sim_s: float) -> None:
+        self._fresh_until_s = sim_s + self.hold_s
+        self._lapsed = False
+
+    def cleared(self) -> None:
+        self._fresh_until_s = None
+        self._lapsed = False
+
+    def expired(self, sim_s: float) -> bool:
+        return self._fresh_until_s is not None and sim_s > self._fresh_until_s
+
+    def lapse(self, sim_s: float) -> bool:
+        """``expired``, and True only at the first call past each refresh (to say so once)."""
+        if not self.expired(sim_s) or self._lapsed:
+            return False
+        self._lapsed = True
+        self.lapses += 1
+        return True
 
 
 class ThrustFaultObserver:
@@ -60,4 +117,4 @@ class ThrustFaultObserver:
         return self.estimate_n
 
 
-__all__ = ["FAILSAFE_OBSERVER_TAU_S", "ThrustFaultObserver"]
+__all__ = ["COMPENSATION_HOLD_SAMPLES", "FAILSAFE_OBSERVER_TAU_S", "CompensationHold", "ThrustFaultObserver"]

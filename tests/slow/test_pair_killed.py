@@ -221,6 +221,9 @@ def test_killed_companion_while_compensating_failsafe_lands(tmp_path: Path, pair
     assert failsafe[0] / MS_PER_S > k_sim_s - 1.0, failsafe
     data = read_pair(tmp_path / "monitor")
     td = touchdown(data.truth_t_s, data.truth_pos_m[:, 2], data.truth_vel_m_s[:, 2], after_s=k_sim_s)
+    stale = _has_text(mf["events"], "Compensation stale")()
+    print(f"{case}: killed at {k_sim_s:.2f} s (sim), stale {stale}, failsafe {failsafe}, touchdown {td}, "
+          f"crashed {bool(data.truth_crashed.any())}, armed at end {data.armed_at_end}")
     assert td is not None, "no touchdown after the kill"
     assert td.speed_m_s <= TOUCHDOWN_SPEED_MAX_M_S, td
     assert not data.truth_crashed.any()
