@@ -70,6 +70,10 @@ class HotPacker:
         self._id_bytes = bytes((self.msg_id & 0xFF, (self.msg_id >> 8) & 0xFF, self.msg_id >> 16))
         self._extra = bytes((self.crc_extra,))
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> HotPacker:
+        # immutable once built (a layout and a getter): a copied endpoint shares it
+        return self
+
     def payload_of_args(self, args: Sequence[Any]) -> bytes:
         """The truncated payload of the message ``cls(*args)`` would be (trailing zero bytes cut,
         at least one byte kept), without building it."""
