@@ -49,6 +49,9 @@ class Sample(NamedTuple):
     #: The autopilot reports itself landing or on the ground (EXTENDED_SYS_STATE LANDING /
     #: ON_GROUND); None when it reports no landed state.
     landing_reported: bool | None = None
+    #: Each rotor's measured speed [rad/s] by motor number, from the ESCs' telemetry of this frame
+    #: (ESC_STATUS.rpm); None when the autopilot reports none.
+    rotor_speed_rad_s: tuple[float, ...] | None = None
 
     @property
     def t_s(self) -> float:

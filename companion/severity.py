@@ -1,4 +1,5 @@
-"""Fault severity classification (§4.1): NA / PFTA / AFTA / PARKING per channel and per rotor.
+"""Fault severity classification (§4.1): NA / PFTA / AFTA / PARKING per channel and per rotor
+(ROTOR_LOST, beyond PARKING, is :mod:`companion.rotor_lost`'s).
 
 Owns: the :class:`Severity` and :class:`Channel` enums (values match the dialect's
 MAVFTC_SEVERITY / MAVFTC_CHANNEL), the level bounds, and the classifier's hysteresis: escalate
@@ -27,6 +28,9 @@ class Severity(IntEnum):
     PFTA = 1
     AFTA = 2
     PARKING = 3
+    #: A rotor lost (beyond what parking can fly): rated by companion.rotor_lost, never by the
+    #: bounds of this module (no |f̂| bound says that a rotor gives no thrust at all).
+    ROTOR_LOST = 4
 
 
 class Channel(IntEnum):

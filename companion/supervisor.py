@@ -38,6 +38,7 @@ from companion.observers import (
     ObserverBank,
     ObserverConfig,
 )
+from companion.rotor_lost import RotorLossConfig, RotorLossRater
 from companion.samples import AckResult, CommandAck, Sample, Vec3, Vec4
 from companion.severity import Channel, Severity, SeverityClassifier, SeverityConfig, SeverityState
 
@@ -50,6 +51,8 @@ class Strategy(IntEnum):
     PFTC = 1
     AFTC = 2
     PARKING = 3
+    #: The autopilot's rotor-loss landing (docs/rotor_loss.md): one command, no compensation
+    ROTOR_LOSS = 4
 
 
 class ParkingPhase(IntEnum):
@@ -66,6 +69,7 @@ STRATEGY_FOR: dict[Severity, Strategy] = {
     Severity.PFTA: Strategy.PFTC,
     Severity.AFTA: Strategy.AFTC,
     Severity.PARKING: Strategy.PARKING,
+    Severity.ROTOR_LOST: Strategy.ROTOR_LOSS,
 }
 #: The severity each strategy answers (a resumed strategy's starting level)
 SEVERITY_FOR: dict[Strategy, Severity] = {v: k for k, v in STRATEGY_FOR.items()}
@@ -89,6 +93,8 @@ class SupervisorConfig:
     #: After a land or disarm command has failed for good, try again this often.
     failed_retry_interval_s: float = 5.0
     use_rotor_effectiveness: bool = True
+    #: The rotor-loss landing's descent speed (MAV_CMD_ROTOR_LOSS_LAND param2)
+    rotor_loss_descent_m_s: float = 0.5
     #: Touchdown needs the vehicle within this height above the take-off level (the last height
     #: reported on the ground before the landing, else the local origin where it armed) ...
     touchdown_height_m: float = 1.0
@@ -99,6 +105,7 @@ class SupervisorConfig:
 
     def __post_init__(self) -> None:
         require(self.land_speed_m_s > 0.0, "supervisor.land_speed_m_s", "must be > 0")
+        require(self.rotor_loss_descent_m_s > 0.0, "supervisor.rotor_loss_descent_m_s", "must be > 0")
         require(self.max_attempts >= 1, "supervisor.max_attempts", "must be >= 1")
         require(self.hold_timeout_s > 0.0, "supervisor.hold_timeout_s", "must be > 0")
         require(self.ack_timeout_s > 0.0, "supervisor.ack_timeout_s", "must be > 0")
@@ -144,7 +151,16 @@ class Disarm:
     command_id: int
 
 
-Command = SetStrategy | Hold | Land | Disarm
+@dataclass(frozen=True, slots=True)
+class RotorLossLand:
+    """Command: the autopilot's rotor-loss landing on the other rotors (1-based ``rotor`` lost)."""
+
+    command_id: int
+    rotor: int
+    speed_m_s: float
+
+
+Command = SetStrategy | Hold | Land | Disarm | RotorLossLand
 Action = Compensate | Command
 
 
@@ -199,7 +215,17 @@ class CommandFailedEvent:
     type: str = field(default="command_failed", init=False)
 
 
-Event = DetectionEvent | IsolationEvent | SeverityEvent | StrategyEvent | ParkingEvent | CommandFailedEvent
+@dataclass(frozen=True, slots=True)
+class RotorLostEvent:
+    """A rotor rated lost (severity ROTOR_LOST) and the rule that rated it (companion.rotor_lost)."""
+
+    t_boot_ms: int
+    rotor: int
+    source: str  # "esc speed" / "effectiveness"
+    type: str = field(default="rotor_lost", init=False)
+
+
+Event = RotorLostEvent | DetectionEvent | IsolationEvent | SeverityEvent | StrategyEvent | ParkingEvent | CommandFailedEvent
 
 
 @dataclass(frozen=True, slots=True)
@@ -248,6 +274,9 @@ class Supervisor:
         self._compensating = False
         #: The take-off level (height last reported on the ground outside a landing)
         self._ground_z_m = 0.0
+        #: The rotor-loss landing was refused for good: parking is the fallback, and stays
+        self._rotor_loss_refused = False
+        self._position_m: Vec3 = (0.0, 0.0, 0.0)
         self._land_accepted = False  # the autopilot accepted fault parking's LAND
         self._near_since_s: float | None = None
         self._t_s = 0.0
@@ -275,17 +304,19 @@ class Supervisor:
             return self._quiet  # nothing to decide: the common sample, without allocations
         actions: list[Action] = []
         events: list[Event] = []
+        self._position_m = s.position_m
         target = STRATEGY_FOR[sev.level]
-        if self.strategy is Strategy.PARKING:
-            target = Strategy.PARKING  # parking is never left
+        if self.strategy is Strategy.ROTOR_LOSS:
+            target = Strategy.ROTOR_LOSS  # the rotor-loss landing is never left
+        elif target is Strategy.ROTOR_LOSS and self._rotor_loss_refused:
+            target = Strategy.PARKING
+        elif self.strategy is Strategy.PARKING and target is not Strategy.ROTOR_LOSS:
+            target = Strategy.PARKING  # parking is never left, but for a rotor lost
         if target is not self.strategy:
-            self.strategy = target
-            events.append(StrategyEvent(s.t_boot_ms, target.name))
-            actions.append(self._command(SetStrategy(0, target)))
-            if target is Strategy.PARKING:
-                self._enter_phase(ParkingPhase.HOLD, "severity PARKING", events)
-                self._hold_resolved = False
-                actions.append(self._command(Hold(0, s.position_m)))
+            if target is Strategy.ROTOR_LOSS:
+                self._start_rotor_loss(sev.rotor, actions, events)
+            else:
+                self._start_strategy(target, actions, events)
         self._check_ack_timeouts(actions, events)
         if self.strategy in (Strategy.AFTC, Strategy.PARKING) and self.phase is not ParkingPhase.DONE:
             actions.append(self.compensation(est))
@@ -296,7 +327,30 @@ class Supervisor:
             self._compensating = False
         if self.strategy is Strategy.PARKING:
             self._parking(s, actions, events)
+        elif (self.strategy is Strategy.ROTOR_LOSS and self.phase is ParkingPhase.LAND
+              and s.armed is False):
+            # the autopilot turns the motors off at touchdown itself
+            self._enter_phase(ParkingPhase.DONE, "disarmed", events)
         return Decision(tuple(actions), tuple(events), self.strategy, self.phase)
+
+    def _start_strategy(self, target: Strategy, actions: list[Action], events: list[Event]) -> None:
+        self.strategy = target
+        events.append(StrategyEvent(self._t_ms, target.name))
+        actions.append(self._command(SetStrategy(0, target)))
+        if target is Strategy.PARKING:
+            self._enter_phase(ParkingPhase.HOLD, "severity PARKING", events)
+            self._hold_resolved = False
+            actions.append(self._command(Hold(0, self._position_m)))
+
+    def _start_rotor_loss(self, rotor: int, actions: list[Action], events: list[Event]) -> None:
+        """One command, at once: the autopilot flies the landing (no strategy stream, no
+        compensation: its rotor-loss law ignores both)."""
+        self.strategy = Strategy.ROTOR_LOSS
+        events.append(StrategyEvent(self._t_ms, Strategy.ROTOR_LOSS.name))
+        self._pending.clear()  # parking's commands in flight are superseded
+        self._failed_cmd = None
+        self._enter_phase(ParkingPhase.LAND, f"rotor {rotor} lost", events)
+        actions.append(self._command(RotorLossLand(0, rotor, self.cfg.rotor_loss_descent_m_s)))
 
     def on_ack(self, ack: CommandAck) -> Decision:
         """Feed the adapter's outcome of a command (after its own MAVLink retries)."""
@@ -424,7 +478,14 @@ class Supervisor:
             actions.append(self._command(a, p.attempts + 1))
             return
         name = command_name(a)
-        if isinstance(a, Hold):
+        if isinstance(a, RotorLossLand):
+            # Parking cannot fly a lost rotor, but it is what every autopilot has: hold, land.
+            events.append(CommandFailedEvent(self._t_ms, name, result.value, p.attempts, "parking"))
+            self._rotor_loss_refused = True
+            if self.strategy is Strategy.ROTOR_LOSS:
+                self.phase = ParkingPhase.NONE
+                self._start_strategy(Strategy.PARKING, actions, events)
+        elif isinstance(a, Hold):
             # Cannot hold: landing now is still safer than flying on with the fault.
             events.append(CommandFailedEvent(self._t_ms, name, result.value, p.attempts, "land"))
             if self.phase is ParkingPhase.HOLD:
@@ -447,6 +508,8 @@ def _with_id(a: Command, cid: int) -> Command:
         return Hold(cid, a.position_m)
     if isinstance(a, Land):
         return Land(cid, a.speed_m_s)
+    if isinstance(a, RotorLossLand):
+        return RotorLossLand(cid, a.rotor, a.speed_m_s)
     return Disarm(cid)
 
 
@@ -532,6 +595,11 @@ class FtcCore:
         self.classifier: SeverityRater = classifier if classifier is not None else SeverityClassifier(
             settings.severity, profile.n_rotors)
         self.supervisor = Supervisor(settings.supervisor, self.observers.mixer, settings.observer.contact)
+        #: The severity beyond PARKING (companion.rotor_lost); its bounds are the settings' own
+        #: ``rotor_loss`` where they carry one
+        rl_cfg = getattr(settings, "rotor_loss", None)
+        self.rotor_loss = RotorLossRater(rl_cfg if isinstance(rl_cfg, RotorLossConfig) else RotorLossConfig(),
+                                         profile.n_rotors, profile.hover_omega_sq_rad2_s2)
         self._link_up = True
         self._zeros = (0.0,) * profile.n_rotors
         #: Channels of a resumed compensation whose first detection is not a new fault
@@ -551,6 +619,10 @@ class FtcCore:
             k = iso.rotor - 1
             rotor_off = tuple(v if i == k else 0.0 for i, v in enumerate(est.rotor_omega_sq_offset))
         sev = self.classifier.update(s.t_s, est.f_hat, rotor_off, est.frozen)
+        rl = self.rotor_loss
+        newly_lost = rl.update(s, est, freeze or est.frozen)
+        if rl.lost_rotor:
+            sev = SeverityState(Severity.ROTOR_LOST, Channel.ROTOR, rl.lost_rotor, newly_lost, sev.levels)
         new = est.new_detections
         if new and self._known:
             # a resumed compensation's own channels: the detector finding the fault in force
@@ -561,6 +633,8 @@ class FtcCore:
         events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in new] if new else []
         if est.isolation_changed and iso is not None:
             events.append(IsolationEvent(s.t_boot_ms, iso.rotor, iso.magnitude, iso.unit))
+        if newly_lost:
+            events.append(RotorLostEvent(s.t_boot_ms, rl.lost_rotor, rl.source))
         if sev.changed:
             ch = "none" if sev.channel is Channel.NONE else (
                 "rotor" if sev.channel is Channel.ROTOR else CHANNELS[sev.channel - 1])

@@ -39,6 +39,9 @@ COMP_STATE_ROTORS = _array_len(C.MAVLink_ftc_compensation_state_message, "rotor_
 #: rotors FTC_SIM_TRUTH carries; a vehicle with more reports its first ones
 TRUTH_ROTORS = _array_len(C.MAVLink_ftc_sim_truth_message, "rotor_omega_sq_offset")
 ACTUATOR_CHANNELS = _array_len(C.MAVLink_actuator_output_status_message, "actuator")
+ESC_CHANNELS = _array_len(C.MAVLink_esc_status_message, "rpm")
+#: revolutions per minute in one rad/s
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 SERVO_CHANNELS = sum(1 for f in C.MAVLink_servo_output_raw_message.fieldnames if f.startswith("servo"))
 #: STATUSTEXT's text field: longer texts are cut there
 STATUSTEXT_LEN = _array_len(C.MAVLink_statustext_message, "text")
@@ -58,6 +61,8 @@ INTERVAL_TOLERANCE = 1e-6
 #: ``None`` = follow the scenario's output rate (``rates.output_hz``).
 DEFAULT_RATES_HZ: dict[int, float | None] = {
     C.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    # before ATTITUDE: a frame's speeds are in the companion's sample of that frame
+    C.MAVLINK_MSG_ID_ESC_STATUS: None,
     C.MAVLINK_MSG_ID_ATTITUDE: None,
     C.MAVLINK_MSG_ID_LOCAL_POSITION_NED: None,
     C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: None,
@@ -203,6 +208,7 @@ class TelemetryBuilder:
             C.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.local_position_ned,
             C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self.servo_output_raw,
             C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: self.actuator_output_status,
+            C.MAVLINK_MSG_ID_ESC_STATUS: self.esc_status,
             C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
             C.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
             C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
@@ -271,6 +277,14 @@ class TelemetryBuilder:
         pwm = list(self._pwm_us()[:ACTUATOR_CHANNELS])
         return C.MAVLink_actuator_output_status_message(self.stamp_us, (1 << len(pwm)) - 1,
                                                         pwm + [0.0] * (ACTUATOR_CHANNELS - len(pwm)))
+
+    def esc_status(self) -> Msg:
+        """The ESCs' measured speeds: each rotor's ω that produces its thrust (√ of the ω² acting
+        after the faults: a rotor the fault stops reports 0), first ESC_CHANNELS rotors."""
+        w = [abs(round(math.sqrt(w2) * RPM_PER_RAD_S)) for w2 in self.sim.rotor_omega_sq_effective[:ESC_CHANNELS]]
+        pad = [0] * (ESC_CHANNELS - len(w))
+        zeros = [0.0] * ESC_CHANNELS
+        return C.MAVLink_esc_status_message(0, self.stamp_us, w + pad, zeros, zeros)
 
     def global_position_int(self) -> Msg:
         m = self._m()

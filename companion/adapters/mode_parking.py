@@ -2,7 +2,8 @@
 mixer compensation (ArduPilot, PX4).
 
 Owns: :class:`ModeParkingAdapter` (stream and motor-parameter requests at start, parking as
-ordered alternatives of mode commands, the disarm rule, the honest refusal of AFTC/PFTC) and the
+ordered alternatives of mode commands, the disarm rule, the honest refusal of AFTC/PFTC and
+of the rotor-loss landing) and the
 view of the link it needs (:class:`LinkView`). Must not touch: sockets, clocks, decisions, the
 observers, pymavlink's connection layer (messages go out through the link's
 :class:`~companion.adapters.base.CommandChannel`), or ``sitl``. What differs per autopilot (its
@@ -25,9 +26,11 @@ from companion.adapters.base import (
 from companion.adapters.plugin import AutopilotPlugin
 from companion.mavlink.dialect import mavftc
 from companion.samples import CommandAck
-from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
+from companion.supervisor import Compensate, Disarm, Hold, Land, RotorLossLand, SetStrategy, Strategy
 
-#: What both ArduPilot and PX4 really accept from a companion (no compensation, no PFTC).
+#: What both ArduPilot and PX4 really accept from a companion (no compensation, no PFTC, and no
+#: MAVFTC_CAPABILITY_ROTOR_LOSS_LANDING: neither has a mode that flies on three rotors, so a lost
+#: rotor is parked, which they cannot survive either; docs/rotor_loss.md).
 MODE_ADAPTER_CAPABILITIES = (
     mavftc.MAVFTC_CAPABILITY_DETECTION
     | mavftc.MAVFTC_CAPABILITY_ESTIMATION
@@ -128,6 +131,13 @@ class ModeParkingAdapter(CommandingAdapter):
         elif isinstance(action, Disarm):
             self.status.parking_phase = mavftc.MAVFTC_PARKING_DISARM
             self._disarm(now_s, action.command_id)
+        elif isinstance(action, RotorLossLand):
+            # No MAVLink autopilot but the project's SITL flies a quadrotor on three rotors
+            # (docs/rotor_loss.md): refused at once, so that the supervisor parks without waiting.
+            self.status.notes.append(
+                f"{self.autopilot_name}: rotor-loss landing refused: the autopilot has no such mode; "
+                "parking instead")
+            self._acks.append(CommandAck(action.command_id, ack_result(CommandOutcome.UNSUPPORTED)))
         else:
             self._say_once(type(action).__name__,
                            f"{self.autopilot_name}: no MAVLink for action {type(action).__name__}")

@@ -18,6 +18,9 @@ reports ground contact as it happens and never stops a motor's output behind the
   temporarily rejected: ``CommandingAdapter._try``, shared with ArduPilot/PX4), MAV_CMD_NAV_LOITER_UNLIM.
 - Land → MAV_CMD_NAV_LAND (the SITL lands at its LAND_SPEED, 0.5 m/s by default).
 - Disarm → MAV_CMD_COMPONENT_ARM_DISARM(0).
+- RotorLossLand → MAV_CMD_ROTOR_LOSS_LAND (MAV_CMD_USER_1: param1 the lost rotor, param2 the
+  descent speed; docs/sitl_mavlink.md): the SITL's ROTOR_LOSS mode lands on the other rotors and
+  turns the motors off at touchdown; a refusal falls back to parking (the supervisor's).
 Each command's final outcome (after the MAVLink retries of :class:`CommandChannel`) is
 reported back as a :class:`~companion.samples.CommandAck` with the supervisor's command id.
 
@@ -52,7 +55,7 @@ from companion.adapters.plugin import AutopilotPlugin
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.identity import is_project_sitl
 from companion.samples import CommandAck
-from companion.supervisor import Compensate, Disarm, Hold, Land, SetStrategy, Strategy
+from companion.supervisor import Compensate, Disarm, Hold, Land, RotorLossLand, SetStrategy, Strategy
 
 CAPABILITIES = (
     mavftc.MAVFTC_CAPABILITY_DETECTION
@@ -61,7 +64,10 @@ CAPABILITIES = (
     | mavftc.MAVFTC_CAPABILITY_PFTC
     | mavftc.MAVFTC_CAPABILITY_COMPENSATION
     | mavftc.MAVFTC_CAPABILITY_PARKING
+    | mavftc.MAVFTC_CAPABILITY_ROTOR_LOSS_LANDING
 )
+#: The SITL's rotor-loss landing command (its documented use of the first user command)
+MAV_CMD_ROTOR_LOSS_LAND = mavftc.MAV_CMD_USER_1
 
 #: FTC_COMPENSATION.rotor_effectiveness holds this many rotors
 _MAX_ROTORS = array_length(mavftc.MAVLink_ftc_compensation_message, "rotor_effectiveness")
@@ -191,6 +197,9 @@ class SitlAdapter(CommandingAdapter):
         elif isinstance(action, Land):
             self.status.parking_phase = _PHASE_FOR[Land]
             self._try([(mavftc.MAV_CMD_NAV_LAND, ())], now_s, action.command_id)
+        elif isinstance(action, RotorLossLand):
+            self._try([(MAV_CMD_ROTOR_LOSS_LAND, (float(action.rotor), float(action.speed_m_s)))],
+                      now_s, action.command_id)
         elif isinstance(action, Disarm):
             self.status.parking_phase = _PHASE_FOR[Disarm]
             self._try([(mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))], now_s, action.command_id,
@@ -238,5 +247,5 @@ def _is_project_sitl(version: Any) -> bool:
 
 PLUGIN = AutopilotPlugin(name="sitl", by_version=_is_project_sitl, make_adapter=_make_adapter)
 
-__all__ = ["CAPABILITIES", "PLUGIN", "STATE_WAIT_MS", "CompensationStateWait", "SitlAdapter",
+__all__ = ["CAPABILITIES", "MAV_CMD_ROTOR_LOSS_LAND", "PLUGIN", "STATE_WAIT_MS", "CompensationStateWait", "SitlAdapter",
            "compensation_state_valid"]

@@ -1,4 +1,5 @@
-"""Frame assembly: ATTITUDE + LOCAL_POSITION_NED + actuator outputs → one typed sample.
+"""Frame assembly: ATTITUDE + LOCAL_POSITION_NED + actuator outputs → one typed sample (with the
+ESCs' measured speeds, ESC_STATUS, when the autopilot streams them).
 
 Owns: putting the parts of one telemetry frame together on the autopilot's clock (duplicates,
 out-of-order and late parts dropped and counted, a reboot when time jumps back, a gap when the
@@ -16,6 +17,10 @@ window are put back in order instead of being dropped; older ones, and duplicate
 dropped and counted by the rules below. Until then (an in-order link) messages go straight
 through: no latency. The cost once open is ``reorder_window_ms`` of autopilot time between a
 message's arrival and its sample.
+
+ESC_STATUS is optional and not a part a frame waits for: a sample carries the newest speeds of
+every rotor when each is no older than ``max_hold_ms`` (the project's SITL sends them ahead of the
+frame's ATTITUDE, so they are that frame's), else none (``Sample.rotor_speed_rad_s`` None).
 
 A frame is complete once both parts are at least as new as its attitude: nothing newer for this
 stamp can come (the project's SITL stamps a whole frame alike, so this is exact); otherwise the
@@ -53,6 +58,8 @@ _isfinite = math.isfinite
 PERIOD_SMOOTHING = 0.05
 #: What the autopilot reports while it lands or has landed (Sample.landing_reported)
 _LANDING_OR_LANDED = (mavftc.MAV_LANDED_STATE_LANDING, mavftc.MAV_LANDED_STATE_ON_GROUND)
+#: rad/s in one revolution per minute (ESC_STATUS.rpm)
+RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 #: SERVO_OUTPUT_RAW.time_usec is uint32: it wraps every 2³² µs (71.6 min).
 USEC32_BITS = 32
 
@@ -121,6 +128,8 @@ class FrameAssembler:
         self._pos = (0.0, 0.0, 0.0)
         self._vel = (0.0, 0.0, 0.0)
         self._omega_sq = (0.0,) * self._n_rotors
+        self._esc_rad_s = [0.0] * self._n_rotors
+        self._esc_t_ms = [-1] * self._n_rotors
         self.have_actuator_status = False
         self._last_sample_ms = -1
         self._period_ms = 0.0
@@ -153,6 +162,23 @@ class FrameAssembler:
 
     def on_actuator_status(self, m: Any, out: PollResult) -> None:
         self.actuator_status(int(m.time_usec), [float(v) for v in m.actuator[: self._n_rotors]], out)
+
+    def on_esc_status(self, m: Any) -> None:
+        """ESC_STATUS: the measured speeds of ESCs index..index+3 (|rpm|, either turning sense)."""
+        t = int(m.time_usec) // US_PER_MS
+        first = int(m.index)
+        speeds, stamps = self._esc_rad_s, self._esc_t_ms
+        for k, rpm in enumerate(m.rpm):
+            i = first + k
+            if i < self._n_rotors:
+                speeds[i] = abs(float(rpm)) * RAD_S_PER_RPM
+                stamps[i] = t
+
+    def _esc_speeds(self, t: int) -> tuple[float, ...] | None:
+        oldest = min(self._esc_t_ms)
+        if oldest < 0 or t - oldest > self._max_hold_ms or oldest > t:
+            return None
+        return tuple(self._esc_rad_s)
 
     def on_attitude(self, m: Any, out: PollResult) -> None:
         self.attitude((int(m.time_boot_ms), float(m.roll), float(m.pitch), float(m.yaw),
@@ -358,7 +384,7 @@ class FrameAssembler:
                 t / MS_PER_S, self._pos, self._vel, p.euler, on_ground, ls == mavftc.MAV_LANDED_STATE_LANDING)
         out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u, on_ground,
                                   self.armed, None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else
-                                  ls in _LANDING_OR_LANDED))
+                                  ls in _LANDING_OR_LANDED, self._esc_speeds(t)))
 
     def _unwrap_usec32_to_ms(self, time_usec: int) -> int:
         """SERVO_OUTPUT_RAW.time_usec is uint32: unwrap near the newest time."""

@@ -459,6 +459,8 @@ class Link:
         else:
             if mid == mavftc.MAVLINK_MSG_ID_COMMAND_ACK:
                 self._on_ack(msg)
+            elif mid == mavftc.MAVLINK_MSG_ID_ESC_STATUS:
+                asm.on_esc_status(msg)
             elif mid == MSG_EXTENDED_SYS_STATE:
                 if int(msg.landed_state) not in _LANDED_STATES:
                     self.stats.invalid_field += 1

@@ -369,8 +369,10 @@ MAVFTC_SEVERITY_AFTA = 2
 enums["MAVFTC_SEVERITY"][2] = EnumEntry("MAVFTC_SEVERITY_AFTA", """Within what active FTC (compensation) tolerates.""")
 MAVFTC_SEVERITY_PARKING = 3
 enums["MAVFTC_SEVERITY"][3] = EnumEntry("MAVFTC_SEVERITY_PARKING", """Beyond active FTC: fault parking (hover, land, motors off).""")
-MAVFTC_SEVERITY_ENUM_END = 4
-enums["MAVFTC_SEVERITY"][4] = EnumEntry("MAVFTC_SEVERITY_ENUM_END", """""")
+MAVFTC_SEVERITY_ROTOR_LOST = 4
+enums["MAVFTC_SEVERITY"][4] = EnumEntry("MAVFTC_SEVERITY_ROTOR_LOST", """A rotor is lost (its effectiveness below a bound): parking cannot fly it; the rotor-loss landing.""")
+MAVFTC_SEVERITY_ENUM_END = 5
+enums["MAVFTC_SEVERITY"][5] = EnumEntry("MAVFTC_SEVERITY_ENUM_END", """""")
 
 # MAVFTC_STRATEGY
 enums["MAVFTC_STRATEGY"] = Enum()
@@ -383,8 +385,10 @@ MAVFTC_STRATEGY_AFTC = 2
 enums["MAVFTC_STRATEGY"][2] = EnumEntry("MAVFTC_STRATEGY_AFTC", """Active FTC: additive offsets and rotor effectiveness (eq. 43).""")
 MAVFTC_STRATEGY_PARKING = 3
 enums["MAVFTC_STRATEGY"][3] = EnumEntry("MAVFTC_STRATEGY_PARKING", """Fault parking with compensation kept on.""")
-MAVFTC_STRATEGY_ENUM_END = 4
-enums["MAVFTC_STRATEGY"][4] = EnumEntry("MAVFTC_STRATEGY_ENUM_END", """""")
+MAVFTC_STRATEGY_ROTOR_LOSS = 4
+enums["MAVFTC_STRATEGY"][4] = EnumEntry("MAVFTC_STRATEGY_ROTOR_LOSS", """Rotor-loss landing: the autopilot flies the remaining rotors (spinning descent, motors off at touchdown); no compensation.""")
+MAVFTC_STRATEGY_ENUM_END = 5
+enums["MAVFTC_STRATEGY"][5] = EnumEntry("MAVFTC_STRATEGY_ENUM_END", """""")
 
 # MAVFTC_CHANNEL
 enums["MAVFTC_CHANNEL"] = Enum()
@@ -437,8 +441,10 @@ MAVFTC_CAPABILITY_COMPENSATION = 16
 enums["MAVFTC_CAPABILITY"][16] = EnumEntry("MAVFTC_CAPABILITY_COMPENSATION", """The autopilot accepts mixer compensation (FTC_COMPENSATION).""")
 MAVFTC_CAPABILITY_PARKING = 32
 enums["MAVFTC_CAPABILITY"][32] = EnumEntry("MAVFTC_CAPABILITY_PARKING", """Fault parking (hold, land, disarm).""")
-MAVFTC_CAPABILITY_ENUM_END = 33
-enums["MAVFTC_CAPABILITY"][33] = EnumEntry("MAVFTC_CAPABILITY_ENUM_END", """""")
+MAVFTC_CAPABILITY_ROTOR_LOSS_LANDING = 64
+enums["MAVFTC_CAPABILITY"][64] = EnumEntry("MAVFTC_CAPABILITY_ROTOR_LOSS_LANDING", """The autopilot lands on the remaining rotors after a rotor loss (MAV_CMD_USER_1: param1 lost rotor, param2 descent speed).""")
+MAVFTC_CAPABILITY_ENUM_END = 65
+enums["MAVFTC_CAPABILITY"][65] = EnumEntry("MAVFTC_CAPABILITY_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
@@ -6402,6 +6408,7 @@ MAVLINK_MSG_ID_FTC_COMPENSATION = 52000
 MAVLINK_MSG_ID_FTC_STATUS = 52001
 MAVLINK_MSG_ID_FTC_SIM_TRUTH = 52002
 MAVLINK_MSG_ID_FTC_COMPENSATION_STATE = 52003
+MAVLINK_MSG_ID_ESC_STATUS = 291
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6804,6 +6811,52 @@ class MAVLink_ftc_compensation_state_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_ftc_compensation_state_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_esc_status_message(MAVLink_message):
+    """
+    ESC information for higher rate streaming. MAVLink's own message
+    (common.xml until it was moved out; PX4 streams it), defined here
+    field for field as MAVLink defines it so that it is the same on
+    the wire (CRC extra 10): the pinned pymavlink's common.xml no
+    longer carries it.
+    """
+
+    id = MAVLINK_MSG_ID_ESC_STATUS
+    msgname = "ESC_STATUS"
+    fieldnames = ["index", "time_usec", "rpm", "voltage", "current"]
+    ordered_fieldnames = ["time_usec", "rpm", "voltage", "current", "index"]
+    fieldtypes = ["uint8_t", "uint64_t", "int32_t", "float", "float"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "rpm": "rpm", "voltage": "V", "current": "A"}
+    native_format = bytearray(b"<QiffB")
+    orders = [4, 0, 1, 2, 3]
+    lengths = [1, 4, 4, 4, 1]
+    array_lengths = [0, 4, 4, 4, 0]
+    crc_extra = 10
+    unpacker = struct.Struct("<Q4i4f4fB")
+    instance_field = "index"
+    instance_offset = 56
+
+    def __init__(self, index: int, time_usec: int, rpm: Sequence[int], voltage: Sequence[float], current: Sequence[float]):
+        MAVLink_message.__init__(self, MAVLink_esc_status_message.id, MAVLink_esc_status_message.msgname)
+        self._fieldnames = MAVLink_esc_status_message.fieldnames
+        self._instance_field = MAVLink_esc_status_message.instance_field
+        self._instance_offset = MAVLink_esc_status_message.instance_offset
+        self.index = index
+        self.time_usec = time_usec
+        self.rpm = rpm
+        self.voltage = voltage
+        self.current = current
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.rpm[0], self.rpm[1], self.rpm[2], self.rpm[3], self.voltage[0], self.voltage[1], self.voltage[2], self.voltage[3], self.current[0], self.current[1], self.current[2], self.current[3], self.index), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_esc_status_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16883,6 +16936,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_FTC_STATUS: MAVLink_ftc_status_message,
     MAVLINK_MSG_ID_FTC_SIM_TRUTH: MAVLink_ftc_sim_truth_message,
     MAVLINK_MSG_ID_FTC_COMPENSATION_STATE: MAVLink_ftc_compensation_state_message,
+    MAVLINK_MSG_ID_ESC_STATUS: MAVLink_esc_status_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17640,6 +17694,40 @@ class MAVLink(object):
 
         """
         self.send(self.ftc_compensation_state_encode(time_boot_ms, estimate_time_boot_ms, strategy, source_system, source_component, u_offset, rotor_count, rotor_effectiveness, failsafe), force_mavlink1=force_mavlink1)
+
+    def esc_status_encode(self, index: int, time_usec: int, rpm: Sequence[int], voltage: Sequence[float], current: Sequence[float]) -> MAVLink_esc_status_message:
+        """
+        ESC information for higher rate streaming. MAVLink's own message
+        (common.xml until it was moved out; PX4 streams it), defined
+        here field for field as MAVLink defines it so that it is the
+        same on the wire (CRC extra 10): the pinned pymavlink's
+        common.xml no longer carries it.
+
+        index                     : Index of the first ESC in this message. minValue = 0, maxValue = 60, increment = 4. (type:uint8_t)
+        time_usec                 : Timestamp (UNIX Epoch time or time since system boot). The receiving end can infer timestamp format (since 1.1.1970 or since system boot) by checking for the magnitude of the number. [us] (type:uint64_t)
+        rpm                       : Reported motor RPM from each ESC (negative for reverse rotation). [rpm] (type:int32_t)
+        voltage                   : Voltage measured from each ESC. [V] (type:float)
+        current                   : Current measured from each ESC. [A] (type:float)
+
+        """
+        return MAVLink_esc_status_message(index, time_usec, rpm, voltage, current)
+
+    def esc_status_send(self, index: int, time_usec: int, rpm: Sequence[int], voltage: Sequence[float], current: Sequence[float], force_mavlink1: bool = False) -> None:
+        """
+        ESC information for higher rate streaming. MAVLink's own message
+        (common.xml until it was moved out; PX4 streams it), defined
+        here field for field as MAVLink defines it so that it is the
+        same on the wire (CRC extra 10): the pinned pymavlink's
+        common.xml no longer carries it.
+
+        index                     : Index of the first ESC in this message. minValue = 0, maxValue = 60, increment = 4. (type:uint8_t)
+        time_usec                 : Timestamp (UNIX Epoch time or time since system boot). The receiving end can infer timestamp format (since 1.1.1970 or since system boot) by checking for the magnitude of the number. [us] (type:uint64_t)
+        rpm                       : Reported motor RPM from each ESC (negative for reverse rotation). [rpm] (type:int32_t)
+        voltage                   : Voltage measured from each ESC. [V] (type:float)
+        current                   : Current measured from each ESC. [A] (type:float)
+
+        """
+        self.send(self.esc_status_encode(index, time_usec, rpm, voltage, current), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -15,6 +15,7 @@
       <entry value="1" name="MAVFTC_SEVERITY_PFTA"><description>Within what the passive FTC controller tolerates.</description></entry>
       <entry value="2" name="MAVFTC_SEVERITY_AFTA"><description>Within what active FTC (compensation) tolerates.</description></entry>
       <entry value="3" name="MAVFTC_SEVERITY_PARKING"><description>Beyond active FTC: fault parking (hover, land, motors off).</description></entry>
+      <entry value="4" name="MAVFTC_SEVERITY_ROTOR_LOST"><description>A rotor is lost (its effectiveness below a bound): parking cannot fly it; the rotor-loss landing.</description></entry>
     </enum>
     <enum name="MAVFTC_STRATEGY">
       <description>Fault-tolerant control strategy in use.</description>
@@ -22,6 +23,7 @@
       <entry value="1" name="MAVFTC_STRATEGY_PFTC"><description>Passive FTC controller profile (eq. 42).</description></entry>
       <entry value="2" name="MAVFTC_STRATEGY_AFTC"><description>Active FTC: additive offsets and rotor effectiveness (eq. 43).</description></entry>
       <entry value="3" name="MAVFTC_STRATEGY_PARKING"><description>Fault parking with compensation kept on.</description></entry>
+      <entry value="4" name="MAVFTC_STRATEGY_ROTOR_LOSS"><description>Rotor-loss landing: the autopilot flies the remaining rotors (spinning descent, motors off at touchdown); no compensation.</description></entry>
     </enum>
     <enum name="MAVFTC_CHANNEL">
       <description>Which estimate channel an FTC status refers to.</description>
@@ -49,6 +51,7 @@
       <entry value="8" name="MAVFTC_CAPABILITY_PFTC"><description>The autopilot has a PFTC controller profile.</description></entry>
       <entry value="16" name="MAVFTC_CAPABILITY_COMPENSATION"><description>The autopilot accepts mixer compensation (FTC_COMPENSATION).</description></entry>
       <entry value="32" name="MAVFTC_CAPABILITY_PARKING"><description>Fault parking (hold, land, disarm).</description></entry>
+      <entry value="64" name="MAVFTC_CAPABILITY_ROTOR_LOSS_LANDING"><description>The autopilot lands on the remaining rotors after a rotor loss (MAV_CMD_USER_1: param1 lost rotor, param2 descent speed).</description></entry>
     </enum>
   </enums>
   <messages>
@@ -101,6 +104,14 @@
       <field type="uint8_t" name="rotor_count">Number of valid entries in rotor_effectiveness.</field>
       <field type="float[8]" name="rotor_effectiveness">Per-rotor effectiveness in force, by motor number (1 = healthy).</field>
       <field type="uint8_t" name="failsafe">1 if the companion-loss failsafe has taken over (the compensation is no longer being updated).</field>
+    </message>
+    <message id="291" name="ESC_STATUS">
+      <description>ESC information for higher rate streaming. MAVLink's own message (common.xml until it was moved out; PX4 streams it), defined here field for field as MAVLink defines it so that it is the same on the wire (CRC extra 10): the pinned pymavlink's common.xml no longer carries it.</description>
+      <field type="uint8_t" name="index" instance="true">Index of the first ESC in this message. minValue = 0, maxValue = 60, increment = 4.</field>
+      <field type="uint64_t" name="time_usec" units="us">Timestamp (UNIX Epoch time or time since system boot). The receiving end can infer timestamp format (since 1.1.1970 or since system boot) by checking for the magnitude of the number.</field>
+      <field type="int32_t[4]" name="rpm" units="rpm">Reported motor RPM from each ESC (negative for reverse rotation).</field>
+      <field type="float[4]" name="voltage" units="V">Voltage measured from each ESC.</field>
+      <field type="float[4]" name="current" units="A">Current measured from each ESC.</field>
     </message>
   </messages>
 </mavlink>
