@@ -65,7 +65,7 @@ CALIBRATION_ABORT_RATE_RAD_S = 1.5
 #: Live links: the motor parameters still missing this long after start are asked for once more.
 PARAM_RETRY_S = 5.0
 
-SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING")
+SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING", "ROTOR_LOST")
 #: FTC_STATUS.rotor_fault_estimate holds this many rotors
 FTC_STATUS_ROTORS = array_length(mavftc.MAVLink_ftc_status_message, "rotor_fault_estimate")
 #: Zenoh status refresh period [s] (the status queryable answers the last snapshot between)
@@ -79,7 +79,7 @@ _FLOAT_PARAM_TYPES = (mavftc.MAV_PARAM_TYPE_REAL32, mavftc.MAV_PARAM_TYPE_REAL64
 #: ``run()``'s reason when the link was lost with ``on_link_lost="exit"``
 LINK_LOST_REASON = "link_lost"
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
-                        mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL)
+                        mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL, mavftc.MAV_SEVERITY_ALERT)
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ EVENT_FIELDS: dict[str, tuple[str, ...]] = {
     "adapter": ("adapter", "text"),
     "detection": ("channel",),
     "isolation": ("rotor", "magnitude", "unit"),
+    "rotor_lost": ("rotor", "source"),
     "severity": ("level", "channel"),
     "strategy": ("strategy",),
     "parking": ("phase",),
@@ -52,7 +53,7 @@ EVENT_FIELDS: dict[str, tuple[str, ...]] = {
     "resume": ("strategy", "u_offset", "effectiveness", "f_hat"),
 }
 
-SEVERITY_LEVELS = ("NA", "PFTA", "AFTA", "PARKING")
+SEVERITY_LEVELS = ("NA", "PFTA", "AFTA", "PARKING", "ROTOR_LOST")
 
 
 class OutputError(ValueError):

@@ -53,6 +53,7 @@ USED_MESSAGES = frozenset(TELEMETRY) | {
     MSG_EXTENDED_SYS_STATE, mavftc.MAVLINK_MSG_ID_SYS_STATUS, mavftc.MAVLINK_MSG_ID_PARAM_VALUE,
     mavftc.MAVLINK_MSG_ID_MESSAGE_INTERVAL, mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
     mavftc.MAVLINK_MSG_ID_HOME_POSITION, mavftc.MAVLINK_MSG_ID_FTC_COMPENSATION_STATE,
+    mavftc.MAVLINK_MSG_ID_ESC_STATUS,
 }
 
 #: Offsets in a MAVLink 2 header (framer's layout: STX len incompat compat seq sysid compid msgid)
