@@ -225,7 +225,8 @@ class RotorLostEvent:
     type: str = field(default="rotor_lost", init=False)
 
 
-Event = RotorLostEvent | DetectionEvent | IsolationEvent | SeverityEvent | StrategyEvent | ParkingEvent | CommandFailedEvent
+Event = (RotorLostEvent | DetectionEvent | IsolationEvent | SeverityEvent | StrategyEvent | ParkingEvent
+         | CommandFailedEvent)
 
 
 @dataclass(frozen=True, slots=True)

@@ -281,7 +281,8 @@ class TelemetryBuilder:
     def esc_status(self) -> Msg:
         """The ESCs' measured speeds: each rotor's ω that produces its thrust (√ of the ω² acting
         after the faults: a rotor the fault stops reports 0), first ESC_CHANNELS rotors."""
-        w = [abs(round(math.sqrt(w2) * RPM_PER_RAD_S)) for w2 in self.sim.rotor_omega_sq_effective[:ESC_CHANNELS]]
+        w2s = self.sim.rotor_omega_sq_effective[:ESC_CHANNELS]
+        w = [round(math.sqrt(w2) * RPM_PER_RAD_S) for w2 in w2s]
         pad = [0] * (ESC_CHANNELS - len(w))
         zeros = [0.0] * ESC_CHANNELS
         return C.MAVLink_esc_status_message(0, self.stamp_us, w + pad, zeros, zeros)

@@ -62,8 +62,8 @@ class InProcessCompanion:
         t_ms = round(sim.time_s * MS_PER_S)
         w2 = tuple(float(v) for v in sim.rotor_cmd_omega_sq)
         speeds = (tuple(math.sqrt(v) for v in sim.rotor_omega_sq_effective) if self.with_esc else None)
-        s = Sample(t_ms, tuple(m.pos_m), tuple(m.vel_m_s), tuple(m.euler_rad), tuple(m.rates_rad_s),
-                   w2, self.mixer.forward(w2), bool(sim.on_ground), bool(sim.armed), None, speeds)
+        s = Sample(t_ms, m.pos_m, m.vel_m_s, m.euler_rad, m.rates_rad_s, w2, self.mixer.forward(w2),
+                   bool(sim.on_ground), bool(sim.armed), None, speeds)
         res = self.core.step(s)
         for a in res.actions:
             if isinstance(a, RotorLossLand):

@@ -247,5 +247,5 @@ def _is_project_sitl(version: Any) -> bool:
 
 PLUGIN = AutopilotPlugin(name="sitl", by_version=_is_project_sitl, make_adapter=_make_adapter)
 
-__all__ = ["CAPABILITIES", "MAV_CMD_ROTOR_LOSS_LAND", "PLUGIN", "STATE_WAIT_MS", "CompensationStateWait", "SitlAdapter",
-           "compensation_state_valid"]
+__all__ = ["CAPABILITIES", "MAV_CMD_ROTOR_LOSS_LAND", "PLUGIN", "STATE_WAIT_MS", "CompensationStateWait",
+           "SitlAdapter", "compensation_state_valid"]

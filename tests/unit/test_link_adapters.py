@@ -118,10 +118,10 @@ def test_ack_result_mapping() -> None:
     assert ack_result(CommandOutcome.NOT_SENT, assume_accepted=True) is AckResult.ACCEPTED
 
 
-def test_sitl_capabilities_are_all_six() -> None:
+def test_sitl_capabilities_are_all_seven() -> None:
     ad, _, _ = make()
     assert capability_names(ad.capabilities) == ["DETECTION", "ESTIMATION", "ISOLATION", "PFTC",
-                                                 "COMPENSATION", "PARKING"]
+                                                 "COMPENSATION", "PARKING", "ROTOR_LOSS_LANDING"]
 
 
 def test_compensation_streams_per_sample_and_clears_once() -> None:

@@ -180,7 +180,8 @@ def test_the_sitl_plugin_says_it_and_the_mode_autopilots_refuse_it() -> None:
     sent: list[tuple[int, tuple[float, ...]]] = []
 
     class Commands:
-        def submit(self, command: int, params: tuple[float, ...], *args: object, on_done: object = None) -> None:
+        def submit(self, command: int, params: tuple[float, ...], *args: object,
+                   on_done: object = None) -> None:
             sent.append((command, params))
             assert callable(on_done)
             on_done(CommandOutcome.ACCEPTED)
