@@ -475,7 +475,11 @@ class Supervisor:
 
     def _failed(self, p: _Pending, result: AckResult, actions: list[Action], events: list[Event]) -> None:
         a = p.action
-        if p.attempts < self.cfg.max_attempts:
+        # A refused rotor-loss landing is not asked again: the refusal (no such mode, no design
+        # for this vehicle, not flying) does not change within the tens of milliseconds the
+        # vehicle has, and parking is better begun now; an unanswered one is retried.
+        retry = not (isinstance(a, RotorLossLand) and result is AckResult.REJECTED)
+        if retry and p.attempts < self.cfg.max_attempts:
             actions.append(self._command(a, p.attempts + 1))
             return
         name = command_name(a)

@@ -125,18 +125,14 @@ def test_parking_gives_way_to_a_rotor_lost() -> None:
     assert sup.pending_commands == tuple(a for a in d.actions if isinstance(a, RotorLossLand))
 
 
-def test_a_refused_landing_is_retried_then_parks() -> None:
-    cfg = SupervisorConfig()
-    sup = Supervisor(cfg, MIXER)
+def test_a_refused_landing_parks_at_once() -> None:
+    sup = Supervisor(SupervisorConfig(), MIXER)
     d = sup.step(_sample(0, None), _est(0), _lost(1))
     cmd = next(a for a in d.actions if isinstance(a, RotorLossLand))
-    for attempt in range(1, cfg.max_attempts):
-        d = sup.on_ack(CommandAck(cmd.command_id, AckResult.REJECTED))
-        cmd = next(a for a in d.actions if isinstance(a, RotorLossLand))  # the retry
-        assert d.strategy is Strategy.ROTOR_LOSS, attempt
     d = sup.on_ack(CommandAck(cmd.command_id, AckResult.REJECTED))
+    assert not any(isinstance(a, RotorLossLand) for a in d.actions)  # no retry of a refusal
     failed = [e for e in d.events if isinstance(e, CommandFailedEvent)]
-    assert failed and failed[0].fallback == "parking" and failed[0].attempts == cfg.max_attempts
+    assert failed and failed[0].fallback == "parking" and failed[0].attempts == 1
     assert d.strategy is Strategy.PARKING and d.phase is ParkingPhase.HOLD
     assert {type(a) for a in d.actions} == {SetStrategy, Hold}
     # and stays parked: no new rotor-loss command for the same rating
@@ -144,12 +140,15 @@ def test_a_refused_landing_is_retried_then_parks() -> None:
     assert d.strategy is Strategy.PARKING and not any(isinstance(a, RotorLossLand) for a in d.actions)
 
 
-def test_an_unanswered_landing_times_out_into_the_fallback() -> None:
-    cfg = SupervisorConfig(max_attempts=1, ack_timeout_s=0.5)
+def test_an_unanswered_landing_is_retried_then_parks() -> None:
+    cfg = SupervisorConfig(max_attempts=2, ack_timeout_s=0.5)
     sup = Supervisor(cfg, MIXER)
     sup.step(_sample(0, None), _est(0), _lost(1))
     d = sup.step(_sample(600, None), _est(600), _lost(1))
-    assert any(isinstance(e, CommandFailedEvent) and e.result == "timeout" for e in d.events)
+    assert any(isinstance(a, RotorLossLand) for a in d.actions) and d.strategy is Strategy.ROTOR_LOSS
+    d = sup.step(_sample(1200, None), _est(1200), _lost(1))
+    assert any(isinstance(e, CommandFailedEvent) and e.result == "timeout" and e.attempts == 2
+               for e in d.events)
     assert d.strategy is Strategy.PARKING
 
 
