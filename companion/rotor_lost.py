@@ -7,10 +7,10 @@ simulator's truth. Two rules, the faster one wins:
 
 * **Measured speed** (the ESCs' RPM telemetry, ``Sample.rotor_speed_rad_s``): a rotor commanded
   at least ``min_command_frac_hover`` of the hover speed whose measured speed stays below
-  ``speed_ratio_bound`` of its command for ``confirm_samples`` samples in a row. A lagging motor
-  is never that far behind its command in flight (the motors' lag moves the speed towards the
-  command; a step of the whole command range leaves it ≥ 0.5 of the command after one motor
-  time constant), so the bound needs no model of the lag.
+  ``speed_ratio_bound`` of its command for ``confirm_samples`` samples in a row. A healthy first-order
+  motor stepped from standstill is below 0.3 of its command for only 0.36 of its time constant
+  (7 ms on the Pelican), shorter than the samples, so the bound needs no model of the lag
+  (docs/rotor_loss.md §9).
 * **Effectiveness** (no RPM telemetry): the observers' effectiveness estimate of the isolated
   rotor below ``effectiveness_bound`` for ``effectiveness_confirm_s``. This waits for the
   observers' detection and isolation and is the slower rule (docs/rotor_loss.md, companion).
