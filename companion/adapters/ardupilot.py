@@ -30,9 +30,11 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
   the normal disarm is refused while the vehicle is on the ground after landing.
 - Mixer compensation only through the project's Lua script (ardupilot_lua/mavftc_mix.lua, on a
   vehicle with FRAME_CLASS 17; docs/real_autopilots.md): once the script's 1 Hz announcement
-  (NAMED_VALUE_INT ``MFTC_VER`` > 0 from the autopilot) is heard, COMPENSATION is listed, AFTC is
-  accepted once the script has ACKed the first table, and each change of the effectiveness
-  (by more than :data:`EFFECTIVENESS_STEP`) goes out as MAV_CMD_USER_1 through the command
+  (NAMED_VALUE_FLOAT ``MFTC_VER`` > 0 from the autopilot) is heard, COMPENSATION is listed, AFTC is
+  accepted once the script has ACKed the first table, and each change of the table's
+  effectiveness (the estimate through the hand-over rule of
+  :class:`~companion.model.ardupilot_mix.TableHandover`, by more than :data:`EFFECTIVENESS_STEP`)
+  goes out as MAV_CMD_USER_1 through the command
   channel (retries, ACK): the compensated table at AFTC, the yaw-sacrificing one with parking
   when the weak motor cannot carry its hover share (:mod:`companion.model.ardupilot_mix`).
   Without the announcement, with a profile that is not a quad, or after the script denies or
@@ -74,7 +76,8 @@ FRAME_TYPE_X = 1
 #: A rotor closer than this to a body axis is on it (plus frame) [m].
 ON_AXIS_TOLERANCE_M = 1e-6
 
-#: What the script announces itself with (NAMED_VALUE_INT.name) and the command it takes.
+#: What the script announces itself with (NAMED_VALUE_FLOAT.name, the value its version) and the
+#: command it takes.
 SCRIPT_ANNOUNCEMENT = "MFTC_VER"
 MAV_CMD_MIX = mavftc.MAV_CMD_USER_1
 #: param6 of MAV_CMD_MIX: which table the script loads (mavftc_mix.lua's TABLE_*)
@@ -124,6 +127,8 @@ class ArduPilotAdapter(ModeParkingAdapter):
     autopilot_name = "ArduPilot"
     streams_hz = ARDUPILOT_STREAMS_HZ
     param_names = ARDUPILOT_MOTOR_PARAMS
+    compensation_note = ("mixer compensation only through mavftc_mix.lua (FRAME_CLASS 17), once its "
+                         "announcement is heard; until then an AFTA-level fault is handled by parking")
 
     def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
                  request_streams: bool = True) -> None:
@@ -165,14 +170,15 @@ class ArduPilotAdapter(ModeParkingAdapter):
 class ScriptMix:
     """The plugin's side of mavftc_mix.lua: detection by announcement, the tables sent, fallback.
 
-    One command in flight at a time; a newer wish waits and replaces an older waiting one, so
-    the script always ends on the latest table. ``usable`` turns False for good on a denial or
-    an unanswered table (the vehicle then parks as without the script)."""
+    The table follows the estimate through :class:`~companion.model.ardupilot_mix.TableHandover`
+    (first estimate at once, then only lower effectiveness, each confirmed over 50 ms, held 0.6 s
+    after the first table). One command in flight at a time; a newer wish waits and replaces an
+    older waiting one, so the script always ends on the latest table. ``usable`` turns False for
+    good on a denial or an unanswered table (the vehicle then parks as without the script)."""
 
     def __init__(self, adapter: ArduPilotAdapter, profile: VehicleProfile | None, now_s: float, *,
                  replay: bool) -> None:
         self._adapter = adapter
-        self._profile = profile
         self._quad = profile is not None and profile.n_rotors == ardupilot_mix.QUAD_ROTORS
         self._detect_by_s = now_s + SCRIPT_DETECT_S
         self._replay = replay
@@ -181,21 +187,22 @@ class ScriptMix:
         self._failed = False
         self._seq = 0
         self._applied: tuple[int, tuple[float, ...]] | None = None
-        self._in_flight = False
+        self._sending: tuple[int, tuple[float, ...]] | None = None  # the table in flight
         self._wanted: tuple[int, tuple[float, ...]] | None = None
         self._aftc_ack_id: int | None = None
+        self._handover = ardupilot_mix.TableHandover(profile) if profile is not None and self._quad else None
 
     def _note(self, key: str, text: str) -> None:
         self._adapter._say_once(key, f"ArduPilot: {text}")
 
     # -- detection -----------------------------------------------------------------------
     def on_message(self, msg: Any) -> None:
-        if msg.get_type() != "NAMED_VALUE_INT" or msg.get_srcSystem() != self._adapter.autopilot.system_id:
+        if msg.get_type() != "NAMED_VALUE_FLOAT" or msg.get_srcSystem() != self._adapter.autopilot.system_id:
             return
         name = msg.name if isinstance(msg.name, str) else bytes(msg.name).decode(errors="replace")
         if name.rstrip("\0") != SCRIPT_ANNOUNCEMENT or self.version is not None:
             return
-        self.version = int(msg.value)
+        self.version = round(msg.value)
         if self.version <= 0:
             self._note("script", f"mavftc_mix.lua v{-self.version} is loaded but inactive "
                                  "(unknown frame or a failed set-up, see its STATUSTEXT): "
@@ -221,18 +228,19 @@ class ScriptMix:
         self._aftc_ack_id = action_id
 
     def compensate(self, action: Compensate, now_s: float) -> None:
-        assert self._profile is not None
+        assert self._handover is not None
         if not self._adapter._link.armed:
+            self._handover.reset()
             return  # the script denies tables while disarmed and is on its nominal table then
-        eff = ardupilot_mix.clamp_effectiveness(action.effectiveness)
+        eff = self._handover.update(action.effectiveness, now_s, parking=action.strategy is Strategy.PARKING)
         if all(e >= 1.0 for e in eff):
             kind = TABLE_NOMINAL
-        elif action.strategy is Strategy.PARKING and ardupilot_mix.needs_yaw_sacrifice(self._profile, eff):
+        elif self._handover.yaw_sacrifice:
             kind = TABLE_YAW_SACRIFICE
         else:
             kind = TABLE_COMPENSATED
         wish = (kind, eff)
-        last = self._wanted or self._applied
+        last = self._wanted or self._sending or self._applied
         if last is not None and last[0] == kind and all(
                 abs(a - b) < EFFECTIVENESS_STEP for a, b in zip(last[1], eff, strict=True)):
             return
@@ -242,21 +250,22 @@ class ScriptMix:
         self._send_wanted(now_s)
 
     def reset(self, now_s: float) -> None:
+        if self._handover is not None:
+            self._handover.reset()
         if self._applied is not None and self._applied[0] != TABLE_NOMINAL:
             self._wanted = (TABLE_NOMINAL, (1.0,) * ardupilot_mix.QUAD_ROTORS)
             self._send_wanted(now_s)
 
     def _send_wanted(self, now_s: float) -> None:
-        if self._in_flight or self._wanted is None:
+        if self._sending is not None or self._wanted is None:
             return
-        kind, eff = self._wanted
+        kind, eff = self._sending = self._wanted
         self._wanted = None
-        self._in_flight = True
         self._seq += 1
         params = (*eff, float(self._seq), float(kind), float(ardupilot_mix.QUAD_ROTORS))
 
         def done(outcome: CommandOutcome) -> None:
-            self._in_flight = False
+            self._sending = None
             self._table_done(kind, eff, outcome, now_s)
 
         self._adapter._send(MAV_CMD_MIX, params, now_s, done)
