@@ -67,7 +67,7 @@ CALIBRATION_ABORT_RATE_RAD_S = 1.5
 #: Live links: the motor parameters still missing this long after start are asked for once more.
 PARAM_RETRY_S = 5.0
 
-SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING")
+SEVERITY_NAMES = ("NA", "PFTA", "AFTA", "PARKING", "ROTOR_LOST")
 #: FTC_STATUS.rotor_fault_estimate holds this many rotors
 FTC_STATUS_ROTORS = array_length(mavftc.MAVLink_ftc_status_message, "rotor_fault_estimate")
 #: Zenoh status refresh period [s] (the status queryable answers the last snapshot between)
@@ -84,7 +84,7 @@ LINK_LOST_REASON = "link_lost"
 #: from a signal handler (a select resumes after the handler) or ``should_stop`` is noticed.
 MAX_WAIT_S = 0.25
 _STATUSTEXT_SEVERITY = (mavftc.MAV_SEVERITY_INFO, mavftc.MAV_SEVERITY_NOTICE,
-                        mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL)
+                        mavftc.MAV_SEVERITY_WARNING, mavftc.MAV_SEVERITY_CRITICAL, mavftc.MAV_SEVERITY_ALERT)
 
 
 @dataclass(frozen=True)
