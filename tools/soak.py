@@ -70,6 +70,11 @@ WALL_FIELDS = ("wall_s", "wall_time", "unix_s", "rtt_ms", "wall_ms")
 #: stream-rate check (wall-time windows) and the plugin's capabilities (when the answer to the
 #: companion's request arrived): left out of the comparison
 WALL_TIMED_EVENTS = ("stream", "capabilities")
+#: events stamped with the newest autopilot time when an answer arrived (a command's ACK, and
+#: what the companion sends or says on it): at start-up, before the companion's first sample,
+#: the SITL is not yet in lockstep with it and that time follows the wall clock. Compared without
+#: their stamp: what was asked, answered and said must agree.
+ANSWER_TIMED_EVENTS = ("ack", "command", "adapter")
 #: counts in the companion's ``stop`` event that follow wall-timed traffic (its heartbeat and stream
 #: checks, the SITL's answers to them): left out of the comparison
 WALL_TIMED_COUNTS = ("messages_in", "messages_out")
@@ -179,6 +184,8 @@ def _comparable_events(events: Path) -> list[str]:
             ev.pop(k, None)
         if ev.get("type") in WALL_TIMED_EVENTS:
             continue
+        if ev.get("type") in ANSWER_TIMED_EVENTS:
+            ev.pop("t_boot_ms", None)
         if ev.get("type") == "stop":
             for k in WALL_TIMED_COUNTS:
                 ev.pop(k, None)
