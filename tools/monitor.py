@@ -158,9 +158,10 @@ def with_unit(value: float | None, index: int | None) -> str:
 
 
 #: severity levels, mildest first: a row's rank is its index (unknown ranks below NA)
-SEVERITY_ORDER = ("NA", "PFTA", "AFTA", "PARKING")
+SEVERITY_ORDER = ("NA", "PFTA", "AFTA", "PARKING", "ROTOR_LOST")
 #: the colour of each level in the live table, and of a row whose vehicle went quiet or lost its link
-SEVERITY_STYLE = {"NA": "green", "PFTA": "yellow", "AFTA": "dark_orange", "PARKING": "bold red"}
+SEVERITY_STYLE = {"NA": "green", "PFTA": "yellow", "AFTA": "dark_orange", "PARKING": "bold red",
+                  "ROTOR_LOST": "bold white on red"}
 STALE_STYLE = "dim"
 LINK_LOST_STYLE = "bold red"
 

@@ -151,7 +151,7 @@ def estimate_payload(
 
 
 def severity_payload(vehicle: str, t_boot_ms: int, level: Any, channel: Any, strategy: Any) -> dict[str, Any]:
-    """``mavftc/<v>/severity``: the severity class (NA/PFTA/AFTA/PARKING), the faulty channel or
+    """``mavftc/<v>/severity``: the severity class (NA/PFTA/AFTA/PARKING/ROTOR_LOST), the faulty channel or
     rotor (``None`` when there is none) and the strategy chosen for it."""
     d = _envelope(SEVERITY, vehicle)
     d["t_boot_ms"] = int(t_boot_ms)

@@ -40,9 +40,10 @@ def test_worst_first_then_lost_then_stale_then_name() -> None:
     rows = {r.vehicle: r for r in (
         _row("v3", "NA"), _row("v1", "PFTA"), _row("v2", "PARKING"), _row("v4", "AFTA"),
         _row("v5", "NA", link="lost"), _row("v6", "NA", age_s=10.0), _row("v7", None),
+        _row("v8", "ROTOR_LOST"),
     )}
     order = [r.vehicle for r in by_severity(rows, NOW_S)]
-    assert order == ["v2", "v4", "v1", "v5", "v6", "v3", "v7"]
+    assert order == ["v8", "v2", "v4", "v1", "v5", "v6", "v3", "v7"]
 
 
 def test_truth_on_the_channel_of_the_largest_estimate() -> None:
