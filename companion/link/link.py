@@ -637,6 +637,7 @@ class Link:
         self.custom_mode = int(msg.custom_mode)
         self._last_hb_s = self.now_s
         self._frame_seen(self._last_hb_s)
+        reconnect = False
         if self.state is not LinkState.CONNECTED:
             reconnect = self.state is LinkState.LOST
             self.state = LinkState.CONNECTED
@@ -651,7 +652,10 @@ class Link:
                 "system_id": src[0], "component_id": src[1],
                 "autopilot": int(msg.autopilot), "vehicle_type": int(msg.type),
             }))
-        if found and self._plugins is not None:
+        # the loss cancelled the identification request (commands.cancel_all): ask again, and give
+        # the answer a whole timeout of connected time (a stalled autopilot is not a stranger)
+        identifying = reconnect and self.plugin is None and self._identify_by_s is not None
+        if (found or identifying) and self._plugins is not None:
             self._choose_plugin(self.autopilot)
 
     # -- the autopilot's plugin ---------------------------------------------------------
@@ -698,7 +702,8 @@ class Link:
                     mavftc.MAV_STATE_ACTIVE, MAVLINK_VERSION,
                 ))
         self._check_lost(now)
-        if self._identify_by_s is not None and now >= self._identify_by_s and self.autopilot is not None:
+        if (self._identify_by_s is not None and now >= self._identify_by_s and self.autopilot is not None
+                and self.state is LinkState.CONNECTED):
             self._identified(self._choice().unidentified(self.autopilot), "unidentified")
         if self.state is LinkState.CONNECTED and not self._stream_check.done:
             assert self.autopilot is not None

@@ -65,12 +65,36 @@ def test_a_generic_stranger_is_monitored_only_and_its_contact_judged() -> None:
 
 
 def test_a_silent_generic_stranger_is_monitored_only_after_the_timeout() -> None:
+    # alive (a HEARTBEAT a second) but never answering the request
     link, conn, clock = make_link()
-    feed(link, conn, FakeAutopilot().heartbeat(autopilot=mavftc.MAV_AUTOPILOT_GENERIC))
-    clock.t += link.config.identify_timeout_s * 0.5
+    ap = FakeAutopilot()
+    hb = ap.heartbeat(autopilot=mavftc.MAV_AUTOPILOT_GENERIC)
+    chosen: list[str] = feed(link, conn, hb)
+    start = clock.t
+    while clock.t - start < link.config.identify_timeout_s * 0.5:
+        clock.t += 1.0
+        chosen += feed(link, conn, hb)
+    assert chosen == []
+    while clock.t - start < link.config.identify_timeout_s * 1.5:
+        clock.t += 1.0
+        chosen += feed(link, conn, hb)
+    assert chosen == ["monitor/unidentified"]
+
+
+def test_an_autopilot_lost_before_it_answers_is_asked_again_not_taken_for_a_stranger() -> None:
+    # a SITL stalled at start-up (loaded machine): its first HEARTBEAT, then silence past the
+    # identification timeout; the request was cancelled with the loss
+    link, conn, clock = make_link()
+    ap = FakeAutopilot()
+    feed(link, conn, ap.heartbeat(autopilot=mavftc.MAV_AUTOPILOT_GENERIC))
+    assert requests(conn) == [mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION]
+    clock.t += link.config.identify_timeout_s + link.config.silence_timeout_s + 1.0
     assert feed(link, conn) == []
-    clock.t += link.config.identify_timeout_s
-    assert feed(link, conn) == ["monitor/unidentified"]
+    assert link.state.name == "LOST" and link.plugin is None
+    conn.written.clear()
+    assert feed(link, conn, ap.heartbeat(autopilot=mavftc.MAV_AUTOPILOT_GENERIC)) == []
+    assert requests(conn) == [mavftc.MAVLINK_MSG_ID_AUTOPILOT_VERSION]  # asked again
+    assert feed(link, conn, the_sitls_autopilot_version()) == ["sitl/version"]
 
 
 def test_ardupilot_and_px4_by_heartbeat_with_their_filters() -> None:
