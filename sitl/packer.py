@@ -116,7 +116,8 @@ class Packed(NamedTuple):
 #: the messages of every frame at the telemetry rate, the truth stream, and the heartbeat
 HOT_MESSAGES = (C.MAVLink_heartbeat_message, C.MAVLink_attitude_message,
                 C.MAVLink_local_position_ned_message, C.MAVLink_servo_output_raw_message,
-                C.MAVLink_actuator_output_status_message, C.MAVLink_ftc_sim_truth_message)
+                C.MAVLink_actuator_output_status_message, C.MAVLink_ftc_sim_truth_message,
+                C.MAVLink_esc_status_message)
 #: by message class, not id: ``msg.id`` is a field of some messages (STATUSTEXT's chunk id)
 HOT_PACKERS: dict[type, HotPacker] = {cls: HotPacker(cls) for cls in HOT_MESSAGES}
 

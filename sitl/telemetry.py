@@ -194,6 +194,10 @@ class LinkHealth:
     load_permille: int = 0
 
 
+#: ESC_STATUS voltage and current: the simulated ESCs measure neither
+_ESC_ZEROS = [0.0] * ESC_CHANNELS
+
+
 class TelemetryBuilder:
     """Builds each message from the simulator at one stamp (the frame's)."""
 
@@ -219,11 +223,11 @@ class TelemetryBuilder:
             C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: (C.MAVLink_actuator_output_status_message,
                                                       self.actuator_output_status_args),
             C.MAVLINK_MSG_ID_FTC_SIM_TRUTH: (C.MAVLink_ftc_sim_truth_message, self.sim_truth_args),
+            C.MAVLINK_MSG_ID_ESC_STATUS: (C.MAVLink_esc_status_message, self.esc_status_args),
         }
         self._hot_packed = {m: (HOT_PACKERS[cls], args) for m, (cls, args) in self._hot.items()}
         self.builders: dict[int, Callable[[], Msg]] = {
             **{m: functools.partial(self._hot_message, m) for m in self._hot},
-            C.MAVLINK_MSG_ID_ESC_STATUS: self.esc_status,
             C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
             C.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
             C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
@@ -304,14 +308,13 @@ class TelemetryBuilder:
         cls, args = self._hot[msg_id]
         return cls(*args())
 
-    def esc_status(self) -> Msg:
-        """The ESCs' measured speeds: each rotor's ω that produces its thrust (√ of the ω² acting
-        after the faults: a rotor the fault stops reports 0), first ESC_CHANNELS rotors."""
+    def esc_status_args(self) -> tuple[Any, ...]:
+        """ESC_STATUS, the ESCs' measured speeds: each rotor's ω that produces its thrust (√ of the
+        ω² acting after the faults: a rotor the fault stops reports 0), first ESC_CHANNELS rotors."""
         w2s = self.sim.rotor_omega_sq_effective[:ESC_CHANNELS]
         w = [round(math.sqrt(w2) * RPM_PER_RAD_S) for w2 in w2s]
         pad = [0] * (ESC_CHANNELS - len(w))
-        zeros = [0.0] * ESC_CHANNELS
-        return C.MAVLink_esc_status_message(0, self.stamp_us, w + pad, zeros, zeros)
+        return (0, self.stamp_us, w + pad, _ESC_ZEROS, _ESC_ZEROS)
 
     def global_position_int(self) -> Msg:
         m = self._m()

@@ -164,11 +164,14 @@ class FrameAssembler:
         self.actuator_status(int(m.time_usec), [float(v) for v in m.actuator[: self._n_rotors]], out)
 
     def on_esc_status(self, m: Any) -> None:
+        self.esc_status(m.time_usec, m.index, m.rpm)
+
+    def esc_status(self, time_usec: int, index: int, rpms: Sequence[int]) -> None:
         """ESC_STATUS: the measured speeds of ESCs index..index+3 (|rpm|, either turning sense)."""
-        t = int(m.time_usec) // US_PER_MS
-        first = int(m.index)
+        t = int(time_usec) // US_PER_MS
+        first = int(index)
         speeds, stamps = self._esc_rad_s, self._esc_t_ms
-        for k, rpm in enumerate(m.rpm):
+        for k, rpm in enumerate(rpms):
             i = first + k
             if i < self._n_rotors:
                 speeds[i] = abs(float(rpm)) * RAD_S_PER_RPM

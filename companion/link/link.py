@@ -526,6 +526,9 @@ class Link:
         elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
             # wire order: time_usec, active, actuator[32]; only the motors' are used
             asm.actuator_status(v[0], v[2:2 + self._n_rotors], out)
+        elif mid == mavftc.MAVLINK_MSG_ID_ESC_STATUS:
+            # wire order: time_usec, rpm[4], voltage[4], current[4], index
+            asm.esc_status(v[0], v[13], v[1:5])
         else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
             asm.servo_raw(v[0], v[9], v[1:9], out)
 

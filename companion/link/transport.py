@@ -230,6 +230,7 @@ def hot_decoders(n_rotors: int) -> dict[int, HotDecoder]:
         MSG_ACTUATOR_OUTPUT_STATUS: _fast_decoder(mavftc.MAVLink_actuator_output_status_message,
                                                   _actuator_head(n_rotors)),
         MSG_SERVO_OUTPUT_RAW: _fast_decoder(mavftc.MAVLink_servo_output_raw_message),
+        mavftc.MAVLINK_MSG_ID_ESC_STATUS: _fast_decoder(mavftc.MAVLink_esc_status_message),
     }
 
 

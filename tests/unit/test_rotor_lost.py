@@ -7,6 +7,9 @@ import math
 
 from companion.adapters.base import CommandOutcome
 from companion.bounds import load_bounds
+from companion.link.records import LinkStats
+from companion.link.transport import DatagramSplitter
+from companion.mavlink.dialect import mavftc
 from companion.model.mixer import Mixer
 from companion.model.vehicle import load_profile
 from companion.observers import Estimate, Isolation
@@ -25,6 +28,7 @@ from companion.supervisor import (
     Supervisor,
     SupervisorConfig,
 )
+from sitl.packer import HOT_PACKERS
 
 PROFILE = load_profile("pelican")
 MIXER = Mixer(PROFILE)
@@ -191,3 +195,19 @@ def test_the_sitl_plugin_says_it_and_the_mode_autopilots_refuse_it() -> None:
     ad.apply(RotorLossLand(7, 2, 0.5), 0, 0.0)
     assert sent == [(mavftc.MAV_CMD_USER_1, (2.0, 0.5))]
     assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(7, AckResult.ACCEPTED)]
+
+
+def test_esc_status_reaches_the_link_on_the_fast_path_as_pymavlink_decodes_it() -> None:
+    # the SITL packs ESC_STATUS with its cached packer; the companion's splitter unpacks it without
+    # pymavlink's message object: the same values, and the assembler's speeds from them
+    rpm = [5230, 0, -5310, 5195]
+    msg = mavftc.MAVLink_esc_status_message(0, 123_456_789, rpm, [0.0] * 4, [0.0] * 4)
+    frame = HOT_PACKERS[type(msg)].pack(msg, 7, 1, 1)
+    stats = LinkStats()
+    out = DatagramSplitter(4, stats).split(mavftc.MAVLink(None), frame, None, 0.0, False)
+    assert len(out) == 1 and type(out[0]) is tuple
+    mid, sysid, compid, values = out[0]
+    decoded = mavftc.MAVLink(None).parse_char(frame)
+    assert (mid, sysid, compid) == (mavftc.MAVLINK_MSG_ID_ESC_STATUS, 1, 1)
+    assert values[0] == decoded.time_usec and list(values[1:5]) == list(decoded.rpm) == rpm
+    assert values[13] == decoded.index == 0
