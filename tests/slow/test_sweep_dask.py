@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-from sitl.batch import warm_up
 from sitl.noise import NoiseConfig
 from sitl.scenario import load_scenario
 from tools.sweep import FAULT_TYPES, SweepPlan, ato_inputs, dask_client, main, run_sweep
@@ -35,12 +34,12 @@ def _plan() -> SweepPlan:
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("batch_kernel_in_cache")
 def test_local_cluster_rows_equal_local_rows() -> None:
     from companion.bounds import load_bounds
 
     plan = _plan()
     ato = ato_inputs(plan.base.vehicle, load_bounds("pelican", plan.base.vehicle).observer, OBSERVER_DT_S)
-    warm_up()  # the workers load the kernel from the disk cache this fills
     local, _, _ = run_sweep(plan, ato, progress=False)
     with dask_client(None, 2) as client:
         assert len(client.scheduler_info()["workers"]) == 2
@@ -56,6 +55,7 @@ def test_local_cluster_rows_equal_local_rows() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("batch_kernel_in_cache")
 def test_cli_workers_writes_the_same_results(tmp_path: Path) -> None:
     args = ["--magnitudes", "0", "11", "--faults", "const_loss", "--seeds", "1", "--duration-s", "10",
             "--fault-start-s", "4", "--no-progress"]

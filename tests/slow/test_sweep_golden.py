@@ -10,9 +10,8 @@ law's unrelated edit, moves them by ~1e-16 relative), which is not a change of b
 change of a law moves them by far more; then re-record on purpose from the commit that is the
 new reference with the command in :data:`ARGS`, and say why in the commit.
 
-Both steps run in processes of their own, the kernel compiled into numba's cache by the first:
-a process that compiles the batch kernel flies it with last bits other than the cached kernel
-every later process loads (docs/performance.md), and the golden is a cached kernel's.
+The sweep runs in a process of its own on the kernel the ``batch_kernel_in_cache`` fixture put
+in numba's cache (conftest.py): the golden is a cached kernel's.
 """
 
 from __future__ import annotations
@@ -44,8 +43,8 @@ def _python(code_or_module: list[str], cwd: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("batch_kernel_in_cache")
 def test_sweep_rows_equal_mains(tmp_path: Path) -> None:
-    _python(["-c", "from sitl.batch import warm_up; warm_up()"], REPO)
     out = tmp_path / "sweep"
     _python(["-m", "tools.sweep", *ARGS, "--out", str(out)], REPO)
     got = (out / "results.csv").read_text()
