@@ -30,7 +30,7 @@ from companion.samples import Sample
 
 
 @dataclass(frozen=True)
-class RotorLossConfig:
+class RotorLostBounds:
     """Bounds of the rotor-lost rating (see the module docstring)."""
 
     #: measured ω / commanded ω below this is "far below its command"
@@ -56,7 +56,7 @@ class RotorLossConfig:
 class RotorLossRater:
     """Rates each sample; :attr:`lost_rotor` (1-based, 0 = none) and :attr:`source` once rated."""
 
-    def __init__(self, cfg: RotorLossConfig, n_rotors: int, hover_omega_sq_rad2_s2: float) -> None:
+    def __init__(self, cfg: RotorLostBounds, n_rotors: int, hover_omega_sq_rad2_s2: float) -> None:
         self.cfg = cfg
         self.n_rotors = n_rotors
         #: commanded ω² below this is not rated by the speed rule

@@ -13,7 +13,7 @@ from companion.mavlink.dialect import mavftc
 from companion.model.mixer import Mixer
 from companion.model.vehicle import load_profile
 from companion.observers import Estimate, Isolation
-from companion.rotor_lost import RotorLossConfig, RotorLossRater
+from companion.rotor_lost import RotorLostBounds, RotorLossRater
 from companion.samples import AckResult, CommandAck, Sample
 from companion.severity import Channel, Severity, SeverityState
 from companion.supervisor import (
@@ -34,7 +34,7 @@ PROFILE = load_profile("pelican")
 MIXER = Mixer(PROFILE)
 H = PROFILE.hover_omega_sq_rad2_s2
 W = math.sqrt(H)
-CFG = RotorLossConfig()
+CFG = RotorLostBounds()
 
 
 def _sample(t_ms: int, speeds: tuple[float, ...] | None, cmd: tuple[float, ...] = (H,) * 4,
