@@ -53,7 +53,7 @@ class RotorLostBounds:
         require(self.effectiveness_confirm_s >= 0.0, "rotor_loss.effectiveness_confirm_s", "must be >= 0")
 
 
-class RotorLossRater:
+class RotorLostRater:
     """Rates each sample; :attr:`lost_rotor` (1-based, 0 = none) and :attr:`source` once rated."""
 
     def __init__(self, cfg: RotorLostBounds, n_rotors: int, hover_omega_sq_rad2_s2: float) -> None:

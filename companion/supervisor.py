@@ -38,7 +38,7 @@ from companion.observers import (
     ObserverBank,
     ObserverConfig,
 )
-from companion.rotor_lost import RotorLostBounds, RotorLossRater
+from companion.rotor_lost import RotorLostBounds, RotorLostRater
 from companion.samples import AckResult, CommandAck, Sample, Vec3, Vec4
 from companion.severity import Channel, Severity, SeverityClassifier, SeverityConfig, SeverityState
 
@@ -603,7 +603,7 @@ class FtcCore:
         #: The severity beyond PARKING (companion.rotor_lost); its bounds are the settings' own
         #: ``rotor_loss`` where they carry one
         rl_cfg = getattr(settings, "rotor_loss", None)
-        self.rotor_loss = RotorLossRater(rl_cfg if isinstance(rl_cfg, RotorLostBounds) else RotorLostBounds(),
+        self.rotor_loss = RotorLostRater(rl_cfg if isinstance(rl_cfg, RotorLostBounds) else RotorLostBounds(),
                                          profile.n_rotors, profile.hover_omega_sq_rad2_s2)
         self._link_up = True
         self._zeros = (0.0,) * profile.n_rotors

@@ -13,7 +13,7 @@ from companion.mavlink.dialect import mavftc
 from companion.model.mixer import Mixer
 from companion.model.vehicle import load_profile
 from companion.observers import Estimate, Isolation
-from companion.rotor_lost import RotorLostBounds, RotorLossRater
+from companion.rotor_lost import RotorLostBounds, RotorLostRater
 from companion.samples import AckResult, CommandAck, Sample
 from companion.severity import Channel, Severity, SeverityState
 from companion.supervisor import (
@@ -49,12 +49,12 @@ def _est(t_ms: int, iso: Isolation | None = None, eff: tuple[float, ...] = (1.0,
                     False, MIXER.forward((H,) * 4), (H,) * 4)
 
 
-def _rate(rater: RotorLossRater, speeds: list[tuple[float, ...] | None], **kw: object) -> list[bool]:
+def _rate(rater: RotorLostRater, speeds: list[tuple[float, ...] | None], **kw: object) -> list[bool]:
     return [rater.update(_sample(10 * k, sp, **kw), _est(10 * k)) for k, sp in enumerate(speeds)]  # type: ignore[arg-type]
 
 
 def test_a_stopped_rotor_is_rated_lost_after_the_confirmation_samples() -> None:
-    r = RotorLossRater(CFG, 4, H)
+    r = RotorLostRater(CFG, 4, H)
     dead = (W, 0.0, W, W)
     out = _rate(r, [(W,) * 4] * 5 + [dead] * CFG.confirm_samples + [dead])
     assert out == [False] * (5 + CFG.confirm_samples - 1) + [True, False]  # once
@@ -62,7 +62,7 @@ def test_a_stopped_rotor_is_rated_lost_after_the_confirmation_samples() -> None:
 
 
 def test_a_slow_rotor_above_the_ratio_or_an_interrupted_run_is_not_lost() -> None:
-    r = RotorLossRater(CFG, 4, H)
+    r = RotorLostRater(CFG, 4, H)
     slow = (W * (CFG.speed_ratio_bound + 0.05),) + (W,) * 3
     dead = (0.0, W, W, W)
     assert not any(_rate(r, [slow] * 20))
@@ -72,26 +72,26 @@ def test_a_slow_rotor_above_the_ratio_or_an_interrupted_run_is_not_lost() -> Non
 
 
 def test_a_rotor_commanded_near_idle_is_not_rated_by_its_speed() -> None:
-    r = RotorLossRater(CFG, 4, H)
+    r = RotorLostRater(CFG, 4, H)
     low_cmd = (0.5 * CFG.min_command_frac_hover) ** 2 * H
     out = _rate(r, [(0.0, W, W, W)] * 10, cmd=(low_cmd, H, H, H))
     assert not any(out)
 
 
 def test_nothing_is_rated_on_the_ground() -> None:
-    r = RotorLossRater(CFG, 4, H)
+    r = RotorLostRater(CFG, 4, H)
     assert not any(_rate(r, [(0.0, W, W, W)] * 10, on_ground=True))
 
 
 def test_without_esc_speeds_the_isolated_effectiveness_rates_it() -> None:
-    r = RotorLossRater(CFG, 4, H)
+    r = RotorLostRater(CFG, 4, H)
     iso = Isolation(3, 5000.0)
     low = (1.0, 1.0, 0.5 * CFG.effectiveness_bound, 1.0)
     t_need_ms = round(CFG.effectiveness_confirm_s * 1000)
     hits = [r.update(_sample(t, None), _est(t, iso, low)) for t in range(0, t_need_ms + 20, 10)]
     assert hits.index(True) * 10 == t_need_ms
     assert r.lost_rotor == 3 and r.source == "effectiveness"
-    r2 = RotorLossRater(CFG, 4, H)
+    r2 = RotorLostRater(CFG, 4, H)
     ok = (1.0, 1.0, 2.0 * CFG.effectiveness_bound, 1.0)
     assert not any(r2.update(_sample(t, None), _est(t, iso, ok)) for t in range(0, 1000, 10))
 
