@@ -43,7 +43,7 @@ from companion.link.records import DEFAULT_REORDER_WINDOW_MS, MS_PER_S
 from companion.mavlink.dialect import mavftc
 from companion.model.config import ConfigError
 from companion.model.vehicle import VehicleProfile
-from companion.observers import CHANNELS, Estimate
+from companion.observers import CHANNELS, Estimate, ObserverConfig
 from companion.outputs import Outputs
 from companion.samples import CommandAck, Sample
 from companion.severity import Channel, LevelBounds
@@ -177,6 +177,8 @@ class Companion:
         if self.telemetry.enabled:
             self.outputs.on_event = self.telemetry.publish_event
         self.adapter: Adapter | None = None
+        #: the adapter's per-sample view of the estimate, if it takes one (ArduPilot's script mix)
+        self._adapter_on_estimate: Callable[[Estimate, ObserverConfig], None] | None = None
         self._notes_seen = 0
         # The autopilot's own motor model from its PARAM_VALUEs (live or in a tlog), by its plugin.
         self._params: ParamCollector | None = None
@@ -344,6 +346,8 @@ class Companion:
                 trace.write(self._trace_row(s, est, norm))
         adapter = self.adapter
         if adapter is not None and self.link.state is LinkState.CONNECTED:
+            if self._adapter_on_estimate is not None:
+                self._adapter_on_estimate(est, self.settings.observer)
             adapter.stream(s.t_boot_ms, self.link.now_s)
 
     # -- thrust-scale calibration ------------------------------------------------------------
@@ -523,6 +527,7 @@ class Companion:
 
     def _start_plugin(self, t_boot_ms: int, ap: AutopilotIdentity, plugin: AutopilotPlugin) -> None:
         self.adapter = self.plugins.adapter(plugin, ap, self.link, not self.link.can_send)
+        self._adapter_on_estimate = getattr(self.adapter, "on_estimate", None)
         self._start_params(plugin)
         if self.cfg.calibrate_thrust:
             self._start_calibration()

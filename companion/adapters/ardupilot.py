@@ -46,8 +46,9 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.adapters.base import AutopilotIdentity, CommandOutcome, ack_result
 from companion.adapters.mode_parking import (
@@ -57,11 +58,16 @@ from companion.adapters.mode_parking import (
     mode_parking_plugin,
 )
 from companion.autopilot_params import MotorModel, ParamMismatch
+from companion.link.records import MS_PER_S
 from companion.mavlink.dialect import mavftc
 from companion.model import ardupilot_mix
+from companion.model.frames import nwu_to_ned
 from companion.model.vehicle import PwmMap, VehicleProfile
 from companion.samples import CommandAck
-from companion.supervisor import Compensate, SetStrategy, Strategy
+from companion.supervisor import Compensate, Hold, SetStrategy, Strategy
+
+if TYPE_CHECKING:
+    from companion.observers import Estimate, ObserverConfig
 
 ARDUPILOT_MOTOR_PARAMS = ("MOT_PWM_MIN", "MOT_PWM_MAX", "MOT_SPIN_MIN", "MOT_SPIN_MAX", "MOT_THST_EXPO",
                           "FRAME_CLASS", "FRAME_TYPE")
@@ -88,6 +94,19 @@ TABLE_YAW_SACRIFICE = 2
 SCRIPT_DETECT_S = 3.0
 #: An effectiveness change smaller than this is not sent (one command per step, not per sample) [1].
 EFFECTIVENESS_STEP = 0.02
+#: GUIDED's hold-point target is sent again this often while parking holds [s].
+HOLD_TARGET_PERIOD_S = 0.5
+#: SET_POSITION_TARGET_LOCAL_NED.type_mask: position only (velocity, acceleration, yaw and yaw
+#: rate ignored: ArduCopter keeps its heading)
+POSITION_ONLY_TYPE_MASK = (
+    mavftc.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavftc.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavftc.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavftc.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavftc.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavftc.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavftc.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavftc.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+#: A table pre-loaded at isolation is kept only if the supervisor answers the fault with AFTC or
+#: parking within this long (on ArduPilot's SITL AFTA followed isolation by 100-110 ms; its
+#: escalation confirmation is 0.3 s); otherwise the nominal table is loaded again [s].
+PRELOAD_CONFIRM_S = 0.5
 
 
 class CopterMode:
@@ -133,6 +152,9 @@ class ArduPilotAdapter(ModeParkingAdapter):
     def __init__(self, autopilot: AutopilotIdentity, link: LinkView, *, assume_accepted: bool = False,
                  request_streams: bool = True) -> None:
         super().__init__(autopilot, link, assume_accepted=assume_accepted, request_streams=request_streams)
+        #: fault parking's hold point (NWU, m), flown to in GUIDED
+        self._hold_point: tuple[float, float, float] | None = None
+        self._next_hold_target_s = -math.inf
         self.mix = ScriptMix(self, getattr(link, "profile", None), link.now_s,
                              replay=bool(getattr(link, "replay", False)))
 
@@ -144,7 +166,14 @@ class ArduPilotAdapter(ModeParkingAdapter):
         """A message from the link (the app forwards each one): the script's announcement."""
         self.mix.on_message(msg)
 
+    def on_estimate(self, est: Estimate, observer: ObserverConfig) -> None:
+        """Every sample's estimate (the app hands it on): the table pre-loaded at isolation."""
+        self.mix.on_estimate(est, observer, self._link.now_s)
+
     def apply(self, action: Any, t_boot_ms: int, now_s: float) -> None:
+        if isinstance(action, Hold):
+            self._hold_point = action.position_m
+            self._next_hold_target_s = -math.inf
         if not self.mix.usable:
             super().apply(action, t_boot_ms, now_s)
         elif isinstance(action, Compensate):
@@ -158,23 +187,50 @@ class ArduPilotAdapter(ModeParkingAdapter):
             super().apply(action, t_boot_ms, now_s)
 
     def stream(self, t_boot_ms: int, now_s: float) -> None:
+        super().stream(t_boot_ms, now_s)
         self.mix.check_detection(now_s)
+        self._steer_to_hold_point(t_boot_ms, now_s)
+
+    def _steer_to_hold_point(self, t_boot_ms: int, now_s: float) -> None:
+        """While parking holds in GUIDED: the hold point as GUIDED's position target, repeated at
+        :data:`HOLD_TARGET_PERIOD_S` (ArduCopter ignores a target outside GUIDED and sends no
+        acknowledgement for one, so it is sent again rather than confirmed)."""
+        link = self._link
+        if (self._hold_point is None or self.status.parking_phase != mavftc.MAVFTC_PARKING_HOLD
+                or link.custom_mode != CopterMode.GUIDED or now_s < self._next_hold_target_s):
+            return
+        self._next_hold_target_s = now_s + HOLD_TARGET_PERIOD_S
+        north, east, down = nwu_to_ned(self._hold_point)
+        link.send(mavftc.MAVLink_set_position_target_local_ned_message(
+            t_boot_ms, self.autopilot.system_id, self.autopilot.component_id, mavftc.MAV_FRAME_LOCAL_NED,
+            POSITION_ONLY_TYPE_MASK, north, east, down, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
     def _hold_commands(self) -> list[tuple[int, tuple[float, ...]]]:
-        return [set_copter_mode(CopterMode.BRAKE), set_copter_mode(CopterMode.LOITER)]
+        return [set_copter_mode(CopterMode.GUIDED), set_copter_mode(CopterMode.BRAKE),
+                set_copter_mode(CopterMode.LOITER)]
 
     def _land_commands(self) -> list[tuple[int, tuple[float, ...]]]:
         return [set_copter_mode(CopterMode.LAND)]
+
+    def _disarms_itself(self) -> bool:
+        # ArduCopter's LAND disarms when its land detector sets land_complete; a MAVLink disarm
+        # before that is FAILED (AP_Arming_Copter::disarm: "do not allow disarm via mavlink if we
+        # think we are flying"), and after it there is nothing left to disarm.
+        return self._link.custom_mode == CopterMode.LAND
 
 
 class ScriptMix:
     """The plugin's side of mavftc_mix.lua: detection by announcement, the tables sent, fallback.
 
-    The table follows the estimate through :class:`~companion.model.ardupilot_mix.TableHandover`
-    (first estimate at once, then only lower effectiveness, each confirmed over 50 ms, held 0.6 s
-    after the first table). One command in flight at a time; a newer wish waits and replaces an
-    older waiting one, so the script always ends on the latest table. ``usable`` turns False for
-    good on a denial or an unanswered table (the vehicle then parks as without the script)."""
+    The first table is pre-loaded the moment the observers isolate a rotor, before the
+    supervisor's AFTA (:meth:`on_estimate`): the effectiveness the converging estimate is heading
+    for (:class:`~companion.model.ardupilot_mix.StepFaultPrediction`); kept if AFTC or parking
+    follows within :data:`PRELOAD_CONFIRM_S`, else the nominal table is loaded again. Then the
+    table follows the estimate through :class:`~companion.model.ardupilot_mix.TableHandover`
+    (only lower effectiveness, each confirmed over 50 ms, held 0.6 s after the first table). One
+    command in flight at a time; a newer wish waits and replaces an older waiting one, so the
+    script always ends on the latest table. ``usable`` turns False for good on a denial or an
+    unanswered table (the vehicle then parks as without the script)."""
 
     def __init__(self, adapter: ArduPilotAdapter, profile: VehicleProfile | None, now_s: float, *,
                  replay: bool) -> None:
@@ -191,6 +247,11 @@ class ScriptMix:
         self._wanted: tuple[int, tuple[float, ...]] | None = None
         self._aftc_ack_id: int | None = None
         self._handover = ardupilot_mix.TableHandover(profile) if profile is not None and self._quad else None
+        self._prediction: ardupilot_mix.StepFaultPrediction | None = None
+        #: when the table pre-loaded at isolation went out, until the supervisor takes it over
+        self._preloaded_s: float | None = None
+        #: the supervisor streams compensation for this fault (AFTC or parking)
+        self._supervised = False
 
     def _note(self, key: str, text: str) -> None:
         self._adapter._say_once(key, f"ArduPilot: {text}")
@@ -224,14 +285,49 @@ class ScriptMix:
 
     # -- tables --------------------------------------------------------------------------
     def await_first_table(self, action_id: int) -> None:
-        """AFTC is acknowledged to the supervisor with the script's answer to the first table."""
+        """AFTC is acknowledged to the supervisor with the script's answer to the first table
+        (at once when the table pre-loaded at isolation is already in force)."""
         self._aftc_ack_id = action_id
+        self._supervised = True
+        self._preloaded_s = None
+        if self._applied is not None and self._applied[0] != TABLE_NOMINAL and self._sending is None:
+            self._ack_aftc(CommandOutcome.ACCEPTED)
+
+    def on_estimate(self, est: Estimate, observer: ObserverConfig, now_s: float) -> None:
+        """Pre-load at isolation (see the class docstring); a pre-load not taken over by the
+        supervisor in time, or whose isolation is gone, is undone."""
+        if not self.usable or self._handover is None or observer.form != "butterworth":
+            return
+        if self._prediction is None:
+            self._prediction = ardupilot_mix.StepFaultPrediction(
+                max(observer.omega_b_thrust_rad_s, observer.omega_b_torque_rad_s))
+        self._prediction.push(est.effectiveness, est.t_boot_ms / MS_PER_S)
+        if self._supervised or not self._adapter._link.armed:
+            return
+        if self._preloaded_s is not None:
+            if est.isolation is None or now_s - self._preloaded_s >= PRELOAD_CONFIRM_S:
+                self._preloaded_s = None
+                self.reset(now_s)
+            return
+        if est.isolation is None or self._applied is not None or self._sending is not None:
+            return
+        i = est.isolation.rotor - 1
+        eff = [1.0] * ardupilot_mix.QUAD_ROTORS
+        eff[i] = self._prediction.effectiveness(i)
+        if eff[i] > 1.0 - EFFECTIVENESS_STEP:
+            return
+        self._preloaded_s = now_s
+        self._wanted = (TABLE_COMPENSATED, self._handover.start(eff, now_s))
+        self._send_wanted(now_s)
 
     def compensate(self, action: Compensate, now_s: float) -> None:
         assert self._handover is not None
         if not self._adapter._link.armed:
             self._handover.reset()
+            self._supervised = False
             return  # the script denies tables while disarmed and is on its nominal table then
+        self._supervised = True
+        self._preloaded_s = None
         eff = self._handover.update(action.effectiveness, now_s, parking=action.strategy is Strategy.PARKING)
         if all(e >= 1.0 for e in eff):
             kind = TABLE_NOMINAL
@@ -250,6 +346,7 @@ class ScriptMix:
         self._send_wanted(now_s)
 
     def reset(self, now_s: float) -> None:
+        self._supervised = False
         if self._handover is not None:
             self._handover.reset()
         if self._applied is not None and self._applied[0] != TABLE_NOMINAL:

@@ -40,6 +40,11 @@ MODE_ADAPTER_CAPABILITIES = (
 
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm (ArduPilot and PX4 alike).
 FORCE_DISARM_MAGIC = 21196.0
+#: How long fault parking's disarm waits for an autopilot that disarms by itself after landing
+#: (:meth:`ModeParkingAdapter._disarms_itself`) before it sends a disarm: ArduCopter's land
+#: detector needs 1 s of landed conditions (LAND_DETECTOR_TRIGGER_SEC), measured 1.7-2.1 s after
+#: the companion's touchdown on its SITL; below the supervisor's 10 s acknowledgement timeout [s].
+OWN_DISARM_WAIT_S = 5.0
 
 
 class LinkView(Protocol):
@@ -87,6 +92,8 @@ class ModeParkingAdapter(CommandingAdapter):
         self.status = AdapterStatus()
         self._acks: list[CommandAck] = []
         self._said: set[str] = set()
+        #: a disarm waiting for the autopilot's own: (action id, when to send one after all)
+        self._own_disarm: tuple[int, float] | None = None
         self.status.notes.append(f"{self.autopilot_name}: detection, estimation, isolation and fault "
                                  f"parking; {self.compensation_note}")
         if request_streams:
@@ -145,7 +152,18 @@ class ModeParkingAdapter(CommandingAdapter):
                            f"{self.autopilot_name}: no MAVLink for action {type(action).__name__}")
 
     def stream(self, t_boot_ms: int, now_s: float) -> None:
-        """Once per sample: nothing is streamed to these autopilots (the link checks the streams)."""
+        """Once per sample: nothing is streamed to these autopilots (the link checks the streams);
+        a disarm waiting for the autopilot's own is settled here."""
+        if self._own_disarm is None:
+            return
+        action_id, send_at_s = self._own_disarm
+        if not self._link.armed:
+            self._own_disarm = None
+            self.status.parking_phase = mavftc.MAVFTC_PARKING_DONE
+            self._acks.append(CommandAck(action_id, ack_result(CommandOutcome.ACCEPTED)))
+        elif now_s >= send_at_s:
+            self._own_disarm = None
+            self._send_disarm(now_s, action_id)
 
     def on_link_lost(self) -> None:
         # Nothing to withdraw: these autopilots run their own failsafes; commands in flight were
@@ -158,6 +176,11 @@ class ModeParkingAdapter(CommandingAdapter):
 
     def _land_commands(self) -> list[tuple[int, tuple[float, ...]]]:
         raise NotImplementedError
+
+    def _disarms_itself(self) -> bool:
+        """True when the autopilot, in its present mode, disarms by itself once its own land
+        detector is sure (and refuses a disarm before that): parking's disarm then waits for it."""
+        return False
 
     # -- helpers -------------------------------------------------------------------------
     def _say_once(self, key: str, text: str) -> None:
@@ -172,6 +195,15 @@ class ModeParkingAdapter(CommandingAdapter):
             self.status.parking_phase = mavftc.MAVFTC_PARKING_DONE
             self._acks.append(CommandAck(action_id, ack_result(CommandOutcome.ACCEPTED)))
             return
+        if self._disarms_itself() and not self._assume_accepted:
+            self._own_disarm = (action_id, now_s + OWN_DISARM_WAIT_S)
+            self._say_once("own_disarm", f"{self.autopilot_name}: disarm left to the autopilot's own "
+                                         "land detector (it refuses one before it is sure)")
+            return
+        self._send_disarm(now_s, action_id)
+
+    def _send_disarm(self, now_s: float, action_id: int) -> None:
+        link = self._link
 
         def normal_done(result: CommandOutcome) -> None:
             # On the ground: the autopilot says so, or the vehicle lies flipped and still (PX4 keeps
@@ -208,5 +240,5 @@ def mode_parking_plugin(name: str, heartbeat_autopilot: int, adapter: type[ModeP
     return AutopilotPlugin(name=name, by_heartbeat=by_heartbeat, make_adapter=make_adapter, **fields)
 
 
-__all__ = ["FORCE_DISARM_MAGIC", "MODE_ADAPTER_CAPABILITIES", "LinkView", "ModeParkingAdapter",
+__all__ = ["FORCE_DISARM_MAGIC", "MODE_ADAPTER_CAPABILITIES", "OWN_DISARM_WAIT_S", "LinkView", "ModeParkingAdapter",
            "mode_parking_plugin"]

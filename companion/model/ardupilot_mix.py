@@ -30,6 +30,7 @@ its nominal table and e; tests/unit/test_ardupilot_lua.py holds them equal.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -137,13 +138,14 @@ HANDOVER_FOLLOW_S = 0.6
 class TableHandover:
     """The effectiveness the table is built for, from the stream of estimates during one fault.
 
-    The first estimate is taken as it comes (the estimate converges from above: an early one
-    under-compensates, which is safe). After that the table's effectiveness only goes down, per
-    motor, to the highest estimate of the last :data:`HANDOVER_CONFIRM_S`: a loss does not heal
-    in flight, an over-compensated table (effectiveness below the truth) is what can tip the
-    vehicle, and a transient dip of the estimate is not followed. :data:`HANDOVER_FOLLOW_S` after
-    the first table it holds. The yaw-sacrificing choice is kept once made. :meth:`reset` starts
-    over (the supervisor left AFTC, or a disarm)."""
+    The first table is :meth:`start`'s (the pre-load at isolation, :class:`StepFaultPrediction`)
+    or, without one, the first estimate as it comes (the estimate converges from above: an early
+    one under-compensates, which is safe). After that the table's effectiveness only goes down,
+    per motor, to the highest estimate of the last :data:`HANDOVER_CONFIRM_S`: a loss does not
+    heal in flight, an over-compensated table (effectiveness below the truth) is what can tip
+    the vehicle, and a transient dip of the estimate is not followed. :data:`HANDOVER_FOLLOW_S`
+    after the first table it holds. The yaw-sacrificing choice is kept once made. :meth:`reset`
+    starts over (the supervisor left AFTC, or a disarm)."""
 
     def __init__(self, profile: VehicleProfile) -> None:
         self._profile = profile
@@ -154,6 +156,13 @@ class TableHandover:
         self.effectiveness: tuple[float, ...] | None = None
         self.yaw_sacrifice = False
         self._first_s = 0.0
+
+    def start(self, effectiveness: Sequence[float], now_s: float) -> tuple[float, ...]:
+        """The first table, chosen before the estimates stream (the pre-load at isolation)."""
+        self.reset()
+        self.effectiveness = clamp_effectiveness(effectiveness)
+        self._first_s = now_s
+        return self.effectiveness
 
     def update(self, effectiveness: Sequence[float], now_s: float, *, parking: bool) -> tuple[float, ...]:
         """One estimate: the effectiveness the table is to have now (each in [MIN_EFFECTIVENESS, 1])."""
@@ -171,6 +180,97 @@ class TableHandover:
         return self.effectiveness
 
 
-__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "HOVER_SHARE_MARGIN", "QUAD_ROTORS", "RPY_FACTOR_MAX",
-           "THROTTLE_FACTOR_MAX", "FactorTable", "TableHandover", "clamp_effectiveness", "compensated_table",
-           "hover_share", "needs_yaw_sacrifice", "nominal_table", "yaw_sacrificing_table"]
+# -- the pre-load at isolation -----------------------------------------------------------------
+#: The slope of the estimated loss is fitted over this long a window (five samples at 100 Hz) [s]
+PREDICTION_WINDOW_S = 0.04
+#: The prediction takes the estimate as at least this fraction of the step it is converging to:
+#: it at most multiplies the estimated loss by 1/PREDICTION_MIN_FRACTION, so a noisy slope
+#: cannot turn a small estimate into a full compensation. On ArduPilot's SITL (mul 0.7, 0.6) the
+#: estimate at isolation is 0.5-0.55 of the predicted step [1]
+PREDICTION_MIN_FRACTION = 0.4
+
+
+def butterworth3_step(t_s: float, bandwidth_rad_s: float) -> tuple[float, float]:
+    """The step response of the estimator's error dynamics ``s³ + 2ωb s² + 2ωb² s + ωb³``
+    (companion/observers.py: a third-order Butterworth of bandwidth ωb) and its time
+    derivative: ``y = 1 − e^(−ωb t) − (2/√3)·e^(−ωb t/2)·sin(√3 ωb t/2)`` [1], [1/s]."""
+    w = bandwidth_rad_s
+    x = w * max(0.0, t_s)
+    root3 = math.sqrt(3.0)
+    y = 1.0 - math.exp(-x) - 2.0 / root3 * math.exp(-x / 2.0) * math.sin(root3 * x / 2.0)
+    # d/dx of the same: e^(−x) − e^(−x/2)·(cos(√3x/2) − sin(√3x/2)/√3)
+    dy = math.exp(-x) - math.exp(-x / 2.0) * (math.cos(root3 * x / 2.0) - math.sin(root3 * x / 2.0) / root3)
+    return y, w * dy
+
+
+def _step_age_s(growth_per_s: float, bandwidth_rad_s: float) -> float:
+    """The time since a step at which y'/y equals ``growth_per_s`` (y'/y falls from ∞ at 0 to 0
+    at the response's peak, t = 2π/(√3 ωb)): bisection over that range [s]."""
+    lo, hi = 0.0, 2.0 * math.pi / (math.sqrt(3.0) * bandwidth_rad_s)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        y, dy = butterworth3_step(mid, bandwidth_rad_s)
+        if y > 0.0 and dy / y > growth_per_s:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def predict_step_loss(samples: Sequence[tuple[float, float]], bandwidth_rad_s: float) -> float:
+    """The loss ``1 − e`` an abrupt fault will settle at, from the estimate's recent (t_s, loss)
+    samples while it converges: the estimator answers a step of size F with F·y(t − t₀)
+    (:func:`butterworth3_step`), so the estimate's relative growth ``ℓ'/ℓ`` gives the time since
+    the step and ``ℓ / y`` its size. Bounded: never below the latest estimate (a loss that is
+    not growing is taken as it is) and at most 1/:data:`PREDICTION_MIN_FRACTION` times it."""
+    if not samples:
+        return 0.0
+    t_last, loss = samples[-1]
+    loss = max(0.0, loss)
+    t_win = [(t, v) for t, v in samples if t_last - t <= PREDICTION_WINDOW_S + 1e-9]
+    if loss <= 0.0 or len(t_win) < 3:
+        return loss
+    t_mean = sum(t for t, _ in t_win) / len(t_win)
+    v_mean = sum(v for _, v in t_win) / len(t_win)
+    den = sum((t - t_mean) ** 2 for t, _ in t_win)
+    slope = sum((t - t_mean) * (v - v_mean) for t, v in t_win) / den if den > 0.0 else 0.0
+    if slope <= 0.0 or v_mean <= 0.0:
+        return loss
+    # slope and mean belong to the window's mean time: the growth ratio is taken there
+    age = _step_age_s(slope / v_mean, bandwidth_rad_s)
+    fraction, _ = butterworth3_step(age, bandwidth_rad_s)
+    step = v_mean / max(PREDICTION_MIN_FRACTION, min(1.0, fraction))
+    return min(max(step, loss), loss / PREDICTION_MIN_FRACTION)
+
+
+class StepFaultPrediction:
+    """The rotor's effectiveness a converging estimate is heading for, for the table pre-loaded at
+    isolation: the estimate lags an abrupt fault by the estimator's own dynamics (≈ 2/ωb), and
+    inverting that known response (:func:`predict_step_loss`) gives the fault's size before the
+    estimate has converged. The estimator's bandwidth is the faster of the thrust and torque
+    channels': a faster response assumed than the real one predicts a smaller loss (the table
+    then under-compensates, which is safe). Fed every sample's effectiveness; keeps only the
+    window the fit needs."""
+
+    def __init__(self, bandwidth_rad_s: float) -> None:
+        if not bandwidth_rad_s > 0.0:
+            raise ValueError(f"estimator bandwidth must be > 0, got {bandwidth_rad_s}")
+        self.bandwidth_rad_s = bandwidth_rad_s
+        self._history: list[tuple[float, tuple[float, ...]]] = []
+
+    def push(self, effectiveness: Sequence[float], t_s: float) -> None:
+        self._history = [(t, e) for t, e in self._history if t_s - t <= PREDICTION_WINDOW_S + 1e-9]
+        self._history.append((t_s, tuple(float(e) for e in effectiveness)))
+
+    def effectiveness(self, rotor_index: int) -> float:
+        """The predicted effectiveness of one rotor (0-based), in [MIN_EFFECTIVENESS, 1]."""
+        samples = [(t, 1.0 - e[rotor_index]) for t, e in self._history]
+        loss = predict_step_loss(samples, self.bandwidth_rad_s)
+        return min(1.0, max(MIN_EFFECTIVENESS, 1.0 - loss))
+
+
+__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "HOVER_SHARE_MARGIN", "PREDICTION_MIN_FRACTION",
+           "PREDICTION_WINDOW_S", "QUAD_ROTORS", "RPY_FACTOR_MAX", "THROTTLE_FACTOR_MAX", "FactorTable",
+           "StepFaultPrediction", "TableHandover", "butterworth3_step", "clamp_effectiveness",
+           "compensated_table", "hover_share", "needs_yaw_sacrifice", "nominal_table", "predict_step_loss",
+           "yaw_sacrificing_table"]

@@ -12,6 +12,7 @@ import pytest
 from companion.adapters.ardupilot import (
     EFFECTIVENESS_STEP,
     MAV_CMD_MIX,
+    PRELOAD_CONFIRM_S,
     SCRIPT_DETECT_S,
     TABLE_COMPENSATED,
     TABLE_NOMINAL,
@@ -22,6 +23,7 @@ from companion.adapters.base import AutopilotIdentity
 from companion.mavlink.dialect import mavftc
 from companion.model import ardupilot_mix as law
 from companion.model.vehicle import load_profile
+from companion.observers import ObserverConfig
 from companion.samples import AckResult
 from companion.supervisor import Compensate, SetStrategy, Strategy
 from tests.unit.link_fakes import FakeAutopilot, parse_all
@@ -102,6 +104,100 @@ def test_handover_keeps_the_yaw_sacrificing_choice() -> None:
     h.update((1.0, 1.0, 0.36, 1.0), 0.1, parking=False)
     assert h.yaw_sacrifice
     assert not law.needs_yaw_sacrifice(PLUS, (1.0, 1.0, 0.49, 1.0))  # mul 0.7 stays compensated
+
+
+# -- the pre-load at isolation ------------------------------------------------------------------
+#: Recorded on ArduPilot's SITL (docs/real_autopilots.md, live check): the companion's estimated
+#: effectiveness of motor 3 every 10 ms from 7 ms (mul 0.7) / 2 ms (mul 0.6) after the onset
+#: until the supervisor's AFTA, nominal table loaded throughout; the rotor was isolated at +178 /
+#: +182 ms. The truth at the hover operating point: 0.48 (mul 0.7), 0.34 (mul 0.6): SIM_ENGINE_MUL
+#: scales the PWM above 1000 µs, thrust ∝ 0.35c + 0.65c² of the command c.
+RECORDED = {
+    0.7: (0.007, 0.178, 0.48, (
+        0.9974, 0.9949, 0.9908, 0.9855, 0.9793, 0.9719, 0.9628, 0.9521, 0.9401, 0.9273, 0.9133, 0.8986,
+        0.8809, 0.8648, 0.8482, 0.8314, 0.8145, 0.7978, 0.7807, 0.7644, 0.7479, 0.7325, 0.7171, 0.7023,
+        0.6882, 0.6747, 0.6621)),
+    0.6: (0.002, 0.182, 0.34, (
+        0.9987, 0.9970, 0.9939, 0.9890, 0.9828, 0.9755, 0.9668, 0.9560, 0.9436, 0.9298, 0.9150, 0.8994,
+        0.8828, 0.8649, 0.8468, 0.8283, 0.8101, 0.7914, 0.7723, 0.7517, 0.7338, 0.7164, 0.6989, 0.6826,
+        0.6663, 0.6507, 0.6367, 0.6227)),
+}
+SAMPLE_S = 0.01
+
+
+def test_butterworth_step_response_and_its_derivative() -> None:
+    wb = 10.0
+    y0, dy0 = law.butterworth3_step(0.0, wb)
+    assert (y0, dy0) == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert law.butterworth3_step(3.0, wb)[0] == pytest.approx(1.0, abs=1e-6)
+    for t in (0.05, 0.2, 0.4):
+        h = 1e-6
+        numeric = (law.butterworth3_step(t + h, wb)[0] - law.butterworth3_step(t - h, wb)[0]) / (2 * h)
+        assert law.butterworth3_step(t, wb)[1] == pytest.approx(numeric, rel=1e-5)
+    # the same response as the estimator's error dynamics s³ + 2ωb s² + 2ωb² s + ωb³
+    from scipy import signal
+    ts = np.linspace(0.0, 1.0, 101)
+    _, y = signal.step(signal.lti([wb ** 3], [1.0, 2 * wb, 2 * wb ** 2, wb ** 3]), T=ts)
+    assert np.allclose([law.butterworth3_step(t, wb)[0] for t in ts], y, atol=1e-9)
+
+
+@pytest.mark.parametrize("loss,t_step_s", [(0.5, 0.0), (0.2, 0.013), (0.65, 0.031)])
+def test_prediction_recovers_an_abrupt_loss_the_estimate_has_not_reached(loss: float, t_step_s: float) -> None:
+    wb = 10.0
+    p = law.StepFaultPrediction(wb)
+    for k in range(40):
+        t = k * SAMPLE_S
+        est = 1.0 - loss * law.butterworth3_step(t - t_step_s, wb)[0]
+        p.push((1.0, 1.0, est, 1.0), t)
+        if t - t_step_s >= 0.22:  # the estimate 60 % of the loss, then converging
+            assert p.effectiveness(2) == pytest.approx(1.0 - loss, abs=0.01)
+        # never more than 1/PREDICTION_MIN_FRACTION times the estimated loss (early: bounded)
+        assert 1.0 - p.effectiveness(2) <= (1.0 - est) / law.PREDICTION_MIN_FRACTION + 1e-12
+
+
+@pytest.mark.parametrize("mul", sorted(RECORDED))
+def test_prediction_on_recorded_estimates_lies_between_the_truth_and_the_estimate(mul: float) -> None:
+    t0_s, isolated_s, truth, seq = RECORDED[mul]
+    p = law.StepFaultPrediction(10.0)
+    at_isolation = None
+    for k, e in enumerate(seq):
+        t = t0_s + k * SAMPLE_S
+        p.push((1.0, 1.0, e, 1.0), t)
+        if t >= isolated_s:
+            predicted = p.effectiveness(2)
+            assert truth < predicted < e  # below the estimate, above the truth (under-compensates: safe)
+            if at_isolation is None:
+                at_isolation = (predicted, e)
+    assert at_isolation is not None
+    predicted, e = at_isolation
+    assert predicted - truth < 0.5 * (e - truth)  # the pre-load halves the estimate's error at least
+
+
+def test_prediction_is_bounded_by_the_estimate_and_its_largest_multiple() -> None:
+    p = law.StepFaultPrediction(10.0)
+    for k, e in enumerate((0.8, 0.8, 0.8, 0.8)):  # not growing: taken as it is
+        p.push((1.0, e, 1.0, 1.0), k * SAMPLE_S)
+    assert p.effectiveness(1) == pytest.approx(0.8)
+    p = law.StepFaultPrediction(10.0)
+    for k, e in enumerate((0.99, 0.9, 0.7, 0.4)):  # a jump far faster than the estimator can make
+        p.push((e, 1.0, 1.0, 1.0), k * SAMPLE_S)
+    assert p.effectiveness(0) == pytest.approx(1.0 - 0.6 / law.PREDICTION_MIN_FRACTION, abs=1e-9) \
+        if 1.0 - 0.6 / law.PREDICTION_MIN_FRACTION > law.MIN_EFFECTIVENESS else law.MIN_EFFECTIVENESS
+    assert p.effectiveness(3) == 1.0  # a healthy rotor stays healthy
+    with pytest.raises(ValueError):
+        law.StepFaultPrediction(0.0)
+
+
+def test_handover_started_by_a_preload_follows_only_lower_estimates() -> None:
+    h = law.TableHandover(PLUS)
+    assert h.start((1.0, 1.0, 0.57, 1.0), 0.0)[2] == pytest.approx(0.57)
+    # the converging estimate is above the pre-load: the table stays
+    for k, e in enumerate((0.66, 0.63, 0.60, 0.58)):
+        assert h.update((1.0, 1.0, e, 1.0), 0.1 + k * 0.05, parking=False)[2] == pytest.approx(0.57)
+    # confirmed lower estimates are followed until the follow window ends
+    h.update((1.0, 1.0, 0.50, 1.0), 0.40, parking=False)
+    assert h.update((1.0, 1.0, 0.50, 1.0), 0.46, parking=False)[2] == pytest.approx(0.50)
+    assert h.update((1.0, 1.0, 0.40, 1.0), law.HANDOVER_FOLLOW_S + 0.1, parking=False)[2] == pytest.approx(0.50)
 
 
 # -- the plugin --------------------------------------------------------------------------------
@@ -261,3 +357,82 @@ def test_no_tables_while_disarmed_and_a_refused_reset_is_no_fallback() -> None:
     link.ack(mavftc.MAV_RESULT_DENIED)
     assert ad.capabilities & mavftc.MAVFTC_CAPABILITY_COMPENSATION
     assert any("nominal table DENIED" in n for n in ad.status.notes)
+
+
+# -- the pre-load, through the plugin -----------------------------------------------------------
+def recorded_estimates(mul: float) -> list[Any]:
+    """The recorded sequence as the observers' estimates (isolation from its recorded moment)."""
+    t0_s, isolated_s, _, seq = RECORDED[mul]
+    out = []
+    for k, e in enumerate(seq):
+        t = t0_s + k * SAMPLE_S
+        iso = SimpleNamespace(rotor=3) if t >= isolated_s else None
+        out.append(SimpleNamespace(t_boot_ms=round(1000 * (100.0 + t)), effectiveness=(1.0, 1.0, e, 1.0),
+                                   isolation=iso))
+    return out
+
+
+def feed(ad: ArduPilotAdapter, link: FakeLink, estimates: list[Any], t0_s: float = 100.0) -> None:
+    for est in estimates:
+        link.now_s = est.t_boot_ms / 1000.0
+        ad.on_estimate(est, OBSERVER)
+
+
+OBSERVER = ObserverConfig()
+
+
+def test_a_table_is_preloaded_at_isolation_and_aftc_takes_it_over() -> None:
+    ad, link = adapter()
+    est = recorded_estimates(0.7)
+    before = [e for e in est if e.isolation is None]
+    feed(ad, link, before)
+    assert link.mix_commands() == []  # nothing before isolation
+    feed(ad, link, est[len(before):len(before) + 1])
+    (cmd,) = link.mix_commands()
+    assert cmd.param6 == TABLE_COMPENSATED and (cmd.param1, cmd.param2, cmd.param4) == (1.0, 1.0, 1.0)
+    assert 0.48 < cmd.param3 < 0.62  # the prediction, not the estimate 0.78
+    link.ack(mavftc.MAV_RESULT_ACCEPTED)
+    feed(ad, link, est[len(before) + 1:])
+    assert len(link.mix_commands()) == 1  # one pre-load
+    # the supervisor's AFTA: acknowledged at once (the table is in force); its higher estimate
+    # does not raise the table
+    ad.apply(SetStrategy(7, Strategy.AFTC), 0, link.now_s)
+    assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(7, AckResult.ACCEPTED)]
+    ad.apply(comp((1.0, 1.0, 0.66, 1.0)), 0, link.now_s)
+    assert len(link.mix_commands()) == 1
+    link.now_s += 1.0  # long after the confirmation window: taken over, kept
+    ad.on_estimate(est[-1], OBSERVER)
+    assert len(link.mix_commands()) == 1
+
+
+def test_a_preload_the_supervisor_does_not_take_over_is_undone() -> None:
+    ad, link = adapter()
+    est = recorded_estimates(0.7)
+    feed(ad, link, est)
+    link.ack(mavftc.MAV_RESULT_ACCEPTED)
+    last = est[-1]
+    link.now_s = last.t_boot_ms / 1000.0 + PRELOAD_CONFIRM_S
+    ad.on_estimate(last, OBSERVER)
+    assert [m.param6 for m in link.mix_commands()] == [TABLE_COMPENSATED, TABLE_NOMINAL]
+    # the isolation gone before the supervisor answers: undone at once
+    ad, link = adapter()
+    feed(ad, link, est)
+    link.ack(mavftc.MAV_RESULT_ACCEPTED)
+    ad.on_estimate(SimpleNamespace(t_boot_ms=last.t_boot_ms + 10, effectiveness=(1.0,) * 4, isolation=None),
+                   OBSERVER)
+    assert [m.param6 for m in link.mix_commands()] == [TABLE_COMPENSATED, TABLE_NOMINAL]
+
+
+def test_no_preload_without_the_script_disarmed_or_with_the_papers_observer() -> None:
+    est = recorded_estimates(0.7)
+    ad, link = adapter(found=None)
+    feed(ad, link, est)
+    assert link.mix_commands() == []
+    ad, link = adapter()
+    link.armed = False
+    feed(ad, link, est)
+    assert link.mix_commands() == []
+    ad, link = adapter()
+    for e in est:
+        ad.on_estimate(e, ObserverConfig(form="paper"))  # not the Butterworth response it inverts
+    assert link.mix_commands() == []

@@ -8,7 +8,7 @@ import pytest
 
 from companion.adapters.ardupilot import ARDUPILOT_STREAMS_HZ, ArduPilotAdapter, CopterMode
 from companion.adapters.base import AutopilotIdentity, CommandChannel
-from companion.adapters.mode_parking import FORCE_DISARM_MAGIC
+from companion.adapters.mode_parking import FORCE_DISARM_MAGIC, OWN_DISARM_WAIT_S
 from companion.adapters.px4 import (
     PX4_MOTOR_PARAMS,
     PX4_STREAMS_HZ,
@@ -37,13 +37,16 @@ class FakeLink:
         self.now_s = 0.0
         self.stream_table: dict[int, float] = {}
         self.params_asked: list[str] = []
+        self.messages: list[Any] = []  # what went out beside the command channel
 
     def _send(self, msg: Any) -> bool:
         self.sent.append(msg)
         return True
 
     def send(self, msg: Any) -> bool:
-        self.params_asked.append(msg.param_id)
+        self.messages.append(msg)
+        if msg.get_type() == "PARAM_REQUEST_READ":
+            self.params_asked.append(msg.param_id)
         return True
 
     def request_stream_rates(self, rates_hz: dict[int, float], now_s: float) -> None:
@@ -77,9 +80,11 @@ def test_streams_handed_to_the_link_at_their_rates() -> None:
         assert param in link.params_asked
 
 
-def test_ardupilot_hold_brake_then_loiter_and_land_mode() -> None:
+def test_ardupilot_hold_guided_then_brake_then_loiter_and_land_mode() -> None:
     ad, link = make(ArduPilotAdapter, AP)
     ad.apply(Hold(7, (0.0, 0.0, 10.0)), 1000, 0.0)
+    assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, float(CopterMode.GUIDED), 0.0))
+    link.ack_last(mavftc.MAV_RESULT_DENIED)
     assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, float(CopterMode.BRAKE), 0.0))
     link.ack_last(mavftc.MAV_RESULT_DENIED)
     assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, float(CopterMode.LOITER), 0.0))
@@ -88,6 +93,58 @@ def test_ardupilot_hold_brake_then_loiter_and_land_mode() -> None:
     ad.apply(Land(8, 0.5), 2000, 1.0)
     assert link.last() == (mavftc.MAV_CMD_DO_SET_MODE, (1.0, float(CopterMode.LAND), 0.0))
     assert ad.status.parking_phase == mavftc.MAVFTC_PARKING_LAND
+
+
+def position_targets(link: FakeLink) -> list[Any]:
+    return [m for m in link.messages if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+
+def test_ardupilot_guided_hold_flies_back_to_the_hold_point() -> None:
+    # BRAKE only stops where the vehicle is; GUIDED is given the hold point as its target
+    ad, link = make(ArduPilotAdapter, AP)
+    link.messages.clear()
+    ad.apply(Hold(7, (1.5, -2.0, 9.5)), 1000, 0.0)  # NWU
+    link.ack_last(mavftc.MAV_RESULT_ACCEPTED)
+    ad.stream(1010, 0.01)
+    assert position_targets(link) == []  # not in GUIDED yet (HEARTBEAT still says LOITER)
+    link.custom_mode = CopterMode.GUIDED
+    ad.stream(1020, 0.02)
+    (m,) = position_targets(link)
+    assert (m.target_system, m.target_component, m.coordinate_frame) == (1, 1, mavftc.MAV_FRAME_LOCAL_NED)
+    assert (m.x, m.y, m.z) == (1.5, 2.0, -9.5)  # NED
+    # position only: every velocity, acceleration and yaw field ignored
+    assert m.type_mask & 0b111 == 0 and m.type_mask | 0b111 == 0b110111111111
+    ad.stream(1030, 0.03)
+    assert len(position_targets(link)) == 1
+    ad.stream(1530, 0.53)
+    assert len(position_targets(link)) == 2  # repeated: ArduCopter acknowledges no target
+    ad.apply(Land(8, 0.5), 2000, 1.0)
+    ad.stream(3000, 2.0)
+    assert len(position_targets(link)) == 2  # landing: no more targets
+
+
+def test_ardupilot_disarm_after_land_is_ardupilots_own() -> None:
+    # In LAND, ArduCopter refuses a MAVLink disarm until its land detector is sure, then disarms
+    # by itself: parking's disarm waits for that instead of being answered FAILED
+    ad, link = make(ArduPilotAdapter, AP)
+    link.custom_mode = CopterMode.LAND
+    ad.apply(Disarm(5), 0, 10.0)
+    ad.stream(0, 11.0)
+    assert link.sent == [] and ad.pop_acks() == []
+    link.armed = False
+    ad.stream(0, 11.5)
+    assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(5, AckResult.ACCEPTED)]
+    assert ad.status.parking_phase == mavftc.MAVFTC_PARKING_DONE
+    assert link.sent == []
+    # still armed after the wait: a normal disarm after all
+    link.armed = True
+    ad.apply(Disarm(6), 0, 20.0)
+    ad.stream(0, 20.0 + OWN_DISARM_WAIT_S - 0.01)
+    assert link.sent == []
+    ad.stream(0, 20.0 + OWN_DISARM_WAIT_S)
+    assert link.last() == (mavftc.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0, 0.0))
+    link.ack_last(mavftc.MAV_RESULT_ACCEPTED)
+    assert [(a.command_id, a.result) for a in ad.pop_acks()] == [(6, AckResult.ACCEPTED)]
 
 
 def test_no_compensation_claimed_or_sent() -> None:
