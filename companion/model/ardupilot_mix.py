@@ -129,10 +129,16 @@ def needs_yaw_sacrifice(profile: VehicleProfile, effectiveness: Sequence[float])
 #: below the table's: the table follows the estimate's convergence, not its transients (the
 #: estimate swings while the vehicle answers a new table) [s]
 HANDOVER_CONFIRM_S = 0.05
-#: The table follows the estimate for this long after its first table, then holds: on ArduPilot's
-#: SITL the estimate converges within ~0.5 s of isolation and afterwards undershoots while the
-#: vehicle answers the new table (each lower table makes the next estimate lower) [s]
-HANDOVER_FOLLOW_S = 0.6
+#: The compensated table follows the estimate for this long after its first table, then holds.
+#: Zero (held from the first table): on ArduPilot's SITL each lower table loaded while ArduPilot's
+#: rate integrator is already wound up against the loss swings the vehicle the other way (mul
+#: 0.7: following for 0.6 s gave RMS tilt 3.6°, holding the pre-load 3.1°; without the pre-load
+#: 4.3° against 3.5°; docs/real_autopilots.md); the integrator carries what a held table leaves [s]
+HANDOVER_FOLLOW_S = 0.0
+#: The yaw-sacrificing table follows the estimate for this long after it is chosen, then holds:
+#: the weak motor is past its hover share, the estimate falls on while the vehicle answers, and a
+#: table built for a weaker motor only asks more of the healthy ones [s]
+YAW_SACRIFICE_FOLLOW_S = 0.6
 
 
 class TableHandover:
@@ -140,12 +146,14 @@ class TableHandover:
 
     The first table is :meth:`start`'s (the pre-load at isolation, :class:`StepFaultPrediction`)
     or, without one, the first estimate as it comes (the estimate converges from above: an early
-    one under-compensates, which is safe). After that the table's effectiveness only goes down,
-    per motor, to the highest estimate of the last :data:`HANDOVER_CONFIRM_S`: a loss does not
-    heal in flight, an over-compensated table (effectiveness below the truth) is what can tip
-    the vehicle, and a transient dip of the estimate is not followed. :data:`HANDOVER_FOLLOW_S`
-    after the first table it holds. The yaw-sacrificing choice is kept once made. :meth:`reset`
-    starts over (the supervisor left AFTC, or a disarm)."""
+    one under-compensates, which is safe). The compensated table then follows only
+    :data:`HANDOVER_FOLLOW_S` (the integrator argument there). Following means: per motor, only
+    down, to the highest estimate of the last :data:`HANDOVER_CONFIRM_S` (a loss does not heal in
+    flight, an over-compensated table is what can tip the vehicle, and a transient dip of the
+    estimate is not followed). With parking, once that confirmed estimate says the weak motor can
+    no longer carry its hover share (:func:`needs_yaw_sacrifice`), the table turns
+    yaw-sacrificing, for good, and follows the estimate :data:`YAW_SACRIFICE_FOLLOW_S` from then.
+    :meth:`reset` starts over (the supervisor left AFTC, or a disarm)."""
 
     def __init__(self, profile: VehicleProfile) -> None:
         self._profile = profile
@@ -155,13 +163,13 @@ class TableHandover:
         self._window: list[tuple[float, tuple[float, ...]]] = []
         self.effectiveness: tuple[float, ...] | None = None
         self.yaw_sacrifice = False
-        self._first_s = 0.0
+        self._follow_until_s = 0.0
 
     def start(self, effectiveness: Sequence[float], now_s: float) -> tuple[float, ...]:
         """The first table, chosen before the estimates stream (the pre-load at isolation)."""
         self.reset()
         self.effectiveness = clamp_effectiveness(effectiveness)
-        self._first_s = now_s
+        self._follow_until_s = now_s + HANDOVER_FOLLOW_S
         return self.effectiveness
 
     def update(self, effectiveness: Sequence[float], now_s: float, *, parking: bool) -> tuple[float, ...]:
@@ -171,12 +179,16 @@ class TableHandover:
         self._window.append((now_s, eff))
         if self.effectiveness is None:
             self.effectiveness = eff
-            self._first_s = now_s
-        elif now_s - self._first_s <= HANDOVER_FOLLOW_S:
+            self._follow_until_s = now_s + HANDOVER_FOLLOW_S
+            confirmed = eff
+        else:
             highest = tuple(max(col) for col in zip(*(e for _, e in self._window), strict=True))
-            self.effectiveness = tuple(min(a, b) for a, b in zip(self.effectiveness, highest, strict=True))
-        if parking and needs_yaw_sacrifice(self._profile, self.effectiveness):
+            confirmed = tuple(min(a, b) for a, b in zip(self.effectiveness, highest, strict=True))
+        if parking and not self.yaw_sacrifice and needs_yaw_sacrifice(self._profile, confirmed):
             self.yaw_sacrifice = True
+            self._follow_until_s = now_s + YAW_SACRIFICE_FOLLOW_S
+        if now_s <= self._follow_until_s:
+            self.effectiveness = confirmed
         return self.effectiveness
 
 
@@ -269,7 +281,7 @@ class StepFaultPrediction:
         return min(1.0, max(MIN_EFFECTIVENESS, 1.0 - loss))
 
 
-__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "HOVER_SHARE_MARGIN", "PREDICTION_MIN_FRACTION",
+__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "YAW_SACRIFICE_FOLLOW_S", "HOVER_SHARE_MARGIN", "PREDICTION_MIN_FRACTION",
            "PREDICTION_WINDOW_S", "QUAD_ROTORS", "RPY_FACTOR_MAX", "THROTTLE_FACTOR_MAX", "FactorTable",
            "StepFaultPrediction", "TableHandover", "butterworth3_step", "clamp_effectiveness",
            "compensated_table", "hover_share", "needs_yaw_sacrifice", "nominal_table", "predict_step_loss",

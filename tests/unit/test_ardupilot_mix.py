@@ -74,7 +74,20 @@ def test_yaw_sacrifice_only_below_the_hover_share() -> None:
     assert law.needs_yaw_sacrifice(PLUS, (1.0, 1.0, share, 1.0))
 
 
-def test_handover_takes_the_first_estimate_then_only_confirmed_lower_ones() -> None:
+def test_handover_holds_the_compensated_table_from_the_first_estimate() -> None:
+    h = law.TableHandover(PLUS)
+    assert h.update((1.0, 1.0, 0.79, 1.0), 0.0, parking=False)[2] == pytest.approx(0.79)
+    t = 0.0
+    for e in (0.6, 0.55, 0.5) + (0.49,) * 10 + (1.0,):  # converging, then a jump up
+        t += 0.01
+        assert h.update((1.0, 1.0, e, 1.0), t, parking=False)[2] == pytest.approx(0.79)
+    assert not h.yaw_sacrifice
+    h.reset()
+    assert h.update((1.0, 1.0, 1.0, 1.0), 2.0, parking=False) == (1.0, 1.0, 1.0, 1.0)
+
+
+def test_handover_follows_confirmed_lower_estimates_only_inside_its_window(monkeypatch: Any) -> None:
+    monkeypatch.setattr(law, "HANDOVER_FOLLOW_S", 0.6)
     h = law.TableHandover(PLUS)
     assert h.update((1.0, 1.0, 0.79, 1.0), 0.0, parking=False)[2] == pytest.approx(0.79)
     # a dip shorter than the confirmation window is not followed
@@ -90,11 +103,41 @@ def test_handover_takes_the_first_estimate_then_only_confirmed_lower_ones() -> N
     assert h.update((1.0, 1.0, 1.0, 1.0), t + 0.1, parking=False)[2] == pytest.approx(0.49)
     # held after the follow window, whatever the estimate does
     for k in range(10):
-        h.update((1.0, 1.0, 0.2, 1.0), law.HANDOVER_FOLLOW_S + 0.01 * (k + 1), parking=False)
+        h.update((1.0, 1.0, 0.45, 1.0), 0.6 + 0.01 * (k + 1), parking=False)
     assert h.effectiveness is not None and h.effectiveness[2] == pytest.approx(0.49)
+
+
+def test_handover_turns_yaw_sacrificing_on_the_confirmed_estimate_and_follows_it() -> None:
+    # mul 0.6: the held pre-load (0.54) would never call for it; the estimate does
+    h = law.TableHandover(PLUS)
+    h.start((1.0, 1.0, 0.54, 1.0), 0.0)
+    t = 0.0
+    for e in (0.5, 0.45, 0.42):  # above the hover-share margin: compensated, held
+        t += 0.01
+        assert h.update((1.0, 1.0, e, 1.0), t, parking=True)[2] == pytest.approx(0.54)
     assert not h.yaw_sacrifice
-    h.reset()
-    assert h.update((1.0, 1.0, 1.0, 1.0), 2.0, parking=False) == (1.0, 1.0, 1.0, 1.0)
+    for _ in range(3):  # an estimate below the margin, not yet confirmed for the window
+        t += 0.01
+        h.update((1.0, 1.0, 0.36, 1.0), t, parking=True)
+    assert not h.yaw_sacrifice
+    for _ in range(5):
+        t += 0.01
+        h.update((1.0, 1.0, 0.36, 1.0), t, parking=True)
+    assert h.yaw_sacrifice and h.effectiveness is not None and h.effectiveness[2] == pytest.approx(0.36)
+    switched = t
+    for _ in range(10):  # follows down from then ...
+        t += 0.01
+        h.update((1.0, 1.0, 0.2, 1.0), t, parking=True)
+    assert h.effectiveness[2] == pytest.approx(0.2)
+    h.update((1.0, 1.0, 0.05, 1.0), switched + law.YAW_SACRIFICE_FOLLOW_S + 0.1, parking=True)
+    h.update((1.0, 1.0, 0.05, 1.0), switched + law.YAW_SACRIFICE_FOLLOW_S + 0.2, parking=True)
+    assert h.effectiveness[2] == pytest.approx(0.2)  # ... for its window, then holds
+    # without parking the same estimates never give up yaw
+    h = law.TableHandover(PLUS)
+    h.start((1.0, 1.0, 0.54, 1.0), 0.0)
+    for k in range(10):
+        h.update((1.0, 1.0, 0.36, 1.0), 0.01 * (k + 1), parking=False)
+    assert not h.yaw_sacrifice
 
 
 def test_handover_keeps_the_yaw_sacrificing_choice() -> None:
@@ -188,16 +231,15 @@ def test_prediction_is_bounded_by_the_estimate_and_its_largest_multiple() -> Non
         law.StepFaultPrediction(0.0)
 
 
-def test_handover_started_by_a_preload_follows_only_lower_estimates() -> None:
+def test_handover_started_by_a_preload_holds_it() -> None:
     h = law.TableHandover(PLUS)
     assert h.start((1.0, 1.0, 0.57, 1.0), 0.0)[2] == pytest.approx(0.57)
     # the converging estimate is above the pre-load: the table stays
     for k, e in enumerate((0.66, 0.63, 0.60, 0.58)):
         assert h.update((1.0, 1.0, e, 1.0), 0.1 + k * 0.05, parking=False)[2] == pytest.approx(0.57)
-    # confirmed lower estimates are followed until the follow window ends
+    # and lower ones too: the compensated table is held (HANDOVER_FOLLOW_S = 0)
     h.update((1.0, 1.0, 0.50, 1.0), 0.40, parking=False)
-    assert h.update((1.0, 1.0, 0.50, 1.0), 0.46, parking=False)[2] == pytest.approx(0.50)
-    assert h.update((1.0, 1.0, 0.40, 1.0), law.HANDOVER_FOLLOW_S + 0.1, parking=False)[2] == pytest.approx(0.50)
+    assert h.update((1.0, 1.0, 0.50, 1.0), 0.46, parking=False)[2] == pytest.approx(0.57)
 
 
 # -- the plugin --------------------------------------------------------------------------------
@@ -268,7 +310,8 @@ def test_an_inactive_script_or_another_systems_announcement_is_not_used(value: i
     assert not ad.capabilities & mavftc.MAVFTC_CAPABILITY_COMPENSATION
 
 
-def test_announced_script_gets_the_compensated_table_and_aftc_waits_for_its_ack() -> None:
+def test_announced_script_gets_the_compensated_table_and_aftc_waits_for_its_ack(monkeypatch: Any) -> None:
+    monkeypatch.setattr(law, "HANDOVER_FOLLOW_S", 1.0)  # a table that follows, to see the steps
     ad, link = adapter()
     assert ad.capabilities & mavftc.MAVFTC_CAPABILITY_COMPENSATION
     ad.apply(SetStrategy(7, Strategy.AFTC), 0, link.now_s)
@@ -292,7 +335,8 @@ def test_parking_with_a_motor_below_its_hover_share_sends_the_yaw_sacrificing_ta
     assert link.mix_commands()[-1].param6 == TABLE_YAW_SACRIFICE
 
 
-def test_only_one_table_in_flight_and_the_latest_wish_follows() -> None:
+def test_only_one_table_in_flight_and_the_latest_wish_follows(monkeypatch: Any) -> None:
+    monkeypatch.setattr(law, "HANDOVER_FOLLOW_S", 1.0)
     ad, link = adapter()
     ad.apply(comp((1.0, 1.0, 0.8, 1.0)), 0, link.now_s)
     ad.apply(comp((1.0, 1.0, 0.7, 1.0)), 0, link.now_s + 0.1)
