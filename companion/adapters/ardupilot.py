@@ -349,7 +349,8 @@ class ScriptMix:
         self._supervised = False
         if self._handover is not None:
             self._handover.reset()
-        if self._applied is not None and self._applied[0] != TABLE_NOMINAL:
+        # a table still in flight is followed by the nominal one
+        if any(t is not None and t[0] != TABLE_NOMINAL for t in (self._applied, self._sending)):
             self._wanted = (TABLE_NOMINAL, (1.0,) * ardupilot_mix.QUAD_ROTORS)
             self._send_wanted(now_s)
 

@@ -240,5 +240,5 @@ def mode_parking_plugin(name: str, heartbeat_autopilot: int, adapter: type[ModeP
     return AutopilotPlugin(name=name, by_heartbeat=by_heartbeat, make_adapter=make_adapter, **fields)
 
 
-__all__ = ["FORCE_DISARM_MAGIC", "MODE_ADAPTER_CAPABILITIES", "OWN_DISARM_WAIT_S", "LinkView", "ModeParkingAdapter",
-           "mode_parking_plugin"]
+__all__ = ["FORCE_DISARM_MAGIC", "MODE_ADAPTER_CAPABILITIES", "OWN_DISARM_WAIT_S", "LinkView",
+           "ModeParkingAdapter", "mode_parking_plugin"]

@@ -281,8 +281,8 @@ class StepFaultPrediction:
         return min(1.0, max(MIN_EFFECTIVENESS, 1.0 - loss))
 
 
-__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "YAW_SACRIFICE_FOLLOW_S", "HOVER_SHARE_MARGIN", "PREDICTION_MIN_FRACTION",
-           "PREDICTION_WINDOW_S", "QUAD_ROTORS", "RPY_FACTOR_MAX", "THROTTLE_FACTOR_MAX", "FactorTable",
-           "StepFaultPrediction", "TableHandover", "butterworth3_step", "clamp_effectiveness",
-           "compensated_table", "hover_share", "needs_yaw_sacrifice", "nominal_table", "predict_step_loss",
-           "yaw_sacrificing_table"]
+__all__ = ["HANDOVER_CONFIRM_S", "HANDOVER_FOLLOW_S", "HOVER_SHARE_MARGIN", "PREDICTION_MIN_FRACTION",
+           "PREDICTION_WINDOW_S", "QUAD_ROTORS", "RPY_FACTOR_MAX", "THROTTLE_FACTOR_MAX",
+           "YAW_SACRIFICE_FOLLOW_S", "FactorTable", "StepFaultPrediction", "TableHandover",
+           "butterworth3_step", "clamp_effectiveness", "compensated_table", "hover_share",
+           "needs_yaw_sacrifice", "nominal_table", "predict_step_loss", "yaw_sacrificing_table"]

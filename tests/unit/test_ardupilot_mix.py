@@ -185,7 +185,8 @@ def test_butterworth_step_response_and_its_derivative() -> None:
 
 
 @pytest.mark.parametrize("loss,t_step_s", [(0.5, 0.0), (0.2, 0.013), (0.65, 0.031)])
-def test_prediction_recovers_an_abrupt_loss_the_estimate_has_not_reached(loss: float, t_step_s: float) -> None:
+def test_prediction_recovers_an_abrupt_loss_the_estimate_has_not_reached(loss: float, t_step_s: float) \
+        -> None:
     wb = 10.0
     p = law.StepFaultPrediction(wb)
     for k in range(40):
@@ -465,6 +466,15 @@ def test_a_preload_the_supervisor_does_not_take_over_is_undone() -> None:
     ad.on_estimate(SimpleNamespace(t_boot_ms=last.t_boot_ms + 10, effectiveness=(1.0,) * 4, isolation=None),
                    OBSERVER)
     assert [m.param6 for m in link.mix_commands()] == [TABLE_COMPENSATED, TABLE_NOMINAL]
+    # the pre-load still unanswered when it is undone: the nominal table follows its answer
+    ad, link = adapter()
+    feed(ad, link, est)
+    link.now_s = last.t_boot_ms / 1000.0 + PRELOAD_CONFIRM_S
+    ad.on_estimate(last, OBSERVER)
+    assert [m.param6 for m in link.mix_commands()] == [TABLE_COMPENSATED]
+    link.ack(mavftc.MAV_RESULT_ACCEPTED)
+    tables = {m.param5: m.param6 for m in link.mix_commands()}  # (a retry repeats a sequence number)
+    assert tables == {1.0: TABLE_COMPENSATED, 2.0: TABLE_NOMINAL}
 
 
 def test_no_preload_without_the_script_disarmed_or_with_the_papers_observer() -> None:
