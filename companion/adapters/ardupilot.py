@@ -24,14 +24,19 @@ ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.m
 - Its land detector flags lift-off early and touchdown late: the link judges ground contact
   itself (:mod:`companion.contact`) and watches for a vehicle lying flipped.
 - Modes: MAV_CMD_DO_SET_MODE, param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = custom mode.
-- Fault parking: Hold → BRAKE (stops in place), LOITER if BRAKE is refused; Land → LAND mode
-  (ArduCopter descends at LAND_SPEED and disarms by itself once landed); Disarm → nothing to send
-  if it has already disarmed, a normal disarm otherwise, and the force-disarm magic (21196) only if
-  the normal disarm is refused while the vehicle is on the ground after landing.
+- Fault parking: Hold → GUIDED with the hold point as its position target (SET_POSITION_TARGET_
+  LOCAL_NED, repeated while holding: BRAKE would only stop wherever the vehicle is), BRAKE if
+  GUIDED is refused, LOITER if that is too; Land → LAND mode (ArduCopter descends at LAND_SPEED
+  and disarms by itself once its land detector is sure, refusing a MAVLink disarm before that);
+  Disarm → in LAND, ArduCopter's own disarm is waited for (a normal disarm only if it has not come
+  after OWN_DISARM_WAIT_S); nothing to send if it has already disarmed, a normal disarm otherwise,
+  and the force-disarm magic (21196) only if the normal disarm is refused while the vehicle is on
+  the ground after landing.
 - Mixer compensation only through the project's Lua script (ardupilot_lua/mavftc_mix.lua, on a
   vehicle with FRAME_CLASS 17; docs/real_autopilots.md): once the script's 1 Hz announcement
   (NAMED_VALUE_FLOAT ``MFTC_VER`` > 0 from the autopilot) is heard, COMPENSATION is listed, AFTC is
-  accepted once the script has ACKed the first table, and each change of the table's
+  accepted once the script has ACKed the first table (pre-loaded at isolation, before AFTA, from
+  :class:`~companion.model.ardupilot_mix.StepFaultPrediction`), and each change of the table's
   effectiveness (the estimate through the hand-over rule of
   :class:`~companion.model.ardupilot_mix.TableHandover`, by more than :data:`EFFECTIVENESS_STEP`)
   goes out as MAV_CMD_USER_1 through the command
@@ -140,7 +145,8 @@ def set_copter_mode(mode: int) -> tuple[int, tuple[float, ...]]:
 
 
 class ArduPilotAdapter(ModeParkingAdapter):
-    """ArduCopter: BRAKE (else LOITER) to hold, LAND mode to land; see the module docstring."""
+    """ArduCopter: GUIDED to the hold point (else BRAKE, else LOITER) to hold, LAND mode to land;
+    see the module docstring."""
 
     name = "ardupilot"
     autopilot_name = "ArduPilot"
