@@ -231,9 +231,10 @@ class ScriptMix:
     The first table is pre-loaded the moment the observers isolate a rotor, before the
     supervisor's AFTA (:meth:`on_estimate`): the effectiveness the converging estimate is heading
     for (:class:`~companion.model.ardupilot_mix.StepFaultPrediction`); kept if AFTC or parking
-    follows within :data:`PRELOAD_CONFIRM_S`, else the nominal table is loaded again. Then the
-    table follows the estimate through :class:`~companion.model.ardupilot_mix.TableHandover`
-    (only lower effectiveness, each confirmed over 50 ms, held 0.6 s after the first table). One
+    follows within :data:`PRELOAD_CONFIRM_S`, else the nominal table is loaded again. Then
+    :class:`~companion.model.ardupilot_mix.TableHandover` decides: the compensated table holds,
+    the yaw-sacrificing one (parking, a motor below its hover share) follows the confirmed
+    estimate down for 0.6 s. One
     command in flight at a time; a newer wish waits and replaces an older waiting one, so the
     script always ends on the latest table. ``usable`` turns False for good on a denial or an
     unanswered table (the vehicle then parks as without the script)."""

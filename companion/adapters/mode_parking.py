@@ -3,8 +3,7 @@ mixer compensation (ArduPilot, PX4).
 
 Owns: :class:`ModeParkingAdapter` (stream and motor-parameter requests at start, parking as
 ordered alternatives of mode commands, the disarm rule (waiting for an autopilot that disarms by
-itself after landing), the honest refusal of AFTC/PFTC and
-of the rotor-loss landing) and the
+itself after landing), the honest refusal of AFTC/PFTC and of the rotor-loss landing) and the
 view of the link it needs (:class:`LinkView`). Must not touch: sockets, clocks, decisions, the
 observers, pymavlink's connection layer (messages go out through the link's
 :class:`~companion.adapters.base.CommandChannel`), or ``sitl``. What differs per autopilot (its
