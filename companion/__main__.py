@@ -13,15 +13,28 @@ file, never the key).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 from pathlib import Path
 from types import FrameType
 
-from companion.model.config import ConfigError
-from companion.model.vehicle import VehicleProfile, list_profiles, load_profile
-from companion.telemetry.publish import TelemetryConfigError, add_zenoh_arguments, options_from_args
-from companion.telemetry.schema import InvalidVehicleName, check_vehicle
+#: BLAS threads for this process, unless the user set their own. The companion's linear algebra
+#: is 9 × 9 at most (the observers' discretisation, once per new sample interval); OpenBLAS's
+#: default of a thread per core turns each such ``expm`` from ~0.02 ms into 2–8 ms on a busy
+#: 2-core machine (its threads wake for every call). Set before numpy loads (the imports below).
+BLAS_THREADS = "1"
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, BLAS_THREADS)
+
+from companion.model.config import ConfigError  # noqa: E402 (after the BLAS threads are set)
+from companion.model.vehicle import VehicleProfile, list_profiles, load_profile  # noqa: E402
+from companion.telemetry.publish import (  # noqa: E402
+    TelemetryConfigError,
+    add_zenoh_arguments,
+    options_from_args,
+)
+from companion.telemetry.schema import InvalidVehicleName, check_vehicle  # noqa: E402
 
 EXIT_OK = 0
 EXIT_RUNTIME = 1

@@ -107,8 +107,24 @@ def trace_header(channels: Sequence[str], n_rotors: int) -> list[str]:
     return cols
 
 
+#: How the fast path of :class:`TraceWriter` writes a cell of each type, as ``csv.writer`` with
+#: the floats at ``.6g`` does (``%.6g`` and ``format(v, ".6g")`` are one conversion; ``%d`` of an
+#: ``int`` is its ``str``; a string is written as is when ``csv`` would not quote it).
+_CELL_FORMAT = {float: "%.6g", int: "%d", str: "%s"}
+#: Characters that make ``csv.writer`` (its defaults: QUOTE_MINIMAL, ``,``, ``"``, ``\r\n``)
+#: quote a cell
+_CSV_SPECIAL = frozenset(',"\r\n')
+#: ``csv.writer``'s default line terminator
+_CSV_LINE_END = "\r\n"
+
+
 class TraceWriter:
-    """CSV trace, one row per processed sample; floats written with 6 significant digits."""
+    """CSV trace, one row per processed sample; floats written with 6 significant digits.
+
+    A row is one ``%`` format per row (its cells' types pick the format, cached) rather than the
+    csv module's per-cell conversion: byte for byte the same text (tests/unit/test_outputs.py);
+    a row with a cell of any other type (None, bool, numpy scalars) or a string ``csv`` would
+    quote takes ``csv.writer`` itself."""
 
     def __init__(self, path: str | Path, channels: Sequence[str], n_rotors: int) -> None:
         self._fh: IO[str] = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
@@ -117,12 +133,40 @@ class TraceWriter:
         self._w.writerow(self.header)
         self._width = len(self.header)
         self.rows = 0
+        #: per tuple of cell types: the row's format and where its strings are (None: no fast path)
+        self._formats: dict[tuple[type, ...], tuple[str, tuple[int, ...]] | None] = {}
+        #: strings seen that csv writes unquoted
+        self._plain: set[str] = set()
 
     def write(self, row: Sequence[Any]) -> None:
         if len(row) != self._width:
             raise OutputError(f"trace row has {len(row)} columns, header has {self._width}")
-        self._w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
         self.rows += 1
+        types = tuple(map(type, row))
+        formats = self._formats
+        if types not in formats:
+            formats[types] = self._row_format(types)
+        fast = formats[types]
+        if fast is not None:
+            fmt, str_at = fast
+            plain = self._plain
+            if all(row[k] in plain or self._is_plain(row[k]) for k in str_at):
+                self._fh.write(fmt % tuple(row))
+                return
+        self._w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+
+    @staticmethod
+    def _row_format(types: tuple[type, ...]) -> tuple[str, tuple[int, ...]] | None:
+        if not all(t in _CELL_FORMAT for t in types):
+            return None
+        return (",".join(_CELL_FORMAT[t] for t in types) + _CSV_LINE_END,
+                tuple(k for k, t in enumerate(types) if t is str))
+
+    def _is_plain(self, text: str) -> bool:
+        if not text or not _CSV_SPECIAL.isdisjoint(text):
+            return False  # csv quotes it (an empty cell only alone in its row; such rows are rare)
+        self._plain.add(text)
+        return True
 
     def flush(self) -> None:
         self._fh.flush()

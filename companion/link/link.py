@@ -545,7 +545,12 @@ class Link:
         pymavlink's reader would have given, without decoding what nothing uses."""
         t_s, kind, mid, src_system, src_component, payload = rec
         self.stats.messages_in += 1
-        self._replay_clock(t_s)
+        # _replay_clock inline (this runs per record): _check_lost changes nothing before the deadline
+        self._replay_now_s = t_s
+        if self.first_record_s is None:
+            self.first_record_s = t_s
+        if t_s > self._lost_at_s:
+            self._check_lost(t_s)
         if kind == REC_DECODED:
             self._handle_message(payload, out)
             return
@@ -557,7 +562,11 @@ class Link:
             if kind == REC_HOT:
                 self.stats.not_autopilot += 1
             return
-        self._frame_seen(t_s)
+        # _frame_seen inline, likewise
+        hb = self._last_hb_s
+        cfg = self.config
+        silence_at = t_s + cfg.silence_timeout_s
+        self._lost_at_s = silence_at if hb is None else min(hb + cfg.heartbeat_timeout_s, silence_at)
         if kind == REC_HOT:
             self._hot(mid, payload, out)
 

@@ -27,11 +27,13 @@ from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import (
     CHECKSUM_LEN,
     INCOMPAT_SIGNED,
+    MIN_V2_PACKET_LEN,
     SIGNATURE_LEN,
+    STX_V1,
     STX_V2,
     TLOG_STAMP_LEN,
+    V1_HEADER_LEN,
     V2_HEADER_LEN,
-    packet_at,
     packet_length,
     v2_crc_offset,
     v2_crc_ok_at,
@@ -66,6 +68,11 @@ USED_MESSAGES = frozenset(TELEMETRY) | {
 V2_INCOMPAT_OFFSET = 2
 V2_SYSID_OFFSET = 5
 V2_COMPID_OFFSET = 6
+V2_MSGID_OFFSET = 7  # three bytes, little-endian
+#: Offsets in a MAVLink 1 header (STX len seq sysid compid msgid)
+V1_SYSID_OFFSET = 3
+V1_COMPID_OFFSET = 4
+V1_MSGID_OFFSET = 5
 
 #: CRC-16/MCRF4XX as the dialect computes it (pymavlink's fastcrc); None: every packet takes
 #: pymavlink's decoder.
@@ -313,6 +320,8 @@ REC_DECODED = 0  # a message object (pymavlink's decode): what the link or the a
 REC_HOT = 1  # hot telemetry as its values (hot_values)
 REC_UNUSED = 2  # a message of the dialect no consumer uses, its CRC good: not decoded
 REC_BAD = 3  # not in the dialect, or a bad CRC or length (pymavlink: BAD_DATA / unknown)
+#: A .tlog record's stamp (framer: TLOG_STAMP_LEN bytes, big-endian µs)
+_TLOG_STAMP = struct.Struct(">Q")
 #: Records handed over per read (the link's poll takes what it has room for, keeps the rest)
 TLOG_RECORDS_PER_READ = 500
 
@@ -351,34 +360,52 @@ class TlogReader:
         out: list[tuple[float, int, int, int, int, Any]] = []
         append = out.append
         hot, used, crc_extra, crc16 = self._hot, self._used, self._crc_extra, _mcrf4xx
-        decode, mav_error = self.mav.decode, mavftc.MAVError
-        while len(out) < n and i + TLOG_STAMP_LEN < end_of_data:
-            p = packet_at(data, i + TLOG_STAMP_LEN)
-            if p is None:
+        decode, mav_error, stamp_at = self.mav.decode, mavftc.MAVError, _TLOG_STAMP.unpack_from
+        # The framer's packet_at inline (this runs per record, 400 a second of a recording): a
+        # MAVLink 2 packet's length from its header, MAVLink 1's likewise, and only a whole one.
+        for _ in range(n):
+            start = i + TLOG_STAMP_LEN
+            if start >= end_of_data:
+                break
+            stx = data[start]
+            v2 = stx == STX_V2
+            if v2 and start + 2 < end_of_data:
+                end = start + MIN_V2_PACKET_LEN + data[start + 1] + (
+                    SIGNATURE_LEN if data[start + V2_INCOMPAT_OFFSET] & INCOMPAT_SIGNED else 0)
+            elif stx == STX_V1 and start + 1 < end_of_data:
+                end = start + V1_HEADER_LEN + data[start + 1] + CHECKSUM_LEN
+            else:
+                end = end_of_data + 1  # not a packet (or its header cut)
+            if end > end_of_data:
                 i = end_of_data  # the clean part ends here
                 break
-            t_s = int.from_bytes(data[i:i + TLOG_STAMP_LEN], "big") * TLOG_S_PER_US
-            start, end, mid = p.start, p.end, p.msg_id
+            if v2:
+                m = start + V2_MSGID_OFFSET
+                mid = data[m] | (data[m + 1] << 8) | (data[m + 2] << 16)
+                sysid, compid = data[start + V2_SYSID_OFFSET], data[start + V2_COMPID_OFFSET]
+            else:
+                mid = data[start + V1_MSGID_OFFSET]
+                sysid, compid = data[start + V1_SYSID_OFFSET], data[start + V1_COMPID_OFFSET]
+            t_s = stamp_at(data, i)[0] * TLOG_S_PER_US
             i = end
-            v2 = data[start] == STX_V2
             decoder = hot.get(mid) if v2 else None
             if decoder is not None:
                 values = hot_values(data, start, end, decoder)
-                append((t_s, REC_BAD, mid, p.sysid, p.compid, None) if values is None else
-                       (t_s, REC_HOT, mid, p.sysid, p.compid, values))
+                append((t_s, REC_BAD, mid, sysid, compid, None) if values is None else
+                       (t_s, REC_HOT, mid, sysid, compid, values))
             elif mid in used or not v2 or crc16 is None:
                 try:
                     msg = decode(bytearray(data[start:end]))
                 except mav_error:
-                    append((t_s, REC_BAD, mid, p.sysid, p.compid, None))
+                    append((t_s, REC_BAD, mid, sysid, compid, None))
                     continue
                 msg._timestamp = t_s
-                append((t_s, REC_DECODED, mid, p.sysid, p.compid, msg))
+                append((t_s, REC_DECODED, mid, sysid, compid, msg))
             else:
                 extra = crc_extra.get(mid)
                 good = extra is not None and v2_crc_ok_at(data, start, v2_crc_offset(data, start, end), extra,
                                                           crc16)
-                append((t_s, REC_UNUSED if good else REC_BAD, mid, p.sysid, p.compid, None))
+                append((t_s, REC_UNUSED if good else REC_BAD, mid, sysid, compid, None))
         self._pos = i
         return out
 
