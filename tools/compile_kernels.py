@@ -2,7 +2,8 @@
 
 Owns: calling the three compile entry points in order — the Simulator's tick kernels
 (:func:`sitl.sim.compile_kernels`), the companion's observer (:func:`companion.observers.compile_kernel`)
-and the batched simulator (:func:`sitl.batch.warm_up`) — and printing what each took. On a fresh
+and the batched simulator (:func:`sitl.batch.warm_up`) — then the packages' bytecode, and printing
+what each took. On a fresh
 checkout that is minutes of CPU (docs/performance.md); ``make`` runs it once at install, so that a
 first test, demo or sweep loads the kernels from numba's cache (< 1 s) instead of compiling them
 under a start-up timeout. Must not touch: the kernels themselves.
@@ -36,11 +37,31 @@ def _batch() -> float:
     return warm_up()
 
 
+#: the packages whose bytecode is written once here: an editable install has none, and where
+#: PYTHONDONTWRITEBYTECODE is set no process writes it, so each would compile the sources at every
+#: start (the dialect module alone is 1.8 MB: 0.2–0.7 s). Python reads it whatever that variable
+#: says, and ignores it once its source changes.
+BYTECODE_PACKAGES = ("companion", "sitl", "tools")
+
+
+def _bytecode() -> float:
+    import compileall
+
+    from companion.model.jit import SOURCE_ROOT
+
+    t0 = time.monotonic()
+    for name in BYTECODE_PACKAGES:
+        if (SOURCE_ROOT / name).is_dir():
+            compileall.compile_dir(SOURCE_ROOT / name, quiet=1)  # a read-only install: pip wrote it
+    return time.monotonic() - t0
+
+
 #: what is compiled, in this order (the batch reuses the observer's and the tick's kernels)
 STEPS: tuple[tuple[str, Callable[[], float]], ...] = (
     ("simulator tick (sitl.sim.compile_kernels)", _simulator),
     ("observer (companion.observers.compile_kernel)", _observer),
     ("batched simulator (sitl.batch.warm_up)", _batch),
+    ("bytecode (compileall of " + ", ".join(BYTECODE_PACKAGES) + ")", _bytecode),
 )
 
 
