@@ -337,9 +337,11 @@ class Companion:
         if sev.changed:
             tel.publish_severity(s.t_boot_ms, sev.level.name, int(sev.channel), decision.strategy.name)
         trace = self.outputs.trace
-        if trace is not None or tel.enabled:
+        publish = tel.enabled
+        if trace is not None or publish:
             norm = residual_norm(est)  # for the telemetry and the trace: computed once per sample
-            tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, norm)
+            if publish:
+                tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, norm)
             if trace is not None:
                 trace.write(self._trace_row(s, est, norm))
         adapter = self.adapter

@@ -548,8 +548,11 @@ def _compiled_kernel() -> Any:
     if not _KERNEL_COMPILED:
         import numba
 
-        f8, i8, arr = numba.float64, numba.int64, numba.float64[::1]
-        thau.observer_kernel.compile(numba.void(arr, arr, arr, arr, arr, i8, i8, i8, i8, f8, f8, i8,
+        # The types ObserverBank.step passes (n_rotors, fresh, action, keep, t, dt, on_ground, …):
+        # any other signature here is one more specialization, compiled at the first call of the
+        # first process after install (seconds, in its loop), then loaded from the cache by each.
+        f8, i8, b1, arr = numba.float64, numba.int64, numba.boolean, numba.float64[::1]
+        thau.observer_kernel.compile(numba.void(arr, arr, arr, arr, arr, i8, b1, i8, b1, f8, f8, b1,
                                                 *(f8,) * 12))
         _KERNEL_COMPILED = True
     return thau.observer_kernel

@@ -309,7 +309,8 @@ class FrameAssembler:
             self._open_buffer()
             return
         self._streams.note(MSG_ATTITUDE, t)
-        self.t_latest_ms = max(self.t_latest_ms, t)
+        if t > self.t_latest_ms:  # max() without the call (per message)
+            self.t_latest_ms = t
         if self._pending is not None:
             self._emit(self._pending, out, exact=False)
         euler = frames.euler_mavlink_to_model(vals[1], vals[2], vals[3])
@@ -375,7 +376,8 @@ class FrameAssembler:
                 # the nominal period follows the normal spacing (gaps excluded)
                 self._period_ms = float(dt) if nominal <= 0.0 else nominal + PERIOD_SMOOTHING * (dt - nominal)
         self._last_sample_ms = t
-        self.t_latest_ms = max(self.t_latest_ms, t)
+        if t > self.t_latest_ms:
+            self.t_latest_ms = t
         omega_sq = self._omega_sq
         u = self._mixer.forward(omega_sq)
         self.stats.samples += 1
