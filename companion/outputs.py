@@ -149,8 +149,8 @@ class TraceWriter:
         fast = formats[types]
         if fast is not None:
             fmt, str_at = fast
-            plain = self._plain
-            if all(row[k] in plain or self._is_plain(row[k]) for k in str_at):
+            texts = [row[k] for k in str_at]
+            if self._plain.issuperset(texts) or all(map(self._is_plain, texts)):
                 self._fh.write(fmt % tuple(row))
                 return
         self._w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
