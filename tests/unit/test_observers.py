@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from _ftc_plant import Plant, PlantRun, rotor_sine, thrust_sine
 
+from companion.model import thau
+from companion.model.jit import JIT_ACTIVE
 from companion.model.vehicle import load_profile
 from companion.observers import (
     DetectionConfig,
@@ -16,6 +18,7 @@ from companion.observers import (
     NoFaultObserver,
     ObserverBank,
     ObserverConfig,
+    compile_kernel,
     detection_gains,
     estimator_gains,
     foh_matrices,
@@ -394,3 +397,16 @@ def test_compiled_kernel_matches_plain_python(cfg: ObserverConfig) -> None:
     assert worst <= 1e-12, worst
     # the run did go through the frozen, detecting and isolating paths
     assert {p[0] for p in paths} == {True, False} and any(p[1] for p in paths) and any(p[2] for p in paths)
+
+
+@pytest.mark.skipif(not JIT_ACTIVE, reason="the compiled kernel needs numba")
+def test_the_kernel_is_compiled_for_the_types_the_bank_passes() -> None:
+    # compile_kernel (mavftc-compile, at install) compiles one signature; a call of other types
+    # would compile a second one at the first sample of the first process after install (seconds,
+    # in a live loop), and every later process would load both.
+    assert compile_kernel()
+    compiled = list(thau.observer_kernel.signatures)
+    bank = ObserverBank(PROFILE)
+    for s, freeze, landing in every_path_run():
+        bank.step(s, freeze, landing)
+    assert len(compiled) == 1 and list(thau.observer_kernel.signatures) == compiled
