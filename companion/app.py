@@ -161,7 +161,8 @@ class Companion:
                        bind_source=cfg.bind_source,
                        reorder_window_ms=(DEFAULT_REORDER_WINDOW_MS if cfg.reorder_window_ms is None
                                           else cfg.reorder_window_ms)),
-            on_message=self.outputs.tlog_packet,
+            # the tlog's writer itself, per packet (none without --tlog: nothing copied for it)
+            on_message=self.outputs.tlog.write if self.outputs.tlog is not None else None,
         )
         self.plugins = PluginChooser(cfg.adapter)
         self.link.use_plugins(self.plugins)

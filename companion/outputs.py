@@ -229,10 +229,6 @@ class Outputs:
         if self.on_event is not None:
             self.on_event(obj)
 
-    def tlog_packet(self, packet: bytes, wall_time_s: float) -> None:
-        if self.tlog is not None:
-            self.tlog.write(packet, wall_time_s)
-
     def tick(self, now_s: float) -> None:
         if now_s - self._last_flush_s >= self.flush_period_s:
             self._last_flush_s = now_s

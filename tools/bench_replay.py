@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                     up = statistics.median(t[k] for t in startup[(label, log)])
                     totals[label] += med
                     meds.append(med)
-                    after = f"{span / (med - up):7.0f}×" if med > up else "      —"
+                    after = f"{span / (med - up):7.0f}×" if med > up else f"{'—':>8s}"  # within the noise
                     cells.append(f"{med:6.2f} s {span / med:6.1f}×  {up:5.2f} s  {after}")
                 ratio = f"   {meds[0] / meds[-1]:5.2f}" if len(variants) == 2 else ""
                 print(f"{log.parent.name + '/' + log.name:34s} {span:6.1f}s  "
