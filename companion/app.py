@@ -161,7 +161,8 @@ class Companion:
                        bind_source=cfg.bind_source,
                        reorder_window_ms=(DEFAULT_REORDER_WINDOW_MS if cfg.reorder_window_ms is None
                                           else cfg.reorder_window_ms)),
-            on_message=self.outputs.tlog_packet,
+            # the tlog's writer itself, per packet (none without --tlog: nothing copied for it)
+            on_message=self.outputs.tlog.write if self.outputs.tlog is not None else None,
         )
         self.plugins = PluginChooser(cfg.adapter)
         self.link.use_plugins(self.plugins)
@@ -339,9 +340,11 @@ class Companion:
         if sev.changed:
             tel.publish_severity(s.t_boot_ms, sev.level.name, int(sev.channel), decision.strategy.name)
         trace = self.outputs.trace
-        if trace is not None or tel.enabled:
+        publish = tel.enabled
+        if trace is not None or publish:
             norm = residual_norm(est)  # for the telemetry and the trace: computed once per sample
-            tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, norm)
+            if publish:
+                tel.publish_estimate(s.t_boot_ms, est.f_hat, est.rotor_omega_sq_offset, norm)
             if trace is not None:
                 trace.write(self._trace_row(s, est, norm))
         adapter = self.adapter
