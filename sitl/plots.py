@@ -1,11 +1,19 @@
 """PNG plots of a :class:`sitl.trace.Trace`: trajectory, attitude, altitude, rotors, faults.
 
-Owns: figure layout only. Must not touch: the simulation; matplotlib is imported here (with the
+Owns: figure layout. Must not touch: the simulation; matplotlib is imported here (with the
 non-interactive Agg backend) so nothing else pays its import cost.
+
+Each figure is written by its own function (:data:`FIGURES`), so a caller can draw them in
+several processes. A legend at ``loc="best"`` is placed by counting every curve's vertices
+under each candidate place (30,001 samples per curve for a 300 s run), and matplotlib does that
+search again at each drawing pass (the layout's and the PNG's, several times each): here it is
+done once, at the final layout and the PNG's resolution, and the legend is fixed at the place it
+found (:func:`_fix_legends`), which draws the same pixels.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -16,6 +24,33 @@ import numpy as np  # noqa: E402
 
 from sitl.trace import Trace  # noqa: E402
 
+#: resolution of the PNGs [dots per inch]
+SAVE_DPI = 90
+
+
+def _fix_legends(fig: plt.Figure) -> None:
+    """Fix each "best" legend of the figure's 2-D axes at the place matplotlib's search picks at
+    :data:`SAVE_DPI` with the layout as it is now. (A 3-D axes projects its curves only while
+    drawing, so its legend is left to matplotlib.)"""
+    legends = [leg for ax in fig.axes if ax.name != "3d" and (leg := ax.get_legend()) is not None]
+    if not legends:
+        return
+    dpi = fig.dpi
+    fig.dpi = SAVE_DPI
+    try:
+        renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]  # Agg's canvas
+        for leg in legends:
+            best = leg.get_window_extent(renderer).p0
+            # the codes in matplotlib's order, which also breaks its ties (the lowest wins)
+            for code in range(1, len(leg.codes)):
+                leg.set_loc(code)
+                if np.array_equal(leg.get_window_extent(renderer).p0, best):
+                    break
+            else:  # no fixed place matches (not seen): leave the search to matplotlib
+                leg.set_loc("best")
+    finally:
+        fig.dpi = dpi
+
 
 def _mark_events(ax: plt.Axes, tr: Trace) -> None:
     for e in tr.events:
@@ -23,21 +58,17 @@ def _mark_events(ax: plt.Axes, tr: Trace) -> None:
             ax.axvline(e.time_s, color="r" if e.kind == "crash" else "0.6", lw=0.8, ls="--")
 
 
-def write_plots(tr: Trace, out_dir: str | Path) -> list[Path]:
-    """Write trajectory.png, attitude.png, altitude.png, rotors.png, fault.png; return the paths."""
-    d = Path(out_dir)
-    d.mkdir(parents=True, exist_ok=True)
-    t = tr.time_s
-    paths: list[Path] = []
+def _save(fig: plt.Figure, tr: Trace, name: str, out_dir: Path) -> Path:
+    fig.suptitle(f"{tr.name}: {name}")
+    fig.tight_layout()
+    _fix_legends(fig)
+    p = out_dir / f"{name}.png"
+    fig.savefig(p, dpi=SAVE_DPI)
+    plt.close(fig)
+    return p
 
-    def save(fig: plt.Figure, name: str) -> None:
-        fig.suptitle(f"{tr.name}: {name}")
-        fig.tight_layout()
-        p = d / f"{name}.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
 
+def _trajectory(tr: Trace) -> plt.Figure:
     fig = plt.figure(figsize=(10, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.plot(tr.reference_pos_m[:, 0], tr.reference_pos_m[:, 1], tr.reference_pos_m[:, 2], "k--", lw=0.8,
@@ -52,22 +83,27 @@ def write_plots(tr: Trace, out_dir: str | Path) -> list[Path]:
     ax.legend()
     ax2 = fig.add_subplot(1, 2, 2)
     err = np.linalg.norm(tr.pos_m - tr.reference_pos_m, axis=1)
-    ax2.plot(t, err)
+    ax2.plot(tr.time_s, err)
     ax2.set_xlabel("t [s]")
     ax2.set_ylabel("|position error| [m]")
     _mark_events(ax2, tr)
-    save(fig, "trajectory")
+    return fig
 
+
+def _attitude(tr: Trace) -> plt.Figure:
     fig, axs = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     for k, name in enumerate(("roll phi", "pitch theta", "yaw psi")):
-        axs[k].plot(t, np.degrees(tr.euler_rad[:, k]), label="true")
-        axs[k].plot(t, np.degrees(tr.measured[:, 6 + k]), lw=0.5, alpha=0.6, label="measured")
+        axs[k].plot(tr.time_s, np.degrees(tr.euler_rad[:, k]), label="true")
+        axs[k].plot(tr.time_s, np.degrees(tr.measured[:, 6 + k]), lw=0.5, alpha=0.6, label="measured")
         axs[k].set_ylabel(f"{name} [deg]")
         _mark_events(axs[k], tr)
     axs[0].legend()
     axs[-1].set_xlabel("t [s]")
-    save(fig, "attitude")
+    return fig
 
+
+def _altitude(tr: Trace) -> plt.Figure:
+    t = tr.time_s
     fig, axs = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     axs[0].plot(t, tr.measured[:, 2], lw=0.5, alpha=0.6, label="measured")
     axs[0].plot(t, tr.pos_m[:, 2], label="true")
@@ -81,30 +117,52 @@ def write_plots(tr: Trace, out_dir: str | Path) -> list[Path]:
     for a in axs:
         _mark_events(a, tr)
     axs[-1].set_xlabel("t [s]")
-    save(fig, "altitude")
+    return fig
 
+
+def _rotors(tr: Trace) -> plt.Figure:
     fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     n = tr.rotor_cmd_omega_sq.shape[1]
     for i in range(n):
-        axs[0].plot(t, tr.rotor_cmd_omega_sq[:, i], lw=0.8, label=f"rotor {i + 1}")
-        axs[1].plot(t, tr.rotor_omega_sq_eff[:, i], lw=0.8, label=f"rotor {i + 1}")
+        axs[0].plot(tr.time_s, tr.rotor_cmd_omega_sq[:, i], lw=0.8, label=f"rotor {i + 1}")
+        axs[1].plot(tr.time_s, tr.rotor_omega_sq_eff[:, i], lw=0.8, label=f"rotor {i + 1}")
     axs[0].set_ylabel("commanded ω² [rad²/s²]")
     axs[1].set_ylabel("effective ω² [rad²/s²]")
     axs[0].legend(ncol=n)
     axs[-1].set_xlabel("t [s]")
-    save(fig, "rotors")
+    return fig
 
+
+def _fault(tr: Trace) -> plt.Figure:
     fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for k, name in enumerate(("U_T [N]", "U_phi [N m]", "U_theta [N m]", "U_psi [N m]")):
-        axs[0].plot(t, tr.fault_u_offset[:, k], label=name)
+        axs[0].plot(tr.time_s, tr.fault_u_offset[:, k], label=name)
     axs[0].set_ylabel("true fault in U")
     axs[0].legend()
+    n = tr.fault_rotor_omega_sq_offset.shape[1]
     for i in range(n):
-        axs[1].plot(t, tr.fault_rotor_omega_sq_offset[:, i], label=f"rotor {i + 1}")
+        axs[1].plot(tr.time_s, tr.fault_rotor_omega_sq_offset[:, i], label=f"rotor {i + 1}")
     axs[1].set_ylabel("rotor ω² offset [rad²/s²]")
     axs[1].legend(ncol=n)
     for a in axs:
         _mark_events(a, tr)
     axs[-1].set_xlabel("t [s]")
-    save(fig, "fault")
+    return fig
+
+
+#: every figure by its file's name (without ``.png``), in the order they are written
+FIGURES: dict[str, Callable[[Trace], plt.Figure]] = {
+    "trajectory": _trajectory, "attitude": _attitude, "altitude": _altitude, "rotors": _rotors,
+    "fault": _fault,
+}
+
+
+def write_plots(tr: Trace, out_dir: str | Path, names: Sequence[str] | None = None) -> list[Path]:
+    """Write the PNGs of :data:`FIGURES` (only ``names`` if given, in that order) into
+    ``out_dir``; return their paths."""
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in FIGURES if names is None else names:
+        paths.append(_save(FIGURES[name](tr), tr, name, d))
     return paths
