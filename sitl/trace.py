@@ -33,12 +33,13 @@ name                        ()        scenario name
 from __future__ import annotations
 
 import csv
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from sitl.npz import write_npz
 
 if TYPE_CHECKING:
     from sitl.sim import Simulator
@@ -120,11 +121,7 @@ class Trace:
             event_detail=np.array([e.detail for e in ev], dtype=str),
         )
         # np.savez_compressed's format (a zip of .npy members) at a faster deflate level
-        with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED,
-                             compresslevel=NPZ_DEFLATE_LEVEL) as z:
-            for key, a in arrays.items():
-                with z.open(f"{key}.npy", "w", force_zip64=True) as fh_npy:
-                    np.lib.format.write_array(fh_npy, np.asanyarray(a), allow_pickle=False)
+        write_npz(path, arrays, NPZ_DEFLATE_LEVEL)
         with (d / "events.csv").open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["tick", "time_s", "kind", "detail"])
