@@ -9,6 +9,7 @@ Must not touch: simulation logic (it calls :mod:`sitl.offline`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.util
 import sys
@@ -19,37 +20,45 @@ from companion.model.config import ConfigError
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from sitl.offline import run
-    from sitl.scenario import load_scenario
+    from sitl.plot_worker import PlotJob
 
-    try:
-        scenario = load_scenario(args.scenario)
-    except ConfigError as exc:
-        print(f"sitl run: bad scenario {args.scenario}: {exc}", file=sys.stderr)
-        return 2
-    if args.seed is not None:
-        scenario = scenario.replace(seed=args.seed)
-    if args.duration is not None:
-        scenario = scenario.replace(duration_s=args.duration)
-    t0 = time.perf_counter()
-    trace = run(scenario)
-    wall = time.perf_counter() - t0
     out = Path(args.out)
-    path = trace.save(out)
-    print(f"{scenario.name}: {scenario.duration_s:g} s simulated in {wall:.2f} s "
-          f"({scenario.duration_s / wall:.0f}x real time)")
-    for e in trace.events:
-        print(f"  {e.time_s:9.3f} s  {e.kind:12s} {e.detail}")
-    print(f"trace: {path}")
-    if not args.no_plots:
-        from sitl.plots import write_plots
+    # started first: where a second core is free, matplotlib is imported and the figures drawn
+    # beside the kernels' loading, the run and the trace's writing (sitl/plot_worker.py)
+    with contextlib.ExitStack() as stack:
+        plots = None if args.no_plots else stack.enter_context(PlotJob(out))
+        from sitl.offline import run
+        from sitl.scenario import load_scenario
 
-        for p in write_plots(trace, out):
-            print(f"plot:  {p}")
+        try:
+            scenario = load_scenario(args.scenario)
+        except ConfigError as exc:
+            print(f"sitl run: bad scenario {args.scenario}: {exc}", file=sys.stderr)
+            return 2
+        if args.seed is not None:
+            scenario = scenario.replace(seed=args.seed)
+        if args.duration is not None:
+            scenario = scenario.replace(duration_s=args.duration)
+        t0 = time.perf_counter()
+        trace = run(scenario)
+        wall = time.perf_counter() - t0
+        if plots is not None:
+            plots.submit(trace)
+        path = trace.save(out)
+        print(f"{scenario.name}: {scenario.duration_s:g} s simulated in {wall:.2f} s "
+              f"({scenario.duration_s / wall:.0f}x real time)")
+        for e in trace.events:
+            print(f"  {e.time_s:9.3f} s  {e.kind:12s} {e.detail}")
+        print(f"trace: {path}")
+        if plots is not None:
+            for p in plots.paths():
+                print(f"plot:  {p}")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(subcommands: frozenset[str] | None = None) -> argparse.ArgumentParser:
+    """The command line; with ``subcommands``, only those added (a ``run`` does not import the
+    endpoint's module, ~20 ms of start-up)."""
     parser = argparse.ArgumentParser(prog="python -m sitl", description="mavftc simulated autopilot")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("run", help="run a scenario offline as fast as possible; write trace and plots")
@@ -59,14 +68,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="override duration_s")
     p.add_argument("--no-plots", action="store_true", help="write the trace only")
     p.set_defaults(func=cmd_run)
-    if importlib.util.find_spec("sitl.serve") is not None:
+    if (subcommands is None or "serve" in subcommands) and importlib.util.find_spec("sitl.serve") is not None:
         serve = importlib.import_module("sitl.serve")
         serve.add_parser(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    given = sys.argv[1:] if argv is None else argv
+    only_run = frozenset({"run"}) if given[:1] == ["run"] else None
+    args = build_parser(only_run).parse_args(given)
     return int(args.func(args))
 
 

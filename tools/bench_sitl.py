@@ -19,6 +19,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from sitl.offline import run
@@ -55,18 +56,68 @@ def step_cost_us(name: str, integrator: str, n: int = 50_000, repeats: int = 5) 
     return best / n * 1e6
 
 
-def command_s(tree: Path = HERE, plots: bool = True) -> float:
-    """Wall seconds of ``python -m sitl run rectangle_fault_free`` (the whole command) from
-    ``tree``, in a fresh interpreter."""
+def command_s(tree: Path = HERE, plots: bool = True) -> tuple[float, float]:
+    """(wall seconds, CPU seconds) of ``python -m sitl run rectangle_fault_free`` (the whole
+    command) from ``tree``, in a fresh interpreter. The CPU is user + system time of the command
+    and every process it started (its plot workers included)."""
+    import resource
     import tempfile
 
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "sitl", "run", "rectangle_fault_free", "--out", out,
                *([] if plots else ["--no-plots"])]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run(cmd, cwd=tree, check=True, capture_output=True,
                        env=dict(os.environ, PYTHONPATH=str(tree)))
-        return time.perf_counter() - t0
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+#: one run of the rectangle with each part of ``python -m sitl run`` timed in turn, in one
+#: process and without overlap (what each part costs, not how they overlap): printed as
+#: ``part seconds`` lines. Uses only what both trees of an A/B have.
+_STAGES_CODE = """
+import time, tempfile
+t = [time.perf_counter()]
+def mark(): t.append(time.perf_counter())
+from sitl.offline import run
+from sitl.scenario import load_scenario
+mark()
+sc = load_scenario("rectangle_fault_free")
+from sitl.sim import Simulator
+Simulator(sc.replace(duration_s=0.01), per_tick_kernels=False)
+mark()
+tr = run(sc)
+mark()
+out = tempfile.mkdtemp()
+tr.save(out)
+mark()
+import sitl.plots
+mark()
+sitl.plots.write_plots(tr, out)
+mark()
+names = ("imports (sitl, numpy, numba)", "kernels loaded", "run", "trace written",
+         "matplotlib imported", "plots drawn")
+for n, a, b in zip(names, t, t[1:]):
+    print(f"{b - a:.4f} {n}")
+"""
+
+
+def stages_s(tree: Path = HERE) -> dict[str, float]:
+    """Seconds of each part of the command (:data:`_STAGES_CODE`), and of an interpreter that
+    does nothing, in fresh interpreters from ``tree``."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "pass"], cwd=tree, env=env, check=True)
+    parts = {"interpreter start and exit": time.perf_counter() - t0}
+    out = subprocess.run([sys.executable, "-c", _STAGES_CODE], cwd=tree, env=env, check=True,
+                         capture_output=True, text=True).stdout
+    for line in out.splitlines():
+        seconds, name = line.split(" ", 1)
+        parts[name] = float(seconds)
+    return parts
 
 
 def offline_rtf(duration_s: float | None = None) -> tuple[float, float, int]:
@@ -83,7 +134,9 @@ def offline_rtf(duration_s: float | None = None) -> tuple[float, float, int]:
 def _measure_in(tree: Path, what: str, n: int) -> float:
     """One measurement in a fresh interpreter with ``tree`` first on the path."""
     if what.startswith("command"):
-        return OFFLINE_S / command_s(tree, plots=what == "command")
+        wall, cpu = command_s(tree, plots=what == "command")
+        _COMMAND_CPU_S.setdefault((tree, what), []).append(cpu)
+        return OFFLINE_S / wall
     code = ("import sys; from tools.bench_sitl import step_cost_us, offline_rtf\n"
             f"w = {what!r}\n"
             "if w == 'offline':\n"
@@ -98,15 +151,20 @@ def _measure_in(tree: Path, what: str, n: int) -> float:
 
 #: the rectangle's duration [s]; the offline and whole-command figures fly all of it
 OFFLINE_S = 300.0
+#: CPU seconds of each whole-command measurement, by (tree, case), for the A/B's report
+_COMMAND_CPU_S: dict[tuple[Path, str], list[float]] = {}
 #: real-time factors (higher is better) rather than µs per step
 _RTF_CASES = ("offline", "command-no-plots", "command")
 _RTF_LABELS = {"offline": "offline 300 s, in-process", "command-no-plots": "python -m sitl run --no-plots",
                "command": "python -m sitl run (plots)"}
 
 
-def ab(baseline: Path, n: int, rounds: int) -> None:
+#: every row of the A/B, in its order
+AB_CASES = (*(f"{name}:{integ}" for name, integ in STEP_CASES), *_RTF_CASES)
+
+
+def ab(baseline: Path, n: int, rounds: int, cases: Sequence[str] = AB_CASES) -> None:
     print(f"A/B: baseline {baseline} vs current {HERE}, {rounds} alternating rounds, best of each")
-    cases = [f"{name}:{integ}" for name, integ in STEP_CASES] + list(_RTF_CASES)
     for what in cases:
         rtf = what in _RTF_CASES
         worst = 0.0 if rtf else float("inf")
@@ -117,10 +175,32 @@ def ab(baseline: Path, n: int, rounds: int) -> None:
                 best[label] = max(best[label], v) if rtf else min(best[label], v)
         b, c = best["baseline"], best["current"]
         if rtf:
+            cpu = ""
+            if what.startswith("command"):
+                cb, cc = (min(_COMMAND_CPU_S[(tree, what)]) for tree in (baseline, HERE))
+                cpu = f"; CPU {cb:.2f} s -> {cc:.2f} s (ratio {cc / cb:.2f})"
             print(f"{_RTF_LABELS[what]:30s} baseline {b:7.1f}x  current {c:7.1f}x real time  "
-                  f"speed ratio {c / b:.2f}  ({OFFLINE_S / b:.2f} s -> {OFFLINE_S / c:.2f} s)", flush=True)
+                  f"speed ratio {c / b:.2f}  ({OFFLINE_S / b:.2f} s -> {OFFLINE_S / c:.2f} s wall{cpu})",
+                  flush=True)
         else:
             print(f"{what:30s} baseline {b:6.2f} µs  current {c:6.2f} µs  ratio {c / b:.2f}", flush=True)
+
+
+def breakdown(trees: dict[str, Path], rounds: int) -> None:
+    """The parts of the command (:func:`stages_s`) per tree, alternating, best of ``rounds``."""
+    best: dict[str, dict[str, float]] = {label: {} for label in trees}
+    for _ in range(rounds):
+        for label, tree in trees.items():
+            for part, seconds in stages_s(tree).items():
+                best[label][part] = min(best[label].get(part, float("inf")), seconds)
+    labels = list(trees)
+    print("parts of python -m sitl run, one after another in one process (best of "
+          f"{rounds}): " + " | ".join(labels))
+    for part in best[labels[0]]:
+        row = "  ".join(f"{best[label].get(part, float('nan')):6.3f} s" for label in labels)
+        print(f"  {part:30s} {row}")
+    for label in labels:
+        print(f"  {'sum (' + label + ')':30s} {sum(best[label].values()):6.3f} s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,10 +208,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer steps (for CI smoke runs)")
     ap.add_argument("--baseline", type=Path, default=None, help="another checkout to compare against")
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of the A/B (default 3)")
+    ap.add_argument("--cases", nargs="+", choices=AB_CASES, default=AB_CASES, metavar="CASE",
+                    help=f"rows of the A/B (default all: {' '.join(AB_CASES)})")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="time each part of the command (imports, kernels, run, trace, plots) in "
+                         "turn, for this tree and the baseline")
     args = ap.parse_args(argv)
     n = 10_000 if args.quick else 50_000
+    if args.breakdown:
+        trees = {"current": HERE} if args.baseline is None else {"baseline": args.baseline.resolve(),
+                                                                  "current": HERE}
+        breakdown(trees, args.rounds)
+        return 0
     if args.baseline is not None:
-        ab(args.baseline.resolve(), n, args.rounds)
+        ab(args.baseline.resolve(), n, args.rounds, args.cases)
         return 0
     for name, integ in STEP_CASES:
         label = f"{name}{' (fault on)' if load_scenario(name).faults else ''}"
@@ -143,9 +233,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{wall / (d * load_scenario('rectangle_fault_free').rates.physics_hz) * 1e9:.0f} ns per tick")
     if not args.quick:
         for plots in (False, True):
-            wall = command_s(plots=plots)
+            wall, cpu = command_s(plots=plots)
             print(f"python -m sitl run rectangle_fault_free{'' if plots else ' --no-plots'}: {wall:.2f} s = "
-                  f"{OFFLINE_S / wall:.0f}x real time (target >= 300x with plots)")
+                  f"{OFFLINE_S / wall:.0f}x real time, {cpu:.2f} CPU s (target >= 300x with plots)")
     return 0
 
 

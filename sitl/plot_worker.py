@@ -1,0 +1,191 @@
+"""A run's plots drawn in child processes while the parent flies the scenario and writes the trace.
+
+Owns: :class:`PlotJob` (start the children before the parent's heavy imports, hand them the
+trace, collect the PNG paths). Must not touch: what the figures show (:mod:`sitl.plots`), the
+simulation, the trace's files.
+
+Why: of ``python -m sitl run``'s work, importing matplotlib (~0.3–0.5 s) and drawing the five
+PNGs (~1 s) need nothing of the simulation but its finished trace, while importing numba and
+loading the compiled kernels (~0.7 s), the run and writing the trace need nothing of
+matplotlib. With a second core the two halves run side by side: a child forked at the start
+(before numba is imported: forking a process with LLVM loaded is not safe) imports matplotlib
+while the parent loads the kernels; once the trace arrives the child forks once more (the
+grandchild shares the imported matplotlib and the trace's memory) and the two draw half of the
+figures each while the parent writes the trace. With one core (or no ``os.fork``) there is
+nothing to overlap and the figures are drawn in the calling process, after the trace.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sitl.trace import Trace
+
+#: the figures (:data:`sitl.plots.FIGURES`) the child draws; the grandchild draws the others.
+#: Each figure costs about the same (0.19–0.24 CPU s for a 300 s run); the child also receives
+#: the trace and forks.
+CHILD_FIGURES = ("trajectory", "altitude")
+#: the exit status of a worker interrupted by Ctrl-C (128 + SIGINT)
+_INTERRUPTED_EXIT = 130
+
+
+class PlotError(RuntimeError):
+    """Drawing failed in a worker process; the message holds the worker's traceback."""
+
+
+def _cores() -> int:
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _draw(tr: Trace, out_dir: Path, names: Sequence[str]) -> list[Path]:
+    from sitl.plots import write_plots
+
+    return write_plots(tr, out_dir, names)
+
+
+def _split_draw(tr: Trace, out_dir: Path) -> list[str]:
+    """The child's part: fork the grandchild for the figures not in :data:`CHILD_FIGURES`, draw
+    these, wait for it; the paths of all, in :data:`sitl.plots.FIGURES`' order."""
+    from sitl.plots import FIGURES
+
+    others = [n for n in FIGURES if n not in CHILD_FIGURES]
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the grandchild
+        os.close(read_fd)
+        _reply_and_exit(write_fd, lambda: [str(p) for p in _draw(tr, out_dir, others)])
+    os.close(write_fd)
+    mine = {p.stem: str(p) for p in _draw(tr, out_dir, CHILD_FIGURES)}
+    with os.fdopen(read_fd, "rb") as r:
+        status, value = pickle.load(r)
+    os.waitpid(pid, 0)
+    if status != "ok":
+        raise PlotError(value)
+    theirs = {Path(p).stem: p for p in value}
+    return [{**mine, **theirs}[n] for n in FIGURES]
+
+
+def _reply_and_exit(write_fd: int, work: Callable[[], list[str]]) -> None:
+    """Run ``work`` (returning the paths drawn), send ``("ok", paths)`` or
+    ``("error", traceback)`` down ``write_fd`` and leave the process at once (a forked child
+    must not run the parent's exit handlers nor flush its copies of the parent's buffers)."""
+    try:
+        reply: tuple[str, object] = ("ok", work())
+    except KeyboardInterrupt:
+        os._exit(_INTERRUPTED_EXIT)
+    except BaseException:  # noqa: BLE001 - every failure goes back to the parent as text
+        reply = ("error", traceback.format_exc())
+    try:
+        with os.fdopen(write_fd, "wb") as w:
+            pickle.dump(reply, w)
+    finally:
+        os._exit(0)
+
+
+def _child(read_fd: int, write_fd: int, out_dir: Path) -> None:
+    def work() -> list[str]:
+        import sitl.plots  # noqa: F401  # matplotlib, while the parent loads the kernels
+
+        with os.fdopen(read_fd, "rb") as r:
+            try:
+                tr = pickle.load(r)
+            except EOFError:  # the parent ended without a trace (bad scenario, Ctrl-C)
+                os._exit(0)
+        return _split_draw(tr, out_dir)
+
+    _reply_and_exit(write_fd, work)
+
+
+class PlotJob:
+    """The PNGs of one run into ``out_dir``: :meth:`submit` the trace, then :meth:`paths`.
+    :meth:`close` (or the context manager) ends a child that never got a trace."""
+
+    def __init__(self, out_dir: str | Path) -> None:
+        self._out = Path(out_dir)
+        self._trace: Trace | None = None
+        self._pid: int | None = None
+        self._to_child: int | None = None
+        self._from_child: int | None = None
+        if _cores() >= 2 and hasattr(os, "fork"):
+            self._fork()
+
+    def _fork(self) -> None:
+        to_r, to_w = os.pipe()
+        from_r, from_w = os.pipe()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:
+            os.close(to_w)
+            os.close(from_r)
+            _child(to_r, from_w, self._out)
+        os.close(to_r)
+        os.close(from_w)
+        self._pid, self._to_child, self._from_child = pid, to_w, from_r
+
+    @property
+    def in_worker(self) -> bool:
+        """The figures are drawn in child processes."""
+        return self._pid is not None
+
+    def submit(self, tr: Trace) -> None:
+        """Hand over the finished trace; with a worker the drawing starts now."""
+        if self._to_child is None:
+            self._trace = tr
+            return
+        with os.fdopen(self._to_child, "wb") as w:
+            self._to_child = None
+            pickle.dump(tr, w, protocol=pickle.HIGHEST_PROTOCOL)
+
+    def paths(self) -> list[Path]:
+        """Wait for the figures; their paths in :data:`sitl.plots.FIGURES`' order. Raises
+        :class:`PlotError` if a worker failed."""
+        if self._pid is None:
+            if self._trace is None:
+                raise PlotError("no trace submitted")
+            from sitl.plots import write_plots
+
+            return write_plots(self._trace, self._out)
+        assert self._from_child is not None
+        with os.fdopen(self._from_child, "rb") as r:
+            self._from_child = None
+            try:
+                status, value = pickle.load(r)
+            except EOFError:
+                status, value = "error", "the plot worker ended without an answer"
+        self._reap()
+        if status != "ok":
+            raise PlotError(value)
+        return [Path(p) for p in value]
+
+    def _reap(self) -> None:
+        if self._pid is not None:
+            os.waitpid(self._pid, 0)
+            self._pid = None
+
+    def close(self) -> None:
+        """End the workers: a child still running (the caller failed before :meth:`paths`) is
+        stopped, its figures being of no use."""
+        if self._pid is not None and self._from_child is not None:
+            os.kill(self._pid, signal.SIGTERM)
+        for fd in (self._to_child, self._from_child):
+            if fd is not None:
+                os.close(fd)
+        self._to_child = self._from_child = None
+        self._reap()
+
+    def __enter__(self) -> PlotJob:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
