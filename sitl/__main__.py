@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import importlib
 import importlib.util
 import sys
@@ -75,10 +76,21 @@ def build_parser(subcommands: frozenset[str] | None = None) -> argparse.Argument
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The process's entry (``python -m sitl``, ``mavftc-sitl``)."""
     given = sys.argv[1:] if argv is None else argv
     only_run = frozenset({"run"}) if given[:1] == ["run"] else None
+    if only_run:
+        # A run is one bounded job: its imports (numpy, numba's registries, ~110,000 objects)
+        # set off ~250 collections that find ~1,200 objects of garbage in all (~0.1 CPU s), and
+        # the run makes arrays and closed files, freed by reference counting. The plot workers
+        # turn the collector back on once they have imported matplotlib (sitl/plot_worker.py).
+        gc.disable()
     args = build_parser(only_run).parse_args(given)
-    return int(args.func(args))
+    code = int(args.func(args))
+    # The interpreter's shutdown runs full collections over every object left (~0.2–0.4 CPU s
+    # after a run); frozen (in the permanent generation) they are not traversed.
+    gc.freeze()
+    return code
 
 
 if __name__ == "__main__":

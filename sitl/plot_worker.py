@@ -17,6 +17,7 @@ nothing to overlap and the figures are drawn in the calling process, after the t
 
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import signal
@@ -95,6 +96,11 @@ def _reply_and_exit(write_fd: int, work: Callable[[], list[str]]) -> None:
 def _child(read_fd: int, write_fd: int, out_dir: Path) -> None:
     def work() -> list[str]:
         import sitl.plots  # noqa: F401  # matplotlib, while the parent loads the kernels
+
+        # drawing makes cyclic garbage (artists and their figure); the objects imported so far
+        # are not garbage and are kept out of the collections (the permanent generation)
+        gc.enable()
+        gc.freeze()
 
         with os.fdopen(read_fd, "rb") as r:
             try:
