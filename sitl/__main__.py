@@ -16,44 +16,51 @@ import importlib.util
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.model.config import ConfigError
+
+if TYPE_CHECKING:
+    from sitl.plot_worker import PlotJob
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from sitl.plot_worker import PlotJob
 
-    out = Path(args.out)
     # started first: where a second core is free, matplotlib is imported and the figures drawn
     # beside the kernels' loading, the run and the trace's writing (sitl/plot_worker.py)
-    with contextlib.ExitStack() as stack:
-        plots = None if args.no_plots else stack.enter_context(PlotJob(out))
-        from sitl.offline import run
-        from sitl.scenario import load_scenario
+    with contextlib.nullcontext() if args.no_plots else PlotJob(args.out) as plots:
+        return _run(args, plots)
 
-        try:
-            scenario = load_scenario(args.scenario)
-        except ConfigError as exc:
-            print(f"sitl run: bad scenario {args.scenario}: {exc}", file=sys.stderr)
-            return 2
-        if args.seed is not None:
-            scenario = scenario.replace(seed=args.seed)
-        if args.duration is not None:
-            scenario = scenario.replace(duration_s=args.duration)
-        t0 = time.perf_counter()
-        trace = run(scenario)
-        wall = time.perf_counter() - t0
-        if plots is not None:
-            plots.submit(trace)
-        path = trace.save(out)
-        print(f"{scenario.name}: {scenario.duration_s:g} s simulated in {wall:.2f} s "
-              f"({scenario.duration_s / wall:.0f}x real time)")
-        for e in trace.events:
-            print(f"  {e.time_s:9.3f} s  {e.kind:12s} {e.detail}")
-        print(f"trace: {path}")
-        if plots is not None:
-            for p in plots.paths():
-                print(f"plot:  {p}")
+
+def _run(args: argparse.Namespace, plots: PlotJob | None) -> int:
+    from sitl.offline import run
+    from sitl.scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ConfigError as exc:
+        print(f"sitl run: bad scenario {args.scenario}: {exc}", file=sys.stderr)
+        return 2
+    if args.seed is not None:
+        scenario = scenario.replace(seed=args.seed)
+    if args.duration is not None:
+        scenario = scenario.replace(duration_s=args.duration)
+    t0 = time.perf_counter()
+    trace = run(scenario)
+    wall = time.perf_counter() - t0
+    if plots is not None:
+        plots.submit(trace)
+    out = Path(args.out)
+    path = trace.save(out)
+    print(f"{scenario.name}: {scenario.duration_s:g} s simulated in {wall:.2f} s "
+          f"({scenario.duration_s / wall:.0f}x real time)")
+    for e in trace.events:
+        print(f"  {e.time_s:9.3f} s  {e.kind:12s} {e.detail}")
+    print(f"trace: {path}")
+    if plots is not None:
+        for p in plots.paths():
+            print(f"plot:  {p}")
     return 0
 
 
