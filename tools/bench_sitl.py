@@ -60,28 +60,35 @@ def command_s(tree: Path = HERE, plots: bool = True) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of ``python -m sitl run rectangle_fault_free`` (the whole
     command) from ``tree``, in a fresh interpreter. The CPU is user + system time of the command
     and every process it started (its plot workers included)."""
-    import resource
     import tempfile
 
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "sitl", "run", "rectangle_fault_free", "--out", out,
                *([] if plots else ["--no-plots"])]
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        before = _children_cpu_s()
         t0 = time.perf_counter()
         subprocess.run(cmd, cwd=tree, check=True, capture_output=True,
                        env=dict(os.environ, PYTHONPATH=str(tree)))
         wall = time.perf_counter() - t0
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return wall, _children_cpu_s() - before
 
 
-#: one run of the rectangle with each part of ``python -m sitl run`` timed in turn, in one
-#: process and without overlap (what each part costs, not how they overlap): printed as
-#: ``part seconds`` lines. Uses only what both trees of an A/B have.
+def _children_cpu_s() -> float:
+    """User + system seconds of this process's ended (and waited-for) descendants so far."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+#: one run of the rectangle with each part of ``python -m sitl run`` timed in turn (CPU time of
+#: the process: on a shared machine its wall time is mostly the neighbours'), in one process and
+#: without overlap (what each part costs, not how they overlap): printed as ``seconds part``
+#: lines. Uses only what both trees of an A/B have.
 _STAGES_CODE = """
 import time, tempfile
-t = [time.perf_counter()]
-def mark(): t.append(time.perf_counter())
+t = [time.process_time()]
+def mark(): t.append(time.process_time())
 from sitl.offline import run
 from sitl.scenario import load_scenario
 mark()
@@ -106,12 +113,12 @@ for n, a, b in zip(names, t, t[1:]):
 
 
 def stages_s(tree: Path = HERE) -> dict[str, float]:
-    """Seconds of each part of the command (:data:`_STAGES_CODE`), and of an interpreter that
-    does nothing, in fresh interpreters from ``tree``."""
+    """CPU seconds of each part of the command (:data:`_STAGES_CODE`), and of an interpreter
+    that does nothing, in fresh interpreters from ``tree``."""
     env = dict(os.environ, PYTHONPATH=str(tree))
-    t0 = time.perf_counter()
+    before = _children_cpu_s()
     subprocess.run([sys.executable, "-c", "pass"], cwd=tree, env=env, check=True)
-    parts = {"interpreter start and exit": time.perf_counter() - t0}
+    parts = {"interpreter start and exit": _children_cpu_s() - before}
     out = subprocess.run([sys.executable, "-c", _STAGES_CODE], cwd=tree, env=env, check=True,
                          capture_output=True, text=True).stdout
     for line in out.splitlines():
@@ -194,7 +201,7 @@ def breakdown(trees: dict[str, Path], rounds: int) -> None:
             for part, seconds in stages_s(tree).items():
                 best[label][part] = min(best[label].get(part, float("inf")), seconds)
     labels = list(trees)
-    print("parts of python -m sitl run, one after another in one process (best of "
+    print("parts of python -m sitl run, one after another in one process, CPU s (best of "
           f"{rounds}): " + " | ".join(labels))
     for part in best[labels[0]]:
         row = "  ".join(f"{best[label].get(part, float('nan')):6.3f} s" for label in labels)
