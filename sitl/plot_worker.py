@@ -34,8 +34,8 @@ if TYPE_CHECKING:
 #: Each figure costs about the same (0.19–0.24 CPU s for a 300 s run); the child also receives
 #: the trace and forks.
 CHILD_FIGURES = ("trajectory", "altitude")
-#: the exit status of a worker interrupted by Ctrl-C (128 + SIGINT)
-_INTERRUPTED_EXIT = 130
+#: the exit status of a worker interrupted by Ctrl-C (the shell's 128 + signal number)
+_INTERRUPTED_EXIT = 128 + signal.SIGINT
 
 
 class PlotError(RuntimeError):
@@ -118,7 +118,8 @@ class PlotJob:
 
     def __init__(self, out_dir: str | Path) -> None:
         self._out = Path(out_dir)
-        self._trace: Trace | None = None
+        self._trace: Trace | None = None  # the trace to draw here (no worker)
+        self._submitted = False
         self._pid: int | None = None
         self._to_child: int | None = None
         self._from_child: int | None = None
@@ -146,6 +147,7 @@ class PlotJob:
 
     def submit(self, tr: Trace) -> None:
         """Hand over the finished trace; with a worker the drawing starts now."""
+        self._submitted = True
         if self._to_child is None:
             self._trace = tr
             return
@@ -156,9 +158,9 @@ class PlotJob:
     def paths(self) -> list[Path]:
         """Wait for the figures; their paths in :data:`sitl.plots.FIGURES`' order. Raises
         :class:`PlotError` if a worker failed."""
-        if self._pid is None:
-            if self._trace is None:
-                raise PlotError("no trace submitted")
+        if not self._submitted:
+            raise PlotError("no trace submitted")
+        if self._trace is not None:
             from sitl.plots import write_plots
 
             return write_plots(self._trace, self._out)

@@ -118,3 +118,13 @@ def test_the_command_with_a_bad_scenario_leaves_no_worker(tmp_path: Path) -> Non
                        env=dict(os.environ, PYTHONPATH=str(REPO)))
     assert r.returncode == 2 and "sitl run: bad scenario no_such_scenario" in r.stderr
     assert not tmp_path.exists() or not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("cores", [1, 2])
+def test_paths_before_a_trace_is_an_error_not_a_wait(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                     cores: int) -> None:
+    monkeypatch.setattr(plot_worker, "_cores", lambda: cores)
+    before = _children()
+    with plot_worker.PlotJob(tmp_path) as job, pytest.raises(plot_worker.PlotError, match="no trace"):
+        job.paths()
+    assert _children() == before
