@@ -29,9 +29,9 @@ SAVE_DPI = 90
 
 
 def _fix_legends(fig: plt.Figure) -> None:
-    """Fix each "best" legend of the figure's 2-D axes at the place matplotlib's search picks at
-    :data:`SAVE_DPI` with the layout as it is now. (A 3-D axes projects its curves only while
-    drawing, so its legend is left to matplotlib.)"""
+    """Fix each legend of the figure's 2-D axes (all made at matplotlib's default place, "best")
+    at the place its search picks at :data:`SAVE_DPI` with the layout as it is now. (A 3-D axes
+    projects its curves only while drawing, so its legend is left to matplotlib.)"""
     legends = [leg for ax in fig.axes if ax.name != "3d" and (leg := ax.get_legend()) is not None]
     if not legends:
         return
