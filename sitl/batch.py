@@ -49,7 +49,21 @@ from companion.model.mixer import allocate_into
 from sitl.control import CascadeController, cascade_law, wrap_pi_kernel
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
 from sitl.noise import DUE_SLACK_S, next_sample_s
-from sitl.physics import N_STATE, PhysicsParams, motor_lag_factor, rk_step, sincos_shift
+from sitl.physics import N_STATE, PhysicsParams, motor_lag_factor, rk_step, sincos_shift, yaw_aero_torque_kernel
+from sitl.rotor_loss import (
+    ESC_ISOLATION_S,
+    N_LAW_CONST,
+    N_LAW_STATE,
+    N_SCHED_COL,
+    STABLE_HOLD_S,
+    STABLE_RATE_FRAC,
+    STABLE_TILT_RAD,
+    RotorLossConfig,
+    RotorLossError,
+    axis_up_kernel,
+    design,
+    rotor_loss_kernel,
+)
 from sitl.scenario import WHOLE_TICKS_TOL, Scenario
 from sitl.trajectory import reference_at
 
@@ -79,8 +93,24 @@ class BatchError(ValueError):
  S_A_FRESH,         # observer: no sample seen yet (0/1)
  S_A_INIT,          # observer: initialise from the measurement at the next sample (0/1)
  S_A_KEEP,          # observer: keep f̂ when initialising (0/1)
- ) = range(N_STATE, N_STATE + 16)
-S_UOFF = S_A_KEEP + 1           # 4: AFTC offsets added to U
+ S_RL_PHASE,        # rotor-loss landing: RL_* (float-coded int)
+ S_RL_CMD_TICK,     # the tick from which the rotor-loss law flies
+ S_RL_CMD_T,        # onset + isolation delay [s] (the command's time, unrounded)
+ S_RL_ONSET,        # the lost rotor's fault onset [s]
+ S_RL_TX,           # the horizontal position the law holds (where the command found it) [m]
+ S_RL_TY,
+ S_RL_NX,           # the equilibrium's spin axis in the body, and its yaw rate [rad/s]
+ S_RL_NY,
+ S_RL_NZ,
+ S_RL_RBAR,
+ S_RL_RUN,          # output samples in a row spin-stabilised
+ S_RL_STABLE,       # onset → spin-stabilised [s] (NaN: never)
+ S_RL_PEAK,         # largest spin-axis tilt from the command to touchdown [rad] (NaN: none)
+ S_TD_V,            # vertical speed at the first touchdown [m/s] (NaN: none)
+ S_TD_T,            # time of the first touchdown [s] (NaN: none)
+ ) = range(N_STATE, N_STATE + 31)
+S_RL_ST = S_TD_T + 1            # 3: the rotor-loss law's state (sitl.rotor_loss L_*)
+S_UOFF = S_RL_ST + N_LAW_STATE  # 4: AFTC offsets added to U
 S_Y = S_UOFF + 4                # 12: the last measurement
 S_UCMD = S_Y + N_STATE          # 4: U commanded at the last control tick (after offsets)
 S_NOISE = S_UCMD + 4            # 12: the held sensor-noise value (BandLimitedNoise.value)
@@ -88,16 +118,21 @@ NS = S_NOISE + N_STATE
 
 # -- the fault table: (B, F, NF), one sitl.faults table per vehicle (its stuck state included)
 
+# -- rotor-loss phases (S_RL_PHASE): none, commanded later, the law flies, disarmed at touchdown
+RL_NONE, RL_PENDING, RL_FLYING, RL_DISARMED = range(4)
+
 # -- shared float parameters: indices of the P vector ---------------------------------------------
 #: (the controller's gains are a separate vector, sitl.control's G_* indices)
 (P_M, P_G, P_KX, P_KY, P_KZ, P_JX, P_JY, P_JZ, P_KP, P_KQ, P_KR, P_JT, P_DT, P_ALPHA, P_HZ,
  P_W2LO, P_W2HI, P_WEIGHT, P_PFTC_T, P_PFTC_P, P_PFTC_Q, P_PFTC_R, P_CRASH_V, P_CRASH_TILT,
- P_NOISE_TS, P_ERR_LIM) = range(26)
-NP = 26
+ P_NOISE_TS, P_ERR_LIM, P_KR2, P_RL_VZ) = range(28)
+NP = 28
 
 # -- integer parameters ---------------------------------------------------------------------------
-I_CTRL_EVERY, I_OBS_EVERY, I_RK4, I_REC_EVERY, I_SENSOR = range(5)
-NI = 5
+#: I_RL_EVERY: the rotor-loss outcome's sample period [ticks] (the scenario's output rate, as the
+#: trace that tools.rotor_loss measures); I_RL_NEED: samples in a row that make spin-stabilised
+I_CTRL_EVERY, I_OBS_EVERY, I_RK4, I_REC_EVERY, I_SENSOR, I_RL_EVERY, I_RL_NEED = range(7)
+NI = 7
 
 #: vehicle-ticks beyond which a run without the JIT warns that it will take minutes (~1 s of
 #: plain Python per 10,000 vehicle-ticks)
@@ -114,16 +149,35 @@ class VehicleSetup:
     controller: ControllerName = "normal"
     faults: tuple[Fault, ...] = ()
     seed: int = 0
+    #: the rotor the companion's rotor-loss landing names (0: never commanded); the law flies from
+    #: the first tick at or after the earliest onset of a fault on it plus ``isolation_s``
+    rotor_loss_rotor: int = 0
+    isolation_s: float = ESC_ISOLATION_S
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise BatchError(f"unknown controller {self.controller!r} ({', '.join(CONTROLLERS)})")
         if self.seed < 0:
             raise BatchError("seed must be >= 0")
+        if self.rotor_loss_rotor < 0 or self.isolation_s < 0.0:
+            raise BatchError("rotor_loss_rotor and isolation_s must be >= 0")
+        if self.rotor_loss_rotor and not any(f.target == "rotor" and f.rotor == self.rotor_loss_rotor
+                                             for f in self.faults):
+            raise BatchError(f"rotor-loss landing for rotor {self.rotor_loss_rotor}, which has no fault")
+
+    @property
+    def rotor_loss_command_s(self) -> float | None:
+        """Onset on the named rotor + the isolation delay (None: no rotor-loss landing)."""
+        starts = tuple(f.start_s for f in self.faults if f.target == "rotor" and f.rotor == self.rotor_loss_rotor)
+        return RotorLossConfig(command_rotor=self.rotor_loss_rotor,
+                               isolation_time_s=self.isolation_s).command_time_s(starts)
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> VehicleSetup:
-        return cls(sc.controller, tuple(sc.faults), sc.seed)
+        """The scenario's flight as :func:`sitl.offline.run` flies it (its rotor-loss command
+        included: ``[rotor_loss] command_rotor`` and ``isolation_time_s``)."""
+        rl = sc.rotor_loss
+        return cls(sc.controller, tuple(sc.faults), sc.seed, rl.command_rotor, rl.isolation_time_s)
 
 
 @dataclass(frozen=True)
@@ -163,6 +217,14 @@ class BatchResult:
     max_tilt_rad: np.ndarray  # (B,)
     saturated_frac: np.ndarray  # (B,) fraction of control ticks with the mixer saturating
     final_state: np.ndarray  # (B, 12)
+    touchdown_speed_m_s: np.ndarray  # (B,) vertical speed at the first touchdown (NaN: none)
+    touchdown_time_s: np.ndarray  # (B,) NaN: none
+    #: (B,) the rotor-loss landing: disarmed at touchdown; onset → spin-stabilised (NaN: never, or
+    #: no landing commanded; sitl.rotor_loss STABLE_*); largest spin-axis tilt from the command to
+    #: touchdown (NaN: none), both on the output samples
+    disarmed: np.ndarray
+    spin_stable_after_s: np.ndarray
+    peak_axis_tilt_rad: np.ndarray
     err_limit_m: float
     record_time_s: np.ndarray | None = None  # (N,)
     #: (B, N, 28 + n): true state, measured, U commanded, rotor commands (R_* offsets)
@@ -187,13 +249,18 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
          omt_io: np.ndarray, cmd_io: np.ndarray, ato: np.ndarray, mode: int, ft: np.ndarray, nf: int,
          noise: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray, inv: np.ndarray,
          coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray, traj_p: np.ndarray,
-         traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray, tick0: int, tick1: int,
-         rec: np.ndarray, fh: np.ndarray) -> None:
+         traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray, rlc: np.ndarray, rls: np.ndarray,
+         rlm: np.ndarray, rlf: np.ndarray, rlr: np.ndarray, tick0: int, tick1: int, rec: np.ndarray,
+         fh: np.ndarray) -> None:
     """One vehicle from tick0 to tick1 (sitl.sim.Simulator.step, tick for tick).
 
     Why the state lives in local scalars and fresh local arrays during the loop: writes through
     views of the shared state arrays could alias the parameter vector, so the compiler would
     reload every parameter at every use; locals stay in registers.
+
+    The rotor-loss landing (``v[S_RL_PHASE]``; ``rlc``..``rlr`` its design, sitl.rotor_loss) is
+    ``Simulator.start_rotor_loss`` at the command tick, ``RotorLossController`` in place of the
+    cascade, the compensation and the mixer on control ticks, and the disarm at touchdown.
     """
     n = om_io.shape[0]
     ce = IP[I_CTRL_EVERY]
@@ -217,6 +284,11 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
     if pftc:
         st_, sp_, sq_, sr_ = P[P_PFTC_T], P[P_PFTC_P], P[P_PFTC_Q], P[P_PFTC_R]
     w2lo, w2hi = P[P_W2LO], P[P_W2HI]
+    kr2 = P[P_KR2]
+    rl_phase = int(v[S_RL_PHASE])
+    rl_every = IP[I_RL_EVERY]
+    rl_st = v[S_RL_ST:S_RL_ST + N_LAW_STATE].copy()
+    rl_u = np.zeros(4)
     om = om_io.copy()
     omt = omt_io.copy()
     cmd = cmd_io.copy()
@@ -249,6 +321,9 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
     sps, cps = math.sin(ps), math.cos(ps)
     for tick in range(tick0, tick1):
         t = tick / hz
+        if rl_phase == RL_PENDING and tick >= v[S_RL_CMD_TICK]:
+            rl_phase = RL_FLYING
+            v[S_RL_TX], v[S_RL_TY] = x, y  # the true position, as Simulator.start_rotor_loss holds
         if tick == next_ctl:
             next_ctl += ce
             # -- (1) measurement, reference, observer, controller, mixer
@@ -299,19 +374,32 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
                     v[S_UOFF + i] = -f_hat
                     if j < fh.shape[0]:
                         fh[j, i] = f_hat
-            # -- CascadeController.update on the measurement
-            integrate = not gnd and v[S_SAT] == 0.0
-            u0, u1, u2, u3, v[S_INT] = cascade_law(gains, v[S_Y:S_Y + 12], rx, ry, rz, rvx, rvy, rvz, ryaw,
-                                                   v[S_INT], integrate, st_, sp_, sq_, sr_)
-            u0 = u0 + v[S_UOFF]
-            u1 = u1 + v[S_UOFF + 1]
-            u2 = u2 + v[S_UOFF + 2]
-            u3 = u3 + v[S_UOFF + 3]
-            v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = u0, u1, u2, u3
-            sat, _, _ = allocate_into(u0, u1, u2, u3, inv, coll, w2lo, w2hi, cmd, work)
-            v[S_SAT] = 1.0 if sat else 0.0
-            if sat:
-                v[S_SAT_N] += 1.0
+            if rl_phase == RL_FLYING and gnd:
+                rl_phase = RL_DISARMED  # RotorLossController.update on the ground: landed, disarm
+            if rl_phase == RL_DISARMED:
+                for i in range(n):
+                    cmd[i] = 0.0
+                v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = 0.0, 0.0, 0.0, 0.0
+            elif rl_phase == RL_FLYING:
+                # the rotor-loss law replaces the cascade, the compensation and the mixer
+                rotor_loss_kernel(rlc, rls, rlm, rlf, rlr, v[S_Y:S_Y + 12], v[S_RL_TX], v[S_RL_TY],
+                                  -P[P_RL_VZ], rl_st, cmd, rl_u)
+                v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = rl_u[0], rl_u[1], rl_u[2], rl_u[3]
+                v[S_SAT] = 0.0
+            else:
+                # -- CascadeController.update on the measurement
+                integrate = not gnd and v[S_SAT] == 0.0
+                u0, u1, u2, u3, v[S_INT] = cascade_law(gains, v[S_Y:S_Y + 12], rx, ry, rz, rvx, rvy, rvz,
+                                                       ryaw, v[S_INT], integrate, st_, sp_, sq_, sr_)
+                u0 = u0 + v[S_UOFF]
+                u1 = u1 + v[S_UOFF + 1]
+                u2 = u2 + v[S_UOFF + 2]
+                u3 = u3 + v[S_UOFF + 3]
+                v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = u0, u1, u2, u3
+                sat, _, _ = allocate_into(u0, u1, u2, u3, inv, coll, w2lo, w2hi, cmd, work)
+                v[S_SAT] = 1.0 if sat else 0.0
+                if sat:
+                    v[S_SAT_N] += 1.0
             for i in range(n):
                 omt[i] = math.sqrt(cmd[i]) if cmd[i] > 0.0 else 0.0
         # -- (2) motors, (3) faults after the motors
@@ -338,7 +426,7 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
             u0 += chan[0]
             u1 += chan[1]
             u2 += chan[2]
-            u3 += chan[3]
+            u3 += chan[3] + yaw_aero_torque_kernel(r, kr2)
         else:
             for i in range(n):
                 wi = om[i] * om[i]
@@ -347,6 +435,7 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
                 u2 += mix2[i] * wi
                 u3 += mix3[i] * wi
                 big += spin[i] * om[i]
+            u3 += yaw_aero_torque_kernel(r, kr2)
         if not crashed:
             # -- (4) dynamics and (5) ground contact
             fly = True
@@ -378,6 +467,16 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
                         v[S_CRASH_T] = (tick + 1) / hz
                     gnd = True
                     v[S_INT] = 0.0
+                    if math.isnan(v[S_TD_T]):
+                        v[S_TD_T] = t
+                        v[S_TD_V] = speed
+                    if rl_phase == RL_FLYING:
+                        # the rotor-loss landing ends at touchdown: disarmed, motors off at once
+                        rl_phase = RL_DISARMED
+                        for i in range(n):
+                            cmd[i] = 0.0
+                            omt[i] = 0.0
+                        v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = 0.0, 0.0, 0.0, 0.0
                     z = 0.0
                     vx = vy = vz = p = q = r = 0.0
                     if not crashed:
@@ -386,6 +485,9 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
                     sph, cph = math.sin(ph), math.cos(ph)
                     sth, cth = math.sin(th), math.cos(th)
                     trig_age = _TRIG_REFRESH_TICKS
+        if rl_phase != RL_NONE and (tick + 1) % rl_every == 0 and math.isnan(v[S_TD_T]):
+            _rotor_loss_sample(v, (tick + 1) / hz, tick + 1 - (IP[I_RL_NEED] - 1) * rl_every, hz,
+                               IP[I_RL_NEED], ph, th, r)
         if rec.shape[0] > 0 and (tick + 1) % re == 0:
             j = (tick + 1) // re - 1
             if j < rec.shape[0]:
@@ -402,9 +504,32 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
     v[S_CRASH] = 1.0 if crashed else 0.0
     v[S_GND] = 1.0 if gnd else 0.0
     v[S_TRAJ_K] = tk
+    v[S_RL_PHASE] = rl_phase
+    v[S_RL_ST:S_RL_ST + N_LAW_STATE] = rl_st
     om_io[:] = om
     omt_io[:] = omt
     cmd_io[:] = cmd
+
+
+@jit(inline=True)
+def _rotor_loss_sample(v: np.ndarray, ts: float, tick_first: int, hz: int, need: int, ph: float, th: float,
+                       r: float) -> None:
+    """One output sample (time ``ts``) of a flight that will fly, or flies, the rotor-loss
+    landing, before its touchdown: tools.rotor_loss's spin-stabilised run (from the onset) and
+    peak spin-axis tilt (from the command). ``tick_first``: the tick of the run's first sample
+    if this one completes it."""
+    if ts < v[S_RL_ONSET]:
+        return
+    tilt = math.acos(max(-1.0, min(1.0, axis_up_kernel(ph, th, v[S_RL_NX], v[S_RL_NY], v[S_RL_NZ]))))
+    rbar = v[S_RL_RBAR]
+    if abs(r - rbar) < STABLE_RATE_FRAC * abs(rbar) and tilt < STABLE_TILT_RAD:
+        v[S_RL_RUN] += 1.0
+    else:
+        v[S_RL_RUN] = 0.0
+    if v[S_RL_RUN] >= need and math.isnan(v[S_RL_STABLE]):
+        v[S_RL_STABLE] = tick_first / hz - v[S_RL_ONSET]
+    if ts >= v[S_RL_CMD_T] and (math.isnan(v[S_RL_PEAK]) or tilt > v[S_RL_PEAK]):
+        v[S_RL_PEAK] = tilt
 
 
 @jit(parallel=True)
@@ -413,11 +538,12 @@ def _fly_batch(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, S: np.ndarray, 
                NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray,
                inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
                traj_p: np.ndarray, traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray,
+               RLC: np.ndarray, RLS: np.ndarray, RLM: np.ndarray, RLF: np.ndarray, RLR: np.ndarray,
                tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
     for b in prange(S.shape[0]):
         _fly(P, IP, gains, S[b], OM[b], OMT[b], CMD[b], ATO[b], modes[b], FT[b], NFV[b], NOISE[b],
-             sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, tick0, tick1,
-             REC[b], FH[b])
+             sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, RLC[b], RLS[b],
+             RLM[b], RLF[b], RLR[b], tick0, tick1, REC[b], FH[b])
 
 
 # ================================================================== the Python side
@@ -458,7 +584,55 @@ def _params(sc: Scenario, err_limit_m: float) -> np.ndarray:
     P[P_CRASH_V], P[P_CRASH_TILT] = sc.contact.crash_speed_m_s, sc.contact.crash_tilt_rad
     P[P_NOISE_TS] = sc.noise.sample_time_s
     P[P_ERR_LIM] = err_limit_m
+    P[P_KR2] = pp.yaw_drag_quadratic_n_m_s2
+    P[P_RL_VZ] = sc.rotor_loss.descent_speed_m_s
     return P
+
+
+@dataclass
+class _RotorLossArrays:
+    """Each vehicle's rotor-loss design (sitl.rotor_loss.RotorLossDesign's arrays; zeros for a
+    vehicle without the landing)."""
+
+    constants: np.ndarray  # (B, N_LAW_CONST)
+    schedule: np.ndarray  # (B, points, N_SCHED_COL)
+    mix_inverse: np.ndarray  # (B, 3, 3)
+    mix_forward: np.ndarray  # (B, 3, 3)
+    rest: np.ndarray  # (B, 3) int64
+
+
+def _rotor_loss_setup(sc: Scenario, vehicles: Sequence[VehicleSetup], S: np.ndarray) -> _RotorLossArrays:
+    """The designs, the command ticks and the outcome fields of the vehicles that fly the
+    rotor-loss landing (the design Simulator.start_rotor_loss makes: same profile, control period
+    and ``[rotor_loss]`` configuration)."""
+    nb = len(vehicles)
+    cfg = sc.rotor_loss
+    rates = sc.rates
+    hz = rates.physics_hz
+    control_dt_s = (hz // rates.control_hz) * rates.dt_s
+    arrs = _RotorLossArrays(np.zeros((nb, N_LAW_CONST)), np.zeros((nb, cfg.schedule_points, N_SCHED_COL)),
+                            np.zeros((nb, 3, 3)), np.zeros((nb, 3, 3)), np.zeros((nb, 3), dtype=np.int64))
+    S[:, S_RL_PHASE] = RL_NONE
+    S[:, [S_RL_STABLE, S_RL_PEAK, S_TD_V, S_TD_T]] = np.nan
+    for b, vs in enumerate(vehicles):
+        cmd_s = vs.rotor_loss_command_s
+        if cmd_s is None:
+            continue
+        if not 1 <= vs.rotor_loss_rotor <= sc.vehicle.n_rotors:
+            raise BatchError(f"rotor {vs.rotor_loss_rotor} does not exist (1..{sc.vehicle.n_rotors})")
+        try:
+            d = design(sc.vehicle, vs.rotor_loss_rotor, control_dt_s, cfg)
+        except RotorLossError as exc:
+            raise BatchError(f"no rotor-loss landing for rotor {vs.rotor_loss_rotor}: {exc}") from exc
+        arrs.constants[b], arrs.schedule[b] = d.constants, d.schedule
+        arrs.mix_inverse[b], arrs.mix_forward[b], arrs.rest[b] = d.mix_inverse, d.mix_forward, d.rest
+        S[b, S_RL_PHASE] = RL_PENDING
+        S[b, S_RL_CMD_TICK] = math.ceil(cmd_s * hz - WHOLE_TICKS_TOL)
+        S[b, S_RL_CMD_T] = cmd_s
+        S[b, S_RL_ONSET] = min(f.start_s for f in vs.faults if f.target == "rotor" and f.rotor == vs.rotor_loss_rotor)
+        S[b, S_RL_NX:S_RL_NZ + 1] = d.equilibrium.axis_body
+        S[b, S_RL_RBAR] = d.equilibrium.yaw_rate_rad_s
+    return arrs
 
 
 def _draw_counts(sc: Scenario, bounds: Sequence[tuple[int, int]]) -> list[int]:
@@ -567,6 +741,8 @@ def run_batch(
     IP[I_REC_EVERY] = max(1, rec_every)
     nz = base.noise
     IP[I_SENSOR] = 1 if nz.has_sensor_noise else 0
+    IP[I_RL_EVERY] = hz // rates.output_hz
+    IP[I_RL_NEED] = round(STABLE_HOLD_S * rates.output_hz)
     sensor_std = np.array([math.sqrt(p / nz.sample_time_s) for p in nz.sensor_power])
 
     mixer = prof.mixer()
@@ -606,6 +782,7 @@ def run_batch(
     S[:, S_TILT_MAX] = 1.0  # min cos(tilt) while running
     S[:, S_A_INIT] = 1.0
     S[:, S_A_FRESH] = 1.0
+    rl = _rotor_loss_setup(base, vehicles, S)
     hover_w2 = prof.hover_omega_sq_rad2_s2
     spin = ini.hover_rotors
     OM = np.full((nb, n), math.sqrt(hover_w2) if spin else 0.0)
@@ -644,7 +821,8 @@ def run_batch(
         for (t0, t1), nd in zip(bounds, draws, strict=True):
             draw(NOISE, nd)
             _fly_batch(P, IP, gains, S, OM, OMT, CMD, ATO, modes, FT, NFV, NOISE, sensor_std, mix, inv,
-                       coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, t0, t1, REC, FH)
+                       coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, rl.constants, rl.schedule,
+                       rl.mix_inverse, rl.mix_forward, rl.rest, t0, t1, REC, FH)
             if progress is not None:
                 progress(t1 / n_ticks)
 
@@ -660,6 +838,11 @@ def run_batch(
         max_tilt_rad=np.arccos(np.clip(S[:, S_TILT_MAX], -1.0, 1.0)),
         saturated_frac=S[:, S_SAT_N] / np.maximum(1.0, n_ticks / ce),
         final_state=S[:, 0:12].copy(),
+        touchdown_speed_m_s=S[:, S_TD_V].copy(),
+        touchdown_time_s=S[:, S_TD_T].copy(),
+        disarmed=S[:, S_RL_PHASE] == RL_DISARMED,
+        spin_stable_after_s=S[:, S_RL_STABLE].copy(),
+        peak_axis_tilt_rad=S[:, S_RL_PEAK].copy(),
         err_limit_m=err_limit_m,
     )
     if rec_every:

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from companion.model.config import require
+from companion.model.jit import jit
 from companion.model.vehicle import VehicleProfile
 from sitl.physics import yaw_aero_torque_n_m
 
@@ -41,6 +42,16 @@ _SCHEDULE_FIRST_FRAC = 1e-3
 _MIN_ROOM_FRAC = 1e-3
 #: cos(tilt) below this is not used to divide the thrust by (a tumbling vehicle)
 _MIN_COS_TILT = 0.3
+
+#: onset → command when the companion rates the loss from the ESCs' speeds: measured 30 ms in
+#: process and over MAVLink (docs/rotor_loss.md §9); the batch's default isolation delay
+ESC_ISOLATION_S = 0.030
+
+#: spin-stabilised: |r| within this fraction of the equilibrium's and the spin axis within
+#: STABLE_TILT_RAD of vertical, for STABLE_HOLD_S without a break (on the output samples)
+STABLE_RATE_FRAC = 0.1
+STABLE_TILT_RAD = math.radians(10.0)
+STABLE_HOLD_S = 1.0
 
 # Layout of the law's constants vector (RotorLossDesign.constants)
 (K_M, K_G, K_B, K_RBAR, K_NPTS, K_KPOS, K_KVEL, K_AXY_MAX, K_KVZ, K_KIVZ, K_IVZ_MAX, K_AZ_UP, K_AZ_DOWN,
@@ -500,6 +511,22 @@ def rotor_loss_law(c: np.ndarray, sched: np.ndarray, minv: np.ndarray, fwd: np.n
     out_u[0], out_u[1], out_u[2], out_u[3] = f0 + f1 + f2, tx_real, ty_real, 0.0
 
 
+#: the law compiled (exact: no fast-math, so it gives :func:`rotor_loss_law`'s floats; pinned by
+#: tests/unit/test_rotor_loss.py): what the Simulator and the batched kernel run; Python callers
+#: other than those may use the plain function
+rotor_loss_kernel = jit(exact=True)(rotor_loss_law)
+
+
+def axis_up(ph: Any, th: Any, nx: float, ny: float, nz: float) -> Any:
+    """cos of the tilt from vertical of the body-fixed axis (nx, ny, nz) at roll ``ph`` and pitch
+    ``th`` (the z row of R, ZYX Euler, times the axis); scalars or arrays."""
+    return -np.sin(th) * nx + np.sin(ph) * np.cos(th) * ny + np.cos(ph) * np.cos(th) * nz
+
+
+#: the same, compiled into the batched kernel
+axis_up_kernel = jit(inline=True)(axis_up)
+
+
 class RotorLossController:
     """The law with its design and state, for the Simulator: one :meth:`update` per control tick.
 
@@ -533,13 +560,14 @@ class RotorLossController:
             self.landed = True
             return (0.0,) * self.n_rotors, (0.0, 0.0, 0.0, 0.0)
         d = self.design
-        rotor_loss_law(d.constants, d.schedule, d.mix_inverse, d.mix_forward, d.rest, y, self.target_xy_m[0],
+        rotor_loss_kernel(d.constants, d.schedule, d.mix_inverse, d.mix_forward, d.rest, y, self.target_xy_m[0],
                        self.target_xy_m[1], -self.descent_speed_m_s, self._st, self._w2, self._u)
         u = self._u
         return tuple(self._w2.tolist()), (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
 
 
 __all__ = [
-    "Equilibrium", "RotorLossConfig", "RotorLossController", "RotorLossDesign", "RotorLossError",
-    "design", "rotor_loss_law", "solve_equilibrium",
+    "ESC_ISOLATION_S", "Equilibrium", "RotorLossConfig", "RotorLossController", "RotorLossDesign",
+    "RotorLossError", "STABLE_HOLD_S", "STABLE_RATE_FRAC", "STABLE_TILT_RAD", "axis_up", "axis_up_kernel",
+    "design", "rotor_loss_kernel", "rotor_loss_law", "solve_equilibrium",
 ]
