@@ -22,17 +22,13 @@ import numpy as np
 
 from companion.model.vehicle import load_profile
 from sitl.offline import run
-from sitl.rotor_loss import solve_equilibrium
+from sitl.rotor_loss import STABLE_HOLD_S, STABLE_RATE_FRAC, STABLE_TILT_RAD, axis_up, solve_equilibrium
 from sitl.scenario import InitialState, Scenario, load_scenario
 from sitl.sim import EventKind
 from sitl.trace import Trace
 from sitl.trajectory import TrajectoryConfig
 
-#: spin-stabilised: |r| within this fraction of the equilibrium's and the axis within
-#: STABLE_TILT_RAD of vertical, for STABLE_HOLD_S without a break
-STABLE_RATE_FRAC = 0.1
-STABLE_TILT_RAD = math.radians(10.0)
-STABLE_HOLD_S = 1.0
+#: spin-stabilised: sitl.rotor_loss's STABLE_* (the batched simulator measures the same)
 #: the flight after touchdown that the run still needs (motors off, disarm) [s]
 AFTER_TOUCHDOWN_S = 2.0
 #: upper bound of a fall-and-descent from the onset height at the mode's speed, per metre [s/m]
@@ -84,9 +80,7 @@ def scenario(profile: str, rotor: int, height_m: float, isolation_s: float, seed
 
 def axis_tilt_rad(tr: Trace, axis_body: tuple[float, float, float]) -> np.ndarray:
     """Tilt from vertical of the body-fixed spin axis n̄: the z row of R (ZYX Euler) times n̄."""
-    ph, th = tr.state[:, 6], tr.state[:, 7]
-    nx, ny, nz = axis_body
-    up = -np.sin(th) * nx + np.sin(ph) * np.cos(th) * ny + np.cos(ph) * np.cos(th) * nz
+    up = axis_up(tr.state[:, 6], tr.state[:, 7], *axis_body)
     return np.arccos(np.clip(up, -1.0, 1.0))
 
 
