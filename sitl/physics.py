@@ -19,13 +19,11 @@ Corrections to the paper (see docs/sitl.md):
   (p, q, r)``.
 
 Beyond eq. 1: the body's aerodynamic yaw damping ``-c_r2·r·|r|`` (the arms' form drag,
-docs/rotor_loss.md), which only a vehicle spinning after a lost rotor feels. It acts above
-:data:`YAW_DRAG_ONSET_RAD_S`: below, it is a small part of the linear damping (at 1 rad/s: 2 % on
-the Pelican, 12 % on the ArduPilot quad), and a flight that never yaws that fast (every fault-free
-one) stays bit-identical to eq. 1 alone, and so to the batched simulator, which does not model
-the term. In the compiled tick it is a torque
-evaluated at the tick's start and held over the step like U (its time constant at tens of rad/s
-is seconds, the step a millisecond).
+docs/rotor_loss.md), which matters only to a vehicle spinning after a lost rotor (at 1 rad/s it
+is 2 % of the Pelican's linear damping, at the spin's 29 rad/s more than half), at every yaw rate,
+so the model has no kink. In the compiled tick (the Simulator's and the batched simulator's) it
+is a torque evaluated at the tick's start and held over the step like U (its time constant at
+tens of rad/s is seconds, the step a millisecond).
 
 Two forms of the same maths: the reference (``body_rates``, ``derivatives``, ``rk4_step``) in
 plain floats, readable and used by the tests, and the compiled step (``rk_step``,
@@ -229,15 +227,8 @@ _SMALL_ANGLE_RAD = 0.02
 N_CONST = 20
 
 
-#: the quadratic yaw damping acts above this yaw rate [rad/s] (see the module docstring)
-YAW_DRAG_ONSET_RAD_S = 1.0
-
-
 def yaw_aero_torque_n_m(r_rad_s: float, c_n_m_s2: float) -> float:
-    """The body's aerodynamic yaw damping torque [N m] at yaw rate ``r``: ``-c·r·|r|`` above
-    :data:`YAW_DRAG_ONSET_RAD_S`, 0 below."""
-    if -YAW_DRAG_ONSET_RAD_S < r_rad_s < YAW_DRAG_ONSET_RAD_S:
-        return 0.0
+    """The body's aerodynamic yaw damping torque [N m] at yaw rate ``r``: ``-c·r·|r|``."""
     return -c_n_m_s2 * r_rad_s * abs(r_rad_s)
 
 

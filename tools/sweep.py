@@ -1,7 +1,8 @@
 """Tolerance-bound sweep (the paper's Table 1): which thrust fault each controller tolerates.
 
 ``python -m tools.sweep [--vehicle pelican] [--magnitudes 0 1 2 ...] [--seeds N] [--out DIR]
-[--scheduler tcp://HOST:8786 | --workers N] [--batch FLIGHTS]``
+[--scheduler tcp://HOST:8786 | --workers N] [--batch FLIGHTS]``; ``python -m tools.sweep
+rotor-loss ...`` maps the rotor-loss landing's survivable region instead (:mod:`tools.sweep_rotor_loss`).
 
 Owns: the sweep grid (fault types × magnitudes × controllers × seeds on the §5.2 rectangle),
 the tolerance criterion, the bounds it derives, their markdown table beside Table 1, the
@@ -346,7 +347,15 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.sweep", description=__doc__.split("\n")[0])
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args[:1] == ["rotor-loss"]:
+        # the survivable region of the rotor-loss landing (tools.sweep_rotor_loss)
+        from tools.sweep_rotor_loss import main as rotor_loss_main
+
+        return rotor_loss_main(args[1:])
+    ap = argparse.ArgumentParser(prog="python -m tools.sweep", description=__doc__.split("\n")[0],
+                                 epilog="python -m tools.sweep rotor-loss --help: the rotor-loss landing's "
+                                        "survivable region")
     ap.add_argument("--vehicle", default="pelican", help="profile name or path (default pelican)")
     ap.add_argument("--scenario", default="rectangle_fault_free", help="base scenario (the §5.2 rectangle)")
     ap.add_argument("--magnitudes", type=float, nargs="+",
@@ -376,7 +385,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=None,
                     help=f"flights per cluster task (default: at most {CLUSTER_BATCH}, a task per worker "
                          "at least)")
-    a = ap.parse_args(argv)
+    a = ap.parse_args(args)
     if a.seeds < 1:
         raise SweepError("--seeds must be >= 1")
     if a.workers is not None and a.workers < 1:

@@ -29,26 +29,3 @@ def test_the_companions_0_3_s_isolation_is_too_late_at_10_m() -> None:
     too tilted and sinking too fast for its thrust margin (docs/rotor_loss.md §7)."""
     out, _ = measure(scenario("pelican", 1, 10.0, 0.3, 1, rectangle=False))
     assert out.crashed and out.touchdown_speed_m_s > 5.0
-
-
-@pytest.mark.slow
-def test_the_law_compiles_under_numba_to_the_same_floats() -> None:
-    """The law is written for companion.model.jit: numba compiles it unchanged, and (exact, no
-    fast-math) it gives the interpreted law's floats."""
-    import numba
-    import numpy as np
-
-    from companion.model.vehicle import load_profile
-    from sitl import rotor_loss as rl
-
-    d = rl.design(load_profile("pelican"), 1, 0.002)
-    compiled = numba.njit(rl.rotor_loss_law)
-    rng = np.random.default_rng(3)
-    for _ in range(20):
-        y = tuple(float(v) for v in rng.normal(0.0, 1.0, 12) * [1, 1, 3, 1, 1, 1, 0.3, 0.3, 3, 3, 3, 20])
-        outs = []
-        for law in (rl.rotor_loss_law, compiled):
-            st, w2, u = np.full(3, 0.01), np.zeros(4), np.zeros(4)
-            law(d.constants, d.schedule, d.mix_inverse, d.mix_forward, d.rest, y, 0.5, -0.3, -0.5, st, w2, u)
-            outs.append(np.concatenate([st, w2, u]))
-        assert np.array_equal(outs[0], outs[1])

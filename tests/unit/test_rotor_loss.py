@@ -173,3 +173,31 @@ def test_offline_rotor_loss_run_equals_the_per_tick_path(monkeypatch: pytest.Mon
     assert np.array_equal(compiled.state, per_tick.state)
     assert np.array_equal(compiled.rotor_cmd_omega_sq, per_tick.rotor_cmd_omega_sq)
     assert compiled.events == per_tick.events
+
+
+def test_yaw_damping_acts_at_every_rate_without_a_kink() -> None:
+    """-c r|r| at every yaw rate: odd, and its slope goes to 0 continuously at r = 0."""
+    from sitl.physics import yaw_aero_torque_n_m
+
+    c = PELICAN.yaw_drag_quadratic_n_m_s2
+    for r in (1e-3, 0.5, 0.999, 1.0, 1.001, 30.0):
+        assert yaw_aero_torque_n_m(r, c) == -c * r * r
+        assert yaw_aero_torque_n_m(-r, c) == c * r * r
+    assert yaw_aero_torque_n_m(0.0, c) == 0.0
+
+
+def test_compiled_law_equals_the_reference_law() -> None:
+    """The law the Simulator and the batched simulator run (rotor_loss_kernel, compiled exact)
+    gives the plain-Python law's floats, over the whole schedule and its clamps."""
+    from sitl import rotor_loss as rl
+
+    d = rl.design(PELICAN, 1, 0.002)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        y = tuple(float(v) for v in rng.normal(0.0, 1.0, 12) * [1, 1, 3, 1, 1, 1, 0.3, 0.3, 3, 3, 3, 20])
+        outs = []
+        for law in (rl.rotor_loss_law, rl.rotor_loss_kernel):
+            st, w2, u = np.full(3, 0.01), np.zeros(4), np.zeros(4)
+            law(d.constants, d.schedule, d.mix_inverse, d.mix_forward, d.rest, y, 0.5, -0.3, -0.5, st, w2, u)
+            outs.append(np.concatenate([st, w2, u]))
+        assert np.array_equal(outs[0], outs[1])
