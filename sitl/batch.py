@@ -49,7 +49,14 @@ from companion.model.mixer import allocate_into
 from sitl.control import CascadeController, cascade_law, wrap_pi_kernel
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
 from sitl.noise import DUE_SLACK_S, next_sample_s
-from sitl.physics import N_STATE, PhysicsParams, motor_lag_factor, rk_step, sincos_shift, yaw_aero_torque_kernel
+from sitl.physics import (
+    N_STATE,
+    PhysicsParams,
+    motor_lag_factor,
+    rk_step,
+    sincos_shift,
+    yaw_aero_torque_kernel,
+)
 from sitl.rotor_loss import (
     ESC_ISOLATION_S,
     N_LAW_CONST,
@@ -161,16 +168,20 @@ class VehicleSetup:
             raise BatchError("seed must be >= 0")
         if self.rotor_loss_rotor < 0 or self.isolation_s < 0.0:
             raise BatchError("rotor_loss_rotor and isolation_s must be >= 0")
-        if self.rotor_loss_rotor and not any(f.target == "rotor" and f.rotor == self.rotor_loss_rotor
-                                             for f in self.faults):
+        if self.rotor_loss_rotor and not self.rotor_loss_starts_s:
             raise BatchError(f"rotor-loss landing for rotor {self.rotor_loss_rotor}, which has no fault")
+
+    @property
+    def rotor_loss_starts_s(self) -> tuple[float, ...]:
+        """The start times of the faults on the rotor the landing names."""
+        rotor = self.rotor_loss_rotor
+        return tuple(f.start_s for f in self.faults if f.target == "rotor" and f.rotor == rotor)
 
     @property
     def rotor_loss_command_s(self) -> float | None:
         """Onset on the named rotor + the isolation delay (None: no rotor-loss landing)."""
-        starts = tuple(f.start_s for f in self.faults if f.target == "rotor" and f.rotor == self.rotor_loss_rotor)
         return RotorLossConfig(command_rotor=self.rotor_loss_rotor,
-                               isolation_time_s=self.isolation_s).command_time_s(starts)
+                               isolation_time_s=self.isolation_s).command_time_s(self.rotor_loss_starts_s)
 
     @classmethod
     def from_scenario(cls, sc: Scenario) -> VehicleSetup:
@@ -629,7 +640,7 @@ def _rotor_loss_setup(sc: Scenario, vehicles: Sequence[VehicleSetup], S: np.ndar
         S[b, S_RL_PHASE] = RL_PENDING
         S[b, S_RL_CMD_TICK] = math.ceil(cmd_s * hz - WHOLE_TICKS_TOL)
         S[b, S_RL_CMD_T] = cmd_s
-        S[b, S_RL_ONSET] = min(f.start_s for f in vs.faults if f.target == "rotor" and f.rotor == vs.rotor_loss_rotor)
+        S[b, S_RL_ONSET] = min(vs.rotor_loss_starts_s)
         S[b, S_RL_NX:S_RL_NZ + 1] = d.equilibrium.axis_body
         S[b, S_RL_RBAR] = d.equilibrium.yaw_rate_rad_s
     return arrs

@@ -560,8 +560,9 @@ class RotorLossController:
             self.landed = True
             return (0.0,) * self.n_rotors, (0.0, 0.0, 0.0, 0.0)
         d = self.design
-        rotor_loss_kernel(d.constants, d.schedule, d.mix_inverse, d.mix_forward, d.rest, y, self.target_xy_m[0],
-                       self.target_xy_m[1], -self.descent_speed_m_s, self._st, self._w2, self._u)
+        rotor_loss_kernel(d.constants, d.schedule, d.mix_inverse, d.mix_forward, d.rest, y,
+                          self.target_xy_m[0], self.target_xy_m[1], -self.descent_speed_m_s, self._st,
+                          self._w2, self._u)
         u = self._u
         return tuple(self._w2.tolist()), (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
 

@@ -106,4 +106,5 @@ def test_vehicles_without_the_landing_are_not_measured_and_the_delay_is_per_vehi
 
 def test_a_landing_needs_a_fault_on_its_rotor() -> None:
     with pytest.raises(BatchError, match="no fault"):
-        VehicleSetup(faults=(Fault(target="rotor", kind="total_loss", rotor=1, start_s=1.0),), rotor_loss_rotor=2)
+        VehicleSetup(faults=(Fault(target="rotor", kind="total_loss", rotor=1, start_s=1.0),),
+                     rotor_loss_rotor=2)
