@@ -522,7 +522,7 @@ def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io:
     cmd_io[:] = cmd
 
 
-@jit(inline=True)
+@jit()
 def _rotor_loss_sample(v: np.ndarray, ts: float, tick_first: int, hz: int, need: int, ph: float, th: float,
                        r: float) -> None:
     """One output sample (time ``ts``) of a flight that will fly, or flies, the rotor-loss
