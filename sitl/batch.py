@@ -8,11 +8,22 @@ the companion's decision logic, and any law: each one is the kernel the Simulato
 companion) runs, called per vehicle and tick — the cascade controller
 (:func:`sitl.control.cascade_law`), the reference (:func:`sitl.trajectory.reference_at`), the
 mixer's prioritized saturation (:func:`companion.model.mixer.allocate_into`), the faults
-(:func:`sitl.faults.apply_faults`), eq. 1's step (:func:`sitl.physics.rk_step`) and the adaptive
-Thau observer (:func:`companion.model.thau.ato_step`). The tick order is the Simulator's
+(:func:`sitl.faults.apply_faults`), eq. 1's step (:func:`sitl.physics.rk_step`) with the body's
+yaw drag (:func:`sitl.physics.yaw_aero_torque_kernel`), the rotor-loss landing's law
+(:func:`sitl.rotor_loss.rotor_loss_kernel`) and the adaptive Thau observer
+(:func:`companion.model.thau.ato_step`). The tick order is the Simulator's
 (:mod:`sitl.sim`: control on control ticks → motor lag → faults after the motors → eq. 1 by
 RK4/RK2 → ground contact), and so are the band-limited sensor noise streams, so one scenario and
-one seed give the same flight (tests/unit/test_batch.py states the tolerances).
+one seed give the same flight (tests/unit/test_batch.py and test_batch_rotor_loss.py state the
+tolerances).
+
+The rotor-loss landing (``VehicleSetup.rotor_loss_rotor``) is what the companion's command does
+in the Simulator: from the first tick at or after the onset on that rotor plus
+``VehicleSetup.isolation_s`` (default the companion's measured ESC isolation) the law flies in
+place of the cascade, the compensation and the mixer, holding the position where the command
+found the vehicle; at touchdown the vehicle disarms with its motors off. Per vehicle the result
+has the touchdown speed and time, disarmed, onset → spin-stabilised and the peak spin-axis tilt
+(:mod:`sitl.rotor_loss`'s definitions, on the scenario's output samples).
 
 Why a JIT (numba) and vehicle-major loops: a vectorized numpy step over a batch pays ~1 µs per
 array operation and needs ~300 of them per tick, which gives ~4 flights/s at a batch of 1,000;
