@@ -236,7 +236,8 @@ def cluster_batch(n_flights: int, n_workers: int, most: int = CLUSTER_BATCH) -> 
     return max(1, min(most, math.ceil(n_flights / max(1, n_workers))))
 #: per-vehicle outcome arrays of a BatchResult: what a sweep reads, joined across cluster tasks
 OUTCOME_FIELDS = ("crashed", "crash_time_s", "max_pos_err_m", "rms_pos_err_m", "first_exceed_s",
-                  "max_tilt_rad", "saturated_frac", "final_state")
+                  "max_tilt_rad", "saturated_frac", "final_state", "touchdown_speed_m_s", "touchdown_time_s",
+                  "disarmed", "spin_stable_after_s", "peak_axis_tilt_rad")
 
 
 def _progress(description: str) -> Progress:
