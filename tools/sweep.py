@@ -1,7 +1,8 @@
 """Tolerance-bound sweep (the paper's Table 1): which thrust fault each controller tolerates.
 
 ``python -m tools.sweep [--vehicle pelican] [--magnitudes 0 1 2 ...] [--seeds N] [--out DIR]
-[--scheduler tcp://HOST:8786 | --workers N] [--batch FLIGHTS]``
+[--scheduler tcp://HOST:8786 | --workers N] [--batch FLIGHTS]``; ``python -m tools.sweep
+rotor-loss ...`` maps the rotor-loss landing's survivable region instead (:mod:`tools.sweep_rotor_loss`).
 
 Owns: the sweep grid (fault types × magnitudes × controllers × seeds on the §5.2 rectangle),
 the tolerance criterion, the bounds it derives, their markdown table beside Table 1, the
@@ -235,7 +236,8 @@ def cluster_batch(n_flights: int, n_workers: int, most: int = CLUSTER_BATCH) -> 
     return max(1, min(most, math.ceil(n_flights / max(1, n_workers))))
 #: per-vehicle outcome arrays of a BatchResult: what a sweep reads, joined across cluster tasks
 OUTCOME_FIELDS = ("crashed", "crash_time_s", "max_pos_err_m", "rms_pos_err_m", "first_exceed_s",
-                  "max_tilt_rad", "saturated_frac", "final_state")
+                  "max_tilt_rad", "saturated_frac", "final_state", "touchdown_speed_m_s", "touchdown_time_s",
+                  "disarmed", "spin_stable_after_s", "peak_axis_tilt_rad")
 
 
 def _progress(description: str) -> Progress:
@@ -346,7 +348,15 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.sweep", description=__doc__.split("\n")[0])
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args[:1] == ["rotor-loss"]:
+        # the survivable region of the rotor-loss landing (tools.sweep_rotor_loss)
+        from tools.sweep_rotor_loss import main as rotor_loss_main
+
+        return rotor_loss_main(args[1:])
+    ap = argparse.ArgumentParser(prog="python -m tools.sweep", description=__doc__.split("\n")[0],
+                                 epilog="python -m tools.sweep rotor-loss --help: the rotor-loss landing's "
+                                        "survivable region")
     ap.add_argument("--vehicle", default="pelican", help="profile name or path (default pelican)")
     ap.add_argument("--scenario", default="rectangle_fault_free", help="base scenario (the §5.2 rectangle)")
     ap.add_argument("--magnitudes", type=float, nargs="+",
@@ -376,7 +386,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=None,
                     help=f"flights per cluster task (default: at most {CLUSTER_BATCH}, a task per worker "
                          "at least)")
-    a = ap.parse_args(argv)
+    a = ap.parse_args(args)
     if a.seeds < 1:
         raise SweepError("--seeds must be >= 1")
     if a.workers is not None and a.workers < 1:
