@@ -148,6 +148,9 @@ class EndpointConfig:
     #: lockstep with the companion: the simulation runs at most this far [ms sim time] ahead of
     #: the newest autopilot time the companion has shown it processed (None: off; paced only)
     lockstep_companion_ms: int | None = None
+    #: the reference loop: one ``sim.step()`` per tick and every control period run in Python
+    #: (what the spans are tested against); False: quiet periods in one ``sim.advance``
+    per_tick: bool = False
 
 
 class Endpoint:
@@ -691,10 +694,12 @@ class Endpoint:
             if pacer.target(sim.time_s) <= now:
                 pacer.resync_if_far_behind(now, sim.time_s, st)
                 periods = 0
+                last_start = None if self.cfg.per_tick else self._last_due_start(now)
                 while pacer.target(sim.time_s) <= now and not lockstep.hold(sim.time_boot_ms, now):
-                    if not self._period(end_tick, poll=False):
+                    n = self._period(end_tick, poll=False, last_start=last_start)
+                    if not n:
                         return
-                    periods += 1
+                    periods += n
                 credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
                 # the periods before the last ran late on purpose (nothing needed them sooner):
                 # the loop is late when the last one ends after the next one's start
@@ -723,29 +728,106 @@ class Endpoint:
         wake = max(sim.tick, min(control_tick - ce + 1, sim.tick + self.max_quiet_ticks))
         return wake if end_tick is None else min(wake, end_tick)
 
-    def _period(self, end_tick: int | None, poll: bool) -> bool:
-        """Step the simulator through its next control tick, then that tick's frame and control
-        period; ``poll``: read the links too (the unpaced loop). False: ``end_tick`` came first."""
+    def _last_due_start(self, now: float) -> int:
+        """The last tick at which a period may start in this burst: its wall time has come
+        (``pacer.target`` of its sim instant at or before ``now``, decided as the loop decides it
+        period by period) and the lockstep does not hold it."""
+        hz = self.physics_hz
+        last = self.pacer.last_due_tick(now, self.sim.tick, hz)
+        bound_ms = self.lockstep.hold_from_ms(now)
+        if bound_ms is not None:
+            # time_boot_ms = tick * 1000 // hz reaches bound_ms from tick ceil(bound_ms * hz / 1000) on
+            last = min(last, -(-bound_ms * hz // US_PER_MS) - 1)
+        return last
+
+    def _look_tick(self, first_control_tick: int) -> int:
+        """The first control tick from ``first_control_tick`` on whose period needs Python: a frame,
+        the compensation state or the per-frame hook due, or anything that acts per period
+        (a parameter burst, input to account, the mode machine's timers and ramps, the thrust
+        observer, the failsafe); at the latest ``max_quiet_ticks`` on. Every period before it
+        would change nothing and send nothing: the simulator runs through them in one call."""
+        k0 = first_control_tick
+        if self.cfg.per_tick or not self._steady():
+            return k0
+        ce = self.control_every
+        due_us = min(self._next_due_us, self._next_comp_state_us, self._hook_due_us())
+        # the first tick whose stamp (tick * US_PER_S // hz) reaches due_us, then its control tick
+        due_tick = -(-due_us * self.physics_hz // US_PER_S)
+        k = max(k0, -(-due_tick // ce) * ce)
+        return min(k, k0 + -(-self.max_quiet_ticks // ce) * ce)
+
+    def _hook_due_us(self) -> int:
+        """The stamp of the next frame the per-frame hook acts at (its ``next_due_us``; 0: every one)."""
+        if self.on_frame is None:
+            return NEVER_US
+        return int(getattr(self.on_frame, "next_due_us", 0))
+
+    def _steady(self) -> bool:
+        """Whether a control period would do nothing but count itself (given no frame is due)."""
+        modes = self.modes
+        if self._good or self._dropped or any(link.param_queue for link in self.links):
+            return False
+        if modes.armed and (modes.compensation_active or modes.failsafe_active):
+            return False  # the thrust observer, the hold's expiry and the failsafe act per period
+        if self.comp.failsafe and not modes.failsafe_active:
+            return False
+        return modes.steady()
+
+    def _period(self, end_tick: int | None, poll: bool, last_start: int | None = None) -> int:
+        """Step the simulator through the control periods up to the next one that needs Python
+        (:meth:`_look_tick`; each tick of the reference loop one ``sim.step()``), then that tick's
+        frame and control period; ``poll``: read the links too (the unpaced loop). ``last_start``:
+        no period starting after this tick is run (the paced loop's burst). Returns the control
+        periods run; 0: ``end_tick`` came first."""
         sim = self.sim
         st = self.stats
-        while end_tick is None or sim.tick < end_tick:
-            k = sim.tick
-            sim.step()
-            st.ticks += 1
-            if k % self.control_every:
-                continue
-            # Tick k was a control tick: the controller sampled and commanded at t_k, so the
-            # frame is stamped t_k; commands received now act from the next control tick.
-            stamp_us = k * US_PER_S // self.physics_hz
-            if stamp_us >= self._next_due_us:
-                self._send_frame(stamp_us)
-            if stamp_us >= self._next_comp_state_us:
-                self._send_comp_state(stamp_us)
-            if self.on_frame is not None:
-                self.on_frame(stamp_us)
-            self._control_period(self.clock(), poll)
-            return True
-        return False
+        ce = self.control_every
+        tick = sim.tick
+        k0 = -(-tick // ce) * ce
+        k = self._look_tick(k0)
+        look = True
+        if last_start is not None:
+            # the period of control tick c runs ticks c - ce + 1 .. c: the one holding last_start
+            k_last = -(-last_start // ce) * ce
+            if k_last < k:
+                k, look = k_last, False
+        stop = end_tick is not None and end_tick <= k
+        n = (end_tick if stop else k + 1) - tick
+        if self.cfg.per_tick:
+            for _ in range(n):
+                sim.step()
+        else:
+            done = sim.advance(n, stop_on_event=True)
+            if done < n:
+                # an event in tick tick + done - 1: its control period is looked at (what it says,
+                # what the mode machine makes of it)
+                k_ev = -(-(tick + done - 1) // ce) * ce
+                if not stop or k_ev < end_tick:
+                    k, look, stop = k_ev, True, False
+                n_rest = (end_tick if stop else k + 1) - sim.tick
+                sim.advance(n_rest)
+                done += n_rest
+            n = done
+        st.ticks += n
+        periods = (sim.tick - 1) // ce - (tick - 1) // ce  # control ticks in tick .. sim.tick - 1
+        if stop:
+            st.control_periods += periods
+            return 0
+        if not look:
+            st.control_periods += periods
+            return periods
+        st.control_periods += periods - 1  # the last one counts itself
+        # Tick k was a control tick: the controller sampled and commanded at t_k, so the
+        # frame is stamped t_k; commands received now act from the next control tick.
+        stamp_us = k * US_PER_S // self.physics_hz
+        if stamp_us >= self._next_due_us:
+            self._send_frame(stamp_us)
+        if stamp_us >= self._next_comp_state_us:
+            self._send_comp_state(stamp_us)
+        if self.on_frame is not None and (self.cfg.per_tick or stamp_us >= self._hook_due_us()):
+            self.on_frame(stamp_us)
+        self._control_period(self.clock(), poll)
+        return periods
 
     def _control_period(self, wall_s: float, poll: bool = True) -> None:
         sim = self.sim

@@ -440,6 +440,24 @@ class ModeMachine:
             self._update_land(sim_s)
         self._check_preflight_disarm(sim_s)
 
+    def steady(self) -> bool:
+        """Whether :meth:`update` would change nothing, nor say anything, at every control period
+        for as long as the simulator's flags (armed, crashed, on the ground), the mode and the
+        companion's messages stay as they are: a caller may then leave those periods out.
+        False wherever a rule of :meth:`update` acts per period or on a timer of sim time."""
+        sim = self.sim
+        if sim.crashed:
+            return self._crash_reported and not self.armed and self.mode == Mode.DISARMED
+        if not self.armed:
+            return self.mode == Mode.DISARMED
+        if self.compensation_active and not self._failsafe_fired and not sim.on_ground:
+            return False  # the companion-loss timer runs
+        if self.mode == Mode.TAKEOFF:
+            return False
+        if self.mode == Mode.LAND:
+            return not sim.on_ground and self._ground_since_s is None
+        return not (self.mode == Mode.HOLD and sim.on_ground and self.params.get("DISARM_PRFLT") > 0.0)
+
     def _check_preflight_disarm(self, sim_s: float) -> None:
         delay_s = self.params.get("DISARM_PRFLT")
         if (delay_s > 0.0 and self.mode == Mode.HOLD and self.sim.on_ground

@@ -12,6 +12,7 @@ links beyond their file descriptors.
 from __future__ import annotations
 
 import dataclasses
+import math
 import select
 import time
 from collections.abc import Callable
@@ -74,6 +75,19 @@ class Pacer:
     def target(self, sim_s: float) -> float:
         """The wall time at which the loop should be at ``sim_s``."""
         return self._anchor_wall + (sim_s - self._anchor_sim) / self.speedup
+
+    def last_due_tick(self, now: float, from_tick: int, hz: int) -> int:
+        """The last tick whose sim instant (``tick / hz``) is due at wall time ``now``, by
+        :meth:`target` itself (so exactly as a loop asking tick by tick decides); ``from_tick - 1``
+        if not even ``from_tick`` is. ``target`` is monotone in the tick (every operation in it
+        rounds monotonically), so the inverse is a first guess and a few steps from it."""
+        guess = math.floor((self._anchor_sim + (now - self._anchor_wall) * self.speedup) * hz)
+        t = max(from_tick - 1, int(guess))
+        while t >= from_tick and self.target(t / hz) > now:
+            t -= 1
+        while self.target((t + 1) / hz) <= now:
+            t += 1
+        return t
 
     def account(self, now: float, sim_s: float, st: LoopStats) -> float:
         """A control period that ended at wall time ``now`` with the simulation at ``sim_s``:
@@ -164,6 +178,14 @@ class Lockstep:
             self._holding_since_s = wall_s
             self.holds += 1
         return True
+
+    def hold_from_ms(self, wall_s: float) -> int | None:
+        """The sim time [ms] from which :meth:`hold` holds at wall time ``wall_s`` (None: nothing
+        is held, at any sim time)."""
+        stalled = wall_s - self._progress_wall_s > LOCKSTEP_STALL_S
+        if self.ahead_ms is None or self.companion_ms is None or stalled:
+            return None
+        return self.companion_ms + self.ahead_ms
 
     def release_at_s(self) -> float:
         """The wall time at which a hold ends if the companion shows nothing new."""

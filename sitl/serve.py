@@ -72,6 +72,12 @@ class TruthPublisher:
         self.cost_s = 0.0
         self.cpu_s = 0.0
 
+    @property
+    def next_due_us(self) -> int:
+        """The stamp of the next frame this publishes at: the endpoint calls it from there on and
+        leaves out the frames before (a call for one of those would do nothing)."""
+        return self._next_us
+
     def __call__(self, stamp_us: int) -> None:
         t0 = time.perf_counter()
         c0 = time.thread_time()

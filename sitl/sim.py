@@ -425,20 +425,22 @@ class Simulator:
 
     # -- many ticks -------------------------------------------------------------------------
     def advance(self, n_ticks: int, recorder: RowRecorder | None = None, record_every: int = 0,
-                stop_on_crash: bool = False) -> int:
+                stop_on_crash: bool = False, stop_on_event: bool = False) -> int:
         """Up to ``n_ticks`` ticks, as ``n_ticks`` calls of :meth:`step` would make them; events
         wait for :meth:`pop_events` as after :meth:`step`. After each tick whose count is a
         multiple of ``record_every`` (> 0) the state goes to ``recorder`` as
         :meth:`sitl.trace.TraceRecorder.record` takes it; with ``stop_on_crash`` it stops at the first such
-        tick (every tick when ``record_every`` is 0) once crashed. Returns the ticks advanced.
+        tick (every tick when ``record_every`` is 0) once crashed; with ``stop_on_event`` right
+        after the first tick that raised an event. Returns the ticks advanced.
 
         Commands (arm, targets, faults, compensation, ...) act between calls, as between steps.
         """
         if n_ticks <= 0:
             return 0
         if self.use_kernel and self._kernel_supported():
-            return self._advance_compiled(n_ticks, recorder, record_every, stop_on_crash)
+            return self._advance_compiled(n_ticks, recorder, record_every, stop_on_crash, stop_on_event)
         done = 0
+        n_events = len(self._events)
         while done < n_ticks:
             self.step()
             done += 1
@@ -446,6 +448,8 @@ class Simulator:
             if at_row and recorder is not None:
                 recorder.record(self)
             if stop_on_crash and self.crashed and (at_row or record_every <= 0):
+                break
+            if stop_on_event and len(self._events) > n_events:
                 break
         return done
 
@@ -459,7 +463,7 @@ class Simulator:
                 and self.engine_mul.count(1.0) == len(self.engine_mul))
 
     def _advance_compiled(self, n_ticks: int, recorder: RowRecorder | None, record_every: int,
-                          stop_on_crash: bool) -> int:
+                          stop_on_crash: bool, stop_on_event: bool = False) -> int:
         ki = self._kc.ki
         key = self._packed_key()
         if key != self._kc.packed:
@@ -471,6 +475,9 @@ class Simulator:
             ki[K.K_CRASH] = self.crashed
             ki[K.K_ARMED] = self.armed
         ev = self._kc.ev_rows
+        if stop_on_event:
+            # room for one tick's events only: the kernel returns after the first tick that has any
+            ev = ev[:2 * len(self._faults.faults) + K.CONTACT_EVENTS_PER_TICK]
         every = max(0, record_every)
         if every:
             rows = np.empty(((self.tick + n_ticks) // every - self.tick // every, self._kc.row_width))
@@ -497,6 +504,8 @@ class Simulator:
                 an.draw_block()
                 ki[K.K_AN_POS] = 0
             elif why == K.X_CRASHED:
+                break
+            if stop_on_event and ne:
                 break
         self._unpack()
         self._kc.packed = self._packed_key()
