@@ -9,6 +9,7 @@ so sim) times, and the endpoint reads them at the same moments in both loops.
 
 from __future__ import annotations
 
+import dataclasses
 import select
 import socket
 from collections.abc import Callable, Iterator
@@ -161,7 +162,7 @@ class Session:
 
 
 def fly(sc: Any, script: Callable[[Peer], None], duration_s: float, per_tick: bool,
-        lockstep_ms: int | None = None) -> Session:
+        lockstep_ms: int | None = None, truth_period_ms: int = 20) -> Session:
     peer = Peer()
     script(peer)
     link = Link(f"udpout:127.0.0.1:{peer.port}", 1, 1)
@@ -171,7 +172,7 @@ def fly(sc: Any, script: Callable[[Peer], None], duration_s: float, per_tick: bo
     truth = TruthRecorder()
     ep = Endpoint(sim, [link], EndpointConfig(speedup=1.0, truth=True, per_tick=per_tick,
                                               lockstep_companion_ms=lockstep_ms),
-                  clock=clock, on_frame=TruthPublisher(sim, truth, period_ms=20))
+                  clock=clock, on_frame=TruthPublisher(sim, truth, truth_period_ms))
     ep.pacer = VirtualPacer(clock, 1.0, peer)
     calls = 0
     advance = sim.advance
@@ -286,13 +287,23 @@ def test_a_ground_session_sends_what_the_per_tick_loop_sends() -> None:
     assert ref.advance_calls == 0 and spans.advance_calls < 0.8 * spans.stats["control_periods"]
 
 
-def test_the_lockstep_bounds_a_span_where_it_bounds_the_per_tick_loop() -> None:
-    sc = load_scenario("rectangle_fault_free")
-    spans = fly(sc, lockstep_session, 6.0, per_tick=False, lockstep_ms=30)
-    ref = fly(sc, lockstep_session, 6.0, per_tick=True, lockstep_ms=30)
+#: the lockstep's allowance: off the frames' 10 ms grid, so that a hold begins inside a span
+LOCKSTEP_MS = 33
+
+
+def test_the_lockstep_and_the_faults_edges_bound_a_span_as_they_bound_the_per_tick_loop() -> None:
+    """In the air, nothing due between frames but a fault's start and end (what they say goes
+    out in the period after them), the lockstep's hold and the truth hook's samples (at 7 ms,
+    off the frames' grid)."""
+    sc = load_scenario("rectangle_serious")
+    fault = dataclasses.replace(sc.faults[0], start_s=2.0013, end_s=4.5071)
+    sc = sc.replace(faults=(fault,))
+    spans = fly(sc, lockstep_session, 6.0, per_tick=False, lockstep_ms=LOCKSTEP_MS, truth_period_ms=7)
+    ref = fly(sc, lockstep_session, 6.0, per_tick=True, lockstep_ms=LOCKSTEP_MS, truth_period_ms=7)
     _assert_same(spans, ref)
     assert ref.stats["lockstep_holds"] > 10 and ref.stats["lockstep_released"] >= 1
-    assert spans.advance_calls < spans.stats["control_periods"] / 3
+    assert sum(t.startswith(("fault start", "fault end")) for t in ref.texts) == 2
+    assert spans.advance_calls < spans.stats["control_periods"] / 2
 
 
 def _serve_args() -> Any:
