@@ -820,6 +820,9 @@ class Endpoint:
         # Tick k was a control tick: the controller sampled and commanded at t_k, so the
         # frame is stamped t_k; commands received now act from the next control tick.
         stamp_us = k * US_PER_S // self.physics_hz
+        links = self.links
+        for link in links:
+            link.begin_batch()  # what this period sends: one datagram per link
         if stamp_us >= self._next_due_us:
             self._send_frame(stamp_us)
         if stamp_us >= self._next_comp_state_us:
@@ -827,6 +830,8 @@ class Endpoint:
         if self.on_frame is not None and (self.cfg.per_tick or stamp_us >= self._hook_due_us()):
             self.on_frame(stamp_us)
         self._control_period(self.clock(), poll)
+        for link in links:
+            link.end_batch()
         return periods
 
     def _control_period(self, wall_s: float, poll: bool = True) -> None:

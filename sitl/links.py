@@ -2,7 +2,8 @@
 
 Owns: opening a link from a connection string, reading it (a bounded number of datagrams or
 reads, each UDP datagram parsed on its own so a truncated frame never swallows the next),
-writing to it (the hot messages through :mod:`sitl.packer`, the rest by pymavlink), and its
+writing to it (the hot messages through :mod:`sitl.packer`, the rest by pymavlink; a batch of
+packets, such as a frame, in one write), and its
 per-link state: a parser and an encoder of the project dialect (common.xml
 included, bound per connection by :mod:`companion.mavlink.connection`, as the companion's link
 binds its own) with their own sequence numbers, as ArduPilot keeps one per channel; the systems seen
@@ -34,6 +35,9 @@ if TYPE_CHECKING:
 
 #: bytes asked of a stream (TCP, serial) transport per read
 STREAM_READ_BYTES = 4096
+#: a batch of packets goes out in writes of at most this many bytes: the UDP payload of an
+#: Ethernet MTU (1500 - 20 IPv4 header - 8 UDP header), so no datagram of ours is fragmented
+BATCH_MAX_BYTES = 1472
 #: the MAVLink sequence number is one byte
 SEQ_MODULO = 256
 
@@ -130,6 +134,9 @@ class Link:
         #: message ids worth decoding on this link (None: every one, e.g. when frames are routed
         #: on to other links); set by the Endpoint, used on datagram links only
         self.wanted: frozenset[int] | None = None
+        #: packets held for one write (None: each packet is written at once); see begin_batch
+        self._batch: list[bytes] | None = None
+        self._batch_bytes = 0
 
     def fileno(self) -> int:
         return int(self.conn.fd)
@@ -151,7 +158,33 @@ class Link:
         return buf
 
     def send(self, msg: Any) -> None:
-        self._write(self._packet(msg))
+        buf = self._packet(msg)
+        batch = self._batch
+        if batch is None:
+            self._write(buf)
+            return
+        if self._batch_bytes + len(buf) > BATCH_MAX_BYTES and batch:
+            self._write(b"".join(batch))
+            batch.clear()
+            self._batch_bytes = 0
+        batch.append(buf)
+        self._batch_bytes += len(buf)
+
+    def begin_batch(self) -> None:
+        """Hold what is sent until :meth:`end_batch`, then write it at once: one datagram (or
+        one write) for a whole frame instead of one per message, cut at BATCH_MAX_BYTES between
+        packets. The bytes and their order are what sending one by one writes; a receiver sees
+        several MAVLink packets in one datagram, as PX4 and ArduPilot send them. Why: a
+        datagram costs a syscall and the loopback's delivery, ~13 µs of CPU each here, the
+        largest share of a frame."""
+        if self._batch is None:
+            self._batch = []
+            self._batch_bytes = 0
+
+    def end_batch(self) -> None:
+        batch, self._batch = self._batch, None
+        if batch:
+            self._write(b"".join(batch) if len(batch) > 1 else batch[0])
 
     def _write(self, buf: bytes) -> None:
         try:
