@@ -1,7 +1,7 @@
 """The MAVLink autopilot around a Simulator: the loop, dispatch of what arrives, telemetry frames.
 
-Owns: the loop that calls ``sim.step()`` and, on control ticks, sends the frame that is due and
-runs the mode machine, and reads the links when they have input; dispatch of received messages
+Owns: the loop that advances the simulator and, on control ticks, sends the frame that is due
+and runs the mode machine, and reads the links when they have input; dispatch of received messages
 that are ours to :mod:`sitl.commands`, :mod:`sitl.modes`, the parameter protocol and the
 compensation and setpoint handlers; the bad-input accounting and link health (SYS_STATUS). It
 composes the parts that own one job each: the links (:mod:`sitl.links`), routing
@@ -11,8 +11,15 @@ tunables (:mod:`sitl.sim_params`) and pacing (:mod:`sitl.pacing`). It wraps a
 Must not touch: physics, control, fault models (the simulator owns those); the meaning of
 modes, commands and parameters (their modules own those).
 
-The loop: one ``sim.step()`` per physics tick, never skipped; on control ticks the frame that is
-due (every message of that tick with the same sim stamp), the mode machine and the failsafe.
+The loop: every physics tick, never skipped; on control ticks the frame that is due (every message
+of that tick with the same sim stamp, one datagram per link), the mode machine and the failsafe.
+A control period with nothing due and nothing acting per period (:meth:`Endpoint._look_tick`:
+no frame, compensation state or hook sample; no parameter burst, input to account, mode timer or
+ramp, thrust observer or failsafe) would only count itself: the simulator runs through such
+periods to the next one that needs Python in one ``sim.advance`` (compiled where the simulator
+supports it), stopping early at a tick that raises an event, whose control period is then run.
+What is sent, and when in sim time, is the reference loop's (``EndpointConfig.per_tick``: one
+``sim.step()`` per tick, every period run; tests/unit/test_sitl_endpoint_spans.py).
 Paced (``--speedup`` > 0) it sleeps in one ``select`` on the sockets until the period of the next
 frame (or compensation state, or parameter burst, or at most MAX_QUIET_S of sim time) is due or
 input arrives; on waking, every period whose wall time has come runs back to back, then the input
@@ -160,8 +167,10 @@ class Endpoint:
                  clock: Callable[[], float] = time.monotonic,
                  on_frame: Callable[[int], None] | None = None) -> None:
         self.sim = sim
-        #: called once per control period with its frame stamp [µs sim time], after the MAVLink
-        #: frame (e.g. the zenoh truth publisher of ``sitl serve``); must be quick and never block
+        #: called at control periods with their frame stamp [µs sim time], after the MAVLink frame
+        #: (e.g. the zenoh truth publisher of ``sitl serve``); must be quick and never block. A
+        #: hook with ``next_due_us`` is called from that stamp on only (the periods before it are
+        #: left out); without, at every period
         self.on_frame = on_frame
         self.links = links
         self.cfg = cfg = cfg or EndpointConfig()

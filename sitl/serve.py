@@ -53,7 +53,8 @@ _ZENOH_DESTS = ("zenoh_truth", "zenoh_connect", "zenoh_listen", "zenoh_config", 
 class TruthPublisher:
     """The endpoint's per-frame hook that publishes the simulator's truth on ``sim/<name>/truth``.
 
-    Called once per control period with that frame's stamp [µs sim time]; publishes at most one
+    Called at control periods with that frame's stamp [µs sim time] (the endpoint leaves out the
+    periods before :attr:`next_due_us`); publishes at most one
     sample per ``period_ms`` of **sim** time, on the period grid (stamps that are multiples of the
     period when the control rate divides it), and reads ``sim.truth()`` / ``sim.state`` only
     for the samples it publishes. Values are the model frame the schema names (world NWU, body
