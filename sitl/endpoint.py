@@ -27,7 +27,8 @@ is read until the next period is due and beyond that for ``rx_budget_s`` (a shar
 period's wall time) per period run: a flood costs at most that much per period, however cheap or
 dear its frames, so physics cannot stall, and the companion's input is read as fast per sim
 second at any speedup. Unpaced, the links are polled within ``rx_budget_s`` at most
-every POLL_PERIOD_S. On a single link nothing is routed, so packets of ids no handler takes are
+every POLL_PERIOD_S of wall time, at the control periods that are run (at least every
+MAX_QUIET_S of sim time). On a single link nothing is routed, so packets of ids no handler takes are
 dropped by the framer unread.
 """
 
