@@ -377,3 +377,33 @@ def test_a_steady_mode_machine_does_nothing_at_a_period(machine: tuple[ModeMachi
     assert not m.steady()  # the crash is not reported yet
     assert not _quiet(m, sim, 61.0)
     assert m.steady() and _quiet(m, sim, 62.0)
+
+
+def test_a_batch_is_the_packets_sent_one_by_one_in_datagrams_cut_at_the_mtu() -> None:
+    from sitl.links import BATCH_MAX_BYTES
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(DELIVERY_TIMEOUT_S)
+    one, batched = (Link(f"udpout:127.0.0.1:{rx.getsockname()[1]}", 1, 1) for _ in range(2))
+    msgs = [C.MAVLink_statustext_message(C.MAV_SEVERITY_INFO, f"text {i}".encode() * 5) for i in range(40)]
+    try:
+        for m in msgs:
+            one.send(m)
+        singles = [rx.recv(65536) for _ in msgs]
+        batched.begin_batch()
+        for m in msgs:
+            batched.send(m)
+        batched.end_batch()
+        grams = []
+        while sum(map(len, grams)) < sum(map(len, singles)):
+            grams.append(rx.recv(65536))
+    finally:
+        one.close()
+        batched.close()
+        rx.close()
+    assert b"".join(grams) == b"".join(singles)  # the same bytes (sequence numbers too), in order
+    assert 1 < len(grams) < len(singles) and all(len(g) <= BATCH_MAX_BYTES for g in grams)
+    # cut between packets only: each datagram holds whole packets
+    assert all(g[0] == 0xFD and any(g == b"".join(singles[i:j]) for i in range(len(singles))
+                                    for j in range(i + 1, len(singles) + 1)) for g in grams)
