@@ -753,8 +753,9 @@ class Endpoint:
     def _look_tick(self, first_control_tick: int) -> int:
         """The first control tick from ``first_control_tick`` on whose period needs Python: a frame,
         the compensation state or the per-frame hook due, or anything that acts per period
-        (a parameter burst, input to account, the mode machine's timers and ramps, the thrust
-        observer, the failsafe); at the latest ``max_quiet_ticks`` on. Every period before it
+        (a parameter burst, the mode machine's timers and ramps, the thrust observer, the
+        failsafe); at the latest ``max_quiet_ticks`` on. (The input read before a span is put
+        in the drop window as of its first period, :meth:`_period`.) Every period before it
         would change nothing and send nothing: the simulator runs through them in one call."""
         k0 = first_control_tick
         if self.cfg.per_tick or not self._steady():
@@ -775,7 +776,7 @@ class Endpoint:
     def _steady(self) -> bool:
         """Whether a control period would do nothing but count itself (given no frame is due)."""
         modes = self.modes
-        if self._good or self._dropped or any(link.param_queue for link in self.links):
+        if any(link.param_queue for link in self.links):
             return False
         if modes.armed and (modes.compensation_active or modes.failsafe_active):
             return False  # the thrust observer, the hold's expiry and the failsafe act per period
@@ -820,6 +821,10 @@ class Endpoint:
             n = done
         st.ticks += n
         periods = (sim.tick - 1) // ce - (tick - 1) // ce  # control ticks in tick .. sim.tick - 1
+        if periods and not (look and k == k0):
+            # the first period, left out, would have put the input read before it in the drop
+            # window (the sim time at a control period is that of the tick after its control tick)
+            self._account_input((k0 + 1) / self.physics_hz)
         if stop:
             st.control_periods += periods
             return 0
@@ -833,6 +838,8 @@ class Endpoint:
         links = self.links
         for link in links:
             link.begin_batch()  # what this period sends: one datagram per link
+        # the frame's SYS_STATUS sees the drop window the previous period left
+        self._forget_before((k - ce + 1) / self.physics_hz)
         if stamp_us >= self._next_due_us:
             self._send_frame(stamp_us)
         if stamp_us >= self._next_comp_state_us:
@@ -872,12 +879,21 @@ class Endpoint:
             self._failsafe_period()
         self._sim_events()
         self._flush_texts()
-        window = self._window
-        if self._good or self._dropped:  # a period with nothing in it adds nothing to the sums
-            window.append((sim.time_s, self._good, self._dropped))
+        self._account_input(sim.time_s)
+        self._forget_before(sim.time_s)
+
+    def _account_input(self, period_s: float) -> None:
+        """The input read since the last control period into the drop window, as of the period
+        at sim time ``period_s``; a period with nothing in it adds nothing to the sums."""
+        if self._good or self._dropped:
+            self._window.append((period_s, self._good, self._dropped))
             self._good = self._dropped = 0
+
+    def _forget_before(self, period_s: float) -> None:
+        """The drop window as the control period at sim time ``period_s`` leaves it."""
+        window = self._window
         if window:
-            horizon = sim.time_s - DROP_WINDOW_S
+            horizon = period_s - DROP_WINDOW_S
             while window and window[0][0] < horizon:
                 window.popleft()
 

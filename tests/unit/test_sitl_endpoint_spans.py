@@ -249,13 +249,22 @@ def ground_session(p: Peer) -> None:
     p.every(8.0, 11.0, 0.01, _compensation(C.MAVFTC_STRATEGY_PFTC, 0.3))
     p.at(9.0017, lambda q: _cmd(q, C.MAV_CMD_INJECT_FAILURE, 101, 2, 2))  # motor 2 stuck
     p.at(9.2, lambda q: _cmd(q, C.MAV_CMD_INJECT_FAILURE, 101, 0, 2))  # and working again
+    p.every(3.0071, 7.5, 0.1137, _garbage)
+
+
+def _garbage(p: Peer) -> bytes:
+    """A packet whose CRC is wrong: a counted error, in SYS_STATUS's drop rate for 2 s."""
+    buf = bytearray(C.MAVLink_heartbeat_message(C.MAV_TYPE_GCS, C.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(p.gcs))
+    buf[-1] ^= 0xFF
+    return bytes(buf)
 
 
 def lockstep_session(p: Peer) -> None:
     """A companion that reports its progress late and then falls silent (the lockstep holds,
-    then lets go), and comes back."""
+    then lets go), and comes back; bad packets now and then (the drop rate moves)."""
     p.every(0.1, 3.0, 0.025, _ftc_status)
     p.every(3.0 + 1.5 * LOCKSTEP_STALL_S, 5.0, 0.04, _ftc_status)
+    p.every(0.3131, 5.5, 0.0973, _garbage)
 
 
 def _assert_same(a: Session, b: Session) -> None:
@@ -303,7 +312,14 @@ def test_the_lockstep_and_the_faults_edges_bound_a_span_as_they_bound_the_per_ti
     _assert_same(spans, ref)
     assert ref.stats["lockstep_holds"] > 10 and ref.stats["lockstep_released"] >= 1
     assert sum(t.startswith(("fault start", "fault end")) for t in ref.texts) == 2
+    assert len({_drop_rate(d) for d in ref.received} - {None}) > 3  # the drop window moved
     assert spans.advance_calls < spans.stats["control_periods"] / 2
+
+
+def _drop_rate(datagram: bytes) -> int | None:
+    rates = [m.drop_rate_comm for m in C.MAVLink(None).parse_buffer(datagram) or []
+             if m.get_type() == "SYS_STATUS"]
+    return rates[0] if rates else None
 
 
 def _serve_args() -> Any:
