@@ -821,7 +821,8 @@ class Endpoint:
             n = done
         st.ticks += n
         periods = (sim.tick - 1) // ce - (tick - 1) // ce  # control ticks in tick .. sim.tick - 1
-        if periods and not (look and k == k0):
+        spans = not self.cfg.per_tick
+        if spans and periods and not (look and k == k0):
             # the first period, left out, would have put the input read before it in the drop
             # window (the sim time at a control period is that of the tick after its control tick)
             self._account_input((k0 + 1) / self.physics_hz)
@@ -838,8 +839,9 @@ class Endpoint:
         links = self.links
         for link in links:
             link.begin_batch()  # what this period sends: one datagram per link
-        # the frame's SYS_STATUS sees the drop window the previous period left
-        self._forget_before((k - ce + 1) / self.physics_hz)
+        if spans:
+            # the frame's SYS_STATUS sees the drop window the previous period left
+            self._forget_before((k - ce + 1) / self.physics_hz)
         if stamp_us >= self._next_due_us:
             self._send_frame(stamp_us)
         if stamp_us >= self._next_comp_state_us:

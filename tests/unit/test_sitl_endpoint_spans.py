@@ -250,11 +250,15 @@ def ground_session(p: Peer) -> None:
     p.at(9.0017, lambda q: _cmd(q, C.MAV_CMD_INJECT_FAILURE, 101, 2, 2))  # motor 2 stuck
     p.at(9.2, lambda q: _cmd(q, C.MAV_CMD_INJECT_FAILURE, 101, 0, 2))  # and working again
     p.every(3.0071, 7.5, 0.1137, _garbage)
+    # read just before the period of a SYS_STATUS frame (2 Hz, on the half second): it counts
+    # from that period on, after the frame
+    p.every(4.4985, 7.4985, 0.5, _garbage)
 
 
 def _garbage(p: Peer) -> bytes:
     """A packet whose CRC is wrong: a counted error, in SYS_STATUS's drop rate for 2 s."""
-    buf = bytearray(C.MAVLink_heartbeat_message(C.MAV_TYPE_GCS, C.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(p.gcs))
+    hb = C.MAVLink_heartbeat_message(C.MAV_TYPE_GCS, C.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    buf = bytearray(hb.pack(p.gcs))
     buf[-1] ^= 0xFF
     return bytes(buf)
 
