@@ -3,7 +3,8 @@
 Owns: nothing but the measurement. Runs an Endpoint in-process (no subprocess, so the numbers
 are the endpoint's own) flying a hover at 10 m, with all 100 Hz streams (ATTITUDE,
 LOCAL_POSITION_NED, SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS) at the requested rate, to one
-UDP link whose receiver is a plain socket in another process that drains and counts datagrams.
+UDP link whose receiver is a plain socket in another process that drains its datagrams and counts
+the MAVLink packets in them (a frame goes out as one datagram).
 
     python -m tools.bench_endpoint [--rates 100 500] [--sim-s 20] [--speedup 0 20 10]
     python -m tools.bench_endpoint --realtime-cpu [--baseline DIR] [--rounds 3] [--wall-s 20]
@@ -57,8 +58,11 @@ print(s.getsockname()[1], flush=True)
 n = 0
 signal.signal(signal.SIGTERM, lambda *a: (print(n, flush=True), sys.exit(0)))
 while True:
-    s.recv(4096)
-    n += 1
+    d = s.recv(65536)
+    i = 0
+    while i + 1 < len(d):  # MAVLink 2 packets: header 10, checksum 2, signature 13 if flagged
+        i += d[i + 1] + 12 + (13 if d[i + 2] & 1 else 0)
+        n += 1
 """
 
 
@@ -88,7 +92,7 @@ def run_once(rate_hz: float, sim_s: float, speedup: float) -> dict[str, Any]:
         time.sleep(0.3)
     finally:
         out = _stop(drain)
-    row["datagrams_received"] = int(out.strip() or 0)
+    row["packets_received"] = int(out.strip() or 0)
     return row
 
 
@@ -160,7 +164,7 @@ def realtime_cpu_round(trees: dict[str, Path], wall_s: float) -> dict[str, dict[
                     _stop(serve)
                 received = _stop(drain).strip()
                 if name in out:
-                    out[name]["datagrams_received"] = float(received or 0)
+                    out[name]["packets_received"] = float(received or 0)
     return out
 
 
@@ -291,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"({r['sim_s_per_cpu_s']:5.1f} sim s per CPU s), "
                       f"CPU {100 * r['cpu_fraction']:5.1f} %, {r['msgs_out_per_s']:6d} msgs/s, "
                       f"deadline misses {r['deadline_misses']}/{r['control_periods']} "
-                      f"(max lag {r['max_lag_ms']} ms), received {r['datagrams_received']}/{r['msgs_sent']}")
+                      f"(max lag {r['max_lag_ms']} ms), received {r['packets_received']}/{r['msgs_sent']}")
     if args.json:
         print(json.dumps(rows, indent=2))
     return 0
