@@ -1,7 +1,7 @@
 """The MAVLink autopilot around a Simulator: the loop, dispatch of what arrives, telemetry frames.
 
-Owns: the loop that calls ``sim.step()`` and, on control ticks, sends the frame that is due and
-runs the mode machine, and reads the links when they have input; dispatch of received messages
+Owns: the loop that advances the simulator and, on control ticks, sends the frame that is due
+and runs the mode machine, and reads the links when they have input; dispatch of received messages
 that are ours to :mod:`sitl.commands`, :mod:`sitl.modes`, the parameter protocol and the
 compensation and setpoint handlers; the bad-input accounting and link health (SYS_STATUS). It
 composes the parts that own one job each: the links (:mod:`sitl.links`), routing
@@ -11,8 +11,15 @@ tunables (:mod:`sitl.sim_params`) and pacing (:mod:`sitl.pacing`). It wraps a
 Must not touch: physics, control, fault models (the simulator owns those); the meaning of
 modes, commands and parameters (their modules own those).
 
-The loop: one ``sim.step()`` per physics tick, never skipped; on control ticks the frame that is
-due (every message of that tick with the same sim stamp), the mode machine and the failsafe.
+The loop: every physics tick, never skipped; on control ticks the frame that is due (every message
+of that tick with the same sim stamp, one datagram per link), the mode machine and the failsafe.
+A control period with nothing due and nothing acting per period (:meth:`Endpoint._look_tick`:
+no frame, compensation state or hook sample; no parameter burst, input to account, mode timer or
+ramp, thrust observer or failsafe) would only count itself: the simulator runs through such
+periods to the next one that needs Python in one ``sim.advance`` (compiled where the simulator
+supports it), stopping early at a tick that raises an event, whose control period is then run.
+What is sent, and when in sim time, is the reference loop's (``EndpointConfig.per_tick``: one
+``sim.step()`` per tick, every period run; tests/unit/test_sitl_endpoint_spans.py).
 Paced (``--speedup`` > 0) it sleeps in one ``select`` on the sockets until the period of the next
 frame (or compensation state, or parameter burst, or at most MAX_QUIET_S of sim time) is due or
 input arrives; on waking, every period whose wall time has come runs back to back, then the input
@@ -20,7 +27,8 @@ is read until the next period is due and beyond that for ``rx_budget_s`` (a shar
 period's wall time) per period run: a flood costs at most that much per period, however cheap or
 dear its frames, so physics cannot stall, and the companion's input is read as fast per sim
 second at any speedup. Unpaced, the links are polled within ``rx_budget_s`` at most
-every POLL_PERIOD_S. On a single link nothing is routed, so packets of ids no handler takes are
+every POLL_PERIOD_S of wall time, at the control periods that are run (at least every
+MAX_QUIET_S of sim time). On a single link nothing is routed, so packets of ids no handler takes are
 dropped by the framer unread.
 """
 
@@ -148,6 +156,9 @@ class EndpointConfig:
     #: lockstep with the companion: the simulation runs at most this far [ms sim time] ahead of
     #: the newest autopilot time the companion has shown it processed (None: off; paced only)
     lockstep_companion_ms: int | None = None
+    #: the reference loop: one ``sim.step()`` per tick and every control period run in Python
+    #: (what the spans are tested against); False: quiet periods in one ``sim.advance``
+    per_tick: bool = False
 
 
 class Endpoint:
@@ -157,8 +168,10 @@ class Endpoint:
                  clock: Callable[[], float] = time.monotonic,
                  on_frame: Callable[[int], None] | None = None) -> None:
         self.sim = sim
-        #: called once per control period with its frame stamp [µs sim time], after the MAVLink
-        #: frame (e.g. the zenoh truth publisher of ``sitl serve``); must be quick and never block
+        #: called at control periods with their frame stamp [µs sim time], after the MAVLink frame
+        #: (e.g. the zenoh truth publisher of ``sitl serve``); must be quick and never block. A
+        #: hook with ``next_due_us`` is called from that stamp on only (the periods before it are
+        #: left out); without, at every period
         self.on_frame = on_frame
         self.links = links
         self.cfg = cfg = cfg or EndpointConfig()
@@ -691,10 +704,12 @@ class Endpoint:
             if pacer.target(sim.time_s) <= now:
                 pacer.resync_if_far_behind(now, sim.time_s, st)
                 periods = 0
+                last_start = None if self.cfg.per_tick else self._last_due_start(now)
                 while pacer.target(sim.time_s) <= now and not lockstep.hold(sim.time_boot_ms, now):
-                    if not self._period(end_tick, poll=False):
+                    n = self._period(end_tick, poll=False, last_start=last_start)
+                    if not n:
                         return
-                    periods += 1
+                    periods += n
                 credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
                 # the periods before the last ran late on purpose (nothing needed them sooner):
                 # the loop is late when the last one ends after the next one's start
@@ -723,29 +738,120 @@ class Endpoint:
         wake = max(sim.tick, min(control_tick - ce + 1, sim.tick + self.max_quiet_ticks))
         return wake if end_tick is None else min(wake, end_tick)
 
-    def _period(self, end_tick: int | None, poll: bool) -> bool:
-        """Step the simulator through its next control tick, then that tick's frame and control
-        period; ``poll``: read the links too (the unpaced loop). False: ``end_tick`` came first."""
+    def _last_due_start(self, now: float) -> int:
+        """The last tick at which a period may start in this burst: its wall time has come
+        (``pacer.target`` of its sim instant at or before ``now``, decided as the loop decides it
+        period by period) and the lockstep does not hold it."""
+        hz = self.physics_hz
+        last = self.pacer.last_due_tick(now, self.sim.tick, hz)
+        bound_ms = self.lockstep.hold_from_ms(now)
+        if bound_ms is not None:
+            # time_boot_ms = tick * 1000 // hz reaches bound_ms from tick ceil(bound_ms * hz / 1000) on
+            last = min(last, -(-bound_ms * hz // US_PER_MS) - 1)
+        return last
+
+    def _look_tick(self, first_control_tick: int) -> int:
+        """The first control tick from ``first_control_tick`` on whose period needs Python: a frame,
+        the compensation state or the per-frame hook due, or anything that acts per period
+        (a parameter burst, the mode machine's timers and ramps, the thrust observer, the
+        failsafe); at the latest ``max_quiet_ticks`` on. (The input read before a span is put
+        in the drop window as of its first period, :meth:`_period`.) Every period before it
+        would change nothing and send nothing: the simulator runs through them in one call."""
+        k0 = first_control_tick
+        if self.cfg.per_tick or not self._steady():
+            return k0
+        ce = self.control_every
+        due_us = min(self._next_due_us, self._next_comp_state_us, self._hook_due_us())
+        # the first tick whose stamp (tick * US_PER_S // hz) reaches due_us, then its control tick
+        due_tick = -(-due_us * self.physics_hz // US_PER_S)
+        k = max(k0, -(-due_tick // ce) * ce)
+        return min(k, k0 + -(-self.max_quiet_ticks // ce) * ce)
+
+    def _hook_due_us(self) -> int:
+        """The stamp of the next frame the per-frame hook acts at (its ``next_due_us``; 0: every one)."""
+        if self.on_frame is None:
+            return NEVER_US
+        return int(getattr(self.on_frame, "next_due_us", 0))
+
+    def _steady(self) -> bool:
+        """Whether a control period would do nothing but count itself (given no frame is due)."""
+        modes = self.modes
+        if any(link.param_queue for link in self.links):
+            return False
+        if modes.armed and (modes.compensation_active or modes.failsafe_active):
+            return False  # the thrust observer, the hold's expiry and the failsafe act per period
+        if self.comp.failsafe and not modes.failsafe_active:
+            return False
+        return modes.steady()
+
+    def _period(self, end_tick: int | None, poll: bool, last_start: int | None = None) -> int:
+        """Step the simulator through the control periods up to the next one that needs Python
+        (:meth:`_look_tick`; each tick of the reference loop one ``sim.step()``), then that tick's
+        frame and control period; ``poll``: read the links too (the unpaced loop). ``last_start``:
+        no period starting after this tick is run (the paced loop's burst). Returns the control
+        periods run; 0: ``end_tick`` came first."""
         sim = self.sim
         st = self.stats
-        while end_tick is None or sim.tick < end_tick:
-            k = sim.tick
-            sim.step()
-            st.ticks += 1
-            if k % self.control_every:
-                continue
-            # Tick k was a control tick: the controller sampled and commanded at t_k, so the
-            # frame is stamped t_k; commands received now act from the next control tick.
-            stamp_us = k * US_PER_S // self.physics_hz
-            if stamp_us >= self._next_due_us:
-                self._send_frame(stamp_us)
-            if stamp_us >= self._next_comp_state_us:
-                self._send_comp_state(stamp_us)
-            if self.on_frame is not None:
-                self.on_frame(stamp_us)
-            self._control_period(self.clock(), poll)
-            return True
-        return False
+        ce = self.control_every
+        tick = sim.tick
+        k0 = -(-tick // ce) * ce
+        k = self._look_tick(k0)
+        look = True
+        if last_start is not None:
+            # the period of control tick c runs ticks c - ce + 1 .. c: the one holding last_start
+            k_last = -(-last_start // ce) * ce
+            if k_last < k:
+                k, look = k_last, False
+        stop = end_tick is not None and end_tick <= k
+        n = (end_tick if stop else k + 1) - tick
+        if self.cfg.per_tick:
+            for _ in range(n):
+                sim.step()
+        else:
+            done = sim.advance(n, stop_on_event=True)
+            if done < n:
+                # an event in tick tick + done - 1: its control period is looked at (what it says,
+                # what the mode machine makes of it)
+                k_ev = -(-(tick + done - 1) // ce) * ce
+                if not stop or k_ev < end_tick:
+                    k, look, stop = k_ev, True, False
+                n_rest = (end_tick if stop else k + 1) - sim.tick
+                sim.advance(n_rest)
+                done += n_rest
+            n = done
+        st.ticks += n
+        periods = (sim.tick - 1) // ce - (tick - 1) // ce  # control ticks in tick .. sim.tick - 1
+        spans = not self.cfg.per_tick
+        if spans and periods and not (look and k == k0):
+            # the first period, left out, would have put the input read before it in the drop
+            # window (the sim time at a control period is that of the tick after its control tick)
+            self._account_input((k0 + 1) / self.physics_hz)
+        if stop:
+            st.control_periods += periods
+            return 0
+        if not look:
+            st.control_periods += periods
+            return periods
+        st.control_periods += periods - 1  # the last one counts itself
+        # Tick k was a control tick: the controller sampled and commanded at t_k, so the
+        # frame is stamped t_k; commands received now act from the next control tick.
+        stamp_us = k * US_PER_S // self.physics_hz
+        links = self.links
+        for link in links:
+            link.begin_batch()  # what this period sends: one datagram per link
+        if spans:
+            # the frame's SYS_STATUS sees the drop window the previous period left
+            self._forget_before((k - ce + 1) / self.physics_hz)
+        if stamp_us >= self._next_due_us:
+            self._send_frame(stamp_us)
+        if stamp_us >= self._next_comp_state_us:
+            self._send_comp_state(stamp_us)
+        if self.on_frame is not None and (self.cfg.per_tick or stamp_us >= self._hook_due_us()):
+            self.on_frame(stamp_us)
+        self._control_period(self.clock(), poll)
+        for link in links:
+            link.end_batch()
+        return periods
 
     def _control_period(self, wall_s: float, poll: bool = True) -> None:
         sim = self.sim
@@ -775,12 +881,21 @@ class Endpoint:
             self._failsafe_period()
         self._sim_events()
         self._flush_texts()
-        window = self._window
-        if self._good or self._dropped:  # a period with nothing in it adds nothing to the sums
-            window.append((sim.time_s, self._good, self._dropped))
+        self._account_input(sim.time_s)
+        self._forget_before(sim.time_s)
+
+    def _account_input(self, period_s: float) -> None:
+        """The input read since the last control period into the drop window, as of the period
+        at sim time ``period_s``; a period with nothing in it adds nothing to the sums."""
+        if self._good or self._dropped:
+            self._window.append((period_s, self._good, self._dropped))
             self._good = self._dropped = 0
+
+    def _forget_before(self, period_s: float) -> None:
+        """The drop window as the control period at sim time ``period_s`` leaves it."""
+        window = self._window
         if window:
-            horizon = sim.time_s - DROP_WINDOW_S
+            horizon = period_s - DROP_WINDOW_S
             while window and window[0][0] < horizon:
                 window.popleft()
 
