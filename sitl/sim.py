@@ -666,7 +666,9 @@ class Simulator:
         else:
             self._omega_h = None
         if faults.faults:
-            for kind, k in faults.edges(t - self.dt_s, t):
+            # the previous tick's own time, not t - dt: their rounding differs, and an edge on a
+            # tick would then fall in two consecutive windows (or in none)
+            for kind, k in faults.edges((tick - 1) / self._physics_hz, t):
                 self._event(EventKind(kind), self._fault_detail(k))
         if self.crashed:
             # (2) the motors still follow their commands; (3) the faults still act (truth)

@@ -277,7 +277,7 @@ def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, o
                 faulted = True
                 break
         if nf > 0:
-            t_prev = t - dt
+            t_prev = (tick - 1) / hz  # Simulator.step's rule: the previous tick's own time
             for k in range(nf):
                 if t_prev < ft[k, F_START] <= t:
                     _event(ev, ne, EV_FAULT_START, tick, k, 0.0)

@@ -154,3 +154,19 @@ def test_faults_act_the_same_in_the_compiled_ticks(faults: tuple[Fault, ...]) ->
         assert a.state_vector == b.state_vector and a.pop_events() == b.pop_events()
         crashed = crashed or a.crashed
     assert crashed == (faults[0].kind == "total_loss")
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["step", "advance"])
+def test_each_window_edge_raises_one_event(compiled: bool) -> None:
+    """Edges on ticks where ``t - dt`` rounds below the previous tick's time (0.014 s, 0.025 s
+    at 1 kHz: 0.015 - 0.001 < 0.014) are raised once: consecutive ticks' windows meet exactly."""
+    f = Fault(target="rotor", kind="loe", rotor=3, amplitude=0.2, start_s=0.014, end_s=0.025)
+    sim = Simulator(load_scenario("rectangle_fault_free").replace(faults=(f,)))
+    assert sim.dt_s == 0.001 and 0.015 - sim.dt_s < 0.014 and 0.026 - sim.dt_s < 0.025
+    if compiled:
+        sim.advance(40)
+    else:
+        for _ in range(40):
+            sim.step()
+    seen = [(e.kind.value, e.tick) for e in sim.pop_events() if e.kind.value.startswith("fault")]
+    assert seen == [("fault_start", 14), ("fault_end", 25)]
