@@ -212,7 +212,6 @@ def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, o
     tk = ki[K_TRAJ_K]
     sn_pos = ki[K_SN_POS]
     an_pos = ki[K_AN_POS]
-    dt = kv[V_DT]
     weight = kv[V_WEIGHT]
     b = kv[V_B]
     integral = kv[V_INT]
