@@ -11,8 +11,9 @@ matplotlib. With a second core the two halves run side by side: a child forked a
 (before numba is imported: forking a process with LLVM loaded is not safe) imports matplotlib
 while the parent loads the kernels; once the trace arrives the child forks once more (the
 grandchild shares the imported matplotlib and the trace's memory) and the two draw half of the
-figures each while the parent writes the trace. With one core (or no ``os.fork``) there is
-nothing to overlap and the figures are drawn in the calling process, after the trace.
+figures each while the parent writes the trace. With one core (or off Linux, see
+:data:`_FORK_IS_SAFE`) there is nothing to overlap and the figures are drawn in the calling
+process, after the trace.
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ if TYPE_CHECKING:
 #: Each figure costs about the same (0.19–0.24 CPU s for a 300 s run); the child also receives
 #: the trace and forks.
 CHILD_FIGURES = ("trajectory", "altitude")
+#: forking a process that has imported system frameworks is unsafe on macOS (CPython made
+#: ``spawn`` its default there for this reason; matplotlib and numpy may load them), so the
+#: workers are forked on Linux only; elsewhere the figures are drawn in the calling process
+_FORK_IS_SAFE = hasattr(os, "fork") and sys.platform.startswith("linux")
 #: the exit status of a worker interrupted by Ctrl-C (the shell's 128 + signal number)
 _INTERRUPTED_EXIT = 128 + signal.SIGINT
 
@@ -123,7 +128,7 @@ class PlotJob:
         self._pid: int | None = None
         self._to_child: int | None = None
         self._from_child: int | None = None
-        if _cores() >= 2 and hasattr(os, "fork"):
+        if _cores() >= 2 and _FORK_IS_SAFE:
             self._fork()
 
     def _fork(self) -> None:

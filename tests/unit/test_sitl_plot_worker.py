@@ -23,8 +23,8 @@ from sitl.scenario import load_scenario
 from sitl.trace import Trace
 
 REPO = Path(__file__).resolve().parents[2]
-needs_fork = pytest.mark.skipif(not hasattr(os, "fork") or plot_worker._cores() < 2,
-                                reason="the workers need os.fork and two cores")
+needs_fork = pytest.mark.skipif(not plot_worker._FORK_IS_SAFE or plot_worker._cores() < 2,
+                                reason="the workers are forked on Linux with two cores only")
 
 
 @pytest.fixture(scope="module")
