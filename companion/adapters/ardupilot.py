@@ -8,8 +8,11 @@ observers, pymavlink's connection layer, or ``sitl``.
 
 ArduCopter, as flown here (see docs/real_autopilots.md and ../shared/REFERENCE.md):
 
-- Streams are not sent until asked: ATTITUDE and SERVO_OUTPUT_RAW at 100 Hz, LOCAL_POSITION_NED at
-  50 Hz with MAV_CMD_SET_MESSAGE_INTERVAL, through :meth:`companion.link.Link.request_stream_rates`;
+- Streams are not sent until asked: ATTITUDE, SERVO_OUTPUT_RAW and LOCAL_POSITION_NED at 100 Hz
+  with MAV_CMD_SET_MESSAGE_INTERVAL, through :meth:`companion.link.Link.request_stream_rates`
+  (position as fast as attitude: ArduCopter stamps the three alike within one loop, so every
+  ATTITUDE's sample is complete when its parts arrive instead of waiting up to one attitude
+  period for the next ATTITUDE; docs/real_autopilots.md has the live runs);
   the link's one stream check then judges each stream against the rate asked for it and reports
   ok / slow / missing / refused (LOCAL_POSITION_NED only starts once the EKF has an origin, so
   "missing" before that is expected).
@@ -130,11 +133,12 @@ class CopterMode:
 
 COPTER_MODE_NAMES = {v: k for k, v in vars(CopterMode).items() if k.isupper()}
 
-#: Streams ArduCopter must be asked for, and the rates (Hz) asked.
+#: Streams ArduCopter must be asked for, and the rates (Hz) asked (position at attitude's rate:
+#: the module docstring).
 ARDUPILOT_STREAMS_HZ: dict[int, float] = {
     mavftc.MAVLINK_MSG_ID_ATTITUDE: 100.0,
     mavftc.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 100.0,
-    mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 100.0,
     mavftc.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
 }
 

@@ -75,9 +75,13 @@ def test_streams_handed_to_the_link_at_their_rates() -> None:
                              (Px4Adapter, PX4_STREAMS_HZ, PX4_MOTOR_PARAMS[0])):
         link = FakeLink()
         ad = cls(AP, link)
-        assert link.stream_table == want and want[mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == 50.0
+        assert link.stream_table == want
         assert not hasattr(ad, "check_streams")
         assert param in link.params_asked
+    # ArduPilot: position as fast as attitude, so each sample is complete on its own ATTITUDE
+    assert (ARDUPILOT_STREAMS_HZ[mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
+            == ARDUPILOT_STREAMS_HZ[mavftc.MAVLINK_MSG_ID_ATTITUDE])
+    assert PX4_STREAMS_HZ[mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == 50.0
 
 
 def test_ardupilot_hold_guided_then_brake_then_loiter_and_land_mode() -> None:

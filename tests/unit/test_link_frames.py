@@ -250,9 +250,10 @@ def test_stream_check_judges_each_stream_at_the_rate_asked_for_it(tmp_path: Path
     from companion.adapters.ardupilot import ARDUPILOT_STREAMS_HZ
 
     tlog = _ardupilot_rates_tlog(tmp_path / "ap.tlog")
-    # The ArduPilot adapter asked 50 Hz position: that is ok, not slow against the link's 100 Hz
-    # (the one stream check is the link's; the adapter only hands it the table).
-    got = _stream_statuses(Link(str(tlog), PELICAN), ARDUPILOT_STREAMS_HZ)
+    # A table that asks 50 Hz position: that is ok, not slow against the link's 100 Hz (the one
+    # stream check is the link's; the adapter only hands it the table).
+    table = {**ARDUPILOT_STREAMS_HZ, mavftc.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0}
+    got = _stream_statuses(Link(str(tlog), PELICAN), table)
     assert got == {"ATTITUDE": ("ok", 100.0), "LOCAL_POSITION_NED": ("ok", 50.0),
                    "SERVO_OUTPUT_RAW": ("ok", 100.0), "EXTENDED_SYS_STATE": ("ok", 2.0)}
     # Without a table (the project's SITL) every stream is judged at --stream-rate.
