@@ -178,6 +178,11 @@ class TraceWriter:
 _STAMP = struct.Struct(">Q")
 
 
+def _stamp(wall_time_s: float) -> bytes:
+    """A record's stamp: µs since the Unix epoch, its low 2 bits clear (module docstring)."""
+    return _STAMP.pack(int(wall_time_s * 1.0e6) & ~3)
+
+
 class TlogWriter:
     """MAVProxy-format telemetry log of everything received and sent."""
 
@@ -186,9 +191,15 @@ class TlogWriter:
         self.count = 0
 
     def write(self, packet: bytes, wall_time_s: float) -> None:
-        usec = int(wall_time_s * 1.0e6) & ~3
-        self._fh.write(_STAMP.pack(usec) + packet)
+        self._fh.write(_stamp(wall_time_s) + packet)
         self.count += 1
+
+    def write_packets(self, packets: Sequence[bytes], wall_time_s: float) -> None:
+        """Packets received together (one datagram): a record each, all at one stamp, in one
+        write; the same bytes as :meth:`write` of each in turn."""
+        stamp = _stamp(wall_time_s)
+        self._fh.write(stamp + stamp.join(packets))
+        self.count += len(packets)
 
     def flush(self) -> None:
         self._fh.flush()

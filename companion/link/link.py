@@ -98,6 +98,16 @@ def _next_start(data: bytes, i: int) -> int:
     return min(found) if found else len(data)
 
 
+def _each(log: Callable[[bytes, float], None]) -> Callable[[list[bytes], float], None]:
+    """A per-packet ``on_message`` as the per-datagram hook: each packet in turn."""
+
+    def log_each(packets: list[bytes], wall_s: float) -> None:
+        for p in packets:
+            log(p, wall_s)
+
+    return log_each
+
+
 #: Heartbeats from these vehicle types are never taken for the autopilot.
 _NOT_AUTOPILOT_TYPES = {
     mavftc.MAV_TYPE_GCS, mavftc.MAV_TYPE_ONBOARD_CONTROLLER, mavftc.MAV_TYPE_GIMBAL,
@@ -127,8 +137,9 @@ class PluginChoice(Protocol):
 class Link:
     """A MAVLink connection to one autopilot, yielding :class:`~companion.samples.Sample`.
 
-    Call :meth:`poll` repeatedly; each call handles at most ``max_messages`` messages and waits
-    at most ``timeout_s`` for them (a replay never waits), so a caller's loop stays responsive.
+    Call :meth:`poll` repeatedly; each call handles at most ``max_messages`` messages (on UDP,
+    whole datagrams: the last may take it beyond) and waits at most ``timeout_s`` for them (a
+    replay never waits), so a caller's loop stays responsive.
     Without :meth:`use_plugins` no plugin is ever chosen and the outputs are taken as they are.
     """
 
@@ -141,6 +152,7 @@ class Link:
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] = time.time,
         on_message: Callable[[bytes, float], None] | None = None,
+        on_packets: Callable[[list[bytes], float], None] | None = None,
         connection: Any = None,
     ) -> None:
         self.master = master
@@ -153,6 +165,9 @@ class Link:
         self._wall_clock = wall_clock
         #: Called with (raw bytes, wall time s) for every message received and sent (the tlog).
         self._on_message = on_message
+        #: Called with (the packets of one datagram, their wall time s) where ``on_message`` would
+        #: be called per packet, when given (the tlog's one write per datagram)
+        self._on_packets = on_packets if on_packets is not None or on_message is None else _each(on_message)
         if connection is not None:
             self._conn = connection
         elif self.replay:
@@ -164,8 +179,13 @@ class Link:
         self._path = read_path(self._conn)
         self._wait = InputWait(self._conn)
         self._read_datagram = datagram_reader(self._conn)
-        self._recv = {ReadPath.DATAGRAM: self._recv_datagram, ReadPath.STREAM: self._recv_stream,
-                      ReadPath.MESSAGES: self._recv_message, ReadPath.TLOG: self._recv_records}[self._path]
+        #: How waiting input is read: a datagram at a time, each handled whole; or in messages
+        if self._path is ReadPath.DATAGRAM:
+            self._read_input = self._read_datagrams
+        else:
+            self._read_input = self._read
+            self._recv = {ReadPath.STREAM: self._recv_stream, ReadPath.MESSAGES: self._recv_message,
+                          ReadPath.TLOG: self._recv_records}[self._path]
         self._handle_one = self._handle_record if self._path is ReadPath.TLOG else self._handle
         self._n_rotors = profile.n_rotors
         self.stats = LinkStats()
@@ -303,14 +323,15 @@ class Link:
         between), handle what is waiting, then run the link's own schedule (HEARTBEAT, link
         loss, stream check, command retries).
 
-        Input gets at most ``max_messages`` messages and :data:`INPUT_BUDGET_S` of work per
-        poll, whatever arrives: a flood waits in the socket and the schedule still runs on time.
+        Input gets at most ``max_messages`` messages (UDP: whole datagrams) and
+        :data:`INPUT_BUDGET_S` of work per poll, whatever arrives: a flood waits in the socket
+        and the schedule still runs on time.
         A replay never waits. A caller that waits until :meth:`next_due_s` (as the companion's
         loop does) wakes only for input or for something the link must do.
         """
         out = PollResult()
         if self._rx or self.replay or self._wait.wait(timeout_s):
-            self._read(max_messages, out)
+            self._read_input(max_messages, out)
         self._housekeeping()
         out.events.extend(self._events)
         self._events.clear()
@@ -372,23 +393,50 @@ class Link:
     # nothing is waiting. Live links read whole buffers: mavutil's ``recv_msg`` costs ~3× the
     # parse itself per message in bookkeeping the link does not use (per-system caches, sequence
     # statistics), which matters at 2,000 messages/s.
-    def _recv_datagram(self) -> list[Any] | None:
-        """UDP: a datagram holds whole packets, split by
-        :class:`~companion.link.transport.DatagramSplitter`; one that is not clean MAVLink 2 goes
-        to pymavlink's parser."""
-        data, self._rx_addr = self._read_datagram()
-        if not data:
-            return None
+    def _read_datagrams(self, max_messages: int, out: PollResult) -> None:
+        """UDP: each waiting datagram read and its messages handled in order, until nothing more
+        is waiting (asked of the poller: no read that finds nothing), at least ``max_messages``
+        messages or the time budget. A datagram holds whole packets
+        (:class:`~companion.link.transport.DatagramSplitter`); one that is not clean MAVLink 2
+        goes to pymavlink's parser."""
+        read, more = self._read_datagram, self._wait.ready
+        clock = time.monotonic  # the budget is real time whatever clock the link runs on
+        budget_end = clock() + INPUT_BUDGET_S
+        handled = 0
+        while handled < max_messages:
+            try:
+                data, self._rx_addr = read()
+            except OSError:
+                return  # udpout before the peer exists (ECONNREFUSED): silence
+            if not data:
+                return
+            handled += self._datagram(data, out)
+            if clock() >= budget_end:
+                self.stats.input_budget_hits += 1
+                return
+            if not more():
+                return
+
+    def _datagram(self, data: bytes, out: PollResult) -> int:
+        """One datagram's messages handled; how many."""
         if self._screening:
             data = self._screen(data)
             if not data:
-                return []
+                return 0
         mav = self._conn.mav
-        if mav.buf_len():
-            return self._parse_buffer(data)
-        log = self._on_message
-        return self._splitter.split(mav, data, log, self._wall_clock() if log is not None else 0.0,
-                                    self._asm.have_actuator_status)
+        handle = self._handle
+        if mav.buf_len():  # pymavlink's parser holds the start of a packet: it reads on
+            msgs = self._parse_buffer(data)
+            for m in msgs:
+                handle(m, out)
+            return len(msgs)
+        splitter = self._splitter
+        packets, tail = splitter.packets(data)
+        log = self._on_packets
+        if log is not None and packets:
+            log(packets, self._wall_clock())
+        return splitter.dispatch(mav, packets, tail, self._asm.have_actuator_status, self._on_hot, handle,
+                                 out)
 
     def _recv_stream(self) -> list[Any] | None:
         """TCP: pymavlink's ``parse_buffer`` (packets may straddle reads)."""
@@ -500,14 +548,6 @@ class Link:
     # -- receive path -------------------------------------------------------------------
     def _handle(self, msg: Any, out: PollResult) -> None:
         self.stats.messages_in += 1
-        if type(msg) is tuple:  # the splitter's own decode: floats already
-            mid, src_system, src_component, v = msg
-            ap = self.autopilot
-            if ap is None or src_system != ap.system_id or src_component != ap.component_id:
-                self.stats.not_autopilot += 1
-                return
-            self._hot(mid, v, out)
-            return
         if self.replay:  # a replay through pymavlink's own tlog reader (a test's connection)
             ts = getattr(msg, "_timestamp", None)
             if ts is not None:
@@ -515,6 +555,16 @@ class Link:
             else:
                 self._check_lost(self._replay_now_s)
         self._handle_message(msg, out)
+
+    def _on_hot(self, mid: int, src_system: int, src_component: int, v: tuple[Any, ...],
+                out: PollResult) -> None:
+        """Hot telemetry of a datagram (the splitter's own decode: floats already)."""
+        self.stats.messages_in += 1
+        ap = self.autopilot
+        if ap is None or src_system != ap.system_id or src_component != ap.component_id:
+            self.stats.not_autopilot += 1
+            return
+        self._hot(mid, v, out)
 
     def _hot(self, mid: int, v: tuple[Any, ...], out: PollResult) -> None:
         """Hot telemetry of the autopilot, its values in wire order."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import errno
+import select
 import selectors
 import socket
 import struct
@@ -34,10 +35,8 @@ from companion.mavlink.framer import (
     TLOG_STAMP_LEN,
     V1_HEADER_LEN,
     V2_HEADER_LEN,
-    packet_length,
     v2_crc_offset,
     v2_crc_ok_at,
-    v2_msg_id,
 )
 
 #: A burst (the autopilot catching up, a scheduler hiccup here) must queue in the kernel, not be
@@ -103,34 +102,58 @@ def read_path(conn: Any) -> ReadPath:
 
 
 class InputWait:
-    """Waits for a connection's input without reading it: one selector on its file descriptor
-    (a pymavlink connection's ``fd``: the UDP or TCP socket, the serial port). A connection
-    without one (a test's or a benchmark's) is asked to wait itself (its ``select``)."""
+    """Waits for a connection's input without reading it: one poller on its file descriptor
+    (a pymavlink connection's ``fd``: the UDP or TCP socket, the serial port), Linux's epoll
+    itself where there is one (what ``selectors`` would pick, without its Python layer per
+    call), else the platform's selector. A connection without one (a test's or a benchmark's)
+    is asked to wait itself (its ``select``)."""
 
     def __init__(self, conn: Any) -> None:
         self._conn = conn
         fd = getattr(conn, "fd", None)
         self._fd = fd if isinstance(fd, int) else -1
+        self._epoll: Any = None
         self._selector: selectors.BaseSelector | None = None
+        #: ``poll(timeout_s)``: whether input is waiting (None: no descriptor)
+        self._poll: Callable[[float], bool] | None = None
         if self._fd >= 0:
-            self._selector = selectors.DefaultSelector()
-            self._selector.register(self._fd, selectors.EVENT_READ)
+            self._register(self._fd)
+
+    def _register(self, fd: int) -> None:
+        if hasattr(select, "epoll"):
+            ep = self._epoll = select.epoll()
+            ep.register(fd, select.EPOLLIN)
+            poll = ep.poll
+            self._poll = lambda timeout_s: bool(poll(timeout_s))
+        else:
+            sel = self._selector = selectors.DefaultSelector()
+            sel.register(fd, selectors.EVENT_READ)
+            self._poll = lambda timeout_s: bool(sel.select(timeout_s))
+        self._fd = fd
 
     def wait(self, timeout_s: float) -> bool:
         """Until input is waiting or ``timeout_s`` passed; whether input is waiting (a
         connection without a descriptor answers True: only a read can tell)."""
-        sel = self._selector
-        if sel is None:
+        poll = self._poll
+        if poll is None:
             self._conn.select(timeout_s)
             return True
-        fd = self._conn.fd
-        if fd != self._fd:  # a TCP connection that reconnected has a new socket
-            sel.unregister(self._fd)
-            sel.register(fd, selectors.EVENT_READ)
-            self._fd = fd
-        return bool(sel.select(timeout_s))
+        if self._conn.fd != self._fd:  # a TCP connection that reconnected has a new socket
+            self.close()
+            self._register(self._conn.fd)
+            poll = self._poll
+            assert poll is not None
+        return poll(timeout_s)
+
+    def ready(self) -> bool:
+        """Whether input is waiting now (no wait): what a read would find, without the read
+        (a connection without a descriptor answers True: only a read can tell)."""
+        poll = self._poll
+        return True if poll is None else poll(0.0)
 
     def close(self) -> None:
+        if self._epoll is not None:
+            self._epoll.close()
         if self._selector is not None:
             self._selector.close()
 
@@ -256,17 +279,33 @@ def hot_values(data: bytes, start: int, end: int, decoder: HotDecoder) -> tuple[
     return unpacker.unpack(data[p:p + mlen] + bytes(need - mlen))  # trailing-zero truncation: pad back
 
 
+#: Takes each hot telemetry message of a datagram: (msg_id, src_system, src_component, values in
+#: wire order, the caller's ``out``)
+HotHandler = Callable[[int, int, int, tuple[Any, ...], Any], None]
+#: Takes each other message of a datagram, decoded: (the message object, the caller's ``out``)
+MessageHandler = Callable[[Any, Any], None]
+
+
+def _append_hot(msg_id: int, src_system: int, src_component: int, values: tuple[Any, ...],
+                out: list[Any]) -> None:
+    out.append((msg_id, src_system, src_component, values))
+
+
+def _append_message(msg: Any, out: list[Any]) -> None:
+    out.append(msg)
+
+
 class DatagramSplitter:
     """The messages of one UDP datagram: the hot telemetry as plain tuples, the rest decoded.
 
     pymavlink's decode builds a message object field by field (~9–13 µs per message here); the
     link needs only the values of its telemetry, so these are checked and unpacked here with the
     same checks (length, CRC with the message's CRC_EXTRA; MAVLink 2 trailing-zero truncation is
-    undone by padding). A hot message is the tuple ``(msg_id, src_system, src_component,
-    values)`` (values in wire order): a tuple, not a class, as one is made per message, 2,000 a
-    second. A signed packet is decoded alike (its payload is where it is unsigned; the 13-byte
-    signature block follows the CRC): it reaches the splitter only after its signature was
-    verified. MAVLink 1 and bytes that do not frame take pymavlink's parser.
+    undone by padding). A hot message is handed over as its values (wire order) with its source
+    ids, no object made (:meth:`dispatch`; :meth:`split` makes the tuple ``(msg_id, src_system,
+    src_component, values)``). A signed packet is decoded alike (its payload is where it is
+    unsigned; the 13-byte signature block follows the CRC): it reaches the splitter only after
+    its signature was verified. MAVLink 1 and bytes that do not frame take pymavlink's parser.
     tests/unit/test_link_frames.py checks the values equal pymavlink's.
     """
 
@@ -280,39 +319,67 @@ class DatagramSplitter:
         """``data``'s messages in order; each whole packet goes to ``log`` (the tlog) with
         ``wall_s``; SERVO_OUTPUT_RAW is not decoded when ``servo_skipped`` (its twin
         ACTUATOR_OUTPUT_STATUS is in use)."""
+        packets, tail = self.packets(data)
+        if log is not None:
+            for p in packets:
+                log(p, wall_s)
         out: list[Any] = []
+        self.dispatch(mav, packets, tail, servo_skipped, _append_hot, _append_message, out)
+        return out
+
+    @staticmethod
+    def packets(data: bytes) -> tuple[list[bytes], bytes]:
+        """The whole MAVLink 2 packets ``data`` starts with, each its own bytes, and the rest
+        from the first byte that does not start a whole one (MAVLink 1, garbage, a packet cut
+        short; b"" when every byte was framed). The framer's packet_length inline: this runs per
+        packet."""
+        out: list[bytes] = []
         i, n = 0, len(data)
-        skip, stats = self._skip_ids, self.stats
-        fast_ids, crc16, append = self._fast, _mcrf4xx, out.append  # locals: this runs per message
-        length_at, msg_id_at, unpack = packet_length, v2_msg_id, hot_values
-        # Offsets into ``data`` rather than a slice per packet: only the tlog and pymavlink's
-        # decoder get a copy of one.
-        while i < n:
-            length = length_at(data, i) if data[i] == STX_V2 else 0
-            end = i + length
-            if not length or end > n:
-                out.extend(mav.parse_buffer(data[i:]) or [])  # MAVLink 1, garbage, cut short
+        while i + 2 < n and data[i] == STX_V2:
+            end = i + MIN_V2_PACKET_LEN + data[i + 1] + (
+                SIGNATURE_LEN if data[i + V2_INCOMPAT_OFFSET] & INCOMPAT_SIGNED else 0)
+            if end > n:
                 break
-            start, i = i, end
-            msg_id = msg_id_at(data, start)
-            if log is not None:
-                log(data[start:end], wall_s)
+            out.append(data[i:end])
+            i = end
+        return out, (data[i:] if i < n else b"")
+
+    def dispatch(self, mav: Any, packets: list[bytes], tail: bytes, servo_skipped: bool,
+                 on_hot: HotHandler, on_message: MessageHandler, out: Any) -> int:
+        """Each of ``packets`` in order to ``on_hot`` (hot telemetry, CRC and length checked) or
+        ``on_message`` (decoded by pymavlink), then ``tail``'s messages (pymavlink's parser) to
+        ``on_message``; each with ``out``. What no consumer uses, SERVO_OUTPUT_RAW when
+        ``servo_skipped``, and what fails its checks are counted, not handed over. Returns how
+        many were handed over."""
+        skip, stats = self._skip_ids, self.stats
+        fast_ids, crc16, unpack = self._fast, _mcrf4xx, hot_values  # locals: this runs per message
+        handed = 0
+        for p in packets:
+            msg_id = p[V2_MSGID_OFFSET] | (p[V2_MSGID_OFFSET + 1] << 8) | (p[V2_MSGID_OFFSET + 2] << 16)
             if msg_id in skip or (servo_skipped and msg_id == MSG_SERVO_OUTPUT_RAW):
                 stats.not_decoded += 1
                 continue
             fast = fast_ids.get(msg_id)
             if fast is not None and crc16 is not None:
-                values = unpack(data, start, end, fast)
+                values = unpack(p, 0, len(p), fast)
                 if values is None:
                     stats.unknown += 1  # bad CRC or length
                     continue
-                append((msg_id, data[start + V2_SYSID_OFFSET], data[start + V2_COMPID_OFFSET], values))
+                handed += 1
+                on_hot(msg_id, p[V2_SYSID_OFFSET], p[V2_COMPID_OFFSET], values, out)
                 continue
             try:
-                out.append(mav.decode(bytearray(data[start:end])))
+                msg = mav.decode(bytearray(p))
             except mavftc.MAVError:
                 stats.unknown += 1  # bad CRC or length
-        return out
+                continue
+            handed += 1
+            on_message(msg, out)
+        if tail:
+            for msg in mav.parse_buffer(tail) or []:
+                handed += 1
+                on_message(msg, out)
+        return handed
 
 
 #: What a replayed record is (:class:`TlogReader`), for the link's replay handler:
