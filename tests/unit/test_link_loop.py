@@ -212,3 +212,34 @@ def test_heartbeat_gaps_reads_the_senders_own_stamps(tmp_path: Any) -> None:
     assert g is not None
     assert g.heartbeats == 3 and g.over == 1
     assert abs(g.longest_s - 1.4) < 1e-6 and abs(g.longest_at_s - 1.0) < 1e-6
+
+
+def test_a_udp_poll_reads_what_waits_and_no_more() -> None:
+    """The datagrams waiting are read and handled, each whole; the poller, not one more read that
+    finds nothing, says when the socket is empty."""
+    sock = free_udp_socket()
+    ap = FakeAutopilot()
+    link = Link(f"udpout:127.0.0.1:{sock.getsockname()[1]}", PELICAN, LinkConfig())
+    reads: list[int] = []
+    read = link._read_datagram
+
+    def counted() -> tuple[bytes, Any]:
+        data, addr = read()
+        reads.append(len(data))
+        return data, addr
+
+    link._read_datagram = counted  # type: ignore[method-assign]
+    try:
+        link.poll(timeout_s=0.0)  # the first HEARTBEAT tells the socket our address
+        _, addr = sock.recvfrom(65536)
+        sock.sendto(ap.heartbeat(), addr)
+        sock.sendto(b"".join(ap.frame(10)), addr)  # one datagram of the frame's messages
+        deadline = time.monotonic() + 2.0
+        while link.stats.samples == 0 and time.monotonic() < deadline:
+            link.poll(max_messages=1, timeout_s=0.1)  # a datagram is handled whole
+        assert link.stats.samples == 1
+        assert reads and 0 not in reads  # never a read that found nothing
+        assert link.stats.messages_in == 1 + len(ap.frame(10))
+    finally:
+        link.close()
+        sock.close()

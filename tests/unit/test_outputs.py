@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.outputs import TraceWriter, trace_header
+from companion.outputs import TlogWriter, TraceWriter, trace_header
 
 CHANNELS = ("thrust", "roll", "pitch", "yaw")
 N_ROTORS = 4
@@ -52,3 +52,17 @@ def test_trace_rows_equal_the_csv_modules_text(tmp_path: Path) -> None:
     w.close()
     assert path.read_bytes() == csv_text(rows).encode()
     assert w.rows == len(rows)
+
+
+def test_a_datagrams_packets_are_the_records_of_each_written_in_turn(tmp_path: Path) -> None:
+    """TlogWriter.write_packets (one write per datagram) writes the bytes write() of each would."""
+    packets = [bytes([0xFD, k]) + bytes(range(k, k + 10 + k)) for k in range(1, 6)]
+    one, many = TlogWriter(tmp_path / "one.tlog"), TlogWriter(tmp_path / "many.tlog")
+    for wall_s in (1_700_000_000.123457, 1_700_000_000.5):
+        for p in packets:
+            one.write(p, wall_s)
+        many.write_packets(packets, wall_s)
+    one.close()
+    many.close()
+    assert (tmp_path / "many.tlog").read_bytes() == (tmp_path / "one.tlog").read_bytes()
+    assert many.count == one.count == 2 * len(packets)
