@@ -201,6 +201,19 @@ class Link:
         self._ground = judge.rule
         self._asm = FrameAssembler(self.config, profile.n_rotors, profile.mixer(), self._omega, self.stats,
                                    self._events, self._streams, judge)
+        asm, n = self._asm, profile.n_rotors
+        #: The hot telemetry's handlers (the splitter's and the replay's own decode), by message
+        #: id, each given the values in wire order
+        self._hot: dict[int, Callable[[tuple[Any, ...], PollResult], None]] = {
+            MSG_ATTITUDE: asm.attitude,
+            MSG_LOCAL_POSITION_NED: asm.position,
+            # time_usec, active, actuator[32]: only the motors' are used
+            MSG_ACTUATOR_OUTPUT_STATUS: lambda v, out: asm.actuator_status(v[0], v[2:2 + n], out),
+            # time_usec, rpm[4], voltage[4], current[4], index
+            mavftc.MAVLINK_MSG_ID_ESC_STATUS: lambda v, out: asm.esc_status(v[0], v[13], v[1:5]),
+            # time_usec, servo1..8, port, servo9..16
+            MSG_SERVO_OUTPUT_RAW: lambda v, out: asm.servo_raw(v[0], v[9], v[1:9], out),
+        }
         self.state = LinkState.WAITING
         self.autopilot: AutopilotIdentity | None = None
         self.custom_mode = 0
@@ -564,23 +577,7 @@ class Link:
         if ap is None or src_system != ap.system_id or src_component != ap.component_id:
             self.stats.not_autopilot += 1
             return
-        self._hot(mid, v, out)
-
-    def _hot(self, mid: int, v: tuple[Any, ...], out: PollResult) -> None:
-        """Hot telemetry of the autopilot, its values in wire order."""
-        asm = self._asm
-        if mid == MSG_ATTITUDE:
-            asm.attitude(v, out)
-        elif mid == MSG_LOCAL_POSITION_NED:
-            asm.position(v, out)
-        elif mid == MSG_ACTUATOR_OUTPUT_STATUS:
-            # wire order: time_usec, active, actuator[32]; only the motors' are used
-            asm.actuator_status(v[0], v[2:2 + self._n_rotors], out)
-        elif mid == mavftc.MAVLINK_MSG_ID_ESC_STATUS:
-            # wire order: time_usec, rpm[4], voltage[4], current[4], index
-            asm.esc_status(v[0], v[13], v[1:5])
-        else:  # SERVO_OUTPUT_RAW, wire order: time_usec, servo1..8, port, servo9..16
-            asm.servo_raw(v[0], v[9], v[1:9], out)
+        self._hot[mid](v, out)
 
     def _replay_clock(self, t_s: float) -> None:
         """A replay's record at ``t_s`` (its stamp): the link's clock, and the loss declared at
@@ -618,7 +615,7 @@ class Link:
         silence_at = t_s + cfg.silence_timeout_s
         self._lost_at_s = silence_at if hb is None else min(hb + cfg.heartbeat_timeout_s, silence_at)
         if kind == REC_HOT:
-            self._hot(mid, payload, out)
+            self._hot[mid](payload, out)
 
     def _handle_message(self, msg: Any, out: PollResult) -> None:
         """A decoded message object (a replay's clock already set to its record)."""
