@@ -179,8 +179,10 @@ def bench_in_process(profile: VehicleProfile, n_samples: int, rate_hz: float) ->
 #: working tree does not have (a module moved since, e.g. ``companion.mixer``) is the baseline's
 #: only while the baseline's objects are built and run.
 BASELINE_MODULES = ("config", "dialect", "frames", "mixer", "vehicle", "samples", "contact", "observers",
-                    "severity", "supervisor", "bounds", "telemetry_schema", "telemetry", "autopilot_params",
-                    "adapters.base", "adapters.ardupilot", "adapters.px4", "adapters.sitl", "link", "app")
+                    "severity", "rotor_lost", "supervisor", "bounds", "telemetry_schema", "telemetry",
+                    "autopilot_params", "model.ardupilot_mix", "adapters.base", "adapters.mode_parking",
+                    "adapters.ardupilot", "adapters.px4", "adapters.sitl", "outputs", "link.transport",
+                    "link.assembly", "link.link", "link", "app")
 
 
 def load_baseline(directory: Path, names: tuple[str, ...] = BASELINE_MODULES) -> dict[str, ModuleType]:
