@@ -22,6 +22,8 @@ def batch_kernel_in_cache() -> None:
     every later process loads (it is compiled with fast-math; docs/performance.md): a test that
     compares flights across processes (Dask workers, a golden file) must have every side load it
     from the cache, the test's own process included, so it must not compile it itself.
+    (`make test` fills the cache before pytest starts whenever a kernel source changed, so the
+    unit tests that fly the batch in this process load it too; the Makefile's KERNELS.)
     """
     env = dict(os.environ, PYTHONPATH=str(REPO))
     subprocess.run([sys.executable, "-c", "from sitl.batch import warm_up; warm_up()"], cwd=REPO, env=env,
