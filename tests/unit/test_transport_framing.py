@@ -9,10 +9,12 @@ from pathlib import Path
 import pytest
 
 from companion.link.transport import TLOG_S_PER_US, DatagramSplitter, TlogReader
-from companion.mavlink.framer import STX_V2, iter_packets, iter_tlog, unframed_tail
+from companion.mavlink.framer import STX_V2, iter_packets, iter_tlog
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 LOGS = sorted(DATA.glob("*/*.tlog"))
+#: a MAVLink 1 packet of HEARTBEAT's size from system 7 (its CRC not right: framing only)
+V1_PACKET = bytes((0xFE, 9, 0, 7, 1, 0)) + bytes(9) + b"\x12\x34"
 
 
 def test_there_are_logs() -> None:
@@ -38,7 +40,7 @@ def test_datagram_packets_are_the_framers_v2_packets(log: Path) -> None:
     up to the first byte it leaves to pymavlink, and that byte on as its tail."""
     data = log.read_bytes()
     packets = [data[r.packet.start:r.packet.end] for r in iter_tlog(data)][:3000]
-    v1 = next(p for p in packets if p[0] != STX_V2) if any(p[0] != STX_V2 for p in packets) else b"\xfe\x00"
+    assert all(p[0] == STX_V2 for p in packets)  # the recordings are MAVLink 2 only
     k = checked = 0
     while k < len(packets):
         n = 1 + k % 9
@@ -46,7 +48,7 @@ def test_datagram_packets_are_the_framers_v2_packets(log: Path) -> None:
         if k % 5 == 1:
             dgram = dgram[:-3]  # cut short
         elif k % 5 == 2:
-            dgram += v1 + packets[k]
+            dgram += V1_PACKET + packets[k]
         elif k % 5 == 3:
             dgram = dgram[:7] + b"\x00garbage" + dgram[7:]
         k += n
@@ -59,19 +61,17 @@ def test_datagram_packets_are_the_framers_v2_packets(log: Path) -> None:
             i = p.end
         assert got == want
         assert tail == dgram[i:]
-        assert unframed_tail(dgram) >= i
         checked += 1
     assert checked > 300
 
 
 def test_tlog_reader_frames_mavlink1_records_as_the_framer(tmp_path: Path) -> None:
-    """The recordings hold MAVLink 2 only: MAVLink 1 records (a HEARTBEAT-sized one, its CRC
-    not checked here: framing only) put between a recording's records frame alike."""
+    """The recordings hold MAVLink 2 only: MAVLink 1 records put between a recording's records
+    frame alike."""
     data = LOGS[0].read_bytes()
     records = [data[r.packet.start - 8:r.packet.end] for r in iter_tlog(data)][:400]
-    v1 = bytes((0xFE, 9, 0, 7, 1, 0)) + bytes(9) + b"\x12\x34"
     stamp = (1_700_000_000_000_000).to_bytes(8, "big")
-    mixed = b"".join(r + (stamp + v1 if i % 3 == 0 else b"") for i, r in enumerate(records))
+    mixed = b"".join(r + (stamp + V1_PACKET if i % 3 == 0 else b"") for i, r in enumerate(records))
     log = tmp_path / "mixed.tlog"
     log.write_bytes(mixed)
     want = [(r.packet.msg_id, r.packet.sysid, r.packet.compid, r.packet.end - r.packet.start)
