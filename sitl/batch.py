@@ -60,6 +60,7 @@ from companion.model.mixer import allocate_into
 from sitl.control import CascadeController, cascade_law, wrap_pi_kernel
 from sitl.faults import F_TARGET, NF, Fault, apply_faults, fault_row
 from sitl.noise import DUE_SLACK_S, next_sample_s
+from sitl.physics import _SMALL_ANGLE_RAD as SMALL_ANGLE_RAD
 from sitl.physics import (
     N_STATE,
     PhysicsParams,
@@ -264,273 +265,469 @@ class BatchResult:
 # ================================================================== the kernel (numba or Python)
 #: the carried sin/cos of the attitude are recomputed exactly this often (rounding stays ~1e-15)
 _TRIG_REFRESH_TICKS = 50
+#: vehicles per block: the physics of a tick runs as loops over a block's lanes, its state laid out
+#: across the vehicles (structure of arrays), which LLVM vectorises; the control law, the faults
+#: and the events stay scalar per vehicle
+LANES = 8
+#: the vectorised step takes sincos_shift's series at every stage without its branch, for the
+#: vehicles whose angles cannot move by more than its series range in a step: dt·(|p|+|q|+|r|)/|cos θ|
+#: bounds every stage's increment (|φ̇|, |ψ̇| <= (|p|+|q|+|r|)/|cos θ|, |θ̇| <= |q|+|r|), and half the
+#: range leaves the rates room to double within the step; any other vehicle steps alone, with it
+_SERIES_STEP_RAD = 0.5 * SMALL_ANGLE_RAD
+
+# -- a block's hot state: rows of LANES floats in one array. Why one array with fixed rows: the
+# accesses of a lane loop are then at constant distances from each other, which LLVM proves
+# independent without run-time alias checks (separate arrays would each need one)
+(H_X, H_Y, H_Z, H_VX, H_VY, H_VZ, H_PH, H_TH, H_PS, H_P, H_Q, H_R,  # the true state (model order)
+ H_SPH, H_CPH, H_STH, H_CTH, H_SPS, H_CPS,  # the carried sin/cos of the attitude
+ H_CRASH,           # crashed (0/1)
+ H_GND,             # on the ground (0/1)
+ H_AGE,             # steps until the carried sin/cos are recomputed
+ H_EVENT,           # the lane needs its scalar look after the vector step (EV_*)
+ H_U0, H_U1, H_U2, H_U3,  # U from the rotors this tick (channel faults on U_T..U_theta included)
+ H_CH3,             # a channel fault's U_psi offset (added with the yaw drag, as the Simulator does)
+ H_BIG,             # Ω = Σ spin_i ω_i
+ ) = range(28)
+NH = 28
+#: H_EVENT: none; flown by the vector step (touchdown or the sin/cos refresh is due); to step alone
+EV_NONE, EV_FLOWN, EV_ALONE = 0.0, 1.0, 2.0
+#: a block's rotor rows (n rotors): ω, then the targets the motors lag towards
+
+
+@jit(inline=True)
+def _lanes_step(h: np.ndarray, c: Any, dt: float, rk4: bool, mass: float, jx: float, jy: float, jz: float,
+                jt: float, weight: float, kr2: float) -> float:
+    """Eq. 1 for every lane of a block that flies this tick (the Simulator's order: on the ground
+    it lifts off once U_T exceeds the weight; crashed, it stays), by :func:`sitl.physics.rk_step`
+    on the series-only sin/cos, branch-free so that the loop vectorises. Marks the lanes that
+    need a scalar look (H_EVENT) and returns how many do."""
+    L = LANES
+    n_ev = 0.0
+    for j in range(L):
+        x, y, z, vx, vy, vz = h[H_X * L + j], h[H_Y * L + j], h[H_Z * L + j], h[H_VX * L + j], \
+            h[H_VY * L + j], h[H_VZ * L + j]
+        ph, th, ps, p, q, r = h[H_PH * L + j], h[H_TH * L + j], h[H_PS * L + j], h[H_P * L + j], \
+            h[H_Q * L + j], h[H_R * L + j]
+        sph, cph, sth, cth, sps, cps = h[H_SPH * L + j], h[H_CPH * L + j], h[H_STH * L + j], \
+            h[H_CTH * L + j], h[H_SPS * L + j], h[H_CPS * L + j]
+        crashed = h[H_CRASH * L + j] != 0.0
+        gnd = h[H_GND * L + j] != 0.0
+        u0 = h[H_U0 * L + j]
+        u3 = h[H_U3 * L + j] + (h[H_CH3 * L + j] + yaw_aero_torque_kernel(r, kr2))
+        lift = u0 > weight
+        fly = not crashed and (lift or not gnd)
+        series = (abs(p) + abs(q) + abs(r)) * dt <= _SERIES_STEP_RAD * abs(cth)
+        nx, ny, nz, nvx, nvy, nvz, nph, nth, nps, np_, nq, nr = rk_step(
+            c, dt, rk4, x, y, z, vx, vy, vz, ph, th, ps, p, q, r, u0 / mass, h[H_U1 * L + j] / jx,
+            h[H_U2 * L + j] / jy, u3 / jz, jt * h[H_BIG * L + j], sph, cph, sth, cth, sps, cps, True)
+        nsph, ncph = sincos_shift(ph, sph, cph, nph - ph, True)
+        nsth, ncth = sincos_shift(th, sth, cth, nth - th, True)
+        nsps, ncps = sincos_shift(ps, sps, cps, nps - ps, True)
+        go = fly and series
+        age = h[H_AGE * L + j] - 1.0
+        h[H_X * L + j] = nx if go else x
+        h[H_Y * L + j] = ny if go else y
+        h[H_Z * L + j] = nz if go else z
+        h[H_VX * L + j] = nvx if go else vx
+        h[H_VY * L + j] = nvy if go else vy
+        h[H_VZ * L + j] = nvz if go else vz
+        h[H_PH * L + j] = nph if go else ph
+        h[H_TH * L + j] = nth if go else th
+        h[H_PS * L + j] = nps if go else ps
+        h[H_P * L + j] = np_ if go else p
+        h[H_Q * L + j] = nq if go else q
+        h[H_R * L + j] = nr if go else r
+        h[H_SPH * L + j] = nsph if go else sph
+        h[H_CPH * L + j] = ncph if go else cph
+        h[H_STH * L + j] = nsth if go else sth
+        h[H_CTH * L + j] = ncth if go else cth
+        h[H_SPS * L + j] = nsps if go else sps
+        h[H_CPS * L + j] = ncps if go else cps
+        h[H_AGE * L + j] = age if go else age + 1.0
+        h[H_GND * L + j] = 0.0 if fly else h[H_GND * L + j]
+        ev = EV_ALONE if fly and not series else (EV_FLOWN if go and (nz <= 0.0 or age <= 0.0) else EV_NONE)
+        h[H_EVENT * L + j] = ev
+        n_ev += ev
+    return n_ev
+
+
+@jit(inline=True)
+def _motors(h: np.ndarray, rb: np.ndarray, n: int, alpha: float, mix: np.ndarray, spins: np.ndarray) -> None:
+    """Every lane's rotors one step along their lag (rows 0..n-1 of ``rb``, towards rows n..2n-1)
+    and U and Ω from them, rotor by rotor in the Simulator's order of summation."""
+    L = LANES
+    for j in range(L):
+        h[H_U0 * L + j] = 0.0
+        h[H_U1 * L + j] = 0.0
+        h[H_U2 * L + j] = 0.0
+        h[H_U3 * L + j] = 0.0
+        h[H_CH3 * L + j] = 0.0
+        h[H_BIG * L + j] = 0.0
+    for i in range(n):
+        m0, m1, m2, m3, sp = mix[0, i], mix[1, i], mix[2, i], mix[3, i], spins[i]
+        for j in range(L):
+            om = rb[i * L + j]
+            om = om + (rb[(n + i) * L + j] - om) * alpha
+            rb[i * L + j] = om
+            wi = om * om
+            h[H_U0 * L + j] += m0 * wi
+            h[H_U1 * L + j] += m1 * wi
+            h[H_U2 * L + j] += m2 * wi
+            h[H_U3 * L + j] += m3 * wi
+            h[H_BIG * L + j] += sp * om
+
+
+@jit(inline=True)
+def _fault_inputs(h: np.ndarray, rb: np.ndarray, j: int, n: int, ft: np.ndarray, nf: int, t: float,
+                  rotor_faults: bool, b_coeff: float, mix: np.ndarray, spins: np.ndarray, w2: np.ndarray,
+                  chan: np.ndarray, prod: np.ndarray) -> None:
+    """Lane ``j``'s U and Ω with its faults acting after the motors (:func:`sitl.faults.apply_faults`).
+    Channel-only faults leave every rotor's ω² as the motor made it, and sqrt(fl(ω·ω)) = ω exactly
+    in binary floating point, so Ω needs no square roots then (the Simulator takes them)."""
+    L = LANES
+    for i in range(n):
+        om = rb[i * L + j]
+        w2[i] = om * om
+    apply_faults(ft, nf, t, w2, b_coeff, mix, chan, prod)
+    u0 = 0.0
+    u1 = 0.0
+    u2 = 0.0
+    u3 = 0.0
+    big = 0.0
+    for i in range(n):
+        u0 += mix[0, i] * w2[i]
+        u1 += mix[1, i] * w2[i]
+        u2 += mix[2, i] * w2[i]
+        u3 += mix[3, i] * w2[i]
+        if not rotor_faults:
+            big += spins[i] * rb[i * L + j]
+        elif w2[i] > 0.0:
+            big += spins[i] * math.sqrt(w2[i])
+    h[H_U0 * L + j] = u0 + chan[0]
+    h[H_U1 * L + j] = u1 + chan[1]
+    h[H_U2 * L + j] = u2 + chan[2]
+    h[H_U3 * L + j] = u3
+    h[H_CH3 * L + j] = chan[3]
+    h[H_BIG * L + j] = big
+
+
+@jit(inline=True)
+def _refresh_trig(h: np.ndarray, j: int) -> None:
+    """Lane ``j``'s carried sin/cos recomputed exactly from its angles."""
+    L = LANES
+    ph, th, ps = h[H_PH * L + j], h[H_TH * L + j], h[H_PS * L + j]
+    h[H_SPH * L + j], h[H_CPH * L + j] = math.sin(ph), math.cos(ph)
+    h[H_STH * L + j], h[H_CTH * L + j] = math.sin(th), math.cos(th)
+    h[H_SPS * L + j], h[H_CPS * L + j] = math.sin(ps), math.cos(ps)
+    h[H_AGE * L + j] = _TRIG_REFRESH_TICKS
 
 
 @jit()
-def _fly(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, v: np.ndarray, om_io: np.ndarray,
-         omt_io: np.ndarray, cmd_io: np.ndarray, ato: np.ndarray, mode: int, ft: np.ndarray, nf: int,
-         noise: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray, inv: np.ndarray,
-         coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray, traj_p: np.ndarray,
-         traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray, rlc: np.ndarray, rls: np.ndarray,
-         rlm: np.ndarray, rlf: np.ndarray, rlr: np.ndarray, tick0: int, tick1: int, rec: np.ndarray,
-         fh: np.ndarray) -> None:
-    """One vehicle from tick0 to tick1 (sitl.sim.Simulator.step, tick for tick).
+def _settle(h: np.ndarray, rb: np.ndarray, j: int, n: int, v: np.ndarray, cmd: np.ndarray, P: np.ndarray,
+            c: Any, rk4: bool, tick: int) -> None:
+    """The scalar look at lane ``j`` after the vector step (H_EVENT): the step itself for a lane
+    that could not take the series (sincos_shift with its branch, as the Simulator's), the sin/cos
+    refresh when due, and the touchdown: crash rule, the first touchdown, the rotor-loss
+    landing's disarm, the vehicle set down (Simulator.step's ground contact)."""
+    L = LANES
+    hz = P[P_HZ]
+    dt = P[P_DT]
+    x, y, z, vx, vy, vz = h[H_X * L + j], h[H_Y * L + j], h[H_Z * L + j], h[H_VX * L + j], \
+        h[H_VY * L + j], h[H_VZ * L + j]
+    ph, th, ps, p, q, r = h[H_PH * L + j], h[H_TH * L + j], h[H_PS * L + j], h[H_P * L + j], \
+        h[H_Q * L + j], h[H_R * L + j]
+    if h[H_EVENT * L + j] == EV_ALONE:
+        sph, cph, sth, cth, sps, cps = h[H_SPH * L + j], h[H_CPH * L + j], h[H_STH * L + j], \
+            h[H_CTH * L + j], h[H_SPS * L + j], h[H_CPS * L + j]
+        u3 = h[H_U3 * L + j] + (h[H_CH3 * L + j] + yaw_aero_torque_kernel(r, P[P_KR2]))
+        ph0, th0, ps0 = ph, th, ps
+        x, y, z, vx, vy, vz, ph, th, ps, p, q, r = rk_step(
+            c, dt, rk4, x, y, z, vx, vy, vz, ph, th, ps, p, q, r, h[H_U0 * L + j] / P[P_M],
+            h[H_U1 * L + j] / P[P_JX], h[H_U2 * L + j] / P[P_JY], u3 / P[P_JZ], P[P_JT] * h[H_BIG * L + j],
+            sph, cph, sth, cth, sps, cps)
+        h[H_SPH * L + j], h[H_CPH * L + j] = sincos_shift(ph0, sph, cph, ph - ph0)
+        h[H_STH * L + j], h[H_CTH * L + j] = sincos_shift(th0, sth, cth, th - th0)
+        h[H_SPS * L + j], h[H_CPS * L + j] = sincos_shift(ps0, sps, cps, ps - ps0)
+        h[H_AGE * L + j] -= 1.0
+    h[H_EVENT * L + j] = EV_NONE
+    if z <= 0.0:
+        speed = -vz
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(ph) * math.cos(th))))
+        crashed = speed > P[P_CRASH_V] or tilt > P[P_CRASH_TILT]
+        if crashed:
+            h[H_CRASH * L + j] = 1.0
+            v[S_CRASH_T] = (tick + 1) / hz
+        h[H_GND * L + j] = 1.0
+        v[S_INT] = 0.0
+        if math.isnan(v[S_TD_T]):
+            v[S_TD_T] = tick / hz
+            v[S_TD_V] = speed
+        if v[S_RL_PHASE] == RL_FLYING:
+            # the rotor-loss landing ends at touchdown: disarmed, motors off at once
+            v[S_RL_PHASE] = RL_DISARMED
+            for i in range(n):
+                cmd[i] = 0.0
+                rb[(n + i) * L + j] = 0.0
+            v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = 0.0, 0.0, 0.0, 0.0
+        z = 0.0
+        vx = vy = vz = p = q = r = 0.0
+        if not crashed:
+            ph = 0.0
+            th = 0.0
+        h[H_SPH * L + j], h[H_CPH * L + j] = math.sin(ph), math.cos(ph)
+        h[H_STH * L + j], h[H_CTH * L + j] = math.sin(th), math.cos(th)
+        h[H_AGE * L + j] = _TRIG_REFRESH_TICKS
+    h[H_X * L + j], h[H_Y * L + j], h[H_Z * L + j], h[H_VX * L + j], h[H_VY * L + j], h[H_VZ * L + j] = \
+        x, y, z, vx, vy, vz
+    h[H_PH * L + j], h[H_TH * L + j], h[H_PS * L + j], h[H_P * L + j], h[H_Q * L + j], h[H_R * L + j] = \
+        ph, th, ps, p, q, r
+    if h[H_AGE * L + j] <= 0.0:
+        _refresh_trig(h, j)
 
-    Why the state lives in local scalars and fresh local arrays during the loop: writes through
-    views of the shared state arrays could alias the parameter vector, so the compiler would
-    reload every parameter at every use; locals stay in registers.
 
-    The rotor-loss landing (``v[S_RL_PHASE]``; ``rlc``..``rlr`` its design, sitl.rotor_loss) is
-    ``Simulator.start_rotor_loss`` at the command tick, ``RotorLossController`` in place of the
-    cascade, the compensation and the mixer on control ticks, and the disarm at touchdown.
-    """
-    n = om_io.shape[0]
+@jit(inline=True)
+def _control(h: np.ndarray, rb: np.ndarray, j: int, b: int, n: int, S: np.ndarray, CMD: np.ndarray,
+             ATO: np.ndarray, mode: int, noise: np.ndarray, kdraw: int, draw: bool, sensor_std: np.ndarray,
+             gains: np.ndarray, P: np.ndarray, oe: int, ref: Any, t: float, tick: int, inv: np.ndarray,
+             coll: np.ndarray, cmd: np.ndarray, work: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray,
+             rl: Any, rl_u: np.ndarray, FH: np.ndarray) -> None:
+    """Vehicle ``b`` (lane ``j``) at a control tick: its measurement (the held sensor noise,
+    resampled when ``draw``), the error and tilt figures, the observer (AFTC, at its rate), then
+    the cascade with its offsets and the mixer, or the rotor-loss law, or nothing once disarmed;
+    the motors' targets from the rotor commands (Simulator.step's control part). ``ref``: r(t)
+    (reference_at's position, velocity and yaw); ``rl``: the rotor-loss designs' arrays. Why
+    bundled: a call of more than 30 arguments compiles to a call with ``*args``, which numba
+    cannot inline."""
+    L = LANES
+    hz = P[P_HZ]
+    rx, ry, rz, rvx, rvy, rvz, ryaw = ref
+    x, y, z, vx, vy, vz = h[H_X * L + j], h[H_Y * L + j], h[H_Z * L + j], h[H_VX * L + j], \
+        h[H_VY * L + j], h[H_VZ * L + j]
+    ph, th, ps, p, q, r = h[H_PH * L + j], h[H_TH * L + j], h[H_PS * L + j], h[H_P * L + j], \
+        h[H_Q * L + j], h[H_R * L + j]
+    crashed = h[H_CRASH * L + j] != 0.0
+    gnd = h[H_GND * L + j] != 0.0
+    if draw:
+        for i in range(12):
+            S[b, S_NOISE + i] = sensor_std[i] * noise[kdraw, j, i]
+    y0, y1, y2 = x + S[b, S_NOISE], y + S[b, S_NOISE + 1], z + S[b, S_NOISE + 2]
+    y3, y4, y5 = vx + S[b, S_NOISE + 3], vy + S[b, S_NOISE + 4], vz + S[b, S_NOISE + 5]
+    y6, y7, y8 = ph + S[b, S_NOISE + 6], th + S[b, S_NOISE + 7], ps + S[b, S_NOISE + 8]
+    y9, y10, y11 = p + S[b, S_NOISE + 9], q + S[b, S_NOISE + 10], r + S[b, S_NOISE + 11]
+    S[b, S_Y], S[b, S_Y + 1], S[b, S_Y + 2], S[b, S_Y + 3], S[b, S_Y + 4], S[b, S_Y + 5] = \
+        y0, y1, y2, y3, y4, y5
+    S[b, S_Y + 6], S[b, S_Y + 7], S[b, S_Y + 8], S[b, S_Y + 9], S[b, S_Y + 10], S[b, S_Y + 11] = \
+        y6, y7, y8, y9, y10, y11
+    if not crashed and not gnd:
+        e2 = (x - rx) ** 2 + (y - ry) ** 2 + (z - rz) ** 2
+        S[b, S_ERR_SQ] += e2
+        S[b, S_ERR_N] += 1.0
+        if e2 > S[b, S_ERR_MAX]:
+            S[b, S_ERR_MAX] = e2  # squared until the end of the run
+        if e2 > P[P_ERR_LIM] * P[P_ERR_LIM] and math.isnan(S[b, S_ERR_T]):
+            S[b, S_ERR_T] = t
+        ct = h[H_CPH * L + j] * h[H_CTH * L + j]  # carried cosines of the true attitude
+        if ct < S[b, S_TILT_MAX]:
+            S[b, S_TILT_MAX] = ct  # min cos(tilt) until the end of the run
+    if mode == 2 and tick % oe == 0:
+        # ObserverBank.step's estimator path: frozen on the ground (the ground reaction is not a
+        # fault), initialised from the measurement at liftoff keeping f̂; the command it sees is
+        # the one the last control tick gave
+        ato = ATO[b]
+        fresh = S[b, S_A_FRESH] != 0.0
+        if gnd:
+            action = thau.A_FROZEN
+        elif S[b, S_A_INIT] != 0.0:
+            action = thau.A_INIT
+        else:
+            action = thau.A_RUN
+        thau.ato_step(ato, ato_pa, ato_co, CMD[b], n, 1 if fresh else 0, action,
+                      1 if S[b, S_A_KEEP] != 0.0 else 0, 0.0 if fresh else oe / hz, 1 if gnd else 0,
+                      y0, y1, y2, y3, y4, y5, y6, y7, wrap_pi_kernel(y8), y9, y10, y11)
+        S[b, S_A_FRESH] = 0.0
+        S[b, S_A_INIT] = 1.0 if gnd else 0.0
+        S[b, S_A_KEEP] = 1.0 if gnd else 0.0
+        k = tick // oe
+        for i in range(4):
+            f_hat = ato[thau.F_HAT[i]]
+            S[b, S_UOFF + i] = -f_hat
+            if k < FH.shape[1]:
+                FH[b, k, i] = f_hat
+    rl_phase = S[b, S_RL_PHASE]
+    if rl_phase == RL_FLYING and gnd:
+        rl_phase = RL_DISARMED  # RotorLossController.update on the ground: landed, disarm
+        S[b, S_RL_PHASE] = RL_DISARMED
+    if rl_phase == RL_DISARMED:
+        for i in range(n):
+            cmd[i] = 0.0
+        S[b, S_UCMD], S[b, S_UCMD + 1], S[b, S_UCMD + 2], S[b, S_UCMD + 3] = 0.0, 0.0, 0.0, 0.0
+    elif rl_phase == RL_FLYING:
+        # the rotor-loss law replaces the cascade, the compensation and the mixer
+        for i in range(n):
+            cmd[i] = CMD[b, i]
+        rlc, rls, rlm, rlf, rlr = rl
+        rotor_loss_kernel(rlc[b], rls[b], rlm[b], rlf[b], rlr[b], S[b, S_Y:S_Y + 12], S[b, S_RL_TX],
+                          S[b, S_RL_TY], -P[P_RL_VZ], S[b, S_RL_ST:S_RL_ST + N_LAW_STATE], cmd, rl_u)
+        for i in range(4):
+            S[b, S_UCMD + i] = rl_u[i]
+        S[b, S_SAT] = 0.0
+    else:
+        # -- CascadeController.update on the measurement
+        st_, sp_, sq_, sr_ = 1.0, 1.0, 1.0, 1.0
+        if mode == 1:
+            st_, sp_, sq_, sr_ = P[P_PFTC_T], P[P_PFTC_P], P[P_PFTC_Q], P[P_PFTC_R]
+        integrate = not gnd and S[b, S_SAT] == 0.0
+        u0, u1, u2, u3, S[b, S_INT] = cascade_law(gains, (y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11),
+                                                  rx, ry, rz, rvx, rvy, rvz, ryaw, S[b, S_INT], integrate,
+                                                  st_, sp_, sq_, sr_)
+        u0 = u0 + S[b, S_UOFF]
+        u1 = u1 + S[b, S_UOFF + 1]
+        u2 = u2 + S[b, S_UOFF + 2]
+        u3 = u3 + S[b, S_UOFF + 3]
+        S[b, S_UCMD], S[b, S_UCMD + 1], S[b, S_UCMD + 2], S[b, S_UCMD + 3] = u0, u1, u2, u3
+        sat, _, _ = allocate_into(u0, u1, u2, u3, inv, coll, P[P_W2LO], P[P_W2HI], cmd, work)
+        S[b, S_SAT] = 1.0 if sat else 0.0
+        if sat:
+            S[b, S_SAT_N] += 1.0
+    for i in range(n):
+        w = cmd[i]
+        CMD[b, i] = w
+        rb[(n + i) * LANES + j] = math.sqrt(w) if w > 0.0 else 0.0
+
+
+@jit(refcounts=False)
+def _fly_block(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, h: np.ndarray, rb: np.ndarray,
+               wk: np.ndarray, b0: int, nv: int, S: np.ndarray, CMD: np.ndarray, ATO: np.ndarray,
+               modes: np.ndarray, FT: np.ndarray, NFV: np.ndarray, noise: np.ndarray, sensor_std: np.ndarray,
+               mix: np.ndarray, inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
+               traj_p: np.ndarray, traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray,
+               RLC: np.ndarray, RLS: np.ndarray, RLM: np.ndarray, RLF: np.ndarray, RLR: np.ndarray,
+               tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
+    """The ``nv`` vehicles of one block (vehicles b0.., lanes 0..nv-1 of ``h`` and ``rb``; the
+    other lanes are padding, crashed) from tick0 to tick1: Simulator.step tick for tick, each
+    tick's parts over the whole block — the rotor-loss command, the control tick per vehicle, the
+    motors (vectorised), the faults per faulted vehicle, eq. 1 (vectorised), the scalar look at
+    the lanes that need one, the rotor-loss outcome samples and the records."""
+    L = LANES
+    n = CMD.shape[1]
     ce = IP[I_CTRL_EVERY]
     oe = IP[I_OBS_EVERY]
     rk4 = IP[I_RK4] != 0
     re = IP[I_REC_EVERY]
     sensor = IP[I_SENSOR] != 0
+    rl_every = IP[I_RL_EVERY]
+    need = IP[I_RL_NEED]
     hz = P[P_HZ]
     dt = P[P_DT]
-    alpha = P[P_ALPHA]
-    mass = P[P_M]
-    g = P[P_G]
     jx, jy, jz = P[P_JX], P[P_JY], P[P_JZ]
-    jt = P[P_JT]
-    weight = P[P_WEIGHT]
-    c = (P[P_KX], P[P_KY], P[P_KZ], g, (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz,
+    c = (P[P_KX], P[P_KY], P[P_KZ], P[P_G], (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz,
          P[P_KP] / jx, P[P_KQ] / jy, P[P_KR] / jz, 1.0 / jx, 1.0 / jy)
-    pftc = mode == 1
-    aftc = mode == 2
-    st_, sp_, sq_, sr_ = 1.0, 1.0, 1.0, 1.0
-    if pftc:
-        st_, sp_, sq_, sr_ = P[P_PFTC_T], P[P_PFTC_P], P[P_PFTC_Q], P[P_PFTC_R]
-    w2lo, w2hi = P[P_W2LO], P[P_W2HI]
-    kr2 = P[P_KR2]
-    rl_phase = int(v[S_RL_PHASE])
-    rl_every = IP[I_RL_EVERY]
-    rl_st = v[S_RL_ST:S_RL_ST + N_LAW_STATE].copy()
-    rl_u = np.zeros(4)
-    om = om_io.copy()
-    omt = omt_io.copy()
-    cmd = cmd_io.copy()
-    w2 = np.empty(n)
-    chan = np.zeros(4)
-    prod = np.zeros(4)
-    work = np.empty((4, n))
-    mix0 = mix[0].copy()
-    mix1 = mix[1].copy()
-    mix2 = mix[2].copy()
-    mix3 = mix[3].copy()
-    spin = spins.copy()
-    kdraw = 0
-    tk = int(v[S_TRAJ_K])
-    b_coeff = mix0[0] if mix0[0] > 0.0 else 1.0
-    # Channel-only faults leave every rotor's ω² as the motor made it, and sqrt(fl(ω·ω)) = ω
-    # exactly in binary floating point, so Ω needs no square roots (Simulator takes them).
-    rotor_faults = False
-    for k in range(nf):
-        if ft[k, F_TARGET] == 4.0:
-            rotor_faults = True
+    b_coeff = mix[0, 0] if mix[0, 0] > 0.0 else 1.0
+    # the block's scratch (a kernel without reference counts does not allocate): the rotor
+    # commands and the mixer's work rows (n each), then four of 4 (faults' channels, their
+    # products, the rotor-loss law's U), then the lanes with faults
+    cmd = wk[0:n]
+    work = wk[n:5 * n].reshape((4, n))
+    w2 = wk[5 * n:6 * n]
+    chan = wk[6 * n:6 * n + 4]
+    prod = wk[6 * n + 4:6 * n + 8]
+    rl_u = wk[6 * n + 8:6 * n + 12]
+    faulted = wk[6 * n + 12:6 * n + 12 + L]
+    rotor_faults = wk[6 * n + 12 + L:6 * n + 12 + 2 * L]
+    n_faulted = 0
+    any_rl = False
+    for j in range(nv):
+        b = b0 + j
+        rotor_faults[j] = 0.0
+        if NFV[b] > 0:
+            faulted[n_faulted] = j
+            n_faulted += 1
+            for k in range(NFV[b]):
+                if FT[b, k, F_TARGET] == 4.0:
+                    rotor_faults[j] = 1.0
+        if S[b, S_RL_PHASE] != RL_NONE:
+            any_rl = True
+    for j in range(L):
+        _refresh_trig(h, j)
     next_ctl = ((tick0 + ce - 1) // ce) * ce
-    x, y, z, vx, vy, vz = v[0], v[1], v[2], v[3], v[4], v[5]
-    ph, th, ps, p, q, r = v[6], v[7], v[8], v[9], v[10], v[11]
-    crashed = v[S_CRASH] != 0.0
-    gnd = v[S_GND] != 0.0
-    trig_age = _TRIG_REFRESH_TICKS
-    sph, cph = math.sin(ph), math.cos(ph)
-    sth, cth = math.sin(th), math.cos(th)
-    sps, cps = math.sin(ps), math.cos(ps)
+    tk = int(S[b0, S_TRAJ_K])
+    next_noise = S[b0, S_NEXT_NOISE]
+    kdraw = 0
     for tick in range(tick0, tick1):
         t = tick / hz
-        if rl_phase == RL_PENDING and tick >= v[S_RL_CMD_TICK]:
-            rl_phase = RL_FLYING
-            v[S_RL_TX], v[S_RL_TY] = x, y  # the true position, as Simulator.start_rotor_loss holds
+        if any_rl:
+            for j in range(nv):
+                b = b0 + j
+                if S[b, S_RL_PHASE] == RL_PENDING and tick >= S[b, S_RL_CMD_TICK]:
+                    S[b, S_RL_PHASE] = RL_FLYING
+                    # the true position, as Simulator.start_rotor_loss holds
+                    S[b, S_RL_TX], S[b, S_RL_TY] = h[H_X * L + j], h[H_Y * L + j]
         if tick == next_ctl:
             next_ctl += ce
-            # -- (1) measurement, reference, observer, controller, mixer
-            if sensor and t + DUE_SLACK_S >= v[S_NEXT_NOISE]:
-                for i in range(12):
-                    v[S_NOISE + i] = sensor_std[i] * noise[kdraw, i]
-                kdraw += 1
-                v[S_NEXT_NOISE] = next_sample_s(t, P[P_NOISE_TS])
-            v[S_Y], v[S_Y + 1], v[S_Y + 2] = x + v[S_NOISE], y + v[S_NOISE + 1], z + v[S_NOISE + 2]
-            v[S_Y + 3], v[S_Y + 4], v[S_Y + 5] = vx + v[S_NOISE + 3], vy + v[S_NOISE + 4], vz + v[S_NOISE + 5]
-            v[S_Y + 6], v[S_Y + 7], v[S_Y + 8] = ph + v[S_NOISE + 6], th + v[S_NOISE + 7], ps + v[S_NOISE + 8]
-            v[S_Y + 9] = p + v[S_NOISE + 9]
-            v[S_Y + 10] = q + v[S_NOISE + 10]
-            v[S_Y + 11] = r + v[S_NOISE + 11]
+            draw = sensor and t + DUE_SLACK_S >= next_noise
             rx, ry, rz, rvx, rvy, rvz, ryaw, tk = reference_at(t, traj_t, traj_p, traj_yaw, tk)
-            if not crashed and not gnd:
-                e2 = (x - rx) ** 2 + (y - ry) ** 2 + (z - rz) ** 2
-                v[S_ERR_SQ] += e2
-                v[S_ERR_N] += 1.0
-                if e2 > v[S_ERR_MAX]:
-                    v[S_ERR_MAX] = e2  # squared until the end of the run
-                if e2 > P[P_ERR_LIM] * P[P_ERR_LIM] and math.isnan(v[S_ERR_T]):
-                    v[S_ERR_T] = t
-                ct = cph * cth  # carried cosines of the true attitude
-                if ct < v[S_TILT_MAX]:
-                    v[S_TILT_MAX] = ct  # min cos(tilt) until the end of the run
-            if aftc and tick % oe == 0:
-                # ObserverBank.step's estimator path: frozen on the ground (the ground reaction
-                # is not a fault), initialised from the measurement at liftoff keeping f̂
-                fresh = v[S_A_FRESH] != 0.0
-                if gnd:
-                    action = thau.A_FROZEN
-                elif v[S_A_INIT] != 0.0:
-                    action = thau.A_INIT
-                else:
-                    action = thau.A_RUN
-                thau.ato_step(ato, ato_pa, ato_co, cmd, n, 1 if fresh else 0, action,
-                              1 if v[S_A_KEEP] != 0.0 else 0, 0.0 if fresh else oe / hz, 1 if gnd else 0,
-                              v[S_Y], v[S_Y + 1], v[S_Y + 2], v[S_Y + 3], v[S_Y + 4], v[S_Y + 5],
-                              v[S_Y + 6], v[S_Y + 7], wrap_pi_kernel(v[S_Y + 8]), v[S_Y + 9],
-                              v[S_Y + 10], v[S_Y + 11])
-                v[S_A_FRESH] = 0.0
-                v[S_A_INIT] = 1.0 if gnd else 0.0
-                v[S_A_KEEP] = 1.0 if gnd else 0.0
-                j = tick // oe
-                for i in range(4):
-                    f_hat = ato[thau.F_HAT[i]]
-                    v[S_UOFF + i] = -f_hat
-                    if j < fh.shape[0]:
-                        fh[j, i] = f_hat
-            if rl_phase == RL_FLYING and gnd:
-                rl_phase = RL_DISARMED  # RotorLossController.update on the ground: landed, disarm
-            if rl_phase == RL_DISARMED:
-                for i in range(n):
-                    cmd[i] = 0.0
-                v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = 0.0, 0.0, 0.0, 0.0
-            elif rl_phase == RL_FLYING:
-                # the rotor-loss law replaces the cascade, the compensation and the mixer
-                rotor_loss_kernel(rlc, rls, rlm, rlf, rlr, v[S_Y:S_Y + 12], v[S_RL_TX], v[S_RL_TY],
-                                  -P[P_RL_VZ], rl_st, cmd, rl_u)
-                v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = rl_u[0], rl_u[1], rl_u[2], rl_u[3]
-                v[S_SAT] = 0.0
-            else:
-                # -- CascadeController.update on the measurement
-                integrate = not gnd and v[S_SAT] == 0.0
-                u0, u1, u2, u3, v[S_INT] = cascade_law(gains, v[S_Y:S_Y + 12], rx, ry, rz, rvx, rvy, rvz,
-                                                       ryaw, v[S_INT], integrate, st_, sp_, sq_, sr_)
-                u0 = u0 + v[S_UOFF]
-                u1 = u1 + v[S_UOFF + 1]
-                u2 = u2 + v[S_UOFF + 2]
-                u3 = u3 + v[S_UOFF + 3]
-                v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = u0, u1, u2, u3
-                sat, _, _ = allocate_into(u0, u1, u2, u3, inv, coll, w2lo, w2hi, cmd, work)
-                v[S_SAT] = 1.0 if sat else 0.0
-                if sat:
-                    v[S_SAT_N] += 1.0
-            for i in range(n):
-                omt[i] = math.sqrt(cmd[i]) if cmd[i] > 0.0 else 0.0
-        # -- (2) motors, (3) faults after the motors
-        for i in range(n):
-            om[i] = om[i] + (omt[i] - om[i]) * alpha
-        u0 = 0.0
-        u1 = 0.0
-        u2 = 0.0
-        u3 = 0.0
-        big = 0.0
-        if nf > 0:
-            for i in range(n):
-                w2[i] = om[i] * om[i]
-            apply_faults(ft, nf, t, w2, b_coeff, mix, chan, prod)
-            for i in range(n):
-                u0 += mix0[i] * w2[i]
-                u1 += mix1[i] * w2[i]
-                u2 += mix2[i] * w2[i]
-                u3 += mix3[i] * w2[i]
-                if not rotor_faults:
-                    big += spin[i] * om[i]
-                elif w2[i] > 0.0:
-                    big += spin[i] * math.sqrt(w2[i])
-            u0 += chan[0]
-            u1 += chan[1]
-            u2 += chan[2]
-            u3 += chan[3] + yaw_aero_torque_kernel(r, kr2)
+            for j in range(nv):
+                _control(h, rb, j, b0 + j, n, S, CMD, ATO, modes[b0 + j], noise, kdraw, draw, sensor_std,
+                         gains, P, oe, (rx, ry, rz, rvx, rvy, rvz, ryaw), t, tick, inv, coll, cmd, work,
+                         ato_pa, ato_co, (RLC, RLS, RLM, RLF, RLR), rl_u, FH)
+            if draw:
+                kdraw += 1
+                next_noise = next_sample_s(t, P[P_NOISE_TS])
+        # -- (2) motors, (3) faults after the motors, (4) dynamics and (5) ground contact
+        _motors(h, rb, n, P[P_ALPHA], mix, spins)
+        for k in range(n_faulted):
+            j = int(faulted[k])
+            b = b0 + j
+            _fault_inputs(h, rb, j, n, FT[b], NFV[b], t, rotor_faults[j] != 0.0, b_coeff, mix, spins, w2,
+                          chan, prod)
+        if rk4:
+            n_ev = _lanes_step(h, c, dt, True, P[P_M], jx, jy, jz, P[P_JT], P[P_WEIGHT], P[P_KR2])
         else:
-            for i in range(n):
-                wi = om[i] * om[i]
-                u0 += mix0[i] * wi
-                u1 += mix1[i] * wi
-                u2 += mix2[i] * wi
-                u3 += mix3[i] * wi
-                big += spin[i] * om[i]
-            u3 += yaw_aero_torque_kernel(r, kr2)
-        if not crashed:
-            # -- (4) dynamics and (5) ground contact
-            fly = True
-            if gnd:
-                if u0 > weight:
-                    gnd = False
-                else:
-                    fly = False
-            if fly:
-                if trig_age <= 0:
-                    sph, cph = math.sin(ph), math.cos(ph)
-                    sth, cth = math.sin(th), math.cos(th)
-                    sps, cps = math.sin(ps), math.cos(ps)
-                    trig_age = _TRIG_REFRESH_TICKS
-                ph0, th0, ps0 = ph, th, ps
-                x, y, z, vx, vy, vz, ph, th, ps, p, q, r = rk_step(
-                    c, dt, rk4, x, y, z, vx, vy, vz, ph, th, ps, p, q, r, u0 / mass, u1 / jx, u2 / jy,
-                    u3 / jz, jt * big, sph, cph, sth, cth, sps, cps)
-                # carry sin/cos to the new angles (exact recomputation every _TRIG_REFRESH_TICKS)
-                sph, cph = sincos_shift(ph0, sph, cph, ph - ph0)
-                sth, cth = sincos_shift(th0, sth, cth, th - th0)
-                sps, cps = sincos_shift(ps0, sps, cps, ps - ps0)
-                trig_age -= 1
-                if z <= 0.0:
-                    speed = -vz
-                    tilt = math.acos(max(-1.0, min(1.0, math.cos(ph) * math.cos(th))))
-                    if speed > P[P_CRASH_V] or tilt > P[P_CRASH_TILT]:
-                        crashed = True
-                        v[S_CRASH_T] = (tick + 1) / hz
-                    gnd = True
-                    v[S_INT] = 0.0
-                    if math.isnan(v[S_TD_T]):
-                        v[S_TD_T] = t
-                        v[S_TD_V] = speed
-                    if rl_phase == RL_FLYING:
-                        # the rotor-loss landing ends at touchdown: disarmed, motors off at once
-                        rl_phase = RL_DISARMED
-                        for i in range(n):
-                            cmd[i] = 0.0
-                            omt[i] = 0.0
-                        v[S_UCMD], v[S_UCMD + 1], v[S_UCMD + 2], v[S_UCMD + 3] = 0.0, 0.0, 0.0, 0.0
-                    z = 0.0
-                    vx = vy = vz = p = q = r = 0.0
-                    if not crashed:
-                        ph = 0.0
-                        th = 0.0
-                    sph, cph = math.sin(ph), math.cos(ph)
-                    sth, cth = math.sin(th), math.cos(th)
-                    trig_age = _TRIG_REFRESH_TICKS
-        if rl_phase != RL_NONE and (tick + 1) % rl_every == 0 and math.isnan(v[S_TD_T]):
-            _rotor_loss_sample(v, (tick + 1) / hz, tick + 1 - (IP[I_RL_NEED] - 1) * rl_every, hz,
-                               IP[I_RL_NEED], ph, th, r)
-        if rec.shape[0] > 0 and (tick + 1) % re == 0:
-            j = (tick + 1) // re - 1
-            if j < rec.shape[0]:
-                rec[j, 0], rec[j, 1], rec[j, 2], rec[j, 3], rec[j, 4], rec[j, 5] = x, y, z, vx, vy, vz
-                rec[j, 6], rec[j, 7], rec[j, 8], rec[j, 9], rec[j, 10], rec[j, 11] = ph, th, ps, p, q, r
-                for i in range(12):
-                    rec[j, R_MEAS + i] = v[S_Y + i]
-                for i in range(4):
-                    rec[j, R_UCMD + i] = v[S_UCMD + i]
-                for i in range(n):
-                    rec[j, R_CMD + i] = cmd[i]
-    v[0], v[1], v[2], v[3], v[4], v[5] = x, y, z, vx, vy, vz
-    v[6], v[7], v[8], v[9], v[10], v[11] = ph, th, ps, p, q, r
-    v[S_CRASH] = 1.0 if crashed else 0.0
-    v[S_GND] = 1.0 if gnd else 0.0
-    v[S_TRAJ_K] = tk
-    v[S_RL_PHASE] = rl_phase
-    v[S_RL_ST:S_RL_ST + N_LAW_STATE] = rl_st
-    om_io[:] = om
-    omt_io[:] = omt
-    cmd_io[:] = cmd
+            n_ev = _lanes_step(h, c, dt, False, P[P_M], jx, jy, jz, P[P_JT], P[P_WEIGHT], P[P_KR2])
+        if n_ev > 0.0:
+            for j in range(nv):
+                if h[H_EVENT * L + j] != EV_NONE:
+                    _settle(h, rb, j, n, S[b0 + j], CMD[b0 + j], P, c, rk4, tick)
+        if any_rl and (tick + 1) % rl_every == 0:
+            for j in range(nv):
+                b = b0 + j
+                if S[b, S_RL_PHASE] != RL_NONE and math.isnan(S[b, S_TD_T]):
+                    _rotor_loss_sample(S[b], (tick + 1) / hz, tick + 1 - (need - 1) * rl_every, hz, need,
+                                       h[H_PH * L + j], h[H_TH * L + j], h[H_R * L + j])
+        if REC.shape[1] > 0 and (tick + 1) % re == 0:
+            k = (tick + 1) // re - 1
+            if k < REC.shape[1]:
+                for j in range(nv):
+                    b = b0 + j
+                    for i in range(12):
+                        REC[b, k, i] = h[i * L + j]
+                        REC[b, k, R_MEAS + i] = S[b, S_Y + i]
+                    for i in range(4):
+                        REC[b, k, R_UCMD + i] = S[b, S_UCMD + i]
+                    for i in range(n):
+                        REC[b, k, R_CMD + i] = CMD[b, i]
+    for j in range(nv):
+        b = b0 + j
+        for i in range(12):
+            S[b, i] = h[i * L + j]
+        S[b, S_CRASH] = h[H_CRASH * L + j]
+        S[b, S_GND] = h[H_GND * L + j]
+        S[b, S_TRAJ_K] = tk
+        S[b, S_NEXT_NOISE] = next_noise
+
+
+@jit(parallel=True)
+def _fly_blocks(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, H: np.ndarray, RB: np.ndarray,
+                WK: np.ndarray, NV: np.ndarray, S: np.ndarray, CMD: np.ndarray, ATO: np.ndarray,
+                modes: np.ndarray, FT: np.ndarray, NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray,
+                mix: np.ndarray, inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
+                traj_p: np.ndarray, traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray,
+                RLC: np.ndarray, RLS: np.ndarray, RLM: np.ndarray, RLF: np.ndarray, RLR: np.ndarray,
+                tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
+    for k in prange(H.shape[0]):
+        _fly_block(P, IP, gains, H[k], RB[k], WK[k], k * LANES, NV[k], S, CMD, ATO, modes, FT, NFV, NOISE[k],
+                   sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, RLC, RLS,
+                   RLM, RLF, RLR, tick0, tick1, REC, FH)
 
 
 @jit()
@@ -552,20 +749,6 @@ def _rotor_loss_sample(v: np.ndarray, ts: float, tick_first: int, hz: int, need:
         v[S_RL_STABLE] = tick_first / hz - v[S_RL_ONSET]
     if ts >= v[S_RL_CMD_T] and (math.isnan(v[S_RL_PEAK]) or tilt > v[S_RL_PEAK]):
         v[S_RL_PEAK] = tilt
-
-
-@jit(parallel=True)
-def _fly_batch(P: np.ndarray, IP: np.ndarray, gains: np.ndarray, S: np.ndarray, OM: np.ndarray,
-               OMT: np.ndarray, CMD: np.ndarray, ATO: np.ndarray, modes: np.ndarray, FT: np.ndarray,
-               NFV: np.ndarray, NOISE: np.ndarray, sensor_std: np.ndarray, mix: np.ndarray,
-               inv: np.ndarray, coll: np.ndarray, spins: np.ndarray, traj_t: np.ndarray,
-               traj_p: np.ndarray, traj_yaw: np.ndarray, ato_pa: np.ndarray, ato_co: np.ndarray,
-               RLC: np.ndarray, RLS: np.ndarray, RLM: np.ndarray, RLF: np.ndarray, RLR: np.ndarray,
-               tick0: int, tick1: int, REC: np.ndarray, FH: np.ndarray) -> None:
-    for b in prange(S.shape[0]):
-        _fly(P, IP, gains, S[b], OM[b], OMT[b], CMD[b], ATO[b], modes[b], FT[b], NFV[b], NOISE[b],
-             sensor_std, mix, inv, coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, RLC[b], RLS[b],
-             RLM[b], RLF[b], RLR[b], tick0, tick1, REC[b], FH[b])
 
 
 # ================================================================== the Python side
@@ -657,6 +840,26 @@ def _rotor_loss_setup(sc: Scenario, vehicles: Sequence[VehicleSetup], S: np.ndar
     return arrs
 
 
+def _blocks(S: np.ndarray, n_rotors: int, omega0_rad_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vehicles' hot state as blocks of LANES lanes (H_* rows; the kernel writes the state
+    back into ``S`` after every chunk), their rotor rows (ω and its target, both ``omega0``), and
+    each block's count of real vehicles. The lanes past the last vehicle are padding: crashed,
+    so that nothing moves them."""
+    nb = S.shape[0]
+    nblk = (nb + LANES - 1) // LANES
+    H = np.zeros((nblk, NH, LANES))
+    pad = np.zeros((nblk * LANES, S.shape[1]))
+    pad[:nb] = S
+    pad[nb:, S_CRASH] = 1.0
+    lanes = pad.reshape(nblk, LANES, -1).transpose(0, 2, 1)
+    H[:, H_X:H_R + 1] = lanes[:, 0:12]
+    H[:, H_CRASH] = lanes[:, S_CRASH]
+    H[:, H_GND] = lanes[:, S_GND]
+    RB = np.full((nblk, 2 * n_rotors * LANES), omega0_rad_s)
+    NV = np.array([min(LANES, nb - k * LANES) for k in range(nblk)], dtype=np.int64)
+    return H.reshape(nblk, NH * LANES), RB, NV
+
+
 def _draw_counts(sc: Scenario, bounds: Sequence[tuple[int, int]]) -> list[int]:
     """Sensor-noise draws per chunk: BandLimitedNoise.at's schedule on the control ticks."""
     hz = sc.rates.physics_hz
@@ -675,18 +878,29 @@ def _draw_counts(sc: Scenario, bounds: Sequence[tuple[int, int]]) -> list[int]:
     return out
 
 
+@jit()
+def _draw_normals(gen: np.random.Generator, out: np.ndarray) -> None:
+    """``out`` (draws × 12) filled with ``gen``'s next standard normals in row order: the stream
+    ``BandLimitedNoise`` draws (numba's Generator runs NumPy's algorithms on the same bit
+    generator, so the values are NumPy's, at half the cost of ``standard_normal(out=...)``
+    here, measured)."""
+    for k in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            out[k, i] = gen.standard_normal()
+
+
 @contextlib.contextmanager
 def _noise_drawer(rngs: Sequence[np.random.Generator]) -> Iterator[Callable[[np.ndarray, int], None]]:
     """``draw(buf, nd)``: each vehicle's next ``nd`` sensor-noise samples (12 normals each, the
-    stream ``BandLimitedNoise`` draws) into ``buf[b, :nd]``, in place. Why threads: NumPy's
-    generators fill an ``out`` array without the GIL, so the draws, serial otherwise, use every
-    core while the parallel loop waits for them; each vehicle has its own generator, so the
-    values do not depend on which thread draws them."""
+    stream ``BandLimitedNoise`` draws) into its lane of ``buf`` (blocks × draws × LANES × 12:
+    a block's draws side by side, in the order the kernel reads them), in place. Why threads:
+    the draws release the GIL, so they use every core while the parallel loop waits for them;
+    each vehicle has its own generator, so the values do not depend on which thread draws them."""
     n_threads = min(len(rngs), _num_threads())
 
     def fill(buf: np.ndarray, nd: int, lo: int, hi: int) -> None:
         for b in range(lo, hi):
-            rngs[b].standard_normal(out=buf[b, :nd])
+            _draw_normals(rngs[b], buf[b // LANES, :nd, b % LANES])
 
     if n_threads <= 1:
         yield lambda buf, nd: fill(buf, nd, 0, len(rngs))
@@ -807,8 +1021,6 @@ def run_batch(
     rl = _rotor_loss_setup(base, vehicles, S)
     hover_w2 = prof.hover_omega_sq_rad2_s2
     spin = ini.hover_rotors
-    OM = np.full((nb, n), math.sqrt(hover_w2) if spin else 0.0)
-    OMT = OM.copy()
     CMD = np.full((nb, n), hover_w2 if spin else 0.0)
     S[:, S_UCMD] = prof.weight_n if spin else 0.0
     ATO = np.array([thau.new_state(n)] * nb)
@@ -838,13 +1050,15 @@ def run_batch(
     # layer whatever numba.parallel_chunksize asks, measured); a pool of Python threads calling the
     # kernel on a few vehicles at a time balanced better but cost ~20 % more CPU per vehicle-tick
     # with the observer in the loop (measured), so the parallel loop stays.
-    NOISE = np.zeros((nb, max([1, *draws]), N_STATE))
+    H, RB, NV = _blocks(S, n, math.sqrt(hover_w2) if spin else 0.0)
+    WK = np.zeros((H.shape[0], 6 * n + 12 + 2 * LANES))  # each block's scratch (_fly_block)
+    NOISE = np.zeros((H.shape[0], max([1, *draws]), LANES, N_STATE))
     with _noise_drawer(sensor_rngs) as draw:
         for (t0, t1), nd in zip(bounds, draws, strict=True):
             draw(NOISE, nd)
-            _fly_batch(P, IP, gains, S, OM, OMT, CMD, ATO, modes, FT, NFV, NOISE, sensor_std, mix, inv,
-                       coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, rl.constants, rl.schedule,
-                       rl.mix_inverse, rl.mix_forward, rl.rest, t0, t1, REC, FH)
+            _fly_blocks(P, IP, gains, H, RB, WK, NV, S, CMD, ATO, modes, FT, NFV, NOISE, sensor_std, mix, inv,
+                        coll, spins, traj_t, traj_p, traj_yaw, ato_pa, ato_co, rl.constants, rl.schedule,
+                        rl.mix_inverse, rl.mix_forward, rl.rest, t0, t1, REC, FH)
             if progress is not None:
                 progress(t1 / n_ticks)
 
@@ -876,14 +1090,21 @@ def run_batch(
     return res
 
 
+#: warm_up's sensor noise: any power > 0, so that the noise drawer is compiled too
+_WARM_UP_NOISE_POWER = 1e-6
+
+
 def warm_up() -> float:
-    """Compile the kernel (or load it from numba's cache); returns the seconds it took."""
+    """Compile the kernels (or load them from numba's cache); returns the seconds it took."""
     import time
 
+    from sitl.noise import NoiseConfig
     from sitl.scenario import load_scenario
 
     t = time.monotonic()
-    sc = load_scenario("rectangle_fault_free").replace(duration_s=0.01)
+    sc = load_scenario("rectangle_fault_free")
+    sc = sc.replace(duration_s=0.01, noise=NoiseConfig(sample_time_s=sc.noise.sample_time_s,
+                                                       pos_power=(_WARM_UP_NOISE_POWER,) * 3))
     run_batch(sc, [VehicleSetup()])
     return time.monotonic() - t
 

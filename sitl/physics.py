@@ -238,10 +238,12 @@ yaw_aero_torque_kernel = jit(inline=True)(yaw_aero_torque_n_m)
 
 
 @jit(inline=True)
-def sincos_shift(a: float, sa: float, ca: float, d: float) -> tuple[float, float]:
+def sincos_shift(a: float, sa: float, ca: float, d: float, series_only: bool = False) -> tuple[float, float]:
     """(sin, cos) of a + d from (sin a, cos a). Why: the RK4 stages move each angle by ~1e-4 rad,
-    and four sin/cos pairs per angle per tick would be two thirds of the compiled step's time."""
-    if -_SMALL_ANGLE_RAD < d < _SMALL_ANGLE_RAD:
+    and four sin/cos pairs per angle per tick would be two thirds of the compiled step's time.
+    ``series_only``: the caller knows |d| is small, and a loop over vehicles without the branch
+    vectorises (sitl.batch)."""
+    if series_only or -_SMALL_ANGLE_RAD < d < _SMALL_ANGLE_RAD:
         # Horner with reciprocal constants: a division costs ~5 multiplications here.
         d2 = d * d
         sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))))
@@ -283,17 +285,18 @@ def eq1_stage(c: Any, vx: float, vy: float, vz: float, cph: float, sph: float, c
 def rk_step(c: Any, dt: float, rk4: bool, x: float, y: float, z: float, vx: float, vy: float,
             vz: float, ph: float, th: float, ps: float, p: float, q: float, r: float, a: float, tp: float,
             tq: float, tr: float, h: float, sph: float, cph: float, sth: float, cth: float, sps: float,
-            cps: float) -> tuple[float, float, float, float, float, float, float, float, float, float,
-                                 float, float]:
+            cps: float, series_only: bool = False) -> tuple[float, float, float, float, float, float,
+                                                           float, float, float, float, float, float]:
     """One RK4 (or midpoint, ``rk4=False``) step of eq. 1, input held over the step (zero-order
     hold, as the motors are); the state as 12 scalars, (sph, cph, ...) the sin/cos of its angles.
+    ``series_only``: :func:`sincos_shift`'s, for every stage.
     """
     h2 = 0.5 * dt
     k1 = eq1_stage(c, vx, vy, vz, cph, sph, cth, sth, cps, sps, p, q, r, a, tp, tq, tr, h)
     v2x, v2y, v2z = vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2]
-    s1, c1 = sincos_shift(ph, sph, cph, h2 * k1[3])
-    s2, c2 = sincos_shift(th, sth, cth, h2 * k1[4])
-    s3, c3 = sincos_shift(ps, sps, cps, h2 * k1[5])
+    s1, c1 = sincos_shift(ph, sph, cph, h2 * k1[3], series_only)
+    s2, c2 = sincos_shift(th, sth, cth, h2 * k1[4], series_only)
+    s3, c3 = sincos_shift(ps, sps, cps, h2 * k1[5], series_only)
     k2 = eq1_stage(c, v2x, v2y, v2z, c1, s1, c2, s2, c3, s3, p + h2 * k1[6], q + h2 * k1[7],
                    r + h2 * k1[8], a, tp, tq, tr, h)
     if not rk4:
@@ -301,15 +304,15 @@ def rk_step(c: Any, dt: float, rk4: bool, x: float, y: float, z: float, vx: floa
                 vz + dt * k2[2], ph + dt * k2[3], th + dt * k2[4], ps + dt * k2[5], p + dt * k2[6],
                 q + dt * k2[7], r + dt * k2[8])
     v3x, v3y, v3z = vx + h2 * k2[0], vy + h2 * k2[1], vz + h2 * k2[2]
-    s1, c1 = sincos_shift(ph, sph, cph, h2 * k2[3])
-    s2, c2 = sincos_shift(th, sth, cth, h2 * k2[4])
-    s3, c3 = sincos_shift(ps, sps, cps, h2 * k2[5])
+    s1, c1 = sincos_shift(ph, sph, cph, h2 * k2[3], series_only)
+    s2, c2 = sincos_shift(th, sth, cth, h2 * k2[4], series_only)
+    s3, c3 = sincos_shift(ps, sps, cps, h2 * k2[5], series_only)
     k3 = eq1_stage(c, v3x, v3y, v3z, c1, s1, c2, s2, c3, s3, p + h2 * k2[6], q + h2 * k2[7],
                    r + h2 * k2[8], a, tp, tq, tr, h)
     v4x, v4y, v4z = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
-    s1, c1 = sincos_shift(ph, sph, cph, dt * k3[3])
-    s2, c2 = sincos_shift(th, sth, cth, dt * k3[4])
-    s3, c3 = sincos_shift(ps, sps, cps, dt * k3[5])
+    s1, c1 = sincos_shift(ph, sph, cph, dt * k3[3], series_only)
+    s2, c2 = sincos_shift(th, sth, cth, dt * k3[4], series_only)
+    s3, c3 = sincos_shift(ps, sps, cps, dt * k3[5], series_only)
     k4 = eq1_stage(c, v4x, v4y, v4z, c1, s1, c2, s2, c3, s3, p + dt * k3[6], q + dt * k3[7],
                    r + dt * k3[8], a, tp, tq, tr, h)
     h6 = dt / 6.0

@@ -96,12 +96,15 @@ def prune_stale_caches() -> list[Path]:
 
 
 def jit(parallel: bool = False, inline: bool = False, exact: bool = False,
-        signature: Any = None) -> Callable[[Any], Any]:
+        signature: Any = None, refcounts: bool = True) -> Callable[[Any], Any]:
     """``numba.njit`` with the project's options, cached in :data:`CACHE_DIR`, or the function
     unchanged without numba or with ``NUMBA_DISABLE_JIT=1``.
 
     ``exact``: no fast-math (the result equals the plain-Python reference to the bit);
-    ``signature``: compile eagerly for these types instead of at the first call."""
+    ``signature``: compile eagerly for these types instead of at the first call;
+    ``refcounts=False``: no reference counting of arrays in the kernel itself (it must not
+    allocate). Why: every inlined law taking an array increfs and decrefs it at each call, an
+    atomic operation on a counter the threads of a parallel loop share."""
 
     def deco(fn: Any) -> Any:
         if not JIT_ACTIVE:  # no numba, or NUMBA_DISABLE_JIT (numba.njit would return fn itself)
@@ -110,6 +113,8 @@ def jit(parallel: bool = False, inline: bool = False, exact: bool = False,
                                 "nogil": True, "inline": "always" if inline else "never"}
         if not exact:
             opts["fastmath"] = set(FASTMATH)
+        if not refcounts:
+            opts["_nrt"] = False
         disp = numba.njit(**opts)(fn)
         # numba picks a function's cache location when caching is enabled, from config.CACHE_DIR:
         # set it for this call only, so other numba users in the process keep their own.

@@ -23,7 +23,7 @@ from companion.bounds import load_bounds
 from companion.model.frames import wrap_pi
 from companion.observers import ObserverBank
 from companion.samples import Sample
-from sitl.batch import BatchError, VehicleSetup, _noise_drawer, run_batch
+from sitl.batch import LANES, BatchError, VehicleSetup, _noise_drawer, run_batch
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig
 from sitl.scenario import Scenario, load_scenario
@@ -127,17 +127,21 @@ def test_a_vehicles_flight_does_not_depend_on_its_batch() -> None:
 
 
 def test_noise_drawer_gives_each_vehicle_its_own_stream() -> None:
-    """In place and in threads, each vehicle's buffer rows are its generator's next normals, in
-    the order ``standard_normal(nd * 12)`` draws them (BandLimitedNoise's stream)."""
-    n_vehicles, draws = 5, (7, 3, 7)
+    """In place and in threads, each vehicle's rows of the buffer (its block, its lane) are its
+    generator's next normals, in the order ``standard_normal(nd * 12)`` draws them
+    (BandLimitedNoise's stream), and no other vehicle's lane is touched."""
+    n_vehicles, draws = LANES + 3, (7, 3, 7)  # two blocks, the second one partly padding
     rngs = [np.random.default_rng(s).spawn(2)[0] for s in range(n_vehicles)]
     ref = [np.random.default_rng(s).spawn(2)[0] for s in range(n_vehicles)]
-    buf = np.full((n_vehicles, max(draws), 12), np.nan)
-    with _noise_drawer(rngs) as draw:
-        for nd in draws:
+    n_blocks = 2
+    for nd in draws:
+        buf = np.full((n_blocks, max(draws), LANES, 12), np.nan)
+        with _noise_drawer(rngs) as draw:
             draw(buf, nd)
-            for b in range(n_vehicles):
-                assert np.array_equal(buf[b, :nd], ref[b].standard_normal(nd * 12).reshape(nd, 12))
+        for b in range(n_vehicles):
+            want = ref[b].standard_normal(nd * 12).reshape(nd, 12)
+            assert np.array_equal(buf[b // LANES, :nd, b % LANES], want)
+        assert np.isnan(buf[:, nd:]).all() and np.isnan(buf[1, :, n_vehicles - LANES:]).all()
 
 
 def test_progress_reaches_the_whole_flight() -> None:
