@@ -54,7 +54,7 @@ from scipy.linalg import expm
 from companion.contact import ContactConfig, GroundContactRule
 from companion.model import thau
 from companion.model.config import require
-from companion.model.jit import JIT_ACTIVE, prune_stale_caches
+from companion.model.jit import JIT_ACTIVE, fast_callable, prune_stale_caches
 from companion.model.mixer import Mixer
 from companion.samples import Sample, Vec4
 
@@ -541,24 +541,21 @@ class Estimate(NamedTuple):
 
 
 def _compiled_kernel() -> Any:
-    """The compiled :func:`thau.observer_kernel` (numba's disk cache), or None without numba."""
+    """The compiled :func:`thau.observer_kernel` (ahead of time where built, else numba's
+    dispatcher compiled for its declared types), or None without numba."""
     global _KERNEL_COMPILED
     if not JIT_ACTIVE:
         return None
-    if not _KERNEL_COMPILED:
-        import numba
-
-        # The types ObserverBank.step passes (n_rotors, fresh, action, keep, t, dt, on_ground, …):
-        # any other signature here is one more specialization, compiled at the first call of the
-        # first process after install (seconds, in its loop), then loaded from the cache by each.
-        f8, i8, b1, arr = numba.float64, numba.int64, numba.boolean, numba.float64[::1]
-        thau.observer_kernel.compile(numba.void(arr, arr, arr, arr, arr, i8, b1, i8, b1, f8, f8, b1,
-                                                *(f8,) * 12))
-        _KERNEL_COMPILED = True
-    return thau.observer_kernel
+    if _KERNEL_COMPILED is None:
+        # Bound without the per-call type check: ObserverBank.step passes exactly the declared
+        # types (n_rotors, fresh, action, keep, t, dt, on_ground, …); any other signature would
+        # be one more specialization, compiled at the first call of the first process after
+        # install (seconds, in its loop).
+        _KERNEL_COMPILED = fast_callable(thau.observer_kernel)
+    return _KERNEL_COMPILED
 
 
-_KERNEL_COMPILED = False
+_KERNEL_COMPILED: Any = None
 
 
 def _python_kernel() -> Any:

@@ -213,7 +213,8 @@ def attitude_pd(gains: np.ndarray, ph_d: float, th_d: float, psi_d: float, phi: 
             s_r * (gains[G_YAW_KP] * wrap_pi_kernel(psi_d - psi) - gains[G_YAW_KD] * r))
 
 
-@jit(exact=True, inline=True)
+@jit(exact=True, inline=True,
+     aot="UniTuple(f8, 5)(f8[::1], UniTuple(f8, 12), f8, f8, f8, f8, f8, f8, f8, f8, b1, f8, f8, f8, f8)")
 def cascade_law(gains: np.ndarray, y: Any, rx: float, ry: float, rz: float, rvx: float, rvy: float,
                 rvz: float, ryaw: float, integral_m_s: float, integrate: bool, s_t: float, s_p: float,
                 s_q: float, s_r: float) -> tuple[float, float, float, float, float]:

@@ -164,7 +164,7 @@ def fault_value(fr: np.ndarray, t: float) -> float:
     return fr[F_AMP]
 
 
-@jit()
+@jit(aot="void(f8[:, ::1], i8, f8, f8[::1], f8, f8[:, ::1], f8[::1], f8[::1])")
 def apply_faults(ft: np.ndarray, nf: int, t: float, w2: np.ndarray, b: float, mix: np.ndarray,
                  chan: np.ndarray, prod: np.ndarray) -> None:
     """The faults of table ``ft`` (first ``nf`` rows) at time t: rotor faults in table order on

@@ -29,7 +29,7 @@ DUE_SLACK_S = 1e-12
 PERIOD_SLACK = 1e-9
 
 
-@jit(exact=True, inline=True)
+@jit(exact=True, inline=True, aot="f8(f8, f8)")
 def next_sample_s(t_s: float, sample_time_s: float) -> float:
     """The first sample instant after the one drawn at ``t_s``."""
     return (math.floor(t_s / sample_time_s + PERIOD_SLACK) + 1.0) * sample_time_s

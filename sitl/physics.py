@@ -329,7 +329,7 @@ def rk_step(c: Any, dt: float, rk4: bool, x: float, y: float, z: float, vx: floa
     )
 
 
-@jit()
+@jit(aot="void(f8[::1], f8[::1], b1, f8, f8, f8, f8, f8)")
 def integrate(s: np.ndarray, pc: np.ndarray, rk4: bool, ut: float, up: float, uq: float, ur: float,
               big_omega: float) -> None:
     """Advance the 12-float state ``s`` in place by one step of ``pc[C_DT]`` with U and Ω held."""
@@ -342,14 +342,15 @@ def integrate(s: np.ndarray, pc: np.ndarray, rk4: bool, ut: float, up: float, uq
         s[i] = out[i]
 
 
-@jit()
+@jit(aot="void(f8[::1], f8[::1], f8)")
 def motor_lag(om: np.ndarray, om_target: np.ndarray, alpha: float) -> None:
     """Each rotor speed one step along its exact first-order lag toward its target (in place)."""
     for i in range(om.shape[0]):
         om[i] = om[i] + (om_target[i] - om[i]) * alpha
 
 
-@jit()
+@jit(aot=("f8(f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], b1, b1, f8, f8, f8, f8, "
+          "f8, b1)"))
 def plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2_eff: np.ndarray,
                cols: np.ndarray, pc: np.ndarray, lag: bool, faulted: bool, e0: float, e1: float,
                e2: float, e3: float, min_thrust_n: float, rk4: bool) -> float:

@@ -514,7 +514,10 @@ def rotor_loss_law(c: np.ndarray, sched: np.ndarray, minv: np.ndarray, fwd: np.n
 #: the law compiled (exact: no fast-math, so it gives :func:`rotor_loss_law`'s floats; pinned by
 #: tests/unit/test_rotor_loss.py): what the Simulator and the batched kernel run; Python callers
 #: other than those may use the plain function
-rotor_loss_kernel = jit(exact=True)(rotor_loss_law)
+rotor_loss_kernel = jit(
+    exact=True,
+    aot=("void(f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], i8[::1], UniTuple(f8, 12), f8, f8, f8, "
+         "f8[::1], f8[::1], f8[::1])"))(rotor_loss_law)
 
 
 def axis_up(ph: Any, th: Any, nx: float, ny: float, nz: float) -> Any:

@@ -17,12 +17,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from companion.model.frames import wrap_pi
-from companion.model.jit import JIT_ACTIVE, prune_stale_caches
+from companion.model.jit import JIT_ACTIVE, fast_callable, prune_stale_caches
 from companion.model.mixer import Mixer, allocate_into
 from sitl import sim_kernel as K
 from sitl.control import N_GAINS, CascadeController, Compensation, ControlConfig, Reference, cascade_law
@@ -489,7 +489,7 @@ class Simulator:
         done = 0
         r0 = 0
         while done < n_ticks:
-            d, why, nr, ne = K.advance_ticks(
+            d, why, nr, ne = (_advance_ticks or K.advance_ticks)(
                 n_ticks - done, *args, sn.block if sn is not None else _NO_BLOCK,
                 an.block if an is not None else _NO_BLOCK, rows[r0:] if r0 else rows, every,
                 stop_on_crash, ev)
@@ -806,6 +806,8 @@ _NO_BLOCK = np.zeros(0)
 
 _per_tick_kernels_ready = False
 _compiled_ticks_ready = False
+#: the compiled ticks as Simulator.advance calls them (set by _load_kernels)
+_advance_ticks: Any = None
 
 
 def _load_kernels(per_tick: bool = True, compiled_ticks: bool = True) -> None:
@@ -816,6 +818,10 @@ def _load_kernels(per_tick: bool = True, compiled_ticks: bool = True) -> None:
     if compiled_ticks and not _compiled_ticks_ready:
         K.load_kernel()
         _compiled_ticks_ready = True
+        global _advance_ticks
+        # bound once: the ahead-of-time function without the per-call check of its 27 argument
+        # types (Simulator.advance passes exactly the declared ones), else numba's dispatcher
+        _advance_ticks = fast_callable(K.advance_ticks)
     if per_tick and not _per_tick_kernels_ready:
         _load_per_tick_kernels()
         _per_tick_kernels_ready = True

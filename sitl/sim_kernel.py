@@ -110,7 +110,8 @@ def row_width(n_rotors: int) -> int:
     return R_CMD + ROTOR_VECTORS * n_rotors + N_CHANNELS + N_FLAGS
 
 
-@jit()
+@jit(aot=("f8(f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], i8, f8, f8, "
+          "f8[::1], f8[::1], f8, f8, f8, f8, f8, b1)"))
 def faulted_plant_tick(s: np.ndarray, om: np.ndarray, om_target: np.ndarray, w2: np.ndarray,
                        cols: np.ndarray, pc: np.ndarray, ft: np.ndarray, nf: int, t: float, b: float,
                        chan: np.ndarray, prod: np.ndarray, d0: float, d1: float, d2: float, d3: float,
@@ -179,7 +180,10 @@ def _write_row(rows: np.ndarray, j: int, t: float, s: np.ndarray, kv: np.ndarray
 _STOPPED_OMEGA_SQ = 1e-9
 
 
-@jit(exact=True)
+@jit(exact=True, aot=("UniTuple(i8, 4)(i8, i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                      "f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], "
+                      "f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], "
+                      "i8, b1, f8[:, ::1])"))
 def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
                   omt: np.ndarray, w2: np.ndarray, chan: np.ndarray, prod: np.ndarray, cmd: np.ndarray,
                   work: np.ndarray, pc: np.ndarray, cols: np.ndarray, gains: np.ndarray, inv: np.ndarray,

@@ -76,7 +76,8 @@ def rectangle(
     return Trajectory(wps)
 
 
-@jit(exact=True, inline=True)
+@jit(exact=True, inline=True,
+     aot="Tuple((f8, f8, f8, f8, f8, f8, f8, i8))(f8, f8[::1], f8[:, ::1], f8[::1], i8)")
 def reference_at(t_s: float, times_s: np.ndarray, pos_m: np.ndarray, yaw_rad: np.ndarray,
                  k: int) -> tuple[float, float, float, float, float, float, float, int]:
     """r(t) of the waypoints (``times_s`` (N,), ``pos_m`` (N, 3), ``yaw_rad`` (N,)): position,

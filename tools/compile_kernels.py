@@ -1,9 +1,10 @@
 """``mavftc-compile`` (``python -m tools.compile_kernels``): every numba kernel compiled once, into the cache.
 
-Owns: calling the three compile entry points in order — the Simulator's tick kernels
+Owns: calling the compile entry points in order — the Simulator's tick kernels
 (:func:`sitl.sim.compile_kernels`), the companion's observer (:func:`companion.observers.compile_kernel`)
-and the batched simulator (:func:`sitl.batch.warm_up`) — then the packages' bytecode, and printing
-what each took. On a fresh
+and the batched simulator (:func:`sitl.batch.warm_up`) into numba's cache, then the ahead-of-time
+module of the kernels called from Python (``companion.model.aot_build``, in a process of its own),
+then the packages' bytecode, and printing what each took. On a fresh
 checkout that is minutes of CPU (docs/performance.md); ``make`` runs it once at install, so that a
 first test, demo or sweep loads the kernels from numba's cache (< 1 s) instead of compiling them
 under a start-up timeout. Must not touch: the kernels themselves.
@@ -37,6 +38,24 @@ def _batch() -> float:
     return warm_up()
 
 
+def _ahead_of_time() -> float:
+    """The ahead-of-time module, built in a child process (the build compiles without numba's
+    cache and with pycc's code generator adjusted, which this process must not be left with).
+    Without a C compiler it is not built and says why; every kernel then runs through the JIT."""
+    import os
+    import subprocess
+
+    from companion.model.jit import AOT_ENV
+
+    t0 = time.monotonic()
+    env = {k: v for k, v in os.environ.items() if k != AOT_ENV}
+    done = subprocess.run([sys.executable, "-m", "companion.model.aot_build"], env=env, check=False)
+    if done.returncode != 0:
+        print("mavftc-compile: the ahead-of-time module was not built; kernels run through numba's JIT "
+              "(each process pays numba's start-up, ~0.6 s)", file=sys.stderr, flush=True)
+    return time.monotonic() - t0
+
+
 #: the packages whose bytecode is written once here: an editable install has none, and where
 #: PYTHONDONTWRITEBYTECODE is set no process writes it, so each would compile the sources at every
 #: start (the dialect module alone is 1.8 MB: 0.2–0.7 s). Python reads it whatever that variable
@@ -61,6 +80,7 @@ STEPS: tuple[tuple[str, Callable[[], float]], ...] = (
     ("simulator tick (sitl.sim.compile_kernels)", _simulator),
     ("observer (companion.observers.compile_kernel)", _observer),
     ("batched simulator (sitl.batch.warm_up)", _batch),
+    ("ahead-of-time module (companion.model.aot_build)", _ahead_of_time),
     ("bytecode (compileall of " + ", ".join(BYTECODE_PACKAGES) + ")", _bytecode),
 )
 
@@ -75,6 +95,13 @@ def pair_kernels() -> float:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argparse.ArgumentParser(prog="mavftc-compile", description=__doc__.split("\n")[0]).parse_args(argv)
+    import os
+
+    from companion.model.jit import AOT_ENV
+
+    # numba's cache is what the steps fill: with an ahead-of-time module of these sources already
+    # there, their warm-up calls would run it and compile nothing (read at the first call)
+    os.environ[AOT_ENV] = "0"
     total_s = 0.0
     for what, step in STEPS:
         took_s = step()

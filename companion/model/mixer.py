@@ -84,7 +84,8 @@ def max_scale(base: np.ndarray, delta: np.ndarray, d: np.ndarray, lo: float, hi:
     return max(0.0, s_max)
 
 
-@jit(exact=True, inline=True)
+@jit(exact=True, inline=True,
+     aot="Tuple((b1, f8, f8))(f8, f8, f8, f8, f8[:, ::1], f8[::1], f8, f8, f8[::1], f8[:, ::1])")
 def allocate_into(u0: float, u1: float, u2: float, u3: float, inv: np.ndarray, d: np.ndarray,
                   lo: float, hi: float, out: np.ndarray, work: np.ndarray) -> tuple[bool, float, float]:
     """ω² commands for U within [lo, hi] into ``out``: roll/pitch first, then yaw, then thrust.

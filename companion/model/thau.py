@@ -742,7 +742,8 @@ def _rotor_outputs(st: Any, pa: Any, out: Any, n: int) -> None:
             out[O_ROTORS + n + j] = 1.0
 
 
-@jit(exact=True)
+@jit(exact=True, aot=("void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i8, b1, i8, b1, f8, f8, b1, f8, "
+                      "f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8)"))
 def observer_kernel(st: Any, pa: Any, co: Any, cmd: Any, out: Any, n: int, fresh: int, action: int,
                     keep: int, t_s: float, dt_s: float, at_rest: int,
                     px: float, py: float, pz: float, vx: float, vy: float, vz: float,

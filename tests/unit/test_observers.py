@@ -10,7 +10,7 @@ import pytest
 from _ftc_plant import Plant, PlantRun, rotor_sine, thrust_sine
 
 from companion.model import thau
-from companion.model.jit import JIT_ACTIVE
+from companion.model.jit import JIT_ACTIVE, kernel_of
 from companion.model.vehicle import load_profile
 from companion.observers import (
     DetectionConfig,
@@ -400,13 +400,27 @@ def test_compiled_kernel_matches_plain_python(cfg: ObserverConfig) -> None:
 
 
 @pytest.mark.skipif(not JIT_ACTIVE, reason="the compiled kernel needs numba")
-def test_the_kernel_is_compiled_for_the_types_the_bank_passes() -> None:
-    # compile_kernel (mavftc-compile, at install) compiles one signature; a call of other types
-    # would compile a second one at the first sample of the first process after install (seconds,
-    # in a live loop), and every later process would load both.
+def test_the_kernel_is_declared_for_the_types_the_bank_passes() -> None:
+    # The declared signature is what the ahead-of-time module exports and what compile_kernel
+    # (mavftc-compile, at install) compiles: a call of other types would miss the first and
+    # compile a second specialization at the first sample of the first process after install
+    # (seconds, in a live loop).
+    import numba
+    from numba.core import sigutils
+
+    kernel = kernel_of(thau.observer_kernel)
+    assert kernel is not None and kernel.aot is not None
+    declared = tuple(sigutils.normalize_signature(kernel.aot)[0])
     assert compile_kernel()
-    compiled = list(thau.observer_kernel.signatures)
     bank = ObserverBank(PROFILE)
+    passed: set[tuple[object, ...]] = set()
+    native = bank._kernel
+
+    def recording(*args: object) -> None:
+        passed.add(tuple(numba.typeof(a) for a in args))
+        native(*args)
+
+    bank._kernel = recording
     for s, freeze, landing in every_path_run():
         bank.step(s, freeze, landing)
-    assert len(compiled) == 1 and list(thau.observer_kernel.signatures) == compiled
+    assert passed == {declared}
