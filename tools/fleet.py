@@ -7,7 +7,9 @@ system id and name (``v1`` … ``vN``, the SITL publishing its truth) into ``DIR
 every child's CPU from ``/proc`` while it runs, stopping everything at the end, on Ctrl-C or on
 an error, and the fleet summary (``DIR/fleet.json``, ``DIR/summary.md``): samples received and
 dropped per vehicle (the companion's ``stop`` event), the SITL's deadline misses and real-time
-factor (its ``--stats-json``), CPU per process.
+factor (its ``--stats-json``), the longest gap between the autopilot's and the companion's
+HEARTBEATs (the companion's tlog: as received, as sent), CPU per process. A vehicle holds real
+time with every sample received, none dropped, the SITL at real time and no heartbeat late.
 Must not touch: how one pair is started, watched or read (:mod:`tools.pair` and its parts), the
 processes' flight code, the monitor's view.
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -34,7 +37,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion.link.records import COMPANION_COMPONENT_ID
 from tools.compile_kernels import pair_kernels
+from tools.heartbeat_gaps import heartbeat_gaps
 from tools.pair import (
     REPO,
     PairConfig,
@@ -47,6 +52,7 @@ from tools.pair import (
     write_pair_report,
 )
 from tools.pair_inputs import STALL_S
+from tools.pair_records import AUTOPILOT_COMPID
 from tools.router import open_router
 
 #: the fleet flies paced at real time unless told otherwise (the point is to hold it)
@@ -67,6 +73,10 @@ CPU_WARMUP_S = 5.0
 REALTIME_MIN = 0.98
 #: ... and the companion received at least this share of the samples the flight's sim time holds
 RECEIVED_MIN = 0.98
+#: every heartbeat on time: no gap between two HEARTBEATs of the autopilot (as the companion
+#: received them) or of the companion (as it sent them) longer than this, in periods of 1 s of
+#: sim time (so 1.1 s of wall time at real time) [periods]
+HEARTBEAT_LATE_PERIODS = 1.1
 #: how long one pair may take to start its companion before the next pair starts anyway [wall s]:
 #: pairs start one after another (N companions importing at once would starve each other past
 #: their start-up timeout); each SITL then loads its kernels while the next pair starts
@@ -173,6 +183,11 @@ class VehicleResult:
     deadline_misses: int | None
     realtime_factor: float | None
     cpu: dict[str, CpuTrack] = field(default_factory=dict)
+    #: the longest gap between HEARTBEATs [wall s] by sender ("autopilot", "companion"), from the
+    #: companion's tlog; None where it holds fewer than two of them
+    heartbeat_gap_s: dict[str, float | None] = field(default_factory=dict)
+    #: gaps longer than the late limit, both senders together (None: no tlog to read)
+    heartbeats_late: int | None = None
 
     @property
     def expected_samples(self) -> int:
@@ -188,7 +203,8 @@ class VehicleResult:
     def holds_real_time(self) -> bool:
         return (self.ok and self.samples is not None and self.dropped_total == 0
                 and self.samples >= RECEIVED_MIN * self.expected_samples
-                and self.realtime_factor is not None and self.realtime_factor >= REALTIME_MIN)
+                and self.realtime_factor is not None and self.realtime_factor >= REALTIME_MIN
+                and self.heartbeats_late == 0)
 
     def to_json(self) -> dict[str, Any]:
         return {"name": self.name, "ok": self.ok, "error": self.error, "duration_s": self.duration_s,
@@ -196,13 +212,33 @@ class VehicleResult:
                 "dropped": self.dropped, "gaps": self.gaps, "dropped_total": self.dropped_total,
                 "deadline_misses": self.deadline_misses, "realtime_factor": self.realtime_factor,
                 "holds_real_time": self.holds_real_time,
+                "heartbeat_gap_s": self.heartbeat_gap_s, "heartbeats_late": self.heartbeats_late,
                 "cpu_s": {k: c.cpu_s for k, c in self.cpu.items()},
                 "steady_cores": {k: c.steady_cores for k, c in self.cpu.items()}}
 
 
+def heartbeat_timing(tlog: Path, sysid: int, speedup: float) -> tuple[dict[str, float | None], int | None]:
+    """The longest HEARTBEAT gap of the autopilot and of the companion in a pair's tlog [wall s],
+    and how many gaps of either were late; (empty, None) without a tlog. At a speedup of 0 (as
+    fast as possible) nothing is late."""
+    try:
+        data = tlog.read_bytes()
+    except OSError:
+        return {}, None
+    over_s = HEARTBEAT_LATE_PERIODS / speedup if speedup > 0 else math.inf
+    longest: dict[str, float | None] = {}
+    late = 0
+    for who, compid in (("autopilot", AUTOPILOT_COMPID), ("companion", COMPANION_COMPONENT_ID)):
+        g = heartbeat_gaps(data, (sysid, compid), over_s)
+        longest[who] = None if g is None else g.longest_s
+        late += 0 if g is None else g.over
+    return longest, late
+
+
 def vehicle_result(name: str, run: PairRun | None, error: str | None,
                    cpu: dict[str, CpuTrack]) -> VehicleResult:
-    """Read what a pair left: the companion's stop event and the SITL's loop statistics."""
+    """Read what a pair left: the companion's stop event, the SITL's loop statistics and the
+    HEARTBEATs in the companion's tlog."""
     out = run.config.out if run is not None else Path()
     stop = next((e for e in reversed(read_events(out / "events.jsonl")) if e.get("type") == "stop"), None)
     stats: dict[str, Any] = {}
@@ -212,13 +248,19 @@ def vehicle_result(name: str, run: PairRun | None, error: str | None,
         pass
     if run is not None and run.error is not None:
         error = str(run.error).splitlines()[0]
+    gap_s: dict[str, float | None] = {}
+    late = None
+    if run is not None:
+        args = run.config.companion_args
+        gap_s, late = heartbeat_timing(out / "companion.tlog", int(args[args.index("--sysid") + 1]),
+                                       run.config.speedup)
     return VehicleResult(
         name=name, ok=error is None, error=error, duration_s=run.duration_s if run is not None else 0.0,
         samples=None if stop is None else int(stop.get("samples", 0)),
         dropped={} if stop is None else {k: int(v) for k, v in stop.get("dropped", {}).items()},
         gaps=None if stop is None else int(stop.get("gaps", 0)),
         deadline_misses=stats.get("deadline_misses"), realtime_factor=stats.get("realtime_factor"),
-        cpu=cpu)
+        cpu=cpu, heartbeat_gap_s=gap_s, heartbeats_late=late)
 
 
 @dataclass
@@ -273,12 +315,14 @@ def summary_markdown(res: FleetResult) -> str:
         rows.append([v.name, "yes" if v.holds_real_time else "no",
                      f"{_cell(v.samples)} / {v.expected_samples}",
                      _cell(v.dropped_total), _cell(v.deadline_misses), _cell(v.realtime_factor, ".3f"),
+                     " / ".join(_cell(v.heartbeat_gap_s.get(k), ".2f") for k in ("autopilot", "companion")),
                      _cell(sitl.steady_cores if sitl else None, ".3f"),
                      _cell(comp.steady_cores if comp else None, ".3f"),
                      _cell(sitl.cpu_s if sitl else None, ".1f"), _cell(comp.cpu_s if comp else None, ".1f"),
                      v.error or ""])
     c = res.config
     head = ["vehicle", "real time", "samples / expected", "dropped", "deadline misses", "sim/wall",
+            "longest heartbeat gap s (autopilot / companion)",
             "SITL cores", "companion cores", "SITL CPU s", "companion CPU s", "error"]
     lines = [f"# Fleet of {c.n}: {c.scenario}, {_cell(c.duration_s, 'g')} s at speedup {c.speedup:g}", "",
              f"Router {res.router}; wall {res.wall_s:.1f} s; at most {res.peak_sitls} SITLs ran at once; "
