@@ -18,13 +18,15 @@ between DIR and this tree (each tree's kernels compiled into its cache first, :f
 through the same code (:data:`MEASURE`, which uses only the API both trees have); the best of the
 rounds of each tree, CPU and wall apart, is compared as a ratio (this host's speed drifts during
 a day, alternating rounds see the same drift). The two trees' outcomes of the same flights are
-compared bit for bit (a SHA-256 of every per-vehicle outcome array).
+compared bit for bit (a SHA-256 of every per-vehicle outcome array), and where they differ, by
+the largest relative difference (:func:`outcome_difference`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -32,9 +34,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from sitl.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parents[1]
+#: outcomes below this magnitude are compared absolutely (their unit), the others relatively
+ABS_FLOOR = 1e-3
 #: --profile flies the control law at its rate divided by this, to see its cost per control tick
 SLOW_CONTROL_DIVISOR = 5
 
@@ -70,12 +76,14 @@ for n in a["sizes"]:
     r = run_batch(sc, setups, ato=ato)
     wall, cpu = time.monotonic() - w0, time.process_time() - c0
     h = hashlib.sha256()
+    outcomes = {}
     for f in ("crashed", "crash_time_s", "max_pos_err_m", "rms_pos_err_m", "first_exceed_s", "max_tilt_rad",
               "saturated_frac", "final_state"):
         h.update(np.ascontiguousarray(getattr(r, f)).tobytes())
+        outcomes[f] = np.asarray(getattr(r, f), dtype=float).ravel().tolist()
     print(json.dumps({"n": n, "wall_s": wall, "cpu_s": cpu, "vehicle_ticks": n * sc.n_ticks,
                       "flights": n * a["duration_s"] / 300.0, "digest": h.hexdigest(),
-                      "compile_s": t_compile, "jit": JIT_ACTIVE}), flush=True)
+                      "outcomes": outcomes, "compile_s": t_compile, "jit": JIT_ACTIVE}), flush=True)
 """
 
 
@@ -104,6 +112,22 @@ def prime(tree: Path) -> None:
                    check=True, capture_output=True)
 
 
+def outcome_difference(a: dict[str, list[float]], b: dict[str, list[float]]) -> tuple[float, str]:
+    """The largest relative difference between two runs' per-vehicle outcomes (NaN = NaN; an
+    absolute difference where the value is ~0, below :data:`ABS_FLOOR`), and the outcome where
+    it is; inf when a flag (crashed) or a NaN pattern differs."""
+    worst, where = 0.0, ""
+    for name, xs in a.items():
+        x, y = np.asarray(xs), np.asarray(b[name])
+        if x.shape != y.shape or not np.array_equal(np.isnan(x), np.isnan(y)):
+            return math.inf, name
+        ok = ~np.isnan(x)
+        d = np.abs(x[ok] - y[ok]) / np.maximum(np.abs(x[ok]), ABS_FLOOR) if ok.any() else np.zeros(1)
+        if d.size and float(d.max()) > worst:
+            worst, where = float(d.max()), name
+    return worst, where
+
+
 def _ns_per_tick(row: dict[str, Any]) -> float:
     return float(row["cpu_s"]) / float(row["vehicle_ticks"]) * 1e9
 
@@ -117,11 +141,13 @@ def ab(baseline: Path, args: dict[str, Any], rounds: int) -> None:
         prime(tree)
     best: dict[tuple[str, int], dict[str, Any]] = {}
     digests: dict[tuple[str, int], set[str]] = {}
+    outcomes: dict[tuple[str, int], dict[str, list[float]]] = {}
     for _ in range(rounds):
         for label, tree in (("baseline", baseline), ("current", HERE)):
             for row in measure_in(tree, args):
                 key = (label, int(row["n"]))
                 digests.setdefault(key, set()).add(str(row["digest"]))
+                outcomes[key] = row.pop("outcomes")
                 if key not in best or _ns_per_tick(row) < _ns_per_tick(best[key]):
                     best[key] = {**row, "wall_s": min(row["wall_s"], best.get(key, row)["wall_s"])}
                 else:
@@ -132,9 +158,13 @@ def ab(baseline: Path, args: dict[str, Any], rounds: int) -> None:
         b, c = best[("baseline", n)], best[("current", n)]
         same = digests[("baseline", n)] == digests[("current", n)] and len(digests[("current", n)]) == 1
         nb, nc = _ns_per_tick(b), _ns_per_tick(c)
+        if same:
+            verdict = "identical"
+        else:
+            rel, where = outcome_difference(outcomes[("baseline", n)], outcomes[("current", n)])
+            verdict = f"differ: max {rel:.1e} ({where})"
         print(f"{n:>6} {nb:>27.1f} {nc:>8.1f} {nb / nc:>11.2f}x"
-              f" {b['flights'] / b['wall_s']:>22.1f} {c['flights'] / c['wall_s']:>8.1f}"
-              f" {'identical' if same else 'DIFFER':>10}")
+              f" {b['flights'] / b['wall_s']:>22.1f} {c['flights'] / c['wall_s']:>8.1f}  {verdict}")
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
