@@ -25,12 +25,15 @@ found the vehicle; at touchdown the vehicle disarms with its motors off. Per veh
 has the touchdown speed and time, disarmed, onset → spin-stabilised and the peak spin-axis tilt
 (:mod:`sitl.rotor_loss`'s definitions, on the scenario's output samples).
 
-Why a JIT (numba) and vehicle-major loops: a vectorized numpy step over a batch pays ~1 µs per
-array operation and needs ~300 of them per tick, which gives ~4 flights/s at a batch of 1,000;
-compiled scalar code keeps each vehicle's state in registers and runs a 300 s flight in about
-0.1 s per core. Vehicles run in parallel (``prange``), each one through a whole time chunk.
-Without numba the same kernel runs as plain Python (correct, ~40 s per 300 s flight): fine for
-tests of short flights, not for sweeps.
+Why a JIT (numba) and blocks of vehicles: a vectorized numpy step over a batch pays ~1 µs per
+array operation and needs ~300 of them per tick, which gives ~4 flights/s at a batch of 1,000.
+The kernel is compiled, and the vehicles are cut into blocks of :data:`LANES`; a block goes
+through a whole time chunk tick by tick, each tick's parts over all its lanes: the control law,
+the faults and the events per vehicle (scalar: libm calls and branches), the motors and eq. 1 as
+loops over the lanes with the state laid out across the vehicles (structure of arrays), which
+LLVM turns into SIMD code (four vehicles per instruction with AVX2). Blocks run in parallel
+(``prange``). Without numba the same kernel runs as plain Python (correct, ~40 s per 300 s
+flight): fine for tests of short flights, not for sweeps.
 
 AFTC here is the normal controller plus ``u_offset = -f̂`` from the adaptive Thau observer
 run on the measured outputs and the commanded rotor ω² at the observer rate (the companion's
@@ -288,10 +291,10 @@ _SERIES_STEP_RAD = 0.5 * SMALL_ANGLE_RAD
  H_CH3,             # a channel fault's U_psi offset (added with the yaw drag, as the Simulator does)
  H_BIG,             # Ω = Σ spin_i ω_i
  ) = range(28)
-NH = 28
+NH = H_BIG + 1
 #: H_EVENT: none; flown by the vector step (touchdown or the sin/cos refresh is due); to step alone
 EV_NONE, EV_FLOWN, EV_ALONE = 0.0, 1.0, 2.0
-#: a block's rotor rows (n rotors): ω, then the targets the motors lag towards
+# -- a block's rotor rows (``rb``, n rotors): ω, then the targets the motors lag towards
 
 
 @jit(inline=True)

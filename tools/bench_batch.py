@@ -1,7 +1,7 @@
 """Benchmark of the batched simulator: flights of 300 s at 1 kHz physics per second of wall time.
 
 ``python -m tools.bench_batch [--sizes 10 100 400] [--duration-s 300] [--controller normal]
-[--fault-n 0] [--baseline DIR [--rounds 3]] [--profile]``
+[--fault-n 0] [--baseline DIR] [--rounds 3] [--profile]``
 
 Owns: timing :func:`sitl.batch.run_batch` on the §5.2 rectangle (position noise, like the sweep;
 fault-free unless ``--fault-n`` puts a constant thrust loss on from a fifth of the flight) at a
@@ -168,33 +168,40 @@ def ab(baseline: Path, args: dict[str, Any], rounds: int) -> None:
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
-def profile(args: dict[str, Any]) -> None:
+def profile(args: dict[str, Any], trees: Sequence[tuple[str, Path]], rounds: int) -> None:
     """Where a vehicle-tick's CPU goes, from the same flights at other settings: without noise
     (its draws and what noisy inputs cost the laws), the control law at a fifth of its rate (its
-    cost per control tick), RK2 for RK4 (the cost of two of eq. 1's stages)."""
+    cost per control tick), RK2 for RK4 (the cost of two of eq. 1's stages). Each setting's best
+    of ``rounds``, the trees (this one, and the baseline if given) alternating."""
     n = args["sizes"][0]
     rates = load_scenario("rectangle_fault_free").rates
     low_hz = rates.control_hz // SLOW_CONTROL_DIVISOR
     cases: dict[str, dict[str, Any]] = {
         "as flown": {}, "no sensor noise": {"noise": False},
         f"control at {low_hz} Hz": {"control_hz": low_hz}, "RK2 for RK4": {"integrator": "rk2"}}
-    ns = {}
-    prime(HERE)
-    for name, extra in cases.items():
-        ns[name] = _ns_per_tick(measure_in(HERE, {**args, "sizes": [n], **extra})[0])
-        print(f"{name:28s} {ns[name]:7.1f} ns per vehicle-tick (cpu)", flush=True)
-    full = ns["as flown"]
-    ticks_per_control = (rates.control_hz - low_hz) / rates.physics_hz
-    per_control_tick = (full - ns[f"control at {low_hz} Hz"]) / ticks_per_control
-    control = per_control_tick * rates.control_hz / rates.physics_hz
-    rk4 = 2.0 * (full - ns["RK2 for RK4"])  # RK4 has two stages more than RK2
-    noise = full - ns["no sensor noise"]
-    # each cost is what removing it saves; they overlap (the noise makes the control law's
-    # trigonometry take its slower paths), so they need not add up to the whole
-    print(f"batch {n}, {args['controller']} controller, ns per vehicle-tick of {full:.0f}: eq. 1 by RK4 "
-          f"~{rk4:.0f}; control ~{control:.0f} (reference, cascade, allocation: ~{per_control_tick:.0f} per "
-          f"control tick); sensor noise ~{noise:.0f} (the draws, and what noisy inputs cost the laws); "
-          "each is what removing it saves, and they overlap")
+    ns: dict[tuple[str, str], float] = {}
+    for _, tree in trees:
+        prime(tree)
+    for _ in range(rounds):
+        for label, tree in trees:
+            for name, extra in cases.items():
+                got = _ns_per_tick(measure_in(tree, {**args, "sizes": [n], **extra})[0])
+                ns[(label, name)] = min(got, ns.get((label, name), got))
+    for label, _ in trees:
+        for name in cases:
+            print(f"{label:9s} {name:28s} {ns[(label, name)]:7.1f} ns per vehicle-tick (cpu)")
+        full = ns[(label, "as flown")]
+        ticks_per_control = (rates.control_hz - low_hz) / rates.physics_hz
+        per_control_tick = (full - ns[(label, f"control at {low_hz} Hz")]) / ticks_per_control
+        control = per_control_tick * rates.control_hz / rates.physics_hz
+        rk4 = 2.0 * (full - ns[(label, "RK2 for RK4")])  # RK4 has two stages more than RK2
+        noise = full - ns[(label, "no sensor noise")]
+        # each cost is what removing it saves; they overlap (the noise makes the control law's
+        # trigonometry take its slower paths), so they need not add up to the whole
+        print(f"{label}: batch {n}, {args['controller']} controller, ns per vehicle-tick of {full:.0f}: "
+              f"eq. 1 by RK4 ~{rk4:.0f}; control ~{control:.0f} (reference, cascade, allocation: "
+              f"~{per_control_tick:.0f} per control tick); sensor noise ~{noise:.0f} (the draws, and what "
+              "noisy inputs cost the laws); each is what removing it saves, and they overlap", flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -206,14 +213,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--fault-n", type=float, default=0.0,
                     help="constant thrust loss [N] from a fifth of the flight on (0: fault-free)")
     ap.add_argument("--baseline", type=Path, default=None, help="another checkout to compare against (A/B)")
-    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds of the A/B (default 3)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="alternating rounds of the A/B or the profile (default 3; best of them)")
     ap.add_argument("--profile", action="store_true",
-                    help="where the CPU of a vehicle-tick goes (at the first --sizes), this tree only")
+                    help="where the CPU of a vehicle-tick goes (at the first --sizes; with --baseline, both)")
     a = ap.parse_args(argv)
     args: dict[str, Any] = {"sizes": a.sizes, "duration_s": a.duration_s, "controller": a.controller,
                             "fault_n": a.fault_n}
     if a.profile:
-        profile(args)
+        trees = [("current", HERE)] + ([("baseline", a.baseline.resolve())] if a.baseline is not None else [])
+        profile(args, trees, a.rounds)
         return 0
     if a.baseline is not None:
         ab(a.baseline.resolve(), args, a.rounds)
