@@ -23,7 +23,7 @@ from companion.bounds import load_bounds
 from companion.model.frames import wrap_pi
 from companion.observers import ObserverBank
 from companion.samples import Sample
-from sitl.batch import LANES, BatchError, VehicleSetup, _noise_drawer, run_batch
+from sitl.batch import _SERIES_STEP_RAD, LANES, BatchError, VehicleSetup, _noise_drawer, run_batch
 from sitl.faults import Fault
 from sitl.noise import NoiseConfig
 from sitl.scenario import Scenario, load_scenario
@@ -98,6 +98,21 @@ def test_crash_agrees() -> None:
     assert r.crash_time_s[0] == pytest.approx((crash_tick + 1) / 1000.0, abs=1e-12)
     assert r.record is not None
     assert np.abs(r.record[0, :, 0:12] - ref).max() < STATE_TOL
+
+
+def test_agrees_with_simulator_spinning_past_the_series() -> None:
+    """A 1 N m yaw torque spins the vehicle up until its angles move further per step than the
+    vectorised step's series covers: those ticks step alone (sincos_shift with its branch, as the
+    Simulator does), and the flight still agrees."""
+    sc = load_scenario("rectangle_fault_free").replace(
+        duration_s=4.0, faults=(Fault(target="yaw", kind="offset", amplitude=1.0, start_s=1.0),))
+    r = run_batch(sc, [VehicleSetup.from_scenario(sc)], record_hz=100)
+    ref, _ = _simulate(sc, 10)
+    assert r.record is not None
+    rec = r.record[0]
+    step_bound_rad = np.abs(rec[:, 9:12]).sum(axis=1) * sc.rates.dt_s / np.abs(np.cos(rec[:, 7]))
+    assert step_bound_rad.max() > 2.0 * _SERIES_STEP_RAD
+    assert np.abs(rec[:, 0:12] - ref).max() < STATE_TOL
 
 
 def test_batch_vehicles_are_independent() -> None:
