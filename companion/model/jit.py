@@ -350,12 +350,15 @@ def aot_kernels() -> list[Kernel]:
 
 
 def jit(parallel: bool = False, inline: bool = False, exact: bool = False,
-        signature: Any = None, aot: str | None = None) -> Callable[[Any], Any]:
+        signature: Any = None, aot: str | None = None, refcounts: bool = True) -> Callable[[Any], Any]:
     """``numba.njit`` with the project's options, cached in :data:`CACHE_DIR`, or the function
     unchanged without numba or with ``NUMBA_DISABLE_JIT=1``.
 
     ``exact``: no fast-math (the result equals the plain-Python reference to the bit);
     ``signature``: compile eagerly for these types instead of at the first call;
+    ``refcounts=False``: no reference counting of arrays in the kernel itself (it must not
+    allocate). Why: every inlined law taking an array increfs and decrefs it at each call, an
+    atomic operation on a counter the threads of a parallel loop share;
     ``aot``: the numba signature (a string: ``"void(f8[::1], i8, b1)"``) the kernel is called
     with from Python; ``mavftc-compile`` builds it ahead of time for those types
     (``companion.model.aot_build``), and a process whose Python calls all have them never
@@ -371,6 +374,8 @@ def jit(parallel: bool = False, inline: bool = False, exact: bool = False,
                                 "nogil": True, "inline": "always" if inline else "never"}
         if not exact:
             opts["fastmath"] = set(FASTMATH)
+        if not refcounts:
+            opts["_nrt"] = False
         kernel = Kernel(fn, opts, signature, aot)
         with _LOCK:
             _KERNELS.append(kernel)
