@@ -4,20 +4,21 @@ Owns: :class:`PlotJob` (start the children before the parent's heavy imports, ha
 trace, collect the PNG paths). Must not touch: what the figures show (:mod:`sitl.plots`), the
 simulation, the trace's files.
 
-Why: of ``python -m sitl run``'s work, importing matplotlib (~0.3–0.5 s) and drawing the five
-PNGs (~1 s) need nothing of the simulation but its finished trace, while importing numba and
+Why: of ``python -m sitl run``'s work, importing matplotlib (~0.3 s) and drawing the five PNGs
+(~0.8 s) need nothing of the simulation but its finished trace, while importing numba and
 loading the compiled kernels (~0.7 s), the run and writing the trace need nothing of
 matplotlib. With a second core the two halves run side by side: a child forked at the start
 (before numba is imported: forking a process with LLVM loaded is not safe) imports matplotlib
-while the parent loads the kernels; once the trace arrives the child forks once more (the
-grandchild shares the imported matplotlib and the trace's memory) and the two draw half of the
-figures each while the parent writes the trace. With one core (or off Linux, see
+while the parent loads the kernels; once the trace arrives the child forks a grandchild per
+figure but one (each shares the imported matplotlib and the trace's memory) and they draw one
+figure each while the parent writes the trace. With one core (or off Linux, see
 :data:`_FORK_IS_SAFE`) there is nothing to overlap and the figures are drawn in the calling
 process, after the trace.
 """
 
 from __future__ import annotations
 
+import functools
 import gc
 import os
 import pickle
@@ -26,15 +27,11 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from sitl.trace import Trace
 
-#: the figures (:data:`sitl.plots.FIGURES`) the child draws; the grandchild draws the others.
-#: Each figure costs about the same (0.19–0.24 CPU s for a 300 s run); the child also receives
-#: the trace and forks.
-CHILD_FIGURES = ("trajectory", "altitude")
 #: forking a process that has imported system frameworks is unsafe on macOS (CPython made
 #: ``spawn`` its default there for this reason; matplotlib and numpy may load them), so the
 #: workers are forked on Linux only; elsewhere the figures are drawn in the calling process
@@ -53,32 +50,57 @@ def _cores() -> int:
     return os.cpu_count() or 1
 
 
-def _draw(tr: Trace, out_dir: Path, names: Sequence[str]) -> list[Path]:
+def _draw_paths(tr: Trace, out_dir: Path, names: Sequence[str]) -> list[str]:
     from sitl.plots import write_plots
 
-    return write_plots(tr, out_dir, names)
+    return [str(p) for p in write_plots(tr, out_dir, names)]
 
 
 def _split_draw(tr: Trace, out_dir: Path) -> list[str]:
-    """The child's part: fork the grandchild for the figures not in :data:`CHILD_FIGURES`, draw
-    these, wait for it; the paths of all, in :data:`sitl.plots.FIGURES`' order."""
+    """The child's part: fork a grandchild for each figure but the first, draw that one, wait
+    for them all; the paths of all, in :data:`sitl.plots.FIGURES`' order.
+
+    One process per figure: the five cost about the same (0.13–0.19 CPU s for a 300 s run), so
+    two workers would draw three and two, the first idle while the other draws its third; five
+    processes on the two cores share them until the last figure is done."""
     from sitl.plots import FIGURES
 
-    others = [n for n in FIGURES if n not in CHILD_FIGURES]
-    read_fd, write_fd = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the grandchild
-        os.close(read_fd)
-        _reply_and_exit(write_fd, lambda: [str(p) for p in _draw(tr, out_dir, others)])
-    os.close(write_fd)
-    mine = {p.stem: str(p) for p in _draw(tr, out_dir, CHILD_FIGURES)}
+    first, *others = FIGURES
+    workers: list[tuple[int, int]] = []  # (pid, read end of its reply pipe)
+    paths: list[str] = []
+    errors: list[str] = []
+    try:
+        for name in others:
+            read_fd, write_fd = os.pipe()
+            pid = os.fork()
+            if pid == 0:  # a grandchild
+                os.close(read_fd)
+                _reply_and_exit(write_fd, functools.partial(_draw_paths, tr, out_dir, [name]))
+            os.close(write_fd)
+            workers.append((pid, read_fd))
+        paths += _draw_paths(tr, out_dir, [first])
+    finally:
+        for pid, read_fd in workers:
+            status, value = _read_reply(read_fd)
+            os.waitpid(pid, 0)
+            if status == "ok":
+                paths += value
+            else:
+                errors.append(str(value))
+    if errors:
+        raise PlotError("\n".join(errors))
+    by_name = {Path(p).stem: p for p in paths}
+    return [by_name[n] for n in FIGURES]
+
+
+def _read_reply(read_fd: int) -> tuple[str, Any]:
+    """The ``(status, value)`` a worker sent down its pipe (:func:`_reply_and_exit`)."""
     with os.fdopen(read_fd, "rb") as r:
-        status, value = pickle.load(r)
-    os.waitpid(pid, 0)
-    if status != "ok":
-        raise PlotError(value)
-    theirs = {Path(p).stem: p for p in value}
-    return [{**mine, **theirs}[n] for n in FIGURES]
+        try:
+            reply: tuple[str, Any] = pickle.load(r)
+        except EOFError:
+            return "error", "a plot worker ended without an answer"
+    return reply
 
 
 def _reply_and_exit(write_fd: int, work: Callable[[], list[str]]) -> None:
@@ -170,12 +192,8 @@ class PlotJob:
 
             return write_plots(self._trace, self._out)
         assert self._from_child is not None
-        with os.fdopen(self._from_child, "rb") as r:
-            self._from_child = None
-            try:
-                status, value = pickle.load(r)
-            except EOFError:
-                status, value = "error", "the plot worker ended without an answer"
+        from_child, self._from_child = self._from_child, None
+        status, value = _read_reply(from_child)
         self._reap()
         if status != "ok":
             raise PlotError(value)

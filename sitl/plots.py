@@ -1,14 +1,11 @@
 """PNG plots of a :class:`sitl.trace.Trace`: trajectory, attitude, altitude, rotors, faults.
 
-Owns: figure layout. Must not touch: the simulation; matplotlib is imported here (with the
-non-interactive Agg backend) so nothing else pays its import cost.
+Owns: figure layout. Must not touch: the simulation; matplotlib is imported here (its Agg canvas,
+no pyplot) so nothing else pays its import cost.
 
 Each figure is written by its own function (:data:`FIGURES`), so a caller can draw them in
-several processes. A legend at ``loc="best"`` is placed by counting every curve's vertices
-under each candidate place (30,001 samples per curve for a 300 s run), and matplotlib does that
-search again at each drawing pass (the layout's and the PNG's, several times each): here it is
-done once, at the final layout and the PNG's resolution, and the legend is fixed at the place it
-found (:func:`_fix_legends`), which draws the same pixels.
+several processes. How a figure becomes its PNG in one drawing pass (one layout, each legend
+searched once): :mod:`sitl.png_figure`.
 """
 
 from __future__ import annotations
@@ -16,60 +13,34 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from sitl.trace import Trace  # noqa: E402
+from sitl.png_figure import new_figure, save_png
+from sitl.trace import Trace
 
 #: resolution of the PNGs [dots per inch]
 SAVE_DPI = 90
 
 
-def _fix_legends(fig: plt.Figure) -> None:
-    """Fix each legend of the figure's 2-D axes (all made at matplotlib's default place, "best")
-    at the place its search picks at :data:`SAVE_DPI` with the layout as it is now. (A 3-D axes
-    projects its curves only while drawing, so its legend is left to matplotlib.)"""
-    legends = [leg for ax in fig.axes if ax.name != "3d" and (leg := ax.get_legend()) is not None]
-    if not legends:
-        return
-    dpi = fig.dpi
-    fig.dpi = SAVE_DPI
-    try:
-        renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]  # Agg's canvas
-        for leg in legends:
-            best = leg.get_window_extent(renderer).p0
-            # the codes in matplotlib's order, which also breaks its ties (the lowest wins)
-            for code in range(1, len(leg.codes)):
-                leg.set_loc(code)
-                if np.array_equal(leg.get_window_extent(renderer).p0, best):
-                    break
-            else:  # no fixed place matches (not seen): leave the search to matplotlib
-                leg.set_loc("best")
-    finally:
-        fig.dpi = dpi
+def _figure(figsize_in: tuple[float, float]) -> Figure:
+    return new_figure(figsize_in, SAVE_DPI)
 
 
-def _mark_events(ax: plt.Axes, tr: Trace) -> None:
+def _mark_events(ax: Axes, tr: Trace) -> None:
     for e in tr.events:
         if e.kind in ("fault_start", "fault_end", "crash", "touchdown", "liftoff"):
             ax.axvline(e.time_s, color="r" if e.kind == "crash" else "0.6", lw=0.8, ls="--")
 
 
-def _save(fig: plt.Figure, tr: Trace, name: str, out_dir: Path) -> Path:
+def _save(fig: Figure, tr: Trace, name: str, out_dir: Path) -> Path:
     fig.suptitle(f"{tr.name}: {name}")
-    fig.tight_layout()
-    _fix_legends(fig)
-    p = out_dir / f"{name}.png"
-    fig.savefig(p, dpi=SAVE_DPI)
-    plt.close(fig)
-    return p
+    return save_png(fig, out_dir / f"{name}.png")
 
 
-def _trajectory(tr: Trace) -> plt.Figure:
-    fig = plt.figure(figsize=(10, 5))
+def _trajectory(tr: Trace) -> Figure:
+    fig = _figure((10, 5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.plot(tr.reference_pos_m[:, 0], tr.reference_pos_m[:, 1], tr.reference_pos_m[:, 2], "k--", lw=0.8,
             label="reference")
@@ -90,8 +61,9 @@ def _trajectory(tr: Trace) -> plt.Figure:
     return fig
 
 
-def _attitude(tr: Trace) -> plt.Figure:
-    fig, axs = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+def _attitude(tr: Trace) -> Figure:
+    fig = _figure((9, 7))
+    axs = fig.subplots(3, 1, sharex=True)
     for k, name in enumerate(("roll phi", "pitch theta", "yaw psi")):
         axs[k].plot(tr.time_s, np.degrees(tr.euler_rad[:, k]), label="true")
         axs[k].plot(tr.time_s, np.degrees(tr.measured[:, 6 + k]), lw=0.5, alpha=0.6, label="measured")
@@ -102,9 +74,10 @@ def _attitude(tr: Trace) -> plt.Figure:
     return fig
 
 
-def _altitude(tr: Trace) -> plt.Figure:
+def _altitude(tr: Trace) -> Figure:
     t = tr.time_s
-    fig, axs = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    fig = _figure((9, 7))
+    axs = fig.subplots(3, 1, sharex=True)
     axs[0].plot(t, tr.measured[:, 2], lw=0.5, alpha=0.6, label="measured")
     axs[0].plot(t, tr.pos_m[:, 2], label="true")
     axs[0].plot(t, tr.reference_pos_m[:, 2], "k--", lw=0.8, label="reference")
@@ -120,8 +93,9 @@ def _altitude(tr: Trace) -> plt.Figure:
     return fig
 
 
-def _rotors(tr: Trace) -> plt.Figure:
-    fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+def _rotors(tr: Trace) -> Figure:
+    fig = _figure((9, 6))
+    axs = fig.subplots(2, 1, sharex=True)
     n = tr.rotor_cmd_omega_sq.shape[1]
     for i in range(n):
         axs[0].plot(tr.time_s, tr.rotor_cmd_omega_sq[:, i], lw=0.8, label=f"rotor {i + 1}")
@@ -133,8 +107,9 @@ def _rotors(tr: Trace) -> plt.Figure:
     return fig
 
 
-def _fault(tr: Trace) -> plt.Figure:
-    fig, axs = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+def _fault(tr: Trace) -> Figure:
+    fig = _figure((9, 6))
+    axs = fig.subplots(2, 1, sharex=True)
     for k, name in enumerate(("U_T [N]", "U_phi [N m]", "U_theta [N m]", "U_psi [N m]")):
         axs[0].plot(tr.time_s, tr.fault_u_offset[:, k], label=name)
     axs[0].set_ylabel("true fault in U")
@@ -151,7 +126,7 @@ def _fault(tr: Trace) -> plt.Figure:
 
 
 #: every figure by its file's name (without ``.png``), in the order they are written
-FIGURES: dict[str, Callable[[Trace], plt.Figure]] = {
+FIGURES: dict[str, Callable[[Trace], Figure]] = {
     "trajectory": _trajectory, "attitude": _attitude, "altitude": _altitude, "rotors": _rotors,
     "fault": _fault,
 }
