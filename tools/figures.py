@@ -1,7 +1,8 @@
 """The paper's figures 6–24 as PNG (matplotlib, Agg), drawn from runs already made.
 
-Owns: how each figure looks (panels, labels, the paper's numbering and captions) and writing the
-PNG. Must not touch: running anything or scoring it — callers pass arrays in model frames (NWU,
+Owns: how each figure looks (panels, labels, the paper's numbering and captions). The PNGs are
+written by :func:`sitl.png_figure.save_png` (one drawing pass, each legend searched once). Must
+not touch: running anything or scoring it — callers pass arrays in model frames (NWU,
 z up) on sim time: an offline :class:`sitl.trace.Trace`, or a pair run's
 :class:`tools.pair_records.PairData` with the scenario's reference. Which runs feed which figure is
 :mod:`tools.reproduce`'s business.
@@ -14,11 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # files only; never a display (also on a machine that has one)
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from sitl.png_figure import new_figure, save_png
 
 if TYPE_CHECKING:
     from sitl.trace import Trace
@@ -63,14 +62,22 @@ def flight_from_trace(tr: Trace, label: str) -> Flight:
     return Flight(label, tr.time_s, tr.pos_m, tr.reference_pos_m)
 
 
+#: resolution of the PNGs [dots per inch]
+SAVE_DPI = 110
+
+
+def _figure(figsize_in: tuple[float, float]) -> Any:
+    return new_figure(figsize_in, SAVE_DPI)
+
+
 def _save(fig: Any, out: Path, number: int) -> Path:
-    fig.suptitle(f"Fig. {number}: {CAPTIONS[number]}", fontsize=11)
-    fig.tight_layout()
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"fig{number:02d}.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save_titled(fig, out / f"fig{number:02d}.png", f"Fig. {number}: {CAPTIONS[number]}")
+
+
+def _save_titled(fig: Any, path: Path, title: str) -> Path:
+    fig.suptitle(title, fontsize=11)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return save_png(fig, path)
 
 
 def _vlines(ax: Any, marks: Sequence[tuple[float, str]]) -> None:
@@ -86,7 +93,8 @@ def estimate_figure(out: Path, number: int, t_s: np.ndarray, est: np.ndarray, tr
                     labels: tuple[str, str] = ("true fault f_T", "estimate f̂_T (ATO)")) -> Path:
     """Estimate vs truth over the whole run, and a zoom (e.g. a few periods after the onset)."""
     rows = 2 if zoom_s is not None else 1
-    fig, axes = plt.subplots(rows, 1, figsize=(8, 3.0 * rows), squeeze=False)
+    fig = _figure((8, 3.0 * rows))
+    axes = fig.subplots(rows, 1, squeeze=False)
     spans = [(float(t_s[0]), float(t_s[-1]))] + ([zoom_s] if zoom_s is not None else [])
     for ax, (a, b) in zip(axes[:, 0], spans, strict=True):
         m = (t_s >= a) & (t_s <= b)
@@ -102,7 +110,8 @@ def estimate_figure(out: Path, number: int, t_s: np.ndarray, est: np.ndarray, tr
 def rotor_estimates_figure(out: Path, number: int, t_s: np.ndarray, rotor_est: np.ndarray) -> Path:
     """Fig. 12: the four rotors' estimated ω² offsets, one panel each."""
     n = rotor_est.shape[1]
-    fig, axes = plt.subplots(n, 1, figsize=(8, 1.8 * n), sharex=True, squeeze=False)
+    fig = _figure((8, 1.8 * n))
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
         ax.plot(t_s, rotor_est[:, i], lw=0.9)
@@ -114,7 +123,8 @@ def rotor_estimates_figure(out: Path, number: int, t_s: np.ndarray, rotor_est: n
 
 # -- offline comparisons (Figs. 8-11) -------------------------------------------------------------
 def attitude_altitude_figure(out: Path, tr: Trace, number: int = 8) -> Path:
-    fig, axes = plt.subplots(4, 1, figsize=(8, 7), sharex=True)
+    fig = _figure((8, 7))
+    axes = fig.subplots(4, 1, sharex=True)
     names = ("φ [rad]", "θ [rad]", "ψ [rad]")
     for k in range(3):
         axes[k].plot(tr.time_s, tr.euler_rad[:, k], lw=0.9)
@@ -132,7 +142,8 @@ def attitude_altitude_figure(out: Path, tr: Trace, number: int = 8) -> Path:
 def _compare(out: Path, number: int, t_a: np.ndarray, a: np.ndarray, t_b: np.ndarray, b: np.ndarray,
              names: Sequence[str], labels: tuple[str, str] = ("fault-free", "faulty")) -> Path:
     n = len(names)
-    fig, axes = plt.subplots(n, 1, figsize=(8, 1.6 * n + 0.6), sharex=True, squeeze=False)
+    fig = _figure((8, 1.6 * n + 0.6))
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     for k in range(n):
         ax = axes[k, 0]
         ax.plot(t_a, a[:, k], "k-", lw=1.0, label=labels[0])
@@ -172,7 +183,7 @@ _STYLES = ("b-", "r--", "g-.", "m:", "c-")
 def trajectory_figure(out: Path, number: int, flights: Sequence[Flight],
                       window_s: tuple[float, float] | None = None) -> Path:
     """3-D path against the reference, and the tracking error over time, for each flight."""
-    fig = plt.figure(figsize=(11, 4.8))
+    fig = _figure((11, 4.8))
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     axe = fig.add_subplot(2, 2, 2)
     axz = fig.add_subplot(2, 2, 4, sharex=axe)
@@ -217,7 +228,8 @@ def parking_altitude_figure(out: Path, t_s: np.ndarray, z_m: np.ndarray, vz_m_s:
                             window_s: tuple[float, float]) -> Path:
     """Fig. 22: altitude, vertical speed and attitude through hold, land and touchdown."""
     m = (t_s >= window_s[0]) & (t_s <= window_s[1])
-    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
+    fig = _figure((8, 6.5))
+    axes = fig.subplots(3, 1, sharex=True)
     axes[0].plot(t_s[m], z_m[m], lw=1.0)
     axes[0].set_ylabel("z [m]")
     axes[1].plot(t_s[m], vz_m_s[m], lw=1.0)
@@ -239,7 +251,8 @@ def u1_injection_figure(out: Path, t_s: np.ndarray, u_t_cmd_n: np.ndarray, fault
                         window_s: tuple[float, float]) -> Path:
     """Fig. 23: the injected fault on U_1 and the thrust that acts (commanded + fault)."""
     m = (t_s >= window_s[0]) & (t_s <= window_s[1])
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    fig = _figure((8, 5))
+    axes = fig.subplots(2, 1, sharex=True)
     axes[0].plot(t_s[m], fault_n[m], "k-", lw=1.2, label="injected fault f_T")
     axes[0].set_ylabel("[N]")
     axes[1].plot(t_s[m], u_t_cmd_n[m], "b-", lw=1.0, label="U_1 commanded")
@@ -260,7 +273,8 @@ def u1_compensation_figure(out: Path, t_s: np.ndarray, fault_n: np.ndarray, est_
     """Fig. 24: the compensation streamed on U_1 (−f̂_T) against the fault it cancels."""
     m = (t_s >= window_s[0]) & (t_s <= window_s[1])
     mc = (comp_t_s >= window_s[0]) & (comp_t_s <= window_s[1])
-    fig, ax = plt.subplots(1, 1, figsize=(8, 3.6))
+    fig = _figure((8, 3.6))
+    ax = fig.subplots(1, 1)
     ax.plot(t_s[m], fault_n[m], "k-", lw=1.2, label="true fault f_T")
     ax.plot(t_s[m], est_n[m], "r--", lw=1.0, label="estimate f̂_T")
     ax.plot(comp_t_s[mc], comp_n[mc], "b-", lw=0.9, alpha=0.8, label="compensation on U_1 (FTC_COMPENSATION)")
@@ -283,7 +297,8 @@ def pair_figures(out: Path, data: PairData, ref_m: np.ndarray, marks: Sequence[t
     tt = data.trace_t_s
     if len(t) == 0:
         return paths
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    fig = _figure((8, 5.5))
+    axes = fig.subplots(2, 1, sharex=True)
     axes[0].plot(t, data.truth_u_fault[:, 0], "k-", lw=1.2, label="true f_T")
     if "f_hat_thrust" in data.trace:
         axes[0].plot(tt, data.trace["f_hat_thrust"], "r--", lw=0.9, label="f̂_T")
@@ -301,14 +316,10 @@ def pair_figures(out: Path, data: PairData, ref_m: np.ndarray, marks: Sequence[t
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left")
         _vlines(ax, marks)
-    fig.suptitle(f"{title}: estimates vs truth", fontsize=11)
-    fig.tight_layout()
-    p = out / "fig_estimates.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save_titled(fig, out / "fig_estimates.png", f"{title}: estimates vs truth"))
 
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fig = _figure((8, 7))
+    axes = fig.subplots(3, 1, sharex=True)
     for k, name in enumerate(("x [m]", "y [m]", "z [m]")):
         axes[k].plot(t, data.truth_pos_m[:, k], "b-", lw=1.0, label="true")
         axes[k].plot(t, ref_m[:, k], "k:", lw=1.0, label="scenario reference")
@@ -317,15 +328,11 @@ def pair_figures(out: Path, data: PairData, ref_m: np.ndarray, marks: Sequence[t
         _vlines(axes[k], marks)
     axes[0].legend(fontsize=7)
     axes[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{title}: position", fontsize=11)
-    fig.tight_layout()
-    p = out / "fig_position.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save_titled(fig, out / "fig_position.png", f"{title}: position"))
 
     if len(data.u_t_ms):
-        fig, ax = plt.subplots(1, 1, figsize=(8, 3.2))
+        fig = _figure((8, 3.2))
+        ax = fig.subplots(1, 1)
         ax.plot(data.u_t_ms / 1000.0, data.u_cmd[:, 0], "b-", lw=0.8,
                 label="U_T commanded (actuator outputs)")
         ax.plot(t, data.truth_u_fault[:, 0], "k-", lw=1.0, label="true f_T")
@@ -334,10 +341,5 @@ def pair_figures(out: Path, data: PairData, ref_m: np.ndarray, marks: Sequence[t
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         _vlines(ax, marks)
-        fig.suptitle(f"{title}: thrust", fontsize=11)
-        fig.tight_layout()
-        p = out / "fig_thrust.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save_titled(fig, out / "fig_thrust.png", f"{title}: thrust"))
     return paths
