@@ -120,7 +120,8 @@ class Trace:
             event_kind=np.array([e.kind for e in ev], dtype=str),
             event_detail=np.array([e.detail for e in ev], dtype=str),
         )
-        # np.savez_compressed's format (a zip of .npy members) at a faster deflate level
+        # np.savez_compressed's format (a zip of .npy members) at a faster deflate level, the
+        # members deflating would hardly shrink stored (sitl/npz.py)
         write_npz(path, arrays, NPZ_DEFLATE_LEVEL)
         with (d / "events.csv").open("w", newline="") as fh:
             w = csv.writer(fh)
