@@ -9,9 +9,11 @@ Why: of ``python -m sitl run``'s work, importing matplotlib (~0.3 s) and drawing
 loading the compiled kernels (~0.7 s), the run and writing the trace need nothing of
 matplotlib. With a second core the two halves run side by side: a child forked at the start
 (before numba is imported: forking a process with LLVM loaded is not safe) imports matplotlib
-while the parent loads the kernels; once the trace arrives the child forks a grandchild per
-figure but one (each shares the imported matplotlib and the trace's memory) and they draw one
-figure each while the parent writes the trace. With one core (or off Linux, see
+while the parent loads the kernels; the parent puts the finished trace into shared memory (a
+memfd made before the fork: the arrays' bytes as they are, a short message down a pipe, so the
+parent goes on to write the trace without waiting for the child); the child then forks a
+grandchild per figure but one (each shares the imported matplotlib and the mapped trace) and
+they draw one figure each. With one core (or off Linux, see
 :data:`_FORK_IS_SAFE`) there is nothing to overlap and the figures are drawn in the calling
 process, after the trace.
 """
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import gc
+import mmap
 import os
 import pickle
 import signal
@@ -34,10 +37,15 @@ if TYPE_CHECKING:
 
 #: forking a process that has imported system frameworks is unsafe on macOS (CPython made
 #: ``spawn`` its default there for this reason; matplotlib and numpy may load them), so the
-#: workers are forked on Linux only; elsewhere the figures are drawn in the calling process
-_FORK_IS_SAFE = hasattr(os, "fork") and sys.platform.startswith("linux")
+#: workers are forked on Linux only (the trace reaches them in a memfd); elsewhere the figures are
+#: drawn in the calling process
+_FORK_IS_SAFE = hasattr(os, "fork") and hasattr(os, "memfd_create") and sys.platform.startswith("linux")
 #: the exit status of a worker interrupted by Ctrl-C (the shell's 128 + signal number)
 _INTERRUPTED_EXIT = 128 + signal.SIGINT
+#: the trace's pickle: protocol 5 hands its arrays' bytes out of band (PEP 574)
+_PICKLE_PROTOCOL = 5
+#: where each array's bytes start in the shared memory file: a multiple of a cache line [bytes]
+_BUFFER_ALIGN_BYTES = 64
 
 
 class PlotError(RuntimeError):
@@ -120,7 +128,45 @@ def _reply_and_exit(write_fd: int, work: Callable[[], list[str]]) -> None:
         os._exit(0)
 
 
-def _child(read_fd: int, write_fd: int, out_dir: Path) -> None:
+def _aligned(offset: int) -> int:
+    return -(-offset // _BUFFER_ALIGN_BYTES) * _BUFFER_ALIGN_BYTES
+
+
+def _pwrite_all(fd: int, data: bytes | memoryview, offset: int) -> None:
+    view = memoryview(data).cast("B")
+    while view:
+        written = os.pwrite(fd, view, offset)
+        view, offset = view[written:], offset + written
+
+
+def _put_trace(fd: int, tr: Trace) -> bytes:
+    """Write ``tr`` into the memory file ``fd``: its pickle, with the arrays' bytes out of band
+    (each at an aligned offset after it); return the message that says where each part lies."""
+    buffers: list[pickle.PickleBuffer] = []
+    header = pickle.dumps(tr, protocol=_PICKLE_PROTOCOL, buffer_callback=buffers.append)
+    raws = [b.raw() for b in buffers]
+    spans = []
+    end = _aligned(len(header))
+    for raw in raws:
+        spans.append((end, raw.nbytes))
+        end = _aligned(end + raw.nbytes)
+    os.ftruncate(fd, end)
+    _pwrite_all(fd, header, 0)
+    for (offset, _), raw in zip(spans, raws, strict=True):
+        _pwrite_all(fd, raw, offset)
+    return pickle.dumps((len(header), spans))
+
+
+def _get_trace(fd: int, message: bytes) -> Trace:
+    """The trace :func:`_put_trace` wrote into ``fd``, its arrays on the file's pages (mapped
+    copy-on-write: nothing copied, and no writer can reach the parent's file)."""
+    header_bytes, spans = pickle.loads(message)
+    view = memoryview(mmap.mmap(fd, os.fstat(fd).st_size, access=mmap.ACCESS_COPY))
+    tr: Trace = pickle.loads(view[:header_bytes], buffers=[view[o:o + n] for o, n in spans])
+    return tr
+
+
+def _child(read_fd: int, write_fd: int, trace_fd: int, out_dir: Path) -> None:
     def work() -> list[str]:
         import sitl.plots  # noqa: F401  # matplotlib, while the parent loads the kernels
 
@@ -130,10 +176,11 @@ def _child(read_fd: int, write_fd: int, out_dir: Path) -> None:
         gc.freeze()
 
         with os.fdopen(read_fd, "rb") as r:
-            try:
-                tr = pickle.load(r)
-            except EOFError:  # the parent ended without a trace (bad scenario, Ctrl-C)
-                os._exit(0)
+            message = r.read()
+        if not message:  # the parent ended without a trace (bad scenario, Ctrl-C)
+            os._exit(0)
+        tr = _get_trace(trace_fd, message)
+        os.close(trace_fd)
         return _split_draw(tr, out_dir)
 
     _reply_and_exit(write_fd, work)
@@ -150,22 +197,24 @@ class PlotJob:
         self._pid: int | None = None
         self._to_child: int | None = None
         self._from_child: int | None = None
+        self._trace_fd: int | None = None
         if _cores() >= 2 and _FORK_IS_SAFE:
             self._fork()
 
     def _fork(self) -> None:
         to_r, to_w = os.pipe()
         from_r, from_w = os.pipe()
+        trace_fd = os.memfd_create("mavftc-trace", os.MFD_CLOEXEC)
         sys.stdout.flush()
         sys.stderr.flush()
         pid = os.fork()
         if pid == 0:
             os.close(to_w)
             os.close(from_r)
-            _child(to_r, from_w, self._out)
+            _child(to_r, from_w, trace_fd, self._out)
         os.close(to_r)
         os.close(from_w)
-        self._pid, self._to_child, self._from_child = pid, to_w, from_r
+        self._pid, self._to_child, self._from_child, self._trace_fd = pid, to_w, from_r, trace_fd
 
     @property
     def in_worker(self) -> bool:
@@ -178,9 +227,15 @@ class PlotJob:
         if self._to_child is None:
             self._trace = tr
             return
+        assert self._trace_fd is not None
+        # the arrays into shared memory, a short message down the pipe: nothing here waits
+        # for the child to read (it may still be importing matplotlib)
+        message = _put_trace(self._trace_fd, tr)
+        os.close(self._trace_fd)
+        self._trace_fd = None
         with os.fdopen(self._to_child, "wb") as w:
             self._to_child = None
-            pickle.dump(tr, w, protocol=pickle.HIGHEST_PROTOCOL)
+            w.write(message)
 
     def paths(self) -> list[Path]:
         """Wait for the figures; their paths in :data:`sitl.plots.FIGURES`' order. Raises
@@ -209,10 +264,10 @@ class PlotJob:
         stopped, its figures being of no use."""
         if self._pid is not None and self._from_child is not None:
             os.kill(self._pid, signal.SIGTERM)
-        for fd in (self._to_child, self._from_child):
+        for fd in (self._to_child, self._from_child, self._trace_fd):
             if fd is not None:
                 os.close(fd)
-        self._to_child = self._from_child = None
+        self._to_child = self._from_child = self._trace_fd = None
         self._reap()
 
     def __enter__(self) -> PlotJob:

@@ -3,15 +3,19 @@ back as PlotError, no worker outlives its job.
 
 What is checked: the PNGs a PlotJob's workers draw are byte-identical to write_plots' in the
 calling process, in the same order; a worker's exception reaches the parent with its traceback;
-a job closed without a trace (a bad scenario) leaves no child behind; the command line writes
-the trace, events and five PNGs and prints them as before.
+a job closed without a trace (a bad scenario) leaves no child behind; the trace reaches the
+workers through shared memory whole and uncopied, and handing it over does not wait for the
+child to read it; the command line writes the trace, events and five PNGs and prints them as
+before.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +88,42 @@ def test_a_job_closed_without_a_trace_leaves_no_child(tmp_path: Path) -> None:
     job.close()
     assert _children() == before
     assert not list(tmp_path.iterdir())
+
+
+def test_the_trace_goes_through_shared_memory_whole_and_uncopied(trace: Trace) -> None:
+    fd = os.memfd_create("test-trace")
+    try:
+        message = plot_worker._put_trace(fd, trace)
+        got = plot_worker._get_trace(fd, message)
+        assert len(message) < 4096  # a pipe takes it without waiting for its reader
+        assert got.name == trace.name and got.events == trace.events
+        for key in Trace._ARRAYS:
+            a, b = getattr(got, key), getattr(trace, key)
+            assert np.array_equal(a, b) and a.dtype == b.dtype and a.shape == b.shape, key
+            assert not a.flags.owndata and a.flags.writeable, key  # on the mapped pages
+            assert a.ctypes.data % plot_worker._BUFFER_ALIGN_BYTES == 0, key
+        got.state[:] = -1.0  # copy-on-write: the file keeps the parent's trace
+        assert np.array_equal(plot_worker._get_trace(fd, message).state, trace.state)
+    finally:
+        os.close(fd)
+
+
+@needs_fork
+def test_submitting_does_not_wait_for_the_child(trace: Trace, tmp_path: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """A child that never reads (still importing, say): the hand-over returns all the same."""
+    def stuck_child(*args: object) -> None:
+        signal.pause()
+        os._exit(0)
+
+    monkeypatch.setattr(plot_worker, "_child", stuck_child)
+    before = _children()
+    with plot_worker.PlotJob(tmp_path) as job:
+        submit = threading.Thread(target=job.submit, args=(trace,), daemon=True)
+        submit.start()
+        submit.join(timeout=60.0)
+        assert not submit.is_alive()
+    assert _children() == before
 
 
 def test_without_a_second_core_the_figures_are_drawn_here(trace: Trace, tmp_path: Path,
