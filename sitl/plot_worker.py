@@ -12,8 +12,8 @@ matplotlib. With a second core the two halves run side by side: a child forked a
 while the parent loads the kernels; the parent puts the finished trace into shared memory (a
 memfd made before the fork: the arrays' bytes as they are, a short message down a pipe, so the
 parent goes on to write the trace without waiting for the child); the child then forks a
-grandchild per figure but one (each shares the imported matplotlib and the mapped trace) and
-they draw one figure each. With one core (or off Linux, see
+grandchild for each group of figures but its own (:data:`WORKER_FIGURES`; each shares the
+imported matplotlib and the mapped trace) and they draw them. With one core (or off Linux, see
 :data:`_FORK_IS_SAFE`) there is nothing to overlap and the figures are drawn in the calling
 process, after the trace.
 """
@@ -35,6 +35,13 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from sitl.trace import Trace
 
+#: the figures (:data:`sitl.plots.FIGURES`) each plot worker draws: the child the first group (it
+#: also maps the trace and forks the others), a grandchild each other group. The five cost about
+#: the same (0.14–0.17 CPU s each for a 300 s run), so two workers would draw three and two, one
+#: idle while the other draws its third; three (2 + 2 + 1) on two cores share them until the last
+#: figure is done, and each more process adds its own start (fork, its first drawing's caches,
+#: the pages it copies) for no better balance
+WORKER_FIGURES = (("trajectory",), ("altitude", "fault"), ("rotors", "attitude"))
 #: forking a process that has imported system frameworks is unsafe on macOS (CPython made
 #: ``spawn`` its default there for this reason; matplotlib and numpy may load them), so the
 #: workers are forked on Linux only (the trace reaches them in a memfd); elsewhere the figures are
@@ -65,28 +72,25 @@ def _draw_paths(tr: Trace, out_dir: Path, names: Sequence[str]) -> list[str]:
 
 
 def _split_draw(tr: Trace, out_dir: Path) -> list[str]:
-    """The child's part: fork a grandchild for each figure but the first, draw that one, wait
-    for them all; the paths of all, in :data:`sitl.plots.FIGURES`' order.
-
-    One process per figure: the five cost about the same (0.13–0.19 CPU s for a 300 s run), so
-    two workers would draw three and two, the first idle while the other draws its third; five
-    processes on the two cores share them until the last figure is done."""
+    """The child's part: fork a grandchild for each group of :data:`WORKER_FIGURES` but the
+    first, draw that one, wait for them all; the paths of all, in :data:`sitl.plots.FIGURES`'
+    order."""
     from sitl.plots import FIGURES
 
-    first, *others = FIGURES
+    mine, *others = WORKER_FIGURES
     workers: list[tuple[int, int]] = []  # (pid, read end of its reply pipe)
     paths: list[str] = []
     errors: list[str] = []
     try:
-        for name in others:
+        for names in others:
             read_fd, write_fd = os.pipe()
             pid = os.fork()
             if pid == 0:  # a grandchild
                 os.close(read_fd)
-                _reply_and_exit(write_fd, functools.partial(_draw_paths, tr, out_dir, [name]))
+                _reply_and_exit(write_fd, functools.partial(_draw_paths, tr, out_dir, names))
             os.close(write_fd)
             workers.append((pid, read_fd))
-        paths += _draw_paths(tr, out_dir, [first])
+        paths += _draw_paths(tr, out_dir, mine)
     finally:
         for pid, read_fd in workers:
             status, value = _read_reply(read_fd)

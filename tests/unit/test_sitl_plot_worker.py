@@ -90,6 +90,11 @@ def test_a_job_closed_without_a_trace_leaves_no_child(tmp_path: Path) -> None:
     assert not list(tmp_path.iterdir())
 
 
+def test_the_workers_draw_every_figure_once() -> None:
+    drawn = [name for names in plot_worker.WORKER_FIGURES for name in names]
+    assert sorted(drawn) == sorted(plots.FIGURES)
+
+
 def test_the_trace_goes_through_shared_memory_whole_and_uncopied(trace: Trace) -> None:
     fd = os.memfd_create("test-trace")
     try:
