@@ -39,8 +39,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sitl.npz import write_npz
-
 if TYPE_CHECKING:
     from sitl.sim import Simulator
 
@@ -121,7 +119,10 @@ class Trace:
             event_detail=np.array([e.detail for e in ev], dtype=str),
         )
         # np.savez_compressed's format (a zip of .npy members) at a faster deflate level, the
-        # members deflating would hardly shrink stored (sitl/npz.py)
+        # members deflating would hardly shrink stored; imported here, as a plot worker loads
+        # this module but never writes a trace (zipfile and the thread pool: ~12 ms of its start)
+        from sitl.npz import write_npz
+
         write_npz(path, arrays, NPZ_DEFLATE_LEVEL)
         with (d / "events.csv").open("w", newline="") as fh:
             w = csv.writer(fh)
