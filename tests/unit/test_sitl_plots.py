@@ -6,8 +6,8 @@ sample of its curves (nothing thinned); the PNGs of a 300 s run are byte-identic
 drawn with matplotlib's own "best" search at drawing time, and have the figure's size at
 SAVE_DPI; a legend that "best" moves away from its first candidate is fixed at the place the
 search found, and one placed by coordinates stays there; ``save_png`` draws a figure once and
-searches each 2-D legend once, with the layout ``tight_layout`` makes; a subset of the figures
-can be drawn.
+searches each 2-D legend once, with the layout ``tight_layout`` makes, and so do the paper's
+figures (tools.figures) at their 110 dpi; a subset of the figures can be drawn.
 """
 
 from __future__ import annotations
@@ -107,8 +107,8 @@ def test_a_legend_placed_by_coordinates_stays_there(tmp_path: Path, monkeypatch:
     assert fixed.read_bytes() == png_figure.save_png(fig, tmp_path / "as_placed.png").read_bytes()
 
 
-def test_one_drawing_pass_one_search_per_legend_the_tight_layout(rectangle: Trace, tmp_path: Path,
-                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+def _count_passes(monkeypatch: pytest.MonkeyPatch) -> dict[str, int]:
+    """Count drawing passes and 2-D legend searches from now on."""
     calls = {"draw": 0, "search": 0}
     draw, search = Figure.draw, Legend._find_best_position
 
@@ -122,6 +122,12 @@ def test_one_drawing_pass_one_search_per_legend_the_tight_layout(rectangle: Trac
 
     monkeypatch.setattr(Figure, "draw", counted_draw)
     monkeypatch.setattr(Legend, "_find_best_position", counted_search)
+    return calls
+
+
+def test_one_drawing_pass_one_search_per_legend_the_tight_layout(rectangle: Trace, tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = _count_passes(monkeypatch)
     fig = plots.FIGURES["fault"](rectangle)  # two 2-D legends at "best"
     png_figure.save_png(fig, tmp_path / "fault.png")
     assert calls == {"draw": 1, "search": 2}
@@ -129,6 +135,16 @@ def test_one_drawing_pass_one_search_per_legend_the_tight_layout(rectangle: Trac
     ref = plots.FIGURES["fault"](rectangle)
     ref.tight_layout()
     assert vars(fig.subplotpars) == vars(ref.subplotpars)
+
+
+def test_the_papers_figures_are_drawn_the_same_way(rectangle: Trace, tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    from tools import figures
+
+    calls = _count_passes(monkeypatch)
+    path = figures.attitude_altitude_figure(tmp_path, rectangle)  # its z legend at "best"
+    assert calls == {"draw": 1, "search": 1}
+    assert Image.open(path).size == (8 * figures.SAVE_DPI, 7 * figures.SAVE_DPI)
 
 
 def test_a_subset_of_the_figures(rectangle: Trace, tmp_path: Path) -> None:
