@@ -4,16 +4,17 @@ Owns: :class:`PlotJob` (start the children before the parent's heavy imports, ha
 trace, collect the PNG paths). Must not touch: what the figures show (:mod:`sitl.plots`), the
 simulation, the trace's files.
 
-Why: of ``python -m sitl run``'s work, importing matplotlib (~0.3 s) and drawing the five PNGs
-(~0.8 s) need nothing of the simulation but its finished trace, while importing numba and
-loading the compiled kernels (~0.7 s), the run and writing the trace need nothing of
-matplotlib. With a second core the two halves run side by side: a child forked at the start
-(before numba is imported: forking a process with LLVM loaded is not safe) imports matplotlib
-while the parent loads the kernels; the parent puts the finished trace into shared memory (a
-memfd made before the fork: the arrays' bytes as they are, a short message down a pipe, so the
-parent goes on to write the trace without waiting for the child); the child then forks a
-grandchild for each group of figures but its own (:data:`WORKER_FIGURES`; each shares the
-imported matplotlib and the mapped trace) and they draw them. With one core (or off Linux, see
+Why: of ``python -m sitl run``'s work, importing matplotlib (~0.3 CPU s) and drawing the five
+PNGs (~0.8 s) need nothing of the simulation but its finished trace, while the imports and the
+compiled kernels (~0.15 s ahead of time, ~0.7 s with numba's JIT), the run (~0.1 s) and writing
+the trace need nothing of matplotlib. With a second core the two halves run side by side: a
+child forked at the start (before any kernel is loaded: forking a process with numba's LLVM
+loaded is not safe) imports matplotlib while the parent imports, loads the kernels and runs.
+The parent puts the finished trace into shared memory (a memfd made before the fork: the
+arrays' bytes as they are, and a short message down a pipe, so that the parent goes on to write
+the trace without waiting for the child to read it); the child then forks a grandchild for
+each group of figures but its own (:data:`WORKER_FIGURES`; each shares the imported matplotlib
+and the mapped trace) and they draw them. With one core (or off Linux, see
 :data:`_FORK_IS_SAFE`) there is nothing to overlap and the figures are drawn in the calling
 process, after the trace.
 """
