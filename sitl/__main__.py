@@ -25,6 +25,11 @@ if TYPE_CHECKING:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    # numpy before the plot worker is forked: both processes need it, and the child inherits it
+    # instead of importing it again (~0.07 CPU s); it survives the fork (OpenBLAS's fork
+    # handlers stop and restart its threads)
+    import numpy  # noqa: F401
+
     from sitl.plot_worker import PlotJob
 
     # started first: where a second core is free, matplotlib is imported and the figures drawn

@@ -8,8 +8,9 @@ Why: of ``python -m sitl run``'s work, importing matplotlib (~0.3 CPU s) and dra
 PNGs (~0.8 s) need nothing of the simulation but its finished trace, while the imports and the
 compiled kernels (~0.15 s ahead of time, ~0.7 s with numba's JIT), the run (~0.1 s) and writing
 the trace need nothing of matplotlib. With a second core the two halves run side by side: a
-child forked at the start (before any kernel is loaded: forking a process with numba's LLVM
-loaded is not safe) imports matplotlib while the parent imports, loads the kernels and runs.
+child forked at the start (after numpy, which both need, and before any kernel is loaded:
+forking a process with numba's LLVM loaded is not safe) imports matplotlib while the parent
+imports, loads the kernels and runs.
 The parent puts the finished trace into shared memory (a memfd made before the fork: the
 arrays' bytes as they are, and a short message down a pipe, so that the parent goes on to write
 the trace without waiting for the child to read it); the child then forks a grandchild for
