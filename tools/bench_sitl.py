@@ -105,7 +105,7 @@ import sitl.plots
 mark()
 sitl.plots.write_plots(tr, out)
 mark()
-names = ("imports (sitl, numpy; numba: JIT)", "kernels loaded", "run", "trace written",
+names = ("imports: sitl, numpy (+numba)", "kernels loaded", "run", "trace written",
          "matplotlib imported", "plots drawn")
 for n, a, b in zip(names, t, t[1:]):
     print(f"{b - a:.4f} {n}")
