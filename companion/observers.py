@@ -42,19 +42,22 @@ module builds its inputs and keeps the decisions around it.
 
 from __future__ import annotations
 
+import hashlib
+import importlib.util
 import math
+import os
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
-from scipy.linalg import expm
 
 from companion.contact import ContactConfig, GroundContactRule
 from companion.model import thau
 from companion.model.config import require
-from companion.model.jit import JIT_ACTIVE, prune_stale_caches
+from companion.model.jit import CACHE_DIR, JIT_ACTIVE, prune_stale_caches
 from companion.model.mixer import Mixer
 from companion.samples import Sample, Vec4
 
@@ -81,6 +84,9 @@ MAX_HISTORY_SAMPLES = 100_000
 #: Discretizations kept per distinct sample interval: jittery clocks make new intervals without
 #: end, so the caches are bounded and rebuilt as needed.
 MAX_CACHED_INTERVALS = 256
+#: The discretisations are keyed by whole µs of sample interval (DiscreteChannel, ObserverBank)
+US_PER_S = 1_000_000
+S_PER_US = 1e-6
 
 #: The kernel's per-channel outputs: 4-wide blocks in this order from 0 (test_thau checks it),
 #: which ObserverBank.step unpacks in one statement; the per-rotor blocks follow.
@@ -240,6 +246,8 @@ def foh_matrices(a: np.ndarray, b: np.ndarray, h: float) -> tuple[Mat, Mat, Mat]
 
     Returns (Φ, G0, G1) with x₁ = Φ x₀ + G0 w₀ + G1 w₁ (van Loan: one block exponential).
     """
+    from scipy.linalg import expm  # here, not at import: DiscretisationStore
+
     n, m = b.shape
     blk = np.zeros((n + 2 * m, n + 2 * m))
     blk[:n, :n] = a * h
@@ -299,12 +307,12 @@ class DiscreteChannel:
         return self._flat
 
     def _lookup(self, dt_s: float) -> tuple[Mat, Mat, Mat]:
-        key = int(round(dt_s * 1e6))
+        key = int(round(dt_s * US_PER_S))
         m = self._cache.get(key)
         if m is None:
             if len(self._cache) > MAX_CACHED_INTERVALS:  # jittery clocks: rebuild as needed
                 self._cache.clear()
-            m = foh_matrices(self._a, self._b, key * 1e-6)
+            m = foh_matrices(self._a, self._b, key * S_PER_US)
             self._cache[key] = m
         return m
 
@@ -345,6 +353,75 @@ def kernel_coefficients(channels: Sequence[DiscreteChannel], dt_s: float) -> tup
     if len(flat) != thau.C_SIZE:
         raise ValueError(f"{len(flat)} coefficients for a layout of {thau.C_SIZE}")
     return flat
+
+
+#: Where the discretisations are kept on disk (:class:`DiscretisationStore`): beside the compiled
+#: kernels, so an edit of this module (a kernel source) starts a fresh store and the explicit
+#: compile steps prune the old ones; None without numba (no kernel cache there).
+STORE_ROOT: Path | None = None if CACHE_DIR is None else CACHE_DIR / "discretisations"
+#: the store's directory name: this many hex digits of its key
+STORE_KEY_HEX_DIGITS = 16
+_F8 = np.dtype("<f8")
+
+
+def _expm_identity() -> bytes:
+    """What identifies the code computing a discretisation besides this module: numpy's version
+    (its matrix products square the exponential) and scipy's version file, read without importing
+    scipy (``expm`` is what the store saves the import of)."""
+    spec = importlib.util.find_spec("scipy")
+    ident = np.__version__.encode()
+    if spec is not None and spec.origin is not None:
+        version_file = Path(spec.origin).with_name("version.py")
+        if version_file.is_file():
+            ident += version_file.read_bytes()
+    return ident
+
+
+class DiscretisationStore:
+    """The kernels' ``co`` per sample interval on disk: one file of ``thau.C_SIZE`` float64 per
+    interval (whole µs), in a directory named by a hash of the channels' (A, B) and of the code
+    that discretises them (:func:`_expm_identity`).
+
+    Why: importing ``scipy.linalg`` for its ``expm`` costs ~0.13 CPU s of a companion's start-up
+    here (its array-API layer imports numpy's testing, f2py and ma submodules), as much as the
+    rest of the start-up beside numpy. With the store only a process that meets an interval no
+    earlier process met imports it. The files hold the computed bits, so every sample's
+    arithmetic is the same with or without the store. Written atomically (a temporary file
+    renamed), so concurrent companions only ever read whole files; a store that cannot be
+    written or read is skipped (computed as without it). Must not touch: what the coefficients
+    are (:func:`kernel_coefficients`)."""
+
+    def __init__(self, channels: Sequence[DiscreteChannel], root: Path) -> None:
+        h = hashlib.sha256(_expm_identity())
+        for ch in channels:
+            for m in (ch.a, ch.b):
+                h.update(repr(m.shape).encode())
+                h.update(np.ascontiguousarray(m, dtype=_F8).tobytes())
+        self.directory = root / h.hexdigest()[:STORE_KEY_HEX_DIGITS]
+
+    def _path(self, dt_us: int) -> Path:
+        return self.directory / f"{dt_us}.f8"
+
+    def load(self, dt_us: int) -> tuple[float, ...] | None:
+        """The stored coefficients for an interval of ``dt_us`` µs, or None."""
+        try:
+            data = self._path(dt_us).read_bytes()
+        except OSError:
+            return None
+        if len(data) != thau.C_SIZE * _F8.itemsize:
+            return None  # not a whole file of this layout: computed again (and rewritten)
+        return tuple(np.frombuffer(data, dtype=_F8).tolist())
+
+    def save(self, dt_us: int, co: Sequence[float]) -> None:
+        """Keep ``co`` for ``dt_us`` (best effort)."""
+        path = self._path(dt_us)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            tmp.write_bytes(np.asarray(co, dtype=_F8).tobytes())
+            os.replace(tmp, path)
+        except OSError:
+            tmp.unlink(missing_ok=True)
 
 
 def kernel_params(profile: VehicleProfile, observer: ObserverConfig | None = None,
@@ -605,6 +682,7 @@ class ObserverBank:
         isolation: IsolationConfig | None = None,
         *,
         jit: bool = True,
+        store_root: Path | None = STORE_ROOT,
     ) -> None:
         self.profile = profile
         self.cfg = cfg = observer or ObserverConfig()
@@ -614,6 +692,7 @@ class ObserverBank:
         n = self.n_rotors = profile.n_rotors
         self.gains = estimator_gains(profile, cfg)
         self._channels = kernel_channels(profile, cfg, det)
+        self._store = None if store_root is None else DiscretisationStore(self._channels, store_root)
         pa = kernel_params(profile, cfg, det)
         st = thau.new_state(n)
         kernel = _compiled_kernel() if jit else None
@@ -683,8 +762,20 @@ class ObserverBank:
         if co is None:
             if len(self._co_cache) > MAX_CACHED_INTERVALS:  # jittery clocks: rebuild as needed
                 self._co_cache.clear()
-            co = self._co_cache[dt_s] = self._array(kernel_coefficients(self._channels, dt_s))
+            co = self._co_cache[dt_s] = self._array(self._discretised(dt_s))
         self._co_dt, self._co = dt_s, co
+        return co
+
+    def _discretised(self, dt_s: float) -> Sequence[float]:
+        """:func:`kernel_coefficients` for this interval, from the store when it has them."""
+        store = self._store
+        if store is None:
+            return kernel_coefficients(self._channels, dt_s)
+        dt_us = int(round(dt_s * US_PER_S))
+        co = store.load(dt_us)
+        if co is None:
+            co = kernel_coefficients(self._channels, dt_s)
+            store.save(dt_us, co)
         return co
 
     def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate:
@@ -702,7 +793,7 @@ class ObserverBank:
         frozen = freeze or contact
         # The interval in whole µs (the discretizations are cached per µs): the difference of two
         # float times jitters in its last bits, which would miss every per-interval cache.
-        dt = 0.0 if t_prev is None else round((t - t_prev) * 1e6) * 1e-6
+        dt = 0.0 if t_prev is None else round((t - t_prev) * US_PER_S) * S_PER_US
         self._t_prev = t
         fresh = self._fresh
         self._fresh = False
