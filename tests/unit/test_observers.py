@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 import pytest
 from _ftc_plant import Plant, PlantRun, rotor_sine, thrust_sine
 
+from companion import observers
 from companion.model import thau
 from companion.model.jit import JIT_ACTIVE, kernel_of
 from companion.model.vehicle import load_profile
@@ -424,3 +429,71 @@ def test_the_kernel_is_declared_for_the_types_the_bank_passes() -> None:
     for s, freeze, landing in every_path_run():
         bank.step(s, freeze, landing)
     assert passed == {declared}
+
+
+def _jittery_run(bank: ObserverBank) -> list[Estimate]:
+    """A hover whose intervals are 8–12 ms, through ``bank``."""
+    out, t_ms = [], 1000
+    for k in range(200):
+        t_ms += 8 + (k * 7) % 5
+        out.append(bank.step(_hover_sample(t_ms, z=1.0 + 0.01 * math.sin(0.1 * k), vz=0.0)))
+    return out
+
+
+def test_discretisation_store_gives_the_computed_bits(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    # The store holds the computed coefficients: a bank reading them estimates bit for bit what
+    # a bank computing them does, and once stored nothing is discretised again.
+    computed = _jittery_run(ObserverBank(PROFILE, store_root=None))
+    assert _jittery_run(ObserverBank(PROFILE, store_root=tmp_path)) == computed
+    files = sorted(p.name for p in tmp_path.glob("*/*.f8"))
+    assert files == sorted(f"{ms * 1000}.f8" for ms in range(8, 13))
+
+    def no_expm(*args: object) -> None:
+        raise AssertionError("discretised although stored")
+
+    monkeypatch.setattr(observers, "foh_matrices", no_expm)
+    assert _jittery_run(ObserverBank(PROFILE, store_root=tmp_path)) == computed
+    # another configuration is another store
+    other = ObserverConfig(omega_b_thrust_rad_s=5.0)
+    with pytest.raises(AssertionError, match="discretised"):
+        _jittery_run(ObserverBank(PROFILE, other, store_root=tmp_path))
+
+
+def test_discretisation_store_recomputes_a_cut_file(tmp_path: Path) -> None:
+    computed = _jittery_run(ObserverBank(PROFILE, store_root=None))
+    _jittery_run(ObserverBank(PROFILE, store_root=tmp_path))
+    cut = next(tmp_path.glob("*/10000.f8"))
+    cut.write_bytes(cut.read_bytes()[:-1])
+    assert _jittery_run(ObserverBank(PROFILE, store_root=tmp_path)) == computed
+    assert cut.stat().st_size == thau.C_SIZE * 8  # rewritten whole
+
+
+_STORE_PROCESS = """
+import json, sys
+from pathlib import Path
+from companion.model.vehicle import load_profile
+from companion.observers import ObserverBank
+from companion.samples import Sample
+profile = load_profile("pelican")
+bank = ObserverBank(profile, jit=False, store_root=Path(sys.argv[1]))
+h = profile.hover_omega_sq_rad2_s2
+f = None
+for k in range(60):
+    s = Sample.from_outputs(1000 + 10 * k + k % 2, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                            (0.0, 0.0, 0.0), (h, h, 1.01 * h, h), profile.mixer())
+    f = bank.step(s).f_hat
+print(json.dumps({"scipy": "scipy" in sys.modules, "f_hat": f}))
+"""
+
+
+def test_a_process_with_the_intervals_stored_does_not_import_scipy(tmp_path: Path) -> None:
+    # What the store is for: scipy's import (~0.13 CPU s) only in the process that discretises.
+    def run() -> dict[str, object]:
+        r = subprocess.run([sys.executable, "-c", _STORE_PROCESS, str(tmp_path)], capture_output=True,
+                           text=True, check=True, timeout=120)
+        return dict(json.loads(r.stdout))
+
+    first, second = run(), run()
+    assert first["scipy"] is True and second["scipy"] is False
+    assert first["f_hat"] == second["f_hat"]
