@@ -12,12 +12,12 @@ the medians and their ratio are printed. Beside the wall time, the replay's own 
 system, of the child process): on a shared machine the wall time includes waiting for a core,
 the CPU time does not.
 
-Start-up: the same command on a log of the first record only (imports, the kernel from numba's
-cache, the outputs opened and closed: what every replay pays whatever its length), so the
-table's last column is the speed after start-up (span over the time beyond it). ``--floor``:
-what any process with the compiled observer pays here, the interpreter alone, ``import numba``,
-and the observer kernel loaded from the cache (its imports included). Must not touch: the
-companion's code (only its command line).
+Start-up: the same command on a log of the first record only (imports, the compiled kernel, the
+outputs opened and closed: what every replay pays whatever its length), so the table's last
+column is the speed after start-up (span over the time beyond it). ``--floor``: what parts of
+it cost alone here: the interpreter, ``import numba`` (what a process without the ahead-of-time
+kernels pays), the observer kernel with its imports, and all of the companion's imports. Must
+not touch: the companion's code (only its command line).
 """
 
 from __future__ import annotations
@@ -78,8 +78,9 @@ def first_record_log(log: Path, out: Path) -> Path:
 FLOOR_COMMANDS = (
     ("the interpreter (python -c pass)", "pass"),
     ("import numba", "import numba"),
-    ("the observer kernel from numba's cache (its imports included)",
+    ("the observer kernel (ahead of time where built) and its imports",
      "from companion.observers import compile_kernel; compile_kernel()"),
+    ("the companion's imports (companion.app)", "import companion.app"),
 )
 
 
