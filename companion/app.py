@@ -43,7 +43,7 @@ from companion.link.records import DEFAULT_REORDER_WINDOW_MS, MS_PER_S
 from companion.mavlink.dialect import mavftc
 from companion.model.config import ConfigError
 from companion.model.vehicle import VehicleProfile
-from companion.observers import CHANNELS, Estimate, ObserverConfig
+from companion.observers import CHANNELS, Estimate, ObserverConfig, preload_discretisation
 from companion.outputs import Outputs
 from companion.samples import CommandAck, Sample
 from companion.severity import Channel, LevelBounds
@@ -168,6 +168,8 @@ class Companion:
         self.plugins = PluginChooser(cfg.adapter)
         self.link.use_plugins(self.plugins)
         self.core = FtcCore(profile, self.settings)
+        if not self.link.replay:
+            preload_discretisation()  # a live loop never stalls for the import
         # Telemetry never stops the vehicle: open_telemetry degrades to a null publisher, and a
         # live one publishes on its own thread (the loop never waits on zenoh).
         self.telemetry: TelemetryPublisher = NullTelemetry(cfg.name)

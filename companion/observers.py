@@ -241,6 +241,14 @@ def detection_gains(cfg: DetectionConfig) -> tuple[tuple[float, float], ...]:
 
 
 # ----------------------------------------------------------------------------- discretization
+def preload_discretisation() -> None:
+    """Import what discretising a new sample interval needs (scipy's ``expm``, ~0.13 CPU s) now.
+    A live loop calls this at start: an interval the :class:`DiscretisationStore` lacks (a new
+    jitter, the first flight after install) must not stall it in flight for the import. A
+    replay does not: it only pays where the store lacks an interval."""
+    import scipy.linalg  # noqa: F401
+
+
 def foh_matrices(a: np.ndarray, b: np.ndarray, h: float) -> tuple[Mat, Mat, Mat]:
     """Exact discretization of x' = A x + B w for w linear between two samples h apart.
 

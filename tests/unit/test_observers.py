@@ -473,10 +473,12 @@ _STORE_PROCESS = """
 import json, sys
 from pathlib import Path
 from companion.model.vehicle import load_profile
-from companion.observers import ObserverBank
+from companion.observers import ObserverBank, preload_discretisation
 from companion.samples import Sample
 profile = load_profile("pelican")
 bank = ObserverBank(profile, jit=False, store_root=Path(sys.argv[1]))
+if sys.argv[2:] == ["live"]:
+    preload_discretisation()
 h = profile.hover_omega_sq_rad2_s2
 f = None
 for k in range(60):
@@ -489,11 +491,13 @@ print(json.dumps({"scipy": "scipy" in sys.modules, "f_hat": f}))
 
 def test_a_process_with_the_intervals_stored_does_not_import_scipy(tmp_path: Path) -> None:
     # What the store is for: scipy's import (~0.13 CPU s) only in the process that discretises.
-    def run() -> dict[str, object]:
-        r = subprocess.run([sys.executable, "-c", _STORE_PROCESS, str(tmp_path)], capture_output=True,
+    def run(*how: str) -> dict[str, object]:
+        r = subprocess.run([sys.executable, "-c", _STORE_PROCESS, str(tmp_path), *how], capture_output=True,
                            text=True, check=True, timeout=120)
         return dict(json.loads(r.stdout))
 
     first, second = run(), run()
     assert first["scipy"] is True and second["scipy"] is False
     assert first["f_hat"] == second["f_hat"]
+    # a live loop imports it at start whatever the store holds (never in flight)
+    assert run("live") == first
