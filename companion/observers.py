@@ -2,9 +2,10 @@
 
 Owns: the observer math per channel (thrust, roll, pitch, yaw), residual evaluation
 (threshold + confirmation time), per-rotor fault offsets through the mixer inverse and the
-isolation of a faulty rotor (scenario 2), and the null observer :class:`NoFaultObserver`.
-Must not touch: I/O, clocks (time comes from ``Sample.t_s``), MAVLink, frames (samples are
-already NWU/FLU), severity or actions.
+isolation of a faulty rotor (scenario 2), the null observer :class:`NoFaultObserver`, and
+the discretisations' store on disk (:class:`DiscretisationStore`, its only file I/O).
+Must not touch: other I/O, clocks (time comes from ``Sample.t_s``), MAVLink, frames (samples
+are already NWU/FLU), severity or actions.
 
 Design (measured facts; see docs/observers.md for the derivation and the numbers)
 ---------------------------------------------------------------------------------
@@ -682,6 +683,8 @@ class ObserverBank:
     The arithmetic is :func:`companion.model.thau.observer_kernel` (compiled when numba is
     there; ``jit=False`` or no numba: the same function as plain Python); this class keeps the
     decisions around it (which step a sample takes, contact, rollback, isolation).
+    ``store_root``: where the discretisations of the sample intervals are kept across processes
+    (:class:`DiscretisationStore`; None: computed in each process).
     """
 
     def __init__(
