@@ -2,9 +2,10 @@
 
 Owns: the observer math per channel (thrust, roll, pitch, yaw), residual evaluation
 (threshold + confirmation time), per-rotor fault offsets through the mixer inverse and the
-isolation of a faulty rotor (scenario 2), and the null observer :class:`NoFaultObserver`.
-Must not touch: I/O, clocks (time comes from ``Sample.t_s``), MAVLink, frames (samples are
-already NWU/FLU), severity or actions.
+isolation of a faulty rotor (scenario 2), the null observer :class:`NoFaultObserver`, and
+the discretisations' store on disk (:class:`DiscretisationStore`, its only file I/O).
+Must not touch: other I/O, clocks (time comes from ``Sample.t_s``), MAVLink, frames (samples
+are already NWU/FLU), severity or actions.
 
 Design (measured facts; see docs/observers.md for the derivation and the numbers)
 ---------------------------------------------------------------------------------
@@ -42,19 +43,22 @@ module builds its inputs and keeps the decisions around it.
 
 from __future__ import annotations
 
+import hashlib
+import importlib.util
 import math
+import os
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
-from scipy.linalg import expm
 
 from companion.contact import ContactConfig, GroundContactRule
 from companion.model import thau
 from companion.model.config import require
-from companion.model.jit import JIT_ACTIVE, fast_callable, prune_stale_caches
+from companion.model.jit import CACHE_DIR, JIT_ACTIVE, fast_callable, prune_stale_caches
 from companion.model.mixer import Mixer
 from companion.samples import Sample, Vec4
 
@@ -81,6 +85,9 @@ MAX_HISTORY_SAMPLES = 100_000
 #: Discretizations kept per distinct sample interval: jittery clocks make new intervals without
 #: end, so the caches are bounded and rebuilt as needed.
 MAX_CACHED_INTERVALS = 256
+#: The discretisations are keyed by whole µs of sample interval (DiscreteChannel, ObserverBank)
+US_PER_S = 1_000_000
+S_PER_US = 1e-6
 
 #: The kernel's per-channel outputs: 4-wide blocks in this order from 0 (test_thau checks it),
 #: which ObserverBank.step unpacks in one statement; the per-rotor blocks follow.
@@ -235,11 +242,21 @@ def detection_gains(cfg: DetectionConfig) -> tuple[tuple[float, float], ...]:
 
 
 # ----------------------------------------------------------------------------- discretization
+def preload_discretisation() -> None:
+    """Import what discretising a new sample interval needs (scipy's ``expm``, ~0.13 CPU s) now.
+    A live loop calls this at start: an interval the :class:`DiscretisationStore` lacks (a new
+    jitter, the first flight after install) must not stall it in flight for the import. A
+    replay does not: it only pays where the store lacks an interval."""
+    import scipy.linalg  # noqa: F401
+
+
 def foh_matrices(a: np.ndarray, b: np.ndarray, h: float) -> tuple[Mat, Mat, Mat]:
     """Exact discretization of x' = A x + B w for w linear between two samples h apart.
 
     Returns (Φ, G0, G1) with x₁ = Φ x₀ + G0 w₀ + G1 w₁ (van Loan: one block exponential).
     """
+    from scipy.linalg import expm  # here, not at import: DiscretisationStore
+
     n, m = b.shape
     blk = np.zeros((n + 2 * m, n + 2 * m))
     blk[:n, :n] = a * h
@@ -299,12 +316,12 @@ class DiscreteChannel:
         return self._flat
 
     def _lookup(self, dt_s: float) -> tuple[Mat, Mat, Mat]:
-        key = int(round(dt_s * 1e6))
+        key = int(round(dt_s * US_PER_S))
         m = self._cache.get(key)
         if m is None:
             if len(self._cache) > MAX_CACHED_INTERVALS:  # jittery clocks: rebuild as needed
                 self._cache.clear()
-            m = foh_matrices(self._a, self._b, key * 1e-6)
+            m = foh_matrices(self._a, self._b, key * S_PER_US)
             self._cache[key] = m
         return m
 
@@ -345,6 +362,75 @@ def kernel_coefficients(channels: Sequence[DiscreteChannel], dt_s: float) -> tup
     if len(flat) != thau.C_SIZE:
         raise ValueError(f"{len(flat)} coefficients for a layout of {thau.C_SIZE}")
     return flat
+
+
+#: Where the discretisations are kept on disk (:class:`DiscretisationStore`): beside the compiled
+#: kernels, so an edit of this module (a kernel source) starts a fresh store and the explicit
+#: compile steps prune the old ones; None without numba (no kernel cache there).
+STORE_ROOT: Path | None = None if CACHE_DIR is None else CACHE_DIR / "discretisations"
+#: the store's directory name: this many hex digits of its key
+STORE_KEY_HEX_DIGITS = 16
+_F8 = np.dtype("<f8")
+
+
+def _expm_identity() -> bytes:
+    """What identifies the code computing a discretisation besides this module: numpy's version
+    (its matrix products square the exponential) and scipy's version file, read without importing
+    scipy (``expm`` is what the store saves the import of)."""
+    spec = importlib.util.find_spec("scipy")
+    ident = np.__version__.encode()
+    if spec is not None and spec.origin is not None:
+        version_file = Path(spec.origin).with_name("version.py")
+        if version_file.is_file():
+            ident += version_file.read_bytes()
+    return ident
+
+
+class DiscretisationStore:
+    """The kernels' ``co`` per sample interval on disk: one file of ``thau.C_SIZE`` float64 per
+    interval (whole µs), in a directory named by a hash of the channels' (A, B) and of the code
+    that discretises them (:func:`_expm_identity`).
+
+    Why: importing ``scipy.linalg`` for its ``expm`` costs ~0.13 CPU s of a companion's start-up
+    here (its array-API layer imports numpy's testing, f2py and ma submodules), as much as the
+    rest of the start-up beside numpy. With the store only a process that meets an interval no
+    earlier process met imports it. The files hold the computed bits, so every sample's
+    arithmetic is the same with or without the store. Written atomically (a temporary file
+    renamed), so concurrent companions only ever read whole files; a store that cannot be
+    written or read is skipped (computed as without it). Must not touch: what the coefficients
+    are (:func:`kernel_coefficients`)."""
+
+    def __init__(self, channels: Sequence[DiscreteChannel], root: Path) -> None:
+        h = hashlib.sha256(_expm_identity())
+        for ch in channels:
+            for m in (ch.a, ch.b):
+                h.update(repr(m.shape).encode())
+                h.update(np.ascontiguousarray(m, dtype=_F8).tobytes())
+        self.directory = root / h.hexdigest()[:STORE_KEY_HEX_DIGITS]
+
+    def _path(self, dt_us: int) -> Path:
+        return self.directory / f"{dt_us}.f8"
+
+    def load(self, dt_us: int) -> tuple[float, ...] | None:
+        """The stored coefficients for an interval of ``dt_us`` µs, or None."""
+        try:
+            data = self._path(dt_us).read_bytes()
+        except OSError:
+            return None
+        if len(data) != thau.C_SIZE * _F8.itemsize:
+            return None  # not a whole file of this layout: computed again (and rewritten)
+        return tuple(np.frombuffer(data, dtype=_F8).tolist())
+
+    def save(self, dt_us: int, co: Sequence[float]) -> None:
+        """Keep ``co`` for ``dt_us`` (best effort)."""
+        path = self._path(dt_us)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            tmp.write_bytes(np.asarray(co, dtype=_F8).tobytes())
+            os.replace(tmp, path)
+        except OSError:
+            tmp.unlink(missing_ok=True)
 
 
 def kernel_params(profile: VehicleProfile, observer: ObserverConfig | None = None,
@@ -540,6 +626,11 @@ class Estimate(NamedTuple):
         return any(self.detected)
 
 
+#: ``Estimate(*fields)`` without its generated ``__new__``'s Python frame (one per sample): the
+#: same tuple of the same class
+_new_estimate = tuple.__new__
+
+
 def _compiled_kernel() -> Any:
     """The compiled :func:`thau.observer_kernel` (ahead of time where built, else numba's
     dispatcher compiled for its declared types), or None without numba."""
@@ -592,6 +683,8 @@ class ObserverBank:
     The arithmetic is :func:`companion.model.thau.observer_kernel` (compiled when numba is
     there; ``jit=False`` or no numba: the same function as plain Python); this class keeps the
     decisions around it (which step a sample takes, contact, rollback, isolation).
+    ``store_root``: where the discretisations of the sample intervals are kept across processes
+    (:class:`DiscretisationStore`; None: computed in each process).
     """
 
     def __init__(
@@ -602,6 +695,7 @@ class ObserverBank:
         isolation: IsolationConfig | None = None,
         *,
         jit: bool = True,
+        store_root: Path | None = STORE_ROOT,
     ) -> None:
         self.profile = profile
         self.cfg = cfg = observer or ObserverConfig()
@@ -610,7 +704,9 @@ class ObserverBank:
         self.mixer = Mixer(profile)
         n = self.n_rotors = profile.n_rotors
         self.gains = estimator_gains(profile, cfg)
+        self._max_gap_s = cfg.max_gap_s  # read per sample
         self._channels = kernel_channels(profile, cfg, det)
+        self._store = None if store_root is None else DiscretisationStore(self._channels, store_root)
         pa = kernel_params(profile, cfg, det)
         st = thau.new_state(n)
         kernel = _compiled_kernel() if jit else None
@@ -680,14 +776,27 @@ class ObserverBank:
         if co is None:
             if len(self._co_cache) > MAX_CACHED_INTERVALS:  # jittery clocks: rebuild as needed
                 self._co_cache.clear()
-            co = self._co_cache[dt_s] = self._array(kernel_coefficients(self._channels, dt_s))
+            co = self._co_cache[dt_s] = self._array(self._discretised(dt_s))
         self._co_dt, self._co = dt_s, co
+        return co
+
+    def _discretised(self, dt_s: float) -> Sequence[float]:
+        """:func:`kernel_coefficients` for this interval, from the store when it has them."""
+        store = self._store
+        if store is None:
+            return kernel_coefficients(self._channels, dt_s)
+        dt_us = int(round(dt_s * US_PER_S))
+        co = store.load(dt_us)
+        if co is None:
+            co = kernel_coefficients(self._channels, dt_s)
+            store.save(dt_us, co)
         return co
 
     def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate:
         """One sample. ``landing``: the vehicle is being landed (fault parking's LAND phase and
         after), which arms the touchdown part of the contact rule (:mod:`companion.contact`)."""
-        t = s.t_boot_ms * 1e-3  # Sample.t_s, inline
+        t_ms, pos, vel, euler, rates, cmd, _, on_ground, armed, _, _ = s
+        t = t_ms * 1e-3  # Sample.t_s, inline
         t_prev = self._t_prev
         if t_prev is not None and t <= t_prev:
             # The link drops these; if one slips through, count it and change nothing.
@@ -695,11 +804,11 @@ class ObserverBank:
             if self._last is None:
                 raise SampleOrderError(f"sample at {t} s not after {t_prev} s")
             return self._last
-        contact = self.contact.update(t, s.position_m[2], s.velocity_m_s[2], s.on_ground, landing)
+        contact = self.contact.update(t, pos[2], vel[2], on_ground, landing)
         frozen = freeze or contact
         # The interval in whole µs (the discretizations are cached per µs): the difference of two
         # float times jitters in its last bits, which would miss every per-interval cache.
-        dt = 0.0 if t_prev is None else round((t - t_prev) * 1e6) * 1e-6
+        dt = 0.0 if t_prev is None else round((t - t_prev) * US_PER_S) * S_PER_US
         self._t_prev = t
         fresh = self._fresh
         self._fresh = False
@@ -713,7 +822,7 @@ class ObserverBank:
             self._need_init = True
             self._keep = True
             action = _A_FROZEN
-        elif self._need_init or dt > self.cfg.max_gap_s:
+        elif self._need_init or dt > self._max_gap_s:
             action = _A_INIT
         elif self._det_restart_s is not None and t >= self._det_restart_s:
             # End of the warm-up: restart the detection observer from the measurement. The
@@ -732,15 +841,13 @@ class ObserverBank:
             self._keep = False
         # only the steps that integrate need this interval's matrices (a gap's are not built)
         co = self._co if action < _A_RESTART or dt == self._co_dt else self._coefficients(dt)
-        cmd = s.omega_sq_cmd_rad2_s2
         if self.jit:
             self._cmd[:] = cmd
             cmd = self._cmd
-        (px, py, pz), (vx, vy, vz) = s.position_m, s.velocity_m_s
-        (phi, theta, psi), (p, q, r) = s.euler_rad, s.rates_rad_s
+        (px, py, pz), (vx, vy, vz), (phi, theta, psi), (p, q, r) = pos, vel, euler, rates
         out = self._out
         self._kernel(self._st, self._pa, co, cmd, out, self.n_rotors, fresh, action, keep, t, dt,
-                     bool(s.on_ground or s.armed is False), px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r)
+                     bool(on_ground or armed is False), px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r)
         o = out.tolist() if self.jit else out[:]
         n = self.n_rotors
         (f0, f1, f2, f3, r0, r1, r2, r3, th0, th1, th2, th3, d0, d1, d2, d3, n0, n1, n2, n3,
@@ -762,9 +869,9 @@ class ObserverBank:
             iso, changed = self.isolator.current, False
         else:
             iso, changed = self.isolator.update(t, off, True in detected)
-        e = Estimate(s.t_boot_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
-                     (th0, th1, th2, th3), detected, new, iso, changed, frozen, (u0, u1, u2, u3),
-                     tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n]))
+        e = _new_estimate(Estimate, (t_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
+                                     (th0, th1, th2, th3), detected, new, iso, changed, frozen,
+                                     (u0, u1, u2, u3), tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n])))
         self._last = e
         return e
 
