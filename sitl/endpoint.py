@@ -46,6 +46,7 @@ from companion.mavlink.dialect import mavftc
 from companion.mavlink.signing import TIMESTAMP_LIMIT_10US
 from companion.model.config import ConfigError
 from companion.model.frames import ned_to_nwu, yaw_mavlink_to_model
+from companion.model.jit import JIT_ACTIVE
 from sitl.commands import (
     REPOSITION_MAX_M,
     REPOSITION_UP_MAX_M,
@@ -56,6 +57,7 @@ from sitl.commands import (
 )
 from sitl.control import Compensation
 from sitl.failsafe import CompensationHold, ThrustFaultObserver
+from sitl.frame_kernel import FRAME_IDS, FRAME_INDEX, FramePacker
 from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.pacing import Lockstep, LoopStats, Pacer
@@ -156,8 +158,9 @@ class EndpointConfig:
     #: lockstep with the companion: the simulation runs at most this far [ms sim time] ahead of
     #: the newest autopilot time the companion has shown it processed (None: off; paced only)
     lockstep_companion_ms: int | None = None
-    #: the reference loop: one ``sim.step()`` per tick and every control period run in Python
-    #: (what the spans are tested against); False: quiet periods in one ``sim.advance``
+    #: the reference loop: one ``sim.step()`` per tick, every control period run and every frame
+    #: built in Python (what the spans and the compiled frame are tested against); False: quiet
+    #: periods in one ``sim.advance``, a frame's hot messages packed in one compiled call
     per_tick: bool = False
 
 
@@ -195,6 +198,9 @@ class Endpoint:
         self.modes = ModeMachine(sim, self.params, mission=sc.trajectory.build())
         self.default_rates_hz = rates
         self.telemetry = TelemetryBuilder(sim, self.modes, cfg.home, self.health)
+        #: the frame messages packed in one compiled call (interpreted, the kernel is slower than
+        #: the Python builders: None then, and in the reference loop)
+        self.frame_packer = FramePacker(sim) if JIT_ACTIVE and not cfg.per_tick else None
         # Stream rates are per link, as ArduPilot and PX4 keep them: a ground station asking for
         # 4 Hz ATTITUDE must not starve the companion on the other link.
         for link in links:
@@ -308,29 +314,67 @@ class Endpoint:
         self.broadcast(self.telemetry.statustext(severity, text))
 
     def _send_frame(self, stamp_us: int) -> None:
-        """Send what is due on each link at this stamp; a message is built once per frame."""
+        """Send what is due on each link at this stamp; a message is built once per frame, the
+        frame messages of an unsigned link packed in one compiled call per run of them."""
         self.telemetry.begin_frame(stamp_us)
         built: dict[int, Any] = {}
         sent = False
         nxt = NEVER_US
+        frame = self.frame_packer
+        sampled = False
         for link in self.links:
+            run: list[int] = []
+            compiled = frame is not None and link.signing is None
             for msg_id, p2 in link.streams.due(stamp_us):
-                msg: Any
-                if msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
-                    iv = link.streams.interval_us.get(int(p2), 0)
-                    msg = C.MAVLink_message_interval_message(int(p2), iv if iv > 0 else -1)
-                else:
-                    msg = built.get(msg_id)
-                    if msg is None:
-                        msg = built[msg_id] = self.telemetry.build_for_wire(msg_id)
-                if msg is not None:
-                    link.send(msg)
-                    self.stats.msgs_out += 1
-                    sent = True
+                if compiled:
+                    fm = FRAME_INDEX.get(msg_id)
+                    if fm is not None:
+                        run.append(fm)
+                        continue
+                    if run:
+                        sampled = self._send_frame_run(link, run, sampled, stamp_us, built)
+                        run = []
+                sent = self._send_built(link, msg_id, p2, built) or sent
+            if run:
+                sampled = self._send_frame_run(link, run, sampled, stamp_us, built)
+                sent = True
             nxt = min(nxt, link.streams.next_due_us)
         self._next_due_us = nxt
         if sent:
             self.stats.frames += 1
+
+    def _send_frame_run(self, link: Link, run: list[int], sampled: bool, stamp_us: int,
+                        built: dict[int, Any]) -> bool:
+        """Frame messages ``run`` (FM_* indices, in the order due) on ``link``, packed in one
+        compiled call; any the kernel leaves to pymavlink go as :meth:`_send_built` sends them.
+        Returns True: the frame is sampled."""
+        frame = self.frame_packer
+        assert frame is not None
+        if not sampled:
+            frame.sample(self.sim, stamp_us)
+        if link.send_frame_run(frame, run):
+            self.stats.msgs_out += len(run)
+        else:
+            for fm in run:
+                self._send_built(link, FRAME_IDS[fm], 0.0, built)
+        return True
+
+    def _send_built(self, link: Link, msg_id: int, p2: float, built: dict[int, Any]) -> bool:
+        """``msg_id`` on ``link``, built once per frame (MESSAGE_INTERVAL per link); False: there
+        is no such message to build."""
+        msg: Any
+        if msg_id == C.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            iv = link.streams.interval_us.get(int(p2), 0)
+            msg = C.MAVLink_message_interval_message(int(p2), iv if iv > 0 else -1)
+        else:
+            msg = built.get(msg_id)
+            if msg is None:
+                msg = built[msg_id] = self.telemetry.build_for_wire(msg_id)
+        if msg is None:
+            return False
+        link.send(msg)
+        self.stats.msgs_out += 1
+        return True
 
     def _send_comp_state(self, stamp_us: int) -> None:
         self._next_comp_state_us = stamp_us + COMP_STATE_PERIOD_US

@@ -31,6 +31,7 @@ from companion.mavlink.signing import UNSIGNED_ALLOWED_IDS, Signer, TimestampSto
 from sitl.packer import HOT_PACKERS, Packed
 
 if TYPE_CHECKING:
+    from sitl.frame_kernel import FramePacker
     from sitl.telemetry import StreamScheduler
 
 #: bytes asked of a stream (TCP, serial) transport per read
@@ -158,7 +159,10 @@ class Link:
         return buf
 
     def send(self, msg: Any) -> None:
-        buf = self._packet(msg)
+        self._queue(self._packet(msg))
+
+    def _queue(self, buf: bytes) -> None:
+        """One packet out: written at once, or held in the batch (cut at BATCH_MAX_BYTES)."""
         batch = self._batch
         if batch is None:
             self._write(buf)
@@ -169,6 +173,31 @@ class Link:
             self._batch_bytes = 0
         batch.append(buf)
         self._batch_bytes += len(buf)
+
+    def send_frame_run(self, frame: FramePacker, indices: list[int]) -> bool:
+        """The frame messages ``indices`` of ``frame``'s sample packed in one compiled call
+        (:mod:`sitl.frame_kernel`) with this link's next sequence numbers, and sent as
+        :meth:`send` sends each; False (nothing sent) on a signed link or a value the kernel
+        leaves to pymavlink's pack."""
+        if self.signing is not None:
+            return False
+        enc = self.encoder
+        buf = frame.pack(indices, enc.seq, enc.srcSystem, enc.srcComponent)
+        if buf is None:
+            return False
+        k = len(indices)
+        enc.seq = (enc.seq + k) % SEQ_MODULO
+        self.stats.tx_msgs += k
+        batch = self._batch
+        if batch is not None and self._batch_bytes + len(buf) <= BATCH_MAX_BYTES:
+            batch.append(buf)  # the whole run fits where its packets one by one would go
+            self._batch_bytes += len(buf)
+            return True
+        start = 0
+        for end in frame.ends(k):
+            self._queue(buf[start:end])
+            start = end
+        return True
 
     def begin_batch(self) -> None:
         """Hold what is sent until :meth:`end_batch`, then write it at once: one datagram (or

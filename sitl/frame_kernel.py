@@ -1,0 +1,392 @@
+"""A telemetry frame's hot messages packed in one compiled call, byte for byte as pymavlink packs them.
+
+Owns: :func:`pack_frame` (ESC_STATUS, ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW and
+ACTUATOR_OUTPUT_STATUS of one frame, from the simulator's measurement and rotor vectors, as
+unsigned MAVLink 2 packets with consecutive sequence numbers: the fields as
+:class:`sitl.telemetry.TelemetryBuilder` computes them, each message's payload struct as its
+generated class declares it, trailing zero bytes cut, the header, CRC-16/MCRF4XX with the
+message's CRC_EXTRA), the layout tables it packs by (:data:`FRAME_MESSAGES`, built once from
+the dialect's classes) and the layout of its two argument vectors (``IO_*``, ``IN_*``).
+Must not touch: what a field means (the telemetry builder's functions are the reference, and
+``tests/unit/test_sitl_endpoint_frame.py`` holds this to their bytes), signing (a signed link
+packs in Python), sockets, the link's sequence number (the caller advances it).
+
+Why: the same five messages built and packed in Python cost ~25 µs a frame hot and several
+times that in a process woken from ``select`` with its caches emptied by other processes: most
+of what the SITL's loop costs at real time (docs/performance.md).
+
+A value pymavlink's pack would refuse (an integer outside its field, a float too large for
+float32, a non-finite value rounded to an integer) makes the call return :data:`REFUSED`; the
+caller then builds those messages in Python, which raises as it always did.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Any
+
+import numpy as np
+
+from companion.mavlink.dialect import mavftc
+from companion.mavlink.framer import STX_V2
+from companion.model.jit import jit
+from companion.model.vehicle import LINEAR_EXPO
+
+C = mavftc
+
+#: the messages :func:`pack_frame` packs, in the order of their index (``FM_*``)
+FRAME_MESSAGES: tuple[Any, ...] = (C.MAVLink_esc_status_message, C.MAVLink_attitude_message,
+                  C.MAVLink_local_position_ned_message, C.MAVLink_servo_output_raw_message,
+                  C.MAVLink_actuator_output_status_message)
+FM_ESC, FM_ATTITUDE, FM_LOCAL_POSITION, FM_SERVO, FM_ACTUATOR = range(len(FRAME_MESSAGES))
+#: the message id of each FM_* index
+FRAME_IDS = tuple(int(cls.id) for cls in FRAME_MESSAGES)
+#: message id → its index in FRAME_MESSAGES
+FRAME_INDEX = {int(cls.id): i for i, cls in enumerate(FRAME_MESSAGES)}
+
+# -- wire types (a struct format character each) ---------------------------------------------
+T_U8, T_I8, T_U16, T_I16, T_U32, T_I32, T_U64, T_I64, T_F32, T_F64 = range(10)
+_STRUCT_TYPES = {"B": T_U8, "b": T_I8, "H": T_U16, "h": T_I16, "I": T_U32, "i": T_I32, "Q": T_U64,
+                 "q": T_I64, "f": T_F32, "d": T_F64}
+#: bytes per wire type
+_SIZES = np.array([1, 1, 2, 2, 4, 4, 8, 8, 4, 8], dtype=np.int64)
+#: the smallest and largest value of each integer wire type (T_U64 is bounded by int64 here:
+#: every value packed is an int64)
+_INT_LO = np.array([0, -(2**7), 0, -(2**15), 0, -(2**31), 0, -(2**63), 0, 0], dtype=np.int64)
+_INT_HI = np.array([2**8 - 1, 2**7 - 1, 2**16 - 1, 2**15 - 1, 2**32 - 1, 2**31 - 1, 2**63 - 1, 2**63 - 1,
+                    0, 0], dtype=np.int64)
+#: the header before the payload: STX, len, incompat, compat, seq, sysid, compid, msgid (3)
+HEADER_BYTES = 10
+CRC_BYTES = 2
+CRC_SEED = 0xFFFF
+#: the bit that makes a float64 NaN quiet
+QUIET_NAN_BIT = np.uint64(1 << 51)
+
+
+def _layout(cls: Any) -> np.ndarray:
+    """Per wire scalar of ``cls`` (arrays flattened): its wire type and its index in the
+    constructor's order with arrays flattened."""
+    fmt = cls.unpacker.format
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    chars = [c for n, t in re.findall(r"(\d*)([a-zA-Z])", fmt.lstrip("<")) for c in t * int(n or 1)]
+    decl = list(cls.fieldnames)
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+    flat_start, k = {}, 0
+    for name in decl:
+        flat_start[name] = k
+        k += max(1, lengths[name])
+    src = [flat_start[name] + i for name in cls.ordered_fieldnames
+           for i in range(max(1, lengths[name]))]
+    return np.array([[_STRUCT_TYPES[c], s] for c, s in zip(chars, src, strict=True)], dtype=np.int64)
+
+
+_LAYOUTS = [_layout(cls) for cls in FRAME_MESSAGES]
+#: the most wire scalars of any frame message
+MAX_SCALARS = max(rows.shape[0] for rows in _LAYOUTS)
+#: per message: (wire type, declaration index) of each wire scalar, padded with -1
+LAYOUT = np.full((len(FRAME_MESSAGES), MAX_SCALARS, 2), -1, dtype=np.int64)
+#: per message: message id, CRC_EXTRA, wire scalars
+META = np.zeros((len(FRAME_MESSAGES), 3), dtype=np.int64)
+for _i, _rows in enumerate(_LAYOUTS):
+    LAYOUT[_i, :_rows.shape[0]] = _rows
+    META[_i] = (FRAME_MESSAGES[_i].id, FRAME_MESSAGES[_i].crc_extra, _rows.shape[0])
+#: the longest packet of a frame message
+MAX_PACKET_BYTES = HEADER_BYTES + CRC_BYTES + max(int(cls.unpacker.size) for cls in FRAME_MESSAGES)
+
+ESC_CHANNELS = int(dict(zip(C.MAVLink_esc_status_message.ordered_fieldnames,
+                            C.MAVLink_esc_status_message.array_lengths, strict=True))["rpm"])
+ACTUATOR_CHANNELS = int(dict(zip(C.MAVLink_actuator_output_status_message.ordered_fieldnames,
+                                 C.MAVLink_actuator_output_status_message.array_lengths,
+                                 strict=True))["actuator"])
+SERVO_CHANNELS = sum(1 for f in C.MAVLink_servo_output_raw_message.fieldnames if f.startswith("servo"))
+#: revolutions per minute in one rad/s
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+#: the lowest 32 bits (SERVO_OUTPUT_RAW's time_usec)
+U32_MASK = 0xFFFFFFFF
+
+# -- the int64 vector ``io``: the call's integers in, then the messages' indices, then ends out --
+IO_N, IO_SEQ, IO_SYSID, IO_COMPID, IO_STAMP_US, IO_ROTORS = range(6)
+#: from here: the frame-message index of each message to pack (IO_N of them), in the order sent
+IO_IDS = 6
+#: from here: the end offset in ``out`` of each packet written
+IO_ENDS = IO_IDS + len(FRAME_MESSAGES)
+N_IO = IO_ENDS + len(FRAME_MESSAGES)
+
+# -- the float64 vector ``inp``: the profile's PWM mapping, then the frame's sample ---------------
+(IN_W2_MAX,      # ω² at full thrust [rad²/s²]
+ IN_PWM_LOW,     # PWM of zero thrust [µs]
+ IN_PWM_HIGH,    # PWM of full thrust [µs]
+ IN_EXPO,        # thrust expo
+ IN_EXPO_A,      # (1 - expo)², as Python computes it
+ ) = range(5)
+IN_Y = 5                      # 12: the measurement (x y z vx vy vz phi theta psi p q r, model frame)
+IN_CMD = IN_Y + 12            # n: each rotor's commanded ω² [rad²/s²]; then n: its effective ω²
+
+
+def n_inp(n_rotors: int) -> int:
+    """The length of ``inp`` for ``n_rotors`` rotors."""
+    return IN_CMD + 2 * n_rotors
+
+
+#: pack_frame's answer when a value cannot be packed as pymavlink would
+REFUSED = -1
+
+
+@jit(exact=True, inline=True)
+def _quiet(x: float, bits: np.ndarray) -> float:
+    """A NaN as x86 arithmetic passes it on in CPython: its sign and payload, quieted. (LLVM
+    leaves the sign and payload of a NaN that arithmetic returns unspecified, so compiled code
+    passes NaNs on by their bits only.)"""
+    f = bits.view(np.float64)
+    f[0] = x
+    bits[0] |= QUIET_NAN_BIT
+    return f[0]
+
+
+@jit(exact=True, inline=True)
+def _wrap_pi(a: float, bad: np.ndarray, bits: np.ndarray) -> float:
+    """companion.model.frames.wrap_pi; an infinite angle (math.fmod refuses it) marks ``bad``."""
+    if math.isinf(a):
+        bad[0] = 1
+    if math.isnan(a):
+        return _quiet(a, bits)
+    a = np.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+@jit(exact=True, inline=True)
+def _neg(x: float) -> float:
+    """Python's ``-x``: the sign bit flipped, also of a NaN (compiled, ``-x`` may keep a NaN's sign)."""
+    return math.copysign(x, -math.copysign(1.0, x))
+
+
+@jit(exact=True, inline=True)
+def _pwm_us(inp: np.ndarray, w2: float, bits: np.ndarray) -> float:
+    """VehicleProfile.omega_sq_to_pwm (a NaN comes out as the NaN that went in, quieted)."""
+    if math.isnan(w2):
+        return _quiet(w2, bits)
+    fraction = w2 / inp[IN_W2_MAX]
+    f = 0.0 if fraction < 0.0 else 1.0 if fraction > 1.0 else fraction
+    e = inp[IN_EXPO]
+    if abs(e) < LINEAR_EXPO:
+        c = f
+    else:
+        c = (-(1.0 - e) + math.sqrt(inp[IN_EXPO_A] + 4.0 * e * f)) / (2.0 * e)
+    return inp[IN_PWM_LOW] + c * (inp[IN_PWM_HIGH] - inp[IN_PWM_LOW])
+
+
+@jit(exact=True, inline=True)
+def _rounded(x: float, bad: np.ndarray) -> int:
+    """Python's ``round(x)`` (half to even); a value it refuses (NaN, ±inf) marks ``bad``."""
+    if not math.isfinite(x) or abs(x) >= 2.0**62:
+        bad[0] = 1
+        return 0
+    return int(np.rint(x))
+
+
+@jit(exact=True, inline=True)
+def _fill(m: int, inp: np.ndarray, n: int, stamp_us: int, iv: np.ndarray, fv: np.ndarray,
+          bad: np.ndarray, bits: np.ndarray) -> None:
+    """Message ``m``'s fields in its constructor's order (arrays flattened) into ``iv`` (integer
+    fields) and ``fv`` (float fields): sitl.telemetry.TelemetryBuilder's ``*_args``."""
+    y = IN_Y
+    time_boot_ms = stamp_us // 1000
+    if m == FM_ATTITUDE:
+        iv[0] = time_boot_ms
+        fv[1] = inp[y + 6]
+        fv[2] = _neg(inp[y + 7])
+        fv[3] = _wrap_pi(_neg(_wrap_pi(inp[y + 8], bad, bits)), bad, bits)
+        fv[4] = inp[y + 9]
+        fv[5] = _neg(inp[y + 10])
+        fv[6] = _neg(inp[y + 11])
+    elif m == FM_LOCAL_POSITION:
+        iv[0] = time_boot_ms
+        fv[1] = inp[y]
+        fv[2] = _neg(inp[y + 1])
+        fv[3] = _neg(inp[y + 2])
+        fv[4] = inp[y + 3]
+        fv[5] = _neg(inp[y + 4])
+        fv[6] = _neg(inp[y + 5])
+    elif m == FM_SERVO:
+        iv[0] = stamp_us & U32_MASK
+        iv[1] = 0
+        k = min(n, SERVO_CHANNELS)
+        for i in range(SERVO_CHANNELS):
+            iv[2 + i] = _rounded(_pwm_us(inp, inp[IN_CMD + i], bits), bad) if i < k else 0
+    elif m == FM_ACTUATOR:
+        k = min(n, ACTUATOR_CHANNELS)
+        iv[0] = stamp_us
+        iv[1] = (1 << k) - 1
+        for i in range(ACTUATOR_CHANNELS):
+            fv[2 + i] = _pwm_us(inp, inp[IN_CMD + i], bits) if i < k else 0.0
+    else:  # FM_ESC
+        k = min(n, ESC_CHANNELS)
+        iv[0] = 0
+        iv[1] = stamp_us
+        for i in range(ESC_CHANNELS):
+            rpm = 0
+            if i < k:
+                w2 = inp[IN_CMD + n + i]
+                if w2 < 0.0:
+                    bad[0] = 1  # math.sqrt refuses it
+                else:
+                    rpm = _rounded(math.sqrt(w2) * RPM_PER_RAD_S, bad)
+            iv[2 + i] = rpm
+            fv[2 + ESC_CHANNELS + i] = 0.0
+            fv[2 + 2 * ESC_CHANNELS + i] = 0.0
+
+
+@jit(exact=True)
+def pack_frame(out: np.ndarray, io: np.ndarray, inp: np.ndarray) -> int:
+    """Pack the frame messages ``io[IO_IDS:IO_IDS + io[IO_N]]`` (FM_* indices) into ``out`` from
+    the sample in ``inp``, with sequence numbers from ``io[IO_SEQ]`` on; each packet's end offset
+    into ``io[IO_ENDS:]``. Returns the bytes written, or REFUSED (nothing valid written)."""
+    n_msgs = io[IO_N]
+    seq = io[IO_SEQ]
+    sysid = io[IO_SYSID]
+    compid = io[IO_COMPID]
+    stamp_us = io[IO_STAMP_US]
+    n = io[IO_ROTORS]
+    iv = np.zeros(MAX_SCALARS, dtype=np.int64)
+    fv = np.zeros(MAX_SCALARS)
+    f32 = np.zeros(1, dtype=np.float32)
+    f32_bits = f32.view(np.uint32)
+    f64 = np.zeros(1)
+    f64_bits = f64.view(np.uint64)
+    bad = np.zeros(1, dtype=np.int64)
+    o = 0
+    for j in range(n_msgs):
+        m = io[IO_IDS + j]
+        _fill(m, inp, n, stamp_us, iv, fv, bad, f64_bits)
+        if bad[0] != 0:
+            return REFUSED
+        p0 = o + HEADER_BYTES
+        p = p0
+        for s in range(META[m, 2]):
+            t = LAYOUT[m, s, 0]
+            k = LAYOUT[m, s, 1]
+            if t == T_F32:
+                x = fv[k]
+                f32[0] = x
+                if math.isinf(f32[0]) and not math.isinf(x):
+                    return REFUSED  # struct.pack('f') overflows
+                v = np.uint64(f32_bits[0])
+                size = 4
+            elif t == T_F64:
+                f64[0] = fv[k]
+                v = f64_bits[0]
+                size = 8
+            else:
+                i = iv[k]
+                if i < _INT_LO[t] or i > _INT_HI[t]:
+                    return REFUSED
+                v = np.uint64(i)
+                size = _SIZES[t]
+            for b in range(size):
+                out[p + b] = (v >> np.uint64(8 * b)) & np.uint64(0xFF)
+            p += size
+        # MAVLink 2: trailing zero bytes of the payload are not sent, its first byte always is
+        while p > p0 + 1 and out[p - 1] == 0:
+            p -= 1
+        msg_id = META[m, 0]
+        out[o] = STX_V2
+        out[o + 1] = p - p0
+        out[o + 2] = 0
+        out[o + 3] = 0
+        out[o + 4] = seq
+        out[o + 5] = sysid
+        out[o + 6] = compid
+        out[o + 7] = msg_id & 0xFF
+        out[o + 8] = (msg_id >> 8) & 0xFF
+        out[o + 9] = (msg_id >> 16) & 0xFF
+        crc = CRC_SEED
+        for q in range(o + 1, p):
+            crc = _crc_byte(crc, out[q])
+        crc = _crc_byte(crc, META[m, 1])
+        out[p] = crc & 0xFF
+        out[p + 1] = crc >> 8
+        o = p + CRC_BYTES
+        io[IO_ENDS + j] = o
+        seq = (seq + 1) & 0xFF
+    return o
+
+
+@jit(exact=True, inline=True)
+def _crc_byte(crc: int, byte: int) -> int:
+    """One byte into CRC-16/MCRF4XX (MAVLink's X.25 checksum)."""
+    tmp = (byte ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+def load_kernel() -> None:
+    """Compile :func:`pack_frame` (or load it from numba's cache) with the argument types the
+    endpoint passes: one ATTITUDE of a four-rotor vehicle."""
+    n = 4
+    io = np.zeros(N_IO, dtype=np.int64)
+    io[IO_N] = 1
+    io[IO_ROTORS] = n
+    io[IO_IDS] = FM_ATTITUDE
+    inp = np.zeros(n_inp(n))
+    inp[IN_W2_MAX] = 1.0
+    pack_frame(np.zeros(MAX_PACKET_BYTES * len(FRAME_MESSAGES), dtype=np.uint8), io, inp)
+
+
+class FramePacker:
+    """One vehicle's frame messages through :func:`pack_frame`: the kernel's vectors, filled
+    from the simulator's public members once per frame (:meth:`sample`), packed per link
+    (:meth:`pack`: each link has its own sequence numbers and ids)."""
+
+    def __init__(self, sim: Any) -> None:
+        n = int(sim.n_rotors)
+        self.n_rotors = n
+        self.out = np.zeros(MAX_PACKET_BYTES * len(FRAME_MESSAGES), dtype=np.uint8)
+        self.io = np.zeros(N_IO, dtype=np.int64)
+        self.io[IO_ROTORS] = n
+        self.inp = inp = np.zeros(n_inp(n))
+        prof = sim.profile
+        pwm = prof.pwm
+        inp[IN_W2_MAX] = prof.omega_sq_max_rad2_s2
+        inp[IN_PWM_LOW] = pwm.pwm_low_us
+        inp[IN_PWM_HIGH] = pwm.pwm_high_us
+        inp[IN_EXPO] = pwm.thrust_expo
+        inp[IN_EXPO_A] = (1.0 - pwm.thrust_expo) ** 2
+
+    def sample(self, sim: Any, stamp_us: int) -> None:
+        """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of."""
+        inp = self.inp
+        n = self.n_rotors
+        inp[IN_Y:IN_CMD] = sim.measurement_vector
+        inp[IN_CMD:IN_CMD + n] = sim.rotor_cmd_omega_sq
+        inp[IN_CMD + n:] = sim.rotor_omega_sq_effective
+        self.io[IO_STAMP_US] = stamp_us
+
+    def pack(self, indices: list[int], seq: int, sysid: int, compid: int) -> bytes | None:
+        """The packets of the frame messages ``indices`` (FM_*) of the sampled frame, sequence
+        numbers from ``seq`` on (one after another); None: a value pymavlink would refuse.
+        :meth:`ends` gives where each packet ends."""
+        io = self.io
+        k = len(indices)
+        io[IO_N] = k
+        io[IO_SEQ] = seq
+        io[IO_SYSID] = sysid
+        io[IO_COMPID] = compid
+        io[IO_IDS:IO_IDS + k] = indices
+        n_bytes = pack_frame(self.out, io, self.inp)
+        if n_bytes == REFUSED:
+            return None
+        return self.out[:n_bytes].tobytes()
+
+    def ends(self, k: int) -> list[int]:
+        """The end offsets of the ``k`` packets of the last :meth:`pack`."""
+        return [int(e) for e in self.io[IO_ENDS:IO_ENDS + k]]
+
+
+__all__ = [
+    "FRAME_IDS", "FRAME_INDEX", "FRAME_MESSAGES", "IO_COMPID", "IO_ENDS", "IO_IDS", "IO_N", "IO_ROTORS",
+    "IO_SEQ", "IO_STAMP_US", "IO_SYSID", "MAX_PACKET_BYTES", "N_IO", "REFUSED", "FramePacker", "load_kernel",
+    "n_inp", "pack_frame",
+]
