@@ -357,11 +357,7 @@ class FramePacker:
 
     def sample(self, sim: Any, stamp_us: int) -> None:
         """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of."""
-        inp = self.inp
-        n = self.n_rotors
-        inp[IN_Y:IN_CMD] = sim.measurement_vector
-        inp[IN_CMD:IN_CMD + n] = sim.rotor_cmd_omega_sq
-        inp[IN_CMD + n:] = sim.rotor_omega_sq_effective
+        self.inp[IN_Y:] = sim.measurement_vector + sim.rotor_cmd_omega_sq + sim.rotor_omega_sq_effective
         self.io[IO_STAMP_US] = stamp_us
 
     def pack(self, indices: list[int], seq: int, sysid: int, compid: int) -> bytes | None:

@@ -1,12 +1,13 @@
-"""Cached MAVLink 2 packing of the messages the SITL sends every frame, byte for byte as pymavlink.
+"""Cached MAVLink 2 packing of the messages the SITL sends, byte for byte as pymavlink.
 
 Owns: :class:`HotPacker` (one message class: its payload ``struct.Struct``, the field getter,
 its id bytes and CRC_EXTRA, all computed once) and :data:`HOT_PACKERS` (the messages of every
-telemetry frame and the heartbeat). A packet is what pymavlink's ``msg.pack(mav)`` returns with
-its signing off: the payload packed with the message class's own struct, trailing zero bytes
-cut (never the first byte: MAVLink 2 payload truncation), the header with the link's sequence
-number and ids, the CRC-16/MCRF4XX over header and payload and CRC_EXTRA. Signing stays the
-link's (:class:`companion.mavlink.signing.Signer` signs the packet this returns, as it signs
+telemetry frame and the heartbeat, and the SITL's other messages without text). A packet is
+what pymavlink's ``msg.pack(mav)`` returns with its signing off: the payload packed with the
+message class's own struct, trailing zero bytes cut (never the first byte: MAVLink 2 payload
+truncation), the header with the link's sequence number and ids, the CRC-16/MCRF4XX over
+header and payload and CRC_EXTRA. Signing stays the link's
+(:class:`companion.mavlink.signing.Signer` signs the packet this returns, as it signs
 pymavlink's). ``tests/unit/test_sitl_endpoint_packer.py`` holds it to pymavlink's bytes.
 Must not touch: the sequence number (the link owns and advances it), sockets, what the fields
 mean (:mod:`sitl.telemetry` builds the messages).
@@ -118,8 +119,16 @@ HOT_MESSAGES = (C.MAVLink_heartbeat_message, C.MAVLink_attitude_message,
                 C.MAVLink_local_position_ned_message, C.MAVLink_servo_output_raw_message,
                 C.MAVLink_actuator_output_status_message, C.MAVLink_ftc_sim_truth_message,
                 C.MAVLink_esc_status_message)
+#: the other messages without text the SITL sends (the slower streams, answers): packed here too
+#: (pymavlink's pack of one costs 5-12 µs; at 10 Hz GLOBAL_POSITION_INT alone is a visible share
+#: of a real-time loop)
+OTHER_MESSAGES = (C.MAVLink_global_position_int_message, C.MAVLink_sys_status_message,
+                  C.MAVLink_extended_sys_state_message, C.MAVLink_home_position_message,
+                  C.MAVLink_system_time_message, C.MAVLink_ftc_compensation_state_message,
+                  C.MAVLink_command_ack_message, C.MAVLink_message_interval_message,
+                  C.MAVLink_timesync_message, C.MAVLink_autopilot_version_message)
 #: by message class, not id: ``msg.id`` is a field of some messages (STATUSTEXT's chunk id)
-HOT_PACKERS: dict[type, HotPacker] = {cls: HotPacker(cls) for cls in HOT_MESSAGES}
+HOT_PACKERS: dict[type, HotPacker] = {cls: HotPacker(cls) for cls in HOT_MESSAGES + OTHER_MESSAGES}
 
 
-__all__ = ["HOT_MESSAGES", "HOT_PACKERS", "HotPacker", "Packed"]
+__all__ = ["HOT_MESSAGES", "HOT_PACKERS", "OTHER_MESSAGES", "HotPacker", "Packed"]

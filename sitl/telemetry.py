@@ -165,19 +165,26 @@ class StreamScheduler:
             self.next_due_us = 0
 
     def due(self, now_us: int) -> list[tuple[int, float]]:
-        """(msg_id, param2) to send at ``now_us``; advances each stream by whole intervals."""
+        """(msg_id, param2) to send at ``now_us``; advances each stream by whole intervals (and
+        :attr:`next_due_us` with them, in the same pass: this runs at every frame)."""
         self._last_now_us = now_us
         out: list[tuple[int, float]] = []
         if self._pending:
             out, self._pending = self._pending, []
+        next_us = self._next_us
+        first = NEVER_US
         for m, iv in self.interval_us.items():
-            if iv > 0 and self._next_us[m] <= now_us:
-                out.append((m, 0.0))
-                nxt = self._next_us[m] + iv
-                if nxt <= now_us:  # fell behind (rate change, first frame): no burst of catch-up copies
-                    nxt = (now_us // iv + 1) * iv
-                self._next_us[m] = nxt
-        self._recompute()
+            if iv > 0:
+                nxt = next_us[m]
+                if nxt <= now_us:
+                    out.append((m, 0.0))
+                    nxt += iv
+                    if nxt <= now_us:  # fell behind (rate change, first frame): no burst of catch-up copies
+                        nxt = (now_us // iv + 1) * iv
+                    next_us[m] = nxt
+                if nxt < first:
+                    first = nxt
+        self.next_due_us = first
         return out
 
 

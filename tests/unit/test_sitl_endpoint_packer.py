@@ -13,7 +13,7 @@ from companion.mavlink.dialect import mavftc as C
 from companion.mavlink.framer import SIGNATURE_LEN
 from companion.mavlink.signing import Signer
 from sitl.links import Link, LinkSigning
-from sitl.packer import HOT_MESSAGES, HOT_PACKERS, HotPacker
+from sitl.packer import HOT_MESSAGES, HOT_PACKERS, OTHER_MESSAGES, HotPacker
 
 #: random messages per class and case
 N_RANDOM = 300
@@ -67,7 +67,7 @@ def pymavlink_pack(msg: Any, seq: int, sysid: int, compid: int,
     return bytes(msg.pack(mav))
 
 
-@pytest.mark.parametrize("cls", HOT_MESSAGES, ids=lambda c: c.msgname)
+@pytest.mark.parametrize("cls", HOT_MESSAGES + OTHER_MESSAGES, ids=lambda c: c.msgname)
 @pytest.mark.parametrize("zero_share", [0.0, 0.5, 1.0])
 def test_packets_equal_pymavlinks_for_random_values(cls: Any, zero_share: float) -> None:
     rng = random.Random(f"{cls.msgname}{zero_share}")
@@ -82,7 +82,7 @@ def test_packets_equal_pymavlinks_for_random_values(cls: Any, zero_share: float)
     assert truncated > 0  # the truncation of trailing zeros was exercised
 
 
-@pytest.mark.parametrize("cls", HOT_MESSAGES, ids=lambda c: c.msgname)
+@pytest.mark.parametrize("cls", HOT_MESSAGES + OTHER_MESSAGES, ids=lambda c: c.msgname)
 def test_signed_packets_equal_pymavlinks_signing(cls: Any) -> None:
     rng = random.Random(cls.msgname)
     packer = HOT_PACKERS[cls]
