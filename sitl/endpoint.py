@@ -200,7 +200,7 @@ class Endpoint:
         self.telemetry = TelemetryBuilder(sim, self.modes, cfg.home, self.health)
         #: the frame messages packed in one compiled call (interpreted, the kernel is slower than
         #: the Python builders: None then, and in the reference loop)
-        self.frame_packer = FramePacker(sim) if JIT_ACTIVE and not cfg.per_tick else None
+        self.frame_packer = FramePacker(sim, cfg.home) if JIT_ACTIVE and not cfg.per_tick else None
         # Stream rates are per link, as ArduPilot and PX4 keep them: a ground station asking for
         # 4 Hz ATTITUDE must not starve the companion on the other link.
         for link in links:

@@ -1,12 +1,13 @@
 """A telemetry frame's hot messages packed in one compiled call, byte for byte as pymavlink packs them.
 
-Owns: :func:`pack_frame` (ESC_STATUS, ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW and
-ACTUATOR_OUTPUT_STATUS of one frame, from the simulator's measurement and rotor vectors, as
-unsigned MAVLink 2 packets with consecutive sequence numbers: the fields as
-:class:`sitl.telemetry.TelemetryBuilder` computes them, each message's payload struct as its
+Owns: :func:`pack_frame` (ESC_STATUS, ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW,
+ACTUATOR_OUTPUT_STATUS and GLOBAL_POSITION_INT of one frame, from the simulator's measurement
+and rotor vectors, as unsigned MAVLink 2 packets with consecutive sequence numbers: the fields
+as :class:`sitl.telemetry.TelemetryBuilder` computes them, each message's payload struct as its
 generated class declares it, trailing zero bytes cut, the header, CRC-16/MCRF4XX with the
-message's CRC_EXTRA), the layout tables it packs by (:data:`FRAME_MESSAGES`, built once from
-the dialect's classes) and the layout of its two argument vectors (``IO_*``, ``IN_*``).
+message's CRC_EXTRA), the layout tables it packs by (built once from the dialect's classes),
+the layout of its two argument vectors (``IO_*``, ``IN_*``) and :class:`FramePacker` (those
+vectors, filled from the simulator's public members).
 Must not touch: what a field means (the telemetry builder's functions are the reference, and
 ``tests/unit/test_sitl_endpoint_frame.py`` holds this to their bytes), signing (a signed link
 packs in Python), sockets, the link's sequence number (the caller advances it).
@@ -32,14 +33,17 @@ from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import STX_V2
 from companion.model.jit import jit
 from companion.model.vehicle import LINEAR_EXPO
+from sitl.commands import EARTH_RADIUS_M, Home
+from sitl.units import CDEG_PER_DEG, CM_PER_M, DEGE7_PER_DEG, MM_PER_M, US_PER_MS
 
 C = mavftc
 
 #: the messages :func:`pack_frame` packs, in the order of their index (``FM_*``)
 FRAME_MESSAGES: tuple[Any, ...] = (C.MAVLink_esc_status_message, C.MAVLink_attitude_message,
-                  C.MAVLink_local_position_ned_message, C.MAVLink_servo_output_raw_message,
-                  C.MAVLink_actuator_output_status_message)
-FM_ESC, FM_ATTITUDE, FM_LOCAL_POSITION, FM_SERVO, FM_ACTUATOR = range(len(FRAME_MESSAGES))
+                                   C.MAVLink_local_position_ned_message, C.MAVLink_servo_output_raw_message,
+                                   C.MAVLink_actuator_output_status_message,
+                                   C.MAVLink_global_position_int_message)
+FM_ESC, FM_ATTITUDE, FM_LOCAL_POSITION, FM_SERVO, FM_ACTUATOR, FM_GLOBAL_POSITION = range(len(FRAME_MESSAGES))
 #: the message id of each FM_* index
 FRAME_IDS = tuple(int(cls.id) for cls in FRAME_MESSAGES)
 #: message id → its index in FRAME_MESSAGES
@@ -104,6 +108,12 @@ SERVO_CHANNELS = sum(1 for f in C.MAVLink_servo_output_raw_message.fieldnames if
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 #: the lowest 32 bits (SERVO_OUTPUT_RAW's time_usec)
 U32_MASK = 0xFFFFFFFF
+#: math.degrees' factor (CPython's radToDeg)
+DEG_PER_RAD = 180.0 / math.pi
+#: GLOBAL_POSITION_INT's heading: degrees modulo a turn, in centidegrees modulo a turn
+TURN_DEG = 360.0
+TURN_CDEG = int(TURN_DEG * CDEG_PER_DEG)
+INT16_MIN, INT16_MAX = -(2**15), 2**15 - 1
 
 # -- the int64 vector ``io``: the call's integers in, then the messages' indices, then ends out --
 IO_N, IO_SEQ, IO_SYSID, IO_COMPID, IO_STAMP_US, IO_ROTORS = range(6)
@@ -119,8 +129,13 @@ N_IO = IO_ENDS + len(FRAME_MESSAGES)
  IN_PWM_HIGH,    # PWM of full thrust [µs]
  IN_EXPO,        # thrust expo
  IN_EXPO_A,      # (1 - expo)², as Python computes it
- ) = range(5)
-IN_Y = 5                      # 12: the measurement (x y z vx vy vz phi theta psi p q r, model frame)
+ IN_HOME_LAT,    # home [deg], [deg], [m AMSL]
+ IN_HOME_LON,
+ IN_HOME_ALT,
+ IN_EARTH_R,     # the earth's radius [m] (sitl.commands.Home.to_global)
+ IN_EAST_R,      # the radius of home's circle of latitude [m], as Home.to_global computes it
+ ) = range(10)
+IN_Y = 10                     # 12: the measurement (x y z vx vy vz phi theta psi p q r, model frame)
 IN_CMD = IN_Y + 12            # n: each rotor's commanded ω² [rad²/s²]; then n: its effective ω²
 
 
@@ -188,12 +203,37 @@ def _rounded(x: float, bad: np.ndarray) -> int:
 
 
 @jit(exact=True, inline=True)
+def _i16(x: float, bad: np.ndarray) -> int:
+    """sitl.telemetry._i16: Python's round, clamped to int16 (what round refuses marks ``bad``)."""
+    if not math.isfinite(x):
+        bad[0] = 1
+        return 0
+    if x >= INT16_MAX:
+        return INT16_MAX
+    if x <= INT16_MIN:
+        return INT16_MIN
+    return max(INT16_MIN, min(INT16_MAX, int(np.rint(x))))
+
+
+@jit(exact=True, inline=True)
+def _py_mod(x: float, m: float) -> float:
+    """Python's float ``x % m`` for m > 0 (the sign of the divisor; a zero is +0.0)."""
+    r = np.fmod(x, m)
+    if r != 0.0:
+        if r < 0.0:
+            r += m
+    else:
+        r = 0.0
+    return r
+
+
+@jit(exact=True, inline=True)
 def _fill(m: int, inp: np.ndarray, n: int, stamp_us: int, iv: np.ndarray, fv: np.ndarray,
           bad: np.ndarray, bits: np.ndarray) -> None:
     """Message ``m``'s fields in its constructor's order (arrays flattened) into ``iv`` (integer
     fields) and ``fv`` (float fields): sitl.telemetry.TelemetryBuilder's ``*_args``."""
     y = IN_Y
-    time_boot_ms = stamp_us // 1000
+    time_boot_ms = stamp_us // US_PER_MS
     if m == FM_ATTITUDE:
         iv[0] = time_boot_ms
         fv[1] = inp[y + 6]
@@ -222,6 +262,21 @@ def _fill(m: int, inp: np.ndarray, n: int, stamp_us: int, iv: np.ndarray, fv: np
         iv[1] = (1 << k) - 1
         for i in range(ACTUATOR_CHANNELS):
             fv[2 + i] = _pwm_us(inp, inp[IN_CMD + i], bits) if i < k else 0.0
+    elif m == FM_GLOBAL_POSITION:
+        north, east, down = inp[y], _neg(inp[y + 1]), _neg(inp[y + 2])
+        lat = inp[IN_HOME_LAT] + (north / inp[IN_EARTH_R]) * DEG_PER_RAD
+        lon = inp[IN_HOME_LON] + (east / inp[IN_EAST_R]) * DEG_PER_RAD
+        yaw = _wrap_pi(_neg(_wrap_pi(inp[y + 8], bad, bits)), bad, bits)
+        hdg = _py_mod(yaw * DEG_PER_RAD, TURN_DEG)
+        iv[0] = time_boot_ms
+        iv[1] = _rounded(lat * DEGE7_PER_DEG, bad)
+        iv[2] = _rounded(lon * DEGE7_PER_DEG, bad)
+        iv[3] = _rounded((inp[IN_HOME_ALT] - down) * MM_PER_M, bad)
+        iv[4] = _rounded(_neg(down) * MM_PER_M, bad)
+        iv[5] = _i16(inp[y + 3] * CM_PER_M, bad)
+        iv[6] = _i16(_neg(inp[y + 4]) * CM_PER_M, bad)
+        iv[7] = _i16(_neg(inp[y + 5]) * CM_PER_M, bad)
+        iv[8] = _rounded(hdg * CDEG_PER_DEG, bad) % TURN_CDEG
     else:  # FM_ESC
         k = min(n, ESC_CHANNELS)
         iv[0] = 0
@@ -340,7 +395,7 @@ class FramePacker:
     from the simulator's public members once per frame (:meth:`sample`), packed per link
     (:meth:`pack`: each link has its own sequence numbers and ids)."""
 
-    def __init__(self, sim: Any) -> None:
+    def __init__(self, sim: Any, home: Home) -> None:
         n = int(sim.n_rotors)
         self.n_rotors = n
         self.out = np.zeros(MAX_PACKET_BYTES * len(FRAME_MESSAGES), dtype=np.uint8)
@@ -354,6 +409,11 @@ class FramePacker:
         inp[IN_PWM_HIGH] = pwm.pwm_high_us
         inp[IN_EXPO] = pwm.thrust_expo
         inp[IN_EXPO_A] = (1.0 - pwm.thrust_expo) ** 2
+        inp[IN_HOME_LAT] = home.lat_deg
+        inp[IN_HOME_LON] = home.lon_deg
+        inp[IN_HOME_ALT] = home.alt_m
+        inp[IN_EARTH_R] = EARTH_RADIUS_M
+        inp[IN_EAST_R] = EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
 
     def sample(self, sim: Any, stamp_us: int) -> None:
         """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of."""

@@ -21,6 +21,7 @@ import pytest
 from companion.mavlink.dialect import mavftc as C
 from companion.model.jit import JIT_ACTIVE
 from companion.model.vehicle import load_profile
+from sitl.commands import Home
 from sitl.frame_kernel import FRAME_IDS, FRAME_MESSAGES, FramePacker, load_kernel
 from sitl.sim import Simulator
 from sitl.telemetry import TelemetryBuilder
@@ -58,6 +59,8 @@ def _float(rng: random.Random, scale: float) -> float:
         return rng.choice(_SPECIAL)
     if r < 0.25:
         return struct.unpack("<d", struct.pack("<Q", rng.getrandbits(64)))[0]
+    if r < 0.3:  # about the integer fields' limits (GLOBAL_POSITION_INT's cm/s, mm, 1e-7 deg)
+        return rng.choice((1.0, -1.0)) * rng.choice((327.67, 327.675, 327.68, 327.685, 1e3, 2.1e6, 2.2e7))
     return rng.uniform(-scale, scale)
 
 
@@ -116,9 +119,11 @@ def _kernel() -> None:
 def test_frames_equal_pymavlinks_packets(profile: str, n_rotors: int, extremes: bool) -> None:
     rng = random.Random(f"{profile}{n_rotors}{extremes}")
     sim = SampleSim(load_profile(profile), n_rotors)
-    tb = TelemetryBuilder(sim, None, None, None)  # type: ignore[arg-type]
-    fp = FramePacker(sim)
+    home = Home(rng.uniform(-89.0, 89.0), rng.uniform(-180.0, 180.0), rng.uniform(-400.0, 9000.0))
+    tb = TelemetryBuilder(sim, None, home, None)  # type: ignore[arg-type]
+    fp = FramePacker(sim, home)
     packed = refused = truncated = 0
+    packed_messages: set[int] = set()
     for _ in range(N_FRAMES // (4 if extremes else 8)):
         stamp = _sample(sim, rng, extremes)
         tb.begin_frame(stamp)
@@ -139,7 +144,9 @@ def test_frames_equal_pymavlinks_packets(profile: str, n_rotors: int, extremes: 
         for j, a in enumerate(starts):
             assert got[a + 4] == (seq + j) % 256  # the sequence numbers wrap
             truncated += got[a + 1] < FRAME_MESSAGES[indices[j]].unpacker.size
+        packed_messages.update(indices)
     assert packed > 0 and truncated > 0
+    assert packed_messages == set(range(len(FRAME_MESSAGES)))
     if extremes:
         assert refused > 0  # the refusals were exercised, and agreed
 
@@ -152,8 +159,8 @@ def test_the_frame_of_a_flying_simulator_is_the_builders() -> None:
                       initial=InitialState(pos_m=(0.0, 0.0, 10.0), vel_m_s=(1.0, -2.0, 0.5),
                                            euler_rad=(0.1, -0.2, 3.1), armed=True, hover_rotors=True))
         sim = Simulator(sc)
-        tb = TelemetryBuilder(sim, None, None, None)  # type: ignore[arg-type]
-        fp = FramePacker(sim)
+        tb = TelemetryBuilder(sim, None, Home(), None)  # type: ignore[arg-type]
+        fp = FramePacker(sim, Home())
         everything = list(range(len(FRAME_MESSAGES)))
         for k in range(300):
             sim.step()
