@@ -57,7 +57,7 @@ from sitl.commands import (
 )
 from sitl.control import Compensation
 from sitl.failsafe import CompensationHold, ThrustFaultObserver
-from sitl.frame_kernel import FRAME_IDS, FRAME_INDEX, FramePacker
+from sitl.frame_kernel import FM_TRUTH, FRAME_IDS, FRAME_INDEX, FramePacker
 from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.pacing import Lockstep, LoopStats, Pacer
@@ -352,6 +352,8 @@ class Endpoint:
         assert frame is not None
         if not sampled:
             frame.sample(self.sim, stamp_us)
+        if FM_TRUTH in run and not frame.truth_sampled:
+            frame.sample_truth(self.sim)
         if link.send_frame_run(frame, run):
             self.stats.msgs_out += len(run)
         else:

@@ -1,18 +1,18 @@
 """A telemetry frame's hot messages packed in one compiled call, byte for byte as pymavlink packs them.
 
 Owns: :func:`pack_frame` (ESC_STATUS, ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW,
-ACTUATOR_OUTPUT_STATUS and GLOBAL_POSITION_INT of one frame, from the simulator's measurement
-and rotor vectors, as unsigned MAVLink 2 packets with consecutive sequence numbers: the fields
-as :class:`sitl.telemetry.TelemetryBuilder` computes them, each message's payload struct as its
-generated class declares it, trailing zero bytes cut, the header, CRC-16/MCRF4XX with the
-message's CRC_EXTRA), the layout tables it packs by (built once from the dialect's classes),
-the layout of its two argument vectors (``IO_*``, ``IN_*``) and :class:`FramePacker` (those
-vectors, filled from the simulator's public members).
+ACTUATOR_OUTPUT_STATUS, GLOBAL_POSITION_INT and FTC_SIM_TRUTH of one frame, from the
+simulator's measurement, rotor vectors and truth, as unsigned MAVLink 2 packets with
+consecutive sequence numbers: the fields as :class:`sitl.telemetry.TelemetryBuilder` computes
+them, each message's payload struct as its generated class declares it, trailing zero bytes
+cut, the header, CRC-16/MCRF4XX with the message's CRC_EXTRA), the layout tables it packs by
+(built once from the dialect's classes), the layout of its two argument vectors (``IO_*``,
+``IN_*``) and :class:`FramePacker` (those vectors, filled from the simulator's public members).
 Must not touch: what a field means (the telemetry builder's functions are the reference, and
 ``tests/unit/test_sitl_endpoint_frame.py`` holds this to their bytes), signing (a signed link
 packs in Python), sockets, the link's sequence number (the caller advances it).
 
-Why: the same five messages built and packed in Python cost ~25 µs a frame hot and several
+Why: the same messages built and packed in Python cost ~25 µs a frame hot and several
 times that in a process woken from ``select`` with its caches emptied by other processes: most
 of what the SITL's loop costs at real time (docs/performance.md).
 
@@ -34,6 +34,15 @@ from companion.mavlink.framer import STX_V2
 from companion.model.jit import jit
 from companion.model.vehicle import LINEAR_EXPO
 from sitl.commands import EARTH_RADIUS_M, Home
+from sitl.telemetry import (
+    ACTUATOR_CHANNELS,
+    ESC_CHANNELS,
+    INT16_MAX,
+    INT16_MIN,
+    RPM_PER_RAD_S,
+    SERVO_CHANNELS,
+    TRUTH_ROTORS,
+)
 from sitl.units import CDEG_PER_DEG, CM_PER_M, DEGE7_PER_DEG, MM_PER_M, US_PER_MS
 
 C = mavftc
@@ -42,8 +51,9 @@ C = mavftc
 FRAME_MESSAGES: tuple[Any, ...] = (C.MAVLink_esc_status_message, C.MAVLink_attitude_message,
                                    C.MAVLink_local_position_ned_message, C.MAVLink_servo_output_raw_message,
                                    C.MAVLink_actuator_output_status_message,
-                                   C.MAVLink_global_position_int_message)
-FM_ESC, FM_ATTITUDE, FM_LOCAL_POSITION, FM_SERVO, FM_ACTUATOR, FM_GLOBAL_POSITION = range(len(FRAME_MESSAGES))
+                                   C.MAVLink_global_position_int_message, C.MAVLink_ftc_sim_truth_message)
+(FM_ESC, FM_ATTITUDE, FM_LOCAL_POSITION, FM_SERVO, FM_ACTUATOR, FM_GLOBAL_POSITION,
+ FM_TRUTH) = range(len(FRAME_MESSAGES))
 #: the message id of each FM_* index
 FRAME_IDS = tuple(int(cls.id) for cls in FRAME_MESSAGES)
 #: message id → its index in FRAME_MESSAGES
@@ -98,14 +108,6 @@ for _i, _rows in enumerate(_LAYOUTS):
 #: the longest packet of a frame message
 MAX_PACKET_BYTES = HEADER_BYTES + CRC_BYTES + max(int(cls.unpacker.size) for cls in FRAME_MESSAGES)
 
-ESC_CHANNELS = int(dict(zip(C.MAVLink_esc_status_message.ordered_fieldnames,
-                            C.MAVLink_esc_status_message.array_lengths, strict=True))["rpm"])
-ACTUATOR_CHANNELS = int(dict(zip(C.MAVLink_actuator_output_status_message.ordered_fieldnames,
-                                 C.MAVLink_actuator_output_status_message.array_lengths,
-                                 strict=True))["actuator"])
-SERVO_CHANNELS = sum(1 for f in C.MAVLink_servo_output_raw_message.fieldnames if f.startswith("servo"))
-#: revolutions per minute in one rad/s
-RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 #: the lowest 32 bits (SERVO_OUTPUT_RAW's time_usec)
 U32_MASK = 0xFFFFFFFF
 #: math.degrees' factor (CPython's radToDeg)
@@ -113,7 +115,6 @@ DEG_PER_RAD = 180.0 / math.pi
 #: GLOBAL_POSITION_INT's heading: degrees modulo a turn, in centidegrees modulo a turn
 TURN_DEG = 360.0
 TURN_CDEG = int(TURN_DEG * CDEG_PER_DEG)
-INT16_MIN, INT16_MAX = -(2**15), 2**15 - 1
 
 # -- the int64 vector ``io``: the call's integers in, then the messages' indices, then ends out --
 IO_N, IO_SEQ, IO_SYSID, IO_COMPID, IO_STAMP_US, IO_ROTORS = range(6)
@@ -139,9 +140,20 @@ IN_Y = 10                     # 12: the measurement (x y z vx vy vz phi theta ps
 IN_CMD = IN_Y + 12            # n: each rotor's commanded ω² [rad²/s²]; then n: its effective ω²
 
 
+def in_truth(n_rotors: int) -> int:
+    """Where FTC_SIM_TRUTH's sample starts in ``inp``: the true state (12, model frame), the
+    U offset (4), each rotor's ω² offset and effectiveness (n each), crashed (1: 1.0)."""
+    return IN_CMD + 2 * n_rotors
+
+
+#: the true state and the U offset before the rotors' vectors of the truth sample
+TRUTH_STATE, TRUTH_U = 0, 12
+TRUTH_ROTOR_VECTORS = TRUTH_U + 4
+
+
 def n_inp(n_rotors: int) -> int:
     """The length of ``inp`` for ``n_rotors`` rotors."""
-    return IN_CMD + 2 * n_rotors
+    return in_truth(n_rotors) + TRUTH_ROTOR_VECTORS + 2 * n_rotors + 1
 
 
 #: pack_frame's answer when a value cannot be packed as pymavlink would
@@ -277,6 +289,31 @@ def _fill(m: int, inp: np.ndarray, n: int, stamp_us: int, iv: np.ndarray, fv: np
         iv[6] = _i16(_neg(inp[y + 4]) * CM_PER_M, bad)
         iv[7] = _i16(_neg(inp[y + 5]) * CM_PER_M, bad)
         iv[8] = _rounded(hdg * CDEG_PER_DEG, bad) % TURN_CDEG
+    elif m == FM_TRUTH:
+        t = IN_CMD + 2 * n
+        u = t + TRUTH_U
+        off = t + TRUTH_ROTOR_VECTORS
+        eff = off + n
+        k = min(n, TRUTH_ROTORS)
+        iv[0] = stamp_us
+        iv[1] = time_boot_ms
+        for i in range(4):
+            fv[2 + i] = inp[u + i]
+        iv[6] = n
+        for i in range(TRUTH_ROTORS):
+            fv[7 + i] = inp[off + i] if i < k else 0.0
+            fv[7 + TRUTH_ROTORS + i] = inp[eff + i] if i < k else 0.0
+        p = 7 + 2 * TRUTH_ROTORS
+        fv[p] = inp[t]
+        fv[p + 1] = _neg(inp[t + 1])
+        fv[p + 2] = _neg(inp[t + 2])
+        fv[p + 3] = inp[t + 3]
+        fv[p + 4] = _neg(inp[t + 4])
+        fv[p + 5] = _neg(inp[t + 5])
+        fv[p + 6] = inp[t + 6]
+        fv[p + 7] = _neg(inp[t + 7])
+        fv[p + 8] = _wrap_pi(_neg(_wrap_pi(inp[t + 8], bad, bits)), bad, bits)
+        iv[p + 9] = 1 if inp[eff + n] != 0.0 else 0
     else:  # FM_ESC
         k = min(n, ESC_CHANNELS)
         iv[0] = 0
@@ -402,6 +439,9 @@ class FramePacker:
         self.io = np.zeros(N_IO, dtype=np.int64)
         self.io[IO_ROTORS] = n
         self.inp = inp = np.zeros(n_inp(n))
+        self._truth = in_truth(n)
+        #: whether the frame's FTC_SIM_TRUTH sample has been taken (sample_truth)
+        self.truth_sampled = False
         prof = sim.profile
         pwm = prof.pwm
         inp[IN_W2_MAX] = prof.omega_sq_max_rad2_s2
@@ -416,9 +456,19 @@ class FramePacker:
         inp[IN_EAST_R] = EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
 
     def sample(self, sim: Any, stamp_us: int) -> None:
-        """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of."""
-        self.inp[IN_Y:] = sim.measurement_vector + sim.rotor_cmd_omega_sq + sim.rotor_omega_sq_effective
+        """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of
+        (FTC_SIM_TRUTH's sample is taken by :meth:`sample_truth`, in frames that send it)."""
+        self.inp[IN_Y:self._truth] = (sim.measurement_vector + sim.rotor_cmd_omega_sq
+                                      + sim.rotor_omega_sq_effective)
         self.io[IO_STAMP_US] = stamp_us
+        self.truth_sampled = False
+
+    def sample_truth(self, sim: Any) -> None:
+        """FTC_SIM_TRUTH's sample of the frame (:meth:`sample`): the true state and the fault truth."""
+        tr = sim.truth()
+        self.inp[self._truth:] = (sim.state_vector + tuple(tr.u_offset) + tuple(tr.rotor_omega_sq_offset)
+                                  + tuple(tr.rotor_effectiveness) + (1.0 if sim.crashed else 0.0,))
+        self.truth_sampled = True
 
     def pack(self, indices: list[int], seq: int, sysid: int, compid: int) -> bytes | None:
         """The packets of the frame messages ``indices`` (FM_*) of the sampled frame, sequence
@@ -442,7 +492,7 @@ class FramePacker:
 
 
 __all__ = [
-    "FRAME_IDS", "FRAME_INDEX", "FRAME_MESSAGES", "IO_COMPID", "IO_ENDS", "IO_IDS", "IO_N", "IO_ROTORS",
-    "IO_SEQ", "IO_STAMP_US", "IO_SYSID", "MAX_PACKET_BYTES", "N_IO", "REFUSED", "FramePacker", "load_kernel",
-    "n_inp", "pack_frame",
+    "FM_TRUTH", "FRAME_IDS", "FRAME_INDEX", "FRAME_MESSAGES", "IO_COMPID", "IO_ENDS", "IO_IDS", "IO_N",
+    "IO_ROTORS", "IO_SEQ", "IO_STAMP_US", "IO_SYSID", "MAX_PACKET_BYTES", "N_IO", "REFUSED", "FramePacker",
+    "load_kernel", "n_inp", "pack_frame",
 ]

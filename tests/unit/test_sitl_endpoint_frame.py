@@ -23,7 +23,7 @@ from companion.model.jit import JIT_ACTIVE
 from companion.model.vehicle import load_profile
 from sitl.commands import Home
 from sitl.frame_kernel import FRAME_IDS, FRAME_MESSAGES, FramePacker, load_kernel
-from sitl.sim import Simulator
+from sitl.sim import FaultTruth, Simulator
 from sitl.telemetry import TelemetryBuilder
 
 #: random frames per profile
@@ -42,6 +42,8 @@ class SampleSim:
     measurement = Simulator.measurement
     measurement_vector = Simulator.measurement_vector
     rotor_pwm_us = Simulator.rotor_pwm_us
+    state = Simulator.state
+    state_vector = Simulator.state_vector
 
     def __init__(self, profile: Any, n_rotors: int) -> None:
         self.profile = profile
@@ -51,6 +53,13 @@ class SampleSim:
         self._y_time_s = 0.0
         self.rotor_cmd_omega_sq: tuple[float, ...] = (0.0,) * n_rotors
         self.rotor_omega_sq_effective: tuple[float, ...] = (0.0,) * n_rotors
+        self._s = np.zeros(12)
+        self._omega = np.zeros(n_rotors)
+        self.fault_truth = FaultTruth((0.0,) * 4, (0.0,) * n_rotors, (1.0,) * n_rotors)
+        self.crashed = False
+
+    def truth(self) -> FaultTruth:
+        return self.fault_truth
 
 
 def _float(rng: random.Random, scale: float) -> float:
@@ -83,6 +92,11 @@ def _sample(sim: SampleSim, rng: random.Random, extremes: bool) -> int:
     n = sim.n_rotors
     sim.rotor_cmd_omega_sq = tuple(_omega_sq(rng, w2_max, extremes) for _ in range(n))
     sim.rotor_omega_sq_effective = tuple(_omega_sq(rng, w2_max, extremes) for _ in range(n))
+    value = (lambda: _float(rng, 1e4)) if extremes else (lambda: rng.uniform(-50.0, 50.0))
+    sim._s = np.array([value() for _ in range(12)])
+    sim.fault_truth = FaultTruth((value(), value(), value(), value()), tuple(value() for _ in range(n)),
+                                 tuple(value() for _ in range(n)))
+    sim.crashed = rng.random() < 0.3
     sim.tick += 1
     r = rng.random()
     if extremes and r < 0.05:
@@ -128,6 +142,7 @@ def test_frames_equal_pymavlinks_packets(profile: str, n_rotors: int, extremes: 
         stamp = _sample(sim, rng, extremes)
         tb.begin_frame(stamp)
         fp.sample(sim, stamp)
+        fp.sample_truth(sim)
         indices = rng.sample(range(len(FRAME_MESSAGES)), rng.randint(1, len(FRAME_MESSAGES)))
         seq = rng.choice((255, 254, 253, 0, rng.randint(0, 255)))
         sysid, compid = rng.randint(1, 255), rng.randint(0, 255)
@@ -167,5 +182,6 @@ def test_the_frame_of_a_flying_simulator_is_the_builders() -> None:
             stamp = sim.time_usec
             tb.begin_frame(stamp)
             fp.sample(sim, stamp)
+            fp.sample_truth(sim)
             assert fp.pack(everything, k % 256, 1, 1) == _reference(tb, everything, k % 256, 1, 1)
         assert np.all(np.isfinite(fp.inp))
