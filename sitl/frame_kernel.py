@@ -31,7 +31,7 @@ import numpy as np
 
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import STX_V2
-from companion.model.jit import jit
+from companion.model.jit import fast_callable, jit
 from companion.model.vehicle import LINEAR_EXPO
 from sitl.commands import EARTH_RADIUS_M, Home
 from sitl.telemetry import (
@@ -331,7 +331,7 @@ def _fill(m: int, inp: np.ndarray, n: int, stamp_us: int, iv: np.ndarray, fv: np
             fv[2 + 2 * ESC_CHANNELS + i] = 0.0
 
 
-@jit(exact=True)
+@jit(exact=True, aot="i8(u1[::1], i8[::1], f8[::1])")
 def pack_frame(out: np.ndarray, io: np.ndarray, inp: np.ndarray) -> int:
     """Pack the frame messages ``io[IO_IDS:IO_IDS + io[IO_N]]`` (FM_* indices) into ``out`` from
     the sample in ``inp``, with sequence numbers from ``io[IO_SEQ]`` on; each packet's end offset
@@ -438,6 +438,8 @@ class FramePacker:
         self.out = np.zeros(MAX_PACKET_BYTES * len(FRAME_MESSAGES), dtype=np.uint8)
         self.io = np.zeros(N_IO, dtype=np.int64)
         self.io[IO_ROTORS] = n
+        #: the kernel as a hot call site binds it (the arrays here are exactly its declared types)
+        self._pack = fast_callable(pack_frame)
         self.inp = inp = np.zeros(n_inp(n))
         self._truth = in_truth(n)
         #: whether the frame's FTC_SIM_TRUTH sample has been taken (sample_truth)
@@ -481,7 +483,7 @@ class FramePacker:
         io[IO_SYSID] = sysid
         io[IO_COMPID] = compid
         io[IO_IDS:IO_IDS + k] = indices
-        n_bytes = pack_frame(self.out, io, self.inp)
+        n_bytes = self._pack(self.out, io, self.inp)
         if n_bytes == REFUSED:
             return None
         return self.out[:n_bytes].tobytes()

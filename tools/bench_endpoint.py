@@ -9,6 +9,7 @@ the MAVLink packets in them (a frame goes out as one datagram).
     python -m tools.bench_endpoint [--rates 100 500] [--sim-s 20] [--speedup 0 20 10]
     python -m tools.bench_endpoint --realtime-cpu [--baseline DIR] [--rounds 3] [--wall-s 20]
     python -m tools.bench_endpoint --packer [--n 20000]
+    python -m tools.bench_endpoint --frame [--n 20000]
 
 speedup 0 is unpaced (the loop's ceiling); a paced run reports deadline misses at that speedup.
 
@@ -21,6 +22,12 @@ the rounds of each and their ratio are printed.
 
 ``--packer``: µs per packet of :mod:`sitl.packer` against pymavlink's ``msg.pack`` for each hot
 message (the same message objects, best of ``--repeats`` runs of ``--n``), unsigned and signed.
+
+``--frame``: µs per telemetry frame (ESC_STATUS, ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW,
+ACTUATOR_OUTPUT_STATUS; with GLOBAL_POSITION_INT and FTC_SIM_TRUTH as a second row), built and
+packed in Python (:class:`sitl.telemetry.TelemetryBuilder` and :mod:`sitl.packer`) against one
+compiled call (:mod:`sitl.frame_kernel`), the same bytes checked; a hot loop, so the figures are
+the floor (a process woken from ``select`` pays several times each).
 """
 
 from __future__ import annotations
@@ -42,8 +49,10 @@ from companion.mavlink.dialect import mavftc as C
 from companion.model.vehicle import load_profile
 from sitl.endpoint import Endpoint, EndpointConfig
 from sitl.links import Link
+from sitl.packer import HOT_PACKERS, Packed
 from sitl.scenario import InitialState, Scenario
 from sitl.sim import Simulator
+from sitl.telemetry import LinkHealth, TelemetryBuilder
 
 STREAMS = (C.MAVLINK_MSG_ID_ATTITUDE, C.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
            C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
@@ -213,7 +222,7 @@ def packer_cost(n: int, repeats: int = 5) -> list[dict[str, Any]]:
     import random
 
     from companion.mavlink.signing import Signer
-    from sitl.packer import HOT_MESSAGES, HOT_PACKERS
+    from sitl.packer import HOT_MESSAGES
 
     rng = random.Random(1)
     rows = []
@@ -238,6 +247,49 @@ def packer_cost(n: int, repeats: int = 5) -> list[dict[str, Any]]:
     return rows
 
 
+def frame_cost(n: int, repeats: int = 5) -> list[dict[str, Any]]:
+    """Best-of-``repeats`` µs per frame, Python builders + cached packer against the compiled frame."""
+    from sitl.commands import Home
+    from sitl.frame_kernel import FM_TRUTH, FRAME_IDS, FRAME_INDEX, FramePacker, load_kernel
+
+    load_kernel()
+    sc = Scenario(vehicle=load_profile("pelican"), name="bench",
+                  initial=InitialState(pos_m=(0.0, 0.0, 10.0), armed=True, hover_rotors=True))
+    sim = Simulator(sc)
+    sim.advance(105)
+    tel = TelemetryBuilder(sim, None, Home(), LinkHealth)  # type: ignore[arg-type]
+    frame = FramePacker(sim, Home())
+    mav = C.MAVLink(None, srcSystem=1, srcComponent=1)
+    rows = []
+    for label, ids in (("100 Hz frame", FRAME_IDS[:5]), ("+ GLOBAL_POSITION_INT, FTC_SIM_TRUTH", FRAME_IDS)):
+        indices = [FRAME_INDEX[m] for m in ids]
+
+        def python_frame(ids: tuple[int, ...] = ids) -> bytes:
+            tel.begin_frame(sim.time_usec)
+            out = []
+            for m in ids:
+                wire = tel.build_for_wire(m)
+                out.append(wire.packer.packet(wire.payload, 0, 1, 1) if isinstance(wire, Packed)
+                           else HOT_PACKERS[type(wire)].pack(wire, 0, 1, 1))
+            return b"".join(out)
+
+        def compiled_frame(indices: list[int] = indices) -> bytes | None:
+            frame.sample(sim, sim.time_usec)
+            if FM_TRUTH in indices:
+                frame.sample_truth(sim)
+            return frame.pack(indices, 0, 1, 1)
+
+        tel.begin_frame(sim.time_usec)
+        reference = b""
+        for j, m in enumerate(ids):
+            mav.seq = j  # the compiled frame numbers its packets one after another
+            reference += bytes(tel.build(m).pack(mav))  # type: ignore[union-attr]
+        assert compiled_frame() == reference, "the compiled frame is not pymavlink's bytes"
+        rows.append({"frame": label, "python_us": round(_timed_us(python_frame, n, repeats), 2),
+                     "compiled_us": round(_timed_us(compiled_frame, n, repeats), 2)})
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.bench_endpoint", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -254,7 +306,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wall-s", type=float, default=20.0, help="with --realtime-cpu: seconds per round")
     ap.add_argument("--packer", action="store_true",
                     help="µs per packet, cached packer against pymavlink (see above)")
-    ap.add_argument("--n", type=int, default=5000, help="with --packer: packets per timed run")
+    ap.add_argument("--frame", action="store_true",
+                    help="µs per frame, Python builders against the compiled frame (see above)")
+    ap.add_argument("--n", type=int, default=5000, help="with --packer/--frame: packets/frames per timed run")
     ap.add_argument("--repeats", type=int, default=15, help="with --packer: timed runs, the best kept")
     args = ap.parse_args(argv)
     if args.packer:
@@ -267,6 +321,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"cached {r['cached_us']:5.2f} µs "
                   f"({r['pymavlink_us'] / r['cached_us']:4.1f}x)   signed: pymavlink "
                   f"{r['pymavlink_signed_us']:5.2f} µs  cached {r['cached_signed_us']:5.2f} µs")
+        return 0
+    if args.frame:
+        rows = frame_cost(args.n, args.repeats)
+        if args.json:
+            print(json.dumps(rows, indent=2))
+            return 0
+        for r in rows:
+            print(f"{r['frame']:38s} python {r['python_us']:6.2f} µs  compiled {r['compiled_us']:5.2f} µs "
+                  f"({r['python_us'] / r['compiled_us']:4.1f}x)")
         return 0
     if args.realtime_cpu:
         res = realtime_cpu(args.baseline, args.rounds, args.wall_s)

@@ -40,7 +40,7 @@ from companion.model import jit as J
 #: tests/unit/test_aot.py checks no kernel of these packages is left out.
 AOT_MODULES = (
     "companion.model.mixer", "companion.model.thau", "sitl.control", "sitl.faults", "sitl.noise",
-    "sitl.physics", "sitl.rotor_loss", "sitl.sim_kernel", "sitl.trajectory",
+    "sitl.physics", "sitl.rotor_loss", "sitl.sim_kernel", "sitl.trajectory", "sitl.frame_kernel",
 )
 
 
