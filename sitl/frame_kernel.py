@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 from typing import Any
 
 import numpy as np
@@ -116,13 +117,19 @@ DEG_PER_RAD = 180.0 / math.pi
 TURN_DEG = 360.0
 TURN_CDEG = int(TURN_DEG * CDEG_PER_DEG)
 
-# -- the int64 vector ``io``: the call's integers in, then the messages' indices, then ends out --
-IO_N, IO_SEQ, IO_SYSID, IO_COMPID, IO_STAMP_US, IO_ROTORS = range(6)
+# -- the int64 vector ``io``: what changes per link (count, sequence, ids, the messages' indices),
+# -- then per frame (stamp) and per vehicle (rotors), then the packets' ends out ----------------
+IO_N, IO_SEQ, IO_SYSID, IO_COMPID = range(4)
 #: from here: the frame-message index of each message to pack (IO_N of them), in the order sent
-IO_IDS = 6
+IO_IDS = 4
+IO_STAMP_US = IO_IDS + len(FRAME_MESSAGES)
+IO_ROTORS = IO_STAMP_US + 1
 #: from here: the end offset in ``out`` of each packet written
-IO_ENDS = IO_IDS + len(FRAME_MESSAGES)
+IO_ENDS = IO_ROTORS + 1
 N_IO = IO_ENDS + len(FRAME_MESSAGES)
+#: bytes of a float64 / int64 (the vectors are written through struct, numpy's own conversion of
+#: a tuple costs more than the kernel)
+WORD_BYTES = 8
 
 # -- the float64 vector ``inp``: the profile's PWM mapping, then the frame's sample ---------------
 (IN_W2_MAX,      # ω² at full thrust [rad²/s²]
@@ -442,6 +449,10 @@ class FramePacker:
         self._pack = fast_callable(pack_frame)
         self.inp = inp = np.zeros(n_inp(n))
         self._truth = in_truth(n)
+        self._sample_struct = struct.Struct(f"={self._truth - IN_Y}d")
+        self._truth_struct = struct.Struct(f"={n_inp(n) - self._truth}d")
+        #: io's head for k messages: IO_N .. IO_COMPID, then the k indices
+        self._head_structs = [struct.Struct(f"={IO_IDS + k}q") for k in range(len(FRAME_MESSAGES) + 1)]
         #: whether the frame's FTC_SIM_TRUTH sample has been taken (sample_truth)
         self.truth_sampled = False
         prof = sim.profile
@@ -460,16 +471,17 @@ class FramePacker:
     def sample(self, sim: Any, stamp_us: int) -> None:
         """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of
         (FTC_SIM_TRUTH's sample is taken by :meth:`sample_truth`, in frames that send it)."""
-        self.inp[IN_Y:self._truth] = (sim.measurement_vector + sim.rotor_cmd_omega_sq
-                                      + sim.rotor_omega_sq_effective)
+        self._sample_struct.pack_into(self.inp, IN_Y * WORD_BYTES, *sim.measurement_vector,
+                                      *sim.rotor_cmd_omega_sq, *sim.rotor_omega_sq_effective)
         self.io[IO_STAMP_US] = stamp_us
         self.truth_sampled = False
 
     def sample_truth(self, sim: Any) -> None:
         """FTC_SIM_TRUTH's sample of the frame (:meth:`sample`): the true state and the fault truth."""
         tr = sim.truth()
-        self.inp[self._truth:] = (sim.state_vector + tuple(tr.u_offset) + tuple(tr.rotor_omega_sq_offset)
-                                  + tuple(tr.rotor_effectiveness) + (1.0 if sim.crashed else 0.0,))
+        self._truth_struct.pack_into(self.inp, self._truth * WORD_BYTES, *sim.state_vector, *tr.u_offset,
+                                     *tr.rotor_omega_sq_offset, *tr.rotor_effectiveness,
+                                     1.0 if sim.crashed else 0.0)
         self.truth_sampled = True
 
     def pack(self, indices: list[int], seq: int, sysid: int, compid: int) -> bytes | None:
@@ -478,11 +490,7 @@ class FramePacker:
         :meth:`ends` gives where each packet ends."""
         io = self.io
         k = len(indices)
-        io[IO_N] = k
-        io[IO_SEQ] = seq
-        io[IO_SYSID] = sysid
-        io[IO_COMPID] = compid
-        io[IO_IDS:IO_IDS + k] = indices
+        self._head_structs[k].pack_into(io, 0, k, seq, sysid, compid, *indices)
         n_bytes = self._pack(self.out, io, self.inp)
         if n_bytes == REFUSED:
             return None
