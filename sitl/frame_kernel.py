@@ -153,8 +153,8 @@ def in_truth(n_rotors: int) -> int:
     return IN_CMD + 2 * n_rotors
 
 
-#: the true state and the U offset before the rotors' vectors of the truth sample
-TRUTH_STATE, TRUTH_U = 0, 12
+#: the truth sample: the true state first, then the U offset, then the rotors' vectors
+TRUTH_U = 12
 TRUTH_ROTOR_VECTORS = TRUTH_U + 4
 
 
@@ -453,6 +453,9 @@ class FramePacker:
         self._truth_struct = struct.Struct(f"={n_inp(n) - self._truth}d")
         #: io's head for k messages: IO_N .. IO_COMPID, then the k indices
         self._head_structs = [struct.Struct(f"={IO_IDS + k}q") for k in range(len(FRAME_MESSAGES) + 1)]
+        #: the two vectors' bytes, which the structs write into
+        self._inp_bytes = self.inp.data.cast("B")
+        self._io_bytes = self.io.data.cast("B")
         #: whether the frame's FTC_SIM_TRUTH sample has been taken (sample_truth)
         self.truth_sampled = False
         prof = sim.profile
@@ -471,7 +474,7 @@ class FramePacker:
     def sample(self, sim: Any, stamp_us: int) -> None:
         """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of
         (FTC_SIM_TRUTH's sample is taken by :meth:`sample_truth`, in frames that send it)."""
-        self._sample_struct.pack_into(self.inp, IN_Y * WORD_BYTES, *sim.measurement_vector,
+        self._sample_struct.pack_into(self._inp_bytes, IN_Y * WORD_BYTES, *sim.measurement_vector,
                                       *sim.rotor_cmd_omega_sq, *sim.rotor_omega_sq_effective)
         self.io[IO_STAMP_US] = stamp_us
         self.truth_sampled = False
@@ -479,8 +482,8 @@ class FramePacker:
     def sample_truth(self, sim: Any) -> None:
         """FTC_SIM_TRUTH's sample of the frame (:meth:`sample`): the true state and the fault truth."""
         tr = sim.truth()
-        self._truth_struct.pack_into(self.inp, self._truth * WORD_BYTES, *sim.state_vector, *tr.u_offset,
-                                     *tr.rotor_omega_sq_offset, *tr.rotor_effectiveness,
+        self._truth_struct.pack_into(self._inp_bytes, self._truth * WORD_BYTES, *sim.state_vector,
+                                     *tr.u_offset, *tr.rotor_omega_sq_offset, *tr.rotor_effectiveness,
                                      1.0 if sim.crashed else 0.0)
         self.truth_sampled = True
 
@@ -488,10 +491,9 @@ class FramePacker:
         """The packets of the frame messages ``indices`` (FM_*) of the sampled frame, sequence
         numbers from ``seq`` on (one after another); None: a value pymavlink would refuse.
         :meth:`ends` gives where each packet ends."""
-        io = self.io
         k = len(indices)
-        self._head_structs[k].pack_into(io, 0, k, seq, sysid, compid, *indices)
-        n_bytes = self._pack(self.out, io, self.inp)
+        self._head_structs[k].pack_into(self._io_bytes, 0, k, seq, sysid, compid, *indices)
+        n_bytes = self._pack(self.out, self.io, self.inp)
         if n_bytes == REFUSED:
             return None
         return self.out[:n_bytes].tobytes()

@@ -290,6 +290,16 @@ def frame_cost(n: int, repeats: int = 5) -> list[dict[str, Any]]:
     return rows
 
 
+def _report(rows: list[dict[str, Any]], as_json: bool, line: Callable[[dict[str, Any]], str]) -> int:
+    """The rows as JSON, or one line each."""
+    if as_json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(line(r))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.bench_endpoint", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -312,25 +322,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=15, help="with --packer: timed runs, the best kept")
     args = ap.parse_args(argv)
     if args.packer:
-        rows = packer_cost(args.n, args.repeats)
-        if args.json:
-            print(json.dumps(rows, indent=2))
-            return 0
-        for r in rows:
-            print(f"{r['message']:24s} pymavlink {r['pymavlink_us']:5.2f} µs  "
-                  f"cached {r['cached_us']:5.2f} µs "
-                  f"({r['pymavlink_us'] / r['cached_us']:4.1f}x)   signed: pymavlink "
-                  f"{r['pymavlink_signed_us']:5.2f} µs  cached {r['cached_signed_us']:5.2f} µs")
-        return 0
+        return _report(packer_cost(args.n, args.repeats), args.json, lambda r: (
+            f"{r['message']:24s} pymavlink {r['pymavlink_us']:5.2f} µs  "
+            f"cached {r['cached_us']:5.2f} µs "
+            f"({r['pymavlink_us'] / r['cached_us']:4.1f}x)   signed: pymavlink "
+            f"{r['pymavlink_signed_us']:5.2f} µs  cached {r['cached_signed_us']:5.2f} µs"))
     if args.frame:
-        rows = frame_cost(args.n, args.repeats)
-        if args.json:
-            print(json.dumps(rows, indent=2))
-            return 0
-        for r in rows:
-            print(f"{r['frame']:38s} python {r['python_us']:6.2f} µs  compiled {r['compiled_us']:5.2f} µs "
-                  f"({r['python_us'] / r['compiled_us']:4.1f}x)")
-        return 0
+        return _report(frame_cost(args.n, args.repeats), args.json, lambda r: (
+            f"{r['frame']:38s} python {r['python_us']:6.2f} µs  compiled {r['compiled_us']:5.2f} µs "
+            f"({r['python_us'] / r['compiled_us']:4.1f}x)"))
     if args.realtime_cpu:
         res = realtime_cpu(args.baseline, args.rounds, args.wall_s)
         if args.json:
