@@ -23,6 +23,7 @@ caller then builds those messages in Python, which raises as it always did.
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import struct
@@ -445,7 +446,8 @@ class FramePacker:
         self.out = np.zeros(MAX_PACKET_BYTES * len(FRAME_MESSAGES), dtype=np.uint8)
         self.io = np.zeros(N_IO, dtype=np.int64)
         self.io[IO_ROTORS] = n
-        #: the kernel as a hot call site binds it (the arrays here are exactly its declared types)
+        #: the kernel as a hot call site binds it (the arrays here are exactly its declared types);
+        #: without the ahead-of-time module, numba compiles it here, before any frame
         self._pack = fast_callable(pack_frame)
         self.inp = inp = np.zeros(n_inp(n))
         self._truth = in_truth(n)
@@ -470,6 +472,14 @@ class FramePacker:
         inp[IN_HOME_ALT] = home.alt_m
         inp[IN_EARTH_R] = EARTH_RADIUS_M
         inp[IN_EAST_R] = EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> FramePacker:
+        # a copied endpoint gets vectors of its own (their memoryviews do not copy), the same kernel
+        twin = copy.copy(self)
+        twin.out, twin.io, twin.inp = self.out.copy(), self.io.copy(), self.inp.copy()
+        twin._inp_bytes = twin.inp.data.cast("B")
+        twin._io_bytes = twin.io.data.cast("B")
+        return twin
 
     def sample(self, sim: Any, stamp_us: int) -> None:
         """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of

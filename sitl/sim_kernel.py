@@ -403,14 +403,9 @@ _N_WARM_ROTORS = 4
 
 def load_kernel() -> None:
     """Compile :func:`advance_ticks` (or load it from numba's cache) with the argument types the
-    Simulator passes, one tick of a grounded, disarmed vehicle; and the frame the endpoint packs
-    between two advances (:func:`sitl.frame_kernel.load_kernel`), so that the install's compile
-    step and every Simulator's start-up hold both."""
+    Simulator passes, one tick of a grounded, disarmed vehicle."""
     from sitl.faults import NF
-    from sitl.frame_kernel import load_kernel as load_frame_kernel
     from sitl.physics import N_CONST
-
-    load_frame_kernel()
 
     n = _N_WARM_ROTORS
     ki = np.zeros(N_KI, dtype=np.int64)

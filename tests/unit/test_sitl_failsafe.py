@@ -45,7 +45,8 @@ class Companion:
         self.link: Any = SimpleNamespace(stats=LinkStats(), seen=set(), send=lambda m: None,
                                          streams=ep._new_streams(), fileno=lambda: -1,
                                          receive=lambda deadline_s, clock: [], param_queue=[],
-                                         begin_batch=lambda: None, end_batch=lambda: None)
+                                         begin_batch=lambda: None, end_batch=lambda: None,
+                                         signing=None, send_frame_run=lambda frame, run: False)
 
     def __deepcopy__(self, memo: dict[int, Any]) -> Companion:
         # pymavlink's encoder and parser hold struct.Struct objects, which do not copy: the copy
