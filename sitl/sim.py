@@ -122,7 +122,7 @@ class FaultTruth:
 class _CompiledTicks:
     """The compiled ticks' vectors (sitl.sim_kernel K_*/V_*), scratch and argument tuple."""
 
-    __slots__ = ("ki", "kv", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "row_width", "packed",
+    __slots__ = ("ki", "kv", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "ev_tick", "row_width", "packed",
                  "kernel_args", "no_rows")
 
     def __init__(self, n_rotors: int) -> None:
@@ -132,6 +132,8 @@ class _CompiledTicks:
         self.mix_work = np.zeros((4, n_rotors))
         self.mix_arrays: tuple[Mixer, np.ndarray, np.ndarray] | None = None
         self.ev_rows = np.zeros((0, K.EVENT_FIELDS))
+        #: the head of ev_rows with room for one tick's events (advance's stop_on_event)
+        self.ev_tick = self.ev_rows
         self.row_width = K.row_width(n_rotors)
         #: what the vectors were packed from (Simulator._packed_key)
         self.packed: tuple[object, ...] = ()
@@ -204,25 +206,25 @@ class Simulator:
         hover_w2 = prof.hover_omega_sq_rad2_s2
         spin = ini.hover_rotors and ini.armed
         self._omega = np.full(self.n_rotors, math.sqrt(hover_w2) if spin else 0.0)
-        self.rotor_cmd_omega_sq: tuple[float, ...] = (hover_w2 if spin else 0.0,) * self.n_rotors
-        self.u_cmd: Vec4 = (prof.weight_n if spin else 0.0, 0.0, 0.0, 0.0)
-        self.saturated = False
-        self.disturbance_u: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self._rotor_cmd_omega_sq: tuple[float, ...] = (hover_w2 if spin else 0.0,) * self.n_rotors
+        self._u_cmd: Vec4 = (prof.weight_n if spin else 0.0, 0.0, 0.0, 0.0)
+        self._saturated = False
+        self._disturbance_u: Vec4 = (0.0, 0.0, 0.0, 0.0)
 
-        self.controller = CascadeController(prof, sc.control, 1.0 / sc.rates.control_hz)
+        self._controller = CascadeController(prof, sc.control, 1.0 / sc.rates.control_hz)
         self._ground_floor_m = sc.control.ground_ref_floor_m
         self._pftc = sc.controller == "pftc"
         self._comp = sc.compensation
         self._mixer = prof.mixer(sc.compensation.effectiveness)
         self._forward = prof.mixer()
-        self.engine_mul: list[float] = list(sc.engine_mul) if sc.engine_mul else [1.0] * self.n_rotors
+        self._engine_mul: list[float] = list(sc.engine_mul) if sc.engine_mul else [1.0] * self.n_rotors
         self._faults = FaultSet(sc.faults, prof.thrust_coeff_n_s2, self._forward.matrix)
 
         self._target = Target(ini.pos_m, (0.0, 0.0, 0.0), ini.euler_rad[2])
         self._target_t0_s = 0.0
         self._traj: Trajectory | None = sc.trajectory.build()
         self._traj_t0_s = 0.0
-        self.reference = self._reference(0.0)
+        self._ref = self._reference(0.0)
         self._y: tuple[float, ...] = tuple(self._s.tolist())
         self._y_time_s = 0.0
         self._omega_target = self._omega.copy()
@@ -242,6 +244,9 @@ class Simulator:
         # what advance() hands the compiled ticks, in one attribute: step() reads this object's
         # attributes at every tick, and each one more makes its dict lookups a little slower
         self._kc = _CompiledTicks(self.n_rotors)
+        #: the compiled ticks' vectors hold newer state than the Python attributes they are
+        #: unpacked into (:meth:`_sync`): set by a compiled advance, cleared by the first look
+        self._in_vectors = False
 
     # -- clock ------------------------------------------------------------------------------
     @property
@@ -256,30 +261,119 @@ class Simulator:
     def time_usec(self) -> int:
         return self.tick * 1_000_000 // self._physics_hz
 
+    # -- what the compiled ticks change (unpacked on first look: :meth:`_sync`) --------------
+    @property
+    def controller(self) -> CascadeController:
+        """The cascade controller (its altitude integral as the last tick left it)."""
+        if self._in_vectors:
+            self._sync()
+        return self._controller
+
+    @controller.setter
+    def controller(self, ctl: CascadeController) -> None:
+        self._sync()
+        self._controller = ctl
+
+    @property
+    def engine_mul(self) -> list[float]:
+        """ArduPilot's SIM_ENGINE_MUL per rotor (1: healthy); a list a caller may change in place."""
+        if self._in_vectors:
+            self._sync()
+        return self._engine_mul
+
+    @engine_mul.setter
+    def engine_mul(self, mul: list[float]) -> None:
+        self._sync()
+        self._engine_mul = mul
+
+    @property
+    def rotor_cmd_omega_sq(self) -> tuple[float, ...]:
+        """ω² commanded to each rotor at the last control tick."""
+        if self._in_vectors:
+            return tuple(self._kc.cmd_arr.tolist())
+        return self._rotor_cmd_omega_sq
+
+    @rotor_cmd_omega_sq.setter
+    def rotor_cmd_omega_sq(self, cmd: tuple[float, ...]) -> None:
+        self._sync()
+        self._rotor_cmd_omega_sq = cmd
+
+    @property
+    def u_cmd(self) -> Vec4:
+        """U (thrust, three moments) commanded at the last control tick."""
+        if self._in_vectors:
+            self._sync()
+        return self._u_cmd
+
+    @u_cmd.setter
+    def u_cmd(self, u: Vec4) -> None:
+        self._sync()
+        self._u_cmd = u
+
+    @property
+    def saturated(self) -> bool:
+        """The mixer saturated at the last control tick."""
+        if self._in_vectors:
+            self._sync()
+        return self._saturated
+
+    @saturated.setter
+    def saturated(self, sat: bool) -> None:
+        self._sync()
+        self._saturated = sat
+
+    @property
+    def reference(self) -> Reference:
+        """The reference of the last control tick."""
+        if self._in_vectors:
+            self._sync()
+        return self._ref
+
+    @reference.setter
+    def reference(self, ref: Reference) -> None:
+        self._sync()
+        self._ref = ref
+
+    @property
+    def disturbance_u(self) -> Vec4:
+        """The actuator disturbance of the last tick."""
+        if self._in_vectors:
+            self._sync()
+        return self._disturbance_u
+
+    @disturbance_u.setter
+    def disturbance_u(self, d: Vec4) -> None:
+        self._sync()
+        self._disturbance_u = d
+
     # -- commands ---------------------------------------------------------------------------
     def arm(self) -> None:
+        self._sync()
         if not self.armed:
             self.armed = True
-            self.controller.reset()
+            self._controller.reset()
             self._event(EventKind.ARMED)
 
     def disarm(self) -> None:
+        self._sync()
         if self.armed:
             self.armed = False
-            self.controller.reset()
+            self._controller.reset()
             self._rotor_loss = None
-            self.rotor_cmd_omega_sq = (0.0,) * self.n_rotors
-            self.u_cmd = (0.0, 0.0, 0.0, 0.0)
+            self._rotor_cmd_omega_sq = (0.0,) * self.n_rotors
+            self._u_cmd = (0.0, 0.0, 0.0, 0.0)
             self._update_motor_targets()
             self._event(EventKind.DISARMED)
 
     def set_target(self, target: Target) -> None:
         """Position setpoint; a trajectory, while set, overrides it."""
+        self._sync()
         self._target = target
         self._target_t0_s = self.time_s
 
     def set_trajectory(self, traj: Trajectory | None) -> None:
         """Follow ``traj`` with its time 0 at now; ``None`` returns to the target."""
+        self._sync()
         self._traj = traj
         self._traj_t0_s = self.time_s
 
@@ -288,6 +382,7 @@ class Simulator:
         control tick until disarmed: hold the present horizontal position, descend, motors off at
         touchdown. Raises :class:`sitl.rotor_loss.RotorLossError` if the vehicle has no such
         equilibrium."""
+        self._sync()
         if not 1 <= lost_rotor <= self.n_rotors:
             raise SimError(f"rotor {lost_rotor} does not exist (1..{self.n_rotors})")
         s = self._s
@@ -301,6 +396,7 @@ class Simulator:
         return self._rotor_loss
 
     def set_controller(self, name: str) -> None:
+        self._sync()
         if name not in ("normal", "pftc"):
             raise SimError(f"unknown controller {name!r} (normal, pftc)")
         self._pftc = name == "pftc"
@@ -311,14 +407,16 @@ class Simulator:
 
     def set_control_config(self, cfg: ControlConfig) -> None:
         """New gains and limits for the cascade; the altitude integrator carries over (no bump)."""
-        old = self.controller
+        self._sync()
+        old = self._controller
         new = CascadeController(self.profile, cfg, old.dt_s)
         new.integral_m_s = old.integral_m_s
-        self.controller = new
+        self._controller = new
         self.scenario = self.scenario.replace(control=cfg)
 
     def set_noise(self, noise: NoiseConfig) -> None:
         """New noise powers from now on; the random streams continue (same seed, same run)."""
+        self._sync()
         self._build_noise(noise)
         self.scenario = self.scenario.replace(noise=noise)
 
@@ -328,9 +426,10 @@ class Simulator:
         self._act = (BandLimitedNoise(self._act_rng, nz.actuator_power, nz.sample_time_s)
                      if nz.has_actuator_noise else None)
         if self._act is None:
-            self.disturbance_u = (0.0, 0.0, 0.0, 0.0)
+            self._disturbance_u = (0.0, 0.0, 0.0, 0.0)
 
     def set_compensation(self, comp: Compensation) -> None:
+        self._sync()
         eff = comp.effectiveness
         if eff is not None and len(eff) != self.n_rotors:
             raise SimError(f"effectiveness needs {self.n_rotors} entries, got {len(eff)}")
@@ -342,12 +441,14 @@ class Simulator:
         return self._comp
 
     def add_fault(self, fault: Fault) -> None:
+        self._sync()
         if fault.target == "rotor" and not 1 <= fault.rotor <= self.n_rotors:
             raise SimError(f"rotor {fault.rotor} does not exist (1..{self.n_rotors})")
         self._faults.add(fault)
 
     def clear_faults(self, rotor: int | None = None) -> None:
         """Remove all faults (``None``) or those on one rotor."""
+        self._sync()
         self._faults.remove(lambda f: rotor is None or (f.target == "rotor" and f.rotor == rotor))
 
     @property
@@ -367,12 +468,15 @@ class Simulator:
         return tuple(self._s.tolist())
 
     def measurement(self) -> Measurement:
-        y = self._y
-        return Measurement(self._y_time_s, (y[0], y[1], y[2]), (y[3], y[4], y[5]),
+        y = self.measurement_vector
+        y_time_s = float(self._kc.kv[K.V_Y_TIME]) if self._in_vectors else self._y_time_s
+        return Measurement(y_time_s, (y[0], y[1], y[2]), (y[3], y[4], y[5]),
                            (y[6], y[7], wrap_pi(y[8])), (y[9], y[10], y[11]))
 
     @property
     def measurement_vector(self) -> tuple[float, ...]:
+        if self._in_vectors:
+            return tuple(self._kc.kv[K.V_Y:K.V_Y + K.N_SENSOR].tolist())
         return self._y
 
     @property
@@ -437,7 +541,9 @@ class Simulator:
         """
         if n_ticks <= 0:
             return 0
-        if self.use_kernel and self._kernel_supported():
+        # in the vectors, the configuration is the one the last compiled call ran (every command
+        # looks at the Simulator first, :meth:`_sync`): supported
+        if self.use_kernel and (self._in_vectors or self._kernel_supported()):
             return self._advance_compiled(n_ticks, recorder, record_every, stop_on_crash, stop_on_event)
         done = 0
         n_events = len(self._events)
@@ -458,15 +564,15 @@ class Simulator:
         cascade controller (normal or PFTC), no rotor-loss landing (its law runs per tick,
         :mod:`sitl.rotor_loss`), and no ``engine_mul`` (nor its shadow motors, which live until the
         next control tick after engine_mul returns to 1)."""
-        return (self.controller_name in _KERNEL_CONTROLLERS and type(self.controller) is CascadeController
+        return (self.controller_name in _KERNEL_CONTROLLERS and type(self._controller) is CascadeController
                 and self._rotor_loss is None and self._omega_h_target is None
-                and self.engine_mul.count(1.0) == len(self.engine_mul))
+                and self._engine_mul.count(1.0) == len(self._engine_mul))
 
     def _advance_compiled(self, n_ticks: int, recorder: RowRecorder | None, record_every: int,
                           stop_on_crash: bool, stop_on_event: bool = False) -> int:
-        ki = self._kc.ki
-        key = self._packed_key()
-        if key != self._kc.packed:
+        kc = self._kc
+        ki = kc.ki
+        if not self._in_vectors and self._packed_key() != kc.packed:
             self._pack()
         else:
             # what the vectors hold is the state the last call left, but for the flags a caller
@@ -474,16 +580,14 @@ class Simulator:
             ki[K.K_GND] = self.on_ground
             ki[K.K_CRASH] = self.crashed
             ki[K.K_ARMED] = self.armed
-        ev = self._kc.ev_rows
-        if stop_on_event:
-            # room for one tick's events only: the kernel returns after the first tick that has any
-            ev = ev[:2 * len(self._faults.faults) + K.CONTACT_EVENTS_PER_TICK]
+        # room for one tick's events only: the kernel returns after the first tick that has any
+        ev = kc.ev_tick if stop_on_event else kc.ev_rows
         every = max(0, record_every)
         if every:
-            rows = np.empty(((self.tick + n_ticks) // every - self.tick // every, self._kc.row_width))
+            rows = np.empty(((self.tick + n_ticks) // every - self.tick // every, kc.row_width))
         else:
-            rows = self._kc.no_rows
-        args = self._kc.kernel_args
+            rows = kc.no_rows
+        args = kc.kernel_args
         sn = self._sensor
         an = self._act
         done = 0
@@ -507,8 +611,14 @@ class Simulator:
                 break
             if stop_on_event and ne:
                 break
-        self._unpack()
-        self._kc.packed = self._packed_key()
+        # the flags every caller looks at, at once; the rest when first looked at (_sync)
+        k = ki.tolist()
+        self.tick = k[K.K_TICK]
+        self.on_ground = k[K.K_GND] != 0
+        self.crashed = k[K.K_CRASH] != 0
+        self._faulted = k[K.K_FAULTED] != 0
+        self._omega_h = None
+        self._in_vectors = True
         if recorder is not None and r0:
             recorder.add_rows(rows[:r0], self.n_rotors)
         return done
@@ -529,8 +639,8 @@ class Simulator:
         these (a target, a noise, a mixer, a controller), changes the fault set's version or
         the tick."""
         return (self.tick, self._target, self._target_t0_s, self._traj, self._traj_t0_s, self._pftc,
-                self.controller, self.controller.integral_m_s, self._sensor, self._act, self._comp,
-                self._mixer, self._faults.version, self.rotor_cmd_omega_sq, self.u_cmd, self.saturated,
+                self._controller, self._controller.integral_m_s, self._sensor, self._act, self._comp,
+                self._mixer, self._faults.version, self._rotor_cmd_omega_sq, self._u_cmd, self._saturated,
                 self.scenario.contact)
 
     def _pack(self) -> None:
@@ -544,15 +654,16 @@ class Simulator:
         kc = self._kc
         kc.kernel_args = (ki, kv, self._s, self._omega, self._omega_target, self._w2_buf, self._chan_buf,
                           self._prod_buf, kc.cmd_arr, kc.mix_work, self._pc, self._cols,
-                          self.controller.gains, inv, coll, faults.mix, faults.table, *traj_arrays)
-        n_ev = 2 * len(faults.faults) + K.CONTACT_EVENTS_PER_TICK + _EVENT_ROWS
-        if self._kc.ev_rows.shape[0] < n_ev:
-            self._kc.ev_rows = np.zeros((n_ev, K.EVENT_FIELDS))
+                          self._controller.gains, inv, coll, faults.mix, faults.table, *traj_arrays)
+        n_tick_ev = 2 * len(faults.faults) + K.CONTACT_EVENTS_PER_TICK
+        if kc.ev_rows.shape[0] < n_tick_ev + _EVENT_ROWS:
+            kc.ev_rows = np.zeros((n_tick_ev + _EVENT_ROWS, K.EVENT_FIELDS))
+        kc.ev_tick = kc.ev_rows[:n_tick_ev]
         ki[K.K_TICK] = self.tick
         ki[K.K_GND] = self.on_ground
         ki[K.K_CRASH] = self.crashed
         ki[K.K_ARMED] = self.armed
-        ki[K.K_SAT] = self.saturated
+        ki[K.K_SAT] = self._saturated
         ki[K.K_FAULTED] = self._faulted
         ki[K.K_CTRL_EVERY] = self._control_every
         ki[K.K_RK4] = self._rk4
@@ -561,7 +672,7 @@ class Simulator:
         ki[K.K_HAS_TRAJ] = traj is not None
         if traj is not None:
             ki[K.K_TRAJ_K] = traj._segment
-        kv[K.V_INT] = self.controller.integral_m_s
+        kv[K.V_INT] = self._controller.integral_m_s
         kv[K.V_Y_TIME] = self._y_time_s
         kv[K.V_DT] = self.dt_s
         kv[K.V_WEIGHT] = self._weight_n
@@ -575,16 +686,16 @@ class Simulator:
         kv[K.V_W2HI] = mx.omega_sq_max
         kv[K.V_TRAJ_T0] = self._traj_t0_s
         kv[K.V_TGT_T0] = self._target_t0_s
-        kv[K.V_SCALE:K.V_SCALE + 4] = self.controller.pftc_scale if self._pftc else (1.0, 1.0, 1.0, 1.0)
+        kv[K.V_SCALE:K.V_SCALE + 4] = self._controller.pftc_scale if self._pftc else (1.0, 1.0, 1.0, 1.0)
         kv[K.V_UOFF:K.V_UOFF + 4] = self._comp.u_offset
         tg = self._target
         kv[K.V_TGT:K.V_TGT + 7] = (*tg.pos_m, *tg.vel_m_s, tg.yaw_rad)
         kv[K.V_Y:K.V_Y + 12] = self._y
-        ref = self.reference
+        ref = self._ref
         kv[K.V_REF:K.V_REF + 7] = (*ref.pos_m, *ref.vel_m_s, ref.yaw_rad)
-        kv[K.V_UCMD:K.V_UCMD + 4] = self.u_cmd
-        kv[K.V_DIST:K.V_DIST + 4] = self.disturbance_u
-        self._kc.cmd_arr[:] = self.rotor_cmd_omega_sq
+        kv[K.V_UCMD:K.V_UCMD + 4] = self._u_cmd
+        kv[K.V_DIST:K.V_DIST + 4] = self._disturbance_u
+        self._kc.cmd_arr[:] = self._rotor_cmd_omega_sq
         for nz, on, pos, nxt, ts, val, std in ((self._sensor, K.K_SN_ON, K.K_SN_POS, K.V_SN_NEXT, K.V_SN_TS,
                                                  K.V_SN_VAL, K.V_SN_STD),
                                                 (self._act, K.K_AN_ON, K.K_AN_POS, K.V_AN_NEXT, K.V_AN_TS,
@@ -597,25 +708,30 @@ class Simulator:
                 kv[val:val + len(nz.value)] = nz.value
                 kv[std:std + len(nz.value)] = nz.std
 
+    def _sync(self) -> None:
+        """The compiled ticks' vectors, if they hold newer state, into the Simulator's attributes
+        (every method that reads or changes them calls this first, so a command between two
+        compiled calls always finds the Simulator as :meth:`step` would have left it)."""
+        if self._in_vectors:
+            self._in_vectors = False
+            self._unpack()
+            self._kc.packed = self._packed_key()
+
     def _unpack(self) -> None:
-        """The compiled ticks' vectors back into the Simulator's attributes."""
+        """The compiled ticks' vectors back into the attributes :meth:`_advance_compiled` leaves
+        to the first look (the tick and the contact and fault flags it sets itself)."""
         k = self._kc.ki.tolist()
         v = self._kc.kv.tolist()
-        self.tick = k[K.K_TICK]
-        self.on_ground = k[K.K_GND] != 0
-        self.crashed = k[K.K_CRASH] != 0
-        self.saturated = k[K.K_SAT] != 0
-        self._faulted = k[K.K_FAULTED] != 0
-        self._omega_h = None
+        self._saturated = k[K.K_SAT] != 0
         if self._traj is not None:
             self._traj._segment = k[K.K_TRAJ_K]
-        self.controller.integral_m_s = v[K.V_INT]
+        self._controller.integral_m_s = v[K.V_INT]
         self._y_time_s = v[K.V_Y_TIME]
         self._y = tuple(v[K.V_Y:K.V_Y + 12])
         r = K.V_REF
-        self.reference = Reference((v[r], v[r + 1], v[r + 2]), (v[r + 3], v[r + 4], v[r + 5]), v[r + 6])
-        self.u_cmd = (v[K.V_UCMD], v[K.V_UCMD + 1], v[K.V_UCMD + 2], v[K.V_UCMD + 3])
-        self.rotor_cmd_omega_sq = tuple(self._kc.cmd_arr.tolist())
+        self._ref = Reference((v[r], v[r + 1], v[r + 2]), (v[r + 3], v[r + 4], v[r + 5]), v[r + 6])
+        self._u_cmd = (v[K.V_UCMD], v[K.V_UCMD + 1], v[K.V_UCMD + 2], v[K.V_UCMD + 3])
+        self._rotor_cmd_omega_sq = tuple(self._kc.cmd_arr.tolist())
         for nz, pos, nxt, val in ((self._sensor, K.K_SN_POS, K.V_SN_NEXT, K.V_SN_VAL),
                                   (self._act, K.K_AN_POS, K.V_AN_NEXT, K.V_AN_VAL)):
             if nz is not None:
@@ -624,7 +740,7 @@ class Simulator:
                 nz.value = tuple(v[val:val + len(nz.value)])
         if self._act is not None:
             d = K.V_DIST
-            self.disturbance_u = (v[d], v[d + 1], v[d + 2], v[d + 3])
+            self._disturbance_u = (v[d], v[d + 1], v[d + 2], v[d + 3])
 
     def _kernel_event(self, row: np.ndarray) -> None:
         """One event row of the compiled ticks (code, tick, a, b) as the SimEvent step() makes."""
@@ -648,6 +764,8 @@ class Simulator:
     # -- the tick ---------------------------------------------------------------------------
     def step(self) -> None:
         """Exactly one physics tick."""
+        if self._in_vectors:
+            self._sync()
         tick = self.tick
         t = tick / self._physics_hz
         if tick % self._control_every == 0:
@@ -681,7 +799,7 @@ class Simulator:
         e0 = e1 = e2 = e3 = 0.0
         if self._act is not None:
             d = self._act.at(t)
-            self.disturbance_u = (d[0], d[1], d[2], d[3])
+            self._disturbance_u = (d[0], d[1], d[2], d[3])
             e0, e1, e2, e3 = d[0], d[1], d[2], d[3]
         # (2) motor lag, (3) faults after the motors (on ω²; the motor state stays healthy),
         # (4) eq. 1 and the ground test: compiled (sitl.physics.plant_tick, sitl.faults)
@@ -716,28 +834,28 @@ class Simulator:
             self._y = tuple(s)
         self._y_time_s = t
         ref = self._reference(t)
-        self.reference = ref
+        self._ref = ref
         if not self.armed:
-            self.rotor_cmd_omega_sq = (0.0,) * self.n_rotors
-            self.u_cmd = (0.0, 0.0, 0.0, 0.0)
+            self._rotor_cmd_omega_sq = (0.0,) * self.n_rotors
+            self._u_cmd = (0.0, 0.0, 0.0, 0.0)
             return
         rl = self._rotor_loss
         if rl is not None:
             # controller selection: the rotor-loss law replaces the cascade, the compensation and
             # the mixer; it turns the motors off at touchdown and the vehicle disarms
-            self.rotor_cmd_omega_sq, self.u_cmd = rl.update(self._y, self.on_ground)
-            self.saturated = False
+            self._rotor_cmd_omega_sq, self._u_cmd = rl.update(self._y, self.on_ground)
+            self._saturated = False
             if rl.landed:
                 self.disarm()
             return
-        integrate = not self.on_ground and not self.saturated
-        un = self.controller.update(self._y, ref, integrate, self._pftc)
+        integrate = not self.on_ground and not self._saturated
+        un = self._controller.update(self._y, ref, integrate, self._pftc)
         o = self._comp.u_offset
         u = (un[0] + o[0], un[1] + o[1], un[2] + o[2], un[3] + o[3])
-        self.u_cmd = u
+        self._u_cmd = u
         mix = self._mixer.allocate(u)
-        self.saturated = mix.saturated
-        self.rotor_cmd_omega_sq = mix.omega_sq_cmd
+        self._saturated = mix.saturated
+        self._rotor_cmd_omega_sq = mix.omega_sq_cmd
 
     def _reference(self, t: float) -> Reference:
         if self._traj is not None:
@@ -756,8 +874,8 @@ class Simulator:
 
     def _update_motor_targets(self) -> None:
         """Rotor speed each ESC drives toward: the command (through engine_mul), as ω."""
-        cmd = self.rotor_cmd_omega_sq
-        mul = self.engine_mul
+        cmd = self._rotor_cmd_omega_sq
+        mul = self._engine_mul
         if mul.count(1.0) != len(mul):
             self._omega_h_target = np.array([math.sqrt(c) if c > 0.0 else 0.0 for c in cmd])
             cmd = tuple(c if k == 1.0 else self._engine_scaled(c, k) for c, k in zip(cmd, mul, strict=True))
@@ -781,7 +899,7 @@ class Simulator:
             self.crashed = True
             self._event(EventKind.CRASH, _crash_detail(speed, tilt))
         self.on_ground = True
-        self.controller.reset()
+        self._controller.reset()
         if self._rotor_loss is not None:
             self.disarm()  # the rotor-loss landing ends at touchdown: motors off at once, no hop
         s[2] = 0.0

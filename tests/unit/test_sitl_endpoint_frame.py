@@ -44,6 +44,8 @@ class SampleSim:
     rotor_pwm_us = Simulator.rotor_pwm_us
     state = Simulator.state
     state_vector = Simulator.state_vector
+    #: the sample is set in the Python attributes, never left in the compiled ticks' vectors
+    _in_vectors = False
 
     def __init__(self, profile: Any, n_rotors: int) -> None:
         self.profile = profile
