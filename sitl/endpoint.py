@@ -737,9 +737,11 @@ class Endpoint:
         credit_s = 0.0
         input_ready = False
         lockstep = self.lockstep
+        # off, the lockstep never holds: not asked, twice a wake
+        lockstep_on = lockstep.ahead_ms is not None
         while not self._stop and (end_tick is None or sim.tick < end_tick):
             now = self.clock()
-            if lockstep.hold(sim.time_boot_ms, now):
+            if lockstep_on and lockstep.hold(sim.time_boot_ms, now):
                 # waiting for the companion: no sim time passes, nothing is due but its input
                 if pacer.sleep(lockstep.release_at_s(), fds):
                     self._on_input_while_waiting(self.clock() + credit_max_s)
@@ -751,7 +753,8 @@ class Endpoint:
                 pacer.resync_if_far_behind(now, sim.time_s, st)
                 periods = 0
                 last_start = None if self.cfg.per_tick else self._last_due_start(now)
-                while pacer.target(sim.time_s) <= now and not lockstep.hold(sim.time_boot_ms, now):
+                while pacer.target(sim.time_s) <= now and not (
+                        lockstep_on and lockstep.hold(sim.time_boot_ms, now)):
                     n = self._period(end_tick, poll=False, last_start=last_start)
                     if not n:
                         return
@@ -776,7 +779,7 @@ class Endpoint:
         sim = self.sim
         ce = self.control_every
         due_us = min(self._next_due_us, self._next_comp_state_us)
-        if any(link.param_queue for link in self.links):
+        if self._param_bursts():
             due_us = 0
         due_tick = -(-due_us * self.physics_hz // US_PER_S)
         control_tick = -(-due_tick // ce) * ce
@@ -790,6 +793,8 @@ class Endpoint:
         period by period) and the lockstep does not hold it."""
         hz = self.physics_hz
         last = self.pacer.last_due_tick(now, self.sim.tick, hz)
+        if self.lockstep.ahead_ms is None:
+            return last
         bound_ms = self.lockstep.hold_from_ms(now)
         if bound_ms is not None:
             # time_boot_ms = tick * 1000 // hz reaches bound_ms from tick ceil(bound_ms * hz / 1000) on
@@ -822,13 +827,20 @@ class Endpoint:
     def _steady(self) -> bool:
         """Whether a control period would do nothing but count itself (given no frame is due)."""
         modes = self.modes
-        if any(link.param_queue for link in self.links):
+        if self._param_bursts():
             return False
         if modes.armed and (modes.compensation_active or modes.failsafe_active):
             return False  # the thrust observer, the hold's expiry and the failsafe act per period
         if self.comp.failsafe and not modes.failsafe_active:
             return False
         return modes.steady()
+
+    def _param_bursts(self) -> bool:
+        """Whether a link has a parameter burst to send (a loop: no generator made at every wake)."""
+        for link in self.links:
+            if link.param_queue:
+                return True
+        return False
 
     def _period(self, end_tick: int | None, poll: bool, last_start: int | None = None) -> int:
         """Step the simulator through the control periods up to the next one that needs Python
@@ -894,7 +906,8 @@ class Endpoint:
             self._send_comp_state(stamp_us)
         if self.on_frame is not None and (self.cfg.per_tick or stamp_us >= self._hook_due_us()):
             self.on_frame(stamp_us)
-        self._control_period(self.clock(), poll)
+        # the wall time is the input's budget, read only when polling
+        self._control_period(self.clock() if poll else 0.0, poll)
         for link in links:
             link.end_batch()
         return periods
