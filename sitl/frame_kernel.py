@@ -451,7 +451,7 @@ class FramePacker:
         self._pack = fast_callable(pack_frame)
         self.inp = inp = np.zeros(n_inp(n))
         self._truth = in_truth(n)
-        self._views()
+        self._sample_struct = struct.Struct(f"={self._truth - IN_Y}d")
         self._truth_struct = struct.Struct(f"={n_inp(n) - self._truth}d")
         #: io's head for k messages: IO_N .. IO_COMPID, then the k indices
         self._head_structs = [struct.Struct(f"={IO_IDS + k}q") for k in range(len(FRAME_MESSAGES) + 1)]
@@ -479,20 +479,13 @@ class FramePacker:
         twin.out, twin.io, twin.inp = self.out.copy(), self.io.copy(), self.inp.copy()
         twin._inp_bytes = twin.inp.data.cast("B")
         twin._io_bytes = twin.io.data.cast("B")
-        twin._views()
         return twin
-
-    def _views(self) -> None:
-        """The frame sample's three vectors in ``inp`` (the simulator copies into them)."""
-        n = self.n_rotors
-        self._y_in = self.inp[IN_Y:IN_CMD]
-        self._cmd_in = self.inp[IN_CMD:IN_CMD + n]
-        self._eff_in = self.inp[IN_CMD + n:IN_CMD + 2 * n]
 
     def sample(self, sim: Any, stamp_us: int) -> None:
         """The frame at ``stamp_us``: the measurement and the rotors' ω² the messages are made of
         (FTC_SIM_TRUTH's sample is taken by :meth:`sample_truth`, in frames that send it)."""
-        sim.frame_sample_into(self._y_in, self._cmd_in, self._eff_in)
+        self._sample_struct.pack_into(self._inp_bytes, IN_Y * WORD_BYTES, *sim.measurement_vector,
+                                      *sim.rotor_cmd_omega_sq, *sim.rotor_omega_sq_effective)
         self.io[IO_STAMP_US] = stamp_us
         self.truth_sampled = False
 

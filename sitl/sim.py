@@ -122,14 +122,12 @@ class FaultTruth:
 class _CompiledTicks:
     """The compiled ticks' vectors (sitl.sim_kernel K_*/V_*), scratch and argument tuple."""
 
-    __slots__ = ("ki", "kv", "y", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "ev_tick", "row_width",
-                 "packed", "kernel_args", "no_rows")
+    __slots__ = ("ki", "kv", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "ev_tick", "row_width", "packed",
+                 "kernel_args", "no_rows")
 
     def __init__(self, n_rotors: int) -> None:
         self.ki = np.zeros(K.N_KI, dtype=np.int64)
         self.kv = np.zeros(K.N_KV)
-        #: the last measurement in kv
-        self.y = self.kv[K.V_Y:K.V_Y + K.N_SENSOR]
         self.cmd_arr = np.zeros(n_rotors)
         self.mix_work = np.zeros((4, n_rotors))
         self.mix_arrays: tuple[Mixer, np.ndarray, np.ndarray] | None = None
@@ -478,24 +476,8 @@ class Simulator:
     @property
     def measurement_vector(self) -> tuple[float, ...]:
         if self._in_vectors:
-            return tuple(self._kc.y.tolist())
+            return tuple(self._kc.kv[K.V_Y:K.V_Y + K.N_SENSOR].tolist())
         return self._y
-
-    def frame_sample_into(self, y: np.ndarray, cmd: np.ndarray, eff: np.ndarray) -> None:
-        """What a telemetry frame is made of into three float64 vectors: :attr:`measurement_vector`
-        (12), :attr:`rotor_cmd_omega_sq` and :attr:`rotor_omega_sq_effective` (n each), the same
-        values, copied straight from the compiled ticks' vectors while they hold the state."""
-        if not self._in_vectors:
-            y[:] = self.measurement_vector
-            cmd[:] = self.rotor_cmd_omega_sq
-            eff[:] = self.rotor_omega_sq_effective
-            return
-        np.copyto(y, self._kc.y)
-        np.copyto(cmd, self._kc.cmd_arr)
-        if self._faulted:
-            np.copyto(eff, self._w2_buf)
-        else:
-            np.multiply(self._omega, self._omega, out=eff)
 
     @property
     def rotor_pwm_us(self) -> tuple[float, ...]:

@@ -44,7 +44,6 @@ class SampleSim:
     rotor_pwm_us = Simulator.rotor_pwm_us
     state = Simulator.state
     state_vector = Simulator.state_vector
-    frame_sample_into = Simulator.frame_sample_into
     #: the sample is set in the Python attributes, never left in the compiled ticks' vectors
     _in_vectors = False
 
