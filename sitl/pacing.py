@@ -97,7 +97,9 @@ class Pacer:
             st.deadline_misses += 1
         if lag > st.max_lag_s:
             st.max_lag_s = lag
-        self.resync_if_far_behind(now, sim_s, st)
+        if lag > RESYNC_LAG_S:  # resync_if_far_behind, with the lag already in hand
+            st.resyncs += 1
+            self.anchor(now, sim_s)
         return lag
 
     def resync_if_far_behind(self, now: float, sim_s: float, st: LoopStats) -> None:

@@ -10,6 +10,7 @@ the MAVLink packets in them (a frame goes out as one datagram).
     python -m tools.bench_endpoint --realtime-cpu [--baseline DIR] [--rounds 3] [--wall-s 20]
     python -m tools.bench_endpoint --packer [--n 20000]
     python -m tools.bench_endpoint --frame [--n 20000]
+    python -m tools.bench_endpoint --profile-wake [--wall-s 10]
 
 speedup 0 is unpaced (the loop's ceiling); a paced run reports deadline misses at that speedup.
 
@@ -28,6 +29,10 @@ ACTUATOR_OUTPUT_STATUS; with GLOBAL_POSITION_INT and FTC_SIM_TRUTH as a second r
 packed in Python (:class:`sitl.telemetry.TelemetryBuilder` and :mod:`sitl.packer`) against one
 compiled call (:mod:`sitl.frame_kernel`), the same bytes checked; a hot loop, so the figures are
 the floor (a process woken from ``select`` pays several times each).
+
+``--profile-wake``: where the CPU of one paced loop goes (the 300 s rectangle at ``--speedup 1``
+in-process for ``--wall-s``): each part of a wake wrapped in a timer of the thread's CPU time, µs
+per wake (the wrappers cost a little each; the parts nest, so they do not add up).
 """
 
 from __future__ import annotations
@@ -290,6 +295,55 @@ def frame_cost(n: int, repeats: int = 5) -> list[dict[str, Any]]:
     return rows
 
 
+#: the parts of a paced loop's wake that --profile-wake times: (label, owner, method)
+WAKE_PARTS = (("period (all)", "endpoint", "_period"), ("sim.advance", "sim", "advance"),
+              ("frame", "endpoint", "_send_frame"), ("frame sample", "frame", "sample"),
+              ("frame pack+queue", "link", "send_frame_run"), ("stream schedule", "streams", "due"),
+              ("control period", "endpoint", "_control_period"), ("modes.update", "modes", "update"),
+              ("look tick", "endpoint", "_look_tick"), ("last due start", "endpoint", "_last_due_start"),
+              ("wake tick", "endpoint", "_wake_tick"), ("sendto (end_batch)", "link", "end_batch"),
+              ("select (pacer.sleep)", "pacer", "sleep"))
+
+
+def profile_wake(wall_s: float) -> dict[str, Any]:
+    """The paced loop's CPU per wake and per part (see the module's docstring)."""
+    from sitl.scenario import load_scenario
+
+    drain, port = _start_drain()
+    try:
+        sim = Simulator(load_scenario(REALTIME_SCENARIO))
+        link = Link(f"udpout:127.0.0.1:{port}", 1, 1)
+        ep = Endpoint(sim, [link], EndpointConfig(speedup=1.0))
+        owners = {"endpoint": ep, "sim": sim, "frame": ep.frame_packer, "link": link,
+                  "streams": link.streams, "modes": ep.modes, "pacer": ep.pacer}
+        spent_ns = dict.fromkeys((label for label, _, _ in WAKE_PARTS), 0)
+        clock = time.thread_time_ns
+
+        def timed(label: str, f: Callable[..., Any]) -> Callable[..., Any]:
+            def call(*a: Any, **kw: Any) -> Any:
+                t0 = clock()
+                try:
+                    return f(*a, **kw)
+                finally:
+                    spent_ns[label] += clock() - t0
+            return call
+
+        for label, owner, name in WAKE_PARTS:
+            obj = owners[owner]
+            if obj is not None:
+                setattr(obj, name, timed(label, getattr(obj, name)))
+        cpu0 = time.process_time()
+        st = ep.run(wall_s)
+        cpu_s = time.process_time() - cpu0
+        link.close()
+    finally:
+        _stop(drain)
+    wakes = max(1, st.frames)
+    return {"cpu_pct": round(100.0 * cpu_s / st.wall_s, 2), "wakes": st.frames,
+            "cpu_us_per_wake": round(cpu_s * 1e6 / wakes, 1), "deadline_misses": st.deadline_misses,
+            "parts_us_per_wake": {k: round(v / 1e3 / wakes, 1) for k, v in spent_ns.items()}}
+
+
 def _report(rows: list[dict[str, Any]], as_json: bool, line: Callable[[dict[str, Any]], str]) -> int:
     """The rows as JSON, or one line each."""
     if as_json:
@@ -320,7 +374,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="µs per frame, Python builders against the compiled frame (see above)")
     ap.add_argument("--n", type=int, default=5000, help="with --packer/--frame: packets/frames per timed run")
     ap.add_argument("--repeats", type=int, default=15, help="with --packer: timed runs, the best kept")
+    ap.add_argument("--profile-wake", action="store_true",
+                    help="CPU per wake of a paced loop and of each part of it (see above)")
     args = ap.parse_args(argv)
+    if args.profile_wake:
+        prof = profile_wake(args.wall_s)
+        if args.json:
+            print(json.dumps(prof, indent=2))
+            return 0
+        print(f"paced loop, one frame a wake: {prof['cpu_pct']:.2f} % of a core, "
+              f"{prof['cpu_us_per_wake']} µs "
+              f"per wake ({prof['wakes']} wakes, deadline misses {prof['deadline_misses']})")
+        for label, us in prof["parts_us_per_wake"].items():
+            print(f"  {label:22s} {us:7.1f} µs")
+        return 0
     if args.packer:
         return _report(packer_cost(args.n, args.repeats), args.json, lambda r: (
             f"{r['message']:24s} pymavlink {r['pymavlink_us']:5.2f} µs  "
