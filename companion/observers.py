@@ -370,6 +370,12 @@ def kernel_coefficients(channels: Sequence[DiscreteChannel], dt_s: float) -> tup
 STORE_ROOT: Path | None = None if CACHE_DIR is None else CACHE_DIR / "discretisations"
 #: the store's directory name: this many hex digits of its key
 STORE_KEY_HEX_DIGITS = 16
+#: Intervals one store keeps at most (files of ``thau.C_SIZE`` float64 each): a link whose clock
+#: jitters makes new whole-µs intervals without end; the ones a vehicle's rate and its usual
+#: jitter give are far fewer, and past the limit an interval is computed as without a store.
+MAX_STORED_INTERVALS = 512
+#: A stored interval's file name ends so
+_STORE_SUFFIX = ".f8"
 _F8 = np.dtype("<f8")
 
 
@@ -397,8 +403,10 @@ class DiscretisationStore:
     earlier process met imports it. The files hold the computed bits, so every sample's
     arithmetic is the same with or without the store. Written atomically (a temporary file
     renamed), so concurrent companions only ever read whole files; a store that cannot be
-    written or read is skipped (computed as without it). Must not touch: what the coefficients
-    are (:func:`kernel_coefficients`)."""
+    written or read is skipped (computed as without it). It holds at most
+    :data:`MAX_STORED_INTERVALS` intervals, counted once when it is opened (with what this
+    process adds): past that an interval is computed and not saved. Must not touch: what the
+    coefficients are (:func:`kernel_coefficients`)."""
 
     def __init__(self, channels: Sequence[DiscreteChannel], root: Path) -> None:
         h = hashlib.sha256(_expm_identity())
@@ -407,9 +415,13 @@ class DiscretisationStore:
                 h.update(repr(m.shape).encode())
                 h.update(np.ascontiguousarray(m, dtype=_F8).tobytes())
         self.directory = root / h.hexdigest()[:STORE_KEY_HEX_DIGITS]
+        try:
+            self.stored = sum(1 for p in self.directory.iterdir() if p.name.endswith(_STORE_SUFFIX))
+        except OSError:
+            self.stored = 0  # none yet (or unreadable: every load fails alike)
 
     def _path(self, dt_us: int) -> Path:
-        return self.directory / f"{dt_us}.f8"
+        return self.directory / f"{dt_us}{_STORE_SUFFIX}"
 
     def load(self, dt_us: int) -> tuple[float, ...] | None:
         """The stored coefficients for an interval of ``dt_us`` µs, or None."""
@@ -422,15 +434,21 @@ class DiscretisationStore:
         return tuple(np.frombuffer(data, dtype=_F8).tolist())
 
     def save(self, dt_us: int, co: Sequence[float]) -> None:
-        """Keep ``co`` for ``dt_us`` (best effort)."""
+        """Keep ``co`` for ``dt_us`` (best effort; not once the store is full)."""
+        if self.stored >= MAX_STORED_INTERVALS:
+            return
         path = self._path(dt_us)
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
+            existed = path.exists()  # a cut file rewritten is not one more interval
             tmp.write_bytes(np.asarray(co, dtype=_F8).tobytes())
             os.replace(tmp, path)
         except OSError:
             tmp.unlink(missing_ok=True)
+            return
+        if not existed:
+            self.stored += 1
 
 
 def kernel_params(profile: VehicleProfile, observer: ObserverConfig | None = None,

@@ -469,6 +469,29 @@ def test_discretisation_store_recomputes_a_cut_file(tmp_path: Path) -> None:
     assert cut.stat().st_size == thau.C_SIZE * 8  # rewritten whole
 
 
+def test_discretisation_store_keeps_at_most_its_limit(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    # A jittery clock makes new intervals without end: the store stops growing at its limit,
+    # counted with what earlier processes stored, and past it computes the same bits unsaved.
+    limit = 3
+    monkeypatch.setattr(observers, "MAX_STORED_INTERVALS", limit)
+    computed = _jittery_run(ObserverBank(PROFILE, store_root=None))  # 5 intervals: 8..12 ms
+    assert _jittery_run(ObserverBank(PROFILE, store_root=tmp_path)) == computed
+    stored = sorted(tmp_path.glob("*/*.f8"))
+    assert len(stored) == limit
+    # a later store counts what is there: nothing more is saved, what is stored is still read
+    monkeypatch.setattr(observers, "MAX_STORED_INTERVALS", limit + 1)
+    bank = ObserverBank(PROFILE, store_root=tmp_path)
+    assert bank._store is not None and bank._store.stored == limit
+    assert _jittery_run(bank) == computed
+    assert len(list(tmp_path.glob("*/*.f8"))) == limit + 1
+    monkeypatch.setattr(observers, "MAX_STORED_INTERVALS", limit)
+    for p in stored:
+        p.unlink()  # one left: a store opened over fewer fills up to the limit again
+    assert _jittery_run(ObserverBank(PROFILE, store_root=tmp_path)) == computed
+    assert len(list(tmp_path.glob("*/*.f8"))) == limit
+
+
 _STORE_PROCESS = """
 import json, sys
 from pathlib import Path
