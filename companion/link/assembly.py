@@ -166,6 +166,20 @@ class FrameAssembler:
     def on_esc_status(self, m: Any) -> None:
         self.esc_status(m.time_usec, m.index, m.rpm)
 
+    # -- the hot telemetry in wire order (the link's own decode: floats already) --------------
+    # One call per message from the link's table of hot handlers, no adapter between.
+    def actuator_status_wire(self, v: tuple[Any, ...], out: PollResult) -> None:
+        """ACTUATOR_OUTPUT_STATUS: time_usec, active, actuator[32] (only the motors' are used)."""
+        self.actuator_status(v[0], v[2:2 + self._n_rotors], out)
+
+    def esc_status_wire(self, v: tuple[Any, ...], out: PollResult) -> None:
+        """ESC_STATUS: time_usec, rpm[4], voltage[4], current[4], index."""
+        self.esc_status(v[0], v[13], v[1:5])
+
+    def servo_raw_wire(self, v: tuple[Any, ...], out: PollResult) -> None:
+        """SERVO_OUTPUT_RAW: time_usec, servo1..8, port, servo9..16."""
+        self.servo_raw(v[0], v[9], v[1:9], out)
+
     def esc_status(self, time_usec: int, index: int, rpms: Sequence[int]) -> None:
         """ESC_STATUS: the measured speeds of ESCs index..index+3 (|rpm|, either turning sense)."""
         t = int(time_usec) // US_PER_MS

@@ -201,18 +201,15 @@ class Link:
         self._ground = judge.rule
         self._asm = FrameAssembler(self.config, profile.n_rotors, profile.mixer(), self._omega, self.stats,
                                    self._events, self._streams, judge)
-        asm, n = self._asm, profile.n_rotors
+        asm = self._asm
         #: The hot telemetry's handlers (the splitter's and the replay's own decode), by message
         #: id, each given the values in wire order
         self._hot: dict[int, Callable[[tuple[Any, ...], PollResult], None]] = {
             MSG_ATTITUDE: asm.attitude,
             MSG_LOCAL_POSITION_NED: asm.position,
-            # time_usec, active, actuator[32]: only the motors' are used
-            MSG_ACTUATOR_OUTPUT_STATUS: lambda v, out: asm.actuator_status(v[0], v[2:2 + n], out),
-            # time_usec, rpm[4], voltage[4], current[4], index
-            mavftc.MAVLINK_MSG_ID_ESC_STATUS: lambda v, out: asm.esc_status(v[0], v[13], v[1:5]),
-            # time_usec, servo1..8, port, servo9..16
-            MSG_SERVO_OUTPUT_RAW: lambda v, out: asm.servo_raw(v[0], v[9], v[1:9], out),
+            MSG_ACTUATOR_OUTPUT_STATUS: asm.actuator_status_wire,
+            mavftc.MAVLINK_MSG_ID_ESC_STATUS: asm.esc_status_wire,
+            MSG_SERVO_OUTPUT_RAW: asm.servo_raw_wire,
         }
         self.state = LinkState.WAITING
         self.autopilot: AutopilotIdentity | None = None
