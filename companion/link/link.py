@@ -90,6 +90,8 @@ INPUT_BUDGET_S = HEARTBEAT_PERIOD_S / 50
 #: The most a signed stream keeps of a packet cut by a read: one whole packet less a byte
 MAX_STREAM_TAIL = MAX_PACKET_LEN - 1
 _START_BYTES = (STX_V2, STX_V1)
+#: Source ids no packet carries (ids are bytes): before the autopilot is found no hot telemetry is used
+_NO_SOURCE = (-1, -1)
 
 
 def _next_start(data: bytes, i: int) -> int:
@@ -445,8 +447,8 @@ class Link:
         log = self._on_packets
         if log is not None and packets:
             log(packets, self._wall_clock())
-        return splitter.dispatch(mav, packets, tail, self._asm.have_actuator_status, self._on_hot, handle,
-                                 out)
+        return splitter.dispatch(mav, packets, tail, self._asm.have_actuator_status, self._hot,
+                                 self._autopilot_ids, handle, out)
 
     def _recv_stream(self) -> list[Any] | None:
         """TCP: pymavlink's ``parse_buffer`` (packets may straddle reads)."""
@@ -566,15 +568,11 @@ class Link:
                 self._check_lost(self._replay_now_s)
         self._handle_message(msg, out)
 
-    def _on_hot(self, mid: int, src_system: int, src_component: int, v: tuple[Any, ...],
-                out: PollResult) -> None:
-        """Hot telemetry of a datagram (the splitter's own decode: floats already)."""
-        self.stats.messages_in += 1
+    def _autopilot_ids(self) -> tuple[int, int]:
+        """Whose hot telemetry a datagram's splitter hands over: the autopilot's ids (none
+        before it is found: ids no packet carries)."""
         ap = self.autopilot
-        if ap is None or src_system != ap.system_id or src_component != ap.component_id:
-            self.stats.not_autopilot += 1
-            return
-        self._hot[mid](v, out)
+        return _NO_SOURCE if ap is None else (ap.system_id, ap.component_id)
 
     def _replay_clock(self, t_s: float) -> None:
         """A replay's record at ``t_s`` (its stamp): the link's clock, and the loss declared at

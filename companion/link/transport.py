@@ -18,7 +18,7 @@ import selectors
 import socket
 import struct
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -279,20 +279,29 @@ def hot_values(data: bytes, start: int, end: int, decoder: HotDecoder) -> tuple[
     return unpacker.unpack(data[p:p + mlen] + bytes(need - mlen))  # trailing-zero truncation: pad back
 
 
-#: Takes each hot telemetry message of a datagram: (msg_id, src_system, src_component, values in
-#: wire order, the caller's ``out``)
-HotHandler = Callable[[int, int, int, tuple[Any, ...], Any], None]
+#: Takes each hot telemetry message of a datagram: (its values in wire order, the caller's ``out``)
+HotHandler = Callable[[tuple[Any, ...], Any], None]
 #: Takes each other message of a datagram, decoded: (the message object, the caller's ``out``)
 MessageHandler = Callable[[Any, Any], None]
-
-
-def _append_hot(msg_id: int, src_system: int, src_component: int, values: tuple[Any, ...],
-                out: list[Any]) -> None:
-    out.append((msg_id, src_system, src_component, values))
+#: The (system id, component id) whose hot telemetry is handed over, asked again after each
+#: decoded message (a HEARTBEAT may have found the autopilot); None: every source's
+SourceIds = Callable[[], tuple[int, int] | None]
 
 
 def _append_message(msg: Any, out: list[Any]) -> None:
     out.append(msg)
+
+
+def _any_source() -> None:
+    return None
+
+
+def _collect_hot(msg_id: int, ids: tuple[int, int]) -> HotHandler:
+    """:meth:`DatagramSplitter.split`'s handler: appends ``(msg_id, src_system, src_component,
+    values)``."""
+    def collect(values: tuple[Any, ...], out: list[Any]) -> None:
+        out.append((msg_id, *ids, values))
+    return collect
 
 
 class DatagramSplitter:
@@ -301,12 +310,13 @@ class DatagramSplitter:
     pymavlink's decode builds a message object field by field (~9–13 µs per message here); the
     link needs only the values of its telemetry, so these are checked and unpacked here with the
     same checks (length, CRC with the message's CRC_EXTRA; MAVLink 2 trailing-zero truncation is
-    undone by padding). A hot message is handed over as its values (wire order) with its source
-    ids, no object made (:meth:`dispatch`; :meth:`split` makes the tuple ``(msg_id, src_system,
-    src_component, values)``). A signed packet is decoded alike (its payload is where it is
-    unsigned; the 13-byte signature block follows the CRC): it reaches the splitter only after
-    its signature was verified. MAVLink 1 and bytes that do not frame take pymavlink's parser.
-    tests/unit/test_link_frames.py checks the values equal pymavlink's.
+    undone by padding). A hot message from the source asked for is handed straight to its
+    handler (:meth:`dispatch`, one table by message id: no layer between the socket's datagram
+    and the frame assembly) as its values in wire order, no object made; :meth:`split` makes the
+    tuple ``(msg_id, src_system, src_component, values)``. A signed packet is decoded alike (its
+    payload is where it is unsigned; the 13-byte signature block follows the CRC): it reaches
+    the splitter only after its signature was verified. MAVLink 1 and bytes that do not frame
+    take pymavlink's parser. tests/unit/test_link_frames.py checks the values equal pymavlink's.
     """
 
     def __init__(self, n_rotors: int, stats: LinkStats) -> None:
@@ -324,7 +334,11 @@ class DatagramSplitter:
             for p in packets:
                 log(p, wall_s)
         out: list[Any] = []
-        self.dispatch(mav, packets, tail, servo_skipped, _append_hot, _append_message, out)
+        for p in packets:  # a packet at a time: its source ids go into its tuple
+            ids = (p[V2_SYSID_OFFSET], p[V2_COMPID_OFFSET])
+            hot = {mid: _collect_hot(mid, ids) for mid in self._fast}
+            self.dispatch(mav, [p], b"", servo_skipped, hot, _any_source, _append_message, out)
+        self.dispatch(mav, [], tail, servo_skipped, {}, _any_source, _append_message, out)
         return out
 
     @staticmethod
@@ -345,14 +359,18 @@ class DatagramSplitter:
         return out, (data[i:] if i < n else b"")
 
     def dispatch(self, mav: Any, packets: list[bytes], tail: bytes, servo_skipped: bool,
-                 on_hot: HotHandler, on_message: MessageHandler, out: Any) -> int:
-        """Each of ``packets`` in order to ``on_hot`` (hot telemetry, CRC and length checked) or
-        ``on_message`` (decoded by pymavlink), then ``tail``'s messages (pymavlink's parser) to
-        ``on_message``; each with ``out``. What no consumer uses, SERVO_OUTPUT_RAW when
-        ``servo_skipped``, and what fails its checks are counted, not handed over. Returns how
-        many were handed over."""
+                 hot: Mapping[int, HotHandler], source: SourceIds, on_message: MessageHandler,
+                 out: Any) -> int:
+        """Each of ``packets`` in order to its handler in ``hot`` (hot telemetry, CRC and length
+        checked, from the ids ``source()`` gives) or to ``on_message`` (decoded by pymavlink),
+        then ``tail``'s messages (pymavlink's parser) to ``on_message``; each with ``out``. Every
+        hot message counts in ``messages_in`` (what ``on_message`` gets counts there itself);
+        one from another source counts as ``not_autopilot``. What no consumer uses,
+        SERVO_OUTPUT_RAW when ``servo_skipped``, and what fails its checks are counted, not
+        handed over. Returns how many were handed over (hot ones from any source)."""
         skip, stats = self._skip_ids, self.stats
         fast_ids, crc16, unpack = self._fast, _mcrf4xx, hot_values  # locals: this runs per message
+        ids = source()
         handed = 0
         for p in packets:
             msg_id = p[V2_MSGID_OFFSET] | (p[V2_MSGID_OFFSET + 1] << 8) | (p[V2_MSGID_OFFSET + 2] << 16)
@@ -366,7 +384,11 @@ class DatagramSplitter:
                     stats.unknown += 1  # bad CRC or length
                     continue
                 handed += 1
-                on_hot(msg_id, p[V2_SYSID_OFFSET], p[V2_COMPID_OFFSET], values, out)
+                stats.messages_in += 1
+                if ids is None or (p[V2_SYSID_OFFSET], p[V2_COMPID_OFFSET]) == ids:
+                    hot[msg_id](values, out)
+                else:
+                    stats.not_autopilot += 1
                 continue
             try:
                 msg = mav.decode(bytearray(p))
@@ -375,6 +397,7 @@ class DatagramSplitter:
                 continue
             handed += 1
             on_message(msg, out)
+            ids = source()
         if tail:
             for msg in mav.parse_buffer(tail) or []:
                 handed += 1

@@ -144,6 +144,25 @@ def test_other_systems_ignored(tmp_path: Path) -> None:
     assert link.stats.not_autopilot == 3
 
 
+def test_udp_hot_telemetry_only_from_the_autopilot_found_in_the_same_datagram() -> None:
+    # The datagram path hands the splitter's hot telemetry straight to the frame assembly: only
+    # the autopilot's, and the autopilot a HEARTBEAT found counts for the rest of its datagram.
+    from link_fakes import DatagramConnection
+
+    ap, other = FakeAutopilot(1, 1), FakeAutopilot(7, 1)
+    conn = DatagramConnection()
+    conn.chunks = [b"".join(ap.frame(40)),  # before any HEARTBEAT: nobody's telemetry is used
+                   b"".join([ap.heartbeat(), *ap.frame(50)]),
+                   b"".join([*other.frame(60), *ap.frame(70)])]
+    link = Link("fast", PELICAN, LinkConfig(dry_run=True), connection=conn)
+    samples = []
+    while conn.chunks:
+        samples += link.poll(max_messages=100, timeout_s=0.0).samples
+    assert [s.t_boot_ms for s in samples] == [50, 70]
+    assert link.stats.not_autopilot == 6  # three parts of the frame at 40 ms, three of system 7's
+    assert link.stats.messages_in == 13
+
+
 def test_gcs_heartbeat_is_not_the_autopilot(tmp_path: Path) -> None:
     gcs = FakeAutopilot(255, 190)
     mav = gcs.mav
