@@ -27,6 +27,7 @@ from companion.mavlink import connection as mavconn
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import (
     CHECKSUM_LEN,
+    CRC_SEED,
     INCOMPAT_SIGNED,
     MIN_V2_PACKET_LEN,
     SIGNATURE_LEN,
@@ -266,13 +267,16 @@ def hot_decoders(n_rotors: int) -> dict[int, HotDecoder]:
 
 def hot_values(data: bytes, start: int, end: int, decoder: HotDecoder) -> tuple[Any, ...] | None:
     """The field values (wire order) of the MAVLink 2 hot telemetry packet ``data[start:end]``,
-    or None when its CRC or length is wrong (pymavlink's checks, without its message object)."""
+    or None when its CRC or length is wrong (pymavlink's checks, without its message object).
+    Only where the dialect has its CRC function (the callers' condition for the hot path)."""
     unpacker, need, size, crc_extra = decoder
     p = start + V2_HEADER_LEN  # payload
     # v2_crc_offset inline (this runs per message): after the payload, before a signature block
     crc_at = end - CHECKSUM_LEN - (SIGNATURE_LEN if data[start + V2_INCOMPAT_OFFSET] & INCOMPAT_SIGNED else 0)
     mlen = crc_at - p
-    if mlen > size or not v2_crc_ok_at(data, start, crc_at, crc_extra, _mcrf4xx):  # type: ignore[arg-type]
+    # v2_crc_ok_at inline, likewise: one CRC call over header, payload and CRC_EXTRA
+    if mlen > size or _mcrf4xx(data[start + 1:crc_at] + crc_extra, CRC_SEED) != (  # type: ignore[misc]
+            data[crc_at] | (data[crc_at + 1] << 8)):
         return None
     if mlen >= need:
         return unpacker.unpack_from(data, p)
