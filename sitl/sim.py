@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any, Protocol
+from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -39,6 +39,8 @@ Vec4 = tuple[float, float, float, float]
 
 
 _ZERO4: Vec4 = (0.0, 0.0, 0.0, 0.0)
+#: a Simulator attribute's type (:class:`_Synced`)
+T = TypeVar("T")
 #: a healthy rotor at or below this ω² [rad²/s²] is stopped: its effectiveness is reported as 1
 _STOPPED_OMEGA_SQ = K._STOPPED_OMEGA_SQ
 #: the controllers the compiled ticks run (sitl.sim_kernel); any other runs tick by tick
@@ -153,6 +155,26 @@ def _crash_detail(speed_m_s: float, tilt_rad: float) -> str:
     return f"touchdown at {speed_m_s:.2f} m/s, tilt {math.degrees(tilt_rad):.1f} deg"
 
 
+class _Synced(Generic[T]):
+    """A Simulator attribute the compiled ticks may hold newer in their vectors: read after the
+    Simulator has unpacked them (``Simulator._sync``), and written after it, so that a write is
+    not undone by the next unpack. ``private`` is the attribute the value lives in."""
+
+    def __init__(self, private: str, doc: str) -> None:
+        self.private = private
+        self.__doc__ = doc
+
+    def __get__(self, sim: Any, owner: type | None = None) -> T:
+        if sim is None:  # looked up on the class (a stand-in borrowing it)
+            return self  # type: ignore[return-value]
+        if sim._in_vectors:
+            sim._sync()
+        return getattr(sim, self.private)  # type: ignore[no-any-return]
+
+    def __set__(self, sim: Any, value: T) -> None:
+        sim._sync()
+        setattr(sim, self.private, value)
+
 class Simulator:
     """One vehicle: :meth:`step` advances one tick in Python (the reference), :meth:`advance`
     many ticks, in one compiled call (:mod:`sitl.sim_kernel`) where :meth:`_kernel_supported`
@@ -262,29 +284,14 @@ class Simulator:
         return self.tick * 1_000_000 // self._physics_hz
 
     # -- what the compiled ticks change (unpacked on first look: :meth:`_sync`) --------------
-    @property
-    def controller(self) -> CascadeController:
-        """The cascade controller (its altitude integral as the last tick left it)."""
-        if self._in_vectors:
-            self._sync()
-        return self._controller
-
-    @controller.setter
-    def controller(self, ctl: CascadeController) -> None:
-        self._sync()
-        self._controller = ctl
-
-    @property
-    def engine_mul(self) -> list[float]:
-        """ArduPilot's SIM_ENGINE_MUL per rotor (1: healthy); a list a caller may change in place."""
-        if self._in_vectors:
-            self._sync()
-        return self._engine_mul
-
-    @engine_mul.setter
-    def engine_mul(self, mul: list[float]) -> None:
-        self._sync()
-        self._engine_mul = mul
+    controller: _Synced[CascadeController] = _Synced(
+        "_controller", "The cascade controller (its altitude integral as the last tick left it).")
+    engine_mul: _Synced[list[float]] = _Synced(
+        "_engine_mul", "ArduPilot's SIM_ENGINE_MUL per rotor (1: healthy); a list one may change in place.")
+    u_cmd: _Synced[Vec4] = _Synced("_u_cmd", "U (thrust, three moments) commanded at the last control tick.")
+    saturated: _Synced[bool] = _Synced("_saturated", "The mixer saturated at the last control tick.")
+    reference: _Synced[Reference] = _Synced("_ref", "The reference of the last control tick.")
+    disturbance_u: _Synced[Vec4] = _Synced("_disturbance_u", "The actuator disturbance of the last tick.")
 
     @property
     def rotor_cmd_omega_sq(self) -> tuple[float, ...]:
@@ -297,54 +304,6 @@ class Simulator:
     def rotor_cmd_omega_sq(self, cmd: tuple[float, ...]) -> None:
         self._sync()
         self._rotor_cmd_omega_sq = cmd
-
-    @property
-    def u_cmd(self) -> Vec4:
-        """U (thrust, three moments) commanded at the last control tick."""
-        if self._in_vectors:
-            self._sync()
-        return self._u_cmd
-
-    @u_cmd.setter
-    def u_cmd(self, u: Vec4) -> None:
-        self._sync()
-        self._u_cmd = u
-
-    @property
-    def saturated(self) -> bool:
-        """The mixer saturated at the last control tick."""
-        if self._in_vectors:
-            self._sync()
-        return self._saturated
-
-    @saturated.setter
-    def saturated(self, sat: bool) -> None:
-        self._sync()
-        self._saturated = sat
-
-    @property
-    def reference(self) -> Reference:
-        """The reference of the last control tick."""
-        if self._in_vectors:
-            self._sync()
-        return self._ref
-
-    @reference.setter
-    def reference(self, ref: Reference) -> None:
-        self._sync()
-        self._ref = ref
-
-    @property
-    def disturbance_u(self) -> Vec4:
-        """The actuator disturbance of the last tick."""
-        if self._in_vectors:
-            self._sync()
-        return self._disturbance_u
-
-    @disturbance_u.setter
-    def disturbance_u(self, d: Vec4) -> None:
-        self._sync()
-        self._disturbance_u = d
 
     # -- commands ---------------------------------------------------------------------------
     def arm(self) -> None:
