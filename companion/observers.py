@@ -644,11 +644,6 @@ class Estimate(NamedTuple):
         return any(self.detected)
 
 
-#: ``Estimate(*fields)`` without its generated ``__new__``'s Python frame (one per sample): the
-#: same tuple of the same class
-_new_estimate = tuple.__new__
-
-
 def _compiled_kernel() -> Any:
     """The compiled :func:`thau.observer_kernel` (ahead of time where built, else numba's
     dispatcher compiled for its declared types), or None without numba."""
@@ -722,7 +717,6 @@ class ObserverBank:
         self.mixer = Mixer(profile)
         n = self.n_rotors = profile.n_rotors
         self.gains = estimator_gains(profile, cfg)
-        self._max_gap_s = cfg.max_gap_s  # read per sample
         self._channels = kernel_channels(profile, cfg, det)
         self._store = None if store_root is None else DiscretisationStore(self._channels, store_root)
         pa = kernel_params(profile, cfg, det)
@@ -813,8 +807,7 @@ class ObserverBank:
     def step(self, s: Sample, freeze: bool = False, landing: bool = False) -> Estimate:
         """One sample. ``landing``: the vehicle is being landed (fault parking's LAND phase and
         after), which arms the touchdown part of the contact rule (:mod:`companion.contact`)."""
-        t_ms, pos, vel, euler, rates, cmd, _, on_ground, armed, _, _ = s
-        t = t_ms * 1e-3  # Sample.t_s, inline
+        t = s.t_boot_ms * 1e-3  # Sample.t_s, inline
         t_prev = self._t_prev
         if t_prev is not None and t <= t_prev:
             # The link drops these; if one slips through, count it and change nothing.
@@ -822,7 +815,7 @@ class ObserverBank:
             if self._last is None:
                 raise SampleOrderError(f"sample at {t} s not after {t_prev} s")
             return self._last
-        contact = self.contact.update(t, pos[2], vel[2], on_ground, landing)
+        contact = self.contact.update(t, s.position_m[2], s.velocity_m_s[2], s.on_ground, landing)
         frozen = freeze or contact
         # The interval in whole µs (the discretizations are cached per µs): the difference of two
         # float times jitters in its last bits, which would miss every per-interval cache.
@@ -840,7 +833,7 @@ class ObserverBank:
             self._need_init = True
             self._keep = True
             action = _A_FROZEN
-        elif self._need_init or dt > self._max_gap_s:
+        elif self._need_init or dt > self.cfg.max_gap_s:
             action = _A_INIT
         elif self._det_restart_s is not None and t >= self._det_restart_s:
             # End of the warm-up: restart the detection observer from the measurement. The
@@ -859,13 +852,15 @@ class ObserverBank:
             self._keep = False
         # only the steps that integrate need this interval's matrices (a gap's are not built)
         co = self._co if action < _A_RESTART or dt == self._co_dt else self._coefficients(dt)
+        cmd = s.omega_sq_cmd_rad2_s2
         if self.jit:
             self._cmd[:] = cmd
             cmd = self._cmd
-        (px, py, pz), (vx, vy, vz), (phi, theta, psi), (p, q, r) = pos, vel, euler, rates
+        (px, py, pz), (vx, vy, vz) = s.position_m, s.velocity_m_s
+        (phi, theta, psi), (p, q, r) = s.euler_rad, s.rates_rad_s
         out = self._out
         self._kernel(self._st, self._pa, co, cmd, out, self.n_rotors, fresh, action, keep, t, dt,
-                     bool(on_ground or armed is False), px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r)
+                     bool(s.on_ground or s.armed is False), px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r)
         o = out.tolist() if self.jit else out[:]
         n = self.n_rotors
         (f0, f1, f2, f3, r0, r1, r2, r3, th0, th1, th2, th3, d0, d1, d2, d3, n0, n1, n2, n3,
@@ -887,9 +882,9 @@ class ObserverBank:
             iso, changed = self.isolator.current, False
         else:
             iso, changed = self.isolator.update(t, off, True in detected)
-        e = _new_estimate(Estimate, (t_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
-                                     (th0, th1, th2, th3), detected, new, iso, changed, frozen,
-                                     (u0, u1, u2, u3), tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n])))
+        e = Estimate(s.t_boot_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
+                     (th0, th1, th2, th3), detected, new, iso, changed, frozen, (u0, u1, u2, u3),
+                     tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n]))
         self._last = e
         return e
 

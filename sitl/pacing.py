@@ -97,15 +97,16 @@ class Pacer:
             st.deadline_misses += 1
         if lag > st.max_lag_s:
             st.max_lag_s = lag
-        if lag > RESYNC_LAG_S:  # resync_if_far_behind, with the lag already in hand
-            st.resyncs += 1
-            self.anchor(now, sim_s)
+        self._resync_if(lag, now, sim_s, st)
         return lag
 
     def resync_if_far_behind(self, now: float, sim_s: float, st: LoopStats) -> None:
         """Re-anchor at ``now`` if the simulation at ``sim_s`` is more than RESYNC_LAG_S behind,
         so the loop goes on from here instead of bursting through the lost time."""
-        if now - self.target(sim_s) > RESYNC_LAG_S:
+        self._resync_if(now - self.target(sim_s), now, sim_s, st)
+
+    def _resync_if(self, lag_s: float, now: float, sim_s: float, st: LoopStats) -> None:
+        if lag_s > RESYNC_LAG_S:
             st.resyncs += 1
             self.anchor(now, sim_s)
 

@@ -90,14 +90,14 @@ def _host_features() -> Any:
         codegen.AOTCPUCodegen._customize_tm_features = saved  # type: ignore[method-assign]
 
 
-def build(out_dir: Path | None = None) -> Path:
+def build() -> Path:
     """Build the module for the kernel sources as they are; returns its path."""
     if not J.JIT_ACTIVE:
         raise AotBuildError("numba is not installed (or NUMBA_DISABLE_JIT is set)")
     if shutil.which(os.environ.get("CC", "cc")) is None and shutil.which("gcc") is None:
         raise AotBuildError("no C compiler (cc or gcc) to link the module with")
-    target = J.aot_path() if out_dir is None else out_dir / J.aot_path().name  # type: ignore[union-attr]
-    assert target is not None and J.CACHE_DIR is not None
+    target = J.aot_path()
+    assert target is not None
     J.cache_dispatchers = False  # pycc links numba's IR, which a cached kernel does not keep
     for name in AOT_MODULES:
         importlib.import_module(name)
@@ -126,7 +126,7 @@ def build(out_dir: Path | None = None) -> Path:
                 raise AotBuildError(f"pycc failed: {exc}") from exc
         built = Path(tmp) / target.name
         target.parent.mkdir(parents=True, exist_ok=True)
-        manifest = {"sources_hash": J.CACHE_DIR.name[len(J.CACHE_PREFIX):], "exports": exports}
+        manifest = {"sources_hash": J.SOURCES_HASH, "exports": exports}
         # the manifest goes last: a module without it is not loaded, so a build interrupted
         # half-way leaves the JIT in charge rather than a module of other sources
         manifest_path = target.with_name(J.AOT_MANIFEST_NAME)
@@ -141,17 +141,15 @@ def build(out_dir: Path | None = None) -> Path:
 def up_to_date() -> bool:
     """The module for these kernel sources is there, with every declared kernel in it."""
     path = J.aot_path()
-    manifest_path = path.with_name(J.AOT_MANIFEST_NAME) if path is not None else None
-    if path is None or manifest_path is None or not (path.exists() and manifest_path.exists()):
+    if path is None or not path.exists():
         return False
     try:
-        manifest = json.loads(manifest_path.read_text())
-    except (OSError, ValueError):
+        exports = J.aot_manifest(path)["exports"]
+    except (J.AotError, KeyError):
         return False
     for name in AOT_MODULES:
         importlib.import_module(name)
-    return (manifest.get("sources_hash") == J.CACHE_DIR.name[len(J.CACHE_PREFIX):]  # type: ignore[union-attr]
-            and {k.symbol for k in J.aot_kernels()} <= set(manifest.get("exports", {})))
+    return {k.symbol for k in J.aot_kernels()} <= set(exports)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -94,8 +94,10 @@ def _cache_base() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mavftc"
 
 
+#: the kernel sources' hash: names the cache directory, and the ahead-of-time module is built for it
+SOURCES_HASH = _sources_hash()
 #: where the compiled kernels are cached (see KERNEL_SOURCES); None without numba
-CACHE_DIR: Path | None = _cache_base() / f"{CACHE_PREFIX}{_sources_hash()}" if HAVE_NUMBA else None
+CACHE_DIR: Path | None = _cache_base() / f"{CACHE_PREFIX}{SOURCES_HASH}" if HAVE_NUMBA else None
 
 
 def prune_stale_caches() -> list[Path]:
@@ -130,6 +132,19 @@ class AotError(RuntimeError):
     """The ahead-of-time module is there but unusable (built for other sources, damaged)."""
 
 
+def aot_manifest(path: Path) -> dict[str, Any]:
+    """The manifest beside the ahead-of-time module ``path`` (its exports' argument kinds),
+    checked to be of these kernel sources; AotError when it is missing, damaged or of others."""
+    manifest_path = path.with_name(AOT_MANIFEST_NAME)
+    try:
+        manifest: dict[str, Any] = json.loads(manifest_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise AotError(f"{manifest_path}: {exc}") from exc
+    if manifest.get("sources_hash") != SOURCES_HASH:
+        raise AotError(f"{manifest_path} was built for other kernel sources")
+    return manifest
+
+
 #: every kernel made by :func:`jit`, in definition order (their numba dispatchers are made together)
 _KERNELS: list[Kernel] = []
 _LOCK = threading.RLock()
@@ -159,11 +174,8 @@ def _load_aot() -> tuple[Any, dict[str, Any]] | None:
         path = aot_path()
         if not JIT_ACTIVE or os.environ.get(AOT_ENV, "1") == "0" or path is None or not path.exists():
             return None
-        manifest_path = path.with_name(AOT_MANIFEST_NAME)
         try:
-            manifest = json.loads(manifest_path.read_text())
-            if manifest.get("sources_hash") != CACHE_DIR.name[len(CACHE_PREFIX):]:  # type: ignore[union-attr]
-                raise AotError(f"{manifest_path} was built for other kernel sources")
+            manifest = aot_manifest(path)
             spec = importlib.util.spec_from_file_location(AOT_MODULE_NAME, path)
             if spec is None or spec.loader is None:
                 raise AotError(f"{path} is not an extension module")
@@ -327,11 +339,6 @@ def _make_numba_live() -> None:
                     names[name] = value._dispatcher
 
 
-def numba_loaded() -> bool:
-    """numba has been imported by this process's kernels (for the start-up benchmarks and tests)."""
-    return _numba_live
-
-
 def kernel_of(obj: Any) -> Kernel | None:
     """The :class:`Kernel` behind ``obj`` (itself, or the dispatcher it made), else None."""
     return obj if isinstance(obj, Kernel) else _KERNEL_OF_DISPATCHER.get(id(obj))
@@ -405,6 +412,6 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "AOT_ENV", "AotError", "CACHE_DIR", "FASTMATH", "HAVE_NUMBA", "JIT_ACTIVE", "KERNEL_SOURCES", "Kernel",
-    "SOURCE_ROOT", "aot_kernels", "aot_path", "fast_callable", "jit", "kernel_of", "numba_loaded",
-    "prune_stale_caches",
+    "SOURCES_HASH", "SOURCE_ROOT", "aot_kernels", "aot_manifest", "aot_path", "fast_callable", "jit",
+    "kernel_of", "prune_stale_caches",
 ]
