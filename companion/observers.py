@@ -47,6 +47,7 @@ import hashlib
 import importlib.util
 import math
 import os
+import struct
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -645,17 +646,17 @@ class Estimate(NamedTuple):
 
 
 def _compiled_kernel() -> Any:
-    """The compiled :func:`thau.observer_kernel` (ahead of time where built, else numba's
+    """The compiled :func:`thau.observer_step` (ahead of time where built, else numba's
     dispatcher compiled for its declared types), or None without numba."""
     global _KERNEL_COMPILED
     if not JIT_ACTIVE:
         return None
     if _KERNEL_COMPILED is None:
         # Bound without the per-call type check: ObserverBank.step passes exactly the declared
-        # types (n_rotors, fresh, action, keep, t, dt, on_ground, …); any other signature would
-        # be one more specialization, compiled at the first call of the first process after
-        # install (seconds, in its loop).
-        _KERNEL_COMPILED = fast_callable(thau.observer_kernel)
+        # types (five C-contiguous float64 vectors); any other signature would be one more
+        # specialization, compiled at the first call of the first process after install
+        # (seconds, in its loop).
+        _KERNEL_COMPILED = fast_callable(thau.observer_step)
     return _KERNEL_COMPILED
 
 
@@ -663,11 +664,11 @@ _KERNEL_COMPILED: Any = None
 
 
 def _python_kernel() -> Any:
-    """:func:`thau.observer_kernel` as plain Python (``jit=False``: the reference for the
+    """:func:`thau.observer_step` as plain Python (``jit=False``: the reference for the
     compiled code, and the path without numba)."""
     global _KERNEL_PYTHON
     if _KERNEL_PYTHON is None:
-        _KERNEL_PYTHON = thau.python_version(thau.observer_kernel)
+        _KERNEL_PYTHON = thau.python_version(thau.observer_step)
     return _KERNEL_PYTHON
 
 
@@ -728,12 +729,15 @@ class ObserverBank:
             self._st: Any = np.array(st)
             self._pa: Any = np.array(pa)
             self._out: Any = np.zeros(thau.out_size(n))
-            self._cmd: Any = np.zeros(n)
+            self._inp: Any = np.zeros(thau.inp_size(n))
             self._array: Any = np.array
         else:
             self._kernel = _python_kernel()
-            self._st, self._pa, self._out, self._cmd = st, pa, [0.0] * thau.out_size(n), None
+            self._st, self._pa, self._out = st, pa, [0.0] * thau.out_size(n)
+            self._inp = [0.0] * thau.inp_size(n)
             self._array = list
+        #: A sample's inputs written into ``_inp`` in its layout (thau.I_*), one call
+        self._pack_inp = struct.Struct(f"={thau.inp_size(n)}d").pack_into if self.jit else self._fill_inp
         self._co_dt = -1.0
         self._co: Any = self._array([0.0] * thau.C_SIZE)
         self._co_cache: dict[float, Any] = {}
@@ -852,15 +856,12 @@ class ObserverBank:
             self._keep = False
         # only the steps that integrate need this interval's matrices (a gap's are not built)
         co = self._co if action < _A_RESTART or dt == self._co_dt else self._coefficients(dt)
-        cmd = s.omega_sq_cmd_rad2_s2
-        if self.jit:
-            self._cmd[:] = cmd
-            cmd = self._cmd
         (px, py, pz), (vx, vy, vz) = s.position_m, s.velocity_m_s
         (phi, theta, psi), (p, q, r) = s.euler_rad, s.rates_rad_s
-        out = self._out
-        self._kernel(self._st, self._pa, co, cmd, out, self.n_rotors, fresh, action, keep, t, dt,
-                     bool(s.on_ground or s.armed is False), px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r)
+        inp, out = self._inp, self._out
+        self._pack_inp(inp, 0, fresh, action, keep, t, dt, bool(s.on_ground or s.armed is False),
+                       px, py, pz, vx, vy, vz, phi, theta, psi, p, q, r, *s.omega_sq_cmd_rad2_s2)
+        self._kernel(self._st, self._pa, co, inp, out)
         o = out.tolist() if self.jit else out[:]
         n = self.n_rotors
         (f0, f1, f2, f3, r0, r1, r2, r3, th0, th1, th2, th3, d0, d1, d2, d3, n0, n1, n2, n3,
@@ -887,6 +888,12 @@ class ObserverBank:
                      tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n]))
         self._last = e
         return e
+
+    @staticmethod
+    def _fill_inp(inp: list[Any], offset: int, *values: Any) -> None:
+        """The plain-Python path's ``_pack_inp``: the values themselves (as the compiled path's
+        float64 they convert exactly)."""
+        inp[offset:offset + len(values)] = values
 
     def _size_history(self, dt_s: float) -> None:
         """Enough history for the whole rollback time at samples ``dt_s`` apart."""

@@ -13,8 +13,10 @@ for the flush schedule).
   low 2 bits of the stamp carry no meaning here (MAVProxy keeps them for a link id).
 
 Flushing: events are flushed on every write (they are rare and the most valuable); the trace
-and the tlog are flushed when :meth:`Outputs.tick` is called at least ``flush_period_s`` after
-the last flush, so a killed companion loses at most about the last second of them.
+and the tlog are flushed when :meth:`Outputs.tick` is called at least ``flush_period_s``
+(:data:`FLUSH_PERIOD_S`, 0.5 s of the link's clock) after the last flush, so a killed companion
+loses at most about the last half second of them; between flushes the tlog gathers whole blocks
+(:data:`TLOG_BLOCK_BYTES`) before it writes.
 """
 
 from __future__ import annotations
@@ -175,19 +177,33 @@ class TraceWriter:
         self._fh.close()
 
 
+#: How often the trace and the tlog reach the file at least [s of the link's clock]: what a
+#: killed companion may lose of them
+FLUSH_PERIOD_S = 0.5
 _STAMP = struct.Struct(">Q")
+_pack_stamp = _STAMP.pack
+#: µs in a second (a record's stamp unit)
+_US_PER_S = 1.0e6
+#: The stamp's low bits that carry no meaning here (module docstring)
+_STAMP_CLEAR = ~3
+#: The tlog's records gather in memory and go to the file in blocks of this many bytes (one write
+#: call per ~200 of the project SITL's datagrams, as MAVProxy's buffered log writes); a flush
+#: (:meth:`Outputs.tick`, every ``flush_period_s``) writes what has gathered, so a killed companion
+#: loses at most that interval of its tlog.
+TLOG_BLOCK_BYTES = 1 << 16
 
 
 def _stamp(wall_time_s: float) -> bytes:
     """A record's stamp: µs since the Unix epoch, its low 2 bits clear (module docstring)."""
-    return _STAMP.pack(int(wall_time_s * 1.0e6) & ~3)
+    return _pack_stamp(int(wall_time_s * _US_PER_S) & _STAMP_CLEAR)
 
 
 class TlogWriter:
-    """MAVProxy-format telemetry log of everything received and sent."""
+    """MAVProxy-format telemetry log of everything received and sent, written in blocks of
+    :data:`TLOG_BLOCK_BYTES`."""
 
     def __init__(self, path: str | Path) -> None:
-        self._fh: IO[bytes] = open(path, "wb")  # noqa: SIM115
+        self._fh: IO[bytes] = open(path, "wb", buffering=TLOG_BLOCK_BYTES)  # noqa: SIM115
         self.count = 0
 
     def write(self, packet: bytes, wall_time_s: float) -> None:
@@ -197,7 +213,7 @@ class TlogWriter:
     def write_packets(self, packets: Sequence[bytes], wall_time_s: float) -> None:
         """Packets received together (one datagram): a record each, all at one stamp, in one
         write; the same bytes as :meth:`write` of each in turn."""
-        stamp = _stamp(wall_time_s)
+        stamp = _pack_stamp(int(wall_time_s * _US_PER_S) & _STAMP_CLEAR)  # _stamp inline: per datagram
         self._fh.write(stamp + stamp.join(packets))
         self.count += len(packets)
 
@@ -219,7 +235,7 @@ class Outputs:
         *,
         channels: Sequence[str] = ("thrust", "roll", "pitch", "yaw"),
         n_rotors: int = 4,
-        flush_period_s: float = 0.5,
+        flush_period_s: float = FLUSH_PERIOD_S,
     ) -> None:
         self.events = EventWriter(events) if events else None
         self.trace = TraceWriter(trace, channels, n_rotors) if trace else None

@@ -406,12 +406,16 @@ class Link:
     # parse itself per message in bookkeeping the link does not use (per-system caches, sequence
     # statistics), which matters at 2,000 messages/s.
     def _read_datagrams(self, max_messages: int, out: PollResult) -> None:
-        """UDP: each waiting datagram read and its messages handled in order, until nothing more
-        is waiting (asked of the poller: no read that finds nothing), at least ``max_messages``
-        messages or the time budget. A datagram holds whole packets
+        """UDP: the waiting datagrams read and their messages handled in order. A socket with a
+        poller gives one datagram per poll: the next poll's wait says whether more is waiting
+        (at once when a burst queued), so a frame costs one wait and one read, and a burst is
+        drained by consecutive polls in arrival order. Without a poller (a test's or a
+        benchmark's connection): until a read finds nothing, at least ``max_messages`` messages
+        or the time budget. A datagram holds whole packets
         (:class:`~companion.link.transport.DatagramSplitter`); one that is not clean MAVLink 2
         goes to pymavlink's parser."""
         read, more = self._read_datagram, self._wait.ready
+        one_per_poll = self._wait.polls
         clock = time.monotonic  # the budget is real time whatever clock the link runs on
         budget_end = clock() + INPUT_BUDGET_S
         handled = 0
@@ -423,6 +427,8 @@ class Link:
             if not data:
                 return
             handled += self._datagram(data, out)
+            if one_per_poll:
+                return
             if clock() >= budget_end:
                 self.stats.input_budget_hits += 1
                 return

@@ -146,6 +146,12 @@ class InputWait:
             assert poll is not None
         return poll(timeout_s)
 
+    @property
+    def polls(self) -> bool:
+        """Whether a poller watches the descriptor (else :meth:`wait` and :meth:`ready` answer
+        True: only a read can tell)."""
+        return self._poll is not None
+
     def ready(self) -> bool:
         """Whether input is waiting now (no wait): what a read would find, without the read
         (a connection without a descriptor answers True: only a read can tell)."""

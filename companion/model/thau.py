@@ -742,8 +742,7 @@ def _rotor_outputs(st: Any, pa: Any, out: Any, n: int) -> None:
             out[O_ROTORS + n + j] = 1.0
 
 
-@jit(exact=True, aot=("void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i8, b1, i8, b1, f8, f8, b1, f8, "
-                      "f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8)"))
+@jit(exact=True)
 def observer_kernel(st: Any, pa: Any, co: Any, cmd: Any, out: Any, n: int, fresh: int, action: int,
                     keep: int, t_s: float, dt_s: float, at_rest: int,
                     px: float, py: float, pz: float, vx: float, vy: float, vz: float,
@@ -763,6 +762,37 @@ def observer_kernel(st: Any, pa: Any, co: Any, cmd: Any, out: Any, n: int, fresh
     _rotor_outputs(st, pa, out, n)
 
 
+# ``inp``: one sample's input to :func:`observer_step` (flags and integers as floats).
+_inp = _Layout()
+I_FRESH = _inp.block(1)  # the first sample after a reset (0/1)
+I_ACTION = _inp.block(1)  # one of A_*
+I_KEEP = _inp.block(1)  # an init keeps f̂ (0/1)
+I_T = _inp.block(1)  # the sample time [s]
+I_DT = _inp.block(1)  # the interval since the last sample [s]
+I_AT_REST = _inp.block(1)  # on the ground or disarmed (0/1)
+I_POS = _inp.block(3)  # position [m], NWU
+I_VEL = _inp.block(3)  # velocity [m/s], NWU
+I_EULER = _inp.block(3)  # (phi, theta, psi) [rad]
+I_RATES = _inp.block(3)  # (p, q, r) [rad/s], FLU
+#: then the commanded ω² per rotor [rad²/s²]
+I_CMD = _inp.size
+
+
+def inp_size(n_rotors: int) -> int:
+    return I_CMD + n_rotors
+
+
+@jit(exact=True, aot="void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])")
+def observer_step(st: Any, pa: Any, co: Any, inp: Any, out: Any) -> None:
+    """:func:`observer_kernel` of one sample whose inputs are one vector (``inp``,
+    :func:`inp_size`): a call from Python hands over five arrays, not 24 arguments."""
+    observer_kernel(st, pa, co, inp[I_CMD:], out, len(inp) - I_CMD, int(inp[I_FRESH]),
+                    int(inp[I_ACTION]), int(inp[I_KEEP]), inp[I_T], inp[I_DT], int(inp[I_AT_REST]),
+                    inp[I_POS], inp[I_POS + 1], inp[I_POS + 2], inp[I_VEL], inp[I_VEL + 1], inp[I_VEL + 2],
+                    inp[I_EULER], inp[I_EULER + 1], inp[I_EULER + 2],
+                    inp[I_RATES], inp[I_RATES + 1], inp[I_RATES + 2])
+
+
 def python_version(kernel: Callable[..., Any]) -> Callable[..., Any]:
     """``kernel`` as the plain Python it is written in, with every compiled kernel it calls
     (transitively) plain as well: the interpreted twin the compiled code is tested against."""
@@ -777,5 +807,6 @@ def python_version(kernel: Callable[..., Any]) -> Callable[..., Any]:
 
 __all__ = [
     "A_FROZEN", "A_INIT", "A_RESTART", "A_RUN", "C_SIZE", "F_HAT", "ThauReference", "ato_rhs", "ato_step",
-    "new_state", "observer_kernel", "out_size", "params_size", "python_version", "state_size", "thau_rhs",
+    "I_CMD", "inp_size", "new_state", "observer_kernel", "observer_step", "out_size", "params_size",
+    "python_version", "state_size", "thau_rhs",
 ]

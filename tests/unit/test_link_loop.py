@@ -243,3 +243,40 @@ def test_a_udp_poll_reads_what_waits_and_no_more() -> None:
     finally:
         link.close()
         sock.close()
+
+
+def test_a_burst_on_a_socket_is_drained_one_datagram_per_poll_in_order() -> None:
+    """A socket with a poller: a poll reads one datagram and asks nothing more of the poller (the
+    next poll's wait says whether more is waiting), so consecutive polls drain a burst, every
+    frame a sample, in the order sent."""
+    sock = free_udp_socket()
+    ap = FakeAutopilot()
+    link = Link(f"udpout:127.0.0.1:{sock.getsockname()[1]}", PELICAN, LinkConfig())
+    asked: list[float] = []
+    ready = link._wait.ready
+
+    def counted() -> bool:
+        asked.append(time.monotonic())
+        return ready()
+
+    link._wait.ready = counted  # type: ignore[method-assign]
+    try:
+        link.poll(timeout_s=0.0)  # the first HEARTBEAT tells the socket our address
+        _, addr = sock.recvfrom(65536)
+        sock.sendto(ap.heartbeat(), addr)
+        stamps = [10 * k for k in range(1, 21)]
+        for t in stamps:
+            sock.sendto(b"".join(ap.frame(t)), addr)
+        time.sleep(0.05)  # the whole burst waits in the socket
+        got: list[int] = []
+        polls = 0
+        deadline = time.monotonic() + 5.0
+        while len(got) < len(stamps) and time.monotonic() < deadline:
+            got += [s.t_boot_ms for s in link.poll(timeout_s=0.1).samples]
+            polls += 1
+        assert got == stamps
+        assert polls == 1 + len(stamps)  # the HEARTBEAT's datagram, then one per frame
+        assert asked == []  # one wait per datagram: never "anything more?"
+    finally:
+        link.close()
+        sock.close()

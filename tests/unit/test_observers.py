@@ -413,7 +413,7 @@ def test_the_kernel_is_declared_for_the_types_the_bank_passes() -> None:
     import numba
     from numba.core import sigutils
 
-    kernel = kernel_of(thau.observer_kernel)
+    kernel = kernel_of(thau.observer_step)
     assert kernel is not None and kernel.aot is not None
     declared = tuple(sigutils.normalize_signature(kernel.aot)[0])
     assert compile_kernel()

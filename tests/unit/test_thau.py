@@ -83,11 +83,15 @@ def test_kernel_equals_the_reference(cfg: ObserverConfig) -> None:
     worst = {"f_hat": 0.0, "residual": 0.0, "u": 0.0, "omega_sq": 0.0}
     actions: set[int] = set()
 
-    def spy(st: Any, pa: Any, co: Any, cmd: Any, out: Any, n_: int, fresh: int, action: int, keep: int,
-            t_s: float, dt_s: float, at_rest: int, *meas: float) -> None:
+    def spy(st: Any, pa: Any, co: Any, inp: Any, out: Any) -> None:
         # f̂ is also set between samples (the contact rollback): start the reference from it
         ref.f_hat = tuple(float(st[i]) for i in thau.F_HAT)
-        kernel(st, pa, co, cmd, out, n_, fresh, action, keep, t_s, dt_s, at_rest, *meas)
+        kernel(st, pa, co, inp, out)
+        v = [float(x) for x in inp]
+        assert len(v) == thau.inp_size(n)
+        fresh, action, keep = int(v[thau.I_FRESH]), int(v[thau.I_ACTION]), int(v[thau.I_KEEP])
+        dt_s, at_rest = v[thau.I_DT], int(v[thau.I_AT_REST])
+        meas, cmd = v[thau.I_POS:thau.I_CMD], v[thau.I_CMD:]
         f, res, u, w2 = ref.step(list(cmd), fresh, action, keep, dt_s, at_rest, meas[0:3], meas[3:6],
                                  meas[6:9], meas[9:12])
         actions.add(action)
