@@ -15,7 +15,6 @@ command retries, the FTC_STATUS rate and the flush schedule.
 
 from __future__ import annotations
 
-import gc
 import math
 import time
 from collections.abc import Callable
@@ -229,10 +228,6 @@ class Companion:
     def run(self, should_stop: Callable[[], bool] | None = None) -> str:
         """Run until EOF (replay), stop(), ``should_stop()`` or the duration; returns why."""
         reason = "stopped"
-        # What start-up made (the dialect, numpy, zenoh, the kernels) lives as long as the
-        # process: out of the collector's sight, a collection walks only what the loop made
-        # (a full one would otherwise walk every object, evicting the loop's caches).
-        gc.freeze()
         try:
             while True:
                 if self._stop or (should_stop is not None and should_stop()):
