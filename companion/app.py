@@ -164,6 +164,7 @@ class Companion:
             # the tlog's writer itself, per packet (none without --tlog: nothing copied for it)
             on_message=self.outputs.tlog.write if self.outputs.tlog is not None else None,
             on_packets=self.outputs.tlog.write_packets if self.outputs.tlog is not None else None,
+            on_records=self.outputs.tlog,
         )
         self.plugins = PluginChooser(cfg.adapter)
         self.link.use_plugins(self.plugins)

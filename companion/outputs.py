@@ -193,9 +193,13 @@ _STAMP_CLEAR = ~3
 TLOG_BLOCK_BYTES = 1 << 16
 
 
-def _stamp(wall_time_s: float) -> bytes:
+def stamp_us(wall_time_s: float) -> int:
     """A record's stamp: µs since the Unix epoch, its low 2 bits clear (module docstring)."""
-    return _pack_stamp(int(wall_time_s * _US_PER_S) & _STAMP_CLEAR)
+    return int(wall_time_s * _US_PER_S) & _STAMP_CLEAR
+
+
+def _stamp(wall_time_s: float) -> bytes:
+    return _pack_stamp(stamp_us(wall_time_s))
 
 
 class TlogWriter:
@@ -216,6 +220,14 @@ class TlogWriter:
         stamp = _pack_stamp(int(wall_time_s * _US_PER_S) & _STAMP_CLEAR)  # _stamp inline: per datagram
         self._fh.write(stamp + stamp.join(packets))
         self.count += len(packets)
+
+    stamp_us = staticmethod(stamp_us)
+
+    def write_block(self, records: Any, count: int) -> None:
+        """``count`` whole records already stamped and joined (a bytes-like block, as the
+        steady link path builds them)."""
+        self._fh.write(records)
+        self.count += count
 
     def flush(self) -> None:
         self._fh.flush()

@@ -393,17 +393,32 @@ class FrameAssembler:
         if t > self.t_latest_ms:
             self.t_latest_ms = t
         omega_sq = self._omega_sq
-        u = self._mixer.forward(omega_sq)
+        self.sample(t, p.euler, p.rates, omega_sq, self._mixer.forward(omega_sq), self._esc_speeds(t), out)
+
+    @property
+    def steady(self) -> bool:
+        """Whether a whole frame in one datagram would only be accepted and emitted, with no rule of
+        the plugin's between (what :mod:`companion.link.steady` takes): connected, nothing pending
+        or held, the actuators from ACTUATOR_OUTPUT_STATUS, no actuator filter, no contact judged
+        here."""
+        return (self.connected and self._pending is None and not self._window_ms and self.have_actuator_status
+                and self.actuator_filter is None and not self.judge_contact)
+
+    def sample(self, t: int, euler: frames.Vec3, rates: frames.Vec3, omega_sq: tuple[float, ...],
+               u: tuple[float, float, float, float], esc_rad_s: tuple[float, ...] | None,
+               out: PollResult) -> None:
+        """The sample of the frame at ``t`` (its position and velocity the ones held), with the
+        link's armed and landed states (and its contact judgement where the plugin asked)."""
         self.stats.samples += 1
         ls = self.landed_state
         on_ground = None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else (
             ls == mavftc.MAV_LANDED_STATE_ON_GROUND)
         if self.judge_contact:
             on_ground, self.flipped_on_ground = self.ground.update(
-                t / MS_PER_S, self._pos, self._vel, p.euler, on_ground, ls == mavftc.MAV_LANDED_STATE_LANDING)
-        out.samples.append(Sample(t, self._pos, self._vel, p.euler, p.rates, omega_sq, u, on_ground,
+                t / MS_PER_S, self._pos, self._vel, euler, on_ground, ls == mavftc.MAV_LANDED_STATE_LANDING)
+        out.samples.append(Sample(t, self._pos, self._vel, euler, rates, omega_sq, u, on_ground,
                                   self.armed, None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else
-                                  ls in _LANDING_OR_LANDED, self._esc_speeds(t)))
+                                  ls in _LANDING_OR_LANDED, esc_rad_s))
 
     def _unwrap_usec32_to_ms(self, time_usec: int) -> int:
         """SERVO_OUTPUT_RAW.time_usec is uint32: unwrap near the newest time."""
@@ -413,4 +428,4 @@ class FrameAssembler:
         return (time_usec + (max(wraps, 0) << USEC32_BITS)) // US_PER_MS
 
 
-__all__ = ["FrameAssembler", "PERIOD_SMOOTHING"]
+__all__ = ["FrameAssembler", "PERIOD_SMOOTHING", "RAD_S_PER_RPM"]

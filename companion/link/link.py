@@ -50,6 +50,7 @@ from companion.link.records import (
     LinkStats,
     PollResult,
 )
+from companion.link.steady import RecordLog, steady_path
 from companion.link.streams import StreamCheck, StreamMonitor
 from companion.link.transport import (
     MAX_READ_BYTES,
@@ -155,6 +156,7 @@ class Link:
         wall_clock: Callable[[], float] = time.time,
         on_message: Callable[[bytes, float], None] | None = None,
         on_packets: Callable[[list[bytes], float], None] | None = None,
+        on_records: RecordLog | None = None,
         connection: Any = None,
     ) -> None:
         self.master = master
@@ -213,6 +215,13 @@ class Link:
             mavftc.MAVLINK_MSG_ID_ESC_STATUS: asm.esc_status_wire,
             MSG_SERVO_OUTPUT_RAW: asm.servo_raw_wire,
         }
+        #: Where the steady path's tlog records go (the tlog itself, when ``on_packets`` is its)
+        self._on_records = on_records
+        #: A whole telemetry frame in one datagram in one compiled call (where compiled, on UDP,
+        #: and with the tlog's records where there is a tlog)
+        logged = self._on_packets is None or on_records is not None
+        self._steady = steady_path(asm, profile.n_rotors, self.stats, self._streams) if (
+            self._path is ReadPath.DATAGRAM and logged) else None
         self.state = LinkState.WAITING
         self.autopilot: AutopilotIdentity | None = None
         self.custom_mode = 0
@@ -448,11 +457,20 @@ class Link:
             for m in msgs:
                 handle(m, out)
             return len(msgs)
+        steady, ap = self._steady, self.autopilot
+        wall_s: float | None = None  # the datagram's tlog stamp, taken once
+        if steady is not None and ap is not None and self._asm.steady:
+            records = self._on_records
+            if records is not None:
+                wall_s = self._wall_clock()
+            taken = steady.take(data, (ap.system_id, ap.component_id), wall_s or 0.0, records, out)
+            if taken:
+                return taken
         splitter = self._splitter
         packets, tail = splitter.packets(data)
         log = self._on_packets
         if log is not None and packets:
-            log(packets, self._wall_clock())
+            log(packets, self._wall_clock() if wall_s is None else wall_s)
         return splitter.dispatch(mav, packets, tail, self._asm.have_actuator_status, self._hot,
                                  self._autopilot_ids, handle, out)
 

@@ -50,6 +50,12 @@ class PwmToOmegaSq:
         self.thrust_scale = float(scale)
         self._w2_max = self.profile.omega_sq_max_rad2_s2 * self.thrust_scale
 
+    @property
+    def constants(self) -> tuple[float, float, float, float, float]:
+        """What :meth:`convert` computes with: the map's low end [µs], 1 / its span [1/µs],
+        ω²_max [rad²/s²], the thrust expo, the highest output that is a command [µs]."""
+        return self._lo, self._inv_span, self._w2_max, self._expo, self.max_pwm_us
+
     def convert(self, pwm_us: Sequence[float]) -> tuple[float, ...] | None:
         """ω² per motor; None when an output is negative or above :attr:`max_pwm_us` (no command)."""
         lo, inv_span, w2_max, expo, top = self._lo, self._inv_span, self._w2_max, self._expo, self.max_pwm_us
