@@ -41,7 +41,7 @@ class _Sitl(FakeAutopilot):
         w = 0.01 * math.sin(0.1 * k)
         pwm = pwm or (1500.0 + 40.0 * w, 1510.0, 1495.5 - 30.0 * w, 1502.25)
         yaw = kw.get("yaw", 3.1415 if k % 7 == 0 else -3.1415 if k % 7 == 1 else 0.3 * w)
-        parts = [self.esc(t_ms), self.attitude(t_ms, kw.get("rpy", (w, -2 * w, yaw)), (0.1 * w, -w, 0.0)),
+        parts = [self.esc(t_ms) if kw.get("esc", True) else b"", self.attitude(t_ms, kw.get("rpy", (w, -2 * w, yaw)), (0.1 * w, -w, 0.0)),
                  self.position(t_ms, kw.get("xyz", (1.0 + w, -2.0, -10.0 + w)), (0.0, w, 0.0)),
                  self.servo(t_ms, [int(v) for v in pwm]), self.actuators(t_ms, pwm), self.truth(t_ms)]
         return b"".join(parts)
@@ -53,7 +53,7 @@ def _datagrams() -> Iterator[bytes]:
     yield ap.heartbeat()
     t = T0_MS
     for k in range(400):
-        t += 10
+        t += 9 + k % 3  # 9, 10, 11 ms: the nominal period follows the spacing
         d = ap.period(t, k)
         if k == 50:
             yield ap.heartbeat() + d  # a HEARTBEAT inside a frame's datagram
@@ -83,6 +83,8 @@ def _datagrams() -> Iterator[bytes]:
         elif k == 150:
             t = 5  # a reboot
             yield ap.period(t, k)
+        elif 200 <= k < 215:
+            yield ap.period(t, k, esc=False)  # the ESCs' speeds age out of the samples
         elif k == 350:
             yield ap.period(t - 30, k)  # out of order (it opens the reorder buffer: the last case)
             break
@@ -125,7 +127,10 @@ def _run(tmp_path: Path, name: str, steady: bool, datagrams: list[bytes]) -> tup
                for s in out.samples]
     streams = (link._streams.first_ms, link._streams.last_ms, link._streams.count)
     stats = dataclasses.replace(link.stats, input_budget_hits=0)  # real time (a first call's cost)
-    return samples, stats, [(e.kind, e.t_boot_ms, e.detail) for e in out.events], streams, \
+    asm = link._asm
+    state = (asm._period_ms, asm._last_sample_ms, asm.t_latest_ms, asm._pos_t_ms, asm._act_t_ms,
+             asm._esc_rad_s, asm._esc_t_ms, asm._pos, asm._vel, asm._omega_sq)
+    return samples, (stats, state), [(e.kind, e.t_boot_ms, e.detail) for e in out.events], streams, \
         (tmp_path / f"{name}.tlog").read_bytes(), taken
 
 
@@ -134,18 +139,20 @@ def test_the_steady_path_gives_the_general_paths_results(tmp_path: Path) -> None
     general = _run(tmp_path, "general", False, datagrams)
     fast = _run(tmp_path, "steady", True, datagrams)
     assert fast[0] == general[0]  # the samples, every value of its type
-    assert fast[1] == general[1]  # every counter
+    assert fast[1] == general[1]  # every counter, the assembler's state at the end
     assert fast[2] == general[2]  # the events (gap, reboot)
     assert fast[3] == general[3]  # the stream counts
     assert fast[4] == general[4]  # the tlog, byte for byte
     taken = fast[5]
     assert sum(1 for n in taken if n) >= 300  # the steady frames went the compiled way
     assert sum(1 for n in taken if not n) >= 8  # and each irregular one the general way
-    st = general[1]
+    st = general[1][0]
     # the run did meet what it means to: a gap, a reboot, drops of each kind, another source
     assert st.gaps >= 1 and st.reboots == 1 and st.duplicate >= 1 and st.non_finite == 1
     assert st.unknown >= 1 and st.not_autopilot >= 1 and st.invalid_field == 1 and st.out_of_order >= 1
     assert st.samples > 350
+    speeds = [s[-1][1] for s in general[0]]
+    assert any(v is None for v in speeds) and sum(1 for v in speeds if v is not None) > 300
 
 
 def test_without_a_tlog_hook_for_its_records_the_link_takes_the_general_path(tmp_path: Path) -> None:
