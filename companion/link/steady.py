@@ -115,6 +115,24 @@ def _wrap_pi(a: float) -> float:
 
 
 @jit(exact=True)
+def _finite(v: Any, start: int, count: int) -> bool:
+    """``v[start:start + count]`` all finite (the general path's check of every value)."""
+    for k in range(start, start + count):
+        if not math.isfinite(v[k]):
+            return False
+    return True
+
+
+@jit(exact=True)
+def _ned_to_nwu(v: Any, start: int, out: Any, at: int) -> None:
+    """:func:`companion.model.frames.ned_to_nwu` (and ``frd_to_flu``, the same map) of
+    ``v[start:start + 3]`` into ``out[at:at + 3]``."""
+    out[at] = float(v[start])
+    out[at + 1] = -float(v[start + 1])
+    out[at + 2] = -float(v[start + 2])
+
+
+@jit(exact=True)
 def _crc_ok(data: Any, start: int, end: int, extra: int) -> bool:
     """The packet ``data[start:end]``'s CRC-16/MCRF4XX over its header, payload and CRC_EXTRA."""
     crc = CRC_SEED
@@ -184,14 +202,14 @@ def steady_datagram(data: Any, kinds: Any, crc_extra: Any, pa: Any, st: Any, out
                     out[esc_w + r] = abs(float(i32[_ESC_RPM_AT // 4 + k])) * RAD_S_PER_RPM
                     out[esc_t + r] = t
             continue
-        if kind == K_ATT:
-            if att:
-                return 0
-            att = True
+        if kind == K_ATT or kind == K_LPN:  # one layout: time_boot_ms, six floats
+            if att if kind == K_ATT else lpn:
+                return 0  # a second one: the general path's
             t = float(u32[0])
-            for k in range(6):
-                if not math.isfinite(f32[1 + k]):
-                    return 0
+            if not _finite(f32, 1, 6):
+                return 0
+        if kind == K_ATT:
+            att = True
             if t <= last:  # a duplicate, out of order or a reboot (nothing pending: the caller's rule)
                 return 0
             if t > latest:
@@ -200,36 +218,23 @@ def steady_datagram(data: Any, kinds: Any, crc_extra: Any, pa: Any, st: Any, out
             out[O_EULER] = float(f32[1])
             out[O_EULER + 1] = -float(f32[2])
             out[O_EULER + 2] = _wrap_pi(-float(f32[3]))
-            out[O_RATES] = float(f32[4])
-            out[O_RATES + 1] = -float(f32[5])
-            out[O_RATES + 2] = -float(f32[6])
+            _ned_to_nwu(f32, 4, out, O_RATES)
             pend_t = t
         elif kind == K_LPN:
-            if lpn:
-                return 0
             lpn = True
-            t = float(u32[0])
-            for k in range(6):
-                if not math.isfinite(f32[1 + k]):
-                    return 0
             if t <= pos_t or (t <= last and pend_t < 0.0):
                 return 0  # a duplicate, out of order, a new timeline or late: the general path's
             pos_t = t
-            out[O_POS] = float(f32[1])
-            out[O_POS + 1] = -float(f32[2])
-            out[O_POS + 2] = -float(f32[3])
-            out[O_VEL] = float(f32[4])
-            out[O_VEL + 1] = -float(f32[5])
-            out[O_VEL + 2] = -float(f32[6])
+            _ned_to_nwu(f32, 1, out, O_POS)
+            _ned_to_nwu(f32, 4, out, O_VEL)
         else:  # K_AOS
             if aos:
                 return 0
             aos = True
             t = float(u64[0] // _US_PER_MS_U64)
             base = _AOS_ACT_AT // 4
-            for k in range(n):
-                if not math.isfinite(f32[base + k]):
-                    return 0
+            if not _finite(f32, base, n):
+                return 0
             if t <= act_t or (t <= last and pend_t < 0.0):
                 return 0
             lo, inv_span, w2_max = pa[P_PWM_LO], pa[P_INV_SPAN], pa[P_W2_MAX]
@@ -370,7 +375,7 @@ class SteadyPath:
         asm._pos, asm._vel = (o[O_POS], o[O_POS + 1], o[O_POS + 2]), (o[O_VEL], o[O_VEL + 1], o[O_VEL + 2])
         w = asm._omega_sq = tuple(o[O_OMEGA:O_OMEGA + n])
         asm._esc_rad_s[:] = o[O_OMEGA + n:O_OMEGA + 2 * n]
-        asm._esc_t_ms[:] = [int(x) for x in o[O_OMEGA + 2 * n:O_OMEGA + 3 * n]]
+        asm._esc_t_ms[:] = map(int, o[O_OMEGA + 2 * n:O_OMEGA + 3 * n])
         asm.sample(t, (o[O_EULER], o[O_EULER + 1], o[O_EULER + 2]),
                    (o[O_RATES], o[O_RATES + 1], o[O_RATES + 2]), w,
                    (o[O_U], o[O_U + 1], o[O_U + 2], o[O_U + 3]),

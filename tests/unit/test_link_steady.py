@@ -41,7 +41,8 @@ class _Sitl(FakeAutopilot):
         w = 0.01 * math.sin(0.1 * k)
         pwm = pwm or (1500.0 + 40.0 * w, 1510.0, 1495.5 - 30.0 * w, 1502.25)
         yaw = kw.get("yaw", 3.1415 if k % 7 == 0 else -3.1415 if k % 7 == 1 else 0.3 * w)
-        parts = [self.esc(t_ms) if kw.get("esc", True) else b"", self.attitude(t_ms, kw.get("rpy", (w, -2 * w, yaw)), (0.1 * w, -w, 0.0)),
+        parts = [self.esc(t_ms) if kw.get("esc", True) else b"",
+                 self.attitude(t_ms, kw.get("rpy", (w, -2 * w, yaw)), (0.1 * w, -w, 0.0)),
                  self.position(t_ms, kw.get("xyz", (1.0 + w, -2.0, -10.0 + w)), (0.0, w, 0.0)),
                  self.servo(t_ms, [int(v) for v in pwm]), self.actuators(t_ms, pwm), self.truth(t_ms)]
         return b"".join(parts)
