@@ -88,6 +88,12 @@ MAVLINK_VERSION = 3
 #: period (20 ms), so a flood delays it by a few percent at most.
 INPUT_BUDGET_S = HEARTBEAT_PERIOD_S / 50
 
+#: The steady path (companion/link/steady.py) refused this many datagrams in a row: the autopilot
+#: does not send whole frames in one datagram (ArduPilot and PX4 send a message per datagram),
+#: so it is asked only for every STEADY_RETRY_EVERY-th datagram from then on (its refusal costs a
+#: compiled call, ~2 µs); one it takes makes it the first choice again
+STEADY_REFUSALS_BEFORE_BACKOFF = 8
+STEADY_RETRY_EVERY = 64
 #: The most a signed stream keeps of a packet cut by a read: one whole packet less a byte
 MAX_STREAM_TAIL = MAX_PACKET_LEN - 1
 _START_BYTES = (STX_V2, STX_V1)
@@ -222,6 +228,8 @@ class Link:
         logged = self._on_packets is None or on_records is not None
         self._steady = steady_path(asm, profile.n_rotors, self.stats, self._streams) if (
             self._path is ReadPath.DATAGRAM and logged) else None
+        #: datagrams the steady path refused in a row (or was not asked since it refused them)
+        self._steady_refused = 0
         self.state = LinkState.WAITING
         self.autopilot: AutopilotIdentity | None = None
         self.custom_mode = 0
@@ -459,13 +467,19 @@ class Link:
             return len(msgs)
         steady, ap = self._steady, self.autopilot
         wall_s: float | None = None  # the datagram's tlog stamp, taken once
-        if steady is not None and ap is not None and self._asm.steady:
+        refused = self._steady_refused
+        if steady is not None and ap is not None and self._asm.steady and (
+                refused < STEADY_REFUSALS_BEFORE_BACKOFF or refused % STEADY_RETRY_EVERY == 0):
             records = self._on_records
             if records is not None:
                 wall_s = self._wall_clock()
             taken = steady.take(data, (ap.system_id, ap.component_id), wall_s or 0.0, records, out)
             if taken:
+                self._steady_refused = 0
                 return taken
+            self._steady_refused = refused + 1
+        elif refused >= STEADY_REFUSALS_BEFORE_BACKOFF:
+            self._steady_refused = refused + 1
         splitter = self._splitter
         packets, tail = splitter.packets(data)
         log = self._on_packets

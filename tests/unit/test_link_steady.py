@@ -14,8 +14,10 @@ import pytest
 from link_fakes import DatagramConnection, FakeAutopilot, FakeClock
 
 from companion.link import Link, LinkConfig, PollResult
+from companion.link.link import STEADY_REFUSALS_BEFORE_BACKOFF, STEADY_RETRY_EVERY
 from companion.link.steady import SteadyPath
 from companion.mavlink.dialect import mavftc
+from companion.mavlink.framer import iter_packets
 from companion.model.jit import JIT_ACTIVE
 from companion.model.vehicle import load_profile
 from companion.outputs import TlogWriter
@@ -162,3 +164,26 @@ def test_without_a_tlog_hook_for_its_records_the_link_takes_the_general_path(tmp
     assert link._steady is None  # its records would be missing from the tlog
     tlog.close()
     assert Link("fake", PELICAN, LinkConfig(), connection=DatagramConnection())._steady is not None
+
+
+def test_an_autopilot_that_sends_a_message_per_datagram_is_seldom_asked(tmp_path: Path) -> None:
+    """ArduPilot and PX4 send each message in its own datagram: after a few refusals the steady
+    path is asked only now and then (its refusal costs a compiled call), and once whole frames
+    come it takes them again; the results are the general path's throughout."""
+    ap = _Sitl()
+    datagrams = [ap.heartbeat()]
+    t = T0_MS
+    for k in range(300):
+        t += 10
+        frame = ap.period(t, k)
+        datagrams += [frame[p.start:p.end] for p in iter_packets(frame)]
+    for k in range(200):
+        t += 10
+        datagrams.append(ap.period(t, k))
+    general = _run(tmp_path, "general", False, datagrams)
+    fast = _run(tmp_path, "steady", True, datagrams)
+    assert fast[:5] == general[:5]
+    taken = fast[5]
+    per_message = 300 * 6
+    assert len(taken) <= STEADY_REFUSALS_BEFORE_BACKOFF + per_message // STEADY_RETRY_EVERY + 1 + 200
+    assert sum(1 for n in taken if n) >= 200 - STEADY_RETRY_EVERY
