@@ -50,6 +50,7 @@ from companion.link.records import (
     LinkStats,
     PollResult,
 )
+from companion.link.steady import RecordLog, steady_path
 from companion.link.streams import StreamCheck, StreamMonitor
 from companion.link.transport import (
     MAX_READ_BYTES,
@@ -87,6 +88,12 @@ MAVLINK_VERSION = 3
 #: period (20 ms), so a flood delays it by a few percent at most.
 INPUT_BUDGET_S = HEARTBEAT_PERIOD_S / 50
 
+#: The steady path (companion/link/steady.py) refused this many datagrams in a row: the autopilot
+#: does not send whole frames in one datagram (ArduPilot and PX4 send a message per datagram),
+#: so it is asked only for every STEADY_RETRY_EVERY-th datagram from then on (its refusal costs a
+#: compiled call, ~2 µs); one it takes makes it the first choice again
+STEADY_REFUSALS_BEFORE_BACKOFF = 8
+STEADY_RETRY_EVERY = 64
 #: The most a signed stream keeps of a packet cut by a read: one whole packet less a byte
 MAX_STREAM_TAIL = MAX_PACKET_LEN - 1
 _START_BYTES = (STX_V2, STX_V1)
@@ -155,6 +162,7 @@ class Link:
         wall_clock: Callable[[], float] = time.time,
         on_message: Callable[[bytes, float], None] | None = None,
         on_packets: Callable[[list[bytes], float], None] | None = None,
+        on_records: RecordLog | None = None,
         connection: Any = None,
     ) -> None:
         self.master = master
@@ -213,6 +221,15 @@ class Link:
             mavftc.MAVLINK_MSG_ID_ESC_STATUS: asm.esc_status_wire,
             MSG_SERVO_OUTPUT_RAW: asm.servo_raw_wire,
         }
+        #: Where the steady path's tlog records go (the tlog itself, when ``on_packets`` is its)
+        self._on_records = on_records
+        #: A whole telemetry frame in one datagram in one compiled call (where compiled, on UDP,
+        #: and with the tlog's records where there is a tlog)
+        logged = self._on_packets is None or on_records is not None
+        self._steady = steady_path(asm, profile.n_rotors, self.stats, self._streams) if (
+            self._path is ReadPath.DATAGRAM and logged) else None
+        #: datagrams the steady path refused in a row (or was not asked since it refused them)
+        self._steady_refused = 0
         self.state = LinkState.WAITING
         self.autopilot: AutopilotIdentity | None = None
         self.custom_mode = 0
@@ -406,12 +423,16 @@ class Link:
     # parse itself per message in bookkeeping the link does not use (per-system caches, sequence
     # statistics), which matters at 2,000 messages/s.
     def _read_datagrams(self, max_messages: int, out: PollResult) -> None:
-        """UDP: each waiting datagram read and its messages handled in order, until nothing more
-        is waiting (asked of the poller: no read that finds nothing), at least ``max_messages``
-        messages or the time budget. A datagram holds whole packets
+        """UDP: the waiting datagrams read and their messages handled in order. A socket with a
+        poller gives one datagram per poll: the next poll's wait says whether more is waiting
+        (at once when a burst queued), so a frame costs one wait and one read, and a burst is
+        drained by consecutive polls in arrival order. Without a poller (a test's or a
+        benchmark's connection): until a read finds nothing, at least ``max_messages`` messages
+        or the time budget. A datagram holds whole packets
         (:class:`~companion.link.transport.DatagramSplitter`); one that is not clean MAVLink 2
         goes to pymavlink's parser."""
         read, more = self._read_datagram, self._wait.ready
+        one_per_poll = self._wait.polls
         clock = time.monotonic  # the budget is real time whatever clock the link runs on
         budget_end = clock() + INPUT_BUDGET_S
         handled = 0
@@ -423,6 +444,8 @@ class Link:
             if not data:
                 return
             handled += self._datagram(data, out)
+            if one_per_poll:
+                return
             if clock() >= budget_end:
                 self.stats.input_budget_hits += 1
                 return
@@ -442,11 +465,26 @@ class Link:
             for m in msgs:
                 handle(m, out)
             return len(msgs)
+        steady, ap = self._steady, self.autopilot
+        wall_s: float | None = None  # the datagram's tlog stamp, taken once
+        refused = self._steady_refused
+        if steady is not None and ap is not None and self._asm.steady and (
+                refused < STEADY_REFUSALS_BEFORE_BACKOFF or refused % STEADY_RETRY_EVERY == 0):
+            records = self._on_records
+            if records is not None:
+                wall_s = self._wall_clock()
+            taken = steady.take(data, (ap.system_id, ap.component_id), wall_s or 0.0, records, out)
+            if taken:
+                self._steady_refused = 0
+                return taken
+            self._steady_refused = refused + 1
+        elif refused >= STEADY_REFUSALS_BEFORE_BACKOFF:
+            self._steady_refused = refused + 1
         splitter = self._splitter
         packets, tail = splitter.packets(data)
         log = self._on_packets
         if log is not None and packets:
-            log(packets, self._wall_clock())
+            log(packets, self._wall_clock() if wall_s is None else wall_s)
         return splitter.dispatch(mav, packets, tail, self._asm.have_actuator_status, self._hot,
                                  self._autopilot_ids, handle, out)
 
