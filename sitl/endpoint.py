@@ -164,6 +164,23 @@ class EndpointConfig:
     per_tick: bool = False
 
 
+@dataclass(frozen=True, slots=True)
+class _FramePlan:
+    """A wake whose only work is a frame of frame messages (:meth:`Endpoint._frame_plan`)."""
+
+    #: the wall time the loop sleeps until: its period's start (what _wake_tick gives)
+    wake_s: float
+    #: the wall time of the sim instant after the frame's control tick: woken at or after it,
+    #: the loop runs more than this period (the general loop does that)
+    after_s: float
+    #: the frame's control tick, its stamp [µs], the FM_* indices sent
+    k: int
+    stamp_us: int
+    run: list[int]
+    #: whether the per-frame hook acts at this frame
+    hook: bool
+
+
 class Endpoint:
     """The autopilot: a Simulator, its modes/commands/params/telemetry, and the links."""
 
@@ -248,6 +265,11 @@ class Endpoint:
         self._last_poll_s = -1.0
         self.max_quiet_ticks = max(self.control_every, int(round(MAX_QUIET_S * self.physics_hz)))
         self._load_mark = (clock(), 0.0)
+        #: the paced loop's frame-only wakes (:meth:`_frame_plan`): FM_* runs by stream mask,
+        #: whether _steady() held at the last general wake, and how many periods went that way
+        self._fast_runs: dict[int, list[int]] = {}
+        self._plan_steady = False
+        self.fast_periods = 0
         self._start_mode()
 
     # -- setup ------------------------------------------------------------------------------
@@ -739,8 +761,31 @@ class Endpoint:
         lockstep = self.lockstep
         # off, the lockstep never holds: not asked, twice a wake
         lockstep_on = lockstep.ahead_ms is not None
+        fast_on = self._fast_possible()
+        plan: _FramePlan | None = None
         while not self._stop and (end_tick is None or sim.tick < end_tick):
             now = self.clock()
+            if plan is not None:
+                fast, plan = plan, None
+                if not input_ready and fast.wake_s <= now < fast.after_s:
+                    # woke as planned: the burst's first period is the planned one
+                    periods = self._fast_period(fast, end_tick)
+                    last_start = None
+                    while pacer.target(sim.time_s) <= now:  # only after an event in the period
+                        if last_start is None:
+                            last_start = self._last_due_start(now)
+                        n = self._period(end_tick, poll=False, last_start=last_start)
+                        if not n:
+                            return
+                        periods += n
+                    credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
+                    pacer.account(self.clock(), sim.time_s, st)
+                    plan = self._frame_plan(end_tick)
+                    wake_s = plan.wake_s if plan is not None else pacer.target(
+                        self._wake_tick(end_tick) / self.physics_hz)
+                    input_ready = pacer.sleep(wake_s, fds)
+                    continue
+            self._plan_steady = False
             if lockstep_on and lockstep.hold(sim.time_boot_ms, now):
                 # waiting for the companion: no sim time passes, nothing is due but its input
                 if pacer.sleep(lockstep.release_at_s(), fds):
@@ -770,7 +815,111 @@ class Endpoint:
                 credit_s = max(0.0, credit_s - (self.clock() - max(now, due)))
                 input_ready = False
                 continue
-            input_ready = pacer.sleep(pacer.target(self._wake_tick(end_tick) / self.physics_hz), fds)
+            plan = self._frame_plan(end_tick) if fast_on else None
+            wake_s = plan.wake_s if plan is not None else pacer.target(self._wake_tick(end_tick) / self.physics_hz)
+            input_ready = pacer.sleep(wake_s, fds)
+
+    # -- the paced loop's frame-only wakes -----------------------------------------------------
+    def _fast_possible(self) -> bool:
+        """Whether this loop may ever take :meth:`_fast_period`: spans and the compiled frame on
+        one unsigned link, no lockstep (a signed link, or a second one, wakes as every wake does)."""
+        return (not self.cfg.per_tick and self.frame_packer is not None and len(self.links) == 1
+                and self.lockstep.ahead_ms is None)
+
+    def _frame_plan(self, end_tick: int | None) -> _FramePlan | None:
+        """The next wake, if all it has to do is what :meth:`_period` would do there for a frame
+        of frame messages only: advance to the frame's control tick, send the frame, call the
+        per-frame hook if it is due, and nothing else (no input to account, no parameter burst,
+        no compensation state, nothing acting per period: :meth:`_steady`). None: the next wake
+        is a general one. The plan holds what the general loop decides at that wake (its wake
+        time, the look tick, the messages), so :meth:`_fast_period` does the same to the byte."""
+        link = self.links[0]
+        streams = link.streams
+        due_us = self._next_due_us
+        if (link.signing is not None or self._good or self._dropped or due_us != streams.next_due_us
+                or due_us >= self._next_comp_state_us):
+            return None
+        run = self._fast_runs.get(streams.next_due_mask)
+        if run is None:
+            run = self._fast_run(streams)
+            if run is None:
+                return None
+        if not self._plan_steady:
+            if not self._steady():
+                return None
+            self._plan_steady = True
+        sim = self.sim
+        tick = sim.tick
+        ce = self.control_every
+        hz = self.physics_hz
+        hook = self.on_frame
+        hook_us = NEVER_US if hook is None else int(getattr(hook, "next_due_us", 0))
+        # _look_tick's and _wake_tick's arithmetic, for the frame (the hook no earlier than it)
+        k0 = -(-tick // ce) * ce
+        k = max(k0, -(-(-(-due_us * hz // US_PER_S)) // ce) * ce)
+        if hook_us < due_us and max(k0, -(-(-(-hook_us * hz // US_PER_S)) // ce) * ce) < k:
+            return None
+        mq = self.max_quiet_ticks
+        if k > k0 + -(-mq // ce) * ce or k - ce + 1 > tick + mq or (end_tick is not None and k + 1 > end_tick):
+            return None
+        stamp_us = k * US_PER_S // hz
+        if stamp_us != due_us:
+            return None  # streams off the frames' grid are due by then too: the mask is not the frame
+        pacer = self.pacer
+        return _FramePlan(pacer.target(max(tick, k - ce + 1) / hz), pacer.target((k + 1) / hz), k, stamp_us,
+                          run, stamp_us >= hook_us)
+
+    def _fast_run(self, streams: StreamScheduler) -> list[int] | None:
+        """The FM_* indices, in the order ``due`` lists them, of the streams of
+        ``streams.next_due_mask``; None unless they are all frame messages (remembered per mask)."""
+        mask = streams.next_due_mask
+        run: list[int] = []
+        for m, b in streams.bit.items():
+            if mask & b:
+                fm = FRAME_INDEX.get(m)
+                if fm is None:
+                    return None
+                run.append(fm)
+        if not run:
+            return None
+        self._fast_runs[mask] = run
+        return run
+
+    def _fast_period(self, plan: _FramePlan, end_tick: int | None) -> int:
+        """The period :meth:`_frame_plan` planned, as :meth:`_period` runs it there (the loop woke
+        on time, not a period late), without deciding it again. Returns the control periods run."""
+        sim = self.sim
+        st = self.stats
+        ce = self.control_every
+        tick = sim.tick
+        k = plan.k
+        n = k + 1 - tick
+        done = sim.advance(n, stop_on_event=True)
+        if done < n:
+            self._plan_steady = False
+            return self._after_event(tick, done, end_tick, k, True, False, False)
+        st.ticks += n
+        periods = k // ce - (tick - 1) // ce
+        st.control_periods += periods
+        stamp_us = plan.stamp_us
+        link = self.links[0]
+        link.begin_batch()
+        window = self._window
+        if window:
+            self._forget_before((k - ce + 1) / self.physics_hz)
+        self.telemetry.begin_frame(stamp_us)
+        streams = link.streams
+        streams.due(stamp_us)  # the plan's messages: this advances their streams
+        self._send_frame_run(link, plan.run, False, stamp_us, {})
+        self._next_due_us = streams.next_due_us
+        st.frames += 1
+        if plan.hook:
+            self.on_frame(stamp_us)  # type: ignore[misc]
+        if window:
+            self._forget_before(sim.time_s)
+        link.end_batch()
+        self.fast_periods += 1
+        return periods
 
     def _wake_tick(self, end_tick: int | None) -> int:
         """The tick whose period is the next one with something to send: a frame, the compensation
@@ -868,15 +1017,33 @@ class Endpoint:
         else:
             done = sim.advance(n, stop_on_event=True)
             if done < n:
-                # an event in tick tick + done - 1: its control period is looked at (what it says,
-                # what the mode machine makes of it)
-                k_ev = -(-(tick + done - 1) // ce) * ce
-                if not stop or k_ev < end_tick:
-                    k, look, stop = k_ev, True, False
-                n_rest = (end_tick if stop else k + 1) - sim.tick
-                sim.advance(n_rest)
-                done += n_rest
+                return self._after_event(tick, done, end_tick, k, look, stop, poll)
             n = done
+        return self._period_end(tick, k, look, stop, n, poll)
+
+    def _after_event(self, tick: int, done: int, end_tick: int | None, k: int, look: bool, stop: bool,
+                     poll: bool) -> int:
+        """A span from ``tick`` to look at control tick ``k`` (or to stop at ``end_tick``)
+        stopped after ``done`` ticks by an event in its last tick: that tick's control period is
+        looked at instead (what it says, what the mode machine makes of it) unless ``end_tick``
+        comes first; the period ends as :meth:`_period` ends it."""
+        sim = self.sim
+        ce = self.control_every
+        k_ev = -(-(tick + done - 1) // ce) * ce
+        if not stop or k_ev < end_tick:  # type: ignore[operator]
+            k, look, stop = k_ev, True, False
+        n_rest = (end_tick if stop else k + 1) - sim.tick  # type: ignore[operator]
+        sim.advance(n_rest)
+        return self._period_end(tick, k, look, stop, done + n_rest, poll)
+
+    def _period_end(self, tick: int, k: int, look: bool, stop: bool, n: int, poll: bool) -> int:
+        """:meth:`_period` after the simulator ran ``n`` ticks from ``tick``: the counts, the
+        input's place in the drop window and, looking at control tick ``k``, its frame and
+        control period."""
+        sim = self.sim
+        st = self.stats
+        ce = self.control_every
+        k0 = -(-tick // ce) * ce
         st.ticks += n
         periods = (sim.tick - 1) // ce - (tick - 1) // ce  # control ticks in tick .. sim.tick - 1
         spans = not self.cfg.per_tick

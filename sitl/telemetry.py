@@ -115,6 +115,11 @@ class StreamScheduler:
         self._pending: list[tuple[int, float]] = []
         self._one_shot_ok = one_shot_ok or (lambda m: m in self.interval_us)
         self.next_due_us = 0
+        #: one bit per stream, in the order :meth:`due` lists them
+        self.bit = {m: 1 << i for i, m in enumerate(self.interval_us)}
+        #: the streams due at :attr:`next_due_us` as bits of :attr:`bit` (0 while a one-shot
+        #: request is pending: then :meth:`due` lists more than the streams)
+        self.next_due_mask = 0
 
     def set_rate_hz(self, msg_id: int, hz: float, now_us: int = 0) -> None:
         self._set(msg_id, _hz_to_us(hz), now_us)
@@ -148,6 +153,7 @@ class StreamScheduler:
             return f"Request: message {msg_id} cannot be sent"
         self._pending.append((msg_id, param2))
         self.next_due_us = 0  # make the next poll look
+        self.next_due_mask = 0
         return None
 
     _last_now_us = 0
@@ -161,8 +167,13 @@ class StreamScheduler:
     def _recompute(self) -> None:
         due = [self._next_us[m] for m, iv in self.interval_us.items() if iv > 0]
         self.next_due_us = min(due) if due else NEVER_US
+        self.next_due_mask = 0
+        for m, iv in self.interval_us.items():
+            if iv > 0 and self._next_us[m] == self.next_due_us:
+                self.next_due_mask |= self.bit[m]
         if self._pending:
             self.next_due_us = 0
+            self.next_due_mask = 0
 
     def due(self, now_us: int) -> list[tuple[int, float]]:
         """(msg_id, param2) to send at ``now_us``; advances each stream by whole intervals (and
@@ -172,7 +183,9 @@ class StreamScheduler:
         if self._pending:
             out, self._pending = self._pending, []
         next_us = self._next_us
+        bit = self.bit
         first = NEVER_US
+        mask = 0
         for m, iv in self.interval_us.items():
             if iv > 0:
                 nxt = next_us[m]
@@ -184,7 +197,11 @@ class StreamScheduler:
                     next_us[m] = nxt
                 if nxt < first:
                     first = nxt
+                    mask = bit[m]
+                elif nxt == first:
+                    mask |= bit[m]
         self.next_due_us = first
+        self.next_due_mask = mask
         return out
 
 

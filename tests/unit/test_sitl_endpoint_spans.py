@@ -159,6 +159,8 @@ class Session:
     final_state: tuple[float, ...]
     texts: list[str]
     advance_calls: int
+    #: periods the paced loop ran as planned frame-only wakes (Endpoint._frame_plan)
+    fast_periods: int
 
 
 def fly(sc: Any, script: Callable[[Peer], None], duration_s: float, per_tick: bool,
@@ -199,7 +201,7 @@ def fly(sc: Any, script: Callable[[Peer], None], duration_s: float, per_tick: bo
         for m in parser.parse_buffer(d) or []:
             if m.get_type() == "STATUSTEXT":
                 texts.append(m.text)
-    return Session(peer.received, truth.samples, stats, sim.state_vector, texts, calls)
+    return Session(peer.received, truth.samples, stats, sim.state_vector, texts, calls, ep.fast_periods)
 
 
 # -- the scripted sessions --------------------------------------------------------------------
@@ -298,6 +300,21 @@ def test_a_ground_session_sends_what_the_per_tick_loop_sends() -> None:
     assert ref.stats["compensation_applied"] > 100 and len(ref.truth) == GROUND_S * 50
     # ... and where nothing acts per period (disarmed, hovering) the spans ran many in one call
     assert ref.advance_calls == 0 and spans.advance_calls < 0.8 * spans.stats["control_periods"]
+    # ... and a share of the frames (input, and GLOBAL_POSITION_INT off the 10 ms grid, make most
+    # wakes general ones) went out by the frame-only wakes, the reference's by none
+    assert ref.fast_periods == 0 and spans.fast_periods > 0.25 * spans.stats["frames"]
+
+
+def test_a_quiet_flight_goes_by_frame_only_wakes_and_sends_what_the_per_tick_loop_sends() -> None:
+    """The mission flown with nobody talking to the SITL, the truth hook every other frame: the
+    wakes with nothing but frame messages due take the planned path, the bytes stay the reference's."""
+    sc = load_scenario("rectangle_fault_free")
+    spans = fly(sc, lambda p: None, 3.0, per_tick=False)
+    ref = fly(sc, lambda p: None, 3.0, per_tick=True)
+    _assert_same(spans, ref)
+    assert len(ref.truth) == 3 * 50
+    # SYS_STATUS, EXTENDED_SYS_STATE, HEARTBEAT, SYSTEM_TIME, HOME_POSITION: a few general wakes a second
+    assert spans.fast_periods > 0.9 * spans.stats["frames"]
 
 
 #: the lockstep's allowance: off the frames' 10 ms grid, so that a hold begins inside a span
