@@ -164,6 +164,13 @@ class EndpointConfig:
     per_tick: bool = False
 
 
+def _control_tick_at(due_us: int, hz: int, ce: int) -> int:
+    """The first control tick (a multiple of ``ce``) whose stamp (``tick * US_PER_S // hz``)
+    reaches ``due_us``: the first tick that does, then its control tick."""
+    due_tick = -(-due_us * hz // US_PER_S)
+    return -(-due_tick // ce) * ce
+
+
 @dataclass(frozen=True, slots=True)
 class _FramePlan:
     """A wake whose only work is a frame of frame messages (:meth:`Endpoint._frame_plan`)."""
@@ -816,7 +823,8 @@ class Endpoint:
                 input_ready = False
                 continue
             plan = self._frame_plan(end_tick) if fast_on else None
-            wake_s = plan.wake_s if plan is not None else pacer.target(self._wake_tick(end_tick) / self.physics_hz)
+            wake_s = plan.wake_s if plan is not None else pacer.target(
+                self._wake_tick(end_tick) / self.physics_hz)
             input_ready = pacer.sleep(wake_s, fds)
 
     # -- the paced loop's frame-only wakes -----------------------------------------------------
@@ -856,11 +864,12 @@ class Endpoint:
         hook_us = NEVER_US if hook is None else int(getattr(hook, "next_due_us", 0))
         # _look_tick's and _wake_tick's arithmetic, for the frame (the hook no earlier than it)
         k0 = -(-tick // ce) * ce
-        k = max(k0, -(-(-(-due_us * hz // US_PER_S)) // ce) * ce)
-        if hook_us < due_us and max(k0, -(-(-(-hook_us * hz // US_PER_S)) // ce) * ce) < k:
+        k = max(k0, _control_tick_at(due_us, hz, ce))
+        if hook_us < due_us and max(k0, _control_tick_at(hook_us, hz, ce)) < k:
             return None
         mq = self.max_quiet_ticks
-        if k > k0 + -(-mq // ce) * ce or k - ce + 1 > tick + mq or (end_tick is not None and k + 1 > end_tick):
+        if (k > k0 + -(-mq // ce) * ce or k - ce + 1 > tick + mq
+                or (end_tick is not None and k + 1 > end_tick)):
             return None
         stamp_us = k * US_PER_S // hz
         if stamp_us != due_us:
@@ -930,8 +939,7 @@ class Endpoint:
         due_us = min(self._next_due_us, self._next_comp_state_us)
         if self._param_bursts():
             due_us = 0
-        due_tick = -(-due_us * self.physics_hz // US_PER_S)
-        control_tick = -(-due_tick // ce) * ce
+        control_tick = _control_tick_at(due_us, self.physics_hz, ce)
         # the period of a control tick starts right after the previous control tick
         wake = max(sim.tick, min(control_tick - ce + 1, sim.tick + self.max_quiet_ticks))
         return wake if end_tick is None else min(wake, end_tick)
@@ -962,9 +970,7 @@ class Endpoint:
             return k0
         ce = self.control_every
         due_us = min(self._next_due_us, self._next_comp_state_us, self._hook_due_us())
-        # the first tick whose stamp (tick * US_PER_S // hz) reaches due_us, then its control tick
-        due_tick = -(-due_us * self.physics_hz // US_PER_S)
-        k = max(k0, -(-due_tick // ce) * ce)
+        k = max(k0, _control_tick_at(due_us, self.physics_hz, ce))
         return min(k, k0 + -(-self.max_quiet_ticks // ce) * ce)
 
     def _hook_due_us(self) -> int:
@@ -998,7 +1004,6 @@ class Endpoint:
         no period starting after this tick is run (the paced loop's burst). Returns the control
         periods run; 0: ``end_tick`` came first."""
         sim = self.sim
-        st = self.stats
         ce = self.control_every
         tick = sim.tick
         k0 = -(-tick // ce) * ce
