@@ -46,7 +46,7 @@ from companion.mavlink.dialect import mavftc
 from companion.mavlink.signing import TIMESTAMP_LIMIT_10US
 from companion.model.config import ConfigError
 from companion.model.frames import ned_to_nwu, yaw_mavlink_to_model
-from companion.model.jit import JIT_ACTIVE
+from companion.model.jit import JIT_ACTIVE, fast_callable
 from sitl.commands import (
     REPOSITION_MAX_M,
     REPOSITION_UP_MAX_M,
@@ -64,6 +64,7 @@ from sitl.pacing import Lockstep, LoopStats, Pacer
 from sitl.param_protocol import ParamProtocol
 from sitl.params import STREAM_PARAMS, ParamError, autopilot_params
 from sitl.routing import Router
+from sitl.serve_kernel import advance_frame
 from sitl.sim import SimError
 from sitl.sim_params import SimParams
 from sitl.telemetry import (
@@ -276,6 +277,8 @@ class Endpoint:
         #: whether _steady() held at the last general wake, and how many periods went that way
         self._fast_runs: dict[int, list[int]] = {}
         self._plan_steady = False
+        #: the ticks and the frame in one compiled call (sitl.serve_kernel), bound as a hot call site
+        self._advance_frame = fast_callable(advance_frame) if self.frame_packer is not None else None
         self.fast_periods = 0
         self._start_mode()
 
@@ -903,15 +906,29 @@ class Endpoint:
         tick = sim.tick
         k = plan.k
         n = k + 1 - tick
-        done = sim.advance(n, stop_on_event=True)
+        stamp_us = plan.stamp_us
+        link = self.links[0]
+        frame = self.frame_packer
+        assert frame is not None
+        run = plan.run
+        enc = link.encoder
+        # the ticks, the sample and the packets in one compiled call, where the simulator runs
+        # its ticks compiled (packed: no event, every tick run)
+        frame.prepare(run, enc.seq, enc.srcSystem, enc.srcComponent, stamp_us)
+        done = sim.advance_then(n, self._advance_frame, frame.vectors)
+        if done < 0:
+            done = sim.advance(n, stop_on_event=True)
         if done < n:
             self._plan_steady = False
             return self._after_event(tick, done, end_tick, k, True, False, False)
+        if sim.has_events:
+            # raised in the frame's own tick: the period is the general one (what they say, what
+            # the mode machine makes of them)
+            self._plan_steady = False
+            return self._period_end(tick, k, True, False, n, False)
         st.ticks += n
         periods = k // ce - (tick - 1) // ce
         st.control_periods += periods
-        stamp_us = plan.stamp_us
-        link = self.links[0]
         link.begin_batch()
         window = self._window
         if window:
@@ -919,7 +936,12 @@ class Endpoint:
         self.telemetry.begin_frame(stamp_us)
         streams = link.streams
         streams.due(stamp_us)  # the plan's messages: this advances their streams
-        self._send_frame_run(link, plan.run, False, stamp_us, {})
+        packets = frame.packed()
+        if packets is not None:
+            link.send_packed(packets, len(run), frame)
+            st.msgs_out += len(run)
+        else:
+            self._send_frame_run(link, run, False, stamp_us, {})
         self._next_due_us = streams.next_due_us
         st.frames += 1
         if plan.hook:

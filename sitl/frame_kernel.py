@@ -125,8 +125,10 @@ IO_N, IO_SEQ, IO_SYSID, IO_COMPID = range(4)
 IO_IDS = 4
 IO_STAMP_US = IO_IDS + len(FRAME_MESSAGES)
 IO_ROTORS = IO_STAMP_US + 1
+#: the bytes a combined call packed (sitl.serve_kernel.advance_frame): REFUSED, NOT_PACKED or > 0
+IO_BYTES = IO_ROTORS + 1
 #: from here: the end offset in ``out`` of each packet written
-IO_ENDS = IO_ROTORS + 1
+IO_ENDS = IO_BYTES + 1
 N_IO = IO_ENDS + len(FRAME_MESSAGES)
 #: bytes of a float64 / int64 (the vectors are written through struct, numpy's own conversion of
 #: a tuple costs more than the kernel)
@@ -166,6 +168,8 @@ def n_inp(n_rotors: int) -> int:
 
 #: pack_frame's answer when a value cannot be packed as pymavlink would
 REFUSED = -1
+#: io[IO_BYTES] of a combined call that did not pack (its ticks stopped early or raised an event)
+NOT_PACKED = -2
 
 
 @jit(exact=True, inline=True)
@@ -458,6 +462,9 @@ class FramePacker:
         #: the two vectors' bytes, which the structs write into
         self._inp_bytes = self.inp.data.cast("B")
         self._io_bytes = self.io.data.cast("B")
+        self._out_bytes = self.out.data
+        #: the vectors a combined call takes after the compiled ticks' arguments
+        self.vectors = (self.out, self.io, self.inp)
         #: whether the frame's FTC_SIM_TRUTH sample has been taken (sample_truth)
         self.truth_sampled = False
         prof = sim.profile
@@ -479,6 +486,8 @@ class FramePacker:
         twin.out, twin.io, twin.inp = self.out.copy(), self.io.copy(), self.inp.copy()
         twin._inp_bytes = twin.inp.data.cast("B")
         twin._io_bytes = twin.io.data.cast("B")
+        twin._out_bytes = twin.out.data
+        twin.vectors = (twin.out, twin.io, twin.inp)
         return twin
 
     def sample(self, sim: Any, stamp_us: int) -> None:
@@ -508,13 +517,28 @@ class FramePacker:
             return None
         return self.out[:n_bytes].tobytes()
 
+    def prepare(self, indices: list[int], seq: int, sysid: int, compid: int, stamp_us: int) -> None:
+        """The head of a frame a combined call (sitl.serve_kernel.advance_frame) samples and packs
+        itself: the FM_* ``indices``, sequence numbers from ``seq`` on, the ids and the stamp."""
+        k = len(indices)
+        self._head_structs[k].pack_into(self._io_bytes, 0, k, seq, sysid, compid, *indices)
+        self.io[IO_STAMP_US] = stamp_us
+
+    def packed(self) -> memoryview | None:
+        """The packets the last combined call packed (a view of ``out``, valid until the next
+        call); None: it packed nothing (REFUSED or NOT_PACKED)."""
+        n_bytes = int(self.io[IO_BYTES])
+        return self._out_bytes[:n_bytes] if n_bytes > 0 else None
+
     def ends(self, k: int) -> list[int]:
         """The end offsets of the ``k`` packets of the last :meth:`pack`."""
         return [int(e) for e in self.io[IO_ENDS:IO_ENDS + k]]
 
 
 __all__ = [
-    "FM_TRUTH", "FRAME_IDS", "FRAME_INDEX", "FRAME_MESSAGES", "IO_COMPID", "IO_ENDS", "IO_IDS", "IO_N",
-    "IO_ROTORS", "IO_SEQ", "IO_STAMP_US", "IO_SYSID", "MAX_PACKET_BYTES", "N_IO", "REFUSED", "FramePacker",
+    "FM_TRUTH", "FRAME_IDS", "FRAME_INDEX", "FRAME_MESSAGES", "IO_BYTES", "IO_COMPID", "IO_ENDS", "IO_IDS",
+    "IO_N",
+    "IO_ROTORS", "IO_SEQ", "IO_STAMP_US", "IO_SYSID", "MAX_PACKET_BYTES", "NOT_PACKED", "N_IO", "REFUSED",
+    "FramePacker",
     "load_kernel", "n_inp", "pack_frame",
 ]

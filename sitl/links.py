@@ -136,7 +136,7 @@ class Link:
         #: on to other links); set by the Endpoint, used on datagram links only
         self.wanted: frozenset[int] | None = None
         #: packets held for one write (None: each packet is written at once); see begin_batch
-        self._batch: list[bytes] | None = None
+        self._batch: list[bytes | memoryview] | None = None
         self._batch_bytes = 0
 
     def fileno(self) -> int:
@@ -185,19 +185,25 @@ class Link:
         buf = frame.pack(indices, enc.seq, enc.srcSystem, enc.srcComponent)
         if buf is None:
             return False
-        k = len(indices)
+        self.send_packed(buf, len(indices), frame)
+        return True
+
+    def send_packed(self, buf: bytes | memoryview, k: int, frame: FramePacker) -> None:
+        """``k`` packets packed one after another in ``buf`` (by ``frame``'s kernel, numbered from
+        this link's next sequence number on; ``frame.ends(k)`` where each ends), sent as
+        :meth:`send` sends each. A view must stay valid until the batch is written."""
+        enc = self.encoder
         enc.seq = (enc.seq + k) % SEQ_MODULO
         self.stats.tx_msgs += k
         batch = self._batch
         if batch is not None and self._batch_bytes + len(buf) <= BATCH_MAX_BYTES:
             batch.append(buf)  # the whole run fits where its packets one by one would go
             self._batch_bytes += len(buf)
-            return True
+            return
         start = 0
         for end in frame.ends(k):
-            self._queue(buf[start:end])
+            self._queue(bytes(buf[start:end]))
             start = end
-        return True
 
     def begin_batch(self) -> None:
         """Hold what is sent until :meth:`end_batch`, then write it at once: one datagram (or
@@ -215,14 +221,14 @@ class Link:
         if batch:
             self._write(b"".join(batch) if len(batch) > 1 else batch[0])
 
-    def _write(self, buf: bytes) -> None:
+    def _write(self, buf: bytes | memoryview) -> None:
         try:
             if self._udp_dest is not None:
                 # udpout: straight to the socket (mavudp.write re-checks its addressing on every
                 # call, which is a visible share of the cost at 500 Hz telemetry)
                 self._sock.sendto(buf, self._udp_dest)
             else:
-                self.conn.write(buf)
+                self.conn.write(buf if isinstance(buf, bytes) else bytes(buf))
         except OSError:
             pass  # a peer that went away must not stop the autopilot; UDP has no delivery anyway
 

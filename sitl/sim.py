@@ -481,6 +481,11 @@ class Simulator:
         self._truth_memo = (self.tick, truth)
         return truth
 
+    @property
+    def has_events(self) -> bool:
+        """Whether events wait for :meth:`pop_events`."""
+        return bool(self._events)
+
     def pop_events(self) -> list[SimEvent]:
         ev = self._events
         self._events = []
@@ -518,6 +523,16 @@ class Simulator:
                 break
         return done
 
+    def advance_then(self, n_ticks: int, kernel: Any, extra: tuple[object, ...]) -> int:
+        """``advance(n_ticks, stop_on_event=True)``, each compiled call made to ``kernel`` instead
+        of :func:`sitl.sim_kernel.advance_ticks`: a compiled function that takes its arguments
+        and then ``extra``, runs it, returns its answer, and may then do work of its own on the
+        state it left (:func:`sitl.serve_kernel.advance_frame`). Returns the ticks advanced;
+        -1 (nothing done) where this configuration does not run the compiled ticks."""
+        if n_ticks <= 0 or not self.use_kernel or not (self._in_vectors or self._kernel_supported()):
+            return -1
+        return self._advance_compiled(n_ticks, None, 0, False, True, kernel, extra)
+
     def _kernel_supported(self) -> bool:
         """Whether the compiled ticks (:mod:`sitl.sim_kernel`) run this configuration: the
         cascade controller (normal or PFTC), no rotor-loss landing (its law runs per tick,
@@ -528,7 +543,8 @@ class Simulator:
                 and self._engine_mul.count(1.0) == len(self._engine_mul))
 
     def _advance_compiled(self, n_ticks: int, recorder: RowRecorder | None, record_every: int,
-                          stop_on_crash: bool, stop_on_event: bool = False) -> int:
+                          stop_on_crash: bool, stop_on_event: bool = False, kernel: Any = None,
+                          extra: tuple[object, ...] = ()) -> int:
         kc = self._kc
         ki = kc.ki
         if not self._in_vectors and self._packed_key() != kc.packed:
@@ -551,11 +567,12 @@ class Simulator:
         an = self._act
         done = 0
         r0 = 0
+        call = kernel or _advance_ticks or K.advance_ticks
         while done < n_ticks:
-            d, why, nr, ne = (_advance_ticks or K.advance_ticks)(
+            d, why, nr, ne = call(
                 n_ticks - done, *args, sn.block if sn is not None else _NO_BLOCK,
                 an.block if an is not None else _NO_BLOCK, rows[r0:] if r0 else rows, every,
-                stop_on_crash, ev)
+                stop_on_crash, ev, *extra)
             done += d
             r0 += nr
             for j in range(ne):

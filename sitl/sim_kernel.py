@@ -132,8 +132,7 @@ def _write_row(rows: np.ndarray, j: int, t: float, s: np.ndarray, kv: np.ndarray
                om: np.ndarray, w2: np.ndarray, chan: np.ndarray, fmix: np.ndarray, faulted: bool,
                armed: bool, gnd: bool, crashed: bool) -> None:
     """One trace row as :meth:`sitl.trace.TraceRecorder.record` takes it from the Simulator
-    (its ``truth()`` included: healthy when nothing is faulted, else eq. 5 of the effective ω²
-    minus that of the healthy ω², summed left to right as ``Mixer.forward`` does)."""
+    (its ``truth()`` included, :func:`fault_truth_into`)."""
     n = om.shape[0]
     rows[j, R_TIME] = t
     for i in range(12):
@@ -146,21 +145,37 @@ def _write_row(rows: np.ndarray, j: int, t: float, s: np.ndarray, kv: np.ndarray
     r_om = R_CMD + n
     r_eff = r_om + n
     r_fu = r_eff + n
-    r_off = r_fu + 4
-    r_e = r_off + n
-    r_flags = r_e + n
+    r_flags = r_fu + 4 + 2 * n
     for i in range(n):
         rows[j, R_CMD + i] = cmd[i]
         rows[j, r_om + i] = om[i]
-        h = om[i] * om[i]
-        e = w2[i] if faulted else h
-        rows[j, r_eff + i] = e
+        rows[j, r_eff + i] = w2[i] if faulted else om[i] * om[i]
+    fault_truth_into(rows[j], r_fu, om, w2, chan, fmix, faulted)
+    rows[j, r_flags] = 1.0 if armed else 0.0
+    rows[j, r_flags + 1] = 1.0 if gnd else 0.0
+    rows[j, r_flags + 2] = 1.0 if crashed else 0.0
+
+
+@jit(exact=True, inline=True)
+def fault_truth_into(dst: np.ndarray, at: int, om: np.ndarray, w2: np.ndarray, chan: np.ndarray,
+                     fmix: np.ndarray, faulted: bool) -> None:
+    """:meth:`sitl.sim.Simulator.truth` of the state the compiled ticks left into ``dst`` from
+    ``at`` on: the U offset (4), each rotor's ω² offset (n), its effectiveness (n). Healthy when
+    nothing is faulted; else eq. 5 of the effective ω² minus that of the healthy ω² (summed left
+    to right as ``Mixer.forward`` does) plus the channel offsets, and per rotor effective minus
+    healthy ω² and their ratio."""
+    n = om.shape[0]
+    r_off = at + 4
+    r_e = r_off + n
+    for i in range(n):
         if faulted:
-            rows[j, r_off + i] = e - h
-            rows[j, r_e + i] = e / h if h > _STOPPED_OMEGA_SQ else 1.0
+            h = om[i] * om[i]
+            e = w2[i]
+            dst[r_off + i] = e - h
+            dst[r_e + i] = e / h if h > _STOPPED_OMEGA_SQ else 1.0
         else:
-            rows[j, r_off + i] = 0.0
-            rows[j, r_e + i] = 1.0
+            dst[r_off + i] = 0.0
+            dst[r_e + i] = 1.0
     for k in range(4):
         if faulted:
             fe = 0.0
@@ -168,12 +183,9 @@ def _write_row(rows: np.ndarray, j: int, t: float, s: np.ndarray, kv: np.ndarray
             for i in range(n):
                 fe += fmix[k, i] * w2[i]
                 fh += fmix[k, i] * (om[i] * om[i])
-            rows[j, r_fu + k] = fe + chan[k] - fh
+            dst[at + k] = fe + chan[k] - fh
         else:
-            rows[j, r_fu + k] = 0.0
-    rows[j, r_flags] = 1.0 if armed else 0.0
-    rows[j, r_flags + 1] = 1.0 if gnd else 0.0
-    rows[j, r_flags + 2] = 1.0 if crashed else 0.0
+            dst[at + k] = 0.0
 
 
 #: a healthy rotor at or below this ω² [rad²/s²] is stopped: its effectiveness is reported as 1
@@ -424,5 +436,5 @@ def load_kernel() -> None:
 __all__ = [
     "EVENT_FIELDS", "EV_CRASH", "EV_FAULT_END", "EV_FAULT_START", "EV_LIFTOFF", "EV_TOUCHDOWN",
     "N_KI", "N_KV", "X_ACTUATOR_BLOCK", "X_CRASHED", "X_DONE", "X_EVENTS_FULL", "X_SENSOR_BLOCK",
-    "advance_ticks", "faulted_plant_tick", "load_kernel", "row_width",
+    "advance_ticks", "fault_truth_into", "faulted_plant_tick", "load_kernel", "row_width",
 ]

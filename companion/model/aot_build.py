@@ -41,6 +41,7 @@ from companion.model import jit as J
 AOT_MODULES = (
     "companion.model.mixer", "companion.model.thau", "sitl.control", "sitl.faults", "sitl.noise",
     "sitl.physics", "sitl.rotor_loss", "sitl.sim_kernel", "sitl.trajectory", "sitl.frame_kernel",
+    "sitl.serve_kernel",
 )
 
 

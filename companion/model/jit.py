@@ -67,7 +67,7 @@ KERNEL_SOURCES = (
     "companion/model/jit.py", "companion/model/mixer.py", "companion/model/thau.py",
     "companion/observers.py", "sitl/physics.py", "sitl/faults.py", "sitl/control.py",
     "sitl/trajectory.py", "sitl/noise.py", "sitl/sim.py", "sitl/sim_kernel.py", "sitl/batch.py",
-    "sitl/rotor_loss.py", "sitl/frame_kernel.py",
+    "sitl/rotor_loss.py", "sitl/frame_kernel.py", "sitl/serve_kernel.py",
 )
 #: a cache directory's name: this prefix and the first hex digits of the sources' hash
 CACHE_PREFIX = "numba-"

@@ -305,14 +305,22 @@ def test_a_ground_session_sends_what_the_per_tick_loop_sends() -> None:
     assert ref.fast_periods == 0 and spans.fast_periods > 0.25 * spans.stats["frames"]
 
 
-def test_a_quiet_flight_goes_by_frame_only_wakes_and_sends_what_the_per_tick_loop_sends() -> None:
-    """The mission flown with nobody talking to the SITL, the truth hook every other frame: the
-    wakes with nothing but frame messages due take the planned path, the bytes stay the reference's."""
-    sc = load_scenario("rectangle_fault_free")
+@pytest.mark.parametrize("faulted", [False, True])
+def test_a_quiet_flight_goes_by_frame_only_wakes_and_sends_what_the_per_tick_loop_sends(faulted: bool) -> None:
+    """The mission flown with nobody talking to the SITL, the truth hook every other frame (and
+    a fault acting for a second, off the ticks' grid: FTC_SIM_TRUTH's fault truth from the
+    compiled call): the wakes with nothing but frame messages due take the planned path, the
+    bytes stay the reference's."""
+    if faulted:
+        sc = load_scenario("rectangle_serious")
+        sc = sc.replace(faults=(dataclasses.replace(sc.faults[0], start_s=1.0013, end_s=2.0071),))
+    else:
+        sc = load_scenario("rectangle_fault_free")
     spans = fly(sc, lambda p: None, 3.0, per_tick=False)
     ref = fly(sc, lambda p: None, 3.0, per_tick=True)
     _assert_same(spans, ref)
     assert len(ref.truth) == 3 * 50
+    assert sum(t.startswith(("fault start", "fault end")) for t in ref.texts) == (2 if faulted else 0)
     # SYS_STATUS, EXTENDED_SYS_STATE, HEARTBEAT, SYSTEM_TIME, HOME_POSITION: a few general wakes a second
     assert spans.fast_periods > 0.9 * spans.stats["frames"]
 

@@ -1,0 +1,71 @@
+"""The paced endpoint's frame-only wake in one compiled call: the Simulator's ticks, then the frame.
+
+Owns: :func:`advance_frame` (:func:`sitl.sim_kernel.advance_ticks`, and when those ticks ran to
+the end without an event, the frame's sample taken from the state they left and the frame packed
+by :func:`sitl.frame_kernel.pack_frame`) and :func:`sample_into` (that sample: the measurement,
+the rotors' commanded and effective ω², the true state and the fault truth, into the frame
+kernel's ``inp`` as :class:`sitl.frame_kernel.FramePacker` writes them from the Simulator's public
+members). Must not touch: the ticks and the packing (their kernels own them), what a field
+means, sockets, sequence numbers beyond the frame's own (the caller's link advances its own).
+
+Why: at real time the endpoint wakes a hundred times a second for a frame, in a process whose
+caches its neighbours have emptied; every Python call and every conversion of a vector to
+Python floats costs several times what it does hot (docs/performance.md, "The SITL's loop at
+real time"). One call does what three did (the ticks, the sample, the pack).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.model.jit import jit
+from sitl.frame_kernel import IN_CMD, IN_Y, IO_BYTES, NOT_PACKED, TRUTH_ROTOR_VECTORS, TRUTH_U, pack_frame
+from sitl.sim_kernel import K_CRASH, K_FAULTED, N_SENSOR, V_Y, advance_ticks, fault_truth_into
+
+
+@jit(exact=True, inline=True)
+def sample_into(inp: np.ndarray, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
+                w2: np.ndarray, chan: np.ndarray, cmd: np.ndarray, fmix: np.ndarray) -> None:
+    """The frame's sample of the state the compiled ticks left (FramePacker.sample and
+    sample_truth): the measurement, each rotor's commanded ω², its effective ω² (the faulted ω²
+    while a fault acts, else ω·ω), the true state, the fault truth, crashed (1.0)."""
+    n = om.shape[0]
+    faulted = ki[K_FAULTED] != 0
+    for i in range(N_SENSOR):
+        inp[IN_Y + i] = kv[V_Y + i]
+    for i in range(n):
+        inp[IN_CMD + i] = cmd[i]
+        inp[IN_CMD + n + i] = w2[i] if faulted else om[i] * om[i]
+    t = IN_CMD + 2 * n  # sitl.frame_kernel.in_truth: the true state, then the fault truth
+    for i in range(TRUTH_U):
+        inp[t + i] = s[i]
+    fault_truth_into(inp, t + TRUTH_U, om, w2, chan, fmix, faulted)
+    inp[t + TRUTH_ROTOR_VECTORS + 2 * n] = 1.0 if ki[K_CRASH] != 0 else 0.0
+
+
+@jit(exact=True, aot=("UniTuple(i8, 4)(i8, i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                      "f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], "
+                      "f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], "
+                      "i8, b1, f8[:, ::1], u1[::1], i8[::1], f8[::1])"))
+def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
+                  omt: np.ndarray, w2: np.ndarray, chan: np.ndarray, prod: np.ndarray, cmd: np.ndarray,
+                  work: np.ndarray, pc: np.ndarray, cols: np.ndarray, gains: np.ndarray, inv: np.ndarray,
+                  coll: np.ndarray, fmix: np.ndarray, ft: np.ndarray, traj_t: np.ndarray,
+                  traj_p: np.ndarray, traj_yaw: np.ndarray, sn_block: np.ndarray, an_block: np.ndarray,
+                  rows: np.ndarray, row_every: int, stop_on_crash: bool, ev: np.ndarray, out: np.ndarray,
+                  io: np.ndarray, inp: np.ndarray) -> tuple[int, int, int, int]:
+    """:func:`sitl.sim_kernel.advance_ticks` (its arguments, its answer), then, if it advanced
+    all ``n_ticks`` and raised no event, the frame of ``io`` (the frame kernel's head: messages,
+    sequence number, ids, stamp) sampled from the state it left and packed into ``out``: the
+    bytes written (or REFUSED) into ``io[IO_BYTES]``; NOT_PACKED there otherwise."""
+    done, code, nr, ne = advance_ticks(n_ticks, ki, kv, s, om, omt, w2, chan, prod, cmd, work, pc, cols,
+                                       gains, inv, coll, fmix, ft, traj_t, traj_p, traj_yaw, sn_block,
+                                       an_block, rows, row_every, stop_on_crash, ev)
+    io[IO_BYTES] = NOT_PACKED
+    if done == n_ticks and ne == 0:
+        sample_into(inp, ki, kv, s, om, w2, chan, cmd, fmix)
+        io[IO_BYTES] = pack_frame(out, io, inp)
+    return done, code, nr, ne
+
+
+__all__ = ["advance_frame", "sample_into"]
