@@ -172,7 +172,7 @@ def _control_tick_at(due_us: int, hz: int, ce: int) -> int:
     return -(-due_tick // ce) * ce
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class _FramePlan:
     """A wake whose only work is a frame of frame messages (:meth:`Endpoint._frame_plan`)."""
 
@@ -912,10 +912,11 @@ class Endpoint:
         assert frame is not None
         run = plan.run
         enc = link.encoder
+        if frame.head_run is not run:
+            frame.set_run(run, enc.srcSystem, enc.srcComponent)
         # the ticks, the sample and the packets in one compiled call, where the simulator runs
         # its ticks compiled (packed: no event, every tick run)
-        frame.prepare(run, enc.seq, enc.srcSystem, enc.srcComponent, stamp_us)
-        done = sim.advance_then(n, self._advance_frame, frame.vectors)
+        done = sim.advance_then(n, self._advance_frame, (*frame.vectors, enc.seq, stamp_us))
         if done < 0:
             done = sim.advance(n, stop_on_event=True)
         if done < n:

@@ -465,6 +465,8 @@ class FramePacker:
         self._out_bytes = self.out.data
         #: the vectors a combined call takes after the compiled ticks' arguments
         self.vectors = (self.out, self.io, self.inp)
+        #: the run (FM_* indices, the list given) io's head holds for a combined call; None: not set
+        self.head_run: list[int] | None = None
         #: whether the frame's FTC_SIM_TRUTH sample has been taken (sample_truth)
         self.truth_sampled = False
         prof = sim.profile
@@ -512,17 +514,19 @@ class FramePacker:
         :meth:`ends` gives where each packet ends."""
         k = len(indices)
         self._head_structs[k].pack_into(self._io_bytes, 0, k, seq, sysid, compid, *indices)
+        self.head_run = None
         n_bytes = self._pack(self.out, self.io, self.inp)
         if n_bytes == REFUSED:
             return None
         return self.out[:n_bytes].tobytes()
 
-    def prepare(self, indices: list[int], seq: int, sysid: int, compid: int, stamp_us: int) -> None:
-        """The head of a frame a combined call (sitl.serve_kernel.advance_frame) samples and packs
-        itself: the FM_* ``indices``, sequence numbers from ``seq`` on, the ids and the stamp."""
+    def set_run(self, indices: list[int], sysid: int, compid: int) -> None:
+        """The head of the frames a combined call (sitl.serve_kernel.advance_frame) samples and
+        packs itself, which sets their sequence number and stamp: the FM_* ``indices`` and the
+        ids (:meth:`pack` writes a head of its own)."""
         k = len(indices)
-        self._head_structs[k].pack_into(self._io_bytes, 0, k, seq, sysid, compid, *indices)
-        self.io[IO_STAMP_US] = stamp_us
+        self._head_structs[k].pack_into(self._io_bytes, 0, k, 0, sysid, compid, *indices)
+        self.head_run = indices
 
     def packed(self) -> memoryview | None:
         """The packets the last combined call packed (a view of ``out``, valid until the next

@@ -34,6 +34,7 @@ restart. A bad key file is exit 2 naming the file; the key is never printed.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import signal
@@ -262,6 +263,9 @@ def main_serve(args: argparse.Namespace) -> int:
     print(f"sitl serve: sysid {args.sysid}, {sc.vehicle.name}, scenario {sc.name!r}, "
           f"speedup {args.speedup:g}, links: {', '.join(args.out)}"
           f"{', signed' if signing_key is not None else ''}", flush=True)
+    # what start-up made (modules, kernels, the dialect) lives as long as the process: out of the
+    # collector's way, so a collection in the loop looks only at what the loop made
+    gc.freeze()
     try:
         stats = ep.run(args.duration)
     finally:

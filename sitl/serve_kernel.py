@@ -19,7 +19,17 @@ from __future__ import annotations
 import numpy as np
 
 from companion.model.jit import jit
-from sitl.frame_kernel import IN_CMD, IN_Y, IO_BYTES, NOT_PACKED, TRUTH_ROTOR_VECTORS, TRUTH_U, pack_frame
+from sitl.frame_kernel import (
+    IN_CMD,
+    IN_Y,
+    IO_BYTES,
+    IO_SEQ,
+    IO_STAMP_US,
+    NOT_PACKED,
+    TRUTH_ROTOR_VECTORS,
+    TRUTH_U,
+    pack_frame,
+)
 from sitl.sim_kernel import K_CRASH, K_FAULTED, N_SENSOR, V_Y, advance_ticks, fault_truth_into
 
 
@@ -46,23 +56,26 @@ def sample_into(inp: np.ndarray, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, 
 @jit(exact=True, aot=("UniTuple(i8, 4)(i8, i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
                       "f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], "
                       "f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], "
-                      "i8, b1, f8[:, ::1], u1[::1], i8[::1], f8[::1])"))
+                      "i8, b1, f8[:, ::1], u1[::1], i8[::1], f8[::1], i8, i8)"))
 def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
                   omt: np.ndarray, w2: np.ndarray, chan: np.ndarray, prod: np.ndarray, cmd: np.ndarray,
                   work: np.ndarray, pc: np.ndarray, cols: np.ndarray, gains: np.ndarray, inv: np.ndarray,
                   coll: np.ndarray, fmix: np.ndarray, ft: np.ndarray, traj_t: np.ndarray,
                   traj_p: np.ndarray, traj_yaw: np.ndarray, sn_block: np.ndarray, an_block: np.ndarray,
                   rows: np.ndarray, row_every: int, stop_on_crash: bool, ev: np.ndarray, out: np.ndarray,
-                  io: np.ndarray, inp: np.ndarray) -> tuple[int, int, int, int]:
+                  io: np.ndarray, inp: np.ndarray, seq: int, stamp_us: int) -> tuple[int, int, int, int]:
     """:func:`sitl.sim_kernel.advance_ticks` (its arguments, its answer), then, if it advanced
-    all ``n_ticks`` and raised no event, the frame of ``io`` (the frame kernel's head: messages,
-    sequence number, ids, stamp) sampled from the state it left and packed into ``out``: the
-    bytes written (or REFUSED) into ``io[IO_BYTES]``; NOT_PACKED there otherwise."""
+    all ``n_ticks`` and raised no event, the frame of ``io``'s head (the messages and the ids,
+    :meth:`sitl.frame_kernel.FramePacker.set_run`) stamped ``stamp_us``, sequence numbers from
+    ``seq`` on, sampled from the state it left and packed into ``out``: the bytes written (or
+    REFUSED) into ``io[IO_BYTES]``; NOT_PACKED there otherwise."""
     done, code, nr, ne = advance_ticks(n_ticks, ki, kv, s, om, omt, w2, chan, prod, cmd, work, pc, cols,
                                        gains, inv, coll, fmix, ft, traj_t, traj_p, traj_yaw, sn_block,
                                        an_block, rows, row_every, stop_on_crash, ev)
     io[IO_BYTES] = NOT_PACKED
     if done == n_ticks and ne == 0:
+        io[IO_SEQ] = seq
+        io[IO_STAMP_US] = stamp_us
         sample_into(inp, ki, kv, s, om, w2, chan, cmd, fmix)
         io[IO_BYTES] = pack_frame(out, io, inp)
     return done, code, nr, ne
