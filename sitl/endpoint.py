@@ -272,6 +272,8 @@ class Endpoint:
         self._stop = False
         self._last_poll_s = -1.0
         self.max_quiet_ticks = max(self.control_every, int(round(MAX_QUIET_S * self.physics_hz)))
+        #: max_quiet_ticks rounded up to whole control periods [ticks]
+        self._quiet_control_ticks = -(-self.max_quiet_ticks // self.control_every) * self.control_every
         self._load_mark = (clock(), 0.0)
         #: the paced loop's frame-only wakes (:meth:`_frame_plan`): FM_* runs by stream mask,
         #: whether _steady() held at the last general wake, and how many periods went that way
@@ -780,14 +782,14 @@ class Endpoint:
                 if not input_ready and fast.wake_s <= now < fast.after_s:
                     # woke as planned: the burst's first period is the planned one
                     periods = self._fast_period(fast, end_tick)
-                    last_start = None
-                    while pacer.target(sim.time_s) <= now:  # only after an event in the period
-                        if last_start is None:
-                            last_start = self._last_due_start(now)
-                        n = self._period(end_tick, poll=False, last_start=last_start)
-                        if not n:
-                            return
-                        periods += n
+                    if sim.tick != fast.k + 1:
+                        # an event cut the period short: the burst goes on as the general one
+                        last_start = self._last_due_start(now)
+                        while pacer.target(sim.time_s) <= now:
+                            n = self._period(end_tick, poll=False, last_start=last_start)
+                            if not n:
+                                return
+                            periods += n
                     credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
                     pacer.account(self.clock(), sim.time_s, st)
                     plan = self._frame_plan(end_tick)
@@ -859,24 +861,23 @@ class Endpoint:
             if not self._steady():
                 return None
             self._plan_steady = True
-        sim = self.sim
-        tick = sim.tick
+        tick = self.sim.tick
         ce = self.control_every
         hz = self.physics_hz
-        hook = self.on_frame
-        hook_us = NEVER_US if hook is None else int(getattr(hook, "next_due_us", 0))
         # _look_tick's and _wake_tick's arithmetic, for the frame (the hook no earlier than it)
         k0 = -(-tick // ce) * ce
         k = max(k0, _control_tick_at(due_us, hz, ce))
-        if hook_us < due_us and max(k0, _control_tick_at(hook_us, hz, ce)) < k:
-            return None
-        mq = self.max_quiet_ticks
-        if (k > k0 + -(-mq // ce) * ce or k - ce + 1 > tick + mq
-                or (end_tick is not None and k + 1 > end_tick)):
-            return None
         stamp_us = k * US_PER_S // hz
         if stamp_us != due_us:
             return None  # streams off the frames' grid are due by then too: the mask is not the frame
+        hook = self.on_frame
+        hook_us = NEVER_US if hook is None else int(getattr(hook, "next_due_us", 0))
+        if hook_us < due_us and max(k0, _control_tick_at(hook_us, hz, ce)) < k:
+            return None
+        mq = self.max_quiet_ticks
+        if (k > k0 + self._quiet_control_ticks or k - ce + 1 > tick + mq
+                or (end_tick is not None and k + 1 > end_tick)):
+            return None
         pacer = self.pacer
         return _FramePlan(pacer.target(max(tick, k - ce + 1) / hz), pacer.target((k + 1) / hz), k, stamp_us,
                           run, stamp_us >= hook_us)
@@ -930,27 +931,32 @@ class Endpoint:
         st.ticks += n
         periods = k // ce - (tick - 1) // ce
         st.control_periods += periods
-        link.begin_batch()
-        window = self._window
-        if window:
-            self._forget_before((k - ce + 1) / self.physics_hz)
         self.telemetry.begin_frame(stamp_us)
         streams = link.streams
         streams.due(stamp_us)  # the plan's messages: this advances their streams
+        self._next_due_us = streams.next_due_us
+        st.frames += 1
+        self.fast_periods += 1
         packets = frame.packed()
+        window = self._window
+        if packets is not None and not plan.hook and not window:
+            # nothing but the frame in this period: its datagram without a batch
+            link.send_datagram(packets, len(run), frame)
+            st.msgs_out += len(run)
+            return periods
+        link.begin_batch()
+        if window:
+            self._forget_before((k - ce + 1) / self.physics_hz)
         if packets is not None:
             link.send_packed(packets, len(run), frame)
             st.msgs_out += len(run)
         else:
             self._send_frame_run(link, run, False, stamp_us, {})
-        self._next_due_us = streams.next_due_us
-        st.frames += 1
         if plan.hook:
             self.on_frame(stamp_us)  # type: ignore[misc]
         if window:
             self._forget_before(sim.time_s)
         link.end_batch()
-        self.fast_periods += 1
         return periods
 
     def _wake_tick(self, end_tick: int | None) -> int:
@@ -994,7 +1000,7 @@ class Endpoint:
         ce = self.control_every
         due_us = min(self._next_due_us, self._next_comp_state_us, self._hook_due_us())
         k = max(k0, _control_tick_at(due_us, self.physics_hz, ce))
-        return min(k, k0 + -(-self.max_quiet_ticks // ce) * ce)
+        return min(k, k0 + self._quiet_control_ticks)
 
     def _hook_due_us(self) -> int:
         """The stamp of the next frame the per-frame hook acts at (its ``next_due_us``; 0: every one)."""

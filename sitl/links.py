@@ -192,9 +192,7 @@ class Link:
         """``k`` packets packed one after another in ``buf`` (by ``frame``'s kernel, numbered from
         this link's next sequence number on; ``frame.ends(k)`` where each ends), sent as
         :meth:`send` sends each. A view must stay valid until the batch is written."""
-        enc = self.encoder
-        enc.seq = (enc.seq + k) % SEQ_MODULO
-        self.stats.tx_msgs += k
+        self._count_packets(k)
         batch = self._batch
         if batch is not None and self._batch_bytes + len(buf) <= BATCH_MAX_BYTES:
             batch.append(buf)  # the whole run fits where its packets one by one would go
@@ -204,6 +202,23 @@ class Link:
         for end in frame.ends(k):
             self._queue(bytes(buf[start:end]))
             start = end
+
+    def send_datagram(self, buf: bytes | memoryview, k: int, frame: FramePacker) -> None:
+        """What ``begin_batch(); send_packed(buf, k, frame); end_batch()`` writes, outside a batch:
+        the packets as one datagram (or one write) where they fit in BATCH_MAX_BYTES."""
+        if self._batch is None and len(buf) <= BATCH_MAX_BYTES:
+            self._count_packets(k)
+            self._write(buf)
+            return
+        self.begin_batch()
+        self.send_packed(buf, k, frame)
+        self.end_batch()
+
+    def _count_packets(self, k: int) -> None:
+        """``k`` packets sent: this link's sequence number moves on by as many."""
+        enc = self.encoder
+        enc.seq = (enc.seq + k) % SEQ_MODULO
+        self.stats.tx_msgs += k
 
     def begin_batch(self) -> None:
         """Hold what is sent until :meth:`end_batch`, then write it at once: one datagram (or

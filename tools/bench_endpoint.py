@@ -299,7 +299,7 @@ def frame_cost(n: int, repeats: int = 5) -> list[dict[str, Any]]:
 WAKE_PARTS = (("period (all)", "endpoint", "_period"), ("frame-only period", "endpoint", "_fast_period"),
               ("frame plan", "endpoint", "_frame_plan"), ("sim.advance", "sim", "advance"),
               ("sim.advance_then", "sim", "advance_then"), ("pacer.account", "pacer", "account"),
-              ("frame prepare", "frame", "prepare"), ("send packed", "link", "send_packed"),
+              ("send packed", "link", "send_packed"),
               ("frame", "endpoint", "_send_frame"), ("frame sample", "frame", "sample"),
               ("frame pack+queue", "link", "send_frame_run"), ("stream schedule", "streams", "due"),
               ("control period", "endpoint", "_control_period"), ("modes.update", "modes", "update"),
