@@ -306,7 +306,7 @@ def test_a_ground_session_sends_what_the_per_tick_loop_sends() -> None:
 
 
 @pytest.mark.parametrize("faulted", [False, True])
-def test_a_quiet_flight_goes_by_frame_only_wakes_and_sends_what_the_per_tick_loop_sends(faulted: bool) -> None:
+def test_a_quiet_flight_goes_by_frame_only_wakes_and_sends_the_per_tick_loops_bytes(faulted: bool) -> None:
     """The mission flown with nobody talking to the SITL, the truth hook every other frame (and
     a fault acting for a second, off the ticks' grid: FTC_SIM_TRUTH's fault truth from the
     compiled call): the wakes with nothing but frame messages due take the planned path, the
