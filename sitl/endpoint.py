@@ -60,7 +60,7 @@ from sitl.failsafe import CompensationHold, ThrustFaultObserver
 from sitl.frame_kernel import FM_TRUTH, FRAME_IDS, FRAME_INDEX, FramePacker
 from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
-from sitl.pacing import Lockstep, LoopStats, Pacer
+from sitl.pacing import DEADLINE_SLACK_S, Lockstep, LoopStats, Pacer
 from sitl.param_protocol import ParamProtocol
 from sitl.params import STREAM_PARAMS, ParamError, autopilot_params
 from sitl.routing import Router
@@ -784,14 +784,19 @@ class Endpoint:
                     periods = self._fast_period(fast, end_tick)
                     if sim.tick != fast.k + 1:
                         # an event cut the period short: the burst goes on as the general one
-                        last_start = self._last_due_start(now)
+                        burst_last = self._last_due_start(now)
                         while pacer.target(sim.time_s) <= now:
-                            n = self._period(end_tick, poll=False, last_start=last_start)
+                            n = self._period(end_tick, poll=False, last_start=burst_last)
                             if not n:
                                 return
                             periods += n
                     credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
-                    pacer.account(self.clock(), sim.time_s, st)
+                    now = self.clock()
+                    # the planned period ends at after_s's sim instant: ahead of it and of the
+                    # largest lag so far, the account would change nothing
+                    lag_s = now - fast.after_s
+                    if sim.tick != fast.k + 1 or lag_s > st.max_lag_s or lag_s > DEADLINE_SLACK_S:
+                        pacer.account(now, sim.time_s, st)
                     plan = self._frame_plan(end_tick)
                     wake_s = plan.wake_s if plan is not None else pacer.target(
                         self._wake_tick(end_tick) / self.physics_hz)
