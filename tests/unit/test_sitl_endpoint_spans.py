@@ -305,15 +305,17 @@ def test_a_ground_session_sends_what_the_per_tick_loop_sends() -> None:
     assert ref.fast_periods == 0 and spans.fast_periods > 0.25 * spans.stats["frames"]
 
 
-@pytest.mark.parametrize("faulted", [False, True])
-def test_a_quiet_flight_goes_by_frame_only_wakes_and_sends_the_per_tick_loops_bytes(faulted: bool) -> None:
+@pytest.mark.parametrize("fault_s", [None, (1.0013, 2.0071), (1.01, 2.02)])
+def test_a_quiet_flight_goes_by_frame_only_wakes_and_sends_the_per_tick_loops_bytes(
+        fault_s: tuple[float, float] | None) -> None:
     """The mission flown with nobody talking to the SITL, the truth hook every other frame (and
-    a fault acting for a second, off the ticks' grid: FTC_SIM_TRUTH's fault truth from the
-    compiled call): the wakes with nothing but frame messages due take the planned path, the
-    bytes stay the reference's."""
-    if faulted:
+    a fault acting for a second: FTC_SIM_TRUTH's fault truth from the compiled call; its edges
+    inside a span, or on a frame's own control tick): the wakes with nothing but frame messages
+    due take the planned path, the bytes stay the reference's."""
+    faulted = fault_s is not None
+    if fault_s is not None:
         sc = load_scenario("rectangle_serious")
-        sc = sc.replace(faults=(dataclasses.replace(sc.faults[0], start_s=1.0013, end_s=2.0071),))
+        sc = sc.replace(faults=(dataclasses.replace(sc.faults[0], start_s=fault_s[0], end_s=fault_s[1]),))
     else:
         sc = load_scenario("rectangle_fault_free")
     spans = fly(sc, lambda p: None, 3.0, per_tick=False)
