@@ -784,12 +784,10 @@ class Endpoint:
                     periods = self._fast_period(fast, end_tick)
                     if sim.tick != fast.k + 1:
                         # an event cut the period short: the burst goes on as the general one
-                        burst_last = self._last_due_start(now)
-                        while pacer.target(sim.time_s) <= now:
-                            n = self._period(end_tick, poll=False, last_start=burst_last)
-                            if not n:
-                                return
-                            periods += n
+                        more = self._burst(now, end_tick, self._last_due_start(now), False)
+                        if more is None:
+                            return
+                        periods += more
                     credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
                     now = self.clock()
                     # the planned period ends at after_s's sim instant: ahead of it and of the
@@ -813,14 +811,11 @@ class Endpoint:
                 continue
             if pacer.target(sim.time_s) <= now:
                 pacer.resync_if_far_behind(now, sim.time_s, st)
-                periods = 0
-                last_start = None if self.cfg.per_tick else self._last_due_start(now)
-                while pacer.target(sim.time_s) <= now and not (
-                        lockstep_on and lockstep.hold(sim.time_boot_ms, now)):
-                    n = self._period(end_tick, poll=False, last_start=last_start)
-                    if not n:
-                        return
-                    periods += n
+                burst = self._burst(now, end_tick, None if self.cfg.per_tick else self._last_due_start(now),
+                                    lockstep_on)
+                if burst is None:
+                    return
+                periods = burst
                 credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
                 # the periods before the last ran late on purpose (nothing needed them sooner):
                 # the loop is late when the last one ends after the next one's start
@@ -836,6 +831,22 @@ class Endpoint:
             wake_s = plan.wake_s if plan is not None else pacer.target(
                 self._wake_tick(end_tick) / self.physics_hz)
             input_ready = pacer.sleep(wake_s, fds)
+
+    def _burst(self, now: float, end_tick: int | None, last_start: int | None,
+               lockstep_on: bool) -> int | None:
+        """Every period whose wall time has come by ``now`` (none starting after ``last_start``),
+        back to back, unless the lockstep holds; the control periods run (None: ``end_tick``
+        came first)."""
+        sim = self.sim
+        pacer = self.pacer
+        lockstep = self.lockstep
+        periods = 0
+        while pacer.target(sim.time_s) <= now and not (lockstep_on and lockstep.hold(sim.time_boot_ms, now)):
+            n = self._period(end_tick, poll=False, last_start=last_start)
+            if not n:
+                return None
+            periods += n
+        return periods
 
     # -- the paced loop's frame-only wakes -----------------------------------------------------
     def _fast_possible(self) -> bool:

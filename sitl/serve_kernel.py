@@ -30,7 +30,16 @@ from sitl.frame_kernel import (
     TRUTH_U,
     pack_frame,
 )
-from sitl.sim_kernel import K_CRASH, K_FAULTED, N_SENSOR, V_Y, advance_ticks, fault_truth_into
+from sitl.sim_kernel import (
+    ADVANCE_TICKS_ARGS,
+    ADVANCE_TICKS_RETURNS,
+    K_CRASH,
+    K_FAULTED,
+    N_SENSOR,
+    V_Y,
+    advance_ticks,
+    fault_truth_into,
+)
 
 
 @jit(exact=True, inline=True)
@@ -53,10 +62,7 @@ def sample_into(inp: np.ndarray, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, 
     inp[t + TRUTH_ROTOR_VECTORS + 2 * n] = 1.0 if ki[K_CRASH] != 0 else 0.0
 
 
-@jit(exact=True, aot=("UniTuple(i8, 4)(i8, i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
-                      "f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], "
-                      "f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], "
-                      "i8, b1, f8[:, ::1], u1[::1], i8[::1], f8[::1], i8, i8)"))
+@jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS}, u1[::1], i8[::1], f8[::1], i8, i8)")
 def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
                   omt: np.ndarray, w2: np.ndarray, chan: np.ndarray, prod: np.ndarray, cmd: np.ndarray,
                   work: np.ndarray, pc: np.ndarray, cols: np.ndarray, gains: np.ndarray, inv: np.ndarray,

@@ -192,10 +192,17 @@ def fault_truth_into(dst: np.ndarray, at: int, om: np.ndarray, w2: np.ndarray, c
 _STOPPED_OMEGA_SQ = 1e-9
 
 
-@jit(exact=True, aot=("UniTuple(i8, 4)(i8, i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
-                      "f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], "
-                      "f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], "
-                      "i8, b1, f8[:, ::1])"))
+#: :func:`advance_ticks`' argument types as the Simulator passes them (numba's signature syntax);
+#: a kernel that takes them first and then more (sitl.serve_kernel) declares them from here
+ADVANCE_TICKS_ARGS = ("i8, i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+                      "f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], "
+                      "f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], i8, b1, "
+                      "f8[:, ::1]")
+#: what it returns: ticks advanced, why it returned, rows written, events written
+ADVANCE_TICKS_RETURNS = "UniTuple(i8, 4)"
+
+
+@jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS})")
 def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
                   omt: np.ndarray, w2: np.ndarray, chan: np.ndarray, prod: np.ndarray, cmd: np.ndarray,
                   work: np.ndarray, pc: np.ndarray, cols: np.ndarray, gains: np.ndarray, inv: np.ndarray,
@@ -434,7 +441,9 @@ def load_kernel() -> None:
 
 
 __all__ = [
-    "EVENT_FIELDS", "EV_CRASH", "EV_FAULT_END", "EV_FAULT_START", "EV_LIFTOFF", "EV_TOUCHDOWN",
+    "ADVANCE_TICKS_ARGS", "ADVANCE_TICKS_RETURNS", "EVENT_FIELDS", "EV_CRASH", "EV_FAULT_END",
+    "EV_FAULT_START",
+    "EV_LIFTOFF", "EV_TOUCHDOWN",
     "N_KI", "N_KV", "X_ACTUATOR_BLOCK", "X_CRASHED", "X_DONE", "X_EVENTS_FULL", "X_SENSOR_BLOCK",
     "advance_ticks", "fault_truth_into", "faulted_plant_tick", "load_kernel", "row_width",
 ]
