@@ -46,7 +46,7 @@ from companion.mavlink.dialect import mavftc
 from companion.mavlink.signing import TIMESTAMP_LIMIT_10US
 from companion.model.config import ConfigError
 from companion.model.frames import ned_to_nwu, yaw_mavlink_to_model
-from companion.model.jit import JIT_ACTIVE
+from companion.model.jit import JIT_ACTIVE, fast_callable
 from sitl.commands import (
     REPOSITION_MAX_M,
     REPOSITION_UP_MAX_M,
@@ -60,10 +60,11 @@ from sitl.failsafe import CompensationHold, ThrustFaultObserver
 from sitl.frame_kernel import FM_TRUTH, FRAME_IDS, FRAME_INDEX, FramePacker
 from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
-from sitl.pacing import Lockstep, LoopStats, Pacer
+from sitl.pacing import DEADLINE_SLACK_S, Lockstep, LoopStats, Pacer
 from sitl.param_protocol import ParamProtocol
 from sitl.params import STREAM_PARAMS, ParamError, autopilot_params
 from sitl.routing import Router
+from sitl.serve_kernel import advance_frame
 from sitl.sim import SimError
 from sitl.sim_params import SimParams
 from sitl.telemetry import (
@@ -164,6 +165,30 @@ class EndpointConfig:
     per_tick: bool = False
 
 
+def _control_tick_at(due_us: int, hz: int, ce: int) -> int:
+    """The first control tick (a multiple of ``ce``) whose stamp (``tick * US_PER_S // hz``)
+    reaches ``due_us``: the first tick that does, then its control tick."""
+    due_tick = -(-due_us * hz // US_PER_S)
+    return -(-due_tick // ce) * ce
+
+
+@dataclass(slots=True)
+class _FramePlan:
+    """A wake whose only work is a frame of frame messages (:meth:`Endpoint._frame_plan`)."""
+
+    #: the wall time the loop sleeps until: its period's start (what _wake_tick gives)
+    wake_s: float
+    #: the wall time of the sim instant after the frame's control tick: woken at or after it,
+    #: the loop runs more than this period (the general loop does that)
+    after_s: float
+    #: the frame's control tick, its stamp [µs], the FM_* indices sent
+    k: int
+    stamp_us: int
+    run: list[int]
+    #: whether the per-frame hook acts at this frame
+    hook: bool
+
+
 class Endpoint:
     """The autopilot: a Simulator, its modes/commands/params/telemetry, and the links."""
 
@@ -247,7 +272,16 @@ class Endpoint:
         self._stop = False
         self._last_poll_s = -1.0
         self.max_quiet_ticks = max(self.control_every, int(round(MAX_QUIET_S * self.physics_hz)))
+        #: max_quiet_ticks rounded up to whole control periods [ticks]
+        self._quiet_control_ticks = -(-self.max_quiet_ticks // self.control_every) * self.control_every
         self._load_mark = (clock(), 0.0)
+        #: the paced loop's frame-only wakes (:meth:`_frame_plan`): FM_* runs by stream mask,
+        #: whether _steady() held at the last general wake, and how many periods went that way
+        self._fast_runs: dict[int, list[int]] = {}
+        self._plan_steady = False
+        #: the ticks and the frame in one compiled call (sitl.serve_kernel), bound as a hot call site
+        self._advance_frame = fast_callable(advance_frame) if self.frame_packer is not None else None
+        self.fast_periods = 0
         self._start_mode()
 
     # -- setup ------------------------------------------------------------------------------
@@ -739,8 +773,34 @@ class Endpoint:
         lockstep = self.lockstep
         # off, the lockstep never holds: not asked, twice a wake
         lockstep_on = lockstep.ahead_ms is not None
+        fast_on = self._fast_possible()
+        plan: _FramePlan | None = None
         while not self._stop and (end_tick is None or sim.tick < end_tick):
             now = self.clock()
+            if plan is not None:
+                fast, plan = plan, None
+                if not input_ready and fast.wake_s <= now < fast.after_s:
+                    # woke as planned: the burst's first period is the planned one
+                    periods = self._fast_period(fast, end_tick)
+                    if sim.tick != fast.k + 1:
+                        # an event cut the period short: the burst goes on as the general one
+                        more = self._burst(now, end_tick, self._last_due_start(now), False)
+                        if more is None:
+                            return
+                        periods += more
+                    credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
+                    now = self.clock()
+                    # the planned period ends at after_s's sim instant: ahead of it and of the
+                    # largest lag so far, the account would change nothing
+                    lag_s = now - fast.after_s
+                    if sim.tick != fast.k + 1 or lag_s > st.max_lag_s or lag_s > DEADLINE_SLACK_S:
+                        pacer.account(now, sim.time_s, st)
+                    plan = self._frame_plan(end_tick)
+                    wake_s = plan.wake_s if plan is not None else pacer.target(
+                        self._wake_tick(end_tick) / self.physics_hz)
+                    input_ready = pacer.sleep(wake_s, fds)
+                    continue
+            self._plan_steady = False
             if lockstep_on and lockstep.hold(sim.time_boot_ms, now):
                 # waiting for the companion: no sim time passes, nothing is due but its input
                 if pacer.sleep(lockstep.release_at_s(), fds):
@@ -751,14 +811,11 @@ class Endpoint:
                 continue
             if pacer.target(sim.time_s) <= now:
                 pacer.resync_if_far_behind(now, sim.time_s, st)
-                periods = 0
-                last_start = None if self.cfg.per_tick else self._last_due_start(now)
-                while pacer.target(sim.time_s) <= now and not (
-                        lockstep_on and lockstep.hold(sim.time_boot_ms, now)):
-                    n = self._period(end_tick, poll=False, last_start=last_start)
-                    if not n:
-                        return
-                    periods += n
+                burst = self._burst(now, end_tick, None if self.cfg.per_tick else self._last_due_start(now),
+                                    lockstep_on)
+                if burst is None:
+                    return
+                periods = burst
                 credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
                 # the periods before the last ran late on purpose (nothing needed them sooner):
                 # the loop is late when the last one ends after the next one's start
@@ -770,7 +827,153 @@ class Endpoint:
                 credit_s = max(0.0, credit_s - (self.clock() - max(now, due)))
                 input_ready = False
                 continue
-            input_ready = pacer.sleep(pacer.target(self._wake_tick(end_tick) / self.physics_hz), fds)
+            plan = self._frame_plan(end_tick) if fast_on else None
+            wake_s = plan.wake_s if plan is not None else pacer.target(
+                self._wake_tick(end_tick) / self.physics_hz)
+            input_ready = pacer.sleep(wake_s, fds)
+
+    def _burst(self, now: float, end_tick: int | None, last_start: int | None,
+               lockstep_on: bool) -> int | None:
+        """Every period whose wall time has come by ``now`` (none starting after ``last_start``),
+        back to back, unless the lockstep holds; the control periods run (None: ``end_tick``
+        came first)."""
+        sim = self.sim
+        pacer = self.pacer
+        lockstep = self.lockstep
+        periods = 0
+        while pacer.target(sim.time_s) <= now and not (lockstep_on and lockstep.hold(sim.time_boot_ms, now)):
+            n = self._period(end_tick, poll=False, last_start=last_start)
+            if not n:
+                return None
+            periods += n
+        return periods
+
+    # -- the paced loop's frame-only wakes -----------------------------------------------------
+    def _fast_possible(self) -> bool:
+        """Whether this loop may ever take :meth:`_fast_period`: spans and the compiled frame on
+        one unsigned link, no lockstep (a signed link, or a second one, wakes as every wake does)."""
+        return (not self.cfg.per_tick and self.frame_packer is not None and len(self.links) == 1
+                and self.lockstep.ahead_ms is None)
+
+    def _frame_plan(self, end_tick: int | None) -> _FramePlan | None:
+        """The next wake, if all it has to do is what :meth:`_period` would do there for a frame
+        of frame messages only: advance to the frame's control tick, send the frame, call the
+        per-frame hook if it is due, and nothing else (no input to account, no parameter burst,
+        no compensation state, nothing acting per period: :meth:`_steady`). None: the next wake
+        is a general one. The plan holds what the general loop decides at that wake (its wake
+        time, the look tick, the messages), so :meth:`_fast_period` does the same to the byte."""
+        link = self.links[0]
+        streams = link.streams
+        due_us = self._next_due_us
+        if (link.signing is not None or self._good or self._dropped or due_us != streams.next_due_us
+                or due_us >= self._next_comp_state_us):
+            return None
+        run = self._fast_runs.get(streams.next_due_mask)
+        if run is None:
+            run = self._fast_run(streams)
+            if run is None:
+                return None
+        if not self._plan_steady:
+            if not self._steady():
+                return None
+            self._plan_steady = True
+        tick = self.sim.tick
+        ce = self.control_every
+        hz = self.physics_hz
+        # _look_tick's and _wake_tick's arithmetic, for the frame (the hook no earlier than it)
+        k0 = -(-tick // ce) * ce
+        k = max(k0, _control_tick_at(due_us, hz, ce))
+        stamp_us = k * US_PER_S // hz
+        if stamp_us != due_us:
+            return None  # streams off the frames' grid are due by then too: the mask is not the frame
+        hook = self.on_frame
+        hook_us = NEVER_US if hook is None else int(getattr(hook, "next_due_us", 0))
+        if hook_us < due_us and max(k0, _control_tick_at(hook_us, hz, ce)) < k:
+            return None
+        mq = self.max_quiet_ticks
+        if (k > k0 + self._quiet_control_ticks or k - ce + 1 > tick + mq
+                or (end_tick is not None and k + 1 > end_tick)):
+            return None
+        pacer = self.pacer
+        return _FramePlan(pacer.target(max(tick, k - ce + 1) / hz), pacer.target((k + 1) / hz), k, stamp_us,
+                          run, stamp_us >= hook_us)
+
+    def _fast_run(self, streams: StreamScheduler) -> list[int] | None:
+        """The FM_* indices, in the order ``due`` lists them, of the streams of
+        ``streams.next_due_mask``; None unless they are all frame messages (remembered per mask)."""
+        mask = streams.next_due_mask
+        run: list[int] = []
+        for m, b in streams.bit.items():
+            if mask & b:
+                fm = FRAME_INDEX.get(m)
+                if fm is None:
+                    return None
+                run.append(fm)
+        if not run:
+            return None
+        self._fast_runs[mask] = run
+        return run
+
+    def _fast_period(self, plan: _FramePlan, end_tick: int | None) -> int:
+        """The period :meth:`_frame_plan` planned, as :meth:`_period` runs it there (the loop woke
+        on time, not a period late), without deciding it again. Returns the control periods run."""
+        sim = self.sim
+        st = self.stats
+        ce = self.control_every
+        tick = sim.tick
+        k = plan.k
+        n = k + 1 - tick
+        stamp_us = plan.stamp_us
+        link = self.links[0]
+        frame = self.frame_packer
+        assert frame is not None
+        run = plan.run
+        enc = link.encoder
+        if frame.head_run is not run:
+            frame.set_run(run, enc.srcSystem, enc.srcComponent)
+        # the ticks, the sample and the packets in one compiled call, where the simulator runs
+        # its ticks compiled (packed: no event, every tick run)
+        done = sim.advance_then(n, self._advance_frame, (*frame.vectors, enc.seq, stamp_us))
+        if done < 0:
+            done = sim.advance(n, stop_on_event=True)
+        if done < n:
+            self._plan_steady = False
+            return self._after_event(tick, done, end_tick, k, True, False, False)
+        if sim.has_events:
+            # raised in the frame's own tick: the period is the general one (what they say, what
+            # the mode machine makes of them)
+            self._plan_steady = False
+            return self._period_end(tick, k, True, False, n, False)
+        st.ticks += n
+        periods = k // ce - (tick - 1) // ce
+        st.control_periods += periods
+        self.telemetry.begin_frame(stamp_us)
+        streams = link.streams
+        streams.due(stamp_us)  # the plan's messages: this advances their streams
+        self._next_due_us = streams.next_due_us
+        st.frames += 1
+        self.fast_periods += 1
+        packets = frame.packed()
+        window = self._window
+        if packets is not None and not plan.hook and not window:
+            # nothing but the frame in this period: its datagram without a batch
+            link.send_datagram(packets, len(run), frame)
+            st.msgs_out += len(run)
+            return periods
+        link.begin_batch()
+        if window:
+            self._forget_before((k - ce + 1) / self.physics_hz)
+        if packets is not None:
+            link.send_packed(packets, len(run), frame)
+            st.msgs_out += len(run)
+        else:
+            self._send_frame_run(link, run, False, stamp_us, {})
+        if plan.hook:
+            self.on_frame(stamp_us)  # type: ignore[misc]
+        if window:
+            self._forget_before(sim.time_s)
+        link.end_batch()
+        return periods
 
     def _wake_tick(self, end_tick: int | None) -> int:
         """The tick whose period is the next one with something to send: a frame, the compensation
@@ -781,8 +984,7 @@ class Endpoint:
         due_us = min(self._next_due_us, self._next_comp_state_us)
         if self._param_bursts():
             due_us = 0
-        due_tick = -(-due_us * self.physics_hz // US_PER_S)
-        control_tick = -(-due_tick // ce) * ce
+        control_tick = _control_tick_at(due_us, self.physics_hz, ce)
         # the period of a control tick starts right after the previous control tick
         wake = max(sim.tick, min(control_tick - ce + 1, sim.tick + self.max_quiet_ticks))
         return wake if end_tick is None else min(wake, end_tick)
@@ -813,10 +1015,8 @@ class Endpoint:
             return k0
         ce = self.control_every
         due_us = min(self._next_due_us, self._next_comp_state_us, self._hook_due_us())
-        # the first tick whose stamp (tick * US_PER_S // hz) reaches due_us, then its control tick
-        due_tick = -(-due_us * self.physics_hz // US_PER_S)
-        k = max(k0, -(-due_tick // ce) * ce)
-        return min(k, k0 + -(-self.max_quiet_ticks // ce) * ce)
+        k = max(k0, _control_tick_at(due_us, self.physics_hz, ce))
+        return min(k, k0 + self._quiet_control_ticks)
 
     def _hook_due_us(self) -> int:
         """The stamp of the next frame the per-frame hook acts at (its ``next_due_us``; 0: every one)."""
@@ -849,7 +1049,6 @@ class Endpoint:
         no period starting after this tick is run (the paced loop's burst). Returns the control
         periods run; 0: ``end_tick`` came first."""
         sim = self.sim
-        st = self.stats
         ce = self.control_every
         tick = sim.tick
         k0 = -(-tick // ce) * ce
@@ -868,15 +1067,33 @@ class Endpoint:
         else:
             done = sim.advance(n, stop_on_event=True)
             if done < n:
-                # an event in tick tick + done - 1: its control period is looked at (what it says,
-                # what the mode machine makes of it)
-                k_ev = -(-(tick + done - 1) // ce) * ce
-                if not stop or k_ev < end_tick:
-                    k, look, stop = k_ev, True, False
-                n_rest = (end_tick if stop else k + 1) - sim.tick
-                sim.advance(n_rest)
-                done += n_rest
+                return self._after_event(tick, done, end_tick, k, look, stop, poll)
             n = done
+        return self._period_end(tick, k, look, stop, n, poll)
+
+    def _after_event(self, tick: int, done: int, end_tick: int | None, k: int, look: bool, stop: bool,
+                     poll: bool) -> int:
+        """A span from ``tick`` to look at control tick ``k`` (or to stop at ``end_tick``)
+        stopped after ``done`` ticks by an event in its last tick: that tick's control period is
+        looked at instead (what it says, what the mode machine makes of it) unless ``end_tick``
+        comes first; the period ends as :meth:`_period` ends it."""
+        sim = self.sim
+        ce = self.control_every
+        k_ev = -(-(tick + done - 1) // ce) * ce
+        if not stop or k_ev < end_tick:  # type: ignore[operator]
+            k, look, stop = k_ev, True, False
+        n_rest = (end_tick if stop else k + 1) - sim.tick  # type: ignore[operator]
+        sim.advance(n_rest)
+        return self._period_end(tick, k, look, stop, done + n_rest, poll)
+
+    def _period_end(self, tick: int, k: int, look: bool, stop: bool, n: int, poll: bool) -> int:
+        """:meth:`_period` after the simulator ran ``n`` ticks from ``tick``: the counts, the
+        input's place in the drop window and, looking at control tick ``k``, its frame and
+        control period."""
+        sim = self.sim
+        st = self.stats
+        ce = self.control_every
+        k0 = -(-tick // ce) * ce
         st.ticks += n
         periods = (sim.tick - 1) // ce - (tick - 1) // ce  # control ticks in tick .. sim.tick - 1
         spans = not self.cfg.per_tick
