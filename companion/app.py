@@ -693,13 +693,13 @@ class Companion:
             residual_norm(est) if est is not None else 0.0, n, rotor + [0.0] * (FTC_STATUS_ROTORS - n),
         ))
 
-    def _trace_row(self, s: Sample, est: Estimate, norm: float) -> list[Any]:
+    def _trace_row(self, s: Sample, est: Estimate, norm: float) -> tuple[Any, ...]:
         """One trace row; ``norm`` is ``residual_norm(est)``."""
         sup = self.core.supervisor
-        return [s.t_boot_ms, s.t_boot_ms / MS_PER_S, *est.residuals, norm, int(est.any_detected),
+        return (s.t_boot_ms, s.t_boot_ms / MS_PER_S, *est.residuals, norm, int(est.any_detected),
                 *est.f_hat, *est.rotor_omega_sq_offset, *est.effectiveness,
                 est.isolation.rotor if est.isolation is not None else 0,
-                SEVERITY_NAMES[self._severity], sup.strategy.name, sup.phase.name]
+                SEVERITY_NAMES[self._severity], sup.strategy.name, sup.phase.name)
 
 
 def residual_norm(est: Estimate) -> float:

@@ -118,6 +118,9 @@ _CELL_FORMAT = {float: "%.6g", int: "%d", str: "%s"}
 _CSV_SPECIAL = frozenset(',"\r\n')
 #: ``csv.writer``'s default line terminator
 _CSV_LINE_END = "\r\n"
+#: The most rows :class:`TraceWriter` keeps before it formats them without a flush (a flush
+#: period of a 100 Hz stream is 50; a caller that never flushes keeps at most this many)
+TRACE_BATCH_ROWS = 256
 
 
 class TraceWriter:
@@ -126,7 +129,12 @@ class TraceWriter:
     A row is one ``%`` format per row (its cells' types pick the format, cached) rather than the
     csv module's per-cell conversion: byte for byte the same text (tests/unit/test_outputs.py);
     a row with a cell of any other type (None, bool, numpy scalars) or a string ``csv`` would
-    quote takes ``csv.writer`` itself."""
+    quote takes ``csv.writer`` itself.
+
+    :meth:`write` only keeps the row; the rows become text together, at :meth:`flush` (or once
+    :data:`TRACE_BATCH_ROWS` are kept): a live sample's wake then touches none of the formatting,
+    and the file holds the same bytes at every flush as if each row were written at once (the
+    text file buffers them until a flush anyway). A row must not change after it is written."""
 
     def __init__(self, path: str | Path, channels: Sequence[str], n_rotors: int) -> None:
         self._fh: IO[str] = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115
@@ -139,23 +147,43 @@ class TraceWriter:
         self._formats: dict[tuple[type, ...], tuple[str, tuple[int, ...]] | None] = {}
         #: strings seen that csv writes unquoted
         self._plain: set[str] = set()
+        #: rows written since the last flush, not yet text
+        self._pending: list[Sequence[Any]] = []
 
     def write(self, row: Sequence[Any]) -> None:
         if len(row) != self._width:
             raise OutputError(f"trace row has {len(row)} columns, header has {self._width}")
         self.rows += 1
-        types = tuple(map(type, row))
-        formats = self._formats
-        if types not in formats:
-            formats[types] = self._row_format(types)
-        fast = formats[types]
-        if fast is not None:
-            fmt, str_at = fast
-            texts = [row[k] for k in str_at]
-            if self._plain.issuperset(texts) or all(map(self._is_plain, texts)):
-                self._fh.write(fmt % tuple(row))
-                return
-        self._w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+        pending = self._pending
+        pending.append(row)
+        if len(pending) >= TRACE_BATCH_ROWS:
+            self._format_pending()
+
+    def _format_pending(self) -> None:
+        """The kept rows as text, in order, to the file (its buffer)."""
+        rows = self._pending
+        if not rows:
+            return
+        self._pending = []
+        fh, formats, plain = self._fh, self._formats, self._plain
+        texts: list[str] = []
+        for row in rows:
+            types = tuple(map(type, row))
+            if types not in formats:
+                formats[types] = self._row_format(types)
+            fast = formats[types]
+            if fast is not None:
+                fmt, str_at = fast
+                cells = [row[k] for k in str_at]
+                if plain.issuperset(cells) or all(map(self._is_plain, cells)):
+                    texts.append(fmt % tuple(row))
+                    continue
+            if texts:  # csv.writer writes to the file itself: what came before goes first
+                fh.write("".join(texts))
+                texts.clear()
+            self._w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+        if texts:
+            fh.write("".join(texts))
 
     @staticmethod
     def _row_format(types: tuple[type, ...]) -> tuple[str, tuple[int, ...]] | None:
@@ -171,9 +199,11 @@ class TraceWriter:
         return True
 
     def flush(self) -> None:
+        self._format_pending()
         self._fh.flush()
 
     def close(self) -> None:
+        self._format_pending()
         self._fh.close()
 
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.outputs import TlogWriter, TraceWriter, trace_header
+from companion.outputs import TRACE_BATCH_ROWS, TlogWriter, TraceWriter, trace_header
 
 CHANNELS = ("thrust", "roll", "pitch", "yaw")
 N_ROTORS = 4
@@ -52,6 +52,26 @@ def test_trace_rows_equal_the_csv_modules_text(tmp_path: Path) -> None:
     w.close()
     assert path.read_bytes() == csv_text(rows).encode()
     assert w.rows == len(rows)
+
+
+def test_the_file_holds_every_row_written_before_each_flush(tmp_path: Path) -> None:
+    """Rows are kept and formatted at a flush (or a full batch): at every flush the file holds
+    exactly the rows written so far, in order, csv's fallback rows among the fast ones."""
+    path = tmp_path / "trace.csv"
+    w = TraceWriter(path, CHANNELS, N_ROTORS)
+    written: list[list[Any]] = []
+    flush_after = {0, 1, 7, TRACE_BATCH_ROWS + 3, 2 * TRACE_BATCH_ROWS + 40}
+    for k in range(3 * TRACE_BATCH_ROWS):
+        r = row(10 * k, k / 7.0, severity="A,B" if k % 97 == 5 else "NA",
+                rotor=None if k % 89 == 3 else k % 5)
+        w.write(tuple(r))
+        written.append(r)
+        if k in flush_after:
+            w.flush()
+            assert path.read_bytes() == csv_text(written).encode()
+    w.close()
+    assert path.read_bytes() == csv_text(written).encode()
+    assert w.rows == len(written)
 
 
 def test_a_datagrams_packets_are_the_records_of_each_written_in_turn(tmp_path: Path) -> None:
