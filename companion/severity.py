@@ -194,6 +194,9 @@ class SeverityClassifier:
         self.rotor = 0
         self._levels: tuple[Severity, ...] = tuple(x.level for x in self._sig)
         self._best = 0
+        #: the last unchanged state returned: the next unchanged one with the same fields is it
+        #: (an immutable record; the common sample builds none)
+        self._steady: SeverityState | None = None
 
     def seed(self, t_s: float, f_hat: tuple[float, ...], level: Severity) -> tuple[Severity, ...]:
         """Start at ``level`` (the strategy an autopilot already applies when the companion
@@ -265,7 +268,13 @@ class SeverityClassifier:
                 self.channel, self.rotor = Channel(best + 1), 0
             else:
                 self.channel, self.rotor = Channel.ROTOR, best - 3
-        return SeverityState(self.level, self.channel, self.rotor, changed, levels)
+        if changed:
+            return SeverityState(level, self.channel, self.rotor, True, levels)
+        st = self._steady
+        if (st is None or st.level is not level or st.channel is not self.channel or st.rotor != self.rotor
+                or st.levels is not levels):
+            st = self._steady = SeverityState(level, self.channel, self.rotor, False, levels)
+        return st
 
 
 class FixedSeverity:

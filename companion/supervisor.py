@@ -635,21 +635,23 @@ class FtcCore:
             known = self._known
             self._known = known - set(new)
             new = tuple(ch for ch in new if ch not in known)
-        events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in new] if new else []
-        if est.isolation_changed and iso is not None:
-            events.append(IsolationEvent(s.t_boot_ms, iso.rotor, iso.magnitude, iso.unit))
-        if newly_lost:
-            events.append(RotorLostEvent(s.t_boot_ms, rl.lost_rotor, rl.source))
-        if sev.changed:
-            ch = "none" if sev.channel is Channel.NONE else (
-                "rotor" if sev.channel is Channel.ROTOR else CHANNELS[sev.channel - 1])
-            events.append(SeverityEvent(s.t_boot_ms, sev.level.name, ch, sev.rotor))
+        changed_iso = est.isolation_changed and iso is not None
         if freeze:
             # No commands on stale data: the supervisor waits for the link.
             d = Decision((), (), self.supervisor.strategy, self.supervisor.phase)
         else:
             d = self.supervisor.step(s, est, sev)
-        if events:
+        if new or changed_iso or newly_lost or sev.changed:  # (most samples have none: no list)
+            events: list[Event] = [DetectionEvent(s.t_boot_ms, ch) for ch in new]
+            if changed_iso:
+                assert iso is not None
+                events.append(IsolationEvent(s.t_boot_ms, iso.rotor, iso.magnitude, iso.unit))
+            if newly_lost:
+                events.append(RotorLostEvent(s.t_boot_ms, rl.lost_rotor, rl.source))
+            if sev.changed:
+                ch = "none" if sev.channel is Channel.NONE else (
+                    "rotor" if sev.channel is Channel.ROTOR else CHANNELS[sev.channel - 1])
+                events.append(SeverityEvent(s.t_boot_ms, sev.level.name, ch, sev.rotor))
             d = Decision(d.actions, tuple(events) + d.events, d.strategy, d.phase)
         return StepResult(est, sev, d)
 
