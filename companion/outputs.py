@@ -118,9 +118,10 @@ _CELL_FORMAT = {float: "%.6g", int: "%d", str: "%s"}
 _CSV_SPECIAL = frozenset(',"\r\n')
 #: ``csv.writer``'s default line terminator
 _CSV_LINE_END = "\r\n"
-#: The most rows :class:`TraceWriter` keeps before it formats them without a flush (a flush
-#: period of a 100 Hz stream is 50; a caller that never flushes keeps at most this many)
-TRACE_BATCH_ROWS = 256
+#: The most rows :class:`TraceWriter` keeps before it formats them without a flush: a flush
+#: period of a 100 Hz stream is 50; a faster stream (or a caller that never flushes) formats
+#: this many at a time, a bounded piece of work (~0.5 ms) in one sample's wake
+TRACE_BATCH_ROWS = 64
 
 
 class TraceWriter:

@@ -17,6 +17,9 @@ is decoded) side by side in one process, in alternating chunks: the per-sample c
 ``--baseline DIR`` (e.g. a ``git worktree`` of an older commit): measurement 1 only, for DIR's
 companion modules and the working tree's side by side in one process, fed the same frames in
 alternating chunks of 250, so load from other processes hits both alike; read the ratios.
+``--files`` (with ``--baseline``): both companions write their trace and tlog (to a temporary
+directory), as the live companion does; ``mean_us`` then counts the work a flush does at once
+(``p50_us`` alone would leave out what is deferred to it).
 
 Must not touch: ``sitl`` (the sender is a minimal fake autopilot built from the dialect, so the
 benchmark measures the companion, not the simulator). The sender subprocess is always stopped.
@@ -33,6 +36,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -118,13 +122,17 @@ class _Pipeline:
 
     def __init__(self, profile: VehicleProfile, src: _FrameSource, link_cls: Any = Link,
                  link_config_cls: Any = LinkConfig, app_cls: Any = Companion,
-                 app_config_cls: Any = AppConfig, signer: Signer | None = None) -> None:
+                 app_config_cls: Any = AppConfig, signer: Signer | None = None,
+                 files: Path | None = None) -> None:
+        """``files``: a directory the companion writes its trace and tlog to (None: neither)."""
         self.conn = _BytesConnection()
         cfg = link_config_cls(dry_run=True) if signer is None else link_config_cls(dry_run=True,
                                                                                     signing_key=BENCH_KEY)
         self.link = link_cls("bench", profile, cfg, connection=self.conn)
-        self.app = app_cls(app_config_cls(master="bench", vehicle=profile.name, dry_run=True), profile,
-                           link=self.link)
+        outputs: dict[str, Any] = {} if files is None else {"trace": files / "trace.csv",
+                                                            "tlog": files / "companion.tlog"}
+        self.app = app_cls(app_config_cls(master="bench", vehicle=profile.name, dry_run=True, **outputs),
+                           profile, link=self.link)
         self._signer = signer
         self.heartbeat = self.sign(src.heartbeat())
         # the SITL's heartbeat and its AUTOPILOT_VERSION (the link asks for it; a baseline link
@@ -161,6 +169,7 @@ class _Pipeline:
         q = statistics.quantiles(warm, n=100)
         return {"samples": len(self.per_sample), "p50_us": round(q[49] * 1e6, 1),
                 "p99_us": round(q[98] * 1e6, 1), "max_us": round(max(warm) * 1e6, 1),
+                "mean_us": round(statistics.fmean(warm) * 1e6, 1),
                 "samples_made": self.link.stats.samples}
 
 
@@ -239,15 +248,21 @@ def installed(modules: dict[str, ModuleType]) -> Iterator[None]:
         _restore(saved)
 
 
-def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: Path) -> dict[str, Any]:
+def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: Path,
+             files: Path | None = None) -> dict[str, Any]:
     """Baseline and working tree in one process, fed the same frames in alternating chunks of 250,
-    so load from other processes on a shared machine hits both alike: read the ratios."""
+    so load from other processes on a shared machine hits both alike: read the ratios.
+    ``files``: a directory both write their trace and tlog under (one subdirectory each)."""
     base = load_baseline(baseline)
     src = _FrameSource(profile, rate_hz)
+    out = {k: None if files is None else files / k for k in ("baseline", "current")}
+    for d in out.values():
+        if d is not None:
+            d.mkdir(parents=True, exist_ok=True)
     with installed(base):
         old = _Pipeline(profile, src, base["link"].Link, base["link"].LinkConfig, base["app"].Companion,
-                        base["app"].AppConfig)
-    pipes = {"baseline": old, "current": _Pipeline(profile, src)}
+                        base["app"].AppConfig, files=out["baseline"])
+    pipes = {"baseline": old, "current": _Pipeline(profile, src, files=out["current"])}
     frames = [(i, src.frame(i)) for i in range(n_samples)]
     for k in range(0, n_samples, 250):
         for pipe in pipes.values():
@@ -255,7 +270,8 @@ def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: 
     res = {k: p.result() for k, p in pipes.items()}
     b, c = res["baseline"], res["current"]
     return {"baseline": b, "current": c, "ratio_p50": round(c["p50_us"] / b["p50_us"], 3),
-            "ratio_p99": round(c["p99_us"] / b["p99_us"], 3)}
+            "ratio_p99": round(c["p99_us"] / b["p99_us"], 3),
+            "ratio_mean": round(c["mean_us"] / b["mean_us"], 3)}
 
 
 #: The signed variant's key (a benchmark's own: nothing is secret here)
@@ -374,13 +390,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--signed", action="store_true",
                    help="A/B unsigned against MAVLink 2 signed input (verified per packet) in one process; "
                         "implies --skip-udp")
+    p.add_argument("--files", action="store_true",
+                   help="with --baseline: both write their trace and tlog (to a temporary directory)")
     p.add_argument("--send", type=Path, metavar="PORTFILE", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.send is not None:
         return run_sender(args.send, args.rate, args.seconds, args.vehicle)
     profile = load_profile(args.vehicle)
     if args.baseline is not None:
-        print(json.dumps(bench_ab(profile, args.samples, args.rate, args.baseline)), flush=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            res = bench_ab(profile, args.samples, args.rate, args.baseline,
+                           Path(tmp) if args.files else None)
+        print(json.dumps(res), flush=True)
         return 0
     if args.signed:
         print(json.dumps(bench_signing(profile, args.samples, args.rate)), flush=True)
@@ -388,8 +409,6 @@ def main(argv: list[str] | None = None) -> int:
     result: dict[str, Any] = {"in_process": bench_in_process(profile, args.samples, args.rate)}
     print(json.dumps(result["in_process"]), flush=True)
     if not args.skip_udp:
-        import tempfile
-
         with tempfile.TemporaryDirectory() as tmp:
             result["udp"] = bench_udp(profile, args.rate, args.seconds, Path(tmp))
         print(json.dumps(result["udp"]), flush=True)
