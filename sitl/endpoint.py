@@ -775,30 +775,37 @@ class Endpoint:
         lockstep_on = lockstep.ahead_ms is not None
         fast_on = self._fast_possible()
         plan: _FramePlan | None = None
+        # the planned wakes' names, bound once: a hundred wakes a second, each from cold caches
+        clock = self.clock
+        fast_period = self._fast_period
+        frame_plan = self._frame_plan
+        sleep = pacer.sleep
+        rx_budget_s = self.rx_budget_s
         while not self._stop and (end_tick is None or sim.tick < end_tick):
-            now = self.clock()
+            now = clock()
             if plan is not None:
                 fast, plan = plan, None
                 if not input_ready and fast.wake_s <= now < fast.after_s:
                     # woke as planned: the burst's first period is the planned one
-                    periods = self._fast_period(fast, end_tick)
-                    if sim.tick != fast.k + 1:
+                    periods = fast_period(fast, end_tick)
+                    after_tick = fast.k + 1
+                    if sim.tick != after_tick:
                         # an event cut the period short: the burst goes on as the general one
                         more = self._burst(now, end_tick, self._last_due_start(now), False)
                         if more is None:
                             return
                         periods += more
-                    credit_s = min(credit_max_s, credit_s + periods * self.rx_budget_s)
-                    now = self.clock()
+                    credit_s = min(credit_max_s, credit_s + periods * rx_budget_s)
+                    now = clock()
                     # the planned period ends at after_s's sim instant: ahead of it and of the
                     # largest lag so far, the account would change nothing
                     lag_s = now - fast.after_s
-                    if sim.tick != fast.k + 1 or lag_s > st.max_lag_s or lag_s > DEADLINE_SLACK_S:
+                    if sim.tick != after_tick or lag_s > st.max_lag_s or lag_s > DEADLINE_SLACK_S:
                         pacer.account(now, sim.time_s, st)
-                    plan = self._frame_plan(end_tick)
+                    plan = frame_plan(end_tick)
                     wake_s = plan.wake_s if plan is not None else pacer.target(
                         self._wake_tick(end_tick) / self.physics_hz)
-                    input_ready = pacer.sleep(wake_s, fds)
+                    input_ready = sleep(wake_s, fds)
                     continue
             self._plan_steady = False
             if lockstep_on and lockstep.hold(sim.time_boot_ms, now):
@@ -918,8 +925,6 @@ class Endpoint:
         """The period :meth:`_frame_plan` planned, as :meth:`_period` runs it there (the loop woke
         on time, not a period late), without deciding it again. Returns the control periods run."""
         sim = self.sim
-        st = self.stats
-        ce = self.control_every
         tick = sim.tick
         k = plan.k
         n = k + 1 - tick
@@ -933,7 +938,8 @@ class Endpoint:
             frame.set_run(run, enc.srcSystem, enc.srcComponent)
         # the ticks, the sample and the packets in one compiled call, where the simulator runs
         # its ticks compiled (packed: no event, every tick run)
-        done = sim.advance_then(n, self._advance_frame, (*frame.vectors, enc.seq, stamp_us))
+        out, io, inp = frame.vectors
+        done = sim.advance_then(n, self._advance_frame, (out, io, inp, enc.seq, stamp_us))
         if done < 0:
             done = sim.advance(n, stop_on_event=True)
         if done < n:
@@ -944,12 +950,14 @@ class Endpoint:
             # the mode machine makes of them)
             self._plan_steady = False
             return self._period_end(tick, k, True, False, n, False)
+        st = self.stats
+        ce = self.control_every
         st.ticks += n
         periods = k // ce - (tick - 1) // ce
         st.control_periods += periods
         self.telemetry.begin_frame(stamp_us)
         streams = link.streams
-        streams.due(stamp_us)  # the plan's messages: this advances their streams
+        streams.advance_due(stamp_us)  # the plan's messages: this advances their streams
         self._next_due_us = streams.next_due_us
         st.frames += 1
         self.fast_periods += 1

@@ -204,6 +204,34 @@ class StreamScheduler:
         self.next_due_mask = mask
         return out
 
+    def advance_due(self, now_us: int) -> None:
+        """What :meth:`due` does to the streams at ``now_us`` (nothing listed): a caller that
+        already knows which messages are due (they are :attr:`next_due_mask`'s, at
+        :attr:`next_due_us`) pays for no list. With a one-shot request pending it is :meth:`due`."""
+        if self._pending or now_us != self.next_due_us:
+            self.due(now_us)
+            return
+        self._last_now_us = now_us
+        next_us = self._next_us
+        bit = self.bit
+        first = NEVER_US
+        mask = 0
+        # every stream due is due exactly now (next_due_us is their least next time): one
+        # interval on puts it past now_us, no catch-up to look for
+        for m, iv in self.interval_us.items():
+            if iv > 0:
+                nxt = next_us[m]
+                if nxt == now_us:
+                    nxt += iv
+                    next_us[m] = nxt
+                if nxt < first:
+                    first = nxt
+                    mask = bit[m]
+                elif nxt == first:
+                    mask |= bit[m]
+        self.next_due_us = first
+        self.next_due_mask = mask
+
 
 def _hz_to_us(hz: float) -> int:
     return int(round(US_PER_S / hz)) if hz > 0 else 0

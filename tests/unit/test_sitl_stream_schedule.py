@@ -78,3 +78,32 @@ def test_a_one_shot_request_makes_the_next_look_a_general_one() -> None:
     assert sched.next_due_us == 0 and sched.next_due_mask == 0
     assert sched.due(2000) == [(C.MAVLINK_MSG_ID_ATTITUDE, 0.0)]
     assert sched.next_due_us == 10_000
+
+
+def test_advancing_the_due_streams_moves_them_on_as_listing_them_does() -> None:
+    rng = random.Random(15)
+    rates = {m: (OUTPUT_HZ if hz is None else hz) for m, hz in DEFAULT_RATES_HZ.items()}
+    listing = StreamScheduler(rates, CONTROL_US)
+    advancing = StreamScheduler(rates, CONTROL_US)
+    ids = [m for m in rates if m != C.MAVLINK_MSG_ID_HEARTBEAT]
+    now_us = 0
+    skipped = 0
+    for _ in range(5000):
+        if rng.random() < 0.01:
+            m = rng.choice(ids)
+            iv = rng.choice([-1, 0, 10_000, 47_000, 2_000])
+            for s in (listing, advancing):
+                assert s.set_interval_us(m, iv, now_us) is None
+        if rng.random() < 0.01:
+            for s in (listing, advancing):
+                assert s.request_once(C.MAVLINK_MSG_ID_ATTITUDE) is None
+        listing.due(now_us)
+        advancing.advance_due(now_us)
+        assert advancing.next_due_us == listing.next_due_us
+        assert advancing.next_due_mask == listing.next_due_mask
+        assert advancing._next_us == listing._next_us
+        # mostly the due time itself (what the frame-only wake passes), sometimes past it
+        late = rng.random() < 0.1
+        skipped += late
+        now_us = max(now_us + 1, listing.next_due_us + (CONTROL_US if late else 0))
+    assert skipped > 100
