@@ -182,6 +182,21 @@ class StreamScheduler:
         out: list[tuple[int, float]] = []
         if self._pending:
             out, self._pending = self._pending, []
+        self._move_on(now_us, out)
+        return out
+
+    def advance_due(self, now_us: int) -> None:
+        """What :meth:`due` does to the streams at ``now_us``, listing nothing: for a caller that
+        knows which messages are due (:attr:`next_due_mask`'s, at :attr:`next_due_us`)."""
+        if self._pending:
+            self.due(now_us)
+            return
+        self._last_now_us = now_us
+        self._move_on(now_us, None)
+
+    def _move_on(self, now_us: int, out: list[tuple[int, float]] | None) -> None:
+        """Each stream due by ``now_us`` one interval on (listed in ``out`` unless None), then
+        :attr:`next_due_us` and :attr:`next_due_mask` of what that leaves."""
         next_us = self._next_us
         bit = self.bit
         first = NEVER_US
@@ -190,39 +205,11 @@ class StreamScheduler:
             if iv > 0:
                 nxt = next_us[m]
                 if nxt <= now_us:
-                    out.append((m, 0.0))
+                    if out is not None:
+                        out.append((m, 0.0))
                     nxt += iv
                     if nxt <= now_us:  # fell behind (rate change, first frame): no burst of catch-up copies
                         nxt = (now_us // iv + 1) * iv
-                    next_us[m] = nxt
-                if nxt < first:
-                    first = nxt
-                    mask = bit[m]
-                elif nxt == first:
-                    mask |= bit[m]
-        self.next_due_us = first
-        self.next_due_mask = mask
-        return out
-
-    def advance_due(self, now_us: int) -> None:
-        """What :meth:`due` does to the streams at ``now_us`` (nothing listed): a caller that
-        already knows which messages are due (they are :attr:`next_due_mask`'s, at
-        :attr:`next_due_us`) pays for no list. With a one-shot request pending it is :meth:`due`."""
-        if self._pending or now_us != self.next_due_us:
-            self.due(now_us)
-            return
-        self._last_now_us = now_us
-        next_us = self._next_us
-        bit = self.bit
-        first = NEVER_US
-        mask = 0
-        # every stream due is due exactly now (next_due_us is their least next time): one
-        # interval on puts it past now_us, no catch-up to look for
-        for m, iv in self.interval_us.items():
-            if iv > 0:
-                nxt = next_us[m]
-                if nxt == now_us:
-                    nxt += iv
                     next_us[m] = nxt
                 if nxt < first:
                     first = nxt
