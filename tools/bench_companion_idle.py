@@ -12,6 +12,9 @@ share of one core, with the samples it received in that window.
 ``--baseline DIR`` (a checkout with its own ``.venv``, e.g. ``/work/baseline``): DIR's companion
 and this tree's fly side by side at the same time (two SITLs of this tree, one per companion, on
 distinct system ids and names), so load from other processes hits both alike; read the ratio.
+One round's ratio is not enough to judge a ~10 % change: two copies of one tree side by side
+(``--current`` the same checkout as ``--baseline``, an A/A) have read 0.83 here. ``--rounds N``
+swaps the two slots (start order, system id) every other round and prints the median ratio.
 Must not touch: the processes' flight code (only their command lines). Every process started
 here is stopped here (SIGTERM, then SIGKILL), also on an error or Ctrl-C.
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -74,6 +78,8 @@ class Variant:
     samples1: int = 0
     wakes0: int = 0
     wakes1: int = 0
+    #: the steady share of a core over the window (set by :func:`measure`)
+    share: float = 0.0
 
     @property
     def events(self) -> Path:
@@ -188,7 +194,7 @@ def measure(variants: list[Variant], duration_s: float, warmup_s: float, window_
         if router_session is not None:
             router_session.close()
     for v in variants:
-        share = (v.cpu1_s - v.cpu0_s) / wall_s
+        v.share = (v.cpu1_s - v.cpu0_s) / wall_s
         if not sitl:
             rate = "no autopilot"
         elif files:
@@ -196,15 +202,38 @@ def measure(variants: list[Variant], duration_s: float, warmup_s: float, window_
         else:
             rate = f"{stop_samples(v)} samples in all"
         wakes = (v.wakes1 - v.wakes0) / wall_s
-        print(f"{v.label:9s} companion {100 * share:5.2f} % of a core   {rate}   "
+        print(f"{v.label:9s} companion {100 * v.share:5.2f} % of a core   {rate}   "
               f"main thread {wakes:5.0f} wake-ups/s   ({v.cpu1_s - v.cpu0_s:.2f} CPU s in {wall_s:.1f} s)")
-        (v.out / "idle.json").write_text(json.dumps({"share_of_core": share, "wakeups_per_s": wakes,
+        (v.out / "idle.json").write_text(json.dumps({"share_of_core": v.share, "wakeups_per_s": wakes,
                                                       "wall_s": wall_s}))
-    if len(variants) == 2:
-        b, c = variants
-        db, dc = b.cpu1_s - b.cpu0_s, c.cpu1_s - c.cpu0_s
-        if db > 0:
-            print(f"ratio current / baseline: {dc / db:.2f}")
+
+
+def round_variants(k: int, labelled: list[tuple[str, Path, str]], root: Path) -> list[Variant]:
+    """Round ``k``'s variants: every other round the other one starts first and gets the other
+    system id, so what the slot costs (start order, which SITL the router served first, which
+    core the scheduler put whom on) falls on each tree alike over the rounds."""
+    order = labelled if k % 2 == 0 else labelled[::-1]
+    out = [Variant(label, repo, python, i + 1, root / f"round{k}" / label)
+           for i, (label, repo, python) in enumerate(order)]
+    for v in out:
+        v.out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def summarise(rounds: list[list[Variant]]) -> None:
+    """Each tree's median share over the rounds, and the median of the rounds' ratios."""
+    shares: dict[str, list[float]] = {}
+    for variants in rounds:
+        for v in variants:
+            shares.setdefault(v.label, []).append(v.share)
+    for label, xs in shares.items():
+        print(f"{label:9s} median {100 * statistics.median(xs):5.2f} % of a core over {len(xs)} round(s): "
+              + ", ".join(f"{100 * x:.2f}" for x in xs))
+    if {"baseline", "current"} <= shares.keys():
+        ratios = [c / b for b, c in zip(shares["baseline"], shares["current"], strict=True) if b > 0]
+        if ratios:
+            print("ratio current / baseline per round: " + ", ".join(f"{r:.2f}" for r in ratios)
+                  + f"; median {statistics.median(ratios):.2f}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -221,26 +250,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-sitl", action="store_true",
                     help="no autopilot at all: what a companion waiting for one costs")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the runs' files here")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="rounds, the two trees' slots swapped every other round (the median ratio)")
     args = ap.parse_args(argv)
+    if args.rounds < 1:
+        ap.error(f"--rounds must be at least 1, got {args.rounds}")
     duration_s = max(DEFAULT_DURATION_S, args.warmup + args.window + DEFAULT_WARMUP_S)
     with tempfile.TemporaryDirectory(prefix="bench_idle_") as tmp:
         root = args.keep or Path(tmp)
-        variants: list[Variant] = []
+        labelled: list[tuple[str, Path, str]] = []
         if args.baseline is not None:
             base = args.baseline.resolve()
-            variants.append(Variant("baseline", base, str(base / ".venv" / "bin" / "python"), 2,
-                                    root / "baseline"))
+            labelled.append(("baseline", base, str(base / ".venv" / "bin" / "python")))
         cur = args.current.resolve() if args.current is not None else REPO
         python = sys.executable if args.current is None else str(cur / ".venv" / "bin" / "python")
-        variants.append(Variant("current", cur, python, 1, root / "current"))
-        for v in variants:
-            v.out.mkdir(parents=True, exist_ok=True)
-        try:
-            measure(variants, duration_s, args.warmup, args.window, not args.no_zenoh, not args.no_files,
-                    not args.no_sitl)
-        except BenchError as exc:
-            print(f"bench_companion_idle: {exc}", file=sys.stderr)
-            return 1
+        labelled.append(("current", cur, python))
+        rounds: list[list[Variant]] = []
+        for k in range(args.rounds):
+            variants = round_variants(k, labelled, root)
+            if args.rounds > 1:
+                print(f"round {k + 1} of {args.rounds}: {', '.join(v.label for v in variants)} (start order)")
+            try:
+                measure(variants, duration_s, args.warmup, args.window, not args.no_zenoh,
+                        not args.no_files, not args.no_sitl)
+            except BenchError as exc:
+                print(f"bench_companion_idle: {exc}", file=sys.stderr)
+                return 1
+            rounds.append(variants)
+        summarise(rounds)
     return 0
 
 
