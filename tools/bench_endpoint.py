@@ -18,8 +18,9 @@ speedup 0 is unpaced (the loop's ceiling); a paced run reports deadline misses a
 300 s rectangle at its 100 Hz telemetry to one UDP receiver, in % of a core: the loop's own
 process time over its wall time (``cpu_fraction`` of ``--stats-json``, start-up excluded).
 With ``--baseline DIR`` (another checkout, run by its own ``.venv/bin/python`` if it has one)
-each round runs one SITL of each tree side by side, so both see the same load; the median of
-the rounds of each and their ratio are printed.
+each round runs one SITL of each tree side by side, so both see the same load (every other round
+the other one starts first); the median of the rounds of each and their ratio are printed.
+``--baseline`` this very tree is an A/A: how far apart two copies of one loop read here.
 
 ``--packer``: µs per packet of :mod:`sitl.packer` against pymavlink's ``msg.pack`` for each hot
 message (the same message objects, best of ``--repeats`` runs of ``--n``), unsigned and signed.
@@ -58,6 +59,7 @@ from sitl.packer import HOT_PACKERS, Packed
 from sitl.scenario import InitialState, Scenario
 from sitl.sim import Simulator
 from sitl.telemetry import LinkHealth, TelemetryBuilder
+from tools.children import stop_piped
 
 STREAMS = (C.MAVLINK_MSG_ID_ATTITUDE, C.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
            C.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, C.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
@@ -86,16 +88,6 @@ def _start_drain() -> tuple[subprocess.Popen[str], int]:
     return drain, int(drain.stdout.readline())
 
 
-def _stop(proc: subprocess.Popen[str]) -> str:
-    proc.terminate()
-    try:
-        out, _ = proc.communicate(timeout=5.0)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
-
-
 def run_once(rate_hz: float, sim_s: float, speedup: float) -> dict[str, Any]:
     # The receiver is its own process: a thread here would take the GIL every time sendto
     # releases it and the benchmark would measure GIL hand-offs, not the endpoint.
@@ -105,7 +97,7 @@ def run_once(rate_hz: float, sim_s: float, speedup: float) -> dict[str, Any]:
         row = _run(rate_hz, sim_s, speedup, port)
         time.sleep(0.3)
     finally:
-        out = _stop(drain)
+        out = stop_piped(drain)
     row["packets_received"] = int(out.strip() or 0)
     return row
 
@@ -175,8 +167,8 @@ def realtime_cpu_round(trees: dict[str, Path], wall_s: float) -> dict[str, dict[
         finally:
             for name, (serve, drain, _stats) in procs.items():
                 if serve.poll() is None:
-                    _stop(serve)
-                received = _stop(drain).strip()
+                    stop_piped(serve)
+                received = stop_piped(drain).strip()
                 if name in out:
                     out[name]["packets_received"] = float(received or 0)
     return out
@@ -185,8 +177,10 @@ def realtime_cpu_round(trees: dict[str, Path], wall_s: float) -> dict[str, dict[
 def realtime_cpu(baseline: Path | None, rounds: int, wall_s: float) -> dict[str, Any]:
     trees = {"current": HERE} if baseline is None else {"baseline": baseline, "current": HERE}
     per: dict[str, list[dict[str, float]]] = {n: [] for n in trees}
-    for _ in range(rounds):
-        for name, row in realtime_cpu_round(trees, wall_s).items():
+    for k in range(rounds):
+        # every other round the other tree starts first: what the slot costs falls on both alike
+        order = trees if k % 2 == 0 else dict(reversed(trees.items()))
+        for name, row in realtime_cpu_round(order, wall_s).items():
             per[name].append(row)
     res: dict[str, Any] = {n: {"cpu_pct_rounds": [round(r["cpu_pct"], 2) for r in rows],
                                "cpu_pct_median": round(statistics.median(r["cpu_pct"] for r in rows), 2),
@@ -341,7 +335,7 @@ def profile_wake(wall_s: float) -> dict[str, Any]:
         cpu_s = time.process_time() - cpu0
         link.close()
     finally:
-        _stop(drain)
+        stop_piped(drain)
     wakes = max(1, st.frames)
     return {"cpu_pct": round(100.0 * cpu_s / st.wall_s, 2), "wakes": st.frames,
             "cpu_us_per_wake": round(cpu_s * 1e6 / wakes, 1), "deadline_misses": st.deadline_misses,

@@ -32,6 +32,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from tools.children import stop_piped
+
 REPO = Path(__file__).resolve().parents[1]
 #: the telemetry rate of the targets [Hz]
 DEFAULT_RATE_HZ = 100.0
@@ -168,7 +170,7 @@ def measure(rate_hz: float, size: int, warmup_s: float, window_s: float) -> dict
         wall_s = time.monotonic() - t0
     finally:
         # the senders first, so the receiver has read all they sent when it counts
-        outputs = {role: _stop(p) for role, p in reversed(procs.items())}
+        outputs = {role: stop_piped(p) for role, p in reversed(procs.items())}
     figures = {role: (cpu1[role] - cpu0[role]) / wall_s for role in ROLES}
     figures["sent"] = _count(outputs["sender"], "sent")
     figures["received"] = _count(outputs["receiver"], "received")
@@ -180,16 +182,6 @@ def _count(output: str, word: str) -> float:
     if words[-2:-1] != [word]:
         raise FloorError(f"a floor process did not say what it {word}: {output!r}")
     return float(words[-1])
-
-
-def _stop(proc: subprocess.Popen[str]) -> str:
-    proc.terminate()
-    try:
-        out, _ = proc.communicate(timeout=5.0)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out or ""
 
 
 def main(argv: list[str] | None = None) -> int:
