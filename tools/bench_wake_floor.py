@@ -1,6 +1,6 @@
 """``python -m tools.bench_wake_floor``: what merely waking at the telemetry rate costs here.
 
-Owns: one measurement of the floor under issue 14's per-process CPU targets (≤ 2 % of a core for
+Owns: one measurement of the floor under the per-process CPU targets (≤ 2 % of a core for
 ``sitl serve`` and for the companion at 100 Hz). Three plain Python processes, none of the
 project's code in them, each doing only what those loops cannot avoid:
 
@@ -43,7 +43,7 @@ DEFAULT_DATAGRAM_BYTES = 320
 DEFAULT_WARMUP_S = 2.0
 #: the steady window the CPU is measured over [wall s]
 DEFAULT_WINDOW_S = 20.0
-#: issue 14's target per process [share of a core]
+#: the target per process of docs/performance.md [share of a core]
 TARGET_SHARE = 0.02
 #: a receiver waits at most this long in one select, so it notices its parent is gone [s]
 RECEIVER_WAIT_S = 0.5
