@@ -276,6 +276,8 @@ def main_serve(args: argparse.Namespace) -> int:
     if truth_pub is not None:
         summary.update(truth_pub.summary())
     summary["errors_comm"] = ep.health().errors_comm
+    # the control periods the paced loop ran as planned frame-only wakes (Endpoint._fast_period)
+    summary["frame_only_periods"] = ep.fast_periods
     summary["commands_executed"] = ep.commands.stats.executed
     summary["commands_duplicate"] = ep.commands.stats.duplicates
     summary.update(ep.link_summary())
