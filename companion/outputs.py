@@ -248,7 +248,7 @@ class TlogWriter:
     def write_packets(self, packets: Sequence[bytes], wall_time_s: float) -> None:
         """Packets received together (one datagram): a record each, all at one stamp, in one
         write; the same bytes as :meth:`write` of each in turn."""
-        stamp = _pack_stamp(int(wall_time_s * _US_PER_S) & _STAMP_CLEAR)  # _stamp inline: per datagram
+        stamp = _stamp(wall_time_s)
         self._fh.write(stamp + stamp.join(packets))
         self.count += len(packets)
 

@@ -208,14 +208,7 @@ class Link:
         the packets as one datagram (or one write) where they fit in BATCH_MAX_BYTES."""
         if self._batch is None and len(buf) <= BATCH_MAX_BYTES:
             self._count_packets(k)
-            dest = self._udp_dest
-            if dest is None:
-                self._write(buf)
-                return
-            try:  # _write's udpout case, without its call: this is every frame-only wake's send
-                self._sock.sendto(buf, dest)
-            except OSError:
-                pass
+            self._write(buf)
             return
         self.begin_batch()
         self.send_packed(buf, k, frame)
