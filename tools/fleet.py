@@ -52,6 +52,7 @@ from tools.pair import (
     write_pair_report,
 )
 from tools.pair_inputs import STALL_S
+from tools.pair_processes import launched
 from tools.pair_records import AUTOPILOT_COMPID
 from tools.router import open_router
 
@@ -420,8 +421,9 @@ class Fleet:
         if self.cfg.monitor_log:
             cmd.append("--log")
         env = dict(os.environ, PYTHONPATH=str(REPO))
-        # stdout stays this terminal's: the monitor draws its live table there
-        self.monitor = subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True)
+        # stdout stays this terminal's: the monitor draws its live table there; like a pair's
+        # processes it ends with us however we end
+        self.monitor = subprocess.Popen(launched(cmd), cwd=REPO, env=env, start_new_session=True)
         self.monitor_cpu = CpuTrack(self.monitor.pid, time.monotonic())
 
     def _stop_monitor(self) -> None:

@@ -1,10 +1,10 @@
 """Child processes of a pair run: starting them, watching them, stopping them whatever happens.
 
-Owns: the child-process wrapper (own session, stdout/stderr in files, SIGTERM then SIGKILL), the
-free-port helper, and the watchdogs a pair run needs (the companion's start-up, crash, hang, the
-wall-clock budget), which raise :class:`PairError` / :class:`PairTimeout` naming the process and
-quoting its log; :class:`PairRun`, the record of what was started and how it ended. Wall time
-is used here only. Must not touch: what the processes compute, the
+Owns: the child-process wrapper (own session, tied to our life, stdout/stderr in files, SIGTERM
+then SIGKILL), the free-port helper, and the watchdogs a pair run needs (the companion's start-up,
+crash, hang, the wall-clock budget), which raise :class:`PairError` / :class:`PairTimeout` naming
+the process and quoting its log; :class:`PairRun`, the record of what was started and how it
+ended. Wall time is used here only. Must not touch: what the processes compute, the
 records they write (:mod:`tools.pair_records` reads those), or the report.
 """
 
@@ -15,6 +15,7 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,8 @@ from tools.pair_inputs import PairConfig
 #: the checkout the children run from (their ``PYTHONPATH`` and working directory)
 REPO = Path(__file__).resolve().parents[1]
 
+#: the launcher that ties a child's life to ours (:mod:`tools.exit_with_parent`)
+LAUNCHER = Path(__file__).resolve().with_name("exit_with_parent.py")
 #: how long the companion may take to import pymavlink/numpy and write its ``start`` event
 START_TIMEOUT_S = 30.0
 #: how often the watchdogs look at the children and their files [wall s]
@@ -110,6 +113,13 @@ def tail_lines(path: Path, n: int = LOG_TAIL_LINES) -> list[str]:
     return [line for line in text.splitlines() if line.strip()][-n:]
 
 
+def launched(cmd: list[str]) -> list[str]:
+    """``cmd`` started through :mod:`tools.exit_with_parent` (SIGTERM when this process ends), by
+    the launcher's path: it imports only the standard library, so it runs for any checkout's
+    command (a baseline's too)."""
+    return [sys.executable, str(LAUNCHER), str(os.getpid()), "--", *cmd]
+
+
 class ChildProcess:
     """A child process with its stdout/stderr in files; :meth:`stop` always ends it."""
 
@@ -122,9 +132,10 @@ class ChildProcess:
         self._files: list[IO[str]] = [open(self.stdout_path, "w"), open(self.stderr_path, "w")]  # noqa: SIM115
         env = dict(os.environ, PYTHONPATH=str(repo), PYTHONUNBUFFERED="1")
         # Own session: a Ctrl-C in the terminal reaches only us, and we stop the children in order
-        # (SIGTERM lets each flush and close its files).
-        self.popen = subprocess.Popen(cmd, cwd=repo, env=env, stdout=self._files[0], stderr=self._files[1],
-                                      start_new_session=True)
+        # (SIGTERM lets each flush and close its files). Started through the launcher, so a parent
+        # killed outright (SIGKILL) still takes them with it.
+        self.popen = subprocess.Popen(launched(cmd), cwd=repo, env=env, stdout=self._files[0],
+                                      stderr=self._files[1], start_new_session=True)
 
     @property
     def pid(self) -> int:
