@@ -49,6 +49,7 @@ from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import iter_packets
 from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
 from companion.mavlink.signing import Signer, key_from_passphrase
+from companion.model import jit
 from companion.model.vehicle import VehicleProfile, load_profile
 
 MSGS_PER_FRAME = 4
@@ -191,7 +192,46 @@ BASELINE_MODULES = ("config", "dialect", "frames", "mixer", "vehicle", "samples"
                     "severity", "rotor_lost", "supervisor", "bounds", "telemetry_schema", "telemetry",
                     "autopilot_params", "model.ardupilot_mix", "adapters.base", "adapters.mode_parking",
                     "adapters.ardupilot", "adapters.px4", "adapters.sitl", "outputs", "link.transport",
-                    "link.assembly", "link.link", "link", "app")
+                    "link.omega", "link.streams", "link.assembly", "link.steady", "link.link", "link", "app")
+
+
+def baseline_aot(directory: Path) -> ModuleType | None:
+    """``directory``'s own ahead-of-time module (built by its ``mavftc-compile`` for its kernel
+    sources), loaded beside the working tree's; None when it has none."""
+    python = directory / ".venv" / "bin" / "python"
+    if not python.exists():
+        return None
+    found = subprocess.run([str(python), "-c", "from companion.model.jit import aot_path; print(aot_path())"],
+                           cwd=directory, capture_output=True, text=True, check=False).stdout.strip()
+    path = Path(found) if found else None
+    if path is None or not path.exists():
+        return None
+    # the init function is named after the last part of the module's name: a package of its own
+    spec = importlib.util.spec_from_file_location(f"baseline_aot.{jit.AOT_MODULE_NAME}", path)
+    if spec is None or spec.loader is None:
+        return None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def bind_baseline_kernels(modules: dict[str, ModuleType], aot: ModuleType | None) -> None:
+    """The baseline's kernel modules bind the baseline's own compiled kernels at their hot call
+    sites (the working tree's ahead-of-time module has the same names with the working tree's
+    signatures): its ahead-of-time function, else numba's dispatcher of its own source."""
+    own = {f"companion.{n}" for n in modules}
+
+    def fast(kernel: Any) -> Any:
+        k = jit.kernel_of(kernel)
+        if k is None or k.__module__ not in own:
+            return jit.fast_callable(kernel)
+        if aot is not None and hasattr(aot, k.symbol):
+            return getattr(aot, k.symbol)
+        return k.dispatcher
+
+    for mod in modules.values():
+        if getattr(mod, "fast_callable", None) is jit.fast_callable:
+            mod.fast_callable = fast  # type: ignore[attr-defined]
 
 
 def load_baseline(directory: Path, names: tuple[str, ...] = BASELINE_MODULES) -> dict[str, ModuleType]:
@@ -254,6 +294,7 @@ def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: 
     so load from other processes on a shared machine hits both alike: read the ratios.
     ``files``: a directory both write their trace and tlog under (one subdirectory each)."""
     base = load_baseline(baseline)
+    bind_baseline_kernels(base, baseline_aot(baseline))
     src = _FrameSource(profile, rate_hz)
     out = {k: None if files is None else files / k for k in ("baseline", "current")}
     for d in out.values():

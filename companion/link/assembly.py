@@ -57,7 +57,7 @@ _isfinite = math.isfinite
 #: slow enough that one late frame does not move it, fast enough to follow a rate change.
 PERIOD_SMOOTHING = 0.05
 #: What the autopilot reports while it lands or has landed (Sample.landing_reported)
-_LANDING_OR_LANDED = (mavftc.MAV_LANDED_STATE_LANDING, mavftc.MAV_LANDED_STATE_ON_GROUND)
+LANDING_OR_LANDED = (mavftc.MAV_LANDED_STATE_LANDING, mavftc.MAV_LANDED_STATE_ON_GROUND)
 #: rad/s in one revolution per minute (ESC_STATUS.rpm)
 RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 #: SERVO_OUTPUT_RAW.time_usec is uint32: it wraps every 2³² µs (71.6 min).
@@ -418,7 +418,7 @@ class FrameAssembler:
                 t / MS_PER_S, self._pos, self._vel, euler, on_ground, ls == mavftc.MAV_LANDED_STATE_LANDING)
         out.samples.append(Sample(t, self._pos, self._vel, euler, rates, omega_sq, u, on_ground,
                                   self.armed, None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else
-                                  ls in _LANDING_OR_LANDED, esc_rad_s))
+                                  ls in LANDING_OR_LANDED, esc_rad_s))
 
     def _unwrap_usec32_to_ms(self, time_usec: int) -> int:
         """SERVO_OUTPUT_RAW.time_usec is uint32: unwrap near the newest time."""
@@ -428,4 +428,4 @@ class FrameAssembler:
         return (time_usec + (max(wraps, 0) << USEC32_BITS)) // US_PER_MS
 
 
-__all__ = ["FrameAssembler", "PERIOD_SMOOTHING", "RAD_S_PER_RPM"]
+__all__ = ["FrameAssembler", "LANDING_OR_LANDED", "PERIOD_SMOOTHING", "RAD_S_PER_RPM"]

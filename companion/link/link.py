@@ -460,12 +460,15 @@ class Link:
                 return 0
         mav = self._conn.mav
         handle = self._handle
+        steady = self._steady
         if mav.buf_len():  # pymavlink's parser holds the start of a packet: it reads on
+            if steady is not None:
+                steady.hand_back()
             msgs = self._parse_buffer(data)
             for m in msgs:
                 handle(m, out)
             return len(msgs)
-        steady, ap = self._steady, self.autopilot
+        ap = self.autopilot
         wall_s: float | None = None  # the datagram's tlog stamp, taken once
         refused = self._steady_refused
         if steady is not None and ap is not None and self._asm.steady and (
@@ -473,13 +476,15 @@ class Link:
             records = self._on_records
             if records is not None:
                 wall_s = self._wall_clock()
-            taken = steady.take(data, (ap.system_id, ap.component_id), wall_s or 0.0, records, out)
+            taken = steady.take(data, ap, wall_s or 0.0, records, out)
             if taken:
                 self._steady_refused = 0
                 return taken
             self._steady_refused = refused + 1
         elif refused >= STEADY_REFUSALS_BEFORE_BACKOFF:
             self._steady_refused = refused + 1
+        if steady is not None:
+            steady.hand_back()  # the general path reads and changes the assembler's state
         splitter = self._splitter
         packets, tail = splitter.packets(data)
         log = self._on_packets

@@ -27,6 +27,8 @@ class PwmToOmegaSq:
         self.profile = profile
         self.pwm_map: PwmMap = profile.pwm
         self.thrust_scale = 1.0
+        #: Counts the changes of :attr:`constants` (a cache of them compares this)
+        self.version = 0
         self._lo = 0.0
         self._inv_span = 1.0
         self._expo = 0.0
@@ -49,6 +51,7 @@ class PwmToOmegaSq:
             raise ValueError(f"thrust scale must be finite and > 0, got {scale}")
         self.thrust_scale = float(scale)
         self._w2_max = self.profile.omega_sq_max_rad2_s2 * self.thrust_scale
+        self.version += 1
 
     @property
     def constants(self) -> tuple[float, float, float, float, float]:

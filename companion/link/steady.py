@@ -29,7 +29,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from companion.link.assembly import PERIOD_SMOOTHING, RAD_S_PER_RPM, FrameAssembler
+from companion.adapters.base import AutopilotIdentity
+from companion.link.assembly import LANDING_OR_LANDED, PERIOD_SMOOTHING, RAD_S_PER_RPM, FrameAssembler
 from companion.link.records import US_PER_MS, LinkStats
 from companion.link.streams import StreamMonitor
 from companion.link.transport import (
@@ -42,6 +43,7 @@ from companion.link.transport import (
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import CHECKSUM_LEN, CRC_SEED, MIN_V2_PACKET_LEN, STX_V2, V2_HEADER_LEN
 from companion.model.jit import JIT_ACTIVE, fast_callable, jit
+from companion.samples import Sample
 
 #: A message's kind in the kernel's table (by message id)
 K_OTHER = 0  # the general path's (decoded by pymavlink, or not in the dialect)
@@ -75,6 +77,8 @@ _BYTE_MASK = 0xFF
 #: µs per ms as the stamps' own unsigned type (a mixed signed/unsigned division is a float one)
 _US_PER_MS_U64 = np.uint64(US_PER_MS)
 _CRC_MASK = 0xFFFF
+_LANDED_UNDEFINED = mavftc.MAV_LANDED_STATE_UNDEFINED
+_ON_GROUND = mavftc.MAV_LANDED_STATE_ON_GROUND
 
 # ``pa``: what is fixed between calls (rebuilt when the ids, the PWM map or the scale change)
 P_SYSID, P_COMPID, P_N, P_MAX_HOLD_MS, P_GAP_FACTOR = 0, 1, 2, 3, 4
@@ -83,17 +87,17 @@ P_PWM_LO, P_INV_SPAN, P_W2_MAX, P_EXPO, P_PWM_TOP = 5, 6, 7, 8, 9
 P_SIZE_ATT = 10
 #: then the mixer's matrix, 4 rows of n
 P_MIXER = 14
-# ``st``: the assembler's state before the datagram
-S_LAST, S_POS_T, S_ACT_T, S_LATEST, S_PERIOD, S_STAMP_US = 0, 1, 2, 3, 4, 5
+# ``st``: the assembler's state between datagrams, the kernel's own while the path holds it
+# (written back only when the datagram is taken)
+S_LAST, S_POS_T, S_ACT_T, S_LATEST, S_PERIOD = 0, 1, 2, 3, 4
 #: then the ESCs' speeds (n) and their stamps (n)
-S_ESC = 6
-# ``out``: the sample and the new state
+S_ESC = 5
+# ``out``: the sample in :class:`~companion.samples.Sample`'s order, then what the link counts
 O_T, O_POS, O_VEL, O_EULER, O_RATES = 0, 1, 4, 7, 10
-O_LAST, O_POS_T, O_ACT_T, O_LATEST, O_PERIOD = 13, 14, 15, 16, 17
-O_MSGS_IN, O_NOT_DECODED, O_ESC_OK, O_TLOG_BYTES = 18, 19, 20, 21
-O_U = 22
+O_LATEST, O_MSGS_IN, O_NOT_DECODED, O_TLOG_BYTES, O_ESC_OK = 13, 14, 15, 16, 17
+O_U = 18
 #: then ω² (n), the ESCs' speeds (n) and their stamps (n)
-O_OMEGA = 26
+O_OMEGA = 22
 
 
 def st_size(n: int) -> int:
@@ -145,11 +149,12 @@ def _crc_ok(data: Any, start: int, end: int, extra: int) -> bool:
     return crc == (data[crc_at] | (data[crc_at + 1] << _BYTE_BITS))
 
 
-@jit(exact=True, aot="i8(u1[::1], u1[::1], u1[::1], f8[::1], f8[::1], f8[::1], u1[::1], u1[::1])")
-def steady_datagram(data: Any, kinds: Any, crc_extra: Any, pa: Any, st: Any, out: Any, scratch: Any,
-                    tlog: Any) -> int:
-    """1 and the sample in ``out`` when the datagram is a steady frame (module docstring), its tlog
-    records (stamp ``st[S_STAMP_US]`` before each packet) in ``tlog``; else 0 and nothing to use."""
+@jit(exact=True, aot="i8(u1[::1], i8, u1[::1], u1[::1], f8[::1], f8[::1], f8[::1], u1[::1], u1[::1])")
+def steady_datagram(data: Any, stamp: int, kinds: Any, crc_extra: Any, pa: Any, st: Any, out: Any,
+                    scratch: Any, tlog: Any) -> int:
+    """1, the sample in ``out`` and the new state in ``st`` when the datagram is a steady frame
+    (module docstring), its tlog records (``stamp`` µs before each packet) in ``tlog``; else 0,
+    ``st`` as it was and nothing in ``out`` to use."""
     n = int(pa[P_N])
     max_hold = pa[P_MAX_HOLD_MS]
     last, pos_t, act_t, latest, period = st[S_LAST], st[S_POS_T], st[S_ACT_T], st[S_LATEST], st[S_PERIOD]
@@ -158,7 +163,6 @@ def steady_datagram(data: Any, kinds: Any, crc_extra: Any, pa: Any, st: Any, out
     esc_w, esc_t = O_OMEGA + n, O_OMEGA + 2 * n
     f32, u32 = scratch.view(np.float32), scratch.view(np.uint32)
     i32, u64 = scratch.view(np.int32), scratch.view(np.uint64)
-    stamp = np.int64(st[S_STAMP_US])
     size, n_tlog = len(data), 0
     pend_t = -1.0  # the ATTITUDE's stamp while its frame is pending (-1: none)
     att = lpn = aos = emitted = False
@@ -276,8 +280,11 @@ def steady_datagram(data: Any, kinds: Any, crc_extra: Any, pa: Any, st: Any, out
             emitted = True
     if not emitted:
         return 0
-    out[O_LAST], out[O_POS_T], out[O_ACT_T], out[O_LATEST], out[O_PERIOD] = last, pos_t, act_t, latest, period
-    out[O_MSGS_IN], out[O_NOT_DECODED], out[O_TLOG_BYTES] = msgs_in, not_decoded, n_tlog
+    st[S_LAST], st[S_POS_T], st[S_ACT_T], st[S_LATEST], st[S_PERIOD] = last, pos_t, act_t, latest, period
+    for j in range(2 * n):
+        st[S_ESC + j] = out[esc_w + j]
+    out[O_LATEST], out[O_MSGS_IN] = latest, msgs_in
+    out[O_NOT_DECODED], out[O_TLOG_BYTES] = not_decoded, n_tlog
     return 1
 
 
@@ -314,8 +321,13 @@ class RecordLog(Protocol):
 class SteadyPath:
     """The link's use of :func:`steady_datagram`: when the assembler is in the state the kernel
     takes (nothing pending or held, connected, the actuators from ACTUATOR_OUTPUT_STATUS, no
-    actuator filter, no contact judged here), hand it the datagram, and on success write the
-    sample and the new state back as the general path would have left them."""
+    actuator filter, no contact judged here), hand it the datagram, and on success emit the
+    sample as the general path would have.
+
+    The assembler's state between datagrams lives in the kernel's vector while the path holds it
+    (:meth:`take` lends it once, not per datagram); the link calls :meth:`hand_back` before
+    anything else of the assembler's runs, which writes it back as the general path would have
+    left it. Only ``t_latest_ms`` (read on every poll) is kept current in the assembler."""
 
     def __init__(self, asm: FrameAssembler, n_rotors: int, stats: LinkStats, streams: StreamMonitor) -> None:
         _check_layouts()
@@ -323,63 +335,94 @@ class SteadyPath:
         self._kernel = fast_callable(steady_datagram)
         self._kinds, self._crc_extra = _kind_tables()
         self._pa = np.zeros(P_MIXER + 4 * n_rotors)
-        self._pa_key: tuple[Any, ...] | None = None
+        self._pa_ap: AutopilotIdentity | None = None
+        self._pa_version = -1
         self._st: Any = np.zeros(st_size(n_rotors))
         self._pack_st = struct.Struct(f"={st_size(n_rotors)}d").pack_into
         self._out = np.zeros(out_size(n_rotors))
         self._scratch = np.zeros(SCRATCH_BYTES, dtype=np.uint8)
         self._tlog = np.zeros(1 << 16, dtype=np.uint8)
+        #: the state is in ``_st`` (the assembler's copy is stale but for t_latest_ms)
+        self._holding = False
+        #: the last sample taken (its position, velocity and ω² are the assembler's held parts)
+        self._last: Sample | None = None
+        # where the sample's parts end in the kernel's output
+        self._omega_end = O_OMEGA + n_rotors
+        self._esc_end = O_OMEGA + 2 * n_rotors
 
-    def _params(self, ids: tuple[int, int]) -> Any:
+    def _params(self, ap: AutopilotIdentity) -> Any:
+        """The kernel's fixed values for ``ap`` and the PWM map in force (rebuilt when either changes)."""
         asm = self._asm
-        key = (ids, *asm.omega.constants)
-        if key != self._pa_key:
+        omega = asm.omega
+        if ap is not self._pa_ap or omega.version != self._pa_version:
             pa = self._pa
             n = self._n
-            pa[P_SYSID], pa[P_COMPID], pa[P_N] = ids[0], ids[1], n
+            pa[P_SYSID], pa[P_COMPID], pa[P_N] = ap.system_id, ap.component_id, n
             pa[P_MAX_HOLD_MS], pa[P_GAP_FACTOR] = asm._max_hold_ms, asm._gap_factor
-            pa[P_PWM_LO], pa[P_INV_SPAN], pa[P_W2_MAX], pa[P_EXPO], pa[P_PWM_TOP] = key[1:]
+            pa[P_PWM_LO], pa[P_INV_SPAN], pa[P_W2_MAX], pa[P_EXPO], pa[P_PWM_TOP] = omega.constants
             for kind, cls in _HOT_CLASSES.items():
                 pa[P_SIZE_ATT + kind - K_ATT] = cls.unpacker.size
             pa[P_MIXER:P_MIXER + 4 * n] = np.array(asm._mixer.matrix, dtype=np.float64).reshape(-1)
-            self._pa_key = key
+            self._pa_ap, self._pa_version = ap, omega.version
         return self._pa
 
-    def take(self, data: bytes, ids: tuple[int, int], wall_s: float, tlog: RecordLog | None, out: Any) -> int:
-        """How many messages of the datagram were handed over when it was taken (its sample in
-        ``out``, its records stamped ``wall_s`` to ``tlog``); 0: nothing changed, the general
-        path's turn."""
+    def _lend(self) -> None:
+        """The assembler's state into the kernel's vector."""
         asm = self._asm
-        stamp_us = tlog.stamp_us(wall_s) if tlog is not None else 0
-        n = self._n
         self._pack_st(self._st, 0, asm._last_sample_ms, asm._pos_t_ms, asm._act_t_ms, asm.t_latest_ms,
-                      asm._period_ms, stamp_us, *asm._esc_rad_s, *asm._esc_t_ms)
+                      asm._period_ms, *asm._esc_rad_s, *asm._esc_t_ms)
+        self._holding = True
+
+    def hand_back(self) -> None:
+        """Write the state held in the kernel's vector back to the assembler (before the general
+        path, or anyone else, reads it); nothing when the assembler has it."""
+        if not self._holding:
+            return
+        self._holding = False
+        asm, n = self._asm, self._n
+        st = self._st.tolist()
+        asm._last_sample_ms, asm._pos_t_ms = int(st[S_LAST]), int(st[S_POS_T])
+        asm._act_t_ms, asm.t_latest_ms, asm._period_ms = int(st[S_ACT_T]), int(st[S_LATEST]), st[S_PERIOD]
+        asm._esc_rad_s[:] = st[S_ESC:S_ESC + n]
+        asm._esc_t_ms[:] = map(int, st[S_ESC + n:S_ESC + 2 * n])
+        s = self._last
+        if s is not None:
+            asm._pos, asm._vel, asm._omega_sq = s.position_m, s.velocity_m_s, s.omega_sq_cmd_rad2_s2
+            self._last = None
+
+    def take(self, data: bytes, ap: AutopilotIdentity, wall_s: float, tlog: RecordLog | None,
+             out: Any) -> int:
+        """How many messages of the datagram (from ``ap``) were handed over when it was taken (its
+        sample in ``out``, its records stamped ``wall_s`` to ``tlog``); 0: nothing changed, the
+        general path's turn."""
+        if not self._holding:
+            self._lend()
         res = self._out
-        if not self._kernel(np.frombuffer(data, dtype=np.uint8), self._kinds, self._crc_extra,
-                            self._params(ids), self._st, res, self._scratch, self._tlog):
+        stamp_us = tlog.stamp_us(wall_s) if tlog is not None else 0
+        if not self._kernel(np.frombuffer(data, dtype=np.uint8), stamp_us, self._kinds, self._crc_extra,
+                            self._params(ap), self._st, res, self._scratch, self._tlog):
             return 0
         o = res.tolist()
-        t = int(o[O_T])
-        stats, note = self._stats, self._streams.note
-        handed, not_decoded = int(o[O_MSGS_IN]), int(o[O_NOT_DECODED])
+        (t, x, y, z, vx, vy, vz, e0, e1, e2, r0, r1, r2, latest, handed, not_decoded, n_tlog, esc_ok,
+         u0, u1, u2, u3) = o[:O_OMEGA]
+        t = int(t)
+        handed, not_decoded = int(handed), int(not_decoded)
+        asm, stats = self._asm, self._stats
         stats.messages_in += handed
         stats.not_decoded += not_decoded
+        stats.samples += 1
         if tlog is not None:
-            tlog.write_block(self._tlog[:int(o[O_TLOG_BYTES])], handed + not_decoded)
-        note(MSG_ATTITUDE, t)
-        note(MSG_LOCAL_POSITION_NED, t)
-        note(MSG_ACTUATOR_OUTPUT_STATUS, t)
-        asm._pos_t_ms, asm._act_t_ms = int(o[O_POS_T]), int(o[O_ACT_T])
-        asm._period_ms = o[O_PERIOD]
-        asm._last_sample_ms, asm.t_latest_ms = t, int(o[O_LATEST])
-        asm._pos, asm._vel = (o[O_POS], o[O_POS + 1], o[O_POS + 2]), (o[O_VEL], o[O_VEL + 1], o[O_VEL + 2])
-        w = asm._omega_sq = tuple(o[O_OMEGA:O_OMEGA + n])
-        asm._esc_rad_s[:] = o[O_OMEGA + n:O_OMEGA + 2 * n]
-        asm._esc_t_ms[:] = map(int, o[O_OMEGA + 2 * n:O_OMEGA + 3 * n])
-        asm.sample(t, (o[O_EULER], o[O_EULER + 1], o[O_EULER + 2]),
-                   (o[O_RATES], o[O_RATES + 1], o[O_RATES + 2]), w,
-                   (o[O_U], o[O_U + 1], o[O_U + 2], o[O_U + 3]),
-                   tuple(o[O_OMEGA + n:O_OMEGA + 2 * n]) if o[O_ESC_OK] else None, out)
+            tlog.write_block(self._tlog[:int(n_tlog)], handed + not_decoded)
+        self._streams.note_frame(t)
+        asm.t_latest_ms = int(latest)
+        ls = asm.landed_state
+        known = ls != _LANDED_UNDEFINED
+        self._last = s = Sample(
+            t, (x, y, z), (vx, vy, vz), (e0, e1, e2), (r0, r1, r2), tuple(o[O_OMEGA:self._omega_end]),
+            (u0, u1, u2, u3), ls == _ON_GROUND if known else None, asm.armed,
+            ls in LANDING_OR_LANDED if known else None,
+            tuple(o[self._omega_end:self._esc_end]) if esc_ok else None)
+        out.samples.append(s)
         return handed
 
 

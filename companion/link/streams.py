@@ -27,6 +27,10 @@ from companion.mavlink.dialect import mavftc
 _REFUSED = (CommandOutcome.DENIED, CommandOutcome.UNSUPPORTED, CommandOutcome.FAILED)
 
 
+#: The messages of a frame that make a sample (:meth:`StreamMonitor.note_frame`)
+_FRAME_PARTS = (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_ACTUATOR_OUTPUT_STATUS)
+
+
 class StreamMonitor:
     """Counts telemetry per message id in autopilot time, to check requested rates."""
 
@@ -41,6 +45,17 @@ class StreamMonitor:
             self.count[msg_id] = 0
         self.count[msg_id] += 1
         self.last_ms[msg_id] = t_ms
+
+    def note_frame(self, t_ms: int) -> None:
+        """:meth:`note` of a whole frame's parts (ATTITUDE, LOCAL_POSITION_NED,
+        ACTUATOR_OUTPUT_STATUS) at ``t_ms``: the steady path's one call per sample."""
+        count, last = self.count, self.last_ms
+        for msg_id in _FRAME_PARTS:
+            if msg_id in count:
+                count[msg_id] += 1
+                last[msg_id] = t_ms
+            else:
+                self.note(msg_id, t_ms)
 
     def rate_hz(self, msg_id: int) -> float:
         n = self.count.get(msg_id, 0)

@@ -26,6 +26,11 @@ PELICAN = load_profile("pelican")
 WALL0_S = 1.7e9
 #: the autopilot's clock at the first frame: far enough from 0 that the jump back to it is a reboot
 T0_MS = 100_000
+#: Every this many datagrams the test reads the assembler's state (the steady path hands it back)
+STATE_EVERY = 37
+#: At this datagram the thrust scale changes (a hover calibration)
+RESCALE_AT = 250
+THRUST_SCALE = 1.07
 pytestmark = pytest.mark.skipif(not JIT_ACTIVE, reason="the steady path is compiled")
 
 
@@ -120,21 +125,33 @@ def _run(tmp_path: Path, name: str, steady: bool, datagrams: list[bytes]) -> tup
     else:
         assert link._steady is None
     out = PollResult()
-    for d in datagrams:
+    states = []
+    for k, d in enumerate(datagrams):
+        if k == RESCALE_AT:
+            link.set_thrust_scale(THRUST_SCALE)  # the kernel's constants follow the PWM map's
         conn.chunks.append(d)
         r = link.poll(max_messages=50, timeout_s=0.0)
         out.samples += r.samples
         out.events += r.events
+        if k % STATE_EVERY == 0:  # the state handed back mid-run, and lent again
+            states.append(_state(link))
     tlog.close()
     samples = [tuple((type(v), v if not isinstance(v, tuple) else tuple((type(x), x) for x in v)) for v in s)
                for s in out.samples]
     streams = (link._streams.first_ms, link._streams.last_ms, link._streams.count)
     stats = dataclasses.replace(link.stats, input_budget_hits=0)  # real time (a first call's cost)
+    return samples, (stats, _state(link), states), [(e.kind, e.t_boot_ms, e.detail) for e in out.events], \
+        streams, (tmp_path / f"{name}.tlog").read_bytes(), taken
+
+
+def _state(link: Link) -> tuple[Any, ...]:
+    """The assembler's state, every value of its type (the steady path's handed back first)."""
+    if link._steady is not None:
+        link._steady.hand_back()
     asm = link._asm
     state = (asm._period_ms, asm._last_sample_ms, asm.t_latest_ms, asm._pos_t_ms, asm._act_t_ms,
-             asm._esc_rad_s, asm._esc_t_ms, asm._pos, asm._vel, asm._omega_sq)
-    return samples, (stats, state), [(e.kind, e.t_boot_ms, e.detail) for e in out.events], streams, \
-        (tmp_path / f"{name}.tlog").read_bytes(), taken
+             tuple(asm._esc_rad_s), tuple(asm._esc_t_ms), asm._pos, asm._vel, asm._omega_sq)
+    return tuple((type(v), v if not isinstance(v, tuple) else tuple((type(x), x) for x in v)) for v in state)
 
 
 def test_the_steady_path_gives_the_general_paths_results(tmp_path: Path) -> None:
