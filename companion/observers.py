@@ -96,6 +96,9 @@ OUT_CHANNEL_BLOCKS = (thau.O_F, thau.O_R, thau.O_THR, thau.O_DET, thau.O_NEW, th
 _O_OFF = thau.O_ROTORS
 #: what the kernel does with a sample, as module globals for the per-sample code
 _A_FROZEN, _A_INIT, _A_RESTART, _A_RUN = thau.A_FROZEN, thau.A_INIT, thau.A_RESTART, thau.A_RUN
+#: An Estimate built from all its fields without its generated ``__new__`` (one Python call less
+#: per sample; the same object)
+_new_tuple = tuple.__new__
 
 
 class SampleOrderError(ValueError):
@@ -565,6 +568,10 @@ class RotorIsolator:
     def __init__(self, cfg: IsolationConfig, n_rotors: int) -> None:
         self.cfg = cfg
         self.env = [SlidingMax(cfg.window_s) for _ in range(n_rotors)]
+        #: the envelopes' queues and the config's numbers, read per rotor per sample
+        self._queues = [e._q for e in self.env]
+        self._window_s, self._min_magnitude = cfg.window_s, cfg.min_magnitude_rad2_s2
+        self._dominance = cfg.dominance_ratio
         self.reset()
 
     def reset(self) -> None:
@@ -578,11 +585,11 @@ class RotorIsolator:
     def update(self, t_s: float, offsets: tuple[float, ...], armed: bool) -> tuple[Isolation | None, bool]:
         """Return (isolation, changed). ``armed`` gates a new decision (a fault was detected)."""
         best, top, second = 0, -1.0, 0.0
-        limit = t_s - self.cfg.window_s
-        for i, (e, o) in enumerate(zip(self.env, offsets, strict=True)):
+        limit = t_s - self._window_s
+        i = 0
+        for q, o in zip(self._queues, offsets, strict=True):
             # SlidingMax.push inline: a method call per rotor per sample is ~10 % of this
             v = o if o >= 0.0 else -o
-            q = e._q
             while q and q[-1][1] <= v:
                 q.pop()
             q.append((t_s, v))
@@ -593,13 +600,12 @@ class RotorIsolator:
                 best, second, top = i, (top if top > 0.0 else 0.0), v
             elif v > second:
                 second = v
-        iso: Isolation | None = None
-        if top >= self.cfg.min_magnitude_rad2_s2 and top >= self.cfg.dominance_ratio * second:
-            iso = Isolation(best + 1, top)
+            i += 1
         prev = self.current
-        if iso is None:
-            self.current = None
+        if not (top >= self._min_magnitude and top >= self._dominance * second):
+            self.current = None  # no rotor stands out (the common sample)
             return None, prev is not None
+        iso = Isolation(best + 1, top)
         if prev is None or prev.rotor != iso.rotor:
             if not armed:
                 # Never start (or switch) an isolation without a detected fault.
@@ -883,9 +889,9 @@ class ObserverBank:
             iso, changed = self.isolator.current, False
         else:
             iso, changed = self.isolator.update(t, off, True in detected)
-        e = Estimate(s.t_boot_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
-                     (th0, th1, th2, th3), detected, new, iso, changed, frozen, (u0, u1, u2, u3),
-                     tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n]))
+        e = _new_tuple(Estimate, (s.t_boot_ms, f, off, tuple(o[_O_OFF + n:_O_OFF + 2 * n]), res,
+                                  (th0, th1, th2, th3), detected, new, iso, changed, frozen, (u0, u1, u2, u3),
+                                  tuple(o[_O_OFF + 2 * n:_O_OFF + 3 * n])))
         self._last = e
         return e
 

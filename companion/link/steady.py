@@ -77,6 +77,9 @@ _BYTE_MASK = 0xFF
 #: µs per ms as the stamps' own unsigned type (a mixed signed/unsigned division is a float one)
 _US_PER_MS_U64 = np.uint64(US_PER_MS)
 _CRC_MASK = 0xFFFF
+#: A NamedTuple built from all its fields without its generated ``__new__`` (one Python call less
+#: per sample; the same object)
+_new_tuple = tuple.__new__
 _LANDED_UNDEFINED = mavftc.MAV_LANDED_STATE_UNDEFINED
 _ON_GROUND = mavftc.MAV_LANDED_STATE_ON_GROUND
 
@@ -417,11 +420,11 @@ class SteadyPath:
         asm.t_latest_ms = int(latest)
         ls = asm.landed_state
         known = ls != _LANDED_UNDEFINED
-        self._last = s = Sample(
+        self._last = s = _new_tuple(Sample, (
             t, (x, y, z), (vx, vy, vz), (e0, e1, e2), (r0, r1, r2), tuple(o[O_OMEGA:self._omega_end]),
             (u0, u1, u2, u3), ls == _ON_GROUND if known else None, asm.armed,
             ls in LANDING_OR_LANDED if known else None,
-            tuple(o[self._omega_end:self._esc_end]) if esc_ok else None)
+            tuple(o[self._omega_end:self._esc_end]) if esc_ok else None))
         out.samples.append(s)
         return handed
 
