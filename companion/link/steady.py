@@ -80,6 +80,10 @@ _CRC_MASK = 0xFFFF
 #: A NamedTuple built from all its fields without its generated ``__new__`` (one Python call less
 #: per sample; the same object)
 _new_tuple = tuple.__new__
+#: the datagram's bytes as the kernel's array: the dtype given as an object, positionally (numpy
+#: parses neither a keyword nor a type then: half the call's cost)
+_frombuffer = np.frombuffer
+_U1 = np.dtype(np.uint8)
 _LANDED_UNDEFINED = mavftc.MAV_LANDED_STATE_UNDEFINED
 _ON_GROUND = mavftc.MAV_LANDED_STATE_ON_GROUND
 
@@ -402,7 +406,7 @@ class SteadyPath:
             self._lend()
         res = self._out
         stamp_us = tlog.stamp_us(wall_s) if tlog is not None else 0
-        if not self._kernel(np.frombuffer(data, dtype=np.uint8), stamp_us, self._kinds, self._crc_extra,
+        if not self._kernel(_frombuffer(data, _U1), stamp_us, self._kinds, self._crc_extra,
                             self._params(ap), self._st, res, self._scratch, self._tlog):
             return 0
         o = res.tolist()
