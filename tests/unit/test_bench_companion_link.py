@@ -1,0 +1,33 @@
+"""tools.bench_companion_link's A/B: a baseline tree's link (its own steady path, bound to its own
+compiled kernel) runs beside the working tree's in one process and makes every sample."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.model.jit import JIT_ACTIVE
+from companion.model.vehicle import load_profile
+from tools import bench_companion_link as bench
+
+REPO = Path(__file__).resolve().parents[2]
+#: enough frames for two of the benchmark's alternating chunks each
+SAMPLES = 600
+
+
+@pytest.mark.skipif(not JIT_ACTIVE, reason="the steady path is compiled")
+def test_the_ab_runs_a_baseline_tree_beside_this_one() -> None:
+    base = bench.load_baseline(REPO)
+    aot = bench.baseline_aot(REPO)
+    bench.bind_baseline_kernels(base, aot)
+    steady = base["link.steady"]
+    assert steady is not sys.modules["companion.link.steady"]  # the baseline's own copy
+    if aot is not None:  # the baseline's hot call site binds the baseline's own compiled kernel
+        bound = steady.fast_callable(steady.steady_datagram)
+        assert bound is getattr(aot, steady.steady_datagram.symbol)
+    res = bench.bench_ab(load_profile("pelican"), SAMPLES, 500.0, REPO)
+    assert res["baseline"]["samples_made"] == SAMPLES
+    assert res["current"]["samples_made"] == SAMPLES
+    assert res["ratio_p50"] > 0.0
