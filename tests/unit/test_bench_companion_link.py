@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.model import jit
 from companion.model.jit import JIT_ACTIVE
 from companion.model.vehicle import load_profile
 from tools import bench_companion_link as bench
@@ -25,8 +26,9 @@ def test_the_ab_runs_a_baseline_tree_beside_this_one() -> None:
     steady = base["link.steady"]
     assert steady is not sys.modules["companion.link.steady"]  # the baseline's own copy
     if aot is not None:  # the baseline's hot call site binds the baseline's own compiled kernel
-        bound = steady.fast_callable(steady.steady_datagram)
-        assert bound is getattr(aot, steady.steady_datagram.symbol)
+        kernel = jit.kernel_of(steady.steady_datagram)  # a Kernel, or numba's dispatcher once numba is live
+        assert kernel is not None
+        assert steady.fast_callable(steady.steady_datagram) is getattr(aot, kernel.symbol)
     res = bench.bench_ab(load_profile("pelican"), SAMPLES, 500.0, REPO)
     assert res["baseline"]["samples_made"] == SAMPLES
     assert res["current"]["samples_made"] == SAMPLES
