@@ -37,6 +37,7 @@ from sitl.sim_kernel import (
     K_FAULTED,
     N_SENSOR,
     V_Y,
+    kernel_arrays,
     advance_ticks,
     fault_truth_into,
 )
@@ -63,25 +64,22 @@ def sample_into(inp: np.ndarray, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, 
 
 
 @jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS}, u1[::1], i8[::1], f8[::1], i8, i8)")
-def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
-                  omt: np.ndarray, w2: np.ndarray, chan: np.ndarray, prod: np.ndarray, cmd: np.ndarray,
-                  work: np.ndarray, pc: np.ndarray, cols: np.ndarray, gains: np.ndarray, inv: np.ndarray,
-                  coll: np.ndarray, fmix: np.ndarray, ft: np.ndarray, traj_t: np.ndarray,
-                  traj_p: np.ndarray, traj_yaw: np.ndarray, sn_block: np.ndarray, an_block: np.ndarray,
-                  rows: np.ndarray, row_every: int, stop_on_crash: bool, ev: np.ndarray, out: np.ndarray,
-                  io: np.ndarray, inp: np.ndarray, seq: int, stamp_us: int) -> tuple[int, int, int, int]:
+def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, cfg: np.ndarray, ft: np.ndarray,
+                  sn_block: np.ndarray, an_block: np.ndarray, rows: np.ndarray, row_every: int,
+                  stop_on_crash: bool, ev: np.ndarray, out: np.ndarray, io: np.ndarray, inp: np.ndarray,
+                  seq: int, stamp_us: int) -> tuple[int, int, int, int]:
     """:func:`sitl.sim_kernel.advance_ticks` (its arguments, its answer), then, if it advanced
     all ``n_ticks`` and raised no event, the frame of ``io``'s head (the messages and the ids,
     :meth:`sitl.frame_kernel.FramePacker.set_run`) stamped ``stamp_us``, sequence numbers from
     ``seq`` on, sampled from the state it left and packed into ``out``: the bytes written (or
     REFUSED) into ``io[IO_BYTES]``; NOT_PACKED there otherwise."""
-    done, code, nr, ne = advance_ticks(n_ticks, ki, kv, s, om, omt, w2, chan, prod, cmd, work, pc, cols,
-                                       gains, inv, coll, fmix, ft, traj_t, traj_p, traj_yaw, sn_block,
-                                       an_block, rows, row_every, stop_on_crash, ev)
+    done, code, nr, ne = advance_ticks(n_ticks, ki, kv, cfg, ft, sn_block, an_block, rows, row_every,
+                                       stop_on_crash, ev)
     io[IO_BYTES] = NOT_PACKED
     if done == n_ticks and ne == 0:
         io[IO_SEQ] = seq
         io[IO_STAMP_US] = stamp_us
+        s, om, _, w2, chan, _, cmd, _, _, _, _, _, _, fmix, _, _, _ = kernel_arrays(ki, kv, cfg)
         sample_into(inp, ki, kv, s, om, w2, chan, cmd, fmix)
         io[IO_BYTES] = pack_frame(out, io, inp)
     return done, code, nr, ne

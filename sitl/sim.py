@@ -14,6 +14,7 @@ healthy); (4) integrate eq. 1 over dt with that input held; (5) ground contact.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from enum import StrEnum
@@ -122,16 +123,19 @@ class FaultTruth:
 
 
 class _CompiledTicks:
-    """The compiled ticks' vectors (sitl.sim_kernel K_*/V_*), scratch and argument tuple."""
+    """The compiled ticks' vectors (sitl.sim_kernel K_*/V_*: ``kv`` also holds the Simulator's
+    state arrays, as views, :func:`sitl.sim_kernel.state_views`), configuration and scratch."""
 
-    __slots__ = ("ki", "kv", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "ev_tick", "row_width", "packed",
-                 "kernel_args", "no_rows")
+    __slots__ = ("ki", "kv", "cfg", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "ev_tick", "row_width",
+                 "packed", "no_rows")
 
     def __init__(self, n_rotors: int) -> None:
         self.ki = np.zeros(K.N_KI, dtype=np.int64)
-        self.kv = np.zeros(K.N_KV)
-        self.cmd_arr = np.zeros(n_rotors)
-        self.mix_work = np.zeros((4, n_rotors))
+        self.kv = np.zeros(K.state_offsets(self.ki, n_rotors))
+        #: the configuration the last pack put together (sitl.sim_kernel.config_buffer)
+        self.cfg = _NO_BLOCK
+        #: the command and the mixer's scratch: views of kv, bound with the Simulator's (_bind_state)
+        self.cmd_arr = self.mix_work = _NO_BLOCK
         self.mix_arrays: tuple[Mixer, np.ndarray, np.ndarray] | None = None
         self.ev_rows = np.zeros((0, K.EVENT_FIELDS))
         #: the head of ev_rows with room for one tick's events (advance's stop_on_event)
@@ -139,7 +143,6 @@ class _CompiledTicks:
         self.row_width = K.row_width(n_rotors)
         #: what the vectors were packed from (Simulator._packed_key)
         self.packed: tuple[object, ...] = ()
-        self.kernel_args: tuple[object, ...] = ()
         self.no_rows = np.zeros((0, self.row_width))
 
 
@@ -217,9 +220,14 @@ class Simulator:
         self._build_noise(sc.noise)
 
         ini = sc.initial
-        # State and rotor speeds live in float64 arrays that the compiled step updates in place;
-        # Python reads them with .tolist() (plain floats) where it needs them.
-        self._s = np.array([*ini.pos_m, *ini.vel_m_s, *ini.euler_rad, *ini.rates_rad_s], dtype=np.float64)
+        # what advance() hands the compiled ticks, in one attribute: step() reads this object's
+        # attributes at every tick, and each one more makes its dict lookups a little slower
+        self._kc = _CompiledTicks(self.n_rotors)
+        # State and rotor speeds live in float64 arrays that the compiled step updates in place
+        # (views of the compiled ticks' vector); Python reads them with .tolist() (plain floats)
+        # where it needs them.
+        self._bind_state()
+        self._s[:] = (*ini.pos_m, *ini.vel_m_s, *ini.euler_rad, *ini.rates_rad_s)
         self.on_ground = ini.pos_m[2] <= 0.0
         if self.on_ground:
             self._rest_on_ground()
@@ -227,7 +235,7 @@ class Simulator:
         self.armed = ini.armed
         hover_w2 = prof.hover_omega_sq_rad2_s2
         spin = ini.hover_rotors and ini.armed
-        self._omega = np.full(self.n_rotors, math.sqrt(hover_w2) if spin else 0.0)
+        self._omega[:] = math.sqrt(hover_w2) if spin else 0.0
         self._rotor_cmd_omega_sq: tuple[float, ...] = (hover_w2 if spin else 0.0,) * self.n_rotors
         self._u_cmd: Vec4 = (prof.weight_n if spin else 0.0, 0.0, 0.0, 0.0)
         self._saturated = False
@@ -249,26 +257,36 @@ class Simulator:
         self._ref = self._reference(0.0)
         self._y: tuple[float, ...] = tuple(self._s.tolist())
         self._y_time_s = 0.0
-        self._omega_target = self._omega.copy()
+        self._omega_target[:] = self._omega
         # Shadow motors driven by the unscaled command, only while engine_mul is active: the
         # "healthy" reference of truth() (engine_mul is a fault, so it must show in the truth).
         self._omega_h: np.ndarray | None = None
         self._omega_h_target: np.ndarray | None = None
         self._faulted = False  # a fault acted in the last tick: effective ω² in _w2_buf, offsets in _chan_buf
-        self._w2_buf = np.zeros(self.n_rotors)  # the effective ω² handed to the compiled step
+        # _w2_buf: the effective ω² handed to the compiled step
         self._healthy_truth = FaultTruth(_ZERO4, (0.0,) * self.n_rotors, (1.0,) * self.n_rotors)
         self._truth_memo: tuple[int, FaultTruth] = (-1, self._healthy_truth)
-        self._chan_buf = np.zeros(4)
-        self._prod_buf = np.zeros(4)
         self._events: list[SimEvent] = []
         # while set, the rotor-loss law flies instead of the cascade and the mixer
         self._rotor_loss: RotorLossController | None = None
-        # what advance() hands the compiled ticks, in one attribute: step() reads this object's
-        # attributes at every tick, and each one more makes its dict lookups a little slower
-        self._kc = _CompiledTicks(self.n_rotors)
         #: the compiled ticks' vectors hold newer state than the Python attributes they are
         #: unpacked into (:meth:`_sync`): set by a compiled advance, cleared by the first look
         self._in_vectors = False
+
+    def _bind_state(self) -> None:
+        """The state arrays as views of the compiled ticks' vector (its values, whatever they are)."""
+        kc = self._kc
+        (self._s, self._omega, self._omega_target, self._w2_buf, self._chan_buf, self._prod_buf, kc.cmd_arr,
+         kc.mix_work) = K.state_views(kc.ki, kc.kv)
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> Simulator:
+        # a copy's state arrays are views of its own vector (a view copies as an array of its own)
+        twin = object.__new__(type(self))
+        memo[id(self)] = twin
+        for name, value in self.__dict__.items():
+            twin.__dict__[name] = copy.deepcopy(value, memo)
+        twin._bind_state()
+        return twin
 
     # -- clock ------------------------------------------------------------------------------
     @property
@@ -562,7 +580,9 @@ class Simulator:
             rows = np.empty(((self.tick + n_ticks) // every - self.tick // every, kc.row_width))
         else:
             rows = kc.no_rows
-        args = kc.kernel_args
+        kv = kc.kv
+        cfg = kc.cfg
+        ft = self._faults.table
         sn = self._sensor
         an = self._act
         done = 0
@@ -570,7 +590,7 @@ class Simulator:
         call = kernel or _advance_ticks or K.advance_ticks
         while done < n_ticks:
             d, why, nr, ne = call(
-                n_ticks - done, *args, sn.block if sn is not None else _NO_BLOCK,
+                n_ticks - done, ki, kv, cfg, ft, sn.block if sn is not None else _NO_BLOCK,
                 an.block if an is not None else _NO_BLOCK, rows[r0:] if r0 else rows, every,
                 stop_on_crash, ev, *extra)
             done += d
@@ -628,9 +648,8 @@ class Simulator:
         traj = self._traj
         traj_arrays = (traj.times_s, traj.pos_m, traj.yaw_rad) if traj is not None else _NO_TRAJ
         kc = self._kc
-        kc.kernel_args = (ki, kv, self._s, self._omega, self._omega_target, self._w2_buf, self._chan_buf,
-                          self._prod_buf, kc.cmd_arr, kc.mix_work, self._pc, self._cols,
-                          self._controller.gains, inv, coll, faults.mix, faults.table, *traj_arrays)
+        kc.cfg = K.config_buffer(ki, (self._pc, self._cols, self._controller.gains, inv, coll, faults.mix,
+                                      *traj_arrays))
         n_tick_ev = 2 * len(faults.faults) + K.CONTACT_EVENTS_PER_TICK
         if kc.ev_rows.shape[0] < n_tick_ev + _EVENT_ROWS:
             kc.ev_rows = np.zeros((n_tick_ev + _EVENT_ROWS, K.EVENT_FIELDS))

@@ -31,16 +31,24 @@ import numpy as np
 
 from companion.model.jit import jit
 from companion.model.mixer import allocate_into
-from sitl.control import cascade_law
-from sitl.faults import F_END, F_START, apply_faults
+from sitl.control import N_GAINS, cascade_law
+from sitl.faults import F_END, F_START, NF, apply_faults
 from sitl.noise import DUE_SLACK_S, next_sample_s
-from sitl.physics import C_ALPHA, motor_lag, plant_tick
+from sitl.physics import C_ALPHA, N_CONST, motor_lag, plant_tick
 from sitl.trajectory import reference_at
 
 # -- integer state (int64 vector): what changes, then the configuration of this call -------------
 (K_TICK, K_GND, K_CRASH, K_ARMED, K_SAT, K_FAULTED, K_TRAJ_K, K_SN_POS, K_AN_POS,
  K_CTRL_EVERY, K_RK4, K_HAS_TRAJ, K_SN_ON, K_AN_ON, K_NF, K_HZ) = range(16)
-N_KI = 16
+# -- where each array lives in the two float buffers (:func:`state_offsets`, :func:`config_buffer`):
+# -- the rotors; in ``kv`` after its scalars and vectors: the true state, each rotor's ω, its
+# -- target, the effective ω², the channel offsets and products, the command, the mixer's scratch;
+# -- in ``cfg``: the plant's constants and columns, the gains, the mixer's inverse and collective,
+# -- the faults' mix, the trajectory's times, positions, yaws (and its length)
+(K_N, K_O_S, K_O_OM, K_O_OMT, K_O_W2, K_O_CHAN, K_O_PROD, K_O_CMD, K_O_WORK,
+ K_O_PC, K_O_COLS, K_O_GAINS, K_O_INV, K_O_COLL, K_O_FMIX, K_O_TT, K_O_TP, K_O_TYAW,
+ K_TRAJ_N) = range(16, 35)
+N_KI = 35
 
 # -- float state (float64 vector): scalars, then vectors (each offset from the sizes before it) --
 (V_INT,        # altitude integral [m s]
@@ -194,31 +202,102 @@ _STOPPED_OMEGA_SQ = 1e-9
 
 #: :func:`advance_ticks`' argument types as the Simulator passes them (numba's signature syntax);
 #: a kernel that takes them first and then more (sitl.serve_kernel) declares them from here
-ADVANCE_TICKS_ARGS = ("i8, i8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
-                      "f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[:, ::1], "
-                      "f8[:, ::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], i8, b1, "
-                      "f8[:, ::1]")
+ADVANCE_TICKS_ARGS = "i8, i8[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], i8, b1, f8[:, ::1]"
 #: what it returns: ticks advanced, why it returned, rows written, events written
 ADVANCE_TICKS_RETURNS = "UniTuple(i8, 4)"
 
 
+#: the rows of the plant's columns (sitl.physics.PhysicsParams.kernel_columns): eq. 5's, then the spins
+COLS_ROWS = N_CHANNELS + 1
+#: a trajectory position's coordinates
+TRAJ_AXES = 3
+
+
+def _state_parts(n_rotors: int) -> tuple[tuple[int, int], ...]:
+    """(offset index in ``ki``, length) of each state array in ``kv``, in their order."""
+    n = n_rotors
+    return ((K_O_S, N_SENSOR), (K_O_OM, n), (K_O_OMT, n), (K_O_W2, n), (K_O_CHAN, N_CHANNELS),
+            (K_O_PROD, N_CHANNELS), (K_O_CMD, n), (K_O_WORK, N_CHANNELS * n))
+
+
+def state_offsets(ki: np.ndarray, n_rotors: int) -> int:
+    """The rotors and where each state array starts in ``kv`` into ``ki`` (``K_N``, ``K_O_S`` ..
+    ``K_O_WORK``); returns the length of ``kv``."""
+    o = N_KV
+    ki[K_N] = n_rotors
+    for k, size in _state_parts(n_rotors):
+        ki[k] = o
+        o += size
+    return o
+
+
+def state_views(ki: np.ndarray, kv: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The views of ``kv`` :func:`state_offsets` laid out: the true state, ω, its target, the
+    effective ω², the channel offsets and products, the command, the mixer's scratch (4, n)."""
+    n = int(ki[K_N])
+    views = [kv[ki[k]:ki[k] + size] for k, size in _state_parts(n)]
+    views[-1] = views[-1].reshape(N_CHANNELS, n)
+    return tuple(views)
+
+
+def config_buffer(ki: np.ndarray, parts: tuple[np.ndarray, ...]) -> np.ndarray:
+    """The compiled ticks' configuration arrays (read, never written) in one vector, their
+    offsets into ``ki``: ``parts`` are the plant's constants and columns, the gains, the mixer's
+    inverse and collective, the faults' mix, the trajectory's times, positions and yaws. (The
+    fault table is no part of it: a stuck rotor's frozen ω² is kept in it.)"""
+    o = 0
+    for k, a in zip((K_O_PC, K_O_COLS, K_O_GAINS, K_O_INV, K_O_COLL, K_O_FMIX, K_O_TT, K_O_TP, K_O_TYAW),
+                    parts, strict=True):
+        ki[k] = o
+        o += a.size
+    ki[K_TRAJ_N] = parts[-1].shape[0]
+    return np.concatenate([a.ravel() for a in parts])
+
+
+@jit(exact=True, inline=True)
+def kernel_arrays(ki: np.ndarray, kv: np.ndarray, cfg: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The arrays in ``kv`` and ``cfg`` (their offsets in ``ki``): s, om, omt, w2, chan, prod,
+    cmd, work, pc, cols, gains, inv, coll, fmix, traj_t, traj_p, traj_yaw."""
+    n = ki[K_N]
+    m = ki[K_TRAJ_N]
+    nc = N_CHANNELS
+    o = ki[K_O_WORK]
+    work = kv[o:o + nc * n].reshape((nc, n))
+    o = ki[K_O_COLS]
+    cols = cfg[o:o + COLS_ROWS * n].reshape((COLS_ROWS, n))
+    o = ki[K_O_INV]
+    inv = cfg[o:o + n * nc].reshape((n, nc))
+    o = ki[K_O_FMIX]
+    fmix = cfg[o:o + nc * n].reshape((nc, n))
+    o = ki[K_O_TP]
+    traj_p = cfg[o:o + m * TRAJ_AXES].reshape((m, TRAJ_AXES))
+    return (kv[ki[K_O_S]:ki[K_O_S] + N_SENSOR], kv[ki[K_O_OM]:ki[K_O_OM] + n],
+            kv[ki[K_O_OMT]:ki[K_O_OMT] + n], kv[ki[K_O_W2]:ki[K_O_W2] + n],
+            kv[ki[K_O_CHAN]:ki[K_O_CHAN] + nc], kv[ki[K_O_PROD]:ki[K_O_PROD] + nc],
+            kv[ki[K_O_CMD]:ki[K_O_CMD] + n], work, cfg[ki[K_O_PC]:ki[K_O_PC] + N_CONST], cols,
+            cfg[ki[K_O_GAINS]:ki[K_O_GAINS] + N_GAINS], inv,
+            cfg[ki[K_O_COLL]:ki[K_O_COLL] + n], fmix, cfg[ki[K_O_TT]:ki[K_O_TT] + m], traj_p,
+            cfg[ki[K_O_TYAW]:ki[K_O_TYAW] + m])
+
+
 @jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS})")
-def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
-                  omt: np.ndarray, w2: np.ndarray, chan: np.ndarray, prod: np.ndarray, cmd: np.ndarray,
-                  work: np.ndarray, pc: np.ndarray, cols: np.ndarray, gains: np.ndarray, inv: np.ndarray,
-                  coll: np.ndarray, fmix: np.ndarray, ft: np.ndarray, traj_t: np.ndarray,
-                  traj_p: np.ndarray, traj_yaw: np.ndarray, sn_block: np.ndarray, an_block: np.ndarray,
-                  rows: np.ndarray, row_every: int, stop_on_crash: bool,
-                  ev: np.ndarray) -> tuple[int, int, int, int]:
+def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, cfg: np.ndarray, ft: np.ndarray,
+                  sn_block: np.ndarray, an_block: np.ndarray, rows: np.ndarray, row_every: int,
+                  stop_on_crash: bool, ev: np.ndarray) -> tuple[int, int, int, int]:
     """Up to ``n_ticks`` ticks of ``Simulator.step`` on the state in ``ki``/``kv`` (layouts
-    above) and the Simulator's own arrays (``s``, ``om``, ``omt``, ``w2``, ``chan``, ``cmd``,
-    the fault table ``ft``), all updated in place.
+    above; ``kv`` also holds the Simulator's own arrays, its true state, rotors and command, as
+    its views), the configuration in ``cfg`` (:func:`config_buffer`) and the fault table ``ft``,
+    updated in place. Why
+    two vectors and not each array: every array argument a call from Python unboxes costs
+    ~1 µs in a process woken with cold caches (the paced endpoint's, a hundred times a second).
 
     After each tick whose count is a multiple of ``row_every`` (> 0) a trace row goes into
     ``rows``; events go into ``ev`` as (code, tick, a, b). Returns (ticks advanced, why it
     returned: ``X_*``, rows written, events written). A return before ``n_ticks`` leaves the
     state between two ticks, so the caller may act and call again.
     """
+    (s, om, omt, w2, chan, prod, cmd, work, pc, cols, gains, inv, coll, fmix, traj_t, traj_p,
+     traj_yaw) = kernel_arrays(ki, kv, cfg)
     ce = ki[K_CTRL_EVERY]
     hz = ki[K_HZ]
     rk4 = ki[K_RK4] != 0
@@ -423,20 +502,16 @@ _N_WARM_ROTORS = 4
 def load_kernel() -> None:
     """Compile :func:`advance_ticks` (or load it from numba's cache) with the argument types the
     Simulator passes, one tick of a grounded, disarmed vehicle."""
-    from sitl.faults import NF
-    from sitl.physics import N_CONST
-
     n = _N_WARM_ROTORS
     ki = np.zeros(N_KI, dtype=np.int64)
     ki[K_CTRL_EVERY] = 1
     ki[K_HZ] = 1
     ki[K_GND] = 1
-    kv = np.zeros(N_KV)
-    ft = np.zeros((0, NF))
-    advance_ticks(1, ki, kv, np.zeros(12), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(4), np.zeros(4),
-                  np.zeros(n), np.zeros((4, n)), np.ones(N_CONST), np.zeros((5, n)), np.ones(21),
-                  np.ones((n, 4)), np.ones(n), np.zeros((4, n)), ft, np.zeros(1), np.zeros((1, 3)),
-                  np.zeros(1), np.zeros(0), np.zeros(0), np.zeros((1, row_width(n))), 1, False,
+    kv = np.zeros(state_offsets(ki, n))
+    cfg = config_buffer(ki, (np.ones(N_CONST), np.zeros((COLS_ROWS, n)), np.ones(N_GAINS),
+                             np.ones((n, N_CHANNELS)), np.ones(n), np.zeros((N_CHANNELS, n)), np.zeros(1),
+                             np.zeros((1, TRAJ_AXES)), np.zeros(1)))
+    advance_ticks(1, ki, kv, cfg, np.zeros((0, NF)), np.zeros(0), np.zeros(0), np.zeros((1, row_width(n))), 1, False,
                   np.zeros((8, EVENT_FIELDS)))
 
 
@@ -445,5 +520,6 @@ __all__ = [
     "EV_FAULT_START",
     "EV_LIFTOFF", "EV_TOUCHDOWN",
     "N_KI", "N_KV", "X_ACTUATOR_BLOCK", "X_CRASHED", "X_DONE", "X_EVENTS_FULL", "X_SENSOR_BLOCK",
-    "advance_ticks", "fault_truth_into", "faulted_plant_tick", "load_kernel", "row_width",
+    "advance_ticks", "config_buffer", "fault_truth_into", "kernel_arrays", "faulted_plant_tick", "load_kernel", "row_width",
+    "state_offsets", "state_views",
 ]
