@@ -462,6 +462,8 @@ class FramePacker:
         #: the two vectors' bytes, which the structs write into
         self._inp_bytes = self.inp.data.cast("B")
         self._io_bytes = self.io.data.cast("B")
+        #: io's items as Python ints (numpy's own item access costs several times more, cold)
+        self._io_words = memoryview(self.io)
         self._out_bytes = self.out.data
         #: the vectors a combined call takes after the compiled ticks' arguments
         self.vectors = (self.out, self.io, self.inp)
@@ -488,6 +490,7 @@ class FramePacker:
         twin.out, twin.io, twin.inp = self.out.copy(), self.io.copy(), self.inp.copy()
         twin._inp_bytes = twin.inp.data.cast("B")
         twin._io_bytes = twin.io.data.cast("B")
+        twin._io_words = memoryview(twin.io)
         twin._out_bytes = twin.out.data
         twin.vectors = (twin.out, twin.io, twin.inp)
         return twin
@@ -531,7 +534,7 @@ class FramePacker:
     def packed(self) -> memoryview | None:
         """The packets the last combined call packed (a view of ``out``, valid until the next
         call); None: it packed nothing (REFUSED or NOT_PACKED)."""
-        n_bytes = int(self.io[IO_BYTES])
+        n_bytes: int = self._io_words[IO_BYTES]
         return self._out_bytes[:n_bytes] if n_bytes > 0 else None
 
     def ends(self, k: int) -> list[int]:

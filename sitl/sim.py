@@ -48,6 +48,9 @@ _STOPPED_OMEGA_SQ = K._STOPPED_OMEGA_SQ
 _KERNEL_CONTROLLERS = ("normal", "pftc")
 #: event rows the compiled ticks may fill before they return, beyond one tick's worth
 _EVENT_ROWS = 64
+#: what every compiled call reads and writes of the integer vector, and its usual answer
+_K_TICK, _K_GND, _K_CRASH, _K_ARMED, _K_FAULTED = K.K_TICK, K.K_GND, K.K_CRASH, K.K_ARMED, K.K_FAULTED
+_X_DONE = K.X_DONE
 
 
 class RowRecorder(Protocol):
@@ -126,11 +129,14 @@ class _CompiledTicks:
     """The compiled ticks' vectors (sitl.sim_kernel K_*/V_*: ``kv`` also holds the Simulator's
     state arrays, as views, :func:`sitl.sim_kernel.state_views`), configuration and scratch."""
 
-    __slots__ = ("ki", "kv", "cfg", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "ev_tick", "row_width",
-                 "packed", "no_rows")
+    __slots__ = ("ki", "kim", "kv", "cfg", "cmd_arr", "mix_work", "mix_arrays", "ev_rows", "ev_tick",
+                 "row_width", "packed", "no_rows")
 
     def __init__(self, n_rotors: int) -> None:
         self.ki = np.zeros(K.N_KI, dtype=np.int64)
+        #: ki's items as Python ints, read and written at every compiled call (numpy's own item
+        #: access costs several times more, from cold caches)
+        self.kim = memoryview(self.ki)
         self.kv = np.zeros(K.state_offsets(self.ki, n_rotors))
         #: the configuration the last pack put together (sitl.sim_kernel.config_buffer)
         self.cfg = _NO_BLOCK
@@ -144,6 +150,16 @@ class _CompiledTicks:
         #: what the vectors were packed from (Simulator._packed_key)
         self.packed: tuple[object, ...] = ()
         self.no_rows = np.zeros((0, self.row_width))
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> _CompiledTicks:
+        # a memoryview does not copy: the copy's is made of its own ki
+        twin = object.__new__(_CompiledTicks)
+        memo[id(self)] = twin
+        for name in self.__slots__:
+            if name != "kim":
+                setattr(twin, name, copy.deepcopy(getattr(self, name), memo))
+        twin.kim = memoryview(twin.ki)
+        return twin
 
 
 def _liftoff_detail(thrust_n: float) -> str:
@@ -564,15 +580,15 @@ class Simulator:
                           stop_on_crash: bool, stop_on_event: bool = False, kernel: Any = None,
                           extra: tuple[object, ...] = ()) -> int:
         kc = self._kc
-        ki = kc.ki
+        kim = kc.kim
         if not self._in_vectors and self._packed_key() != kc.packed:
             self._pack()
         else:
             # what the vectors hold is the state the last call left, but for the flags a caller
             # may set directly
-            ki[K.K_GND] = self.on_ground
-            ki[K.K_CRASH] = self.crashed
-            ki[K.K_ARMED] = self.armed
+            kim[_K_GND] = self.on_ground
+            kim[_K_CRASH] = self.crashed
+            kim[_K_ARMED] = self.armed
         # room for one tick's events only: the kernel returns after the first tick that has any
         ev = kc.ev_tick if stop_on_event else kc.ev_rows
         every = max(0, record_every)
@@ -580,6 +596,7 @@ class Simulator:
             rows = np.empty(((self.tick + n_ticks) // every - self.tick // every, kc.row_width))
         else:
             rows = kc.no_rows
+        ki = kc.ki
         kv = kc.kv
         cfg = kc.cfg
         ft = self._faults.table
@@ -595,24 +612,25 @@ class Simulator:
                 stop_on_crash, ev, *extra)
             done += d
             r0 += nr
-            for j in range(ne):
-                self._kernel_event(ev[j])
-            if why == K.X_SENSOR_BLOCK and sn is not None:
-                sn.draw_block()
-                ki[K.K_SN_POS] = 0
-            elif why == K.X_ACTUATOR_BLOCK and an is not None:
-                an.draw_block()
-                ki[K.K_AN_POS] = 0
-            elif why == K.X_CRASHED:
-                break
+            if ne:
+                for j in range(ne):
+                    self._kernel_event(ev[j])
+            if why != _X_DONE:
+                if why == K.X_SENSOR_BLOCK and sn is not None:
+                    sn.draw_block()
+                    ki[K.K_SN_POS] = 0
+                elif why == K.X_ACTUATOR_BLOCK and an is not None:
+                    an.draw_block()
+                    ki[K.K_AN_POS] = 0
+                elif why == K.X_CRASHED:
+                    break
             if stop_on_event and ne:
                 break
         # the flags every caller looks at, at once; the rest when first looked at (_sync)
-        k = ki.tolist()
-        self.tick = k[K.K_TICK]
-        self.on_ground = k[K.K_GND] != 0
-        self.crashed = k[K.K_CRASH] != 0
-        self._faulted = k[K.K_FAULTED] != 0
+        self.tick = kim[_K_TICK]
+        self.on_ground = kim[_K_GND] != 0
+        self.crashed = kim[_K_CRASH] != 0
+        self._faulted = kim[_K_FAULTED] != 0
         self._omega_h = None
         self._in_vectors = True
         if recorder is not None and r0:
