@@ -57,7 +57,7 @@ from sitl.commands import (
 )
 from sitl.control import Compensation
 from sitl.failsafe import CompensationHold, ThrustFaultObserver
-from sitl.frame_kernel import FM_TRUTH, FRAME_IDS, FRAME_INDEX, FramePacker
+from sitl.frame_kernel import FM_TRUTH, FRAME_IDS, FRAME_INDEX, NOT_PACKED, FramePacker
 from sitl.links import EndpointError, Link, LinkSigning
 from sitl.modes import SEV_INFO, SEV_WARNING, Mode, ModeMachine
 from sitl.pacing import DEADLINE_SLACK_S, Lockstep, LoopStats, Pacer
@@ -939,15 +939,19 @@ class Endpoint:
         # the ticks, the sample and the packets in one compiled call, where the simulator runs
         # its ticks compiled (packed: no event, every tick run)
         out, io, inp = frame.vectors
-        done = sim.advance_then(n, self._advance_frame, (out, io, inp, enc.seq, stamp_us))
+        streams = link.streams
+        done = sim.advance_then(n, self._advance_frame, (out, io, inp, enc.seq, stamp_us, streams.vector))
         if done < 0:
+            frame.unpack()  # nor is the schedule advanced
             done = sim.advance(n, stop_on_event=True)
         if done < n:
             self._plan_steady = False
             return self._after_event(tick, done, end_tick, k, True, False, False)
         if sim.has_events:
             # raised in the frame's own tick: the period is the general one (what they say, what
-            # the mode machine makes of them)
+            # the mode machine makes of them), which advances the schedule itself
+            if frame.packed_bytes() != NOT_PACKED:
+                streams.untake()
             self._plan_steady = False
             return self._period_end(tick, k, True, False, n, False)
         st = self.stats
@@ -956,8 +960,11 @@ class Endpoint:
         periods = k // ce - (tick - 1) // ce
         st.control_periods += periods
         self.telemetry.begin_frame(stamp_us)
-        streams = link.streams
-        streams.advance_due(stamp_us)  # the plan's messages: this advances their streams
+        # the plan's messages: the compiled call advanced their streams (advance_due otherwise)
+        if frame.packed_bytes() != NOT_PACKED:
+            streams.took(stamp_us)
+        else:
+            streams.advance_due(stamp_us)
         self._next_due_us = streams.next_due_us
         st.frames += 1
         self.fast_periods += 1

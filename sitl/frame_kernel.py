@@ -531,6 +531,15 @@ class FramePacker:
         self._head_structs[k].pack_into(self._io_bytes, 0, k, 0, sysid, compid, *indices)
         self.head_run = indices
 
+    def packed_bytes(self) -> int:
+        """What the last combined call packed: the bytes (> 0), REFUSED or NOT_PACKED."""
+        n_bytes: int = self._io_words[IO_BYTES]
+        return n_bytes
+
+    def unpack(self) -> None:
+        """Mark the packets of the last combined call gone (a period that made none of its own)."""
+        self._io_words[IO_BYTES] = NOT_PACKED
+
     def packed(self) -> memoryview | None:
         """The packets the last combined call packed (a view of ``out``, valid until the next
         call); None: it packed nothing (REFUSED or NOT_PACKED)."""

@@ -30,6 +30,7 @@ from sitl.frame_kernel import (
     TRUTH_U,
     pack_frame,
 )
+from sitl.telemetry import NEVER_US, SCHED_FIRST, SCHED_MASK, SCHED_N, SCHED_STREAMS
 from sitl.sim_kernel import (
     ADVANCE_TICKS_ARGS,
     ADVANCE_TICKS_RETURNS,
@@ -63,16 +64,45 @@ def sample_into(inp: np.ndarray, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, 
     inp[t + TRUTH_ROTOR_VECTORS + 2 * n] = 1.0 if ki[K_CRASH] != 0 else 0.0
 
 
-@jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS}, u1[::1], i8[::1], f8[::1], i8, i8)")
+@jit(exact=True, inline=True)
+def advance_schedule(sched: np.ndarray, now_us: int) -> None:
+    """:meth:`sitl.telemetry.StreamScheduler.advance_due` at ``now_us`` (no one-shot request
+    pending) on its vector: each stream due by then one interval on (the next stamps before it
+    kept), the next due stamp and its mask of what that leaves."""
+    n = sched[SCHED_N]
+    s = SCHED_STREAMS
+    first = NEVER_US
+    mask = 0
+    for i in range(n):
+        nxt = sched[s + i]
+        sched[s + 2 * n + i] = nxt
+        iv = sched[s + n + i]
+        if iv > 0:
+            if nxt <= now_us:
+                nxt += iv
+                if nxt <= now_us:
+                    nxt = (now_us // iv + 1) * iv
+                sched[s + i] = nxt
+            if nxt < first:
+                first = nxt
+                mask = 1 << i
+            elif nxt == first:
+                mask |= 1 << i
+    sched[SCHED_FIRST] = first
+    sched[SCHED_MASK] = mask
+
+
+@jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS}, u1[::1], i8[::1], f8[::1], i8, i8, i8[::1])")
 def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, cfg: np.ndarray, ft: np.ndarray,
                   sn_block: np.ndarray, an_block: np.ndarray, rows: np.ndarray, row_every: int,
                   stop_on_crash: bool, ev: np.ndarray, out: np.ndarray, io: np.ndarray, inp: np.ndarray,
-                  seq: int, stamp_us: int) -> tuple[int, int, int, int]:
+                  seq: int, stamp_us: int, sched: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`sitl.sim_kernel.advance_ticks` (its arguments, its answer), then, if it advanced
     all ``n_ticks`` and raised no event, the frame of ``io``'s head (the messages and the ids,
     :meth:`sitl.frame_kernel.FramePacker.set_run`) stamped ``stamp_us``, sequence numbers from
     ``seq`` on, sampled from the state it left and packed into ``out``: the bytes written (or
-    REFUSED) into ``io[IO_BYTES]``; NOT_PACKED there otherwise."""
+    REFUSED) into ``io[IO_BYTES]``, and the stream schedule ``sched`` advanced to ``stamp_us``
+    (:func:`advance_schedule`); NOT_PACKED there otherwise, the schedule left as it was."""
     done, code, nr, ne = advance_ticks(n_ticks, ki, kv, cfg, ft, sn_block, an_block, rows, row_every,
                                        stop_on_crash, ev)
     io[IO_BYTES] = NOT_PACKED
@@ -82,7 +112,8 @@ def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, cfg: np.ndarray,
         s, om, _, w2, chan, _, cmd, _, _, _, _, _, _, fmix, _, _, _ = kernel_arrays(ki, kv, cfg)
         sample_into(inp, ki, kv, s, om, w2, chan, cmd, fmix)
         io[IO_BYTES] = pack_frame(out, io, inp)
+        advance_schedule(sched, stamp_us)
     return done, code, nr, ne
 
 
-__all__ = ["advance_frame", "sample_into"]
+__all__ = ["advance_frame", "advance_schedule", "sample_into"]

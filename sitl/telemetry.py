@@ -16,11 +16,14 @@ ticks), so a 100 Hz ATTITUDE and LOCAL_POSITION_NED pair shares one stamp.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
@@ -99,11 +102,20 @@ MAX_STREAM_INTERVAL_US = 60 * US_PER_S
 HEARTBEAT_INTERVAL_RANGE_US = (US_PER_S // 10, US_PER_S)
 
 
+#: the stream schedule's int64 vector (:attr:`StreamScheduler.vector`): the next due stamp and
+#: its mask (as a compiled advance left them), the streams, then per stream its next stamp, its
+#: interval, and its next stamp before the last compiled advance
+SCHED_FIRST, SCHED_MASK, SCHED_N = range(3)
+SCHED_STREAMS = 3
+
+
 class StreamScheduler:
     """Which message ids are due at a sim time; intervals in integer microseconds of sim time.
 
     ``min_interval_us`` is the control period: nothing changes faster than the controller runs,
-    so a faster request is refused rather than silently clamped.
+    so a faster request is refused rather than silently clamped. Each stream's next stamp and
+    interval live in :attr:`vector` (by the stream's place in :attr:`bit`), which a compiled
+    frame-only wake advances itself (:func:`sitl.serve_kernel.advance_schedule`, then :meth:`took`).
     """
 
     def __init__(self, defaults_hz: dict[int, float], min_interval_us: int,
@@ -111,7 +123,16 @@ class StreamScheduler:
         self.min_interval_us = min_interval_us
         self._defaults_us = {m: _hz_to_us(hz) for m, hz in defaults_hz.items()}
         self.interval_us: dict[int, int] = dict(self._defaults_us)
-        self._next_us: dict[int, int] = {m: 0 for m in self.interval_us}
+        n = len(self.interval_us)
+        self.vector = np.zeros(SCHED_STREAMS + 3 * n, dtype=np.int64)
+        self.vector[SCHED_N] = n
+        #: the vector's items as Python ints (numpy's own item access costs more)
+        self._v = memoryview(self.vector)
+        #: where each stream's next stamp is in the vector; its interval is n further on
+        self._at = {m: SCHED_STREAMS + i for i, m in enumerate(self.interval_us)}
+        self._n = n
+        for m, iv in self.interval_us.items():
+            self._v[self._at[m] + n] = iv
         self._pending: list[tuple[int, float]] = []
         self._one_shot_ok = one_shot_ok or (lambda m: m in self.interval_us)
         self.next_due_us = 0
@@ -158,18 +179,38 @@ class StreamScheduler:
 
     _last_now_us = 0
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> StreamScheduler:
+        # a memoryview does not copy: the copy's is made of its own vector
+        twin = object.__new__(StreamScheduler)
+        memo[id(self)] = twin
+        for name, value in self.__dict__.items():
+            if name != "_v":
+                twin.__dict__[name] = copy.deepcopy(value, memo)
+        twin._v = memoryview(twin.vector)
+        return twin
+
+    @property
+    def next_us(self) -> dict[int, int]:
+        """Each stream's next stamp [µs] (0 for a stream that is off)."""
+        v = self._v
+        return {m: v[i] for m, i in self._at.items()}
+
     def _set(self, msg_id: int, iv: int, now_us: int) -> None:
         self.interval_us[msg_id] = iv
+        at = self._at[msg_id]
+        self._v[at + self._n] = iv
         # phase-align to the interval so streams of one rate share frames (and stamps)
-        self._next_us[msg_id] = -(-now_us // iv) * iv if iv > 0 else 0
+        self._v[at] = -(-now_us // iv) * iv if iv > 0 else 0
         self._recompute()
 
     def _recompute(self) -> None:
-        due = [self._next_us[m] for m, iv in self.interval_us.items() if iv > 0]
+        v = self._v
+        at = self._at
+        due = [v[at[m]] for m, iv in self.interval_us.items() if iv > 0]
         self.next_due_us = min(due) if due else NEVER_US
         self.next_due_mask = 0
         for m, iv in self.interval_us.items():
-            if iv > 0 and self._next_us[m] == self.next_due_us:
+            if iv > 0 and v[at[m]] == self.next_due_us:
                 self.next_due_mask |= self.bit[m]
         if self._pending:
             self.next_due_us = 0
@@ -194,23 +235,40 @@ class StreamScheduler:
         self._last_now_us = now_us
         self._move_on(now_us, None)
 
+    def took(self, now_us: int) -> None:
+        """What :meth:`advance_due` does at ``now_us``, done by a compiled call on :attr:`vector`
+        (:func:`sitl.serve_kernel.advance_schedule`): its answer taken over."""
+        v = self._v
+        self._last_now_us = now_us
+        self.next_due_us = v[SCHED_FIRST]
+        self.next_due_mask = v[SCHED_MASK]
+
+    def untake(self) -> None:
+        """Undo the last compiled advance (:meth:`took` not called): each stream's next stamp
+        as it was before."""
+        n = self._n
+        s = SCHED_STREAMS
+        self.vector[s:s + n] = self.vector[s + 2 * n:s + 3 * n]
+
     def _move_on(self, now_us: int, out: list[tuple[int, float]] | None) -> None:
         """Each stream due by ``now_us`` one interval on (listed in ``out`` unless None), then
         :attr:`next_due_us` and :attr:`next_due_mask` of what that leaves."""
-        next_us = self._next_us
+        v = self._v
+        at = self._at
         bit = self.bit
         first = NEVER_US
         mask = 0
         for m, iv in self.interval_us.items():
             if iv > 0:
-                nxt = next_us[m]
+                i = at[m]
+                nxt = v[i]
                 if nxt <= now_us:
                     if out is not None:
                         out.append((m, 0.0))
                     nxt += iv
                     if nxt <= now_us:  # fell behind (rate change, first frame): no burst of catch-up copies
                         nxt = (now_us // iv + 1) * iv
-                    next_us[m] = nxt
+                    v[i] = nxt
                 if nxt < first:
                     first = nxt
                     mask = bit[m]

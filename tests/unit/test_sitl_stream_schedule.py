@@ -101,7 +101,7 @@ def test_advancing_the_due_streams_moves_them_on_as_listing_them_does() -> None:
         advancing.advance_due(now_us)
         assert advancing.next_due_us == listing.next_due_us
         assert advancing.next_due_mask == listing.next_due_mask
-        assert advancing._next_us == listing._next_us
+        assert advancing.next_us == listing.next_us
         # mostly the due time itself (what the frame-only wake passes), sometimes past it
         late = rng.random() < 0.1
         skipped += late
