@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.model.config import ConfigError
+from companion.model.frames import wrap_pi
 from sitl.units import US_PER_MS, US_PER_S
 
 #: ``--zenoh-*`` destinations whose presence on the command line turns truth publishing on
@@ -57,9 +58,9 @@ class TruthPublisher:
     Called at control periods with that frame's stamp [µs sim time] (the endpoint leaves out the
     periods before :attr:`next_due_us`); publishes at most one
     sample per ``period_ms`` of **sim** time, on the period grid (stamps that are multiples of the
-    period when the control rate divides it), and reads ``sim.truth()`` / ``sim.state`` only
-    for the samples it publishes. Values are the model frame the schema names (world NWU, body
-    FLU), not MAVLink's NED. The put is zenoh's (``CongestionControl.DROP``; never raises), so
+    period when the control rate divides it), and reads ``sim.truth()`` / ``sim.state_vector``
+    only for the samples it publishes. Values are the model frame the schema names (world NWU,
+    body FLU), not MAVLink's NED. The put is zenoh's (``CongestionControl.DROP``; never raises), so
     this never blocks the loop. ``cost_s`` / ``cpu_s`` are the wall / loop-thread CPU time spent
     in here (for the exit summary).
     """
@@ -89,9 +90,11 @@ class TruthPublisher:
             self._next_us = stamp_us - stamp_us % p + p if p else stamp_us + 1
             sim = self.sim
             tr = sim.truth()
-            st = sim.state
+            # sim.state's position, attitude (yaw wrapped) and velocity, without its record
+            s = sim.state_vector
             if self.telemetry.publish_truth(stamp_us // US_PER_MS, tr.u_offset, tr.rotor_omega_sq_offset,
-                                            tr.rotor_effectiveness, st.pos_m, st.euler_rad, st.vel_m_s):
+                                            tr.rotor_effectiveness, s[0:3], (s[6], s[7], wrap_pi(s[8])),
+                                            s[3:6]):
                 self.published += 1
         self.cpu_s += time.thread_time() - c0
         self.cost_s += time.perf_counter() - t0

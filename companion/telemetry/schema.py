@@ -282,7 +282,29 @@ def truth_prefix(vehicle: str) -> str:
 
 
 def _arr(values: Iterable[Any]) -> str:
-    return f"[{','.join(map(_num, values))}]"
+    """``values`` as :func:`_num` writes each, in a JSON array. Joined in one C loop: the repr of
+    a finite float has no "n", that of inf and nan has, and then each goes through _num."""
+    floats = tuple(map(float, values))
+    body = ",".join(map(repr, floats))
+    if "n" in body:
+        body = ",".join(map(_num, floats))
+    return f"[{body}]"
+
+
+#: per place of encode_truth's fault truth: the last tuple written there and its text (a healthy
+#: vehicle's fault truth is the same tuples, sample after sample; a tuple of numbers never changes)
+_KEPT_ARRS: dict[int, tuple[Any, str]] = {}
+
+
+def _kept_arr(place: int, values: Iterable[Any]) -> str:
+    """:func:`_arr` of ``values``, the text kept for the very tuple last written at ``place``."""
+    kept = _KEPT_ARRS.get(place)
+    if kept is not None and kept[0] is values:
+        return kept[1]
+    text = _arr(values)
+    if type(values) is tuple:
+        _KEPT_ARRS[place] = (values, text)
+    return text
 
 
 def encode_truth(
@@ -301,8 +323,8 @@ def encode_truth(
     """
     vel = "null" if vel_m_s is None else _arr(vel_m_s)
     return (
-        f'{prefix}{int(t_boot_ms)},"u_fault":{_arr(u_fault)},'
-        f'"rotor_omega_sq_offset":{_arr(rotor_omega_sq_offset)},'
-        f'"rotor_effectiveness":{_arr(rotor_effectiveness)},"pos_m":{_arr(pos_m)},'
+        f'{prefix}{int(t_boot_ms)},"u_fault":{_kept_arr(0, u_fault)},'
+        f'"rotor_omega_sq_offset":{_kept_arr(1, rotor_omega_sq_offset)},'
+        f'"rotor_effectiveness":{_kept_arr(2, rotor_effectiveness)},"pos_m":{_arr(pos_m)},'
         f'"euler_rad":{_arr(euler_rad)},"vel_m_s":{vel}}}'
     ).encode()
