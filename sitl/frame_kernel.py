@@ -463,7 +463,7 @@ class FramePacker:
         self._inp_bytes = self.inp.data.cast("B")
         self._io_bytes = self.io.data.cast("B")
         #: io's items as Python ints (numpy's own item access costs several times more, cold)
-        self._io_words = memoryview(self.io)
+        self._io_words = self.io.data
         self._out_bytes = self.out.data
         #: the vectors a combined call takes after the compiled ticks' arguments
         self.vectors = (self.out, self.io, self.inp)
@@ -490,7 +490,7 @@ class FramePacker:
         twin.out, twin.io, twin.inp = self.out.copy(), self.io.copy(), self.inp.copy()
         twin._inp_bytes = twin.inp.data.cast("B")
         twin._io_bytes = twin.io.data.cast("B")
-        twin._io_words = memoryview(twin.io)
+        twin._io_words = twin.io.data
         twin._out_bytes = twin.out.data
         twin.vectors = (twin.out, twin.io, twin.inp)
         return twin

@@ -30,7 +30,6 @@ from sitl.frame_kernel import (
     TRUTH_U,
     pack_frame,
 )
-from sitl.telemetry import NEVER_US, SCHED_FIRST, SCHED_MASK, SCHED_N, SCHED_STREAMS
 from sitl.sim_kernel import (
     ADVANCE_TICKS_ARGS,
     ADVANCE_TICKS_RETURNS,
@@ -38,10 +37,11 @@ from sitl.sim_kernel import (
     K_FAULTED,
     N_SENSOR,
     V_Y,
-    kernel_arrays,
     advance_ticks,
     fault_truth_into,
+    kernel_arrays,
 )
+from sitl.telemetry import NEVER_US, SCHED_FIRST, SCHED_MASK, SCHED_N, SCHED_STREAMS
 
 
 @jit(exact=True, inline=True)
@@ -92,7 +92,11 @@ def advance_schedule(sched: np.ndarray, now_us: int) -> None:
     sched[SCHED_MASK] = mask
 
 
-@jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS}, u1[::1], i8[::1], f8[::1], i8, i8, i8[::1])")
+#: after the compiled ticks' arguments: the frame's vectors, its first sequence number and stamp, the schedule
+_FRAME_ARGS = "u1[::1], i8[::1], f8[::1], i8, i8, i8[::1]"
+
+
+@jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS}, {_FRAME_ARGS})")
 def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, cfg: np.ndarray, ft: np.ndarray,
                   sn_block: np.ndarray, an_block: np.ndarray, rows: np.ndarray, row_every: int,
                   stop_on_crash: bool, ev: np.ndarray, out: np.ndarray, io: np.ndarray, inp: np.ndarray,

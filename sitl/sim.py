@@ -136,7 +136,7 @@ class _CompiledTicks:
         self.ki = np.zeros(K.N_KI, dtype=np.int64)
         #: ki's items as Python ints, read and written at every compiled call (numpy's own item
         #: access costs several times more, from cold caches)
-        self.kim = memoryview(self.ki)
+        self.kim = self.ki.data
         self.kv = np.zeros(K.state_offsets(self.ki, n_rotors))
         #: the configuration the last pack put together (sitl.sim_kernel.config_buffer)
         self.cfg = _NO_BLOCK
@@ -158,7 +158,7 @@ class _CompiledTicks:
         for name in self.__slots__:
             if name != "kim":
                 setattr(twin, name, copy.deepcopy(getattr(self, name), memo))
-        twin.kim = memoryview(twin.ki)
+        twin.kim = twin.ki.data
         return twin
 
 

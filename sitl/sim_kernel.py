@@ -202,7 +202,8 @@ _STOPPED_OMEGA_SQ = 1e-9
 
 #: :func:`advance_ticks`' argument types as the Simulator passes them (numba's signature syntax);
 #: a kernel that takes them first and then more (sitl.serve_kernel) declares them from here
-ADVANCE_TICKS_ARGS = "i8, i8[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], i8, b1, f8[:, ::1]"
+ADVANCE_TICKS_ARGS = ("i8, i8[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8[:, ::1], i8, b1, "
+                      "f8[:, ::1]")
 #: what it returns: ticks advanced, why it returned, rows written, events written
 ADVANCE_TICKS_RETURNS = "UniTuple(i8, 4)"
 
@@ -511,8 +512,8 @@ def load_kernel() -> None:
     cfg = config_buffer(ki, (np.ones(N_CONST), np.zeros((COLS_ROWS, n)), np.ones(N_GAINS),
                              np.ones((n, N_CHANNELS)), np.ones(n), np.zeros((N_CHANNELS, n)), np.zeros(1),
                              np.zeros((1, TRAJ_AXES)), np.zeros(1)))
-    advance_ticks(1, ki, kv, cfg, np.zeros((0, NF)), np.zeros(0), np.zeros(0), np.zeros((1, row_width(n))), 1, False,
-                  np.zeros((8, EVENT_FIELDS)))
+    advance_ticks(1, ki, kv, cfg, np.zeros((0, NF)), np.zeros(0), np.zeros(0), np.zeros((1, row_width(n))), 1,
+                  False, np.zeros((8, EVENT_FIELDS)))
 
 
 __all__ = [
@@ -520,6 +521,6 @@ __all__ = [
     "EV_FAULT_START",
     "EV_LIFTOFF", "EV_TOUCHDOWN",
     "N_KI", "N_KV", "X_ACTUATOR_BLOCK", "X_CRASHED", "X_DONE", "X_EVENTS_FULL", "X_SENSOR_BLOCK",
-    "advance_ticks", "config_buffer", "fault_truth_into", "kernel_arrays", "faulted_plant_tick", "load_kernel", "row_width",
-    "state_offsets", "state_views",
+    "advance_ticks", "config_buffer", "fault_truth_into", "faulted_plant_tick", "kernel_arrays",
+    "load_kernel", "row_width", "state_offsets", "state_views",
 ]

@@ -127,7 +127,7 @@ class StreamScheduler:
         self.vector = np.zeros(SCHED_STREAMS + 3 * n, dtype=np.int64)
         self.vector[SCHED_N] = n
         #: the vector's items as Python ints (numpy's own item access costs more)
-        self._v = memoryview(self.vector)
+        self._v = self.vector.data
         #: where each stream's next stamp is in the vector; its interval is n further on
         self._at = {m: SCHED_STREAMS + i for i, m in enumerate(self.interval_us)}
         self._n = n
@@ -186,7 +186,7 @@ class StreamScheduler:
         for name, value in self.__dict__.items():
             if name != "_v":
                 twin.__dict__[name] = copy.deepcopy(value, memo)
-        twin._v = memoryview(twin.vector)
+        twin._v = twin.vector.data
         return twin
 
     @property
