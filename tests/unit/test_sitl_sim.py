@@ -266,3 +266,24 @@ def test_kernel_predicate_sends_unsupported_configurations_tick_by_tick() -> Non
 
     sim.controller = OtherController(sim.profile, sim.scenario.control, sim.controller.dt_s)
     assert not sim._kernel_supported()
+
+
+def test_a_copied_simulator_flies_on_its_own_state() -> None:
+    """A deep copy taken between compiled calls (its state in the compiled vector) flies the
+    original's flight to the bit, and neither moves the other's state arrays."""
+    import copy
+
+    sc = load_scenario("rectangle_fault_free").replace(
+        faults=(Fault(target="rotor", rotor=2, kind="stuck", start_s=0.3, end_s=0.6),))
+    sim = Simulator(sc)
+    sim.advance(250)
+    twin = copy.deepcopy(sim)
+    assert twin._s is not sim._s and not np.shares_memory(twin._kc.kv, sim._kc.kv)
+    assert np.shares_memory(twin._s, twin._kc.kv) and np.shares_memory(twin._omega, twin._kc.kv)
+    sim.advance(500)
+    frozen = twin.state_vector
+    twin.advance(250)
+    assert twin.state_vector != frozen  # its own views moved with its own ticks
+    twin.advance(250)
+    assert twin.state_vector == sim.state_vector
+    assert twin.truth() == sim.truth() and twin.measurement() == sim.measurement()
