@@ -296,7 +296,7 @@ WAKE_PARTS = (("period (all)", "endpoint", "_period"), ("frame-only period", "en
               ("send packed", "link", "send_packed"),
               ("frame", "endpoint", "_send_frame"), ("frame sample", "frame", "sample"),
               ("frame pack+queue", "link", "send_frame_run"), ("stream schedule", "streams", "due"),
-              ("stream advance", "streams", "advance_due"),
+              ("stream advance", "streams", "advance_due"), ("stream advance taken", "streams", "took"),
               ("control period", "endpoint", "_control_period"), ("modes.update", "modes", "update"),
               ("look tick", "endpoint", "_look_tick"), ("last due start", "endpoint", "_last_due_start"),
               ("wake tick", "endpoint", "_wake_tick"), ("sendto (end_batch)", "link", "end_batch"),
