@@ -462,6 +462,8 @@ class FramePacker:
         #: the two vectors' bytes, which the structs write into
         self._inp_bytes = self.inp.data.cast("B")
         self._io_bytes = self.io.data.cast("B")
+        #: io's items as Python ints (numpy's own item access costs several times more, cold)
+        self._io_words = self.io.data
         self._out_bytes = self.out.data
         #: the vectors a combined call takes after the compiled ticks' arguments
         self.vectors = (self.out, self.io, self.inp)
@@ -488,6 +490,7 @@ class FramePacker:
         twin.out, twin.io, twin.inp = self.out.copy(), self.io.copy(), self.inp.copy()
         twin._inp_bytes = twin.inp.data.cast("B")
         twin._io_bytes = twin.io.data.cast("B")
+        twin._io_words = twin.io.data
         twin._out_bytes = twin.out.data
         twin.vectors = (twin.out, twin.io, twin.inp)
         return twin
@@ -528,10 +531,19 @@ class FramePacker:
         self._head_structs[k].pack_into(self._io_bytes, 0, k, 0, sysid, compid, *indices)
         self.head_run = indices
 
+    def packed_bytes(self) -> int:
+        """What the last combined call packed: the bytes (> 0), REFUSED or NOT_PACKED."""
+        n_bytes: int = self._io_words[IO_BYTES]
+        return n_bytes
+
+    def unpack(self) -> None:
+        """Mark the packets of the last combined call gone (a period that made none of its own)."""
+        self._io_words[IO_BYTES] = NOT_PACKED
+
     def packed(self) -> memoryview | None:
         """The packets the last combined call packed (a view of ``out``, valid until the next
         call); None: it packed nothing (REFUSED or NOT_PACKED)."""
-        n_bytes = int(self.io[IO_BYTES])
+        n_bytes: int = self._io_words[IO_BYTES]
         return self._out_bytes[:n_bytes] if n_bytes > 0 else None
 
     def ends(self, k: int) -> list[int]:

@@ -39,7 +39,9 @@ from sitl.sim_kernel import (
     V_Y,
     advance_ticks,
     fault_truth_into,
+    kernel_arrays,
 )
+from sitl.telemetry import NEVER_US, SCHED_FIRST, SCHED_MASK, SCHED_N, SCHED_STREAMS
 
 
 @jit(exact=True, inline=True)
@@ -62,29 +64,60 @@ def sample_into(inp: np.ndarray, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, 
     inp[t + TRUTH_ROTOR_VECTORS + 2 * n] = 1.0 if ki[K_CRASH] != 0 else 0.0
 
 
-@jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS}, u1[::1], i8[::1], f8[::1], i8, i8)")
-def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, s: np.ndarray, om: np.ndarray,
-                  omt: np.ndarray, w2: np.ndarray, chan: np.ndarray, prod: np.ndarray, cmd: np.ndarray,
-                  work: np.ndarray, pc: np.ndarray, cols: np.ndarray, gains: np.ndarray, inv: np.ndarray,
-                  coll: np.ndarray, fmix: np.ndarray, ft: np.ndarray, traj_t: np.ndarray,
-                  traj_p: np.ndarray, traj_yaw: np.ndarray, sn_block: np.ndarray, an_block: np.ndarray,
-                  rows: np.ndarray, row_every: int, stop_on_crash: bool, ev: np.ndarray, out: np.ndarray,
-                  io: np.ndarray, inp: np.ndarray, seq: int, stamp_us: int) -> tuple[int, int, int, int]:
+@jit(exact=True, inline=True)
+def advance_schedule(sched: np.ndarray, now_us: int) -> None:
+    """:meth:`sitl.telemetry.StreamScheduler.advance_due` at ``now_us`` (no one-shot request
+    pending) on its vector: each stream due by then one interval on (the next stamps before it
+    kept), the next due stamp and its mask of what that leaves."""
+    n = sched[SCHED_N]
+    s = SCHED_STREAMS
+    first = NEVER_US
+    mask = 0
+    for i in range(n):
+        nxt = sched[s + i]
+        sched[s + 2 * n + i] = nxt
+        iv = sched[s + n + i]
+        if iv > 0:
+            if nxt <= now_us:
+                nxt += iv
+                if nxt <= now_us:
+                    nxt = (now_us // iv + 1) * iv
+                sched[s + i] = nxt
+            if nxt < first:
+                first = nxt
+                mask = 1 << i
+            elif nxt == first:
+                mask |= 1 << i
+    sched[SCHED_FIRST] = first
+    sched[SCHED_MASK] = mask
+
+
+#: after the compiled ticks' arguments: the frame's vectors, its first sequence number and stamp, the schedule
+_FRAME_ARGS = "u1[::1], i8[::1], f8[::1], i8, i8, i8[::1]"
+
+
+@jit(exact=True, aot=f"{ADVANCE_TICKS_RETURNS}({ADVANCE_TICKS_ARGS}, {_FRAME_ARGS})")
+def advance_frame(n_ticks: int, ki: np.ndarray, kv: np.ndarray, cfg: np.ndarray, ft: np.ndarray,
+                  sn_block: np.ndarray, an_block: np.ndarray, rows: np.ndarray, row_every: int,
+                  stop_on_crash: bool, ev: np.ndarray, out: np.ndarray, io: np.ndarray, inp: np.ndarray,
+                  seq: int, stamp_us: int, sched: np.ndarray) -> tuple[int, int, int, int]:
     """:func:`sitl.sim_kernel.advance_ticks` (its arguments, its answer), then, if it advanced
     all ``n_ticks`` and raised no event, the frame of ``io``'s head (the messages and the ids,
     :meth:`sitl.frame_kernel.FramePacker.set_run`) stamped ``stamp_us``, sequence numbers from
     ``seq`` on, sampled from the state it left and packed into ``out``: the bytes written (or
-    REFUSED) into ``io[IO_BYTES]``; NOT_PACKED there otherwise."""
-    done, code, nr, ne = advance_ticks(n_ticks, ki, kv, s, om, omt, w2, chan, prod, cmd, work, pc, cols,
-                                       gains, inv, coll, fmix, ft, traj_t, traj_p, traj_yaw, sn_block,
-                                       an_block, rows, row_every, stop_on_crash, ev)
+    REFUSED) into ``io[IO_BYTES]``, and the stream schedule ``sched`` advanced to ``stamp_us``
+    (:func:`advance_schedule`); NOT_PACKED there otherwise, the schedule left as it was."""
+    done, code, nr, ne = advance_ticks(n_ticks, ki, kv, cfg, ft, sn_block, an_block, rows, row_every,
+                                       stop_on_crash, ev)
     io[IO_BYTES] = NOT_PACKED
     if done == n_ticks and ne == 0:
         io[IO_SEQ] = seq
         io[IO_STAMP_US] = stamp_us
+        s, om, _, w2, chan, _, cmd, _, _, _, _, _, _, fmix, _, _, _ = kernel_arrays(ki, kv, cfg)
         sample_into(inp, ki, kv, s, om, w2, chan, cmd, fmix)
         io[IO_BYTES] = pack_frame(out, io, inp)
+        advance_schedule(sched, stamp_us)
     return done, code, nr, ne
 
 
-__all__ = ["advance_frame", "sample_into"]
+__all__ = ["advance_frame", "advance_schedule", "sample_into"]
