@@ -135,6 +135,22 @@ def serve_fake_autopilot(sock: socket.socket, seconds: float) -> list[object]:
     return got
 
 
+def drain(sock: socket.socket) -> list[object]:
+    """The messages of the datagrams waiting in ``sock`` (no wait)."""
+    got: list[object] = []
+    timeout_s = sock.gettimeout()
+    sock.setblocking(False)
+    try:
+        while True:
+            try:
+                data = sock.recv(65536)
+            except BlockingIOError:
+                return got
+            got.extend(parse_all(data))
+    finally:
+        sock.settimeout(timeout_s)
+
+
 def stop(proc: subprocess.Popen[str]) -> tuple[int, str]:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
@@ -156,6 +172,8 @@ def test_live_link_announces_reports_and_stops_cleanly(autopilot_socket: socket.
     finally:
         rc, err = stop(proc)
     assert rc == 0, err
+    # what it sent between our last read and its stop is in our socket (and in its tlog)
+    got += drain(autopilot_socket)
     hb = [m for m in got if m.get_type() == "HEARTBEAT"]  # type: ignore[attr-defined]
     assert len(hb) >= 3
     assert all(m.type == mavftc.MAV_TYPE_ONBOARD_CONTROLLER  # type: ignore[attr-defined]

@@ -11,6 +11,7 @@ the checks against independent maths (math.hypot, frames.wrap_pi, numpy's interp
 from __future__ import annotations
 
 import math
+import types
 from typing import Any
 
 import numpy as np
@@ -154,6 +155,7 @@ def test_acceleration_limit_decided_on_squares_only_where_clearly_apart() -> Non
 def test_compiled_ticks_are_their_reference(monkeypatch: Any) -> None:
     """sitl.sim_kernel.advance_ticks compiled gives its own source's floats, run interpreted
     (the laws it calls are compiled either way): faults, both noises, a trajectory."""
+    import sitl.sim as sim_module
     from sitl import sim_kernel
     from sitl.faults import Fault
     from sitl.noise import NoiseConfig
@@ -168,8 +170,19 @@ def test_compiled_ticks_are_their_reference(monkeypatch: Any) -> None:
                       frequency_hz=3.0, start_s=0.2, end_s=1.0)))
     monkeypatch.setattr(Simulator, "use_kernel", True)
     compiled = run(sc)
-    monkeypatch.setattr(sim_kernel, "advance_ticks", _ref(sim_kernel.advance_ticks))
+    ref = _ref(sim_kernel.advance_ticks)
+    assert isinstance(ref, types.FunctionType)  # the source itself, not a compiled callable
+    calls: list[int] = []
+
+    def interpreted_ticks(*args: Any) -> Any:
+        calls.append(args[0])
+        return ref(*args)
+
+    # both names the Simulator may call: the module's and the one it bound at load time
+    monkeypatch.setattr(sim_kernel, "advance_ticks", interpreted_ticks)
+    monkeypatch.setattr(sim_module, "_advance_ticks", interpreted_ticks)
     interpreted = run(sc)
+    assert sum(calls) >= 1500  # every tick of the 1.5 s at 1 kHz went through the source
     for k in compiled._ARRAYS:
         assert np.array_equal(getattr(compiled, k), getattr(interpreted, k)), k
     assert compiled.events == interpreted.events

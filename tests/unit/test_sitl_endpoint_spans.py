@@ -10,6 +10,7 @@ so sim) times, and the endpoint reads them at the same moments in both loops.
 from __future__ import annotations
 
 import dataclasses
+import math
 import select
 import socket
 from collections.abc import Callable, Iterator
@@ -19,6 +20,7 @@ from typing import Any
 import pytest
 
 from companion.mavlink.dialect import mavftc as C
+from sitl.commands import MAV_CMD_ROTOR_LOSS_LAND
 from sitl.endpoint import Endpoint, EndpointConfig
 from sitl.links import Link
 from sitl.modes import Mode, ModeMachine
@@ -324,6 +326,23 @@ def test_a_quiet_flight_goes_by_frame_only_wakes_and_sends_the_per_tick_loops_by
     assert len(ref.truth) == 3 * 50
     assert sum(t.startswith(("fault start", "fault end")) for t in ref.texts) == (2 if faulted else 0)
     # SYS_STATUS, EXTENDED_SYS_STATE, HEARTBEAT, SYSTEM_TIME, HOME_POSITION: a few general wakes a second
+    assert spans.fast_periods > 0.9 * spans.stats["frames"]
+
+
+def _rotor_loss_land(p: Peer) -> bytes:
+    return bytes(C.MAVLink_command_long_message(1, 1, MAV_CMD_ROTOR_LOSS_LAND, 0, 2.0, math.nan,
+                                                0, 0, 0, 0, 0).pack(p.companion))
+
+
+def test_a_frame_only_wake_without_the_compiled_ticks_sends_this_frame() -> None:
+    """A rotor-loss landing's law runs per tick (the frame's combined call is not made): the
+    frame-only wakes after its command advance per tick and build the frame in Python, so they
+    send this period's packets, not the ones the last combined call left in the packer."""
+    sc = load_scenario("rectangle_fault_free")
+    spans = fly(sc, lambda p: p.at(1.5, _rotor_loss_land), 3.0, per_tick=False)
+    ref = fly(sc, lambda p: p.at(1.5, _rotor_loss_land), 3.0, per_tick=True)
+    _assert_same(spans, ref)
+    assert "Mode ROTOR_LOSS" in ref.texts, ref.texts
     assert spans.fast_periods > 0.9 * spans.stats["frames"]
 
 
