@@ -213,6 +213,11 @@ class Companion:
         self._statustext_suppressed_unreported = 0
         self._status = self.status_snapshot()  # answered by the status queryable until the 1 Hz refresh
         self.telemetry.set_status_provider(lambda: self._status)
+        #: The companion's own schedule (:meth:`_reschedule`): when a round's timed tail must next
+        #: look, and when the loop must wake for the companion's sake
+        self._tail_due_s = -math.inf
+        self._own_due_s = -math.inf
+        self._reschedule()
         extra: dict[str, Any] = {}
         if cfg.signing_key is not None:
             extra["signing"] = True  # that it is on; the key itself never leaves the link
@@ -229,24 +234,30 @@ class Companion:
     def run(self, should_stop: Callable[[], bool] | None = None) -> str:
         """Run until EOF (replay), stop(), ``should_stop()`` or the duration; returns why."""
         reason = "stopped"
+        link = self.link
+        replay = link.replay
+        duration_s = self.cfg.duration_s
+        exit_when_lost = self.cfg.on_link_lost == "exit"
+        step, wait_s = self.step, self.wait_s
         try:
             while True:
                 if self._stop or (should_stop is not None and should_stop()):
                     break
-                if self.link.eof:
+                if link.eof:
                     reason = "eof"
                     break
-                if self.cfg.duration_s is not None:
-                    now = self.link.now_s
+                if duration_s is not None:
+                    now = link.now_s
                     if self._start_s is None:
                         # A replay's clock is its records' stamps: it starts at the first record
                         # (before one is read it reads 0).
-                        self._start_s = self.link.first_record_s if self.link.replay else now
-                    elif now - self._start_s >= self.cfg.duration_s:
+                        self._start_s = link.first_record_s if replay else now
+                        self._reschedule()
+                    elif now - self._start_s >= duration_s:
                         reason = "duration"
                         break
-                self.step(0.0 if self.link.replay else self.wait_s())
-                if self.cfg.on_link_lost == "exit" and self.link.state is LinkState.LOST:
+                step(0.0 if replay else wait_s())
+                if exit_when_lost and link.state is LinkState.LOST:
                     reason = LINK_LOST_REASON
                     break
         finally:
@@ -258,20 +269,37 @@ class Companion:
         (:meth:`~companion.link.Link.next_due_s`), FTC_STATUS, the zenoh status, the motor
         parameters' retry, the end of ``duration_s``."""
         due = self.link.next_due_s()
-        if self.cfg.status_rate_hz > 0.0 and self.link.can_send and self.link.state is LinkState.CONNECTED:
-            due = min(due, self._next_status_s)
-        if self.telemetry.enabled:
-            due = min(due, self._next_zenoh_status_s)
-        if self._param_retry_at_s is not None:
-            due = min(due, self._param_retry_at_s)
-        if self.cfg.duration_s is not None and self._start_s is not None:
-            due = min(due, self._start_s + self.cfg.duration_s)
-        return due
+        own = self._own_due_s
+        return own if own < due else due
+
+    def _reschedule(self) -> None:
+        """The companion's own schedule as two numbers, recomputed where one of their inputs
+        changes (a round's timed tail, a link event, the run's start) so that a steady round
+        compares once instead of asking each part: ``_tail_due_s``, the earliest a round's tail
+        (the parameters' retry, the zenoh status, FTC_STATUS, the flush) has something to do;
+        ``_own_due_s``, the earliest the loop must wake for the companion's sake (the same
+        without the flush, FTC_STATUS only on a connected link that sends, and the end of
+        ``duration_s``)."""
+        at = self._param_retry_at_s
+        own = math.inf if at is None else at
+        if self.telemetry.enabled and self._next_zenoh_status_s < own:
+            own = self._next_zenoh_status_s
+        status = self._next_status_s if self.cfg.status_rate_hz > 0.0 else math.inf
+        tail = min(own, status, self.outputs.next_flush_s)
+        if self.link.can_send and self.link.state is LinkState.CONNECTED and status < own:
+            own = status
+        duration_s = self.cfg.duration_s
+        if duration_s is not None and self._start_s is not None:
+            own = min(own, self._start_s + duration_s)
+        self._tail_due_s = tail
+        self._own_due_s = own
 
     def wait_s(self) -> float:
         """How long the live loop may wait for input: until :meth:`next_due_s`, at most
         :data:`MAX_WAIT_S`."""
-        return min(MAX_WAIT_S, max(0.0, self.next_due_s() - self.link.now_s))
+        left_s = self.next_due_s() - self.link.now_s
+        # min(MAX_WAIT_S, max(0.0, left_s)) without the two calls (per round)
+        return MAX_WAIT_S if left_s > MAX_WAIT_S else left_s if left_s > 0.0 else 0.0
 
     def step(self, timeout_s: float = 0.02) -> None:
         """One round: wait up to ``timeout_s`` for input, handle it, run what is due."""
@@ -291,9 +319,11 @@ class Companion:
             else:
                 self.process(s)
         self._drain_commands()
-        self._retry_params()
-        self._maybe_status()
-        self.outputs.tick(self.link.now_s)
+        if self.link.now_s >= self._tail_due_s:
+            self._retry_params()
+            self._maybe_status()
+            self.outputs.tick(self.link.now_s)
+            self._reschedule()
 
     def close(self, reason: str = "stopped") -> None:
         st = self.link.stats
@@ -531,6 +561,7 @@ class Companion:
             self.core.observers.reset()
         else:
             self.outputs.event(ev.t_boot_ms, ev.kind, **ev.detail)
+        self._reschedule()  # the link's state, or the plugin's parameter retry
 
     def _start_plugin(self, t_boot_ms: int, ap: AutopilotIdentity, plugin: AutopilotPlugin) -> None:
         self.adapter = self.plugins.adapter(plugin, ap, self.link, not self.link.can_send)
@@ -621,6 +652,9 @@ class Companion:
 
     def _drain_commands(self) -> None:
         evs: list[CommandEvent] = self.link.commands.pop_events()
+        adapter = self.adapter
+        if not evs and adapter is None:
+            return
         t = self.link.t_boot_ms
         for e in evs:
             params = [p if math.isfinite(p) else None for p in e.params]
@@ -631,14 +665,14 @@ class Companion:
                 result = e.result.value if e.result is not None else CommandOutcome.NO_ACK.value
                 self.outputs.event(t, "ack", name=e.name, command=e.command_id, result=result,
                                    attempts=e.attempt)
-        if self.adapter is None:
+        if adapter is None:
             return
-        notes = self.adapter.status.notes
+        notes = adapter.status.notes
         if len(notes) > self._notes_seen:
             for text in notes[self._notes_seen:]:
-                self.outputs.event(t, "adapter", adapter=self.adapter.name, text=text)
+                self.outputs.event(t, "adapter", adapter=adapter.name, text=text)
             self._notes_seen = len(notes)
-        acks: list[CommandAck] = self.adapter.pop_acks()
+        acks: list[CommandAck] = adapter.pop_acks()
         for ack in acks:
             d = self.core.on_ack(ack)
             self._apply(d, t)

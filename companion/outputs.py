@@ -284,7 +284,8 @@ class Outputs:
         self.trace = TraceWriter(trace, channels, n_rotors) if trace else None
         self.tlog = TlogWriter(tlog) if tlog else None
         self.flush_period_s = flush_period_s
-        self._last_flush_s = -math.inf
+        #: When (the caller's clock) :meth:`tick` next flushes
+        self.next_flush_s = -math.inf
         #: Every event written (or that would have been, without --events): tests and the app read it.
         self.event_log: list[dict[str, Any]] = []
         #: Called with each event object as written (the app forwards them to zenoh).
@@ -300,8 +301,8 @@ class Outputs:
             self.on_event(obj)
 
     def tick(self, now_s: float) -> None:
-        if now_s - self._last_flush_s >= self.flush_period_s:
-            self._last_flush_s = now_s
+        if now_s >= self.next_flush_s:
+            self.next_flush_s = now_s + self.flush_period_s
             self.flush()
 
     def flush(self) -> None:

@@ -260,6 +260,11 @@ class Link:
         self._replay_now_s = 0.0
         #: A replay's first record stamp (where its clock starts); None live or before one.
         self.first_record_s: float | None = None
+        #: When the link's timed work (:meth:`_timed`) next has something to do besides the
+        #: loss deadline, commands in flight and the HEARTBEAT's leg on the autopilot's clock,
+        #: which are looked at on their own (:meth:`_reschedule`)
+        self._timed_due_s = -math.inf
+        self._reschedule()
 
     # -- public -------------------------------------------------------------------------
     @property
@@ -362,8 +367,10 @@ class Link:
         if self._rx or self.replay or self._wait.wait(timeout_s):
             self._read_input(max_messages, out)
         self._housekeeping()
-        out.events.extend(self._events)
-        self._events.clear()
+        events = self._events
+        if events:
+            out.events.extend(events)
+            events.clear()
         return out
 
     def next_due_s(self) -> float:
@@ -373,14 +380,24 @@ class Link:
         The HEARTBEAT's leg on the autopilot's clock needs no timer: it is due on input."""
         if not self.can_send and self.replay:
             return math.inf
-        due = self.commands.next_due_s()
-        if self.can_send and self._next_hb_out_s < due:
-            due = self._next_hb_out_s
+        due = self._timed_due_s
+        commands = self.commands
+        if commands.in_flight():
+            due = min(due, commands.next_due_s())
+        if self.state is LinkState.CONNECTED and self._lost_at_s < due:
+            due = self._lost_at_s
+        return due
+
+    def _reschedule(self) -> None:
+        """``_timed_due_s`` from its inputs, wherever one changes (:meth:`_timed`, a HEARTBEAT,
+        the plugin chosen): the HEARTBEAT's wall-clock leg, the stream check's next look on a
+        connected link, giving up on identification."""
+        due = self._next_hb_out_s if self.can_send else math.inf
         if self.state is LinkState.CONNECTED:
-            due = min(due, self._lost_at_s, self._stream_check.due_s)
+            due = min(due, self._stream_check.due_s)
         if self._identify_by_s is not None and self._identify_by_s < due:
             due = self._identify_by_s
-        return due
+        self._timed_due_s = due
 
     def _read(self, max_messages: int, out: PollResult) -> None:
         """Handle waiting input until the socket is empty, ``max_messages`` or the time budget."""
@@ -754,6 +771,7 @@ class Link:
         identifying = reconnect and self.plugin is None and self._identify_by_s is not None
         if (found or identifying) and self._plugins is not None:
             self._choose_plugin(self.autopilot)
+        self._reschedule()
 
     # -- the autopilot's plugin ---------------------------------------------------------
     def _choice(self) -> PluginChoice:
@@ -779,15 +797,25 @@ class Link:
         make_filter = plugin.actuator_filter
         asm.actuator_filter = make_filter(self._n_rotors) if make_filter is not None else None
         self._events.append(LinkEvent("plugin", asm.t_latest_ms, {"name": plugin.name, "by": by}))
+        self._reschedule()
 
     # -- periodic -----------------------------------------------------------------------
     def _housekeeping(self) -> None:
+        """Per poll: the autopilot's liveness, then the timed work only when some of it is due
+        (a steady poll compares a few numbers and calls nothing)."""
         now = self.now_s
         t_ap = self._asm.t_latest_ms
         if t_ap != self._alive_t_ms:
             self._alive_t_ms = t_ap
             if not self.replay:
                 self._frame_seen(now)
+        if (now >= self._timed_due_s or now > self._lost_at_s or self.commands.in_flight()
+                or (self.can_send and t_ap - self._hb_out_ap_ms >= HEARTBEAT_PERIOD_MS)):
+            self._timed(now, t_ap)
+
+    def _timed(self, now: float, t_ap: int) -> None:
+        """The HEARTBEAT out, the loss check, giving up on identification, the stream check, the
+        command retries; then the schedule they leave."""
         if self.can_send:
             # a second of the autopilot's time, or a second of wall time whatever its stamps say
             # (a silent autopilot, or one whose stamps cannot be trusted, still sees us)
@@ -807,6 +835,7 @@ class Link:
             self._stream_check.check(now, self.autopilot, self.commands, self.can_send, self._asm.t_latest_ms,
                                      self._events)
         self.commands.service(now)
+        self._reschedule()
 
     def _frame_seen(self, now: float) -> None:
         """Something of the autopilot's arrived at ``now`` (link clock): the loss moves out to the
