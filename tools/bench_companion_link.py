@@ -20,6 +20,10 @@ alternating chunks of 250, so load from other processes hits both alike; read th
 ``--files`` (with ``--baseline``): both companions write their trace and tlog (to a temporary
 directory), as the live companion does; ``mean_us`` then counts the work a flush does at once
 (``p50_us`` alone would leave out what is deferred to it).
+``--whole-round`` (with ``--baseline``): each frame is one whole round of the live loop
+(``wait_s`` then ``step``: the companion's and the link's schedules, the HEARTBEAT, the command
+channel, FTC_STATUS, the flush), on a link that sends (to nowhere) and whose clock advances one
+frame period per frame, as the live companion's does; not only the poll and the samples' work.
 
 Must not touch: ``sitl`` (the sender is a minimal fake autopilot built from the dialect, so the
 benchmark measures the companion, not the simulator). The sender subprocess is always stopped.
@@ -45,6 +49,7 @@ from typing import Any
 
 from companion.app import AppConfig, Companion
 from companion.link import Link, LinkConfig
+from companion.link.records import MS_PER_S
 from companion.mavlink.dialect import mavftc
 from companion.mavlink.framer import iter_packets
 from companion.mavlink.identity import SITL_FLIGHT_CUSTOM_VERSION
@@ -124,15 +129,21 @@ class _Pipeline:
     def __init__(self, profile: VehicleProfile, src: _FrameSource, link_cls: Any = Link,
                  link_config_cls: Any = LinkConfig, app_cls: Any = Companion,
                  app_config_cls: Any = AppConfig, signer: Signer | None = None,
-                 files: Path | None = None) -> None:
-        """``files``: a directory the companion writes its trace and tlog to (None: neither)."""
+                 files: Path | None = None, whole_round: bool = False) -> None:
+        """``files``: a directory the companion writes its trace and tlog to (None: neither).
+        ``whole_round``: :meth:`run` times the live loop's whole round on a link that sends, on
+        a clock one frame period per frame (see the module docstring)."""
         self.conn = _BytesConnection()
-        cfg = link_config_cls(dry_run=True) if signer is None else link_config_cls(dry_run=True,
-                                                                                    signing_key=BENCH_KEY)
-        self.link = link_cls("bench", profile, cfg, connection=self.conn)
+        dry_run = not whole_round
+        cfg = link_config_cls(dry_run=dry_run) if signer is None else link_config_cls(dry_run=dry_run,
+                                                                                       signing_key=BENCH_KEY)
+        self.whole_round = whole_round
+        self.period_s = src.period_ms / MS_PER_S
+        self.now_s = 0.0
+        self.link = link_cls("bench", profile, cfg, connection=self.conn, clock=lambda: self.now_s)
         outputs: dict[str, Any] = {} if files is None else {"trace": files / "trace.csv",
                                                             "tlog": files / "companion.tlog"}
-        self.app = app_cls(app_config_cls(master="bench", vehicle=profile.name, dry_run=True, **outputs),
+        self.app = app_cls(app_config_cls(master="bench", vehicle=profile.name, dry_run=dry_run, **outputs),
                            profile, link=self.link)
         self._signer = signer
         self.heartbeat = self.sign(src.heartbeat())
@@ -156,11 +167,17 @@ class _Pipeline:
         clock = time.perf_counter
         for i, data in frames:
             conn.chunks.append(data)
-            t0 = clock()
-            r = link.poll(max_messages=MSGS_PER_FRAME, timeout_s=0.0)
-            for s in r.samples:
-                app.process(s)
-            out.append(clock() - t0)
+            if self.whole_round:
+                self.now_s = i * self.period_s
+                t0 = clock()
+                app.step(app.wait_s())
+                out.append(clock() - t0)
+            else:
+                t0 = clock()
+                r = link.poll(max_messages=MSGS_PER_FRAME, timeout_s=0.0)
+                for s in r.samples:
+                    app.process(s)
+                out.append(clock() - t0)
             if heartbeats and i % 1000 == 0:
                 conn.chunks.append(self.heartbeat)
 
@@ -171,7 +188,7 @@ class _Pipeline:
         return {"samples": len(self.per_sample), "p50_us": round(q[49] * 1e6, 1),
                 "p99_us": round(q[98] * 1e6, 1), "max_us": round(max(warm) * 1e6, 1),
                 "mean_us": round(statistics.fmean(warm) * 1e6, 1),
-                "samples_made": self.link.stats.samples}
+                "samples_made": self.link.stats.samples, "messages_out": self.link.stats.messages_out}
 
 
 def bench_in_process(profile: VehicleProfile, n_samples: int, rate_hz: float) -> dict[str, Any]:
@@ -289,10 +306,11 @@ def installed(modules: dict[str, ModuleType]) -> Iterator[None]:
 
 
 def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: Path,
-             files: Path | None = None) -> dict[str, Any]:
+             files: Path | None = None, whole_round: bool = False) -> dict[str, Any]:
     """Baseline and working tree in one process, fed the same frames in alternating chunks of 250,
     so load from other processes on a shared machine hits both alike: read the ratios.
-    ``files``: a directory both write their trace and tlog under (one subdirectory each)."""
+    ``files``: a directory both write their trace and tlog under (one subdirectory each).
+    ``whole_round``: each frame is a whole round of the live loop (:class:`_Pipeline`)."""
     base = load_baseline(baseline)
     bind_baseline_kernels(base, baseline_aot(baseline))
     src = _FrameSource(profile, rate_hz)
@@ -302,8 +320,9 @@ def bench_ab(profile: VehicleProfile, n_samples: int, rate_hz: float, baseline: 
             d.mkdir(parents=True, exist_ok=True)
     with installed(base):
         old = _Pipeline(profile, src, base["link"].Link, base["link"].LinkConfig, base["app"].Companion,
-                        base["app"].AppConfig, files=out["baseline"])
-    pipes = {"baseline": old, "current": _Pipeline(profile, src, files=out["current"])}
+                        base["app"].AppConfig, files=out["baseline"], whole_round=whole_round)
+    new = _Pipeline(profile, src, files=out["current"], whole_round=whole_round)
+    pipes = {"baseline": old, "current": new}
     frames = [(i, src.frame(i)) for i in range(n_samples)]
     for k in range(0, n_samples, 250):
         for pipe in pipes.values():
@@ -433,6 +452,9 @@ def main(argv: list[str] | None = None) -> int:
                         "implies --skip-udp")
     p.add_argument("--files", action="store_true",
                    help="with --baseline: both write their trace and tlog (to a temporary directory)")
+    p.add_argument("--whole-round", action="store_true",
+                   help="with --baseline: time the live loop's whole round (wait_s + step, sending on) "
+                        "per frame, not only the poll and the samples' work")
     p.add_argument("--send", type=Path, metavar="PORTFILE", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.send is not None:
@@ -441,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.baseline is not None:
         with tempfile.TemporaryDirectory() as tmp:
             res = bench_ab(profile, args.samples, args.rate, args.baseline,
-                           Path(tmp) if args.files else None)
+                           Path(tmp) if args.files else None, args.whole_round)
         print(json.dumps(res), flush=True)
         return 0
     if args.signed:

@@ -33,3 +33,13 @@ def test_the_ab_runs_a_baseline_tree_beside_this_one() -> None:
     assert res["baseline"]["samples_made"] == SAMPLES
     assert res["current"]["samples_made"] == SAMPLES
     assert res["ratio_p50"] > 0.0
+
+
+@pytest.mark.skipif(not JIT_ACTIVE, reason="the steady path is compiled")
+def test_the_whole_round_ab_runs_the_live_loop_on_a_link_that_sends() -> None:
+    res = bench.bench_ab(load_profile("pelican"), SAMPLES, 500.0, REPO, whole_round=True)
+    base, cur = res["baseline"], res["current"]
+    assert base["samples_made"] == cur["samples_made"] == SAMPLES
+    # the schedule ran: HEARTBEATs (one a second of the clock the frames advance) and FTC_STATUS
+    assert cur["messages_out"] > 0
+    assert base["messages_out"] == cur["messages_out"]  # one tree on both sides: the same sends
