@@ -520,6 +520,8 @@ def _with_id(a: Command, cid: int) -> Command:
 
 # ----------------------------------------------------------------------------- pipeline
 _LANDING_PHASES = frozenset((ParkingPhase.LAND, ParkingPhase.DISARM, ParkingPhase.DONE, ParkingPhase.FAILED))
+#: A StepResult built from its fields without its generated ``__new__`` (per sample; the same object)
+_new_tuple = tuple.__new__
 
 
 class StepResult(NamedTuple):
@@ -653,7 +655,7 @@ class FtcCore:
                     "rotor" if sev.channel is Channel.ROTOR else CHANNELS[sev.channel - 1])
                 events.append(SeverityEvent(s.t_boot_ms, sev.level.name, ch, sev.rotor))
             d = Decision(d.actions, tuple(events) + d.events, d.strategy, d.phase)
-        return StepResult(est, sev, d)
+        return _new_tuple(StepResult, (est, sev, d))
 
     def on_ack(self, ack: CommandAck) -> Decision:
         return self.supervisor.on_ack(ack)

@@ -451,7 +451,7 @@ class Link:
         read, more = self._read_datagram, self._wait.ready
         one_per_poll = self._wait.polls
         clock = time.monotonic  # the budget is real time whatever clock the link runs on
-        budget_end = clock() + INPUT_BUDGET_S
+        budget_end = 0.0 if one_per_poll else clock() + INPUT_BUDGET_S  # one datagram: no budget
         handled = 0
         while handled < max_messages:
             try:
