@@ -280,3 +280,87 @@ def test_a_burst_on_a_socket_is_drained_one_datagram_per_poll_in_order() -> None
     finally:
         link.close()
         sock.close()
+
+
+def _link_due_asked(link: Link) -> float:
+    """The link's next due asked of each part in turn (what ``next_due_s`` keeps as numbers)."""
+    due = link.commands.next_due_s()
+    if link.can_send:
+        due = min(due, link._next_hb_out_s)
+    if link.state is LinkState.CONNECTED:
+        due = min(due, link._lost_at_s, link._stream_check.due_s)
+    if link._identify_by_s is not None:
+        due = min(due, link._identify_by_s)
+    return due
+
+
+def _app_due_asked(app: Companion) -> float:
+    """The companion's next due asked of each part in turn."""
+    link = app.link
+    due = _link_due_asked(link)
+    if app.cfg.status_rate_hz > 0.0 and link.can_send and link.state is LinkState.CONNECTED:
+        due = min(due, app._next_status_s)
+    if app.telemetry.enabled:
+        due = min(due, app._next_zenoh_status_s)
+    if app._param_retry_at_s is not None:
+        due = min(due, app._param_retry_at_s)
+    if app.cfg.duration_s is not None and app._start_s is not None:
+        due = min(due, app._start_s + app.cfg.duration_s)
+    return due
+
+
+def test_the_kept_schedule_is_what_asking_each_part_gives() -> None:
+    """At every round of a flight through connect, an identification, commands in flight and
+    acked, a loss and a reconnect, the schedule kept as numbers equals asking each part (the
+    stream check looks sooner than the next HEARTBEAT, so a missed change of its look shows)."""
+    clock = FakeClock(20.0)
+    conn = DatagramConnection()
+    ap = FakeAutopilot()
+    link = Link("fake", PELICAN, LinkConfig(stream_check_window_s=0.05), clock=clock, connection=conn)
+    app = Companion(AppConfig(master="fake", vehicle="pelican"), PELICAN, link=link)
+    period_ms = 10
+    try:
+        def rounds(t0_ms: int, n: int, heartbeats: bool = True) -> None:
+            for k in range(n):
+                t_ms = t0_ms + k * period_ms
+                clock.t = 20.0 + t_ms / 1000.0
+                if heartbeats and k % 100 == 0:
+                    conn.chunks.append(ap.heartbeat())
+                conn.chunks.append(b"".join(ap.frame(t_ms)))
+                app.step(timeout_s=0.0)
+                assert app.next_due_s() == _app_due_asked(app), t_ms
+                assert link.next_due_s() == _link_due_asked(link), t_ms
+
+        conn.chunks.append(ap.heartbeat() + ap.autopilot_version())
+        app.step(timeout_s=0.0)
+        assert app.next_due_s() == _app_due_asked(app)
+        rounds(10, 300)  # connected, identified, the stream check's two looks
+        link.commands.submit(mavftc.MAV_CMD_NAV_LAND, (), 1, 1, clock.t)  # from outside the link
+        assert link.commands.in_flight()
+        assert link.next_due_s() == _link_due_asked(link)
+        rounds(3010, 100)  # its retries
+        conn.chunks.append(ap.ack(mavftc.MAV_CMD_NAV_LAND))
+        rounds(4010, 100)
+        for _ in range(4):  # silence: the loss
+            clock.t += 1.0
+            app.step(timeout_s=0.0)
+            assert app.next_due_s() == _app_due_asked(app)
+        assert link.state is LinkState.LOST
+        rounds(9010, 200)  # the HEARTBEAT again: reconnected
+        assert link.state is LinkState.CONNECTED
+    finally:
+        app.close()
+
+
+def test_the_connect_moves_the_schedule_to_the_stream_checks_first_look() -> None:
+    """No plugins, nothing in flight: the HEARTBEAT that connects schedules the stream check's
+    first look (sooner than the next HEARTBEAT out) by itself."""
+    clock = FakeClock(5.0)
+    conn = DatagramConnection()
+    link = Link("fake", PELICAN, LinkConfig(stream_check_window_s=0.05), clock=clock, connection=conn)
+    link.poll(timeout_s=0.0)  # the first HEARTBEAT out: the next at 6.0
+    clock.t = 5.25
+    conn.chunks.append(FakeAutopilot().heartbeat())
+    link.poll(timeout_s=0.0)
+    assert link.state is LinkState.CONNECTED
+    assert link.next_due_s() == _link_due_asked(link) == 5.25 + 0.05
