@@ -287,3 +287,37 @@ def test_a_copied_simulator_flies_on_its_own_state() -> None:
     twin.advance(250)
     assert twin.state_vector == sim.state_vector
     assert twin.truth() == sim.truth() and twin.measurement() == sim.measurement()
+
+
+def test_advance_then_is_advance_stopped_at_events_across_noise_blocks_and_commands() -> None:
+    """The paced endpoint's entry (``advance_then`` with the compiled ticks as its kernel) in
+    spans of a frame's ticks: what ``advance(n, stop_on_event=True)`` does, tick for tick, as
+    the noise blocks run out, faults start and end, the vehicle lands, is disarmed and lifts off."""
+    from companion.model.jit import fast_callable
+    from sitl import sim_kernel as K
+    from sitl.noise import NoiseConfig
+
+    nz = NoiseConfig(pos_power=(1e-6, 1e-6, 1e-5), rates_power=(1e-7, 1e-7, 1e-7),
+                     actuator_power=(1e-4, 1e-6, 1e-6, 1e-7))
+    sc = load_scenario("rectangle_fault_free").replace(duration_s=45.0, noise=nz)
+    a, b = Simulator(sc), Simulator(sc)
+    kernel = fast_callable(K.advance_ticks)
+    span = 10
+    went_on = 0
+    kinds: set[str] = set()
+    while a.tick < 45_000:
+        for sim in (a, b):
+            _commands(sim)
+        n = span - a.tick % span
+        done_a = a.advance_then(n, kernel, ())
+        done_b = b.advance(n, stop_on_event=True)
+        assert done_a == done_b and a.tick == b.tick
+        went_on += done_a < n
+        assert (a.on_ground, a.crashed, a.armed) == (b.on_ground, b.crashed, b.armed)
+        assert a.state == b.state
+        assert a.measurement() == b.measurement()
+        ev_a, ev_b = a.pop_events(), b.pop_events()
+        assert ev_a == ev_b
+        kinds |= {e.kind for e in ev_a}
+    assert {"touchdown", "liftoff", "fault_start", "fault_end"} <= kinds, kinds
+    assert went_on > 0  # spans cut short by events
