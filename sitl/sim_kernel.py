@@ -288,9 +288,9 @@ def advance_ticks(n_ticks: int, ki: np.ndarray, kv: np.ndarray, cfg: np.ndarray,
     """Up to ``n_ticks`` ticks of ``Simulator.step`` on the state in ``ki``/``kv`` (layouts
     above; ``kv`` also holds the Simulator's own arrays, its true state, rotors and command, as
     its views), the configuration in ``cfg`` (:func:`config_buffer`) and the fault table ``ft``,
-    updated in place. Why
-    two vectors and not each array: every array argument a call from Python unboxes costs
-    ~1 µs in a process woken with cold caches (the paced endpoint's, a hundred times a second).
+    updated in place. Two vectors and not each array, because every array argument a call from
+    Python unboxes costs ~1 µs in a process woken with cold caches (the paced endpoint's, a
+    hundred times a second).
 
     After each tick whose count is a multiple of ``row_every`` (> 0) a trace row goes into
     ``rows``; events go into ``ev`` as (code, tick, a, b). Returns (ticks advanced, why it

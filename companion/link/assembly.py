@@ -64,6 +64,14 @@ RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 USEC32_BITS = 32
 
 
+def landed_flags(landed_state: int) -> tuple[bool | None, bool | None]:
+    """What a sample carries of the autopilot's landed state: (on the ground, landing or landed),
+    both None while it is undefined (nothing said yet)."""
+    if landed_state == mavftc.MAV_LANDED_STATE_UNDEFINED:
+        return None, None
+    return landed_state == mavftc.MAV_LANDED_STATE_ON_GROUND, landed_state in LANDING_OR_LANDED
+
+
 @dataclass(slots=True)  # not frozen: one per sample; nothing mutates it
 class _Attitude:
     t_ms: int
@@ -411,14 +419,12 @@ class FrameAssembler:
         link's armed and landed states (and its contact judgement where the plugin asked)."""
         self.stats.samples += 1
         ls = self.landed_state
-        on_ground = None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else (
-            ls == mavftc.MAV_LANDED_STATE_ON_GROUND)
+        on_ground, landing = landed_flags(ls)
         if self.judge_contact:
             on_ground, self.flipped_on_ground = self.ground.update(
                 t / MS_PER_S, self._pos, self._vel, euler, on_ground, ls == mavftc.MAV_LANDED_STATE_LANDING)
         out.samples.append(Sample(t, self._pos, self._vel, euler, rates, omega_sq, u, on_ground,
-                                  self.armed, None if ls == mavftc.MAV_LANDED_STATE_UNDEFINED else
-                                  ls in LANDING_OR_LANDED, esc_rad_s))
+                                  self.armed, landing, esc_rad_s))
 
     def _unwrap_usec32_to_ms(self, time_usec: int) -> int:
         """SERVO_OUTPUT_RAW.time_usec is uint32: unwrap near the newest time."""
@@ -428,4 +434,4 @@ class FrameAssembler:
         return (time_usec + (max(wraps, 0) << USEC32_BITS)) // US_PER_MS
 
 
-__all__ = ["FrameAssembler", "LANDING_OR_LANDED", "PERIOD_SMOOTHING", "RAD_S_PER_RPM"]
+__all__ = ["FrameAssembler", "LANDING_OR_LANDED", "PERIOD_SMOOTHING", "RAD_S_PER_RPM", "landed_flags"]

@@ -30,7 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from companion.adapters.base import AutopilotIdentity
-from companion.link.assembly import LANDING_OR_LANDED, PERIOD_SMOOTHING, RAD_S_PER_RPM, FrameAssembler
+from companion.link.assembly import PERIOD_SMOOTHING, RAD_S_PER_RPM, FrameAssembler, landed_flags
 from companion.link.records import US_PER_MS, LinkStats
 from companion.link.streams import StreamMonitor
 from companion.link.transport import (
@@ -84,8 +84,6 @@ _new_tuple = tuple.__new__
 #: parses neither a keyword nor a type then: half the call's cost)
 _frombuffer = np.frombuffer
 _U1 = np.dtype(np.uint8)
-_LANDED_UNDEFINED = mavftc.MAV_LANDED_STATE_UNDEFINED
-_ON_GROUND = mavftc.MAV_LANDED_STATE_ON_GROUND
 
 # ``pa``: what is fixed between calls (rebuilt when the ids, the PWM map or the scale change)
 P_SYSID, P_COMPID, P_N, P_MAX_HOLD_MS, P_GAP_FACTOR = 0, 1, 2, 3, 4
@@ -422,12 +420,10 @@ class SteadyPath:
             tlog.write_block(self._tlog[:int(n_tlog)], handed + not_decoded)
         self._streams.note_frame(t)
         asm.t_latest_ms = int(latest)
-        ls = asm.landed_state
-        known = ls != _LANDED_UNDEFINED
+        on_ground, landing = landed_flags(asm.landed_state)
         self._last = s = _new_tuple(Sample, (
             t, (x, y, z), (vx, vy, vz), (e0, e1, e2), (r0, r1, r2), tuple(o[O_OMEGA:self._omega_end]),
-            (u0, u1, u2, u3), ls == _ON_GROUND if known else None, asm.armed,
-            ls in LANDING_OR_LANDED if known else None,
+            (u0, u1, u2, u3), on_ground, asm.armed, landing,
             tuple(o[self._omega_end:self._esc_end]) if esc_ok else None))
         out.samples.append(s)
         return handed
