@@ -4,9 +4,11 @@ thread of its own through a bounded queue."""
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from link_fakes import DatagramConnection, FakeAutopilot, FakeClock, free_udp_socket, parse_all
@@ -309,47 +311,90 @@ def _app_due_asked(app: Companion) -> float:
     return due
 
 
-def test_the_kept_schedule_is_what_asking_each_part_gives() -> None:
-    """At every round of a flight through connect, an identification, commands in flight and
-    acked, a loss and a reconnect, the schedule kept as numbers equals asking each part (the
-    stream check looks sooner than the next HEARTBEAT, so a missed change of its look shows)."""
+def _fly_schedule_flight(each_round: Callable[[Companion], None],
+                         every_round: bool = False) -> list[list[bytes]]:
+    """A flight through connect, an identification, a command in flight and acked, a loss and
+    a reconnect, one 100 Hz frame per round; ``each_round(app)`` after every round. Returns what
+    the companion sent in each round. ``every_round``: the link's timed work and the companion's
+    tail run at every round, whatever the kept schedule says (what the loop did before it kept
+    one)."""
     clock = FakeClock(20.0)
     conn = DatagramConnection()
     ap = FakeAutopilot()
     link = Link("fake", PELICAN, LinkConfig(stream_check_window_s=0.05), clock=clock, connection=conn)
     app = Companion(AppConfig(master="fake", vehicle="pelican"), PELICAN, link=link)
-    period_ms = 10
-    try:
-        def rounds(t0_ms: int, n: int, heartbeats: bool = True) -> None:
-            for k in range(n):
-                t_ms = t0_ms + k * period_ms
-                clock.t = 20.0 + t_ms / 1000.0
-                if heartbeats and k % 100 == 0:
-                    conn.chunks.append(ap.heartbeat())
-                conn.chunks.append(b"".join(ap.frame(t_ms)))
-                app.step(timeout_s=0.0)
-                assert app.next_due_s() == _app_due_asked(app), t_ms
-                assert link.next_due_s() == _link_due_asked(link), t_ms
+    if every_round:
+        link_reschedule, app_reschedule = link._reschedule, app._reschedule
 
-        conn.chunks.append(ap.heartbeat() + ap.autopilot_version())
+        def link_always() -> None:
+            link_reschedule()
+            link._timed_due_s = -math.inf
+
+        def app_always() -> None:
+            app_reschedule()
+            app._tail_due_s = -math.inf
+
+        link._reschedule = link_always  # type: ignore[method-assign]
+        app._reschedule = app_always  # type: ignore[method-assign]
+        link_always()
+        app_always()
+    sent: list[list[bytes]] = []
+    period_ms = 10
+
+    def step() -> None:
+        n = len(conn.written)
         app.step(timeout_s=0.0)
-        assert app.next_due_s() == _app_due_asked(app)
+        sent.append(conn.written[n:])
+        each_round(app)
+
+    def rounds(t0_ms: int, n: int) -> None:
+        for k in range(n):
+            t_ms = t0_ms + k * period_ms
+            clock.t = 20.0 + t_ms / 1000.0
+            if k % 100 == 0:
+                conn.chunks.append(ap.heartbeat())
+            conn.chunks.append(b"".join(ap.frame(t_ms)))
+            step()
+
+    try:
+        conn.chunks.append(ap.heartbeat() + ap.autopilot_version())
+        step()
         rounds(10, 300)  # connected, identified, the stream check's two looks
         link.commands.submit(mavftc.MAV_CMD_NAV_LAND, (), 1, 1, clock.t)  # from outside the link
         assert link.commands.in_flight()
-        assert link.next_due_s() == _link_due_asked(link)
+        each_round(app)
         rounds(3010, 100)  # its retries
         conn.chunks.append(ap.ack(mavftc.MAV_CMD_NAV_LAND))
         rounds(4010, 100)
         for _ in range(4):  # silence: the loss
             clock.t += 1.0
-            app.step(timeout_s=0.0)
-            assert app.next_due_s() == _app_due_asked(app)
+            step()
         assert link.state is LinkState.LOST
         rounds(9010, 200)  # the HEARTBEAT again: reconnected
         assert link.state is LinkState.CONNECTED
     finally:
         app.close()
+    return sent
+
+
+def test_the_kept_schedule_is_what_asking_each_part_gives() -> None:
+    """At every round of the flight, the schedule kept as numbers equals asking each part (the
+    stream check looks sooner than the next HEARTBEAT, so a missed change of its look shows)."""
+    def check(app: Companion) -> None:
+        assert app.next_due_s() == _app_due_asked(app)
+        assert app.link.next_due_s() == _link_due_asked(app.link)
+
+    _fly_schedule_flight(check)
+
+
+def test_the_kept_schedule_sends_what_running_everything_every_round_sends() -> None:
+    """The link's timed work and the companion's tail (HEARTBEAT, command retries, FTC_STATUS,
+    the parameters' retry, the flush) skipped while the kept schedule says nothing is due: the
+    same bytes go out in the same rounds as when all of it runs at every round."""
+    kept = _fly_schedule_flight(lambda app: None)
+    every = _fly_schedule_flight(lambda app: None, every_round=True)
+    assert sum(map(len, every)) > 20  # HEARTBEATs, FTC_STATUS, the command and its retries
+    assert kept == every
 
 
 def test_the_connect_moves_the_schedule_to_the_stream_checks_first_look() -> None:
